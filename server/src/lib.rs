@@ -1,0 +1,1 @@
+pub use spectravol_shared as shared;
