@@ -138,11 +138,7 @@ fn desaturate_into_gamut(c: Rgb) -> Rgb {
         } else {
             1.0
         };
-        out = Rgb::new(
-            c.r + t * (y - c.r),
-            c.g + t * (y - c.g),
-            c.b + t * (y - c.b),
-        );
+        out = Rgb::new(c.r + t * (y - c.r), c.g + t * (y - c.g), c.b + t * (y - c.b));
     }
     let max = out.r.max(out.g).max(out.b);
     if max > 1.0 {
@@ -185,9 +181,7 @@ pub fn srgb_decode(e: f64) -> f64 {
 }
 
 fn encode8(v: f64) -> u8 {
-    (srgb_encode(clamp01(v)) * 255.0 + 0.5)
-        .floor()
-        .clamp(0.0, 255.0) as u8
+    (srgb_encode(clamp01(v)) * 255.0 + 0.5).floor().clamp(0.0, 255.0) as u8
 }
 
 /// Linear sRGB -> XYZ (IEC 61966-2-1). Its row sums give the sRGB white (0.9505, 1, 1.089).
@@ -322,10 +316,7 @@ mod tests {
             for m in [GamutMapping::Clip, GamutMapping::Desaturate] {
                 let o = c.into_gamut(m);
                 for v in o.to_array() {
-                    assert!(
-                        v.is_finite() && (0.0..=1.0).contains(&v),
-                        "{c:?} {m:?} -> {o:?}"
-                    );
+                    assert!(v.is_finite() && (0.0..=1.0).contains(&v), "{c:?} {m:?} -> {o:?}");
                 }
                 let _ = c.to_srgb8(m);
             }

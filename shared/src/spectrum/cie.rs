@@ -38,11 +38,7 @@ impl RegularTable {
             return if self.clamp_ends { self.values[0] } else { 0.0 };
         }
         if pos > (n - 1) as f64 {
-            return if self.clamp_ends {
-                self.values[n - 1]
-            } else {
-                0.0
-            };
+            return if self.clamp_ends { self.values[n - 1] } else { 0.0 };
         }
         let i = (pos.floor() as usize).min(n - 1);
         if i + 1 >= n {
@@ -78,9 +74,7 @@ pub struct NamedReflectance {
 /// first. Returns the header names after the wavelength column, and one column of values each. The tables are
 /// compiled in, so a malformed one is a build defect caught by the tests, not input from a user.
 fn parse_csv(text: &str) -> (Vec<String>, Vec<f64>, Vec<Vec<f64>>) {
-    let mut lines = text
-        .lines()
-        .filter(|l| !l.trim().is_empty() && !l.starts_with('#'));
+    let mut lines = text.lines().filter(|l| !l.trim().is_empty() && !l.starts_with('#'));
     let header: Vec<String> = lines
         .next()
         .map(|h| h.split(',').skip(1).map(|s| s.trim().to_string()).collect())
@@ -88,9 +82,7 @@ fn parse_csv(text: &str) -> (Vec<String>, Vec<f64>, Vec<Vec<f64>>) {
     let mut wavelengths = Vec::new();
     let mut columns = vec![Vec::new(); header.len()];
     for line in lines {
-        let mut fields = line
-            .split(',')
-            .map(|s| s.trim().parse::<f64>().unwrap_or(f64::NAN));
+        let mut fields = line.split(',').map(|s| s.trim().parse::<f64>().unwrap_or(f64::NAN));
         wavelengths.push(fields.next().unwrap_or(f64::NAN));
         for col in columns.iter_mut() {
             col.push(fields.next().unwrap_or(f64::NAN));
@@ -159,9 +151,7 @@ pub fn colorchecker() -> &'static [NamedReflectance] {
 
 /// Finds a ColorChecker patch by its name in the table (case-insensitive).
 pub fn colorchecker_patch(name: &str) -> Option<&'static NamedReflectance> {
-    colorchecker()
-        .iter()
-        .find(|p| p.name.eq_ignore_ascii_case(name))
+    colorchecker().iter().find(|p| p.name.eq_ignore_ascii_case(name))
 }
 
 #[cfg(test)]
@@ -173,12 +163,7 @@ mod tests {
         let obs = cie1964_10deg();
         assert_eq!(obs.y_bar.values.len(), 471);
         assert_eq!(obs.x_bar.start_nm, 360.0);
-        assert!(obs
-            .x_bar
-            .values
-            .iter()
-            .chain(&obs.z_bar.values)
-            .all(|v| v.is_finite()));
+        assert!(obs.x_bar.values.iter().chain(&obs.z_bar.values).all(|v| v.is_finite()));
         // The 10-degree observer peaks near 1.0 (0.99 at 555-557 nm in CIE 15).
         let peak = obs.y_bar.values.iter().cloned().fold(0.0, f64::max);
         assert!((peak - 1.0).abs() < 0.01, "{peak}");
@@ -190,11 +175,9 @@ mod tests {
         );
         assert!((d65.at(562.5) - 0.5 * (d65.at(560.0) + d65.at(565.0))).abs() < 1e-9);
         assert_eq!(colorchecker().len(), 24);
-        assert!(colorchecker().iter().all(|p| p
-            .table
-            .values
+        assert!(colorchecker()
             .iter()
-            .all(|v| (0.0..=1.0).contains(v))));
+            .all(|p| p.table.values.iter().all(|v| (0.0..=1.0).contains(v))));
         assert!(colorchecker_patch("White 9.5 (.05 D)").is_some());
     }
 }

@@ -149,10 +149,7 @@ impl WavelengthGrid {
             .collect();
         let white = weights.iter().fold(Xyz::new(0.0, 0.0, 0.0), |a, w| a + *w);
         let d65_560 = d65.at(560.0);
-        let illuminant = bands
-            .iter()
-            .map(|b| band_mean(b, |nm| d65.at(nm)) / d65_560)
-            .collect();
+        let illuminant = bands.iter().map(|b| band_mean(b, |nm| d65.at(nm)) / d65_560).collect();
         Self {
             kind,
             bands,
@@ -200,12 +197,7 @@ impl WavelengthGrid {
     /// for the outer bands it lets the observer's tails (360-395 nm, 705-830 nm) see the function where it is
     /// seen, which keeps 31-band XYZ within 1e-3 of a 1 nm integration.
     pub fn project(&self, f: impl Fn(f64) -> f64) -> SampledSpectrum {
-        SampledSpectrum::from_vec(
-            self.bands
-                .iter()
-                .map(|b| sensitivity_weighted_mean(b, &f))
-                .collect(),
-        )
+        SampledSpectrum::from_vec(self.bands.iter().map(|b| sensitivity_weighted_mean(b, &f)).collect())
     }
 
     /// Samples a function at the band centres (for quantities such as an index of refraction, where a mean over the
@@ -216,11 +208,7 @@ impl WavelengthGrid {
 
     /// XYZ of a reflectance spectrum lit by D65. Panics if the spectrum belongs to a grid of another size.
     pub fn reflectance_to_xyz(&self, reflectance: &SampledSpectrum) -> Xyz {
-        assert_eq!(
-            reflectance.len(),
-            self.len(),
-            "spectrum and grid sizes differ"
-        );
+        assert_eq!(reflectance.len(), self.len(), "spectrum and grid sizes differ");
         self.weights
             .iter()
             .zip(reflectance.values())
@@ -235,10 +223,7 @@ impl WavelengthGrid {
     /// Per-band weights that map a band vector straight to linear sRGB: rgb = sum_i value_i * rgb_weights[i].
     /// This folds the XYZ weights and the adapted matrix into one table (what the GPU reads).
     pub fn rgb_weights(&self) -> Vec<Rgb> {
-        self.weights
-            .iter()
-            .map(|w| self.to_rgb.convert(*w))
-            .collect()
+        self.weights.iter().map(|w| self.to_rgb.convert(*w)).collect()
     }
 }
 
@@ -266,10 +251,7 @@ fn sensitivity_weighted_mean(b: &Band, f: impl Fn(f64) -> f64) -> f64 {
 fn band_mean(b: &Band, f: impl Fn(f64) -> f64) -> f64 {
     let steps = ((b.hi_nm - b.lo_nm) / 0.5).ceil().max(1.0) as usize;
     let h = (b.hi_nm - b.lo_nm) / steps as f64;
-    (0..steps)
-        .map(|k| f(b.lo_nm + (k as f64 + 0.5) * h))
-        .sum::<f64>()
-        / steps as f64
+    (0..steps).map(|k| f(b.lo_nm + (k as f64 + 0.5) * h)).sum::<f64>() / steps as f64
 }
 
 /// Values of a spectral quantity (reflectance, K, S, index of refraction...) on the bands of a grid.
@@ -283,9 +265,7 @@ impl SampledSpectrum {
         Self { values }
     }
     pub fn constant(n: usize, value: f64) -> Self {
-        Self {
-            values: vec![value; n],
-        }
+        Self { values: vec![value; n] }
     }
     pub fn len(&self) -> usize {
         self.values.len()
@@ -369,10 +349,7 @@ mod tests {
         for patch in cie::colorchecker() {
             let a = fine.reflectance_to_xyz(&fine.project(|nm| patch.table.at(nm)));
             let b = paper.reflectance_to_xyz(&paper.project(|nm| patch.table.at(nm)));
-            let d = (a.x - b.x)
-                .abs()
-                .max((a.y - b.y).abs())
-                .max((a.z - b.z).abs());
+            let d = (a.x - b.x).abs().max((a.y - b.y).abs()).max((a.z - b.z).abs());
             assert!(d < 1e-3, "{}: {a:?} vs {b:?} ({d})", patch.name);
         }
     }
@@ -386,10 +363,7 @@ mod tests {
 
     #[test]
     fn band_counts_are_validated() {
-        assert_eq!(
-            WavelengthGrid::visible(0).unwrap_err(),
-            GridError::BandCount(0)
-        );
+        assert_eq!(WavelengthGrid::visible(0).unwrap_err(), GridError::BandCount(0));
         assert!(WavelengthGrid::visible(MAX_BANDS + 1).is_err());
     }
 }
