@@ -21,6 +21,9 @@ pub const PAPER_BANDS: usize = 31;
 /// The largest band count a visible grid may have. Renderers size fixed arrays with it.
 pub const MAX_BANDS: usize = 64;
 
+/// Bands of the fine reference grid (1 nm over 360-830 nm).
+pub const FINE_BANDS: usize = 471;
+
 /// Integration step (nm) used to bake band weights from the 1 nm observer and 5 nm illuminant tables.
 const WEIGHT_INTEGRATION_STEP_NM: f64 = 0.05;
 

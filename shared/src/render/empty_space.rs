@@ -1,0 +1,82 @@
+//! Empty-space skipping: which bricks of the volume a ray may jump over, for one classification (transfer function
+//! or material map). The min/max grid is built once per dataset; classifying it is one table look-up per brick.
+//!
+//! A brick is empty when every table entry that a sample inside it can touch is exactly transparent. Samples are
+//! linearly interpolated between table entries, so the entries touched by values in [min, max] are
+//! floor(min * (n-1)) ..= ceil(max * (n-1)); skipping a brick is then exact, not an approximation: the skipped
+//! samples would have contributed nothing.
+
+use glam::{UVec3, Vec3};
+
+use crate::volume::{MinMaxGrid, Volume};
+
+/// Per-brick emptiness for one classification, in world space.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EmptySpaceGrid {
+    /// Voxels per brick side.
+    pub brick: u32,
+    /// Bricks along each axis.
+    pub bricks: [u32; 3],
+    /// 1 where the brick is empty, row-major x fastest (u32 so the GPU can read the same buffer).
+    pub empty: Vec<u32>,
+    /// Volume dimensions in voxels.
+    pub dims: [u32; 3],
+}
+
+impl EmptySpaceGrid {
+    /// Classifies `grid` with `range_is_transparent(first_entry, last_entry)` over a table of `entries` entries.
+    pub fn classify(grid: &MinMaxGrid, entries: usize, range_is_transparent: impl Fn(usize, usize) -> bool) -> Self {
+        let top = (entries.max(2) - 1) as f32;
+        let empty = grid
+            .min
+            .iter()
+            .zip(&grid.max)
+            .map(|(&lo, &hi)| {
+                let a = (lo.clamp(0.0, 1.0) * top).floor() as usize;
+                let b = (hi.clamp(0.0, 1.0) * top).ceil() as usize;
+                u32::from(range_is_transparent(a.min(b), b.max(a)))
+            })
+            .collect();
+        Self { brick: grid.brick, bricks: grid.bricks, empty, dims: grid.dims }
+    }
+
+    /// Nothing is skipped (for tests that compare with and without skipping).
+    pub fn none(volume: &Volume) -> Self {
+        Self { brick: u32::MAX, bricks: [1, 1, 1], empty: vec![0], dims: volume.dims() }
+    }
+
+    pub fn empty_fraction(&self) -> f64 {
+        self.empty.iter().filter(|&&e| e != 0).count() as f64 / self.empty.len().max(1) as f64
+    }
+
+    /// The brick containing texture coordinate `p` ([0,1]^3), if it is empty.
+    #[inline]
+    pub fn empty_brick_at(&self, p: Vec3) -> Option<UVec3> {
+        if self.brick == u32::MAX {
+            return None;
+        }
+        let dims = Vec3::new(self.dims[0] as f32, self.dims[1] as f32, self.dims[2] as f32);
+        let voxel = (p * dims).floor().max(Vec3::ZERO);
+        let b = (voxel / self.brick as f32).as_uvec3().min(UVec3::from(self.bricks) - UVec3::ONE);
+        let idx = (b.z * self.bricks[1] + b.y) * self.bricks[0] + b.x;
+        (self.empty.get(idx as usize).copied().unwrap_or(0) != 0).then_some(b)
+    }
+
+    /// Ray parameter where a ray (in texture space: origin `o`, direction `d` per unit t) leaves brick `b`.
+    #[inline]
+    pub fn brick_exit(&self, b: UVec3, o: Vec3, d: Vec3) -> f32 {
+        let dims = Vec3::new(self.dims[0] as f32, self.dims[1] as f32, self.dims[2] as f32);
+        let lo = b.as_vec3() * self.brick as f32 / dims;
+        let hi = ((b + UVec3::ONE).as_vec3() * self.brick as f32 / dims).min(Vec3::ONE);
+        let mut t_exit = f32::INFINITY;
+        for axis in 0..3 {
+            let (di, oi) = (d[axis], o[axis]);
+            if di > 0.0 {
+                t_exit = t_exit.min((hi[axis] - oi) / di);
+            } else if di < 0.0 {
+                t_exit = t_exit.min((lo[axis] - oi) / di);
+            }
+        }
+        t_exit
+    }
+}

@@ -1,0 +1,25 @@
+//! A rendered frame: linear sRGB floats and the 8-bit sRGB image made from them.
+
+use image::RgbImage;
+
+use crate::color::{GamutMapping, Rgb};
+
+#[derive(Debug, Clone)]
+pub struct Frame {
+    pub width: u32,
+    pub height: u32,
+    /// Linear sRGB, row-major, top row first; finite, possibly out of gamut.
+    pub linear: Vec<Rgb>,
+    /// 8-bit sRGB (IEC 61966-2-1 transfer curve) after gamut mapping.
+    pub srgb8: RgbImage,
+}
+
+impl Frame {
+    pub fn from_linear(width: u32, height: u32, linear: Vec<Rgb>, mapping: GamutMapping) -> Self {
+        let mut srgb8 = RgbImage::new(width, height);
+        for (px, c) in srgb8.pixels_mut().zip(&linear) {
+            px.0 = c.to_srgb8(mapping).0;
+        }
+        Self { width, height, linear, srgb8 }
+    }
+}

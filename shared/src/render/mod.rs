@@ -1,0 +1,87 @@
+//! The CPU reference renderer: the ground truth of every GPU image, and the fallback where no GPU exists.
+//!
+//! Stages: a [`scene::Scene`] (validated parameters plus the baked tables of its mode) -> per-pixel rays from the
+//! camera -> front-to-back marching through the volume -> a [`Frame`] (linear RGB and 8-bit sRGB).
+//!
+//! Sampling convention, shared with the GPU shaders: a ray enters the volume box at `t0` and leaves at `t1`; it is
+//! cut into segments of exactly `step_mm`, segment i spanning [t0 + i step, t0 + (i+1) step], with
+//! `ceil((t1 - t0) / step)` segments (at most `max_steps`). The RGBA mode looks up its pre-integration table with the
+//! scalar values at the two ends of a segment; the Kubelka-Munk modes treat a segment as one homogeneous layer whose
+//! K and S are those of the scalar value at the segment's midpoint.
+
+pub mod background;
+pub mod empty_space;
+mod frame;
+mod refractive;
+mod rgba;
+pub mod scene;
+pub mod shading;
+mod spectral;
+
+pub use frame::Frame;
+pub use scene::{ModeTables, Scene};
+
+use rayon::prelude::*;
+
+use crate::color::{GamutMapping, Rgb};
+
+/// Early ray termination in RGBA mode: stop when the accumulated opacity reaches this.
+pub const RGBA_OPAQUE_ALPHA: f32 = 0.995;
+/// Early ray termination in the Kubelka-Munk modes: stop when every band's accumulated transmittance is below this;
+/// what lies deeper then changes the reflectance by at most T^2 / (1 - R) ~ 1e-4.
+pub const KM_MIN_TRANSMITTANCE: f32 = 0.01;
+
+/// Renders `scene` on all cores.
+pub fn render(scene: &Scene) -> Frame {
+    render_with_progress(scene, |_| {})
+}
+
+/// Renders `scene`, calling `progress(rows_done)` as rows finish (from worker threads).
+pub fn render_with_progress(scene: &Scene, progress: impl Fn(u32) + Sync) -> Frame {
+    let (w, h) = (scene.width, scene.height);
+    let done = std::sync::atomic::AtomicU32::new(0);
+    let rows: Vec<Vec<Rgb>> = (0..h)
+        .into_par_iter()
+        .map(|y| {
+            let row = (0..w).map(|x| sanitize(render_pixel(scene, x, y))).collect();
+            let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            progress(n);
+            row
+        })
+        .collect();
+    Frame::from_linear(w, h, rows.into_iter().flatten().collect(), GamutMapping::Clip)
+}
+
+/// Linear sRGB of one pixel.
+pub fn render_pixel(scene: &Scene, x: u32, y: u32) -> Rgb {
+    let ray = scene.camera.ray(x as f32, y as f32, scene.width, scene.height);
+    match &scene.mode {
+        ModeTables::Rgba(tables) => rgba::trace(scene, tables, ray),
+        ModeTables::Spectral(tables) => with_capacity!(tables.km.bands, spectral::trace(scene, tables, ray)),
+        ModeTables::Refractive(tables) => {
+            with_capacity!(tables.spectral.km.bands, refractive::trace(scene, tables, ray))
+        }
+    }
+}
+
+/// Runs a band-generic kernel with the smallest fixed array capacity that holds `bands`, so that a 4-band scene
+/// does not pay for 64-element arrays and the 1 nm reference grid still fits.
+macro_rules! with_capacity {
+    ($bands:expr, $kernel:ident :: $f:ident ($($arg:expr),*)) => {
+        match $bands {
+            0..=4 => $kernel::$f::<4>($($arg),*),
+            5..=8 => $kernel::$f::<8>($($arg),*),
+            9..=16 => $kernel::$f::<16>($($arg),*),
+            17..=32 => $kernel::$f::<32>($($arg),*),
+            33..=64 => $kernel::$f::<64>($($arg),*),
+            _ => $kernel::$f::<{ crate::spectrum::FINE_BANDS }>($($arg),*),
+        }
+    };
+}
+use with_capacity;
+
+/// No NaN or inf reaches a pixel.
+fn sanitize(c: Rgb) -> Rgb {
+    let f = |v: f64| if v.is_finite() { v } else { 0.0 };
+    Rgb::new(f(c.r), f(c.g), f(c.b))
+}

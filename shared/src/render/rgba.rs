@@ -1,0 +1,64 @@
+//! Classic RGBA compositing with a pre-integrated transfer function and diffuse shading.
+
+use glam::Vec3;
+
+use super::scene::{RgbaTables, Scene};
+use super::shading::shading_factor;
+use super::RGBA_OPAQUE_ALPHA;
+use crate::camera::Ray;
+use crate::color::Rgb;
+use crate::volume::intersect_box;
+
+pub(super) fn trace(scene: &Scene, tables: &RgbaTables, ray: Ray) -> Rgb {
+    let volume = &scene.volume;
+    let mut colour = Vec3::ZERO;
+    let mut alpha = 0.0f32;
+    if let Some((t0, t1)) = intersect_box(&ray, volume.bounds()) {
+        let dt = scene.step_mm;
+        let segments = scene.segments(t0, t1);
+        // The ray in texture space is affine in t: p(t) = a + b t.
+        let a = volume.world_to_texture(ray.origin);
+        let b = volume.world_to_texture(ray.origin + ray.dir) - a;
+        let table = &tables.preintegration;
+        let mut i = 0u32;
+        let mut s_front = volume.sample(a + b * t0);
+        while i < segments {
+            let t_front = t0 + i as f32 * dt;
+            if let Some(brick) = scene.empty_space.empty_brick_at(a + b * t_front) {
+                // Jump to the first segment whose back end leaves the brick.
+                let exit = scene.empty_space.brick_exit(brick, a, b);
+                let next = (((exit - t0) / dt).floor().max(0.0) as u32).min(segments);
+                if next > i {
+                    i = next;
+                    s_front = volume.sample(a + b * (t0 + i as f32 * dt));
+                    continue;
+                }
+            }
+            let s_back = volume.sample(a + b * (t_front + dt));
+            let seg = table.lookup(s_front, s_back);
+            if seg[3] > 0.0 || seg[0] > 0.0 || seg[1] > 0.0 || seg[2] > 0.0 {
+                let f = match scene.shading {
+                    Some(sh) => {
+                        let g = scene.gradient(a + b * (t_front + 0.5 * dt));
+                        shading_factor(g, ray.dir, volume.min_spacing(), sh)
+                    }
+                    None => 1.0,
+                };
+                let weight = 1.0 - alpha;
+                colour += weight * f * Vec3::new(seg[0], seg[1], seg[2]);
+                alpha += weight * seg[3];
+                if alpha >= RGBA_OPAQUE_ALPHA {
+                    break;
+                }
+            }
+            s_front = s_back;
+            i += 1;
+        }
+    }
+    let background = match scene.background_plane.hit(ray.origin, ray.dir) {
+        Some((u, v)) => tables.background.sample(u, v),
+        None => tables.background.mean(),
+    };
+    let rest = (1.0 - alpha).max(0.0) as f64;
+    Rgb::new(colour.x as f64, colour.y as f64, colour.z as f64) + background * rest
+}

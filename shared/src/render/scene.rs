@@ -1,0 +1,320 @@
+//! A validated scene: everything a renderer needs, with the tables of its mode baked once from the optical model.
+//! Raw parameters become a [`Scene`] through [`SceneBuilder`]; no renderer ever sees unvalidated input. The GPU
+//! renderer uploads exactly these tables, so the CPU and GPU images come from one source of truth.
+
+use std::sync::Arc;
+
+use glam::Vec3;
+
+use super::background::{BackgroundImage, BackgroundPlane, SpectralBackground};
+use super::empty_space::EmptySpaceGrid;
+use super::shading::Shading;
+use crate::camera::Camera;
+use crate::color::Rgb;
+use crate::material::map::MaterialMap;
+use crate::optics::km_table::KmTable;
+use crate::spectrum::{WavelengthGrid, MAX_BANDS};
+use crate::transfer::{PreIntegrationTable, RgbaTransferFunction};
+use crate::volume::gradient::{gradient_at, GradientOperator, GradientVolume};
+use crate::volume::{brick_min_max, MinMaxGrid, Volume};
+
+/// Entries of the pre-integration table per axis.
+pub const PREINTEGRATION_ENTRIES: usize = 256;
+/// Entries of the Kubelka-Munk and index tables for 8-bit and 16-bit volumes.
+pub const KM_ENTRIES_U8: usize = 256;
+pub const KM_ENTRIES_U16: usize = 1024;
+/// Voxels per side of an empty-space brick.
+pub const BRICK_SIZE: u32 = 8;
+/// Default cap on the samples of one ray (all path segments together).
+pub const DEFAULT_MAX_STEPS: u32 = 4096;
+
+/// Where gradients come from.
+#[derive(Debug, Clone)]
+pub enum Gradients {
+    /// Central differences of trilinear samples at each sample point.
+    OnTheFly(GradientOperator),
+    /// A precomputed gradient volume (Sobel or central differences, optionally smoothed), trilinearly sampled.
+    Precomputed(Arc<GradientVolume>),
+}
+
+/// Tables of the RGBA mode.
+#[derive(Debug, Clone)]
+pub struct RgbaTables {
+    pub preintegration: Arc<PreIntegrationTable>,
+    pub background: Arc<BackgroundImage>,
+}
+
+/// Tables of the Kubelka-Munk mode.
+#[derive(Debug, Clone)]
+pub struct SpectralTables {
+    pub grid: Arc<WavelengthGrid>,
+    /// R and T of one layer of the scene's step length, per scalar entry and band.
+    pub km: Arc<KmTable>,
+    pub background: Arc<SpectralBackground>,
+    /// Per band: linear sRGB of a unit reflectance in that band under D65 (white -> (1,1,1)).
+    pub rgb_weights: Vec<Rgb>,
+}
+
+impl SpectralTables {
+    /// Linear sRGB of a reflectance spectrum given band by band.
+    pub fn to_rgb(&self, reflectance: impl Iterator<Item = f32>) -> Rgb {
+        self.rgb_weights.iter().zip(reflectance).fold(Rgb::BLACK, |acc, (w, r)| acc + *w * r as f64)
+    }
+}
+
+/// Index of refraction per scalar entry and band, linearly interpolated like the Kubelka-Munk table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IorTable {
+    pub entries: usize,
+    pub bands: usize,
+    /// `[entry * bands + band]`
+    pub values: Vec<f32>,
+}
+
+impl IorTable {
+    pub fn build(map: &MaterialMap, volume: &Volume, entries: usize) -> Self {
+        let entries = entries.max(2);
+        let mut values = Vec::new();
+        for e in 0..entries {
+            let data = volume.to_data_units(e as f64 / (entries - 1) as f64);
+            values.extend(map.eval(data).ior.iter().map(|&n| n as f32));
+        }
+        let bands = values.len() / entries;
+        Self { entries, bands, values }
+    }
+
+    #[inline]
+    pub fn lookup(&self, v: f32, out: &mut [f32]) {
+        let x = v.clamp(0.0, 1.0) * (self.entries - 1) as f32;
+        let i = (x.floor() as usize).min(self.entries - 2);
+        let f = x - i as f32;
+        let (a, b) = (&self.values[i * self.bands..], &self.values[(i + 1) * self.bands..]);
+        for (k, o) in out.iter_mut().enumerate() {
+            *o = a[k] + (b[k] - a[k]) * f;
+        }
+    }
+
+    /// True when the index differs between bands anywhere (dispersion).
+    pub fn is_dispersive(&self) -> bool {
+        self.values.chunks(self.bands).any(|e| e.iter().any(|&n| (n - e[0]).abs() > 1e-6))
+    }
+
+    /// True when the index is not one constant everywhere (so something can refract).
+    pub fn refracts(&self) -> bool {
+        let n0 = self.values.first().copied().unwrap_or(1.0);
+        self.values.iter().any(|&n| (n - n0).abs() > 1e-6) || (n0 - 1.0).abs() > 1e-6
+    }
+}
+
+/// Tables of the refractive mode.
+#[derive(Debug, Clone)]
+pub struct RefractiveTables {
+    pub spectral: SpectralTables,
+    pub ior: Arc<IorTable>,
+}
+
+/// The tables of the scene's mode.
+#[derive(Debug, Clone)]
+pub enum ModeTables {
+    Rgba(RgbaTables),
+    Spectral(SpectralTables),
+    Refractive(RefractiveTables),
+}
+
+/// A scene ready to render.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    pub volume: Arc<Volume>,
+    pub camera: Camera,
+    pub width: u32,
+    pub height: u32,
+    /// Segment length in mm.
+    pub step_mm: f32,
+    pub max_steps: u32,
+    pub max_reflections: u32,
+    pub shading: Option<Shading>,
+    pub gradients: Gradients,
+    pub empty_space: Arc<EmptySpaceGrid>,
+    pub background_plane: BackgroundPlane,
+    pub mode: ModeTables,
+}
+
+impl Scene {
+    /// Number of segments between the box entry `t0` and exit `t1`.
+    #[inline]
+    pub fn segments(&self, t0: f32, t1: f32) -> u32 {
+        let n = ((t1 - t0) / self.step_mm).ceil();
+        if n.is_finite() && n > 0.0 {
+            (n as u32).min(self.max_steps)
+        } else {
+            0
+        }
+    }
+
+    /// Gradient (normalised value per mm) at texture coordinate `p`.
+    #[inline]
+    pub fn gradient(&self, p: Vec3) -> Vec3 {
+        match &self.gradients {
+            Gradients::OnTheFly(op) => gradient_at(&self.volume, p, *op),
+            Gradients::Precomputed(g) => g.sample(p),
+        }
+    }
+
+    pub fn grid(&self) -> Option<&WavelengthGrid> {
+        match &self.mode {
+            ModeTables::Rgba(_) => None,
+            ModeTables::Spectral(t) => Some(&t.grid),
+            ModeTables::Refractive(t) => Some(&t.spectral.grid),
+        }
+    }
+}
+
+/// What classifies the volume.
+#[derive(Debug, Clone)]
+pub enum Classification {
+    Rgba(RgbaTransferFunction),
+    Spectral { map: MaterialMap, grid: Arc<WavelengthGrid> },
+    Refractive { map: MaterialMap, grid: Arc<WavelengthGrid> },
+}
+
+/// Errors turning parameters into a scene; each names the parameter.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SceneError {
+    #[error("width and height must be between 1 and {max}, got {width}x{height}")]
+    Size { width: u32, height: u32, max: u32 },
+    #[error("step must be finite and > 0 (in units of the smallest voxel spacing), got {0}")]
+    Step(f32),
+    #[error("step is so small that a ray would need more than {max} steps; got step {step}")]
+    TooManySteps { step: f32, max: u32 },
+    #[error("bands: the material map has {map} bands but the wavelength grid has {grid}")]
+    Bands { map: usize, grid: usize },
+    #[error("bands must be at most {MAX_BANDS}")]
+    TooManyBands,
+    #[error("materials: {0}")]
+    Materials(String),
+}
+
+/// Largest image side accepted by the builder (the service sets its own, lower limit on pixels).
+pub const MAX_IMAGE_SIDE: u32 = 8192;
+
+/// Builds a [`Scene`] from validated parts; caches that belong to a dataset (min/max grid, gradient volume) can be
+/// passed in so they are not rebuilt per frame.
+#[derive(Debug, Clone)]
+pub struct SceneBuilder {
+    pub volume: Arc<Volume>,
+    pub camera: Camera,
+    pub width: u32,
+    pub height: u32,
+    /// In units of the smallest voxel spacing.
+    pub step: f32,
+    pub max_steps: u32,
+    pub max_reflections: u32,
+    pub shading: Option<Shading>,
+    pub gradients: Gradients,
+    pub background: Arc<BackgroundImage>,
+    pub empty_space_skipping: bool,
+    pub min_max: Option<Arc<MinMaxGrid>>,
+}
+
+impl SceneBuilder {
+    pub fn new(volume: Arc<Volume>, camera: Camera, width: u32, height: u32) -> Self {
+        Self {
+            volume,
+            camera,
+            width,
+            height,
+            step: 0.5,
+            max_steps: DEFAULT_MAX_STEPS,
+            max_reflections: crate::optics::refraction::DEFAULT_MAX_REFLECTIONS,
+            shading: Some(Shading::default()),
+            gradients: Gradients::OnTheFly(GradientOperator::CentralDifference),
+            background: Arc::new(BackgroundImage::solid(Rgb::WHITE)),
+            empty_space_skipping: true,
+            min_max: None,
+        }
+    }
+
+    pub fn build(self, classification: &Classification) -> Result<Scene, SceneError> {
+        if self.width == 0 || self.height == 0 || self.width > MAX_IMAGE_SIDE || self.height > MAX_IMAGE_SIDE {
+            return Err(SceneError::Size { width: self.width, height: self.height, max: MAX_IMAGE_SIDE });
+        }
+        if !(self.step.is_finite() && self.step > 0.0) {
+            return Err(SceneError::Step(self.step));
+        }
+        let volume = self.volume;
+        let step_mm = self.step * volume.min_spacing();
+        let (lo, hi) = volume.bounds();
+        let diagonal = (hi - lo).length();
+        if diagonal / step_mm > self.max_steps as f32 {
+            return Err(SceneError::TooManySteps { step: self.step, max: self.max_steps });
+        }
+        let entries = match volume.data() {
+            crate::volume::VoxelData::U8(_) => KM_ENTRIES_U8,
+            crate::volume::VoxelData::U16(_) => KM_ENTRIES_U16,
+        };
+        let to_data = |v: f64| volume.to_data_units(v);
+        let min_max = match (&self.min_max, self.empty_space_skipping) {
+            (Some(m), true) => Some(m.clone()),
+            (None, true) => Some(Arc::new(brick_min_max(&volume, BRICK_SIZE))),
+            (_, false) => None,
+        };
+        let (mode, empty_space) = match classification {
+            Classification::Rgba(tf) => {
+                let table = PreIntegrationTable::build(tf, to_data, PREINTEGRATION_ENTRIES, self.step as f64);
+                let empty = match &min_max {
+                    Some(m) => EmptySpaceGrid::classify(m, table.size, |a, b| table.is_transparent(a, b)),
+                    None => EmptySpaceGrid::none(&volume),
+                };
+                let tables = RgbaTables { preintegration: Arc::new(table), background: self.background.clone() };
+                (ModeTables::Rgba(tables), empty)
+            }
+            Classification::Spectral { map, grid } | Classification::Refractive { map, grid } => {
+                if map.bands() != grid.len() {
+                    return Err(SceneError::Bands { map: map.bands(), grid: grid.len() });
+                }
+                let km = KmTable::build(map, to_data, entries, step_mm as f64)
+                    .map_err(|e| SceneError::Materials(e.to_string()))?;
+                let spectral = SpectralTables {
+                    grid: grid.clone(),
+                    background: Arc::new(self.background.to_spectral(grid)),
+                    rgb_weights: grid.rgb_weights(),
+                    km: Arc::new(km),
+                };
+                if let Classification::Refractive { .. } = classification {
+                    let ior = IorTable::build(map, &volume, entries);
+                    // Clear but refracting media must not be skipped: a brick is empty only if it is transparent
+                    // and its index is that of air.
+                    let empty = match &min_max {
+                        Some(m) => EmptySpaceGrid::classify(m, entries, |a, b| {
+                            spectral.km.is_transparent(a, b)
+                                && ior.values[a * ior.bands..(b + 1) * ior.bands].iter().all(|&n| (n - 1.0).abs() <= 1e-6)
+                        }),
+                        None => EmptySpaceGrid::none(&volume),
+                    };
+                    (ModeTables::Refractive(RefractiveTables { spectral, ior: Arc::new(ior) }), empty)
+                } else {
+                    let empty = match &min_max {
+                        Some(m) => EmptySpaceGrid::classify(m, entries, |a, b| spectral.km.is_transparent(a, b)),
+                        None => EmptySpaceGrid::none(&volume),
+                    };
+                    (ModeTables::Spectral(spectral), empty)
+                }
+            }
+        };
+        let background_plane = BackgroundPlane::new(&self.camera, self.width, self.height, volume.bounds());
+        Ok(Scene {
+            volume,
+            camera: self.camera,
+            width: self.width,
+            height: self.height,
+            step_mm,
+            max_steps: self.max_steps,
+            max_reflections: self.max_reflections,
+            shading: self.shading,
+            gradients: self.gradients,
+            empty_space: Arc::new(empty_space),
+            background_plane,
+            mode,
+        })
+    }
+}
