@@ -4,4 +4,5 @@
 //! functions from here. It has no GPU, async or HTTP dependency.
 
 pub mod color;
+pub mod metric;
 pub mod spectrum;

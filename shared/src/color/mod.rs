@@ -3,6 +3,9 @@
 //! Colours are never bare vectors: [`Xyz`] is CIE XYZ (Y = 1 for a perfect white under the scene light), [`Rgb`] is
 //! *linear* sRGB (IEC 61966-2-1 primaries and white, no transfer curve), [`Srgb8`] is 8-bit encoded sRGB.
 
+pub mod lab;
+pub mod rgb_to_spectrum;
+
 use std::ops::{Add, Mul};
 
 /// CIE XYZ tristimulus values.
