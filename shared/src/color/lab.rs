@@ -192,7 +192,11 @@ mod tests {
 
     #[test]
     fn ciede2000_of_equal_colours_is_zero() {
-        for c in [Lab::new(50.0, 0.0, 0.0), Lab::new(0.0, 0.0, 0.0), Lab::new(70.0, -30.0, 60.0)] {
+        for c in [
+            Lab::new(50.0, 0.0, 0.0),
+            Lab::new(0.0, 0.0, 0.0),
+            Lab::new(70.0, -30.0, 60.0),
+        ] {
             assert_eq!(ciede2000(c, c), 0.0);
         }
     }
@@ -200,7 +204,10 @@ mod tests {
     #[test]
     fn white_and_black_have_the_expected_lab() {
         let w = Lab::from_srgb8(Srgb8([255, 255, 255]));
-        assert!((w.l - 100.0).abs() < 1e-9 && w.a.abs() < 1e-9 && w.b.abs() < 1e-9, "{w:?}");
+        assert!(
+            (w.l - 100.0).abs() < 1e-9 && w.a.abs() < 1e-9 && w.b.abs() < 1e-9,
+            "{w:?}"
+        );
         let k = Lab::from_srgb8(Srgb8([0, 0, 0]));
         assert!(k.l.abs() < 1e-9 && k.a.abs() < 1e-9 && k.b.abs() < 1e-9, "{k:?}");
         // Black to white is 100 in CIEDE2000 (ICC HDR WG reference data).
@@ -215,7 +222,10 @@ mod tests {
         // Pure sRGB red, by the standard matrix and D65 white: L* 53.24, a* 80.09, b* 67.20 (to rounding of the
         // 4-digit matrix).
         let r = Lab::from_srgb8(Srgb8([255, 0, 0]));
-        assert!((r.l - 53.24).abs() < 0.05 && (r.a - 80.09).abs() < 0.2 && (r.b - 67.20).abs() < 0.2, "{r:?}");
+        assert!(
+            (r.l - 53.24).abs() < 0.05 && (r.a - 80.09).abs() < 0.2 && (r.b - 67.20).abs() < 0.2,
+            "{r:?}"
+        );
     }
 
     #[test]

@@ -117,7 +117,9 @@ impl Glassner {
         ];
         let mut m = [[0.0; 3]; 3];
         for (k, f) in basis.iter().enumerate() {
-            let c = grid.reflectance_to_rgb(&SampledSpectrum::from_vec(f.clone())).to_array();
+            let c = grid
+                .reflectance_to_rgb(&SampledSpectrum::from_vec(f.clone()))
+                .to_array();
             for (row, v) in m.iter_mut().zip(c) {
                 row[k] = v;
             }
@@ -300,7 +302,10 @@ impl JakobHanika {
             }
         }
         let n: [f64; 3] = std::array::from_fn(|j| xyz[j] / self.white[j]);
-        let lab = Lab::from_xyz(Xyz::new(xyz[0], xyz[1], xyz[2]), Xyz::new(self.white[0], self.white[1], self.white[2]));
+        let lab = Lab::from_xyz(
+            Xyz::new(xyz[0], xyz[1], xyz[2]),
+            Xyz::new(self.white[0], self.white[1], self.white[2]),
+        );
         // d f(X/Xn) / d c_k, then L = 116 fy - 16, a = 500 (fx - fy), b = 200 (fy - fz).
         let df: [[f64; 3]; 3] =
             std::array::from_fn(|j| std::array::from_fn(|k| lab_f_derivative(n[j]) * dxyz[j][k] / self.white[j]));
@@ -320,7 +325,7 @@ impl JakobHanika {
         } else {
             [0.0; 3]
         };
-        let (mut lab, mut jac) = self.lab_and_jacobian(c);
+        let (lab, mut jac) = self.lab_and_jacobian(c);
         let mut r = residual_of(lab);
         let mut cost = norm(r);
         let mut mu = 1e-3;
@@ -350,7 +355,7 @@ impl JakobHanika {
                     let tr = residual_of(tl);
                     let tcost = norm(tr);
                     if tcost.is_finite() && tcost < cost {
-                        (c, lab, jac, r, cost) = (trial, tl, tj, tr, tcost);
+                        (c, jac, r, cost) = (trial, tj, tr, tcost);
                         mu = (mu / 3.0).max(1e-9);
                         improved = true;
                         break;
@@ -363,7 +368,6 @@ impl JakobHanika {
                 break;
             }
         }
-        let _ = lab;
         JakobHanikaFit {
             coefficients: c,
             residual: cost,
@@ -476,7 +480,10 @@ impl JakobHanikaTable {
         static TABLES: OnceLock<Mutex<Vec<(GridKind, Slot)>>> = OnceLock::new();
         let slot: Slot = {
             // A poisoned lock only means another thread panicked while pushing; the list itself is still valid.
-            let mut list = TABLES.get_or_init(Default::default).lock().unwrap_or_else(|e| e.into_inner());
+            let mut list = TABLES
+                .get_or_init(Default::default)
+                .lock()
+                .unwrap_or_else(|e| e.into_inner());
             match list.iter().find(|(k, _)| *k == grid.kind()) {
                 Some((_, s)) => s.clone(),
                 None => {
@@ -536,8 +543,13 @@ impl JakobHanikaTable {
         // z nodes are monotone: find the cell by binary search.
         let zi = self.z_nodes.partition_point(|&n| n <= z).saturating_sub(1).min(res - 2);
         let (z0, z1) = (self.z_nodes[zi], self.z_nodes[zi + 1]);
-        let zf = if z1 > z0 { ((z - z0) / (z1 - z0)).clamp(0.0, 1.0) } else { 0.0 };
-        let at = |dz: usize, dy: usize, dx: usize| self.coefficients[((l * res + zi + dz) * res + yi + dy) * res + xi + dx];
+        let zf = if z1 > z0 {
+            ((z - z0) / (z1 - z0)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let at =
+            |dz: usize, dy: usize, dx: usize| self.coefficients[((l * res + zi + dz) * res + yi + dy) * res + xi + dx];
         let mut out = [0.0; 3];
         for (dz, wz) in [(0, 1.0 - zf), (1, zf)] {
             for (dy, wy) in [(0, 1.0 - yf), (1, yf)] {
@@ -626,7 +638,10 @@ mod tests {
 
     fn check(label: &str, got: (f64, f64), bound: (f64, f64)) {
         eprintln!("{label}: mean {:.4}, max {:.4}", got.0, got.1);
-        assert!(got.0 <= bound.0 && got.1 <= bound.1, "{label}: {got:?} exceeds {bound:?}");
+        assert!(
+            got.0 <= bound.0 && got.1 <= bound.1,
+            "{label}: {got:?} exceeds {bound:?}"
+        );
     }
 
     #[test]
@@ -639,7 +654,10 @@ mod tests {
             assert!(stats(&g, &grid, &cc).1 < 1e-9);
             let bad_cube = cube.iter().filter(|&&c| !g.upsample(c).is_physical()).count();
             let bad_cc = cc.iter().filter(|&&c| !g.upsample(c).is_physical()).count();
-            eprintln!("{} bands: Glassner unphysical for {bad_cube}/729 sRGB, {bad_cc}/24 ColorChecker", grid.len());
+            eprintln!(
+                "{} bands: Glassner unphysical for {bad_cube}/729 sRGB, {bad_cc}/24 ColorChecker",
+                grid.len()
+            );
             assert!(bad_cube > 300 && bad_cc >= 3, "{bad_cube} {bad_cc}");
             // Saturated blue needs a negative lobe; white is the constant 1 and physical.
             let blue = g.upsample(Rgb::new(0.0, 0.0, 1.0));
@@ -661,7 +679,11 @@ mod tests {
             }
             let cube = stats(&g, &grid, &srgb_cube(9));
             check(&format!("{n} bands, Glassner clamped, sRGB 9^3"), cube, b_cube);
-            check(&format!("{n} bands, Glassner clamped, ColorChecker"), stats(&g, &grid, &colorchecker_rgb(&grid)), b_cc);
+            check(
+                &format!("{n} bands, Glassner clamped, ColorChecker"),
+                stats(&g, &grid, &colorchecker_rgb(&grid)),
+                b_cc,
+            );
             // Clamping measurably breaks saturated colours.
             assert!(cube.1 > 5.0);
         }
@@ -680,8 +702,16 @@ mod tests {
                 assert_eq!(s.len(), n);
                 assert!(s.values().iter().all(|v| (0.0..=1.0).contains(v)), "{c:?}");
             }
-            check(&format!("{n} bands, JH direct, sRGB 9^3"), stats(&jh, &grid, &cube), b_cube);
-            check(&format!("{n} bands, JH direct, ColorChecker"), stats(&jh, &grid, &colorchecker_rgb(&grid)), b_cc);
+            check(
+                &format!("{n} bands, JH direct, sRGB 9^3"),
+                stats(&jh, &grid, &cube),
+                b_cube,
+            );
+            check(
+                &format!("{n} bands, JH direct, ColorChecker"),
+                stats(&jh, &grid, &colorchecker_rgb(&grid)),
+                b_cc,
+            );
         }
     }
 
@@ -694,8 +724,16 @@ mod tests {
             let n = grid.len();
             assert_eq!(table.resolution(), JakobHanikaTable::DEFAULT_RESOLUTION);
             assert_eq!(table.bands(), n);
-            check(&format!("{n} bands, JH table, sRGB 9^3"), stats(&table, &grid, &srgb_cube(9)), b_cube);
-            check(&format!("{n} bands, JH table, ColorChecker"), stats(&table, &grid, &colorchecker_rgb(&grid)), b_cc);
+            check(
+                &format!("{n} bands, JH table, sRGB 9^3"),
+                stats(&table, &grid, &srgb_cube(9)),
+                b_cube,
+            );
+            check(
+                &format!("{n} bands, JH table, ColorChecker"),
+                stats(&table, &grid, &colorchecker_rgb(&grid)),
+                b_cc,
+            );
             // Off-node colours: table and direct fit give nearly the same colour.
             let jh = table.basis();
             let mut worst: f64 = 0.0;
@@ -729,18 +767,29 @@ mod tests {
     #[test]
     fn table_resolution_is_validated() {
         let grid = WavelengthGrid::visible(4).unwrap();
-        assert_eq!(JakobHanikaTable::build(&grid, 1).unwrap_err(), TableError::Resolution { got: 1 });
+        assert_eq!(
+            JakobHanikaTable::build(&grid, 1).unwrap_err(),
+            TableError::Resolution { got: 1 }
+        );
         assert!(JakobHanikaTable::build(&grid, JakobHanikaTable::MAX_RESOLUTION + 1).is_err());
         let small = JakobHanikaTable::build(&grid, 2).unwrap();
-        assert!(small.reflectance(Rgb::new(0.3, 0.5, 0.2)).values().iter().all(|v| v.is_finite()));
+        assert!(small
+            .reflectance(Rgb::new(0.3, 0.5, 0.2))
+            .values()
+            .iter()
+            .all(|v| v.is_finite()));
     }
 
     #[test]
     fn unreachable_and_invalid_colours_never_give_nan() {
         let grid = WavelengthGrid::visible(16).unwrap();
         let table = JakobHanikaTable::build(&grid, 8).unwrap();
-        let methods: [&dyn RgbToSpectrum; 4] =
-            [&Glassner::new(&grid), &Glassner::new(&grid).clamped(), &JakobHanika::new(&grid), &table];
+        let methods: [&dyn RgbToSpectrum; 4] = [
+            &Glassner::new(&grid),
+            &Glassner::new(&grid).clamped(),
+            &JakobHanika::new(&grid),
+            &table,
+        ];
         let inputs = [
             Rgb::new(f64::NAN, 0.5, 0.5),
             Rgb::new(f64::INFINITY, 0.0, 0.0),
@@ -782,7 +831,17 @@ mod tests {
 
     #[test]
     fn sigmoid_is_bounded() {
-        for x in [-1e300, -1e6, -1.0, 0.0, 1.0, 1e6, 1e300, f64::INFINITY, f64::NEG_INFINITY] {
+        for x in [
+            -1e300,
+            -1e6,
+            -1.0,
+            0.0,
+            1.0,
+            1e6,
+            1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ] {
             let s = sigmoid(x);
             assert!((0.0..=1.0).contains(&s), "{x}: {s}");
         }
