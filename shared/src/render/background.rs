@@ -11,7 +11,7 @@
 use glam::Vec3;
 
 use crate::camera::{Camera, Projection};
-use crate::color::rgb_to_spectrum::SigmoidUpsampler;
+use crate::color::rgb_to_spectrum::{JakobHanika, JakobHanikaTable, RgbToSpectrum};
 use crate::color::Rgb;
 use crate::spectrum::WavelengthGrid;
 
@@ -33,6 +33,9 @@ pub enum BackgroundPattern {
     /// The paper's Fig. 4 background: a yellow and a red square side by side on light grey.
     Squares,
 }
+
+/// Images with at most this many distinct colours are upsampled by a direct fit per colour.
+const DIRECT_FIT_LIMIT: usize = 4096;
 
 /// Texels per side of generated patterns: fine enough for the 8-bit output, small enough to upsample quickly.
 const PATTERN_SIZE: u32 = 256;
@@ -99,8 +102,18 @@ impl BackgroundImage {
 
     /// Per-texel reflectance spectra on `grid`, `grid.len()` values per texel.
     pub fn to_spectral(&self, grid: &WavelengthGrid) -> SpectralBackground {
-        let upsampler = SigmoidUpsampler::new(grid);
         let bands = grid.len();
+        // A direct fit per distinct colour is the most accurate; photographs with many colours use the
+        // precomputed coefficient table instead.
+        let distinct: std::collections::HashSet<[u64; 3]> =
+            self.texels.iter().take(DIRECT_FIT_LIMIT + 1).map(|c| [c.r.to_bits(), c.g.to_bits(), c.b.to_bits()]).collect();
+        let direct = JakobHanika::new(grid);
+        let upsample: Box<dyn Fn(Rgb) -> Vec<f32>> = if distinct.len() <= DIRECT_FIT_LIMIT {
+            Box::new(move |c| direct.spectrum(direct.fit(c).coefficients).to_f32())
+        } else {
+            let table = JakobHanikaTable::shared(grid);
+            Box::new(move |c| table.reflectance(c).to_f32())
+        };
         let mut reflectance = Vec::with_capacity(self.texels.len() * bands);
         // Patterns and real images repeat colours: fit each distinct colour once.
         let mut fitted: std::collections::HashMap<[u64; 3], Vec<f32>> = std::collections::HashMap::new();
@@ -108,7 +121,7 @@ impl BackgroundImage {
             let key = [c.r.to_bits(), c.g.to_bits(), c.b.to_bits()];
             let spectrum = fitted
                 .entry(key)
-                .or_insert_with(|| upsampler.reflectance(*c).values().iter().map(|&r| r as f32).collect());
+                .or_insert_with(|| upsample(*c));
             reflectance.extend_from_slice(spectrum);
         }
         let mut mean = vec![0f32; bands];
