@@ -4,4 +4,6 @@
 //! functions from here. It has no GPU, async or HTTP dependency.
 
 pub mod color;
+pub mod material;
+pub mod optics;
 pub mod spectrum;
