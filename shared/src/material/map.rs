@@ -7,7 +7,7 @@
 //! the end materials hold.
 
 use super::{Material, MaterialSamples};
-use crate::spectrum::WavelengthGrid;
+use crate::spectrum::{SampledSpectrum, WavelengthGrid};
 
 /// A mixture on the bands of the map's grid: K and S in 1/mm, the index of refraction per band.
 pub type Mixture = MaterialSamples;
@@ -167,9 +167,9 @@ impl MaterialMap {
             ior[band] = nv;
         });
         MaterialSamples {
-            k: crate::spectrum::SampledSpectrum::from_vec(k),
-            s: crate::spectrum::SampledSpectrum::from_vec(s),
-            ior: crate::spectrum::SampledSpectrum::from_vec(ior),
+            k: SampledSpectrum::from_vec(k),
+            s: SampledSpectrum::from_vec(s),
+            ior: SampledSpectrum::from_vec(ior),
         }
     }
 
@@ -253,7 +253,6 @@ fn is_ior(v: f64) -> bool {
 mod tests {
     use super::*;
     use crate::material::by_name;
-    use crate::spectrum::SampledSpectrum;
 
     fn flat(n: usize, k: f64, s: f64, ior: f64) -> MaterialSamples {
         MaterialSamples {
