@@ -4,5 +4,7 @@
 //! functions from here. It has no GPU, async or HTTP dependency.
 
 pub mod color;
+pub mod material;
 pub mod metric;
+pub mod optics;
 pub mod spectrum;
