@@ -158,6 +158,14 @@ impl KmTable {
         lerp_rows(&self.t, self.bands, i, w, out_t);
     }
 
+    /// True when every entry in `first..=last` is exactly clear (R = 0, T = 1 in every band): samples whose
+    /// value falls there contribute nothing, so empty-space skipping may jump over them.
+    pub fn is_transparent(&self, first: usize, last: usize) -> bool {
+        let rows = first.min(self.entries)..(last + 1).min(self.entries);
+        let span = rows.start * self.bands..rows.end * self.bands;
+        self.r[span.clone()].iter().all(|&r| r == 0.0) && self.t[span].iter().all(|&t| t == 1.0)
+    }
+
     /// u32 words per entry in [`Self::packed_f16_pairs`]: one per band, rounded up to a multiple of 4 so that each
     /// entry starts on a `vec4<u32>` boundary (a 31-band table has 32 words, 8 `vec4<u32>`, per entry).
     pub fn words_per_entry(&self) -> usize {
@@ -223,6 +231,23 @@ impl KsTable {
             s,
             ior,
         })
+    }
+
+    /// The index of refraction alone at `v` (what a refracting march needs per sample).
+    pub fn lookup_ior(&self, v_normalised: f32, out_ior: &mut [f32]) {
+        let (i, w) = locate(v_normalised, self.entries);
+        lerp_rows(&self.ior, self.bands, i, w, out_ior);
+    }
+
+    /// True when the index differs between bands at some entry (dispersion).
+    pub fn is_dispersive(&self) -> bool {
+        self.ior.chunks(self.bands.max(1)).any(|e| e.iter().any(|&n| (n - e[0]).abs() > 1e-6))
+    }
+
+    /// True when every entry in `first..=last` has the index of air (1) in every band.
+    pub fn is_air_index(&self, first: usize, last: usize) -> bool {
+        let rows = first.min(self.entries)..(last + 1).min(self.entries);
+        self.ior[rows.start * self.bands..rows.end * self.bands].iter().all(|&n| (n - 1.0).abs() <= 1e-6)
     }
 
     /// K, S and n at the normalised value `v` (clamped to [0, 1]; NaN reads as 0), interpolated linearly between

@@ -77,7 +77,7 @@ fn march<const N: usize>(scene: &Scene, tables: &RefractiveTables, mut path: Pat
             }
         }
         let v = volume.sample(p);
-        tables.ior.lookup(v, &mut n_cur[..bands]);
+        tables.ior.lookup_ior(v, &mut n_cur[..bands]);
         if (lo..hi).any(|b| (n_cur[b] - path.n_prev[b]).abs() > SAME_INDEX) {
             let gradient = scene.gradient(p);
             // Refract every band of the bundle; if they disagree, split.

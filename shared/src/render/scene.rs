@@ -12,7 +12,7 @@ use super::shading::Shading;
 use crate::camera::Camera;
 use crate::color::Rgb;
 use crate::material::map::MaterialMap;
-use crate::optics::km_table::KmTable;
+use crate::optics::km_table::{KmTable, KsTable};
 use crate::spectrum::{WavelengthGrid, MAX_BANDS};
 use crate::transfer::{PreIntegrationTable, RgbaTransferFunction};
 use crate::volume::gradient::{gradient_at, GradientOperator, GradientVolume};
@@ -62,55 +62,12 @@ impl SpectralTables {
     }
 }
 
-/// Index of refraction per scalar entry and band, linearly interpolated like the Kubelka-Munk table.
-#[derive(Debug, Clone, PartialEq)]
-pub struct IorTable {
-    pub entries: usize,
-    pub bands: usize,
-    /// `[entry * bands + band]`
-    pub values: Vec<f32>,
-}
-
-impl IorTable {
-    pub fn build(map: &MaterialMap, volume: &Volume, entries: usize) -> Self {
-        let entries = entries.max(2);
-        let mut values = Vec::new();
-        for e in 0..entries {
-            let data = volume.to_data_units(e as f64 / (entries - 1) as f64);
-            values.extend(map.eval(data).ior.iter().map(|&n| n as f32));
-        }
-        let bands = values.len() / entries;
-        Self { entries, bands, values }
-    }
-
-    #[inline]
-    pub fn lookup(&self, v: f32, out: &mut [f32]) {
-        let x = v.clamp(0.0, 1.0) * (self.entries - 1) as f32;
-        let i = (x.floor() as usize).min(self.entries - 2);
-        let f = x - i as f32;
-        let (a, b) = (&self.values[i * self.bands..], &self.values[(i + 1) * self.bands..]);
-        for (k, o) in out.iter_mut().enumerate() {
-            *o = a[k] + (b[k] - a[k]) * f;
-        }
-    }
-
-    /// True when the index differs between bands anywhere (dispersion).
-    pub fn is_dispersive(&self) -> bool {
-        self.values.chunks(self.bands).any(|e| e.iter().any(|&n| (n - e[0]).abs() > 1e-6))
-    }
-
-    /// True when the index is not one constant everywhere (so something can refract).
-    pub fn refracts(&self) -> bool {
-        let n0 = self.values.first().copied().unwrap_or(1.0);
-        self.values.iter().any(|&n| (n - n0).abs() > 1e-6) || (n0 - 1.0).abs() > 1e-6
-    }
-}
-
 /// Tables of the refractive mode.
 #[derive(Debug, Clone)]
 pub struct RefractiveTables {
     pub spectral: SpectralTables,
-    pub ior: Arc<IorTable>,
+    /// K, S and index per scalar entry and band; the march reads the index from it.
+    pub ior: Arc<KsTable>,
 }
 
 /// The tables of the scene's mode.
@@ -281,13 +238,12 @@ impl SceneBuilder {
                     km: Arc::new(km),
                 };
                 if let Classification::Refractive { .. } = classification {
-                    let ior = IorTable::build(map, &volume, entries);
+                    let ior = KsTable::build(map, to_data, entries).map_err(|e| SceneError::Materials(e.to_string()))?;
                     // Clear but refracting media must not be skipped: a brick is empty only if it is transparent
                     // and its index is that of air.
                     let empty = match &min_max {
                         Some(m) => EmptySpaceGrid::classify(m, entries, |a, b| {
-                            spectral.km.is_transparent(a, b)
-                                && ior.values[a * ior.bands..(b + 1) * ior.bands].iter().all(|&n| (n - 1.0).abs() <= 1e-6)
+                            spectral.km.is_transparent(a, b) && ior.is_air_index(a, b)
                         }),
                         None => EmptySpaceGrid::none(&volume),
                     };
