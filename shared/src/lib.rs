@@ -3,5 +3,9 @@
 //! renderer and the service take spectra, colour conversions, Kubelka-Munk tables, materials, cameras and transfer
 //! functions from here. It has no GPU, async or HTTP dependency.
 
+pub mod camera;
 pub mod color;
+pub mod optics;
 pub mod spectrum;
+pub mod transfer;
+pub mod volume;

@@ -1,0 +1,2 @@
+//! Optical models: refraction at index-of-refraction interfaces.
+pub mod refraction;

@@ -1,0 +1,297 @@
+//! Pre-integrated classification (Engel, Kraus, Ertl 2001).
+//!
+//! Entry `(front, back)` holds the premultiplied (associated) colour and opacity of a ray segment of length `step`
+//! (units of the smallest voxel spacing, like the transfer function's opacities) along which the normalised scalar
+//! goes linearly from `s_front = front / (size - 1)` to `s_back = back / (size - 1)`:
+//!
+//! ```text
+//! s(x)     = s_front + (s_back - s_front) x / step
+//! alpha    = 1 - exp(-integral_0^step tau(s(x)) dx)
+//! colour   = integral_0^step c(s(x)) tau(s(x)) exp(-integral_0^x tau(s(x')) dx') dx
+//! ```
+//!
+//! with `tau = -ln(1 - alpha_tf)` the transfer function's extinction and `c` its colour.
+//!
+//! **Index order:** `rgba[back * size + front]`: as a `size x size` 2D texture, x (the fast axis) is the front
+//! value and y the back value. A shader samples it at `((s_front * (size-1) + 0.5) / size,
+//! (s_back * (size-1) + 0.5) / size)` ([`PreIntegrationTable::texture_coord`]).
+//!
+//! **Numerics:** tau and c are tabulated at `samples_per_cell` points per table cell of the normalised axis (mapped to
+//! data units by the caller's closure); each segment is split into one sub-interval per fine cell it crosses, tau and
+//! c are taken constant over a sub-interval (mean of its end samples) and attenuated exactly within it. The scheme is
+//! second order in the fine spacing and exact for constant segments, so `front == back` reproduces
+//! [`super::correct_opacity`].
+
+use rayon::prelude::*;
+
+use super::{alpha_to_extinction, RgbaTransferFunction, TransferError};
+
+pub const DEFAULT_TABLE_SIZE: usize = 256;
+/// Fine samples per table cell used by [`PreIntegrationTable::build`].
+pub const DEFAULT_SAMPLES_PER_CELL: usize = 4;
+/// Largest accepted table size (the GPU's 2D texture limit is at least 8192; 4096^2 entries are 256 MiB).
+pub const MAX_TABLE_SIZE: usize = 4096;
+pub const MAX_SAMPLES_PER_CELL: usize = 256;
+
+/// A pre-integration table; see the module docs for the layout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PreIntegrationTable {
+    pub size: usize,
+    /// Segment length in units of the smallest voxel spacing.
+    pub step: f64,
+    /// Premultiplied `[r, g, b, alpha]` (linear sRGB), indexed `[back * size + front]`.
+    pub rgba: Vec<[f32; 4]>,
+}
+
+impl PreIntegrationTable {
+    /// Builds the table with [`DEFAULT_SAMPLES_PER_CELL`]. `to_data_units` maps a normalised scalar in [0, 1] to the
+    /// transfer function's data units (e.g. `|s| volume.to_data_units(s)`).
+    pub fn build(
+        tf: &RgbaTransferFunction,
+        to_data_units: impl Fn(f64) -> f64 + Sync,
+        size: usize,
+        step: f64,
+    ) -> Result<Self, TransferError> {
+        Self::build_with_resolution(tf, to_data_units, size, step, DEFAULT_SAMPLES_PER_CELL)
+    }
+
+    /// As [`Self::build`] with an explicit integration resolution.
+    pub fn build_with_resolution(
+        tf: &RgbaTransferFunction,
+        to_data_units: impl Fn(f64) -> f64 + Sync,
+        size: usize,
+        step: f64,
+        samples_per_cell: usize,
+    ) -> Result<Self, TransferError> {
+        if !(2..=MAX_TABLE_SIZE).contains(&size) {
+            return Err(TransferError::TableSize { got: size });
+        }
+        if !(step.is_finite() && step > 0.0) {
+            return Err(TransferError::Step(step));
+        }
+        if !(1..=MAX_SAMPLES_PER_CELL).contains(&samples_per_cell) {
+            return Err(TransferError::SamplesPerCell { got: samples_per_cell });
+        }
+        let cells = (size - 1) * samples_per_cell;
+        // Fine samples of (tau, r, g, b) at normalised values m / cells.
+        let fine: Vec<[f64; 4]> = (0..=cells)
+            .into_par_iter()
+            .map(|m| {
+                let (c, a) = tf.eval(to_data_units(m as f64 / cells as f64));
+                [alpha_to_extinction(a), c.r, c.g, c.b]
+            })
+            .collect();
+        let mut rgba = vec![[0.0f32; 4]; size * size];
+        rgba.par_chunks_mut(size).enumerate().for_each(|(back, row)| {
+            for (front, out) in row.iter_mut().enumerate() {
+                *out = integrate_segment(&fine, front * samples_per_cell, back * samples_per_cell, step);
+            }
+        });
+        Ok(Self { size, step, rgba })
+    }
+
+    pub fn index(&self, front: usize, back: usize) -> usize {
+        back * self.size + front
+    }
+
+    /// Entry for table indices `(front, back)`, clamped to the table.
+    pub fn get(&self, front: usize, back: usize) -> [f32; 4] {
+        let last = self.size - 1;
+        self.rgba[self.index(front.min(last), back.min(last))]
+    }
+
+    /// Texture coordinate of normalised scalar `s` along either table axis (texel centres at the sample points).
+    pub fn texture_coord(&self, s: f64) -> f64 {
+        (s * (self.size - 1) as f64 + 0.5) / self.size as f64
+    }
+}
+
+/// Integrates one segment between fine sample indices `from` and `to`.
+fn integrate_segment(fine: &[[f64; 4]], from: usize, to: usize, step: f64) -> [f32; 4] {
+    let finish = |c: [f64; 3], alpha: f64| {
+        // Rounding could put colour a hair above opacity; associated colour never exceeds it.
+        let a = alpha.clamp(0.0, 1.0);
+        [c[0].min(a) as f32, c[1].min(a) as f32, c[2].min(a) as f32, a as f32]
+    };
+    if from == to {
+        // Constant scalar: the exact single-sample result.
+        let [tau, r, g, b] = fine[from];
+        let alpha = -(-tau * step).exp_m1();
+        return finish([r * alpha, g * alpha, b * alpha], alpha);
+    }
+    let n = from.abs_diff(to);
+    let h = step / n as f64;
+    let mut transmittance = 1.0f64;
+    let mut colour = [0.0f64; 3];
+    for q in 0..n {
+        let (m0, m1) = if to > from {
+            (from + q, from + q + 1)
+        } else {
+            (from - q, from - q - 1)
+        };
+        let (a, b) = (fine[m0], fine[m1]);
+        let tau = 0.5 * (a[0] + b[0]);
+        let seg_alpha = -(-tau * h).exp_m1();
+        let w = transmittance * seg_alpha;
+        for ch in 0..3 {
+            colour[ch] += w * 0.5 * (a[ch + 1] + b[ch + 1]);
+        }
+        transmittance *= 1.0 - seg_alpha;
+    }
+    finish(colour, 1.0 - transmittance)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::color::Rgb;
+    use crate::transfer::{correct_opacity, TransferPoint};
+
+    fn pt(value: f64, rgb: [f64; 3], alpha: f64) -> TransferPoint {
+        TransferPoint {
+            value,
+            rgb: Rgb::from_array(rgb),
+            alpha,
+        }
+    }
+
+    /// A CT-like TF in Hounsfield units with a sharp peak and an opaque end.
+    fn ct_tf() -> RgbaTransferFunction {
+        RgbaTransferFunction::new(vec![
+            pt(-1000.0, [0.0, 0.0, 0.0], 0.0),
+            pt(-200.0, [0.0, 0.0, 0.0], 0.0),
+            pt(0.0, [0.9, 0.4, 0.3], 0.3),
+            pt(50.0, [1.0, 0.2, 0.1], 0.05),
+            pt(400.0, [1.0, 1.0, 0.9], 0.9),
+            pt(1200.0, [1.0, 1.0, 1.0], 1.0),
+        ])
+        .unwrap()
+    }
+
+    fn hu(s: f64) -> f64 {
+        -1000.0 + s * 3000.0
+    }
+
+    #[test]
+    fn diagonal_is_single_sample_opacity_corrected() {
+        let tf = ct_tf();
+        for step in [0.25, 1.0, 2.5] {
+            let t = PreIntegrationTable::build(&tf, hu, 64, step).unwrap();
+            for i in 0..64 {
+                let (c, a) = tf.eval(hu(i as f64 / 63.0));
+                let alpha = correct_opacity(a, step);
+                let e = t.get(i, i);
+                assert!((f64::from(e[3]) - alpha).abs() < 1e-6, "{i}: {e:?} vs {alpha}");
+                assert!((f64::from(e[0]) - c.r * alpha).abs() < 1e-6);
+                assert!((f64::from(e[2]) - c.b * alpha).abs() < 1e-6);
+            }
+        }
+    }
+
+    #[test]
+    fn constant_tf_has_constant_extinction() {
+        let tf = RgbaTransferFunction::new(vec![pt(0.0, [0.2, 0.4, 0.6], 0.35)]).unwrap();
+        let t = PreIntegrationTable::build(&tf, |s| s, 32, 1.7).unwrap();
+        let alpha = correct_opacity(0.35, 1.7);
+        for e in &t.rgba {
+            assert!((f64::from(e[3]) - alpha).abs() < 1e-6);
+            assert!((f64::from(e[1]) - 0.4 * alpha).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn converges_with_finer_integration() {
+        let tf = ct_tf();
+        let reference = PreIntegrationTable::build_with_resolution(&tf, hu, 32, 1.0, 128).unwrap();
+        let err = |spc: usize| {
+            let t = PreIntegrationTable::build_with_resolution(&tf, hu, 32, 1.0, spc).unwrap();
+            t.rgba
+                .iter()
+                .zip(&reference.rgba)
+                .flat_map(|(a, b)| (0..4).map(move |c| (a[c] - b[c]).abs()))
+                .fold(0.0f32, f32::max)
+        };
+        let (e1, e4, e16) = (err(1), err(4), err(16));
+        eprintln!("max abs error vs 128 samples/cell: 1 -> {e1}, 4 -> {e4}, 16 -> {e16}");
+        assert!(e4 < 0.5 * e1 && e16 < 0.5 * e4, "{e1} {e4} {e16}");
+        assert!(e16 < 1e-3, "{e16}");
+    }
+
+    #[test]
+    fn symmetric_cases() {
+        let tf = ct_tf();
+        let t = PreIntegrationTable::build(&tf, hu, 48, 1.0).unwrap();
+        for f in (0..48).step_by(5) {
+            for b in (0..48).step_by(3) {
+                // Total extinction does not depend on the direction of traversal.
+                assert!((t.get(f, b)[3] - t.get(b, f)[3]).abs() < 1e-6);
+            }
+        }
+        // With a constant colour, colour = c * alpha in both directions.
+        let grey = RgbaTransferFunction::new(vec![pt(0.0, [0.5; 3], 0.0), pt(1.0, [0.5; 3], 0.9)]).unwrap();
+        let t = PreIntegrationTable::build(&grey, |s| s, 16, 1.0).unwrap();
+        for f in 0..16 {
+            for b in 0..16 {
+                let e = t.get(f, b);
+                assert!((e[0] - 0.5 * e[3]).abs() < 1e-6);
+                assert!((e[3] - t.get(b, f)[3]).abs() < 1e-6);
+            }
+        }
+        // Front-weighted colour: entering a red region first shows more red than leaving it last.
+        let two =
+            RgbaTransferFunction::new(vec![pt(0.0, [1.0, 0.0, 0.0], 0.9), pt(1.0, [0.0, 0.0, 1.0], 0.9)]).unwrap();
+        let t = PreIntegrationTable::build(&two, |s| s, 16, 3.0).unwrap();
+        let (rb, br) = (t.get(0, 15), t.get(15, 0));
+        assert!(rb[0] > rb[2] && br[2] > br[0]);
+        assert!((rb[0] - br[2]).abs() < 1e-6);
+    }
+
+    #[test]
+    fn bounded_and_indexed() {
+        let tf = ct_tf();
+        let t = PreIntegrationTable::build(&tf, hu, 40, 4.0).unwrap();
+        assert_eq!(t.rgba.len(), 1600);
+        for e in &t.rgba {
+            assert!(e.iter().all(|v| v.is_finite() && *v >= 0.0));
+            assert!(e[3] <= 1.0);
+            assert!(e[0] <= e[3] && e[1] <= e[3] && e[2] <= e[3]);
+        }
+        // Row = back, column = front: the first row goes from varying fronts into the transparent value 0.
+        assert_eq!(t.index(3, 1), 43);
+        assert_eq!(t.get(0, 0), [0.0; 4]);
+        assert!((t.texture_coord(0.0) - 0.5 / 40.0).abs() < 1e-12);
+        assert!((t.texture_coord(1.0) - 39.5 / 40.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rejects_bad_parameters() {
+        let tf = ct_tf();
+        assert_eq!(
+            PreIntegrationTable::build(&tf, hu, 1, 1.0),
+            Err(TransferError::TableSize { got: 1 })
+        );
+        assert!(matches!(
+            PreIntegrationTable::build(&tf, hu, 16, 0.0),
+            Err(TransferError::Step(_))
+        ));
+        assert!(matches!(
+            PreIntegrationTable::build(&tf, hu, 16, f64::NAN),
+            Err(TransferError::Step(_))
+        ));
+        assert!(PreIntegrationTable::build_with_resolution(&tf, hu, 16, 1.0, 0).is_err());
+        // A closure returning NaN must not poison the table.
+        let t = PreIntegrationTable::build(&tf, |_| f64::NAN, 8, 1.0).unwrap();
+        assert!(t.rgba.iter().flatten().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn default_table_builds_quickly() {
+        let start = std::time::Instant::now();
+        let t = PreIntegrationTable::build(&ct_tf(), hu, DEFAULT_TABLE_SIZE, 1.0).unwrap();
+        let elapsed = start.elapsed();
+        eprintln!("elapsed: {elapsed:?}");
+        assert_eq!(t.rgba.len(), DEFAULT_TABLE_SIZE * DEFAULT_TABLE_SIZE);
+        // Release takes a small fraction of a second; the bound leaves room for debug builds and busy CPUs.
+        assert!(elapsed.as_secs_f32() < 20.0, "{elapsed:?}");
+    }
+}

@@ -1,0 +1,503 @@
+//! Regular scalar volumes and their geometry (the paper's eq. 3).
+//!
+//! **Layout.** Voxel `(i, j, k)` is stored at `i + dims[0] * (j + dims[1] * k)` (x fastest), matching the row order
+//! of a 3D texture upload.
+//!
+//! **Geometry (cell-centred).** The volume fills the axis-aligned box `[-extent/2, extent/2]` in world space (mm),
+//! centred at the origin, with `extent = dims * spacing`. Voxel `(i, j, k)` is the centre of its cell:
+//! world `((i + 0.5) * spacing - extent / 2, ...)`, texture `((i + 0.5) / dims, ...)`. World axes map to texture axes
+//! directly (x -> i, y -> j, z -> k; world y is up). This is the convention of GPU texture sampling with normalised
+//! coordinates, so [`Volume::sample`] (trilinear, clamp-to-edge) gives what `textureSampleLevel` with linear filtering
+//! and clamp-to-edge addressing gives, up to the hardware's reduced-precision filter weights (8 fractional bits on
+//! current GPUs, so expect differences up to about 1/256 of the local voxel difference).
+
+pub mod gradient;
+pub mod phantom;
+
+use glam::{UVec3, Vec3};
+
+use crate::camera::Ray;
+
+/// Voxel storage. Values are normalised to [0, 1] by the type's maximum (255 or 65535).
+#[derive(Debug, Clone, PartialEq)]
+pub enum VoxelData {
+    U8(Vec<u8>),
+    U16(Vec<u16>),
+}
+
+impl VoxelData {
+    pub fn len(&self) -> usize {
+        match self {
+            VoxelData::U8(v) => v.len(),
+            VoxelData::U16(v) => v.len(),
+        }
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Normalised value of the voxel at linear index `idx` (panics when out of range, like slice indexing).
+    #[inline]
+    pub fn normalised(&self, idx: usize) -> f32 {
+        match self {
+            VoxelData::U8(v) => f32::from(v[idx]) * (1.0 / 255.0),
+            VoxelData::U16(v) => f32::from(v[idx]) * (1.0 / 65535.0),
+        }
+    }
+}
+
+/// Errors building a volume or its derived structures.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum VolumeError {
+    #[error("volume dims must each be >= 1, got {0:?}")]
+    Dims([u32; 3]),
+    #[error("volume dims {0:?} overflow the voxel count")]
+    DimsOverflow([u32; 3]),
+    #[error("volume data length {got} does not match dims (expected {expected})")]
+    DataLength { expected: usize, got: usize },
+    #[error("volume spacing must be finite and > 0 (mm), got {0:?}")]
+    Spacing([f32; 3]),
+    #[error("volume value_range must be finite with lo < hi, got {0:?}")]
+    ValueRange((f64, f64)),
+    #[error("brick size must be >= 1, got {0}")]
+    BrickSize(u32),
+}
+
+/// A regular scalar volume.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Volume {
+    dims: [u32; 3],
+    /// Voxel size in mm along x, y, z.
+    spacing: [f32; 3],
+    data: VoxelData,
+    /// Data units (e.g. Hounsfield units for CT) of normalised values 0 and 1.
+    value_range: (f64, f64),
+}
+
+impl Volume {
+    pub fn new(
+        dims: [u32; 3],
+        spacing: [f32; 3],
+        data: VoxelData,
+        value_range: (f64, f64),
+    ) -> Result<Self, VolumeError> {
+        if dims.contains(&0) {
+            return Err(VolumeError::Dims(dims));
+        }
+        let expected = voxel_count(dims).ok_or(VolumeError::DimsOverflow(dims))?;
+        if data.len() != expected {
+            return Err(VolumeError::DataLength {
+                expected,
+                got: data.len(),
+            });
+        }
+        if !spacing.iter().all(|s| s.is_finite() && *s > 0.0) {
+            return Err(VolumeError::Spacing(spacing));
+        }
+        let (lo, hi) = value_range;
+        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            return Err(VolumeError::ValueRange(value_range));
+        }
+        Ok(Volume {
+            dims,
+            spacing,
+            data,
+            value_range,
+        })
+    }
+
+    pub fn dims(&self) -> [u32; 3] {
+        self.dims
+    }
+    pub fn spacing(&self) -> [f32; 3] {
+        self.spacing
+    }
+    pub fn data(&self) -> &VoxelData {
+        &self.data
+    }
+    pub fn value_range(&self) -> (f64, f64) {
+        self.value_range
+    }
+    pub fn voxel_count(&self) -> usize {
+        self.data.len()
+    }
+    /// The smallest voxel spacing (mm): the unit of ray step lengths and of transfer-function opacities.
+    pub fn min_spacing(&self) -> f32 {
+        self.spacing[0].min(self.spacing[1]).min(self.spacing[2])
+    }
+    /// Box size in mm.
+    pub fn extent(&self) -> Vec3 {
+        UVec3::from_array(self.dims).as_vec3() * Vec3::from_array(self.spacing)
+    }
+    /// World-space (mm) bounding box `(min, max)`, centred at the origin.
+    pub fn bounds(&self) -> (Vec3, Vec3) {
+        let half = 0.5 * self.extent();
+        (-half, half)
+    }
+    /// World (mm) to normalised texture coordinates (the box maps to [0, 1]^3; outside points map outside).
+    pub fn world_to_texture(&self, p: Vec3) -> Vec3 {
+        p / self.extent() + 0.5
+    }
+    pub fn texture_to_world(&self, t: Vec3) -> Vec3 {
+        (t - 0.5) * self.extent()
+    }
+    /// World position (mm) of the centre of voxel `(i, j, k)`.
+    pub fn voxel_center(&self, i: u32, j: u32, k: u32) -> Vec3 {
+        (UVec3::new(i, j, k).as_vec3() + 0.5) * Vec3::from_array(self.spacing) - 0.5 * self.extent()
+    }
+
+    #[inline]
+    fn index(&self, i: usize, j: usize, k: usize) -> usize {
+        i + self.dims[0] as usize * (j + self.dims[1] as usize * k)
+    }
+
+    /// Normalised value of voxel `(i, j, k)`; indices beyond the volume clamp to the edge.
+    pub fn normalised_at(&self, i: u32, j: u32, k: u32) -> f32 {
+        let i = i.min(self.dims[0] - 1) as usize;
+        let j = j.min(self.dims[1] - 1) as usize;
+        let k = k.min(self.dims[2] - 1) as usize;
+        self.data.normalised(self.index(i, j, k))
+    }
+
+    /// Clamp-to-edge fetch with signed indices (for stencils that step outside).
+    #[inline]
+    pub(crate) fn fetch_clamped(&self, i: i64, j: i64, k: i64) -> f32 {
+        let c = |v: i64, n: u32| v.clamp(0, i64::from(n) - 1) as usize;
+        self.data
+            .normalised(self.index(c(i, self.dims[0]), c(j, self.dims[1]), c(k, self.dims[2])))
+    }
+
+    /// Normalised value to data units.
+    pub fn to_data_units(&self, v_norm: f64) -> f64 {
+        let (lo, hi) = self.value_range;
+        lo + v_norm * (hi - lo)
+    }
+    /// Data units to normalised value (not clamped).
+    pub fn to_normalised(&self, v_data: f64) -> f64 {
+        let (lo, hi) = self.value_range;
+        (v_data - lo) / (hi - lo)
+    }
+
+    /// Trilinear sample at normalised texture coordinates with clamp-to-edge, as GPU linear filtering does.
+    pub fn sample(&self, p_texture: Vec3) -> f32 {
+        trilinear(self.dims, p_texture, |i, j, k| {
+            self.data.normalised(self.index(i, j, k))
+        })
+    }
+}
+
+/// `dims[0] * dims[1] * dims[2]` without overflow.
+pub(crate) fn voxel_count(dims: [u32; 3]) -> Option<usize> {
+    (dims[0] as usize)
+        .checked_mul(dims[1] as usize)?
+        .checked_mul(dims[2] as usize)
+}
+
+/// Per axis: the two clamped texel indices and the weight of the second, for texture coordinate `t` on `n` texels.
+#[inline]
+fn axis_taps(t: f32, n: u32) -> (usize, usize, f32) {
+    let u = t * n as f32 - 0.5;
+    // NaN coordinates sample texel 0 rather than propagating through the index arithmetic.
+    let u = if u.is_nan() { 0.0 } else { u };
+    let f = u.floor();
+    let w = u - f;
+    let last = i64::from(n) - 1;
+    let i0 = (f as i64).clamp(0, last) as usize;
+    let i1 = (f as i64 + 1).clamp(0, last) as usize;
+    (i0, i1, w)
+}
+
+/// Trilinear filter over a texel accessor (x fastest), clamp-to-edge.
+#[inline]
+pub(crate) fn trilinear<T, F>(dims: [u32; 3], p: Vec3, fetch: F) -> T
+where
+    T: Copy + std::ops::Mul<f32, Output = T> + std::ops::Add<Output = T>,
+    F: Fn(usize, usize, usize) -> T,
+{
+    let (x0, x1, wx) = axis_taps(p.x, dims[0]);
+    let (y0, y1, wy) = axis_taps(p.y, dims[1]);
+    let (z0, z1, wz) = axis_taps(p.z, dims[2]);
+    let lerp = |a: T, b: T, w: f32| a * (1.0 - w) + b * w;
+    let c00 = lerp(fetch(x0, y0, z0), fetch(x1, y0, z0), wx);
+    let c10 = lerp(fetch(x0, y1, z0), fetch(x1, y1, z0), wx);
+    let c01 = lerp(fetch(x0, y0, z1), fetch(x1, y0, z1), wx);
+    let c11 = lerp(fetch(x0, y1, z1), fetch(x1, y1, z1), wx);
+    lerp(lerp(c00, c10, wy), lerp(c01, c11, wy), wz)
+}
+
+/// Ray / axis-aligned box intersection (slab method). Returns `(t_near, t_far)` with `t_near` clamped to >= 0 (a ray
+/// starting inside the box enters at 0), or `None` when the ray misses the box or the box lies behind it. Axis-parallel
+/// rays are handled explicitly (no 0 * inf), so rays in a face plane count as hitting.
+pub fn intersect_box(ray: &Ray, bounds: (Vec3, Vec3)) -> Option<(f32, f32)> {
+    let (lo, hi) = bounds;
+    let mut t_near = 0.0f32;
+    let mut t_far = f32::INFINITY;
+    for a in 0..3 {
+        let (o, d) = (ray.origin[a], ray.dir[a]);
+        if d == 0.0 {
+            if o < lo[a] || o > hi[a] {
+                return None;
+            }
+            continue;
+        }
+        let inv = 1.0 / d;
+        let (t0, t1) = ((lo[a] - o) * inv, (hi[a] - o) * inv);
+        let (t0, t1) = if t0 <= t1 { (t0, t1) } else { (t1, t0) };
+        // max/min ignore NaN (from a non-finite ray), which then falls through to the final check.
+        t_near = t_near.max(t0);
+        t_far = t_far.min(t1);
+    }
+    (t_near <= t_far && t_far.is_finite()).then_some((t_near, t_far))
+}
+
+/// Per-brick min/max of normalised values for empty-space skipping.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MinMaxGrid {
+    /// Brick edge length in voxels.
+    pub brick: u32,
+    /// Number of bricks along each axis (`ceil(dims / brick)`).
+    pub bricks: [u32; 3],
+    /// `[min, max]` per brick, brick `(bx, by, bz)` at `bx + bricks[0] * (by + bricks[1] * bz)`.
+    pub ranges: Vec<[f32; 2]>,
+}
+
+impl MinMaxGrid {
+    /// The `[min, max]` of brick `(bx, by, bz)` (clamped to the grid).
+    pub fn range(&self, bx: u32, by: u32, bz: u32) -> [f32; 2] {
+        let b = self.bricks;
+        let idx = bx.min(b[0] - 1) as usize
+            + b[0] as usize * (by.min(b[1] - 1) as usize + b[1] as usize * bz.min(b[2] - 1) as usize);
+        self.ranges[idx]
+    }
+    /// The brick containing normalised texture coordinate `p` (clamped into the volume).
+    pub fn brick_of(&self, p_texture: Vec3, dims: [u32; 3]) -> [u32; 3] {
+        let mut out = [0u32; 3];
+        for a in 0..3 {
+            let v = (p_texture[a] * dims[a] as f32).floor();
+            let v = if v.is_nan() {
+                0.0
+            } else {
+                v.clamp(0.0, (dims[a] - 1) as f32)
+            } as u32;
+            out[a] = (v / self.brick).min(self.bricks[a] - 1);
+        }
+        out
+    }
+}
+
+/// Min/max per brick of `brick^3` voxels. Brick `b` along an axis owns voxels `[b*brick, (b+1)*brick)`, i.e. texture
+/// coordinates `[b*brick/dims, (b+1)*brick/dims]`; a trilinear sample anywhere in that range reads voxels one beyond
+/// on each side, so the range includes a one-voxel apron (clamped at the volume's edges).
+pub fn brick_min_max(volume: &Volume, brick: u32) -> Result<MinMaxGrid, VolumeError> {
+    use rayon::prelude::*;
+    if brick == 0 {
+        return Err(VolumeError::BrickSize(brick));
+    }
+    let dims = volume.dims();
+    let bricks = dims.map(|d| d.div_ceil(brick));
+    let n = voxel_count(bricks).ok_or(VolumeError::DimsOverflow(bricks))?;
+    let ranges = (0..n)
+        .into_par_iter()
+        .map(|idx| {
+            let bx = (idx % bricks[0] as usize) as u32;
+            let by = ((idx / bricks[0] as usize) % bricks[1] as usize) as u32;
+            let bz = (idx / (bricks[0] as usize * bricks[1] as usize)) as u32;
+            let span = |b: u32, d: u32| {
+                let lo = (b * brick).saturating_sub(1);
+                let hi = ((b + 1).saturating_mul(brick)).min(d - 1);
+                (lo as usize, hi as usize)
+            };
+            let (x0, x1) = span(bx, dims[0]);
+            let (y0, y1) = span(by, dims[1]);
+            let (z0, z1) = span(bz, dims[2]);
+            let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+            for k in z0..=z1 {
+                for j in y0..=y1 {
+                    let row = volume.index(0, j, k);
+                    for i in x0..=x1 {
+                        let v = volume.data.normalised(row + i);
+                        lo = lo.min(v);
+                        hi = hi.max(v);
+                    }
+                }
+            }
+            [lo, hi]
+        })
+        .collect();
+    Ok(MinMaxGrid { brick, bricks, ranges })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ramp(dims: [u32; 3], spacing: [f32; 3]) -> Volume {
+        let n = voxel_count(dims).unwrap();
+        let data = (0..n)
+            .map(|idx| {
+                let i = idx % dims[0] as usize;
+                let j = (idx / dims[0] as usize) % dims[1] as usize;
+                let k = idx / (dims[0] * dims[1]) as usize;
+                (i * 100 + j * 30 + k * 7) as u16
+            })
+            .collect();
+        Volume::new(dims, spacing, VoxelData::U16(data), (-1000.0, 3000.0)).unwrap()
+    }
+
+    #[test]
+    fn validation() {
+        let ok = || VoxelData::U8(vec![0; 8]);
+        assert!(Volume::new([2, 2, 2], [1.0; 3], ok(), (0.0, 1.0)).is_ok());
+        assert_eq!(
+            Volume::new([0, 2, 2], [1.0; 3], ok(), (0.0, 1.0)),
+            Err(VolumeError::Dims([0, 2, 2]))
+        );
+        assert!(matches!(
+            Volume::new([2, 2, 3], [1.0; 3], ok(), (0.0, 1.0)),
+            Err(VolumeError::DataLength { expected: 12, got: 8 })
+        ));
+        assert!(matches!(
+            Volume::new([u32::MAX; 3], [1.0; 3], ok(), (0.0, 1.0)),
+            Err(VolumeError::DimsOverflow(_) | VolumeError::DataLength { .. })
+        ));
+        for s in [
+            [0.0, 1.0, 1.0],
+            [1.0, -1.0, 1.0],
+            [1.0, 1.0, f32::NAN],
+            [f32::INFINITY, 1.0, 1.0],
+        ] {
+            assert!(matches!(
+                Volume::new([2, 2, 2], s, ok(), (0.0, 1.0)),
+                Err(VolumeError::Spacing(_))
+            ));
+        }
+        for r in [(1.0, 1.0), (2.0, 1.0), (f64::NAN, 1.0), (0.0, f64::INFINITY)] {
+            assert!(matches!(
+                Volume::new([2, 2, 2], [1.0; 3], ok(), r),
+                Err(VolumeError::ValueRange(_))
+            ));
+        }
+        assert!(VolumeError::Spacing([0.0; 3]).to_string().contains("spacing"));
+    }
+
+    #[test]
+    fn geometry_and_units() {
+        let v = ramp([4, 5, 6], [0.5, 1.0, 2.0]);
+        let (lo, hi) = v.bounds();
+        assert_eq!(hi, Vec3::new(1.0, 2.5, 6.0));
+        assert_eq!(lo, -hi);
+        assert_eq!(v.min_spacing(), 0.5);
+        assert_eq!(v.world_to_texture(lo), Vec3::ZERO);
+        assert_eq!(v.world_to_texture(hi), Vec3::ONE);
+        // Voxel centres map to texel centres (i + 0.5) / dims.
+        let c = v.world_to_texture(v.voxel_center(1, 2, 3));
+        assert!((c - Vec3::new(1.5 / 4.0, 2.5 / 5.0, 3.5 / 6.0)).abs().max_element() < 1e-6);
+        assert!((v.texture_to_world(c) - v.voxel_center(1, 2, 3)).abs().max_element() < 1e-6);
+        assert_eq!(v.to_data_units(0.25), 0.0);
+        assert!((v.to_normalised(v.to_data_units(0.7)) - 0.7).abs() < 1e-12);
+        let u8v = Volume::new([1, 1, 2], [1.0; 3], VoxelData::U8(vec![255, 51]), (0.0, 1.0)).unwrap();
+        assert_eq!(u8v.normalised_at(0, 0, 0), 1.0);
+        assert!((u8v.normalised_at(0, 0, 1) - 0.2).abs() < 1e-7);
+        assert_eq!(u8v.normalised_at(5, 5, 5), u8v.normalised_at(0, 0, 1));
+    }
+
+    #[test]
+    fn sample_hits_texel_centres_and_interpolates() {
+        let v = ramp([4, 5, 6], [1.0; 3]);
+        let d = Vec3::new(4.0, 5.0, 6.0);
+        for (i, j, k) in [(0, 0, 0), (3, 4, 5), (1, 2, 3)] {
+            let t = (Vec3::new(i as f32, j as f32, k as f32) + 0.5) / d;
+            assert!((v.sample(t) - v.normalised_at(i, j, k)).abs() < 1e-6);
+        }
+        // Halfway between texels along x is the mean.
+        let t = Vec3::new(2.0, 2.5, 3.5) / d;
+        let expect = 0.5 * (v.normalised_at(1, 2, 3) + v.normalised_at(2, 2, 3));
+        assert!((v.sample(t) - expect).abs() < 1e-6);
+        // Clamp-to-edge outside the texel-centre range and outside [0, 1].
+        assert_eq!(v.sample(Vec3::new(-3.0, 0.0, 0.0)), v.normalised_at(0, 0, 0));
+        assert_eq!(v.sample(Vec3::splat(0.01)), v.normalised_at(0, 0, 0));
+        assert_eq!(v.sample(Vec3::splat(7.0)), v.normalised_at(3, 4, 5));
+        assert!(v.sample(Vec3::NAN).is_finite());
+    }
+
+    #[test]
+    fn box_intersection() {
+        let b = (Vec3::splat(-1.0), Vec3::splat(1.0));
+        let r = Ray {
+            origin: Vec3::new(0.0, 0.0, 5.0),
+            dir: -Vec3::Z,
+        };
+        assert_eq!(intersect_box(&r, b), Some((4.0, 6.0)));
+        // Inside: t_near clamps to 0.
+        let r = Ray {
+            origin: Vec3::ZERO,
+            dir: Vec3::X,
+        };
+        assert_eq!(intersect_box(&r, b), Some((0.0, 1.0)));
+        // Behind.
+        let r = Ray {
+            origin: Vec3::new(0.0, 0.0, 5.0),
+            dir: Vec3::Z,
+        };
+        assert_eq!(intersect_box(&r, b), None);
+        // Axis-parallel, outside the slab.
+        let r = Ray {
+            origin: Vec3::new(2.0, 0.0, 5.0),
+            dir: -Vec3::Z,
+        };
+        assert_eq!(intersect_box(&r, b), None);
+        // Axis-parallel exactly in a face plane (0 * inf would give NaN).
+        let r = Ray {
+            origin: Vec3::new(1.0, 0.0, 5.0),
+            dir: -Vec3::Z,
+        };
+        assert_eq!(intersect_box(&r, b), Some((4.0, 6.0)));
+        // Diagonal miss.
+        let r = Ray {
+            origin: Vec3::new(3.0, 0.0, 0.0),
+            dir: Vec3::new(1.0, 1.0, 0.0).normalize(),
+        };
+        assert_eq!(intersect_box(&r, b), None);
+        let r = Ray {
+            origin: Vec3::NAN,
+            dir: Vec3::X,
+        };
+        assert_eq!(intersect_box(&r, b), None);
+    }
+
+    #[test]
+    fn bricks_bound_trilinear_samples() {
+        let v = phantom::shepp_logan_3d([37, 29, 23]).unwrap();
+        let dims = v.dims();
+        let grid = brick_min_max(&v, 8).unwrap();
+        assert_eq!(grid.bricks, [5, 4, 3]);
+        assert_eq!(brick_min_max(&v, 0), Err(VolumeError::BrickSize(0)));
+        let mut state = 0x1234_5678_9abc_def0u64;
+        let mut rnd = || {
+            // xorshift: deterministic, dependency-free.
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for _ in 0..20000 {
+            let p = Vec3::new(rnd(), rnd(), rnd());
+            let s = v.sample(p);
+            let [bx, by, bz] = grid.brick_of(p, dims);
+            let [lo, hi] = grid.range(bx, by, bz);
+            assert!(s >= lo - 1e-6 && s <= hi + 1e-6, "{p} {s} not in [{lo}, {hi}]");
+        }
+        // Samples exactly on brick faces belong to both neighbours.
+        for bx in 1..grid.bricks[0] {
+            let x = (bx * 8) as f32 / dims[0] as f32;
+            for t in [0.1f32, 0.5, 0.9] {
+                let p = Vec3::new(x, t, t);
+                let s = v.sample(p);
+                for b in [bx - 1, bx] {
+                    let [by, bz] = [grid.brick_of(p, dims)[1], grid.brick_of(p, dims)[2]];
+                    let [lo, hi] = grid.range(b, by, bz);
+                    assert!(s >= lo - 1e-6 && s <= hi + 1e-6);
+                }
+            }
+        }
+    }
+}
