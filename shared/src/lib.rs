@@ -3,8 +3,12 @@
 //! renderer and the service take spectra, colour conversions, Kubelka-Munk tables, materials, cameras and transfer
 //! functions from here. It has no GPU, async or HTTP dependency.
 
+pub mod camera;
 pub mod color;
 pub mod material;
 pub mod metric;
 pub mod optics;
+pub mod render;
 pub mod spectrum;
+pub mod transfer;
+pub mod volume;

@@ -1,4 +1,6 @@
-//! Optical models: the Kubelka-Munk two-flux layer model and the precomputed R/T tables built from it.
+//! Optical models: the Kubelka-Munk two-flux layer model, the precomputed R/T tables built from it, and
+//! refraction at index-of-refraction interfaces.
 
 pub mod km;
 pub mod km_table;
+pub mod refraction;
