@@ -241,13 +241,17 @@ impl KsTable {
 
     /// True when the index differs between bands at some entry (dispersion).
     pub fn is_dispersive(&self) -> bool {
-        self.ior.chunks(self.bands.max(1)).any(|e| e.iter().any(|&n| (n - e[0]).abs() > 1e-6))
+        self.ior
+            .chunks(self.bands.max(1))
+            .any(|e| e.iter().any(|&n| (n - e[0]).abs() > 1e-6))
     }
 
     /// True when every entry in `first..=last` has the index of air (1) in every band.
     pub fn is_air_index(&self, first: usize, last: usize) -> bool {
         let rows = first.min(self.entries)..(last + 1).min(self.entries);
-        self.ior[rows.start * self.bands..rows.end * self.bands].iter().all(|&n| (n - 1.0).abs() <= 1e-6)
+        self.ior[rows.start * self.bands..rows.end * self.bands]
+            .iter()
+            .all(|&n| (n - 1.0).abs() <= 1e-6)
     }
 
     /// K, S and n at the normalised value `v` (clamped to [0, 1]; NaN reads as 0), interpolated linearly between

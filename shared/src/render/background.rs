@@ -42,7 +42,11 @@ const PATTERN_SIZE: u32 = 256;
 
 impl BackgroundImage {
     pub fn solid(c: Rgb) -> Self {
-        Self { width: 1, height: 1, texels: vec![c] }
+        Self {
+            width: 1,
+            height: 1,
+            texels: vec![c],
+        }
     }
 
     pub fn from_pattern(p: BackgroundPattern) -> Self {
@@ -85,7 +89,11 @@ impl BackgroundImage {
                 f((x as f32 + 0.5) / n as f32, (y as f32 + 0.5) / n as f32)
             })
             .collect();
-        Self { width: n, height: n, texels }
+        Self {
+            width: n,
+            height: n,
+            texels,
+        }
     }
 
     pub fn mean(&self) -> Rgb {
@@ -96,7 +104,9 @@ impl BackgroundImage {
     /// Bilinear lookup at (u, v) in [0,1]^2 (texel centres at (i + 0.5) / w), clamped at the edges.
     pub fn sample(&self, u: f32, v: f32) -> Rgb {
         let mut acc = Rgb::BLACK;
-        bilinear(self.width, self.height, u, v, |i, w| acc = acc + self.texels[i] * w as f64);
+        bilinear(self.width, self.height, u, v, |i, w| {
+            acc = acc + self.texels[i] * w as f64
+        });
         acc
     }
 
@@ -105,8 +115,12 @@ impl BackgroundImage {
         let bands = grid.len();
         // A direct fit per distinct colour is the most accurate; photographs with many colours use the
         // precomputed coefficient table instead.
-        let distinct: std::collections::HashSet<[u64; 3]> =
-            self.texels.iter().take(DIRECT_FIT_LIMIT + 1).map(|c| [c.r.to_bits(), c.g.to_bits(), c.b.to_bits()]).collect();
+        let distinct: std::collections::HashSet<[u64; 3]> = self
+            .texels
+            .iter()
+            .take(DIRECT_FIT_LIMIT + 1)
+            .map(|c| [c.r.to_bits(), c.g.to_bits(), c.b.to_bits()])
+            .collect();
         let direct = JakobHanika::new(grid);
         let upsample: Box<dyn Fn(Rgb) -> Vec<f32>> = if distinct.len() <= DIRECT_FIT_LIMIT {
             Box::new(move |c| direct.spectrum(direct.fit(c).coefficients).to_f32())
@@ -119,9 +133,7 @@ impl BackgroundImage {
         let mut fitted: std::collections::HashMap<[u64; 3], Vec<f32>> = std::collections::HashMap::new();
         for c in &self.texels {
             let key = [c.r.to_bits(), c.g.to_bits(), c.b.to_bits()];
-            let spectrum = fitted
-                .entry(key)
-                .or_insert_with(|| upsample(*c));
+            let spectrum = fitted.entry(key).or_insert_with(|| upsample(*c));
             reflectance.extend_from_slice(spectrum);
         }
         let mut mean = vec![0f32; bands];
@@ -131,7 +143,13 @@ impl BackgroundImage {
                 *m += r / n;
             }
         }
-        SpectralBackground { width: self.width, height: self.height, bands, reflectance, mean }
+        SpectralBackground {
+            width: self.width,
+            height: self.height,
+            bands,
+            reflectance,
+            mean,
+        }
     }
 }
 
@@ -165,7 +183,9 @@ impl SpectralBackground {
     /// Bilinear reflectance of one band at (u, v).
     pub fn sample_band(&self, u: f32, v: f32, band: usize) -> f32 {
         let mut acc = 0.0;
-        bilinear(self.width, self.height, u, v, |i, w| acc += self.reflectance[i * self.bands + band] * w);
+        bilinear(self.width, self.height, u, v, |i, w| {
+            acc += self.reflectance[i * self.bands + band] * w
+        });
         acc
     }
 

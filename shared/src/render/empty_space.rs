@@ -25,24 +25,38 @@ pub struct EmptySpaceGrid {
 
 impl EmptySpaceGrid {
     /// Classifies `grid` with `range_is_transparent(first_entry, last_entry)` over a table of `entries` entries.
-    pub fn classify(grid: &MinMaxGrid, entries: usize, range_is_transparent: impl Fn(usize, usize) -> bool) -> Self {
+    pub fn classify(
+        grid: &MinMaxGrid,
+        dims: [u32; 3],
+        entries: usize,
+        range_is_transparent: impl Fn(usize, usize) -> bool,
+    ) -> Self {
         let top = (entries.max(2) - 1) as f32;
         let empty = grid
-            .min
+            .ranges
             .iter()
-            .zip(&grid.max)
-            .map(|(&lo, &hi)| {
+            .map(|&[lo, hi]| {
                 let a = (lo.clamp(0.0, 1.0) * top).floor() as usize;
                 let b = (hi.clamp(0.0, 1.0) * top).ceil() as usize;
                 u32::from(range_is_transparent(a.min(b), b.max(a)))
             })
             .collect();
-        Self { brick: grid.brick, bricks: grid.bricks, empty, dims: grid.dims }
+        Self {
+            brick: grid.brick,
+            bricks: grid.bricks,
+            empty,
+            dims,
+        }
     }
 
     /// Nothing is skipped (for tests that compare with and without skipping).
     pub fn none(volume: &Volume) -> Self {
-        Self { brick: u32::MAX, bricks: [1, 1, 1], empty: vec![0], dims: volume.dims() }
+        Self {
+            brick: u32::MAX,
+            bricks: [1, 1, 1],
+            empty: vec![0],
+            dims: volume.dims(),
+        }
     }
 
     pub fn empty_fraction(&self) -> f64 {
@@ -57,7 +71,9 @@ impl EmptySpaceGrid {
         }
         let dims = Vec3::new(self.dims[0] as f32, self.dims[1] as f32, self.dims[2] as f32);
         let voxel = (p * dims).floor().max(Vec3::ZERO);
-        let b = (voxel / self.brick as f32).as_uvec3().min(UVec3::from(self.bricks) - UVec3::ONE);
+        let b = (voxel / self.brick as f32)
+            .as_uvec3()
+            .min(UVec3::from(self.bricks) - UVec3::ONE);
         let idx = (b.z * self.bricks[1] + b.y) * self.bricks[0] + b.x;
         (self.empty.get(idx as usize).copied().unwrap_or(0) != 0).then_some(b)
     }

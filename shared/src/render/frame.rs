@@ -20,6 +20,11 @@ impl Frame {
         for (px, c) in srgb8.pixels_mut().zip(&linear) {
             px.0 = c.to_srgb8(mapping).0;
         }
-        Self { width, height, linear, srgb8 }
+        Self {
+            width,
+            height,
+            linear,
+            srgb8,
+        }
     }
 }

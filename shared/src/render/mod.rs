@@ -9,8 +9,24 @@
 //! scalar values at the two ends of a segment; the Kubelka-Munk modes treat a segment as one homogeneous layer whose
 //! K and S are those of the scalar value at the segment's midpoint.
 
+/// Runs a band-generic kernel with the smallest fixed array capacity that holds `bands`, so that a 4-band scene
+/// does not pay for 64-element arrays and the 1 nm reference grid still fits.
+macro_rules! with_capacity {
+    ($bands:expr, $kernel:ident :: $f:ident ($($arg:expr),*)) => {
+        match $bands {
+            0..=4 => $kernel::$f::<4>($($arg),*),
+            5..=8 => $kernel::$f::<8>($($arg),*),
+            9..=16 => $kernel::$f::<16>($($arg),*),
+            17..=32 => $kernel::$f::<32>($($arg),*),
+            33..=64 => $kernel::$f::<64>($($arg),*),
+            _ => $kernel::$f::<{ crate::spectrum::FINE_BANDS }>($($arg),*),
+        }
+    };
+}
+
 pub mod background;
 pub mod empty_space;
+pub mod fixtures;
 mod frame;
 mod refractive;
 mod rgba;
@@ -19,7 +35,7 @@ pub mod shading;
 mod spectral;
 
 pub use frame::Frame;
-pub use scene::{ModeTables, Scene};
+pub use scene::{Classification, ModeTables, RenderMode, Scene, SceneBuilder, SceneError};
 
 use rayon::prelude::*;
 
@@ -64,24 +80,52 @@ pub fn render_pixel(scene: &Scene, x: u32, y: u32) -> Rgb {
     }
 }
 
-/// Runs a band-generic kernel with the smallest fixed array capacity that holds `bands`, so that a 4-band scene
-/// does not pay for 64-element arrays and the 1 nm reference grid still fits.
-macro_rules! with_capacity {
-    ($bands:expr, $kernel:ident :: $f:ident ($($arg:expr),*)) => {
-        match $bands {
-            0..=4 => $kernel::$f::<4>($($arg),*),
-            5..=8 => $kernel::$f::<8>($($arg),*),
-            9..=16 => $kernel::$f::<16>($($arg),*),
-            17..=32 => $kernel::$f::<32>($($arg),*),
-            33..=64 => $kernel::$f::<64>($($arg),*),
-            _ => $kernel::$f::<{ crate::spectrum::FINE_BANDS }>($($arg),*),
-        }
-    };
-}
-use with_capacity;
-
 /// No NaN or inf reaches a pixel.
 fn sanitize(c: Rgb) -> Rgb {
     let f = |v: f64| if v.is_finite() { v } else { 0.0 };
     Rgb::new(f(c.r), f(c.g), f(c.b))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::fixtures::Fixture;
+    use super::*;
+    use crate::metric::diff_images;
+
+    const MODES: [RenderMode; 3] = [RenderMode::Rgba, RenderMode::Spectral, RenderMode::SpectralRefractive];
+
+    #[test]
+    fn empty_space_skipping_changes_nothing() {
+        for fixture in Fixture::ALL {
+            for mode in MODES {
+                let mut b = fixture.builder(48, 40);
+                let c = fixture.classification(mode, &b.volume, 8);
+                let skipped = b.clone().build(&c).unwrap();
+                assert!(
+                    skipped.empty_space.empty_fraction() > 0.1,
+                    "{fixture:?} {mode:?} skips nothing"
+                );
+                b.empty_space_skipping = false;
+                let full = b.build(&c).unwrap();
+                let (a, f) = (render(&skipped), render(&full));
+                let d = diff_images(&a.srgb8, &f.srgb8).unwrap();
+                assert!(d.max < 0.5, "{fixture:?} {mode:?}: {d:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn frames_are_finite_and_show_the_object() {
+        for fixture in Fixture::ALL {
+            for mode in MODES {
+                let scene = fixture.scene(mode, 32, 32, 1.0, 8).unwrap();
+                let frame = render(&scene);
+                assert!(frame.linear.iter().all(|c| c.is_finite()));
+                // The object changes the centre pixel relative to a frame without it.
+                let centre = frame.srgb8.get_pixel(16, 16).0;
+                let corner = frame.srgb8.get_pixel(0, 0).0;
+                assert_ne!(centre, corner, "{fixture:?} {mode:?}");
+            }
+        }
+    }
 }

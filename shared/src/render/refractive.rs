@@ -24,8 +24,11 @@ const SAME_DIRECTION: f32 = 1e-6;
 
 #[derive(Clone, Copy)]
 struct Path<const N: usize> {
-    position: Vec3,
+    /// Start of the current straight piece of the path; positions are `origin + dir * (along * step)`, computed
+    /// afresh rather than accumulated, so that skipping k steps lands exactly where k single steps would.
+    origin: Vec3,
     dir: Vec3,
+    along: u32,
     n_prev: [f32; N],
     reflections: u32,
     steps: u32,
@@ -38,8 +41,9 @@ pub(super) fn trace<const N: usize>(scene: &Scene, tables: &RefractiveTables, ra
     match intersect_box(&ray, scene.volume.bounds()) {
         Some((t0, _)) => {
             let path = Path {
-                position: ray.origin + ray.dir * t0,
+                origin: ray.origin + ray.dir * t0,
                 dir: ray.dir,
+                along: 0,
                 n_prev: [1.0; N],
                 reflections: 0,
                 steps: 0,
@@ -47,30 +51,49 @@ pub(super) fn trace<const N: usize>(scene: &Scene, tables: &RefractiveTables, ra
             };
             march(scene, tables, path, 0, bands, &mut out);
         }
-        None => background(scene, tables, &Stack::<N>::clear(), ray.origin, ray.dir, 0, bands, &mut out),
+        None => background(
+            scene,
+            tables,
+            &Stack::<N>::clear(),
+            ray.origin,
+            ray.dir,
+            0,
+            bands,
+            &mut out,
+        ),
     }
     tables.spectral.to_rgb(out[..bands].iter().copied())
 }
 
 /// Marches `path` for bands `lo..hi`, writing their final reflectance into `out`.
-fn march<const N: usize>(scene: &Scene, tables: &RefractiveTables, mut path: Path<N>, lo: usize, hi: usize, out: &mut [f32; N]) {
+fn march<const N: usize>(
+    scene: &Scene,
+    tables: &RefractiveTables,
+    mut path: Path<N>,
+    lo: usize,
+    hi: usize,
+    out: &mut [f32; N],
+) {
     let volume = &scene.volume;
     let dt = scene.step_mm;
     let bands = tables.spectral.km.bands;
     let (mut r_l, mut t_l, mut n_cur) = ([0f32; N], [0f32; N], [0f32; N]);
     while path.steps < scene.max_steps {
-        let p = volume.world_to_texture(path.position + path.dir * (0.5 * dt));
+        let p = volume.world_to_texture(path.at(dt, 0.5));
         if !inside_unit_cube(p) {
             break;
         }
         // Empty bricks are clear air: skip them, unless this sample is where the ray leaves a denser medium.
         if path.n_prev[lo..hi].iter().all(|&n| (n - 1.0).abs() <= SAME_INDEX) {
             if let Some(brick) = scene.empty_space.empty_brick_at(p) {
-                let a = volume.world_to_texture(path.position);
-                let exit = scene.empty_space.brick_exit(brick, a, volume.world_to_texture(path.position + path.dir) - a);
+                let a = volume.world_to_texture(path.at(dt, 0.0));
+                let exit =
+                    scene
+                        .empty_space
+                        .brick_exit(brick, a, volume.world_to_texture(path.at(dt, 0.0) + path.dir) - a);
                 let skip = ((exit / dt - 0.5).ceil().max(0.0) as u32).min(scene.max_steps - path.steps);
                 if skip > 0 {
-                    path.position += path.dir * (skip as f32 * dt);
+                    path.along += skip;
                     path.steps += skip;
                     continue;
                 }
@@ -86,7 +109,11 @@ fn march<const N: usize>(scene: &Scene, tables: &RefractiveTables, mut path: Pat
             if !shared {
                 for b in lo..hi {
                     let mut single = path;
-                    bend(&mut single, refract(path.dir, gradient, path.n_prev[b], n_cur[b]), scene);
+                    bend(
+                        &mut single,
+                        refract(path.dir, gradient, path.n_prev[b], n_cur[b]),
+                        scene,
+                    );
                     single.n_prev[b] = n_cur[b];
                     finish_step(scene, tables, &mut single, v, p, b, b + 1, &mut r_l, &mut t_l);
                     march(scene, tables, single, b, b + 1, out);
@@ -102,7 +129,7 @@ fn march<const N: usize>(scene: &Scene, tables: &RefractiveTables, mut path: Pat
             return;
         }
     }
-    background(scene, tables, &path.stack, path.position, path.dir, lo, hi, out);
+    background(scene, tables, &path.stack, path.at(dt, 0.0), path.dir, lo, hi, out);
 }
 
 /// Adds the layer of this step (along the possibly new direction) and moves on.
@@ -125,20 +152,30 @@ fn finish_step<const N: usize>(
         r_l[lo..hi].iter_mut().for_each(|r| *r *= f);
     }
     path.stack.add_layer(lo, hi, r_l, t_l);
-    path.position += path.dir * scene.step_mm;
+    path.along += 1;
     path.steps += 1;
 }
 
-fn bend(path: &mut Path<N>, interaction: Interaction, scene: &Scene) {
-    match interaction {
-        Interaction::Refracted(d) => path.dir = d,
-        Interaction::TotalInternalReflection(d) => {
-            if path.reflections < scene.max_reflections {
-                path.reflections += 1;
-                path.dir = d;
-            }
+fn bend<const N: usize>(path: &mut Path<N>, interaction: Interaction, scene: &Scene) {
+    let new_dir = match interaction {
+        Interaction::Refracted(d) => d,
+        Interaction::TotalInternalReflection(d) if path.reflections < scene.max_reflections => {
+            path.reflections += 1;
+            d
         }
-        Interaction::NoInterface => {}
+        _ => return,
+    };
+    // The new straight piece starts where the bend happens.
+    path.origin = path.at(scene.step_mm, 0.0);
+    path.along = 0;
+    path.dir = new_dir;
+}
+
+impl<const N: usize> Path<N> {
+    /// Position `fraction` of a step past the current step's start.
+    #[inline]
+    fn at(&self, step_mm: f32, fraction: f32) -> Vec3 {
+        self.origin + self.dir * ((self.along as f32 + fraction) * step_mm)
     }
 }
 

@@ -14,7 +14,8 @@ use crate::color::Rgb;
 use crate::material::map::MaterialMap;
 use crate::optics::km_table::{KmTable, KsTable};
 use crate::spectrum::{WavelengthGrid, MAX_BANDS};
-use crate::transfer::{PreIntegrationTable, RgbaTransferFunction};
+use crate::transfer::preintegration::PreIntegrationTable;
+use crate::transfer::RgbaTransferFunction;
 use crate::volume::gradient::{gradient_at, GradientOperator, GradientVolume};
 use crate::volume::{brick_min_max, MinMaxGrid, Volume};
 
@@ -58,7 +59,10 @@ pub struct SpectralTables {
 impl SpectralTables {
     /// Linear sRGB of a reflectance spectrum given band by band.
     pub fn to_rgb(&self, reflectance: impl Iterator<Item = f32>) -> Rgb {
-        self.rgb_weights.iter().zip(reflectance).fold(Rgb::BLACK, |acc, (w, r)| acc + *w * r as f64)
+        self.rgb_weights
+            .iter()
+            .zip(reflectance)
+            .fold(Rgb::BLACK, |acc, (w, r)| acc + *w * r as f64)
     }
 }
 
@@ -126,12 +130,40 @@ impl Scene {
     }
 }
 
+/// The three modes of the paper.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RenderMode {
+    /// RGBA with a pre-integrated transfer function.
+    Rgba,
+    /// Kubelka-Munk, all bands along one straight ray.
+    Spectral,
+    /// Kubelka-Munk with refraction, dispersion and total internal reflection.
+    SpectralRefractive,
+}
+
+impl Classification {
+    pub fn mode(&self) -> RenderMode {
+        match self {
+            Classification::Rgba(_) => RenderMode::Rgba,
+            Classification::Spectral { .. } => RenderMode::Spectral,
+            Classification::Refractive { .. } => RenderMode::SpectralRefractive,
+        }
+    }
+}
+
 /// What classifies the volume.
 #[derive(Debug, Clone)]
 pub enum Classification {
     Rgba(RgbaTransferFunction),
-    Spectral { map: MaterialMap, grid: Arc<WavelengthGrid> },
-    Refractive { map: MaterialMap, grid: Arc<WavelengthGrid> },
+    Spectral {
+        map: MaterialMap,
+        grid: Arc<WavelengthGrid>,
+    },
+    Refractive {
+        map: MaterialMap,
+        grid: Arc<WavelengthGrid>,
+    },
 }
 
 /// Errors turning parameters into a scene; each names the parameter.
@@ -149,6 +181,10 @@ pub enum SceneError {
     TooManyBands,
     #[error("materials: {0}")]
     Materials(String),
+    #[error("transfer_function: {0}")]
+    TransferFunction(String),
+    #[error("volume: {0}")]
+    Volume(String),
 }
 
 /// Largest image side accepted by the builder (the service sets its own, lower limit on pixels).
@@ -193,7 +229,11 @@ impl SceneBuilder {
 
     pub fn build(self, classification: &Classification) -> Result<Scene, SceneError> {
         if self.width == 0 || self.height == 0 || self.width > MAX_IMAGE_SIDE || self.height > MAX_IMAGE_SIDE {
-            return Err(SceneError::Size { width: self.width, height: self.height, max: MAX_IMAGE_SIDE });
+            return Err(SceneError::Size {
+                width: self.width,
+                height: self.height,
+                max: MAX_IMAGE_SIDE,
+            });
         }
         if !(self.step.is_finite() && self.step > 0.0) {
             return Err(SceneError::Step(self.step));
@@ -203,7 +243,10 @@ impl SceneBuilder {
         let (lo, hi) = volume.bounds();
         let diagonal = (hi - lo).length();
         if diagonal / step_mm > self.max_steps as f32 {
-            return Err(SceneError::TooManySteps { step: self.step, max: self.max_steps });
+            return Err(SceneError::TooManySteps {
+                step: self.step,
+                max: self.max_steps,
+            });
         }
         let entries = match volume.data() {
             crate::volume::VoxelData::U8(_) => KM_ENTRIES_U8,
@@ -212,22 +255,33 @@ impl SceneBuilder {
         let to_data = |v: f64| volume.to_data_units(v);
         let min_max = match (&self.min_max, self.empty_space_skipping) {
             (Some(m), true) => Some(m.clone()),
-            (None, true) => Some(Arc::new(brick_min_max(&volume, BRICK_SIZE))),
+            (None, true) => Some(Arc::new(
+                brick_min_max(&volume, BRICK_SIZE).map_err(|e| SceneError::Volume(e.to_string()))?,
+            )),
             (_, false) => None,
         };
         let (mode, empty_space) = match classification {
             Classification::Rgba(tf) => {
-                let table = PreIntegrationTable::build(tf, to_data, PREINTEGRATION_ENTRIES, self.step as f64);
+                let table = PreIntegrationTable::build(tf, to_data, PREINTEGRATION_ENTRIES, self.step as f64)
+                    .map_err(|e| SceneError::TransferFunction(e.to_string()))?;
                 let empty = match &min_max {
-                    Some(m) => EmptySpaceGrid::classify(m, table.size, |a, b| table.is_transparent(a, b)),
+                    Some(m) => {
+                        EmptySpaceGrid::classify(m, volume.dims(), table.size, |a, b| table.is_transparent(a, b))
+                    }
                     None => EmptySpaceGrid::none(&volume),
                 };
-                let tables = RgbaTables { preintegration: Arc::new(table), background: self.background.clone() };
+                let tables = RgbaTables {
+                    preintegration: Arc::new(table),
+                    background: self.background.clone(),
+                };
                 (ModeTables::Rgba(tables), empty)
             }
             Classification::Spectral { map, grid } | Classification::Refractive { map, grid } => {
                 if map.bands() != grid.len() {
-                    return Err(SceneError::Bands { map: map.bands(), grid: grid.len() });
+                    return Err(SceneError::Bands {
+                        map: map.bands(),
+                        grid: grid.len(),
+                    });
                 }
                 let km = KmTable::build(map, to_data, entries, step_mm as f64)
                     .map_err(|e| SceneError::Materials(e.to_string()))?;
@@ -238,19 +292,28 @@ impl SceneBuilder {
                     km: Arc::new(km),
                 };
                 if let Classification::Refractive { .. } = classification {
-                    let ior = KsTable::build(map, to_data, entries).map_err(|e| SceneError::Materials(e.to_string()))?;
+                    let ior =
+                        KsTable::build(map, to_data, entries).map_err(|e| SceneError::Materials(e.to_string()))?;
                     // Clear but refracting media must not be skipped: a brick is empty only if it is transparent
                     // and its index is that of air.
                     let empty = match &min_max {
-                        Some(m) => EmptySpaceGrid::classify(m, entries, |a, b| {
+                        Some(m) => EmptySpaceGrid::classify(m, volume.dims(), entries, |a, b| {
                             spectral.km.is_transparent(a, b) && ior.is_air_index(a, b)
                         }),
                         None => EmptySpaceGrid::none(&volume),
                     };
-                    (ModeTables::Refractive(RefractiveTables { spectral, ior: Arc::new(ior) }), empty)
+                    (
+                        ModeTables::Refractive(RefractiveTables {
+                            spectral,
+                            ior: Arc::new(ior),
+                        }),
+                        empty,
+                    )
                 } else {
                     let empty = match &min_max {
-                        Some(m) => EmptySpaceGrid::classify(m, entries, |a, b| spectral.km.is_transparent(a, b)),
+                        Some(m) => {
+                            EmptySpaceGrid::classify(m, volume.dims(), entries, |a, b| spectral.km.is_transparent(a, b))
+                        }
                         None => EmptySpaceGrid::none(&volume),
                     };
                     (ModeTables::Spectral(spectral), empty)

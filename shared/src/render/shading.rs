@@ -25,7 +25,10 @@ pub struct Shading {
 
 impl Default for Shading {
     fn default() -> Self {
-        Self { ambient: 0.3, diffuse: 0.7 }
+        Self {
+            ambient: 0.3,
+            diffuse: 0.7,
+        }
     }
 }
 

@@ -18,7 +18,10 @@ pub(super) struct Stack<const N: usize> {
 
 impl<const N: usize> Stack<N> {
     pub fn clear() -> Self {
-        Self { r: [0.0; N], t: [1.0; N] }
+        Self {
+            r: [0.0; N],
+            t: [1.0; N],
+        }
     }
 
     /// Puts a layer (r_l, t_l) under the stack for bands `lo..hi` (eq. 1, with 1 - R1 R2 from complements).

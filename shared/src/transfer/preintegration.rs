@@ -100,6 +100,36 @@ impl PreIntegrationTable {
         self.rgba[self.index(front.min(last), back.min(last))]
     }
 
+    /// Bilinear look-up for a segment from normalised value `front` to `back` (both clamped to [0, 1]; NaN reads as
+    /// 0). This is the filtering the GPU shader does by hand with `textureLoad`.
+    #[inline]
+    pub fn lookup(&self, front: f32, back: f32) -> [f32; 4] {
+        let top = (self.size - 1) as f32;
+        let locate = |v: f32| {
+            let x = if v.is_nan() { 0.0 } else { v.clamp(0.0, 1.0) * top };
+            let i = (x.floor() as usize).min(self.size - 2);
+            (i, x - i as f32)
+        };
+        let ((f0, wf), (b0, wb)) = (locate(front), locate(back));
+        let at = |f: usize, b: usize| self.rgba[b * self.size + f];
+        let (a00, a10, a01, a11) = (at(f0, b0), at(f0 + 1, b0), at(f0, b0 + 1), at(f0 + 1, b0 + 1));
+        let mut out = [0.0f32; 4];
+        for c in 0..4 {
+            let lo = a00[c] + (a10[c] - a00[c]) * wf;
+            let hi = a01[c] + (a11[c] - a01[c]) * wf;
+            out[c] = lo + (hi - lo) * wb;
+        }
+        out
+    }
+
+    /// True when segments whose two values both lie in the entry range `first..=last` are exactly transparent:
+    /// the entry (first, last) integrates the transfer function over the whole range, so it is zero only if
+    /// the extinction is zero everywhere in it, and with it every entry inside the range.
+    pub fn is_transparent(&self, first: usize, last: usize) -> bool {
+        let clear = |e: [f32; 4]| e.iter().all(|&c| c == 0.0);
+        clear(self.get(first, last)) && clear(self.get(last, first))
+    }
+
     /// Texture coordinate of normalised scalar `s` along either table axis (texel centres at the sample points).
     pub fn texture_coord(&self, s: f64) -> f64 {
         (s * (self.size - 1) as f64 + 0.5) / self.size as f64

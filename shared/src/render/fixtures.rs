@@ -1,0 +1,173 @@
+//! Small deterministic scenes used by the tests (CPU references, GPU versus CPU) and the benchmarks, so that every
+//! comparison in the project renders the same thing.
+//!
+//! - [`Fixture::BlueCube`]: the paper's Fig. 4, a homogeneous blue absorber in front of yellow and red squares.
+//! - [`Fixture::GlassSphere`]: a dense-flint (SF11) sphere before a checkerboard: strong refraction, dispersion and
+//!   total internal reflection.
+//! - [`Fixture::Head`]: a 3D Shepp-Logan head phantom with soft tissue and bone.
+
+use std::sync::Arc;
+
+use glam::Vec3;
+
+use super::background::{BackgroundImage, BackgroundPattern};
+use super::scene::{Classification, RenderMode, Scene, SceneBuilder, SceneError};
+use crate::camera::{Camera, Projection};
+use crate::color::Rgb;
+use crate::material::map::MaterialMap;
+use crate::material::{by_name, Material};
+use crate::spectrum::WavelengthGrid;
+use crate::transfer::{RgbaTransferFunction, TransferPoint};
+use crate::volume::{phantom, Volume};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fixture {
+    BlueCube,
+    GlassSphere,
+    Head,
+}
+
+impl Fixture {
+    pub const ALL: [Fixture; 3] = [Fixture::BlueCube, Fixture::GlassSphere, Fixture::Head];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Fixture::BlueCube => "blue-cube",
+            Fixture::GlassSphere => "glass-sphere",
+            Fixture::Head => "head",
+        }
+    }
+
+    /// The volume at `n` voxels per side.
+    pub fn volume(self, n: u32) -> Volume {
+        let v = match self {
+            Fixture::BlueCube => phantom::cube(n),
+            Fixture::GlassSphere => phantom::sphere(n),
+            Fixture::Head => phantom::shepp_logan_3d([n, n, n]),
+        };
+        v.unwrap_or_else(|e| panic!("fixture {} volume at n = {n}: {e}", self.name()))
+    }
+
+    pub fn background(self) -> BackgroundImage {
+        match self {
+            Fixture::BlueCube => BackgroundImage::from_pattern(BackgroundPattern::Squares),
+            Fixture::GlassSphere => BackgroundImage::from_pattern(BackgroundPattern::Checker {
+                a: Rgb::new(0.9, 0.9, 0.9),
+                b: Rgb::new(0.05, 0.05, 0.3),
+                cells: 8,
+            }),
+            Fixture::Head => BackgroundImage::solid(Rgb::new(0.02, 0.02, 0.02)),
+        }
+    }
+
+    pub fn camera(self, volume: &Volume) -> Camera {
+        let size = volume.extent().max_element();
+        let (az, el) = match self {
+            Fixture::BlueCube => (25.0, 15.0),
+            Fixture::GlassSphere => (0.0, 0.0),
+            Fixture::Head => (35.0, 20.0),
+        };
+        Camera::orbit(
+            az,
+            el,
+            2.2 * size,
+            Vec3::ZERO,
+            Projection::Perspective { fov_y_deg: 30.0 },
+        )
+        .unwrap_or_else(|e| panic!("fixture camera: {e}"))
+    }
+
+    /// The transfer function of the RGBA mode, in the volume's data units.
+    pub fn transfer_function(self, volume: &Volume) -> RgbaTransferFunction {
+        let d = |v: f64| volume.to_data_units(v);
+        let p = |v: f64, rgb: [f64; 3], alpha: f64| TransferPoint {
+            value: d(v),
+            rgb: Rgb::from_array(rgb),
+            alpha,
+        };
+        let points = match self {
+            Fixture::BlueCube => vec![
+                p(0.0, [0.0, 0.0, 0.0], 0.0),
+                p(0.4, [0.0, 0.0, 0.0], 0.0),
+                p(0.45, [0.1, 0.25, 0.9], 0.06),
+                p(1.0, [0.1, 0.25, 0.9], 0.06),
+            ],
+            Fixture::GlassSphere => vec![
+                p(0.0, [0.0, 0.0, 0.0], 0.0),
+                p(0.3, [0.0, 0.0, 0.0], 0.0),
+                p(0.5, [0.9, 0.9, 1.0], 0.03),
+                p(1.0, [0.9, 0.9, 1.0], 0.03),
+            ],
+            Fixture::Head => vec![
+                p(0.0, [0.0, 0.0, 0.0], 0.0),
+                p(0.1, [0.0, 0.0, 0.0], 0.0),
+                p(0.2, [0.8, 0.45, 0.4], 0.02),
+                p(0.35, [0.9, 0.6, 0.5], 0.05),
+                p(0.8, [1.0, 0.95, 0.85], 0.3),
+                p(1.0, [1.0, 0.95, 0.85], 0.5),
+            ],
+        };
+        RgbaTransferFunction::new(points).unwrap_or_else(|e| panic!("fixture transfer function: {e}"))
+    }
+
+    /// The material map of the spectral modes, in the volume's data units. `refractive` picks refracting materials
+    /// where the fixture has them (the blue cube becomes blue glass).
+    pub fn material_map(self, volume: &Volume, grid: &WavelengthGrid, refractive: bool) -> MaterialMap {
+        let d = |v: f64| volume.to_data_units(v);
+        let m = |name: &str| -> Material { by_name(name).unwrap_or_else(|| panic!("library material {name}")) };
+        let points: Vec<(f64, Material)> = match self {
+            Fixture::BlueCube => {
+                let blue = if refractive { m("blue-glass") } else { m("blue-tint") };
+                vec![(d(0.0), m("air")), (d(0.4), m("air")), (d(0.45), blue)]
+            }
+            Fixture::GlassSphere => vec![(d(0.0), m("air")), (d(0.35), m("air")), (d(0.45), m("sf11"))],
+            Fixture::Head => vec![
+                (d(0.0), m("air")),
+                (d(0.1), m("air")),
+                (d(0.2), m("soft-tissue")),
+                (d(0.8), m("bone")),
+            ],
+        };
+        let refs: Vec<(f64, &Material)> = points.iter().map(|(v, mat)| (*v, mat)).collect();
+        MaterialMap::from_materials(grid, &refs).unwrap_or_else(|e| panic!("fixture material map: {e}"))
+    }
+
+    pub fn classification(self, mode: RenderMode, volume: &Volume, bands: usize) -> Classification {
+        let grid = || Arc::new(WavelengthGrid::visible(bands).unwrap_or_else(|e| panic!("fixture bands: {e}")));
+        match mode {
+            RenderMode::Rgba => Classification::Rgba(self.transfer_function(volume)),
+            RenderMode::Spectral => {
+                let grid = grid();
+                Classification::Spectral {
+                    map: self.material_map(volume, &grid, false),
+                    grid,
+                }
+            }
+            RenderMode::SpectralRefractive => {
+                let grid = grid();
+                Classification::Refractive {
+                    map: self.material_map(volume, &grid, true),
+                    grid,
+                }
+            }
+        }
+    }
+
+    /// A builder for this fixture at `n`^3 voxels and `size` x `size` pixels with the fixture's camera and
+    /// background; callers adjust step, shading and gradients before building.
+    pub fn builder(self, n: u32, size: u32) -> SceneBuilder {
+        let volume = Arc::new(self.volume(n));
+        let camera = self.camera(&volume);
+        let mut b = SceneBuilder::new(volume, camera, size, size);
+        b.background = Arc::new(self.background());
+        b
+    }
+
+    /// The fixture scene in `mode` with `bands` bands and a step of `step` voxel spacings.
+    pub fn scene(self, mode: RenderMode, n: u32, size: u32, step: f32, bands: usize) -> Result<Scene, SceneError> {
+        let mut b = self.builder(n, size);
+        b.step = step;
+        let classification = self.classification(mode, &b.volume, bands);
+        b.build(&classification)
+    }
+}
