@@ -158,6 +158,19 @@ impl KmTable {
         lerp_rows(&self.t, self.bands, i, w, out_t);
     }
 
+    /// As [`Self::lookup`] for the bands `bands` only, written to the same positions of the outputs (a single
+    /// wavelength's path after dispersion splits a ray needs one band, not all).
+    #[inline]
+    pub fn lookup_bands(&self, v_normalised: f32, bands: std::ops::Range<usize>, out_r: &mut [f32], out_t: &mut [f32]) {
+        let (i, w) = locate(v_normalised, self.entries);
+        let (lo, hi) = (bands.start.min(self.bands), bands.end.min(self.bands));
+        let (a, b) = (i * self.bands, (i + 1) * self.bands);
+        for band in lo..hi {
+            out_r[band] = self.r[a + band] + (self.r[b + band] - self.r[a + band]) * w;
+            out_t[band] = self.t[a + band] + (self.t[b + band] - self.t[a + band]) * w;
+        }
+    }
+
     /// True when every entry in `first..=last` is exactly clear (R = 0, T = 1 in every band): samples whose
     /// value falls there contribute nothing, so empty-space skipping may jump over them.
     pub fn is_transparent(&self, first: usize, last: usize) -> bool {
@@ -173,8 +186,10 @@ impl KmTable {
     }
 
     /// The table as f16 pairs for the GPU: word `entry * words_per_entry() + band` holds R as f16 in its low 16 bits
-    /// and T as f16 in its high 16 bits, which is what WGSL `unpack2x16float(word)` returns as `vec2(R, T)`. Padding
-    /// words are 0.
+    /// and 1 - T as f16 in its high 16 bits, which is what WGSL `unpack2x16float(word)` returns as `vec2(R, 1 - T)`.
+    /// Storing 1 - T rather than T keeps nearly clear layers exact: f16 spacing just below 1 is 4.9e-4, so a T of
+    /// 0.9999 would round to 1 and hundreds of steps would lose their attenuation, while 1e-4 is stored to 0.1%.
+    /// Padding words are 0.
     pub fn packed_f16_pairs(&self) -> Vec<u32> {
         let wpe = self.words_per_entry();
         let mut out = vec![0u32; self.entries * wpe];
@@ -182,8 +197,8 @@ impl KmTable {
             for band in 0..self.bands {
                 let idx = entry * self.bands + band;
                 let r = half::f16::from_f32(self.r[idx]).to_bits() as u32;
-                let t = half::f16::from_f32(self.t[idx]).to_bits() as u32;
-                out[entry * wpe + band] = r | (t << 16);
+                let a = half::f16::from_f32(1.0 - self.t[idx]).to_bits() as u32;
+                out[entry * wpe + band] = r | (a << 16);
             }
         }
         out
@@ -237,6 +252,17 @@ impl KsTable {
     pub fn lookup_ior(&self, v_normalised: f32, out_ior: &mut [f32]) {
         let (i, w) = locate(v_normalised, self.entries);
         lerp_rows(&self.ior, self.bands, i, w, out_ior);
+    }
+
+    /// As [`Self::lookup_ior`] for the bands `bands` only, written to the same positions of `out_ior`.
+    #[inline]
+    pub fn lookup_ior_bands(&self, v_normalised: f32, bands: std::ops::Range<usize>, out_ior: &mut [f32]) {
+        let (i, w) = locate(v_normalised, self.entries);
+        let (lo, hi) = (bands.start.min(self.bands), bands.end.min(self.bands));
+        let (a, b) = (&self.ior[i * self.bands..], &self.ior[(i + 1) * self.bands..]);
+        for band in lo..hi {
+            out_ior[band] = a[band] + (b[band] - a[band]) * w;
+        }
     }
 
     /// True when the index differs between bands at some entry (dispersion).
@@ -357,15 +383,24 @@ mod tests {
             for b in 0..31 {
                 let w = packed[e * wpe + b];
                 let r = half::f16::from_bits((w & 0xffff) as u16).to_f32();
-                let t = half::f16::from_bits((w >> 16) as u16).to_f32();
+                let t = 1.0 - half::f16::from_bits((w >> 16) as u16).to_f32();
                 max_err = max_err
                     .max((r - table.r[e * 31 + b]).abs())
                     .max((t - table.t[e * 31 + b]).abs());
+                // Nearly clear layers keep their attenuation to 0.1%.
+                let absorbed = 1.0 - table.t[e * 31 + b];
+                if absorbed > 1e-6 {
+                    assert!(
+                        ((1.0 - t) - absorbed).abs() <= 1e-3 * absorbed + 1e-7,
+                        "{t} vs {}",
+                        table.t[e * 31 + b]
+                    );
+                }
             }
             assert_eq!(packed[e * wpe + 31], 0, "padding");
         }
         assert!(max_err <= 2.45e-4, "{max_err}");
-        // 1.0 in the low half and 0.5 in the high half, as unpack2x16float reads them.
+        // R = 1.0 in the low half and 1 - T = 0.5 in the high half, as unpack2x16float reads them.
         let one = KmTable {
             entries: 2,
             bands: 1,

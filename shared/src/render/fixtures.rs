@@ -11,13 +11,14 @@ use std::sync::Arc;
 use glam::Vec3;
 
 use super::background::{BackgroundImage, BackgroundPattern};
-use super::scene::{Classification, RenderMode, Scene, SceneBuilder, SceneError};
+use super::scene::{Classification, Gradients, RenderMode, Scene, SceneBuilder, SceneError};
 use crate::camera::{Camera, Projection};
 use crate::color::Rgb;
 use crate::material::map::MaterialMap;
 use crate::material::{by_name, Material};
 use crate::spectrum::WavelengthGrid;
 use crate::transfer::{RgbaTransferFunction, TransferPoint};
+use crate::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
 use crate::volume::{phantom, Volume};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -103,8 +104,8 @@ impl Fixture {
                 p(0.1, [0.0, 0.0, 0.0], 0.0),
                 p(0.2, [0.8, 0.45, 0.4], 0.02),
                 p(0.35, [0.9, 0.6, 0.5], 0.05),
-                p(0.8, [1.0, 0.95, 0.85], 0.3),
-                p(1.0, [1.0, 0.95, 0.85], 0.5),
+                p(0.8, [1.0, 0.95, 0.85], 0.08),
+                p(1.0, [1.0, 0.95, 0.85], 0.1),
             ],
         };
         RgbaTransferFunction::new(points).unwrap_or_else(|e| panic!("fixture transfer function: {e}"))
@@ -125,7 +126,8 @@ impl Fixture {
                 (d(0.0), m("air")),
                 (d(0.1), m("air")),
                 (d(0.2), m("soft-tissue")),
-                (d(0.8), m("bone")),
+                (d(0.5), m("haemoglobin")),
+                (d(1.0), m("bone")),
             ],
         };
         let refs: Vec<(f64, &Material)> = points.iter().map(|(v, mat)| (*v, mat)).collect();
@@ -158,8 +160,13 @@ impl Fixture {
     pub fn builder(self, n: u32, size: u32) -> SceneBuilder {
         let volume = Arc::new(self.volume(n));
         let camera = self.camera(&volume);
-        let mut b = SceneBuilder::new(volume, camera, size, size);
+        let mut b = SceneBuilder::new(volume.clone(), camera, size, size);
         b.background = Arc::new(self.background());
+        if self == Fixture::Head {
+            // The phantom is piecewise constant: smoothed Sobel gradients avoid terraced shading on its shells.
+            let g = GradientVolume::compute(&volume, GradientOperator::Sobel, Smoothing::Binomial);
+            b.gradients = Gradients::Precomputed(Arc::new(g));
+        }
         b
     }
 

@@ -76,7 +76,6 @@ fn march<const N: usize>(
 ) {
     let volume = &scene.volume;
     let dt = scene.step_mm;
-    let bands = tables.spectral.km.bands;
     let (mut r_l, mut t_l, mut n_cur) = ([0f32; N], [0f32; N], [0f32; N]);
     while path.steps < scene.max_steps {
         let p = volume.world_to_texture(path.at(dt, 0.5));
@@ -100,7 +99,7 @@ fn march<const N: usize>(
             }
         }
         let v = volume.sample(p);
-        tables.ior.lookup_ior(v, &mut n_cur[..bands]);
+        tables.ior.lookup_ior_bands(v, lo..hi, &mut n_cur);
         if (lo..hi).any(|b| (n_cur[b] - path.n_prev[b]).abs() > SAME_INDEX) {
             let gradient = scene.gradient(p);
             // Refract every band of the bundle; if they disagree, split.
@@ -109,18 +108,25 @@ fn march<const N: usize>(
             if !shared {
                 for b in lo..hi {
                     let mut single = path;
-                    bend(
+                    if bend(
                         &mut single,
                         refract(path.dir, gradient, path.n_prev[b], n_cur[b]),
                         scene,
-                    );
-                    single.n_prev[b] = n_cur[b];
-                    finish_step(scene, tables, &mut single, v, p, b, b + 1, &mut r_l, &mut t_l);
+                    ) {
+                        single.steps += 1;
+                    } else {
+                        single.n_prev[b] = n_cur[b];
+                        finish_step(scene, tables, &mut single, v, p, b, b + 1, &mut r_l, &mut t_l);
+                    }
                     march(scene, tables, single, b, b + 1, out);
                 }
                 return;
             }
-            bend(&mut path, first, scene);
+            if bend(&mut path, first, scene) {
+                // Totally reflected: the ray stays in its medium and never enters the sampled one.
+                path.steps += 1;
+                continue;
+            }
         }
         path.n_prev[lo..hi].copy_from_slice(&n_cur[lo..hi]);
         finish_step(scene, tables, &mut path, v, p, lo, hi, &mut r_l, &mut t_l);
@@ -145,8 +151,7 @@ fn finish_step<const N: usize>(
     r_l: &mut [f32; N],
     t_l: &mut [f32; N],
 ) {
-    let bands = tables.spectral.km.bands;
-    tables.spectral.km.lookup(v, &mut r_l[..bands], &mut t_l[..bands]);
+    tables.spectral.km.lookup_bands(v, lo..hi, r_l, t_l);
     if let Some(sh) = scene.shading {
         let f = shading_factor(scene.gradient(p), path.dir, scene.volume.min_spacing(), sh);
         r_l[lo..hi].iter_mut().for_each(|r| *r *= f);
@@ -156,19 +161,22 @@ fn finish_step<const N: usize>(
     path.steps += 1;
 }
 
-fn bend<const N: usize>(path: &mut Path<N>, interaction: Interaction, scene: &Scene) {
-    let new_dir = match interaction {
-        Interaction::Refracted(d) => d,
+/// Turns the path at an interface; returns true when it was totally reflected (and so stays in its medium).
+/// Past the reflection cap a would-be reflection lets the ray go straight on into the new medium.
+fn bend<const N: usize>(path: &mut Path<N>, interaction: Interaction, scene: &Scene) -> bool {
+    let (new_dir, reflected) = match interaction {
+        Interaction::Refracted(d) => (d, false),
         Interaction::TotalInternalReflection(d) if path.reflections < scene.max_reflections => {
             path.reflections += 1;
-            d
+            (d, true)
         }
-        _ => return,
+        _ => return false,
     };
     // The new straight piece starts where the bend happens.
     path.origin = path.at(scene.step_mm, 0.0);
     path.along = 0;
     path.dir = new_dir;
+    reflected
 }
 
 impl<const N: usize> Path<N> {

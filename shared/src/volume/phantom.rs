@@ -54,15 +54,16 @@ fn to_u16(v: f32) -> u16 {
     (v.clamp(0.0, 1.0) * 65535.0).round() as u16
 }
 
-/// `n^3` voxels of 1 mm, u8, value range (0, 1): a homogeneous cube of value 128/255 (~0.5) wherever the voxel
-/// centre lies in the middle 60% ([0.2, 0.8]) along every axis, empty elsewhere.
+/// `n^3` voxels of 1 mm, u8, value range (0, 1): a homogeneous cube of value 128/255 (~0.5) occupying the middle
+/// 60% ([0.2, 0.8]) along every axis, empty elsewhere. Its faces are anti-aliased over one voxel (the value is the
+/// voxel's coverage times 128), so that gradients and refraction normals are well defined instead of staircased.
 pub fn cube(n: u32) -> Result<Volume, VolumeError> {
     let dims = [n; 3];
-    let inside = |t: f32| (0.2..=0.8).contains(&t);
-    let data = generate(
-        dims,
-        |x, y, z| if inside(x) && inside(y) && inside(z) { 128u8 } else { 0 },
-    )?;
+    let nf = n as f32;
+    let coverage = |t: f32| ((t - 0.2).min(0.8 - t) * nf + 0.5).clamp(0.0, 1.0);
+    let data = generate(dims, |x, y, z| {
+        to_u8(coverage(x) * coverage(y) * coverage(z) * (128.0 / 255.0))
+    })?;
     Volume::new(dims, [1.0; 3], VoxelData::U8(data), (0.0, 1.0))
 }
 

@@ -1,0 +1,39 @@
+//! One small image per mode, compared by CIEDE2000 with a committed reference under the central tolerance
+//! (`metric::TOLERANCE`). A missing reference fails; `SPECTRAVOL_BLESS=1` writes it on purpose.
+
+use std::path::PathBuf;
+
+use spectravol_shared::metric::assert_matches_reference;
+use spectravol_shared::render::fixtures::Fixture;
+use spectravol_shared::render::{render, RenderMode};
+
+fn reference(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/reference")
+        .join(format!("{name}.png"))
+}
+
+fn check(fixture: Fixture, mode: RenderMode, name: &str) {
+    let scene = fixture.scene(mode, 48, 64, 0.5, 31).expect("fixture scene");
+    let frame = render(&scene);
+    assert_matches_reference(&reference(name), &frame.srgb8);
+}
+
+#[test]
+fn rgba_head() {
+    check(Fixture::Head, RenderMode::Rgba, "rgba-head");
+}
+
+#[test]
+fn spectral_blue_cube() {
+    check(Fixture::BlueCube, RenderMode::Spectral, "spectral-blue-cube");
+}
+
+#[test]
+fn refractive_glass_sphere() {
+    check(
+        Fixture::GlassSphere,
+        RenderMode::SpectralRefractive,
+        "refractive-glass-sphere",
+    );
+}
