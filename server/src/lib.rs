@@ -1,1 +1,2 @@
 pub use spectravol_shared as shared;
+pub mod gpu;
