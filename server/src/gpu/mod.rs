@@ -1,7 +1,67 @@
 //! Headless wgpu ray caster (compute shaders), usable on lavapipe and real GPUs.
 //!
-//! [`device`] selects the adapter and owns the device, [`shaders`] generates the WGSL variants, [`resources`] and
-//! [`frame`] define the plain-data scene interface ([`GpuScene`]) and its upload, [`readback`] brings the image back,
-//! [`renderer`] ties it together with caches.
+//! [`device`] selects the adapter and owns the device, [`shaders`] generates the WGSL variants, [`frame`] defines
+//! the plain-data scene interface ([`GpuScene`], conventions in its module docs), [`resources`] prepares tables,
+//! volumes and the empty-space grid, [`readback`] brings the image back, [`renderer`] ties it together with caches.
 
+pub mod device;
+pub mod frame;
+pub mod readback;
+pub mod renderer;
+pub mod resources;
 pub mod shaders;
+
+use std::time::Duration;
+
+pub use device::{AdapterSummary, GpuConfig, GpuContext};
+pub use frame::{
+    CameraBasis, GpuScene, KmTable, Optics, PreIntegrationTable, RefractiveMaterial, RgbBackground, Shading,
+    SpectralBackground, SpectralMaterial, VolumeDesc, Voxels,
+};
+pub use readback::GpuImage;
+pub use renderer::GpuRenderer;
+pub use shaders::{GradientMode, ShaderMode, ShaderVariant};
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GpuError {
+    #[error("no GPU adapter matching {wanted:?} on backends {backends}; available: [{available}]")]
+    NoAdapter {
+        wanted: String,
+        backends: String,
+        available: String,
+    },
+    #[error("device request failed: {0}")]
+    RequestDevice(String),
+    #[error("GPU device lost: {0}")]
+    DeviceLost(String),
+    #[error("GPU out of memory: {0}")]
+    OutOfMemory(String),
+    #[error("GPU validation error: {0}")]
+    Validation(String),
+    #[error("GPU error outside any error scope: {0}")]
+    Uncaptured(String),
+    #[error("GPU did not finish within {0:?}")]
+    Timeout(Duration),
+    #[error("device poll failed: {0}")]
+    Poll(String),
+    #[error("buffer mapping failed: {0}")]
+    Map(String),
+    #[error("invalid scene: {0}")]
+    InvalidScene(String),
+    #[error("exceeds device limits: {0}")]
+    TooLarge(String),
+    #[error("not supported by this adapter: {0}")]
+    Unsupported(String),
+    #[error("internal renderer error: {0}")]
+    Internal(String),
+}
+
+impl GpuError {
+    /// Errors after which the context should be dropped and rebuilt.
+    pub fn is_fatal(&self) -> bool {
+        matches!(
+            self,
+            GpuError::DeviceLost(_) | GpuError::Timeout(_) | GpuError::Uncaptured(_)
+        )
+    }
+}

@@ -42,12 +42,19 @@ fn variants_contain_only_their_code() {
 
 #[test]
 fn frame_params_layout_matches_wgsl() {
-    let module = parse(&ShaderVariant::new(ShaderMode::Km { bands: 31 }, true, GradientMode::Precomputed, true));
+    let module = parse(&ShaderVariant::new(
+        ShaderMode::Km { bands: 31 },
+        true,
+        GradientMode::Precomputed,
+        true,
+    ));
     let (members, span) = module
         .types
         .iter()
         .find_map(|(_, ty)| match (&ty.name, &ty.inner) {
-            (Some(name), naga::TypeInner::Struct { members, span }) if name == "Params" => Some((members.clone(), *span)),
+            (Some(name), naga::TypeInner::Struct { members, span }) if name == "Params" => {
+                Some((members.clone(), *span))
+            }
             _ => None,
         })
         .expect("struct Params in the shader");
