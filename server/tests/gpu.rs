@@ -176,6 +176,17 @@ fn timed(r: &mut GpuRenderer, s: &GpuScene<'_>, w: u32, h: u32, what: &str) -> G
         r.last_stats()
     );
     assert_eq!(img, img2, "{what}: frames differ");
+    // Optional visual check: SPECTRAVOL_GPU_DUMP=dir writes each timed image as PNG.
+    if let Ok(dir) = std::env::var("SPECTRAVOL_GPU_DUMP") {
+        let name: String = what
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+            .collect();
+        let path = std::path::Path::new(&dir).join(format!("{name}_{w}x{h}.png"));
+        if let Err(e) = image::save_buffer(&path, &img.rgba, w, h, image::ColorType::Rgba8) {
+            eprintln!("dump {path:?}: {e}");
+        }
+    }
     img
 }
 
