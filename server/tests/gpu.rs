@@ -477,3 +477,82 @@ fn invalid_scenes_are_errors_not_panics() {
         Err(GpuError::InvalidScene(_))
     ));
 }
+
+/// Frame times at 128x128 on a 64^3 sphere (run with `--ignored --nocapture`).
+#[test]
+#[ignore]
+fn timing_128_on_64_cubed() {
+    let Some(mut r) = renderer() else { return };
+    let n = 64u32;
+    let c = n as f32 / 2.0;
+    let vox: Vec<u8> = (0..n * n * n)
+        .map(|i| {
+            let (x, y, z) = (i % n, (i / n) % n, i / (n * n));
+            let p = [x as f32 + 0.5 - c, y as f32 + 0.5 - c, z as f32 + 0.5 - c];
+            let rr = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+            ((20.0 - rr) * 64.0 + 128.0).clamp(0.0, 255.0) as u8
+        })
+        .collect();
+    let vol = VolumeDesc {
+        dataset_id: 64,
+        dims: [n, n, n],
+        spacing_mm: [1.0; 3],
+        voxels: Voxels::U8(&vox),
+    };
+    let cam = CameraBasis {
+        eye: [0.0, 0.0, -120.0],
+        ..camera()
+    };
+    let table = rgba_table(64);
+    let mut s = scene(
+        vol,
+        Optics::Rgba {
+            table: PreIntegrationTable { size: 64, rgba: &table },
+            background: RgbBackground::Color([0.1, 0.2, 0.4]),
+        },
+    );
+    s.camera = cam;
+    timed(&mut r, &s, 128, 128, "128 rgba");
+    for bands in [8u32, 31] {
+        let b = bands as usize;
+        let (mut rr, mut tt) = (vec![], vec![]);
+        for e in 0..ENTRIES {
+            for k in 0..b {
+                let inside = e as f32 / (ENTRIES - 1) as f32 > 0.5;
+                let (x, y) = if inside {
+                    km_layer(0.02 + 0.001 * k as f64, 0.1, 0.5)
+                } else {
+                    (0.0, 1.0)
+                };
+                rr.push(x);
+                tt.push(y);
+            }
+        }
+        let w = vec![[1.0 / bands as f32; 3]; b];
+        let bg = vec![0.5f32; b];
+        let mut k = scene(
+            vol,
+            Optics::Spectral {
+                bands,
+                material: SpectralMaterial::Km(KmTable {
+                    entries: ENTRIES as u32,
+                    r: &rr,
+                    t: &tt,
+                }),
+                weights: &w,
+                background: SpectralBackground::Constant(&bg),
+            },
+        );
+        k.camera = cam;
+        timed(&mut r, &k, 128, 128, &format!("128 km{bands}"));
+        let transparent: Vec<bool> = (0..ENTRIES).map(|e| e as f32 / (ENTRIES - 1) as f32 <= 0.5).collect();
+        k.transparent_entries = Some(&transparent);
+        k.shading = Some(Shading {
+            ambient: 0.3,
+            diffuse: 0.7,
+            light_dir: None,
+            gradients: GradientMode::Precomputed,
+        });
+        timed(&mut r, &k, 128, 128, &format!("128 km{bands}+ess+shaded"));
+    }
+}
