@@ -4,10 +4,11 @@
 //! camera -> front-to-back marching through the volume -> a [`Frame`] (linear RGB and 8-bit sRGB).
 //!
 //! Sampling convention, shared with the GPU shaders: a ray enters the volume box at `t0` and leaves at `t1`; it is
-//! cut into segments of exactly `step_mm`, segment i spanning [t0 + i step, t0 + (i+1) step], with
-//! `ceil((t1 - t0) / step)` segments (at most `max_steps`). The RGBA mode looks up its pre-integration table with the
-//! scalar values at the two ends of a segment; the Kubelka-Munk modes treat a segment as one homogeneous layer whose
-//! K and S are those of the scalar value at the segment's midpoint.
+//! cut into segments of exactly `step_mm`, segment i spanning [t0 + i step, t0 + (i+1) step]. The RGBA mode uses
+//! `ceil((t1 - t0) / step)` segments ([`Scene::segments`]) and looks up its pre-integration table with the scalar
+//! values at the two ends of each. The Kubelka-Munk modes treat a segment as one homogeneous layer whose K and S are
+//! those of the scalar value at the segment's midpoint, for every segment whose midpoint lies inside the box
+//! ([`Scene::layers`]). Both stop at `max_steps`.
 
 /// Runs a band-generic kernel with the smallest fixed array capacity that holds `bands`, so that a 4-band scene
 /// does not pay for 64-element arrays and the 1 nm reference grid still fits.

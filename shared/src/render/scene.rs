@@ -112,6 +112,19 @@ impl Scene {
         }
     }
 
+    /// Number of Kubelka-Munk layers between `t0` and `t1`: one per segment whose midpoint lies inside the box,
+    /// `ceil((t1 - t0) / step - 0.5)`, the same rule the refracting march applies when it stops at the first midpoint
+    /// outside the volume.
+    #[inline]
+    pub fn layers(&self, t0: f32, t1: f32) -> u32 {
+        let n = ((t1 - t0) / self.step_mm - 0.5).ceil();
+        if n.is_finite() && n > 0.0 {
+            (n as u32).min(self.max_steps)
+        } else {
+            0
+        }
+    }
+
     /// Gradient (normalised value per mm) at texture coordinate `p`.
     #[inline]
     pub fn gradient(&self, p: Vec3) -> Vec3 {
@@ -122,10 +135,15 @@ impl Scene {
     }
 
     pub fn grid(&self) -> Option<&WavelengthGrid> {
+        self.spectral_tables().map(|t| &*t.grid)
+    }
+
+    /// The Kubelka-Munk tables of either spectral mode.
+    pub fn spectral_tables(&self) -> Option<&SpectralTables> {
         match &self.mode {
             ModeTables::Rgba(_) => None,
-            ModeTables::Spectral(t) => Some(&t.grid),
-            ModeTables::Refractive(t) => Some(&t.spectral.grid),
+            ModeTables::Spectral(t) => Some(t),
+            ModeTables::Refractive(t) => Some(&t.spectral),
         }
     }
 }

@@ -56,7 +56,7 @@ pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray:
     let mut stack = Stack::<N>::clear();
     if let Some((t0, t1)) = intersect_box(&ray, volume.bounds()) {
         let dt = scene.step_mm;
-        let segments = scene.segments(t0, t1);
+        let segments = scene.layers(t0, t1);
         let a = volume.world_to_texture(ray.origin);
         let b = volume.world_to_texture(ray.origin + ray.dir) - a;
         let (mut r_l, mut t_l) = ([0f32; N], [0f32; N]);

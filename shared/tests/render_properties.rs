@@ -1,0 +1,186 @@
+//! Hard cases of the CPU reference renderer: degenerate materials, zero gradients, the refractive mode without
+//! refraction, and band count against the 1 nm reference grid. No NaN or inf may reach a pixel.
+
+use std::sync::Arc;
+
+use spectravol_shared::camera::{Camera, Projection};
+use spectravol_shared::material::map::MaterialMap;
+use spectravol_shared::material::{by_name, IndexOfRefraction, Material, SpectralCurve};
+use spectravol_shared::metric::diff_images;
+use spectravol_shared::render::fixtures::Fixture;
+use spectravol_shared::render::{render, Classification, Frame, RenderMode, Scene, SceneBuilder};
+use spectravol_shared::spectrum::WavelengthGrid;
+use spectravol_shared::volume::{Volume, VoxelData};
+
+fn uniform(k: f64, s: f64, ior: f64) -> Material {
+    Material {
+        name: "test-uniform".into(),
+        source: "test".into(),
+        k: SpectralCurve::Constant(k),
+        s: SpectralCurve::Constant(s),
+        ior: IndexOfRefraction::Constant(ior),
+    }
+}
+
+fn blue_cube_with(material: &Material, refractive: bool, bands: usize) -> Scene {
+    let fixture = Fixture::BlueCube;
+    let b = fixture.builder(32, 32);
+    let grid = Arc::new(WavelengthGrid::visible(bands).unwrap());
+    let air = by_name("air").unwrap();
+    let map = MaterialMap::from_materials(&grid, &[(0.0, &air), (0.4, &air), (0.45, material)]).unwrap();
+    let c = if refractive {
+        Classification::Refractive { map, grid }
+    } else {
+        Classification::Spectral { map, grid }
+    };
+    b.build(&c).unwrap()
+}
+
+fn assert_finite(frame: &Frame) {
+    assert!(frame.linear.iter().all(|c| c.is_finite()), "a pixel is NaN or inf");
+}
+
+/// The background each pixel sees when nothing is in front of it.
+fn background_only(scene: &Scene) -> Vec<[f64; 3]> {
+    let t = scene.spectral_tables().expect("a spectral scene");
+    let mut out = Vec::new();
+    let mut r = vec![0f32; t.km.bands];
+    for y in 0..scene.height {
+        for x in 0..scene.width {
+            let ray = scene.camera.ray(x as f32, y as f32, scene.width, scene.height);
+            match scene.background_plane.hit(ray.origin, ray.dir) {
+                Some((u, v)) => t.background.sample_into(u, v, &mut r),
+                None => r.copy_from_slice(&t.background.mean),
+            }
+            out.push(t.to_rgb(r.iter().copied()).to_array());
+        }
+    }
+    out
+}
+
+#[test]
+fn clear_media_show_exactly_the_background() {
+    for refractive in [false, true] {
+        let scene = blue_cube_with(&uniform(0.0, 0.0, 1.0), refractive, 16);
+        let frame = render(&scene);
+        assert_finite(&frame);
+        for (got, want) in frame.linear.iter().zip(background_only(&scene)) {
+            for c in 0..3 {
+                assert!(
+                    (got.to_array()[c] - want[c]).abs() < 1e-6,
+                    "refractive {refractive}: {got:?} vs {want:?}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn huge_absorption_is_black_and_finite() {
+    for refractive in [false, true] {
+        let scene = blue_cube_with(&uniform(1e6, 0.0, 1.0), refractive, 8);
+        let frame = render(&scene);
+        assert_finite(&frame);
+        // The centre of the image looks straight into the cube.
+        let c = frame.linear[(16 * 32 + 16) as usize];
+        assert!(
+            c.r.abs() < 1e-6 && c.g.abs() < 1e-6 && c.b.abs() < 1e-6,
+            "refractive {refractive}: {c:?}"
+        );
+        // Huge scattering instead: a white, finite reflector.
+        let frame = render(&blue_cube_with(&uniform(0.0, 1e6, 1.0), refractive, 8));
+        assert_finite(&frame);
+        let c = frame.linear[(16 * 32 + 16) as usize];
+        assert!(c.g > 0.2, "refractive {refractive}: {c:?}");
+    }
+}
+
+#[test]
+fn refractive_mode_without_refraction_equals_spectral_mode() {
+    let tint = by_name("blue-tint").unwrap();
+    let straight = render(&blue_cube_with(&tint, false, 16));
+    let refractive = render(&blue_cube_with(&tint, true, 16));
+    let d = diff_images(&straight.srgb8, &refractive.srgb8).unwrap();
+    assert!(d.max < 0.5, "{d:?}");
+}
+
+#[test]
+fn zero_gradients_with_shading_and_refraction_stay_finite() {
+    // A constant volume has a zero gradient everywhere: no interface to refract at, nothing to shade.
+    let n = 24;
+    let volume = Arc::new(
+        Volume::new(
+            [n; 3],
+            [1.0; 3],
+            VoxelData::U8(vec![128; (n * n * n) as usize]),
+            (0.0, 1.0),
+        )
+        .unwrap(),
+    );
+    let camera = Camera::orbit(
+        30.0,
+        20.0,
+        60.0,
+        glam::Vec3::ZERO,
+        Projection::Perspective { fov_y_deg: 40.0 },
+    )
+    .unwrap();
+    let grid = Arc::new(WavelengthGrid::visible(8).unwrap());
+    let glass = by_name("bk7").unwrap();
+    let tint = by_name("blue-tint").unwrap();
+    for material in [&glass, &tint] {
+        let map = MaterialMap::from_materials(&grid, &[(0.0, material)]).unwrap();
+        let shaded = SceneBuilder::new(volume.clone(), camera, 24, 24)
+            .build(&Classification::Refractive {
+                map: map.clone(),
+                grid: grid.clone(),
+            })
+            .unwrap();
+        let mut unshaded = SceneBuilder::new(volume.clone(), camera, 24, 24);
+        unshaded.shading = None;
+        let unshaded = unshaded
+            .build(&Classification::Spectral {
+                map,
+                grid: grid.clone(),
+            })
+            .unwrap();
+        let (a, b) = (render(&shaded), render(&unshaded));
+        assert_finite(&a);
+        assert!(diff_images(&a.srgb8, &b.srgb8).unwrap().max < 0.5);
+    }
+}
+
+#[test]
+fn every_mode_is_finite_on_every_fixture_at_coarse_and_fine_steps() {
+    for fixture in Fixture::ALL {
+        for mode in [RenderMode::Rgba, RenderMode::Spectral, RenderMode::SpectralRefractive] {
+            for step in [0.1, 3.0] {
+                assert_finite(&render(&fixture.scene(mode, 24, 16, step, 4).unwrap()));
+            }
+        }
+    }
+}
+
+#[test]
+fn thirty_one_bands_match_the_1nm_grid() {
+    let fixture = Fixture::BlueCube;
+    let frame = |grid: WavelengthGrid| {
+        let mut b = fixture.builder(32, 32);
+        b.background = Arc::new(fixture.background());
+        let map = fixture.material_map(&b.volume, &grid, false);
+        render(
+            &b.build(&Classification::Spectral {
+                map,
+                grid: Arc::new(grid),
+            })
+            .unwrap(),
+        )
+    };
+    let d = diff_images(
+        &frame(WavelengthGrid::paper()).srgb8,
+        &frame(WavelengthGrid::fine()).srgb8,
+    )
+    .unwrap();
+    println!("31 bands vs 1 nm: {d:?}");
+    assert!(d.mean < 0.5 && d.max < 2.0, "{d:?}");
+}
