@@ -66,6 +66,7 @@ pub(super) fn trace<const N: usize>(scene: &Scene, tables: &RefractiveTables, ra
 }
 
 /// Marches `path` for bands `lo..hi`, writing their final reflectance into `out`.
+#[allow(clippy::needless_range_loop)] // bands index several parallel arrays
 fn march<const N: usize>(
     scene: &Scene,
     tables: &RefractiveTables,
@@ -201,7 +202,7 @@ fn inside_unit_cube(p: Vec3) -> bool {
     p.cmpge(Vec3::ZERO).all() && p.cmple(Vec3::ONE).all()
 }
 
-#[allow(clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 fn background<const N: usize>(
     scene: &Scene,
     tables: &RefractiveTables,

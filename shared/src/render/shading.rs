@@ -36,10 +36,11 @@ impl Default for Shading {
 #[inline]
 pub fn shading_factor(gradient: Vec3, dir: Vec3, min_spacing_mm: f32, shading: Shading) -> f32 {
     let len = gradient.length();
-    let w = (len * min_spacing_mm / SURFACE_GRADIENT).clamp(0.0, 1.0);
-    if !(len > 0.0) || !len.is_finite() {
+    // Zero, NaN and infinite gradients leave the sample unshaded.
+    if !len.is_finite() || len <= 0.0 || len.is_nan() {
         return 1.0;
     }
+    let w = (len * min_spacing_mm / SURFACE_GRADIENT).clamp(0.0, 1.0);
     let cos = (gradient.dot(dir) / len).abs().min(1.0);
     1.0 + w * (shading.ambient + shading.diffuse * cos - 1.0)
 }
