@@ -8,6 +8,7 @@ pub mod color;
 pub mod material;
 pub mod metric;
 pub mod optics;
+pub mod presets;
 pub mod render;
 pub mod spectrum;
 pub mod transfer;

@@ -142,6 +142,26 @@ pub enum SpectralCurve {
 }
 
 impl SpectralCurve {
+    /// The curve times `factor` (a diluted absorber or scatterer: K and S scale with concentration).
+    pub fn scaled(&self, factor: f64) -> Self {
+        match self {
+            Self::Constant(v) => Self::Constant(v * factor),
+            Self::Tabulated {
+                start_nm,
+                step_nm,
+                values,
+            } => Self::Tabulated {
+                start_nm: *start_nm,
+                step_nm: *step_nm,
+                values: values.iter().map(|v| v * factor).collect(),
+            },
+            Self::Points { nm, values } => Self::Points {
+                nm: nm.clone(),
+                values: values.iter().map(|v| v * factor).collect(),
+            },
+        }
+    }
+
     /// The value at `nm`. Empty tables give 0 (validation rejects them).
     pub fn at(&self, nm: f64) -> f64 {
         match self {
@@ -297,6 +317,20 @@ impl MaterialSamples {
 }
 
 impl Material {
+    /// This material at `concentration` (K and S scaled, index unchanged), named `name`.
+    pub fn diluted(&self, name: &str, concentration: f64) -> Material {
+        Material {
+            name: name.to_string(),
+            source: format!(
+                "{} diluted to concentration {concentration}: K and S scaled. {}",
+                self.name, self.source
+            ),
+            k: self.k.scaled(concentration),
+            s: self.s.scaled(concentration),
+            ior: self.ior.clone(),
+        }
+    }
+
     /// A pigment from a measured opaque reflectance (see [`SpectralCurve::absorption_from_reflectance`]) with a
     /// constant scattering `s_per_mm`.
     pub fn from_reflectance(

@@ -14,8 +14,9 @@ use super::background::{BackgroundImage, BackgroundPattern};
 use super::scene::{Classification, Gradients, RenderMode, Scene, SceneBuilder, SceneError};
 use crate::camera::{Camera, Projection};
 use crate::color::Rgb;
+use crate::material::by_name;
 use crate::material::map::MaterialMap;
-use crate::material::{by_name, Material};
+use crate::presets::Builtin;
 use crate::spectrum::WavelengthGrid;
 use crate::transfer::{RgbaTransferFunction, TransferPoint};
 use crate::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
@@ -49,28 +50,34 @@ impl Fixture {
         v.unwrap_or_else(|e| panic!("fixture {} volume at n = {n}: {e}", self.name()))
     }
 
-    pub fn background(self) -> BackgroundImage {
+    /// The built-in dataset this fixture is a small copy of, if any (its defaults are used unchanged).
+    pub fn preset(self) -> Option<Builtin> {
         match self {
-            Fixture::BlueCube => BackgroundImage::from_pattern(BackgroundPattern::Squares),
-            Fixture::GlassSphere => BackgroundImage::from_pattern(BackgroundPattern::Checker {
+            Fixture::BlueCube => Some(Builtin::Cube),
+            Fixture::Head => Some(Builtin::Head),
+            Fixture::GlassSphere => None,
+        }
+    }
+
+    pub fn background(self) -> BackgroundImage {
+        match self.preset() {
+            Some(p) => BackgroundImage::from_pattern(p.background()),
+            None => BackgroundImage::from_pattern(BackgroundPattern::Checker {
                 a: Rgb::new(0.9, 0.9, 0.9),
                 b: Rgb::new(0.05, 0.05, 0.3),
                 cells: 8,
             }),
-            Fixture::Head => BackgroundImage::solid(Rgb::new(0.02, 0.02, 0.02)),
         }
     }
 
     pub fn camera(self, volume: &Volume) -> Camera {
+        if let Some(p) = self.preset() {
+            return p.camera(volume);
+        }
         let size = volume.extent().max_element();
-        let (az, el) = match self {
-            Fixture::BlueCube => (25.0, 15.0),
-            Fixture::GlassSphere => (0.0, 0.0),
-            Fixture::Head => (35.0, 20.0),
-        };
         Camera::orbit(
-            az,
-            el,
+            0.0,
+            0.0,
             2.2 * size,
             Vec3::ZERO,
             Projection::Perspective { fov_y_deg: 30.0 },
@@ -80,58 +87,39 @@ impl Fixture {
 
     /// The transfer function of the RGBA mode, in the volume's data units.
     pub fn transfer_function(self, volume: &Volume) -> RgbaTransferFunction {
+        if let Some(p) = self.preset() {
+            return p.transfer_function(volume);
+        }
         let d = |v: f64| volume.to_data_units(v);
         let p = |v: f64, rgb: [f64; 3], alpha: f64| TransferPoint {
             value: d(v),
             rgb: Rgb::from_array(rgb),
             alpha,
         };
-        let points = match self {
-            Fixture::BlueCube => vec![
-                p(0.0, [0.0, 0.0, 0.0], 0.0),
-                p(0.4, [0.0, 0.0, 0.0], 0.0),
-                p(0.45, [0.1, 0.25, 0.9], 0.06),
-                p(1.0, [0.1, 0.25, 0.9], 0.06),
-            ],
-            Fixture::GlassSphere => vec![
-                p(0.0, [0.0, 0.0, 0.0], 0.0),
-                p(0.3, [0.0, 0.0, 0.0], 0.0),
-                p(0.5, [0.9, 0.9, 1.0], 0.03),
-                p(1.0, [0.9, 0.9, 1.0], 0.03),
-            ],
-            Fixture::Head => vec![
-                p(0.0, [0.0, 0.0, 0.0], 0.0),
-                p(0.1, [0.0, 0.0, 0.0], 0.0),
-                p(0.2, [0.8, 0.45, 0.4], 0.02),
-                p(0.35, [0.9, 0.6, 0.5], 0.05),
-                p(0.8, [1.0, 0.95, 0.85], 0.08),
-                p(1.0, [1.0, 0.95, 0.85], 0.1),
-            ],
-        };
+        let points = vec![
+            p(0.0, [0.0, 0.0, 0.0], 0.0),
+            p(0.3, [0.0, 0.0, 0.0], 0.0),
+            p(0.5, [0.9, 0.9, 1.0], 0.03),
+            p(1.0, [0.9, 0.9, 1.0], 0.03),
+        ];
         RgbaTransferFunction::new(points).unwrap_or_else(|e| panic!("fixture transfer function: {e}"))
     }
 
     /// The material map of the spectral modes, in the volume's data units. `refractive` picks refracting materials
     /// where the fixture has them (the blue cube becomes blue glass).
     pub fn material_map(self, volume: &Volume, grid: &WavelengthGrid, refractive: bool) -> MaterialMap {
-        let d = |v: f64| volume.to_data_units(v);
-        let m = |name: &str| -> Material { by_name(name).unwrap_or_else(|| panic!("library material {name}")) };
-        let points: Vec<(f64, Material)> = match self {
-            Fixture::BlueCube => {
-                let blue = if refractive { m("blue-glass") } else { m("blue-tint") };
-                vec![(d(0.0), m("air")), (d(0.4), m("air")), (d(0.45), blue)]
+        let map = match self.preset() {
+            Some(p) => p.material_map(volume, grid, refractive),
+            None => {
+                let (air, glass) = (by_name("air"), by_name("sf11"));
+                let (Some(air), Some(glass)) = (air, glass) else {
+                    panic!("library materials air and sf11")
+                };
+                let d = |v: f64| volume.to_data_units(v);
+                MaterialMap::from_materials(grid, &[(d(0.0), &air), (d(0.35), &air), (d(0.45), &glass)])
             }
-            Fixture::GlassSphere => vec![(d(0.0), m("air")), (d(0.35), m("air")), (d(0.45), m("sf11"))],
-            Fixture::Head => vec![
-                (d(0.0), m("air")),
-                (d(0.1), m("air")),
-                (d(0.2), m("soft-tissue")),
-                (d(0.5), m("haemoglobin")),
-                (d(1.0), m("bone")),
-            ],
         };
-        let refs: Vec<(f64, &Material)> = points.iter().map(|(v, mat)| (*v, mat)).collect();
-        MaterialMap::from_materials(grid, &refs).unwrap_or_else(|e| panic!("fixture material map: {e}"))
+        map.unwrap_or_else(|e| panic!("fixture material map: {e}"))
     }
 
     pub fn classification(self, mode: RenderMode, volume: &Volume, bands: usize) -> Classification {

@@ -67,6 +67,52 @@ pub fn cube(n: u32) -> Result<Volume, VolumeError> {
     Volume::new(dims, [1.0; 3], VoxelData::U8(data), (0.0, 1.0))
 }
 
+/// Normalised values of the parts of [`refractive_box`]: air 0, then the walls, then glass at 1.
+pub mod box_values {
+    pub const LEFT_WALL: f32 = 0.2;
+    pub const RIGHT_WALL: f32 = 0.3;
+    pub const BACK_WALL: f32 = 0.4;
+    pub const FLOOR: f32 = 0.5;
+    pub const GLASS: f32 = 1.0;
+}
+
+/// The paper's Fig. 5 scene, `n^3` voxels of 1 mm, u8, value range (0, 1): an open box whose left, right and back
+/// walls and floor have different values (see [`box_values`]), each `n/16` voxels thick, and inside it a glass
+/// cube of side `0.36 n`, turned 30 degrees about the vertical and tilted 20 degrees, so that rays entering its
+/// faces refract, disperse and are totally reflected inside. All surfaces are anti-aliased over one voxel.
+pub fn refractive_box(n: u32) -> Result<Volume, VolumeError> {
+    use box_values::*;
+    let dims = [n; 3];
+    let nf = n as f32;
+    let wall = (n as f32 / 16.0).max(2.0) / nf;
+    // Coverage of the slab lo <= t <= hi for a voxel centre at t, over one voxel.
+    let slab = move |t: f32, lo: f32, hi: f32| ((t - lo).min(hi - t) * nf + 0.5).clamp(0.0, 1.0);
+    let (sa, ca) = 30f32.to_radians().sin_cos();
+    let (st, ct) = 20f32.to_radians().sin_cos();
+    let half = 0.18;
+    let data = generate(dims, |x, y, z| {
+        // Glass first: it sits inside, away from the walls.
+        let (px, py, pz) = (x - 0.5, y - 0.45, z - 0.5);
+        let (qx, qz) = (ca * px + sa * pz, -sa * px + ca * pz);
+        let (qy, qz) = (ct * py - st * qz, st * py + ct * qz);
+        let glass = slab(qx, -half, half) * slab(qy, -half, half) * slab(qz, -half, half);
+        if glass > 0.0 {
+            return to_u8(glass * GLASS);
+        }
+        let parts = [
+            (slab(x, 0.0, wall), LEFT_WALL),
+            (slab(x, 1.0 - wall, 1.0), RIGHT_WALL),
+            (slab(z, 0.0, wall), BACK_WALL),
+            (slab(y, 0.0, wall), FLOOR),
+        ];
+        let (cover, value) = parts
+            .iter()
+            .fold((0.0f32, 0.0f32), |acc, &(c, v)| if c > acc.0 { (c, v) } else { acc });
+        to_u8(cover * value)
+    })?;
+    Volume::new(dims, [1.0; 3], VoxelData::U8(data), (0.0, 1.0))
+}
+
 /// `n^3` voxels of 1 mm, u8, value range (0, 1): a homogeneous sphere of value 200/255 and radius 0.35 n voxels at
 /// the centre, its surface anti-aliased over one voxel so that gradients (refraction normals) are well defined.
 pub fn sphere(n: u32) -> Result<Volume, VolumeError> {

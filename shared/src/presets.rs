@@ -1,0 +1,270 @@
+//! The built-in datasets of the service, reproducing the paper's scenes, with their default transfer functions,
+//! material maps, backgrounds and cameras. Generated deterministically, so no files are needed.
+//!
+//! - `cube` (Fig. 4): a homogeneous, semi-transparent blue cube in front of yellow and red squares; through the
+//!   cube yellow turns green and red loses its colour.
+//! - `refractive-cube` (Fig. 5): a dense-flint glass cube in an open box with red, green, blue and white walls:
+//!   refraction, total internal reflection, dispersion.
+//! - `head`: a 3D Shepp-Logan head phantom of 256x256x225 voxels (u16) with soft tissue, blood-like and bone
+//!   materials.
+//! - `convection` (Fig. 7): a convection-like temperature field of 256x256x64 voxels, in kelvin.
+
+use glam::Vec3;
+
+use crate::camera::{Camera, Projection};
+use crate::color::Rgb;
+use crate::material::map::{MaterialMap, MaterialMapError};
+use crate::material::{by_name, Material};
+use crate::render::background::BackgroundPattern;
+use crate::render::RenderMode;
+use crate::spectrum::WavelengthGrid;
+use crate::transfer::{RgbaTransferFunction, TransferPoint};
+use crate::volume::phantom::{self, box_values};
+use crate::volume::{Volume, VolumeError};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Builtin {
+    Cube,
+    RefractiveCube,
+    Head,
+    Convection,
+}
+
+fn material(name: &str) -> Material {
+    // The names below are the library's own; a missing one is a defect caught by the tests.
+    by_name(name).unwrap_or_else(|| panic!("library material {name} is missing"))
+}
+
+impl Builtin {
+    pub const ALL: [Builtin; 4] = [
+        Builtin::Cube,
+        Builtin::RefractiveCube,
+        Builtin::Head,
+        Builtin::Convection,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Builtin::Cube => "cube",
+            Builtin::RefractiveCube => "refractive-cube",
+            Builtin::Head => "head",
+            Builtin::Convection => "convection",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Builtin> {
+        Self::ALL.into_iter().find(|b| b.name() == name)
+    }
+
+    pub fn description(self) -> &'static str {
+        match self {
+            Builtin::Cube => "Fig. 4: a semi-transparent blue cube before yellow and red squares",
+            Builtin::RefractiveCube => "Fig. 5: a dense-flint glass cube in a box with coloured walls",
+            Builtin::Head => "3D Shepp-Logan head phantom, 256x256x225, u16",
+            Builtin::Convection => "Fig. 7: convection-like temperature field in kelvin, 256x256x64",
+        }
+    }
+
+    /// The mode that shows the scene's point.
+    pub fn default_mode(self) -> RenderMode {
+        match self {
+            Builtin::Cube | Builtin::Convection => RenderMode::Spectral,
+            Builtin::RefractiveCube => RenderMode::SpectralRefractive,
+            Builtin::Head => RenderMode::Rgba,
+        }
+    }
+
+    /// The dataset at its full size.
+    pub fn generate(self) -> Result<Volume, VolumeError> {
+        match self {
+            Builtin::Cube => phantom::cube(128),
+            Builtin::RefractiveCube => phantom::refractive_box(128),
+            Builtin::Head => phantom::shepp_logan_3d([256, 256, 225]),
+            Builtin::Convection => phantom::convection([256, 256, 64]),
+        }
+    }
+
+    /// The same dataset at about `n` voxels per side (for tests).
+    pub fn generate_small(self, n: u32) -> Result<Volume, VolumeError> {
+        match self {
+            Builtin::Cube => phantom::cube(n),
+            Builtin::RefractiveCube => phantom::refractive_box(n),
+            Builtin::Head => phantom::shepp_logan_3d([n, n, n * 225 / 256]),
+            Builtin::Convection => phantom::convection([n, n, (n / 4).max(2)]),
+        }
+    }
+
+    pub fn background(self) -> BackgroundPattern {
+        match self {
+            Builtin::Cube => BackgroundPattern::Squares,
+            Builtin::RefractiveCube => BackgroundPattern::Solid(Rgb::new(0.8, 0.8, 0.8)),
+            Builtin::Head | Builtin::Convection => BackgroundPattern::Solid(Rgb::new(0.02, 0.02, 0.02)),
+        }
+    }
+
+    /// Orbit parameters (azimuth, elevation in degrees, distance in multiples of the volume's largest extent).
+    pub fn default_orbit(self) -> (f32, f32, f32) {
+        match self {
+            Builtin::Cube => (25.0, 15.0, 2.2),
+            Builtin::RefractiveCube => (0.0, 15.0, 2.0),
+            Builtin::Head => (35.0, 20.0, 2.2),
+            Builtin::Convection => (30.0, 25.0, 2.0),
+        }
+    }
+
+    pub fn camera(self, volume: &Volume) -> Camera {
+        let (az, el, d) = self.default_orbit();
+        let size = volume.extent().max_element();
+        Camera::orbit(
+            az,
+            el,
+            d * size,
+            Vec3::ZERO,
+            Projection::Perspective { fov_y_deg: 30.0 },
+        )
+        .unwrap_or_else(|e| panic!("preset camera: {e}"))
+    }
+
+    /// The default transfer function of the RGBA mode, in the volume's data units.
+    pub fn transfer_function(self, volume: &Volume) -> RgbaTransferFunction {
+        let d = |v: f64| volume.to_data_units(v);
+        let p = |v: f64, rgb: [f64; 3], alpha: f64| TransferPoint {
+            value: d(v),
+            rgb: Rgb::from_array(rgb),
+            alpha,
+        };
+        let clear = [0.0, 0.0, 0.0];
+        let points = match self {
+            Builtin::Cube => vec![
+                p(0.0, clear, 0.0),
+                p(0.4, clear, 0.0),
+                p(0.45, [0.1, 0.25, 0.9], 0.06),
+                p(1.0, [0.1, 0.25, 0.9], 0.06),
+            ],
+            Builtin::RefractiveCube => vec![
+                p(0.0, clear, 0.0),
+                p(0.1, clear, 0.0),
+                p(box_values::LEFT_WALL as f64, [0.7, 0.1, 0.1], 0.8),
+                p(box_values::RIGHT_WALL as f64, [0.1, 0.6, 0.15], 0.8),
+                p(box_values::BACK_WALL as f64, [0.1, 0.2, 0.7], 0.8),
+                p(box_values::FLOOR as f64, [0.85, 0.85, 0.85], 0.8),
+                p(0.6, [0.9, 0.95, 1.0], 0.02),
+                p(1.0, [0.9, 0.95, 1.0], 0.02),
+            ],
+            Builtin::Head => vec![
+                p(0.0, clear, 0.0),
+                p(0.1, clear, 0.0),
+                p(0.2, [0.8, 0.45, 0.4], 0.02),
+                p(0.35, [0.9, 0.6, 0.5], 0.05),
+                p(0.8, [1.0, 0.95, 0.85], 0.08),
+                p(1.0, [1.0, 0.95, 0.85], 0.1),
+            ],
+            // A cold-to-hot map with the mean temperature clear, as usual for plumes.
+            Builtin::Convection => vec![
+                p(0.0, [0.05, 0.2, 0.8], 0.05),
+                p(0.35, [0.2, 0.5, 0.9], 0.01),
+                p(0.5, clear, 0.0),
+                p(0.65, [0.9, 0.6, 0.1], 0.01),
+                p(1.0, [0.9, 0.15, 0.05], 0.08),
+            ],
+        };
+        RgbaTransferFunction::new(points).unwrap_or_else(|e| panic!("preset transfer function: {e}"))
+    }
+
+    /// The default material map points (data units, material) for the spectral modes; `refractive` picks
+    /// refracting materials where the scene has them.
+    pub fn material_points(self, volume: &Volume, refractive: bool) -> Vec<(f64, Material)> {
+        let d = |v: f64| volume.to_data_units(v);
+        let m = material;
+        match self {
+            Builtin::Cube => {
+                let blue = if refractive { m("blue-glass") } else { m("blue-tint") };
+                vec![(d(0.0), m("air")), (d(0.4), m("air")), (d(0.45), blue)]
+            }
+            Builtin::RefractiveCube => {
+                let glass = if refractive {
+                    m("sf11")
+                } else {
+                    m("blue-tint").diluted("faint-tint", 0.05)
+                };
+                vec![
+                    (d(0.0), m("air")),
+                    (d(0.1), m("air")),
+                    (d(box_values::LEFT_WALL as f64), m("cc-red")),
+                    (d(box_values::RIGHT_WALL as f64), m("cc-green")),
+                    (d(box_values::BACK_WALL as f64), m("cc-blue")),
+                    (d(box_values::FLOOR as f64), m("cc-white")),
+                    (d(0.6), m("air")),
+                    (d(0.9), glass.clone()),
+                    (d(1.0), glass),
+                ]
+            }
+            Builtin::Head => vec![
+                (d(0.0), m("air")),
+                (d(0.1), m("air")),
+                (d(0.2), m("soft-tissue")),
+                (d(0.5), m("haemoglobin")),
+                (d(1.0), m("bone")),
+            ],
+            // Cold water blue, hot water orange-red, the mean clear; dilute pigments keep the volume translucent.
+            Builtin::Convection => vec![
+                (d(0.0), m("cc-blue").diluted("cold", 0.05)),
+                (d(0.4), m("cc-blue").diluted("cool", 0.005)),
+                (d(0.5), m("air")),
+                (d(0.6), m("cc-orange").diluted("warm", 0.005)),
+                (d(1.0), m("cc-red").diluted("hot", 0.05)),
+            ],
+        }
+    }
+
+    pub fn material_map(
+        self,
+        volume: &Volume,
+        grid: &WavelengthGrid,
+        refractive: bool,
+    ) -> Result<MaterialMap, MaterialMapError> {
+        let points = self.material_points(volume, refractive);
+        let refs: Vec<(f64, &Material)> = points.iter().map(|(v, m)| (*v, m)).collect();
+        MaterialMap::from_materials(grid, &refs)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_preset_builds_at_small_size() {
+        let grid = WavelengthGrid::visible(8).unwrap();
+        for b in Builtin::ALL {
+            let v = b.generate_small(24).unwrap();
+            let _ = b.transfer_function(&v);
+            for refractive in [false, true] {
+                b.material_map(&v, &grid, refractive).unwrap();
+            }
+            let _ = b.camera(&v);
+            assert_eq!(Builtin::from_name(b.name()), Some(b));
+        }
+    }
+
+    #[test]
+    fn refractive_cube_has_every_part() {
+        let v = phantom::refractive_box(64).unwrap();
+        let crate::volume::VoxelData::U8(data) = v.data() else {
+            panic!("u8 expected")
+        };
+        for value in [
+            box_values::LEFT_WALL,
+            box_values::RIGHT_WALL,
+            box_values::BACK_WALL,
+            box_values::FLOOR,
+            1.0,
+        ] {
+            let code = (value * 255.0).round() as u8;
+            assert!(
+                data.iter().filter(|&&x| x == code).count() > 100,
+                "value {value} is missing"
+            );
+        }
+    }
+}
