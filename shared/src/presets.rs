@@ -141,16 +141,30 @@ impl Builtin {
                 p(0.45, [0.1, 0.25, 0.9], 0.06),
                 p(1.0, [0.1, 0.25, 0.9], 0.06),
             ],
-            Builtin::RefractiveCube => vec![
-                p(0.0, clear, 0.0),
-                p(0.1, clear, 0.0),
-                p(box_values::LEFT_WALL as f64, [0.7, 0.1, 0.1], 0.8),
-                p(box_values::RIGHT_WALL as f64, [0.1, 0.6, 0.15], 0.8),
-                p(box_values::BACK_WALL as f64, [0.1, 0.2, 0.7], 0.8),
-                p(box_values::FLOOR as f64, [0.85, 0.85, 0.85], 0.8),
-                p(0.6, [0.9, 0.95, 1.0], 0.02),
-                p(1.0, [0.9, 0.95, 1.0], 0.02),
-            ],
+            Builtin::RefractiveCube => {
+                // Narrow plateaus with clear gaps, so that the fringe a surface crosses is mostly clear.
+                let mut points = vec![p(0.0, clear, 0.0), p(0.12, clear, 0.0)];
+                let glass = box_values::GLASS as f64;
+                points.extend([
+                    p(glass - 0.04, [0.9, 0.95, 1.0], 0.02),
+                    p(glass + 0.04, [0.9, 0.95, 1.0], 0.02),
+                ]);
+                for (v, rgb) in [
+                    (box_values::BACK_WALL, [0.1, 0.2, 0.7]),
+                    (box_values::FLOOR, [0.85, 0.85, 0.85]),
+                    (box_values::LEFT_WALL, [0.7, 0.1, 0.1]),
+                    (box_values::RIGHT_WALL, [0.1, 0.6, 0.15]),
+                ] {
+                    let v = v as f64;
+                    points.extend([
+                        p(v - 0.06, clear, 0.0),
+                        p(v - 0.03, rgb, 0.8),
+                        p(v + 0.03, rgb, 0.8),
+                        p(v + 0.06, clear, 0.0),
+                    ]);
+                }
+                points
+            }
             Builtin::Head => vec![
                 p(0.0, clear, 0.0),
                 p(0.1, clear, 0.0),
@@ -187,17 +201,24 @@ impl Builtin {
                 } else {
                     m("blue-tint").diluted("faint-tint", 0.05)
                 };
-                vec![
-                    (d(0.0), m("air")),
-                    (d(0.1), m("air")),
-                    (d(box_values::LEFT_WALL as f64), m("cc-red")),
-                    (d(box_values::RIGHT_WALL as f64), m("cc-green")),
-                    (d(box_values::BACK_WALL as f64), m("cc-blue")),
-                    (d(box_values::FLOOR as f64), m("cc-white")),
-                    (d(0.6), m("air")),
-                    (d(0.9), glass.clone()),
-                    (d(1.0), glass),
-                ]
+                let g = box_values::GLASS as f64;
+                let mut points = vec![(d(0.0), m("air")), (d(0.12), m("air")), (d(g - 0.01), glass.clone())];
+                points.push((d(g + 0.01), glass));
+                for (v, name) in [
+                    (box_values::BACK_WALL, "cc-blue"),
+                    (box_values::FLOOR, "cc-white"),
+                    (box_values::LEFT_WALL, "cc-red"),
+                    (box_values::RIGHT_WALL, "cc-green"),
+                ] {
+                    let v = v as f64;
+                    points.extend([
+                        (d(v - 0.006), m("air")),
+                        (d(v - 0.004), m(name)),
+                        (d(v + 0.004), m(name)),
+                        (d(v + 0.006), m("air")),
+                    ]);
+                }
+                points
             }
             Builtin::Head => vec![
                 (d(0.0), m("air")),
@@ -260,7 +281,7 @@ mod tests {
             box_values::FLOOR,
             1.0,
         ] {
-            let code = (value * 255.0).round() as u8;
+            let code = (value * 65535.0).round() as u16;
             assert!(
                 data.iter().filter(|&&x| x == code).count() > 100,
                 "value {value} is missing"

@@ -67,19 +67,23 @@ pub fn cube(n: u32) -> Result<Volume, VolumeError> {
     Volume::new(dims, [1.0; 3], VoxelData::U8(data), (0.0, 1.0))
 }
 
-/// Normalised values of the parts of [`refractive_box`]: air 0, then the walls, then glass at 1.
+/// Normalised values of the parts of [`refractive_box`]. Trilinear interpolation between air (0) and a part passes
+/// through every lower value, so the glass, the most visible surface, has the lowest value (its fringe in front
+/// of the walls only bends rays that are about to stop in the wall anyway), then the walls in order of visibility.
 pub mod box_values {
-    pub const LEFT_WALL: f32 = 0.2;
-    pub const RIGHT_WALL: f32 = 0.3;
+    pub const GLASS: f32 = 0.2;
     pub const BACK_WALL: f32 = 0.4;
-    pub const FLOOR: f32 = 0.5;
-    pub const GLASS: f32 = 1.0;
+    pub const FLOOR: f32 = 0.55;
+    pub const LEFT_WALL: f32 = 0.7;
+    pub const RIGHT_WALL: f32 = 0.85;
 }
 
-/// The paper's Fig. 5 scene, `n^3` voxels of 1 mm, u8, value range (0, 1): an open box whose left, right and back
+/// The paper's Fig. 5 scene, `n^3` voxels of 1 mm, u16, value range (0, 1): an open box whose left, right and back
 /// walls and floor have different values (see [`box_values`]), each `n/16` voxels thick, and inside it a glass
 /// cube of side `0.36 n`, turned 30 degrees about the vertical and tilted 20 degrees, so that rays entering its
-/// faces refract, disperse and are totally reflected inside. All surfaces are anti-aliased over one voxel.
+/// faces refract, disperse and are totally reflected inside. All surfaces are anti-aliased over one voxel. It is
+/// 16-bit so that material maps can give each part a narrow plateau of values: a sample on a surface then rarely
+/// falls into another part's plateau on the way from air.
 pub fn refractive_box(n: u32) -> Result<Volume, VolumeError> {
     use box_values::*;
     let dims = [n; 3];
@@ -97,7 +101,7 @@ pub fn refractive_box(n: u32) -> Result<Volume, VolumeError> {
         let (qy, qz) = (ct * py - st * qz, st * py + ct * qz);
         let glass = slab(qx, -half, half) * slab(qy, -half, half) * slab(qz, -half, half);
         if glass > 0.0 {
-            return to_u8(glass * GLASS);
+            return to_u16(glass * GLASS);
         }
         let parts = [
             (slab(x, 0.0, wall), LEFT_WALL),
@@ -108,9 +112,9 @@ pub fn refractive_box(n: u32) -> Result<Volume, VolumeError> {
         let (cover, value) = parts
             .iter()
             .fold((0.0f32, 0.0f32), |acc, &(c, v)| if c > acc.0 { (c, v) } else { acc });
-        to_u8(cover * value)
+        to_u16(cover * value)
     })?;
-    Volume::new(dims, [1.0; 3], VoxelData::U8(data), (0.0, 1.0))
+    Volume::new(dims, [1.0; 3], VoxelData::U16(data), (0.0, 1.0))
 }
 
 /// `n^3` voxels of 1 mm, u8, value range (0, 1): a homogeneous sphere of value 200/255 and radius 0.35 n voxels at
