@@ -271,16 +271,17 @@ mod tests {
     #[test]
     fn refractive_cube_has_every_part() {
         let v = phantom::refractive_box(64).unwrap();
-        let crate::volume::VoxelData::U8(data) = v.data() else {
-            panic!("u8 expected")
+        let crate::volume::VoxelData::U16(data) = v.data() else {
+            panic!("u16 expected")
         };
-        for value in [
-            box_values::LEFT_WALL,
-            box_values::RIGHT_WALL,
+        let parts = [
+            box_values::GLASS,
             box_values::BACK_WALL,
             box_values::FLOOR,
-            1.0,
-        ] {
+            box_values::LEFT_WALL,
+            box_values::RIGHT_WALL,
+        ];
+        for value in parts {
             let code = (value * 65535.0).round() as u16;
             assert!(
                 data.iter().filter(|&&x| x == code).count() > 100,
