@@ -1,0 +1,14 @@
+//! The HTTP layer: routes, request types, the error type, extractors, the OpenAPI document, PNG encoding.
+
+pub mod error;
+pub mod extract;
+pub mod openapi;
+pub mod png;
+pub mod routes;
+pub mod types;
+
+#[cfg(test)]
+mod tests;
+
+pub use error::ApiError;
+pub use routes::app;

@@ -1,0 +1,280 @@
+//! The hand-written OpenAPI 3 document served at `/api/v1/openapi.json`. Tests check it against the router's
+//! routes, the request structs' fields and the render query parameters.
+
+use serde_json::{json, Value};
+
+fn error_response(description: &str) -> Value {
+    json!({ "description": description, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Error" } } } })
+}
+
+fn query_param(name: &str, schema: Value, required: bool, description: &str) -> Value {
+    json!({ "name": name, "in": "query", "required": required, "schema": schema, "description": description })
+}
+
+fn vec3_csv() -> Value {
+    json!({ "type": "string", "pattern": "^[^,]+,[^,]+,[^,]+$", "description": "x,y,z" })
+}
+
+pub fn document() -> Value {
+    let num = json!({ "type": "number" });
+    let vec3 = json!({ "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3 });
+    let render_query = vec![
+        query_param("dataset", json!({ "type": "string" }), true, "dataset id"),
+        query_param("width", json!({ "type": "integer", "minimum": 1 }), true, "pixels"),
+        query_param("height", json!({ "type": "integer", "minimum": 1 }), true, "pixels"),
+        query_param(
+            "azimuth",
+            num.clone(),
+            false,
+            "orbit azimuth in degrees (camera.azimuth_deg)",
+        ),
+        query_param("elevation", num.clone(), false, "orbit elevation in degrees, (-90, 90)"),
+        query_param("distance", num.clone(), false, "orbit distance, > 0"),
+        query_param("target", vec3_csv(), false, "orbit or look-at target"),
+        query_param(
+            "eye",
+            vec3_csv(),
+            false,
+            "look-at eye (selects the look-at camera; needs target and up)",
+        ),
+        query_param("up", vec3_csv(), false, "look-at up vector"),
+        query_param("fov", num.clone(), false, "vertical field of view in degrees, (0, 180)"),
+        query_param(
+            "orthographic",
+            json!({ "type": "boolean" }),
+            false,
+            "orthographic projection",
+        ),
+        query_param("mode", json!({ "$ref": "#/components/schemas/RenderMode" }), false, ""),
+        query_param(
+            "step",
+            num.clone(),
+            false,
+            "step in units of the smallest voxel spacing, (0, 16]",
+        ),
+        query_param(
+            "bands",
+            json!({ "type": "integer", "minimum": 1, "maximum": 64 }),
+            false,
+            "",
+        ),
+        query_param(
+            "renderer",
+            json!({ "$ref": "#/components/schemas/Renderer" }),
+            false,
+            "",
+        ),
+        query_param("shading", json!({ "type": "boolean" }), false, ""),
+        query_param(
+            "gradient",
+            json!({ "$ref": "#/components/schemas/Gradient" }),
+            false,
+            "",
+        ),
+        query_param("precomputed_gradients", json!({ "type": "boolean" }), false, ""),
+        query_param(
+            "transfer_function",
+            json!({ "type": "string" }),
+            false,
+            "TransferFunction as JSON",
+        ),
+        query_param("materials", json!({ "type": "string" }), false, "Materials as JSON"),
+        query_param(
+            "background",
+            json!({ "type": "string" }),
+            false,
+            "r,g,b (linear) or squares|checker|white|black",
+        ),
+        query_param(
+            "max_reflections",
+            json!({ "type": "integer", "minimum": 0, "maximum": 32 }),
+            false,
+            "",
+        ),
+    ];
+    let png_response = json!({
+        "description": "the rendered frame (sRGB PNG)",
+        "headers": {
+            "X-Render-Time-Ms": { "schema": { "type": "number" }, "description": "time inside the renderer" },
+            "X-Renderer": { "schema": { "type": "string" }, "description": "GPU adapter name, or cpu" },
+            "X-Settings": { "schema": { "type": "string" }, "description": "RenderSettings as compact JSON" }
+        },
+        "content": { "image/png": { "schema": { "type": "string", "format": "binary" } } }
+    });
+    let render_errors = json!({
+        "200": png_response,
+        "400": error_response("malformed request"),
+        "404": error_response("unknown dataset"),
+        "413": error_response("body too large"),
+        "422": error_response("invalid field (see error.field)"),
+        "503": error_response("queue full or overloaded (Retry-After)"),
+        "504": error_response("render timed out")
+    });
+
+    json!({
+        "openapi": "3.0.3",
+        "info": {
+            "title": "spectravol",
+            "version": env!("CARGO_PKG_VERSION"),
+            "description": "Spectral volume rendering (RGBA, Kubelka-Munk spectral, refractive) over HTTP. Errors are {\"error\": {\"code\", \"message\", \"field\"}}."
+        },
+        "paths": {
+            "/health": { "get": { "operationId": "health", "responses": {
+                "200": { "description": "renderer and store status", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Health" } } } }
+            } } },
+            "/api/v1/openapi.json": { "get": { "operationId": "openapi", "responses": {
+                "200": { "description": "this document", "content": { "application/json": { "schema": { "type": "object" } } } }
+            } } },
+            "/api/v1/datasets": {
+                "get": { "operationId": "listDatasets", "responses": {
+                    "200": { "description": "all datasets", "content": { "application/json": { "schema": {
+                        "type": "object", "properties": { "datasets": { "type": "array", "items": { "$ref": "#/components/schemas/DatasetSummary" } } } } } } }
+                } },
+                "post": {
+                    "operationId": "uploadDataset",
+                    "description": "Raw voxels (x fastest) as the body, exactly dims x dtype size bytes. i16 is stored as u16 offset by 32768 (value range [-32768, 32767]); f32 is scaled to u16 between its min and max (NaN/inf rejected).",
+                    "parameters": [
+                        query_param("name", json!({ "type": "string", "minLength": 1, "maxLength": 128 }), true, ""),
+                        query_param("dims", vec3_csv(), true, "X,Y,Z voxels"),
+                        query_param("dtype", json!({ "type": "string", "enum": ["u8", "u16", "i16", "f32"] }), true, ""),
+                        query_param("spacing", vec3_csv(), false, "SX,SY,SZ in mm, default 1,1,1"),
+                        query_param("endian", json!({ "type": "string", "enum": ["little", "big"] }), false, "default little")
+                    ],
+                    "requestBody": { "required": true, "content": { "application/octet-stream": { "schema": { "type": "string", "format": "binary" } } } },
+                    "responses": {
+                        "201": { "description": "created", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Dataset" } } } },
+                        "400": error_response("body length does not match dims x dtype"),
+                        "413": error_response("larger than the upload limit or memory budget"),
+                        "422": error_response("invalid parameter or non-finite f32 voxel")
+                    }
+                }
+            },
+            "/api/v1/datasets/{id}": {
+                "parameters": [ { "name": "id", "in": "path", "required": true, "schema": { "type": "string" } } ],
+                "get": { "operationId": "getDataset", "responses": {
+                    "200": { "description": "the dataset", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Dataset" } } } },
+                    "404": error_response("unknown dataset")
+                } },
+                "delete": { "operationId": "deleteDataset", "responses": {
+                    "204": { "description": "deleted" },
+                    "403": error_response("built-in datasets cannot be deleted"),
+                    "404": error_response("unknown dataset")
+                } }
+            },
+            "/api/v1/materials": { "get": { "operationId": "listMaterials", "responses": {
+                "200": { "description": "the material library", "content": { "application/json": { "schema": {
+                    "type": "object", "properties": { "materials": { "type": "array", "items": { "type": "object", "properties": { "name": { "type": "string" } } } } } } } } }
+            } } },
+            "/api/v1/render": {
+                "get": { "operationId": "renderGet", "parameters": render_query, "responses": render_errors.clone() },
+                "post": {
+                    "operationId": "render",
+                    "requestBody": { "required": true, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/RenderRequest" } } } },
+                    "responses": render_errors
+                }
+            }
+        },
+        "components": { "schemas": {
+            "Error": { "type": "object", "required": ["error"], "properties": { "error": {
+                "type": "object", "required": ["code", "message", "field"],
+                "properties": { "code": { "type": "string" }, "message": { "type": "string" }, "field": { "type": "string", "nullable": true } } } } },
+            "RenderMode": { "type": "string", "enum": ["rgba", "spectral", "spectral_refractive"] },
+            "Renderer": { "type": "string", "enum": ["auto", "gpu", "cpu"] },
+            "Gradient": { "type": "string", "enum": ["central", "sobel"] },
+            "Vec3": vec3,
+            "RenderRequest": {
+                "type": "object", "additionalProperties": false, "required": ["dataset", "width", "height"],
+                "properties": {
+                    "dataset": { "type": "string" },
+                    "width": { "type": "integer", "minimum": 1 },
+                    "height": { "type": "integer", "minimum": 1 },
+                    "camera": { "$ref": "#/components/schemas/Camera" },
+                    "mode": { "$ref": "#/components/schemas/RenderMode" },
+                    "step": { "type": "number", "exclusiveMinimum": true, "minimum": 0, "maximum": 16, "default": 0.5, "description": "units of the smallest voxel spacing" },
+                    "bands": { "type": "integer", "minimum": 1, "maximum": 64, "default": 31 },
+                    "renderer": { "$ref": "#/components/schemas/Renderer" },
+                    "shading": { "type": "boolean", "default": true },
+                    "gradient": { "$ref": "#/components/schemas/Gradient" },
+                    "precomputed_gradients": { "type": "boolean", "default": false },
+                    "transfer_function": { "$ref": "#/components/schemas/TransferFunction" },
+                    "materials": { "$ref": "#/components/schemas/Materials" },
+                    "background": { "$ref": "#/components/schemas/Background" },
+                    "max_reflections": { "type": "integer", "minimum": 0, "maximum": 32, "default": 5 }
+                }
+            },
+            "Camera": { "oneOf": [ { "$ref": "#/components/schemas/OrbitCamera" }, { "$ref": "#/components/schemas/LookAtCamera" } ] },
+            "OrbitCamera": {
+                "type": "object", "additionalProperties": false, "required": ["azimuth_deg", "elevation_deg", "distance"],
+                "properties": {
+                    "azimuth_deg": { "type": "number" },
+                    "elevation_deg": { "type": "number", "exclusiveMinimum": true, "minimum": -90, "exclusiveMaximum": true, "maximum": 90 },
+                    "distance": { "type": "number", "exclusiveMinimum": true, "minimum": 0 },
+                    "target": { "$ref": "#/components/schemas/Vec3" },
+                    "fov_deg": { "type": "number", "default": 30 },
+                    "orthographic": { "type": "boolean", "default": false }
+                }
+            },
+            "LookAtCamera": {
+                "type": "object", "additionalProperties": false, "required": ["eye", "target", "up"],
+                "properties": {
+                    "eye": { "$ref": "#/components/schemas/Vec3" },
+                    "target": { "$ref": "#/components/schemas/Vec3" },
+                    "up": { "$ref": "#/components/schemas/Vec3" },
+                    "fov_deg": { "type": "number", "default": 30 },
+                    "orthographic": { "type": "boolean", "default": false }
+                }
+            },
+            "TransferFunction": { "type": "object", "additionalProperties": false, "required": ["points"], "properties": {
+                "points": { "type": "array", "minItems": 1, "maxItems": 256, "items": {
+                    "type": "object", "additionalProperties": false, "required": ["value", "rgb", "alpha"],
+                    "properties": { "value": { "type": "number", "description": "data units" }, "rgb": { "$ref": "#/components/schemas/Vec3" }, "alpha": { "type": "number", "minimum": 0, "maximum": 1 } } } } } },
+            "Materials": { "type": "object", "additionalProperties": false, "required": ["points"], "properties": {
+                "points": { "type": "array", "minItems": 1, "maxItems": 256, "items": {
+                    "type": "object", "additionalProperties": false, "required": ["value", "material"],
+                    "properties": { "value": { "type": "number" }, "material": { "$ref": "#/components/schemas/Material" } } } } } },
+            "Material": { "oneOf": [
+                { "type": "string", "description": "library name" },
+                { "type": "object", "additionalProperties": false, "required": ["k", "s"], "properties": {
+                    "k": { "type": "array", "items": { "type": "number", "minimum": 0 }, "description": "absorption per band, 1/mm" },
+                    "s": { "type": "array", "items": { "type": "number", "minimum": 0 }, "description": "scattering per band, 1/mm" },
+                    "ior": { "$ref": "#/components/schemas/Ior" } } }
+            ] },
+            "Ior": { "oneOf": [
+                { "type": "number", "minimum": 1, "maximum": 4 },
+                { "type": "object", "additionalProperties": false, "required": ["sellmeier"], "properties": { "sellmeier": {
+                    "type": "object", "required": ["b", "c"], "properties": { "b": { "$ref": "#/components/schemas/Vec3" }, "c": { "$ref": "#/components/schemas/Vec3", "description": "um^2" } } } } },
+                { "type": "object", "additionalProperties": false, "required": ["cauchy"], "properties": { "cauchy": {
+                    "type": "object", "required": ["a", "b"], "properties": { "a": { "type": "number" }, "b": { "type": "number" }, "c": { "type": "number" } } } } }
+            ] },
+            "Background": { "oneOf": [ { "$ref": "#/components/schemas/Vec3" }, { "type": "string", "enum": ["squares", "checker", "white", "black"] } ] },
+            "DatasetSummary": { "type": "object", "properties": {
+                "id": { "type": "string" }, "name": { "type": "string" },
+                "dims": { "type": "array", "items": { "type": "integer" } }, "spacing": { "$ref": "#/components/schemas/Vec3" },
+                "dtype": { "type": "string", "enum": ["u8", "u16", "i16", "f32"] },
+                "value_range": { "type": "array", "items": { "type": "number" } },
+                "builtin": { "type": "boolean" }, "resident": { "type": "boolean" } } },
+            "Dataset": { "type": "object", "properties": {
+                "id": { "type": "string" }, "name": { "type": "string" },
+                "dims": { "type": "array", "items": { "type": "integer" } }, "spacing": { "$ref": "#/components/schemas/Vec3" },
+                "dtype": { "type": "string", "enum": ["u8", "u16", "i16", "f32"] },
+                "storage": { "type": "string", "enum": ["u8", "u16"] },
+                "value_range": { "type": "array", "items": { "type": "number" }, "description": "data units of stored 0 and stored max" },
+                "data_range": { "type": "array", "items": { "type": "number" }, "description": "min and max present, data units" },
+                "histogram": { "type": "array", "items": { "type": "integer" }, "description": "256 bins over value_range" },
+                "builtin": { "type": "boolean" }, "voxel_bytes": { "type": "integer" }, "resident": { "type": "boolean" },
+                "default_transfer_function": { "$ref": "#/components/schemas/TransferFunction" },
+                "default_materials": { "$ref": "#/components/schemas/Materials" } } },
+            "Health": { "type": "object", "properties": {
+                "status": { "type": "string" }, "adapter": { "type": "string" }, "backend": { "type": "string" },
+                "cpu_fallback": { "type": "boolean" }, "gpu_available": { "type": "boolean" },
+                "datasets_resident": { "type": "integer" },
+                "datasets": { "type": "object", "properties": { "datasets": { "type": "integer" }, "resident": { "type": "integer" }, "resident_bytes": { "type": "integer" }, "budget_bytes": { "type": "integer" } } },
+                "gpu_memory_used_bytes": { "type": "integer", "nullable": true },
+                "queue": { "type": "object", "properties": { "depth": { "type": "integer" }, "pending": { "type": "integer" } } },
+                "uptime_s": { "type": "integer" } } },
+            "RenderSettings": { "type": "object", "properties": {
+                "mode": { "$ref": "#/components/schemas/RenderMode" }, "bands": { "type": "integer" }, "step": { "type": "number" },
+                "renderer": { "type": "string", "enum": ["gpu", "cpu"] }, "width": { "type": "integer" }, "height": { "type": "integer" } } }
+        } }
+    })
+}

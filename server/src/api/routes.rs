@@ -1,0 +1,549 @@
+//! The router, its middleware stack and the handlers.
+
+use crate::api::error::ApiError;
+use crate::api::extract::{QueryParams, ValidJson};
+use crate::api::openapi;
+use crate::api::png::encode_png;
+use crate::api::types::{
+    Background, CameraSpec, LookAtCamera, OrbitCamera, RenderRequest, RenderSettings, DEFAULT_BANDS,
+    DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
+};
+use crate::service::datasets::{decode_raw, DatasetMeta, DecodeError, Endian, NewDataset, SourceDtype, StoreError};
+use crate::service::job::RenderJob;
+use crate::service::state::AppState;
+use crate::service::worker::RenderOutput;
+use axum::body::Body;
+use axum::error_handling::HandleErrorLayer;
+use axum::extract::{Path, RawQuery, State};
+use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::{middleware, Json, Router};
+use http_body_util::BodyExt;
+use serde::Serialize;
+use serde_json::json;
+use std::time::Duration;
+use tower::limit::GlobalConcurrencyLimitLayer;
+use tower::{BoxError, ServiceBuilder};
+use tower_http::limit::RequestBodyLimitLayer;
+use tower_http::trace::TraceLayer;
+
+/// Every (method, path) the router serves; the OpenAPI document must list exactly these (tested).
+pub const ROUTES: &[(&str, &str)] = &[
+    ("get", "/health"),
+    ("get", "/api/v1/openapi.json"),
+    ("get", "/api/v1/datasets"),
+    ("post", "/api/v1/datasets"),
+    ("get", "/api/v1/datasets/{id}"),
+    ("delete", "/api/v1/datasets/{id}"),
+    ("get", "/api/v1/materials"),
+    ("get", "/api/v1/render"),
+    ("post", "/api/v1/render"),
+];
+
+/// The whole service as a router, ready for `axum::serve` or `tower::ServiceExt::oneshot`.
+pub fn app(state: AppState) -> Router {
+    let limits = state.limits.clone();
+    // Backstop only: renders answer their own 504 at `request_timeout`; this catches anything else that hangs.
+    let json_timeout = limits.request_timeout + Duration::from_secs(2);
+
+    // JSON (and bodiless) routes: small bodies, the normal timeout.
+    let json_routes = Router::new()
+        .route("/health", get(health))
+        .route("/api/v1/openapi.json", get(openapi_doc))
+        .route("/api/v1/datasets/{id}", get(get_dataset).delete(delete_dataset))
+        .route("/api/v1/materials", get(materials))
+        .route("/api/v1/render", get(render_get).post(render_post))
+        .layer(RequestBodyLimitLayer::new(limits.max_json_bytes))
+        .layer(
+            ServiceBuilder::new()
+                .layer(HandleErrorLayer::new(middleware_error))
+                .timeout(json_timeout),
+        );
+
+    // Uploads stream their body with their own size check and get a longer timeout.
+    let upload_routes = Router::new()
+        .route("/api/v1/datasets", get(list_datasets).post(upload_dataset))
+        .layer(
+            ServiceBuilder::new()
+                .layer(HandleErrorLayer::new(middleware_error))
+                .timeout(limits.upload_timeout),
+        );
+
+    json_routes
+        .merge(upload_routes)
+        .fallback(no_route)
+        // Router::layer wraps each route separately, so the limit uses one shared semaphore (the Global variant
+        // of ConcurrencyLimitLayer); load_shed answers 503 at once instead of queueing past the limit.
+        .layer(
+            ServiceBuilder::new()
+                .layer(HandleErrorLayer::new(middleware_error))
+                .load_shed()
+                .layer(GlobalConcurrencyLimitLayer::new(limits.max_concurrency)),
+        )
+        .layer(middleware::map_response(json_error_bodies))
+        .layer(TraceLayer::new_for_http())
+        .with_state(state)
+}
+
+async fn middleware_error(err: BoxError) -> ApiError {
+    if err.is::<tower::timeout::error::Elapsed>() {
+        ApiError::new(
+            StatusCode::GATEWAY_TIMEOUT,
+            "timeout",
+            "the request did not finish in time",
+        )
+    } else if err.is::<tower::load_shed::error::Overloaded>() {
+        ApiError::service_unavailable("overloaded", "too many concurrent requests; retry shortly", 1)
+    } else {
+        ApiError::internal(format!("middleware error: {err}"))
+    }
+}
+
+/// Errors produced outside our handlers (405 from the router, 413 from the body-limit layer) have plain or empty
+/// bodies; give them the same JSON shape as everything else.
+async fn json_error_bodies(resp: Response) -> Response {
+    let status = resp.status();
+    let is_json = resp
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .is_some_and(|v| v.as_bytes().starts_with(b"application/json"));
+    if !(status.is_client_error() || status.is_server_error()) || is_json {
+        return resp;
+    }
+    let code = match status {
+        StatusCode::METHOD_NOT_ALLOWED => "method_not_allowed",
+        StatusCode::PAYLOAD_TOO_LARGE => "payload_too_large",
+        StatusCode::NOT_FOUND => "not_found",
+        StatusCode::UNSUPPORTED_MEDIA_TYPE => "unsupported_media_type",
+        s if s.is_server_error() => "internal",
+        _ => "bad_request",
+    };
+    let message = status.canonical_reason().unwrap_or("error").to_string();
+    let (mut parts, _) = resp.into_parts();
+    let mut new = ApiError::new(status, code, message).into_response();
+    // Keep headers such as `Allow`; the body and its length are replaced.
+    parts.headers.remove(header::CONTENT_LENGTH);
+    for (k, v) in new.headers() {
+        parts.headers.insert(k.clone(), v.clone());
+    }
+    Response::from_parts(parts, std::mem::take(new.body_mut()))
+}
+
+async fn no_route() -> ApiError {
+    ApiError::not_found("no_route", "no such route; see /api/v1/openapi.json")
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+
+async fn health(State(state): State<AppState>) -> Json<serde_json::Value> {
+    let info = state.worker.info();
+    let stats = state.store.stats();
+    Json(json!({
+        "status": "ok",
+        "adapter": info.adapter,
+        "backend": info.backend_api,
+        "cpu_fallback": info.cpu_fallback,
+        "gpu_available": info.available.gpu,
+        "datasets_resident": stats.resident,
+        "datasets": stats,
+        "gpu_memory_used_bytes": info.gpu_memory_used(),
+        "queue": { "depth": info.queue_depth, "pending": info.pending() },
+        "uptime_s": state.started.elapsed().as_secs(),
+    }))
+}
+
+async fn openapi_doc() -> Json<serde_json::Value> {
+    Json(openapi::document())
+}
+
+async fn materials(State(state): State<AppState>) -> Json<serde_json::Value> {
+    Json(state.materials.list_json())
+}
+
+/// A dataset in list form: everything but the histogram and default transfer functions.
+#[derive(Serialize)]
+pub struct DatasetSummary<'a> {
+    pub id: &'a str,
+    pub name: &'a str,
+    pub dims: [u32; 3],
+    pub spacing: [f32; 3],
+    pub dtype: SourceDtype,
+    pub value_range: [f64; 2],
+    pub builtin: bool,
+    pub resident: bool,
+}
+
+#[derive(Serialize)]
+struct DatasetView<'a> {
+    #[serde(flatten)]
+    meta: &'a DatasetMeta,
+    resident: bool,
+}
+
+async fn list_datasets(State(state): State<AppState>) -> Json<serde_json::Value> {
+    let all = state.store.list();
+    let summaries: Vec<DatasetSummary> = all
+        .iter()
+        .map(|m| DatasetSummary {
+            id: &m.id,
+            name: &m.name,
+            dims: m.dims,
+            spacing: m.spacing,
+            dtype: m.dtype,
+            value_range: m.value_range,
+            builtin: m.builtin,
+            resident: state.store.is_resident(&m.id),
+        })
+        .collect();
+    Json(json!({ "datasets": summaries }))
+}
+
+fn dataset_not_found(id: &str) -> ApiError {
+    ApiError::not_found("dataset_not_found", format!("no dataset `{id}`")).with_field("id")
+}
+
+async fn get_dataset(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+    let meta = state.store.meta(&id).ok_or_else(|| dataset_not_found(&id))?;
+    let view = DatasetView {
+        meta: &meta,
+        resident: state.store.is_resident(&id),
+    };
+    Ok(Json(view).into_response())
+}
+
+async fn delete_dataset(State(state): State<AppState>, Path(id): Path<String>) -> Result<StatusCode, ApiError> {
+    match state.store.remove(&id) {
+        Ok(_) => {
+            tracing::info!(dataset = %id, "deleted dataset");
+            Ok(StatusCode::NO_CONTENT)
+        }
+        Err(StoreError::Builtin(_)) => Err(ApiError::new(
+            StatusCode::FORBIDDEN,
+            "builtin_dataset",
+            format!("dataset `{id}` is built in and cannot be deleted"),
+        )
+        .with_field("id")),
+        Err(_) => Err(dataset_not_found(&id)),
+    }
+}
+
+/// `POST /api/v1/datasets?name=..&dims=X,Y,Z&dtype=..&spacing=..&endian=..` with raw voxels as the body.
+async fn upload_dataset(
+    State(state): State<AppState>,
+    RawQuery(query): RawQuery,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<Response, ApiError> {
+    let limits = &state.limits;
+    let mut q = QueryParams::parse(query.as_deref())?;
+    let name = q.require_str("name")?;
+    if name.trim().is_empty() || name.chars().count() > 128 || name.chars().any(char::is_control) {
+        return Err(ApiError::invalid("name", "`name` must be 1..=128 printable characters"));
+    }
+    let dims: [u32; 3] = q.take_list("dims")?.ok_or_else(|| missing("dims"))?;
+    if dims.iter().any(|d| *d == 0 || *d > limits.max_dim) {
+        return Err(ApiError::out_of_range(
+            "dims",
+            format!("each of `dims` must be in 1..={}", limits.max_dim),
+        ));
+    }
+    let dtype_s = q.require_str("dtype")?;
+    let dtype = SourceDtype::parse(&dtype_s)
+        .ok_or_else(|| ApiError::invalid("dtype", format!("`dtype` must be u8, u16, i16 or f32, got `{dtype_s}`")))?;
+    let spacing: [f32; 3] = q.take_list("spacing")?.unwrap_or([1.0; 3]);
+    if spacing.iter().any(|s| !(*s > 0.0 && *s <= 1e6)) {
+        return Err(ApiError::out_of_range(
+            "spacing",
+            "each of `spacing` must be in (0, 1e6] mm",
+        ));
+    }
+    let endian: Endian = q.take_enum("endian")?.unwrap_or(Endian::Little);
+    q.finish()?;
+
+    let voxels: u64 = dims.iter().map(|d| u64::from(*d)).product();
+    let expected = voxels * dtype.size(); // <= 2048^3 * 4: no overflow
+    if expected > limits.max_upload_bytes {
+        return Err(ApiError::payload_too_large(format!(
+            "dims x dtype = {expected} bytes exceeds the upload limit of {} bytes",
+            limits.max_upload_bytes
+        )));
+    }
+    let stored = voxels * dtype.storage_size();
+    let budget = state.store.stats().budget_bytes;
+    if stored > budget {
+        return Err(ApiError::payload_too_large(format!(
+            "the dataset needs {stored} bytes, more than the memory budget of {budget} bytes"
+        )));
+    }
+    let declared = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse().ok());
+    if let Some(declared) = declared {
+        if declared != expected {
+            return Err(length_mismatch(expected, declared));
+        }
+    }
+
+    // Stream the body with a running count: nothing beyond `expected` is ever buffered. The buffer grows with the
+    // data instead of reserving `expected` up front, so a client that never sends cannot pin memory.
+    let mut buf: Vec<u8> = Vec::with_capacity(expected.min(16 << 20) as usize);
+    let mut body = body;
+    while let Some(frame) = body.frame().await {
+        let frame = frame.map_err(|e| ApiError::bad_request("body_read_failed", format!("reading body: {e}")))?;
+        if let Ok(data) = frame.into_data() {
+            if buf.len() as u64 + data.len() as u64 > expected {
+                return Err(length_mismatch(expected, buf.len() as u64 + data.len() as u64));
+            }
+            buf.extend_from_slice(&data);
+        }
+    }
+    if buf.len() as u64 != expected {
+        return Err(length_mismatch(expected, buf.len() as u64));
+    }
+
+    // Decoding (f32 min/max, histogram) is CPU work over possibly a gigabyte: keep it off the async runtime.
+    let store = state.store.clone();
+    let meta = tokio::task::spawn_blocking(move || {
+        let (voxels, value_range) = decode_raw(buf, dtype, endian, voxels).map_err(|e| match e {
+            DecodeError::NonFinite { index } => ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "not_finite",
+                format!("voxel {index} is NaN or infinite; f32 data must be finite"),
+            )
+            .with_field("body"),
+            e @ DecodeError::Length { .. } => {
+                ApiError::bad_request("length_mismatch", e.to_string()).with_field("body")
+            }
+        })?;
+        let new = NewDataset {
+            name,
+            dims,
+            spacing,
+            dtype,
+            value_range,
+            voxels,
+            default_transfer_function: None,
+            default_materials: None,
+        };
+        store.insert(new).map_err(|e| match e {
+            StoreError::OverBudget { .. } => ApiError::payload_too_large(e.to_string()),
+            other => ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_dataset", other.to_string()),
+        })
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("upload task failed: {e}")))??;
+    tracing::info!(dataset = %meta.id, name = %meta.name, dims = ?meta.dims, "uploaded dataset");
+
+    let mut resp = (
+        StatusCode::CREATED,
+        Json(DatasetView {
+            meta: &meta,
+            resident: true,
+        }),
+    )
+        .into_response();
+    if let Ok(loc) = HeaderValue::from_str(&format!("/api/v1/datasets/{}", meta.id)) {
+        resp.headers_mut().insert(header::LOCATION, loc);
+    }
+    Ok(resp)
+}
+
+fn missing(name: &str) -> ApiError {
+    ApiError::new(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "missing_field",
+        format!("missing query parameter `{name}`"),
+    )
+    .with_field(name)
+}
+
+fn length_mismatch(expected: u64, actual: u64) -> ApiError {
+    ApiError::bad_request(
+        "length_mismatch",
+        format!("body must be exactly dims x dtype size = {expected} bytes, got {actual}"),
+    )
+    .with_field("body")
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// Render
+
+async fn render_post(
+    State(state): State<AppState>,
+    ValidJson(req): ValidJson<RenderRequest>,
+) -> Result<Response, ApiError> {
+    let job = state.prepare(req)?;
+    render_response(&state, job).await
+}
+
+/// `GET /api/v1/render?dataset=..&width=..&height=..&azimuth=..` for `<img src>`.
+async fn render_get(State(state): State<AppState>, RawQuery(query): RawQuery) -> Result<Response, ApiError> {
+    let req = render_request_from_query(query.as_deref())?;
+    let job = state.prepare(req).map_err(camera_field_to_query)?;
+    render_response(&state, job).await
+}
+
+/// The query parameters of `GET /api/v1/render` (the OpenAPI document lists the same; tested).
+pub const RENDER_QUERY_PARAMS: &[&str] = &[
+    "dataset",
+    "width",
+    "height",
+    "azimuth",
+    "elevation",
+    "distance",
+    "target",
+    "eye",
+    "up",
+    "fov",
+    "orthographic",
+    "mode",
+    "step",
+    "bands",
+    "renderer",
+    "shading",
+    "gradient",
+    "precomputed_gradients",
+    "transfer_function",
+    "materials",
+    "background",
+    "max_reflections",
+];
+
+/// Builds a [`RenderRequest`] from query parameters; the camera is an orbit unless `eye` is given.
+pub fn render_request_from_query(query: Option<&str>) -> Result<RenderRequest, ApiError> {
+    let mut q = QueryParams::parse(query)?;
+    let mut req = RenderRequest::new(q.require_str("dataset")?, q.require("width")?, q.require("height")?);
+    let target = q.take_list::<f32, 3>("target")?;
+    let fov_deg = q.take::<f32>("fov")?;
+    let orthographic = q.take_bool("orthographic")?.unwrap_or(false);
+    let (azimuth, elevation, distance) = (
+        q.take::<f32>("azimuth")?,
+        q.take::<f32>("elevation")?,
+        q.take("distance")?,
+    );
+    if let Some(eye) = q.take_list::<f32, 3>("eye")? {
+        if let Some(name) = [("azimuth", azimuth), ("elevation", elevation), ("distance", distance)]
+            .iter()
+            .find_map(|(n, v)| v.map(|_| *n))
+        {
+            return Err(ApiError::invalid(
+                name,
+                format!("`{name}` cannot be combined with `eye`"),
+            ));
+        }
+        let target = target.ok_or_else(|| missing("target"))?;
+        let up = q.take_list::<f32, 3>("up")?.ok_or_else(|| missing("up"))?;
+        req.camera = CameraSpec::LookAt(LookAtCamera {
+            eye,
+            target,
+            up,
+            fov_deg,
+            orthographic,
+        });
+    } else {
+        if q.take_str("up").is_some() {
+            return Err(ApiError::invalid("up", "`up` needs `eye` (look-at camera)"));
+        }
+        let CameraSpec::Orbit(d) = CameraSpec::default() else {
+            return Err(ApiError::internal("default camera is not an orbit"));
+        };
+        req.camera = CameraSpec::Orbit(OrbitCamera {
+            azimuth_deg: azimuth.unwrap_or(d.azimuth_deg),
+            elevation_deg: elevation.unwrap_or(d.elevation_deg),
+            distance: distance.unwrap_or(d.distance),
+            target,
+            fov_deg,
+            orthographic,
+        });
+    }
+    req.mode = q.take_enum("mode")?.unwrap_or_default();
+    req.step = q.take("step")?.unwrap_or(DEFAULT_STEP);
+    req.bands = q.take("bands")?.unwrap_or(DEFAULT_BANDS);
+    req.renderer = q.take_enum("renderer")?.unwrap_or_default();
+    req.shading = q.take_bool("shading")?.unwrap_or(true);
+    req.gradient = q.take_enum("gradient")?.unwrap_or_default();
+    req.precomputed_gradients = q.take_bool("precomputed_gradients")?.unwrap_or(false);
+    req.transfer_function = q.take_json("transfer_function")?;
+    req.materials = q.take_json("materials")?;
+    if let Some(bg) = q.take_str("background") {
+        req.background = Background::parse(&bg).ok_or_else(|| {
+            ApiError::invalid(
+                "background",
+                "`background` must be r,g,b or squares, checker, white, black",
+            )
+        })?;
+    }
+    req.max_reflections = q.take("max_reflections")?.unwrap_or(DEFAULT_MAX_REFLECTIONS);
+    q.finish()?;
+    Ok(req)
+}
+
+/// Validation names JSON paths (`camera.distance`); the query form calls those parameters `distance` etc.
+fn camera_field_to_query(mut e: ApiError) -> ApiError {
+    if let Some(field) = &e.field {
+        let mapped = [
+            ("camera.azimuth_deg", "azimuth"),
+            ("camera.elevation_deg", "elevation"),
+            ("camera.distance", "distance"),
+            ("camera.fov_deg", "fov"),
+            ("camera.target", "target"),
+            ("camera.eye", "eye"),
+            ("camera.up", "up"),
+        ]
+        .iter()
+        .find(|(json, _)| field.starts_with(json))
+        .map(|(_, q)| q.to_string());
+        if let Some(m) = mapped {
+            e.field = Some(m);
+        }
+    }
+    e
+}
+
+async fn render_response(state: &AppState, job: RenderJob) -> Result<Response, ApiError> {
+    let settings = RenderSettings {
+        mode: job.mode,
+        bands: job.bands,
+        step: job.step,
+        renderer: String::new(),
+        width: job.width,
+        height: job.height,
+    };
+    let out: RenderOutput = state.render(job).await?;
+    let render_ms = out.render_time.as_secs_f64() * 1e3;
+    let settings = RenderSettings {
+        renderer: out.backend_kind.to_string(),
+        ..settings
+    };
+    let renderer = out.renderer.clone();
+    // PNG encoding is CPU work too; a blocking thread keeps it off the runtime and off the render worker.
+    let png = tokio::task::spawn_blocking(move || encode_png(&out.image))
+        .await
+        .map_err(|e| ApiError::internal(format!("PNG task failed: {e}")))?
+        .map_err(|e| ApiError::internal(format!("PNG encoding failed: {e}")))?;
+
+    let mut resp = (StatusCode::OK, png).into_response();
+    let h = resp.headers_mut();
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static("image/png"));
+    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    if let Ok(v) = HeaderValue::from_str(&format!("{render_ms:.2}")) {
+        h.insert("x-render-time-ms", v);
+    }
+    // Adapter names are plain ASCII in practice; anything else is replaced rather than dropped.
+    let safe: String = renderer
+        .chars()
+        .map(|c| if c.is_ascii_graphic() || c == ' ' { c } else { '?' })
+        .collect();
+    if let Ok(v) = HeaderValue::from_str(&safe) {
+        h.insert("x-renderer", v);
+    }
+    if let Ok(v) = serde_json::to_string(&settings)
+        .map_err(|_| ())
+        .and_then(|s| HeaderValue::from_str(&s).map_err(|_| ()))
+    {
+        h.insert("x-settings", v);
+    }
+    Ok(resp)
+}

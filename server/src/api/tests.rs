@@ -1,0 +1,922 @@
+//! Endpoint tests: through `tower::ServiceExt::oneshot`, and over a real TCP listener.
+
+use crate::api::openapi;
+use crate::api::routes::{render_request_from_query, RENDER_QUERY_PARAMS, ROUTES};
+use crate::api::types::*;
+use crate::app;
+use crate::config::Limits;
+use crate::service::backend::{RenderBackends, UnavailableBackend};
+use crate::service::testing::*;
+use axum::body::{to_bytes, Body, Bytes};
+use axum::http::{header, HeaderMap, Request, StatusCode};
+use axum::Router;
+use serde_json::{json, Value};
+use std::sync::{mpsc, Arc, Mutex};
+use std::time::Duration;
+use tower::ServiceExt;
+
+struct Reply {
+    status: StatusCode,
+    headers: HeaderMap,
+    body: Bytes,
+}
+
+impl Reply {
+    fn json(&self) -> Value {
+        serde_json::from_slice(&self.body).unwrap_or_else(|e| panic!("not JSON ({e}): {:?}", self.body))
+    }
+    /// `(code, field)` of a JSON error.
+    fn error(&self) -> (String, Option<String>) {
+        let v = self.json();
+        let e = &v["error"];
+        assert!(e["message"].is_string(), "error without message: {v}");
+        (
+            e["code"].as_str().unwrap_or_default().to_string(),
+            e["field"].as_str().map(str::to_string),
+        )
+    }
+}
+
+async fn send(app: &Router, req: Request<Body>) -> Reply {
+    let resp = app.clone().oneshot(req).await.unwrap();
+    let status = resp.status();
+    let headers = resp.headers().clone();
+    let body = to_bytes(resp.into_body(), usize::MAX).await.unwrap();
+    Reply { status, headers, body }
+}
+
+async fn get(app: &Router, uri: &str) -> Reply {
+    send(app, Request::get(uri).body(Body::empty()).unwrap()).await
+}
+
+async fn post_json(app: &Router, uri: &str, body: impl Into<String>) -> Reply {
+    let req = Request::post(uri)
+        .header(header::CONTENT_TYPE, "application/json")
+        .body(Body::from(body.into()));
+    send(app, req.unwrap()).await
+}
+
+async fn upload(app: &Router, query: &str, body: Vec<u8>) -> Reply {
+    let req = Request::post(format!("/api/v1/datasets?{query}"))
+        .body(Body::from(body))
+        .unwrap();
+    send(app, req).await
+}
+
+fn png_size(bytes: &[u8]) -> (u32, u32) {
+    let img = image::load_from_memory(bytes).expect("decodable PNG");
+    (img.width(), img.height())
+}
+
+fn dataset_count(v: &Value) -> usize {
+    v["datasets"].as_array().map_or(0, |a| a.len())
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+
+#[tokio::test]
+async fn health_reports_renderer_and_store() {
+    let app = app(test_state());
+    let r = get(&app, "/health").await;
+    assert_eq!(r.status, StatusCode::OK);
+    let v = r.json();
+    assert_eq!(v["adapter"], "cpu");
+    assert_eq!(v["backend"], "cpu");
+    assert_eq!(v["cpu_fallback"], true);
+    assert_eq!(v["datasets_resident"], 1);
+    assert_eq!(v["queue"]["depth"], 4);
+    assert!(v["gpu_memory_used_bytes"].is_null());
+}
+
+#[tokio::test]
+async fn datasets_list_and_get() {
+    let app = app(test_state());
+    let r = get(&app, "/api/v1/datasets").await;
+    assert_eq!(r.status, StatusCode::OK);
+    let v = r.json();
+    assert_eq!(v["datasets"][0]["id"], "cube");
+    assert_eq!(v["datasets"][0]["builtin"], true);
+    assert_eq!(v["datasets"][0]["dims"], json!([16, 16, 16]));
+
+    let v = get(&app, "/api/v1/datasets/cube").await.json();
+    assert_eq!(v["dtype"], "u8");
+    assert_eq!(v["value_range"], json!([0.0, 255.0]));
+    assert_eq!(v["histogram"].as_array().unwrap().len(), 256);
+    assert_eq!(
+        v["histogram"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_u64().unwrap())
+            .sum::<u64>(),
+        4096
+    );
+
+    let r = get(&app, "/api/v1/datasets/nope").await;
+    assert_eq!(r.status, StatusCode::NOT_FOUND);
+    assert_eq!(r.error(), ("dataset_not_found".into(), Some("id".into())));
+}
+
+#[tokio::test]
+async fn upload_render_delete_roundtrip() {
+    let app = app(test_state());
+    let body: Vec<u8> = (0..32u16).flat_map(|v| (v * 1000).to_be_bytes()).collect();
+    let r = upload(&app, "name=ramp&dims=4,4,2&dtype=u16&spacing=1,1,2.5&endian=big", body).await;
+    assert_eq!(r.status, StatusCode::CREATED, "{:?}", r.body);
+    let v = r.json();
+    let id = v["id"].as_str().unwrap().to_string();
+    assert_eq!(r.headers[header::LOCATION], format!("/api/v1/datasets/{id}"));
+    assert_eq!(v["dims"], json!([4, 4, 2]));
+    assert_eq!(v["spacing"], json!([1.0, 1.0, 2.5]));
+    assert_eq!(v["data_range"], json!([0.0, 31000.0]));
+    assert_eq!(v["builtin"], false);
+
+    let r = post_json(
+        &app,
+        "/api/v1/render",
+        json!({"dataset": id, "width": 8, "height": 8}).to_string(),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::OK);
+    assert_eq!(dataset_count(&get(&app, "/api/v1/datasets").await.json()), 2);
+
+    let r = send(
+        &app,
+        Request::delete(format!("/api/v1/datasets/{id}"))
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::NO_CONTENT);
+    assert_eq!(
+        get(&app, &format!("/api/v1/datasets/{id}")).await.status,
+        StatusCode::NOT_FOUND
+    );
+    let r = send(
+        &app,
+        Request::delete(format!("/api/v1/datasets/{id}"))
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::NOT_FOUND);
+}
+
+#[tokio::test]
+async fn upload_i16_and_f32_ranges() {
+    let app = app(test_state());
+    let raw: Vec<u8> = [-100i16, 0, 100, 200].iter().flat_map(|x| x.to_le_bytes()).collect();
+    let v = upload(&app, "name=ct&dims=2,2,1&dtype=i16", raw).await.json();
+    assert_eq!(v["value_range"], json!([-32768.0, 32767.0]));
+    assert_eq!(v["data_range"], json!([-100.0, 200.0]));
+    assert_eq!(v["storage"], "u16");
+
+    let raw: Vec<u8> = [0.5f32, 1.5, 2.5, 3.5].iter().flat_map(|x| x.to_le_bytes()).collect();
+    let v = upload(&app, "name=sim&dims=4,1,1&dtype=f32", raw).await.json();
+    assert_eq!(v["value_range"], json!([0.5, 3.5]));
+    assert_eq!(v["dtype"], "f32");
+}
+
+#[tokio::test]
+async fn failed_uploads_leave_nothing_behind() {
+    let app = app(test_state());
+    let count = || async { dataset_count(&get(&app, "/api/v1/datasets").await.json()) };
+    assert_eq!(count().await, 1);
+
+    // NaN in f32 data.
+    let raw: Vec<u8> = [1.0f32, f32::NAN].iter().flat_map(|x| x.to_le_bytes()).collect();
+    let r = upload(&app, "name=x&dims=2,1,1&dtype=f32", raw).await;
+    assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(r.error().0, "not_finite");
+
+    // Short and long bodies, with a Content-Length.
+    for len in [7usize, 9] {
+        let r = upload(&app, "name=x&dims=2,2,2&dtype=u8", vec![0; len]).await;
+        assert_eq!(r.status, StatusCode::BAD_REQUEST, "len {len}");
+        assert_eq!(r.error(), ("length_mismatch".into(), Some("body".into())));
+    }
+
+    // Streamed without Content-Length: the running count catches it, early for a long body.
+    for chunks in [
+        vec![vec![0u8; 4], vec![0u8; 3]],
+        vec![vec![0u8; 4], vec![0u8; 4], vec![0u8; 4]],
+    ] {
+        let req = Request::post("/api/v1/datasets?name=x&dims=2,2,2&dtype=u8")
+            .body(Body::new(Chunks(chunks)))
+            .unwrap();
+        let r = send(&app, req).await;
+        assert_eq!(r.status, StatusCode::BAD_REQUEST);
+        assert_eq!(r.error().0, "length_mismatch");
+    }
+
+    // Bigger than the upload limit (1 MiB in tests): refused before reading.
+    let r = upload(&app, "name=x&dims=2048,2048,2048&dtype=f32", vec![0; 16]).await;
+    assert_eq!(r.status, StatusCode::PAYLOAD_TOO_LARGE);
+    assert_eq!(r.error().0, "payload_too_large");
+
+    assert_eq!(count().await, 1);
+}
+
+/// A body that arrives in the given chunks without a Content-Length.
+struct Chunks(Vec<Vec<u8>>);
+
+impl http_body::Body for Chunks {
+    type Data = Bytes;
+    type Error = std::convert::Infallible;
+    fn poll_frame(
+        mut self: std::pin::Pin<&mut Self>,
+        _cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Option<Result<http_body::Frame<Bytes>, Self::Error>>> {
+        let next = if self.0.is_empty() {
+            None
+        } else {
+            Some(self.0.remove(0))
+        };
+        std::task::Poll::Ready(next.map(|c| Ok(http_body::Frame::data(Bytes::from(c)))))
+    }
+}
+
+#[tokio::test]
+async fn upload_parameter_errors_name_the_parameter() {
+    let app = app(test_state());
+    let cases = [
+        ("dims=2,2,2&dtype=u8", "missing_field", "name"),
+        ("name=x&dtype=u8", "missing_field", "dims"),
+        ("name=x&dims=2,2&dtype=u8", "invalid_value", "dims"),
+        ("name=x&dims=2,0,2&dtype=u8", "out_of_range", "dims"),
+        ("name=x&dims=2,2,2&dtype=u32", "invalid_value", "dtype"),
+        ("name=x&dims=2,2,2&dtype=u8&spacing=1,0,1", "out_of_range", "spacing"),
+        ("name=x&dims=2,2,2&dtype=u8&spacing=1,inf,1", "not_finite", "spacing"),
+        ("name=x&dims=2,2,2&dtype=u8&endian=middle", "invalid_value", "endian"),
+        ("name=x&dims=2,2,2&dtype=u8&colour=red", "unknown_field", "colour"),
+        ("name=x&name=y&dims=2,2,2&dtype=u8", "duplicate_parameter", "name"),
+    ];
+    for (q, code, field) in cases {
+        let r = upload(&app, q, vec![0; 8]).await;
+        assert!(r.status.is_client_error(), "{q}: {}", r.status);
+        assert_eq!(r.error(), (code.to_string(), Some(field.to_string())), "{q}");
+    }
+    assert_eq!(dataset_count(&get(&app, "/api/v1/datasets").await.json()), 1);
+}
+
+#[tokio::test]
+async fn builtin_cannot_be_deleted() {
+    let app = app(test_state());
+    let r = send(
+        &app,
+        Request::delete("/api/v1/datasets/cube").body(Body::empty()).unwrap(),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::FORBIDDEN);
+    assert_eq!(r.error(), ("builtin_dataset".into(), Some("id".into())));
+    assert_eq!(get(&app, "/api/v1/datasets/cube").await.status, StatusCode::OK);
+}
+
+#[tokio::test]
+async fn materials_listed() {
+    let app = app(test_state());
+    let v = get(&app, "/api/v1/materials").await.json();
+    assert_eq!(v["materials"][0]["name"], "glass");
+    assert_eq!(v["materials"][0]["ior"], 1.5);
+}
+
+#[tokio::test]
+async fn openapi_matches_the_code() {
+    let app = app(test_state());
+    let doc = get(&app, "/api/v1/openapi.json").await.json();
+    assert_eq!(doc, openapi::document());
+    assert!(doc["openapi"].as_str().unwrap().starts_with("3."));
+
+    // Paths and methods are exactly the router's.
+    let mut documented = Vec::new();
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        for method in item.as_object().unwrap().keys().filter(|k| *k != "parameters") {
+            documented.push((method.clone(), path.clone()));
+        }
+    }
+    let mut served: Vec<_> = ROUTES.iter().map(|(m, p)| (m.to_string(), p.to_string())).collect();
+    documented.sort();
+    served.sort();
+    assert_eq!(documented, served);
+    // And every listed route is served (not the JSON 404 fallback or a 405).
+    for (method, path) in ROUTES {
+        let uri = path.replace("{id}", "cube");
+        let req = Request::builder()
+            .method(method.to_uppercase().as_str())
+            .uri(&uri)
+            .body(Body::empty())
+            .unwrap();
+        let r = send(&app, req).await;
+        assert!(
+            r.status != StatusCode::METHOD_NOT_ALLOWED
+                && !(r.status == StatusCode::NOT_FOUND && r.error().0 == "no_route"),
+            "{method} {uri}: {}",
+            r.status
+        );
+    }
+
+    // Request schemas list exactly the struct fields (a fully populated request serializes every field).
+    let props = |name: &str| {
+        let mut keys: Vec<String> = doc["components"]["schemas"][name]["properties"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .cloned()
+            .collect();
+        keys.sort();
+        keys
+    };
+    let fields = |v: Value| {
+        let mut keys: Vec<String> = v.as_object().unwrap().keys().cloned().collect();
+        keys.sort();
+        keys
+    };
+    let mut full = RenderRequest::new("cube", 1, 1);
+    full.transfer_function = Some(TransferFunctionSpec { points: vec![] });
+    full.materials = Some(MaterialsSpec { points: vec![] });
+    assert_eq!(props("RenderRequest"), fields(serde_json::to_value(&full).unwrap()));
+    let orbit = OrbitCamera {
+        azimuth_deg: 0.0,
+        elevation_deg: 0.0,
+        distance: 1.0,
+        target: Some([0.0; 3]),
+        fov_deg: Some(30.0),
+        orthographic: false,
+    };
+    assert_eq!(props("OrbitCamera"), fields(serde_json::to_value(&orbit).unwrap()));
+    let look = LookAtCamera {
+        eye: [0.0; 3],
+        target: [0.0; 3],
+        up: [0.0; 3],
+        fov_deg: Some(1.0),
+        orthographic: true,
+    };
+    assert_eq!(props("LookAtCamera"), fields(serde_json::to_value(&look).unwrap()));
+
+    // GET render query parameters are exactly the ones the parser takes.
+    let params = doc["paths"]["/api/v1/render"]["get"]["parameters"].as_array().unwrap();
+    let mut names: Vec<&str> = params.iter().map(|p| p["name"].as_str().unwrap()).collect();
+    let mut expected = RENDER_QUERY_PARAMS.to_vec();
+    names.sort();
+    expected.sort();
+    assert_eq!(names, expected);
+}
+
+#[test]
+fn every_render_query_parameter_is_accepted() {
+    // Orbit form with everything but the look-at-only parameters, then the look-at form.
+    let q = "dataset=cube&width=8&height=8&azimuth=10&elevation=5&distance=3&target=0,0,0&fov=40&orthographic=false\
+             &mode=spectral&step=1&bands=16&renderer=cpu&shading=false&gradient=sobel&precomputed_gradients=true\
+             &transfer_function=%7B%22points%22%3A%5B%5D%7D&materials=%7B%22points%22%3A%5B%5D%7D&background=0.1,0.2,0.3\
+             &max_reflections=2";
+    let req = render_request_from_query(Some(q)).unwrap();
+    assert_eq!(req.mode, RenderMode::Spectral);
+    assert_eq!(req.background, Background::Color([0.1, 0.2, 0.3]));
+    assert_eq!(req.gradient, GradientMethod::Sobel);
+    let q = "dataset=cube&width=8&height=8&eye=1,2,3&target=0,0,0&up=0,0,1&background=squares";
+    let req = render_request_from_query(Some(q)).unwrap();
+    assert!(matches!(
+        req.camera,
+        CameraSpec::LookAt(LookAtCamera {
+            eye: [1.0, 2.0, 3.0],
+            ..
+        })
+    ));
+    assert_eq!(req.background, Background::Pattern(BackgroundPattern::Squares));
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// Rendering
+
+#[tokio::test]
+async fn render_post_returns_png_with_headers() {
+    let app = app(test_state());
+    let body = json!({
+        "dataset": "cube", "width": 64, "height": 32,
+        "camera": {"azimuth_deg": 45, "elevation_deg": 10, "distance": 3},
+        "transfer_function": {"points": [{"value": 0, "rgb": [0, 0, 0], "alpha": 0}, {"value": 255, "rgb": [1, 0.5, 0], "alpha": 1}]}
+    });
+    let r = post_json(&app, "/api/v1/render", body.to_string()).await;
+    assert_eq!(r.status, StatusCode::OK, "{:?}", r.body);
+    assert_eq!(r.headers[header::CONTENT_TYPE], "image/png");
+    assert_eq!(r.headers["x-renderer"], "cpu");
+    let ms: f64 = r.headers["x-render-time-ms"].to_str().unwrap().parse().unwrap();
+    assert!(ms >= 0.0);
+    let settings: RenderSettings = serde_json::from_str(r.headers["x-settings"].to_str().unwrap()).unwrap();
+    assert_eq!(
+        settings,
+        RenderSettings {
+            mode: RenderMode::Rgba,
+            bands: 31,
+            step: 0.5,
+            renderer: "cpu".into(),
+            width: 64,
+            height: 32
+        }
+    );
+    assert_eq!(&r.body[37..41], b"sRGB");
+    assert_eq!(png_size(&r.body), (64, 32));
+
+    // The placeholder depends on the camera: another azimuth gives another image.
+    let mut other = body.clone();
+    other["camera"]["azimuth_deg"] = json!(200);
+    let r2 = post_json(&app, "/api/v1/render", other.to_string()).await;
+    assert_eq!(r2.status, StatusCode::OK);
+    assert_ne!(r.body, r2.body);
+}
+
+#[tokio::test]
+async fn render_get_form_matches_post() {
+    let app = app(test_state());
+    let g = get(
+        &app,
+        "/api/v1/render?dataset=cube&width=32&height=16&azimuth=90&elevation=0&distance=2&background=white",
+    )
+    .await;
+    assert_eq!(g.status, StatusCode::OK, "{:?}", g.body);
+    assert_eq!(g.headers[header::CONTENT_TYPE], "image/png");
+    assert_eq!(png_size(&g.body), (32, 16));
+    let body = json!({"dataset": "cube", "width": 32, "height": 16, "background": "white",
+        "camera": {"azimuth_deg": 90, "elevation_deg": 0, "distance": 2}});
+    let p = post_json(&app, "/api/v1/render", body.to_string()).await;
+    assert_eq!(p.body, g.body);
+}
+
+#[tokio::test]
+async fn render_spectral_with_inline_and_library_materials() {
+    let app = app(test_state());
+    let k: Vec<f32> = vec![0.1; 4];
+    let body = json!({
+        "dataset": "cube", "width": 8, "height": 8, "mode": "spectral_refractive", "bands": 4,
+        "materials": {"points": [
+            {"value": 200, "material": "glass"},
+            {"value": 10, "material": {"k": k, "s": k, "ior": {"cauchy": {"a": 1.5, "b": 0.004}}}},
+            {"value": 100, "material": {"k": k, "s": k, "ior": {"sellmeier": {"b": [1.0, 0.2, 1.0], "c": [0.006, 0.02, 100.0]}}}}
+        ]}
+    });
+    let r = post_json(&app, "/api/v1/render", body.to_string()).await;
+    assert_eq!(r.status, StatusCode::OK, "{:?}", r.body);
+    let settings: RenderSettings = serde_json::from_str(r.headers["x-settings"].to_str().unwrap()).unwrap();
+    assert_eq!((settings.mode, settings.bands), (RenderMode::SpectralRefractive, 4));
+}
+
+/// (body, expected status, code, field)
+fn bad_render_bodies() -> Vec<(String, StatusCode, &'static str, Option<&'static str>)> {
+    use StatusCode as S;
+    let ok = || json!({"dataset": "cube", "width": 8, "height": 8});
+    let with = |k: &str, v: Value| {
+        let mut b = ok();
+        b[k] = v;
+        b.to_string()
+    };
+    let k4 = json!([0.1, 0.1, 0.1, 0.1]);
+    vec![
+        ("{\"dataset\": \"cube\", \"width\": 8,".into(), S::BAD_REQUEST, "malformed_json", None),
+        ("{\"dataset\": \"cube\" \"width\": 8}".into(), S::BAD_REQUEST, "malformed_json", None),
+        ("[1, 2]".into(), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("[0]")),
+        (with("colour", json!("red")), S::UNPROCESSABLE_ENTITY, "unknown_field", Some("colour")),
+        (
+            with("camera", json!({"azimuth_deg": 0, "elevation_deg": 0, "distance": 1, "zoom": 2})),
+            S::UNPROCESSABLE_ENTITY,
+            "unknown_field",
+            Some("camera.zoom"),
+        ),
+        (
+            with("camera", json!({"eye": [0, 0, 1], "target": [0, 0, 0]})),
+            S::UNPROCESSABLE_ENTITY,
+            "missing_field",
+            Some("camera.up"),
+        ),
+        ("{\"width\": 8, \"height\": 8}".into(), S::UNPROCESSABLE_ENTITY, "missing_field", Some("dataset")),
+        (with("dataset", json!("nope")), S::NOT_FOUND, "dataset_not_found", Some("dataset")),
+        (
+            r#"{"dataset": "cube", "width": 8, "height": 8, "camera": {"azimuth_deg": 0, "elevation_deg": 0, "distance": 1e400}}"#
+                .into(),
+            S::UNPROCESSABLE_ENTITY,
+            "not_finite",
+            Some("camera.distance"),
+        ),
+        (
+            with("camera", json!({"azimuth_deg": 0, "elevation_deg": 0, "distance": 1e39})),
+            S::UNPROCESSABLE_ENTITY,
+            "not_finite",
+            Some("camera.distance"),
+        ),
+        (
+            with("camera", json!({"azimuth_deg": 0, "elevation_deg": 0, "distance": -1})),
+            S::UNPROCESSABLE_ENTITY,
+            "out_of_range",
+            Some("camera.distance"),
+        ),
+        (
+            with("camera", json!({"azimuth_deg": 0, "elevation_deg": 90, "distance": 1})),
+            S::UNPROCESSABLE_ENTITY,
+            "out_of_range",
+            Some("camera.elevation_deg"),
+        ),
+        (
+            with("camera", json!({"azimuth_deg": 0, "elevation_deg": 0, "distance": 1, "fov_deg": 180})),
+            S::UNPROCESSABLE_ENTITY,
+            "out_of_range",
+            Some("camera.fov_deg"),
+        ),
+        (
+            with("camera", json!({"eye": [0, 1, 0], "target": [0, 0, 0], "up": [0, 1, 0]})),
+            S::UNPROCESSABLE_ENTITY,
+            "invalid_value",
+            Some("camera.up"),
+        ),
+        (
+            with("camera", json!({"eye": [0, "x", 0], "target": [0, 0, 0], "up": [0, 1, 0]})),
+            S::UNPROCESSABLE_ENTITY,
+            "invalid_value",
+            Some("camera.eye[1]"),
+        ),
+        (with("camera", json!(5)), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("camera")),
+        (with("width", json!(0)), S::UNPROCESSABLE_ENTITY, "out_of_range", Some("width")),
+        (with("width", json!(100000)), S::UNPROCESSABLE_ENTITY, "out_of_range", Some("width")),
+        (with("width", json!(-1)), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("width")),
+        (with("height", json!("tall")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("height")),
+        (with("step", json!(0)), S::UNPROCESSABLE_ENTITY, "out_of_range", Some("step")),
+        (with("step", json!(17)), S::UNPROCESSABLE_ENTITY, "out_of_range", Some("step")),
+        (with("step", json!(0.0001)), S::UNPROCESSABLE_ENTITY, "out_of_range", Some("step")),
+        (with("bands", json!(0)), S::UNPROCESSABLE_ENTITY, "out_of_range", Some("bands")),
+        (with("bands", json!(65)), S::UNPROCESSABLE_ENTITY, "out_of_range", Some("bands")),
+        (with("mode", json!("xray")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("mode")),
+        (with("renderer", json!("gpu")), S::UNPROCESSABLE_ENTITY, "renderer_unavailable", Some("renderer")),
+        (with("max_reflections", json!(1000)), S::UNPROCESSABLE_ENTITY, "out_of_range", Some("max_reflections")),
+        (with("background", json!("plaid")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("background")),
+        (with("background", json!([1, 2])), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("background")),
+        (
+            with("transfer_function", json!({"points": [{"value": 0, "rgb": [0, 0, 0], "alpha": 2}]})),
+            S::UNPROCESSABLE_ENTITY,
+            "out_of_range",
+            Some("transfer_function.points[0].alpha"),
+        ),
+        (
+            with("transfer_function", json!({"points": [{"value": 0, "rgb": [0, 0], "alpha": 1}]})),
+            S::UNPROCESSABLE_ENTITY,
+            "invalid_value",
+            Some("transfer_function.points[0].rgb"),
+        ),
+        (with("transfer_function", json!({"points": []})), S::UNPROCESSABLE_ENTITY, "out_of_range", Some("transfer_function.points")),
+        (with("mode", json!("spectral")), S::UNPROCESSABLE_ENTITY, "missing_field", Some("materials")),
+        (
+            with("materials", json!({"points": [{"value": 1, "material": {"k": [0.1], "s": [0.1]}}]})),
+            S::UNPROCESSABLE_ENTITY,
+            "invalid_value",
+            Some("materials.points[0].material.k"),
+        ),
+        (
+            {
+                let mut b = ok();
+                b["bands"] = json!(4);
+                b["materials"] = json!({"points": [{"value": 1, "material": {"k": k4, "s": k4, "ior": "glass"}}]});
+                b.to_string()
+            },
+            S::UNPROCESSABLE_ENTITY,
+            "invalid_value",
+            Some("materials.points[0].material.ior"),
+        ),
+        (
+            {
+                let mut b = ok();
+                b["bands"] = json!(4);
+                b["materials"] = json!({"points": [{"value": 1, "material": {"k": k4, "s": k4, "ior": {"cauchy": {"a": 1.5}}}}]});
+                b.to_string()
+            },
+            S::UNPROCESSABLE_ENTITY,
+            "missing_field",
+            Some("materials.points[0].material.ior.cauchy.b"),
+        ),
+        (
+            {
+                let mut b = ok();
+                b["bands"] = json!(4);
+                b["materials"] = json!({"points": [{"value": 1, "material": {"k": k4, "s": k4, "extra": 1}}]});
+                b.to_string()
+            },
+            S::UNPROCESSABLE_ENTITY,
+            "unknown_field",
+            Some("materials.points[0].material.extra"),
+        ),
+        (
+            with("materials", json!({"points": [{"value": 1, "material": "unobtainium"}]})),
+            S::UNPROCESSABLE_ENTITY,
+            "unknown_material",
+            Some("materials.points[0].material"),
+        ),
+    ]
+}
+
+#[tokio::test]
+async fn bad_render_requests_get_json_errors_naming_the_field() {
+    let app = app(test_state());
+    let mut wrong = Vec::new();
+    for (body, status, code, field) in bad_render_bodies() {
+        let r = post_json(&app, "/api/v1/render", body.clone()).await;
+        assert_eq!(r.headers[header::CONTENT_TYPE], "application/json", "{body}");
+        let (c, f) = r.error();
+        if (r.status, c.as_str(), f.as_deref()) != (status, code, field) {
+            wrong.push(format!(
+                "{body}\n  got {} {c} {f:?}: {}",
+                r.status,
+                r.json()["error"]["message"]
+            ));
+        }
+    }
+    assert!(wrong.is_empty(), "{}", wrong.join("\n"));
+}
+
+#[tokio::test]
+async fn bad_get_render_queries() {
+    let app = app(test_state());
+    let cases = [
+        ("dataset=cube&width=8&height=8&distance=inf", "not_finite", "distance"),
+        ("dataset=cube&width=8&height=8&distance=NaN", "not_finite", "distance"),
+        ("dataset=cube&width=8&height=8&distance=0", "out_of_range", "distance"),
+        ("dataset=cube&width=8&height=8&fov=0", "out_of_range", "fov"),
+        ("dataset=cube&width=0&height=8", "out_of_range", "width"),
+        ("dataset=cube&width=8", "missing_field", "height"),
+        ("dataset=cube&width=8&height=8&zoom=2", "unknown_field", "zoom"),
+        (
+            "dataset=cube&width=8&height=8&eye=1,2,3&target=0,0,0",
+            "missing_field",
+            "up",
+        ),
+        (
+            "dataset=cube&width=8&height=8&eye=1,2,3&azimuth=3",
+            "invalid_value",
+            "azimuth",
+        ),
+        (
+            "dataset=cube&width=8&height=8&shading=maybe",
+            "invalid_value",
+            "shading",
+        ),
+        (
+            "dataset=cube&width=8&height=8&transfer_function=%7B%22points%22%3A%5B%5D%7D",
+            "out_of_range",
+            "transfer_function.points",
+        ),
+        (
+            "dataset=cube&width=8&height=8&transfer_function=%7Bx",
+            "malformed_json",
+            "transfer_function",
+        ),
+        ("dataset=nope&width=8&height=8", "dataset_not_found", "dataset"),
+    ];
+    let mut wrong = Vec::new();
+    for (q, code, field) in cases {
+        let r = get(&app, &format!("/api/v1/render?{q}")).await;
+        assert!(r.status.is_client_error(), "{q}: {}", r.status);
+        if r.error() != (code.to_string(), Some(field.to_string())) {
+            wrong.push(format!("{q}: got {:?}", r.error()));
+        }
+    }
+    assert!(wrong.is_empty(), "{}", wrong.join("\n"));
+}
+
+#[tokio::test]
+async fn transport_level_errors_are_json() {
+    let limits = Limits {
+        max_json_bytes: 1024,
+        ..test_limits()
+    };
+    let app = app(state_with(
+        limits,
+        RenderBackends::cpu_only(Box::new(PlaceholderBackend)),
+    ));
+    // No JSON content type.
+    let r = send(&app, Request::post("/api/v1/render").body(Body::from("{}")).unwrap()).await;
+    assert_eq!(r.status, StatusCode::UNSUPPORTED_MEDIA_TYPE);
+    assert_eq!(r.error().0, "unsupported_media_type");
+    // Body over the JSON limit: the tower-http layer answers; the body is still our JSON.
+    let big = format!("{{\"dataset\": \"{}\"}}", "x".repeat(2000));
+    let r = post_json(&app, "/api/v1/render", big).await;
+    assert_eq!(r.status, StatusCode::PAYLOAD_TOO_LARGE);
+    assert_eq!(r.error().0, "payload_too_large");
+    // Wrong method, unknown route.
+    let r = send(&app, Request::put("/api/v1/render").body(Body::empty()).unwrap()).await;
+    assert_eq!(r.status, StatusCode::METHOD_NOT_ALLOWED);
+    assert_eq!(r.error().0, "method_not_allowed");
+    let r = get(&app, "/api/v2/nothing").await;
+    assert_eq!(r.status, StatusCode::NOT_FOUND);
+    assert_eq!(r.error().0, "no_route");
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// Load
+
+fn gated(limits: Limits) -> (Router, mpsc::Receiver<()>, mpsc::Sender<()>) {
+    let (started_tx, started_rx) = mpsc::channel();
+    let (release_tx, release_rx) = mpsc::channel();
+    let backend = GatedBackend {
+        started: started_tx,
+        release: Arc::new(Mutex::new(release_rx)),
+    };
+    let state = state_with(
+        limits,
+        RenderBackends {
+            gpu: Some(Box::new(backend)),
+            cpu: None,
+        },
+    );
+    (app(state), started_rx, release_tx)
+}
+
+fn render_req(azimuth: f32) -> Request<Body> {
+    let body = json!({"dataset": "cube", "width": 16, "height": 16,
+        "camera": {"azimuth_deg": azimuth, "elevation_deg": 0, "distance": 2}});
+    Request::post("/api/v1/render")
+        .header(header::CONTENT_TYPE, "application/json")
+        .body(Body::from(body.to_string()))
+        .unwrap()
+}
+
+async fn wait_started(rx: &mpsc::Receiver<()>) {
+    for _ in 0..500 {
+        if rx.try_recv().is_ok() {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("render never started");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn full_queue_answers_503_with_retry_after() {
+    let (app, started, release) = gated(Limits {
+        queue_depth: 1,
+        ..test_limits()
+    });
+    let a = tokio::spawn(send_owned(app.clone(), render_req(0.0)));
+    wait_started(&started).await; // A is rendering
+    let b = tokio::spawn(send_owned(app.clone(), render_req(10.0)));
+    // Wait until B sits in the queue.
+    for _ in 0..500 {
+        if get(&app, "/health").await.json()["queue"]["pending"] == 1 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let c = send(&app, render_req(20.0)).await;
+    assert_eq!(c.status, StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(c.headers[header::RETRY_AFTER], "1");
+    assert_eq!(c.error().0, "queue_full");
+    release.send(()).unwrap();
+    release.send(()).unwrap();
+    let a = a.await.unwrap();
+    let b = b.await.unwrap();
+    assert_eq!((a.status, b.status), (StatusCode::OK, StatusCode::OK));
+    assert_eq!(a.headers["x-renderer"], "Gated Test Adapter");
+    let health = get(&app, "/health").await.json();
+    assert_eq!(
+        (health["cpu_fallback"].clone(), health["backend"].clone()),
+        (json!(false), json!("test"))
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrency_limit_sheds_load() {
+    let (app, started, release) = gated(Limits {
+        max_concurrency: 1,
+        ..test_limits()
+    });
+    let a = tokio::spawn(send_owned(app.clone(), render_req(0.0)));
+    wait_started(&started).await;
+    let r = get(&app, "/health").await;
+    assert_eq!(r.status, StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(r.error().0, "overloaded");
+    assert!(r.headers.contains_key(header::RETRY_AFTER));
+    release.send(()).unwrap();
+    assert_eq!(a.await.unwrap().status, StatusCode::OK);
+    assert_eq!(get(&app, "/health").await.status, StatusCode::OK);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn slow_render_times_out_with_504() {
+    let limits = Limits {
+        request_timeout: Duration::from_millis(200),
+        ..test_limits()
+    };
+    let (app, _started, release) = gated(limits);
+    let r = send(&app, render_req(0.0)).await;
+    assert_eq!(r.status, StatusCode::GATEWAY_TIMEOUT);
+    assert_eq!(r.error().0, "timeout");
+    let _ = release.send(());
+}
+
+async fn send_owned(app: Router, req: Request<Body>) -> Reply {
+    send(&app, req).await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_renders_all_succeed() {
+    let limits = Limits {
+        queue_depth: 16,
+        ..test_limits()
+    };
+    let app = app(state_with(
+        limits,
+        RenderBackends::cpu_only(Box::new(PlaceholderBackend)),
+    ));
+    let tasks: Vec<_> = (0..12)
+        .map(|i| tokio::spawn(send_owned(app.clone(), render_req(i as f32 * 30.0))))
+        .collect();
+    let mut bodies = Vec::new();
+    for t in tasks {
+        let r = t.await.unwrap();
+        assert_eq!(r.status, StatusCode::OK);
+        bodies.push(r.body);
+    }
+    // Each reply is the frame for its own request.
+    for (i, b) in bodies.iter().enumerate() {
+        let again = send(&app, render_req(i as f32 * 30.0)).await;
+        assert_eq!(&again.body, b);
+    }
+}
+
+#[tokio::test]
+async fn backend_panics_and_missing_renderers_are_errors() {
+    let app1 = app(state_with(
+        test_limits(),
+        RenderBackends::cpu_only(Box::new(PanickingBackend)),
+    ));
+    for _ in 0..2 {
+        // Twice: the worker survives the first panic.
+        let r = send(&app1, render_req(0.0)).await;
+        assert_eq!(r.status, StatusCode::INTERNAL_SERVER_ERROR);
+        assert_eq!(r.error().0, "render_failed");
+    }
+    let app2 = app(state_with(
+        test_limits(),
+        RenderBackends::cpu_only(Box::new(UnavailableBackend)),
+    ));
+    let r = send(&app2, render_req(0.0)).await;
+    assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(r.error().0, "render_unsupported");
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// Real listener
+
+async fn http(addr: std::net::SocketAddr, request: String) -> (u16, String, Vec<u8>) {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    s.write_all(request.as_bytes()).await.unwrap();
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).await.unwrap();
+    let split = buf.windows(4).position(|w| w == b"\r\n\r\n").expect("header end") + 4;
+    let head = String::from_utf8_lossy(&buf[..split]).to_string();
+    let status = head.split_whitespace().nth(1).unwrap().parse().unwrap();
+    (status, head, buf[split..].to_vec())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn serves_over_a_real_listener_and_shuts_down() {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(async move {
+        axum::serve(listener, app(test_state()))
+            .with_graceful_shutdown(async {
+                let _ = stop_rx.await;
+            })
+            .await
+    });
+
+    let (status, _, body) = http(
+        addr,
+        "GET /health HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n".into(),
+    )
+    .await;
+    assert_eq!(status, 200);
+    let v: Value = serde_json::from_slice(&body).unwrap();
+    assert_eq!(v["status"], "ok");
+
+    let json = json!({"dataset": "cube", "width": 20, "height": 10}).to_string();
+    let req = format!(
+        "POST /api/v1/render HTTP/1.1\r\nHost: x\r\nConnection: close\r\nContent-Type: application/json\r\n\
+         Content-Length: {}\r\n\r\n{json}",
+        json.len()
+    );
+    let (status, head, body) = http(addr, req).await;
+    assert_eq!(status, 200);
+    assert!(head.to_ascii_lowercase().contains("content-type: image/png"));
+    assert_eq!(png_size(&body), (20, 10));
+
+    let raw = [1u8; 8];
+    let req = format!(
+        "POST /api/v1/datasets?name=tcp&dims=2,2,2&dtype=u8 HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\
+         Content-Length: {}\r\n\r\n",
+        raw.len()
+    );
+    let mut bytes = req.into_bytes();
+    bytes.extend_from_slice(&raw);
+    let (status, _, body) = http(addr, String::from_utf8(bytes).unwrap()).await;
+    assert_eq!(status, 201, "{}", String::from_utf8_lossy(&body));
+
+    stop_tx.send(()).unwrap();
+    server.await.unwrap().unwrap();
+}

@@ -1,0 +1,701 @@
+//! Request and response bodies of the API, with their dataset-independent validation.
+//!
+//! Enums that are "one of several shapes" (camera, background, material, index of refraction) serialize untagged
+//! but deserialize by hand: they dispatch on the JSON shape first and then deserialize the chosen variant with
+//! path tracking, so a bad `camera.distance` is reported as `camera.distance` instead of serde's generic
+//! "data did not match any variant of untagged enum".
+
+use crate::api::error::ApiError;
+use crate::config::Limits;
+use serde::de::{DeserializeOwned, Error as _};
+use serde::{Deserialize, Deserializer, Serialize};
+use serde_json::Value;
+
+/// Marks a path inside an error message produced by a nested deserialization (see [`nested`]); the extractor
+/// splits it out again to build the full field path. A control character cannot appear in a field name.
+pub(crate) const NESTED_MARK: char = '\u{1}';
+
+/// Joins a parent path with a child path as `serde_path_to_error` prints them (`a.b`, `a[3]`).
+pub(crate) fn join_path(parent: &str, child: &str) -> String {
+    match (parent, child) {
+        ("" | ".", c) => c.to_string(),
+        (p, "" | ".") => p.to_string(),
+        (p, c) if c.starts_with('[') => format!("{p}{c}"),
+        (p, c) => format!("{p}.{c}"),
+    }
+}
+
+/// Splits a message of the form `MARK path MARK message` (possibly repeated) into `(path, message)`.
+pub(crate) fn split_nested(message: &str) -> (String, String) {
+    let mut path = String::new();
+    let mut rest = message;
+    while let Some(tail) = rest.strip_prefix(NESTED_MARK) {
+        match tail.split_once(NESTED_MARK) {
+            Some((p, m)) => {
+                path = join_path(&path, p);
+                rest = m;
+            }
+            None => break,
+        }
+    }
+    (path, rest.to_string())
+}
+
+/// Deserializes an already-buffered JSON value with path tracking, carrying the inner path out in the message.
+fn nested<T: DeserializeOwned, E: serde::de::Error>(value: Value) -> Result<T, E> {
+    serde_path_to_error::deserialize(value).map_err(|e| {
+        let outer = e.path().to_string();
+        let (inner_path, message) = split_nested(&e.into_inner().to_string());
+        let path = join_path(&outer, &inner_path);
+        if path.is_empty() || path == "." {
+            E::custom(message)
+        } else {
+            E::custom(format!("{NESTED_MARK}{path}{NESTED_MARK}{message}"))
+        }
+    })
+}
+
+fn kind_of(v: &Value) -> &'static str {
+    match v {
+        Value::Null => "null",
+        Value::Bool(_) => "a boolean",
+        Value::Number(_) => "a number",
+        Value::String(_) => "a string",
+        Value::Array(_) => "an array",
+        Value::Object(_) => "an object",
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// Render request
+
+/// Body of `POST /api/v1/render` (and, field by field, the query of `GET /api/v1/render`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RenderRequest {
+    /// Dataset id (see `GET /api/v1/datasets`).
+    pub dataset: String,
+    pub width: u32,
+    pub height: u32,
+    #[serde(default)]
+    pub camera: CameraSpec,
+    #[serde(default)]
+    pub mode: RenderMode,
+    /// Ray step in units of the smallest voxel spacing.
+    #[serde(default = "default_step")]
+    pub step: f32,
+    /// Number of spectral bands (spectral modes).
+    #[serde(default = "default_bands")]
+    pub bands: u32,
+    #[serde(default)]
+    pub renderer: RendererChoice,
+    #[serde(default = "default_true")]
+    pub shading: bool,
+    #[serde(default)]
+    pub gradient: GradientMethod,
+    #[serde(default)]
+    pub precomputed_gradients: bool,
+    /// RGBA transfer function; the dataset's default when omitted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub transfer_function: Option<TransferFunctionSpec>,
+    /// Material transfer function (spectral modes); the dataset's default when omitted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub materials: Option<MaterialsSpec>,
+    #[serde(default)]
+    pub background: Background,
+    #[serde(default = "default_max_reflections")]
+    pub max_reflections: u32,
+}
+
+pub const DEFAULT_STEP: f32 = 0.5;
+pub const DEFAULT_BANDS: u32 = 31;
+pub const MAX_BANDS: u32 = 64;
+pub const DEFAULT_MAX_REFLECTIONS: u32 = 5;
+pub const MAX_REFLECTIONS: u32 = 32;
+pub const MAX_STEP: f32 = 16.0;
+pub const DEFAULT_FOV_DEG: f32 = 30.0;
+pub const MAX_TF_POINTS: usize = 256;
+
+fn default_step() -> f32 {
+    DEFAULT_STEP
+}
+fn default_bands() -> u32 {
+    DEFAULT_BANDS
+}
+fn default_true() -> bool {
+    true
+}
+fn default_max_reflections() -> u32 {
+    DEFAULT_MAX_REFLECTIONS
+}
+
+impl RenderRequest {
+    /// A request with every optional field at its default.
+    pub fn new(dataset: impl Into<String>, width: u32, height: u32) -> Self {
+        RenderRequest {
+            dataset: dataset.into(),
+            width,
+            height,
+            camera: CameraSpec::default(),
+            mode: RenderMode::default(),
+            step: DEFAULT_STEP,
+            bands: DEFAULT_BANDS,
+            renderer: RendererChoice::default(),
+            shading: true,
+            gradient: GradientMethod::default(),
+            precomputed_gradients: false,
+            transfer_function: None,
+            materials: None,
+            background: Background::default(),
+            max_reflections: DEFAULT_MAX_REFLECTIONS,
+        }
+    }
+
+    /// Checks everything that does not depend on the dataset or the material library.
+    pub fn validate(&self, limits: &Limits) -> Result<(), ApiError> {
+        if self.dataset.is_empty() {
+            return Err(ApiError::invalid("dataset", "`dataset` must not be empty"));
+        }
+        for (field, v, max) in [
+            ("width", self.width, limits.max_width),
+            ("height", self.height, limits.max_height),
+        ] {
+            if v == 0 || v > max {
+                return Err(ApiError::out_of_range(
+                    field,
+                    format!("`{field}` must be in 1..={max}, got {v}"),
+                ));
+            }
+        }
+        let pixels = u64::from(self.width) * u64::from(self.height);
+        if pixels > limits.max_pixels {
+            return Err(ApiError::out_of_range(
+                "width",
+                format!(
+                    "width x height = {pixels} pixels exceeds the limit of {}",
+                    limits.max_pixels
+                ),
+            ));
+        }
+        self.camera.validate("camera")?;
+        finite("step", self.step)?;
+        if !(self.step > 0.0 && self.step <= MAX_STEP) {
+            return Err(ApiError::out_of_range(
+                "step",
+                format!("`step` must be in (0, {MAX_STEP}]"),
+            ));
+        }
+        if !(1..=MAX_BANDS).contains(&self.bands) {
+            return Err(ApiError::out_of_range(
+                "bands",
+                format!("`bands` must be in 1..={MAX_BANDS}"),
+            ));
+        }
+        if self.max_reflections > MAX_REFLECTIONS {
+            return Err(ApiError::out_of_range(
+                "max_reflections",
+                format!("`max_reflections` must be in 0..={MAX_REFLECTIONS}"),
+            ));
+        }
+        if let Some(tf) = &self.transfer_function {
+            tf.validate("transfer_function")?;
+        }
+        if let Some(m) = &self.materials {
+            m.validate("materials", self.bands)?;
+        }
+        self.background.validate("background")?;
+        Ok(())
+    }
+}
+
+pub(crate) fn finite(field: &str, v: f32) -> Result<(), ApiError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(ApiError::not_finite(field))
+    }
+}
+
+fn finite3(field: &str, v: [f32; 3]) -> Result<(), ApiError> {
+    for (i, x) in v.iter().enumerate() {
+        finite(&format!("{field}[{i}]"), *x)?;
+    }
+    Ok(())
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RenderMode {
+    #[default]
+    Rgba,
+    Spectral,
+    SpectralRefractive,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RendererChoice {
+    #[default]
+    Auto,
+    Gpu,
+    Cpu,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GradientMethod {
+    #[default]
+    Central,
+    Sobel,
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// Camera
+
+/// Either an orbit around a target (`azimuth_deg`, `elevation_deg`, `distance`) or an explicit look-at
+/// (`eye`, `target`, `up`). Lengths are in the renderer's world units (the shared crate's camera convention).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum CameraSpec {
+    Orbit(OrbitCamera),
+    LookAt(LookAtCamera),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OrbitCamera {
+    pub azimuth_deg: f32,
+    pub elevation_deg: f32,
+    pub distance: f32,
+    /// Orbit centre; the volume centre when omitted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target: Option<[f32; 3]>,
+    /// Vertical field of view (perspective) in degrees; default 30.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fov_deg: Option<f32>,
+    #[serde(default)]
+    pub orthographic: bool,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LookAtCamera {
+    pub eye: [f32; 3],
+    pub target: [f32; 3],
+    pub up: [f32; 3],
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fov_deg: Option<f32>,
+    #[serde(default)]
+    pub orthographic: bool,
+}
+
+impl Default for CameraSpec {
+    fn default() -> Self {
+        CameraSpec::Orbit(OrbitCamera {
+            azimuth_deg: 30.0,
+            elevation_deg: 20.0,
+            distance: 2.5,
+            target: None,
+            fov_deg: None,
+            orthographic: false,
+        })
+    }
+}
+
+impl<'de> Deserialize<'de> for CameraSpec {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let v = Value::deserialize(d)?;
+        match &v {
+            // The presence of `eye` picks the look-at form; everything else is checked by that form's fields.
+            Value::Object(m) if m.contains_key("eye") => nested(v).map(CameraSpec::LookAt),
+            Value::Object(_) => nested(v).map(CameraSpec::Orbit),
+            other => Err(D::Error::custom(format!(
+                "expected an object {{azimuth_deg, elevation_deg, distance, ...}} or {{eye, target, up, ...}}, got {}",
+                kind_of(other)
+            ))),
+        }
+    }
+}
+
+impl CameraSpec {
+    pub fn fov_deg(&self) -> f32 {
+        match self {
+            CameraSpec::Orbit(c) => c.fov_deg,
+            CameraSpec::LookAt(c) => c.fov_deg,
+        }
+        .unwrap_or(DEFAULT_FOV_DEG)
+    }
+
+    pub fn orthographic(&self) -> bool {
+        match self {
+            CameraSpec::Orbit(c) => c.orthographic,
+            CameraSpec::LookAt(c) => c.orthographic,
+        }
+    }
+
+    pub fn validate(&self, prefix: &str) -> Result<(), ApiError> {
+        let f = |name: &str| format!("{prefix}.{name}");
+        let fov = match self {
+            CameraSpec::Orbit(c) => {
+                finite(&f("azimuth_deg"), c.azimuth_deg)?;
+                finite(&f("elevation_deg"), c.elevation_deg)?;
+                finite(&f("distance"), c.distance)?;
+                // The poles are excluded: the view direction would be parallel to the up axis.
+                if !(c.elevation_deg > -90.0 && c.elevation_deg < 90.0) {
+                    return Err(ApiError::out_of_range(
+                        f("elevation_deg"),
+                        "`elevation_deg` must be in (-90, 90)",
+                    ));
+                }
+                if !(c.distance > 0.0 && c.distance <= 1e4) {
+                    return Err(ApiError::out_of_range(
+                        f("distance"),
+                        "`distance` must be in (0, 10000]",
+                    ));
+                }
+                if let Some(t) = c.target {
+                    finite3(&f("target"), t)?;
+                }
+                c.fov_deg
+            }
+            CameraSpec::LookAt(c) => {
+                finite3(&f("eye"), c.eye)?;
+                finite3(&f("target"), c.target)?;
+                finite3(&f("up"), c.up)?;
+                let dir = [c.target[0] - c.eye[0], c.target[1] - c.eye[1], c.target[2] - c.eye[2]];
+                let dir_len2 = dot(dir, dir);
+                if dir_len2 <= 1e-12 || !dir_len2.is_finite() {
+                    return Err(ApiError::invalid(f("target"), "`eye` and `target` must differ"));
+                }
+                let up_len2 = dot(c.up, c.up);
+                if up_len2 <= 1e-12 || !up_len2.is_finite() {
+                    return Err(ApiError::invalid(f("up"), "`up` must be a non-zero vector"));
+                }
+                let cross = [
+                    dir[1] * c.up[2] - dir[2] * c.up[1],
+                    dir[2] * c.up[0] - dir[0] * c.up[2],
+                    dir[0] * c.up[1] - dir[1] * c.up[0],
+                ];
+                // sin^2 of the angle between view direction and up; too small means no usable camera frame.
+                if dot(cross, cross) <= 1e-8 * dir_len2 * up_len2 {
+                    return Err(ApiError::invalid(
+                        f("up"),
+                        "`up` must not be parallel to the view direction",
+                    ));
+                }
+                c.fov_deg
+            }
+        };
+        if let Some(fov) = fov {
+            finite(&f("fov_deg"), fov)?;
+            if !(fov > 0.0 && fov < 180.0) {
+                return Err(ApiError::out_of_range(f("fov_deg"), "`fov_deg` must be in (0, 180)"));
+            }
+        }
+        Ok(())
+    }
+}
+
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// Transfer functions
+
+/// RGBA transfer function: control points in data units, linear RGB, opacity in [0, 1].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransferFunctionSpec {
+    pub points: Vec<TfPoint>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TfPoint {
+    pub value: f32,
+    pub rgb: [f32; 3],
+    pub alpha: f32,
+}
+
+fn check_point_count(field: &str, n: usize) -> Result<(), ApiError> {
+    if n == 0 || n > MAX_TF_POINTS {
+        return Err(ApiError::out_of_range(
+            field,
+            format!("needs 1..={MAX_TF_POINTS} points, got {n}"),
+        ));
+    }
+    Ok(())
+}
+
+impl TransferFunctionSpec {
+    pub fn validate(&self, prefix: &str) -> Result<(), ApiError> {
+        check_point_count(&format!("{prefix}.points"), self.points.len())?;
+        for (i, p) in self.points.iter().enumerate() {
+            let base = format!("{prefix}.points[{i}]");
+            finite(&format!("{base}.value"), p.value)?;
+            finite3(&format!("{base}.rgb"), p.rgb)?;
+            finite(&format!("{base}.alpha"), p.alpha)?;
+            if p.rgb.iter().any(|c| *c < 0.0) {
+                return Err(ApiError::out_of_range(
+                    format!("{base}.rgb"),
+                    "colour components must be >= 0",
+                ));
+            }
+            if !(0.0..=1.0).contains(&p.alpha) {
+                return Err(ApiError::out_of_range(
+                    format!("{base}.alpha"),
+                    "`alpha` must be in [0, 1]",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The points sorted by value (stable, so equal values keep their order and may form a step).
+    pub fn sorted(&self) -> TransferFunctionSpec {
+        let mut points = self.points.clone();
+        points.sort_by(|a, b| a.value.total_cmp(&b.value));
+        TransferFunctionSpec { points }
+    }
+}
+
+/// Material transfer function: data value -> material (library name or inline spectra).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MaterialsSpec {
+    pub points: Vec<MaterialPoint>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MaterialPoint {
+    pub value: f32,
+    pub material: MaterialRef,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum MaterialRef {
+    /// A name from `GET /api/v1/materials`.
+    Library(String),
+    Inline(InlineMaterial),
+}
+
+impl<'de> Deserialize<'de> for MaterialRef {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let v = Value::deserialize(d)?;
+        match v {
+            Value::String(s) => Ok(MaterialRef::Library(s)),
+            v @ Value::Object(_) => nested(v).map(MaterialRef::Inline),
+            other => Err(D::Error::custom(format!(
+                "expected a material name or an object {{k, s, ior}}, got {}",
+                kind_of(&other)
+            ))),
+        }
+    }
+}
+
+/// Kubelka-Munk absorption `k` and scattering `s` in 1/mm, one value per band of the request.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InlineMaterial {
+    pub k: Vec<f32>,
+    pub s: Vec<f32>,
+    /// Index of refraction; 1 (no refraction) when omitted.
+    #[serde(default)]
+    pub ior: IorSpec,
+}
+
+/// Index of refraction: a constant or a dispersion model (wavelength in micrometres).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum IorSpec {
+    Constant(f32),
+    Model(IorModel),
+}
+
+impl Default for IorSpec {
+    fn default() -> Self {
+        IorSpec::Constant(1.0)
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum IorModel {
+    /// n^2 = 1 + sum_i b_i l^2 / (l^2 - c_i), l in um, c_i in um^2.
+    Sellmeier { b: [f32; 3], c: [f32; 3] },
+    /// n = a + b / l^2 + c / l^4, l in um.
+    Cauchy {
+        a: f32,
+        b: f32,
+        #[serde(default)]
+        c: f32,
+    },
+}
+
+impl<'de> Deserialize<'de> for IorSpec {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let v = Value::deserialize(d)?;
+        match &v {
+            Value::Number(_) => nested(v).map(IorSpec::Constant),
+            Value::Object(_) => nested(v).map(IorSpec::Model),
+            other => Err(D::Error::custom(format!(
+                "expected a number or {{\"sellmeier\": {{b, c}}}} or {{\"cauchy\": {{a, b, c}}}}, got {}",
+                kind_of(other)
+            ))),
+        }
+    }
+}
+
+impl IorSpec {
+    fn validate(&self, field: &str) -> Result<(), ApiError> {
+        match self {
+            IorSpec::Constant(n) => {
+                finite(field, *n)?;
+                if !(1.0..=4.0).contains(n) {
+                    return Err(ApiError::out_of_range(field, "index of refraction must be in [1, 4]"));
+                }
+            }
+            IorSpec::Model(IorModel::Sellmeier { b, c }) => {
+                finite3(&format!("{field}.sellmeier.b"), *b)?;
+                finite3(&format!("{field}.sellmeier.c"), *c)?;
+            }
+            IorSpec::Model(IorModel::Cauchy { a, b, c }) => {
+                finite(&format!("{field}.cauchy.a"), *a)?;
+                finite(&format!("{field}.cauchy.b"), *b)?;
+                finite(&format!("{field}.cauchy.c"), *c)?;
+                if !(1.0..=4.0).contains(a) {
+                    return Err(ApiError::out_of_range(
+                        format!("{field}.cauchy.a"),
+                        "`a` must be in [1, 4]",
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl MaterialsSpec {
+    pub fn validate(&self, prefix: &str, bands: u32) -> Result<(), ApiError> {
+        check_point_count(&format!("{prefix}.points"), self.points.len())?;
+        for (i, p) in self.points.iter().enumerate() {
+            let base = format!("{prefix}.points[{i}]");
+            finite(&format!("{base}.value"), p.value)?;
+            match &p.material {
+                MaterialRef::Library(name) => {
+                    if name.is_empty() {
+                        return Err(ApiError::invalid(format!("{base}.material"), "material name is empty"));
+                    }
+                }
+                MaterialRef::Inline(m) => {
+                    for (name, v) in [("k", &m.k), ("s", &m.s)] {
+                        let field = format!("{base}.material.{name}");
+                        if v.len() != bands as usize {
+                            return Err(ApiError::invalid(
+                                field,
+                                format!("`{name}` needs one value per band ({bands}), got {}", v.len()),
+                            ));
+                        }
+                        for (j, x) in v.iter().enumerate() {
+                            finite(&format!("{field}[{j}]"), *x)?;
+                            if *x < 0.0 {
+                                return Err(ApiError::out_of_range(format!("{field}[{j}]"), "must be >= 0 (1/mm)"));
+                            }
+                        }
+                    }
+                    m.ior.validate(&format!("{base}.material.ior"))?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    pub fn sorted(&self) -> MaterialsSpec {
+        let mut points = self.points.clone();
+        points.sort_by(|a, b| a.value.total_cmp(&b.value));
+        MaterialsSpec { points }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// Background
+
+/// Linear RGB colour or a named pattern.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum Background {
+    Color([f32; 3]),
+    Pattern(BackgroundPattern),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BackgroundPattern {
+    Squares,
+    Checker,
+    White,
+    Black,
+}
+
+impl Default for Background {
+    fn default() -> Self {
+        Background::Pattern(BackgroundPattern::Black)
+    }
+}
+
+impl<'de> Deserialize<'de> for Background {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let v = Value::deserialize(d)?;
+        match &v {
+            Value::String(_) => nested(v).map(Background::Pattern),
+            Value::Array(_) => nested(v).map(Background::Color),
+            other => Err(D::Error::custom(format!(
+                "expected [r, g, b] or one of \"squares\", \"checker\", \"white\", \"black\", got {}",
+                kind_of(other)
+            ))),
+        }
+    }
+}
+
+impl Background {
+    fn validate(&self, field: &str) -> Result<(), ApiError> {
+        if let Background::Color(c) = self {
+            finite3(field, *c)?;
+            if c.iter().any(|x| *x < 0.0) {
+                return Err(ApiError::out_of_range(field, "colour components must be >= 0"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Parses the query-string form: a pattern name or `r,g,b`.
+    pub fn parse(s: &str) -> Option<Background> {
+        if let Ok(p) = serde_json::from_value::<BackgroundPattern>(Value::String(s.to_string())) {
+            return Some(Background::Pattern(p));
+        }
+        let parts: Vec<f32> = s
+            .split(',')
+            .map(|p| p.trim().parse::<f32>())
+            .collect::<Result<_, _>>()
+            .ok()?;
+        <[f32; 3]>::try_from(parts).ok().map(Background::Color)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// Responses
+
+/// Compact summary of the settings a render actually used (the `X-Settings` header).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RenderSettings {
+    pub mode: RenderMode,
+    pub bands: u32,
+    pub step: f32,
+    /// The backend that ran: `gpu` or `cpu`.
+    pub renderer: String,
+    pub width: u32,
+    pub height: u32,
+}

@@ -1,0 +1,152 @@
+//! `spectravol`: the HTTP service (`serve`) and a one-frame renderer for scripts (`render`).
+
+use clap::Parser;
+use spectravol_server::api::extract::parse_json;
+use spectravol_server::api::png::encode_png;
+use spectravol_server::api::types::RenderRequest;
+use spectravol_server::config::{Cli, Command, LimitArgs, RenderArgs, ServeArgs};
+use spectravol_server::service::backend::default_backends;
+use spectravol_server::service::builtins::{builtin_datasets, register_builtins};
+use spectravol_server::service::datasets::DatasetStore;
+use spectravol_server::service::materials::StaticMaterialLibrary;
+use spectravol_server::{app, AppState};
+use std::io::Write;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tracing_subscriber::EnvFilter;
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")))
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Serve(args) => serve(args),
+        Command::Render(args) => render(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("spectravol: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn build_state(limits: &LimitArgs) -> Result<AppState, String> {
+    let limits = limits.to_limits()?;
+    let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
+    let n = register_builtins(&store, builtin_datasets());
+    tracing::info!(
+        builtins = n,
+        budget_mib = limits.memory_budget_bytes >> 20,
+        "dataset store ready"
+    );
+    let backends = default_backends();
+    // PLUG-IN POINT: the shared crate's material library replaces this empty one.
+    let materials = Arc::new(StaticMaterialLibrary::default());
+    AppState::new(limits, store, backends, materials).map_err(|e| format!("cannot start the render worker: {e}"))
+}
+
+fn serve(args: ServeArgs) -> Result<(), String> {
+    if let Some(dir) = &args.data_dir {
+        std::fs::create_dir_all(dir).map_err(|e| format!("data dir {}: {e}", dir.display()))?;
+    }
+    let state = build_state(&args.limits)?;
+    let info = state.worker.info();
+    if info.cpu_fallback {
+        tracing::warn!(adapter = %info.adapter, "no GPU adapter: rendering on the CPU reference renderer");
+    } else {
+        tracing::info!(adapter = %info.adapter, backend = %info.backend_api, "rendering on the GPU");
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("tokio runtime: {e}"))?;
+    runtime.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(args.addr)
+            .await
+            .map_err(|e| format!("cannot listen on {}: {e}", args.addr))?;
+        let local = listener.local_addr().map_err(|e| e.to_string())?;
+        tracing::info!(addr = %local, "listening");
+        axum::serve(listener, app(state))
+            .with_graceful_shutdown(shutdown_signal())
+            .await
+            .map_err(|e| format!("server error: {e}"))?;
+        tracing::info!("shut down");
+        Ok(())
+    })
+}
+
+/// Resolves on SIGINT (Ctrl-C) or SIGTERM; in-flight requests then finish before the server exits.
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        if let Err(e) = tokio::signal::ctrl_c().await {
+            tracing::error!("cannot listen for Ctrl-C: {e}");
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(e) => {
+                tracing::error!("cannot listen for SIGTERM: {e}");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => tracing::info!("SIGINT: shutting down"),
+        _ = term => tracing::info!("SIGTERM: shutting down"),
+    }
+}
+
+fn render(args: RenderArgs) -> Result<(), String> {
+    let scene = std::fs::read(&args.scene).map_err(|e| format!("{}: {e}", args.scene.display()))?;
+    let state = build_state(&args.limits)?;
+    let req: RenderRequest = parse_json(&scene).map_err(|e| format!("{}: {}", args.scene.display(), e.to_json()))?;
+    let job = state.prepare(req).map_err(|e| e.to_json())?;
+    let (w, h) = (job.width, job.height);
+
+    // Progress: the backend has no progress callback yet, so show elapsed time once a frame takes over a second.
+    let done = Arc::new(AtomicBool::new(false));
+    let ticker = {
+        let done = done.clone();
+        std::thread::spawn(move || {
+            let started = Instant::now();
+            let mut shown = false;
+            while !done.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(250));
+                if started.elapsed() > Duration::from_secs(1) && !done.load(Ordering::Relaxed) {
+                    eprint!("\rrendering {w}x{h}... {:.1} s", started.elapsed().as_secs_f64());
+                    let _ = std::io::stderr().flush();
+                    shown = true;
+                }
+            }
+            if shown {
+                eprintln!();
+            }
+        })
+    };
+    let result = state.render_blocking(job);
+    done.store(true, Ordering::Relaxed);
+    let _ = ticker.join();
+    let out = result.map_err(|e| e.to_json())?;
+    let png = encode_png(&out.image)?;
+    std::fs::write(&args.output, &png).map_err(|e| format!("{}: {e}", args.output.display()))?;
+    eprintln!(
+        "wrote {} ({w}x{h}, {} in {:.1} ms)",
+        args.output.display(),
+        out.renderer,
+        out.render_time.as_secs_f64() * 1e3
+    );
+    Ok(())
+}

@@ -1,0 +1,736 @@
+//! The dataset store: metadata for every dataset, voxels for the resident ones, least-recently-used eviction under a
+//! memory budget. Built-in datasets keep a generator, so their voxels can be evicted and regenerated on demand;
+//! uploaded datasets have no other copy, so evicting one removes it.
+
+use crate::api::types::{MaterialsSpec, TransferFunctionSpec};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::fmt;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::{Arc, Mutex, MutexGuard};
+
+/// Histogram bins over [`DatasetMeta::value_range`].
+pub const HISTOGRAM_BINS: usize = 256;
+
+/// Element type of the data as supplied (upload query `dtype=`, or a generator).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SourceDtype {
+    U8,
+    U16,
+    I16,
+    F32,
+}
+
+impl SourceDtype {
+    pub fn size(self) -> u64 {
+        match self {
+            SourceDtype::U8 => 1,
+            SourceDtype::U16 | SourceDtype::I16 => 2,
+            SourceDtype::F32 => 4,
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "u8" => Some(SourceDtype::U8),
+            "u16" => Some(SourceDtype::U16),
+            "i16" => Some(SourceDtype::I16),
+            "f32" => Some(SourceDtype::F32),
+            _ => None,
+        }
+    }
+
+    /// Bytes per stored voxel.
+    pub fn storage_size(self) -> u64 {
+        match self.storage() {
+            StorageType::U8 => 1,
+            StorageType::U16 => 2,
+        }
+    }
+
+    /// How the data is stored: u8 stays u8, everything else becomes u16.
+    pub fn storage(self) -> StorageType {
+        match self {
+            SourceDtype::U8 => StorageType::U8,
+            _ => StorageType::U16,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StorageType {
+    U8,
+    U16,
+}
+
+impl StorageType {
+    pub fn max_stored(self) -> u32 {
+        match self {
+            StorageType::U8 => u8::MAX as u32,
+            StorageType::U16 => u16::MAX as u32,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Endian {
+    Little,
+    Big,
+}
+
+/// Voxel storage, x fastest, then y, then z.
+#[derive(Debug, Clone, PartialEq)]
+pub enum VoxelData {
+    U8(Vec<u8>),
+    U16(Vec<u16>),
+}
+
+impl VoxelData {
+    pub fn len(&self) -> usize {
+        match self {
+            VoxelData::U8(v) => v.len(),
+            VoxelData::U16(v) => v.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn byte_size(&self) -> u64 {
+        match self {
+            VoxelData::U8(v) => v.len() as u64,
+            VoxelData::U16(v) => v.len() as u64 * 2,
+        }
+    }
+
+    pub fn storage(&self) -> StorageType {
+        match self {
+            VoxelData::U8(_) => StorageType::U8,
+            VoxelData::U16(_) => StorageType::U16,
+        }
+    }
+}
+
+/// Everything known about a dataset without its voxels.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DatasetMeta {
+    pub id: String,
+    pub name: String,
+    pub dims: [u32; 3],
+    /// Voxel spacing in mm.
+    pub spacing: [f32; 3],
+    /// Element type as supplied.
+    pub dtype: SourceDtype,
+    /// Element type as stored.
+    pub storage: StorageType,
+    /// Data units covered by the stored range: stored 0 is `value_range[0]`, the stored maximum (255 or 65535) is
+    /// `value_range[1]`, linear in between. Transfer-function values are in these units.
+    pub value_range: [f64; 2],
+    /// Smallest and largest value actually present, in data units.
+    pub data_range: [f64; 2],
+    /// Voxel counts in [`HISTOGRAM_BINS`] equal bins over `value_range`.
+    pub histogram: Vec<u64>,
+    pub builtin: bool,
+    /// Bytes of stored voxels.
+    pub voxel_bytes: u64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub default_transfer_function: Option<TransferFunctionSpec>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub default_materials: Option<MaterialsSpec>,
+}
+
+impl DatasetMeta {
+    pub fn voxel_count(&self) -> u64 {
+        self.dims.iter().map(|d| u64::from(*d)).product()
+    }
+
+    /// Converts a value in data units to the stored scale (`0..=max_stored`), unclamped.
+    pub fn data_to_stored(&self, v: f64) -> f64 {
+        let [lo, hi] = self.value_range;
+        let max = f64::from(self.storage.max_stored());
+        if hi > lo {
+            (v - lo) / (hi - lo) * max
+        } else {
+            0.0
+        }
+    }
+
+    /// Physical extent in mm: dims x spacing.
+    pub fn extent(&self) -> [f64; 3] {
+        std::array::from_fn(|i| f64::from(self.dims[i]) * f64::from(self.spacing[i]))
+    }
+}
+
+/// A dataset to add: from an upload, or what a built-in generator returns.
+#[derive(Debug, Clone)]
+pub struct NewDataset {
+    pub name: String,
+    pub dims: [u32; 3],
+    pub spacing: [f32; 3],
+    pub dtype: SourceDtype,
+    /// See [`DatasetMeta::value_range`].
+    pub value_range: [f64; 2],
+    pub voxels: VoxelData,
+    pub default_transfer_function: Option<TransferFunctionSpec>,
+    pub default_materials: Option<MaterialsSpec>,
+}
+
+/// Produces a built-in dataset; called at registration and again after its voxels were evicted.
+pub type Generator = Arc<dyn Fn() -> Result<NewDataset, String> + Send + Sync>;
+
+/// A resident dataset, as handed to a renderer. Holding it keeps the voxels alive even if the store evicts them.
+#[derive(Debug, Clone)]
+pub struct DatasetHandle {
+    pub meta: Arc<DatasetMeta>,
+    pub voxels: Arc<VoxelData>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum StoreError {
+    NotFound(String),
+    /// Built-in datasets cannot be deleted.
+    Builtin(String),
+    AlreadyExists(String),
+    /// The dataset alone is larger than the memory budget.
+    OverBudget {
+        bytes: u64,
+        budget: u64,
+    },
+    Invalid(String),
+    /// A built-in generator failed.
+    Generator(String),
+}
+
+impl fmt::Display for StoreError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            StoreError::NotFound(id) => write!(f, "no dataset `{id}`"),
+            StoreError::Builtin(id) => write!(f, "dataset `{id}` is built in and cannot be deleted"),
+            StoreError::AlreadyExists(id) => write!(f, "dataset `{id}` already exists"),
+            StoreError::OverBudget { bytes, budget } => {
+                write!(
+                    f,
+                    "dataset needs {bytes} bytes, more than the memory budget of {budget} bytes"
+                )
+            }
+            StoreError::Invalid(m) => write!(f, "invalid dataset: {m}"),
+            StoreError::Generator(m) => write!(f, "built-in dataset generator failed: {m}"),
+        }
+    }
+}
+
+impl std::error::Error for StoreError {}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct StoreStats {
+    pub datasets: usize,
+    pub resident: usize,
+    pub resident_bytes: u64,
+    pub budget_bytes: u64,
+}
+
+struct Entry {
+    meta: Arc<DatasetMeta>,
+    voxels: Option<Arc<VoxelData>>,
+    generator: Option<Generator>,
+    last_used: u64,
+}
+
+struct Inner {
+    entries: HashMap<String, Entry>,
+    clock: u64,
+    resident_bytes: u64,
+    next_upload: u64,
+}
+
+/// Thread-safe; shared by the HTTP handlers and the render worker. Generators run without the lock held.
+pub struct DatasetStore {
+    inner: Mutex<Inner>,
+    budget_bytes: u64,
+}
+
+impl DatasetStore {
+    pub fn new(budget_bytes: u64) -> Self {
+        DatasetStore {
+            inner: Mutex::new(Inner {
+                entries: HashMap::new(),
+                clock: 0,
+                resident_bytes: 0,
+                next_upload: 1,
+            }),
+            budget_bytes,
+        }
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Inner> {
+        // A panic while holding the lock cannot leave the map half-updated (each update is a single insert or
+        // remove), so a poisoned lock is safe to keep using.
+        self.inner.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Registers a built-in dataset under `id`, generating it now.
+    pub fn register_builtin(&self, id: &str, generator: Generator) -> Result<Arc<DatasetMeta>, StoreError> {
+        if self.lock().entries.contains_key(id) {
+            return Err(StoreError::AlreadyExists(id.to_string()));
+        }
+        let new = run_generator(&generator)?;
+        let (meta, voxels) = build(id.to_string(), new, true)?;
+        self.check_budget(meta.voxel_bytes)?;
+        let mut inner = self.lock();
+        if inner.entries.contains_key(id) {
+            return Err(StoreError::AlreadyExists(id.to_string()));
+        }
+        Ok(Self::install(
+            &mut inner,
+            self.budget_bytes,
+            meta,
+            Some(voxels),
+            Some(generator),
+        ))
+    }
+
+    /// Adds an uploaded dataset under a fresh id. Either the whole dataset is added or nothing is.
+    pub fn insert(&self, new: NewDataset) -> Result<Arc<DatasetMeta>, StoreError> {
+        let bytes = new.voxels.byte_size();
+        self.check_budget(bytes)?;
+        // Histogram etc. are computed before taking the lock; the id is assigned under it.
+        let (meta, voxels) = build(String::new(), new, false)?;
+        let mut inner = self.lock();
+        let id = loop {
+            let candidate = format!("ds-{}", inner.next_upload);
+            inner.next_upload += 1;
+            if !inner.entries.contains_key(&candidate) {
+                break candidate;
+            }
+        };
+        let meta = DatasetMeta { id, ..meta };
+        Ok(Self::install(&mut inner, self.budget_bytes, meta, Some(voxels), None))
+    }
+
+    fn check_budget(&self, bytes: u64) -> Result<(), StoreError> {
+        if bytes > self.budget_bytes {
+            Err(StoreError::OverBudget {
+                bytes,
+                budget: self.budget_bytes,
+            })
+        } else {
+            Ok(())
+        }
+    }
+
+    fn install(
+        inner: &mut Inner,
+        budget: u64,
+        meta: DatasetMeta,
+        voxels: Option<Arc<VoxelData>>,
+        generator: Option<Generator>,
+    ) -> Arc<DatasetMeta> {
+        let meta = Arc::new(meta);
+        inner.clock += 1;
+        if let Some(v) = &voxels {
+            inner.resident_bytes += v.byte_size();
+        }
+        let id = meta.id.clone();
+        inner.entries.insert(
+            id.clone(),
+            Entry {
+                meta: meta.clone(),
+                voxels,
+                generator,
+                last_used: inner.clock,
+            },
+        );
+        Self::evict_to_budget(inner, budget, &id);
+        meta
+    }
+
+    /// Evicts least recently used voxels until the budget holds, never the entry `keep`.
+    fn evict_to_budget(inner: &mut Inner, budget: u64, keep: &str) {
+        while inner.resident_bytes > budget {
+            let victim = inner
+                .entries
+                .iter()
+                .filter(|(id, e)| e.voxels.is_some() && id.as_str() != keep)
+                .min_by_key(|(_, e)| e.last_used)
+                .map(|(id, _)| id.clone());
+            let Some(id) = victim else { break };
+            let Some(entry) = inner.entries.get_mut(&id) else { break };
+            let bytes = entry.voxels.as_ref().map_or(0, |v| v.byte_size());
+            inner.resident_bytes -= bytes;
+            if entry.generator.is_some() {
+                entry.voxels = None;
+                tracing::info!(dataset = %id, bytes, "evicted built-in dataset voxels (regenerated on demand)");
+            } else {
+                inner.entries.remove(&id);
+                tracing::warn!(dataset = %id, bytes, "evicted uploaded dataset to stay within the memory budget");
+            }
+        }
+    }
+
+    pub fn list(&self) -> Vec<Arc<DatasetMeta>> {
+        let inner = self.lock();
+        let mut all: Vec<_> = inner.entries.values().map(|e| e.meta.clone()).collect();
+        all.sort_by(|a, b| b.builtin.cmp(&a.builtin).then_with(|| a.id.cmp(&b.id)));
+        all
+    }
+
+    pub fn meta(&self, id: &str) -> Option<Arc<DatasetMeta>> {
+        self.lock().entries.get(id).map(|e| e.meta.clone())
+    }
+
+    pub fn is_resident(&self, id: &str) -> bool {
+        self.lock().entries.get(id).is_some_and(|e| e.voxels.is_some())
+    }
+
+    /// The dataset with its voxels, regenerating a built-in whose voxels were evicted (CPU work: call it from the
+    /// render worker or a blocking thread, not from async code).
+    pub fn get(&self, id: &str) -> Result<DatasetHandle, StoreError> {
+        let generator = {
+            let mut inner = self.lock();
+            inner.clock += 1;
+            let clock = inner.clock;
+            let entry = inner
+                .entries
+                .get_mut(id)
+                .ok_or_else(|| StoreError::NotFound(id.to_string()))?;
+            entry.last_used = clock;
+            if let Some(v) = &entry.voxels {
+                return Ok(DatasetHandle {
+                    meta: entry.meta.clone(),
+                    voxels: v.clone(),
+                });
+            }
+            entry
+                .generator
+                .clone()
+                .ok_or_else(|| StoreError::NotFound(id.to_string()))?
+        };
+        tracing::info!(dataset = id, "regenerating built-in dataset");
+        let new = run_generator(&generator)?;
+        let (_, voxels) = build(id.to_string(), new, true)?;
+        let mut inner = self.lock();
+        inner.clock += 1;
+        let clock = inner.clock;
+        let entry = inner
+            .entries
+            .get_mut(id)
+            .ok_or_else(|| StoreError::NotFound(id.to_string()))?;
+        entry.last_used = clock;
+        let meta = entry.meta.clone();
+        if let Some(v) = &entry.voxels {
+            // Another caller regenerated it meanwhile; use theirs.
+            return Ok(DatasetHandle {
+                meta,
+                voxels: v.clone(),
+            });
+        }
+        entry.voxels = Some(voxels.clone());
+        inner.resident_bytes += voxels.byte_size();
+        Self::evict_to_budget(&mut inner, self.budget_bytes, id);
+        Ok(DatasetHandle { meta, voxels })
+    }
+
+    /// Deletes an uploaded dataset; built-ins are refused.
+    pub fn remove(&self, id: &str) -> Result<Arc<DatasetMeta>, StoreError> {
+        let mut inner = self.lock();
+        match inner.entries.get(id) {
+            None => Err(StoreError::NotFound(id.to_string())),
+            Some(e) if e.meta.builtin => Err(StoreError::Builtin(id.to_string())),
+            Some(_) => {
+                let entry = inner
+                    .entries
+                    .remove(id)
+                    .ok_or_else(|| StoreError::NotFound(id.to_string()))?;
+                inner.resident_bytes -= entry.voxels.as_ref().map_or(0, |v| v.byte_size());
+                Ok(entry.meta)
+            }
+        }
+    }
+
+    pub fn stats(&self) -> StoreStats {
+        let inner = self.lock();
+        StoreStats {
+            datasets: inner.entries.len(),
+            resident: inner.entries.values().filter(|e| e.voxels.is_some()).count(),
+            resident_bytes: inner.resident_bytes,
+            budget_bytes: self.budget_bytes,
+        }
+    }
+}
+
+fn run_generator(generator: &Generator) -> Result<NewDataset, StoreError> {
+    // A generator comes from another crate; a panic in it must not take down the caller (a request or the worker).
+    match catch_unwind(AssertUnwindSafe(|| generator())) {
+        Ok(r) => r.map_err(StoreError::Generator),
+        Err(_) => Err(StoreError::Generator("generator panicked".into())),
+    }
+}
+
+/// Validates a new dataset and computes its metadata.
+fn build(id: String, new: NewDataset, builtin: bool) -> Result<(DatasetMeta, Arc<VoxelData>), StoreError> {
+    if new.dims.contains(&0) {
+        return Err(StoreError::Invalid("dims must be > 0".into()));
+    }
+    if new.spacing.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+        return Err(StoreError::Invalid("spacing must be finite and > 0".into()));
+    }
+    if new.value_range.iter().any(|v| !v.is_finite()) || new.value_range[0] > new.value_range[1] {
+        return Err(StoreError::Invalid("value range must be finite and ordered".into()));
+    }
+    let count: u64 = new.dims.iter().map(|d| u64::from(*d)).product();
+    if count != new.voxels.len() as u64 {
+        return Err(StoreError::Invalid(format!(
+            "dims give {count} voxels, data has {}",
+            new.voxels.len()
+        )));
+    }
+    if new.voxels.storage() != new.dtype.storage() {
+        return Err(StoreError::Invalid(format!(
+            "{:?} data must be stored as {:?}",
+            new.dtype,
+            new.dtype.storage()
+        )));
+    }
+    let storage = new.voxels.storage();
+    let max = storage.max_stored();
+    let mut histogram = vec![0u64; HISTOGRAM_BINS];
+    let (mut lo, mut hi) = (u32::MAX, 0u32);
+    let mut count_value = |s: u32| {
+        histogram[(s as usize * HISTOGRAM_BINS) / (max as usize + 1)] += 1;
+        lo = lo.min(s);
+        hi = hi.max(s);
+    };
+    match &new.voxels {
+        VoxelData::U8(v) => v.iter().for_each(|s| count_value(u32::from(*s))),
+        VoxelData::U16(v) => v.iter().for_each(|s| count_value(u32::from(*s))),
+    }
+    let [r0, r1] = new.value_range;
+    let to_data = |s: u32| r0 + (r1 - r0) * f64::from(s) / f64::from(max);
+    let meta = DatasetMeta {
+        id,
+        name: new.name,
+        dims: new.dims,
+        spacing: new.spacing,
+        dtype: new.dtype,
+        storage,
+        value_range: new.value_range,
+        data_range: [to_data(lo), to_data(hi)],
+        histogram,
+        builtin,
+        voxel_bytes: new.voxels.byte_size(),
+        default_transfer_function: new.default_transfer_function,
+        default_materials: new.default_materials,
+    };
+    Ok((meta, Arc::new(new.voxels)))
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum DecodeError {
+    /// Byte count is not `voxels x dtype size`.
+    Length { expected: u64, actual: u64 },
+    /// A NaN or infinite f32 at this voxel index.
+    NonFinite { index: usize },
+}
+
+impl fmt::Display for DecodeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            DecodeError::Length { expected, actual } => write!(f, "expected {expected} bytes, got {actual}"),
+            DecodeError::NonFinite { index } => write!(f, "voxel {index} is NaN or infinite"),
+        }
+    }
+}
+
+/// Decodes raw voxel bytes to stored voxels and the value range in data units:
+/// u8 and u16 are kept (ranges [0, 255] and [0, 65535]); i16 is offset by 32768 into u16 (range
+/// [-32768, 32767]); f32 is scaled linearly into u16 between the data's min and max (NaN/inf rejected).
+pub fn decode_raw(
+    bytes: Vec<u8>,
+    dtype: SourceDtype,
+    endian: Endian,
+    voxels: u64,
+) -> Result<(VoxelData, [f64; 2]), DecodeError> {
+    let expected = voxels.saturating_mul(dtype.size());
+    if bytes.len() as u64 != expected {
+        return Err(DecodeError::Length {
+            expected,
+            actual: bytes.len() as u64,
+        });
+    }
+    let u16s = |b: &[u8]| -> u16 {
+        let a = [b[0], b[1]];
+        match endian {
+            Endian::Little => u16::from_le_bytes(a),
+            Endian::Big => u16::from_be_bytes(a),
+        }
+    };
+    Ok(match dtype {
+        SourceDtype::U8 => (VoxelData::U8(bytes), [0.0, 255.0]),
+        SourceDtype::U16 => (
+            VoxelData::U16(bytes.chunks_exact(2).map(u16s).collect()),
+            [0.0, 65535.0],
+        ),
+        SourceDtype::I16 => {
+            // Two's complement i16 + 32768 is the same bit pattern with the top bit flipped.
+            let v = bytes.chunks_exact(2).map(|b| u16s(b) ^ 0x8000).collect();
+            (VoxelData::U16(v), [-32768.0, 32767.0])
+        }
+        SourceDtype::F32 => {
+            let floats: Vec<f32> = bytes
+                .chunks_exact(4)
+                .map(|b| {
+                    let a = [b[0], b[1], b[2], b[3]];
+                    match endian {
+                        Endian::Little => f32::from_le_bytes(a),
+                        Endian::Big => f32::from_be_bytes(a),
+                    }
+                })
+                .collect();
+            drop(bytes);
+            if let Some(index) = floats.iter().position(|f| !f.is_finite()) {
+                return Err(DecodeError::NonFinite { index });
+            }
+            let (lo, hi) = floats
+                .iter()
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &f| (l.min(f), h.max(f)));
+            let (lo, hi) = (f64::from(lo), f64::from(hi));
+            let scale = if hi > lo { 65535.0 / (hi - lo) } else { 0.0 };
+            let v = floats
+                .iter()
+                .map(|&f| ((f64::from(f) - lo) * scale).round().clamp(0.0, 65535.0) as u16)
+                .collect();
+            (VoxelData::U16(v), [lo, hi])
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    fn cube(n: u32, name: &str) -> NewDataset {
+        let count = (n * n * n) as usize;
+        NewDataset {
+            name: name.into(),
+            dims: [n, n, n],
+            spacing: [1.0; 3],
+            dtype: SourceDtype::U8,
+            value_range: [0.0, 255.0],
+            voxels: VoxelData::U8((0..count).map(|i| (i % 256) as u8).collect()),
+            default_transfer_function: None,
+            default_materials: None,
+        }
+    }
+
+    #[test]
+    fn insert_get_remove() {
+        let store = DatasetStore::new(1 << 20);
+        let meta = store.insert(cube(8, "a")).unwrap();
+        assert_eq!(meta.voxel_bytes, 512);
+        assert_eq!(meta.histogram.iter().sum::<u64>(), 512);
+        assert_eq!(meta.data_range, [0.0, 255.0]);
+        let h = store.get(&meta.id).unwrap();
+        assert_eq!(h.voxels.len(), 512);
+        assert_eq!(store.stats().resident_bytes, 512);
+        store.remove(&meta.id).unwrap();
+        assert_eq!(
+            store.stats(),
+            StoreStats {
+                datasets: 0,
+                resident: 0,
+                resident_bytes: 0,
+                budget_bytes: 1 << 20
+            }
+        );
+        assert_eq!(
+            store.get(&meta.id).unwrap_err(),
+            StoreError::NotFound(meta.id.to_string())
+        );
+    }
+
+    #[test]
+    fn builtins_evict_and_regenerate() {
+        let store = DatasetStore::new(1000);
+        let calls = Arc::new(AtomicUsize::new(0));
+        let c = calls.clone();
+        store
+            .register_builtin(
+                "cube",
+                Arc::new(move || {
+                    c.fetch_add(1, Ordering::SeqCst);
+                    Ok(cube(8, "Cube"))
+                }),
+            )
+            .unwrap();
+        assert_eq!(calls.load(Ordering::SeqCst), 1);
+        assert!(store
+            .remove("cube")
+            .is_err_and(|e| e == StoreError::Builtin("cube".into())));
+        // A 729-byte upload pushes the 512-byte built-in out; its metadata stays.
+        let up = store.insert(cube(9, "big")).unwrap();
+        assert!(!store.is_resident("cube"));
+        assert!(store.meta("cube").is_some());
+        // Using the built-in regenerates it and evicts the (now least recently used) upload entirely.
+        let h = store.get("cube").unwrap();
+        assert_eq!(h.voxels.len(), 512);
+        assert_eq!(calls.load(Ordering::SeqCst), 2);
+        assert!(store.meta(&up.id).is_none());
+        assert_eq!(store.stats().resident_bytes, 512);
+    }
+
+    #[test]
+    fn over_budget_and_invalid_rejected() {
+        let store = DatasetStore::new(100);
+        assert!(matches!(store.insert(cube(8, "x")), Err(StoreError::OverBudget { .. })));
+        let mut bad = cube(2, "x");
+        bad.dims = [3, 2, 2];
+        let store = DatasetStore::new(1 << 20);
+        assert!(matches!(store.insert(bad), Err(StoreError::Invalid(_))));
+        assert_eq!(store.stats().datasets, 0);
+    }
+
+    #[test]
+    fn generator_panic_is_an_error() {
+        let store = DatasetStore::new(1 << 20);
+        let r = store.register_builtin("boom", Arc::new(|| panic!("generator bug")));
+        assert!(matches!(r, Err(StoreError::Generator(_))));
+        assert!(store.meta("boom").is_none());
+    }
+
+    #[test]
+    fn decode_dtypes() {
+        let (v, r) = decode_raw(vec![1, 0, 0, 1], SourceDtype::U16, Endian::Little, 2).unwrap();
+        assert_eq!((v, r), (VoxelData::U16(vec![1, 256]), [0.0, 65535.0]));
+        let (v, _) = decode_raw(vec![1, 0, 0, 1], SourceDtype::U16, Endian::Big, 2).unwrap();
+        assert_eq!(v, VoxelData::U16(vec![256, 1]));
+        let raw: Vec<u8> = [-32768i16, -1, 0, 32767].iter().flat_map(|x| x.to_le_bytes()).collect();
+        let (v, r) = decode_raw(raw, SourceDtype::I16, Endian::Little, 4).unwrap();
+        assert_eq!(v, VoxelData::U16(vec![0, 32767, 32768, 65535]));
+        assert_eq!(r, [-32768.0, 32767.0]);
+        let raw: Vec<u8> = [-2.0f32, 0.0, 2.0].iter().flat_map(|x| x.to_be_bytes()).collect();
+        let (v, r) = decode_raw(raw, SourceDtype::F32, Endian::Big, 3).unwrap();
+        assert_eq!(v, VoxelData::U16(vec![0, 32768, 65535]));
+        assert_eq!(r, [-2.0, 2.0]);
+        let raw: Vec<u8> = [1.0f32, f32::NAN].iter().flat_map(|x| x.to_le_bytes()).collect();
+        assert_eq!(
+            decode_raw(raw, SourceDtype::F32, Endian::Little, 2),
+            Err(DecodeError::NonFinite { index: 1 })
+        );
+        assert_eq!(
+            decode_raw(vec![0; 3], SourceDtype::U16, Endian::Little, 2),
+            Err(DecodeError::Length { expected: 4, actual: 3 })
+        );
+    }
+
+    #[test]
+    fn constant_f32_is_fine() {
+        let raw: Vec<u8> = [5.0f32; 4].iter().flat_map(|x| x.to_le_bytes()).collect();
+        let (v, r) = decode_raw(raw, SourceDtype::F32, Endian::Little, 4).unwrap();
+        assert_eq!((v, r), (VoxelData::U16(vec![0; 4]), [5.0, 5.0]));
+    }
+}

@@ -1,0 +1,167 @@
+//! A [`RenderJob`]: a validated request with every default resolved, ready for a backend.
+
+use crate::api::error::ApiError;
+use crate::api::types::{
+    Background, CameraSpec, GradientMethod, MaterialRef, MaterialsSpec, RenderMode, RenderRequest, RendererChoice,
+    TfPoint, TransferFunctionSpec,
+};
+use crate::config::Limits;
+use crate::service::datasets::DatasetMeta;
+use crate::service::materials::MaterialLibrary;
+use axum::http::StatusCode;
+
+/// What a backend renders. All values are validated: finite, in range, consistent with the dataset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderJob {
+    pub dataset: String,
+    pub width: u32,
+    pub height: u32,
+    /// As requested (validated); `fov_deg`/`orthographic` are resolved below.
+    pub camera: CameraSpec,
+    pub fov_deg: f32,
+    pub orthographic: bool,
+    pub mode: RenderMode,
+    /// Ray step in units of the smallest voxel spacing ...
+    pub step: f32,
+    /// ... and the same in mm.
+    pub step_mm: f32,
+    pub bands: u32,
+    pub renderer: RendererChoice,
+    pub shading: bool,
+    pub gradient: GradientMethod,
+    pub precomputed_gradients: bool,
+    /// Sorted by value, values in data units.
+    pub transfer_function: TransferFunctionSpec,
+    /// Sorted by value; library names exist in the library. `None` only in `rgba` mode when the dataset has no
+    /// default materials.
+    pub materials: Option<MaterialsSpec>,
+    pub background: Background,
+    pub max_reflections: u32,
+}
+
+/// Which backends the worker has, for choosing `renderer` before queueing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Availability {
+    pub gpu: bool,
+    pub cpu: bool,
+}
+
+/// A grey ramp over the value range: the transfer function used when neither request nor dataset gives one.
+pub fn fallback_transfer_function(meta: &DatasetMeta) -> TransferFunctionSpec {
+    let [lo, hi] = meta.value_range;
+    TransferFunctionSpec {
+        points: vec![
+            TfPoint {
+                value: lo as f32,
+                rgb: [0.0; 3],
+                alpha: 0.0,
+            },
+            TfPoint {
+                value: hi as f32,
+                rgb: [1.0; 3],
+                alpha: 1.0,
+            },
+        ],
+    }
+}
+
+impl RenderJob {
+    /// Validates `req` against the limits, the dataset and the library, and resolves defaults.
+    pub fn prepare(
+        req: RenderRequest,
+        meta: &DatasetMeta,
+        library: &dyn MaterialLibrary,
+        limits: &Limits,
+        available: Availability,
+    ) -> Result<RenderJob, ApiError> {
+        req.validate(limits)?;
+
+        let min_spacing = meta.spacing.iter().copied().fold(f32::INFINITY, f32::min);
+        let step_mm = req.step * min_spacing;
+        let [ex, ey, ez] = meta.extent();
+        let diagonal = (ex * ex + ey * ey + ez * ez).sqrt();
+        let steps = diagonal / f64::from(step_mm);
+        if steps.is_nan() || steps > f64::from(limits.max_steps_per_ray) {
+            return Err(ApiError::out_of_range(
+                "step",
+                format!(
+                    "step {} gives {:.0} steps across the volume, more than the limit of {}",
+                    req.step, steps, limits.max_steps_per_ray
+                ),
+            ));
+        }
+
+        let usable = match req.renderer {
+            RendererChoice::Auto => available.gpu || available.cpu,
+            RendererChoice::Gpu => available.gpu,
+            RendererChoice::Cpu => available.cpu,
+        };
+        if !usable {
+            return Err(ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "renderer_unavailable",
+                format!("renderer `{:?}` is not available on this server", req.renderer).to_lowercase(),
+            )
+            .with_field("renderer"));
+        }
+
+        let transfer_function = req
+            .transfer_function
+            .or_else(|| meta.default_transfer_function.clone())
+            .unwrap_or_else(|| fallback_transfer_function(meta))
+            .sorted();
+
+        let materials = match req.materials.or_else(|| meta.default_materials.clone()) {
+            Some(m) => {
+                // Dataset defaults are checked too: their inline spectra must match this request's band count.
+                m.validate("materials", req.bands)?;
+                for (i, p) in m.points.iter().enumerate() {
+                    if let MaterialRef::Library(name) = &p.material {
+                        if !library.contains(name) {
+                            return Err(ApiError::new(
+                                StatusCode::UNPROCESSABLE_ENTITY,
+                                "unknown_material",
+                                format!("no material `{name}` in the library (see GET /api/v1/materials)"),
+                            )
+                            .with_field(format!("materials.points[{i}].material")));
+                        }
+                    }
+                }
+                Some(m.sorted())
+            }
+            None if req.mode != RenderMode::Rgba => {
+                return Err(ApiError::new(
+                    StatusCode::UNPROCESSABLE_ENTITY,
+                    "missing_field",
+                    format!(
+                        "dataset `{}` has no default materials; `materials` is required for this mode",
+                        meta.id
+                    ),
+                )
+                .with_field("materials"))
+            }
+            None => None,
+        };
+
+        Ok(RenderJob {
+            dataset: req.dataset,
+            width: req.width,
+            height: req.height,
+            fov_deg: req.camera.fov_deg(),
+            orthographic: req.camera.orthographic(),
+            camera: req.camera,
+            mode: req.mode,
+            step: req.step,
+            step_mm,
+            bands: req.bands,
+            renderer: req.renderer,
+            shading: req.shading,
+            gradient: req.gradient,
+            precomputed_gradients: req.precomputed_gradients,
+            transfer_function,
+            materials,
+            background: req.background,
+            max_reflections: req.max_reflections,
+        })
+    }
+}

@@ -1,0 +1,12 @@
+//! Everything behind the HTTP layer: state, dataset store, render jobs, the worker thread and the backend seam.
+
+pub mod backend;
+pub mod builtins;
+pub mod datasets;
+pub mod job;
+pub mod materials;
+pub mod state;
+pub mod worker;
+
+#[cfg(test)]
+pub mod testing;

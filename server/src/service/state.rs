@@ -1,0 +1,74 @@
+//! Shared application state and the render pipeline: request -> job -> worker -> frame.
+
+use crate::api::error::ApiError;
+use crate::api::types::RenderRequest;
+use crate::config::Limits;
+use crate::service::backend::RenderBackends;
+use crate::service::datasets::DatasetStore;
+use crate::service::job::RenderJob;
+use crate::service::materials::MaterialLibrary;
+use crate::service::worker::{timeout_error, RenderOutput, RenderWorker};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Cheap to clone; every handler gets one.
+#[derive(Clone)]
+pub struct AppState {
+    pub limits: Arc<Limits>,
+    pub store: Arc<DatasetStore>,
+    pub worker: Arc<RenderWorker>,
+    pub materials: Arc<dyn MaterialLibrary>,
+    pub started: Instant,
+}
+
+impl AppState {
+    /// Starts the render worker with `backends`. Register built-in datasets in `store` before or after.
+    pub fn new(
+        limits: Limits,
+        store: Arc<DatasetStore>,
+        backends: RenderBackends,
+        materials: Arc<dyn MaterialLibrary>,
+    ) -> std::io::Result<Self> {
+        let worker = RenderWorker::spawn(backends, store.clone(), limits.queue_depth)?;
+        Ok(AppState {
+            limits: Arc::new(limits),
+            store,
+            worker: Arc::new(worker),
+            materials,
+            started: Instant::now(),
+        })
+    }
+
+    /// Validates and resolves a request into a job.
+    pub fn prepare(&self, req: RenderRequest) -> Result<RenderJob, ApiError> {
+        let meta = self.store.meta(&req.dataset).ok_or_else(|| {
+            ApiError::not_found("dataset_not_found", format!("no dataset `{}`", req.dataset)).with_field("dataset")
+        })?;
+        RenderJob::prepare(
+            req,
+            &meta,
+            self.materials.as_ref(),
+            &self.limits,
+            self.worker.info().available,
+        )
+    }
+
+    /// Renders on the worker, waiting at most the request timeout (from now, queueing included).
+    pub async fn render(&self, job: RenderJob) -> Result<RenderOutput, ApiError> {
+        let deadline = Instant::now() + self.limits.request_timeout;
+        let rx = self.worker.submit(job, deadline)?;
+        match tokio::time::timeout_at(deadline.into(), rx).await {
+            Ok(Ok(reply)) => reply,
+            Ok(Err(_)) => Err(ApiError::internal("the render worker dropped the job")),
+            Err(_) => Err(timeout_error()),
+        }
+    }
+
+    /// Blocking variant for code outside the async runtime (the `render` command).
+    pub fn render_blocking(&self, job: RenderJob) -> Result<RenderOutput, ApiError> {
+        let deadline = Instant::now() + self.limits.request_timeout;
+        let rx = self.worker.submit(job, deadline)?;
+        rx.blocking_recv()
+            .map_err(|_| ApiError::internal("the render worker dropped the job"))?
+    }
+}

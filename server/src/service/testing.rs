@@ -1,0 +1,140 @@
+//! Test-only backends and fixtures (compiled under `cfg(test)` only).
+
+use crate::api::types::CameraSpec;
+use crate::config::Limits;
+use crate::service::backend::{RenderBackend, RenderBackends, RenderFailure, RgbImageBytes};
+use crate::service::datasets::{DatasetHandle, DatasetStore, NewDataset, SourceDtype, VoxelData};
+use crate::service::job::RenderJob;
+use crate::service::materials::StaticMaterialLibrary;
+use crate::service::state::AppState;
+use std::sync::mpsc::{Receiver, Sender};
+use std::sync::{Arc, Mutex};
+
+/// Draws a deterministic gradient that depends on the camera, so tests can tell views apart.
+pub struct PlaceholderBackend;
+
+pub fn placeholder_image(job: &RenderJob) -> RgbImageBytes {
+    let angle = match &job.camera {
+        CameraSpec::Orbit(c) => c.azimuth_deg,
+        CameraSpec::LookAt(c) => c.eye[0] * 10.0,
+    };
+    let shift = (angle.rem_euclid(360.0) / 360.0 * 255.0) as u32;
+    let mut data = Vec::with_capacity((job.width * job.height * 3) as usize);
+    for y in 0..job.height {
+        for x in 0..job.width {
+            data.push(((x * 255 / job.width.max(1) + shift) % 256) as u8);
+            data.push((y * 255 / job.height.max(1)) as u8);
+            data.push(shift as u8);
+        }
+    }
+    RgbImageBytes {
+        width: job.width,
+        height: job.height,
+        data,
+    }
+}
+
+impl RenderBackend for PlaceholderBackend {
+    fn name(&self) -> String {
+        "cpu".into()
+    }
+    fn is_cpu_fallback(&self) -> bool {
+        true
+    }
+    fn render(&mut self, job: &RenderJob, _dataset: &DatasetHandle) -> Result<RgbImageBytes, RenderFailure> {
+        Ok(placeholder_image(job))
+    }
+}
+
+/// Signals when a render starts and waits for a go-ahead before finishing: makes queue tests deterministic.
+pub struct GatedBackend {
+    pub started: Sender<()>,
+    pub release: Arc<Mutex<Receiver<()>>>,
+}
+
+impl RenderBackend for GatedBackend {
+    fn name(&self) -> String {
+        "Gated Test Adapter".into()
+    }
+    fn is_cpu_fallback(&self) -> bool {
+        false
+    }
+    fn render(&mut self, job: &RenderJob, _dataset: &DatasetHandle) -> Result<RgbImageBytes, RenderFailure> {
+        let _ = self.started.send(());
+        if let Ok(rx) = self.release.lock() {
+            let _ = rx.recv_timeout(std::time::Duration::from_secs(10));
+        }
+        Ok(placeholder_image(job))
+    }
+    fn backend_api(&self) -> String {
+        "test".into()
+    }
+}
+
+/// A panicking backend, to check the worker survives it.
+pub struct PanickingBackend;
+
+impl RenderBackend for PanickingBackend {
+    fn name(&self) -> String {
+        "cpu".into()
+    }
+    fn is_cpu_fallback(&self) -> bool {
+        true
+    }
+    fn render(&mut self, _job: &RenderJob, _dataset: &DatasetHandle) -> Result<RgbImageBytes, RenderFailure> {
+        panic!("backend bug")
+    }
+}
+
+/// A small u8 sphere, registered as built-in `cube` by [`test_state`].
+pub fn sphere(n: u32) -> NewDataset {
+    let c = (n as f32 - 1.0) / 2.0;
+    let mut v = Vec::with_capacity((n * n * n) as usize);
+    for z in 0..n {
+        for y in 0..n {
+            for x in 0..n {
+                let d = ((x as f32 - c).powi(2) + (y as f32 - c).powi(2) + (z as f32 - c).powi(2)).sqrt();
+                v.push((255.0 * (1.0 - d / c).clamp(0.0, 1.0)) as u8);
+            }
+        }
+    }
+    NewDataset {
+        name: "Test sphere".into(),
+        dims: [n; 3],
+        spacing: [1.0; 3],
+        dtype: SourceDtype::U8,
+        value_range: [0.0, 255.0],
+        voxels: VoxelData::U8(v),
+        default_transfer_function: None,
+        default_materials: None,
+    }
+}
+
+pub fn test_library() -> Arc<StaticMaterialLibrary> {
+    Arc::new(StaticMaterialLibrary::new(vec![
+        ("glass".into(), serde_json::json!({ "ior": 1.5 })),
+        ("tissue".into(), serde_json::json!({})),
+    ]))
+}
+
+pub fn test_limits() -> Limits {
+    Limits {
+        max_upload_bytes: 1 << 20,
+        memory_budget_bytes: 8 << 20,
+        queue_depth: 4,
+        ..Limits::default()
+    }
+}
+
+/// State with the placeholder backend and a built-in `cube` (16^3 sphere).
+pub fn test_state() -> AppState {
+    state_with(test_limits(), RenderBackends::cpu_only(Box::new(PlaceholderBackend)))
+}
+
+pub fn state_with(limits: Limits, backends: RenderBackends) -> AppState {
+    let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
+    store
+        .register_builtin("cube", Arc::new(|| Ok(sphere(16))))
+        .expect("test builtin");
+    AppState::new(limits, store, backends, test_library()).expect("spawn worker")
+}

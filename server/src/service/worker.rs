@@ -1,0 +1,213 @@
+//! The render worker: one OS thread that owns the backends and renders queued jobs in order. HTTP handlers never
+//! render on the async runtime; they queue a job with a oneshot reply channel and await the reply.
+
+use crate::api::error::ApiError;
+use crate::api::types::RendererChoice;
+use crate::service::backend::{RenderBackend, RenderBackends, RenderFailure, RenderFailureKind, RgbImageBytes};
+use crate::service::datasets::{DatasetStore, StoreError};
+use crate::service::job::{Availability, RenderJob};
+use axum::http::StatusCode;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::sync::oneshot;
+
+/// A finished frame.
+#[derive(Debug, Clone)]
+pub struct RenderOutput {
+    pub image: RgbImageBytes,
+    /// Time inside the backend (excludes queueing and PNG encoding).
+    pub render_time: Duration,
+    /// Adapter name, or `cpu`.
+    pub renderer: String,
+    /// `gpu` or `cpu`: which backend ran.
+    pub backend_kind: &'static str,
+}
+
+pub type RenderReply = Result<RenderOutput, ApiError>;
+
+struct WorkItem {
+    job: RenderJob,
+    deadline: Instant,
+    reply: oneshot::Sender<RenderReply>,
+}
+
+/// What the worker's backends are, captured at start-up (the backends themselves live on the worker thread).
+#[derive(Debug)]
+pub struct WorkerInfo {
+    pub adapter: String,
+    pub backend_api: String,
+    pub cpu_fallback: bool,
+    pub available: Availability,
+    gpu_memory_used: AtomicU64,
+    pending: AtomicUsize,
+    pub queue_depth: usize,
+}
+
+impl WorkerInfo {
+    pub fn gpu_memory_used(&self) -> Option<u64> {
+        match self.gpu_memory_used.load(Ordering::Relaxed) {
+            u64::MAX => None,
+            v => Some(v),
+        }
+    }
+
+    /// Jobs waiting in the queue (not counting the one rendering).
+    pub fn pending(&self) -> usize {
+        self.pending.load(Ordering::Relaxed)
+    }
+}
+
+/// Handle to the worker thread. Dropping the last handle closes the queue; the thread finishes the queued jobs
+/// whose clients still wait and exits.
+pub struct RenderWorker {
+    tx: SyncSender<WorkItem>,
+    info: Arc<WorkerInfo>,
+}
+
+impl RenderWorker {
+    /// Starts the worker thread. `queue_depth` (>= 1) jobs may wait behind the running one.
+    pub fn spawn(backends: RenderBackends, store: Arc<DatasetStore>, queue_depth: usize) -> std::io::Result<Self> {
+        let primary = backends.primary();
+        let info = Arc::new(WorkerInfo {
+            adapter: primary.map_or_else(|| "none".to_string(), |b| b.name()),
+            backend_api: primary.map_or_else(|| "none".to_string(), |b| b.backend_api()),
+            cpu_fallback: primary.is_none_or(|b| b.is_cpu_fallback()),
+            available: Availability {
+                gpu: backends.gpu.is_some(),
+                cpu: backends.cpu.is_some(),
+            },
+            gpu_memory_used: AtomicU64::new(primary.and_then(|b| b.gpu_memory_used()).unwrap_or(u64::MAX)),
+            pending: AtomicUsize::new(0),
+            queue_depth: queue_depth.max(1),
+        });
+        // A sync_channel of capacity 0 would be a rendezvous, refusing every job while one renders.
+        let (tx, rx) = sync_channel(queue_depth.max(1));
+        let thread_info = info.clone();
+        std::thread::Builder::new()
+            .name("render-worker".into())
+            .spawn(move || worker_loop(backends, store, rx, thread_info))?;
+        Ok(RenderWorker { tx, info })
+    }
+
+    pub fn info(&self) -> &WorkerInfo {
+        &self.info
+    }
+
+    /// Queues a job without blocking; a full queue is 503 with `Retry-After`.
+    pub fn submit(&self, job: RenderJob, deadline: Instant) -> Result<oneshot::Receiver<RenderReply>, ApiError> {
+        let (reply, rx) = oneshot::channel();
+        self.info.pending.fetch_add(1, Ordering::Relaxed);
+        match self.tx.try_send(WorkItem { job, deadline, reply }) {
+            Ok(()) => Ok(rx),
+            Err(e) => {
+                self.info.pending.fetch_sub(1, Ordering::Relaxed);
+                Err(match e {
+                    TrySendError::Full(_) => ApiError::service_unavailable(
+                        "queue_full",
+                        format!(
+                            "render queue is full ({} waiting); retry shortly",
+                            self.info.queue_depth
+                        ),
+                        1,
+                    ),
+                    TrySendError::Disconnected(_) => {
+                        ApiError::service_unavailable("renderer_unavailable", "the render worker has stopped", 5)
+                    }
+                })
+            }
+        }
+    }
+}
+
+fn worker_loop(mut backends: RenderBackends, store: Arc<DatasetStore>, rx: Receiver<WorkItem>, info: Arc<WorkerInfo>) {
+    tracing::info!(adapter = %info.adapter, cpu_fallback = info.cpu_fallback, "render worker started");
+    while let Ok(item) = rx.recv() {
+        info.pending.fetch_sub(1, Ordering::Relaxed);
+        // Skip work nobody waits for: the client disconnected or the request already timed out.
+        if item.reply.is_closed() {
+            tracing::debug!(dataset = %item.job.dataset, "skipping render: client gone");
+            continue;
+        }
+        if Instant::now() >= item.deadline {
+            let _ = item.reply.send(Err(timeout_error()));
+            continue;
+        }
+        let result = run_job(&mut backends, &store, &item.job);
+        if let Some(mem) = backends.primary().and_then(|b| b.gpu_memory_used()) {
+            info.gpu_memory_used.store(mem, Ordering::Relaxed);
+        }
+        // The receiver may have given up meanwhile; nothing to do then.
+        let _ = item.reply.send(result);
+    }
+    tracing::info!("render worker stopped");
+}
+
+pub(crate) fn timeout_error() -> ApiError {
+    ApiError::new(
+        StatusCode::GATEWAY_TIMEOUT,
+        "timeout",
+        "the render did not finish within the request timeout",
+    )
+}
+
+fn run_job(backends: &mut RenderBackends, store: &DatasetStore, job: &RenderJob) -> RenderReply {
+    let dataset = store.get(&job.dataset).map_err(|e| match e {
+        StoreError::NotFound(id) => ApiError::not_found("dataset_not_found", format!("no dataset `{id}`")),
+        other => ApiError::internal(other.to_string()),
+    })?;
+    let (backend, kind): (&mut Box<dyn RenderBackend>, &'static str) = match job.renderer {
+        RendererChoice::Auto => match (&mut backends.gpu, &mut backends.cpu) {
+            (Some(g), _) => (g, "gpu"),
+            (None, Some(c)) => (c, "cpu"),
+            (None, None) => return Err(unavailable()),
+        },
+        RendererChoice::Gpu => (backends.gpu.as_mut().ok_or_else(unavailable)?, "gpu"),
+        RendererChoice::Cpu => (backends.cpu.as_mut().ok_or_else(unavailable)?, "cpu"),
+    };
+    let started = Instant::now();
+    // A backend panic becomes a 500 for this request instead of killing the worker (and every later render).
+    let result = catch_unwind(AssertUnwindSafe(|| backend.render(job, &dataset)))
+        .unwrap_or_else(|_| Err(RenderFailure::new(RenderFailureKind::Internal, "renderer panicked")));
+    let render_time = started.elapsed();
+    let image = result.map_err(failure_to_error)?;
+    if !image.is_consistent() || image.width != job.width || image.height != job.height {
+        return Err(ApiError::internal(format!(
+            "renderer returned a {}x{} image with {} bytes for a {}x{} request",
+            image.width,
+            image.height,
+            image.data.len(),
+            job.width,
+            job.height
+        )));
+    }
+    tracing::debug!(dataset = %job.dataset, ms = render_time.as_secs_f64() * 1e3, "rendered");
+    Ok(RenderOutput {
+        image,
+        render_time,
+        renderer: backend.name(),
+        backend_kind: kind,
+    })
+}
+
+fn unavailable() -> ApiError {
+    ApiError::new(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "renderer_unavailable",
+        "the requested renderer is not available",
+    )
+    .with_field("renderer")
+}
+
+fn failure_to_error(f: RenderFailure) -> ApiError {
+    match f.kind {
+        RenderFailureKind::Unsupported => {
+            ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "render_unsupported", f.message)
+        }
+        RenderFailureKind::OutOfMemory => ApiError::service_unavailable("out_of_memory", f.message, 5),
+        RenderFailureKind::Device => ApiError::service_unavailable("device_error", f.message, 5),
+        RenderFailureKind::Internal => ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "render_failed", f.message),
+    }
+}
