@@ -69,7 +69,7 @@ pub struct LimitArgs {
     #[arg(long, env = "SPECTRAVOL_MAX_DIM", default_value_t = 2048)]
     pub max_dim: u32,
     /// Maximum ray-marching steps per ray (bounds volume diagonal / step).
-    #[arg(long, env = "SPECTRAVOL_MAX_STEPS", default_value_t = 16384)]
+    #[arg(long = "max-steps", env = "SPECTRAVOL_MAX_STEPS", default_value_t = 16384)]
     pub max_steps_per_ray: u32,
     /// Render jobs that may wait behind the running one; a full queue answers 503.
     #[arg(long, env = "SPECTRAVOL_QUEUE_DEPTH", default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..))]

@@ -1,16 +1,13 @@
 //! `spectravol`: the HTTP service (`serve`) and a one-frame renderer for scripts (`render`).
 
 use clap::Parser;
-use spectravol_server::api::extract::parse_json;
-use spectravol_server::api::png::encode_png;
-use spectravol_server::api::types::RenderRequest;
 use spectravol_server::config::{Cli, Command, LimitArgs, RenderArgs, ServeArgs};
 use spectravol_server::service::backend::default_backends;
 use spectravol_server::service::builtins::{builtin_datasets, register_builtins};
 use spectravol_server::service::datasets::DatasetStore;
 use spectravol_server::service::materials::StaticMaterialLibrary;
 use spectravol_server::{app, AppState};
-use std::io::Write;
+use std::io::{IsTerminal, Write};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -21,6 +18,7 @@ fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")))
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
@@ -112,9 +110,12 @@ async fn shutdown_signal() {
 fn render(args: RenderArgs) -> Result<(), String> {
     let scene = std::fs::read(&args.scene).map_err(|e| format!("{}: {e}", args.scene.display()))?;
     let state = build_state(&args.limits)?;
-    let req: RenderRequest = parse_json(&scene).map_err(|e| format!("{}: {}", args.scene.display(), e.to_json()))?;
-    let job = state.prepare(req).map_err(|e| e.to_json())?;
-    let (w, h) = (job.width, job.height);
+    // Only for the progress line; the real parse (with field-named errors) happens in render_scene_blocking.
+    let size = serde_json::from_slice::<serde_json::Value>(&scene).unwrap_or_default();
+    let (w, h) = (
+        size["width"].as_u64().unwrap_or(0),
+        size["height"].as_u64().unwrap_or(0),
+    );
 
     // Progress: the backend has no progress callback yet, so show elapsed time once a frame takes over a second.
     let done = Arc::new(AtomicBool::new(false));
@@ -136,11 +137,10 @@ fn render(args: RenderArgs) -> Result<(), String> {
             }
         })
     };
-    let result = state.render_blocking(job);
+    let result = state.render_scene_blocking(&scene);
     done.store(true, Ordering::Relaxed);
     let _ = ticker.join();
-    let out = result.map_err(|e| e.to_json())?;
-    let png = encode_png(&out.image)?;
+    let (out, png) = result.map_err(|e| format!("{}: {}", args.scene.display(), e.to_json()))?;
     std::fs::write(&args.output, &png).map_err(|e| format!("{}: {e}", args.output.display()))?;
     eprintln!(
         "wrote {} ({w}x{h}, {} in {:.1} ms)",

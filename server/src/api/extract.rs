@@ -1,7 +1,8 @@
 //! Extractors that turn every way a request can be wrong into an [`ApiError`] naming the field.
 
 use crate::api::error::ApiError;
-use crate::api::types::{join_path, split_nested};
+use crate::api::types::{join_path, split_nested, RenderRequest};
+use crate::config::Limits;
 use crate::service::state::AppState;
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
@@ -10,10 +11,22 @@ use serde::de::DeserializeOwned;
 use std::collections::HashMap;
 use std::str::FromStr;
 
-/// JSON body deserialized with path tracking; the handler validates it further.
+/// JSON body deserialized with path tracking and checked with [`Validate`] against the configured limits.
+/// Dataset-dependent checks happen later, when the request becomes a job.
 pub struct ValidJson<T>(pub T);
 
-impl<T: DeserializeOwned> FromRequest<AppState> for ValidJson<T> {
+/// Checks that need no more than the request and the limits.
+pub trait Validate {
+    fn validate(&self, limits: &Limits) -> Result<(), ApiError>;
+}
+
+impl Validate for RenderRequest {
+    fn validate(&self, limits: &Limits) -> Result<(), ApiError> {
+        RenderRequest::validate(self, limits)
+    }
+}
+
+impl<T: DeserializeOwned + Validate> FromRequest<AppState> for ValidJson<T> {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &AppState) -> Result<Self, Self::Rejection> {
@@ -38,7 +51,9 @@ impl<T: DeserializeOwned> FromRequest<AppState> for ValidJson<T> {
                 ApiError::bad_request("body_read_failed", rejection.body_text())
             }
         })?;
-        parse_json(&bytes).map(ValidJson)
+        let value: T = parse_json(&bytes)?;
+        value.validate(&state.limits)?;
+        Ok(ValidJson(value))
     }
 }
 

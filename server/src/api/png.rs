@@ -1,16 +1,24 @@
 //! PNG encoding of frames, with an `sRGB` chunk so viewers do not re-interpret the colours.
 //!
-//! Compression choice (measured by `png::tests::encode_timing`, 512x512 RGB render-like frame, release-ish test
-//! profile, this machine): see the numbers in that test's output. `Fast` (fdeflate) with the `Adaptive` filter is
-//! several times quicker than `Default` for files within a few tens of percent of its size, so encoding stays a
-//! small fraction of a frame's time.
+//! Compression choice, measured by `png::tests::encode_timing` (512x512 render-like RGB frame, test profile,
+//! 2 shared cores; `cargo test -p spectravol-server encode_timing -- --nocapture`):
+//!
+//! | compression / filter | time     | size     |
+//! |----------------------|----------|----------|
+//! | Fast / Sub           |  1.9 ms  | 247 KB   |
+//! | Fast / NoFilter      |  3.4 ms  | 787 KB   |
+//! | Fast / Adaptive      |  4.4 ms  | 220 KB   |
+//! | Default / Adaptive   | 33-48 ms | 158 KB   |
+//!
+//! `Default` would cost more than many renders; `Fast` with the `Sub` filter is the quickest and within ~12 % of
+//! the smallest fast option, so encoding stays a few percent of a frame.
 
 use crate::service::backend::RgbImageBytes;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::{ExtendedColorType, ImageEncoder};
 
 pub const COMPRESSION: CompressionType = CompressionType::Fast;
-pub const FILTER: FilterType = FilterType::Adaptive;
+pub const FILTER: FilterType = FilterType::Sub;
 
 /// Encodes an sRGB frame as PNG with the given settings and an `sRGB` chunk (rendering intent: perceptual).
 pub fn encode_png_with(

@@ -1,6 +1,8 @@
 //! Shared application state and the render pipeline: request -> job -> worker -> frame.
 
 use crate::api::error::ApiError;
+use crate::api::extract::parse_json;
+use crate::api::png::encode_png;
 use crate::api::types::RenderRequest;
 use crate::config::Limits;
 use crate::service::backend::RenderBackends;
@@ -64,11 +66,39 @@ impl AppState {
         }
     }
 
+    /// The `render` command: a JSON scene (a render request body) to PNG bytes, blocking.
+    pub fn render_scene_blocking(&self, scene: &[u8]) -> Result<(RenderOutput, Vec<u8>), ApiError> {
+        let req: RenderRequest = parse_json(scene)?;
+        let job = self.prepare(req)?;
+        let out = self.render_blocking(job)?;
+        let png = encode_png(&out.image).map_err(ApiError::internal)?;
+        Ok((out, png))
+    }
+
     /// Blocking variant for code outside the async runtime (the `render` command).
     pub fn render_blocking(&self, job: RenderJob) -> Result<RenderOutput, ApiError> {
         let deadline = Instant::now() + self.limits.request_timeout;
         let rx = self.worker.submit(job, deadline)?;
         rx.blocking_recv()
             .map_err(|_| ApiError::internal("the render worker dropped the job"))?
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::service::testing::test_state;
+
+    #[test]
+    fn render_scene_outside_the_runtime() {
+        let state = test_state();
+        let (out, png) = state
+            .render_scene_blocking(br#"{"dataset": "cube", "width": 12, "height": 7}"#)
+            .unwrap();
+        assert_eq!((out.image.width, out.image.height), (12, 7));
+        assert_eq!(image::load_from_memory(&png).unwrap().width(), 12);
+        let err = state
+            .render_scene_blocking(br#"{"dataset": "cube", "width": 0, "height": 7}"#)
+            .unwrap_err();
+        assert_eq!(err.field.as_deref(), Some("width"));
     }
 }
