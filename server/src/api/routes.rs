@@ -261,15 +261,20 @@ async fn upload_dataset(
     let endian: Endian = q.take_enum("endian")?.unwrap_or(Endian::Little);
     q.finish()?;
 
-    let voxels: u64 = dims.iter().map(|d| u64::from(*d)).product();
-    let expected = voxels * dtype.size(); // <= 2048^3 * 4: no overflow
+    // Checked: `max_dim` is configurable, and three large u32 factors overflow u64.
+    let too_large = || ApiError::payload_too_large("dims x dtype size overflows");
+    let voxels = dims
+        .iter()
+        .try_fold(1u64, |acc, d| acc.checked_mul(u64::from(*d)))
+        .ok_or_else(too_large)?;
+    let expected = voxels.checked_mul(dtype.size()).ok_or_else(too_large)?;
     if expected > limits.max_upload_bytes {
         return Err(ApiError::payload_too_large(format!(
             "dims x dtype = {expected} bytes exceeds the upload limit of {} bytes",
             limits.max_upload_bytes
         )));
     }
-    let stored = voxels * dtype.storage_size();
+    let stored = voxels.saturating_mul(dtype.storage_size());
     let budget = state.store.stats().budget_bytes;
     if stored > budget {
         return Err(ApiError::payload_too_large(format!(

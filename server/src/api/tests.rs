@@ -920,3 +920,43 @@ async fn serves_over_a_real_listener_and_shuts_down() {
     stop_tx.send(()).unwrap();
     server.await.unwrap().unwrap();
 }
+
+#[tokio::test]
+async fn evicted_builtin_is_regenerated_on_render() {
+    // The budget holds the 4 KiB built-in or a 4 KiB upload, not both.
+    let limits = Limits {
+        memory_budget_bytes: 6000,
+        ..test_limits()
+    };
+    let app = app(state_with(
+        limits,
+        RenderBackends::cpu_only(Box::new(PlaceholderBackend)),
+    ));
+    let r = upload(&app, "name=big&dims=16,16,16&dtype=u8", vec![7; 4096]).await;
+    assert_eq!(r.status, StatusCode::CREATED);
+    let id = r.json()["id"].as_str().unwrap().to_string();
+    assert_eq!(get(&app, "/health").await.json()["datasets_resident"], 1);
+    let cube = get(&app, "/api/v1/datasets/cube").await.json();
+    assert_eq!(
+        (cube["resident"].clone(), cube["dims"].clone()),
+        (json!(false), json!([16, 16, 16]))
+    );
+
+    let r = post_json(
+        &app,
+        "/api/v1/render",
+        json!({"dataset": "cube", "width": 4, "height": 4}).to_string(),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::OK);
+    assert_eq!(get(&app, "/api/v1/datasets/cube").await.json()["resident"], true);
+    // The upload was least recently used and has no other copy, so it is gone.
+    assert_eq!(
+        get(&app, &format!("/api/v1/datasets/{id}")).await.status,
+        StatusCode::NOT_FOUND
+    );
+
+    // An upload larger than the whole budget is refused up front.
+    let r = upload(&app, "name=huge&dims=16,16,32&dtype=u8", vec![0; 8192]).await;
+    assert_eq!(r.status, StatusCode::PAYLOAD_TOO_LARGE);
+}

@@ -145,7 +145,7 @@ pub struct DatasetMeta {
 
 impl DatasetMeta {
     pub fn voxel_count(&self) -> u64 {
-        self.dims.iter().map(|d| u64::from(*d)).product()
+        self.dims.iter().fold(1u64, |a, d| a.saturating_mul(u64::from(*d)))
     }
 
     /// Converts a value in data units to the stored scale (`0..=max_stored`), unclamped.
@@ -360,7 +360,7 @@ impl DatasetStore {
             let Some(id) = victim else { break };
             let Some(entry) = inner.entries.get_mut(&id) else { break };
             let bytes = entry.voxels.as_ref().map_or(0, |v| v.byte_size());
-            inner.resident_bytes -= bytes;
+            inner.resident_bytes = inner.resident_bytes.saturating_sub(bytes);
             if entry.generator.is_some() {
                 entry.voxels = None;
                 tracing::info!(dataset = %id, bytes, "evicted built-in dataset voxels (regenerated on demand)");
@@ -445,7 +445,9 @@ impl DatasetStore {
                     .entries
                     .remove(id)
                     .ok_or_else(|| StoreError::NotFound(id.to_string()))?;
-                inner.resident_bytes -= entry.voxels.as_ref().map_or(0, |v| v.byte_size());
+                inner.resident_bytes = inner
+                    .resident_bytes
+                    .saturating_sub(entry.voxels.as_ref().map_or(0, |v| v.byte_size()));
                 Ok(entry.meta)
             }
         }
@@ -481,7 +483,7 @@ fn build(id: String, new: NewDataset, builtin: bool) -> Result<(DatasetMeta, Arc
     if new.value_range.iter().any(|v| !v.is_finite()) || new.value_range[0] > new.value_range[1] {
         return Err(StoreError::Invalid("value range must be finite and ordered".into()));
     }
-    let count: u64 = new.dims.iter().map(|d| u64::from(*d)).product();
+    let count = new.dims.iter().fold(1u64, |a, d| a.saturating_mul(u64::from(*d)));
     if count != new.voxels.len() as u64 {
         return Err(StoreError::Invalid(format!(
             "dims give {count} voxels, data has {}",
