@@ -1,2 +1,13 @@
+//! The `spectravol` renderer and service. Data flows request JSON (`api`) -> validated job and scene (`service`)
+//! -> GPU resources and frame (`gpu`, or the CPU reference in `shared`) -> PNG (`api::png`). Configuration lives in
+//! `config`; renderers plug in behind [`service::backend::RenderBackend`].
+
 pub use spectravol_shared as shared;
+
+pub mod api;
+pub mod config;
 pub mod gpu;
+pub mod service;
+
+pub use api::app;
+pub use service::state::AppState;
