@@ -5,7 +5,7 @@ use spectravol_server::config::{Cli, Command, LimitArgs, RenderArgs, ServeArgs};
 use spectravol_server::service::backend::default_backends;
 use spectravol_server::service::builtins::{builtin_datasets, register_builtins};
 use spectravol_server::service::datasets::DatasetStore;
-use spectravol_server::service::materials::StaticMaterialLibrary;
+use spectravol_server::service::materials::OpticsLibrary;
 use spectravol_server::{app, AppState};
 use std::io::{IsTerminal, Write};
 use std::process::ExitCode;
@@ -43,9 +43,8 @@ fn build_state(limits: &LimitArgs) -> Result<AppState, String> {
         budget_mib = limits.memory_budget_bytes >> 20,
         "dataset store ready"
     );
-    let backends = default_backends();
-    // PLUG-IN POINT: the shared crate's material library replaces this empty one.
-    let materials = Arc::new(StaticMaterialLibrary::default());
+    let materials = Arc::new(OpticsLibrary::default());
+    let backends = default_backends(materials.clone());
     AppState::new(limits, store, backends, materials).map_err(|e| format!("cannot start the render worker: {e}"))
 }
 

@@ -30,9 +30,27 @@ pub enum Builtin {
     Convection,
 }
 
-fn material(name: &str) -> Material {
+fn library(name: &str) -> Material {
     // The names below are the library's own; a missing one is a defect caught by the tests.
     by_name(name).unwrap_or_else(|| panic!("library material {name} is missing"))
+}
+
+/// Materials the presets add to the library: dilutions of library pigments (K and S scale with concentration).
+pub fn extra_materials() -> Vec<Material> {
+    vec![
+        library("blue-tint").diluted("faint-blue-tint", 0.05),
+        library("cc-blue").diluted("cold-dye", 0.05),
+        library("cc-blue").diluted("cool-dye", 0.005),
+        library("cc-orange").diluted("warm-dye", 0.005),
+        library("cc-red").diluted("hot-dye", 0.05),
+    ]
+}
+
+/// A library or preset material by name.
+pub fn material(name: &str) -> Material {
+    by_name(name)
+        .or_else(|| extra_materials().into_iter().find(|m| m.name == name))
+        .unwrap_or_else(|| panic!("material {name} is missing"))
 }
 
 impl Builtin {
@@ -229,11 +247,11 @@ impl Builtin {
             ],
             // Cold water blue, hot water orange-red, the mean clear; dilute pigments keep the volume translucent.
             Builtin::Convection => vec![
-                (d(0.0), m("cc-blue").diluted("cold", 0.05)),
-                (d(0.4), m("cc-blue").diluted("cool", 0.005)),
+                (d(0.0), m("cold-dye")),
+                (d(0.4), m("cool-dye")),
                 (d(0.5), m("air")),
-                (d(0.6), m("cc-orange").diluted("warm", 0.005)),
-                (d(1.0), m("cc-red").diluted("hot", 0.05)),
+                (d(0.6), m("warm-dye")),
+                (d(1.0), m("hot-dye")),
             ],
         }
     }
@@ -253,6 +271,14 @@ impl Builtin {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn extra_materials_validate_and_do_not_shadow_the_library() {
+        for m in extra_materials() {
+            m.validate().unwrap();
+            assert!(by_name(&m.name).is_none(), "{} shadows a library material", m.name);
+        }
+    }
 
     #[test]
     fn every_preset_builds_at_small_size() {

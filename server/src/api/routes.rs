@@ -331,6 +331,7 @@ async fn upload_dataset(
             voxels,
             default_transfer_function: None,
             default_materials: None,
+            default_background: None,
         };
         store.insert(new).map_err(|e| match e {
             StoreError::OverBudget { .. } => ApiError::payload_too_large(e.to_string()),
@@ -473,12 +474,12 @@ pub fn render_request_from_query(query: Option<&str>) -> Result<RenderRequest, A
     req.transfer_function = q.take_json("transfer_function")?;
     req.materials = q.take_json("materials")?;
     if let Some(bg) = q.take_str("background") {
-        req.background = Background::parse(&bg).ok_or_else(|| {
+        req.background = Some(Background::parse(&bg).ok_or_else(|| {
             ApiError::invalid(
                 "background",
                 "`background` must be r,g,b or squares, checker, white, black",
             )
-        })?;
+        })?);
     }
     req.max_reflections = q.take("max_reflections")?.unwrap_or(DEFAULT_MAX_REFLECTIONS);
     q.finish()?;

@@ -5,7 +5,8 @@ use crate::api::routes::{render_request_from_query, RENDER_QUERY_PARAMS, ROUTES}
 use crate::api::types::*;
 use crate::app;
 use crate::config::Limits;
-use crate::service::backend::{RenderBackends, UnavailableBackend};
+use crate::service::backend::RenderBackends;
+use crate::service::testing::UnavailableBackend;
 use crate::service::testing::*;
 use axum::body::{to_bytes, Body, Bytes};
 use axum::http::{header, HeaderMap, Request, StatusCode};
@@ -371,7 +372,7 @@ fn every_render_query_parameter_is_accepted() {
              &max_reflections=2";
     let req = render_request_from_query(Some(q)).unwrap();
     assert_eq!(req.mode, RenderMode::Spectral);
-    assert_eq!(req.background, Background::Color([0.1, 0.2, 0.3]));
+    assert_eq!(req.background, Some(Background::Color([0.1, 0.2, 0.3])));
     assert_eq!(req.gradient, GradientMethod::Sobel);
     let q = "dataset=cube&width=8&height=8&eye=1,2,3&target=0,0,0&up=0,0,1&background=squares";
     let req = render_request_from_query(Some(q)).unwrap();
@@ -382,7 +383,7 @@ fn every_render_query_parameter_is_accepted() {
             ..
         })
     ));
-    assert_eq!(req.background, Background::Pattern(BackgroundPattern::Squares));
+    assert_eq!(req.background, Some(Background::Pattern(BackgroundPattern::Squares)));
 }
 
 // ---------------------------------------------------------------------------------------------------------------

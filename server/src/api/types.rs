@@ -101,8 +101,9 @@ pub struct RenderRequest {
     /// Material transfer function (spectral modes); the dataset's default when omitted.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub materials: Option<MaterialsSpec>,
-    #[serde(default)]
-    pub background: Background,
+    /// The opaque background; the dataset's default when omitted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub background: Option<Background>,
     #[serde(default = "default_max_reflections")]
     pub max_reflections: u32,
 }
@@ -146,7 +147,7 @@ impl RenderRequest {
             precomputed_gradients: false,
             transfer_function: None,
             materials: None,
-            background: Background::default(),
+            background: None,
             max_reflections: DEFAULT_MAX_REFLECTIONS,
         }
     }
@@ -203,7 +204,9 @@ impl RenderRequest {
         if let Some(m) = &self.materials {
             m.validate("materials", self.bands)?;
         }
-        self.background.validate("background")?;
+        if let Some(bg) = &self.background {
+            bg.validate("background")?;
+        }
         Ok(())
     }
 }

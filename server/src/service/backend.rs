@@ -1,8 +1,12 @@
-//! The renderer abstraction. **This is where the real renderers plug in**: the wgpu renderer (`server/src/gpu/`)
-//! and the CPU reference renderer (shared crate) each implement [`RenderBackend`]; [`default_backends`] picks
-//! them at start-up. The render worker thread owns the backends, so they need `Send` but not `Sync`.
+//! The renderer abstraction: the wgpu renderer (`service::gpu_backend` over `server/src/gpu/`) and the CPU
+//! reference renderer (`service::cpu` over the shared crate) each implement [`RenderBackend`];
+//! [`default_backends`] picks them at start-up. The render worker thread owns the backends, so they need `Send` but not `Sync`.
 
+use std::sync::Arc;
+
+use crate::service::cpu::CpuBackend;
 use crate::service::datasets::DatasetHandle;
+use crate::service::materials::OpticsLibrary;
 use crate::service::job::RenderJob;
 use std::fmt;
 
@@ -98,28 +102,17 @@ impl RenderBackends {
     }
 }
 
-/// Stand-in until the real renderers are plugged in: every render fails with a clear 422 "unsupported" error, so
-/// the service (datasets, health, validation) is usable meanwhile.
-pub struct UnavailableBackend;
-
-impl RenderBackend for UnavailableBackend {
-    fn name(&self) -> String {
-        "cpu".into()
+/// Chooses the backends at start-up: the wgpu renderer when an adapter exists (configured by `WGPU_BACKEND`,
+/// `WGPU_ADAPTER_NAME`, `WGPU_POWER_PREF`), and always the CPU reference renderer, which `renderer: auto` falls
+/// back to when there is no GPU.
+pub fn default_backends(library: Arc<OpticsLibrary>) -> RenderBackends {
+    let gpu = crate::service::gpu_backend::GpuBackend::from_env(library.clone());
+    match &gpu {
+        Ok(g) => tracing::info!(adapter = %g.name(), backend = %g.backend_api(), "GPU renderer ready"),
+        Err(e) => tracing::warn!("no GPU renderer ({e}): rendering on the CPU reference renderer"),
     }
-    fn is_cpu_fallback(&self) -> bool {
-        true
+    RenderBackends {
+        gpu: gpu.ok().map(|g| Box::new(g) as Box<dyn RenderBackend>),
+        cpu: Some(Box::new(CpuBackend::new(library))),
     }
-    fn render(&mut self, _job: &RenderJob, _dataset: &DatasetHandle) -> Result<RgbImageBytes, RenderFailure> {
-        Err(RenderFailure::new(
-            RenderFailureKind::Unsupported,
-            "no renderer is built into this binary yet",
-        ))
-    }
-}
-
-/// Chooses the backends at start-up. PLUG-IN POINT: try the wgpu renderer first (`gpu: Some(..)` when an adapter
-/// exists), and always provide the shared crate's CPU renderer as `cpu`; log when falling back to the CPU.
-pub fn default_backends() -> RenderBackends {
-    tracing::warn!("no GPU renderer available: using the CPU fallback (renderer not yet plugged in)");
-    RenderBackends::cpu_only(Box::new(UnavailableBackend))
 }

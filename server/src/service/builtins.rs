@@ -1,7 +1,16 @@
-//! Built-in datasets, generated at start-up. PLUG-IN POINT: [`builtin_datasets`] returns the shared crate's
-//! generators for `cube`, `refractive-cube`, `head` and `convection` once they exist.
+//! Built-in datasets, generated at start-up from the shared crate's presets (`cube`, `refractive-cube`, `head`,
+//! `convection`), with their default transfer functions, material maps and backgrounds.
 
-use crate::service::datasets::{DatasetStore, Generator};
+use std::sync::Arc;
+
+use spectravol_shared::presets::Builtin;
+use spectravol_shared::render::background::BackgroundPattern as SharedPattern;
+use spectravol_shared::volume::VoxelData as SharedVoxels;
+
+use crate::api::types::{
+    Background, BackgroundPattern, MaterialPoint, MaterialRef, MaterialsSpec, TfPoint, TransferFunctionSpec,
+};
+use crate::service::datasets::{DatasetStore, Generator, NewDataset, SourceDtype, VoxelData};
 
 /// A built-in dataset: its id and the generator that (re)creates it.
 pub struct BuiltinSpec {
@@ -9,9 +18,70 @@ pub struct BuiltinSpec {
     pub generator: Generator,
 }
 
-/// The built-in datasets of this build (none until the shared crate's generators are plugged in).
+/// The built-in datasets at full size.
 pub fn builtin_datasets() -> Vec<BuiltinSpec> {
-    Vec::new()
+    builtin_datasets_sized(None)
+}
+
+/// The built-in datasets, at about `small` voxels per side when given (tests), else at full size.
+pub fn builtin_datasets_sized(small: Option<u32>) -> Vec<BuiltinSpec> {
+    Builtin::ALL
+        .into_iter()
+        .map(|preset| {
+            let generator: Generator = Arc::new(move || generate(preset, small));
+            BuiltinSpec { id: preset.name(), generator }
+        })
+        .collect()
+}
+
+fn generate(preset: Builtin, small: Option<u32>) -> Result<NewDataset, String> {
+    let volume = match small {
+        Some(n) => preset.generate_small(n),
+        None => preset.generate(),
+    }
+    .map_err(|e| e.to_string())?;
+    let tf = preset.transfer_function(&volume);
+    let default_transfer_function = TransferFunctionSpec {
+        points: tf
+            .points()
+            .iter()
+            .map(|p| TfPoint {
+                value: p.value as f32,
+                rgb: [p.rgb.r as f32, p.rgb.g as f32, p.rgb.b as f32],
+                alpha: p.alpha as f32,
+            })
+            .collect(),
+    };
+    // Library names, so that the defaults work at every band count; the default mode decides refraction.
+    let refractive = preset.default_mode() == spectravol_shared::render::RenderMode::SpectralRefractive;
+    let default_materials = MaterialsSpec {
+        points: preset
+            .material_points(&volume, refractive)
+            .into_iter()
+            .map(|(value, m)| MaterialPoint { value: value as f32, material: MaterialRef::Library(m.name) })
+            .collect(),
+    };
+    let default_background = Some(match preset.background() {
+        SharedPattern::Solid(c) => Background::Color([c.r as f32, c.g as f32, c.b as f32]),
+        SharedPattern::Squares => Background::Pattern(BackgroundPattern::Squares),
+        SharedPattern::Checker { .. } => Background::Pattern(BackgroundPattern::Checker),
+    });
+    let (lo, hi) = volume.value_range();
+    let (dtype, voxels) = match volume.data() {
+        SharedVoxels::U8(v) => (SourceDtype::U8, VoxelData::U8(v.clone())),
+        SharedVoxels::U16(v) => (SourceDtype::U16, VoxelData::U16(v.clone())),
+    };
+    Ok(NewDataset {
+        name: preset.description().to_string(),
+        dims: volume.dims(),
+        spacing: volume.spacing(),
+        dtype,
+        value_range: [lo, hi],
+        voxels,
+        default_transfer_function: Some(default_transfer_function),
+        default_materials: Some(default_materials),
+        default_background,
+    })
 }
 
 /// Registers each built-in; one failing generator is logged and skipped so the service still starts.

@@ -2,7 +2,7 @@
 //! memory budget. Built-in datasets keep a generator, so their voxels can be evicted and regenerated on demand;
 //! uploaded datasets have no other copy, so evicting one removes it.
 
-use crate::api::types::{MaterialsSpec, TransferFunctionSpec};
+use crate::api::types::{Background, MaterialsSpec, TransferFunctionSpec};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::fmt;
@@ -141,6 +141,8 @@ pub struct DatasetMeta {
     pub default_transfer_function: Option<TransferFunctionSpec>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub default_materials: Option<MaterialsSpec>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub default_background: Option<Background>,
 }
 
 impl DatasetMeta {
@@ -177,6 +179,7 @@ pub struct NewDataset {
     pub voxels: VoxelData,
     pub default_transfer_function: Option<TransferFunctionSpec>,
     pub default_materials: Option<MaterialsSpec>,
+    pub default_background: Option<Background>,
 }
 
 /// Produces a built-in dataset; called at registration and again after its voxels were evicted.
@@ -526,6 +529,7 @@ fn build(id: String, new: NewDataset, builtin: bool) -> Result<(DatasetMeta, Arc
         voxel_bytes: new.voxels.byte_size(),
         default_transfer_function: new.default_transfer_function,
         default_materials: new.default_materials,
+        default_background: new.default_background,
     };
     Ok((meta, Arc::new(new.voxels)))
 }
@@ -626,6 +630,7 @@ mod tests {
             voxels: VoxelData::U8((0..count).map(|i| (i % 256) as u8).collect()),
             default_transfer_function: None,
             default_materials: None,
+            default_background: None,
         }
     }
 

@@ -44,3 +44,56 @@ impl MaterialLibrary for StaticMaterialLibrary {
         self.entries.iter().any(|(n, _)| n == name)
     }
 }
+
+/// The shared crate's material library plus the materials the built-in presets add: what `GET /api/v1/materials`
+/// lists and what names in render requests resolve to.
+#[derive(Debug, Clone)]
+pub struct OpticsLibrary {
+    materials: Vec<spectravol_shared::material::Material>,
+}
+
+impl Default for OpticsLibrary {
+    fn default() -> Self {
+        let mut materials = spectravol_shared::material::library().to_vec();
+        materials.extend(spectravol_shared::presets::extra_materials());
+        OpticsLibrary { materials }
+    }
+}
+
+impl OpticsLibrary {
+    pub fn get(&self, name: &str) -> Option<&spectravol_shared::material::Material> {
+        self.materials.iter().find(|m| m.name == name)
+    }
+}
+
+impl MaterialLibrary for OpticsLibrary {
+    fn list_json(&self) -> Value {
+        let grid = spectravol_shared::spectrum::WavelengthGrid::paper();
+        let centres: Vec<f64> = grid.centers().collect();
+        let materials: Vec<Value> = self
+            .materials
+            .iter()
+            .map(|m| {
+                let s = m.on_grid(&grid);
+                json!({
+                    "name": m.name,
+                    "source": m.source,
+                    "dispersive": m.is_dispersive(),
+                    "ior_model": m.ior,
+                    "k": s.k.values(),
+                    "s": s.s.values(),
+                    "ior": s.ior.values(),
+                })
+            })
+            .collect();
+        json!({
+            "units": {"k": "1/mm", "s": "1/mm", "wavelength": "nm"},
+            "bands_nm": centres,
+            "materials": materials,
+        })
+    }
+
+    fn contains(&self, name: &str) -> bool {
+        self.get(name).is_some()
+    }
+}

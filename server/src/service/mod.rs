@@ -2,9 +2,12 @@
 
 pub mod backend;
 pub mod builtins;
+pub mod cpu;
 pub mod datasets;
+pub mod gpu_backend;
 pub mod job;
 pub mod materials;
+pub mod scene;
 pub mod state;
 pub mod worker;
 

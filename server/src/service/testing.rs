@@ -107,6 +107,7 @@ pub fn sphere(n: u32) -> NewDataset {
         voxels: VoxelData::U8(v),
         default_transfer_function: None,
         default_materials: None,
+        default_background: None,
     }
 }
 
@@ -137,4 +138,26 @@ pub fn state_with(limits: Limits, backends: RenderBackends) -> AppState {
         .register_builtin("cube", Arc::new(|| Ok(sphere(16))))
         .expect("test builtin");
     AppState::new(limits, store, backends, test_library()).expect("spawn worker")
+}
+
+/// Every render fails with 422 "unsupported" (a backend that cannot do what is asked).
+pub struct UnavailableBackend;
+
+impl crate::service::backend::RenderBackend for UnavailableBackend {
+    fn name(&self) -> String {
+        "cpu".into()
+    }
+    fn is_cpu_fallback(&self) -> bool {
+        true
+    }
+    fn render(
+        &mut self,
+        _job: &crate::service::job::RenderJob,
+        _dataset: &crate::service::datasets::DatasetHandle,
+    ) -> Result<crate::service::backend::RgbImageBytes, crate::service::backend::RenderFailure> {
+        Err(crate::service::backend::RenderFailure::new(
+            crate::service::backend::RenderFailureKind::Unsupported,
+            "this test backend renders nothing",
+        ))
+    }
 }

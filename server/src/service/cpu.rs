@@ -1,0 +1,35 @@
+//! The CPU reference renderer as a render backend: the fallback where no GPU adapter exists, and `renderer: cpu`.
+
+use std::sync::Arc;
+
+use crate::service::backend::{RenderBackend, RenderFailure, RgbImageBytes};
+use crate::service::datasets::DatasetHandle;
+use crate::service::job::RenderJob;
+use crate::service::materials::OpticsLibrary;
+use crate::service::scene::SceneFactory;
+
+pub struct CpuBackend {
+    scenes: SceneFactory,
+}
+
+impl CpuBackend {
+    pub fn new(library: Arc<OpticsLibrary>) -> Self {
+        Self { scenes: SceneFactory::new(library) }
+    }
+}
+
+impl RenderBackend for CpuBackend {
+    fn name(&self) -> String {
+        "cpu".into()
+    }
+
+    fn is_cpu_fallback(&self) -> bool {
+        true
+    }
+
+    fn render(&mut self, job: &RenderJob, dataset: &DatasetHandle) -> Result<RgbImageBytes, RenderFailure> {
+        let scene = self.scenes.build(job, dataset)?;
+        let frame = spectravol_shared::render::render(&scene);
+        Ok(RgbImageBytes { width: frame.width, height: frame.height, data: frame.srgb8.into_raw() })
+    }
+}

@@ -1,0 +1,126 @@
+//! The wgpu renderer as a render backend. Datasets stay resident on the GPU between frames (at most
+//! [`RESIDENT_VOLUMES`], least recently used evicted); after a device loss or another fatal error the renderer is
+//! dropped and rebuilt on the next request, and the datasets are uploaded again, without restarting the process.
+
+use std::collections::hash_map::DefaultHasher;
+use std::hash::{Hash, Hasher};
+use std::sync::Arc;
+
+use crate::gpu::device::GpuConfig;
+use crate::gpu::renderer::GpuRenderer;
+use crate::gpu::GpuError;
+use crate::service::backend::{RenderBackend, RenderFailure, RenderFailureKind, RgbImageBytes};
+use crate::service::datasets::DatasetHandle;
+use crate::service::job::RenderJob;
+use crate::service::materials::OpticsLibrary;
+use crate::service::scene::SceneFactory;
+
+/// Volumes kept on the GPU at once.
+pub const RESIDENT_VOLUMES: usize = 4;
+
+pub struct GpuBackend {
+    config: GpuConfig,
+    renderer: Option<GpuRenderer>,
+    name: String,
+    api: String,
+    scenes: SceneFactory,
+    /// Resident volume keys, least recently used first, with their dataset ids.
+    resident: Vec<(u64, String)>,
+}
+
+fn failure(e: GpuError) -> RenderFailure {
+    let kind = match e {
+        GpuError::OutOfMemory(_) => RenderFailureKind::OutOfMemory,
+        GpuError::InvalidScene(_) | GpuError::TooLarge(_) | GpuError::Unsupported(_) => RenderFailureKind::Unsupported,
+        _ if e.is_fatal() => RenderFailureKind::Device,
+        _ => RenderFailureKind::Internal,
+    };
+    RenderFailure::new(kind, e.to_string())
+}
+
+impl GpuBackend {
+    /// A GPU backend on the adapter the environment selects (`WGPU_BACKEND`, `WGPU_ADAPTER_NAME`,
+    /// `WGPU_POWER_PREF`), or why there is none.
+    pub fn from_env(library: Arc<OpticsLibrary>) -> Result<Self, GpuError> {
+        Self::new(GpuConfig::from_env(), library)
+    }
+
+    pub fn new(config: GpuConfig, library: Arc<OpticsLibrary>) -> Result<Self, GpuError> {
+        let renderer = GpuRenderer::new(&config)?;
+        let info = renderer.context().adapter_info();
+        let (name, api) = (info.name.clone(), info.backend.clone());
+        Ok(Self { config, renderer: Some(renderer), name, api, scenes: SceneFactory::new(library), resident: Vec::new() })
+    }
+
+    /// Identity of a dataset's voxels on the GPU: a regenerated or replaced dataset gets a new key.
+    fn volume_key(dataset: &DatasetHandle) -> u64 {
+        let mut h = DefaultHasher::new();
+        dataset.meta.id.hash(&mut h);
+        (Arc::as_ptr(&dataset.voxels) as usize).hash(&mut h);
+        h.finish()
+    }
+
+    fn renderer(&mut self) -> Result<&mut GpuRenderer, RenderFailure> {
+        if self.renderer.as_ref().is_some_and(GpuRenderer::is_lost) {
+            self.renderer = None;
+        }
+        if self.renderer.is_none() {
+            tracing::warn!(adapter = %self.name, "rebuilding the GPU renderer");
+            self.resident.clear();
+            self.renderer = Some(GpuRenderer::new(&self.config).map_err(failure)?);
+        }
+        self.renderer.as_mut().ok_or_else(|| RenderFailure::new(RenderFailureKind::Device, "no GPU renderer"))
+    }
+
+    /// Marks `key` as most recently used and evicts what falls out of the residency limit, or older versions of
+    /// the same dataset.
+    fn touch(&mut self, key: u64, id: &str) {
+        self.resident.retain(|(k, _)| *k != key);
+        let mut evict: Vec<u64> = self.resident.iter().filter(|(_, i)| i == id).map(|(k, _)| *k).collect();
+        self.resident.retain(|(_, i)| i != id);
+        while self.resident.len() + 1 > RESIDENT_VOLUMES {
+            evict.push(self.resident.remove(0).0);
+        }
+        self.resident.push((key, id.to_string()));
+        if let Some(r) = self.renderer.as_mut() {
+            for k in evict {
+                r.evict_volume(k);
+            }
+        }
+    }
+}
+
+impl RenderBackend for GpuBackend {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn is_cpu_fallback(&self) -> bool {
+        false
+    }
+
+    fn backend_api(&self) -> String {
+        self.api.clone()
+    }
+
+    fn gpu_memory_used(&self) -> Option<u64> {
+        self.renderer.as_ref().map(GpuRenderer::memory_used_bytes)
+    }
+
+    fn render(&mut self, job: &RenderJob, dataset: &DatasetHandle) -> Result<RgbImageBytes, RenderFailure> {
+        let scene = self.scenes.build(job, dataset)?;
+        let key = Self::volume_key(dataset);
+        self.touch(key, &dataset.meta.id);
+        let result = self.renderer()?.render_scene(&scene, key);
+        match result {
+            Ok(image) => Ok(RgbImageBytes { width: image.width, height: image.height, data: image.to_rgb8() }),
+            Err(e) => {
+                if e.is_fatal() {
+                    tracing::error!("GPU failure, the renderer will be rebuilt: {e}");
+                    self.renderer = None;
+                }
+                Err(failure(e))
+            }
+        }
+    }
+}

@@ -1,0 +1,239 @@
+//! Validated job -> `shared::render::Scene`: the one place where request parameters become the optical model. Both
+//! render backends build their scenes here, so the GPU and the CPU reference always render the same scene.
+//!
+//! Per-dataset work (the `shared` volume, its min/max bricks, gradient volumes) is cached, keyed by the dataset id
+//! and the identity of its voxel buffer, so it is built once per dataset and not per frame.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use glam::Vec3;
+use spectravol_shared::camera::{Camera, Projection};
+use spectravol_shared::color::Rgb;
+use spectravol_shared::material::map::{MaterialMap, MaterialPoint as MapPoint};
+use spectravol_shared::material::{IndexOfRefraction, MaterialSamples};
+use spectravol_shared::render::background::{BackgroundImage, BackgroundPattern as SharedPattern};
+use spectravol_shared::render::scene::{Gradients, BRICK_SIZE};
+use spectravol_shared::render::shading::Shading;
+use spectravol_shared::render::{Classification, Scene, SceneBuilder};
+use spectravol_shared::spectrum::{SampledSpectrum, WavelengthGrid};
+use spectravol_shared::transfer::{RgbaTransferFunction, TransferPoint};
+use spectravol_shared::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
+use spectravol_shared::volume::{brick_min_max, MinMaxGrid, Volume, VoxelData as SharedVoxels};
+
+use crate::api::types::{
+    Background, BackgroundPattern, CameraSpec, GradientMethod, IorModel, IorSpec, MaterialRef, RenderMode,
+};
+use crate::service::backend::{RenderFailure, RenderFailureKind};
+use crate::service::datasets::{DatasetHandle, VoxelData};
+use crate::service::job::RenderJob;
+use crate::service::materials::OpticsLibrary;
+
+/// Datasets whose derived data is kept.
+const CACHED_DATASETS: usize = 4;
+
+struct DatasetEntry {
+    id: String,
+    /// Identity of the store's voxel buffer: a regenerated or replaced dataset gets a new one.
+    voxels: usize,
+    volume: Arc<Volume>,
+    min_max: Arc<MinMaxGrid>,
+    gradients: Vec<(GradientOperator, Arc<GradientVolume>)>,
+}
+
+/// Builds scenes from jobs, caching per-dataset data. Owned by one backend on the render worker thread.
+pub struct SceneFactory {
+    library: Arc<OpticsLibrary>,
+    datasets: VecDeque<DatasetEntry>,
+    grids: Vec<Arc<WavelengthGrid>>,
+}
+
+fn invalid(message: impl Into<String>) -> RenderFailure {
+    RenderFailure::new(RenderFailureKind::Unsupported, message)
+}
+
+impl SceneFactory {
+    pub fn new(library: Arc<OpticsLibrary>) -> Self {
+        Self { library, datasets: VecDeque::new(), grids: Vec::new() }
+    }
+
+    /// The `shared` volume of a dataset (cached).
+    pub fn volume(&mut self, dataset: &DatasetHandle) -> Result<Arc<Volume>, RenderFailure> {
+        Ok(self.entry(dataset)?.volume.clone())
+    }
+
+    fn entry(&mut self, dataset: &DatasetHandle) -> Result<&mut DatasetEntry, RenderFailure> {
+        let key = Arc::as_ptr(&dataset.voxels) as usize;
+        if let Some(pos) = self.datasets.iter().position(|e| e.id == dataset.meta.id && e.voxels == key) {
+            // Most recently used at the back.
+            if let Some(e) = self.datasets.remove(pos) {
+                self.datasets.push_back(e);
+            }
+        } else {
+            self.datasets.retain(|e| e.id != dataset.meta.id);
+            let data = match &*dataset.voxels {
+                VoxelData::U8(v) => SharedVoxels::U8(v.clone()),
+                VoxelData::U16(v) => SharedVoxels::U16(v.clone()),
+            };
+            let [lo, hi] = dataset.meta.value_range;
+            let volume = Volume::new(dataset.meta.dims, dataset.meta.spacing, data, (lo, hi))
+                .map_err(|e| invalid(format!("dataset {}: {e}", dataset.meta.id)))?;
+            let min_max = brick_min_max(&volume, BRICK_SIZE).map_err(|e| invalid(e.to_string()))?;
+            if self.datasets.len() >= CACHED_DATASETS {
+                self.datasets.pop_front();
+            }
+            self.datasets.push_back(DatasetEntry {
+                id: dataset.meta.id.clone(),
+                voxels: key,
+                volume: Arc::new(volume),
+                min_max: Arc::new(min_max),
+                gradients: Vec::new(),
+            });
+        }
+        self.datasets.back_mut().ok_or_else(|| invalid("dataset cache is empty"))
+    }
+
+    fn grid(&mut self, bands: usize) -> Result<Arc<WavelengthGrid>, RenderFailure> {
+        if let Some(g) = self.grids.iter().find(|g| g.len() == bands) {
+            return Ok(g.clone());
+        }
+        let g = Arc::new(WavelengthGrid::visible(bands).map_err(|e| invalid(format!("bands: {e}")))?);
+        self.grids.push(g.clone());
+        Ok(g)
+    }
+
+    /// The scene of `job` on `dataset`.
+    pub fn build(&mut self, job: &RenderJob, dataset: &DatasetHandle) -> Result<Scene, RenderFailure> {
+        let op = match job.gradient {
+            GradientMethod::Central => GradientOperator::CentralDifference,
+            GradientMethod::Sobel => GradientOperator::Sobel,
+        };
+        let precomputed = job.precomputed_gradients;
+        let entry = self.entry(dataset)?;
+        let volume = entry.volume.clone();
+        let min_max = entry.min_max.clone();
+        let gradients = if precomputed {
+            let g = match entry.gradients.iter().find(|(o, _)| *o == op) {
+                Some((_, g)) => g.clone(),
+                None => {
+                    // Smoothed, as the paper suggests for precomputed gradients of noisy data.
+                    let g = Arc::new(GradientVolume::compute(&volume, op, Smoothing::Binomial));
+                    entry.gradients.push((op, g.clone()));
+                    g
+                }
+            };
+            Gradients::Precomputed(g)
+        } else {
+            Gradients::OnTheFly(op)
+        };
+        let camera = camera(&job.camera, job.fov_deg, job.orthographic, &volume)?;
+        let mut b = SceneBuilder::new(volume.clone(), camera, job.width, job.height);
+        b.step = job.step;
+        b.max_reflections = job.max_reflections;
+        b.shading = job.shading.then(Shading::default);
+        b.gradients = gradients;
+        b.background = Arc::new(background(&job.background));
+        b.min_max = Some(min_max);
+        let classification = match job.mode {
+            RenderMode::Rgba => Classification::Rgba(transfer_function(job)?),
+            RenderMode::Spectral | RenderMode::SpectralRefractive => {
+                let grid = self.grid(job.bands as usize)?;
+                let map = self.material_map(job, &grid)?;
+                if job.mode == RenderMode::Spectral {
+                    Classification::Spectral { map, grid }
+                } else {
+                    Classification::Refractive { map, grid }
+                }
+            }
+        };
+        b.build(&classification).map_err(|e| invalid(e.to_string()))
+    }
+
+    fn material_map(&self, job: &RenderJob, grid: &WavelengthGrid) -> Result<MaterialMap, RenderFailure> {
+        let spec = job.materials.as_ref().ok_or_else(|| invalid("materials: required for the spectral modes"))?;
+        let mut points = Vec::with_capacity(spec.points.len());
+        for (i, p) in spec.points.iter().enumerate() {
+            let samples = match &p.material {
+                MaterialRef::Library(name) => self
+                    .library
+                    .get(name)
+                    .ok_or_else(|| invalid(format!("materials.points[{i}].material: unknown material {name}")))?
+                    .on_grid(grid),
+                MaterialRef::Inline(m) => {
+                    let ior = index_of_refraction(&m.ior);
+                    ior.validate().map_err(|e| invalid(format!("materials.points[{i}].material.ior: {e}")))?;
+                    let spectrum = |v: &[f32]| SampledSpectrum::from_vec(v.iter().map(|&x| x as f64).collect());
+                    MaterialSamples { k: spectrum(&m.k), s: spectrum(&m.s), ior: grid.sample_centers(|nm| ior.at(nm)) }
+                }
+            };
+            points.push(MapPoint { value: p.value as f64, material: samples });
+        }
+        MaterialMap::new(points).map_err(|e| invalid(format!("materials: {e}")))
+    }
+}
+
+fn index_of_refraction(spec: &IorSpec) -> IndexOfRefraction {
+    match spec {
+        IorSpec::Constant(n) => IndexOfRefraction::Constant(*n as f64),
+        IorSpec::Model(IorModel::Sellmeier { b, c }) => {
+            IndexOfRefraction::Sellmeier { b: b.map(f64::from), c_um2: c.map(f64::from) }
+        }
+        IorSpec::Model(IorModel::Cauchy { a, b, c }) => {
+            IndexOfRefraction::Cauchy { a: *a as f64, b_um2: *b as f64, c_um4: *c as f64 }
+        }
+    }
+}
+
+fn transfer_function(job: &RenderJob) -> Result<RgbaTransferFunction, RenderFailure> {
+    let points = job
+        .transfer_function
+        .points
+        .iter()
+        .map(|p| TransferPoint {
+            value: p.value as f64,
+            rgb: Rgb::new(p.rgb[0] as f64, p.rgb[1] as f64, p.rgb[2] as f64),
+            alpha: p.alpha as f64,
+        })
+        .collect();
+    RgbaTransferFunction::new(points).map_err(|e| invalid(format!("transfer_function: {e}")))
+}
+
+/// Orbit distances are in multiples of the volume's largest side (so 2 frames any dataset); targets, eyes and
+/// look-at positions are in mm, with the volume centred at the origin.
+fn camera(spec: &CameraSpec, fov_deg: f32, orthographic: bool, volume: &Volume) -> Result<Camera, RenderFailure> {
+    let size = volume.extent().max_element();
+    let projection_at = |distance_mm: f32| {
+        if orthographic {
+            Projection::Orthographic { height: 2.0 * distance_mm * (0.5 * fov_deg.to_radians()).tan() }
+        } else {
+            Projection::Perspective { fov_y_deg: fov_deg }
+        }
+    };
+    let cam = match spec {
+        CameraSpec::Orbit(o) => {
+            let target = o.target.map(Vec3::from).unwrap_or(Vec3::ZERO);
+            let distance = o.distance * size;
+            Camera::orbit(o.azimuth_deg, o.elevation_deg, distance, target, projection_at(distance))
+        }
+        CameraSpec::LookAt(l) => {
+            let (eye, target) = (Vec3::from(l.eye), Vec3::from(l.target));
+            Camera::look_at(eye, target, Vec3::from(l.up), projection_at(eye.distance(target)))
+        }
+    };
+    cam.map_err(|e| invalid(format!("camera: {e}")))
+}
+
+fn background(bg: &Background) -> BackgroundImage {
+    let pattern = match bg {
+        Background::Color(c) => SharedPattern::Solid(Rgb::new(c[0] as f64, c[1] as f64, c[2] as f64)),
+        Background::Pattern(BackgroundPattern::Squares) => SharedPattern::Squares,
+        Background::Pattern(BackgroundPattern::Checker) => SharedPattern::Checker {
+            a: Rgb::new(0.8, 0.8, 0.8),
+            b: Rgb::new(0.1, 0.1, 0.1),
+            cells: 8,
+        },
+        Background::Pattern(BackgroundPattern::White) => SharedPattern::Solid(Rgb::WHITE),
+        Background::Pattern(BackgroundPattern::Black) => SharedPattern::Solid(Rgb::BLACK),
+    };
+    BackgroundImage::from_pattern(pattern)
+}
