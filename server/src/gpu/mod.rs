@@ -1,25 +1,26 @@
 //! Headless wgpu ray caster (compute shaders), usable on lavapipe and real GPUs.
 //!
-//! [`device`] selects the adapter and owns the device, [`shaders`] generates the WGSL variants, [`frame`] defines
-//! the plain-data scene interface ([`GpuScene`], conventions in its module docs), [`resources`] prepares tables,
-//! volumes and the empty-space grid, [`readback`] brings the image back, [`renderer`] ties it together with caches.
+//! [`device`] selects the adapter and owns the device, [`shaders`] generates the WGSL variants, [`scene`] turns a
+//! `shared::render::Scene` into GPU inputs ([`GpuRenderer::render_scene`]; the CPU reference's conventions are the
+//! GPU's), [`resources`] lays the scene's tables out in buffers, [`readback`] brings the image back, [`renderer`]
+//! owns pipelines, resident volumes and cached buffers.
 
 pub mod device;
-pub mod frame;
 pub mod readback;
 pub mod renderer;
 pub mod resources;
+pub mod scene;
 pub mod shaders;
+
+/// The wgpu this renderer is built with (for adapter configuration by callers).
+pub use wgpu;
 
 use std::time::Duration;
 
 pub use device::{AdapterSummary, GpuConfig, GpuContext};
-pub use frame::{
-    CameraBasis, GpuScene, KmTable, Optics, PreIntegrationTable, RefractiveMaterial, RgbBackground, Shading,
-    SpectralBackground, SpectralMaterial, VolumeDesc, Voxels,
-};
 pub use readback::GpuImage;
-pub use renderer::GpuRenderer;
+pub use renderer::{FrameStats, GpuRenderer};
+pub use scene::{frame_params, variant_for};
 pub use shaders::{GradientMode, ShaderMode, ShaderVariant};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -24,6 +24,12 @@ impl GpuImage {
     pub fn to_rgb8(&self) -> Vec<u8> {
         self.rgba.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect()
     }
+
+    /// As an `image` RGB image (what `shared::metric` compares).
+    pub fn to_rgb_image(&self) -> Result<image::RgbImage, super::GpuError> {
+        image::RgbImage::from_raw(self.width, self.height, self.to_rgb8())
+            .ok_or_else(|| super::GpuError::Internal("readback size".into()))
+    }
 }
 
 /// Bytes per row of the copy buffer: 4 bytes per pixel rounded up to COPY_BYTES_PER_ROW_ALIGNMENT (256).

@@ -1,48 +1,71 @@
-//! The renderer: pipelines per variant (lazy), uploaded tables cached by content key, resident volumes keyed by
-//! dataset id, one frame = one dispatch + copy + bounded wait + readback.
+//! The renderer: pipelines per variant (lazy), uploaded tables cached by the identity of the scene's `Arc`s (the
+//! cache holds a clone, so an address cannot be reused while cached), resident volumes keyed by dataset id, one
+//! frame = one dispatch + copy + bounded wait + readback.
 
+use std::any::Any;
 use std::collections::HashMap;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use spectravol_shared::volume::gradient::GradientVolume;
+use spectravol_shared::volume::Volume;
+
 use super::device::{GpuConfig, GpuContext};
-use super::frame::{GpuScene, Optics, SpectralMaterial, VolumeDesc};
 use super::readback::{GpuImage, OutputTarget};
-use super::resources::{self, content_key, EmptySpace};
-use super::shaders::{self, ShaderMode, ShaderVariant};
+use super::resources;
+use super::shaders::{self, FrameParams, ShaderMode, ShaderVariant};
 use super::GpuError;
 
-/// Storage buffers that are re-uploaded only when their content key changes.
+/// Storage buffers that are re-uploaded only when their key changes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-enum Slot {
+pub(crate) enum Slot {
     Table,
     Background,
     Weights,
     Ior,
-    Occupancy,
+    EmptyBricks,
+}
+
+/// What identifies a buffer's content: the address of an `Arc` the cache keeps alive, or a content hash.
+pub(crate) struct Key {
+    pub id: u64,
+    pub keep: Option<Arc<dyn Any + Send + Sync>>,
+}
+
+impl Key {
+    pub fn of<T: Any + Send + Sync>(arc: &Arc<T>, salt: u64) -> Self {
+        Self {
+            id: (Arc::as_ptr(arc) as usize as u64) ^ salt.rotate_left(48),
+            keep: Some(arc.clone() as Arc<dyn Any + Send + Sync>),
+        }
+    }
+    pub fn content(id: u64) -> Self {
+        Self { id, keep: None }
+    }
 }
 
 struct CachedBuffer {
     key: u64,
+    _keep: Option<Arc<dyn Any + Send + Sync>>,
     buffer: wgpu::Buffer,
+}
+
+struct ResidentGradient {
+    source: Arc<GradientVolume>,
+    _texture: wgpu::Texture,
+    view: wgpu::TextureView,
+    bytes: u64,
 }
 
 struct ResidentVolume {
     dims: [u32; 3],
-    format: wgpu::TextureFormat,
-    _texture: wgpu::Texture,
-    view: wgpu::TextureView,
-    bytes: u64,
-    gradient: Option<(wgpu::Texture, wgpu::TextureView)>,
-    empty_space: Option<EmptySpace>,
+    buffer: wgpu::Buffer,
+    gradient: Option<ResidentGradient>,
 }
 
 impl ResidentVolume {
     fn total_bytes(&self) -> u64 {
-        let g = self
-            .gradient
-            .as_ref()
-            .map_or(0, |_| self.dims.iter().map(|&d| d as u64).product::<u64>() * 8);
-        self.bytes + g
+        self.buffer.size() + self.gradient.as_ref().map_or(0, |g| g.bytes)
     }
 }
 
@@ -57,7 +80,6 @@ pub struct FrameStats {
 
 pub struct GpuRenderer {
     ctx: GpuContext,
-    sampler: wgpu::Sampler,
     params: wgpu::Buffer,
     pipelines: HashMap<ShaderVariant, wgpu::ComputePipeline>,
     volumes: HashMap<u64, ResidentVolume>,
@@ -72,28 +94,16 @@ impl GpuRenderer {
     }
 
     pub fn from_context(ctx: GpuContext) -> Result<Self, GpuError> {
-        let (sampler, params) = ctx.scoped("renderer set-up", || {
-            let sampler = ctx.device.create_sampler(&wgpu::SamplerDescriptor {
-                label: Some("volume"),
-                address_mode_u: wgpu::AddressMode::ClampToEdge,
-                address_mode_v: wgpu::AddressMode::ClampToEdge,
-                address_mode_w: wgpu::AddressMode::ClampToEdge,
-                mag_filter: wgpu::FilterMode::Linear,
-                min_filter: wgpu::FilterMode::Linear,
-                mipmap_filter: wgpu::MipmapFilterMode::Nearest,
-                ..Default::default()
-            });
-            let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        let params = ctx.scoped("renderer set-up", || {
+            ctx.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("frame params"),
-                size: std::mem::size_of::<shaders::FrameParams>() as u64,
+                size: std::mem::size_of::<FrameParams>() as u64,
                 usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
-            });
-            (sampler, params)
+            })
         })?;
         Ok(Self {
             ctx,
-            sampler,
             params,
             pipelines: HashMap::new(),
             volumes: HashMap::new(),
@@ -140,7 +150,7 @@ impl GpuRenderer {
 
     fn pipeline(&mut self, variant: &ShaderVariant) -> Result<&wgpu::ComputePipeline, GpuError> {
         if !self.pipelines.contains_key(variant) {
-            if matches!(variant.mode, ShaderMode::Km { .. })
+            if variant.mode != ShaderMode::Rgba
                 && !self
                     .ctx
                     .adapter
@@ -175,114 +185,132 @@ impl GpuRenderer {
             .ok_or_else(|| GpuError::Internal("pipeline cache".into()))
     }
 
-    fn upload(&mut self, slot: Slot, key: u64, make: impl FnOnce() -> Vec<u8>) -> Result<(), GpuError> {
-        if self.buffers.get(&slot).is_some_and(|b| b.key == key) {
-            return Ok(());
-        }
-        let mut bytes = make();
-        // Runtime-sized arrays need at least one element; 16 bytes covers vec4.
-        if bytes.len() < 16 {
-            bytes.resize(16, 0);
-        }
+    fn storage_buffer(&self, label: &str, bytes: &[u8]) -> Result<wgpu::Buffer, GpuError> {
         let max = self.ctx.device.limits().max_storage_buffer_binding_size as usize;
         if bytes.len() > max {
             return Err(GpuError::TooLarge(format!(
-                "{slot:?} buffer of {} bytes (limit {max})",
+                "{label} buffer of {} bytes (limit {max})",
                 bytes.len()
             )));
         }
-        self.buffers.remove(&slot);
+        // Runtime-sized arrays need at least one element; 16 bytes covers vec4.
+        let size = bytes.len().max(16) as u64;
         let (device, queue) = (&self.ctx.device, &self.ctx.queue);
-        let buffer = self.ctx.scoped(&format!("{slot:?} upload"), || {
+        self.ctx.scoped(label, || {
             let buffer = device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("table"),
-                size: bytes.len() as u64,
+                label: Some(label),
+                size,
                 usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             });
-            queue.write_buffer(&buffer, 0, &bytes);
+            queue.write_buffer(&buffer, 0, bytes);
             buffer
-        })?;
-        self.buffers.insert(slot, CachedBuffer { key, buffer });
+        })
+    }
+
+    /// Uploads `make()` into `slot` unless the slot already holds `key`.
+    pub(crate) fn upload(&mut self, slot: Slot, key: Key, make: impl FnOnce() -> Vec<f32>) -> Result<(), GpuError> {
+        if self.buffers.get(&slot).is_some_and(|b| b.key == key.id) {
+            return Ok(());
+        }
+        self.buffers.remove(&slot);
+        let data = make();
+        let buffer = self.storage_buffer(&format!("{slot:?}"), bytemuck::cast_slice(&data))?;
+        self.upload_words(slot, key, buffer);
         Ok(())
     }
 
-    fn ensure_volume(&mut self, v: &VolumeDesc<'_>, gradient: bool, empty_space: bool) -> Result<(), GpuError> {
-        let limits = self.ctx.device.limits();
-        if v.dims.iter().any(|&d| d > limits.max_texture_dimension_3d) {
-            return Err(GpuError::TooLarge(format!(
-                "volume {:?} (3D texture limit {})",
-                v.dims, limits.max_texture_dimension_3d
-            )));
+    /// As [`Self::upload`] for u32 data.
+    pub(crate) fn upload_u32(&mut self, slot: Slot, key: Key, make: impl FnOnce() -> Vec<u32>) -> Result<(), GpuError> {
+        if self.buffers.get(&slot).is_some_and(|b| b.key == key.id) {
+            return Ok(());
         }
-        if self.volumes.get(&v.dataset_id).is_some_and(|r| r.dims != v.dims) {
-            self.volumes.remove(&v.dataset_id);
+        self.buffers.remove(&slot);
+        let data = make();
+        let buffer = self.storage_buffer(&format!("{slot:?}"), bytemuck::cast_slice(&data))?;
+        self.upload_words(slot, key, buffer);
+        Ok(())
+    }
+
+    fn upload_words(&mut self, slot: Slot, key: Key, buffer: wgpu::Buffer) {
+        self.buffers.insert(
+            slot,
+            CachedBuffer {
+                key: key.id,
+                _keep: key.keep,
+                buffer,
+            },
+        );
+    }
+
+    /// Makes `volume` (and, if given, its precomputed gradients) resident under `dataset_id`.
+    pub(crate) fn ensure_volume(
+        &mut self,
+        dataset_id: u64,
+        volume: &Volume,
+        gradient: Option<&Arc<GradientVolume>>,
+    ) -> Result<(), GpuError> {
+        let dims = volume.dims();
+        if self.volumes.get(&dataset_id).is_some_and(|r| r.dims != dims) {
+            self.volumes.remove(&dataset_id);
         }
-        let size = wgpu::Extent3d {
-            width: v.dims[0],
-            height: v.dims[1],
-            depth_or_array_layers: v.dims[2],
-        };
-        if !self.volumes.contains_key(&v.dataset_id) {
-            let format = resources::volume_format(&self.ctx.adapter, self.ctx.device.features(), &v.voxels);
-            let (texels, bpt) = resources::volume_texels(&v.voxels, format);
-            let (texture, view) = self.texture_3d("volume", size, format, &texels, bpt)?;
+        if !self.volumes.contains_key(&dataset_id) {
+            let values = resources::volume_values(volume);
+            let buffer = self.storage_buffer("volume", bytemuck::cast_slice(&values))?;
             self.volumes.insert(
-                v.dataset_id,
+                dataset_id,
                 ResidentVolume {
-                    dims: v.dims,
-                    format,
-                    _texture: texture,
-                    view,
-                    bytes: texels.len() as u64,
+                    dims,
+                    buffer,
                     gradient: None,
-                    empty_space: None,
                 },
             );
         }
-        let needs_grad = gradient && self.volumes.get(&v.dataset_id).is_some_and(|r| r.gradient.is_none());
-        if needs_grad {
-            let texels = resources::gradient_texels(v.dims, v.spacing_mm, &v.voxels);
-            let tex = self.texture_3d(
-                "gradient",
-                size,
-                wgpu::TextureFormat::Rgba16Float,
-                bytemuck::cast_slice(&texels),
-                8,
-            )?;
-            if let Some(r) = self.volumes.get_mut(&v.dataset_id) {
-                r.gradient = Some(tex);
+        if let Some(g) = gradient {
+            if g.dims() != dims {
+                return Err(GpuError::InvalidScene(format!(
+                    "gradient volume {:?} for a volume of {dims:?}",
+                    g.dims()
+                )));
             }
-        }
-        if let Some(r) = self.volumes.get_mut(&v.dataset_id) {
-            if empty_space && r.empty_space.is_none() {
-                r.empty_space = Some(EmptySpace::build(v.dims, &v.voxels, GpuScene::BRICK_SIZE));
+            let current = self.volumes.get(&dataset_id).and_then(|r| r.gradient.as_ref());
+            if current.is_none_or(|c| !Arc::ptr_eq(&c.source, g)) {
+                let resident = self.gradient_texture(g)?;
+                if let Some(r) = self.volumes.get_mut(&dataset_id) {
+                    r.gradient = Some(resident);
+                }
             }
         }
         Ok(())
     }
 
-    fn texture_3d(
-        &self,
-        label: &str,
-        size: wgpu::Extent3d,
-        format: wgpu::TextureFormat,
-        texels: &[u8],
-        bytes_per_texel: u32,
-    ) -> Result<(wgpu::Texture, wgpu::TextureView), GpuError> {
+    fn gradient_texture(&self, g: &Arc<GradientVolume>) -> Result<ResidentGradient, GpuError> {
+        let dims = g.dims();
+        let limit = self.ctx.device.limits().max_texture_dimension_3d;
+        if dims.iter().any(|&d| d > limit) {
+            return Err(GpuError::TooLarge(format!(
+                "gradient volume {dims:?} (3D texture limit {limit})"
+            )));
+        }
+        let texels = resources::gradient_texels(g);
+        let size = wgpu::Extent3d {
+            width: dims[0],
+            height: dims[1],
+            depth_or_array_layers: dims[2],
+        };
         let (device, queue) = (&self.ctx.device, &self.ctx.queue);
-        self.ctx.scoped(label, || {
+        let (texture, view) = self.ctx.scoped("gradient texture", || {
             let texture = device.create_texture(&wgpu::TextureDescriptor {
-                label: Some(label),
+                label: Some("gradient"),
                 size,
                 mip_level_count: 1,
                 sample_count: 1,
                 dimension: wgpu::TextureDimension::D3,
-                format,
+                // Full f32 so that shading and refraction normals equal the CPU's.
+                format: wgpu::TextureFormat::Rgba32Float,
                 usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
                 view_formats: &[],
             });
-            // queue.write_texture has no row alignment requirement.
             queue.write_texture(
                 wgpu::TexelCopyTextureInfo {
                     texture: &texture,
@@ -290,24 +318,34 @@ impl GpuRenderer {
                     origin: wgpu::Origin3d::ZERO,
                     aspect: wgpu::TextureAspect::All,
                 },
-                texels,
+                bytemuck::cast_slice(&texels),
                 wgpu::TexelCopyBufferLayout {
                     offset: 0,
-                    bytes_per_row: Some(size.width * bytes_per_texel),
-                    rows_per_image: Some(size.height),
+                    bytes_per_row: Some(dims[0] * 16),
+                    rows_per_image: Some(dims[1]),
                 },
                 size,
             );
             let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
             (texture, view)
+        })?;
+        Ok(ResidentGradient {
+            source: g.clone(),
+            _texture: texture,
+            view,
+            bytes: texels.len() as u64 * 4,
         })
     }
 
-    /// Renders one frame; see [`super::frame`] for the conventions.
-    pub fn render(&mut self, scene: &GpuScene<'_>, width: u32, height: u32) -> Result<GpuImage, GpuError> {
-        let t0 = Instant::now();
-        self.ctx.check_health()?;
-        scene.validate(width, height)?;
+    /// Dispatches `variant` with `params` over the resources uploaded for this frame and reads the image back.
+    pub(crate) fn dispatch(
+        &mut self,
+        dataset_id: u64,
+        variant: &ShaderVariant,
+        params: &FrameParams,
+        started: Instant,
+    ) -> Result<GpuImage, GpuError> {
+        let (width, height) = (params.width, params.height);
         let limits = self.ctx.device.limits();
         if width > limits.max_texture_dimension_2d || height > limits.max_texture_dimension_2d {
             return Err(GpuError::TooLarge(format!(
@@ -315,23 +353,7 @@ impl GpuRenderer {
                 limits.max_texture_dimension_2d
             )));
         }
-        let variant = scene.variant();
-        let vol = &scene.volume;
-        self.ensure_volume(vol, variant.uses_gradient_texture(), variant.empty_space_skipping)?;
-        self.upload_optics(scene, width, height)?;
-        let mut bricks = [1, 1, 1];
-        if let Some(transparent) = scene.transparent_entries {
-            let es = self
-                .volumes
-                .get(&vol.dataset_id)
-                .and_then(|r| r.empty_space.as_ref())
-                .ok_or_else(|| GpuError::Internal("empty-space grid missing".into()))?;
-            bricks = es.bricks;
-            let key = content_key(&[&vol.dataset_id.to_le_bytes(), bytemuck::cast_slice(&bools(transparent))]);
-            let occupancy = es.classify(transparent);
-            self.upload(Slot::Occupancy, key, || bytemuck::cast_slice(&occupancy).to_vec())?;
-        }
-        self.pipeline(&variant)?;
+        self.pipeline(variant)?;
         if self
             .output
             .as_ref()
@@ -340,17 +362,18 @@ impl GpuRenderer {
             self.output = None;
             self.output = Some(OutputTarget::new(&self.ctx, width, height)?);
         }
-        let params = scene.params(width, height, bricks);
         let t1 = Instant::now();
-
         let (pipeline, output, resident) = match (
-            self.pipelines.get(&variant),
+            self.pipelines.get(variant),
             self.output.as_ref(),
-            self.volumes.get(&vol.dataset_id),
+            self.volumes.get(&dataset_id),
         ) {
             (Some(p), Some(o), Some(r)) => (p, o, r),
             _ => return Err(GpuError::Internal("resources missing after upload".into())),
         };
+        fn entry(binding: u32, resource: wgpu::BindingResource<'_>) -> wgpu::BindGroupEntry<'_> {
+            wgpu::BindGroupEntry { binding, resource }
+        }
         let buf = |s: Slot| {
             self.buffers
                 .get(&s)
@@ -358,64 +381,33 @@ impl GpuRenderer {
                 .ok_or_else(|| GpuError::Internal(format!("{s:?} buffer missing")))
         };
         let mut entries = vec![
-            wgpu::BindGroupEntry {
-                binding: 0,
-                resource: self.params.as_entire_binding(),
-            },
-            wgpu::BindGroupEntry {
-                binding: 1,
-                resource: wgpu::BindingResource::TextureView(&resident.view),
-            },
-            wgpu::BindGroupEntry {
-                binding: 2,
-                resource: wgpu::BindingResource::Sampler(&self.sampler),
-            },
-            wgpu::BindGroupEntry {
-                binding: 3,
-                resource: wgpu::BindingResource::TextureView(&output.view),
-            },
-            wgpu::BindGroupEntry {
-                binding: 4,
-                resource: buf(Slot::Table)?,
-            },
-            wgpu::BindGroupEntry {
-                binding: 5,
-                resource: buf(Slot::Background)?,
-            },
+            entry(0, self.params.as_entire_binding()),
+            entry(1, resident.buffer.as_entire_binding()),
+            entry(3, wgpu::BindingResource::TextureView(&output.view)),
+            entry(4, buf(Slot::Table)?),
+            entry(5, buf(Slot::Background)?),
         ];
-        if variant.mode != ShaderMode::Rgba {
-            entries.push(wgpu::BindGroupEntry {
-                binding: 6,
-                resource: buf(Slot::Weights)?,
-            });
-        }
-        if variant.mode.refracts() {
-            entries.push(wgpu::BindGroupEntry {
-                binding: 7,
-                resource: buf(Slot::Ior)?,
-            });
-        }
-        if variant.empty_space_skipping {
-            entries.push(wgpu::BindGroupEntry {
-                binding: 8,
-                resource: buf(Slot::Occupancy)?,
-            });
-        }
         if variant.uses_gradient_texture() {
-            let (_, view) = resident
+            let g = resident
                 .gradient
                 .as_ref()
                 .ok_or_else(|| GpuError::Internal("gradient texture missing".into()))?;
-            entries.push(wgpu::BindGroupEntry {
-                binding: 9,
-                resource: wgpu::BindingResource::TextureView(view),
-            });
+            entries.push(entry(2, wgpu::BindingResource::TextureView(&g.view)));
+        }
+        if variant.mode != ShaderMode::Rgba {
+            entries.push(entry(6, buf(Slot::Weights)?));
+        }
+        if variant.mode.refracts() {
+            entries.push(entry(7, buf(Slot::Ior)?));
+        }
+        if variant.empty_space_skipping {
+            entries.push(entry(8, buf(Slot::EmptyBricks)?));
         }
 
         let ctx = &self.ctx;
         let params_buf = &self.params;
         let submission = ctx.scoped("frame submission", || {
-            ctx.queue.write_buffer(params_buf, 0, bytemuck::bytes_of(&params));
+            ctx.queue.write_buffer(params_buf, 0, bytemuck::bytes_of(params));
             let bind_group = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("frame"),
                 layout: &pipeline.get_bind_group_layout(0),
@@ -443,68 +435,9 @@ impl GpuRenderer {
         ctx.wait(Some(submission))?;
         let image = output.read(ctx)?;
         self.last_stats = FrameStats {
-            prepare: t1 - t0,
+            prepare: t1 - started,
             gpu_and_readback: t1.elapsed(),
         };
         Ok(image)
     }
-
-    fn upload_optics(&mut self, scene: &GpuScene<'_>, width: u32, height: u32) -> Result<(), GpuError> {
-        let table_key = resources::optics_key(&scene.optics);
-        match &scene.optics {
-            Optics::Rgba { table, background } => {
-                self.upload(Slot::Table, table_key, || {
-                    bytemuck::cast_slice(&resources::pack_preintegration(table)).to_vec()
-                })?;
-                let bg = resources::pack_rgb_background(background);
-                let key = content_key(&[
-                    b"rgb",
-                    bytemuck::cast_slice(&bg),
-                    &[width, height].map(u32::to_le_bytes).concat(),
-                ]);
-                self.upload(Slot::Background, key, || bytemuck::cast_slice(&bg).to_vec())?;
-            }
-            Optics::Spectral {
-                bands,
-                material,
-                weights,
-                background,
-            } => {
-                let bands = *bands;
-                match material {
-                    SpectralMaterial::Km(t) => {
-                        self.upload(Slot::Table, table_key, || {
-                            bytemuck::cast_slice(&resources::pack_km_table(t.entries, bands, t.r, t.t)).to_vec()
-                        })?;
-                    }
-                    SpectralMaterial::Refractive(m) => {
-                        self.upload(Slot::Table, table_key, || {
-                            bytemuck::cast_slice(&resources::pack_ks_table(m, bands)).to_vec()
-                        })?;
-                        let dispersive = m.is_dispersive(bands);
-                        self.upload(Slot::Ior, table_key ^ dispersive as u64, || {
-                            bytemuck::cast_slice(&resources::pack_ior(m, bands, dispersive)).to_vec()
-                        })?;
-                    }
-                }
-                let w = resources::pack_weights(weights, bands);
-                self.upload(Slot::Weights, content_key(&[b"w", bytemuck::cast_slice(&w)]), || {
-                    bytemuck::cast_slice(&w).to_vec()
-                })?;
-                let bg = resources::pack_spectral_background(background, bands);
-                let key = content_key(&[b"spec", &bands.to_le_bytes(), bytemuck::cast_slice(&bg)]);
-                self.upload(Slot::Background, key, || bytemuck::cast_slice(&bg).to_vec())?;
-            }
-        }
-        Ok(())
-    }
-
-    /// The texture format the resident volume of `dataset_id` uses.
-    pub fn volume_format(&self, dataset_id: u64) -> Option<wgpu::TextureFormat> {
-        self.volumes.get(&dataset_id).map(|r| r.format)
-    }
-}
-
-fn bools(b: &[bool]) -> Vec<u8> {
-    b.iter().map(|&x| x as u8).collect()
 }

@@ -1,91 +1,189 @@
-// Ray set-up, box intersection, volume sampling, shading and output: shared by every variant.
+// Ray set-up, box intersection, volume sampling, background, shading and output: shared by every variant.
+// Each function mirrors its CPU counterpart in spectravol_shared (named in the comment) operation by operation,
+// so that both round alike.
+
+const BIG: f32 = 3.0e38;
 
 struct Ray {
     o: vec3<f32>,
     d: vec3<f32>,
 }
 
-// Pixel centre mapped to [-1, 1]; y grows downwards in the image, so `up` is subtracted.
+fn is_finite(x: f32) -> bool {
+    return (bitcast<u32>(x) & 0x7f800000u) != 0x7f800000u;
+}
+
+fn is_nan(x: f32) -> bool {
+    return (bitcast<u32>(x) & 0x7fffffffu) > 0x7f800000u;
+}
+
+fn is_finite3(v: vec3<f32>) -> bool {
+    return is_finite(v.x) && is_finite(v.y) && is_finite(v.z);
+}
+
+// glam's normalize: v * (1 / |v|).
+fn unit(v: vec3<f32>) -> vec3<f32> {
+    return v * (1.0 / sqrt(dot(v, v)));
+}
+
+// CameraBasis::ray.
 fn ray_for_pixel(px: u32, py: u32) -> Ray {
-    let u = 2.0 * (f32(px) + 0.5) / f32(P.width) - 1.0;
-    let v = 2.0 * (f32(py) + 0.5) / f32(P.height) - 1.0;
-    let offset = u * P.right - v * P.up;
+    let sx = 2.0 * (f32(px) + 0.5) / f32(P.width) - 1.0;
+    let sy = 1.0 - 2.0 * (f32(py) + 0.5) / f32(P.height);
+    let offset = P.right * sx + P.up * sy;
     var r: Ray;
     if (P.ortho != 0u) {
         r.o = P.eye + offset;
-        r.d = normalize(P.forward);
+        r.d = P.forward;
     } else {
         r.o = P.eye;
-        r.d = normalize(P.forward + offset);
+        r.d = unit(P.forward + offset);
     }
     return r;
 }
 
-// 1/d without infinities: zero components become +-1e20 so slab tests stay finite.
-fn safe_inv(d: vec3<f32>) -> vec3<f32> {
-    let tiny = vec3<f32>(1e-20);
-    let signed_tiny = select(-tiny, tiny, d >= vec3<f32>(0.0));
-    return 1.0 / select(d, signed_tiny, abs(d) < tiny);
+// volume::intersect_box: (t_near, t_far), t_near >= 0; x > y means a miss.
+fn box_hit(o: vec3<f32>, d: vec3<f32>) -> vec2<f32> {
+    let hi = 0.5 * P.extent;
+    let lo = -hi;
+    var t_near = 0.0;
+    var t_far = BIG;
+    for (var a = 0u; a < 3u; a += 1u) {
+        if (d[a] == 0.0) {
+            if (o[a] < lo[a] || o[a] > hi[a]) {
+                return vec2<f32>(1.0, 0.0);
+            }
+            continue;
+        }
+        let inv = 1.0 / d[a];
+        let t0 = (lo[a] - o[a]) * inv;
+        let t1 = (hi[a] - o[a]) * inv;
+        t_near = max(t_near, min(t0, t1));
+        t_far = min(t_far, max(t0, t1));
+    }
+    if (t_near <= t_far && t_far < BIG) {
+        return vec2<f32>(t_near, t_far);
+    }
+    return vec2<f32>(1.0, 0.0);
 }
 
-// (t_enter, t_exit) of the volume box; t_enter is clamped to 0 (eye inside the box).
-fn box_hit(o: vec3<f32>, inv_d: vec3<f32>) -> vec2<f32> {
-    let t0 = (P.box_min - o) * inv_d;
-    let t1 = (P.box_min + P.box_extent - o) * inv_d;
-    let tn = min(t0, t1);
-    let tf = max(t0, t1);
-    return vec2<f32>(max(max(tn.x, tn.y), max(tn.z, 0.0)), min(tf.x, min(tf.y, tf.z)));
+// Scene::segments.
+fn segment_count(t0: f32, t1: f32) -> u32 {
+    let n = ceil((t1 - t0) / P.step_mm);
+    if (is_finite(n) && n > 0.0) {
+        return u32(min(n, f32(P.max_steps)));
+    }
+    return 0u;
 }
 
+// Volume::world_to_texture.
 fn to_tex(p: vec3<f32>) -> vec3<f32> {
-    return (p - P.box_min) / P.box_extent;
+    return p / P.extent + 0.5;
 }
 
-fn sample_tc(tc: vec3<f32>) -> f32 {
-    return textureSampleLevel(vol_tex, vol_samp, tc, 0.0).r;
+// volume::axis_taps: (i0, i1, weight of i1) along one axis of n texels, clamp to edge, NaN -> 0.
+fn axis_taps(t: f32, n: u32) -> vec3<f32> {
+    var u = t * f32(n) - 0.5;
+    if (is_nan(u)) {
+        u = 0.0;
+    }
+    let f = floor(u);
+    let last = f32(n - 1u);
+    return vec3<f32>(clamp(f, 0.0, last), clamp(f + 1.0, 0.0, last), u - f);
 }
 
-fn sample_scalar(p: vec3<f32>) -> f32 {
-    return sample_tc(to_tex(p));
+// The CPU's a (1 - w) + b w; where a == b exactly a, as the CPU gets it, even when the compiler fuses the
+// multiply-adds: a constant region then has an exactly zero gradient on both, so refraction never bends about
+// rounding noise. (a + (b - a) w would be exact there too but rounds differently from the CPU at sharp edges.)
+fn lerp_taps(a: f32, b: f32, w: f32) -> f32 {
+    return select(a * (1.0 - w) + b * w, a, a == b);
 }
 
-// Table position of a normalised scalar: entries e0, e1 and the weight of e1.
-struct TablePos {
-    e0: u32,
-    e1: u32,
-    f: f32,
+fn lerp_taps3(a: vec3<f32>, b: vec3<f32>, w: f32) -> vec3<f32> {
+    return select(a * (1.0 - w) + b * w, a, a == b);
 }
 
-fn table_pos(s: f32, entries: u32) -> TablePos {
-    let x = clamp(s, 0.0, 1.0) * f32(entries - 1u);
-    var tp: TablePos;
-    tp.e0 = min(u32(x), entries - 1u);
-    tp.e1 = min(tp.e0 + 1u, entries - 1u);
-    tp.f = x - f32(tp.e0);
-    return tp;
+fn voxel(x: f32, y: f32, z: f32) -> f32 {
+    return volume[(u32(z) * P.dims.y + u32(y)) * P.dims.x + u32(x)];
 }
 
-// NaN -> 0 by bit pattern (a `x != x` test may be folded away), then clamp to [0, 1] (inf saturates).
-fn sanitize(x: f32) -> f32 {
-    let is_nan = (bitcast<u32>(x) & 0x7fffffffu) > 0x7f800000u;
-    return select(clamp(x, 0.0, 1.0), 0.0, is_nan);
+// Volume::sample: trilinear by hand (full f32 weights, unlike fixed-point texture filtering).
+fn sample_volume(p: vec3<f32>) -> f32 {
+    let tx = axis_taps(p.x, P.dims.x);
+    let ty = axis_taps(p.y, P.dims.y);
+    let tz = axis_taps(p.z, P.dims.z);
+    let c00 = lerp_taps(voxel(tx.x, ty.x, tz.x), voxel(tx.y, ty.x, tz.x), tx.z);
+    let c10 = lerp_taps(voxel(tx.x, ty.y, tz.x), voxel(tx.y, ty.y, tz.x), tx.z);
+    let c01 = lerp_taps(voxel(tx.x, ty.x, tz.y), voxel(tx.y, ty.x, tz.y), tx.z);
+    let c11 = lerp_taps(voxel(tx.x, ty.y, tz.y), voxel(tx.y, ty.y, tz.y), tx.z);
+    let c0 = lerp_taps(c00, c10, ty.z);
+    let c1 = lerp_taps(c01, c11, ty.z);
+    return lerp_taps(c0, c1, tz.z);
 }
 
-// IEC 61966-2-1 transfer curve.
-fn srgb_encode(c: f32) -> f32 {
-    return select(1.055 * pow(max(c, 1e-10), 1.0 / 2.4) - 0.055, 12.92 * c, c <= 0.0031308);
+// BackgroundPlane::hit: (u, v, 1) where the ray meets the plane, (0, 0, 0) when it never does.
+fn plane_hit(origin: vec3<f32>, dir: vec3<f32>) -> vec3<f32> {
+    let along = dot(dir, P.bg_forward);
+    if (along <= 1e-6) {
+        return vec3<f32>(0.0);
+    }
+    let t = (P.bg_distance - dot(origin - P.bg_eye, P.bg_forward)) / along;
+    let p = origin + dir * max(t, 0.0) - (P.bg_eye + P.bg_forward * P.bg_distance);
+    let u = dot(p, P.bg_right_half) / max(dot(P.bg_right_half, P.bg_right_half), 1e-30);
+    let v = dot(p, P.bg_up_half) / max(dot(P.bg_up_half, P.bg_up_half), 1e-30);
+    let uv = vec2<f32>(0.5 * (u + 1.0), 0.5 * (1.0 - v));
+    if (is_finite(uv.x) && is_finite(uv.y)) {
+        return vec3<f32>(uv, 1.0);
+    }
+    return vec3<f32>(0.0);
 }
 
-fn quantize8(c: f32) -> u32 {
-    return min(u32(srgb_encode(sanitize(c)) * 255.0 + 0.5), 255u);
+// background::bilinear: the four texel indices and their weights.
+struct Taps {
+    idx: vec4<u32>,
+    w: vec4<f32>,
+}
+
+fn bilinear(u: f32, v: f32) -> Taps {
+    let w = f32(P.bg_width);
+    let h = f32(P.bg_height);
+    let x = clamp(u * w - 0.5, 0.0, w - 1.0);
+    let y = clamp(v * h - 0.5, 0.0, h - 1.0);
+    let x0 = u32(floor(x));
+    let y0 = u32(floor(y));
+    let x1 = min(x0 + 1u, P.bg_width - 1u);
+    let y1 = min(y0 + 1u, P.bg_height - 1u);
+    let fx = x - f32(x0);
+    let fy = y - f32(y0);
+    var t: Taps;
+    t.idx = vec4<u32>(y0 * P.bg_width + x0, y0 * P.bg_width + x1, y1 * P.bg_width + x0, y1 * P.bg_width + x1);
+    t.w = vec4<f32>((1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy);
+    return t;
+}
+
+//#if SHADING
+// shading::shading_factor, the headlight along the current ray direction `dir`.
+fn shading_factor(g: vec3<f32>, dir: vec3<f32>) -> f32 {
+    let len = sqrt(dot(g, g));
+    let w = clamp(len * P.min_spacing / P.surface_gradient, 0.0, 1.0);
+    if (!is_finite(len) || !(len > 0.0)) {
+        return 1.0;
+    }
+    let c = min(abs(dot(g, dir) / len), 1.0);
+    return 1.0 + w * (P.ambient + P.diffuse * c - 1.0);
+}
+//#endif
+
+// Color::to_srgb8 with GamutMapping::Clip after render::sanitize: non-finite -> 0, clamp, sRGB curve,
+// round half up.
+fn encode8(c: f32) -> u32 {
+    let v = select(0.0, clamp(c, 0.0, 1.0), is_finite(c));
+    let e = select(1.055 * pow(v, 1.0 / 2.4) - 0.055, 12.92 * v, v <= 0.0031308);
+    return u32(clamp(floor(e * 255.0 + 0.5), 0.0, 255.0));
 }
 
 // Output texel: R | G << 8 | B << 16 | A << 24, i.e. RGBA8 bytes in little-endian memory order.
 fn store_rgb(px: u32, py: u32, rgb: vec3<f32>) {
-    let packed = quantize8(rgb.r) | (quantize8(rgb.g) << 8u) | (quantize8(rgb.b) << 16u) | 0xff000000u;
+    let packed = encode8(rgb.r) | (encode8(rgb.g) << 8u) | (encode8(rgb.b) << 16u) | 0xff000000u;
     textureStore(out_img, vec2<i32>(i32(px), i32(py)), vec4<u32>(packed, 0u, 0u, 0u));
-}
-
-fn background_index(px: u32, py: u32) -> u32 {
-    return select(0u, py * P.width + px, P.bg_is_image != 0u);
 }

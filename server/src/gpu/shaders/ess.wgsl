@@ -1,30 +1,31 @@
-// Empty-space skipping over an occupancy grid of bricks (brick_size^3 voxels, classified on the CPU).
+// Empty-space skipping over the scene's EmptySpaceGrid (1 = empty brick), mirroring its CPU methods.
 
-fn brick_of(tc: vec3<f32>) -> vec3<f32> {
-    let v = clamp(tc, vec3<f32>(0.0), vec3<f32>(1.0)) * vec3<f32>(P.dims);
-    return min(floor(v / f32(P.brick_size)), vec3<f32>(P.bricks - vec3<u32>(1u)));
+// EmptySpaceGrid::empty_brick_at: the brick at texture coordinate p as (x, y, z, 1) if it is empty, else w = 0.
+fn empty_brick_at(p: vec3<f32>) -> vec4<u32> {
+    let vox = max(floor(p * vec3<f32>(P.dims)), vec3<f32>(0.0));
+    let b = vec3<u32>(min(vox / f32(P.brick_size), vec3<f32>(P.bricks - vec3<u32>(1u))));
+    let idx = (b.z * P.bricks.y + b.y) * P.bricks.x + b.x;
+    return vec4<u32>(b, select(0u, 1u, empty_bricks[idx] != 0u));
 }
 
-fn brick_occupied(p: vec3<f32>) -> bool {
-    let b = vec3<u32>(brick_of(to_tex(p)));
-    return occupancy[(b.z * P.bricks.y + b.y) * P.bricks.x + b.x] != 0u;
-}
-
-// Ray parameter distance from p to the exit of p's brick along a ray with inverse direction inv_d.
-fn brick_exit(p: vec3<f32>, inv_d: vec3<f32>) -> f32 {
-    let tc = to_tex(p);
-    let b = brick_of(tc);
+// EmptySpaceGrid::brick_exit: ray parameter where the texture-space ray o + d t leaves brick b.
+fn brick_exit(b: vec3<u32>, o: vec3<f32>, d: vec3<f32>) -> f32 {
     let dims = vec3<f32>(P.dims);
     let bs = f32(P.brick_size);
-    let lo = b * bs / dims;
-    let hi = min((b + 1.0) * bs, dims) / dims;
-    // In texture space the direction is d / extent, so its inverse is inv_d * extent.
-    let inv_tc = inv_d * P.box_extent;
-    let tf = max((lo - tc) * inv_tc, (hi - tc) * inv_tc);
-    return max(min(tf.x, min(tf.y, tf.z)), 0.0);
+    let lo = vec3<f32>(b) * bs / dims;
+    let hi = min(vec3<f32>(b + vec3<u32>(1u)) * bs / dims, vec3<f32>(1.0));
+    var t_exit = BIG;
+    for (var a = 0u; a < 3u; a += 1u) {
+        if (d[a] > 0.0) {
+            t_exit = min(t_exit, (hi[a] - o[a]) / d[a]);
+        } else if (d[a] < 0.0) {
+            t_exit = min(t_exit, (lo[a] - o[a]) / d[a]);
+        }
+    }
+    return t_exit;
 }
 
-// Whole steps (of length step) that fit before the brick exit, as a u32 capped at `cap`.
-fn steps_to_exit(p: vec3<f32>, inv_d: vec3<f32>, step: f32, cap: u32) -> u32 {
-    return u32(min(floor(brick_exit(p, inv_d) / step), f32(cap)));
+// A float step count clamped to [0, cap] before the conversion (so inf and NaN cannot overflow it).
+fn clamp_steps(x: f32, cap: u32) -> u32 {
+    return u32(clamp(x, 0.0, f32(cap)));
 }

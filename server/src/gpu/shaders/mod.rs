@@ -4,11 +4,13 @@
 //! by [`shader_source`]: a generated header (band constants, the [`FrameParams`] uniform, only the bindings the
 //! variant uses) followed by one file per concern. A variant without a flag contains none of its code, so e.g. a
 //! scene without refraction carries no refraction code and specialised constants let the compiler unroll the band
-//! loops.
+//! loops. Every shader mirrors the CPU reference in `spectravol_shared::render` line by line; the tables come from
+//! the `shared` crate unchanged (shaders only read them).
 //!
-//! Bindings (group 0): 0 params (uniform), 1 volume (texture_3d<f32>), 2 linear clamp sampler, 3 output
-//! (texture_storage_2d<r32uint, write>, packed RGBA8 sRGB), 4 mode table, 5 background, 6 band colour weights,
-//! 7 IOR table, 8 brick occupancy, 9 gradient texture; see [`shader_source`] for which variant declares which.
+//! Bindings (group 0): 0 params (uniform), 1 volume (normalised f32 per voxel, x fastest), 2 gradient texture
+//! (Rgba32Float, precomputed gradients), 3 output (texture_storage_2d<r32uint, write>, packed RGBA8 sRGB), 4 mode
+//! table (pre-integration RGBA or packed f16 KM pairs), 5 background texels (mean last), 6 band colour weights,
+//! 7 index of refraction per entry, 8 empty bricks; see [`shader_source`] for which variant declares which.
 
 use std::fmt::Write as _;
 
@@ -19,7 +21,6 @@ const RGBA: &str = include_str!("rgba.wgsl");
 const KM: &str = include_str!("km.wgsl");
 const KM_MARCH: &str = include_str!("km_march.wgsl");
 const REFRACT_MARCH: &str = include_str!("refract_march.wgsl");
-const DISPERSIVE_MARCH: &str = include_str!("dispersive_march.wgsl");
 
 /// Compute shader entry point of every variant.
 pub const ENTRY_POINT: &str = "main";
@@ -27,8 +28,8 @@ pub const ENTRY_POINT: &str = "main";
 pub const WORKGROUP: u32 = 8;
 /// Band counts [`ShaderVariant::all`] enumerates; any count in 1..=64 compiles.
 pub const REPRESENTATIVE_BANDS: [u32; 4] = [4, 8, 16, 31];
-/// Largest supported band count (matches `spectravol_shared::spectrum::MAX_BANDS`).
-pub const MAX_BANDS: u32 = 64;
+/// Largest supported band count.
+pub const MAX_BANDS: u32 = spectravol_shared::spectrum::MAX_BANDS as u32;
 
 /// naga capabilities the shaders need: `unpack2x16float` (wgpu enables it with the downlevel flag
 /// `SHADER_F16_IN_F32`, present on Vulkan, Metal and DX12).
@@ -41,9 +42,9 @@ pub enum ShaderMode {
     Rgba,
     /// Kubelka-Munk bands from the packed f16 R/T table, straight rays.
     Km { bands: u32 },
-    /// KM from K/S evaluated in-shader, rays refracted by a wavelength-independent IOR (one path for all bands).
+    /// KM with refraction by a wavelength-independent index: one path for all bands, never splits.
     KmRefract { bands: u32 },
-    /// KM from K/S, per-band IOR: each band follows its own path.
+    /// KM with a per-band index: the bundle splits into per-band paths where the bands disagree.
     KmDispersive { bands: u32 },
 }
 
@@ -59,14 +60,16 @@ impl ShaderMode {
     }
 }
 
-/// Where gradients (for shading and refraction) come from.
+/// Where gradients (for shading and refraction) come from; mirrors `shared::render::scene::Gradients`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum GradientMode {
-    /// A gradient 3D texture computed once per dataset on upload: one fetch per sample.
+    /// The scene's precomputed gradient volume, uploaded once per dataset, trilinearly filtered in the shader.
     Precomputed,
-    /// Central differences of the scalar texture: six fetches per sample, no extra memory.
+    /// Central differences of trilinear samples one voxel either side.
     #[default]
-    OnTheFly,
+    CentralDifference,
+    /// Sobel stencil of trilinear samples.
+    Sobel,
 }
 
 /// One specialisation of the ray caster; the pipeline cache key.
@@ -79,7 +82,7 @@ pub struct ShaderVariant {
 }
 
 impl ShaderVariant {
-    /// Builds a variant; the gradient mode is dropped (set to on-the-fly) when nothing uses gradients, so equal
+    /// Builds a variant; the gradient mode is dropped (set to the default) when nothing uses gradients, so equal
     /// shaders have equal keys.
     pub fn new(mode: ShaderMode, shading: bool, gradients: GradientMode, empty_space_skipping: bool) -> Self {
         let mut v = Self {
@@ -89,7 +92,7 @@ impl ShaderVariant {
             empty_space_skipping,
         };
         if !v.needs_gradient() {
-            v.gradients = GradientMode::OnTheFly;
+            v.gradients = GradientMode::default();
         }
         v
     }
@@ -113,7 +116,11 @@ impl ShaderVariant {
         let mut out = Vec::new();
         for mode in modes {
             for shading in [false, true] {
-                for gradients in [GradientMode::OnTheFly, GradientMode::Precomputed] {
+                for gradients in [
+                    GradientMode::Precomputed,
+                    GradientMode::CentralDifference,
+                    GradientMode::Sobel,
+                ] {
                     for ess in [false, true] {
                         let v = ShaderVariant::new(mode, shading, gradients, ess);
                         if !out.contains(&v) {
@@ -136,10 +143,12 @@ impl ShaderVariant {
         };
         let grad = if !self.needs_gradient() {
             ""
-        } else if self.uses_gradient_texture() {
-            "-gradtex"
         } else {
-            "-gradfly"
+            match self.gradients {
+                GradientMode::Precomputed => "-gradtex",
+                GradientMode::CentralDifference => "-gradcd",
+                GradientMode::Sobel => "-gradsobel",
+            }
         };
         format!(
             "{mode}{}{grad}{}",
@@ -153,58 +162,68 @@ impl ShaderVariant {
         if self.shading {
             f.push("SHADING");
         }
-        if self.uses_gradient_texture() {
-            f.push("GRAD_TEX");
+        if self.needs_gradient() {
+            f.push(match self.gradients {
+                GradientMode::Precomputed => "GRAD_TEX",
+                GradientMode::CentralDifference => "GRAD_CD",
+                GradientMode::Sobel => "GRAD_SOBEL",
+            });
         }
         if self.empty_space_skipping {
             f.push("ESS");
         }
-        match self.mode {
-            ShaderMode::Rgba => {}
-            ShaderMode::Km { .. } => f.push("KM_TABLE"),
-            ShaderMode::KmRefract { .. } | ShaderMode::KmDispersive { .. } => {
-                f.push("KS_TABLE");
-                f.push("REFRACT");
-            }
+        if let ShaderMode::KmDispersive { .. } = self.mode {
+            f.push("DISPERSIVE");
         }
         f
     }
 }
 
 /// Per-frame uniform, mirrored by `struct Params` in WGSL (each vec3 shares its 16-byte row with the scalar after
-/// it). Checked against naga's layout by a test.
+/// it). Checked against naga's layout by a test. Every value comes from the `shared` scene and its constants.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct FrameParams {
+    /// `shared::camera::CameraBasis` (eye, forward unit, right / up scaled to the half image plane).
     pub eye: [f32; 3],
-    /// 1 = orthographic.
     pub ortho: u32,
     pub forward: [f32; 3],
     pub step_mm: f32,
-    /// Camera right, scaled to the half-width of the image plane at unit distance (perspective) or in mm (ortho).
     pub right: [f32; 3],
     pub max_steps: u32,
     pub up: [f32; 3],
-    /// Early ray termination threshold (RGBA: alpha > 1 - eps; spectral: max band transmittance < eps).
-    pub term_eps: f32,
-    pub box_min: [f32; 3],
-    /// Table entries per scalar axis (RGBA: the table side).
+    pub width: u32,
+    /// Volume extent in mm (the box is centred at the origin).
+    pub extent: [f32; 3],
+    pub height: u32,
+    pub spacing: [f32; 3],
+    /// Entries of the mode's table (RGBA: the pre-integration table's side).
     pub entries: u32,
-    pub box_extent: [f32; 3],
+    /// `shared::render::background::BackgroundPlane`.
+    pub bg_eye: [f32; 3],
+    pub bg_distance: f32,
+    pub bg_forward: [f32; 3],
+    /// Background texels per row and rows.
+    pub bg_width: u32,
+    pub bg_right_half: [f32; 3],
+    pub bg_height: u32,
+    pub bg_up_half: [f32; 3],
     pub max_reflections: u32,
-    /// Unit vector towards the light.
-    pub light_dir: [f32; 3],
-    pub ambient: f32,
-    pub voxel_mm: [f32; 3],
-    pub diffuse: f32,
     pub dims: [u32; 3],
+    /// Voxels per empty-space brick side.
     pub brick_size: u32,
     pub bricks: [u32; 3],
-    /// 1 = the background buffer holds one value per pixel, 0 = one value for all.
-    pub bg_is_image: u32,
-    pub width: u32,
-    pub height: u32,
-    pub _pad: [u32; 2],
+    pub _pad0: u32,
+    pub ambient: f32,
+    pub diffuse: f32,
+    pub min_spacing: f32,
+    /// `shared::render::shading::SURFACE_GRADIENT`.
+    pub surface_gradient: f32,
+    /// `shared::render::RGBA_OPAQUE_ALPHA`.
+    pub opaque_alpha: f32,
+    /// `shared::render::KM_MIN_TRANSMITTANCE`.
+    pub min_transmittance: f32,
+    pub _pad1: [u32; 2],
 }
 
 const PARAMS_WGSL: &str = "struct Params {
@@ -215,22 +234,30 @@ const PARAMS_WGSL: &str = "struct Params {
     right: vec3<f32>,
     max_steps: u32,
     up: vec3<f32>,
-    term_eps: f32,
-    box_min: vec3<f32>,
+    width: u32,
+    extent: vec3<f32>,
+    height: u32,
+    spacing: vec3<f32>,
     entries: u32,
-    box_extent: vec3<f32>,
+    bg_eye: vec3<f32>,
+    bg_distance: f32,
+    bg_forward: vec3<f32>,
+    bg_width: u32,
+    bg_right_half: vec3<f32>,
+    bg_height: u32,
+    bg_up_half: vec3<f32>,
     max_reflections: u32,
-    light_dir: vec3<f32>,
-    ambient: f32,
-    voxel_mm: vec3<f32>,
-    diffuse: f32,
     dims: vec3<u32>,
     brick_size: u32,
     bricks: vec3<u32>,
-    bg_is_image: u32,
-    width: u32,
-    height: u32,
-    _pad: vec2<u32>,
+    _pad0: u32,
+    ambient: f32,
+    diffuse: f32,
+    min_spacing: f32,
+    surface_gradient: f32,
+    opaque_alpha: f32,
+    min_transmittance: f32,
+    _pad1: vec2<u32>,
 }
 ";
 
@@ -251,31 +278,24 @@ pub fn shader_source(v: &ShaderVariant) -> String {
     }
     s.push_str(PARAMS_WGSL);
     s.push_str("@group(0) @binding(0) var<uniform> P: Params;\n");
-    s.push_str("@group(0) @binding(1) var vol_tex: texture_3d<f32>;\n");
-    s.push_str("@group(0) @binding(2) var vol_samp: sampler;\n");
+    s.push_str("@group(0) @binding(1) var<storage, read> volume: array<f32>;\n");
+    if v.uses_gradient_texture() {
+        s.push_str("@group(0) @binding(2) var grad_tex: texture_3d<f32>;\n");
+    }
     s.push_str("@group(0) @binding(3) var out_img: texture_storage_2d<r32uint, write>;\n");
-    match v.mode {
-        ShaderMode::Rgba => {
-            s.push_str("@group(0) @binding(4) var<storage, read> pre_table: array<vec4<f32>>;\n");
-            s.push_str("@group(0) @binding(5) var<storage, read> bg_rgb: array<vec4<f32>>;\n");
-        }
-        ShaderMode::Km { .. } => {
-            s.push_str("@group(0) @binding(4) var<storage, read> km_table: array<vec4<u32>>;\n");
-            s.push_str("@group(0) @binding(5) var<storage, read> bg_spec: array<vec4<f32>>;\n");
-            s.push_str("@group(0) @binding(6) var<storage, read> weights: array<vec4<f32>>;\n");
-        }
-        ShaderMode::KmRefract { .. } | ShaderMode::KmDispersive { .. } => {
-            s.push_str("@group(0) @binding(4) var<storage, read> ks_table: array<vec4<f32>>;\n");
-            s.push_str("@group(0) @binding(5) var<storage, read> bg_spec: array<vec4<f32>>;\n");
-            s.push_str("@group(0) @binding(6) var<storage, read> weights: array<vec4<f32>>;\n");
-            s.push_str("@group(0) @binding(7) var<storage, read> ior: array<f32>;\n");
-        }
+    if v.mode == ShaderMode::Rgba {
+        s.push_str("@group(0) @binding(4) var<storage, read> pre_table: array<vec4<f32>>;\n");
+        s.push_str("@group(0) @binding(5) var<storage, read> bg_rgb: array<vec4<f32>>;\n");
+    } else {
+        s.push_str("@group(0) @binding(4) var<storage, read> km_table: array<vec4<u32>>;\n");
+        s.push_str("@group(0) @binding(5) var<storage, read> bg_spec: array<vec4<f32>>;\n");
+        s.push_str("@group(0) @binding(6) var<storage, read> weights: array<vec4<f32>>;\n");
+    }
+    if v.mode.refracts() {
+        s.push_str("@group(0) @binding(7) var<storage, read> ior: array<vec4<f32>>;\n");
     }
     if v.empty_space_skipping {
-        s.push_str("@group(0) @binding(8) var<storage, read> occupancy: array<u32>;\n");
-    }
-    if v.uses_gradient_texture() {
-        s.push_str("@group(0) @binding(9) var grad_tex: texture_3d<f32>;\n");
+        s.push_str("@group(0) @binding(8) var<storage, read> empty_bricks: array<u32>;\n");
     }
     let mut parts = vec![COMMON];
     if v.needs_gradient() {
@@ -287,8 +307,7 @@ pub fn shader_source(v: &ShaderVariant) -> String {
     match v.mode {
         ShaderMode::Rgba => parts.push(RGBA),
         ShaderMode::Km { .. } => parts.extend([KM, KM_MARCH]),
-        ShaderMode::KmRefract { .. } => parts.extend([KM, REFRACT_MARCH]),
-        ShaderMode::KmDispersive { .. } => parts.extend([KM, DISPERSIVE_MARCH]),
+        ShaderMode::KmRefract { .. } | ShaderMode::KmDispersive { .. } => parts.extend([KM, REFRACT_MARCH]),
     }
     for p in parts {
         s.push('\n');

@@ -1,16 +1,36 @@
-// RGBA mode: pre-integrated segments, front-to-back premultiplied compositing.
-// Segment i spans [t_enter + i step, t_enter + (i + 1) step]; only whole segments inside the box are taken.
+// RGBA mode (render::rgba): pre-integrated segments between the values at a segment's two ends, shading with the
+// gradient at the segment's midpoint, front-to-back compositing, then the background plane.
 
-// Bilinear lookup of the pre-integration table: entry (front, back) at back * size + front.
-fn preint(sf: f32, sb: f32) -> vec4<f32> {
-    let size = P.entries;
-    let f = table_pos(sf, size);
-    let b = table_pos(sb, size);
-    let c00 = pre_table[b.e0 * size + f.e0];
-    let c01 = pre_table[b.e0 * size + f.e1];
-    let c10 = pre_table[b.e1 * size + f.e0];
-    let c11 = pre_table[b.e1 * size + f.e1];
-    return mix(mix(c00, c01, f.f), mix(c10, c11, f.f), b.f);
+// PreIntegrationTable::lookup: bilinear in (front, back) by hand.
+fn preint(front: f32, back: f32) -> vec4<f32> {
+    let n = P.entries;
+    let top = f32(n - 1u);
+    let xf = select(0.0, clamp(front, 0.0, 1.0) * top, !is_nan(front));
+    let xb = select(0.0, clamp(back, 0.0, 1.0) * top, !is_nan(back));
+    let f0 = min(u32(floor(xf)), n - 2u);
+    let b0 = min(u32(floor(xb)), n - 2u);
+    let wf = xf - f32(f0);
+    let wb = xb - f32(b0);
+    let a00 = pre_table[b0 * n + f0];
+    let a10 = pre_table[b0 * n + f0 + 1u];
+    let a01 = pre_table[(b0 + 1u) * n + f0];
+    let a11 = pre_table[(b0 + 1u) * n + f0 + 1u];
+    let lo = a00 + (a10 - a00) * wf;
+    let hi = a01 + (a11 - a01) * wf;
+    return lo + (hi - lo) * wb;
+}
+
+fn background_rgb(origin: vec3<f32>, dir: vec3<f32>) -> vec3<f32> {
+    let hit = plane_hit(origin, dir);
+    if (hit.z == 0.0) {
+        return bg_rgb[P.bg_width * P.bg_height].rgb;
+    }
+    let t = bilinear(hit.x, hit.y);
+    var acc = vec3<f32>(0.0);
+    for (var k = 0u; k < 4u; k += 1u) {
+        acc += bg_rgb[t.idx[k]].rgb * t.w[k];
+    }
+    return acc;
 }
 
 @compute @workgroup_size(8, 8, 1)
@@ -19,57 +39,54 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     let ray = ray_for_pixel(gid.x, gid.y);
-    let inv_d = safe_inv(ray.d);
-    let hit = box_hit(ray.o, inv_d);
-    let step = P.step_mm;
-    var acc = vec4<f32>(0.0);
-    if (hit.x < hit.y) {
-        let n = u32(min(floor((hit.y - hit.x) / step), f32(P.max_steps)));
+    var colour = vec3<f32>(0.0);
+    var alpha = 0.0;
+    let hit = box_hit(ray.o, ray.d);
+    if (hit.x <= hit.y) {
+        let t0 = hit.x;
+        let dt = P.step_mm;
+        let segments = segment_count(t0, hit.y);
+        // The ray in texture space is affine in t: p(t) = a + b t.
+        let a = to_tex(ray.o);
+        let b = to_tex(ray.o + ray.d) - a;
         var i = 0u;
-        var sf = sample_scalar(ray.o + ray.d * hit.x);
+        var s_front = sample_volume(a + b * t0);
         loop {
-            if (i >= n) {
+            if (i >= segments) {
                 break;
             }
+            let t_front = t0 + f32(i) * dt;
 //#if ESS
-            // Skip whole segments whose start lies in an empty brick, stopping at the last start inside it so the
-            // segment that crosses into the next brick is still integrated.
-            let i_before = i;
-            loop {
-                if (i >= n) {
-                    break;
+            let brick = empty_brick_at(a + b * t_front);
+            if (brick.w != 0u) {
+                // Jump to the first segment whose back end leaves the brick.
+                let exit = brick_exit(brick.xyz, a, b);
+                let next = clamp_steps(floor((exit - t0) / dt), segments);
+                if (next > i) {
+                    i = next;
+                    s_front = sample_volume(a + b * (t0 + f32(i) * dt));
+                    continue;
                 }
-                let ps = ray.o + ray.d * (hit.x + f32(i) * step);
-                if (brick_occupied(ps)) {
-                    break;
-                }
-                let k = steps_to_exit(ps, inv_d, step, n);
-                if (k == 0u) {
-                    break;
-                }
-                i += k;
-            }
-            if (i >= n) {
-                break;
-            }
-            if (i != i_before) {
-                sf = sample_scalar(ray.o + ray.d * (hit.x + f32(i) * step));
             }
 //#endif
-            let p1 = ray.o + ray.d * (hit.x + f32(i + 1u) * step);
-            let sb = sample_scalar(p1);
-            var c = preint(sf, sb);
+            let s_back = sample_volume(a + b * (t_front + dt));
+            let seg = preint(s_front, s_back);
+            if (any(seg > vec4<f32>(0.0))) {
+                var f = 1.0;
 //#if SHADING
-            c = vec4<f32>(c.rgb * shade_factor(gradient(p1)), c.a);
+                f = shading_factor(gradient(a + b * (t_front + 0.5 * dt)), ray.d);
 //#endif
-            acc += (1.0 - acc.a) * c;
-            sf = sb;
-            i += 1u;
-            if (acc.a > 1.0 - P.term_eps) {
-                break;
+                let weight = 1.0 - alpha;
+                colour += weight * f * seg.rgb;
+                alpha += weight * seg.a;
+                if (alpha >= P.opaque_alpha) {
+                    break;
+                }
             }
+            s_front = s_back;
+            i += 1u;
         }
     }
-    let bg = bg_rgb[background_index(gid.x, gid.y)].rgb;
-    store_rgb(gid.x, gid.y, acc.rgb + (1.0 - acc.a) * bg);
+    let rest = max(1.0 - alpha, 0.0);
+    store_rgb(gid.x, gid.y, colour + background_rgb(ray.o, ray.d) * rest);
 }

@@ -12,8 +12,8 @@ fn parse(v: &ShaderVariant) -> naga::Module {
 #[test]
 fn every_variant_parses_and_validates() {
     let all = ShaderVariant::all();
-    // 1 mode x (2 + 4) for RGBA, plus 3 spectral modes per band count.
-    assert!(all.len() > 60, "only {} variants", all.len());
+    // RGBA: 2 unshaded + 6 shaded; per band count: KM 8, refractive 12, dispersive 12.
+    assert_eq!(all.len(), 8 + 4 * 32, "{} variants", all.len());
     for v in &all {
         let module = parse(v);
         let src = shader_source(v);
@@ -32,8 +32,10 @@ fn variants_contain_only_their_code() {
     for v in ShaderVariant::all() {
         let src = shader_source(&v);
         assert_eq!(src.contains("fn bend("), v.mode.refracts(), "{}", v.label());
-        assert_eq!(src.contains("fn shade_factor("), v.shading, "{}", v.label());
-        assert_eq!(src.contains("occupancy"), v.empty_space_skipping, "{}", v.label());
+        assert_eq!(src.contains("fn shading_factor("), v.shading, "{}", v.label());
+        assert_eq!(src.contains("empty_bricks"), v.empty_space_skipping, "{}", v.label());
+        let dispersive = matches!(v.mode, ShaderMode::KmDispersive { .. });
+        assert_eq!(src.contains("fn march_one("), dispersive, "{}", v.label());
         assert_eq!(src.contains("grad_tex"), v.uses_gradient_texture(), "{}", v.label());
         assert_eq!(src.contains("fn gradient("), v.needs_gradient(), "{}", v.label());
         assert!(!src.contains("//#"), "{}: unprocessed directive", v.label());
@@ -66,22 +68,30 @@ fn frame_params_layout_matches_wgsl() {
         ("right", offset_of!(FrameParams, right)),
         ("max_steps", offset_of!(FrameParams, max_steps)),
         ("up", offset_of!(FrameParams, up)),
-        ("term_eps", offset_of!(FrameParams, term_eps)),
-        ("box_min", offset_of!(FrameParams, box_min)),
+        ("width", offset_of!(FrameParams, width)),
+        ("extent", offset_of!(FrameParams, extent)),
+        ("height", offset_of!(FrameParams, height)),
+        ("spacing", offset_of!(FrameParams, spacing)),
         ("entries", offset_of!(FrameParams, entries)),
-        ("box_extent", offset_of!(FrameParams, box_extent)),
+        ("bg_eye", offset_of!(FrameParams, bg_eye)),
+        ("bg_distance", offset_of!(FrameParams, bg_distance)),
+        ("bg_forward", offset_of!(FrameParams, bg_forward)),
+        ("bg_width", offset_of!(FrameParams, bg_width)),
+        ("bg_right_half", offset_of!(FrameParams, bg_right_half)),
+        ("bg_height", offset_of!(FrameParams, bg_height)),
+        ("bg_up_half", offset_of!(FrameParams, bg_up_half)),
         ("max_reflections", offset_of!(FrameParams, max_reflections)),
-        ("light_dir", offset_of!(FrameParams, light_dir)),
-        ("ambient", offset_of!(FrameParams, ambient)),
-        ("voxel_mm", offset_of!(FrameParams, voxel_mm)),
-        ("diffuse", offset_of!(FrameParams, diffuse)),
         ("dims", offset_of!(FrameParams, dims)),
         ("brick_size", offset_of!(FrameParams, brick_size)),
         ("bricks", offset_of!(FrameParams, bricks)),
-        ("bg_is_image", offset_of!(FrameParams, bg_is_image)),
-        ("width", offset_of!(FrameParams, width)),
-        ("height", offset_of!(FrameParams, height)),
-        ("_pad", offset_of!(FrameParams, _pad)),
+        ("_pad0", offset_of!(FrameParams, _pad0)),
+        ("ambient", offset_of!(FrameParams, ambient)),
+        ("diffuse", offset_of!(FrameParams, diffuse)),
+        ("min_spacing", offset_of!(FrameParams, min_spacing)),
+        ("surface_gradient", offset_of!(FrameParams, surface_gradient)),
+        ("opaque_alpha", offset_of!(FrameParams, opaque_alpha)),
+        ("min_transmittance", offset_of!(FrameParams, min_transmittance)),
+        ("_pad1", offset_of!(FrameParams, _pad1)),
     ];
     assert_eq!(members.len(), rust.len());
     for (m, (name, off)) in members.iter().zip(rust) {

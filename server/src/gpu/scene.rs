@@ -1,0 +1,206 @@
+//! Drives the GPU from a `shared::render::Scene`: picks the shader variant the scene needs, uploads the scene's own
+//! tables (pre-integration, packed KM pairs, index of refraction, background texels, band weights, empty bricks)
+//! and fills the uniform from the scene and the `shared` constants, so that the GPU image follows the CPU
+//! reference's conventions exactly.
+
+use std::time::Instant;
+
+use spectravol_shared::render::scene::{Gradients, ModeTables, Scene};
+use spectravol_shared::render::shading::SURFACE_GRADIENT;
+use spectravol_shared::render::{KM_MIN_TRANSMITTANCE, RGBA_OPAQUE_ALPHA};
+use spectravol_shared::volume::gradient::GradientOperator;
+
+use super::readback::GpuImage;
+use super::renderer::{GpuRenderer, Key, Slot};
+use super::resources::{self, content_key};
+use super::shaders::{band_groups, FrameParams, GradientMode, ShaderMode, ShaderVariant, MAX_BANDS};
+use super::GpuError;
+
+/// The shader variant `scene` needs: only what it models (no refraction code where the index is 1 everywhere, no
+/// split code where the index is the same in every band, no skipping code where no brick is empty).
+pub fn variant_for(scene: &Scene) -> ShaderVariant {
+    let mode = match &scene.mode {
+        ModeTables::Rgba(_) => ShaderMode::Rgba,
+        ModeTables::Spectral(t) => ShaderMode::Km {
+            bands: t.km.bands as u32,
+        },
+        ModeTables::Refractive(t) => {
+            let bands = t.spectral.km.bands as u32;
+            if t.ior.is_air_index(0, t.ior.entries.saturating_sub(1)) {
+                ShaderMode::Km { bands }
+            } else if t.ior.is_dispersive() {
+                ShaderMode::KmDispersive { bands }
+            } else {
+                ShaderMode::KmRefract { bands }
+            }
+        }
+    };
+    let gradients = match &scene.gradients {
+        Gradients::OnTheFly(GradientOperator::CentralDifference) => GradientMode::CentralDifference,
+        Gradients::OnTheFly(GradientOperator::Sobel) => GradientMode::Sobel,
+        Gradients::Precomputed(_) => GradientMode::Precomputed,
+    };
+    let es = &scene.empty_space;
+    let skipping = es.brick != u32::MAX && es.empty.iter().any(|&e| e != 0);
+    ShaderVariant::new(mode, scene.shading.is_some(), gradients, skipping)
+}
+
+/// The uniform block of `scene`.
+pub fn frame_params(scene: &Scene) -> FrameParams {
+    let basis = scene.camera.basis(scene.width, scene.height);
+    let plane = &scene.background_plane;
+    let volume = &scene.volume;
+    let es = &scene.empty_space;
+    let (entries, bg) = match &scene.mode {
+        ModeTables::Rgba(t) => (t.preintegration.size, (t.background.width, t.background.height)),
+        ModeTables::Spectral(t) => (t.km.entries, (t.background.width, t.background.height)),
+        ModeTables::Refractive(t) => (
+            t.spectral.km.entries,
+            (t.spectral.background.width, t.spectral.background.height),
+        ),
+    };
+    let shading = scene.shading.unwrap_or_default();
+    FrameParams {
+        eye: basis.eye,
+        ortho: basis.orthographic,
+        forward: basis.forward,
+        step_mm: scene.step_mm,
+        right: basis.right,
+        max_steps: scene.max_steps,
+        up: basis.up,
+        width: scene.width,
+        extent: volume.extent().to_array(),
+        height: scene.height,
+        spacing: volume.spacing(),
+        entries: entries as u32,
+        bg_eye: plane.eye.to_array(),
+        bg_distance: plane.distance,
+        bg_forward: plane.forward.to_array(),
+        bg_width: bg.0,
+        bg_right_half: plane.right_half.to_array(),
+        bg_height: bg.1,
+        bg_up_half: plane.up_half.to_array(),
+        max_reflections: scene.max_reflections,
+        dims: volume.dims(),
+        brick_size: es.brick,
+        bricks: es.bricks,
+        _pad0: 0,
+        ambient: shading.ambient,
+        diffuse: shading.diffuse,
+        min_spacing: volume.min_spacing(),
+        surface_gradient: SURFACE_GRADIENT,
+        opaque_alpha: RGBA_OPAQUE_ALPHA,
+        min_transmittance: KM_MIN_TRANSMITTANCE,
+        _pad1: [0; 2],
+    }
+}
+
+/// Checks what the shaders index with, so that a malformed table is an error rather than an out-of-bounds read.
+fn validate(scene: &Scene) -> Result<(), GpuError> {
+    let bad = |m: String| Err(GpuError::InvalidScene(m));
+    let voxels = scene.volume.voxel_count();
+    if voxels > u32::MAX as usize {
+        return Err(GpuError::TooLarge(format!("{voxels} voxels")));
+    }
+    let es = &scene.empty_space;
+    if es.brick != u32::MAX {
+        let n: usize = es.bricks.iter().map(|&b| b as usize).product();
+        if es.brick == 0 || es.empty.len() != n || es.dims != scene.volume.dims() {
+            return bad("empty-space grid does not fit the volume".into());
+        }
+    }
+    let check_bg = |w: u32, h: u32, len: usize, per: usize| {
+        if w == 0 || h == 0 || len != w as usize * h as usize * per {
+            return Err(GpuError::InvalidScene(format!("background {w}x{h} with {len} values")));
+        }
+        Ok(())
+    };
+    let spectral = match &scene.mode {
+        ModeTables::Rgba(t) => {
+            let p = &t.preintegration;
+            if p.size < 2 || p.rgba.len() != p.size * p.size {
+                return bad(format!("pre-integration table of side {}", p.size));
+            }
+            check_bg(t.background.width, t.background.height, t.background.texels.len(), 1)?;
+            return Ok(());
+        }
+        ModeTables::Spectral(t) => t,
+        ModeTables::Refractive(t) => {
+            let (i, k) = (&t.ior, &t.spectral.km);
+            if i.entries != k.entries || i.bands != k.bands || i.ior.len() != i.entries * i.bands {
+                return bad("index table does not match the KM table".into());
+            }
+            &t.spectral
+        }
+    };
+    let km = &spectral.km;
+    if km.bands == 0 || km.bands > MAX_BANDS as usize {
+        return Err(GpuError::Unsupported(format!(
+            "{} bands (the GPU takes 1..={MAX_BANDS})",
+            km.bands
+        )));
+    }
+    if km.entries < 2 || km.r.len() != km.entries * km.bands || km.t.len() != km.r.len() {
+        return bad(format!("KM table of {} entries", km.entries));
+    }
+    if km.words_per_entry() != 4 * band_groups(km.bands as u32) as usize {
+        return bad("KM table packing".into());
+    }
+    let bg = &spectral.background;
+    if bg.bands != km.bands || spectral.rgb_weights.len() != km.bands || bg.mean.len() != km.bands {
+        return bad("background or colour weights have another band count".into());
+    }
+    check_bg(bg.width, bg.height, bg.reflectance.len(), bg.bands)
+}
+
+impl GpuRenderer {
+    /// Renders `scene` on the GPU. `dataset_id` keys the resident volume (and its gradient texture): the same id
+    /// must mean the same voxels; tables are re-uploaded only when the scene carries a different `Arc`.
+    pub fn render_scene(&mut self, scene: &Scene, dataset_id: u64) -> Result<GpuImage, GpuError> {
+        let started = Instant::now();
+        self.context().check_health()?;
+        validate(scene)?;
+        let variant = variant_for(scene);
+        let gradient = match (&scene.gradients, variant.uses_gradient_texture()) {
+            (Gradients::Precomputed(g), true) => Some(g),
+            _ => None,
+        };
+        self.ensure_volume(dataset_id, &scene.volume, gradient)?;
+        match &scene.mode {
+            ModeTables::Rgba(t) => {
+                self.upload(Slot::Table, Key::of(&t.preintegration, 0), || {
+                    resources::pack_preintegration(&t.preintegration)
+                })?;
+                self.upload(Slot::Background, Key::of(&t.background, 0), || {
+                    resources::pack_rgb_background(&t.background)
+                })?;
+            }
+            ModeTables::Spectral(_) | ModeTables::Refractive(_) => {}
+        }
+        let spectral = match &scene.mode {
+            ModeTables::Rgba(_) => None,
+            ModeTables::Spectral(s) => Some(s),
+            ModeTables::Refractive(r) => Some(&r.spectral),
+        };
+        if let Some(s) = spectral {
+            self.upload_u32(Slot::Table, Key::of(&s.km, 1), || s.km.packed_f16_pairs())?;
+            self.upload(Slot::Background, Key::of(&s.background, 1), || {
+                resources::pack_spectral_background(&s.background)
+            })?;
+            let weights = resources::pack_weights(&s.rgb_weights);
+            let key = content_key(&[b"weights", bytemuck::cast_slice(&weights)]);
+            self.upload(Slot::Weights, Key::content(key), || weights)?;
+        }
+        if let (ModeTables::Refractive(r), true) = (&scene.mode, variant.mode.refracts()) {
+            let dispersive = matches!(variant.mode, ShaderMode::KmDispersive { .. });
+            self.upload(Slot::Ior, Key::of(&r.ior, dispersive as u64), || {
+                resources::pack_ior(&r.ior, dispersive)
+            })?;
+        }
+        if variant.empty_space_skipping {
+            let es = &scene.empty_space;
+            self.upload_u32(Slot::EmptyBricks, Key::of(es, 0), || es.empty.clone())?;
+        }
+        self.dispatch(dataset_id, &variant, &frame_params(scene), started)
+    }
+}

@@ -1,0 +1,213 @@
+//! The GPU ray caster against the CPU reference (the ground truth), on lavapipe by default: every mode on every
+//! fixture, plus degenerate materials, compared with the project's one tolerance (`shared::metric::TOLERANCE`).
+//! The adapter is pinned to Vulkan + "llvmpipe" unless WGPU_BACKEND / WGPU_ADAPTER_NAME say otherwise.
+
+use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
+
+use spectravol_server::gpu::device::list_adapters;
+use spectravol_server::gpu::wgpu;
+use spectravol_server::gpu::{variant_for, GpuConfig, GpuRenderer};
+use spectravol_shared::material::map::MaterialMap;
+use spectravol_shared::material::{IndexOfRefraction, Material, SpectralCurve};
+use spectravol_shared::metric::{diff_images, TOLERANCE};
+use spectravol_shared::render::fixtures::Fixture;
+use spectravol_shared::render::{render, Classification, RenderMode, Scene};
+use spectravol_shared::spectrum::WavelengthGrid;
+
+const N: u32 = 48;
+const SIZE: u32 = 64;
+const BANDS: usize = 16;
+const MODES: [RenderMode; 3] = [RenderMode::Rgba, RenderMode::Spectral, RenderMode::SpectralRefractive];
+
+fn config() -> GpuConfig {
+    GpuConfig {
+        backends: wgpu::Backends::from_env().unwrap_or(wgpu::Backends::VULKAN),
+        adapter_name: Some(std::env::var("WGPU_ADAPTER_NAME").unwrap_or_else(|_| "llvmpipe".into())),
+        poll_timeout: std::time::Duration::from_secs(120),
+        ..GpuConfig::default()
+    }
+}
+
+/// One shared renderer: device creation is slow on lavapipe and the machine has few cores.
+fn renderer() -> Option<MutexGuard<'static, GpuRenderer>> {
+    static R: OnceLock<Option<Mutex<GpuRenderer>>> = OnceLock::new();
+    let slot = R.get_or_init(|| {
+        if list_adapters(wgpu::Backends::all()).is_empty() {
+            eprintln!("SKIP: no GPU adapter at all on this machine");
+            return None;
+        }
+        match GpuRenderer::new(&config()) {
+            Ok(r) => Some(Mutex::new(r)),
+            Err(e) => panic!("adapters exist but the configured one failed: {e}"),
+        }
+    });
+    slot.as_ref().map(|m| m.lock().unwrap_or_else(|e| e.into_inner()))
+}
+
+/// Renders `scene` on both, checks the GPU output is finite-derived (alpha 255) and returns the CIEDE2000 summary.
+fn compare(r: &mut GpuRenderer, scene: &Scene, id: u64, what: &str) -> spectravol_shared::metric::ImageDiff {
+    let cpu = render(scene);
+    assert!(
+        cpu.linear.iter().all(|c| c.is_finite()),
+        "{what}: CPU produced non-finite values"
+    );
+    let gpu = r
+        .render_scene(scene, id)
+        .unwrap_or_else(|e| panic!("{what}: GPU render failed: {e}"));
+    assert!(gpu.rgba.chunks(4).all(|p| p[3] == 255));
+    let img = gpu.to_rgb_image().unwrap_or_else(|e| panic!("{what}: {e}"));
+    let d = diff_images(&cpu.srgb8, &img).unwrap_or_else(|e| panic!("{what}: {e}"));
+    println!(
+        "{what:<40} variant {:<32} CIEDE2000 mean {:.4} p99 {:.4} max {:.4}",
+        variant_for(scene).label(),
+        d.mean,
+        d.p99,
+        d.max
+    );
+    if TOLERANCE.check(&d).is_err() {
+        let dir = spectravol_shared::metric::artifacts_dir();
+        let _ = std::fs::create_dir_all(&dir);
+        let stem = what.replace([' ', '/'], "_");
+        let _ = cpu.srgb8.save(dir.join(format!("{stem}-cpu.png")));
+        let _ = img.save(dir.join(format!("{stem}-gpu.png")));
+    }
+    d
+}
+
+#[test]
+fn every_mode_on_every_fixture_matches_the_cpu_reference() {
+    let Some(mut r) = renderer() else { return };
+    let mut failures = Vec::new();
+    for (fi, fixture) in Fixture::ALL.into_iter().enumerate() {
+        for mode in MODES {
+            let scene = fixture
+                .scene(mode, N, SIZE, 0.5, BANDS)
+                .unwrap_or_else(|e| panic!("{fixture:?} {mode:?}: {e}"));
+            let what = format!("{} {mode:?}", fixture.name());
+            let d = compare(&mut r, &scene, fi as u64, &what);
+            if let Err(e) = TOLERANCE.check(&d) {
+                failures.push(format!("{what}: {e}"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+fn material(name: &str, k: f64, s: f64, n: f64) -> Material {
+    Material {
+        name: name.into(),
+        source: "test".into(),
+        k: SpectralCurve::Constant(k),
+        s: SpectralCurve::Constant(s),
+        ior: IndexOfRefraction::Constant(n),
+    }
+}
+
+/// The head fixture's geometry with one material everywhere above value 0.1 (air below).
+fn uniform_scene(mode: RenderMode, m: &Material, shading: bool) -> Scene {
+    let fixture = Fixture::Head;
+    let mut b = fixture.builder(N, SIZE);
+    if !shading {
+        b.shading = None;
+    }
+    let grid = Arc::new(WavelengthGrid::visible(BANDS).unwrap_or_else(|e| panic!("{e}")));
+    let air = material("air", 0.0, 0.0, 1.0);
+    let d = |v: f64| b.volume.to_data_units(v);
+    let map = MaterialMap::from_materials(&grid, &[(d(0.0), &air), (d(0.1), &air), (d(0.2), m)])
+        .unwrap_or_else(|e| panic!("{e}"));
+    let c = match mode {
+        RenderMode::SpectralRefractive => Classification::Refractive { map, grid },
+        _ => Classification::Spectral { map, grid },
+    };
+    b.build(&c).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn clear_material_gives_exactly_the_background() {
+    let Some(mut r) = renderer() else { return };
+    let clear = material("clear", 0.0, 0.0, 1.0);
+    for mode in [RenderMode::Spectral, RenderMode::SpectralRefractive] {
+        let scene = uniform_scene(mode, &clear, true);
+        let gpu = r.render_scene(&scene, 100).unwrap_or_else(|e| panic!("{e}"));
+        let cpu = render(&scene);
+        // K = S = 0 gives R = 0, T = 1 exactly (also after f16 packing of 1 - T), so every pixel is the
+        // background, which is uniform for the head fixture.
+        let img = gpu.to_rgb_image().unwrap_or_else(|e| panic!("{e}"));
+        let first = cpu.srgb8.get_pixel(0, 0).0;
+        assert!(cpu.srgb8.pixels().all(|p| p.0 == first), "{mode:?}: CPU not uniform");
+        assert!(
+            img.pixels().all(|p| p.0 == first),
+            "{mode:?}: GPU not the background {first:?}"
+        );
+    }
+}
+
+#[test]
+fn degenerate_materials_are_finite_and_match() {
+    let Some(mut r) = renderer() else { return };
+    let cases = [
+        ("huge K", material("black", 1e12, 0.0, 1.0), RenderMode::Spectral, true),
+        (
+            "huge K and S",
+            material("white", 1e12, 1e12, 1.0),
+            RenderMode::Spectral,
+            true,
+        ),
+        (
+            "huge K refractive",
+            material("black-glass", 1e12, 0.0, 1.5),
+            RenderMode::SpectralRefractive,
+            true,
+        ),
+        (
+            "zero gradients shaded",
+            material("tint", 0.05, 0.02, 1.0),
+            RenderMode::Spectral,
+            true,
+        ),
+    ];
+    let mut failures = Vec::new();
+    for (i, (what, m, mode, shading)) in cases.into_iter().enumerate() {
+        let scene = uniform_scene(mode, &m, shading);
+        let d = compare(&mut r, &scene, 200 + i as u64, what);
+        if let Err(e) = TOLERANCE.check(&d) {
+            failures.push(format!("{what}: {e}"));
+        }
+    }
+    // A constant volume has exactly zero gradients everywhere: shading must give f = 1, never NaN.
+    let fixture = Fixture::BlueCube;
+    let mut b = fixture.builder(N, SIZE);
+    let v = b.volume.clone();
+    let flat = spectravol_shared::volume::Volume::new(
+        v.dims(),
+        v.spacing(),
+        spectravol_shared::volume::VoxelData::U8(vec![200; v.voxel_count()]),
+        v.value_range(),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    b.volume = Arc::new(flat);
+    for mode in MODES {
+        let c = fixture.classification(mode, &b.volume, BANDS);
+        let scene = b.clone().build(&c).unwrap_or_else(|e| panic!("{e}"));
+        let what = format!("constant volume {mode:?}");
+        let d = compare(&mut r, &scene, 300 + mode as u64, &what);
+        if let Err(e) = TOLERANCE.check(&d) {
+            failures.push(format!("{what}: {e}"));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+#[test]
+fn unit_index_everywhere_renders_like_the_spectral_mode() {
+    let Some(mut r) = renderer() else { return };
+    let tint = material("tint", 0.05, 0.02, 1.0);
+    let refractive = uniform_scene(RenderMode::SpectralRefractive, &tint, true);
+    let spectral = uniform_scene(RenderMode::Spectral, &tint, true);
+    assert_eq!(variant_for(&refractive), variant_for(&spectral));
+    let a = r.render_scene(&refractive, 400).unwrap_or_else(|e| panic!("{e}"));
+    let b = r.render_scene(&spectral, 400).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(a, b);
+    let d = compare(&mut r, &refractive, 400, "unit index vs CPU refractive");
+    TOLERANCE.check(&d).unwrap_or_else(|e| panic!("{e}"));
+}
