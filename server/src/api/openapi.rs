@@ -29,7 +29,7 @@ pub fn document() -> Value {
             "orbit azimuth in degrees (camera.azimuth_deg)",
         ),
         query_param("elevation", num.clone(), false, "orbit elevation in degrees, (-90, 90)"),
-        query_param("distance", num.clone(), false, "orbit distance, > 0"),
+        query_param("distance", num.clone(), false, "orbit distance in multiples of the volume's largest side, > 0 (default 2.5)"),
         query_param("target", vec3_csv(), false, "orbit or look-at target"),
         query_param(
             "eye",
@@ -116,7 +116,7 @@ pub fn document() -> Value {
         "info": {
             "title": "spectravol",
             "version": env!("CARGO_PKG_VERSION"),
-            "description": "Spectral volume rendering (RGBA, Kubelka-Munk spectral, refractive) over HTTP. Errors are {\"error\": {\"code\", \"message\", \"field\"}}."
+            "description": "Spectral volume rendering (RGBA, Kubelka-Munk spectral, refractive) over HTTP. Units: world positions (camera eye, target) are in mm with the volume centred at the origin and extents dims x spacing; orbit distances are in multiples of the volume's largest side; Kubelka-Munk absorption K and scattering S are in 1/mm; transfer-function and material-map values are in the dataset's data units (see value_range); colours are linear sRGB in [0, 1]; transfer-function alpha is the opacity of one sample at step 1 (one smallest voxel spacing), corrected for other steps. Errors are {\"error\": {\"code\", \"message\", \"field\"}}."
         },
         "paths": {
             "/health": { "get": { "operationId": "health", "responses": {
@@ -208,7 +208,8 @@ pub fn document() -> Value {
                 "properties": {
                     "azimuth_deg": { "type": "number" },
                     "elevation_deg": { "type": "number", "exclusiveMinimum": true, "minimum": -90, "exclusiveMaximum": true, "maximum": 90 },
-                    "distance": { "type": "number", "exclusiveMinimum": true, "minimum": 0 },
+                    "distance": { "type": "number", "exclusiveMinimum": true, "minimum": 0,
+                        "description": "eye distance from the target in multiples of the volume's largest side (2 frames the volume)" },
                     "target": { "$ref": "#/components/schemas/Vec3" },
                     "fov_deg": { "type": "number", "default": 30 },
                     "orthographic": { "type": "boolean", "default": false }

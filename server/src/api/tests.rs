@@ -335,6 +335,7 @@ async fn openapi_matches_the_code() {
     let mut full = RenderRequest::new("cube", 1, 1);
     full.transfer_function = Some(TransferFunctionSpec { points: vec![] });
     full.materials = Some(MaterialsSpec { points: vec![] });
+    full.background = Some(Background::Pattern(BackgroundPattern::Black));
     assert_eq!(props("RenderRequest"), fields(serde_json::to_value(&full).unwrap()));
     let orbit = OrbitCamera {
         azimuth_deg: 0.0,
