@@ -1,0 +1,334 @@
+//! Frame-time and speed-versus-error benchmark of the GPU path against the CPU reference.
+//!
+//! `cargo run --profile test -p spectravol-server --bin bench [-- OUT_DIR]` prints one markdown report for the
+//! adapter it finds (WGPU_BACKEND / WGPU_ADAPTER_NAME pick one) and writes it to OUT_DIR/benchmarks.md (default
+//! docs/) with the plot OUT_DIR/speed-vs-error.png. Sizes are chosen so that a run stays under ~10 minutes on a
+//! 2-core machine with lavapipe.
+
+use std::fmt::Write as _;
+use std::sync::Arc;
+use std::time::Instant;
+
+use image::{Rgb, RgbImage};
+use spectravol_server::gpu::{variant_for, GpuConfig, GpuRenderer};
+use spectravol_shared::material::by_name;
+use spectravol_shared::material::map::MaterialMap;
+use spectravol_shared::metric::{diff_images, ImageDiff};
+use spectravol_shared::render::background::BackgroundImage;
+use spectravol_shared::render::fixtures::Fixture;
+use spectravol_shared::render::scene::Gradients;
+use spectravol_shared::render::{render, Classification, RenderMode, Scene, SceneBuilder};
+use spectravol_shared::spectrum::WavelengthGrid;
+use spectravol_shared::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
+use spectravol_shared::volume::{phantom, Volume};
+
+type Res<T> = Result<T, Box<dyn std::error::Error>>;
+
+const FRAMES: usize = 3;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn time_gpu(r: &mut GpuRenderer, scene: &Scene, id: u64) -> Res<f64> {
+    r.render_scene(scene, id)?; // warm-up: pipeline creation, lazy shader compilation, uploads
+    let mut t = Vec::new();
+    for _ in 0..FRAMES {
+        let t0 = Instant::now();
+        r.render_scene(scene, id)?;
+        t.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(median(t))
+}
+
+fn time_cpu(scene: &Scene, frames: usize) -> f64 {
+    let _ = render(scene);
+    median(
+        (0..frames)
+            .map(|_| {
+                let t0 = Instant::now();
+                let _ = render(scene);
+                t0.elapsed().as_secs_f64() * 1e3
+            })
+            .collect(),
+    )
+}
+
+/// The head phantom's materials; `glass` turns the skull into BK7 so that rays refract and disperse.
+fn head_classification(volume: &Volume, mode: RenderMode, grid: Arc<WavelengthGrid>) -> Res<Classification> {
+    let d = |v: f64| volume.to_data_units(v);
+    let m = |n: &str| by_name(n).ok_or_else(|| format!("material {n}"));
+    let (air, soft, hb, bone, bk7) = (m("air")?, m("soft-tissue")?, m("haemoglobin")?, m("bone")?, m("bk7")?);
+    Ok(match mode {
+        RenderMode::Rgba => Classification::Rgba(Fixture::Head.transfer_function(volume)),
+        RenderMode::Spectral => {
+            let pts = [
+                (d(0.0), &air),
+                (d(0.1), &air),
+                (d(0.2), &soft),
+                (d(0.5), &hb),
+                (d(1.0), &bone),
+            ];
+            Classification::Spectral {
+                map: MaterialMap::from_materials(&grid, &pts)?,
+                grid,
+            }
+        }
+        RenderMode::SpectralRefractive => {
+            let pts = [(d(0.0), &air), (d(0.1), &air), (d(0.2), &soft), (d(0.9), &bk7)];
+            Classification::Refractive {
+                map: MaterialMap::from_materials(&grid, &pts)?,
+                grid,
+            }
+        }
+    })
+}
+
+struct Head {
+    volume: Arc<Volume>,
+    gradients: Gradients,
+}
+
+impl Head {
+    fn new(dims: [u32; 3]) -> Res<Self> {
+        let volume = Arc::new(phantom::shepp_logan_3d(dims)?);
+        let g = GradientVolume::compute(&volume, GradientOperator::Sobel, Smoothing::Binomial);
+        Ok(Self {
+            volume,
+            gradients: Gradients::Precomputed(Arc::new(g)),
+        })
+    }
+
+    fn scene(&self, mode: RenderMode, size: u32, step: f32, grid: Arc<WavelengthGrid>, bg: Rgb<f32>) -> Res<Scene> {
+        let camera = Fixture::Head.camera(&self.volume);
+        let mut b = SceneBuilder::new(self.volume.clone(), camera, size, size);
+        b.step = step;
+        b.gradients = self.gradients.clone();
+        b.background = Arc::new(BackgroundImage::solid(spectravol_shared::color::Rgb::new(
+            bg.0[0] as f64,
+            bg.0[1] as f64,
+            bg.0[2] as f64,
+        )));
+        Ok(b.build(&head_classification(&self.volume, mode, grid)?)?)
+    }
+}
+
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into())
+}
+
+struct Point {
+    label: String,
+    series: usize,
+    ms: f64,
+    diff: ImageDiff,
+}
+
+fn main() -> Res<()> {
+    let out_dir = std::env::args().nth(1).unwrap_or_else(|| "docs".into());
+    let t_start = Instant::now();
+    let mut config = GpuConfig::from_env();
+    // Refractive frames with dispersion take minutes on lavapipe.
+    config.poll_timeout = std::time::Duration::from_secs(600);
+    let mut r = GpuRenderer::new(&config)?;
+    let info = r.context().adapter_info().clone();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut md = String::new();
+    writeln!(md, "# Benchmarks\n")?;
+    writeln!(
+        md,
+        "Generated by `cargo run --profile test -p spectravol-server --bin bench` (median of {FRAMES} frames after \
+         one warm-up; GPU times include upload checks, dispatch and readback).\n"
+    )?;
+    writeln!(
+        md,
+        "## {} ({}, {}), CPU {} ({cores} threads)\n",
+        info.name,
+        info.backend,
+        info.driver_info,
+        cpu_model()
+    )?;
+
+    // Frame times on the 256x256x225 head phantom.
+    let dims = [256, 256, 225];
+    let head = Head::new(dims)?;
+    let grid31 = Arc::new(WavelengthGrid::visible(31)?);
+    let (gpu_size, cpu_size) = (512u32, 128u32);
+    let bg = Rgb([0.02f32, 0.02, 0.02]);
+    let modes = [
+        (RenderMode::Rgba, "RGBA"),
+        (RenderMode::Spectral, "spectral, 31 bands"),
+        (
+            RenderMode::SpectralRefractive,
+            "spectral + refraction (BK7 skull), 31 bands",
+        ),
+    ];
+    writeln!(
+        md,
+        "Volume: Shepp-Logan head phantom {}x{}x{}, step 0.5 voxel, shading with precomputed Sobel gradients, \
+         empty-space skipping. GPU at {gpu_size}x{gpu_size}; the CPU reference at {cpu_size}x{cpu_size}, scaled to \
+         {gpu_size}x{gpu_size} by the pixel count (x{}) to keep the run short.\n",
+        dims[0],
+        dims[1],
+        dims[2],
+        (gpu_size / cpu_size).pow(2)
+    )?;
+    writeln!(
+        md,
+        "| mode | variant | GPU ms | CPU ms (scaled) | GPU / CPU | GPU / GPU RGBA | CPU / CPU RGBA |"
+    )?;
+    writeln!(md, "|---|---|---:|---:|---:|---:|---:|")?;
+    let mut base: Option<(f64, f64)> = None;
+    for (i, (mode, name)) in modes.iter().enumerate() {
+        // The dispersive mode is timed at a quarter of the pixels and scaled, to keep the run short.
+        let refr = *mode == RenderMode::SpectralRefractive;
+        let (size, scale) = if refr { (gpu_size / 2, 4.0) } else { (gpu_size, 1.0) };
+        let scene = head.scene(*mode, size, 0.5, grid31.clone(), bg)?;
+        let gpu = time_gpu(&mut r, &scene, 1)? * scale;
+        let small = head.scene(*mode, cpu_size, 0.5, grid31.clone(), bg)?;
+        let cpu = time_cpu(&small, 1) * f64::from((gpu_size / cpu_size).pow(2));
+        let (bg_gpu, bg_cpu) = *base.get_or_insert((gpu, cpu));
+        let name = if refr {
+            format!("{name} (GPU at {size}x{size}, x4)")
+        } else {
+            name.to_string()
+        };
+        writeln!(
+            md,
+            "| {name} | `{}` | {gpu:.0} | {cpu:.0} | {:.2} | {:.2} | {:.2} |",
+            variant_for(&scene).label(),
+            gpu / cpu,
+            gpu / bg_gpu,
+            cpu / bg_cpu
+        )?;
+        eprintln!(
+            "mode {i} done at {:.0} s: gpu {gpu:.0} ms cpu {cpu:.0} ms",
+            t_start.elapsed().as_secs_f64()
+        );
+    }
+    writeln!(
+        md,
+        "\nPaper (Strengert et al.): spectral / RGBA 39x, refraction / RGBA 60x.\n"
+    )?;
+
+    // Speed against error, spectral mode, against a fine CPU reference.
+    let n = 128u32;
+    let size = 128u32;
+    let small_head = Head::new([n, n, n])?;
+    let white = Rgb([1.0f32, 1.0, 1.0]);
+    let fine_grid = Arc::new(WavelengthGrid::fine());
+    let t0 = Instant::now();
+    let reference = render(&small_head.scene(RenderMode::Spectral, size, 0.125, fine_grid, white)?);
+    let ref_ms = t0.elapsed().as_secs_f64() * 1e3;
+    eprintln!("fine reference done at {:.0} s", t_start.elapsed().as_secs_f64());
+    let mut points = Vec::new();
+    for step in [2.0f32, 1.0, 0.5, 0.25] {
+        let s = small_head.scene(RenderMode::Spectral, size, step, grid31.clone(), white)?;
+        let img = r.render_scene(&s, 2)?.to_rgb_image()?;
+        let diff = diff_images(&reference.srgb8, &img)?;
+        let ms = time_gpu(&mut r, &s, 2)?;
+        points.push(Point {
+            label: format!("step {step}, 31 bands"),
+            series: 0,
+            ms,
+            diff,
+        });
+    }
+    for bands in [4usize, 8, 16, 31] {
+        let s = small_head.scene(
+            RenderMode::Spectral,
+            size,
+            0.5,
+            Arc::new(WavelengthGrid::visible(bands)?),
+            white,
+        )?;
+        let img = r.render_scene(&s, 2)?.to_rgb_image()?;
+        let diff = diff_images(&reference.srgb8, &img)?;
+        let ms = time_gpu(&mut r, &s, 2)?;
+        points.push(Point {
+            label: format!("step 0.5, {bands} bands"),
+            series: 1,
+            ms,
+            diff,
+        });
+    }
+    writeln!(
+        md,
+        "### Speed against error (spectral mode)\n\nHead phantom {n}^3 at {size}x{size} on a white background; \
+         error = CIEDE2000 of the GPU image against the CPU reference at step 0.125 on the 1 nm grid \
+         (`WavelengthGrid::fine()`, {} bands; took {ref_ms:.0} ms). Plot: `speed-vs-error.png` (x: GPU ms, \
+         log scale 1..10000; y: mean CIEDE2000, 0..{}; blue: step series, red: band series).\n",
+        WavelengthGrid::fine().len(),
+        PLOT_MAX_ERR
+    )?;
+    writeln!(md, "| setting | GPU ms | mean | p99 | max |")?;
+    writeln!(md, "|---|---:|---:|---:|---:|")?;
+    for p in &points {
+        writeln!(
+            md,
+            "| {} | {:.1} | {:.3} | {:.3} | {:.3} |",
+            p.label, p.ms, p.diff.mean, p.diff.p99, p.diff.max
+        )?;
+    }
+    writeln!(md, "\nTotal bench time {:.0} s.", t_start.elapsed().as_secs_f64())?;
+    std::fs::create_dir_all(&out_dir)?;
+    std::fs::write(format!("{out_dir}/benchmarks.md"), &md)?;
+    plot(&points).save(format!("{out_dir}/speed-vs-error.png"))?;
+    println!("{md}");
+    Ok(())
+}
+
+const PLOT_MAX_ERR: f64 = 10.0;
+
+/// A minimal scatter plot: axes with decade / unit ticks, one dot per point.
+fn plot(points: &[Point]) -> RgbImage {
+    let (w, h, m) = (640u32, 400u32, 40u32);
+    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
+    let black = Rgb([0, 0, 0]);
+    let x_of = |ms: f64| m as f64 + (ms.max(1.0).log10() / 4.0).min(1.0) * (w - 2 * m) as f64;
+    let y_of = |e: f64| (h - m) as f64 - (e / PLOT_MAX_ERR).clamp(0.0, 1.0) * (h - 2 * m) as f64;
+    for x in m..w - m {
+        img.put_pixel(x, h - m, black);
+    }
+    for y in m..=h - m {
+        img.put_pixel(m, y, black);
+    }
+    for decade in 0..=4 {
+        let x = x_of(10f64.powi(decade)) as u32;
+        for y in h - m..h - m + 6 {
+            img.put_pixel(x.min(w - 1), y, black);
+        }
+    }
+    for e in 0..=PLOT_MAX_ERR as u32 {
+        let y = y_of(e as f64) as u32;
+        for x in m - 6..m {
+            img.put_pixel(x, y, black);
+        }
+    }
+    for p in points {
+        let colour = if p.series == 0 {
+            Rgb([20, 60, 220])
+        } else {
+            Rgb([220, 30, 30])
+        };
+        let (cx, cy) = (x_of(p.ms) as i64, y_of(p.diff.mean) as i64);
+        for dy in -4..=4i64 {
+            for dx in -4..=4i64 {
+                let (x, y) = (cx + dx, cy + dy);
+                if dx * dx + dy * dy <= 16 && x >= 0 && y >= 0 && (x as u32) < w && (y as u32) < h {
+                    img.put_pixel(x as u32, y as u32, colour);
+                }
+            }
+        }
+    }
+    img
+}
