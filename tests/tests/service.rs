@@ -1,0 +1,333 @@
+//! The real service over a real `127.0.0.1:0` listener, with the real renderers (the wgpu renderer on lavapipe or
+//! any GPU, and the CPU reference), small built-in datasets, and every endpoint and error path.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use serde_json::Value;
+use spectravol_server::app;
+use spectravol_server::config::Limits;
+use spectravol_server::service::backend::default_backends;
+use spectravol_server::service::builtins::{builtin_datasets_sized, register_builtins};
+use spectravol_server::service::datasets::DatasetStore;
+use spectravol_server::service::materials::OpticsLibrary;
+use spectravol_server::AppState;
+use spectravol_shared::metric::{diff_images, TOLERANCE};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+struct Response {
+    status: u16,
+    headers: Vec<(String, String)>,
+    body: Vec<u8>,
+}
+
+impl Response {
+    fn header(&self, name: &str) -> Option<&str> {
+        self.headers
+            .iter()
+            .find(|(k, _)| k.eq_ignore_ascii_case(name))
+            .map(|(_, v)| v.as_str())
+    }
+    fn json(&self) -> Value {
+        serde_json::from_slice(&self.body)
+            .unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&self.body)))
+    }
+    fn error_field(&self) -> String {
+        self.json()["error"]["field"].as_str().unwrap_or("").to_string()
+    }
+    fn png(&self) -> image::RgbImage {
+        assert_eq!(
+            self.header("content-type"),
+            Some("image/png"),
+            "status {}: {}",
+            self.status,
+            String::from_utf8_lossy(&self.body)
+        );
+        image::load_from_memory(&self.body).expect("a PNG").to_rgb8()
+    }
+}
+
+/// One HTTP/1.1 request with `Connection: close`, read to the end.
+async fn request(addr: SocketAddr, method: &str, path: &str, content_type: &str, body: &[u8]) -> Response {
+    let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
+    let head = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: {content_type}\r\nContent-Length: {}\r\n\r\n",
+        body.len()
+    );
+    s.write_all(head.as_bytes()).await.expect("write");
+    s.write_all(body).await.expect("write body");
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).await.expect("read");
+    let split = buf.windows(4).position(|w| w == b"\r\n\r\n").expect("end of headers") + 4;
+    let head = String::from_utf8_lossy(&buf[..split]).to_string();
+    let mut lines = head.lines();
+    let status = lines
+        .next()
+        .and_then(|l| l.split(' ').nth(1))
+        .and_then(|c| c.parse().ok())
+        .expect("status");
+    let headers = lines
+        .filter_map(|l| {
+            l.split_once(':')
+                .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
+        })
+        .collect::<Vec<_>>();
+    let mut body = buf[split..].to_vec();
+    if headers
+        .iter()
+        .any(|(k, v)| k.eq_ignore_ascii_case("transfer-encoding") && v.contains("chunked"))
+    {
+        body = dechunk(&body);
+    }
+    Response { status, headers, body }
+}
+
+fn dechunk(mut data: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    while let Some(eol) = data.windows(2).position(|w| w == b"\r\n") {
+        let size = usize::from_str_radix(String::from_utf8_lossy(&data[..eol]).trim(), 16).unwrap_or(0);
+        if size == 0 {
+            break;
+        }
+        out.extend_from_slice(&data[eol + 2..eol + 2 + size]);
+        data = &data[eol + 2 + size + 2..];
+    }
+    out
+}
+
+async fn get(addr: SocketAddr, path: &str) -> Response {
+    request(addr, "GET", path, "text/plain", b"").await
+}
+
+async fn post_json(addr: SocketAddr, path: &str, body: &str) -> Response {
+    request(addr, "POST", path, "application/json", body.as_bytes()).await
+}
+
+/// Starts the service with small built-ins and the real backends.
+async fn start() -> (SocketAddr, AppState) {
+    let limits = Limits {
+        queue_depth: 16,
+        request_timeout: Duration::from_secs(120),
+        ..Limits::default()
+    };
+    let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
+    assert_eq!(register_builtins(&store, builtin_datasets_sized(Some(40))), 4);
+    let library = Arc::new(OpticsLibrary::default());
+    let state = AppState::new(limits, store, default_backends(library.clone()), library).expect("worker");
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.expect("bind");
+    let addr = listener.local_addr().expect("addr");
+    let router = app(state.clone());
+    tokio::spawn(async move { axum::serve(listener, router).await });
+    (addr, state)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_datasets_materials_and_openapi() {
+    let (addr, _) = start().await;
+    let h = get(addr, "/health").await;
+    assert_eq!(h.status, 200);
+    let h = h.json();
+    let gpu = h["gpu_available"].as_bool().expect("gpu_available");
+    assert_eq!(h["cpu_fallback"].as_bool(), Some(!gpu), "{h}");
+    if gpu {
+        assert_ne!(h["adapter"], "cpu", "{h}");
+    } else {
+        eprintln!("NOTE: no GPU adapter (not even lavapipe): the service runs on the CPU fallback");
+    }
+    assert_eq!(h["datasets_resident"], 4);
+
+    let list = get(addr, "/api/v1/datasets").await.json();
+    let ids: Vec<&str> = list["datasets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["id"].as_str().unwrap())
+        .collect();
+    for id in ["cube", "refractive-cube", "head", "convection"] {
+        assert!(ids.contains(&id), "{ids:?}");
+    }
+    let head = get(addr, "/api/v1/datasets/head").await.json();
+    assert_eq!(head["dtype"], "u16");
+    assert_eq!(head["histogram"].as_array().map(|h| h.len()), Some(256));
+    assert_eq!(get(addr, "/api/v1/datasets/nope").await.status, 404);
+
+    let materials = get(addr, "/api/v1/materials").await.json();
+    let bk7 = materials["materials"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["name"] == "bk7")
+        .expect("bk7")
+        .clone();
+    assert_eq!(bk7["ior"].as_array().map(|a| a.len()), Some(31));
+    assert!(bk7["source"].as_str().unwrap().contains("Schott"), "{bk7}");
+    assert_eq!(materials["units"]["k"], "1/mm");
+
+    let doc = get(addr, "/api/v1/openapi.json").await.json();
+    assert!(doc["paths"]["/api/v1/render"].is_object());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn gpu_and_cpu_renders_agree_end_to_end() {
+    let (addr, _) = start().await;
+    for (dataset, mode) in [
+        ("cube", "spectral"),
+        ("cube", "rgba"),
+        ("refractive-cube", "spectral_refractive"),
+    ] {
+        let body = |renderer: &str| {
+            format!(
+                r#"{{"dataset":"{dataset}","width":48,"height":48,"mode":"{mode}","bands":8,"renderer":"{renderer}"}}"#
+            )
+        };
+        let cpu = post_json(addr, "/api/v1/render", &body("cpu")).await;
+        assert_eq!(cpu.status, 200, "{}", String::from_utf8_lossy(&cpu.body));
+        assert_eq!(cpu.header("x-renderer"), Some("cpu"));
+        assert!(cpu
+            .header("x-render-time-ms")
+            .and_then(|t| t.parse::<f64>().ok())
+            .is_some());
+        let gpu = post_json(addr, "/api/v1/render", &body("gpu")).await;
+        if gpu.status == 422 && gpu.json()["error"]["code"] == "renderer_unavailable" {
+            eprintln!("NOTE: no GPU adapter, GPU/CPU comparison skipped");
+            return;
+        }
+        assert_eq!(gpu.status, 200, "{}", String::from_utf8_lossy(&gpu.body));
+        assert_ne!(gpu.header("x-renderer"), Some("cpu"));
+        let d = diff_images(&gpu.png(), &cpu.png()).unwrap();
+        println!("{dataset} {mode}: GPU vs CPU {d:?}");
+        TOLERANCE.check(&d).unwrap_or_else(|e| panic!("{dataset} {mode}: {e}"));
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn get_form_upload_render_and_delete() {
+    let (addr, _) = start().await;
+    let r = get(
+        addr,
+        "/api/v1/render?dataset=cube&width=32&height=24&mode=spectral&bands=4&azimuth=40",
+    )
+    .await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(r.png().dimensions(), (32, 24));
+
+    // A 16^3 u8 sphere, uploaded raw.
+    let n = 16usize;
+    let voxels: Vec<u8> = (0..n * n * n)
+        .map(|i| {
+            let (x, y, z) = ((i % n) as f32, ((i / n) % n) as f32, (i / (n * n)) as f32);
+            let c = (n as f32 - 1.0) / 2.0;
+            if ((x - c).powi(2) + (y - c).powi(2) + (z - c).powi(2)).sqrt() < 6.0 {
+                200
+            } else {
+                0
+            }
+        })
+        .collect();
+    let up = request(
+        addr,
+        "POST",
+        "/api/v1/datasets?name=ball&dims=16,16,16&dtype=u8&spacing=1,1,2",
+        "application/octet-stream",
+        &voxels,
+    )
+    .await;
+    assert_eq!(up.status, 201, "{}", String::from_utf8_lossy(&up.body));
+    let id = up.json()["id"].as_str().unwrap().to_string();
+    let tf = r#"{"points":[{"value":0,"rgb":[0,0,0],"alpha":0},{"value":100,"rgb":[1,0.5,0.2],"alpha":0.5},{"value":255,"rgb":[1,0.5,0.2],"alpha":0.5}]}"#;
+    let body = format!(
+        r#"{{"dataset":"{id}","width":32,"height":32,"mode":"rgba","transfer_function":{tf},"camera":{{"azimuth_deg":0,"elevation_deg":0,"distance":2}}}}"#
+    );
+    let img = post_json(addr, "/api/v1/render", &body).await.png();
+    assert_ne!(
+        img.get_pixel(16, 16),
+        img.get_pixel(0, 0),
+        "the uploaded ball is visible"
+    );
+
+    // A body shorter than dims x dtype: rejected, and no half dataset remains.
+    let before = get(addr, "/api/v1/datasets").await.json()["datasets"]
+        .as_array()
+        .unwrap()
+        .len();
+    let bad = request(
+        addr,
+        "POST",
+        "/api/v1/datasets?name=short&dims=16,16,16&dtype=u16&spacing=1,1,1",
+        "application/octet-stream",
+        &voxels,
+    )
+    .await;
+    assert!(matches!(bad.status, 400 | 413), "{}", bad.status);
+    assert!(!bad.error_field().is_empty(), "the error names the field");
+    assert_eq!(
+        get(addr, "/api/v1/datasets").await.json()["datasets"]
+            .as_array()
+            .unwrap()
+            .len(),
+        before
+    );
+
+    assert_eq!(
+        request(addr, "DELETE", &format!("/api/v1/datasets/{id}"), "text/plain", b"")
+            .await
+            .status,
+        204
+    );
+    assert_eq!(get(addr, &format!("/api/v1/datasets/{id}")).await.status, 404);
+    let builtin = request(addr, "DELETE", "/api/v1/datasets/cube", "text/plain", b"").await;
+    assert_eq!(builtin.status, 403);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_requests_get_json_errors_naming_the_field() {
+    let (addr, _) = start().await;
+    let cases: [(&str, u16, &str); 7] = [
+        (r#"{"dataset":"cube","width":32,"height":"#, 400, ""),
+        (r#"{"dataset":"cube","width":32,"height":32,"colour":1}"#, 422, "colour"),
+        (r#"{"dataset":"cube","width":0,"height":32}"#, 422, "width"),
+        (r#"{"dataset":"cube","width":100000,"height":32}"#, 422, "width"),
+        (
+            r#"{"dataset":"cube","width":32,"height":32,"camera":{"azimuth_deg":0,"elevation_deg":0,"distance":1e400}}"#,
+            422,
+            "camera.distance",
+        ),
+        (r#"{"dataset":"cube","width":32,"height":32,"step":0}"#, 422, "step"),
+        (
+            r#"{"dataset":"cube","width":32,"height":32,"mode":"spectral","materials":{"points":[{"value":0,"material":"unobtainium"}]}}"#,
+            422,
+            "materials.points[0].material",
+        ),
+    ];
+    for (body, status, field) in cases {
+        let r = post_json(addr, "/api/v1/render", body).await;
+        assert_eq!(r.status, status, "{body}: {}", String::from_utf8_lossy(&r.body));
+        assert!(r.json()["error"]["code"].is_string(), "{body}");
+        if !field.is_empty() {
+            assert_eq!(r.error_field(), field, "{body}");
+        }
+    }
+    let r = post_json(addr, "/api/v1/render", r#"{"dataset":"missing","width":8,"height":8}"#).await;
+    assert_eq!((r.status, r.error_field().as_str()), (404, "dataset"));
+    // The service is still healthy after all that.
+    assert_eq!(get(addr, "/health").await.status, 200);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_renders_all_complete() {
+    let (addr, _) = start().await;
+    let tasks: Vec<_> = (0..6)
+        .map(|i| {
+            tokio::spawn(async move {
+                let body = format!(r#"{{"dataset":"cube","width":24,"height":24,"mode":"spectral","bands":4,"camera":{{"azimuth_deg":{},"elevation_deg":10,"distance":2.5}}}}"#, i * 30);
+                post_json(addr, "/api/v1/render", &body).await
+            })
+        })
+        .collect();
+    for t in tasks {
+        let r = t.await.expect("task");
+        assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+        assert_eq!(r.png().dimensions(), (24, 24));
+    }
+}
