@@ -46,6 +46,9 @@ pub struct SceneFactory {
     library: Arc<OpticsLibrary>,
     datasets: VecDeque<DatasetEntry>,
     grids: Vec<Arc<WavelengthGrid>>,
+    /// The last scene and what it was built from, apart from camera and size: consecutive frames of an
+    /// orbiting viewer differ only there, and reuse its tables.
+    last: Option<(String, Scene)>,
 }
 
 fn invalid(message: impl Into<String>) -> RenderFailure {
@@ -58,6 +61,7 @@ impl SceneFactory {
             library,
             datasets: VecDeque::new(),
             grids: Vec::new(),
+            last: None,
         }
     }
 
@@ -114,6 +118,36 @@ impl SceneFactory {
 
     /// The scene of `job` on `dataset`.
     pub fn build(&mut self, job: &RenderJob, dataset: &DatasetHandle) -> Result<Scene, RenderFailure> {
+        let key = format!(
+            "{}@{:x} {:?} {} {} {} {:?} {} {:?} {:?} {:?} {}",
+            dataset.meta.id,
+            Arc::as_ptr(&dataset.voxels) as usize,
+            job.mode,
+            job.step,
+            job.bands,
+            job.shading,
+            job.gradient,
+            job.precomputed_gradients,
+            job.transfer_function,
+            job.materials,
+            job.background,
+            job.max_reflections,
+        );
+        if let Some((k, scene)) = &self.last {
+            if *k == key {
+                let volume = scene.volume.clone();
+                let camera = camera(&job.camera, job.fov_deg, job.orthographic, &volume)?;
+                return scene
+                    .reframed(camera, job.width, job.height)
+                    .map_err(|e| invalid(e.to_string()));
+            }
+        }
+        let scene = self.build_uncached(job, dataset)?;
+        self.last = Some((key, scene.clone()));
+        Ok(scene)
+    }
+
+    fn build_uncached(&mut self, job: &RenderJob, dataset: &DatasetHandle) -> Result<Scene, RenderFailure> {
         let op = match job.gradient {
             GradientMethod::Central => GradientOperator::CentralDifference,
             GradientMethod::Sobel => GradientOperator::Sobel,

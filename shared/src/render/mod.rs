@@ -116,6 +116,30 @@ mod tests {
     }
 
     #[test]
+    fn a_reframed_scene_renders_like_a_fresh_one() {
+        let fixture = Fixture::BlueCube;
+        let b = fixture.builder(24, 20);
+        let c = fixture.classification(RenderMode::Spectral, &b.volume, 4);
+        let scene = b.clone().build(&c).unwrap();
+        let camera = crate::camera::Camera::orbit(
+            70.0,
+            -10.0,
+            60.0,
+            glam::Vec3::ZERO,
+            crate::camera::Projection::Perspective { fov_y_deg: 40.0 },
+        )
+        .unwrap();
+        let reframed = scene.reframed(camera, 16, 12).unwrap();
+        let mut fresh = b;
+        fresh.camera = camera;
+        fresh.width = 16;
+        fresh.height = 12;
+        let fresh = fresh.build(&c).unwrap();
+        assert_eq!(render(&reframed).srgb8, render(&fresh).srgb8);
+        assert!(scene.reframed(camera, 0, 12).is_err());
+    }
+
+    #[test]
     fn frames_are_finite_and_show_the_object() {
         for fixture in Fixture::ALL {
             for mode in MODES {

@@ -101,6 +101,24 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// The same scene seen by another camera at another size: tables, volume and caches are shared, so an
+    /// orbiting viewer pays for table baking (and GPU uploads) once, not per frame.
+    pub fn reframed(&self, camera: Camera, width: u32, height: u32) -> Result<Scene, SceneError> {
+        if width == 0 || height == 0 || width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE {
+            return Err(SceneError::Size {
+                width,
+                height,
+                max: MAX_IMAGE_SIDE,
+            });
+        }
+        let mut scene = self.clone();
+        scene.background_plane = BackgroundPlane::new(&camera, width, height, self.volume.bounds());
+        scene.camera = camera;
+        scene.width = width;
+        scene.height = height;
+        Ok(scene)
+    }
+
     /// Number of segments between the box entry `t0` and exit `t1`.
     #[inline]
     pub fn segments(&self, t0: f32, t1: f32) -> u32 {
