@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use spectravol_shared::volume::gradient::GradientVolume;
-use spectravol_shared::volume::Volume;
+use spectravol_shared::volume::{Volume, VoxelData};
 
 use super::device::{GpuConfig, GpuContext};
 use super::readback::{GpuImage, OutputTarget};
@@ -59,13 +59,15 @@ struct ResidentGradient {
 
 struct ResidentVolume {
     dims: [u32; 3],
-    buffer: wgpu::Buffer,
+    _texture: wgpu::Texture,
+    view: wgpu::TextureView,
+    bytes: u64,
     gradient: Option<ResidentGradient>,
 }
 
 impl ResidentVolume {
     fn total_bytes(&self) -> u64 {
-        self.buffer.size() + self.gradient.as_ref().map_or(0, |g| g.bytes)
+        self.bytes + self.gradient.as_ref().map_or(0, |g| g.bytes)
     }
 }
 
@@ -255,16 +257,8 @@ impl GpuRenderer {
             self.volumes.remove(&dataset_id);
         }
         if !self.volumes.contains_key(&dataset_id) {
-            let values = resources::volume_values(volume);
-            let buffer = self.storage_buffer("volume", bytemuck::cast_slice(&values))?;
-            self.volumes.insert(
-                dataset_id,
-                ResidentVolume {
-                    dims,
-                    buffer,
-                    gradient: None,
-                },
-            );
+            let resident = self.volume_texture(volume)?;
+            self.volumes.insert(dataset_id, resident);
         }
         if let Some(g) = gradient {
             if g.dims() != dims {
@@ -282,6 +276,73 @@ impl GpuRenderer {
             }
         }
         Ok(())
+    }
+
+    /// The volume as a 3D texture read with unfiltered loads: R8Unorm for 8-bit data, R16Unorm for 16-bit data
+    /// where the adapter offers it, else the normalised values as R32Float.
+    fn volume_texture(&self, volume: &Volume) -> Result<ResidentVolume, GpuError> {
+        let dims = volume.dims();
+        let limit = self.ctx.device.limits().max_texture_dimension_3d;
+        if dims.iter().any(|&d| d > limit) {
+            return Err(GpuError::TooLarge(format!(
+                "volume {dims:?} (3D texture limit {limit})"
+            )));
+        }
+        let norm16 = self
+            .ctx
+            .device
+            .features()
+            .contains(wgpu::Features::TEXTURE_FORMAT_16BIT_NORM);
+        let (format, bytes, texel): (wgpu::TextureFormat, Vec<u8>, u32) = match volume.data() {
+            VoxelData::U8(v) => (wgpu::TextureFormat::R8Unorm, v.clone(), 1),
+            VoxelData::U16(v) if norm16 => (wgpu::TextureFormat::R16Unorm, bytemuck::cast_slice(v).to_vec(), 2),
+            VoxelData::U16(_) => {
+                let values = resources::volume_values(volume);
+                (wgpu::TextureFormat::R32Float, bytemuck::cast_slice(&values).to_vec(), 4)
+            }
+        };
+        let size = wgpu::Extent3d {
+            width: dims[0],
+            height: dims[1],
+            depth_or_array_layers: dims[2],
+        };
+        let (device, queue) = (&self.ctx.device, &self.ctx.queue);
+        let (texture, view) = self.ctx.scoped("volume texture", || {
+            let texture = device.create_texture(&wgpu::TextureDescriptor {
+                label: Some("volume"),
+                size,
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D3,
+                format,
+                usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+                view_formats: &[],
+            });
+            queue.write_texture(
+                wgpu::TexelCopyTextureInfo {
+                    texture: &texture,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d::ZERO,
+                    aspect: wgpu::TextureAspect::All,
+                },
+                &bytes,
+                wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(dims[0] * texel),
+                    rows_per_image: Some(dims[1]),
+                },
+                size,
+            );
+            let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
+            (texture, view)
+        })?;
+        Ok(ResidentVolume {
+            dims,
+            _texture: texture,
+            view,
+            bytes: bytes.len() as u64,
+            gradient: None,
+        })
     }
 
     fn gradient_texture(&self, g: &Arc<GradientVolume>) -> Result<ResidentGradient, GpuError> {
@@ -382,7 +443,7 @@ impl GpuRenderer {
         };
         let mut entries = vec![
             entry(0, self.params.as_entire_binding()),
-            entry(1, resident.buffer.as_entire_binding()),
+            entry(1, wgpu::BindingResource::TextureView(&resident.view)),
             entry(3, wgpu::BindingResource::TextureView(&output.view)),
             entry(4, buf(Slot::Table)?),
             entry(5, buf(Slot::Background)?),

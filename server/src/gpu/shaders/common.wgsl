@@ -104,7 +104,8 @@ fn lerp_taps3(a: vec3<f32>, b: vec3<f32>, w: f32) -> vec3<f32> {
 }
 
 fn voxel(x: f32, y: f32, z: f32) -> f32 {
-    return volume[(u32(z) * P.dims.y + u32(y)) * P.dims.x + u32(x)];
+    // Unfiltered loads of the R8Unorm / R16Unorm (or normalised R32Float) texel: exactly the CPU's value.
+    return textureLoad(volume_tex, vec3<i32>(i32(x), i32(y), i32(z)), 0).x;
 }
 
 // Volume::sample: trilinear by hand (full f32 weights, unlike fixed-point texture filtering).

@@ -278,7 +278,7 @@ pub fn shader_source(v: &ShaderVariant) -> String {
     }
     s.push_str(PARAMS_WGSL);
     s.push_str("@group(0) @binding(0) var<uniform> P: Params;\n");
-    s.push_str("@group(0) @binding(1) var<storage, read> volume: array<f32>;\n");
+    s.push_str("@group(0) @binding(1) var volume_tex: texture_3d<f32>;\n");
     if v.uses_gradient_texture() {
         s.push_str("@group(0) @binding(2) var grad_tex: texture_3d<f32>;\n");
     }
