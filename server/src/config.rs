@@ -83,7 +83,8 @@ pub struct LimitArgs {
     /// Requests handled at once; more are shed with 503.
     #[arg(long, env = "SPECTRAVOL_MAX_CONCURRENCY", default_value_t = 64)]
     pub max_concurrency: usize,
-    /// Memory budget for resident voxel data in MiB (least recently used datasets are evicted beyond it).
+    /// Memory budget in MiB for resident datasets, applied to host memory and, separately, to GPU memory (least
+    /// recently used datasets are evicted beyond it; built-ins are regenerated when needed again).
     #[arg(long, env = "SPECTRAVOL_MEMORY_BUDGET_MIB", default_value_t = 4096)]
     pub memory_budget_mib: u64,
 }

@@ -44,7 +44,7 @@ fn build_state(limits: &LimitArgs) -> Result<AppState, String> {
         "dataset store ready"
     );
     let materials = Arc::new(OpticsLibrary::default());
-    let backends = default_backends(materials.clone());
+    let backends = default_backends(materials.clone(), limits.memory_budget_bytes);
     AppState::new(limits, store, backends, materials).map_err(|e| format!("cannot start the render worker: {e}"))
 }
 

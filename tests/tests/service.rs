@@ -114,7 +114,8 @@ async fn start() -> (SocketAddr, AppState) {
     let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
     assert_eq!(register_builtins(&store, builtin_datasets_sized(Some(40))), 4);
     let library = Arc::new(OpticsLibrary::default());
-    let state = AppState::new(limits, store, default_backends(library.clone()), library).expect("worker");
+    let backends = default_backends(library.clone(), limits.memory_budget_bytes);
+    let state = AppState::new(limits, store, backends, library).expect("worker");
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.expect("bind");
     let addr = listener.local_addr().expect("addr");
     let router = app(state.clone());

@@ -102,11 +102,12 @@ impl RenderBackends {
     }
 }
 
-/// Chooses the backends at start-up: the wgpu renderer when an adapter exists (configured by `WGPU_BACKEND`,
+/// Chooses the backends at start-up (`gpu_budget_bytes`: the GPU memory datasets may keep resident): the wgpu
+/// renderer when an adapter exists (configured by `WGPU_BACKEND`,
 /// `WGPU_ADAPTER_NAME`, `WGPU_POWER_PREF`), and always the CPU reference renderer, which `renderer: auto` falls
 /// back to when there is no GPU.
-pub fn default_backends(library: Arc<OpticsLibrary>) -> RenderBackends {
-    let gpu = crate::service::gpu_backend::GpuBackend::from_env(library.clone());
+pub fn default_backends(library: Arc<OpticsLibrary>, gpu_budget_bytes: u64) -> RenderBackends {
+    let gpu = crate::service::gpu_backend::GpuBackend::from_env(library.clone(), gpu_budget_bytes);
     match &gpu {
         Ok(g) => tracing::info!(adapter = %g.name(), backend = %g.backend_api(), "GPU renderer ready"),
         Err(e) => tracing::warn!("no GPU renderer ({e}): rendering on the CPU reference renderer"),

@@ -1,6 +1,7 @@
-//! The wgpu renderer as a render backend. Datasets stay resident on the GPU between frames (at most
-//! [`RESIDENT_VOLUMES`], least recently used evicted); after a device loss or another fatal error the renderer is
-//! dropped and rebuilt on the next request, and the datasets are uploaded again, without restarting the process.
+//! The wgpu renderer as a render backend. Datasets stay resident on the GPU between frames: at most
+//! [`RESIDENT_VOLUMES`] and, beyond the frame's own dataset, no more GPU memory than the budget, least recently
+//! used evicted first. After a device loss or another fatal error the renderer is dropped and rebuilt on the next
+//! request, and the datasets are uploaded again, without restarting the process.
 
 use std::collections::hash_map::DefaultHasher;
 use std::hash::{Hash, Hasher};
@@ -26,6 +27,8 @@ pub struct GpuBackend {
     scenes: SceneFactory,
     /// Resident volume keys, least recently used first, with their dataset ids.
     resident: Vec<(u64, String)>,
+    /// GPU memory the renderer may hold after a frame (volumes, gradients, tables).
+    budget_bytes: u64,
 }
 
 fn failure(e: GpuError) -> RenderFailure {
@@ -41,11 +44,21 @@ fn failure(e: GpuError) -> RenderFailure {
 impl GpuBackend {
     /// A GPU backend on the adapter the environment selects (`WGPU_BACKEND`, `WGPU_ADAPTER_NAME`,
     /// `WGPU_POWER_PREF`), or why there is none.
-    pub fn from_env(library: Arc<OpticsLibrary>) -> Result<Self, GpuError> {
-        Self::new(GpuConfig::from_env(), library)
+    pub fn from_env(library: Arc<OpticsLibrary>, budget_bytes: u64) -> Result<Self, GpuError> {
+        Self::new(GpuConfig::from_env(), library, budget_bytes)
     }
 
-    pub fn new(config: GpuConfig, library: Arc<OpticsLibrary>) -> Result<Self, GpuError> {
+    /// Evicts least recently used volumes, never the most recent one, while over the memory budget.
+    fn enforce_budget(&mut self) {
+        let Some(r) = self.renderer.as_mut() else { return };
+        while self.resident.len() > 1 && r.memory_used_bytes() > self.budget_bytes {
+            let (key, id) = self.resident.remove(0);
+            r.evict_volume(key);
+            tracing::info!(dataset = %id, "evicted from the GPU (memory budget)");
+        }
+    }
+
+    pub fn new(config: GpuConfig, library: Arc<OpticsLibrary>, budget_bytes: u64) -> Result<Self, GpuError> {
         let renderer = GpuRenderer::new(&config)?;
         let info = renderer.context().adapter_info();
         let (name, api) = (info.name.clone(), info.backend.clone());
@@ -56,6 +69,7 @@ impl GpuBackend {
             api,
             scenes: SceneFactory::new(library),
             resident: Vec::new(),
+            budget_bytes,
         })
     }
 
@@ -121,6 +135,7 @@ impl RenderBackend for GpuBackend {
         let key = Self::volume_key(dataset);
         self.touch(key, &dataset.meta.id);
         let result = self.renderer()?.render_scene(&scene, key);
+        self.enforce_budget();
         match result {
             Ok(image) => Ok(RgbImageBytes {
                 width: image.width,
