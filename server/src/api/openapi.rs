@@ -193,7 +193,8 @@ pub fn document() -> Value {
                     "dataset": { "type": "string" },
                     "width": { "type": "integer", "minimum": 1 },
                     "height": { "type": "integer", "minimum": 1 },
-                    "camera": { "$ref": "#/components/schemas/Camera" },
+                    "camera": { "allOf": [{ "$ref": "#/components/schemas/Camera" }],
+                        "description": "the dataset's default view (default_camera) when omitted" },
                     "mode": { "$ref": "#/components/schemas/RenderMode" },
                     "step": { "type": "number", "exclusiveMinimum": true, "minimum": 0, "maximum": 16, "default": 0.5, "description": "units of the smallest voxel spacing" },
                     "bands": { "type": "integer", "minimum": 1, "maximum": 64, "default": 31 },
@@ -203,7 +204,8 @@ pub fn document() -> Value {
                     "precomputed_gradients": { "type": "boolean", "default": false },
                     "transfer_function": { "$ref": "#/components/schemas/TransferFunction" },
                     "materials": { "$ref": "#/components/schemas/Materials" },
-                    "background": { "$ref": "#/components/schemas/Background" },
+                    "background": { "allOf": [{ "$ref": "#/components/schemas/Background" }],
+                        "description": "the dataset's default_background when omitted, else black" },
                     "max_reflections": { "type": "integer", "minimum": 0, "maximum": 32, "default": 5 }
                 }
             },
@@ -269,7 +271,9 @@ pub fn document() -> Value {
                 "histogram": { "type": "array", "items": { "type": "integer" }, "description": "256 bins over value_range" },
                 "builtin": { "type": "boolean" }, "voxel_bytes": { "type": "integer" }, "resident": { "type": "boolean" },
                 "default_transfer_function": { "$ref": "#/components/schemas/TransferFunction" },
-                "default_materials": { "$ref": "#/components/schemas/Materials" } } },
+                "default_materials": { "$ref": "#/components/schemas/Materials" },
+                "default_background": { "$ref": "#/components/schemas/Background" },
+                "default_camera": { "$ref": "#/components/schemas/Camera" } } },
             "Health": { "type": "object", "properties": {
                 "status": { "type": "string" }, "adapter": { "type": "string" }, "backend": { "type": "string" },
                 "cpu_fallback": { "type": "boolean" }, "gpu_available": { "type": "boolean" },

@@ -332,6 +332,7 @@ async fn upload_dataset(
             default_transfer_function: None,
             default_materials: None,
             default_background: None,
+            default_camera: None,
         };
         store.insert(new).map_err(|e| match e {
             StoreError::OverBudget { .. } => ApiError::payload_too_large(e.to_string()),
@@ -423,7 +424,8 @@ pub fn render_request_from_query(query: Option<&str>) -> Result<RenderRequest, A
     let mut req = RenderRequest::new(q.require_str("dataset")?, q.require("width")?, q.require("height")?);
     let target = q.take_list::<f32, 3>("target")?;
     let fov_deg = q.take::<f32>("fov")?;
-    let orthographic = q.take_bool("orthographic")?.unwrap_or(false);
+    let orthographic_given = q.take_bool("orthographic")?;
+    let orthographic = orthographic_given.unwrap_or(false);
     let (azimuth, elevation, distance) = (
         q.take::<f32>("azimuth")?,
         q.take::<f32>("elevation")?,
@@ -441,13 +443,13 @@ pub fn render_request_from_query(query: Option<&str>) -> Result<RenderRequest, A
         }
         let target = target.ok_or_else(|| missing("target"))?;
         let up = q.take_list::<f32, 3>("up")?.ok_or_else(|| missing("up"))?;
-        req.camera = CameraSpec::LookAt(LookAtCamera {
+        req.camera = Some(CameraSpec::LookAt(LookAtCamera {
             eye,
             target,
             up,
             fov_deg,
             orthographic,
-        });
+        }));
     } else {
         if q.take_str("up").is_some() {
             return Err(ApiError::invalid("up", "`up` needs `eye` (look-at camera)"));
@@ -455,14 +457,21 @@ pub fn render_request_from_query(query: Option<&str>) -> Result<RenderRequest, A
         let CameraSpec::Orbit(d) = CameraSpec::default() else {
             return Err(ApiError::internal("default camera is not an orbit"));
         };
-        req.camera = CameraSpec::Orbit(OrbitCamera {
+        // No camera parameter at all: the dataset's default view.
+        let any = azimuth.is_some()
+            || elevation.is_some()
+            || distance.is_some()
+            || target.is_some()
+            || fov_deg.is_some()
+            || orthographic_given.is_some();
+        req.camera = any.then_some(CameraSpec::Orbit(OrbitCamera {
             azimuth_deg: azimuth.unwrap_or(d.azimuth_deg),
             elevation_deg: elevation.unwrap_or(d.elevation_deg),
             distance: distance.unwrap_or(d.distance),
             target,
             fov_deg,
             orthographic,
-        });
+        }));
     }
     req.mode = q.take_enum("mode")?.unwrap_or_default();
     req.step = q.take("step")?.unwrap_or(DEFAULT_STEP);

@@ -336,6 +336,7 @@ async fn openapi_matches_the_code() {
     full.transfer_function = Some(TransferFunctionSpec { points: vec![] });
     full.materials = Some(MaterialsSpec { points: vec![] });
     full.background = Some(Background::Pattern(BackgroundPattern::Black));
+    full.camera = Some(CameraSpec::default());
     assert_eq!(props("RenderRequest"), fields(serde_json::to_value(&full).unwrap()));
     let orbit = OrbitCamera {
         azimuth_deg: 0.0,
@@ -379,12 +380,15 @@ fn every_render_query_parameter_is_accepted() {
     let req = render_request_from_query(Some(q)).unwrap();
     assert!(matches!(
         req.camera,
-        CameraSpec::LookAt(LookAtCamera {
+        Some(CameraSpec::LookAt(LookAtCamera {
             eye: [1.0, 2.0, 3.0],
             ..
-        })
+        }))
     ));
     assert_eq!(req.background, Some(Background::Pattern(BackgroundPattern::Squares)));
+    // No camera parameter: the dataset's default view.
+    let req = render_request_from_query(Some("dataset=cube&width=8&height=8")).unwrap();
+    assert_eq!(req.camera, None);
 }
 
 // ---------------------------------------------------------------------------------------------------------------

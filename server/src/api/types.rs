@@ -77,8 +77,9 @@ pub struct RenderRequest {
     pub dataset: String,
     pub width: u32,
     pub height: u32,
-    #[serde(default)]
-    pub camera: CameraSpec,
+    /// The camera; the dataset's default view when omitted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera: Option<CameraSpec>,
     #[serde(default)]
     pub mode: RenderMode,
     /// Ray step in units of the smallest voxel spacing.
@@ -137,7 +138,7 @@ impl RenderRequest {
             dataset: dataset.into(),
             width,
             height,
-            camera: CameraSpec::default(),
+            camera: None,
             mode: RenderMode::default(),
             step: DEFAULT_STEP,
             bands: DEFAULT_BANDS,
@@ -178,7 +179,9 @@ impl RenderRequest {
                 ),
             ));
         }
-        self.camera.validate("camera")?;
+        if let Some(camera) = &self.camera {
+            camera.validate("camera")?;
+        }
         finite("step", self.step)?;
         if !(self.step > 0.0 && self.step <= MAX_STEP) {
             return Err(ApiError::out_of_range(

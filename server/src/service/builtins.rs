@@ -8,7 +8,8 @@ use spectravol_shared::render::background::BackgroundPattern as SharedPattern;
 use spectravol_shared::volume::VoxelData as SharedVoxels;
 
 use crate::api::types::{
-    Background, BackgroundPattern, MaterialPoint, MaterialRef, MaterialsSpec, TfPoint, TransferFunctionSpec,
+    Background, BackgroundPattern, CameraSpec, MaterialPoint, MaterialRef, MaterialsSpec, OrbitCamera, TfPoint,
+    TransferFunctionSpec,
 };
 use crate::service::datasets::{DatasetStore, Generator, NewDataset, SourceDtype, VoxelData};
 
@@ -77,6 +78,15 @@ fn generate(preset: Builtin, small: Option<u32>) -> Result<NewDataset, String> {
         SharedVoxels::U8(v) => (SourceDtype::U8, VoxelData::U8(v.clone())),
         SharedVoxels::U16(v) => (SourceDtype::U16, VoxelData::U16(v.clone())),
     };
+    let (azimuth_deg, elevation_deg, distance) = preset.default_orbit();
+    let default_camera = Some(CameraSpec::Orbit(OrbitCamera {
+        azimuth_deg,
+        elevation_deg,
+        distance,
+        target: None,
+        fov_deg: None,
+        orthographic: false,
+    }));
     Ok(NewDataset {
         name: preset.description().to_string(),
         dims: volume.dims(),
@@ -87,6 +97,7 @@ fn generate(preset: Builtin, small: Option<u32>) -> Result<NewDataset, String> {
         default_transfer_function: Some(default_transfer_function),
         default_materials: Some(default_materials),
         default_background,
+        default_camera,
     })
 }
 

@@ -2,7 +2,7 @@
 //! memory budget. Built-in datasets keep a generator, so their voxels can be evicted and regenerated on demand;
 //! uploaded datasets have no other copy, so evicting one removes it.
 
-use crate::api::types::{Background, MaterialsSpec, TransferFunctionSpec};
+use crate::api::types::{Background, CameraSpec, MaterialsSpec, TransferFunctionSpec};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::fmt;
@@ -143,6 +143,8 @@ pub struct DatasetMeta {
     pub default_materials: Option<MaterialsSpec>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub default_background: Option<Background>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub default_camera: Option<CameraSpec>,
 }
 
 impl DatasetMeta {
@@ -180,6 +182,7 @@ pub struct NewDataset {
     pub default_transfer_function: Option<TransferFunctionSpec>,
     pub default_materials: Option<MaterialsSpec>,
     pub default_background: Option<Background>,
+    pub default_camera: Option<CameraSpec>,
 }
 
 /// Produces a built-in dataset; called at registration and again after its voxels were evicted.
@@ -530,6 +533,7 @@ fn build(id: String, new: NewDataset, builtin: bool) -> Result<(DatasetMeta, Arc
         default_transfer_function: new.default_transfer_function,
         default_materials: new.default_materials,
         default_background: new.default_background,
+        default_camera: new.default_camera,
     };
     Ok((meta, Arc::new(new.voxels)))
 }
@@ -631,6 +635,7 @@ mod tests {
             default_transfer_function: None,
             default_materials: None,
             default_background: None,
+            default_camera: None,
         }
     }
 

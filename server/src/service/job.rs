@@ -143,13 +143,14 @@ impl RenderJob {
             None => None,
         };
 
+        let camera = req.camera.or_else(|| meta.default_camera.clone()).unwrap_or_default();
         Ok(RenderJob {
             dataset: req.dataset,
             width: req.width,
             height: req.height,
-            fov_deg: req.camera.fov_deg(),
-            orthographic: req.camera.orthographic(),
-            camera: req.camera,
+            fov_deg: camera.fov_deg(),
+            orthographic: camera.orthographic(),
+            camera,
             mode: req.mode,
             step: req.step,
             step_mm,
