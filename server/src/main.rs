@@ -5,6 +5,7 @@ use spectravol_server::config::{Cli, Command, LimitArgs, RenderArgs, ServeArgs};
 use spectravol_server::service::backend::default_backends;
 use spectravol_server::service::builtins::{builtin_datasets, register_builtins};
 use spectravol_server::service::datasets::DatasetStore;
+use spectravol_server::service::job::Progress;
 use spectravol_server::service::materials::OpticsLibrary;
 use spectravol_server::{app, AppState};
 use std::io::{IsTerminal, Write};
@@ -116,17 +117,31 @@ fn render(args: RenderArgs) -> Result<(), String> {
         size["height"].as_u64().unwrap_or(0),
     );
 
-    // Progress: the backend has no progress callback yet, so show elapsed time once a frame takes over a second.
+    // Progress: a bar of finished rows (the CPU renderer reports rows as they finish; the GPU renders in one
+    // dispatch, so its bar fills at the end), shown once a frame takes over a second.
+    let progress = Progress::default();
     let done = Arc::new(AtomicBool::new(false));
     let ticker = {
-        let done = done.clone();
+        let (done, progress) = (done.clone(), progress.clone());
         std::thread::spawn(move || {
             let started = Instant::now();
             let mut shown = false;
             while !done.load(Ordering::Relaxed) {
                 std::thread::sleep(Duration::from_millis(250));
                 if started.elapsed() > Duration::from_secs(1) && !done.load(Ordering::Relaxed) {
-                    eprint!("\rrendering {w}x{h}... {:.1} s", started.elapsed().as_secs_f64());
+                    let fraction = if h > 0 {
+                        (progress.rows() as f64 / h as f64).min(1.0)
+                    } else {
+                        0.0
+                    };
+                    let filled = (fraction * 30.0).round() as usize;
+                    eprint!(
+                        "\rrendering {w}x{h} [{}{}] {:3.0}% {:.1} s",
+                        "#".repeat(filled),
+                        ".".repeat(30 - filled),
+                        fraction * 100.0,
+                        started.elapsed().as_secs_f64()
+                    );
                     let _ = std::io::stderr().flush();
                     shown = true;
                 }
@@ -136,7 +151,7 @@ fn render(args: RenderArgs) -> Result<(), String> {
             }
         })
     };
-    let result = state.render_scene_blocking(&scene);
+    let result = state.render_scene_with_progress(&scene, &progress);
     done.store(true, Ordering::Relaxed);
     let _ = ticker.join();
     let (out, png) = result.map_err(|e| format!("{}: {}", args.scene.display(), e.to_json()))?;

@@ -31,7 +31,7 @@ impl RenderBackend for CpuBackend {
 
     fn render(&mut self, job: &RenderJob, dataset: &DatasetHandle) -> Result<RgbImageBytes, RenderFailure> {
         let scene = self.scenes.build(job, dataset)?;
-        let frame = spectravol_shared::render::render(&scene);
+        let frame = spectravol_shared::render::render_with_progress(&scene, |rows| job.progress.set(rows));
         Ok(RgbImageBytes {
             width: frame.width,
             height: frame.height,

@@ -137,11 +137,14 @@ impl RenderBackend for GpuBackend {
         let result = self.renderer()?.render_scene(&scene, key);
         self.enforce_budget();
         match result {
-            Ok(image) => Ok(RgbImageBytes {
-                width: image.width,
-                height: image.height,
-                data: image.to_rgb8(),
-            }),
+            Ok(image) => {
+                job.progress.set(image.height);
+                Ok(RgbImageBytes {
+                    width: image.width,
+                    height: image.height,
+                    data: image.to_rgb8(),
+                })
+            }
             Err(e) => {
                 if e.is_fatal() {
                     tracing::error!("GPU failure, the renderer will be rebuilt: {e}");

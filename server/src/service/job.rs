@@ -10,6 +10,27 @@ use crate::service::datasets::DatasetMeta;
 use crate::service::materials::MaterialLibrary;
 use axum::http::StatusCode;
 
+/// Rows of the frame finished so far, for a progress display (the `render` command). The CPU renderer counts rows
+/// as they finish; the GPU renders in one dispatch and sets it once, at the end.
+#[derive(Debug, Clone, Default)]
+pub struct Progress(pub std::sync::Arc<std::sync::atomic::AtomicU32>);
+
+impl Progress {
+    pub fn set(&self, rows: u32) {
+        self.0.fetch_max(rows, std::sync::atomic::Ordering::Relaxed);
+    }
+    pub fn rows(&self) -> u32 {
+        self.0.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+/// Progress is an observer, not part of what is rendered.
+impl PartialEq for Progress {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
 /// What a backend renders. All values are validated: finite, in range, consistent with the dataset.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RenderJob {
@@ -37,6 +58,7 @@ pub struct RenderJob {
     pub materials: Option<MaterialsSpec>,
     pub background: Background,
     pub max_reflections: u32,
+    pub progress: Progress,
 }
 
 /// Which backends the worker has, for choosing `renderer` before queueing.
@@ -161,11 +183,9 @@ impl RenderJob {
             precomputed_gradients: req.precomputed_gradients,
             transfer_function,
             materials,
-            background: req
-                .background
-                .or_else(|| meta.default_background.clone())
-                .unwrap_or_default(),
+            background: req.background.or(meta.default_background).unwrap_or_default(),
             max_reflections: req.max_reflections,
+            progress: Progress::default(),
         })
     }
 }

@@ -68,8 +68,18 @@ impl AppState {
 
     /// The `render` command: a JSON scene (a render request body) to PNG bytes, blocking.
     pub fn render_scene_blocking(&self, scene: &[u8]) -> Result<(RenderOutput, Vec<u8>), ApiError> {
+        self.render_scene_with_progress(scene, &crate::service::job::Progress::default())
+    }
+
+    /// As [`Self::render_scene_blocking`], reporting finished rows to `progress`.
+    pub fn render_scene_with_progress(
+        &self,
+        scene: &[u8],
+        progress: &crate::service::job::Progress,
+    ) -> Result<(RenderOutput, Vec<u8>), ApiError> {
         let req: RenderRequest = parse_json(scene)?;
-        let job = self.prepare(req)?;
+        let mut job = self.prepare(req)?;
+        job.progress = progress.clone();
         let out = self.render_blocking(job)?;
         let png = encode_png(&out.image).map_err(ApiError::internal)?;
         Ok((out, png))
