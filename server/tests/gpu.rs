@@ -77,3 +77,34 @@ fn unsupported_band_counts_are_errors_not_panics() {
     }
     assert!(matches!(r.render_scene(&scene, 8), Err(GpuError::InvalidScene(_))));
 }
+
+#[test]
+fn a_lost_device_is_an_error_and_a_new_renderer_works() {
+    if list_adapters(wgpu::Backends::all()).is_empty() {
+        eprintln!("SKIP: no GPU adapter at all on this machine");
+        return;
+    }
+    // A renderer of its own: losing the device must not disturb the other tests' renderer.
+    let mut r = GpuRenderer::new(&config()).unwrap_or_else(|e| panic!("{e}"));
+    let scene = Fixture::BlueCube
+        .scene(RenderMode::Rgba, 24, 16, 1.0, 8)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let before = r.render_scene(&scene, 1).unwrap_or_else(|e| panic!("{e}"));
+    r.context().device.destroy();
+    let after = r.render_scene(&scene, 1);
+    assert!(
+        after.is_err(),
+        "rendering on a destroyed device must fail, not panic or hang"
+    );
+    if let Err(e) = &after {
+        println!("after destroy: {e}");
+        assert!(
+            e.is_fatal(),
+            "{e}: a lost device must make the service rebuild its renderer"
+        );
+    }
+    // Rebuilding (what the service's GPU backend does after a fatal error) renders the same image again.
+    drop(r);
+    let mut fresh = GpuRenderer::new(&config()).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(fresh.render_scene(&scene, 1).unwrap_or_else(|e| panic!("{e}")), before);
+}

@@ -58,11 +58,16 @@ pub enum GpuError {
 }
 
 impl GpuError {
-    /// Errors after which the context should be dropped and rebuilt.
+    /// Errors after which the context should be dropped and rebuilt. A failed poll or buffer map means the device
+    /// can no longer be trusted (a destroyed device fails its polls before any device-lost callback arrives).
     pub fn is_fatal(&self) -> bool {
         matches!(
             self,
-            GpuError::DeviceLost(_) | GpuError::Timeout(_) | GpuError::Uncaptured(_)
+            GpuError::DeviceLost(_)
+                | GpuError::Timeout(_)
+                | GpuError::Uncaptured(_)
+                | GpuError::Poll(_)
+                | GpuError::Map(_)
         )
     }
 }
