@@ -6,6 +6,7 @@ pub use spectravol_shared as shared;
 
 pub mod api;
 pub mod config;
+pub mod formats;
 pub mod gpu;
 pub mod service;
 

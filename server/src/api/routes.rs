@@ -332,6 +332,7 @@ async fn upload_dataset(
             default_transfer_function: None,
             default_materials: None,
             default_background: None,
+            units: None,
         };
         store.insert(new).map_err(|e| match e {
             StoreError::OverBudget { .. } => ApiError::payload_too_large(e.to_string()),

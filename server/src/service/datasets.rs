@@ -12,7 +12,8 @@ use std::sync::{Arc, Mutex, MutexGuard};
 /// Histogram bins over [`DatasetMeta::value_range`].
 pub const HISTOGRAM_BINS: usize = 256;
 
-/// Element type of the data as supplied (upload query `dtype=`, or a generator).
+/// Element type of the data as supplied (upload query `dtype=`, a file header, or a generator). Raw uploads take
+/// the first four; the others come from NRRD and NIfTI files.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SourceDtype {
@@ -20,14 +21,19 @@ pub enum SourceDtype {
     U16,
     I16,
     F32,
+    I8,
+    I32,
+    U32,
+    F64,
 }
 
 impl SourceDtype {
     pub fn size(self) -> u64 {
         match self {
-            SourceDtype::U8 => 1,
+            SourceDtype::U8 | SourceDtype::I8 => 1,
             SourceDtype::U16 | SourceDtype::I16 => 2,
-            SourceDtype::F32 => 4,
+            SourceDtype::F32 | SourceDtype::I32 | SourceDtype::U32 => 4,
+            SourceDtype::F64 => 8,
         }
     }
 
@@ -143,6 +149,9 @@ pub struct DatasetMeta {
     pub default_materials: Option<MaterialsSpec>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub default_background: Option<Background>,
+    /// Units of the data values (e.g. `HU`), where the source says.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub units: Option<String>,
 }
 
 impl DatasetMeta {
@@ -180,6 +189,8 @@ pub struct NewDataset {
     pub default_transfer_function: Option<TransferFunctionSpec>,
     pub default_materials: Option<MaterialsSpec>,
     pub default_background: Option<Background>,
+    /// See [`DatasetMeta::units`].
+    pub units: Option<String>,
 }
 
 /// Produces a built-in dataset; called at registration and again after its voxels were evicted.
@@ -530,6 +541,7 @@ fn build(id: String, new: NewDataset, builtin: bool) -> Result<(DatasetMeta, Arc
         default_transfer_function: new.default_transfer_function,
         default_materials: new.default_materials,
         default_background: new.default_background,
+        units: new.units,
     };
     Ok((meta, Arc::new(new.voxels)))
 }
@@ -567,51 +579,77 @@ pub fn decode_raw(
             actual: bytes.len() as u64,
         });
     }
-    let u16s = |b: &[u8]| -> u16 {
-        let a = [b[0], b[1]];
-        match endian {
-            Endian::Little => u16::from_le_bytes(a),
-            Endian::Big => u16::from_be_bytes(a),
-        }
-    };
     Ok(match dtype {
         SourceDtype::U8 => (VoxelData::U8(bytes), [0.0, 255.0]),
         SourceDtype::U16 => (
-            VoxelData::U16(bytes.chunks_exact(2).map(u16s).collect()),
+            VoxelData::U16(bytes.chunks_exact(2).map(|b| read_u16(b, endian)).collect()),
             [0.0, 65535.0],
         ),
         SourceDtype::I16 => {
             // Two's complement i16 + 32768 is the same bit pattern with the top bit flipped.
-            let v = bytes.chunks_exact(2).map(|b| u16s(b) ^ 0x8000).collect();
+            let v = bytes.chunks_exact(2).map(|b| read_u16(b, endian) ^ 0x8000).collect();
             (VoxelData::U16(v), [-32768.0, 32767.0])
         }
-        SourceDtype::F32 => {
-            let floats: Vec<f32> = bytes
-                .chunks_exact(4)
-                .map(|b| {
-                    let a = [b[0], b[1], b[2], b[3]];
-                    match endian {
-                        Endian::Little => f32::from_le_bytes(a),
-                        Endian::Big => f32::from_be_bytes(a),
-                    }
-                })
-                .collect();
-            drop(bytes);
-            if let Some(index) = floats.iter().position(|f| !f.is_finite()) {
-                return Err(DecodeError::NonFinite { index });
-            }
-            let (lo, hi) = floats
-                .iter()
-                .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &f| (l.min(f), h.max(f)));
-            let (lo, hi) = (f64::from(lo), f64::from(hi));
-            let scale = if hi > lo { 65535.0 / (hi - lo) } else { 0.0 };
-            let v = floats
-                .iter()
-                .map(|&f| ((f64::from(f) - lo) * scale).round().clamp(0.0, 65535.0) as u16)
-                .collect();
-            (VoxelData::U16(v), [lo, hi])
-        }
+        other => quantize(&bytes, other, endian, 1.0, 0.0)?,
     })
+}
+
+fn read_u16(b: &[u8], endian: Endian) -> u16 {
+    let a = [b[0], b[1]];
+    match endian {
+        Endian::Little => u16::from_le_bytes(a),
+        Endian::Big => u16::from_be_bytes(a),
+    }
+}
+
+/// Element `i` of `bytes` as f64. `bytes` holds whole elements of `dtype` (checked by the callers).
+fn sample(bytes: &[u8], dtype: SourceDtype, endian: Endian, i: usize) -> f64 {
+    let n = dtype.size() as usize;
+    let mut a = [0u8; 8];
+    a[..n].copy_from_slice(&bytes[i * n..(i + 1) * n]);
+    if endian == Endian::Big {
+        a[..n].reverse();
+    }
+    match dtype {
+        SourceDtype::U8 => f64::from(a[0]),
+        SourceDtype::I8 => f64::from(a[0] as i8),
+        SourceDtype::U16 => f64::from(u16::from_le_bytes([a[0], a[1]])),
+        SourceDtype::I16 => f64::from(i16::from_le_bytes([a[0], a[1]])),
+        SourceDtype::U32 => f64::from(u32::from_le_bytes([a[0], a[1], a[2], a[3]])),
+        SourceDtype::I32 => f64::from(i32::from_le_bytes([a[0], a[1], a[2], a[3]])),
+        SourceDtype::F32 => f64::from(f32::from_le_bytes([a[0], a[1], a[2], a[3]])),
+        SourceDtype::F64 => f64::from_le_bytes(a),
+    }
+}
+
+/// Maps `value = raw x slope + intercept` linearly into u16 between the data's min and max; the returned range is
+/// that min and max in data units. Two passes over the bytes so no f64 copy of the volume is ever made.
+pub fn quantize(
+    bytes: &[u8],
+    dtype: SourceDtype,
+    endian: Endian,
+    slope: f64,
+    intercept: f64,
+) -> Result<(VoxelData, [f64; 2]), DecodeError> {
+    let count = bytes.len() / dtype.size() as usize;
+    let value = |i: usize| sample(bytes, dtype, endian, i) * slope + intercept;
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for i in 0..count {
+        let v = value(i);
+        if !v.is_finite() {
+            return Err(DecodeError::NonFinite { index: i });
+        }
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if count == 0 {
+        (lo, hi) = (0.0, 0.0);
+    }
+    let scale = if hi > lo { 65535.0 / (hi - lo) } else { 0.0 };
+    let v = (0..count)
+        .map(|i| ((value(i) - lo) * scale).round().clamp(0.0, 65535.0) as u16)
+        .collect();
+    Ok((VoxelData::U16(v), [lo, hi]))
 }
 
 #[cfg(test)]
@@ -631,6 +669,7 @@ mod tests {
             default_transfer_function: None,
             default_materials: None,
             default_background: None,
+            units: None,
         }
     }
 

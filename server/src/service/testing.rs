@@ -108,6 +108,7 @@ pub fn sphere(n: u32) -> NewDataset {
         default_transfer_function: None,
         default_materials: None,
         default_background: None,
+        units: None,
     }
 }
 

@@ -1,0 +1,281 @@
+//! Volume file readers: raw, NRRD and NIfTI-1. Nothing here knows about HTTP; the upload route and the data
+//! directory both call [`read`].
+//!
+//! Every reader checks the header's dims against [`ReadLimits`] before it allocates anything for the voxels, reads
+//! compressed data through a `take()` bounded by the byte count the header implies (a gzip bomb stops there), and
+//! insists that the data holds exactly that many bytes.
+//!
+//! Orientation: voxels are rendered in file index order (x fastest) with the spacing the file gives. NRRD
+//! `space directions` and NIfTI sform/qform contribute only their axis lengths (the spacing); rotations, shears and
+//! axis flips in them are ignored, so a volume stored right-to-left shows mirrored.
+
+pub mod datadir;
+pub mod nifti;
+pub mod nrrd;
+
+#[cfg(test)]
+mod tests;
+
+use crate::service::datasets::{decode_raw, quantize, DecodeError, Endian, NewDataset, SourceDtype, VoxelData};
+use std::io::Read;
+
+/// Bounds on what a reader may allocate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ReadLimits {
+    /// Largest voxel payload in bytes, as stored in the file (after decompression).
+    pub max_bytes: u64,
+    /// Largest voxel count.
+    pub max_voxels: u64,
+    /// Largest size along one axis.
+    pub max_dim: u32,
+}
+
+impl Default for ReadLimits {
+    fn default() -> Self {
+        ReadLimits {
+            max_bytes: 1 << 30,
+            max_voxels: 1 << 29,
+            max_dim: 2048,
+        }
+    }
+}
+
+/// A volume as read from a file: voxels already mapped to the stored u8/u16 scale, `value_range` in data units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VolumeFile {
+    pub dims: [u32; 3],
+    /// mm.
+    pub spacing: [f32; 3],
+    /// Element type in the file.
+    pub dtype: SourceDtype,
+    /// Data units of stored 0 and the stored maximum (see `DatasetMeta::value_range`).
+    pub value_range: [f64; 2],
+    pub units: Option<String>,
+    pub voxels: VoxelData,
+}
+
+impl VolumeFile {
+    pub fn into_dataset(self, name: String) -> NewDataset {
+        // The store requires u8 data to be stored as u8 and everything else as u16; scaled u8 data became u16.
+        let dtype = match (&self.voxels, self.dtype) {
+            (VoxelData::U16(_), SourceDtype::U8) => SourceDtype::U16,
+            (_, d) => d,
+        };
+        NewDataset {
+            name,
+            dims: self.dims,
+            spacing: self.spacing,
+            dtype,
+            value_range: self.value_range,
+            voxels: self.voxels,
+            default_transfer_function: None,
+            default_materials: None,
+            default_background: None,
+            units: self.units,
+        }
+    }
+}
+
+/// The file formats a dataset can come in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Format {
+    Raw,
+    Nrrd,
+    Nifti,
+}
+
+impl Format {
+    /// The format a file name's extension implies; raw files have none (they need dims from elsewhere).
+    pub fn from_file_name(name: &str) -> Option<Format> {
+        let lower = name.to_ascii_lowercase();
+        if lower.ends_with(".nrrd") || lower.ends_with(".nhdr") {
+            Some(Format::Nrrd)
+        } else if lower.ends_with(".nii") || lower.ends_with(".nii.gz") {
+            Some(Format::Nifti)
+        } else {
+            None
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FormatError {
+    #[error("{format}: header field `{key}`: {message}")]
+    Header {
+        format: &'static str,
+        key: String,
+        message: String,
+    },
+    #[error("{format}: the file ends inside the header")]
+    TruncatedHeader { format: &'static str },
+    #[error("{format}: the header needs {expected} bytes of voxel data, the file has {actual}")]
+    Length {
+        format: &'static str,
+        expected: u64,
+        actual: u64,
+    },
+    #[error("{format}: the voxel data is longer than the {expected} bytes the header gives")]
+    TrailingData { format: &'static str, expected: u64 },
+    #[error("{format}: {message}")]
+    Limit { format: &'static str, message: String },
+    #[error("{format}: gzip data is corrupt: {message}")]
+    Gzip { format: &'static str, message: String },
+    #[error("{format}: voxel {index} is NaN or infinite")]
+    NonFinite { format: &'static str, index: usize },
+    #[error("{format}: unsupported {what}")]
+    Unsupported { format: &'static str, what: String },
+    #[error("{path}: {message}")]
+    Io { path: String, message: String },
+    #[error("`{0}` is outside the data directory")]
+    OutsideDataDir(String),
+}
+
+impl FormatError {
+    pub(crate) fn header(format: &'static str, key: &str, message: impl Into<String>) -> Self {
+        FormatError::Header {
+            format,
+            key: key.to_string(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Parameters a raw file does not carry.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RawParams {
+    pub dims: [u32; 3],
+    pub spacing: [f32; 3],
+    pub dtype: SourceDtype,
+    pub endian: Endian,
+}
+
+/// Reads raw voxels (x fastest), exactly dims x dtype size bytes.
+pub fn read_raw(bytes: Vec<u8>, p: RawParams, limits: &ReadLimits) -> Result<VolumeFile, FormatError> {
+    const F: &str = "raw";
+    let (voxels, _) = check_dims(F, p.dims.map(u64::from), p.dtype, limits)?;
+    if let Some(i) = p.spacing.iter().position(|s| !(s.is_finite() && *s > 0.0)) {
+        return Err(FormatError::header(
+            F,
+            "spacing",
+            format!("axis {i} must be finite and > 0"),
+        ));
+    }
+    let (voxels, value_range) = decode(F, bytes, p.dtype, p.endian, voxels, 1.0, 0.0)?;
+    Ok(VolumeFile {
+        dims: p.dims,
+        spacing: p.spacing,
+        dtype: p.dtype,
+        value_range,
+        units: None,
+        voxels,
+    })
+}
+
+/// Checks dims against the limits before anything is allocated; returns (voxels, bytes).
+pub(crate) fn check_dims(
+    format: &'static str,
+    dims: [u64; 3],
+    dtype: SourceDtype,
+    limits: &ReadLimits,
+) -> Result<(u64, u64), FormatError> {
+    if let Some(i) = dims.iter().position(|d| *d == 0 || *d > u64::from(limits.max_dim)) {
+        return Err(FormatError::Limit {
+            format,
+            message: format!("size {} of axis {i} is outside 1..={}", dims[i], limits.max_dim),
+        });
+    }
+    // Each factor is at most max_dim (u32), so the product of three fits u128 and the check cannot overflow.
+    let voxels = dims.iter().map(|d| u128::from(*d)).product::<u128>();
+    let bytes = voxels * u128::from(dtype.size());
+    if voxels > u128::from(limits.max_voxels) {
+        return Err(FormatError::Limit {
+            format,
+            message: format!("{voxels} voxels exceed the limit of {}", limits.max_voxels),
+        });
+    }
+    if bytes > u128::from(limits.max_bytes) {
+        return Err(FormatError::Limit {
+            format,
+            message: format!("{bytes} bytes of voxels exceed the limit of {}", limits.max_bytes),
+        });
+    }
+    Ok((voxels as u64, bytes as u64))
+}
+
+/// Decodes exactly `voxels` elements; identity-scaled u8/u16/i16 keep their full-scale ranges, everything else is
+/// mapped linearly into u16 between its min and max (in data units after `slope`/`intercept`).
+pub(crate) fn decode(
+    format: &'static str,
+    bytes: Vec<u8>,
+    dtype: SourceDtype,
+    endian: Endian,
+    voxels: u64,
+    slope: f64,
+    intercept: f64,
+) -> Result<(VoxelData, [f64; 2]), FormatError> {
+    let map = |e: DecodeError| match e {
+        DecodeError::Length { expected, actual } => FormatError::Length {
+            format,
+            expected,
+            actual,
+        },
+        DecodeError::NonFinite { index } => FormatError::NonFinite { format, index },
+    };
+    let expected = voxels.saturating_mul(dtype.size());
+    if bytes.len() as u64 != expected {
+        return Err(FormatError::Length {
+            format,
+            expected,
+            actual: bytes.len() as u64,
+        });
+    }
+    let identity = slope == 1.0 && intercept == 0.0;
+    if identity && matches!(dtype, SourceDtype::U8 | SourceDtype::U16 | SourceDtype::I16) {
+        decode_raw(bytes, dtype, endian, voxels).map_err(map)
+    } else {
+        quantize(&bytes, dtype, endian, slope, intercept).map_err(map)
+    }
+}
+
+/// Reads exactly `len` bytes from `r` (e.g. a gzip decoder), never buffering more than that: a stream that is
+/// longer or shorter than the header says is an error.
+pub(crate) fn read_exact_bounded(format: &'static str, r: &mut impl Read, len: u64) -> Result<Vec<u8>, FormatError> {
+    let io = |e: std::io::Error| FormatError::Gzip {
+        format,
+        message: e.to_string(),
+    };
+    // Grow with the data rather than trusting the header for the initial allocation.
+    let mut buf = Vec::with_capacity(len.min(16 << 20) as usize);
+    r.by_ref().take(len).read_to_end(&mut buf).map_err(io)?;
+    if (buf.len() as u64) < len {
+        return Err(FormatError::Length {
+            format,
+            expected: len,
+            actual: buf.len() as u64,
+        });
+    }
+    let mut extra = [0u8; 1];
+    if r.read(&mut extra).map_err(io)? > 0 {
+        return Err(FormatError::TrailingData { format, expected: len });
+    }
+    Ok(buf)
+}
+
+/// Reads a file of the given format from memory. Detached NRRD headers need a data directory (see
+/// [`datadir::DataDir::read`]); here they are refused.
+pub fn read(
+    format: Format,
+    bytes: Vec<u8>,
+    raw: Option<RawParams>,
+    limits: &ReadLimits,
+) -> Result<VolumeFile, FormatError> {
+    match format {
+        Format::Raw => {
+            let p = raw.ok_or_else(|| FormatError::header("raw", "dims", "raw data needs dims and dtype"))?;
+            read_raw(bytes, p, limits)
+        }
+        Format::Nrrd => nrrd::read_nrrd(&bytes, limits, None),
+        Format::Nifti => nifti::read_nifti(&bytes, limits),
+    }
+}
