@@ -29,7 +29,8 @@ pub struct ServeArgs {
     /// Address to listen on.
     #[arg(long, env = "SPECTRAVOL_ADDR", default_value = "127.0.0.1:8080")]
     pub addr: SocketAddr,
-    /// Directory for service data (created if missing). Reserved for persisted uploads.
+    /// Directory of volume files (.nrrd, .nhdr, .nii, .nii.gz; created if missing), loaded at start-up as datasets
+    /// `file:<relative path>`. Nothing outside it is read (`..` and symlinks out are refused).
     #[arg(long, env = "SPECTRAVOL_DATA_DIR")]
     pub data_dir: Option<PathBuf>,
     #[command(flatten)]

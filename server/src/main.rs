@@ -2,8 +2,10 @@
 
 use clap::Parser;
 use spectravol_server::config::{Cli, Command, LimitArgs, RenderArgs, ServeArgs};
+use spectravol_server::formats::datadir::DataDir;
+use spectravol_server::formats::ReadLimits;
 use spectravol_server::service::backend::default_backends;
-use spectravol_server::service::builtins::{builtin_datasets, register_builtins};
+use spectravol_server::service::builtins::{builtin_datasets, register_builtins, register_data_dir};
 use spectravol_server::service::datasets::DatasetStore;
 use spectravol_server::service::materials::OpticsLibrary;
 use spectravol_server::{app, AppState};
@@ -34,10 +36,20 @@ fn main() -> ExitCode {
     }
 }
 
-fn build_state(limits: &LimitArgs) -> Result<AppState, String> {
+fn build_state(limits: &LimitArgs, data_dir: Option<DataDir>) -> Result<AppState, String> {
     let limits = limits.to_limits()?;
     let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
     let n = register_builtins(&store, builtin_datasets());
+    if let Some(dir) = data_dir {
+        let read_limits = ReadLimits {
+            max_bytes: limits.max_upload_bytes,
+            max_voxels: limits.memory_budget_bytes / 2,
+            max_dim: limits.max_dim,
+        };
+        let root = dir.root().display().to_string();
+        let files = register_data_dir(&store, Arc::new(dir), read_limits);
+        tracing::info!(dir = %root, files, "data directory loaded");
+    }
     tracing::info!(
         builtins = n,
         budget_mib = limits.memory_budget_bytes >> 20,
@@ -49,10 +61,14 @@ fn build_state(limits: &LimitArgs) -> Result<AppState, String> {
 }
 
 fn serve(args: ServeArgs) -> Result<(), String> {
-    if let Some(dir) = &args.data_dir {
-        std::fs::create_dir_all(dir).map_err(|e| format!("data dir {}: {e}", dir.display()))?;
-    }
-    let state = build_state(&args.limits)?;
+    let data_dir = match &args.data_dir {
+        Some(dir) => {
+            std::fs::create_dir_all(dir).map_err(|e| format!("data dir {}: {e}", dir.display()))?;
+            Some(DataDir::open(dir).map_err(|e| format!("data dir: {e}"))?)
+        }
+        None => None,
+    };
+    let state = build_state(&args.limits, data_dir)?;
     let info = state.worker.info();
     if info.cpu_fallback {
         tracing::warn!(adapter = %info.adapter, "no GPU adapter: rendering on the CPU reference renderer");
@@ -108,7 +124,7 @@ async fn shutdown_signal() {
 
 fn render(args: RenderArgs) -> Result<(), String> {
     let scene = std::fs::read(&args.scene).map_err(|e| format!("{}: {e}", args.scene.display()))?;
-    let state = build_state(&args.limits)?;
+    let state = build_state(&args.limits, None)?;
     // Only for the progress line; the real parse (with field-named errors) happens in render_scene_blocking.
     let size = serde_json::from_slice::<serde_json::Value>(&scene).unwrap_or_default();
     let (w, h) = (

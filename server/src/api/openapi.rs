@@ -137,20 +137,22 @@ pub fn document() -> Value {
                 } },
                 "post": {
                     "operationId": "uploadDataset",
-                    "description": "Raw voxels (x fastest) as the body, exactly dims x dtype size bytes. i16 is stored as u16 offset by 32768 (value range [-32768, 32767]); f32 is scaled to u16 between its min and max (NaN/inf rejected).",
+                    "description": "With format=raw (the default): raw voxels (x fastest) as the body, exactly dims x dtype size bytes; i16 is stored as u16 offset by 32768 (value range [-32768, 32767]); f32 is scaled to u16 between its min and max (NaN/inf rejected). With format=nrrd (attached header, raw or gzip encoding) or format=nifti (NIfTI-1 .nii or .nii.gz, scl_slope/scl_inter applied): the whole file as the body, at most the upload limit; dims, dtype, spacing and endian come from its header and must not be given. Data other than unscaled u8/u16/i16 is scaled to u16 between its min and max in data units. Orientation beyond the spacing is ignored.",
                     "parameters": [
                         query_param("name", json!({ "type": "string", "minLength": 1, "maxLength": 128 }), true, ""),
-                        query_param("dims", vec3_csv(), true, "X,Y,Z voxels"),
-                        query_param("dtype", json!({ "type": "string", "enum": ["u8", "u16", "i16", "f32"] }), true, ""),
-                        query_param("spacing", vec3_csv(), false, "SX,SY,SZ in mm, default 1,1,1"),
-                        query_param("endian", json!({ "type": "string", "enum": ["little", "big"] }), false, "default little")
+                        query_param("format", json!({ "type": "string", "enum": ["raw", "nrrd", "nifti"], "default": "raw" }), false, "body format"),
+                        query_param("units", json!({ "type": "string", "maxLength": 32 }), false, "units of the data values, e.g. HU"),
+                        query_param("dims", vec3_csv(), false, "X,Y,Z voxels; required for raw"),
+                        query_param("dtype", json!({ "type": "string", "enum": ["u8", "u16", "i16", "f32"] }), false, "required for raw"),
+                        query_param("spacing", vec3_csv(), false, "raw only: SX,SY,SZ in mm, default 1,1,1"),
+                        query_param("endian", json!({ "type": "string", "enum": ["little", "big"] }), false, "raw only: default little")
                     ],
                     "requestBody": { "required": true, "content": { "application/octet-stream": { "schema": { "type": "string", "format": "binary" } } } },
                     "responses": {
                         "201": { "description": "created", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Dataset" } } } },
-                        "400": error_response("body length does not match dims x dtype"),
-                        "413": error_response("larger than the upload limit or memory budget"),
-                        "422": error_response("invalid parameter or non-finite f32 voxel")
+                        "400": error_response("raw body length does not match dims x dtype"),
+                        "413": error_response("larger than the upload limit or memory budget, or file dims over the limits"),
+                        "422": error_response("invalid parameter, non-finite voxel, or an invalid or unsupported file (code invalid_file or unsupported_file, field body)")
                     }
                 }
             },
@@ -256,13 +258,15 @@ pub fn document() -> Value {
             "DatasetSummary": { "type": "object", "properties": {
                 "id": { "type": "string" }, "name": { "type": "string" },
                 "dims": { "type": "array", "items": { "type": "integer" } }, "spacing": { "$ref": "#/components/schemas/Vec3" },
-                "dtype": { "type": "string", "enum": ["u8", "u16", "i16", "f32"] },
+                "dtype": { "type": "string", "enum": ["u8", "u16", "i16", "f32", "i8", "i32", "u32", "f64"], "description": "element type as supplied" },
                 "value_range": { "type": "array", "items": { "type": "number" } },
+                "units": { "type": "string", "description": "units of the data values, where known" },
                 "builtin": { "type": "boolean" }, "resident": { "type": "boolean" } } },
             "Dataset": { "type": "object", "properties": {
                 "id": { "type": "string" }, "name": { "type": "string" },
                 "dims": { "type": "array", "items": { "type": "integer" } }, "spacing": { "$ref": "#/components/schemas/Vec3" },
-                "dtype": { "type": "string", "enum": ["u8", "u16", "i16", "f32"] },
+                "dtype": { "type": "string", "enum": ["u8", "u16", "i16", "f32", "i8", "i32", "u32", "f64"], "description": "element type as supplied" },
+                "units": { "type": "string", "description": "units of the data values, where known" },
                 "storage": { "type": "string", "enum": ["u8", "u16"] },
                 "value_range": { "type": "array", "items": { "type": "number" }, "description": "data units of stored 0 and stored max" },
                 "data_range": { "type": "array", "items": { "type": "number" }, "description": "min and max present, data units" },

@@ -8,7 +8,10 @@ use crate::api::types::{
     Background, CameraSpec, LookAtCamera, OrbitCamera, RenderRequest, RenderSettings, DEFAULT_BANDS,
     DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
 };
-use crate::service::datasets::{decode_raw, DatasetMeta, DecodeError, Endian, NewDataset, SourceDtype, StoreError};
+use crate::formats::{self, Format, FormatError, ReadLimits};
+use crate::service::datasets::{
+    decode_raw, DatasetMeta, DatasetStore, DecodeError, Endian, NewDataset, SourceDtype, StoreError,
+};
 use crate::service::job::RenderJob;
 use crate::service::state::AppState;
 use crate::service::worker::RenderOutput;
@@ -22,6 +25,7 @@ use axum::{middleware, Json, Router};
 use http_body_util::BodyExt;
 use serde::Serialize;
 use serde_json::json;
+use std::sync::Arc;
 use std::time::Duration;
 use tower::limit::GlobalConcurrencyLimitLayer;
 use tower::{BoxError, ServiceBuilder};
@@ -172,6 +176,8 @@ pub struct DatasetSummary<'a> {
     pub value_range: [f64; 2],
     pub builtin: bool,
     pub resident: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub units: Option<&'a str>,
 }
 
 #[derive(Serialize)]
@@ -194,6 +200,7 @@ async fn list_datasets(State(state): State<AppState>) -> Json<serde_json::Value>
             value_range: m.value_range,
             builtin: m.builtin,
             resident: state.store.is_resident(&m.id),
+            units: m.units.as_deref(),
         })
         .collect();
     Json(json!({ "datasets": summaries }))
@@ -228,7 +235,8 @@ async fn delete_dataset(State(state): State<AppState>, Path(id): Path<String>) -
     }
 }
 
-/// `POST /api/v1/datasets?name=..&dims=X,Y,Z&dtype=..&spacing=..&endian=..` with raw voxels as the body.
+/// `POST /api/v1/datasets?name=..&dims=X,Y,Z&dtype=..&spacing=..&endian=..` with raw voxels as the body, or
+/// `?name=..&format=nrrd|nifti` with a whole file as the body.
 async fn upload_dataset(
     State(state): State<AppState>,
     RawQuery(query): RawQuery,
@@ -240,6 +248,21 @@ async fn upload_dataset(
     let name = q.require_str("name")?;
     if name.trim().is_empty() || name.chars().count() > 128 || name.chars().any(char::is_control) {
         return Err(ApiError::invalid("name", "`name` must be 1..=128 printable characters"));
+    }
+    let format: Format = q.take_enum("format")?.unwrap_or(Format::Raw);
+    let units = q.take_str("units");
+    if units
+        .as_ref()
+        .is_some_and(|u| u.chars().count() > 32 || u.chars().any(char::is_control))
+    {
+        return Err(ApiError::invalid(
+            "units",
+            "`units` must be at most 32 printable characters",
+        ));
+    }
+    if format != Format::Raw {
+        q.finish()?;
+        return upload_file(state, name, format, units, headers, body).await;
     }
     let dims: [u32; 3] = q.take_list("dims")?.ok_or_else(|| missing("dims"))?;
     if dims.iter().any(|d| *d == 0 || *d > limits.max_dim) {
@@ -332,25 +355,87 @@ async fn upload_dataset(
             default_transfer_function: None,
             default_materials: None,
             default_background: None,
-            units: None,
+            units,
         };
-        store.insert(new).map_err(|e| match e {
-            StoreError::OverBudget { .. } => ApiError::payload_too_large(e.to_string()),
-            other => ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_dataset", other.to_string()),
-        })
+        insert_upload(&store, new)
     })
     .await
     .map_err(|e| ApiError::internal(format!("upload task failed: {e}")))??;
-    tracing::info!(dataset = %meta.id, name = %meta.name, dims = ?meta.dims, "uploaded dataset");
+    created(&meta)
+}
 
-    let mut resp = (
-        StatusCode::CREATED,
-        Json(DatasetView {
-            meta: &meta,
-            resident: true,
-        }),
-    )
-        .into_response();
+fn insert_upload(store: &DatasetStore, new: NewDataset) -> Result<Arc<DatasetMeta>, ApiError> {
+    store.insert(new).map_err(|e| match e {
+        StoreError::OverBudget { .. } => ApiError::payload_too_large(e.to_string()),
+        other => ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_dataset", other.to_string()),
+    })
+}
+
+/// A whole NRRD or NIfTI file as the body: streamed into a buffer bounded by the upload limit, then parsed with
+/// read limits from the service limits (a gzip payload is bounded again by the sizes in its header).
+async fn upload_file(
+    state: AppState,
+    name: String,
+    format: Format,
+    units: Option<String>,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<Response, ApiError> {
+    let max = state.limits.max_upload_bytes;
+    let too_big =
+        |n: u64| ApiError::payload_too_large(format!("body of {n} bytes exceeds the upload limit of {max} bytes"));
+    let declared: Option<u64> = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse().ok());
+    if let Some(n) = declared.filter(|n| *n > max) {
+        return Err(too_big(n));
+    }
+    let mut buf: Vec<u8> = Vec::with_capacity(declared.unwrap_or(0).min(16 << 20) as usize);
+    let mut body = body;
+    while let Some(frame) = body.frame().await {
+        let frame = frame.map_err(|e| ApiError::bad_request("body_read_failed", format!("reading body: {e}")))?;
+        if let Ok(data) = frame.into_data() {
+            let n = buf.len() as u64 + data.len() as u64;
+            if n > max {
+                return Err(too_big(n));
+            }
+            buf.extend_from_slice(&data);
+        }
+    }
+    let budget = state.store.stats().budget_bytes;
+    let read_limits = ReadLimits {
+        max_bytes: max,
+        // Stored voxels are at most 2 bytes each.
+        max_voxels: budget / 2,
+        max_dim: state.limits.max_dim,
+    };
+    let store = state.store.clone();
+    let meta = tokio::task::spawn_blocking(move || {
+        let file = formats::read(format, buf, None, &read_limits).map_err(format_error)?;
+        let mut new = file.into_dataset(name);
+        new.units = units.or(new.units);
+        insert_upload(&store, new)
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("upload task failed: {e}")))??;
+    created(&meta)
+}
+
+/// Limits are 413; anything else wrong with the file is 422 naming the body.
+pub fn format_error(e: FormatError) -> ApiError {
+    match e {
+        FormatError::Limit { .. } => ApiError::payload_too_large(e.to_string()),
+        FormatError::Unsupported { .. } => {
+            ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "unsupported_file", e.to_string()).with_field("body")
+        }
+        other => ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_file", other.to_string()).with_field("body"),
+    }
+}
+
+fn created(meta: &DatasetMeta) -> Result<Response, ApiError> {
+    tracing::info!(dataset = %meta.id, name = %meta.name, dims = ?meta.dims, "uploaded dataset");
+    let mut resp = (StatusCode::CREATED, Json(DatasetView { meta, resident: true })).into_response();
     if let Ok(loc) = HeaderValue::from_str(&format!("/api/v1/datasets/{}", meta.id)) {
         resp.headers_mut().insert(header::LOCATION, loc);
     }

@@ -179,6 +179,48 @@ async fn upload_i16_and_f32_ranges() {
 }
 
 #[tokio::test]
+async fn upload_nrrd_and_nifti_files() {
+    use crate::formats::nifti::write_nifti;
+    use crate::formats::nrrd::write_nrrd;
+    let app = app(test_state());
+    let data: Vec<u8> = [-1024i16, 0, 1000, 3071].iter().flat_map(|x| x.to_le_bytes()).collect();
+    for gz in [false, true] {
+        let file = write_nrrd("short", [2, 2, 1], [0.5, 0.5, 2.0], &data, gz);
+        let r = upload(&app, "name=ct&format=nrrd&units=HU", file).await;
+        assert_eq!(r.status, StatusCode::CREATED);
+        let v = r.json();
+        assert_eq!(v["dims"], json!([2, 2, 1]));
+        assert_eq!(v["spacing"], json!([0.5, 0.5, 2.0]));
+        assert_eq!(v["dtype"], "i16");
+        assert_eq!(v["units"], "HU");
+        assert_eq!(v["data_range"], json!([-1024.0, 3071.0]));
+    }
+    let file = write_nifti([2, 2, 1], [0.7, 0.7, 3.0], 4, 16, 1.0, -1024.0, &[0; 8]);
+    let v = upload(&app, "name=mr&format=nifti", file).await.json();
+    assert_eq!(v["value_range"], json!([-1024.0, -1024.0]));
+    assert_eq!(dataset_count(&get(&app, "/api/v1/datasets").await.json()), 4);
+
+    // Bad files: 422 naming the body, and nothing added.
+    let mut bad = write_nrrd("short", [2, 2, 1], [1.0; 3], &data, false);
+    bad.truncate(bad.len() - 1);
+    let r = upload(&app, "name=x&format=nrrd", bad).await;
+    assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(r.error(), ("invalid_file".into(), Some("body".into())));
+    let r = upload(&app, "name=x&format=nifti", b"not a nifti file at all".to_vec()).await;
+    assert_eq!(r.error(), ("invalid_file".into(), Some("body".into())));
+    // Absurd dims are refused before any voxel is allocated.
+    let huge = b"NRRD0004\ntype: float\ndimension: 3\nsizes: 2048 2048 2048\nencoding: gzip\nendian: little\n\n";
+    let r = upload(&app, "name=x&format=nrrd", huge.to_vec()).await;
+    assert_eq!(r.status, StatusCode::PAYLOAD_TOO_LARGE);
+    let r = upload(&app, "name=x&format=dicom", vec![0; 4]).await;
+    assert_eq!(r.error().1.as_deref(), Some("format"));
+    // Raw parameters do not go with a file format.
+    let r = upload(&app, "name=x&format=nrrd&dims=1,1,1", vec![0; 4]).await;
+    assert_eq!(r.error().1.as_deref(), Some("dims"));
+    assert_eq!(dataset_count(&get(&app, "/api/v1/datasets").await.json()), 4);
+}
+
+#[tokio::test]
 async fn failed_uploads_leave_nothing_behind() {
     let app = app(test_state());
     let count = || async { dataset_count(&get(&app, "/api/v1/datasets").await.json()) };

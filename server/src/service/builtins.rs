@@ -10,6 +10,8 @@ use spectravol_shared::volume::VoxelData as SharedVoxels;
 use crate::api::types::{
     Background, BackgroundPattern, MaterialPoint, MaterialRef, MaterialsSpec, TfPoint, TransferFunctionSpec,
 };
+use crate::formats::datadir::DataDir;
+use crate::formats::ReadLimits;
 use crate::service::datasets::{DatasetStore, Generator, NewDataset, SourceDtype, VoxelData};
 
 /// A built-in dataset: its id and the generator that (re)creates it.
@@ -106,4 +108,54 @@ pub fn register_builtins(store: &DatasetStore, specs: Vec<BuiltinSpec>) -> usize
         }
     }
     ok
+}
+
+/// Registers every volume file of the data directory as a dataset `file:<relative path>`. Like a built-in it keeps a
+/// generator (re-reading the file), so its voxels may be evicted and reloaded, and it cannot be deleted. Files that
+/// fail to read are logged and skipped. Returns the number registered.
+pub fn register_data_dir(store: &DatasetStore, dir: Arc<DataDir>, limits: ReadLimits) -> usize {
+    let mut ok = 0;
+    for rel in dir.list() {
+        let id = format!("file:{rel}");
+        let (d, name) = (dir.clone(), rel.clone());
+        let generator: Generator = Arc::new(move || {
+            d.read(&name, &limits)
+                .map(|f| f.into_dataset(name.clone()))
+                .map_err(|e| e.to_string())
+        });
+        match store.register_builtin(&id, generator) {
+            Ok(meta) => {
+                ok += 1;
+                tracing::info!(dataset = %id, dims = ?meta.dims, "loaded data-directory file");
+            }
+            Err(e) => tracing::warn!(dataset = %id, "skipping data-directory file: {e}"),
+        }
+    }
+    ok
+}
+
+#[cfg(test)]
+mod data_dir_tests {
+    use super::*;
+    use crate::formats::nrrd::write_nrrd;
+
+    #[test]
+    fn data_dir_files_become_datasets() {
+        let root = std::env::temp_dir().join(format!("spectravol-datadir-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        std::fs::create_dir_all(&root).unwrap();
+        std::fs::write(
+            root.join("a.nrrd"),
+            write_nrrd("uchar", [2, 1, 1], [1.0, 2.0, 3.0], &[1, 2], true),
+        )
+        .unwrap();
+        std::fs::write(root.join("broken.nii"), b"nope").unwrap();
+        let store = DatasetStore::new(1 << 20);
+        let dir = Arc::new(DataDir::open(&root).unwrap());
+        assert_eq!(register_data_dir(&store, dir, ReadLimits::default()), 1);
+        let meta = store.meta("file:a.nrrd").unwrap();
+        assert_eq!((meta.dims, meta.spacing), ([2, 1, 1], [1.0, 2.0, 3.0]));
+        assert!(store.meta("file:broken.nii").is_none());
+        let _ = std::fs::remove_dir_all(&root);
+    }
 }
