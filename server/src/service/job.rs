@@ -162,7 +162,7 @@ impl RenderJob {
             materials,
             background: req
                 .background
-                .or_else(|| meta.default_background.clone())
+                .or(meta.default_background)
                 .unwrap_or_default(),
             max_reflections: req.max_reflections,
         })
