@@ -160,10 +160,7 @@ impl RenderJob {
             precomputed_gradients: req.precomputed_gradients,
             transfer_function,
             materials,
-            background: req
-                .background
-                .or(meta.default_background)
-                .unwrap_or_default(),
+            background: req.background.or(meta.default_background).unwrap_or_default(),
             max_reflections: req.max_reflections,
         })
     }
