@@ -71,6 +71,7 @@ impl VolumeFile {
             default_transfer_function: None,
             default_materials: None,
             default_background: None,
+            default_camera: None,
             units: self.units,
         }
     }

@@ -8,7 +8,8 @@ use spectravol_shared::render::background::BackgroundPattern as SharedPattern;
 use spectravol_shared::volume::VoxelData as SharedVoxels;
 
 use crate::api::types::{
-    Background, BackgroundPattern, MaterialPoint, MaterialRef, MaterialsSpec, TfPoint, TransferFunctionSpec,
+    Background, BackgroundPattern, CameraSpec, MaterialPoint, MaterialRef, MaterialsSpec, OrbitCamera, TfPoint,
+    TransferFunctionSpec,
 };
 use crate::formats::datadir::DataDir;
 use crate::formats::ReadLimits;
@@ -31,7 +32,10 @@ pub fn builtin_datasets_sized(small: Option<u32>) -> Vec<BuiltinSpec> {
         .into_iter()
         .map(|preset| {
             let generator: Generator = Arc::new(move || generate(preset, small));
-            BuiltinSpec { id: preset.name(), generator }
+            BuiltinSpec {
+                id: preset.name(),
+                generator,
+            }
         })
         .collect()
 }
@@ -60,7 +64,10 @@ fn generate(preset: Builtin, small: Option<u32>) -> Result<NewDataset, String> {
         points: preset
             .material_points(&volume, refractive)
             .into_iter()
-            .map(|(value, m)| MaterialPoint { value: value as f32, material: MaterialRef::Library(m.name) })
+            .map(|(value, m)| MaterialPoint {
+                value: value as f32,
+                material: MaterialRef::Library(m.name),
+            })
             .collect(),
     };
     let default_background = Some(match preset.background() {
@@ -73,6 +80,15 @@ fn generate(preset: Builtin, small: Option<u32>) -> Result<NewDataset, String> {
         SharedVoxels::U8(v) => (SourceDtype::U8, VoxelData::U8(v.clone())),
         SharedVoxels::U16(v) => (SourceDtype::U16, VoxelData::U16(v.clone())),
     };
+    let (azimuth_deg, elevation_deg, distance) = preset.default_orbit();
+    let default_camera = Some(CameraSpec::Orbit(OrbitCamera {
+        azimuth_deg,
+        elevation_deg,
+        distance,
+        target: None,
+        fov_deg: None,
+        orthographic: false,
+    }));
     Ok(NewDataset {
         name: preset.description().to_string(),
         dims: volume.dims(),
@@ -84,6 +100,7 @@ fn generate(preset: Builtin, small: Option<u32>) -> Result<NewDataset, String> {
         default_materials: Some(default_materials),
         default_background,
         units: None,
+        default_camera,
     })
 }
 

@@ -2,7 +2,7 @@
 //! memory budget. Built-in datasets keep a generator, so their voxels can be evicted and regenerated on demand;
 //! uploaded datasets have no other copy, so evicting one removes it.
 
-use crate::api::types::{Background, MaterialsSpec, TransferFunctionSpec};
+use crate::api::types::{Background, CameraSpec, MaterialsSpec, TransferFunctionSpec};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::fmt;
@@ -152,6 +152,8 @@ pub struct DatasetMeta {
     /// Units of the data values (e.g. `HU`), where the source says.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub units: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub default_camera: Option<CameraSpec>,
 }
 
 impl DatasetMeta {
@@ -191,6 +193,7 @@ pub struct NewDataset {
     pub default_background: Option<Background>,
     /// See [`DatasetMeta::units`].
     pub units: Option<String>,
+    pub default_camera: Option<CameraSpec>,
 }
 
 /// Produces a built-in dataset; called at registration and again after its voxels were evicted.
@@ -542,6 +545,7 @@ fn build(id: String, new: NewDataset, builtin: bool) -> Result<(DatasetMeta, Arc
         default_materials: new.default_materials,
         default_background: new.default_background,
         units: new.units,
+        default_camera: new.default_camera,
     };
     Ok((meta, Arc::new(new.voxels)))
 }
@@ -670,6 +674,7 @@ mod tests {
             default_materials: None,
             default_background: None,
             units: None,
+            default_camera: None,
         }
     }
 

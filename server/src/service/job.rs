@@ -143,13 +143,14 @@ impl RenderJob {
             None => None,
         };
 
+        let camera = req.camera.or_else(|| meta.default_camera.clone()).unwrap_or_default();
         Ok(RenderJob {
             dataset: req.dataset,
             width: req.width,
             height: req.height,
-            fov_deg: req.camera.fov_deg(),
-            orthographic: req.camera.orthographic(),
-            camera: req.camera,
+            fov_deg: camera.fov_deg(),
+            orthographic: camera.orthographic(),
+            camera,
             mode: req.mode,
             step: req.step,
             step_mm,
@@ -160,7 +161,10 @@ impl RenderJob {
             precomputed_gradients: req.precomputed_gradients,
             transfer_function,
             materials,
-            background: req.background.or_else(|| meta.default_background.clone()).unwrap_or_default(),
+            background: req
+                .background
+                .or_else(|| meta.default_background.clone())
+                .unwrap_or_default(),
             max_reflections: req.max_reflections,
         })
     }

@@ -109,6 +109,7 @@ pub fn sphere(n: u32) -> NewDataset {
         default_materials: None,
         default_background: None,
         units: None,
+        default_camera: None,
     }
 }
 
