@@ -5,6 +5,7 @@ pub mod extract;
 pub mod openapi;
 pub mod png;
 pub mod routes;
+pub mod static_files;
 pub mod types;
 
 #[cfg(test)]

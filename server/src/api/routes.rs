@@ -28,7 +28,8 @@ use tower::{BoxError, ServiceBuilder};
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::trace::TraceLayer;
 
-/// Every (method, path) the router serves; the OpenAPI document must list exactly these (tested).
+/// Every API (method, path) the router serves; the OpenAPI document must list exactly these (tested). The web
+/// client's files are [`crate::api::static_files::STATIC_ROUTES`].
 pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/health"),
     ("get", "/api/v1/openapi.json"),
@@ -72,6 +73,7 @@ pub fn app(state: AppState) -> Router {
 
     json_routes
         .merge(upload_routes)
+        .merge(crate::api::static_files::routes())
         .fallback(no_route)
         // Router::layer wraps each route separately, so the limit uses one shared semaphore (the Global variant
         // of ConcurrencyLimitLayer); load_shed answers 503 at once instead of queueing past the limit.

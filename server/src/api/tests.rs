@@ -364,6 +364,31 @@ async fn openapi_matches_the_code() {
     assert_eq!(names, expected);
 }
 
+#[tokio::test]
+async fn web_client_files_are_served_with_types() {
+    let app = app(test_state());
+    for (path, ty) in [
+        ("/", "text/html"),
+        ("/app.js", "text/javascript"),
+        ("/style.css", "text/css"),
+    ] {
+        let r = get(&app, path).await;
+        assert_eq!(r.status, StatusCode::OK, "{path}");
+        let ct = r.headers[header::CONTENT_TYPE].to_str().unwrap();
+        assert!(ct.starts_with(ty), "{path}: {ct}");
+        assert_eq!(r.headers[header::CACHE_CONTROL], "no-cache", "{path}");
+        assert!(!r.body.is_empty(), "{path}");
+    }
+    // Every static route is listed, and none of them is in the API document.
+    let doc = openapi::document();
+    for (_, path) in crate::api::static_files::STATIC_ROUTES {
+        assert!(doc["paths"].get(*path).is_none(), "{path} is not an API route");
+    }
+    // The page references exactly the files that are served.
+    let index = String::from_utf8(get(&app, "/").await.body.to_vec()).unwrap();
+    assert!(index.contains("app.js") && index.contains("style.css"));
+}
+
 #[test]
 fn every_render_query_parameter_is_accepted() {
     // Orbit form with everything but the look-at-only parameters, then the look-at form.

@@ -1,0 +1,351 @@
+//! The web client in a real browser: headless Chromium driven over WebDriver (Debian's `chromium` and
+//! `chromium-driver`) against the real router on a local port, with small built-ins and the CPU renderer so the
+//! test is quick and needs no GPU. It drags the view, checks that previews with a changed camera arrive and that
+//! the frame after release is full quality, provokes a server error, and saves a screenshot.
+//!
+//! Runs only with `SPECTRAVOL_BROWSER_TESTS=1` (scripts/test sets it and installs the browser); with the variable
+//! set and no browser installed it fails.
+//!
+//! The WebDriver client is a few lines of HTTP/1.1 over `std::net::TcpStream` with `Connection: close`: the W3C
+//! protocol is plain JSON on localhost, and this keeps a WebDriver crate and its dependency tree out of the build.
+
+use serde_json::{json, Value};
+use spectravol_server::config::Limits;
+use spectravol_server::service::backend::RenderBackends;
+use spectravol_server::service::builtins::{builtin_datasets_sized, register_builtins};
+use spectravol_server::service::cpu::CpuBackend;
+use spectravol_server::service::datasets::DatasetStore;
+use spectravol_server::service::materials::OpticsLibrary;
+use spectravol_server::{app, AppState};
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+const CHROMIUM: &str = "/usr/bin/chromium";
+const CHROMEDRIVER: &str = "/usr/bin/chromedriver";
+const ELEMENT_KEY: &str = "element-6066-11e4-a52e-4f735466cecf";
+
+/// Starts the service on 127.0.0.1:0 in a background runtime; returns its address.
+fn start_server() -> SocketAddr {
+    let limits = Limits::default();
+    let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
+    register_builtins(&store, builtin_datasets_sized(Some(48)));
+    let materials = Arc::new(OpticsLibrary::default());
+    let backends = RenderBackends::cpu_only(Box::new(CpuBackend::new(materials.clone())));
+    let state = AppState::new(limits, store, backends, materials).unwrap();
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    listener.set_nonblocking(true).unwrap();
+    let addr = listener.local_addr().unwrap();
+    std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async move {
+            let listener = tokio::net::TcpListener::from_std(listener).unwrap();
+            axum::serve(listener, app(state)).await.unwrap();
+        });
+    });
+    addr
+}
+
+/// Kills chromedriver (and with it the browser) when the test ends, pass or fail.
+struct Driver {
+    child: Child,
+    port: u16,
+    session: Option<String>,
+}
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        if let Some(s) = self.session.take() {
+            let _ = http(self.port, "DELETE", &format!("/session/{s}"), None);
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// One HTTP/1.1 request; returns (status, body).
+fn http(port: u16, method: &str, path: &str, body: Option<&Value>) -> std::io::Result<(u16, String)> {
+    let mut s = TcpStream::connect(("127.0.0.1", port))?;
+    s.set_read_timeout(Some(Duration::from_secs(60)))?;
+    let body = body.map(|b| b.to_string()).unwrap_or_default();
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: application/json\r\n\
+         Content-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    )?;
+    // chromedriver keeps the connection open despite `Connection: close`: read the head, then Content-Length bytes.
+    let mut raw = Vec::new();
+    let mut buf = [0u8; 8192];
+    let head_end = loop {
+        if let Some(i) = raw.windows(4).position(|w| w == b"\r\n\r\n") {
+            break i + 4;
+        }
+        let n = s.read(&mut buf)?;
+        if n == 0 {
+            break raw.len();
+        }
+        raw.extend_from_slice(&buf[..n]);
+    };
+    let head = String::from_utf8_lossy(&raw[..head_end]).to_ascii_lowercase();
+    let status = head.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
+    let length = head
+        .lines()
+        .find_map(|l| l.strip_prefix("content-length:"))
+        .and_then(|v| v.trim().parse::<usize>().ok());
+    match length {
+        Some(len) => {
+            while raw.len() < head_end + len {
+                let n = s.read(&mut buf)?;
+                if n == 0 {
+                    break;
+                }
+                raw.extend_from_slice(&buf[..n]);
+            }
+        }
+        None => {
+            s.read_to_end(&mut raw)?;
+        }
+    }
+    let body = String::from_utf8_lossy(&raw[head_end.min(raw.len())..]).into_owned();
+    let chunked = head.contains("transfer-encoding: chunked");
+    Ok((status, if chunked { dechunk(&body) } else { body }))
+}
+
+fn dechunk(mut s: &str) -> String {
+    let mut out = String::new();
+    while let Some((size, rest)) = s.split_once("\r\n") {
+        let n = usize::from_str_radix(size.trim(), 16).unwrap_or(0);
+        if n == 0 || rest.len() < n {
+            break;
+        }
+        out.push_str(&rest[..n]);
+        s = rest[n..].trim_start_matches("\r\n");
+    }
+    out
+}
+
+impl Driver {
+    fn start(tmp: &Path) -> Driver {
+        for bin in [CHROMIUM, CHROMEDRIVER] {
+            assert!(
+                Path::new(bin).exists(),
+                "{bin} is missing: the browser test needs Debian's `chromium` and `chromium-driver`; run scripts/test \
+                 (it installs them) or unset SPECTRAVOL_BROWSER_TESTS"
+            );
+        }
+        let port = TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let child = Command::new(CHROMEDRIVER)
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut d = Driver {
+            child,
+            port,
+            session: None,
+        };
+        let t0 = Instant::now();
+        loop {
+            if let Ok((200, body)) = http(port, "GET", "/status", None) {
+                if serde_json::from_str::<Value>(&body).is_ok_and(|v| v["value"]["ready"] == true) {
+                    break;
+                }
+            }
+            assert!(t0.elapsed() < Duration::from_secs(20), "chromedriver did not start");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let profile = tmp.join(format!("chromium-profile-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&profile);
+        let caps = json!({ "capabilities": { "alwaysMatch": {
+            "browserName": "chrome",
+            "goog:chromeOptions": { "binary": CHROMIUM, "args": [
+                "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run",
+                "--disable-dev-shm-usage", "--window-size=900,600", format!("--user-data-dir={}", profile.display()),
+            ] }
+        } } });
+        let v = d.call("POST", "/session", Some(caps));
+        d.session = Some(v["sessionId"].as_str().expect("no session id").to_string());
+        d
+    }
+
+    /// A WebDriver command; panics with the driver's message on an error.
+    fn call(&self, method: &str, path: &str, body: Option<Value>) -> Value {
+        let path = match &self.session {
+            Some(s) => format!("/session/{s}{path}"),
+            None => path.to_string(),
+        };
+        let body = body.or_else(|| (method == "POST").then(|| json!({})));
+        let (status, text) = http(self.port, method, &path, body.as_ref()).unwrap();
+        let v: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{method} {path}: {e}: {text}"));
+        assert_eq!(status, 200, "{method} {path}: {v}");
+        v["value"].clone()
+    }
+
+    fn js(&self, script: &str) -> Value {
+        self.call("POST", "/execute/sync", Some(json!({ "script": script, "args": [] })))
+    }
+
+    fn page_state(&self) -> Value {
+        self.js("return JSON.parse(JSON.stringify(window.spectravol || null));")
+    }
+
+    /// Polls the page state until `ok` holds.
+    fn wait_for(&self, what: &str, timeout: Duration, ok: impl Fn(&Value) -> bool) -> Value {
+        let t0 = Instant::now();
+        loop {
+            let s = self.page_state();
+            if ok(&s) {
+                return s;
+            }
+            assert!(t0.elapsed() < timeout, "timed out waiting for {what}; page state: {s}");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn element(&self, css: &str) -> String {
+        let v = self.call(
+            "POST",
+            "/element",
+            Some(json!({ "using": "css selector", "value": css })),
+        );
+        v[ELEMENT_KEY].as_str().unwrap().to_string()
+    }
+}
+
+/// A settled full frame: the newest request answered, full quality, nothing in flight.
+fn settled_full(s: &Value) -> bool {
+    s["last"]["quality"] == "full" && s["inFlight"] == false && s["shownSeq"] == s["seq"]
+}
+
+fn base64_decode(s: &str) -> Vec<u8> {
+    let val = |c: u8| match c {
+        b'A'..=b'Z' => c - b'A',
+        b'a'..=b'z' => c - b'a' + 26,
+        b'0'..=b'9' => c - b'0' + 52,
+        b'+' => 62,
+        _ => 63,
+    };
+    let bytes: Vec<u8> = s
+        .bytes()
+        .filter(|c| c.is_ascii_alphanumeric() || *c == b'+' || *c == b'/')
+        .collect();
+    let mut out = Vec::with_capacity(bytes.len() * 3 / 4);
+    for chunk in bytes.chunks(4) {
+        let n = chunk.iter().fold(0u32, |acc, c| (acc << 6) | u32::from(val(*c))) << (6 * (4 - chunk.len()));
+        out.extend_from_slice(&n.to_be_bytes()[1..chunk.len()]);
+    }
+    out
+}
+
+#[test]
+fn web_client_orbits_and_reports_errors_in_chromium() {
+    if std::env::var("SPECTRAVOL_BROWSER_TESTS").ok().as_deref() != Some("1") {
+        eprintln!(
+            "\n*** NOTE: the browser test of the web client did NOT run: set SPECTRAVOL_BROWSER_TESTS=1 or use \
+             scripts/test (which installs chromium and chromium-driver) ***\n"
+        );
+        return;
+    }
+    let t0 = Instant::now();
+    let tmp = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
+    let addr = start_server();
+    let d = Driver::start(&tmp);
+
+    // A small frame cap keeps the CPU renderer quick on a shared machine.
+    d.call(
+        "POST",
+        "/url",
+        Some(json!({ "url": format!("http://{addr}/?dataset=cube&maxside=256") })),
+    );
+    let first = d.wait_for("the first full frame", Duration::from_secs(30), settled_full);
+    assert_eq!(first["error"], Value::Null);
+    let az0 = first["last"]["azimuth"].as_f64().unwrap();
+    let full_w = first["last"]["width"].as_u64().unwrap();
+    assert!(full_w > 16 && full_w <= 256, "full width {full_w}");
+    assert!(first["last"]["renderer"].as_str().is_some_and(|r| !r.is_empty()));
+    assert_eq!(first["last"]["settings"]["renderer"], "cpu");
+    // The page shows the reported settings.
+    let shown = d.js("return document.getElementById('info-settings').textContent;");
+    assert!(shown.as_str().unwrap().contains("\"bands\""), "{shown}");
+
+    // Drag left to right in steps, long enough for several previews.
+    let canvas = d.element("#view");
+    let mut actions = vec![
+        json!({ "type": "pointerMove", "duration": 0, "origin": { ELEMENT_KEY: canvas }, "x": -60, "y": 0 }),
+        json!({ "type": "pointerDown", "button": 0 }),
+    ];
+    for _ in 0..12 {
+        actions.push(json!({ "type": "pointerMove", "duration": 120, "origin": "pointer", "x": 10, "y": 2 }));
+    }
+    actions.push(json!({ "type": "pointerUp", "button": 0 }));
+    let drag = json!({ "actions": [{ "type": "pointer", "id": "mouse", "parameters": { "pointerType": "mouse" },
+        "actions": actions }] });
+    let seq_before = first["seq"].as_u64().unwrap();
+    d.call("POST", "/actions", Some(drag));
+
+    let after = d.wait_for("the full frame after the drag", Duration::from_secs(30), |s| {
+        settled_full(s) && s["shownSeq"].as_u64().unwrap_or(0) > seq_before
+    });
+    let frames = after["frames"].as_array().unwrap();
+    let previews: Vec<&Value> = frames
+        .iter()
+        .filter(|f| f["seq"].as_u64().unwrap() > seq_before && f["quality"] == "preview")
+        .collect();
+    assert!(!previews.is_empty(), "no preview frames during the drag: {frames:?}");
+    for p in &previews {
+        assert_ne!(
+            p["azimuth"].as_f64().unwrap(),
+            az0,
+            "preview without a camera change: {p}"
+        );
+        assert!(p["width"].as_u64().unwrap() < full_w, "preview not cheaper: {p}");
+    }
+    let last = &after["last"];
+    assert_eq!(last["quality"], "full");
+    assert_eq!(last["width"].as_u64().unwrap(), full_w);
+    assert_ne!(
+        last["azimuth"].as_f64().unwrap(),
+        az0,
+        "the final frame has the old camera"
+    );
+    assert_eq!(
+        last["azimuth"], after["camera"]["azimuth"],
+        "the final frame is not the current camera"
+    );
+    // Shown frames only ever move forward.
+    let seqs: Vec<u64> = frames.iter().map(|f| f["seq"].as_u64().unwrap()).collect();
+    assert!(seqs.windows(2).all(|w| w[0] < w[1]), "frames out of order: {seqs:?}");
+
+    let png = base64_decode(d.call("GET", "/screenshot", None).as_str().unwrap());
+    assert!(png.starts_with(b"\x89PNG"), "screenshot is not a PNG");
+    let shot = tmp.join("web_client.png");
+    std::fs::write(&shot, &png).unwrap();
+    println!("screenshot: {}", shot.display());
+
+    // A band count the server rejects: its JSON error must reach the page.
+    d.js("const b = document.getElementById('bands'); b.value = '99'; b.dispatchEvent(new Event('change'));");
+    let err = d.wait_for("the server error on the page", Duration::from_secs(20), |s| {
+        s["error"].is_string()
+    });
+    let text = err["error"].as_str().unwrap();
+    assert!(
+        text.contains("bands") && (text.contains("422") || text.contains("400")),
+        "{text}"
+    );
+    let shown = d.js("const e = document.getElementById('error'); return e.hidden ? '' : e.textContent;");
+    assert_eq!(shown.as_str().unwrap(), text, "the error is not visible");
+    let png = base64_decode(d.call("GET", "/screenshot", None).as_str().unwrap());
+    let shot = tmp.join("web_client_error.png");
+    std::fs::write(&shot, &png).unwrap();
+    println!("screenshot: {}", shot.display());
+    println!("browser test took {:.1} s", t0.elapsed().as_secs_f64());
+}
