@@ -29,12 +29,7 @@ pub fn document() -> Value {
             "orbit azimuth in degrees (camera.azimuth_deg)",
         ),
         query_param("elevation", num.clone(), false, "orbit elevation in degrees, (-90, 90)"),
-        query_param(
-            "distance",
-            num.clone(),
-            false,
-            "orbit distance in multiples of the volume's largest side, > 0 (default 2.5)",
-        ),
+        query_param("distance", num.clone(), false, "orbit distance in multiples of the volume's largest side, > 0 (default 2.5)"),
         query_param("target", vec3_csv(), false, "orbit or look-at target"),
         query_param(
             "eye",

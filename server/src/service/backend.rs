@@ -6,8 +6,8 @@ use std::sync::Arc;
 
 use crate::service::cpu::CpuBackend;
 use crate::service::datasets::DatasetHandle;
-use crate::service::job::RenderJob;
 use crate::service::materials::OpticsLibrary;
+use crate::service::job::RenderJob;
 use std::fmt;
 
 /// A rendered frame: 8-bit **sRGB-encoded** RGB, row-major, top row first, `data.len() == width * height * 3`.

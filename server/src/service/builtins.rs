@@ -29,10 +29,7 @@ pub fn builtin_datasets_sized(small: Option<u32>) -> Vec<BuiltinSpec> {
         .into_iter()
         .map(|preset| {
             let generator: Generator = Arc::new(move || generate(preset, small));
-            BuiltinSpec {
-                id: preset.name(),
-                generator,
-            }
+            BuiltinSpec { id: preset.name(), generator }
         })
         .collect()
 }
@@ -61,10 +58,7 @@ fn generate(preset: Builtin, small: Option<u32>) -> Result<NewDataset, String> {
         points: preset
             .material_points(&volume, refractive)
             .into_iter()
-            .map(|(value, m)| MaterialPoint {
-                value: value as f32,
-                material: MaterialRef::Library(m.name),
-            })
+            .map(|(value, m)| MaterialPoint { value: value as f32, material: MaterialRef::Library(m.name) })
             .collect(),
     };
     let default_background = Some(match preset.background() {

@@ -14,9 +14,7 @@ pub struct CpuBackend {
 
 impl CpuBackend {
     pub fn new(library: Arc<OpticsLibrary>) -> Self {
-        Self {
-            scenes: SceneFactory::new(library),
-        }
+        Self { scenes: SceneFactory::new(library) }
     }
 }
 
@@ -32,10 +30,6 @@ impl RenderBackend for CpuBackend {
     fn render(&mut self, job: &RenderJob, dataset: &DatasetHandle) -> Result<RgbImageBytes, RenderFailure> {
         let scene = self.scenes.build(job, dataset)?;
         let frame = spectravol_shared::render::render(&scene);
-        Ok(RgbImageBytes {
-            width: frame.width,
-            height: frame.height,
-            data: frame.srgb8.into_raw(),
-        })
+        Ok(RgbImageBytes { width: frame.width, height: frame.height, data: frame.srgb8.into_raw() })
     }
 }

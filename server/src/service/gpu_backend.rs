@@ -49,14 +49,7 @@ impl GpuBackend {
         let renderer = GpuRenderer::new(&config)?;
         let info = renderer.context().adapter_info();
         let (name, api) = (info.name.clone(), info.backend.clone());
-        Ok(Self {
-            config,
-            renderer: Some(renderer),
-            name,
-            api,
-            scenes: SceneFactory::new(library),
-            resident: Vec::new(),
-        })
+        Ok(Self { config, renderer: Some(renderer), name, api, scenes: SceneFactory::new(library), resident: Vec::new() })
     }
 
     /// Identity of a dataset's voxels on the GPU: a regenerated or replaced dataset gets a new key.
@@ -76,9 +69,7 @@ impl GpuBackend {
             self.resident.clear();
             self.renderer = Some(GpuRenderer::new(&self.config).map_err(failure)?);
         }
-        self.renderer
-            .as_mut()
-            .ok_or_else(|| RenderFailure::new(RenderFailureKind::Device, "no GPU renderer"))
+        self.renderer.as_mut().ok_or_else(|| RenderFailure::new(RenderFailureKind::Device, "no GPU renderer"))
     }
 
     /// Marks `key` as most recently used and evicts what falls out of the residency limit, or older versions of
@@ -122,11 +113,7 @@ impl RenderBackend for GpuBackend {
         self.touch(key, &dataset.meta.id);
         let result = self.renderer()?.render_scene(&scene, key);
         match result {
-            Ok(image) => Ok(RgbImageBytes {
-                width: image.width,
-                height: image.height,
-                data: image.to_rgb8(),
-            }),
+            Ok(image) => Ok(RgbImageBytes { width: image.width, height: image.height, data: image.to_rgb8() }),
             Err(e) => {
                 if e.is_fatal() {
                     tracing::error!("GPU failure, the renderer will be rebuilt: {e}");

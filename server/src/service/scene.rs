@@ -54,11 +54,7 @@ fn invalid(message: impl Into<String>) -> RenderFailure {
 
 impl SceneFactory {
     pub fn new(library: Arc<OpticsLibrary>) -> Self {
-        Self {
-            library,
-            datasets: VecDeque::new(),
-            grids: Vec::new(),
-        }
+        Self { library, datasets: VecDeque::new(), grids: Vec::new() }
     }
 
     /// The `shared` volume of a dataset (cached).
@@ -68,11 +64,7 @@ impl SceneFactory {
 
     fn entry(&mut self, dataset: &DatasetHandle) -> Result<&mut DatasetEntry, RenderFailure> {
         let key = Arc::as_ptr(&dataset.voxels) as usize;
-        if let Some(pos) = self
-            .datasets
-            .iter()
-            .position(|e| e.id == dataset.meta.id && e.voxels == key)
-        {
+        if let Some(pos) = self.datasets.iter().position(|e| e.id == dataset.meta.id && e.voxels == key) {
             // Most recently used at the back.
             if let Some(e) = self.datasets.remove(pos) {
                 self.datasets.push_back(e);
@@ -98,9 +90,7 @@ impl SceneFactory {
                 gradients: Vec::new(),
             });
         }
-        self.datasets
-            .back_mut()
-            .ok_or_else(|| invalid("dataset cache is empty"))
+        self.datasets.back_mut().ok_or_else(|| invalid("dataset cache is empty"))
     }
 
     fn grid(&mut self, bands: usize) -> Result<Arc<WavelengthGrid>, RenderFailure> {
@@ -160,10 +150,7 @@ impl SceneFactory {
     }
 
     fn material_map(&self, job: &RenderJob, grid: &WavelengthGrid) -> Result<MaterialMap, RenderFailure> {
-        let spec = job
-            .materials
-            .as_ref()
-            .ok_or_else(|| invalid("materials: required for the spectral modes"))?;
+        let spec = job.materials.as_ref().ok_or_else(|| invalid("materials: required for the spectral modes"))?;
         let mut points = Vec::with_capacity(spec.points.len());
         for (i, p) in spec.points.iter().enumerate() {
             let samples = match &p.material {
@@ -174,20 +161,12 @@ impl SceneFactory {
                     .on_grid(grid),
                 MaterialRef::Inline(m) => {
                     let ior = index_of_refraction(&m.ior);
-                    ior.validate()
-                        .map_err(|e| invalid(format!("materials.points[{i}].material.ior: {e}")))?;
+                    ior.validate().map_err(|e| invalid(format!("materials.points[{i}].material.ior: {e}")))?;
                     let spectrum = |v: &[f32]| SampledSpectrum::from_vec(v.iter().map(|&x| x as f64).collect());
-                    MaterialSamples {
-                        k: spectrum(&m.k),
-                        s: spectrum(&m.s),
-                        ior: grid.sample_centers(|nm| ior.at(nm)),
-                    }
+                    MaterialSamples { k: spectrum(&m.k), s: spectrum(&m.s), ior: grid.sample_centers(|nm| ior.at(nm)) }
                 }
             };
-            points.push(MapPoint {
-                value: p.value as f64,
-                material: samples,
-            });
+            points.push(MapPoint { value: p.value as f64, material: samples });
         }
         MaterialMap::new(points).map_err(|e| invalid(format!("materials: {e}")))
     }
@@ -196,15 +175,12 @@ impl SceneFactory {
 fn index_of_refraction(spec: &IorSpec) -> IndexOfRefraction {
     match spec {
         IorSpec::Constant(n) => IndexOfRefraction::Constant(*n as f64),
-        IorSpec::Model(IorModel::Sellmeier { b, c }) => IndexOfRefraction::Sellmeier {
-            b: b.map(f64::from),
-            c_um2: c.map(f64::from),
-        },
-        IorSpec::Model(IorModel::Cauchy { a, b, c }) => IndexOfRefraction::Cauchy {
-            a: *a as f64,
-            b_um2: *b as f64,
-            c_um4: *c as f64,
-        },
+        IorSpec::Model(IorModel::Sellmeier { b, c }) => {
+            IndexOfRefraction::Sellmeier { b: b.map(f64::from), c_um2: c.map(f64::from) }
+        }
+        IorSpec::Model(IorModel::Cauchy { a, b, c }) => {
+            IndexOfRefraction::Cauchy { a: *a as f64, b_um2: *b as f64, c_um4: *c as f64 }
+        }
     }
 }
 
@@ -228,9 +204,7 @@ fn camera(spec: &CameraSpec, fov_deg: f32, orthographic: bool, volume: &Volume) 
     let size = volume.extent().max_element();
     let projection_at = |distance_mm: f32| {
         if orthographic {
-            Projection::Orthographic {
-                height: 2.0 * distance_mm * (0.5 * fov_deg.to_radians()).tan(),
-            }
+            Projection::Orthographic { height: 2.0 * distance_mm * (0.5 * fov_deg.to_radians()).tan() }
         } else {
             Projection::Perspective { fov_y_deg: fov_deg }
         }
@@ -239,13 +213,7 @@ fn camera(spec: &CameraSpec, fov_deg: f32, orthographic: bool, volume: &Volume) 
         CameraSpec::Orbit(o) => {
             let target = o.target.map(Vec3::from).unwrap_or(Vec3::ZERO);
             let distance = o.distance * size;
-            Camera::orbit(
-                o.azimuth_deg,
-                o.elevation_deg,
-                distance,
-                target,
-                projection_at(distance),
-            )
+            Camera::orbit(o.azimuth_deg, o.elevation_deg, distance, target, projection_at(distance))
         }
         CameraSpec::LookAt(l) => {
             let (eye, target) = (Vec3::from(l.eye), Vec3::from(l.target));
