@@ -325,6 +325,16 @@ fn web_client_orbits_and_reports_errors_in_chromium() {
     let seqs: Vec<u64> = frames.iter().map(|f| f["seq"].as_u64().unwrap()).collect();
     assert!(seqs.windows(2).all(|w| w[0] < w[1]), "frames out of order: {seqs:?}");
 
+    // The keyboard alone: ArrowLeft on the focused view orbits by 5 degrees and settles on a full frame.
+    let az1 = after["camera"]["azimuth"].as_f64().unwrap();
+    let seq1 = after["seq"].as_u64().unwrap();
+    d.call("POST", &format!("/element/{canvas}/value"), Some(json!({ "text": "\u{E012}" })));
+    let keyed = d.wait_for("the full frame after a key press", Duration::from_secs(30), |s| {
+        settled_full(s) && s["shownSeq"].as_u64().unwrap_or(0) > seq1
+    });
+    let az2 = keyed["last"]["azimuth"].as_f64().unwrap();
+    assert!(((az2 - az1).rem_euclid(360.0) - 5.0).abs() < 1e-6, "ArrowLeft: azimuth {az1} -> {az2}");
+
     let png = base64_decode(d.call("GET", "/screenshot", None).as_str().unwrap());
     assert!(png.starts_with(b"\x89PNG"), "screenshot is not a PNG");
     let shot = tmp.join("web_client.png");

@@ -160,7 +160,7 @@ impl RenderJob {
             precomputed_gradients: req.precomputed_gradients,
             transfer_function,
             materials,
-            background: req.background.or_else(|| meta.default_background.clone()).unwrap_or_default(),
+            background: req.background.or(meta.default_background).unwrap_or_default(),
             max_reflections: req.max_reflections,
         })
     }
