@@ -188,7 +188,8 @@ async function send(quality) {
       pending = null;
       if (next) send(next);
       else if (!state.interacting && state.last && state.last.quality !== "full" && !state.error) send("full");
-      else badge(state.last ? state.last.quality : "");
+      // On an error the previous frame stays up; the badge says it is not the requested one.
+      else badge(state.error ? "error: showing the last good frame" : state.last ? state.last.quality : "");
     }
   }
 }

@@ -328,18 +328,38 @@ fn web_client_orbits_and_reports_errors_in_chromium() {
     // The keyboard alone: ArrowLeft on the focused view orbits by 5 degrees and settles on a full frame.
     let az1 = after["camera"]["azimuth"].as_f64().unwrap();
     let seq1 = after["seq"].as_u64().unwrap();
-    d.call("POST", &format!("/element/{canvas}/value"), Some(json!({ "text": "\u{E012}" })));
+    d.call(
+        "POST",
+        &format!("/element/{canvas}/value"),
+        Some(json!({ "text": "\u{E012}" })),
+    );
     let keyed = d.wait_for("the full frame after a key press", Duration::from_secs(30), |s| {
         settled_full(s) && s["shownSeq"].as_u64().unwrap_or(0) > seq1
     });
     let az2 = keyed["last"]["azimuth"].as_f64().unwrap();
-    assert!(((az2 - az1).rem_euclid(360.0) - 5.0).abs() < 1e-6, "ArrowLeft: azimuth {az1} -> {az2}");
+    assert!(
+        ((az2 - az1).rem_euclid(360.0) - 5.0).abs() < 1e-6,
+        "ArrowLeft: azimuth {az1} -> {az2}"
+    );
 
     let png = base64_decode(d.call("GET", "/screenshot", None).as_str().unwrap());
     assert!(png.starts_with(b"\x89PNG"), "screenshot is not a PNG");
     let shot = tmp.join("web_client.png");
     std::fs::write(&shot, &png).unwrap();
     println!("screenshot: {}", shot.display());
+
+    // Spectral mode with a material preset from the library renders without an error.
+    let seq2 = keyed["seq"].as_u64().unwrap();
+    d.js(
+        "const m = document.getElementById('mode'); m.value = 'spectral'; m.dispatchEvent(new Event('change'));\
+         const p = document.getElementById('materials'); p.value = p.options[p.options.length - 1].value;\
+         p.dispatchEvent(new Event('change'));",
+    );
+    let spectral = d.wait_for("a spectral frame", Duration::from_secs(30), |s| {
+        (settled_full(s) && s["shownSeq"].as_u64().unwrap_or(0) > seq2) || s["error"].is_string()
+    });
+    assert_eq!(spectral["error"], Value::Null, "spectral with a material preset failed");
+    assert_eq!(spectral["last"]["settings"]["mode"], "spectral");
 
     // A band count the server rejects: its JSON error must reach the page.
     d.js("const b = document.getElementById('bands'); b.value = '99'; b.dispatchEvent(new Event('change'));");
