@@ -278,38 +278,30 @@ impl GpuRenderer {
         Ok(())
     }
 
-    /// The volume as a 3D texture read with unfiltered loads: R8Unorm for 8-bit data, R16Unorm for 16-bit data
-    /// where the adapter offers it, else the normalised values as R32Float.
-    fn volume_texture(&self, volume: &Volume) -> Result<ResidentVolume, GpuError> {
-        let dims = volume.dims();
+    /// A 3D texture of `dims` texels of `texel_bytes` each, filled with `bytes` (x fastest), for unfiltered loads.
+    fn texture_3d(
+        &self,
+        label: &str,
+        dims: [u32; 3],
+        format: wgpu::TextureFormat,
+        bytes: &[u8],
+        texel_bytes: u32,
+    ) -> Result<(wgpu::Texture, wgpu::TextureView), GpuError> {
         let limit = self.ctx.device.limits().max_texture_dimension_3d;
         if dims.iter().any(|&d| d > limit) {
             return Err(GpuError::TooLarge(format!(
-                "volume {dims:?} (3D texture limit {limit})"
+                "{label} {dims:?} (3D texture limit {limit})"
             )));
         }
-        let norm16 = self
-            .ctx
-            .device
-            .features()
-            .contains(wgpu::Features::TEXTURE_FORMAT_16BIT_NORM);
-        let (format, bytes, texel): (wgpu::TextureFormat, Vec<u8>, u32) = match volume.data() {
-            VoxelData::U8(v) => (wgpu::TextureFormat::R8Unorm, v.clone(), 1),
-            VoxelData::U16(v) if norm16 => (wgpu::TextureFormat::R16Unorm, bytemuck::cast_slice(v).to_vec(), 2),
-            VoxelData::U16(_) => {
-                let values = resources::volume_values(volume);
-                (wgpu::TextureFormat::R32Float, bytemuck::cast_slice(&values).to_vec(), 4)
-            }
-        };
         let size = wgpu::Extent3d {
             width: dims[0],
             height: dims[1],
             depth_or_array_layers: dims[2],
         };
         let (device, queue) = (&self.ctx.device, &self.ctx.queue);
-        let (texture, view) = self.ctx.scoped("volume texture", || {
+        self.ctx.scoped(label, || {
             let texture = device.create_texture(&wgpu::TextureDescriptor {
-                label: Some("volume"),
+                label: Some(label),
                 size,
                 mip_level_count: 1,
                 sample_count: 1,
@@ -325,17 +317,37 @@ impl GpuRenderer {
                     origin: wgpu::Origin3d::ZERO,
                     aspect: wgpu::TextureAspect::All,
                 },
-                &bytes,
+                bytes,
                 wgpu::TexelCopyBufferLayout {
                     offset: 0,
-                    bytes_per_row: Some(dims[0] * texel),
+                    bytes_per_row: Some(dims[0] * texel_bytes),
                     rows_per_image: Some(dims[1]),
                 },
                 size,
             );
             let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
             (texture, view)
-        })?;
+        })
+    }
+
+    /// The volume as a 3D texture read with unfiltered loads: R8Unorm for 8-bit data, R16Unorm for 16-bit data
+    /// where the adapter offers it, else the normalised values as R32Float.
+    fn volume_texture(&self, volume: &Volume) -> Result<ResidentVolume, GpuError> {
+        let dims = volume.dims();
+        let norm16 = self
+            .ctx
+            .device
+            .features()
+            .contains(wgpu::Features::TEXTURE_FORMAT_16BIT_NORM);
+        let (format, bytes, texel): (wgpu::TextureFormat, Vec<u8>, u32) = match volume.data() {
+            VoxelData::U8(v) => (wgpu::TextureFormat::R8Unorm, v.clone(), 1),
+            VoxelData::U16(v) if norm16 => (wgpu::TextureFormat::R16Unorm, bytemuck::cast_slice(v).to_vec(), 2),
+            VoxelData::U16(_) => {
+                let values = resources::volume_values(volume);
+                (wgpu::TextureFormat::R32Float, bytemuck::cast_slice(&values).to_vec(), 4)
+            }
+        };
+        let (texture, view) = self.texture_3d("volume", dims, format, &bytes, texel)?;
         Ok(ResidentVolume {
             dims,
             _texture: texture,
@@ -347,49 +359,15 @@ impl GpuRenderer {
 
     fn gradient_texture(&self, g: &Arc<GradientVolume>) -> Result<ResidentGradient, GpuError> {
         let dims = g.dims();
-        let limit = self.ctx.device.limits().max_texture_dimension_3d;
-        if dims.iter().any(|&d| d > limit) {
-            return Err(GpuError::TooLarge(format!(
-                "gradient volume {dims:?} (3D texture limit {limit})"
-            )));
-        }
         let texels = resources::gradient_texels(g);
-        let size = wgpu::Extent3d {
-            width: dims[0],
-            height: dims[1],
-            depth_or_array_layers: dims[2],
-        };
-        let (device, queue) = (&self.ctx.device, &self.ctx.queue);
-        let (texture, view) = self.ctx.scoped("gradient texture", || {
-            let texture = device.create_texture(&wgpu::TextureDescriptor {
-                label: Some("gradient"),
-                size,
-                mip_level_count: 1,
-                sample_count: 1,
-                dimension: wgpu::TextureDimension::D3,
-                // Full f32 so that shading and refraction normals equal the CPU's.
-                format: wgpu::TextureFormat::Rgba32Float,
-                usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-                view_formats: &[],
-            });
-            queue.write_texture(
-                wgpu::TexelCopyTextureInfo {
-                    texture: &texture,
-                    mip_level: 0,
-                    origin: wgpu::Origin3d::ZERO,
-                    aspect: wgpu::TextureAspect::All,
-                },
-                bytemuck::cast_slice(&texels),
-                wgpu::TexelCopyBufferLayout {
-                    offset: 0,
-                    bytes_per_row: Some(dims[0] * 16),
-                    rows_per_image: Some(dims[1]),
-                },
-                size,
-            );
-            let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
-            (texture, view)
-        })?;
+        // Full f32 so that shading and refraction normals equal the CPU's.
+        let (texture, view) = self.texture_3d(
+            "gradient volume",
+            dims,
+            wgpu::TextureFormat::Rgba32Float,
+            bytemuck::cast_slice(&texels),
+            16,
+        )?;
         Ok(ResidentGradient {
             source: g.clone(),
             _texture: texture,
