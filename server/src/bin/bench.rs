@@ -55,8 +55,15 @@ fn time_cpu(scene: &Scene, frames: usize) -> f64 {
     )
 }
 
-/// The head phantom's materials; `glass` turns the skull into BK7 so that rays refract and disperse.
-fn head_classification(volume: &Volume, mode: RenderMode, grid: Arc<WavelengthGrid>) -> Res<Classification> {
+/// The head phantom's materials; the refractive mode turns the skull into BK7 so that rays refract and disperse,
+/// or (`dispersive` false) into a glass of BK7's absorption with a constant index of 1.5, which refracts without
+/// dispersing, so that the cost of refraction and the cost of dispersion show apart.
+fn head_classification(
+    volume: &Volume,
+    mode: RenderMode,
+    grid: Arc<WavelengthGrid>,
+    dispersive: bool,
+) -> Res<Classification> {
     let d = |v: f64| volume.to_data_units(v);
     let m = |n: &str| by_name(n).ok_or_else(|| format!("material {n}"));
     let (air, soft, hb, bone, bk7) = (m("air")?, m("soft-tissue")?, m("haemoglobin")?, m("bone")?, m("bk7")?);
@@ -76,7 +83,16 @@ fn head_classification(volume: &Volume, mode: RenderMode, grid: Arc<WavelengthGr
             }
         }
         RenderMode::SpectralRefractive => {
-            let pts = [(d(0.0), &air), (d(0.1), &air), (d(0.2), &soft), (d(0.9), &bk7)];
+            let glass = if dispersive {
+                bk7.clone()
+            } else {
+                spectravol_shared::material::Material {
+                    name: "bk7-constant-index".into(),
+                    ior: spectravol_shared::material::IndexOfRefraction::Constant(1.5),
+                    ..bk7.clone()
+                }
+            };
+            let pts = [(d(0.0), &air), (d(0.1), &air), (d(0.2), &soft), (d(0.9), &glass)];
             Classification::Refractive {
                 map: MaterialMap::from_materials(&grid, &pts)?,
                 grid,
@@ -101,6 +117,18 @@ impl Head {
     }
 
     fn scene(&self, mode: RenderMode, size: u32, step: f32, grid: Arc<WavelengthGrid>, bg: Rgb<f32>) -> Res<Scene> {
+        self.scene_with(mode, size, step, grid, bg, true)
+    }
+
+    fn scene_with(
+        &self,
+        mode: RenderMode,
+        size: u32,
+        step: f32,
+        grid: Arc<WavelengthGrid>,
+        bg: Rgb<f32>,
+        dispersive: bool,
+    ) -> Res<Scene> {
         let camera = Fixture::Head.camera(&self.volume);
         let mut b = SceneBuilder::new(self.volume.clone(), camera, size, size);
         b.step = step;
@@ -110,7 +138,7 @@ impl Head {
             bg.0[1] as f64,
             bg.0[2] as f64,
         )));
-        Ok(b.build(&head_classification(&self.volume, mode, grid)?)?)
+        Ok(b.build(&head_classification(&self.volume, mode, grid, dispersive)?)?)
     }
 }
 
@@ -165,11 +193,17 @@ fn main() -> Res<()> {
     let (gpu_size, cpu_size) = (512u32, 128u32);
     let bg = Rgb([0.02f32, 0.02, 0.02]);
     let modes = [
-        (RenderMode::Rgba, "RGBA"),
-        (RenderMode::Spectral, "spectral, 31 bands"),
+        (RenderMode::Rgba, "RGBA", false),
+        (RenderMode::Spectral, "spectral, 31 bands", false),
         (
             RenderMode::SpectralRefractive,
-            "spectral + refraction (BK7 skull), 31 bands",
+            "spectral + refraction (glass skull, n = 1.5, no dispersion), 31 bands",
+            false,
+        ),
+        (
+            RenderMode::SpectralRefractive,
+            "spectral + refraction + dispersion (BK7 skull), 31 bands",
+            true,
         ),
     ];
     writeln!(
@@ -188,13 +222,13 @@ fn main() -> Res<()> {
     )?;
     writeln!(md, "|---|---|---:|---:|---:|---:|---:|")?;
     let mut base: Option<(f64, f64)> = None;
-    for (i, (mode, name)) in modes.iter().enumerate() {
+    for (i, (mode, name, dispersive)) in modes.iter().enumerate() {
         // The dispersive mode is timed at a quarter of the pixels and scaled, to keep the run short.
-        let refr = *mode == RenderMode::SpectralRefractive;
+        let refr = *dispersive;
         let (size, scale) = if refr { (gpu_size / 2, 4.0) } else { (gpu_size, 1.0) };
-        let scene = head.scene(*mode, size, 0.5, grid31.clone(), bg)?;
+        let scene = head.scene_with(*mode, size, 0.5, grid31.clone(), bg, *dispersive)?;
         let gpu = time_gpu(&mut r, &scene, 1)? * scale;
-        let small = head.scene(*mode, cpu_size, 0.5, grid31.clone(), bg)?;
+        let small = head.scene_with(*mode, cpu_size, 0.5, grid31.clone(), bg, *dispersive)?;
         let cpu = time_cpu(&small, 1) * f64::from((gpu_size / cpu_size).pow(2));
         let (bg_gpu, bg_cpu) = *base.get_or_insert((gpu, cpu));
         let name = if refr {
