@@ -210,20 +210,13 @@ impl GpuRenderer {
         })
     }
 
-    /// Uploads `make()` into `slot` unless the slot already holds `key`.
-    pub(crate) fn upload(&mut self, slot: Slot, key: Key, make: impl FnOnce() -> Vec<f32>) -> Result<(), GpuError> {
-        if self.buffers.get(&slot).is_some_and(|b| b.key == key.id) {
-            return Ok(());
-        }
-        self.buffers.remove(&slot);
-        let data = make();
-        let buffer = self.storage_buffer(&format!("{slot:?}"), bytemuck::cast_slice(&data))?;
-        self.upload_words(slot, key, buffer);
-        Ok(())
-    }
-
-    /// As [`Self::upload`] for u32 data.
-    pub(crate) fn upload_u32(&mut self, slot: Slot, key: Key, make: impl FnOnce() -> Vec<u32>) -> Result<(), GpuError> {
+    /// Uploads `make()` (f32 or u32 words) into `slot` unless the slot already holds `key`.
+    pub(crate) fn upload<T: bytemuck::Pod>(
+        &mut self,
+        slot: Slot,
+        key: Key,
+        make: impl FnOnce() -> Vec<T>,
+    ) -> Result<(), GpuError> {
         if self.buffers.get(&slot).is_some_and(|b| b.key == key.id) {
             return Ok(());
         }

@@ -183,7 +183,7 @@ impl GpuRenderer {
             ModeTables::Refractive(r) => Some(&r.spectral),
         };
         if let Some(s) = spectral {
-            self.upload_u32(Slot::Table, Key::of(&s.km, 1), || s.km.packed_f16_pairs())?;
+            self.upload(Slot::Table, Key::of(&s.km, 1), || s.km.packed_f16_pairs())?;
             self.upload(Slot::Background, Key::of(&s.background, 1), || {
                 resources::pack_spectral_background(&s.background)
             })?;
@@ -199,7 +199,7 @@ impl GpuRenderer {
         }
         if variant.empty_space_skipping {
             let es = &scene.empty_space;
-            self.upload_u32(Slot::EmptyBricks, Key::of(es, 0), || es.empty.clone())?;
+            self.upload(Slot::EmptyBricks, Key::of(es, 0), || es.empty.clone())?;
         }
         self.dispatch(dataset_id, &variant, &frame_params(scene), started)
     }

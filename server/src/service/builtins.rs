@@ -5,7 +5,6 @@ use std::sync::Arc;
 
 use spectravol_shared::presets::Builtin;
 use spectravol_shared::render::background::BackgroundPattern as SharedPattern;
-use spectravol_shared::volume::VoxelData as SharedVoxels;
 
 use crate::api::types::{
     Background, BackgroundPattern, CameraSpec, MaterialPoint, MaterialRef, MaterialsSpec, OrbitCamera, TfPoint,
@@ -76,10 +75,11 @@ fn generate(preset: Builtin, small: Option<u32>) -> Result<NewDataset, String> {
         SharedPattern::Checker { .. } => Background::Pattern(BackgroundPattern::Checker),
     });
     let (lo, hi) = volume.value_range();
-    let (dtype, voxels) = match volume.data() {
-        SharedVoxels::U8(v) => (SourceDtype::U8, VoxelData::U8(v.clone())),
-        SharedVoxels::U16(v) => (SourceDtype::U16, VoxelData::U16(v.clone())),
+    let dtype = match volume.data() {
+        VoxelData::U8(_) => SourceDtype::U8,
+        VoxelData::U16(_) => SourceDtype::U16,
     };
+    let voxels = volume.data().clone();
     let (azimuth_deg, elevation_deg, distance) = preset.default_orbit();
     let default_camera = Some(CameraSpec::Orbit(OrbitCamera {
         azimuth_deg,

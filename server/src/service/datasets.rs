@@ -87,34 +87,14 @@ pub enum Endian {
     Big,
 }
 
-/// Voxel storage, x fastest, then y, then z.
-#[derive(Debug, Clone, PartialEq)]
-pub enum VoxelData {
-    U8(Vec<u8>),
-    U16(Vec<u16>),
-}
+/// Voxel storage, x fastest, then y, then z: the shared crate's type, so a dataset's voxels need no conversion
+/// on their way to a renderer's volume.
+pub use spectravol_shared::volume::VoxelData;
 
-impl VoxelData {
-    pub fn len(&self) -> usize {
-        match self {
-            VoxelData::U8(v) => v.len(),
-            VoxelData::U16(v) => v.len(),
-        }
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
-    pub fn byte_size(&self) -> u64 {
-        match self {
-            VoxelData::U8(v) => v.len() as u64,
-            VoxelData::U16(v) => v.len() as u64 * 2,
-        }
-    }
-
-    pub fn storage(&self) -> StorageType {
-        match self {
+impl StorageType {
+    /// How `voxels` are stored.
+    pub fn of(voxels: &VoxelData) -> StorageType {
+        match voxels {
             VoxelData::U8(_) => StorageType::U8,
             VoxelData::U16(_) => StorageType::U16,
         }
@@ -507,14 +487,14 @@ fn build(id: String, new: NewDataset, builtin: bool) -> Result<(DatasetMeta, Arc
             new.voxels.len()
         )));
     }
-    if new.voxels.storage() != new.dtype.storage() {
+    if StorageType::of(&new.voxels) != new.dtype.storage() {
         return Err(StoreError::Invalid(format!(
             "{:?} data must be stored as {:?}",
             new.dtype,
             new.dtype.storage()
         )));
     }
-    let storage = new.voxels.storage();
+    let storage = StorageType::of(&new.voxels);
     let max = storage.max_stored();
     let mut histogram = vec![0u64; HISTOGRAM_BINS];
     let (mut lo, mut hi) = (u32::MAX, 0u32);

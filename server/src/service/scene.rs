@@ -19,13 +19,13 @@ use spectravol_shared::render::{Classification, Scene, SceneBuilder};
 use spectravol_shared::spectrum::{SampledSpectrum, WavelengthGrid};
 use spectravol_shared::transfer::{RgbaTransferFunction, TransferPoint};
 use spectravol_shared::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
-use spectravol_shared::volume::{brick_min_max, MinMaxGrid, Volume, VoxelData as SharedVoxels};
+use spectravol_shared::volume::{brick_min_max, MinMaxGrid, Volume};
 
 use crate::api::types::{
     Background, BackgroundPattern, CameraSpec, GradientMethod, IorModel, IorSpec, MaterialRef, RenderMode,
 };
 use crate::service::backend::{RenderFailure, RenderFailureKind};
-use crate::service::datasets::{DatasetHandle, VoxelData};
+use crate::service::datasets::DatasetHandle;
 use crate::service::job::RenderJob;
 use crate::service::materials::OpticsLibrary;
 
@@ -83,10 +83,7 @@ impl SceneFactory {
             }
         } else {
             self.datasets.retain(|e| e.id != dataset.meta.id);
-            let data = match &*dataset.voxels {
-                VoxelData::U8(v) => SharedVoxels::U8(v.clone()),
-                VoxelData::U16(v) => SharedVoxels::U16(v.clone()),
-            };
+            let data = (*dataset.voxels).clone();
             let [lo, hi] = dataset.meta.value_range;
             let volume = Volume::new(dataset.meta.dims, dataset.meta.spacing, data, (lo, hi))
                 .map_err(|e| invalid(format!("dataset {}: {e}", dataset.meta.id)))?;

@@ -35,6 +35,13 @@ impl VoxelData {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
+    /// Bytes the voxels occupy.
+    pub fn byte_size(&self) -> u64 {
+        match self {
+            VoxelData::U8(v) => v.len() as u64,
+            VoxelData::U16(v) => v.len() as u64 * 2,
+        }
+    }
     /// Normalised value of the voxel at linear index `idx` (panics when out of range, like slice indexing).
     #[inline]
     pub fn normalised(&self, idx: usize) -> f32 {
