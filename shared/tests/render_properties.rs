@@ -6,7 +6,7 @@ use std::sync::Arc;
 use spectravol_shared::camera::{Camera, Projection};
 use spectravol_shared::material::map::MaterialMap;
 use spectravol_shared::material::{by_name, IndexOfRefraction, Material, SpectralCurve};
-use spectravol_shared::metric::diff_images;
+use spectravol_shared::metric::{diff_images, TOLERANCE};
 use spectravol_shared::render::fixtures::Fixture;
 use spectravol_shared::render::{render, Classification, Frame, RenderMode, Scene, SceneBuilder};
 use spectravol_shared::spectrum::WavelengthGrid;
@@ -183,4 +183,49 @@ fn thirty_one_bands_match_the_1nm_grid() {
     .unwrap();
     println!("31 bands vs 1 nm: {d:?}");
     assert!(d.mean < 0.5 && d.max < 2.0, "{d:?}");
+}
+
+/// The dispersion tolerance is a speed/accuracy lever: zero is the exact model; half a voxel stays within the
+/// central perceptual tolerance of it on the strongly dispersing glass sphere; any value stays finite.
+#[test]
+fn dispersion_tolerance_trades_fringe_accuracy_gradually() {
+    let scene = |tolerance: f32| {
+        let fixture = Fixture::GlassSphere;
+        let mut b = fixture.builder(48, 64);
+        b.dispersion_tolerance = tolerance;
+        let c = fixture.classification(RenderMode::SpectralRefractive, &b.volume, 16);
+        b.build(&c).unwrap()
+    };
+    let exact = render(&scene(0.0));
+    let mut diffs = Vec::new();
+    for tolerance in [0.5f32, 4.0, 16.0, 1e-6, 1e-3, 0.01, 0.03] {
+        let frame = render(&scene(tolerance));
+        assert_finite(&frame);
+        diffs.push(diff_images(&exact.srgb8, &frame.srgb8).unwrap());
+    }
+    for d in &diffs {
+        eprintln!("{d:?}");
+    }
+    eprintln!(
+        "against the exact model: 0.5 voxel {:?}, 4 voxels {:?}, 16 voxels {:?}",
+        diffs[0], diffs[1], diffs[2]
+    );
+    if let Err(e) = TOLERANCE.check(&diffs[0]) {
+        panic!("tolerance 0.5 voxel against the exact model: {e}");
+    }
+    assert!(
+        diffs[2].max > 0.0,
+        "a 16-voxel tolerance must change the dispersive image"
+    );
+}
+
+#[test]
+fn the_dispersion_tolerance_is_validated() {
+    for bad in [-0.1f32, f32::NAN, f32::INFINITY, 1000.0] {
+        let fixture = Fixture::GlassSphere;
+        let mut b = fixture.builder(16, 16);
+        b.dispersion_tolerance = bad;
+        let c = fixture.classification(RenderMode::SpectralRefractive, &b.volume, 8);
+        assert!(b.build(&c).is_err(), "tolerance {bad} must be refused");
+    }
 }

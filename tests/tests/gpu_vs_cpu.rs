@@ -211,3 +211,36 @@ fn unit_index_everywhere_renders_like_the_spectral_mode() {
     let d = compare(&mut r, &refractive, 400, "unit index vs CPU refractive");
     TOLERANCE.check(&d).unwrap_or_else(|e| panic!("{e}"));
 }
+
+/// Dispersed bands sharing samples within a radius (`dispersion_tolerance`): the GPU's packets (a stack of band
+/// ranges) against the CPU's (recursion), on the strongly dispersing glass sphere and on a head whose skull is BK7.
+#[test]
+fn packets_of_dispersed_bands_match_the_cpu_reference() {
+    let Some(mut r) = renderer() else { return };
+    let mut failures = Vec::new();
+    for (id, fixture) in [(40, Fixture::GlassSphere), (41, Fixture::Head)] {
+        for tolerance in [0.5f32, 4.0] {
+            let mut b = fixture.builder(N, SIZE);
+            b.dispersion_tolerance = tolerance;
+            let c = if fixture == Fixture::Head {
+                let grid = Arc::new(WavelengthGrid::visible(BANDS).unwrap_or_else(|e| panic!("{e}")));
+                let m =
+                    |n: &str| spectravol_shared::material::by_name(n).unwrap_or_else(|| panic!("library material {n}"));
+                let d = |v: f64| b.volume.to_data_units(v);
+                let (air, soft, bk7) = (m("air"), m("soft-tissue"), m("bk7"));
+                let points = [(d(0.0), &air), (d(0.1), &air), (d(0.2), &soft), (d(0.9), &bk7)];
+                let map = MaterialMap::from_materials(&grid, &points).unwrap_or_else(|e| panic!("{e}"));
+                Classification::Refractive { map, grid }
+            } else {
+                fixture.classification(RenderMode::SpectralRefractive, &b.volume, BANDS)
+            };
+            let scene = b.build(&c).unwrap_or_else(|e| panic!("{e}"));
+            let what = format!("{} dispersion tolerance {tolerance}", fixture.name());
+            let d = compare(&mut r, &scene, id, &what);
+            if let Err(e) = TOLERANCE.check(&d) {
+                failures.push(format!("{what}: {e}"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}

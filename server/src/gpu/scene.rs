@@ -84,7 +84,7 @@ pub fn frame_params(scene: &Scene) -> FrameParams {
         dims: volume.dims(),
         brick_size: es.brick,
         bricks: es.bricks,
-        _pad0: 0,
+        share_radius_mm: scene.share_radius_mm,
         ambient: shading.ambient,
         diffuse: shading.diffuse,
         min_spacing: volume.min_spacing(),

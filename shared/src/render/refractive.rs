@@ -2,9 +2,15 @@
 //!
 //! All bands march together as one bundle while they share a path. Where the index of refraction changes between
 //! two samples, the ray refracts (eq. 8) or is totally reflected (eq. 9) about the gradient; if the bands would
-//! leave the interface in different directions (dispersion), the bundle splits and every band follows its own path
-//! from there on. A non-dispersive scene therefore never pays for per-band paths, and a scene whose index is the
-//! same everywhere never refracts. Total internal reflections are capped per path (`max_reflections`); beyond the
+//! leave the interface in different directions (dispersion), the bundle becomes a [`Packet`]: every band follows its
+//! own path from there on (its own direction, reflections and background point), but the bands share the volume
+//! samples of their middle band while each band's own sample point lies within the scene's share radius
+//! ([`Scene::share_radius_mm`], the user's `dispersion_tolerance` in voxels) of the middle band's. A packet whose
+//! bands spread further is halved, down to single bands. A radius of zero is the exact model (only bands on
+//! identical points share samples); a positive radius bounds the distance between any band's true sample point
+//! and the point where it was sampled, and buys a cost close to one path until the bands spread. A
+//! non-dispersive scene therefore never pays for per-band paths, and a scene whose index is the same everywhere
+//! never refracts. Total internal reflections are capped per path (`max_reflections`); beyond the
 //! cap a would-be reflection lets the ray continue straight. Outside the volume is air (n = 1).
 
 use glam::Vec3;
@@ -107,20 +113,8 @@ fn march<const N: usize>(
             let first = refract(path.dir, gradient, path.n_prev[lo], n_cur[lo]);
             let shared = (lo + 1..hi).all(|b| same(first, refract(path.dir, gradient, path.n_prev[b], n_cur[b])));
             if !shared {
-                for b in lo..hi {
-                    let mut single = path;
-                    if bend(
-                        &mut single,
-                        refract(path.dir, gradient, path.n_prev[b], n_cur[b]),
-                        scene,
-                    ) {
-                        single.steps += 1;
-                    } else {
-                        single.n_prev[b] = n_cur[b];
-                        finish_step(scene, tables, &mut single, v, p, b, b + 1, &mut r_l, &mut t_l);
-                    }
-                    march(scene, tables, single, b, b + 1, out);
-                }
+                // The packet takes this sample again, now band by band.
+                march_packet(scene, tables, Packet::from_path(&path, lo, hi), lo, hi, out);
                 return;
             }
             if bend(&mut path, first, scene) {
@@ -185,6 +179,166 @@ impl<const N: usize> Path<N> {
     #[inline]
     fn at(&self, step_mm: f32, fraction: f32) -> Vec3 {
         self.origin + self.dir * ((self.along as f32 + fraction) * step_mm)
+    }
+}
+
+/// Bands that have dispersed: each keeps its own path; the packet samples the volume at its middle band's point
+/// (see the module comment).
+#[derive(Clone, Copy)]
+struct Packet<const N: usize> {
+    origin: [Vec3; N],
+    dir: [Vec3; N],
+    along: [u32; N],
+    reflections: [u32; N],
+    n_prev: [f32; N],
+    /// Samples taken or skipped, the same for every band of the packet.
+    steps: u32,
+    stack: Stack<N>,
+}
+
+impl<const N: usize> Packet<N> {
+    fn from_path(path: &Path<N>, lo: usize, hi: usize) -> Self {
+        let mut p = Packet {
+            origin: [Vec3::ZERO; N],
+            dir: [Vec3::ZERO; N],
+            along: [0; N],
+            reflections: [0; N],
+            n_prev: path.n_prev,
+            steps: path.steps,
+            stack: path.stack,
+        };
+        for b in lo..hi {
+            p.origin[b] = path.origin;
+            p.dir[b] = path.dir;
+            p.along[b] = path.along;
+            p.reflections[b] = path.reflections;
+        }
+        p
+    }
+
+    /// Band `b`'s position `fraction` of a step past its current step's start.
+    #[inline]
+    fn at(&self, b: usize, step_mm: f32, fraction: f32) -> Vec3 {
+        self.origin[b] + self.dir[b] * ((self.along[b] as f32 + fraction) * step_mm)
+    }
+
+    /// [`bend`] for band `b`.
+    fn bend(&mut self, b: usize, interaction: Interaction, scene: &Scene) -> bool {
+        let mut one = Path::<1> {
+            origin: self.origin[b],
+            dir: self.dir[b],
+            along: self.along[b],
+            n_prev: [0.0],
+            reflections: self.reflections[b],
+            steps: 0,
+            stack: Stack::clear(),
+        };
+        let reflected = bend(&mut one, interaction, scene);
+        self.origin[b] = one.origin;
+        self.dir[b] = one.dir;
+        self.along[b] = one.along;
+        self.reflections[b] = one.reflections;
+        reflected
+    }
+
+    /// [`finish_step`] for band `b`: the layer of value `v`, shaded for the band's own direction.
+    #[allow(clippy::too_many_arguments)]
+    fn add_layer(
+        &mut self,
+        scene: &Scene,
+        tables: &RefractiveTables,
+        v: f32,
+        gradient: Vec3,
+        b: usize,
+        r_l: &mut [f32; N],
+        t_l: &mut [f32; N],
+    ) {
+        tables.spectral.km.lookup_bands(v, b..b + 1, r_l, t_l);
+        if let Some(sh) = scene.shading {
+            r_l[b] *= shading_factor(gradient, self.dir[b], scene.volume.min_spacing(), sh);
+        }
+        self.stack.add_layer(b, b + 1, r_l, t_l);
+        self.along[b] += 1;
+    }
+
+    /// True when every band's point `along + skip + 0.5` lies within the share radius of the leader's.
+    fn shares_samples(&self, lo: usize, hi: usize, leader: usize, skip: u32, scene: &Scene) -> bool {
+        let dt = scene.step_mm;
+        let at = |b: usize| self.origin[b] + self.dir[b] * ((self.along[b] + skip) as f32 + 0.5) * dt;
+        let centre = at(leader);
+        let r2 = scene.share_radius_mm * scene.share_radius_mm;
+        (lo..hi).all(|b| at(b).distance_squared(centre) <= r2)
+    }
+}
+
+/// Marches the packet of bands `lo..hi` (see the module comment), writing their final reflectance into `out`.
+#[allow(clippy::needless_range_loop)] // bands index several parallel arrays
+fn march_packet<const N: usize>(
+    scene: &Scene,
+    tables: &RefractiveTables,
+    mut pk: Packet<N>,
+    lo: usize,
+    hi: usize,
+    out: &mut [f32; N],
+) {
+    let volume = &scene.volume;
+    let dt = scene.step_mm;
+    let leader = (lo + hi - 1) / 2;
+    let (mut r_l, mut t_l, mut n_cur) = ([0f32; N], [0f32; N], [0f32; N]);
+    while pk.steps < scene.max_steps {
+        if hi - lo > 1 && !pk.shares_samples(lo, hi, leader, 0, scene) {
+            let mid = lo + (hi - lo) / 2;
+            march_packet(scene, tables, pk, lo, mid, out);
+            march_packet(scene, tables, pk, mid, hi, out);
+            return;
+        }
+        let p = volume.world_to_texture(pk.at(leader, dt, 0.5));
+        if !inside_unit_cube(p) {
+            break;
+        }
+        // Empty bricks are clear air: skip them, unless a band is leaving a denser medium here. A packet skips only
+        // as far as its bands still share samples, so that no band jumps over what it should have seen.
+        if pk.n_prev[lo..hi].iter().all(|&n| (n - 1.0).abs() <= SAME_INDEX) {
+            if let Some(brick) = scene.empty_space.empty_brick_at(p) {
+                let start = pk.at(leader, dt, 0.0);
+                let a = volume.world_to_texture(start);
+                let exit = scene
+                    .empty_space
+                    .brick_exit(brick, a, volume.world_to_texture(start + pk.dir[leader]) - a);
+                let skip = ((exit / dt - 0.5).ceil().max(0.0) as u32).min(scene.max_steps - pk.steps);
+                if skip > 0 && (hi - lo == 1 || pk.shares_samples(lo, hi, leader, skip, scene)) {
+                    pk.along[lo..hi].iter_mut().for_each(|a| *a += skip);
+                    pk.steps += skip;
+                    continue;
+                }
+            }
+        }
+        let v = volume.sample(p);
+        tables.ior.lookup_ior_bands(v, lo..hi, &mut n_cur);
+        let gradient = if (lo..hi).any(|b| (n_cur[b] - pk.n_prev[b]).abs() > SAME_INDEX) || scene.shading.is_some() {
+            scene.gradient(p)
+        } else {
+            Vec3::ZERO
+        };
+        for b in lo..hi {
+            if (n_cur[b] - pk.n_prev[b]).abs() > SAME_INDEX {
+                let turn = refract(pk.dir[b], gradient, pk.n_prev[b], n_cur[b]);
+                if pk.bend(b, turn, scene) {
+                    // Totally reflected: this band stays in its medium and never enters the sampled one.
+                    continue;
+                }
+            }
+            pk.n_prev[b] = n_cur[b];
+            pk.add_layer(scene, tables, v, gradient, b, &mut r_l, &mut t_l);
+        }
+        pk.steps += 1;
+        if pk.stack.is_opaque(lo, hi) {
+            out[lo..hi].copy_from_slice(&pk.stack.r[lo..hi]);
+            return;
+        }
+    }
+    for b in lo..hi {
+        background(scene, tables, &pk.stack, pk.at(b, dt, 0.0), pk.dir[b], b, b + 1, out);
     }
 }
 

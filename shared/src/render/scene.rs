@@ -93,6 +93,9 @@ pub struct Scene {
     pub step_mm: f32,
     pub max_steps: u32,
     pub max_reflections: u32,
+    /// Dispersed bands share the samples of their group's middle band while every band's own sample point lies
+    /// within this distance (mm) of it; see [`SceneBuilder::dispersion_tolerance`].
+    pub share_radius_mm: f32,
     pub shading: Option<Shading>,
     pub gradients: Gradients,
     pub empty_space: Arc<EmptySpaceGrid>,
@@ -213,6 +216,8 @@ pub enum SceneError {
     TooManySteps { step: f32, max: u32 },
     #[error("bands: the material map has {map} bands but the wavelength grid has {grid}")]
     Bands { map: usize, grid: usize },
+    #[error("dispersion_tolerance must be finite and in 0..={MAX_DISPERSION_TOLERANCE} (voxels), got {0}")]
+    DispersionTolerance(f32),
     #[error("bands must be at most {MAX_BANDS}")]
     TooManyBands,
     #[error("materials: {0}")]
@@ -222,6 +227,9 @@ pub enum SceneError {
     #[error("volume: {0}")]
     Volume(String),
 }
+
+/// Largest dispersion tolerance, in voxels: beyond a few voxels the colour fringes dispersion makes are gone anyway.
+pub const MAX_DISPERSION_TOLERANCE: f32 = 16.0;
 
 /// Largest image side accepted by the builder (the service sets its own, lower limit on pixels).
 pub const MAX_IMAGE_SIDE: u32 = 8192;
@@ -238,6 +246,12 @@ pub struct SceneBuilder {
     pub step: f32,
     pub max_steps: u32,
     pub max_reflections: u32,
+    /// How far, in voxels (of the smallest spacing), a dispersed band's sample point may lie from the point where it
+    /// is sampled. Every band follows its own path (directions, reflections, background), but neighbouring bands
+    /// share the volume samples of their middle band while their own points are within this radius of it, so a
+    /// packet of bands costs about one path until it spreads. 0 (the default) is the exact model, where every band
+    /// that disperses is sampled on its own path.
+    pub dispersion_tolerance: f32,
     pub shading: Option<Shading>,
     pub gradients: Gradients,
     pub background: Arc<BackgroundImage>,
@@ -255,6 +269,7 @@ impl SceneBuilder {
             step: 0.5,
             max_steps: DEFAULT_MAX_STEPS,
             max_reflections: crate::optics::refraction::DEFAULT_MAX_REFLECTIONS,
+            dispersion_tolerance: 0.0,
             shading: Some(Shading::default()),
             gradients: Gradients::OnTheFly(GradientOperator::CentralDifference),
             background: Arc::new(BackgroundImage::solid(Rgb::WHITE)),
@@ -274,10 +289,16 @@ impl SceneBuilder {
         if !(self.step.is_finite() && self.step > 0.0) {
             return Err(SceneError::Step(self.step));
         }
+        if !(self.dispersion_tolerance.is_finite()
+            && (0.0..=MAX_DISPERSION_TOLERANCE).contains(&self.dispersion_tolerance))
+        {
+            return Err(SceneError::DispersionTolerance(self.dispersion_tolerance));
+        }
         let volume = self.volume;
         let step_mm = self.step * volume.min_spacing();
         let (lo, hi) = volume.bounds();
         let diagonal = (hi - lo).length();
+        let share_radius_mm = self.dispersion_tolerance * volume.min_spacing();
         if diagonal / step_mm > self.max_steps as f32 {
             return Err(SceneError::TooManySteps {
                 step: self.step,
@@ -365,6 +386,7 @@ impl SceneBuilder {
             step_mm,
             max_steps: self.max_steps,
             max_reflections: self.max_reflections,
+            share_radius_mm,
             shading: self.shading,
             gradients: self.gradients,
             empty_space: Arc::new(empty_space),

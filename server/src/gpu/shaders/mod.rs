@@ -213,7 +213,8 @@ pub struct FrameParams {
     /// Voxels per empty-space brick side.
     pub brick_size: u32,
     pub bricks: [u32; 3],
-    pub _pad0: u32,
+    /// `shared::render::Scene::share_radius_mm`.
+    pub share_radius_mm: f32,
     pub ambient: f32,
     pub diffuse: f32,
     pub min_spacing: f32,
@@ -250,7 +251,7 @@ const PARAMS_WGSL: &str = "struct Params {
     dims: vec3<u32>,
     brick_size: u32,
     bricks: vec3<u32>,
-    _pad0: u32,
+    share_radius_mm: f32,
     ambient: f32,
     diffuse: f32,
     min_spacing: f32,

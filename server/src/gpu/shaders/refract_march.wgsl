@@ -1,7 +1,10 @@
 // Refractive mode (render::refractive): the bands march as one bundle; where the index changes the ray refracts or
 // is totally reflected about the gradient. The DISPERSIVE variant keeps an index per band and, where the bands
-// leave an interface in different directions, splits: every band continues alone from the saved state. Without
-// DISPERSIVE the index is the same in every band, so the bundle never splits and one index per entry suffices.
+// leave an interface in different directions, turns the bundle into a packet (render::refractive::Packet): every
+// band keeps its own path, and the packet samples the volume at its middle band's point while every band's point
+// lies within P.share_radius_mm of it; a packet that spreads further is halved (a small stack of band ranges
+// replaces the CPU's recursion). Without DISPERSIVE the index is the same in every band, so the bundle never
+// splits and one index per entry suffices.
 // Positions are `origin + dir * ((along + fraction) * step)`, computed afresh rather than accumulated.
 
 const SAME_INDEX: f32 = 1e-6;
@@ -130,85 +133,43 @@ fn same(a: Interaction, b: Interaction) -> bool {
     return a.kind == NO_INTERFACE || all(abs(a.d - b.d) <= vec3<f32>(SAME_DIRECTION));
 }
 
-// One band's path after a split.
-struct One {
-    path: Path,
-    n_prev: f32,
-    r: f32,
-    t: f32,
+// Packet state: one path per band, plus the bands' indices and stacks in the main function's lane arrays.
+var<private> pk_origin: array<vec3<f32>, BANDS>;
+var<private> pk_dir: array<vec3<f32>, BANDS>;
+var<private> pk_along: array<u32, BANDS>;
+var<private> pk_reflections: array<u32, BANDS>;
+
+fn pk_path(b: u32) -> Path {
+    var p: Path;
+    p.origin = pk_origin[b];
+    p.dir = pk_dir[b];
+    p.along = pk_along[b];
+    p.reflections = pk_reflections[b];
+    p.steps = 0u;
+    return p;
 }
 
-// refractive::finish_step for one band.
-fn finish_one(one_in: One, tp: Tpos, p: vec3<f32>, band: u32, g: vec3<f32>) -> One {
-    var one = one_in;
-    let l = km_lookup(tp, band / 4u);
-    var r_l = l.r[band % 4u];
-    let t_l = l.t[band % 4u];
-//#if SHADING
-    r_l *= shading_factor(g, one.path.dir);
-//#endif
-    let den = max((1.0 - one.r) + one.r * (1.0 - r_l), MIN_POSITIVE);
-    one.r = min(one.r + one.t * one.t * r_l / den, 1.0);
-    one.t = one.t * t_l / den;
-    one.path.along += 1u;
-    one.path.steps += 1u;
-    return one;
+fn pk_at(b: u32, skip: u32, fraction: f32) -> vec3<f32> {
+    return pk_origin[b] + pk_dir[b] * ((f32(pk_along[b] + skip) + fraction) * P.step_mm);
 }
 
-// refractive::march for the single band `band`, to its final reflectance (it never splits again).
-fn march_one(one_in: One, band: u32) -> f32 {
-    var one = one_in;
-    let j = band / 4u;
-    let c = band % 4u;
-    loop {
-        if (one.path.steps >= P.max_steps) {
-            break;
-        }
-        let p = to_tex(path_at(one.path, 0.5));
-        if (!inside_unit_cube(p)) {
-            break;
-        }
-//#if ESS
-        if (abs(one.n_prev - 1.0) <= SAME_INDEX) {
-            let skip = ess_skip(one.path, p);
-            if (skip > 0u) {
-                one.path.along += skip;
-                one.path.steps += skip;
-                continue;
-            }
-        }
-//#endif
-        let tp = locate(sample_volume(p));
-        let n_cur = ior4(tp, j)[c];
-        var g = vec3<f32>(0.0);
-        var have_g = false;
-        if (abs(n_cur - one.n_prev) > SAME_INDEX) {
-            g = gradient(p);
-            have_g = true;
-            let bent = bend(one.path, refract(one.path.dir, g, one.n_prev, n_cur));
-            one.path = bent.path;
-            if (bent.reflected) {
-                // Totally reflected: the ray stays in its medium and never enters the sampled one.
-                one.path.steps += 1u;
-                continue;
-            }
-        }
-        one.n_prev = n_cur;
-//#if SHADING
-        if (!have_g) {
-            g = gradient(p);
-        }
-//#endif
-        one = finish_one(one, tp, p, band, g);
-        if (one.t < P.min_transmittance) {
-            return one.r;
+// Packet::shares_samples.
+fn shares_samples(lo: u32, hi: u32, leader: u32, skip: u32) -> bool {
+    let centre = pk_at(leader, skip, 0.5);
+    let r2 = P.share_radius_mm * P.share_radius_mm;
+    for (var b = lo; b < hi; b += 1u) {
+        let d = pk_at(b, skip, 0.5) - centre;
+        if (dot(d, d) > r2) {
+            return false;
         }
     }
-    // refractive::background for this band.
-    let bt = background_taps(path_at(one.path, 0.0), one.path.dir);
-    let r_b = background4(bt, j)[c];
-    let den = max((1.0 - one.r) + one.r * (1.0 - r_b), MIN_POSITIVE);
-    return clamp(one.r + one.t * one.t * r_b / den, 0.0, 1.0);
+    return true;
+}
+
+// Lanes of group j inside the band range lo..hi.
+fn lane_in(j: u32, lo: u32, hi: u32) -> vec4<bool> {
+    let b = vec4<u32>(4u * j) + vec4<u32>(0u, 1u, 2u, 3u);
+    return b >= vec4<u32>(lo) & b < vec4<u32>(hi);
 }
 //#endif
 
@@ -238,6 +199,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     path.reflections = 0u;
     path.steps = 0u;
     var is_opaque = false;
+//#if DISPERSIVE
+    var packet = false;
+//#endif
     let hit = box_hit(ray.o, ray.d);
     if (hit.x <= hit.y) {
         path.origin = ray.o + ray.d * hit.x;
@@ -297,26 +261,15 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                     }
                 }
                 if (!shared_path) {
-                    var rgb = vec3<f32>(0.0);
-                    for (var band = 0u; band < BANDS; band += 1u) {
-                        let j = band / 4u;
-                        let c = band % 4u;
-                        var one: One;
-                        one.n_prev = n_prev[j][c];
-                        one.r = acc[j].r[c];
-                        one.t = acc[j].t[c];
-                        let bent = bend(path, refract(path.dir, g, one.n_prev, n_cur[j][c]));
-                        one.path = bent.path;
-                        if (bent.reflected) {
-                            one.path.steps += 1u;
-                        } else {
-                            one.n_prev = n_cur[j][c];
-                            one = finish_one(one, tp, p, band, g);
-                        }
-                        rgb += march_one(one, band) * weight_rgb(band);
+                    // The packet takes this sample again, band by band.
+                    for (var b = 0u; b < BANDS; b += 1u) {
+                        pk_origin[b] = path.origin;
+                        pk_dir[b] = path.dir;
+                        pk_along[b] = path.along;
+                        pk_reflections[b] = path.reflections;
                     }
-                    store_rgb(gid.x, gid.y, rgb);
-                    return;
+                    packet = true;
+                    break;
                 }
                 let bent = bend(path, first);
 //#else
@@ -353,6 +306,143 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             }
         }
     }
+//#if DISPERSIVE
+    if (packet) {
+        // refractive::march_packet, depth first: the lower half of a halved packet first.
+        var stack: array<vec3<u32>, 8>;
+        stack[0] = vec3<u32>(0u, BANDS, path.steps);
+        var sp = 1u;
+        var rgb_p = vec3<f32>(0.0);
+        loop {
+            if (sp == 0u) {
+                break;
+            }
+            sp -= 1u;
+            let lo = stack[sp].x;
+            let hi = stack[sp].y;
+            var steps = stack[sp].z;
+            let leader = (lo + hi - 1u) / 2u;
+            let j0 = lo / 4u;
+            let j1 = (hi + 3u) / 4u;
+            var halved = false;
+            var opaque = false;
+            loop {
+                if (steps >= P.max_steps) {
+                    break;
+                }
+                // Bisection depth is at most log2(BANDS) + 1 < 8, so the stack never overflows.
+                if (hi - lo > 1u && sp + 2u <= 8u && !shares_samples(lo, hi, leader, 0u)) {
+                    let mid = lo + (hi - lo) / 2u;
+                    stack[sp] = vec3<u32>(mid, hi, steps);
+                    stack[sp + 1u] = vec3<u32>(lo, mid, steps);
+                    sp += 2u;
+                    halved = true;
+                    break;
+                }
+                let p = to_tex(pk_at(leader, 0u, 0.5));
+                if (!inside_unit_cube(p)) {
+                    break;
+                }
+//#if ESS
+                // Skip empty bricks only as far as the bands still share samples.
+                var air = true;
+                for (var j = j0; j < j1; j += 1u) {
+                    let clear = abs(n_prev[j] - 1.0) <= vec4<f32>(SAME_INDEX);
+                    air = air && all(select(vec4<bool>(true), clear, lane_in(j, lo, hi)));
+                }
+                if (air) {
+                    var lp = pk_path(leader);
+                    lp.steps = steps;
+                    let skip = ess_skip(lp, p);
+                    if (skip > 0u && (hi - lo == 1u || shares_samples(lo, hi, leader, skip))) {
+                        for (var b = lo; b < hi; b += 1u) {
+                            pk_along[b] += skip;
+                        }
+                        steps += skip;
+                        continue;
+                    }
+                }
+//#endif
+                let tp = locate(sample_volume(p));
+                var n_cur: array<vec4<f32>, BANDS4>;
+                var at_interface = false;
+                for (var j = j0; j < j1; j += 1u) {
+                    n_cur[j] = ior4(tp, j);
+                    let moved = abs(n_cur[j] - n_prev[j]) > vec4<f32>(SAME_INDEX);
+                    at_interface = at_interface || any(moved & lane_in(j, lo, hi));
+                }
+                var g = vec3<f32>(0.0);
+//#if SHADING
+                g = gradient(p);
+//#else
+                if (at_interface) {
+                    g = gradient(p);
+                }
+//#endif
+                var tmax = 0.0;
+                for (var j = j0; j < j1; j += 1u) {
+                    var take = lane_in(j, lo, hi);
+                    var f = vec4<f32>(1.0);
+                    for (var c = 0u; c < 4u; c += 1u) {
+                        if (!take[c]) {
+                            continue;
+                        }
+                        let b = 4u * j + c;
+                        if (abs(n_cur[j][c] - n_prev[j][c]) > SAME_INDEX) {
+                            let bent = bend(pk_path(b), refract(pk_dir[b], g, n_prev[j][c], n_cur[j][c]));
+                            pk_origin[b] = bent.path.origin;
+                            pk_dir[b] = bent.path.dir;
+                            pk_along[b] = bent.path.along;
+                            pk_reflections[b] = bent.path.reflections;
+                            if (bent.reflected) {
+                                // Totally reflected: this band stays in its medium and never enters the sampled one.
+                                take[c] = false;
+                                continue;
+                            }
+                        }
+//#if SHADING
+                        f[c] = shading_factor(g, pk_dir[b]);
+//#endif
+                        pk_along[b] += 1u;
+                    }
+                    var l = km_lookup(tp, j);
+                    l.r *= f;
+                    let composed = compose4(acc[j], l);
+                    acc[j].r = select(acc[j].r, composed.r, take);
+                    acc[j].t = select(acc[j].t, composed.t, take);
+                    n_prev[j] = select(n_prev[j], n_cur[j], take);
+                    tmax = max(tmax, max_t4(select(vec4<f32>(0.0), acc[j].t, lane_in(j, lo, hi)), j));
+                }
+                steps += 1u;
+                if (tmax < P.min_transmittance) {
+                    opaque = true;
+                    break;
+                }
+            }
+            if (halved) {
+                continue;
+            }
+            if (opaque) {
+                for (var j = j0; j < j1; j += 1u) {
+                    rgb_p += to_rgb4(select(vec4<f32>(0.0), acc[j].r, lane_in(j, lo, hi)), j);
+                }
+            } else {
+                // refractive::background, band by band from each band's own end point.
+                for (var b = lo; b < hi; b += 1u) {
+                    let j = b / 4u;
+                    let c = b % 4u;
+                    let r_b = background4(background_taps(pk_at(b, 0u, 0.0), pk_dir[b]), j)[c];
+                    let r = acc[j].r[c];
+                    let t = acc[j].t[c];
+                    let den = max((1.0 - r) + r * (1.0 - r_b), MIN_POSITIVE);
+                    rgb_p += clamp(r + t * t * r_b / den, 0.0, 1.0) * weight_rgb(b);
+                }
+            }
+        }
+        store_rgb(gid.x, gid.y, rgb_p);
+        return;
+    }
+//#endif
     var rgb = vec3<f32>(0.0);
     if (is_opaque) {
         for (var j = 0u; j < BANDS4; j += 1u) {

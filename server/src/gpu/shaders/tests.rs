@@ -35,7 +35,7 @@ fn variants_contain_only_their_code() {
         assert_eq!(src.contains("fn shading_factor("), v.shading, "{}", v.label());
         assert_eq!(src.contains("empty_bricks"), v.empty_space_skipping, "{}", v.label());
         let dispersive = matches!(v.mode, ShaderMode::KmDispersive { .. });
-        assert_eq!(src.contains("fn march_one("), dispersive, "{}", v.label());
+        assert_eq!(src.contains("fn shares_samples("), dispersive, "{}", v.label());
         assert_eq!(src.contains("grad_tex"), v.uses_gradient_texture(), "{}", v.label());
         assert_eq!(src.contains("fn gradient("), v.needs_gradient(), "{}", v.label());
         assert!(!src.contains("//#"), "{}: unprocessed directive", v.label());
@@ -84,7 +84,7 @@ fn frame_params_layout_matches_wgsl() {
         ("dims", offset_of!(FrameParams, dims)),
         ("brick_size", offset_of!(FrameParams, brick_size)),
         ("bricks", offset_of!(FrameParams, bricks)),
-        ("_pad0", offset_of!(FrameParams, _pad0)),
+        ("share_radius_mm", offset_of!(FrameParams, share_radius_mm)),
         ("ambient", offset_of!(FrameParams, ambient)),
         ("diffuse", offset_of!(FrameParams, diffuse)),
         ("min_spacing", offset_of!(FrameParams, min_spacing)),
