@@ -96,6 +96,12 @@ pub fn document() -> Value {
             false,
             "",
         ),
+        query_param(
+            "dispersion_tolerance",
+            json!({ "type": "number", "minimum": 0, "maximum": 16, "default": 0.5 }),
+            false,
+            DISPERSION_TOLERANCE_DOC,
+        ),
     ];
     let png_response = json!({
         "description": "the rendered frame (sRGB PNG)",
@@ -208,7 +214,9 @@ pub fn document() -> Value {
                     "materials": { "$ref": "#/components/schemas/Materials" },
                     "background": { "allOf": [{ "$ref": "#/components/schemas/Background" }],
                         "description": "the dataset's default_background when omitted, else black" },
-                    "max_reflections": { "type": "integer", "minimum": 0, "maximum": 32, "default": 5 }
+                    "max_reflections": { "type": "integer", "minimum": 0, "maximum": 32, "default": 5 },
+                    "dispersion_tolerance": { "type": "number", "minimum": 0, "maximum": 16, "default": 0.5,
+                        "description": DISPERSION_TOLERANCE_DOC }
                 }
             },
             "Camera": { "oneOf": [ { "$ref": "#/components/schemas/OrbitCamera" }, { "$ref": "#/components/schemas/LookAtCamera" } ] },
@@ -292,3 +300,8 @@ pub fn document() -> Value {
         } }
     })
 }
+
+/// What `dispersion_tolerance` does, for both forms of the render request.
+const DISPERSION_TOLERANCE_DOC: &str = "spectral_refractive mode, voxels: once the bands disperse, each follows its \
+    own path, but neighbouring bands share the volume samples of their middle band while their own sample points \
+    lie within this distance of it; 0 samples every band on its own path (exact, slowest)";

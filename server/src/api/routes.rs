@@ -6,7 +6,7 @@ use crate::api::openapi;
 use crate::api::png::encode_png;
 use crate::api::types::{
     Background, CameraSpec, LookAtCamera, OrbitCamera, RenderRequest, RenderSettings, DEFAULT_BANDS,
-    DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
+    DEFAULT_DISPERSION_TOLERANCE, DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
 };
 use crate::formats::{self, Format, FormatError, ReadLimits};
 use crate::service::datasets::{
@@ -504,6 +504,7 @@ pub const RENDER_QUERY_PARAMS: &[&str] = &[
     "materials",
     "background",
     "max_reflections",
+    "dispersion_tolerance",
 ];
 
 /// Builds a [`RenderRequest`] from query parameters; the camera is an orbit unless `eye` is given.
@@ -579,6 +580,7 @@ pub fn render_request_from_query(query: Option<&str>) -> Result<RenderRequest, A
         })?);
     }
     req.max_reflections = q.take("max_reflections")?.unwrap_or(DEFAULT_MAX_REFLECTIONS);
+    req.dispersion_tolerance = q.take("dispersion_tolerance")?.unwrap_or(DEFAULT_DISPERSION_TOLERANCE);
     q.finish()?;
     Ok(req)
 }

@@ -438,9 +438,10 @@ fn every_render_query_parameter_is_accepted() {
     let q = "dataset=cube&width=8&height=8&azimuth=10&elevation=5&distance=3&target=0,0,0&fov=40&orthographic=false\
              &mode=spectral&step=1&bands=16&renderer=cpu&shading=false&gradient=sobel&precomputed_gradients=true\
              &transfer_function=%7B%22points%22%3A%5B%5D%7D&materials=%7B%22points%22%3A%5B%5D%7D&background=0.1,0.2,0.3\
-             &max_reflections=2";
+             &max_reflections=2&dispersion_tolerance=0.25";
     let req = render_request_from_query(Some(q)).unwrap();
     assert_eq!(req.mode, RenderMode::Spectral);
+    assert_eq!(req.dispersion_tolerance, 0.25);
     assert_eq!(req.background, Some(Background::Color([0.1, 0.2, 0.3])));
     assert_eq!(req.gradient, GradientMethod::Sobel);
     let q = "dataset=cube&width=8&height=8&eye=1,2,3&target=0,0,0&up=0,0,1&background=squares";
@@ -618,6 +619,24 @@ fn bad_render_bodies() -> Vec<(String, StatusCode, &'static str, Option<&'static
         (with("mode", json!("xray")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("mode")),
         (with("renderer", json!("gpu")), S::UNPROCESSABLE_ENTITY, "renderer_unavailable", Some("renderer")),
         (with("max_reflections", json!(1000)), S::UNPROCESSABLE_ENTITY, "out_of_range", Some("max_reflections")),
+        (
+            with("dispersion_tolerance", json!(-0.5)),
+            S::UNPROCESSABLE_ENTITY,
+            "out_of_range",
+            Some("dispersion_tolerance"),
+        ),
+        (
+            with("dispersion_tolerance", json!(17)),
+            S::UNPROCESSABLE_ENTITY,
+            "out_of_range",
+            Some("dispersion_tolerance"),
+        ),
+        (
+            with("dispersion_tolerance", json!("wide")),
+            S::UNPROCESSABLE_ENTITY,
+            "invalid_value",
+            Some("dispersion_tolerance"),
+        ),
         (with("background", json!("plaid")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("background")),
         (with("background", json!([1, 2])), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("background")),
         (

@@ -107,6 +107,10 @@ pub struct RenderRequest {
     pub background: Option<Background>,
     #[serde(default = "default_max_reflections")]
     pub max_reflections: u32,
+    /// Refractive mode: how far (voxels) a dispersed band's own sample point may lie from the point where it is
+    /// sampled; 0 samples every dispersed band on its own path (exact, slowest).
+    #[serde(default = "default_dispersion_tolerance")]
+    pub dispersion_tolerance: f32,
 }
 
 pub const DEFAULT_STEP: f32 = 0.5;
@@ -115,6 +119,10 @@ pub const MAX_BANDS: u32 = 64;
 pub const DEFAULT_MAX_REFLECTIONS: u32 = 5;
 pub const MAX_REFLECTIONS: u32 = 32;
 pub const MAX_STEP: f32 = 16.0;
+/// Half a voxel: below the sub-voxel sensitivity of refracting scenes (docs/benchmarks.md), at about the cost of
+/// one path until the bands spread.
+pub const DEFAULT_DISPERSION_TOLERANCE: f32 = 0.5;
+pub use spectravol_shared::render::MAX_DISPERSION_TOLERANCE;
 pub const DEFAULT_FOV_DEG: f32 = 30.0;
 pub const MAX_TF_POINTS: usize = 256;
 
@@ -129,6 +137,9 @@ fn default_true() -> bool {
 }
 fn default_max_reflections() -> u32 {
     DEFAULT_MAX_REFLECTIONS
+}
+fn default_dispersion_tolerance() -> f32 {
+    DEFAULT_DISPERSION_TOLERANCE
 }
 
 impl RenderRequest {
@@ -150,6 +161,7 @@ impl RenderRequest {
             materials: None,
             background: None,
             max_reflections: DEFAULT_MAX_REFLECTIONS,
+            dispersion_tolerance: DEFAULT_DISPERSION_TOLERANCE,
         }
     }
 
@@ -199,6 +211,13 @@ impl RenderRequest {
             return Err(ApiError::out_of_range(
                 "max_reflections",
                 format!("`max_reflections` must be in 0..={MAX_REFLECTIONS}"),
+            ));
+        }
+        finite("dispersion_tolerance", self.dispersion_tolerance)?;
+        if !(0.0..=MAX_DISPERSION_TOLERANCE).contains(&self.dispersion_tolerance) {
+            return Err(ApiError::out_of_range(
+                "dispersion_tolerance",
+                format!("`dispersion_tolerance` must be in 0..={MAX_DISPERSION_TOLERANCE} (voxels)"),
             ));
         }
         if let Some(tf) = &self.transfer_function {

@@ -10,7 +10,9 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use image::{Rgb, RgbImage};
+use spectravol_server::api::types::DEFAULT_DISPERSION_TOLERANCE;
 use spectravol_server::gpu::{variant_for, GpuConfig, GpuRenderer};
+use spectravol_shared::camera::Camera;
 use spectravol_shared::material::by_name;
 use spectravol_shared::material::map::MaterialMap;
 use spectravol_shared::metric::{diff_images, ImageDiff};
@@ -117,9 +119,10 @@ impl Head {
     }
 
     fn scene(&self, mode: RenderMode, size: u32, step: f32, grid: Arc<WavelengthGrid>, bg: Rgb<f32>) -> Res<Scene> {
-        self.scene_with(mode, size, step, grid, bg, true)
+        self.scene_with(mode, size, step, grid, bg, true, 0.0)
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn scene_with(
         &self,
         mode: RenderMode,
@@ -128,10 +131,12 @@ impl Head {
         grid: Arc<WavelengthGrid>,
         bg: Rgb<f32>,
         dispersive: bool,
+        dispersion_tolerance: f32,
     ) -> Res<Scene> {
         let camera = Fixture::Head.camera(&self.volume);
         let mut b = SceneBuilder::new(self.volume.clone(), camera, size, size);
         b.step = step;
+        b.dispersion_tolerance = dispersion_tolerance;
         b.gradients = self.gradients.clone();
         b.background = Arc::new(BackgroundImage::solid(spectravol_shared::color::Rgb::new(
             bg.0[0] as f64,
@@ -192,17 +197,38 @@ fn main() -> Res<()> {
     let grid31 = Arc::new(WavelengthGrid::visible(31)?);
     let (gpu_size, cpu_size) = (512u32, 128u32);
     let bg = Rgb([0.02f32, 0.02, 0.02]);
+    // (mode, name, dispersive, dispersion tolerance in voxels, timed at a quarter of the pixels).
     let modes = [
-        (RenderMode::Rgba, "RGBA", false),
-        (RenderMode::Spectral, "spectral, 31 bands", false),
+        (RenderMode::Rgba, "RGBA".to_string(), false, 0.0, false),
         (
-            RenderMode::SpectralRefractive,
-            "spectral + refraction (glass skull, n = 1.5, no dispersion), 31 bands",
+            RenderMode::Spectral,
+            "spectral, 31 bands".to_string(),
+            false,
+            0.0,
             false,
         ),
         (
             RenderMode::SpectralRefractive,
-            "spectral + refraction + dispersion (BK7 skull), 31 bands",
+            "spectral + refraction (glass skull, n = 1.5, no dispersion), 31 bands".to_string(),
+            false,
+            0.0,
+            false,
+        ),
+        (
+            RenderMode::SpectralRefractive,
+            format!(
+                "spectral + refraction + dispersion (BK7 skull), 31 bands, dispersion_tolerance \
+                 {DEFAULT_DISPERSION_TOLERANCE} (the API default)"
+            ),
+            true,
+            DEFAULT_DISPERSION_TOLERANCE,
+            false,
+        ),
+        (
+            RenderMode::SpectralRefractive,
+            "spectral + refraction + dispersion (BK7 skull), 31 bands, exact (dispersion_tolerance 0)".to_string(),
+            true,
+            0.0,
             true,
         ),
     ];
@@ -222,19 +248,19 @@ fn main() -> Res<()> {
     )?;
     writeln!(md, "|---|---|---:|---:|---:|---:|---:|")?;
     let mut base: Option<(f64, f64)> = None;
-    for (i, (mode, name, dispersive)) in modes.iter().enumerate() {
-        // The dispersive mode is timed at a quarter of the pixels and scaled, to keep the run short.
-        let refr = *dispersive;
+    for (i, (mode, name, dispersive, tolerance, quarter)) in modes.iter().enumerate() {
+        // The exact dispersive mode is timed at a quarter of the pixels and scaled, to keep the run short.
+        let refr = *quarter;
         let (size, scale) = if refr { (gpu_size / 2, 4.0) } else { (gpu_size, 1.0) };
-        let scene = head.scene_with(*mode, size, 0.5, grid31.clone(), bg, *dispersive)?;
+        let scene = head.scene_with(*mode, size, 0.5, grid31.clone(), bg, *dispersive, *tolerance)?;
         let gpu = time_gpu(&mut r, &scene, 1)? * scale;
-        let small = head.scene_with(*mode, cpu_size, 0.5, grid31.clone(), bg, *dispersive)?;
+        let small = head.scene_with(*mode, cpu_size, 0.5, grid31.clone(), bg, *dispersive, *tolerance)?;
         let cpu = time_cpu(&small, 1) * f64::from((gpu_size / cpu_size).pow(2));
         let (bg_gpu, bg_cpu) = *base.get_or_insert((gpu, cpu));
         let name = if refr {
             format!("{name} (GPU at {size}x{size}, x4)")
         } else {
-            name.to_string()
+            name.clone()
         };
         writeln!(
             md,
@@ -300,7 +326,7 @@ fn main() -> Res<()> {
         "### Speed against error (spectral mode)\n\nHead phantom {n}^3 at {size}x{size} on a white background; \
          error = CIEDE2000 of the GPU image against the CPU reference at step 0.125 on the 1 nm grid \
          (`WavelengthGrid::fine()`, {} bands; took {ref_ms:.0} ms). Plot: `speed-vs-error.png` (x: GPU ms, \
-         log scale 1..10000; y: mean CIEDE2000, 0..{}; blue: step series, red: band series).\n",
+         log scale 1..10000; y: mean CIEDE2000, 0..{}; blue: step series, red: band series, green: dispersion tolerance series below).\n",
         WavelengthGrid::fine().len(),
         PLOT_MAX_ERR
     )?;
@@ -313,11 +339,80 @@ fn main() -> Res<()> {
             p.label, p.ms, p.diff.mean, p.diff.p99, p.diff.max
         )?;
     }
+    dispersion_speed_vs_error(&mut r, &mut md, &mut points)?;
+    eprintln!("dispersion series done at {:.0} s", t_start.elapsed().as_secs_f64());
     writeln!(md, "\nTotal bench time {:.0} s.", t_start.elapsed().as_secs_f64())?;
     std::fs::create_dir_all(&out_dir)?;
     std::fs::write(format!("{out_dir}/benchmarks.md"), &md)?;
     plot(&points).save(format!("{out_dir}/speed-vs-error.png"))?;
     println!("{md}");
+    Ok(())
+}
+
+/// Dispersion tolerance against error and time: the BK7 head, every tolerance against the exact model (tolerance 0)
+/// rendered by the CPU reference at the same step. Refracting scenes are sensitive to sub-voxel changes (rays near
+/// the critical angle flip between reflection and refraction), so the table also gives that floor: the exact model
+/// against itself with the camera moved sideways by a tenth of a voxel.
+fn dispersion_speed_vs_error(r: &mut GpuRenderer, md: &mut String, points: &mut Vec<Point>) -> Res<()> {
+    let (n, size) = (128u32, 128u32);
+    let head = Head::new([n, n, n])?;
+    let grid = Arc::new(WavelengthGrid::visible(31)?);
+    let white = Rgb([1.0f32, 1.0, 1.0]);
+    let scene = |tolerance: f32| {
+        head.scene_with(
+            RenderMode::SpectralRefractive,
+            size,
+            0.5,
+            grid.clone(),
+            white,
+            true,
+            tolerance,
+        )
+    };
+    let exact_scene = scene(0.0)?;
+    let t0 = Instant::now();
+    let exact = render(&exact_scene);
+    let ref_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let c = &exact_scene.camera;
+    let shift = c.right() * (0.1 * head.volume.min_spacing());
+    let moved = Camera::look_at(c.eye() + shift, c.target() + shift, c.up(), c.projection())?;
+    let floor = diff_images(&exact.srgb8, &render(&exact_scene.reframed(moved, size, size)?).srgb8)?;
+    writeln!(
+        md,
+        "\n### Speed against error (refraction with dispersion)\n\nHead phantom {n}^3 with a BK7 skull at \
+         {size}x{size}, 31 bands, step 0.5, white background; error = CIEDE2000 of the GPU image against the CPU \
+         reference of the exact model (dispersion_tolerance 0, took {ref_ms:.0} ms on the CPU). Sensitivity floor: \
+         the exact model against itself with the camera moved sideways by 0.1 voxel gives mean {:.3}, p99 {:.3}, \
+         max {:.3}. Plotted in green.\n",
+        floor.mean, floor.p99, floor.max
+    )?;
+    writeln!(
+        md,
+        "| dispersion_tolerance (voxels) | GPU ms | GPU / exact GPU | mean | p99 | max |"
+    )?;
+    writeln!(md, "|---|---:|---:|---:|---:|---:|")?;
+    let mut exact_ms = None;
+    for tolerance in [0.0f32, 0.125, 0.25, 0.5, 1.0, 2.0, 4.0] {
+        let s = scene(tolerance)?;
+        let img = r.render_scene(&s, 3)?.to_rgb_image()?;
+        let diff = diff_images(&exact.srgb8, &img)?;
+        let ms = time_gpu(r, &s, 3)?;
+        let base = *exact_ms.get_or_insert(ms);
+        writeln!(
+            md,
+            "| {tolerance} | {ms:.1} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            ms / base,
+            diff.mean,
+            diff.p99,
+            diff.max
+        )?;
+        points.push(Point {
+            label: format!("dispersion_tolerance {tolerance}"),
+            series: 2,
+            ms,
+            diff,
+        });
+    }
     Ok(())
 }
 
@@ -349,10 +444,10 @@ fn plot(points: &[Point]) -> RgbImage {
         }
     }
     for p in points {
-        let colour = if p.series == 0 {
-            Rgb([20, 60, 220])
-        } else {
-            Rgb([220, 30, 30])
+        let colour = match p.series {
+            0 => Rgb([20, 60, 220]),
+            1 => Rgb([220, 30, 30]),
+            _ => Rgb([20, 160, 60]),
         };
         let (cx, cy) = (x_of(p.ms) as i64, y_of(p.diff.mean) as i64);
         for dy in -4..=4i64 {

@@ -58,6 +58,8 @@ pub struct RenderJob {
     pub materials: Option<MaterialsSpec>,
     pub background: Background,
     pub max_reflections: u32,
+    /// Voxels; see `SceneBuilder::dispersion_tolerance`.
+    pub dispersion_tolerance: f32,
     pub progress: Progress,
 }
 
@@ -185,6 +187,7 @@ impl RenderJob {
             materials,
             background: req.background.or(meta.default_background).unwrap_or_default(),
             max_reflections: req.max_reflections,
+            dispersion_tolerance: req.dispersion_tolerance,
             progress: Progress::default(),
         })
     }

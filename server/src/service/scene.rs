@@ -116,7 +116,7 @@ impl SceneFactory {
     /// The scene of `job` on `dataset`.
     pub fn build(&mut self, job: &RenderJob, dataset: &DatasetHandle) -> Result<Scene, RenderFailure> {
         let key = format!(
-            "{}@{:x} {:?} {} {} {} {:?} {} {:?} {:?} {:?} {}",
+            "{}@{:x} {:?} {} {} {} {:?} {} {:?} {:?} {:?} {} {}",
             dataset.meta.id,
             Arc::as_ptr(&dataset.voxels) as usize,
             job.mode,
@@ -129,6 +129,7 @@ impl SceneFactory {
             job.materials,
             job.background,
             job.max_reflections,
+            job.dispersion_tolerance,
         );
         if let Some((k, scene)) = &self.last {
             if *k == key {
@@ -171,6 +172,7 @@ impl SceneFactory {
         let mut b = SceneBuilder::new(volume.clone(), camera, job.width, job.height);
         b.step = job.step;
         b.max_reflections = job.max_reflections;
+        b.dispersion_tolerance = job.dispersion_tolerance;
         b.shading = job.shading.then(Shading::default);
         b.gradients = gradients;
         b.background = Arc::new(background(&job.background));

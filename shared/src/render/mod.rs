@@ -36,7 +36,7 @@ pub mod shading;
 mod spectral;
 
 pub use frame::Frame;
-pub use scene::{Classification, ModeTables, RenderMode, Scene, SceneBuilder, SceneError};
+pub use scene::{Classification, ModeTables, RenderMode, Scene, SceneBuilder, SceneError, MAX_DISPERSION_TOLERANCE};
 
 use rayon::prelude::*;
 
