@@ -83,7 +83,7 @@ impl SceneFactory {
             }
         } else {
             self.datasets.retain(|e| e.id != dataset.meta.id);
-            let data = (*dataset.voxels).clone();
+            let data = dataset.voxels.clone();
             let [lo, hi] = dataset.meta.value_range;
             let volume = Volume::new(dataset.meta.dims, dataset.meta.spacing, data, (lo, hi))
                 .map_err(|e| invalid(format!("dataset {}: {e}", dataset.meta.id)))?;
@@ -301,4 +301,42 @@ fn background(bg: &Background) -> BackgroundImage {
         Background::Pattern(BackgroundPattern::Black) => SharedPattern::Solid(Rgb::BLACK),
     };
     BackgroundImage::from_pattern(pattern)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::service::datasets::{DatasetStore, NewDataset, SourceDtype, VoxelData};
+
+    #[test]
+    fn the_renderers_volume_shares_the_stores_voxels() {
+        let store = DatasetStore::new(1 << 30);
+        let n = 16u32;
+        let meta = store
+            .insert(NewDataset {
+                name: "ramp".into(),
+                dims: [n, n, n],
+                spacing: [1.0, 1.0, 2.0],
+                dtype: SourceDtype::U8,
+                value_range: [0.0, 255.0],
+                voxels: VoxelData::U8((0..n * n * n).map(|i| (i % 251) as u8).collect()),
+                default_transfer_function: None,
+                default_materials: None,
+                default_background: None,
+                default_camera: None,
+                units: None,
+            })
+            .unwrap();
+        let handle = store.get(&meta.id).unwrap();
+        let mut factory = SceneFactory::new(Arc::new(OpticsLibrary::default()));
+        let volume = factory.volume(&handle).unwrap();
+        assert!(
+            Arc::ptr_eq(volume.shared_data(), &handle.voxels),
+            "the voxels were copied"
+        );
+        assert!(
+            Arc::ptr_eq(&factory.volume(&handle).unwrap(), &volume),
+            "the volume is cached"
+        );
+    }
 }

@@ -14,6 +14,8 @@
 pub mod gradient;
 pub mod phantom;
 
+use std::sync::Arc;
+
 use glam::{UVec3, Vec3};
 
 use crate::camera::Ray;
@@ -75,7 +77,8 @@ pub struct Volume {
     dims: [u32; 3],
     /// Voxel size in mm along x, y, z.
     spacing: [f32; 3],
-    data: VoxelData,
+    /// Shared, so that a service's dataset store and its renderers hold one copy of the voxels.
+    data: Arc<VoxelData>,
     /// Data units (e.g. Hounsfield units for CT) of normalised values 0 and 1.
     value_range: (f64, f64),
 }
@@ -84,9 +87,10 @@ impl Volume {
     pub fn new(
         dims: [u32; 3],
         spacing: [f32; 3],
-        data: VoxelData,
+        data: impl Into<Arc<VoxelData>>,
         value_range: (f64, f64),
     ) -> Result<Self, VolumeError> {
+        let data = data.into();
         if dims.contains(&0) {
             return Err(VolumeError::Dims(dims));
         }
@@ -119,6 +123,10 @@ impl Volume {
         self.spacing
     }
     pub fn data(&self) -> &VoxelData {
+        &self.data
+    }
+    /// The voxel buffer itself, shared with whoever built the volume from an `Arc`.
+    pub fn shared_data(&self) -> &Arc<VoxelData> {
         &self.data
     }
     pub fn value_range(&self) -> (f64, f64) {
