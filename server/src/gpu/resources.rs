@@ -17,9 +17,9 @@ pub fn volume_values(volume: &Volume) -> Vec<f32> {
     (0..volume.voxel_count()).map(|i| data.normalised(i)).collect()
 }
 
-/// Precomputed gradients as RGBA32F texels (w = 0), voxel order.
-pub fn gradient_texels(g: &GradientVolume) -> Vec<f32> {
-    g.as_slice().iter().flat_map(|v| [v.x, v.y, v.z, 0.0]).collect()
+/// Precomputed gradients as RGBA16F texels (w = 0), voxel order, baked by `shared`.
+pub fn gradient_texels(g: &GradientVolume) -> Vec<u16> {
+    g.f16_texels()
 }
 
 /// Spreads `bands` values into vec4 lanes (`band_groups(bands) * 4` floats), padding with `pad`.

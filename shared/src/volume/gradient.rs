@@ -141,24 +141,52 @@ pub fn gradient_at(volume: &Volume, p_texture: Vec3, op: GradientOperator) -> Ve
 }
 
 /// Precomputed gradients on the voxel grid (same layout as the volume), sampled trilinearly like the scalar field.
+///
+/// Stored at f16 precision in units of the smallest spacing (gradient x `scale`, at most about 1 for normalised
+/// data, so no overflow): the GPU keeps them as an RGBA16F texture, half the memory of f32, and the CPU samples the
+/// very same values (each f16 texel as f32, divided by `scale`). The relative rounding error is at most 2^-11 (a
+/// normal direction within 5e-4 rad).
 #[derive(Debug, Clone, PartialEq)]
 pub struct GradientVolume {
     dims: [u32; 3],
+    /// The volume's smallest spacing (mm).
+    scale: f32,
     data: Vec<Vec3>,
+}
+
+/// `g` rounded as the GPU stores it: f16 of `g * scale`, read back and divided by `scale`.
+fn to_f16_precision(g: Vec3, scale: f32) -> Vec3 {
+    let q = |x: f32| half::f16::from_f32(x * scale).to_f32() / scale;
+    Vec3::new(q(g.x), q(g.y), q(g.z))
 }
 
 impl GradientVolume {
     pub fn compute(volume: &Volume, op: GradientOperator, smoothing: Smoothing) -> GradientVolume {
         let dims = volume.dims();
         let spacing = volume.spacing();
-        let data = match smoothing {
+        let scale = volume.min_spacing();
+        let mut data = match smoothing {
             Smoothing::None => gradient_field(volume, dims, spacing, op),
             Smoothing::Binomial => {
                 let values = binomial_smooth(volume);
                 gradient_field(&Dense { dims, values: &values }, dims, spacing, op)
             }
         };
-        GradientVolume { dims, data }
+        data.par_iter_mut().for_each(|g| *g = to_f16_precision(*g, scale));
+        GradientVolume { dims, scale, data }
+    }
+    /// The gradients as RGBA16F texels for the GPU (f16 bits of gradient x `scale`, w = 0), voxel order; the
+    /// shader divides by the volume's smallest spacing, which is `scale`.
+    pub fn f16_texels(&self) -> Vec<u16> {
+        let bits = |x: f32| half::f16::from_f32(x * self.scale).to_bits();
+        self.data
+            .iter()
+            .flat_map(|g| [bits(g.x), bits(g.y), bits(g.z), 0])
+            .collect()
+    }
+    /// mm: see the type's comment.
+    pub fn scale(&self) -> f32 {
+        self.scale
     }
     pub fn dims(&self) -> [u32; 3] {
         self.dims
@@ -251,6 +279,26 @@ mod tests {
         (a - b).abs().max_element() <= 1e-4 * b.abs().max_element().max(1e-6)
     }
 
+    /// Within the f16 storage's rounding (2^-11 relative, plus the subnormal step of f16 / scale).
+    fn close_f16(a: Vec3, b: Vec3) -> bool {
+        (a - b).abs().max_element() <= 1e-3 * b.abs().max_element() + 1e-6
+    }
+
+    #[test]
+    fn the_gpu_texels_hold_exactly_the_values_the_cpu_samples() {
+        let v = ramp([6, 5, 4], [0.3, 0.7, 1.9], [123, 456, 789]);
+        for smoothing in [Smoothing::None, Smoothing::Binomial] {
+            let gv = GradientVolume::compute(&v, GradientOperator::Sobel, smoothing);
+            let texels = gv.f16_texels();
+            assert_eq!(texels.len(), gv.as_slice().len() * 4);
+            for (g, t) in gv.as_slice().iter().zip(texels.chunks(4)) {
+                let back = |bits: u16| half::f16::from_bits(bits).to_f32() / gv.scale();
+                assert_eq!(Vec3::new(back(t[0]), back(t[1]), back(t[2])), *g);
+                assert_eq!(t[3], 0);
+            }
+        }
+    }
+
     #[test]
     fn linear_ramp_gives_constant_gradient_everywhere() {
         let (dims, spacing, coef) = ([7, 6, 5], [0.5, 1.25, 3.0], [300, 500, 900]);
@@ -263,11 +311,12 @@ mod tests {
                     for i in 0..dims[0] {
                         let g = gradient_at_voxel(&v, i, j, k, op);
                         assert!(close(g, want), "{op:?} ({i},{j},{k}): {g} vs {want}");
-                        assert_eq!(g, gv.at(i, j, k));
+                        assert_eq!(to_f16_precision(g, v.min_spacing()), gv.at(i, j, k));
+                        assert!(close_f16(gv.at(i, j, k), want));
                     }
                 }
             }
-            assert!(close(gv.sample(Vec3::new(0.3, 0.61, 0.47)), want));
+            assert!(close_f16(gv.sample(Vec3::new(0.3, 0.61, 0.47)), want));
             // On the fly, away from the half-voxel border.
             let g = gradient_at(&v, Vec3::new(0.4, 0.55, 0.5), op);
             assert!(close(g, want), "{op:?} on the fly: {g}");
@@ -310,7 +359,7 @@ mod tests {
             for k in 2..dims[2] - 2 {
                 for j in 2..dims[1] - 2 {
                     for i in 2..dims[0] - 2 {
-                        assert!(close(gv.at(i, j, k), want), "{op:?} ({i},{j},{k})");
+                        assert!(close_f16(gv.at(i, j, k), want), "{op:?} ({i},{j},{k})");
                     }
                 }
             }

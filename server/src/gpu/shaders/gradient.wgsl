@@ -1,11 +1,12 @@
 // Gradient of the normalised scalar per mm at texture coordinate p (Scene::gradient).
 
 //#if GRAD_TEX
+// One stored gradient: f16 of gradient x smallest spacing (GradientVolume::f16_texels), back in mm^-1.
 fn grad_texel(x: f32, y: f32, z: f32) -> vec3<f32> {
-    return textureLoad(grad_tex, vec3<i32>(i32(x), i32(y), i32(z)), 0).xyz;
+    return textureLoad(grad_tex, vec3<i32>(i32(x), i32(y), i32(z)), 0).xyz / P.min_spacing;
 }
 
-// GradientVolume::sample: trilinear by hand over the precomputed f32 gradients.
+// GradientVolume::sample: trilinear by hand over the precomputed gradients.
 fn gradient(p: vec3<f32>) -> vec3<f32> {
     let tx = axis_taps(p.x, P.dims.x);
     let ty = axis_taps(p.y, P.dims.y);
