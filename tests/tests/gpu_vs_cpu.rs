@@ -212,35 +212,47 @@ fn unit_index_everywhere_renders_like_the_spectral_mode() {
     TOLERANCE.check(&d).unwrap_or_else(|e| panic!("{e}"));
 }
 
-/// Dispersed bands sharing samples within a radius (`dispersion_tolerance`): the GPU's packets (a stack of band
-/// ranges) against the CPU's (recursion), on the strongly dispersing glass sphere and on a head whose skull is BK7.
+/// The head fixture's geometry with a BK7 skull (weak dispersion) at `n`^3 voxels and `n` x `n` pixels.
+fn bk7_head(n: u32, bands: usize, tolerance: f32) -> Scene {
+    let mut b = Fixture::Head.builder(n, n);
+    b.dispersion_tolerance = tolerance;
+    let grid = Arc::new(WavelengthGrid::visible(bands).unwrap_or_else(|e| panic!("{e}")));
+    let m = |n: &str| spectravol_shared::material::by_name(n).unwrap_or_else(|| panic!("library material {n}"));
+    let d = |v: f64| b.volume.to_data_units(v);
+    let (air, soft, bk7) = (m("air"), m("soft-tissue"), m("bk7"));
+    let points = [(d(0.0), &air), (d(0.1), &air), (d(0.2), &soft), (d(0.9), &bk7)];
+    let map = MaterialMap::from_materials(&grid, &points).unwrap_or_else(|e| panic!("{e}"));
+    b.build(&Classification::Refractive { map, grid })
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// Dispersed bands sharing samples within a radius (`dispersion_tolerance`): the GPU's packets against the CPU's,
+/// on the strongly dispersing glass sphere and on a head whose skull is BK7; and the exact model (tolerance 0,
+/// every band on its own path) with 31 bands on a larger head, where lavapipe once miscompiled the per-band step
+/// (see refract_march.wgsl) and whole rows of 8 pixels lost their red bands.
 #[test]
 fn packets_of_dispersed_bands_match_the_cpu_reference() {
     let Some(mut r) = renderer() else { return };
     let mut failures = Vec::new();
-    for (id, fixture) in [(40, Fixture::GlassSphere), (41, Fixture::Head)] {
-        for tolerance in [0.5f32, 4.0] {
-            let mut b = fixture.builder(N, SIZE);
-            b.dispersion_tolerance = tolerance;
-            let c = if fixture == Fixture::Head {
-                let grid = Arc::new(WavelengthGrid::visible(BANDS).unwrap_or_else(|e| panic!("{e}")));
-                let m =
-                    |n: &str| spectravol_shared::material::by_name(n).unwrap_or_else(|| panic!("library material {n}"));
-                let d = |v: f64| b.volume.to_data_units(v);
-                let (air, soft, bk7) = (m("air"), m("soft-tissue"), m("bk7"));
-                let points = [(d(0.0), &air), (d(0.1), &air), (d(0.2), &soft), (d(0.9), &bk7)];
-                let map = MaterialMap::from_materials(&grid, &points).unwrap_or_else(|e| panic!("{e}"));
-                Classification::Refractive { map, grid }
-            } else {
-                fixture.classification(RenderMode::SpectralRefractive, &b.volume, BANDS)
-            };
-            let scene = b.build(&c).unwrap_or_else(|e| panic!("{e}"));
-            let what = format!("{} dispersion tolerance {tolerance}", fixture.name());
-            let d = compare(&mut r, &scene, id, &what);
-            if let Err(e) = TOLERANCE.check(&d) {
-                failures.push(format!("{what}: {e}"));
-            }
+    let mut check = |scene: Scene, id: u64, what: String| {
+        let d = compare(&mut r, &scene, id, &what);
+        if let Err(e) = TOLERANCE.check(&d) {
+            failures.push(format!("{what}: {e}"));
         }
+    };
+    for tolerance in [0.5f32, 4.0] {
+        let fixture = Fixture::GlassSphere;
+        let mut b = fixture.builder(N, SIZE);
+        b.dispersion_tolerance = tolerance;
+        let c = fixture.classification(RenderMode::SpectralRefractive, &b.volume, BANDS);
+        let scene = b.build(&c).unwrap_or_else(|e| panic!("{e}"));
+        check(scene, 40, format!("glass-sphere dispersion tolerance {tolerance}"));
+        check(
+            bk7_head(N, BANDS, tolerance),
+            41,
+            format!("bk7 head dispersion tolerance {tolerance}"),
+        );
     }
+    check(bk7_head(96, 31, 0.0), 42, "bk7 head 96^3 31 bands exact".into());
     assert!(failures.is_empty(), "{failures:#?}");
 }

@@ -138,6 +138,9 @@ var<private> pk_origin: array<vec3<f32>, BANDS>;
 var<private> pk_dir: array<vec3<f32>, BANDS>;
 var<private> pk_along: array<u32, BANDS>;
 var<private> pk_reflections: array<u32, BANDS>;
+// Pending packets: the one starting at band b ends before pk_end[b] and has taken pk_steps[b] steps.
+var<private> pk_end: array<u32, BANDS>;
+var<private> pk_steps: array<u32, BANDS>;
 
 fn pk_path(b: u32) -> Path {
     var p: Path;
@@ -164,6 +167,40 @@ fn shares_samples(lo: u32, hi: u32, leader: u32, skip: u32) -> bool {
         }
     }
     return true;
+}
+
+// One band's part of a packet step: bends it at an interface; `take` is false when the band is outside the packet
+// or totally reflected (it then stays in its medium and never enters the sampled one); `f` is its shading.
+// The lanes are assembled with vector constructors on purpose: the same logic written as a loop over the lanes
+// with writes to `take[c]` / `f[c]` came out wrong on lavapipe (Mesa 22.3) for whole 8-pixel SIMD rows.
+struct BandStep {
+    take: bool,
+    f: f32,
+}
+
+fn band_step(b: u32, in_range: bool, n_from: f32, n_to: f32, g: vec3<f32>) -> BandStep {
+    var out: BandStep;
+    out.take = false;
+    out.f = 1.0;
+    if (!in_range) {
+        return out;
+    }
+    if (abs(n_to - n_from) > SAME_INDEX) {
+        let bent = bend(pk_path(b), refract(pk_dir[b], g, n_from, n_to));
+        pk_origin[b] = bent.path.origin;
+        pk_dir[b] = bent.path.dir;
+        pk_along[b] = bent.path.along;
+        pk_reflections[b] = bent.path.reflections;
+        if (bent.reflected) {
+            return out;
+        }
+    }
+    out.take = true;
+//#if SHADING
+    out.f = shading_factor(g, pk_dir[b]);
+//#endif
+    pk_along[b] += 1u;
+    return out;
 }
 
 // Lanes of group j inside the band range lo..hi.
@@ -308,19 +345,21 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
 //#if DISPERSIVE
     if (packet) {
-        // refractive::march_packet, depth first: the lower half of a halved packet first.
-        var stack: array<vec3<u32>, 8>;
-        stack[0] = vec3<u32>(0u, BANDS, path.steps);
-        var sp = 1u;
+        // refractive::march_packet, depth first without a stack: packets are taken from the lowest band up; a
+        // packet that halves goes on as its lower half, and its upper half waits as pk_end / pk_steps at its first
+        // band until every band below it is done.
+        for (var b = 0u; b < BANDS; b += 1u) {
+            pk_end[b] = BANDS;
+            pk_steps[b] = path.steps;
+        }
+        var lo = 0u;
         var rgb_p = vec3<f32>(0.0);
         loop {
-            if (sp == 0u) {
+            if (lo >= BANDS) {
                 break;
             }
-            sp -= 1u;
-            let lo = stack[sp].x;
-            let hi = stack[sp].y;
-            var steps = stack[sp].z;
+            let hi = pk_end[lo];
+            var steps = pk_steps[lo];
             let leader = (lo + hi - 1u) / 2u;
             let j0 = lo / 4u;
             let j1 = (hi + 3u) / 4u;
@@ -330,12 +369,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 if (steps >= P.max_steps) {
                     break;
                 }
-                // Bisection depth is at most log2(BANDS) + 1 < 8, so the stack never overflows.
-                if (hi - lo > 1u && sp + 2u <= 8u && !shares_samples(lo, hi, leader, 0u)) {
+                if (hi - lo > 1u && !shares_samples(lo, hi, leader, 0u)) {
                     let mid = lo + (hi - lo) / 2u;
-                    stack[sp] = vec3<u32>(mid, hi, steps);
-                    stack[sp + 1u] = vec3<u32>(lo, mid, steps);
-                    sp += 2u;
+                    pk_end[lo] = mid;
+                    pk_steps[lo] = steps;
+                    pk_end[mid] = hi;
+                    pk_steps[mid] = steps;
                     halved = true;
                     break;
                 }
@@ -381,30 +420,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
 //#endif
                 var tmax = 0.0;
                 for (var j = j0; j < j1; j += 1u) {
-                    var take = lane_in(j, lo, hi);
-                    var f = vec4<f32>(1.0);
-                    for (var c = 0u; c < 4u; c += 1u) {
-                        if (!take[c]) {
-                            continue;
-                        }
-                        let b = 4u * j + c;
-                        if (abs(n_cur[j][c] - n_prev[j][c]) > SAME_INDEX) {
-                            let bent = bend(pk_path(b), refract(pk_dir[b], g, n_prev[j][c], n_cur[j][c]));
-                            pk_origin[b] = bent.path.origin;
-                            pk_dir[b] = bent.path.dir;
-                            pk_along[b] = bent.path.along;
-                            pk_reflections[b] = bent.path.reflections;
-                            if (bent.reflected) {
-                                // Totally reflected: this band stays in its medium and never enters the sampled one.
-                                take[c] = false;
-                                continue;
-                            }
-                        }
-//#if SHADING
-                        f[c] = shading_factor(g, pk_dir[b]);
-//#endif
-                        pk_along[b] += 1u;
-                    }
+                    let in_range = lane_in(j, lo, hi);
+                    let s0 = band_step(4u * j, in_range.x, n_prev[j].x, n_cur[j].x, g);
+                    let s1 = band_step(4u * j + 1u, in_range.y, n_prev[j].y, n_cur[j].y, g);
+                    let s2 = band_step(4u * j + 2u, in_range.z, n_prev[j].z, n_cur[j].z, g);
+                    let s3 = band_step(4u * j + 3u, in_range.w, n_prev[j].w, n_cur[j].w, g);
+                    let take = vec4<bool>(s0.take, s1.take, s2.take, s3.take);
+                    let f = vec4<f32>(s0.f, s1.f, s2.f, s3.f);
                     var l = km_lookup(tp, j);
                     l.r *= f;
                     let composed = compose4(acc[j], l);
@@ -438,6 +460,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                     rgb_p += clamp(r + t * t * r_b / den, 0.0, 1.0) * weight_rgb(b);
                 }
             }
+            lo = hi;
         }
         store_rgb(gid.x, gid.y, rgb_p);
         return;
