@@ -238,7 +238,7 @@ async fn delete_dataset(State(state): State<AppState>, Path(id): Path<String>) -
 }
 
 /// `POST /api/v1/datasets?name=..&dims=X,Y,Z&dtype=..&spacing=..&endian=..` with raw voxels as the body, or
-/// `?name=..&format=nrrd|nifti` with a whole file as the body.
+/// `?name=..&format=nrrd|nifti|dicom` with a whole file (for DICOM also a tar of a series' files) as the body.
 async fn upload_dataset(
     State(state): State<AppState>,
     RawQuery(query): RawQuery,
@@ -374,7 +374,7 @@ fn insert_upload(store: &DatasetStore, new: NewDataset) -> Result<Arc<DatasetMet
     })
 }
 
-/// A whole NRRD or NIfTI file as the body: streamed into a buffer bounded by the upload limit, then parsed with
+/// A whole NRRD, NIfTI or DICOM file (or a tar of DICOM files) as the body: streamed into a buffer bounded by the upload limit, then parsed with
 /// read limits from the service limits (a gzip payload is bounded again by the sizes in its header).
 async fn upload_file(
     state: AppState,
@@ -427,7 +427,7 @@ async fn upload_file(
 
 /// Limits are 413; anything else wrong with the file is 422 naming the body.
 pub fn format_error(e: FormatError) -> ApiError {
-    match e {
+    match e.root() {
         FormatError::Limit { .. } => ApiError::payload_too_large(e.to_string()),
         FormatError::Unsupported { .. } => {
             ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "unsupported_file", e.to_string()).with_field("body")

@@ -10,9 +10,12 @@
 //! axis flips in them are ignored, so a volume stored right-to-left shows mirrored.
 
 pub mod datadir;
+pub mod dicom;
 pub mod nifti;
 pub mod nrrd;
 
+#[cfg(test)]
+mod dicom_tests;
 #[cfg(test)]
 mod tests;
 
@@ -84,6 +87,8 @@ pub enum Format {
     Raw,
     Nrrd,
     Nifti,
+    /// One DICOM file (a slice or multi-frame), or in an upload also a tar of a series' files.
+    Dicom,
 }
 
 impl Format {
@@ -130,6 +135,9 @@ pub enum FormatError {
     Io { path: String, message: String },
     #[error("`{0}` is outside the data directory")]
     OutsideDataDir(String),
+    /// An error in one file of a multi-file dataset (a DICOM series).
+    #[error("{name}: {error}")]
+    Member { name: String, error: Box<FormatError> },
 }
 
 impl FormatError {
@@ -138,6 +146,14 @@ impl FormatError {
             format,
             key: key.to_string(),
             message: message.into(),
+        }
+    }
+
+    /// The error itself, out of any [`FormatError::Member`] wrapping.
+    pub fn root(&self) -> &FormatError {
+        match self {
+            FormatError::Member { error, .. } => error.root(),
+            other => other,
         }
     }
 }
@@ -278,5 +294,6 @@ pub fn read(
         }
         Format::Nrrd => nrrd::read_nrrd(&bytes, limits, None),
         Format::Nifti => nifti::read_nifti(&bytes, limits),
+        Format::Dicom => dicom::read_dicom(bytes, limits),
     }
 }
