@@ -29,8 +29,9 @@ pub struct ServeArgs {
     /// Address to listen on.
     #[arg(long, env = "SPECTRAVOL_ADDR", default_value = "127.0.0.1:8080")]
     pub addr: SocketAddr,
-    /// Directory of volume files (.nrrd, .nhdr, .nii, .nii.gz; created if missing), loaded at start-up as datasets
-    /// `file:<relative path>`. Nothing outside it is read (`..` and symlinks out are refused).
+    /// Directory of volume files (.nrrd, .nhdr, .nii, .nii.gz, and subdirectories of DICOM slices, one series each;
+    /// created if missing), loaded at start-up as datasets `file:<relative path>`. Nothing outside it is read (`..`
+    /// and symlinks out are refused).
     #[arg(long, env = "SPECTRAVOL_DATA_DIR")]
     pub data_dir: Option<PathBuf>,
     #[command(flatten)]

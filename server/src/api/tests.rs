@@ -220,6 +220,132 @@ async fn upload_nrrd_and_nifti_files() {
     assert_eq!(dataset_count(&get(&app, "/api/v1/datasets").await.json()), 4);
 }
 
+/// A CT series of `n` slices (n x n x n/2 at 0.8 x 0.8 x 2 mm): a sphere of bone (1000 HU) in air (-1000 HU),
+/// slope 1, intercept -1024, as DICOM slice files in shuffled order, in an uncompressed tar.
+fn dicom_sphere_tar(n: u16) -> Vec<u8> {
+    use crate::formats::dicom::{write_dicom, SliceSpec};
+    let depth = n / 2;
+    let mut b = tar::Builder::new(Vec::new());
+    for k in (0..depth).rev() {
+        let px: Vec<i16> = (0..n * n)
+            .map(|i| {
+                let (x, y) = (f32::from(i % n) + 0.5, f32::from(i / n) + 0.5);
+                let c = f32::from(n) / 2.0;
+                // In mm: x, y at 0.8 mm, z at 2 mm; radius 0.35 of the in-plane extent.
+                let (dx, dy, dz) = (
+                    (x - c) * 0.8,
+                    (y - c) * 0.8,
+                    (f32::from(k) + 0.5 - f32::from(depth) / 2.0) * 2.0,
+                );
+                let r = 0.35 * f32::from(n) * 0.8;
+                if dx * dx + dy * dy + dz * dz < r * r {
+                    2024
+                } else {
+                    24
+                }
+            })
+            .collect();
+        let s = SliceSpec {
+            position: Some([0.0, 0.0, 2.0 * f64::from(k)]),
+            pixel_spacing: Some([0.8, 0.8]),
+            rescale: Some((1.0, -1024.0)),
+            instance: Some(i32::from(k) + 1),
+            ..SliceSpec::ct(n, n, &px)
+        };
+        let file = write_dicom(&s).unwrap();
+        let mut h = tar::Header::new_ustar();
+        h.set_size(file.len() as u64);
+        h.set_mode(0o644);
+        h.set_cksum();
+        b.append_data(&mut h, format!("ct/slice{k:03}.dcm"), &file[..]).unwrap();
+    }
+    b.into_inner().unwrap()
+}
+
+#[tokio::test]
+async fn upload_dicom_series_as_tar_and_single_file() {
+    use crate::formats::dicom::{write_dicom, SliceSpec};
+    let app = app(test_state());
+    let r = upload(&app, "name=ct&format=dicom", dicom_sphere_tar(16)).await;
+    assert_eq!(r.status, StatusCode::CREATED, "{:?}", r.body);
+    let v = r.json();
+    assert_eq!(v["dims"], json!([16, 16, 8]));
+    assert_eq!(v["spacing"], json!([0.8, 0.8, 2.0]));
+    assert_eq!(v["dtype"], "i16");
+    assert_eq!(v["units"], "HU");
+    assert_eq!(v["value_range"], json!([-1000.0, 1000.0]));
+    assert_eq!(v["data_range"], json!([-1000.0, 1000.0]));
+    // The listing has it.
+    let list = get(&app, "/api/v1/datasets").await.json();
+    assert!(list["datasets"].as_array().unwrap().iter().any(|d| d["name"] == "ct"));
+
+    // One slice as a plain DICOM file; an explicit `units` wins over the file's.
+    let file = write_dicom(&SliceSpec::ct(2, 2, &[1, 2, 3, 4])).unwrap();
+    let v = upload(&app, "name=one&format=dicom&units=raw", file).await.json();
+    assert_eq!(
+        (v["dims"].clone(), v["units"].clone()),
+        (json!([2, 2, 1]), json!("raw"))
+    );
+
+    // Bad bodies: 422 naming the body; compressed is `unsupported_file`; dims beyond the limits 413.
+    let r = upload(&app, "name=x&format=dicom", b"not dicom".to_vec()).await;
+    assert_eq!(
+        (r.status, r.error()),
+        (
+            StatusCode::UNPROCESSABLE_ENTITY,
+            ("invalid_file".into(), Some("body".into()))
+        )
+    );
+    let rle = write_dicom(&SliceSpec {
+        transfer_syntax: "1.2.840.10008.1.2.4.90",
+        ..SliceSpec::ct(2, 2, &[1, 2, 3, 4])
+    })
+    .unwrap();
+    let r = upload(&app, "name=x&format=dicom", rle).await;
+    assert_eq!(
+        (r.status, r.error().0),
+        (StatusCode::UNPROCESSABLE_ENTITY, "unsupported_file".into())
+    );
+    let huge = write_dicom(&SliceSpec::ct(4096, 4096, &[0; 4])).unwrap();
+    let r = upload(&app, "name=x&format=dicom", huge).await;
+    assert_eq!(r.status, StatusCode::PAYLOAD_TOO_LARGE);
+}
+
+/// The uploaded series rendered with the CPU reference backend: the sphere shows bright on black.
+#[tokio::test]
+async fn uploaded_dicom_series_renders() {
+    use crate::service::cpu::CpuBackend;
+    use crate::service::datasets::DatasetStore;
+    use crate::service::materials::OpticsLibrary;
+    let limits = test_limits();
+    let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
+    let library = Arc::new(OpticsLibrary::default());
+    let backends = RenderBackends::cpu_only(Box::new(CpuBackend::new(library.clone())));
+    let app = app(crate::AppState::new(limits, store, backends, library).unwrap());
+    let r = upload(&app, "name=ct&format=dicom", dicom_sphere_tar(32)).await;
+    assert_eq!(r.status, StatusCode::CREATED, "{:?}", r.body);
+    let id = r.json()["id"].as_str().unwrap().to_string();
+    // Transfer function in Hounsfield units: air transparent, bone white and opaque.
+    let body = json!({
+        "dataset": id, "width": 48, "height": 48, "background": [0, 0, 0],
+        "transfer_function": {"points": [
+            {"value": -1000, "rgb": [0, 0, 0], "alpha": 0},
+            {"value": 0, "rgb": [1, 1, 1], "alpha": 0},
+            {"value": 1000, "rgb": [1, 1, 1], "alpha": 1}
+        ]}
+    });
+    let r = post_json(&app, "/api/v1/render", body.to_string()).await;
+    assert_eq!(r.status, StatusCode::OK, "{:?}", r.body);
+    assert_eq!(r.headers["x-renderer"], "cpu");
+    let img = image::load_from_memory(&r.body).unwrap().to_luma8();
+    let centre = img.get_pixel(24, 24)[0];
+    let corner = img.get_pixel(1, 1)[0];
+    let lit = img.pixels().filter(|p| p[0] > 64).count();
+    assert!(centre > 128 && corner < 16, "centre {centre}, corner {corner}");
+    let fraction = lit as f64 / (48.0 * 48.0);
+    assert!((0.05..0.9).contains(&fraction), "{:.0}% lit", fraction * 100.0);
+}
+
 #[tokio::test]
 async fn failed_uploads_leave_nothing_behind() {
     let app = app(test_state());

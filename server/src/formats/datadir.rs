@@ -125,7 +125,11 @@ impl DataDir {
             }
         }
         if dicom && out.len() < MAX_FILES {
-            out.push(if prefix.is_empty() { ".".into() } else { prefix.to_string() });
+            out.push(if prefix.is_empty() {
+                ".".into()
+            } else {
+                prefix.to_string()
+            });
         }
     }
 
@@ -172,7 +176,11 @@ impl DataDir {
         let mut series = Vec::new();
         let mut total = 0u64;
         for name in names {
-            let file_rel = if rel == "." { name.clone() } else { format!("{rel}/{name}") };
+            let file_rel = if rel == "." {
+                name.clone()
+            } else {
+                format!("{rel}/{name}")
+            };
             let path = self.resolve(&file_rel)?;
             if !is_dicom_file(&name, &path) {
                 continue;

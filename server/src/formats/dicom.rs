@@ -123,7 +123,11 @@ fn check_dataset_lengths(data: &[u8], ts: &TransferSyntax) -> Result<(), FormatE
     while let Some(token) = reader.advance() {
         tokens += 1;
         if tokens > max_tokens {
-            return Err(FormatError::header(F, "data set", "too many elements for the file size"));
+            return Err(FormatError::header(
+                F,
+                "data set",
+                "too many elements for the file size",
+            ));
         }
         let token = token.map_err(|e| parse(&e))?;
         let (tag, len, position) = match &token {
@@ -219,7 +223,11 @@ fn get_float(obj: &Obj, tag: Tag, key: &str) -> Result<Option<f64>, FormatError>
 
 /// The first item of `seq` in the shared functional groups of an enhanced (multi-frame) object.
 fn shared_group(obj: &Obj, seq: Tag) -> Option<&Obj> {
-    let shared = obj.get(tags::SHARED_FUNCTIONAL_GROUPS_SEQUENCE)?.value().items()?.first()?;
+    let shared = obj
+        .get(tags::SHARED_FUNCTIONAL_GROUPS_SEQUENCE)?
+        .value()
+        .items()?
+        .first()?;
     shared.get(seq)?.value().items()?.first()
 }
 
@@ -228,13 +236,15 @@ fn read_slice(bytes: &[u8], limits: &ReadLimits) -> Result<Slice, FormatError> {
     let off = magic_offset(bytes).ok_or_else(|| FormatError::header(F, "DICM", "not a DICOM file (no DICM magic)"))?;
     check_meta_lengths(&bytes[off + 4..])?;
     let mut src = &bytes[off..];
-    let meta = FileMetaTable::from_reader(&mut src)
-        .map_err(|e| FormatError::header(F, "file meta group", e.to_string()))?;
+    let meta =
+        FileMetaTable::from_reader(&mut src).map_err(|e| FormatError::header(F, "file meta group", e.to_string()))?;
     let uid = meta.transfer_syntax().to_string();
-    let ts = TransferSyntaxRegistry.get(&uid).ok_or_else(|| FormatError::Unsupported {
-        format: F,
-        what: format!("transfer syntax `{uid}` (unknown)"),
-    })?;
+    let ts = TransferSyntaxRegistry
+        .get(&uid)
+        .ok_or_else(|| FormatError::Unsupported {
+            format: F,
+            what: format!("transfer syntax `{uid}` (unknown)"),
+        })?;
     if ![IMPLICIT_VR_LE, EXPLICIT_VR_LE, EXPLICIT_VR_BE].contains(&uid.as_str()) {
         return Err(FormatError::Unsupported {
             format: F,
@@ -265,7 +275,13 @@ fn read_slice(bytes: &[u8], limits: &ReadLimits) -> Result<Slice, FormatError> {
     let signed = match get_uint(&obj, tags::PIXEL_REPRESENTATION, "PixelRepresentation")?.unwrap_or(0) {
         0 => false,
         1 => true,
-        v => return Err(FormatError::header(F, "PixelRepresentation", format!("must be 0 or 1, got {v}"))),
+        v => {
+            return Err(FormatError::header(
+                F,
+                "PixelRepresentation",
+                format!("must be 0 or 1, got {v}"),
+            ))
+        }
     };
     let frames = get_uint(&obj, tags::NUMBER_OF_FRAMES, "NumberOfFrames")?.unwrap_or(1);
     if samples != 1 {
@@ -445,7 +461,11 @@ fn normalise(bytes: &mut [u8], bits_allocated: u32, bits_stored: u32, signed: bo
 }
 
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -491,10 +511,10 @@ fn order(slices: &mut [Slice]) -> Result<f32, FormatError> {
     let first_orientation = slices[0].orientation;
     let with_position = slices.iter().all(|s| s.position.is_some() && s.orientation.is_some());
     if let (true, Some(o)) = (with_position, first_orientation) {
-        if slices
-            .iter()
-            .any(|s| s.orientation.is_some_and(|p| p.iter().zip(o).any(|(a, b)| (a - b).abs() > 1e-3)))
-        {
+        if slices.iter().any(|s| {
+            s.orientation
+                .is_some_and(|p| p.iter().zip(o).any(|(a, b)| (a - b).abs() > 1e-3))
+        }) {
             return Err(FormatError::header(
                 F,
                 "ImageOrientationPatient",
@@ -514,9 +534,9 @@ fn order(slices: &mut [Slice]) -> Result<f32, FormatError> {
                 format!("two slices are at the same position (gap {g:.6} mm)"),
             ));
         }
-        let (lo, hi) = gaps
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), g| (lo.min(*g), hi.max(*g)));
+        let (lo, hi) = gaps.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), g| {
+            (lo.min(*g), hi.max(*g))
+        });
         if hi - lo > 0.01 * mean + 0.01 {
             return Err(FormatError::Unsupported {
                 format: F,
@@ -530,7 +550,11 @@ fn order(slices: &mut [Slice]) -> Result<f32, FormatError> {
     if slices.iter().all(|s| s.instance.is_some()) {
         slices.sort_by_key(|s| s.instance);
         if slices.windows(2).any(|w| w[0].instance == w[1].instance) {
-            return Err(FormatError::header(F, "InstanceNumber", "two slices have the same number"));
+            return Err(FormatError::header(
+                F,
+                "InstanceNumber",
+                "two slices have the same number",
+            ));
         }
         return fallback(&slices[0]);
     }

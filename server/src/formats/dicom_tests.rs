@@ -127,7 +127,10 @@ fn dicom_instance_number_fallback_and_transfer_syntaxes() {
     // Unscaled i16 keeps the full-scale range, no units.
     assert_eq!((v.value_range, v.units.clone()), ([-32768.0, 32767.0], None));
     let VoxelData::U16(s) = &v.voxels else { panic!() };
-    assert_eq!(s.iter().step_by(2).map(|x| *x as i32 - 32768).collect::<Vec<_>>(), [0, 1, 2]);
+    assert_eq!(
+        s.iter().step_by(2).map(|x| *x as i32 - 32768).collect::<Vec<_>>(),
+        [0, 1, 2]
+    );
 
     // Explicit VR big endian, 12 of 16 bits stored, signed: the top bits are garbage and get sign-extended.
     let raw: Vec<i16> = vec![0x0FFF_u16 as i16 | 0x7000, 0x0005 | 0x5000, 0x0800 | 0x3000];
@@ -186,7 +189,10 @@ fn dicom_inconsistent_series_are_refused() {
     .unwrap();
     let e = read_series(files, &limits()).unwrap_err();
     assert!(matches!(e, FormatError::Member { .. }), "{e:?}");
-    assert!(e.to_string().contains("IM0000.dcm") && e.to_string().contains("`Rows`"), "{e}");
+    assert!(
+        e.to_string().contains("IM0000.dcm") && e.to_string().contains("`Rows`"),
+        "{e}"
+    );
 
     // A missing slice: non-uniform spacing.
     let mut files = ct_series();
@@ -221,11 +227,24 @@ fn dicom_bad_files() {
     let one = |b: Vec<u8>| read_dicom(b, &limits());
     // Truncated pixel data: the declared length runs past the end of the file.
     let e = one(good[..good.len() - 10].to_vec()).unwrap_err();
-    assert!(matches!(e, FormatError::Length { actual, .. } if actual + 10 == (W * H * 2) as u64), "{e:?}");
+    assert!(
+        matches!(e, FormatError::Length { actual, .. } if actual + 10 == (W * H * 2) as u64),
+        "{e:?}"
+    );
     // Pixel data of the wrong size for Rows x Columns.
     let s = SliceSpec::ct(4, 4, &[0; 15]);
     let e = one(write_dicom(&s).unwrap()).unwrap_err();
-    assert!(matches!(e, FormatError::Length { expected: 32, actual: 30, .. }), "{e:?}");
+    assert!(
+        matches!(
+            e,
+            FormatError::Length {
+                expected: 32,
+                actual: 30,
+                ..
+            }
+        ),
+        "{e:?}"
+    );
     // Absurd dims: a limit error before anything is assembled.
     let s = SliceSpec {
         frames: Some(65535),
@@ -233,14 +252,23 @@ fn dicom_bad_files() {
     };
     assert!(matches!(one(write_dicom(&s).unwrap()), Err(FormatError::Limit { .. })));
     let s = SliceSpec::ct(200, 200, &[0; 4]);
-    let big = ReadLimits { max_voxels: 1000, ..limits() };
-    assert!(matches!(read_dicom(write_dicom(&s).unwrap(), &big), Err(FormatError::Limit { .. })));
+    let big = ReadLimits {
+        max_voxels: 1000,
+        ..limits()
+    };
+    assert!(matches!(
+        read_dicom(write_dicom(&s).unwrap(), &big),
+        Err(FormatError::Limit { .. })
+    ));
     // Too many files.
     let f = write_dicom(&ct_slice(0)).unwrap();
     let many = (0..300).map(|i| (format!("{i}"), f.clone())).collect();
     assert!(matches!(read_series(many, &limits()), Err(FormatError::Limit { .. })));
     // Not DICOM at all, and an empty tar.
-    assert!(one(b"hello".to_vec()).unwrap_err().to_string().contains("neither a DICOM file"));
+    assert!(one(b"hello".to_vec())
+        .unwrap_err()
+        .to_string()
+        .contains("neither a DICOM file"));
     assert!(one(tar_of(&[])).unwrap_err().to_string().contains("no DICOM files"));
 }
 
@@ -275,20 +303,21 @@ fn dicom_compressed_and_unknown_transfer_syntaxes_are_unsupported() {
 }
 
 /// A data set element whose declared length is far beyond the file: refused by the length walk before dicom-object
-/// would allocate (and zero) the declared size.
+/// would allocate (and zero) the declared size. Measured: dicom-object 0.10.1 alone on the first file below peaks at
+/// about 2 GiB resident before it fails; through `read_dicom` the test process stays under 10 MiB.
 #[test]
 fn dicom_lying_lengths_are_refused_without_allocating() {
     let good = write_dicom(&ct_slice(0)).unwrap();
     // A UT element (0040,A160) before the pixel data, declaring 0x7FFF0000 bytes.
-    let pixel_at = good
-        .windows(4)
-        .rposition(|w| w == [0xE0, 0x7F, 0x10, 0x00])
-        .unwrap();
+    let pixel_at = good.windows(4).rposition(|w| w == [0xE0, 0x7F, 0x10, 0x00]).unwrap();
     let mut lie = good[..pixel_at].to_vec();
     lie.extend_from_slice(&[0x40, 0x00, 0x60, 0xA1, b'U', b'T', 0, 0, 0x00, 0x00, 0xFF, 0x7F]);
     lie.extend_from_slice(b"abcd");
     let e = read_dicom(lie, &limits()).unwrap_err();
-    assert!(e.to_string().contains("(0040,A160)") && e.to_string().contains("declares"), "{e}");
+    assert!(
+        e.to_string().contains("(0040,A160)") && e.to_string().contains("declares"),
+        "{e}"
+    );
     // A lying length in the file meta group (the transfer syntax UID's 2-byte length).
     let at = good.windows(20).position(|w| w == b"1.2.840.10008.1.2.1\0").unwrap();
     let mut lie = good[..at].to_vec();
@@ -301,7 +330,10 @@ fn dicom_lying_lengths_are_refused_without_allocating() {
     lie[n - 384 - 4..n - 384].copy_from_slice(&0x7FFF_0000u32.to_le_bytes());
     assert!(matches!(
         read_dicom(lie, &limits()),
-        Err(FormatError::Length { expected: 0x7FFF_0000, .. })
+        Err(FormatError::Length {
+            expected: 0x7FFF_0000,
+            ..
+        })
     ));
 }
 
@@ -315,7 +347,11 @@ fn data_dir_dicom_series_and_escapes() {
     std::fs::create_dir_all(base.join("outside")).unwrap();
     for (name, bytes) in ct_series() {
         // Some slices without the .dcm extension: found by the DICM magic.
-        let name = if name.contains('3') { name.replace(".dcm", "") } else { name };
+        let name = if name.contains('3') {
+            name.replace(".dcm", "")
+        } else {
+            name
+        };
         std::fs::write(root.join("ct").join(name), bytes).unwrap();
     }
     std::fs::write(root.join("ct/notes.txt"), "x").unwrap();
@@ -330,15 +366,27 @@ fn data_dir_dicom_series_and_escapes() {
     let dd = DataDir::open(&root).unwrap();
     let listed = dd.list();
     assert!(listed.contains(&"ct".to_string()), "{listed:?}");
-    assert!(!listed.iter().any(|l| l.contains("linked") || l.contains(".dcm")), "{listed:?}");
+    assert!(
+        !listed.iter().any(|l| l.contains("linked") || l.contains(".dcm")),
+        "{listed:?}"
+    );
     check_ct(&dd.read("ct", &limits()).unwrap());
     #[cfg(unix)]
     {
         assert!(listed.contains(&"evil".to_string()), "{listed:?}");
-        assert!(matches!(dd.read("evil", &limits()), Err(FormatError::OutsideDataDir(_))));
-        assert!(matches!(dd.read("linked", &limits()), Err(FormatError::OutsideDataDir(_))));
+        assert!(matches!(
+            dd.read("evil", &limits()),
+            Err(FormatError::OutsideDataDir(_))
+        ));
+        assert!(matches!(
+            dd.read("linked", &limits()),
+            Err(FormatError::OutsideDataDir(_))
+        ));
     }
-    assert!(matches!(dd.read("../outside", &limits()), Err(FormatError::OutsideDataDir(_))));
+    assert!(matches!(
+        dd.read("../outside", &limits()),
+        Err(FormatError::OutsideDataDir(_))
+    ));
     // The number of files is checked before any is read.
     let few = ReadLimits { max_dim: 4, ..limits() };
     assert!(matches!(dd.read("ct", &few), Err(FormatError::Limit { .. })));

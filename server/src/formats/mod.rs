@@ -1,13 +1,16 @@
-//! Volume file readers: raw, NRRD and NIfTI-1. Nothing here knows about HTTP; the upload route and the data
-//! directory both call [`read`].
+//! Volume file readers: raw, NRRD, NIfTI-1 and DICOM CT/MR series ([`dicom`], with dicom-rs). Nothing here knows
+//! about HTTP; the upload route calls [`read`], the data directory [`datadir::DataDir::read`].
 //!
 //! Every reader checks the header's dims against [`ReadLimits`] before it allocates anything for the voxels, reads
 //! compressed data through a `take()` bounded by the byte count the header implies (a gzip bomb stops there), and
-//! insists that the data holds exactly that many bytes.
+//! insists that the data holds exactly that many bytes. DICOM files are walked once to check every declared element
+//! length against the file before dicom-object parses them (it allocates values by their declared length).
 //!
 //! Orientation: voxels are rendered in file index order (x fastest) with the spacing the file gives. NRRD
 //! `space directions` and NIfTI sform/qform contribute only their axis lengths (the spacing); rotations, shears and
-//! axis flips in them are ignored, so a volume stored right-to-left shows mirrored.
+//! axis flips in them are ignored, so a volume stored right-to-left shows mirrored. DICOM slices are ordered along
+//! the slice normal of `ImageOrientationPatient`, but the in-plane directions are likewise not applied (x along a
+//! row, y down the columns).
 
 pub mod datadir;
 pub mod dicom;

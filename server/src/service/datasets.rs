@@ -13,7 +13,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 pub const HISTOGRAM_BINS: usize = 256;
 
 /// Element type of the data as supplied (upload query `dtype=`, a file header, or a generator). Raw uploads take
-/// the first four; the others come from NRRD and NIfTI files.
+/// the first four; the others come from NRRD, NIfTI and DICOM files.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SourceDtype {
