@@ -212,7 +212,7 @@ async fn upload_nrrd_and_nifti_files() {
     let huge = b"NRRD0004\ntype: float\ndimension: 3\nsizes: 2048 2048 2048\nencoding: gzip\nendian: little\n\n";
     let r = upload(&app, "name=x&format=nrrd", huge.to_vec()).await;
     assert_eq!(r.status, StatusCode::PAYLOAD_TOO_LARGE);
-    let r = upload(&app, "name=x&format=dicom", vec![0; 4]).await;
+    let r = upload(&app, "name=x&format=analyze", vec![0; 4]).await;
     assert_eq!(r.error().1.as_deref(), Some("format"));
     // Raw parameters do not go with a file format.
     let r = upload(&app, "name=x&format=nrrd&dims=1,1,1", vec![0; 4]).await;
