@@ -148,6 +148,7 @@ pub fn register_data_dir(store: &DatasetStore, dir: Arc<DataDir>, limits: ReadLi
 #[cfg(test)]
 mod data_dir_tests {
     use super::*;
+    use crate::formats::dicom::{write_dicom, SliceSpec};
     use crate::formats::nrrd::write_nrrd;
 
     #[test]
@@ -161,9 +162,24 @@ mod data_dir_tests {
         )
         .unwrap();
         std::fs::write(root.join("broken.nii"), b"nope").unwrap();
+        // A DICOM series in a subdirectory becomes one dataset named by the directory.
+        std::fs::create_dir_all(root.join("ct")).unwrap();
+        for k in 0..2 {
+            let s = SliceSpec {
+                position: Some([0.0, 0.0, 3.0 * f64::from(k)]),
+                rescale: Some((1.0, -1024.0)),
+                ..SliceSpec::ct(2, 3, &[k as i16; 6])
+            };
+            std::fs::write(root.join(format!("ct/{k}.dcm")), write_dicom(&s).unwrap()).unwrap();
+        }
         let store = DatasetStore::new(1 << 20);
         let dir = Arc::new(DataDir::open(&root).unwrap());
-        assert_eq!(register_data_dir(&store, dir, ReadLimits::default()), 1);
+        assert_eq!(register_data_dir(&store, dir, ReadLimits::default()), 2);
+        let ct = store.meta("file:ct").unwrap();
+        assert_eq!(
+            (ct.dims, ct.spacing, ct.units.as_deref()),
+            ([3, 2, 2], [1.0, 1.0, 3.0], Some("HU"))
+        );
         let meta = store.meta("file:a.nrrd").unwrap();
         assert_eq!((meta.dims, meta.spacing), ([2, 1, 1], [1.0, 2.0, 3.0]));
         assert!(store.meta("file:broken.nii").is_none());
