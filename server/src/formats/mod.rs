@@ -1,18 +1,24 @@
-//! Volume file readers: raw, NRRD and NIfTI-1. Nothing here knows about HTTP; the upload route and the data
-//! directory both call [`read`].
+//! Volume file readers: raw, NRRD, NIfTI-1 and DICOM CT/MR series ([`dicom`], with dicom-rs). Nothing here knows
+//! about HTTP; the upload route calls [`read`], the data directory [`datadir::DataDir::read`].
 //!
 //! Every reader checks the header's dims against [`ReadLimits`] before it allocates anything for the voxels, reads
 //! compressed data through a `take()` bounded by the byte count the header implies (a gzip bomb stops there), and
-//! insists that the data holds exactly that many bytes.
+//! insists that the data holds exactly that many bytes. DICOM files are walked once to check every declared element
+//! length against the file before dicom-object parses them (it allocates values by their declared length).
 //!
 //! Orientation: voxels are rendered in file index order (x fastest) with the spacing the file gives. NRRD
 //! `space directions` and NIfTI sform/qform contribute only their axis lengths (the spacing); rotations, shears and
-//! axis flips in them are ignored, so a volume stored right-to-left shows mirrored.
+//! axis flips in them are ignored, so a volume stored right-to-left shows mirrored. DICOM slices are ordered along
+//! the slice normal of `ImageOrientationPatient`, but the in-plane directions are likewise not applied (x along a
+//! row, y down the columns).
 
 pub mod datadir;
+pub mod dicom;
 pub mod nifti;
 pub mod nrrd;
 
+#[cfg(test)]
+mod dicom_tests;
 #[cfg(test)]
 mod tests;
 
@@ -84,6 +90,8 @@ pub enum Format {
     Raw,
     Nrrd,
     Nifti,
+    /// One DICOM file (a slice or multi-frame), or in an upload also a tar of a series' files.
+    Dicom,
 }
 
 impl Format {
@@ -130,6 +138,9 @@ pub enum FormatError {
     Io { path: String, message: String },
     #[error("`{0}` is outside the data directory")]
     OutsideDataDir(String),
+    /// An error in one file of a multi-file dataset (a DICOM series).
+    #[error("{name}: {error}")]
+    Member { name: String, error: Box<FormatError> },
 }
 
 impl FormatError {
@@ -138,6 +149,14 @@ impl FormatError {
             format,
             key: key.to_string(),
             message: message.into(),
+        }
+    }
+
+    /// The error itself, out of any [`FormatError::Member`] wrapping.
+    pub fn root(&self) -> &FormatError {
+        match self {
+            FormatError::Member { error, .. } => error.root(),
+            other => other,
         }
     }
 }
@@ -278,5 +297,6 @@ pub fn read(
         }
         Format::Nrrd => nrrd::read_nrrd(&bytes, limits, None),
         Format::Nifti => nifti::read_nifti(&bytes, limits),
+        Format::Dicom => dicom::read_dicom(bytes, limits),
     }
 }
