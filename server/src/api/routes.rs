@@ -374,8 +374,9 @@ fn insert_upload(store: &DatasetStore, new: NewDataset) -> Result<Arc<DatasetMet
     })
 }
 
-/// A whole NRRD, NIfTI or DICOM file (or a tar of DICOM files) as the body: streamed into a buffer bounded by the upload limit, then parsed with
-/// read limits from the service limits (a gzip payload is bounded again by the sizes in its header).
+/// A whole NRRD, NIfTI or DICOM file (or a tar of DICOM files) as the body: streamed into a buffer bounded by the
+/// upload limit, then parsed with read limits from the service limits (a gzip payload is bounded again by the sizes
+/// in its header).
 async fn upload_file(
     state: AppState,
     name: String,
