@@ -296,7 +296,8 @@ pub fn document() -> Value {
                 "uptime_s": { "type": "integer" } } },
             "RenderSettings": { "type": "object", "properties": {
                 "mode": { "$ref": "#/components/schemas/RenderMode" }, "bands": { "type": "integer" }, "step": { "type": "number" },
-                "renderer": { "type": "string", "enum": ["gpu", "cpu"] }, "width": { "type": "integer" }, "height": { "type": "integer" } } }
+                "renderer": { "type": "string", "enum": ["gpu", "cpu"] }, "width": { "type": "integer" }, "height": { "type": "integer" },
+                "dispersion_tolerance": { "type": "number", "description": "only in the spectral_refractive mode" } } }
         } }
     })
 }

@@ -5,7 +5,7 @@ use crate::api::extract::{QueryParams, ValidJson};
 use crate::api::openapi;
 use crate::api::png::encode_png;
 use crate::api::types::{
-    Background, CameraSpec, LookAtCamera, OrbitCamera, RenderRequest, RenderSettings, DEFAULT_BANDS,
+    Background, CameraSpec, LookAtCamera, OrbitCamera, RenderMode, RenderRequest, RenderSettings, DEFAULT_BANDS,
     DEFAULT_DISPERSION_TOLERANCE, DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
 };
 use crate::formats::{self, Format, FormatError, ReadLimits};
@@ -616,6 +616,7 @@ async fn render_response(state: &AppState, job: RenderJob) -> Result<Response, A
         renderer: String::new(),
         width: job.width,
         height: job.height,
+        dispersion_tolerance: (job.mode == RenderMode::SpectralRefractive).then_some(job.dispersion_tolerance),
     };
     let out: RenderOutput = state.render(job).await?;
     let render_ms = out.render_time.as_secs_f64() * 1e3;

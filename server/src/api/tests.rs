@@ -611,7 +611,8 @@ async fn render_post_returns_png_with_headers() {
             step: 0.5,
             renderer: "cpu".into(),
             width: 64,
-            height: 32
+            height: 32,
+            dispersion_tolerance: None,
         }
     );
     assert_eq!(&r.body[37..41], b"sRGB");
@@ -658,6 +659,13 @@ async fn render_spectral_with_inline_and_library_materials() {
     assert_eq!(r.status, StatusCode::OK, "{:?}", r.body);
     let settings: RenderSettings = serde_json::from_str(r.headers["x-settings"].to_str().unwrap()).unwrap();
     assert_eq!((settings.mode, settings.bands), (RenderMode::SpectralRefractive, 4));
+    assert_eq!(settings.dispersion_tolerance, Some(0.5), "the default is reported");
+    let mut exact = body.clone();
+    exact["dispersion_tolerance"] = json!(0);
+    let r = post_json(&app, "/api/v1/render", exact.to_string()).await;
+    assert_eq!(r.status, StatusCode::OK, "{:?}", r.body);
+    let settings: RenderSettings = serde_json::from_str(r.headers["x-settings"].to_str().unwrap()).unwrap();
+    assert_eq!(settings.dispersion_tolerance, Some(0.0));
 }
 
 /// (body, expected status, code, field)

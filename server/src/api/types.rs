@@ -723,4 +723,7 @@ pub struct RenderSettings {
     pub renderer: String,
     pub width: u32,
     pub height: u32,
+    /// Voxels; only in the `spectral_refractive` mode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dispersion_tolerance: Option<f32>,
 }
