@@ -51,6 +51,7 @@ function settings() {
     mode: $("mode").value,
     step: Number($("step").value),
     bands: $("bands").value.trim(),
+    dispersion: $("dispersion").value.trim(),
     tf: $("tf").value,
     materials: $("materials").value,
   };
@@ -121,6 +122,7 @@ function buildUrl(quality) {
   } else {
     const m = materialsPreset(s.materials, meta);
     if (m) q.set("materials", JSON.stringify(m));
+    if (s.mode === "spectral_refractive" && s.dispersion !== "") q.set("dispersion_tolerance", s.dispersion);
   }
   return { url: `/api/v1/render?${q}`, width: w, height: h, step };
 }
@@ -404,6 +406,7 @@ function syncPresetControls() {
   const rgba = $("mode").value === "rgba";
   $("tf").disabled = !rgba;
   $("materials").disabled = rgba;
+  $("dispersion").disabled = $("mode").value !== "spectral_refractive";
 }
 
 function settingsChanged() {
@@ -412,7 +415,7 @@ function settingsChanged() {
   request("full", { abort: true });
 }
 
-for (const id of ["dataset", "mode", "tf", "materials", "step", "bands"]) {
+for (const id of ["dataset", "mode", "tf", "materials", "step", "bands", "dispersion"]) {
   $(id).addEventListener("change", settingsChanged);
 }
 $("controls").addEventListener("submit", (ev) => ev.preventDefault()); // Enter in a field must not reload

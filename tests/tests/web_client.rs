@@ -361,6 +361,24 @@ fn web_client_orbits_and_reports_errors_in_chromium() {
     assert_eq!(spectral["error"], Value::Null, "spectral with a material preset failed");
     assert_eq!(spectral["last"]["settings"]["mode"], "spectral");
 
+    // Refraction with the dispersion tolerance control: the server reports the tolerance it used.
+    let seq3 = spectral["seq"].as_u64().unwrap();
+    d.js(
+        "const t = document.getElementById('dispersion'); t.value = '1';\
+         const m = document.getElementById('mode'); m.value = 'spectral_refractive'; m.dispatchEvent(new Event('change'));",
+    );
+    let refractive = d.wait_for("a refractive frame", Duration::from_secs(60), |s| {
+        (settled_full(s) && s["shownSeq"].as_u64().unwrap_or(0) > seq3) || s["error"].is_string()
+    });
+    assert_eq!(refractive["error"], Value::Null, "refraction failed");
+    assert_eq!(refractive["last"]["settings"]["mode"], "spectral_refractive");
+    assert_eq!(refractive["last"]["settings"]["dispersion_tolerance"], 1.0);
+    let seq2 = refractive["seq"].as_u64().unwrap();
+    d.js("const m = document.getElementById('mode'); m.value = 'spectral'; m.dispatchEvent(new Event('change'));");
+    d.wait_for("a spectral frame again", Duration::from_secs(30), |s| {
+        (settled_full(s) && s["shownSeq"].as_u64().unwrap_or(0) > seq2) || s["error"].is_string()
+    });
+
     // A band count the server rejects: its JSON error must reach the page.
     d.js("const b = document.getElementById('bands'); b.value = '99'; b.dispatchEvent(new Event('change'));");
     let err = d.wait_for("the server error on the page", Duration::from_secs(20), |s| {
