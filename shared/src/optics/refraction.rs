@@ -121,6 +121,10 @@ mod tests {
         fn reversible(d in vec3(), g in vec3(), n1 in 1.0f32..2.5, n2 in 1.0f32..2.5) {
             let (Some(d), Some(g)) = (unit(d), unit(g)) else { return Ok(()) };
             prop_assume!(n1 != n2);
+            // Grazing incidence maps to the critical angle on the way back, where the reverse map's derivative
+            // is infinite: f32 rounding there is amplified beyond any fixed tolerance (found by proptest, kept in
+            // proptest-regressions/optics/refraction.txt). Skip the last degree.
+            prop_assume!(d.dot(g).abs() > 0.02);
             if let Interaction::Refracted(t) = refract(d, g, n1, n2) {
                 // Near-grazing transmission is ill-conditioned in f32; skip the last 0.6 degrees.
                 prop_assume!(t.dot(g).abs() > 0.01);
