@@ -359,6 +359,7 @@ async fn upload_dataset(
             default_background: None,
             units,
             default_camera: None,
+            orientation: None,
         };
         insert_upload(&store, new)
     })

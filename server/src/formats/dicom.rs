@@ -12,8 +12,15 @@
 //! same holds for the frames of a multi-frame file, whose frames are taken in stored order (per-frame positions in
 //! functional groups are not read). In-plane spacing is `PixelSpacing` (row spacing is y, column spacing x). Every
 //! slice must share Rows, Columns, bits, pixel representation, orientation, pixel spacing, series UID and rescale.
-//! Orientation is otherwise not applied (see the `formats` module docs): x runs along a row, y down the columns, z
-//! in increasing position along the normal; in-plane shifts between slices (gantry tilt) are ignored.
+//!
+//! Orientation (see [`super::orientation`]): as read, x runs along a row (the row direction of
+//! `ImageOrientationPatient`), y down the columns (its column direction) and z in increasing position along the
+//! normal, all in DICOM's LPS+ patient frame. When the slices were sorted by position, or the series is one
+//! single-frame slice, these three directions are converted to RAS+ and the voxels reordered to the nearest
+//! axis-aligned RAS+ frame (a standard axial series is thereby flipped in x and y). Without
+//! `ImageOrientationPatient`, for slices ordered by `InstanceNumber` and for multi-frame files (whose frames' slice
+//! direction is not known here) the voxels stay in file order. In-plane shifts between slices (gantry tilt) are
+//! ignored.
 //!
 //! `RescaleSlope`/`RescaleIntercept` are applied, so CT keeps Hounsfield units: the units are `RescaleType` where
 //! it is given (and not `US`, unspecified), else `HU` for CT with a rescale.
@@ -23,6 +30,7 @@
 //! token reader) is checked against the bytes left in the file. Dims are checked against [`ReadLimits`] before the
 //! volume is assembled, and the number of files is at most `max_dim`.
 
+use super::orientation::{Orientation, PatientFrame};
 use super::{check_dims, decode, FormatError, ReadLimits, VolumeFile};
 use crate::service::datasets::{Endian, SourceDtype};
 use dicom_core::value::{PrimitiveValue, Value};
@@ -496,8 +504,9 @@ fn positive_spacing(key: &str, v: f64) -> Result<f32, FormatError> {
     }
 }
 
-/// Sorts the slices along the normal (or by instance number) and returns the slice spacing.
-fn order(slices: &mut [Slice]) -> Result<f32, FormatError> {
+/// Sorts the slices along the normal (or by instance number) and returns the slice spacing and, when sorted by
+/// position, the slice normal (the direction of increasing slice index).
+fn order(slices: &mut [Slice]) -> Result<(f32, Option<[f64; 3]>), FormatError> {
     let fallback = |s: &Slice| -> Result<f32, FormatError> {
         match (s.between, s.thickness) {
             (Some(b), _) if b > 0.0 => positive_spacing("SpacingBetweenSlices", b),
@@ -506,7 +515,7 @@ fn order(slices: &mut [Slice]) -> Result<f32, FormatError> {
         }
     };
     if slices.len() == 1 {
-        return fallback(&slices[0]);
+        return Ok((fallback(&slices[0])?, None));
     }
     let first_orientation = slices[0].orientation;
     let with_position = slices.iter().all(|s| s.position.is_some() && s.orientation.is_some());
@@ -545,7 +554,7 @@ fn order(slices: &mut [Slice]) -> Result<f32, FormatError> {
                 ),
             });
         }
-        return positive_spacing("ImagePositionPatient", mean);
+        return Ok((positive_spacing("ImagePositionPatient", mean)?, Some(n)));
     }
     if slices.iter().all(|s| s.instance.is_some()) {
         slices.sort_by_key(|s| s.instance);
@@ -556,7 +565,7 @@ fn order(slices: &mut [Slice]) -> Result<f32, FormatError> {
                 "two slices have the same number",
             ));
         }
-        return fallback(&slices[0]);
+        return Ok((fallback(&slices[0])?, None));
     }
     Err(FormatError::header(
         F,
@@ -628,9 +637,19 @@ pub fn read_series(files: Vec<(String, Vec<u8>)>, limits: &ReadLimits) -> Result
         }
         slices.push(s);
     }
-    let dz = order(&mut slices)?;
+    let (dz, sorted_normal) = order(&mut slices)?;
     let first = &slices[0];
     let (rows, cols, frames) = (first.rows, first.cols, first.frames);
+    // The slice direction: the normal the slices were sorted along, or any normal for a single slice.
+    let slice_direction = match (sorted_normal, count == 1 && frames == 1) {
+        (Some(n), _) => Some(n),
+        (None, true) => first.orientation.and_then(|o| normal(o).ok()),
+        (None, false) => None,
+    };
+    let orientation = match (first.orientation, slice_direction) {
+        (Some(o), Some(n)) => Orientation::from_frame(PatientFrame::Lps, [[o[0], o[1], o[2]], [o[3], o[4], o[5]], n]),
+        _ => Orientation::FileOrder,
+    };
     let dtype = dtype_of(first.bits_allocated, first.signed);
     let spacing = match first.pixel_spacing {
         Some([row, col]) => [
@@ -653,14 +672,16 @@ pub fn read_series(files: Vec<(String, Vec<u8>)>, limits: &ReadLimits) -> Result
         data.extend_from_slice(&s.pixels);
     }
     let (voxels, value_range) = decode(F, data, dtype, Endian::Little, voxels, slope, intercept)?;
-    Ok(VolumeFile {
+    VolumeFile {
         dims: [cols, rows, nz],
         spacing,
         dtype,
         value_range,
         units,
+        orientation: Orientation::FileOrder,
         voxels,
-    })
+    }
+    .oriented(F, orientation)
 }
 
 /// Reads an upload: one DICOM file (a slice or multi-frame), or an uncompressed tar of a series' files.

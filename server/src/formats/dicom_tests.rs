@@ -77,11 +77,18 @@ pub(crate) fn check_ct(v: &VolumeFile) {
     assert_eq!(v.dtype, SourceDtype::I16);
     assert_eq!(v.units.as_deref(), Some("HU"));
     assert_eq!(v.value_range, [0.0, 715.0]);
+    // Axial LPS slices: rows run to the patient's left and columns to posterior, so in RAS+ both are reversed:
+    // canonical x = W - 1 - column.
+    assert_eq!(v.orientation.describe(), "RAS");
     let slice = usize::from(W * H);
     for k in 0..N {
         for x in [0usize, 5, 15] {
             let got = hu(v, k * slice + 3 * usize::from(W) + x);
-            assert!((got - (100 * k + x) as f64).abs() < 0.02, "slice {k} x {x}: {got} HU");
+            let column = usize::from(W) - 1 - x;
+            assert!(
+                (got - (100 * k + column) as f64).abs() < 0.02,
+                "slice {k} x {x}: {got} HU"
+            );
         }
     }
 }
@@ -103,8 +110,12 @@ fn dicom_ct_series_sorted_by_position_in_hounsfield_units() {
             (format!("{k}"), write_dicom(&s).unwrap())
         })
         .collect();
-    let v = read_series(files, &limits()).unwrap();
-    assert!((hu(&v, 0) - 700.0).abs() < 0.02, "{}", hu(&v, 0));
+    let reversed = read_series(files, &limits()).unwrap();
+    // In RAS+ both land the same way round: x from the right, z from the feet (the values do not depend on the
+    // row, which is the one axis the two series run oppositely along in the patient).
+    let standard = read_series(ct_series(), &limits()).unwrap();
+    assert!((hu(&reversed, 0) - 15.0).abs() < 0.02, "{}", hu(&reversed, 0));
+    assert_eq!(reversed.voxels, standard.voxels);
 }
 
 #[test]
@@ -141,7 +152,8 @@ fn dicom_instance_number_fallback_and_transfer_syntaxes() {
     };
     let v = read_series(vec![("be".into(), write_dicom(&s).unwrap())], &limits()).unwrap();
     let VoxelData::U16(s) = &v.voxels else { panic!() };
-    assert_eq!(s.iter().map(|x| *x as i32 - 32768).collect::<Vec<_>>(), [-1, 5, -2048]);
+    // One axial slice in LPS: the row (patient left) is reversed into RAS+.
+    assert_eq!(s.iter().map(|x| *x as i32 - 32768).collect::<Vec<_>>(), [-2048, 5, -1]);
 
     // 8-bit unsigned MR slice, odd length (padded to even in the file).
     let s = SliceSpec {
@@ -155,6 +167,72 @@ fn dicom_instance_number_fallback_and_transfer_syntaxes() {
     };
     let v = read_dicom(write_dicom(&s).unwrap(), &limits()).unwrap();
     assert_eq!((v.dims, v.voxels.clone()), ([3, 1, 1], VoxelData::U8(vec![1, 2, 3])));
+}
+
+/// One series per layout: slices with the given row/column directions (LPS), positioned along their normal.
+fn oriented_series(r: [f64; 3], c: [f64; 3], perm: [usize; 3], flip: [bool; 3]) -> Vec<(String, Vec<u8>)> {
+    use super::tests::file_layout;
+    let (dims, spacing, data, _) = file_layout(perm, flip);
+    let n = [
+        r[1] * c[2] - r[2] * c[1],
+        r[2] * c[0] - r[0] * c[2],
+        r[0] * c[1] - r[1] * c[0],
+    ];
+    let slice = (dims[0] * dims[1]) as usize;
+    (0..dims[2] as usize)
+        .rev()
+        .map(|k| {
+            let dz = f64::from(spacing[2]) * k as f64;
+            let s = SliceSpec {
+                modality: "MR",
+                bits_allocated: 8,
+                bits_stored: 8,
+                signed: false,
+                pixels: data[k * slice..(k + 1) * slice].to_vec(),
+                instance: Some(k as i32),
+                position: Some([5.0 + dz * n[0], -3.0 + dz * n[1], 40.0 + dz * n[2]]),
+                orientation: Some([r[0], r[1], r[2], c[0], c[1], c[2]]),
+                pixel_spacing: Some([f64::from(spacing[1]), f64::from(spacing[0])]),
+                ..SliceSpec::ct(dims[1] as u16, dims[0] as u16, &[])
+            };
+            (format!("{k}"), write_dicom(&s).unwrap())
+        })
+        .collect()
+}
+
+#[test]
+fn dicom_orientation_axial_coronal_sagittal_to_ras() {
+    use super::tests::check_canonical;
+    // (row direction, column direction) in LPS and where file axes (row, column, slice) land in RAS+.
+    let cases = [
+        // Axial: left, posterior, head -> x and y reversed.
+        ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0, 1, 2], [true, true, false]),
+        // Axial, stored right-to-left and anterior-to-posterior: already RAS in-plane (the normal is still the head).
+        ([-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0, 1, 2], [false, false, false]),
+        // Coronal: rows to the left, columns to the feet, slices (normal) posterior.
+        ([1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0, 2, 1], [true, true, true]),
+        // Sagittal: rows posterior, columns to the feet, slices (normal) to the right.
+        ([0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [1, 2, 0], [true, true, false]),
+    ];
+    for (r, c, perm, flip) in cases {
+        let v = read_series(oriented_series(r, c, perm, flip), &limits()).unwrap();
+        check_canonical(&v, &format!("{r:?} {c:?}"));
+    }
+    // Ordered by InstanceNumber alone (no positions): file order.
+    let files: Vec<_> = (0..2)
+        .map(|k| {
+            let s = SliceSpec {
+                position: None,
+                instance: Some(k),
+                ..SliceSpec::ct(1, 2, &[k as i16, 7])
+            };
+            (format!("{k}"), write_dicom(&s).unwrap())
+        })
+        .collect();
+    assert_eq!(
+        read_series(files, &limits()).unwrap().orientation.describe(),
+        "file order"
+    );
 }
 
 #[test]

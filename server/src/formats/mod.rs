@@ -16,6 +16,7 @@ pub mod datadir;
 pub mod dicom;
 pub mod nifti;
 pub mod nrrd;
+pub mod orientation;
 
 #[cfg(test)]
 mod dicom_tests;
@@ -23,6 +24,7 @@ mod dicom_tests;
 mod tests;
 
 use crate::service::datasets::{decode_raw, quantize, DecodeError, Endian, NewDataset, SourceDtype, VoxelData};
+use orientation::Orientation;
 use std::io::Read;
 
 /// Bounds on what a reader may allocate.
@@ -57,6 +59,8 @@ pub struct VolumeFile {
     /// Data units of stored 0 and the stored maximum (see `DatasetMeta::value_range`).
     pub value_range: [f64; 2],
     pub units: Option<String>,
+    /// What was done about the file's orientation; `dims`, `spacing` and `voxels` are already in this order.
+    pub orientation: Orientation,
     pub voxels: VoxelData,
 }
 
@@ -79,7 +83,22 @@ impl VolumeFile {
             default_background: None,
             default_camera: None,
             units: self.units,
+            orientation: Some(self.orientation.describe()),
         }
+    }
+
+    /// Reorders dims, spacing and voxels by `orientation` and records it.
+    pub(crate) fn oriented(self, format: &'static str, orientation: Orientation) -> Result<VolumeFile, FormatError> {
+        let (voxels, dims, spacing) = orientation
+            .apply(self.voxels, self.dims, self.spacing)
+            .ok_or_else(|| FormatError::header(format, "dims", "do not match the voxel count"))?;
+        Ok(VolumeFile {
+            dims,
+            spacing,
+            voxels,
+            orientation,
+            ..self
+        })
     }
 }
 
@@ -188,6 +207,7 @@ pub fn read_raw(bytes: Vec<u8>, p: RawParams, limits: &ReadLimits) -> Result<Vol
         dtype: p.dtype,
         value_range,
         units: None,
+        orientation: Orientation::FileOrder,
         voxels,
     })
 }

@@ -2,8 +2,16 @@
 //!
 //! Spacing comes from `pixdim[1..=3]` in the units `xyzt_units` names (converted to mm). `scl_slope`/`scl_inter`
 //! are applied, so the value range is in the scaled units. Of 4-D (time series) files only the first volume is
-//! read. Orientation (qform/sform) is not applied; see the module docs of `formats`.
+//! read.
+//!
+//! Orientation (see [`super::orientation`]): the sform (`srow_x/y/z`, method 3 of nifti1.h) when `sform_code` > 0,
+//! else the qform (quaternion `quatern_b/c/d` with `qfac` = `pixdim[0]`, -1 reversing the third axis; method 2)
+//! when `qform_code` > 0, gives the index-to-world directions in NIfTI's RAS+ world; the voxels are reordered to
+//! the nearest axis-aligned RAS+ frame. With both codes 0 (method 1, the ANALYZE convention) or a degenerate matrix
+//! the voxels stay in file order. Spacing is `pixdim[1..=3]` in either case (permuted with the axes), not the sform's
+//! column lengths; the offsets (`qoffset`, the sform's fourth column) are not used.
 
+use super::orientation::{nifti_quaternion_columns, Orientation, PatientFrame};
 use super::{check_dims, decode, read_exact_bounded, FormatError, ReadLimits, VolumeFile};
 use crate::service::datasets::{Endian, SourceDtype};
 use flate2::read::GzDecoder;
@@ -177,14 +185,46 @@ fn read_from(r: &mut impl Read, limits: &ReadLimits) -> Result<VolumeFile, Forma
         (1.0, 0.0)
     };
     let (voxels, value_range) = decode(F, raw, dtype, endian, voxels, slope, inter)?;
-    Ok(VolumeFile {
+    let orientation = match orientation_columns(i16_at(252), i16_at(254), &|o| f64::from(f32_at(o))) {
+        Some(columns) => Orientation::from_frame(PatientFrame::Ras, columns),
+        None => Orientation::FileOrder,
+    };
+    VolumeFile {
         dims: dims.map(|d| d as u32),
         spacing,
         dtype,
         value_range,
         units: None,
+        orientation: Orientation::FileOrder,
         voxels,
-    })
+    }
+    .oriented(F, orientation)
+}
+
+/// Index-to-world direction columns from the sform (preferred) or the qform; `None` when both codes are 0 or the
+/// chosen one is not finite. `f` reads the header's f32 at a byte offset.
+fn orientation_columns(qform_code: i16, sform_code: i16, f: &dyn Fn(usize) -> f64) -> Option<[[f64; 3]; 3]> {
+    if sform_code > 0 {
+        // srow_x at 280, srow_y at 296, srow_z at 312: world x = srow_x[0] i + srow_x[1] j + srow_x[2] k + srow_x[3].
+        Some(std::array::from_fn(|col| {
+            std::array::from_fn(|row| f(280 + 16 * row + 4 * col))
+        }))
+    } else if qform_code > 0 {
+        nifti_quaternion_columns(f(256), f(260), f(264), f(76))
+    } else {
+        None
+    }
+}
+
+/// The orientation part of a header for [`write_nifti_oriented`] (tests and tools).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum NiftiTransform {
+    /// qform_code = sform_code = 0.
+    None,
+    /// sform_code 2 (aligned) with these rows (srow_x, srow_y, srow_z).
+    Sform([[f32; 4]; 3]),
+    /// qform_code 1 (scanner) with quaternion (b, c, d) and qfac (`pixdim[0]`).
+    Qform([f32; 3], f32),
 }
 
 /// Writes a little-endian single-file NIfTI-1 (tests and tools).
@@ -196,6 +236,21 @@ pub fn write_nifti(
     bitpix: i16,
     slope: f32,
     inter: f32,
+    data: &[u8],
+) -> Vec<u8> {
+    write_nifti_oriented(dims, pixdim, datatype, bitpix, slope, inter, NiftiTransform::None, data)
+}
+
+/// [`write_nifti`] with an sform or qform.
+#[allow(clippy::too_many_arguments)]
+pub fn write_nifti_oriented(
+    dims: [u16; 3],
+    pixdim: [f32; 3],
+    datatype: i16,
+    bitpix: i16,
+    slope: f32,
+    inter: f32,
+    transform: NiftiTransform,
     data: &[u8],
 ) -> Vec<u8> {
     let mut h = vec![0u8; 352];
@@ -214,6 +269,24 @@ pub fn write_nifti(
     h[112..116].copy_from_slice(&slope.to_le_bytes());
     h[116..120].copy_from_slice(&inter.to_le_bytes());
     h[123] = 2; // mm
+    match transform {
+        NiftiTransform::None => {}
+        NiftiTransform::Sform(rows) => {
+            h[254..256].copy_from_slice(&2i16.to_le_bytes());
+            for (r, row) in rows.iter().enumerate() {
+                for (c, v) in row.iter().enumerate() {
+                    h[280 + 16 * r + 4 * c..284 + 16 * r + 4 * c].copy_from_slice(&v.to_le_bytes());
+                }
+            }
+        }
+        NiftiTransform::Qform(q, qfac) => {
+            h[252..254].copy_from_slice(&1i16.to_le_bytes());
+            for (i, v) in q.iter().enumerate() {
+                h[256 + 4 * i..260 + 4 * i].copy_from_slice(&v.to_le_bytes());
+            }
+            h[76..80].copy_from_slice(&qfac.to_le_bytes());
+        }
+    }
     h[344..348].copy_from_slice(b"n+1\0");
     h.extend_from_slice(data);
     h

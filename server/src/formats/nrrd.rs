@@ -1,6 +1,14 @@
 //! NRRD (teem's "nearly raw raster data"): attached (`.nrrd`) and detached (`.nhdr` + `data file:`) headers, raw and
 //! gzip encodings, 3-D scalar data (a 2-D image is read as one slice).
+//!
+//! Orientation (see [`super::orientation`]): with an anatomical `space` (`right-anterior-superior`/`RAS`,
+//! `left-anterior-superior`/`LAS`, `left-posterior-superior`/`LPS`) and `space directions` of three 3-vectors, the
+//! voxels are reordered to the nearest axis-aligned RAS+ frame (a 2-D image's third direction is the normal of its
+//! two). Without `space`, with another space (`scanner-xyz`, `3D-right-handed`, `3D-left-handed`, the `-time`
+//! spaces), without `space directions` or with a degenerate matrix they stay in file order. Spacing is the length of
+//! each direction (else `spacings`), permuted with the axes; `space origin` is not used.
 
+use super::orientation::{normal_of, Orientation, PatientFrame};
 use super::{check_dims, decode, read_exact_bounded, FormatError, ReadLimits, VolumeFile};
 use crate::service::datasets::{Endian, SourceDtype};
 use flate2::read::GzDecoder;
@@ -33,8 +41,8 @@ fn parse_type(s: &str) -> Option<SourceDtype> {
     })
 }
 
-/// Axis length of a `space directions` entry such as `(0.5,0,0)`; `none` marks a non-spatial axis.
-fn direction_norm(s: &str) -> Result<Option<f64>, FormatError> {
+/// A `space directions` entry such as `(0.5,0,0)`; `none` marks a non-spatial axis.
+fn direction(s: &str) -> Result<Option<Vec<f64>>, FormatError> {
     if s == "none" {
         return Ok(None);
     }
@@ -42,15 +50,49 @@ fn direction_norm(s: &str) -> Result<Option<f64>, FormatError> {
         .strip_prefix('(')
         .and_then(|t| t.strip_suffix(')'))
         .ok_or_else(|| FormatError::header(F, "space directions", format!("`{s}` is not a (x,y,z) vector")))?;
-    let mut sum = 0.0;
-    for c in inner.split(',') {
-        let v: f64 = c
-            .trim()
-            .parse()
-            .map_err(|_| FormatError::header(F, "space directions", format!("`{c}` is not a number")))?;
-        sum += v * v;
+    inner
+        .split(',')
+        .map(|c| {
+            c.trim()
+                .parse::<f64>()
+                .map_err(|_| FormatError::header(F, "space directions", format!("`{c}` is not a number")))
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map(Some)
+}
+
+fn norm(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+/// The patient frame of an anatomical `space`; other spaces have none.
+fn patient_frame(space: &str) -> Option<PatientFrame> {
+    match space.to_ascii_lowercase().as_str() {
+        "right-anterior-superior" | "ras" => Some(PatientFrame::Ras),
+        "left-anterior-superior" | "las" => Some(PatientFrame::Las),
+        "left-posterior-superior" | "lps" => Some(PatientFrame::Lps),
+        _ => None,
     }
-    Ok(Some(sum.sqrt()))
+}
+
+/// The orientation `space` and `space directions` give (see the module docs).
+fn orientation(space: Option<&str>, directions: Option<&[Option<Vec<f64>>]>) -> Orientation {
+    let (Some(frame), Some(dirs)) = (space.and_then(patient_frame), directions) else {
+        return Orientation::FileOrder;
+    };
+    let vec3 = |d: Option<&Option<Vec<f64>>>| -> Option<[f64; 3]> { d?.as_deref()?.try_into().ok() };
+    let columns = match dirs.len() {
+        3 => [vec3(dirs.first()), vec3(dirs.get(1)), vec3(dirs.get(2))],
+        2 => {
+            let (a, b) = (vec3(dirs.first()), vec3(dirs.get(1)));
+            [a, b, a.zip(b).map(|(a, b)| normal_of(a, b))]
+        }
+        _ => return Orientation::FileOrder,
+    };
+    match columns {
+        [Some(i), Some(j), Some(k)] => Orientation::from_frame(frame, [i, j, k]),
+        _ => Orientation::FileOrder,
+    }
 }
 
 /// Splits an attached file into header text and data; a detached header is all header.
@@ -87,7 +129,8 @@ pub fn read_nrrd(
     let mut dimension = None;
     let mut sizes: Option<Vec<u64>> = None;
     let mut spacings: Option<Vec<f64>> = None;
-    let mut directions: Option<Vec<Option<f64>>> = None;
+    let mut directions: Option<Vec<Option<Vec<f64>>>> = None;
+    let mut space = None;
     let mut encoding = None;
     let mut endian = None;
     let mut data_file = None;
@@ -131,8 +174,9 @@ pub fn read_nrrd(
                 )
             }
             "space directions" => {
-                directions = Some(value.split_whitespace().map(direction_norm).collect::<Result<_, _>>()?);
+                directions = Some(value.split_whitespace().map(direction).collect::<Result<_, _>>()?);
             }
+            "space" => space = Some(value.to_string()),
             "encoding" => {
                 encoding = Some(match value {
                     "raw" => Encoding::Raw,
@@ -155,7 +199,7 @@ pub fn read_nrrd(
             "data file" | "datafile" => data_file = Some(value.to_string()),
             "byte skip" => byte_skip = value.parse().map_err(|_| bad("not an integer"))?,
             "line skip" => line_skip = value.parse().map_err(|_| bad("not a non-negative integer"))?,
-            // Informational or orientation fields (see the module docs on orientation).
+            // Informational fields (`space origin`, `kinds`, `content`, ...): unused.
             _ => {}
         }
     }
@@ -192,7 +236,7 @@ pub fn read_nrrd(
 
     // Spacing from `space directions` (vector lengths) or `spacings`; unknown or invalid axes get 1 mm.
     let per_axis: Vec<Option<f64>> = match (&directions, &spacings) {
-        (Some(d), _) => d.clone(),
+        (Some(d), _) => d.iter().map(|v| v.as_deref().map(norm)).collect(),
         (None, Some(s)) => s.iter().map(|v| Some(v.abs())).collect(),
         (None, None) => vec![None; dimension as usize],
     };
@@ -283,14 +327,17 @@ pub fn read_nrrd(
         }
     };
     let (voxels, value_range) = decode(F, raw, dtype, endian, voxels, 1.0, 0.0)?;
-    Ok(VolumeFile {
+    let orientation = orientation(space.as_deref(), directions.as_deref());
+    VolumeFile {
         dims: dims.map(|d| d as u32),
         spacing,
         dtype,
         value_range,
         units: None,
+        orientation: Orientation::FileOrder,
         voxels,
-    })
+    }
+    .oriented(F, orientation)
 }
 
 fn skip_lines(data: &[u8], lines: u64) -> Result<&[u8], FormatError> {
@@ -307,16 +354,33 @@ fn skip_lines(data: &[u8], lines: u64) -> Result<&[u8], FormatError> {
 
 /// Writes an attached NRRD (tests and tools): `type`, dims, spacings, gzip or raw, little endian.
 pub fn write_nrrd(type_name: &str, dims: [u32; 3], spacing: [f32; 3], data: &[u8], gzip: bool) -> Vec<u8> {
+    let geometry = format!("spacings: {} {} {}\n", spacing[0], spacing[1], spacing[2]);
+    write_nrrd_with(type_name, dims, &geometry, data, gzip)
+}
+
+/// [`write_nrrd`] with `space: {space}` and `space directions` (the world vector of each index axis) instead of
+/// `spacings`.
+pub fn write_nrrd_oriented(
+    type_name: &str,
+    dims: [u32; 3],
+    space: &str,
+    directions: [[f64; 3]; 3],
+    data: &[u8],
+    gzip: bool,
+) -> Vec<u8> {
+    let d = directions.map(|v| format!("({},{},{})", v[0], v[1], v[2]));
+    let geometry = format!("space: {space}\nspace directions: {} {} {}\n", d[0], d[1], d[2]);
+    write_nrrd_with(type_name, dims, &geometry, data, gzip)
+}
+
+fn write_nrrd_with(type_name: &str, dims: [u32; 3], geometry: &str, data: &[u8], gzip: bool) -> Vec<u8> {
     use std::io::Write;
     let mut out = format!(
-        "NRRD0004\n# written by spectravol\ntype: {type_name}\ndimension: 3\nsizes: {} {} {}\nspacings: {} {} {}\n\
+        "NRRD0004\n# written by spectravol\ntype: {type_name}\ndimension: 3\nsizes: {} {} {}\n{geometry}\
          encoding: {}\nendian: little\n\n",
         dims[0],
         dims[1],
         dims[2],
-        spacing[0],
-        spacing[1],
-        spacing[2],
         if gzip { "gzip" } else { "raw" }
     )
     .into_bytes();

@@ -83,8 +83,11 @@ fn nrrd_raw_and_gzip_round_trip() {
     let file = b"NRRD0004\ntype: uchar\ndimension: 3\nsizes: 1 1 2\nspace: left-posterior-superior\n\
         space directions: (0,-3,0) (0.6,0,0.8) (0,0,2.5)\nencoding: raw\n\n\x01\x02";
     let v = read_nrrd(file, &limits(), None).unwrap();
-    assert_eq!(v.spacing, [3.0, 1.0, 2.5]);
+    // In RAS+ axis 0 runs anterior (y) and axis 1 nearest to -x (53° off, beyond 45: z is taken by axis 2).
+    assert_eq!(v.spacing, [1.0, 3.0, 2.5]);
+    assert_eq!(v.dims, [1, 1, 2]);
     assert_eq!(v.voxels, VoxelData::U8(vec![1, 2]));
+    assert_eq!(v.orientation.describe(), "RAS (oblique, up to 53.1° approximated)");
 }
 
 #[test]
@@ -221,6 +224,188 @@ fn nifti_big_endian() {
     }
     let v = read_nifti(&h, &limits()).unwrap();
     assert_eq!(v.voxels, VoxelData::U16(vec![256, 2]));
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// Orientation: one physical volume (in RAS+ canonical order) stored under different orientations must read back
+// identically: every voxel, the bright corner included, at its canonical position, with the spacing permuted along.
+
+/// The canonical volume: 4 x 3 x 2 voxels at 0.5 x 1 x 2 mm, voxel (x, y, z) = 1 + x + 4 y + 12 z, except the
+/// right-anterior-superior corner (3, 2, 1), which is 255.
+pub(crate) const CANON_DIMS: [u32; 3] = [4, 3, 2];
+pub(crate) const CANON_SPACING: [f32; 3] = [0.5, 1.0, 2.0];
+
+pub(crate) fn canonical_voxels() -> Vec<u8> {
+    let n = CANON_DIMS.iter().product::<u32>();
+    (0..n).map(|i| if i == n - 1 { 255 } else { (i + 1) as u8 }).collect()
+}
+
+/// A file layout for index axes that run along RAS+ axis `perm[a]`, reversed when `flip[a]`: the file dims, the
+/// file spacing, the voxels in file order and the RAS+ direction (times spacing) of each file axis.
+pub(crate) fn file_layout(perm: [usize; 3], flip: [bool; 3]) -> ([u32; 3], [f32; 3], Vec<u8>, [[f64; 3]; 3]) {
+    let canon = canonical_voxels();
+    let dims: [u32; 3] = std::array::from_fn(|a| CANON_DIMS[perm[a]]);
+    let spacing: [f32; 3] = std::array::from_fn(|a| CANON_SPACING[perm[a]]);
+    let mut data = Vec::new();
+    for k in 0..dims[2] {
+        for j in 0..dims[1] {
+            for i in 0..dims[0] {
+                let idx = [i, j, k];
+                let mut w = [0u32; 3];
+                for a in 0..3 {
+                    w[perm[a]] = if flip[a] { dims[a] - 1 - idx[a] } else { idx[a] };
+                }
+                data.push(canon[(w[0] + CANON_DIMS[0] * (w[1] + CANON_DIMS[1] * w[2])) as usize]);
+            }
+        }
+    }
+    let directions = std::array::from_fn(|a| {
+        let mut d = [0.0; 3];
+        d[perm[a]] = f64::from(spacing[a]) * if flip[a] { -1.0 } else { 1.0 };
+        d
+    });
+    (dims, spacing, data, directions)
+}
+
+pub(crate) fn check_canonical(v: &VolumeFile, what: &str) {
+    assert_eq!(v.dims, CANON_DIMS, "{what}: dims");
+    assert_eq!(v.spacing, CANON_SPACING, "{what}: spacing");
+    assert_eq!(v.voxels, VoxelData::U8(canonical_voxels()), "{what}: voxels");
+    assert_eq!(v.orientation.describe(), "RAS", "{what}");
+}
+
+/// Layouts: as stored (RAS), x and y reversed (LPS-like), every axis reversed, and permutations with flips.
+pub(crate) const LAYOUTS: [([usize; 3], [bool; 3]); 6] = [
+    ([0, 1, 2], [false, false, false]),
+    ([0, 1, 2], [true, true, false]),
+    ([0, 1, 2], [true, true, true]),
+    ([2, 0, 1], [false, true, false]),
+    ([1, 2, 0], [true, false, true]),
+    ([0, 2, 1], [false, true, true]),
+];
+
+fn lps(d: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    d.map(|v| [-v[0], -v[1], v[2]])
+}
+
+#[test]
+fn nrrd_orientation_ras_lps_las_permuted_and_flipped() {
+    for (perm, flip) in LAYOUTS {
+        let (dims, _, data, ras) = file_layout(perm, flip);
+        let las = ras.map(|v| [-v[0], v[1], v[2]]);
+        for (space, dirs) in [
+            ("right-anterior-superior", ras),
+            ("RAS", ras),
+            ("left-posterior-superior", lps(ras)),
+            ("LPS", lps(ras)),
+            ("left-anterior-superior", las),
+        ] {
+            for gz in [false, true] {
+                let file = nrrd::write_nrrd_oriented("uchar", dims, space, dirs, &data, gz);
+                let v = read_nrrd(&file, &limits(), None).unwrap();
+                check_canonical(&v, &format!("{space} {perm:?} {flip:?}"));
+            }
+        }
+    }
+    // Without `space` (or with a non-anatomical one) the file order is kept; spacing still from the directions.
+    let (dims, spacing, data, ras) = file_layout([2, 0, 1], [false, true, false]);
+    let file = nrrd::write_nrrd_oriented("uchar", dims, "RAS", ras, &data, false);
+    let text = String::from_utf8(file[..file.len() - data.len()].to_vec()).unwrap();
+    for header in [
+        text.replace("space: RAS\n", ""),
+        text.replace("space: RAS", "space: scanner-xyz"),
+    ] {
+        let file = [header.as_bytes(), &data].concat();
+        let v = read_nrrd(&file, &limits(), None).unwrap();
+        assert_eq!((v.dims, v.spacing), (dims, spacing));
+        assert_eq!(v.voxels, VoxelData::U8(data.clone()));
+        assert_eq!(v.orientation.describe(), "file order");
+    }
+    // Degenerate directions: file order too.
+    let flat = [[1.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 0.0, 1.0]];
+    let v = read_nrrd(
+        &nrrd::write_nrrd_oriented("uchar", dims, "LPS", flat, &data, false),
+        &limits(),
+        None,
+    )
+    .unwrap();
+    assert_eq!((v.dims, v.orientation.describe()), (dims, "file order".to_string()));
+    // A 2-D image: the third axis is the normal of the two (here a coronal image: i right-to-left, j downwards).
+    let file = b"NRRD0004\ntype: uchar\ndimension: 2\nsizes: 2 3\nspace: RAS\n\
+        space directions: (-1,0,0) (0,0,-2)\nencoding: raw\n\n\x01\x02\x03\x04\x05\x06";
+    let v = read_nrrd(file, &limits(), None).unwrap();
+    assert_eq!((v.dims, v.spacing), ([2, 1, 3], [1.0, 1.0, 2.0]));
+    assert_eq!(v.voxels, VoxelData::U8(vec![6, 5, 4, 3, 2, 1]));
+}
+
+#[test]
+fn nifti_orientation_sform_qform_and_none() {
+    use super::nifti::{write_nifti_oriented, NiftiTransform};
+    for (perm, flip) in LAYOUTS {
+        let (dims, spacing, data, ras) = file_layout(perm, flip);
+        let d16 = dims.map(|d| d as u16);
+        // sform rows: srow_x = (x of column 0, 1, 2; offset).
+        let rows: [[f32; 4]; 3] = std::array::from_fn(|r| [ras[0][r] as f32, ras[1][r] as f32, ras[2][r] as f32, 7.0]);
+        let file = write_nifti_oriented(d16, spacing, 2, 8, 0.0, 0.0, NiftiTransform::Sform(rows), &data);
+        for f in [file.clone(), gzip(&file)] {
+            check_canonical(&read_nifti(&f, &limits()).unwrap(), &format!("sform {perm:?} {flip:?}"));
+        }
+    }
+    // qform: 90° about z (i -> +y, j -> -x), and qfac -1 reverses k (-> -z).
+    let (dims, spacing, data, _) = file_layout([1, 0, 2], [false, true, true]);
+    let d16 = dims.map(|d| d as u16);
+    let q = NiftiTransform::Qform([0.0, 0.0, std::f32::consts::FRAC_1_SQRT_2], -1.0);
+    let file = write_nifti_oriented(d16, spacing, 2, 8, 0.0, 0.0, q, &data);
+    check_canonical(&read_nifti(&file, &limits()).unwrap(), "qform");
+    // The sform wins over the qform when both are set.
+    let mut both = write_nifti_oriented(
+        d16,
+        spacing,
+        2,
+        8,
+        0.0,
+        0.0,
+        NiftiTransform::Qform([0.0; 3], 1.0),
+        &data,
+    );
+    let (_, _, _, ras) = file_layout([1, 0, 2], [false, true, true]);
+    let rows: [[f32; 4]; 3] = std::array::from_fn(|r| [ras[0][r] as f32, ras[1][r] as f32, ras[2][r] as f32, 0.0]);
+    let with_sform = write_nifti_oriented(d16, spacing, 2, 8, 0.0, 0.0, NiftiTransform::Sform(rows), &data);
+    both[254..256].copy_from_slice(&with_sform[254..256]);
+    both[280..328].copy_from_slice(&with_sform[280..328]);
+    check_canonical(&read_nifti(&both, &limits()).unwrap(), "sform over qform");
+    // No transform (both codes 0): file order, as stored.
+    let v = read_nifti(&write_nifti(d16, spacing, 2, 8, 0.0, 0.0, &data), &limits()).unwrap();
+    assert_eq!(
+        (v.dims, v.spacing, v.voxels),
+        (dims, spacing, VoxelData::U8(data.clone()))
+    );
+    assert_eq!(v.orientation.describe(), "file order");
+    // A degenerate or non-finite sform: file order.
+    for rows in [
+        [[0.0f32; 4]; 3],
+        [[f32::NAN, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]],
+    ] {
+        let f = write_nifti_oriented(d16, spacing, 2, 8, 0.0, 0.0, NiftiTransform::Sform(rows), &data);
+        let v = read_nifti(&f, &limits()).unwrap();
+        assert_eq!((v.dims, v.orientation.describe()), (dims, "file order".to_string()));
+    }
+    // An oblique sform (20° about x) is approximated by the nearest axes and says so.
+    let (s, c) = 20f32.to_radians().sin_cos();
+    let rows = [[0.5, 0.0, 0.0, 0.0], [0.0, c, -2.0 * s, 0.0], [0.0, s, 2.0 * c, 0.0]];
+    let f = write_nifti_oriented(
+        [4, 3, 2],
+        CANON_SPACING,
+        2,
+        8,
+        0.0,
+        0.0,
+        NiftiTransform::Sform(rows),
+        &canonical_voxels(),
+    );
+    let v = read_nifti(&f, &limits()).unwrap();
+    assert_eq!(v.voxels, VoxelData::U8(canonical_voxels()));
+    assert_eq!(v.orientation.describe(), "RAS (oblique, up to 20.0° approximated)");
 }
 
 #[test]

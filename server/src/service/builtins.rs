@@ -101,6 +101,7 @@ fn generate(preset: Builtin, small: Option<u32>) -> Result<NewDataset, String> {
         default_background,
         units: None,
         default_camera,
+        orientation: None,
     })
 }
 

@@ -134,6 +134,10 @@ pub struct DatasetMeta {
     pub units: Option<String>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub default_camera: Option<CameraSpec>,
+    /// For datasets read from a volume file: how its orientation was applied, `RAS` (index axes along +x right,
+    /// +y anterior, +z superior), `RAS (oblique, up to N° approximated)` or `file order` (no usable orientation).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub orientation: Option<String>,
 }
 
 impl DatasetMeta {
@@ -174,6 +178,8 @@ pub struct NewDataset {
     /// See [`DatasetMeta::units`].
     pub units: Option<String>,
     pub default_camera: Option<CameraSpec>,
+    /// See [`DatasetMeta::orientation`].
+    pub orientation: Option<String>,
 }
 
 /// Produces a built-in dataset; called at registration and again after its voxels were evicted.
@@ -526,6 +532,7 @@ fn build(id: String, new: NewDataset, builtin: bool) -> Result<(DatasetMeta, Arc
         default_background: new.default_background,
         units: new.units,
         default_camera: new.default_camera,
+        orientation: new.orientation,
     };
     Ok((meta, Arc::new(new.voxels)))
 }
@@ -655,6 +662,7 @@ mod tests {
             default_background: None,
             units: None,
             default_camera: None,
+            orientation: None,
         }
     }
 

@@ -324,6 +324,7 @@ mod tests {
                 default_materials: None,
                 default_background: None,
                 default_camera: None,
+                orientation: None,
                 units: None,
             })
             .unwrap();

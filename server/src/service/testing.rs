@@ -110,6 +110,7 @@ pub fn sphere(n: u32) -> NewDataset {
         default_background: None,
         units: None,
         default_camera: None,
+        orientation: None,
     }
 }
 
