@@ -143,7 +143,7 @@ pub fn document() -> Value {
                 } },
                 "post": {
                     "operationId": "uploadDataset",
-                    "description": "With format=raw (the default): raw voxels (x fastest) as the body, exactly dims x dtype size bytes; i16 is stored as u16 offset by 32768 (value range [-32768, 32767]); f32 is scaled to u16 between its min and max (NaN/inf rejected). With format=nrrd (attached header, raw or gzip encoding) or format=nifti (NIfTI-1 .nii or .nii.gz, scl_slope/scl_inter applied): the whole file as the body, at most the upload limit; with format=dicom one DICOM file (a slice or multi-frame; uncompressed transfer syntaxes only, compressed ones are 422 unsupported_file) or an uncompressed tar archive of a series' slice files, sorted by ImagePositionPatient along the slice normal (else InstanceNumber), RescaleSlope/RescaleIntercept applied (units HU for CT); dims, dtype, spacing and endian come from the file headers and must not be given. Data other than unscaled u8/u16/i16 is scaled to u16 between its min and max in data units. Orientation beyond the spacing is ignored.",
+                    "description": "With format=raw (the default): raw voxels (x fastest) as the body, exactly dims x dtype size bytes; i16 is stored as u16 offset by 32768 (value range [-32768, 32767]); f32 is scaled to u16 between its min and max (NaN/inf rejected). With format=nrrd (attached header, raw or gzip encoding) or format=nifti (NIfTI-1 .nii or .nii.gz, scl_slope/scl_inter applied): the whole file as the body, at most the upload limit; with format=dicom one DICOM file (a slice or multi-frame; uncompressed transfer syntaxes only, compressed ones are 422 unsupported_file) or an uncompressed tar archive of a series' slice files, sorted by ImagePositionPatient along the slice normal (else InstanceNumber), RescaleSlope/RescaleIntercept applied (units HU for CT); dims, dtype, spacing and endian come from the file headers and must not be given. Data other than unscaled u8/u16/i16 is scaled to u16 between its min and max in data units. NRRD (anatomical space), NIfTI (sform/qform) and DICOM orientation is applied as the nearest axis swaps and flips into RAS+ (+x patient right, +y anterior, +z superior; oblique data approximated, see the dataset's orientation); files without it stay in file order.",
                     "parameters": [
                         query_param("name", json!({ "type": "string", "minLength": 1, "maxLength": 128 }), true, ""),
                         query_param("format", json!({ "type": "string", "enum": ["raw", "nrrd", "nifti", "dicom"], "default": "raw" }), false, "body format"),
@@ -285,7 +285,8 @@ pub fn document() -> Value {
                 "default_transfer_function": { "$ref": "#/components/schemas/TransferFunction" },
                 "default_materials": { "$ref": "#/components/schemas/Materials" },
                 "default_background": { "$ref": "#/components/schemas/Background" },
-                "default_camera": { "$ref": "#/components/schemas/Camera" } } },
+                "default_camera": { "$ref": "#/components/schemas/Camera" },
+                "orientation": { "type": "string", "description": "datasets read from volume files: `RAS` (x, y, z run towards patient right, anterior, superior), `RAS (oblique, up to N° approximated)` or `file order` (no usable orientation in the file)" } } },
             "Health": { "type": "object", "properties": {
                 "status": { "type": "string" }, "adapter": { "type": "string" }, "backend": { "type": "string" },
                 "cpu_fallback": { "type": "boolean" }, "gpu_available": { "type": "boolean" },

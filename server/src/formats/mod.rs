@@ -6,11 +6,16 @@
 //! insists that the data holds exactly that many bytes. DICOM files are walked once to check every declared element
 //! length against the file before dicom-object parses them (it allocates values by their declared length).
 //!
-//! Orientation: voxels are rendered in file index order (x fastest) with the spacing the file gives. NRRD
-//! `space directions` and NIfTI sform/qform contribute only their axis lengths (the spacing); rotations, shears and
-//! axis flips in them are ignored, so a volume stored right-to-left shows mirrored. DICOM slices are ordered along
-//! the slice normal of `ImageOrientationPatient`, but the in-plane directions are likewise not applied (x along a
-//! row, y down the columns).
+//! Orientation ([`orientation`]): where a file says where its index axes point in patient space (NRRD `space
+//! directions` with an anatomical `space`, NIfTI sform or else qform, DICOM `ImageOrientationPatient` with slices
+//! sorted by position), the voxels, dims and spacing are reordered so that x, y, z of the volume run along +x, +y, +z
+//! of RAS+ (+x towards the patient's right, +y anterior, +z superior), the NIfTI/MNI world frame; DICOM's LPS+ and
+//! NRRD's LPS/LAS are converted first. Only axis permutations and flips are applied: each index axis goes to the
+//! nearest world axis, so oblique acquisitions are approximated (up to the angle recorded in
+//! [`VolumeFile::orientation`]), and shears and origins are ignored. Files without usable orientation (raw data,
+//! NRRD without an anatomical `space`, NIfTI with both codes 0, DICOM ordered by `InstanceNumber` or multi-frame,
+//! degenerate matrices) stay in file index order (x fastest). Identity orientation does not copy the voxels; any
+//! other builds one output buffer of the same size in one pass.
 
 pub mod datadir;
 pub mod dicom;

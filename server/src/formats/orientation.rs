@@ -11,16 +11,19 @@
 //! patient's left, +y posterior, +z head): their x and y components change sign on the way in, as do those of NRRD's
 //! `left-posterior-superior` and `left-anterior-superior` (x only) spaces.
 //!
-//! Only signed permutations are applied (axis swaps and flips; 48 of them), never a resampling: each index axis is
-//! mapped to the world axis its direction is nearest to, choosing among the six permutations the one whose direction
-//! cosines (absolute values) sum highest, ties going to the earlier permutation in the order of [`PERMUTATIONS`]
-//! (identity first). An oblique acquisition is thereby approximated by the nearest axis-aligned frame;
-//! [`AxisMap::oblique_deg`] is the largest angle between an index axis and the world axis it was mapped to (0 for
-//! an exactly axis-aligned file, 30 for a 30° or a 60° rotation about one axis, never above 45 for a rotation about
-//! one axis). Shears and the origin
-//! (translation) are not applied. A matrix with a non-finite entry, a zero-length column or (nearly) linearly
-//! dependent columns (|det| of the unit columns below [`MIN_ABS_DET`]) is refused ([`AxisMap::from_directions`]
-//! gives `None`) and the reader keeps file order, as it does for files without orientation.
+//! Only signed permutations are applied (axis swaps and flips, 48 of them), never a resampling: the one nearest the
+//! direction matrix, i.e. among the six permutations the one whose direction cosines (absolute values, of unit
+//! columns) sum highest, ties going to the earlier permutation in the order of [`PERMUTATIONS`] (identity first),
+//! with each axis flipped where its cosine is negative. An oblique acquisition is thereby approximated by the nearest
+//! axis-aligned frame; [`AxisMap::oblique_deg`] is the largest angle between an index axis and the world axis it was
+//! mapped to (0 for an axis-aligned file; 30 for a 30° or a 60° rotation about one axis, at most 45 for any rotation
+//! about one axis). Shears and the origin (translation) are not applied. A matrix with a non-finite entry, a column
+//! of zero (or overflowing) length, or (nearly) linearly dependent columns (|det| of the unit columns below
+//! [`MIN_ABS_DET`]) is refused ([`AxisMap::from_directions`] gives `None`) and the reader keeps file order, as it
+//! does for files without orientation.
+//!
+//! The renderer places volume x, y, z along its world x, y, z, so after this a camera's world directions are RAS+
+//! directions for every oriented file.
 
 use crate::service::datasets::VoxelData;
 

@@ -557,6 +557,22 @@ proptest! {
     }
 
     #[test]
+    fn fuzz_nrrd_oriented(ms in mutations()) {
+        let (dims, _, data, ras) = file_layout([2, 0, 1], [true, false, true]);
+        let seed = nrrd::write_nrrd_oriented("uchar", dims, "left-posterior-superior", lps(ras), &data, false);
+        consistent(read_nrrd(&mutate(seed, &ms), &limits(), None))?;
+    }
+
+    #[test]
+    fn fuzz_nifti_oriented(ms in mutations()) {
+        use super::nifti::{write_nifti_oriented, NiftiTransform};
+        let (dims, spacing, data, _) = file_layout([1, 0, 2], [false, true, true]);
+        let q = NiftiTransform::Qform([0.0, 0.0, std::f32::consts::FRAC_1_SQRT_2], -1.0);
+        let seed = write_nifti_oriented(dims.map(|d| d as u16), spacing, 2, 8, 0.0, 0.0, q, &data);
+        consistent(read_nifti(&mutate(seed, &ms), &limits()))?;
+    }
+
+    #[test]
     fn fuzz_nifti(ms in mutations()) {
         consistent(read_nifti(&mutate(nifti_seed(), &ms), &limits()))?;
     }
@@ -575,7 +591,7 @@ proptest! {
     }
 
     #[test]
-    fn fuzz_nrrd_header_text(s in "NRRD0004\n(type: (uchar|short|float|double)\n)?(dimension: [0-9]{1,3}\n)?(sizes: [0-9 ]{0,30}\n)?(spacings: [-0-9. a-z]{0,20}\n)?(space directions: [-0-9(),. a-z]{0,40}\n)?(encoding: (raw|gzip|ascii)\n)?(endian: (little|big)\n)?(byte skip: -?[0-9]{1,12}\n)?(line skip: [0-9]{1,12}\n)?\n[\x00-\x7f]{0,64}") {
+    fn fuzz_nrrd_header_text(s in "NRRD0004\n(type: (uchar|short|float|double)\n)?(dimension: [0-9]{1,3}\n)?(sizes: [0-9 ]{0,30}\n)?(spacings: [-0-9. a-z]{0,20}\n)?(space: (RAS|LPS|left-anterior-superior|scanner-xyz)\n)?(space directions: [-0-9(),. a-z]{0,40}\n)?(encoding: (raw|gzip|ascii)\n)?(endian: (little|big)\n)?(byte skip: -?[0-9]{1,12}\n)?(line skip: [0-9]{1,12}\n)?\n[\x00-\x7f]{0,64}") {
         consistent(read_nrrd(s.as_bytes(), &limits(), None))?;
     }
 }
