@@ -97,7 +97,7 @@ impl AxisMap {
         let det = unit[0][0] * (unit[1][1] * unit[2][2] - unit[1][2] * unit[2][1])
             - unit[1][0] * (unit[0][1] * unit[2][2] - unit[0][2] * unit[2][1])
             + unit[2][0] * (unit[0][1] * unit[1][2] - unit[0][2] * unit[1][1]);
-        if !(det.abs() >= MIN_ABS_DET) {
+        if det.is_nan() || det.abs() < MIN_ABS_DET {
             return None;
         }
         let score = |p: &[usize; 3]| (0..3).map(|i| unit[i][p[i]].abs()).sum::<f64>();
@@ -276,7 +276,7 @@ pub fn nifti_quaternion_columns(b: f64, c: f64, d: f64, qfac: f64) -> Option<[[f
     let a = if rest < 1e-7 {
         // nifti1_io: a 180° rotation, with (b, c, d) renormalised.
         let len = (b * b + c * c + d * d).sqrt();
-        if !(len > 0.0) {
+        if !len.is_finite() || len <= 0.0 {
             return None;
         }
         (b, c, d) = (b / len, c / len, d / len);
