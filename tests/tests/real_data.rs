@@ -28,6 +28,8 @@ fn ch2_mri_loads_and_renders_a_head() {
         "spacing {:?}",
         file.spacing
     );
+    // ch2's sform is an axis-aligned RAS+ grid: nothing to reorder.
+    assert_eq!(file.orientation.describe(), "RAS");
     let [lo, hi] = file.value_range;
     assert!(hi > lo, "value range {lo}..{hi}");
 
