@@ -6,16 +6,22 @@
 //! insists that the data holds exactly that many bytes. DICOM files are walked once to check every declared element
 //! length against the file before dicom-object parses them (it allocates values by their declared length).
 //!
-//! Orientation: voxels are rendered in file index order (x fastest) with the spacing the file gives. NRRD
-//! `space directions` and NIfTI sform/qform contribute only their axis lengths (the spacing); rotations, shears and
-//! axis flips in them are ignored, so a volume stored right-to-left shows mirrored. DICOM slices are ordered along
-//! the slice normal of `ImageOrientationPatient`, but the in-plane directions are likewise not applied (x along a
-//! row, y down the columns).
+//! Orientation ([`orientation`]): where a file says where its index axes point in patient space (NRRD `space
+//! directions` with an anatomical `space`, NIfTI sform or else qform, DICOM `ImageOrientationPatient` with slices
+//! sorted by position), the voxels, dims and spacing are reordered so that x, y, z of the volume run along +x, +y, +z
+//! of RAS+ (+x towards the patient's right, +y anterior, +z superior), the NIfTI/MNI world frame; DICOM's LPS+ and
+//! NRRD's LPS/LAS are converted first. Only axis permutations and flips are applied: each index axis goes to the
+//! nearest world axis, so oblique acquisitions are approximated (up to the angle recorded in
+//! [`VolumeFile::orientation`]), and shears and origins are ignored. Files without usable orientation (raw data,
+//! NRRD without an anatomical `space`, NIfTI with both codes 0, DICOM ordered by `InstanceNumber` or multi-frame,
+//! degenerate matrices) stay in file index order (x fastest). Identity orientation does not copy the voxels; any
+//! other builds one output buffer of the same size in one pass.
 
 pub mod datadir;
 pub mod dicom;
 pub mod nifti;
 pub mod nrrd;
+pub mod orientation;
 
 #[cfg(test)]
 mod dicom_tests;
@@ -23,6 +29,7 @@ mod dicom_tests;
 mod tests;
 
 use crate::service::datasets::{decode_raw, quantize, DecodeError, Endian, NewDataset, SourceDtype, VoxelData};
+use orientation::Orientation;
 use std::io::Read;
 
 /// Bounds on what a reader may allocate.
@@ -57,6 +64,8 @@ pub struct VolumeFile {
     /// Data units of stored 0 and the stored maximum (see `DatasetMeta::value_range`).
     pub value_range: [f64; 2],
     pub units: Option<String>,
+    /// What was done about the file's orientation; `dims`, `spacing` and `voxels` are already in this order.
+    pub orientation: Orientation,
     pub voxels: VoxelData,
 }
 
@@ -79,7 +88,22 @@ impl VolumeFile {
             default_background: None,
             default_camera: None,
             units: self.units,
+            orientation: Some(self.orientation.describe()),
         }
+    }
+
+    /// Reorders dims, spacing and voxels by `orientation` and records it.
+    pub(crate) fn oriented(self, format: &'static str, orientation: Orientation) -> Result<VolumeFile, FormatError> {
+        let (voxels, dims, spacing) = orientation
+            .apply(self.voxels, self.dims, self.spacing)
+            .ok_or_else(|| FormatError::header(format, "dims", "do not match the voxel count"))?;
+        Ok(VolumeFile {
+            dims,
+            spacing,
+            voxels,
+            orientation,
+            ..self
+        })
     }
 }
 
@@ -188,6 +212,7 @@ pub fn read_raw(bytes: Vec<u8>, p: RawParams, limits: &ReadLimits) -> Result<Vol
         dtype: p.dtype,
         value_range,
         units: None,
+        orientation: Orientation::FileOrder,
         voxels,
     })
 }
