@@ -2,36 +2,12 @@
 //! both overridable through the environment): adapter choice, odd image sizes, residency and table caches, errors.
 //! Image agreement with the CPU reference lives in tests/tests/gpu_vs_cpu.rs.
 
-use std::sync::{Mutex, MutexGuard, OnceLock};
-
 use spectravol_server::gpu::device::list_adapters;
+use spectravol_server::gpu::test_support::{pinned_config as config, shared_renderer as renderer};
 use spectravol_server::gpu::wgpu;
 use spectravol_server::gpu::*;
 use spectravol_shared::render::fixtures::Fixture;
 use spectravol_shared::render::RenderMode;
-
-fn config() -> GpuConfig {
-    GpuConfig {
-        backends: wgpu::Backends::from_env().unwrap_or(wgpu::Backends::VULKAN),
-        adapter_name: Some(std::env::var("WGPU_ADAPTER_NAME").unwrap_or_else(|_| "llvmpipe".into())),
-        ..GpuConfig::default()
-    }
-}
-
-fn renderer() -> Option<MutexGuard<'static, GpuRenderer>> {
-    static R: OnceLock<Option<Mutex<GpuRenderer>>> = OnceLock::new();
-    let slot = R.get_or_init(|| {
-        if list_adapters(wgpu::Backends::all()).is_empty() {
-            eprintln!("SKIP: no GPU adapter at all on this machine");
-            return None;
-        }
-        match GpuRenderer::new(&config()) {
-            Ok(r) => Some(Mutex::new(r)),
-            Err(e) => panic!("adapters exist but the configured one failed: {e}"),
-        }
-    });
-    slot.as_ref().map(|m| m.lock().unwrap_or_else(|e| e.into_inner()))
-}
 
 #[test]
 fn adapter_selection_finds_llvmpipe() {

@@ -2,11 +2,10 @@
 //! fixture, plus degenerate materials, compared with the project's one tolerance (`shared::metric::TOLERANCE`).
 //! The adapter is pinned to Vulkan + "llvmpipe" unless WGPU_BACKEND / WGPU_ADAPTER_NAME say otherwise.
 
-use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
+use std::sync::Arc;
 
-use spectravol_server::gpu::device::list_adapters;
-use spectravol_server::gpu::wgpu;
-use spectravol_server::gpu::{variant_for, GpuConfig, GpuRenderer};
+use spectravol_server::gpu::test_support::shared_renderer as renderer;
+use spectravol_server::gpu::{variant_for, GpuRenderer};
 use spectravol_shared::material::map::MaterialMap;
 use spectravol_shared::material::{IndexOfRefraction, Material, SpectralCurve};
 use spectravol_shared::metric::{diff_images, TOLERANCE};
@@ -18,31 +17,6 @@ const N: u32 = 48;
 const SIZE: u32 = 64;
 const BANDS: usize = 16;
 const MODES: [RenderMode; 3] = [RenderMode::Rgba, RenderMode::Spectral, RenderMode::SpectralRefractive];
-
-fn config() -> GpuConfig {
-    GpuConfig {
-        backends: wgpu::Backends::from_env().unwrap_or(wgpu::Backends::VULKAN),
-        adapter_name: Some(std::env::var("WGPU_ADAPTER_NAME").unwrap_or_else(|_| "llvmpipe".into())),
-        poll_timeout: std::time::Duration::from_secs(120),
-        ..GpuConfig::default()
-    }
-}
-
-/// One shared renderer: device creation is slow on lavapipe and the machine has few cores.
-fn renderer() -> Option<MutexGuard<'static, GpuRenderer>> {
-    static R: OnceLock<Option<Mutex<GpuRenderer>>> = OnceLock::new();
-    let slot = R.get_or_init(|| {
-        if list_adapters(wgpu::Backends::all()).is_empty() {
-            eprintln!("SKIP: no GPU adapter at all on this machine");
-            return None;
-        }
-        match GpuRenderer::new(&config()) {
-            Ok(r) => Some(Mutex::new(r)),
-            Err(e) => panic!("adapters exist but the configured one failed: {e}"),
-        }
-    });
-    slot.as_ref().map(|m| m.lock().unwrap_or_else(|e| e.into_inner()))
-}
 
 /// Renders `scene` on both, checks the GPU output is finite-derived (alpha 255) and returns the CIEDE2000 summary.
 fn compare(r: &mut GpuRenderer, scene: &Scene, id: u64, what: &str) -> spectravol_shared::metric::ImageDiff {

@@ -11,6 +11,8 @@ pub mod renderer;
 pub mod resources;
 pub mod scene;
 pub mod shaders;
+#[doc(hidden)]
+pub mod test_support;
 
 /// The wgpu this renderer is built with (for adapter configuration by callers).
 pub use wgpu;
