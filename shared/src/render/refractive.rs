@@ -28,15 +28,62 @@ const SAME_INDEX: f32 = 1e-6;
 /// Directions closer than this (component-wise) are one path.
 const SAME_DIRECTION: f32 = 1e-6;
 
+/// One straight piece of a light path, and how many total internal reflections led to it. Positions are
+/// `origin + dir * (along * step)`, computed afresh rather than accumulated, so that skipping k steps lands exactly
+/// where k single steps would.
 #[derive(Clone, Copy)]
-struct Path<const N: usize> {
-    /// Start of the current straight piece of the path; positions are `origin + dir * (along * step)`, computed
-    /// afresh rather than accumulated, so that skipping k steps lands exactly where k single steps would.
+struct Leg {
     origin: Vec3,
     dir: Vec3,
     along: u32,
-    n_prev: [f32; N],
     reflections: u32,
+}
+
+impl Leg {
+    /// Position `fraction` of a step past the current step's start, `skip` steps ahead.
+    #[inline]
+    fn at(&self, step_mm: f32, skip: u32, fraction: f32) -> Vec3 {
+        self.origin + self.dir * (((self.along + skip) as f32 + fraction) * step_mm)
+    }
+
+    /// Turns the leg at an interface; returns true when it was totally reflected (and so stays in its medium).
+    /// Past the reflection cap a would-be reflection lets the ray go straight on into the new medium.
+    fn bend(&mut self, interaction: Interaction, scene: &Scene) -> bool {
+        let (new_dir, reflected) = match interaction {
+            Interaction::Refracted(d) => (d, false),
+            Interaction::TotalInternalReflection(d) if self.reflections < scene.max_reflections => {
+                self.reflections += 1;
+                (d, true)
+            }
+            _ => return false,
+        };
+        // The new straight piece starts where the bend happens.
+        self.origin = self.at(scene.step_mm, 0, 0.0);
+        self.along = 0;
+        self.dir = new_dir;
+        reflected
+    }
+
+    /// Steps to skip when the sample at texture coordinate `p` lies in an empty brick (clear air): up to the first
+    /// whose midpoint leaves the brick, at most what is left of `max_steps` after `steps`; 0 outside empty bricks.
+    fn empty_skip(&self, scene: &Scene, p: Vec3, steps: u32) -> u32 {
+        let Some(brick) = scene.empty_space.empty_brick_at(p) else {
+            return 0;
+        };
+        let volume = &scene.volume;
+        let start = self.at(scene.step_mm, 0, 0.0);
+        let a = volume.world_to_texture(start);
+        let exit = scene
+            .empty_space
+            .brick_exit(brick, a, volume.world_to_texture(start + self.dir) - a);
+        ((exit / scene.step_mm - 0.5).ceil().max(0.0) as u32).min(scene.max_steps - steps)
+    }
+}
+
+#[derive(Clone, Copy)]
+struct Path<const N: usize> {
+    leg: Leg,
+    n_prev: [f32; N],
     steps: u32,
     stack: Stack<N>,
 }
@@ -47,11 +94,13 @@ pub(super) fn trace<const N: usize>(scene: &Scene, tables: &RefractiveTables, ra
     match intersect_box(&ray, scene.volume.bounds()) {
         Some((t0, _)) => {
             let path = Path {
-                origin: ray.origin + ray.dir * t0,
-                dir: ray.dir,
-                along: 0,
+                leg: Leg {
+                    origin: ray.origin + ray.dir * t0,
+                    dir: ray.dir,
+                    along: 0,
+                    reflections: 0,
+                },
                 n_prev: [1.0; N],
-                reflections: 0,
                 steps: 0,
                 stack: Stack::clear(),
             };
@@ -85,24 +134,17 @@ fn march<const N: usize>(
     let dt = scene.step_mm;
     let (mut r_l, mut t_l, mut n_cur) = ([0f32; N], [0f32; N], [0f32; N]);
     while path.steps < scene.max_steps {
-        let p = volume.world_to_texture(path.at(dt, 0.5));
+        let p = volume.world_to_texture(path.leg.at(dt, 0, 0.5));
         if !inside_unit_cube(p) {
             break;
         }
         // Empty bricks are clear air: skip them, unless this sample is where the ray leaves a denser medium.
-        if path.n_prev[lo..hi].iter().all(|&n| (n - 1.0).abs() <= SAME_INDEX) {
-            if let Some(brick) = scene.empty_space.empty_brick_at(p) {
-                let a = volume.world_to_texture(path.at(dt, 0.0));
-                let exit =
-                    scene
-                        .empty_space
-                        .brick_exit(brick, a, volume.world_to_texture(path.at(dt, 0.0) + path.dir) - a);
-                let skip = ((exit / dt - 0.5).ceil().max(0.0) as u32).min(scene.max_steps - path.steps);
-                if skip > 0 {
-                    path.along += skip;
-                    path.steps += skip;
-                    continue;
-                }
+        if in_air(&path.n_prev[lo..hi]) {
+            let skip = path.leg.empty_skip(scene, p, path.steps);
+            if skip > 0 {
+                path.leg.along += skip;
+                path.steps += skip;
+                continue;
             }
         }
         let v = volume.sample(p);
@@ -110,14 +152,15 @@ fn march<const N: usize>(
         if (lo..hi).any(|b| (n_cur[b] - path.n_prev[b]).abs() > SAME_INDEX) {
             let gradient = scene.gradient(p);
             // Refract every band of the bundle; if they disagree, split.
-            let first = refract(path.dir, gradient, path.n_prev[lo], n_cur[lo]);
-            let shared = (lo + 1..hi).all(|b| same(first, refract(path.dir, gradient, path.n_prev[b], n_cur[b])));
+            let dir = path.leg.dir;
+            let first = refract(dir, gradient, path.n_prev[lo], n_cur[lo]);
+            let shared = (lo + 1..hi).all(|b| same(first, refract(dir, gradient, path.n_prev[b], n_cur[b])));
             if !shared {
                 // The packet takes this sample again, now band by band.
-                march_packet(scene, tables, Packet::from_path(&path, lo, hi), lo, hi, out);
+                march_packet(scene, tables, Packet::from_path(&path), lo, hi, out);
                 return;
             }
-            if bend(&mut path, first, scene) {
+            if path.leg.bend(first, scene) {
                 // Totally reflected: the ray stays in its medium and never enters the sampled one.
                 path.steps += 1;
                 continue;
@@ -130,7 +173,16 @@ fn march<const N: usize>(
             return;
         }
     }
-    background(scene, tables, &path.stack, path.at(dt, 0.0), path.dir, lo, hi, out);
+    background(
+        scene,
+        tables,
+        &path.stack,
+        path.leg.at(dt, 0, 0.0),
+        path.leg.dir,
+        lo,
+        hi,
+        out,
+    );
 }
 
 /// Adds the layer of this step (along the possibly new direction) and moves on.
@@ -148,48 +200,19 @@ fn finish_step<const N: usize>(
 ) {
     tables.spectral.km.lookup_bands(v, lo..hi, r_l, t_l);
     if let Some(sh) = scene.shading {
-        let f = shading_factor(scene.gradient(p), path.dir, scene.volume.min_spacing(), sh);
+        let f = shading_factor(scene.gradient(p), path.leg.dir, scene.volume.min_spacing(), sh);
         r_l[lo..hi].iter_mut().for_each(|r| *r *= f);
     }
     path.stack.add_layer(lo, hi, r_l, t_l);
-    path.along += 1;
+    path.leg.along += 1;
     path.steps += 1;
 }
 
-/// Turns the path at an interface; returns true when it was totally reflected (and so stays in its medium).
-/// Past the reflection cap a would-be reflection lets the ray go straight on into the new medium.
-fn bend<const N: usize>(path: &mut Path<N>, interaction: Interaction, scene: &Scene) -> bool {
-    let (new_dir, reflected) = match interaction {
-        Interaction::Refracted(d) => (d, false),
-        Interaction::TotalInternalReflection(d) if path.reflections < scene.max_reflections => {
-            path.reflections += 1;
-            (d, true)
-        }
-        _ => return false,
-    };
-    // The new straight piece starts where the bend happens.
-    path.origin = path.at(scene.step_mm, 0.0);
-    path.along = 0;
-    path.dir = new_dir;
-    reflected
-}
-
-impl<const N: usize> Path<N> {
-    /// Position `fraction` of a step past the current step's start.
-    #[inline]
-    fn at(&self, step_mm: f32, fraction: f32) -> Vec3 {
-        self.origin + self.dir * ((self.along as f32 + fraction) * step_mm)
-    }
-}
-
-/// Bands that have dispersed: each keeps its own path; the packet samples the volume at its middle band's point
+/// Bands that have dispersed: each keeps its own leg; the packet samples the volume at its middle band's point
 /// (see the module comment).
 #[derive(Clone, Copy)]
 struct Packet<const N: usize> {
-    origin: [Vec3; N],
-    dir: [Vec3; N],
-    along: [u32; N],
-    reflections: [u32; N],
+    legs: [Leg; N],
     n_prev: [f32; N],
     /// Samples taken or skipped, the same for every band of the packet.
     steps: u32,
@@ -197,74 +220,18 @@ struct Packet<const N: usize> {
 }
 
 impl<const N: usize> Packet<N> {
-    fn from_path(path: &Path<N>, lo: usize, hi: usize) -> Self {
-        let mut p = Packet {
-            origin: [Vec3::ZERO; N],
-            dir: [Vec3::ZERO; N],
-            along: [0; N],
-            reflections: [0; N],
+    fn from_path(path: &Path<N>) -> Self {
+        Packet {
+            legs: [path.leg; N],
             n_prev: path.n_prev,
             steps: path.steps,
             stack: path.stack,
-        };
-        for b in lo..hi {
-            p.origin[b] = path.origin;
-            p.dir[b] = path.dir;
-            p.along[b] = path.along;
-            p.reflections[b] = path.reflections;
         }
-        p
     }
 
-    /// Band `b`'s position `fraction` of a step past its current step's start.
-    #[inline]
-    fn at(&self, b: usize, step_mm: f32, fraction: f32) -> Vec3 {
-        self.origin[b] + self.dir[b] * ((self.along[b] as f32 + fraction) * step_mm)
-    }
-
-    /// [`bend`] for band `b`.
-    fn bend(&mut self, b: usize, interaction: Interaction, scene: &Scene) -> bool {
-        let mut one = Path::<1> {
-            origin: self.origin[b],
-            dir: self.dir[b],
-            along: self.along[b],
-            n_prev: [0.0],
-            reflections: self.reflections[b],
-            steps: 0,
-            stack: Stack::clear(),
-        };
-        let reflected = bend(&mut one, interaction, scene);
-        self.origin[b] = one.origin;
-        self.dir[b] = one.dir;
-        self.along[b] = one.along;
-        self.reflections[b] = one.reflections;
-        reflected
-    }
-
-    /// [`finish_step`] for band `b`: the layer of value `v`, shaded for the band's own direction.
-    #[allow(clippy::too_many_arguments)]
-    fn add_layer(
-        &mut self,
-        scene: &Scene,
-        tables: &RefractiveTables,
-        v: f32,
-        gradient: Vec3,
-        b: usize,
-        r_l: &mut [f32; N],
-        t_l: &mut [f32; N],
-    ) {
-        tables.spectral.km.lookup_bands(v, b..b + 1, r_l, t_l);
-        if let Some(sh) = scene.shading {
-            r_l[b] *= shading_factor(gradient, self.dir[b], scene.volume.min_spacing(), sh);
-        }
-        self.stack.add_layer(b, b + 1, r_l, t_l);
-        self.along[b] += 1;
-    }
-
-    /// True when every band's point `along + skip + 0.5` lies within the share radius of the leader's.
+    /// True when every band's point `skip` steps ahead lies within the share radius of the leader's.
     fn shares_samples(&self, lo: usize, hi: usize, leader: usize, skip: u32, scene: &Scene) -> bool {
-        let dt = scene.step_mm;
-        let at = |b: usize| self.origin[b] + self.dir[b] * ((self.along[b] + skip) as f32 + 0.5) * dt;
+        let at = |b: usize| self.legs[b].at(scene.step_mm, skip, 0.5);
         let centre = at(leader);
         let r2 = scene.share_radius_mm * scene.share_radius_mm;
         (lo..hi).all(|b| at(b).distance_squared(centre) <= r2)
@@ -292,25 +259,18 @@ fn march_packet<const N: usize>(
             march_packet(scene, tables, pk, mid, hi, out);
             return;
         }
-        let p = volume.world_to_texture(pk.at(leader, dt, 0.5));
+        let p = volume.world_to_texture(pk.legs[leader].at(dt, 0, 0.5));
         if !inside_unit_cube(p) {
             break;
         }
         // Empty bricks are clear air: skip them, unless a band is leaving a denser medium here. A packet skips only
         // as far as its bands still share samples, so that no band jumps over what it should have seen.
-        if pk.n_prev[lo..hi].iter().all(|&n| (n - 1.0).abs() <= SAME_INDEX) {
-            if let Some(brick) = scene.empty_space.empty_brick_at(p) {
-                let start = pk.at(leader, dt, 0.0);
-                let a = volume.world_to_texture(start);
-                let exit = scene
-                    .empty_space
-                    .brick_exit(brick, a, volume.world_to_texture(start + pk.dir[leader]) - a);
-                let skip = ((exit / dt - 0.5).ceil().max(0.0) as u32).min(scene.max_steps - pk.steps);
-                if skip > 0 && (hi - lo == 1 || pk.shares_samples(lo, hi, leader, skip, scene)) {
-                    pk.along[lo..hi].iter_mut().for_each(|a| *a += skip);
-                    pk.steps += skip;
-                    continue;
-                }
+        if in_air(&pk.n_prev[lo..hi]) {
+            let skip = pk.legs[leader].empty_skip(scene, p, pk.steps);
+            if skip > 0 && (hi - lo == 1 || pk.shares_samples(lo, hi, leader, skip, scene)) {
+                pk.legs[lo..hi].iter_mut().for_each(|leg| leg.along += skip);
+                pk.steps += skip;
+                continue;
             }
         }
         let v = volume.sample(p);
@@ -320,16 +280,22 @@ fn march_packet<const N: usize>(
         } else {
             Vec3::ZERO
         };
+        // The layer of value v in every band; each band adds it (shaded for its own direction) unless reflected.
+        tables.spectral.km.lookup_bands(v, lo..hi, &mut r_l, &mut t_l);
         for b in lo..hi {
-            if (n_cur[b] - pk.n_prev[b]).abs() > SAME_INDEX {
-                let turn = refract(pk.dir[b], gradient, pk.n_prev[b], n_cur[b]);
-                if pk.bend(b, turn, scene) {
-                    // Totally reflected: this band stays in its medium and never enters the sampled one.
-                    continue;
-                }
+            let leg = &mut pk.legs[b];
+            if (n_cur[b] - pk.n_prev[b]).abs() > SAME_INDEX
+                && leg.bend(refract(leg.dir, gradient, pk.n_prev[b], n_cur[b]), scene)
+            {
+                // Totally reflected: this band stays in its medium and never enters the sampled one.
+                continue;
             }
             pk.n_prev[b] = n_cur[b];
-            pk.add_layer(scene, tables, v, gradient, b, &mut r_l, &mut t_l);
+            if let Some(sh) = scene.shading {
+                r_l[b] *= shading_factor(gradient, leg.dir, volume.min_spacing(), sh);
+            }
+            pk.stack.add_layer(b, b + 1, &r_l, &t_l);
+            leg.along += 1;
         }
         pk.steps += 1;
         if pk.stack.is_opaque(lo, hi) {
@@ -338,8 +304,14 @@ fn march_packet<const N: usize>(
         }
     }
     for b in lo..hi {
-        background(scene, tables, &pk.stack, pk.at(b, dt, 0.0), pk.dir[b], b, b + 1, out);
+        let leg = &pk.legs[b];
+        background(scene, tables, &pk.stack, leg.at(dt, 0, 0.0), leg.dir, b, b + 1, out);
     }
+}
+
+/// True when every index is that of air (where empty bricks may be skipped).
+fn in_air(n: &[f32]) -> bool {
+    n.iter().all(|&n| (n - 1.0).abs() <= SAME_INDEX)
 }
 
 fn same(a: Interaction, b: Interaction) -> bool {
