@@ -330,28 +330,23 @@ fn read_slice(bytes: &[u8], limits: &ReadLimits) -> Result<Slice, FormatError> {
     // is allocated for a volume the limits refuse.
     let (_, expected) = check_dims(F, [u64::from(cols), u64::from(rows), u64::from(frames)], dtype, limits)?;
 
+    // Pixel measures of a classic object, else of an enhanced object's shared functional group.
+    let measures = shared_group(&obj, tags::PIXEL_MEASURES_SEQUENCE);
+    let measure = |tag: Tag, key: &str| -> Result<Option<f64>, FormatError> {
+        match get_float(&obj, tag, key)? {
+            Some(v) => Ok(Some(v)),
+            None => Ok(measures.map(|g| get_float(g, tag, key)).transpose()?.flatten()),
+        }
+    };
     let pixel_spacing = match get_floats::<2>(&obj, tags::PIXEL_SPACING, "PixelSpacing")? {
         Some(p) => Some(p),
-        None => match shared_group(&obj, tags::PIXEL_MEASURES_SEQUENCE) {
-            Some(g) => get_floats::<2>(g, tags::PIXEL_SPACING, "PixelSpacing")?,
-            None => None,
-        },
-    };
-    let measures = shared_group(&obj, tags::PIXEL_MEASURES_SEQUENCE);
-    let between = match get_float(&obj, tags::SPACING_BETWEEN_SLICES, "SpacingBetweenSlices")? {
-        Some(v) => Some(v),
         None => measures
-            .map(|g| get_float(g, tags::SPACING_BETWEEN_SLICES, "SpacingBetweenSlices"))
+            .map(|g| get_floats::<2>(g, tags::PIXEL_SPACING, "PixelSpacing"))
             .transpose()?
             .flatten(),
     };
-    let thickness = match get_float(&obj, tags::SLICE_THICKNESS, "SliceThickness")? {
-        Some(v) => Some(v),
-        None => measures
-            .map(|g| get_float(g, tags::SLICE_THICKNESS, "SliceThickness"))
-            .transpose()?
-            .flatten(),
-    };
+    let between = measure(tags::SPACING_BETWEEN_SLICES, "SpacingBetweenSlices")?;
+    let thickness = measure(tags::SLICE_THICKNESS, "SliceThickness")?;
     let transform = shared_group(&obj, tags::PIXEL_VALUE_TRANSFORMATION_SEQUENCE).unwrap_or(&obj);
     let slope = get_float(transform, tags::RESCALE_SLOPE, "RescaleSlope")?;
     let intercept = get_float(transform, tags::RESCALE_INTERCEPT, "RescaleIntercept")?;
