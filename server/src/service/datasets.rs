@@ -250,6 +250,20 @@ struct Inner {
     next_upload: u64,
 }
 
+impl Inner {
+    /// The entry of `id`, marked most recently used.
+    fn touch(&mut self, id: &str) -> Result<&mut Entry, StoreError> {
+        self.clock += 1;
+        let clock = self.clock;
+        let entry = self
+            .entries
+            .get_mut(id)
+            .ok_or_else(|| StoreError::NotFound(id.to_string()))?;
+        entry.last_used = clock;
+        Ok(entry)
+    }
+}
+
 /// Thread-safe; shared by the HTTP handlers and the render worker. Generators run without the lock held.
 pub struct DatasetStore {
     inner: Mutex<Inner>,
@@ -394,13 +408,7 @@ impl DatasetStore {
     pub fn get(&self, id: &str) -> Result<DatasetHandle, StoreError> {
         let generator = {
             let mut inner = self.lock();
-            inner.clock += 1;
-            let clock = inner.clock;
-            let entry = inner
-                .entries
-                .get_mut(id)
-                .ok_or_else(|| StoreError::NotFound(id.to_string()))?;
-            entry.last_used = clock;
+            let entry = inner.touch(id)?;
             if let Some(v) = &entry.voxels {
                 return Ok(DatasetHandle {
                     meta: entry.meta.clone(),
@@ -416,13 +424,7 @@ impl DatasetStore {
         let new = run_generator(&generator)?;
         let (_, voxels) = build(id.to_string(), new, true)?;
         let mut inner = self.lock();
-        inner.clock += 1;
-        let clock = inner.clock;
-        let entry = inner
-            .entries
-            .get_mut(id)
-            .ok_or_else(|| StoreError::NotFound(id.to_string()))?;
-        entry.last_used = clock;
+        let entry = inner.touch(id)?;
         let meta = entry.meta.clone();
         if let Some(v) = &entry.voxels {
             // Another caller regenerated it meanwhile; use theirs.
