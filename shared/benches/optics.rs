@@ -32,7 +32,7 @@ fn samples(scene: &Scene, mode: RenderMode) -> u64 {
             if let Some((t0, t1)) = intersect_box(&ray, scene.volume.bounds()) {
                 n += match mode {
                     RenderMode::Rgba => scene.segments(t0, t1),
-                    _ => scene.layers(t0, t1),
+                    _ => scene.segments(t0, t1),
                 } as u64;
             }
         }

@@ -10,7 +10,7 @@ use spectravol_shared::material::{by_name, IndexOfRefraction, Material, Spectral
 use spectravol_shared::metric::{diff_images, TOLERANCE};
 use spectravol_shared::render::fixtures::Fixture;
 use spectravol_shared::render::{
-    render, Classification, Frame, RenderMode, Scene, SceneBuilder, MAX_DISPERSION_TOLERANCE,
+    render, Classification, Frame, KmSampling, RenderMode, Scene, SceneBuilder, MAX_DISPERSION_TOLERANCE,
 };
 use spectravol_shared::spectrum::WavelengthGrid;
 use spectravol_shared::volume::{Volume, VoxelData};
@@ -26,8 +26,13 @@ fn uniform(k: f64, s: f64, ior: f64) -> Material {
 }
 
 fn blue_cube_with(material: &Material, refractive: bool, bands: usize) -> Scene {
+    blue_cube_sampled(material, refractive, bands, KmSampling::default())
+}
+
+fn blue_cube_sampled(material: &Material, refractive: bool, bands: usize, sampling: KmSampling) -> Scene {
     let fixture = Fixture::BlueCube;
-    let b = fixture.builder(32, 32);
+    let mut b = fixture.builder(32, 32);
+    b.km_sampling = sampling;
     let grid = Arc::new(WavelengthGrid::visible(bands).unwrap());
     let air = by_name("air").unwrap();
     let map = MaterialMap::from_materials(&grid, &[(0.0, &air), (0.4, &air), (0.45, material)]).unwrap();
@@ -101,7 +106,8 @@ fn huge_absorption_is_black_and_finite() {
 #[test]
 fn refractive_mode_without_refraction_equals_spectral_mode() {
     let tint = by_name("blue-tint").unwrap();
-    let straight = render(&blue_cube_with(&tint, false, 16));
+    // The refractive march samples points, like the spectral mode's point sampling.
+    let straight = render(&blue_cube_sampled(&tint, false, 16, KmSampling::Point));
     let refractive = render(&blue_cube_with(&tint, true, 16));
     let d = diff_images(&straight.srgb8, &refractive.srgb8).unwrap();
     assert!(d.max < 0.5, "{d:?}");
@@ -133,23 +139,33 @@ fn zero_gradients_with_shading_and_refraction_stay_finite() {
     let tint = by_name("blue-tint").unwrap();
     for material in [&glass, &tint] {
         let map = MaterialMap::from_materials(&grid, &[(0.0, material)]).unwrap();
-        let shaded = SceneBuilder::new(volume.clone(), camera, 24, 24)
-            .build(&Classification::Refractive {
+        let refractive = |shading: bool| {
+            let mut b = SceneBuilder::new(volume.clone(), camera, 24, 24);
+            if !shading {
+                b.shading = None;
+            }
+            b.build(&Classification::Refractive {
                 map: map.clone(),
                 grid: grid.clone(),
             })
-            .unwrap();
-        let mut unshaded = SceneBuilder::new(volume.clone(), camera, 24, 24);
-        unshaded.shading = None;
-        let unshaded = unshaded
-            .build(&Classification::Spectral {
-                map,
-                grid: grid.clone(),
-            })
-            .unwrap();
-        let (a, b) = (render(&shaded), render(&unshaded));
-        assert_finite(&a);
-        assert!(diff_images(&a.srgb8, &b.srgb8).unwrap().max < 0.5);
+            .unwrap()
+        };
+        let (shaded, unshaded) = (render(&refractive(true)), render(&refractive(false)));
+        assert_finite(&shaded);
+        assert!(diff_images(&shaded.srgb8, &unshaded.srgb8).unwrap().max < 0.5);
+        if material.name == "blue-tint" {
+            // Without refraction the refractive mode is the point-sampled spectral mode.
+            let mut spectral = SceneBuilder::new(volume.clone(), camera, 24, 24);
+            spectral.shading = None;
+            spectral.km_sampling = KmSampling::Point;
+            let spectral = spectral
+                .build(&Classification::Spectral {
+                    map: map.clone(),
+                    grid: grid.clone(),
+                })
+                .unwrap();
+            assert!(diff_images(&shaded.srgb8, &render(&spectral).srgb8).unwrap().max < 0.5);
+        }
     }
 }
 

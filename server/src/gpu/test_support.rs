@@ -1,6 +1,9 @@
 //! One pinned renderer per test process, for the GPU test suites of this workspace (server/tests/gpu.rs,
 //! tests/tests/gpu_vs_cpu.rs): Vulkan and the adapter named "llvmpipe" (lavapipe) unless WGPU_BACKEND /
 //! WGPU_ADAPTER_NAME say otherwise, so that results do not depend on which adapter a machine lists first.
+//!
+//! `SPECTRAVOL_REQUIRE_MESA_MAJOR=N` (set by scripts/test) turns a missing adapter into a failure and requires the
+//! pinned adapter's driver to be Mesa N or newer: bookworm's Mesa 22.3 leaks memory on every frame and is slower.
 
 use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::Duration;
@@ -24,14 +27,48 @@ pub fn pinned_config() -> GpuConfig {
 pub fn shared_renderer() -> Option<MutexGuard<'static, GpuRenderer>> {
     static R: OnceLock<Option<Mutex<GpuRenderer>>> = OnceLock::new();
     let slot = R.get_or_init(|| {
+        let required_mesa = required_mesa_major();
         if list_adapters(wgpu::Backends::all()).is_empty() {
+            if let Some(major) = required_mesa {
+                panic!("SPECTRAVOL_REQUIRE_MESA_MAJOR={major} but this machine has no GPU adapter at all");
+            }
             eprintln!("SKIP: no GPU adapter at all on this machine");
             return None;
         }
-        match GpuRenderer::new(&pinned_config()) {
-            Ok(r) => Some(Mutex::new(r)),
+        let renderer = match GpuRenderer::new(&pinned_config()) {
+            Ok(r) => r,
             Err(e) => panic!("adapters exist but the configured one failed: {e}"),
+        };
+        if let Some(major) = required_mesa {
+            let info = &renderer.context().adapter_info().driver_info;
+            match mesa_major(info) {
+                Some(found) if found >= major => {}
+                _ => panic!("the pinned adapter's driver is {info:?}; SPECTRAVOL_REQUIRE_MESA_MAJOR asks for Mesa >= {major}"),
+            }
         }
+        Some(Mutex::new(renderer))
     });
     slot.as_ref().map(|m| m.lock().unwrap_or_else(|e| e.into_inner()))
+}
+
+fn required_mesa_major() -> Option<u32> {
+    std::env::var("SPECTRAVOL_REQUIRE_MESA_MAJOR").ok().and_then(|v| v.trim().parse().ok())
+}
+
+/// The major version in a Mesa driver string such as "Mesa 25.0.7-2~bpo12+1 (LLVM 19.1.4)".
+pub fn mesa_major(driver_info: &str) -> Option<u32> {
+    let rest = &driver_info[driver_info.find("Mesa ")? + 5..];
+    rest.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::mesa_major;
+
+    #[test]
+    fn mesa_versions_are_read_from_driver_strings() {
+        assert_eq!(mesa_major("Mesa 25.0.7-2~bpo12+1 (LLVM 19.1.4)"), Some(25));
+        assert_eq!(mesa_major("Mesa 22.3.6 (LLVM 15.0.6)"), Some(22));
+        assert_eq!(mesa_major("NVIDIA 550.54"), None);
+    }
 }

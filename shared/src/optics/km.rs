@@ -153,6 +153,109 @@ pub fn over_background<F: Float>(layer: Layer<F>, r_background: F) -> F {
     clamp01(layer.r + layer.t * layer.t * rb / den)
 }
 
+/// How a renderer puts a new layer behind the stack it has composed so far.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KmComposition {
+    /// Exact for any stack: the stack's reflectance seen from behind meets the light the new layer reflects
+    /// ([`Stack::then`]).
+    #[default]
+    Exact,
+    /// The paper's eq. (1) applied to stacks as printed: the front reflectance stands where the back one belongs.
+    /// Exact only for symmetric stacks (identical layers); kept to reproduce the paper's images.
+    Paper,
+}
+
+/// A stack of layers lit from its front: reflectance seen from the front (`r_front`, where the light enters),
+/// reflectance seen from behind (`r_back`) and transmittance (the same both ways). A stack of different layers is
+/// not symmetric, so both reflectances are needed to put further layers or a background behind it exactly.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stack<F> {
+    pub r_front: F,
+    pub r_back: F,
+    pub t: F,
+}
+
+impl<F: Float> Stack<F> {
+    /// Nothing yet: the identity of [`Stack::then`].
+    pub fn empty() -> Self {
+        Self::of(Layer::empty())
+    }
+
+    /// A homogeneous layer, which looks the same from both sides.
+    pub fn of(layer: Layer<F>) -> Self {
+        Self {
+            r_front: layer.r,
+            r_back: layer.r,
+            t: layer.t,
+        }
+    }
+
+    /// The same stack lit from the other side.
+    pub fn flipped(self) -> Self {
+        Self {
+            r_front: self.r_back,
+            r_back: self.r_front,
+            t: self.t,
+        }
+    }
+
+    /// `self` in front of `behind`. Exactly (the light `behind` reflects meets `self` from behind):
+    ///
+    /// ```text
+    /// d = 1 - Rb1 Rf2,   Rf = Rf1 + T1^2 Rf2 / d,   Rb = Rb2 + T2^2 Rb1 / d,   T = T1 T2 / d
+    /// ```
+    ///
+    /// With [`KmComposition::Paper`], `d = 1 - Rf1 Rf2` and the result is treated as symmetric (`Rb = Rf`), the
+    /// paper's eq. (1). `1 - a b` is taken from complements and floored at `max(T1, T2)`, which every
+    /// energy-conserving pair satisfies anyway; two perfect reflectors give `R = 1, T = 0`.
+    pub fn then(self, behind: Self, composition: KmComposition) -> Self {
+        let seen_from_behind = match composition {
+            KmComposition::Exact => self.r_back,
+            KmComposition::Paper => self.r_front,
+        };
+        // Physically d >= 1 - Rb1 >= T1 and d >= 1 - Rf2 >= T2; flooring d there changes nothing that conserves
+        // energy, and keeps rounded inputs (R rounded up to 1 while T > 0) from blowing the terms up.
+        let den = one_minus_product(seen_from_behind, behind.r_front).max(self.t.max(behind.t));
+        if den.is_nan() || den <= F::zero() {
+            // Both transmit nothing: each side sees only its own reflectance.
+            return Self {
+                r_front: clamp01(self.r_front),
+                r_back: clamp01(behind.r_back),
+                t: F::zero(),
+            };
+        }
+        let r_front = clamp01(self.r_front + self.t * self.t * behind.r_front / den);
+        let r_back = match composition {
+            KmComposition::Exact => clamp01(behind.r_back + behind.t * behind.t * self.r_back / den),
+            KmComposition::Paper => r_front,
+        };
+        Self {
+            r_front,
+            r_back,
+            t: clamp01(self.t * behind.t / den),
+        }
+    }
+
+    /// Eq. (4): reflectance of the stack over an opaque background of reflectance `r_background`,
+    /// `R = Rf + T^2 Rg / (1 - Rb Rg)` (the paper's form puts `Rf` in the denominator).
+    pub fn over_background(self, r_background: F, composition: KmComposition) -> F {
+        let rg = clamp01(r_background);
+        self.then(Self::of(Layer { r: rg, t: F::zero() }), composition).r_front
+    }
+
+    /// The most the reflectance seen from the front can still change by whatever lies behind (reflectance at most
+    /// 1): `T^2 / (1 - Rb)`. Early ray termination compares this bound, not `T` alone: behind a strongly
+    /// back-reflecting stack, `T = 1e-2` still leaves a change of up to `1e-4 / (1 - Rb)`.
+    pub fn remaining_influence(&self) -> F {
+        let room = F::one() - self.r_back;
+        if room <= F::zero() {
+            return if self.t > F::zero() { F::infinity() } else { F::zero() };
+        }
+        self.t * self.t / room
+    }
+}
+
 /// Reflectance of an infinitely thick layer, `R_inf = S / (K + S + beta)` (no cancellation, unlike
 /// `1 + K/S - sqrt((K/S)^2 + 2K/S)`). `K = 0, S > 0` gives 1. `S = 0` gives 0 for any K, including `K = S = 0`:
 /// a medium that does not scatter sends nothing back, however thick it is (it is also the limit of an ever
@@ -400,6 +503,141 @@ mod tests {
                 let l = layer(k, s, 1e5);
                 prop_assert!((l.r - r).abs() <= 1e-9, "{l:?} vs {r}");
             }
+        }
+    }
+
+    /// Reflectance of `layers` (front first) over a background, by the backward recursion over homogeneous layers:
+    /// `R_i = r_i + t_i^2 R_(i+1) / (1 - r_i R_(i+1))`, exact because each single layer is symmetric.
+    fn backward(layers: &[Layer<f64>], r_background: f64) -> f64 {
+        layers
+            .iter()
+            .rev()
+            .fold(r_background, |below, l| l.r + l.t * l.t * below / (1.0 - l.r * below))
+    }
+
+    /// The stack's T and back reflectance by the same recursion from the front (the stack lit from behind).
+    fn forward_exact(layers: &[Layer<f64>]) -> Stack<f64> {
+        layers
+            .iter()
+            .fold(Stack::empty(), |acc, &l| acc.then(Stack::of(l), KmComposition::Exact))
+    }
+
+    #[test]
+    fn two_sided_stacks_match_closed_forms() {
+        // A non-scattering absorber a few cm thick in front of a weak white scatterer, and the other way round.
+        let absorber = layer(0.05, 0.0, 20.0);
+        let scatterer = layer(0.001, 0.05, 20.0);
+        let third = layer(0.3, 2.0, 0.7);
+        for r_g in [0.0, 1.0, 0.35] {
+            for layers in [
+                vec![absorber, scatterer],
+                vec![scatterer, absorber],
+                vec![absorber, scatterer, third],
+                vec![third, absorber, scatterer],
+            ] {
+                let stack = forward_exact(&layers);
+                let want = backward(&layers, r_g);
+                let got = stack.over_background(r_g, KmComposition::Exact);
+                assert!(close(got, want, 1e-13), "{layers:?} over {r_g}: {got} vs {want}");
+                // Seen from behind, the stack is the reversed one.
+                let reversed: Vec<_> = layers.iter().rev().copied().collect();
+                assert!(close(stack.r_back, backward(&reversed, 0.0), 1e-13));
+                assert!(close(stack.r_front, backward(&layers, 0.0), 1e-13));
+                assert!(close(
+                    stack.flipped().over_background(r_g, KmComposition::Exact),
+                    backward(&reversed, r_g),
+                    1e-13
+                ));
+            }
+        }
+        // Absorber over scatterer over white, spelled out: R = Ta^2 Rsg (Ra = 0), Rsg = Rs + Ts^2 / (1 - Rs).
+        let rsg = scatterer.r + scatterer.t * scatterer.t / (1.0 - scatterer.r);
+        let want = absorber.t * absorber.t * rsg;
+        let got = forward_exact(&[absorber, scatterer]).over_background(1.0, KmComposition::Exact);
+        assert!(close(got, want, 1e-13), "{got} vs {want}");
+        // The paper's eq. (1) is off here (docs/numerics.md gives the colour difference) ...
+        let paper = Stack::of(absorber)
+            .then(Stack::of(scatterer), KmComposition::Paper)
+            .over_background(1.0, KmComposition::Paper);
+        assert!((paper - want).abs() > 1e-3, "{paper} vs {want}");
+        // ... and exact for identical layers.
+        let same = layer(0.2, 1.3, 0.4);
+        let p = (0..5).fold(Stack::empty(), |acc, _| acc.then(Stack::of(same), KmComposition::Paper));
+        assert!(close(
+            p.over_background(0.6, KmComposition::Paper),
+            backward(&[same; 5], 0.6),
+            1e-13
+        ));
+    }
+
+    #[test]
+    fn stacks_guard_perfect_reflectors_and_bound_what_lies_behind() {
+        let mirror = Stack::of(Layer { r: 1.0, t: 0.0 });
+        for c in [KmComposition::Exact, KmComposition::Paper] {
+            assert_eq!(mirror.then(mirror, c).r_front, 1.0);
+            assert_eq!(mirror.over_background(1.0f64, c), 1.0);
+            let near = Stack::of(Layer {
+                r: 1.0f32 - 1e-7,
+                t: 1e-7,
+            });
+            let s = near.then(near, c);
+            assert!(s.r_front.is_finite() && s.t.is_finite() && s.r_back.is_finite());
+        }
+        assert_eq!(Stack::<f64>::empty().remaining_influence(), 1.0);
+        assert_eq!(mirror.remaining_influence(), 0.0);
+        // T = 1e-2 behind a stack that reflects 0.99 back: what lies deeper can still change R by up to 1e-2.
+        let s = Stack {
+            r_front: 0.2,
+            r_back: 0.99,
+            t: 1e-2,
+        };
+        assert!(close(s.remaining_influence(), 1e-2, 1e-12));
+        let worst = s.over_background(1.0, KmComposition::Exact) - s.over_background(0.0, KmComposition::Exact);
+        assert!(worst <= s.remaining_influence() + 1e-12 && worst > 0.5 * s.remaining_influence());
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(500))]
+
+        /// Stacks of different layers composed front to back, grouped any way, equal the backward recursion.
+        #[test]
+        fn exact_stacks_equal_the_backward_recursion(
+            ks in prop::collection::vec((coeff(), coeff(), thickness()), 1..6),
+            r_g in 0.0f64..=1.0,
+            split in 0usize..6,
+        ) {
+            let layers: Vec<_> = ks.iter().map(|&(k, s, d)| layer(k, s, d)).collect();
+            let want = backward(&layers, r_g);
+            let split = split.min(layers.len());
+            let (a, b) = layers.split_at(split);
+            let grouped = forward_exact(a).then(forward_exact(b), KmComposition::Exact);
+            let got = grouped.over_background(r_g, KmComposition::Exact);
+            prop_assert!((got - want).abs() <= 1e-9, "{got} vs {want}");
+        }
+
+        /// Sub-layers of two materials, composed at any step, equal the closed form of the two thick layers.
+        #[test]
+        fn mixed_sublayers_at_any_step_equal_the_closed_form(
+            (ka, sa, da) in (coeff(), coeff(), thickness()),
+            (kb, sb, db) in (coeff(), coeff(), thickness()),
+            na in 1usize..=12,
+            nb in 1usize..=12,
+            r_g in 0.0f64..=1.0,
+        ) {
+            let want = backward(&[layer(ka, sa, da), layer(kb, sb, db)], r_g);
+            let sub = |k: f64, s: f64, d: f64, n: usize| vec![layer(k, s, d / n as f64); n];
+            let mut layers = sub(ka, sa, da, na);
+            layers.extend(sub(kb, sb, db, nb));
+            let got = forward_exact(&layers).over_background(r_g, KmComposition::Exact);
+            prop_assert!((got - want).abs() <= 1e-9, "{got} vs {want}");
+            // In f32 too, as the renderers compute.
+            let got32 = layers
+                .iter()
+                .fold(Stack::<f32>::empty(), |acc, l| {
+                    acc.then(Stack::of(Layer { r: l.r as f32, t: l.t as f32 }), KmComposition::Exact)
+                })
+                .over_background(r_g as f32, KmComposition::Exact);
+            prop_assert!((got32 as f64 - want).abs() <= 2e-4, "{got32} vs {want}");
         }
     }
 }

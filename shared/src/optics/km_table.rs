@@ -265,6 +265,32 @@ impl KsTable {
         }
     }
 
+    /// K and S (1/mm) at `v` for the bands `bands` only, written to the same positions of the outputs (a partial
+    /// segment's layer is evaluated from them at its true length).
+    #[inline]
+    pub fn lookup_ks_bands(
+        &self,
+        v_normalised: f32,
+        bands: std::ops::Range<usize>,
+        out_k: &mut [f32],
+        out_s: &mut [f32],
+    ) {
+        let (i, w) = locate(v_normalised, self.entries);
+        let (lo, hi) = (bands.start.min(self.bands), bands.end.min(self.bands));
+        let (a, b) = (i * self.bands, (i + 1) * self.bands);
+        for band in lo..hi {
+            out_k[band] = self.k[a + band] + (self.k[b + band] - self.k[a + band]) * w;
+            out_s[band] = self.s[a + band] + (self.s[b + band] - self.s[a + band]) * w;
+        }
+    }
+
+    /// True when K and S are exactly 0 in every band at every entry in `first..=last` (clear media).
+    pub fn is_clear(&self, first: usize, last: usize) -> bool {
+        let rows = first.min(self.entries)..(last + 1).min(self.entries);
+        let span = rows.start * self.bands..rows.end * self.bands;
+        self.k[span.clone()].iter().all(|&k| k == 0.0) && self.s[span].iter().all(|&s| s == 0.0)
+    }
+
     /// True when the index differs between bands at some entry (dispersion).
     pub fn is_dispersive(&self) -> bool {
         self.ior

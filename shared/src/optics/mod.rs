@@ -2,5 +2,6 @@
 //! refraction at index-of-refraction interfaces.
 
 pub mod km;
+pub mod km_segments;
 pub mod km_table;
 pub mod refraction;

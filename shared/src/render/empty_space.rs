@@ -10,6 +10,15 @@ use glam::{UVec3, Vec3};
 
 use crate::volume::{MinMaxGrid, Volume};
 
+/// The entries `first..=last` of a table of `entries` entries that linearly interpolated samples with values in
+/// `[lo, hi]` (normalised) can touch.
+pub fn entry_span(lo: f32, hi: f32, entries: usize) -> (usize, usize) {
+    let top = (entries.max(2) - 1) as f32;
+    let a = (lo.clamp(0.0, 1.0) * top).floor() as usize;
+    let b = (hi.clamp(0.0, 1.0) * top).ceil() as usize;
+    (a.min(b), b.max(a))
+}
+
 /// Per-brick emptiness for one classification, in world space.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EmptySpaceGrid {
@@ -24,22 +33,13 @@ pub struct EmptySpaceGrid {
 }
 
 impl EmptySpaceGrid {
-    /// Classifies `grid` with `range_is_transparent(first_entry, last_entry)` over a table of `entries` entries.
-    pub fn classify(
-        grid: &MinMaxGrid,
-        dims: [u32; 3],
-        entries: usize,
-        range_is_transparent: impl Fn(usize, usize) -> bool,
-    ) -> Self {
-        let top = (entries.max(2) - 1) as f32;
+    /// Classifies `grid` with `range_is_transparent(lo, hi)`, called with each brick's normalised value range;
+    /// [`entry_span`] turns it into the table entries its samples can touch.
+    pub fn classify(grid: &MinMaxGrid, dims: [u32; 3], range_is_transparent: impl Fn(f32, f32) -> bool) -> Self {
         let empty = grid
             .ranges
             .iter()
-            .map(|&[lo, hi]| {
-                let a = (lo.clamp(0.0, 1.0) * top).floor() as usize;
-                let b = (hi.clamp(0.0, 1.0) * top).ceil() as usize;
-                u32::from(range_is_transparent(a.min(b), b.max(a)))
-            })
+            .map(|&[lo, hi]| u32::from(range_is_transparent(lo.min(hi), hi.max(lo))))
             .collect();
         Self {
             brick: grid.brick,

@@ -4,11 +4,15 @@
 //! camera -> front-to-back marching through the volume -> a [`Frame`] (linear RGB and 8-bit sRGB).
 //!
 //! Sampling convention, shared with the GPU shaders: a ray enters the volume box at `t0` and leaves at `t1`; it is
-//! cut into segments of exactly `step_mm`, segment i spanning [t0 + i step, t0 + (i+1) step]. The RGBA mode uses
-//! `ceil((t1 - t0) / step)` segments ([`Scene::segments`]) and looks up its pre-integration table with the scalar
-//! values at the two ends of each. The Kubelka-Munk modes treat a segment as one homogeneous layer whose K and S are
-//! those of the scalar value at the segment's midpoint, for every segment whose midpoint lies inside the box
-//! ([`Scene::layers`]). Both stop at `max_steps`.
+//! cut into `ceil((t1 - t0) / step)` segments ([`Scene::segments`]), segment i spanning [t0 + i step,
+//! t0 + (i+1) step] except the last, which ends at `t1` and has its true length ([`Scene::last_segment_mm`]). The RGBA
+//! mode looks up its pre-integration table with the scalar values at the two ends of each segment, and corrects the
+//! last segment's opacity for its length. The spectral mode makes each segment a layer: pre-integrated between the
+//! values at its two ends ([`scene::KmSampling::Preintegrated`]) or homogeneous with the value at its midpoint
+//! ([`scene::KmSampling::Point`]); the last, partial segment is the homogeneous layer of its midpoint value at its
+//! true length, evaluated from K and S. The refractive mode samples midpoints along each straight leg of its path,
+//! treats the volume's faces as interfaces with the air outside, and ends each leg at the face it leaves by in the
+//! same way. All stop at `max_steps`.
 
 /// Runs a band-generic kernel with the smallest fixed array capacity that holds `bands`, so that a 4-band scene
 /// does not pay for 64-element arrays and the 1 nm reference grid still fits.
@@ -36,7 +40,9 @@ pub mod shading;
 mod spectral;
 
 pub use frame::Frame;
-pub use scene::{Classification, ModeTables, RenderMode, Scene, SceneBuilder, SceneError, MAX_DISPERSION_TOLERANCE};
+pub use scene::{
+    Classification, KmSampling, ModeTables, RenderMode, Scene, SceneBuilder, SceneError, MAX_DISPERSION_TOLERANCE,
+};
 
 use rayon::prelude::*;
 
@@ -44,9 +50,10 @@ use crate::color::{GamutMapping, Rgb};
 
 /// Early ray termination in RGBA mode: stop when the accumulated opacity reaches this.
 pub const RGBA_OPAQUE_ALPHA: f32 = 0.995;
-/// Early ray termination in the Kubelka-Munk modes: stop when every band's accumulated transmittance is below this;
-/// what lies deeper then changes the reflectance by at most T^2 / (1 - R) ~ 1e-4.
-pub const KM_MIN_TRANSMITTANCE: f32 = 0.01;
+/// Early ray termination in the Kubelka-Munk modes: stop when, in every band, whatever lies deeper can change the
+/// reflectance by at most this: `T^2 / (1 - Rb) <= KM_TERMINATION_INFLUENCE` (the exact bound,
+/// [`crate::optics::km::Stack::remaining_influence`]; `T` alone is no bound, since `1 / (1 - Rb)` is unbounded).
+pub const KM_TERMINATION_INFLUENCE: f32 = 1e-4;
 
 /// Renders `scene` on all cores.
 pub fn render(scene: &Scene) -> Frame {

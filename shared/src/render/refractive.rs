@@ -11,39 +11,78 @@
 //! and the point where it was sampled, and buys a cost close to one path until the bands spread. A
 //! non-dispersive scene therefore never pays for per-band paths, and a scene whose index is the same everywhere
 //! never refracts. Total internal reflections are capped per path (`max_reflections`); beyond the
-//! cap a would-be reflection lets the ray continue straight. Outside the volume is air (n = 1).
+//! cap a would-be reflection lets the ray continue straight. Outside the volume is air (n = 1), and the volume's faces
+//! are interfaces with it: a ray entering through material with an index other than 1 refracts about the face's
+//! normal (the volume's gradient is no guide there, since sampling clamps at the faces), and a leg that reaches the
+//! face it leaves by ends with a partial step of its true length, then refracts out about the face's normal or is
+//! totally reflected back inside. Near a face a packet dissolves into single bands, so each meets its face exactly.
 
 use glam::Vec3;
 
-use super::scene::{RefractiveTables, Scene};
+use super::scene::{RefractiveTables, Scene, PARTIAL_SEGMENT_TOLERANCE};
 use super::shading::shading_factor;
-use super::spectral::Stack;
+use super::spectral::{partial_layer, Stack};
 use crate::camera::Ray;
 use crate::color::Rgb;
 use crate::optics::refraction::{refract, Interaction};
 use crate::volume::intersect_box;
 
 /// Two indices closer than this are the same medium.
-const SAME_INDEX: f32 = 1e-6;
+pub const SAME_INDEX: f32 = 1e-6;
 /// Directions closer than this (component-wise) are one path.
-const SAME_DIRECTION: f32 = 1e-6;
+pub const SAME_DIRECTION: f32 = 1e-6;
 
 /// One straight piece of a light path, and how many total internal reflections led to it. Positions are
 /// `origin + dir * (along * step)`, computed afresh rather than accumulated, so that skipping k steps lands exactly
-/// where k single steps would.
-#[derive(Clone, Copy)]
+/// where k single steps would. `exit` is the distance from `origin` to the face of the volume the leg leaves by.
+#[derive(Clone, Copy, Debug)]
 struct Leg {
     origin: Vec3,
     dir: Vec3,
     along: u32,
     reflections: u32,
+    exit: f32,
+    /// Outward unit normal of that face.
+    exit_normal: Vec3,
 }
 
 impl Leg {
+    /// A leg from `origin` (inside the volume or on its surface) along `dir`.
+    fn new(origin: Vec3, dir: Vec3, reflections: u32, bounds: (Vec3, Vec3)) -> Self {
+        let (exit, exit_normal) = box_exit(origin, dir, bounds);
+        Leg {
+            origin,
+            dir,
+            along: 0,
+            reflections,
+            exit,
+            exit_normal,
+        }
+    }
+
     /// Position `fraction` of a step past the current step's start, `skip` steps ahead.
     #[inline]
     fn at(&self, step_mm: f32, skip: u32, fraction: f32) -> Vec3 {
         self.origin + self.dir * (((self.along + skip) as f32 + fraction) * step_mm)
+    }
+
+    /// Length of the current step: a whole step, what is left before the face (the last, partial step), or 0 at
+    /// the face.
+    #[inline]
+    fn step_len(&self, step_mm: f32) -> f32 {
+        let left = self.exit - self.along as f32 * step_mm;
+        if !(left > 0.0) {
+            0.0
+        } else if left >= step_mm * (1.0 - PARTIAL_SEGMENT_TOLERANCE) {
+            step_mm
+        } else {
+            left
+        }
+    }
+
+    /// Where the leg meets its exit face.
+    fn exit_point(&self) -> Vec3 {
+        self.origin + self.dir * self.exit
     }
 
     /// Turns the leg at an interface; returns true when it was totally reflected (and so stays in its medium).
@@ -51,21 +90,23 @@ impl Leg {
     fn bend(&mut self, interaction: Interaction, scene: &Scene) -> bool {
         let (new_dir, reflected) = match interaction {
             Interaction::Refracted(d) => (d, false),
-            Interaction::TotalInternalReflection(d) if self.reflections < scene.max_reflections => {
-                self.reflections += 1;
-                (d, true)
-            }
+            Interaction::TotalInternalReflection(d) if self.reflections < scene.max_reflections => (d, true),
             _ => return false,
         };
         // The new straight piece starts where the bend happens.
-        self.origin = self.at(scene.step_mm, 0, 0.0);
-        self.along = 0;
-        self.dir = new_dir;
+        let start = self.at(scene.step_mm, 0, 0.0);
+        *self = Leg::new(
+            start,
+            new_dir,
+            self.reflections + reflected as u32,
+            scene.volume.bounds(),
+        );
         reflected
     }
 
     /// Steps to skip when the sample at texture coordinate `p` lies in an empty brick (clear air): up to the first
-    /// whose midpoint leaves the brick, at most what is left of `max_steps` after `steps`; 0 outside empty bricks.
+    /// whose midpoint leaves the brick, no further than the last whole step before the face, and at most what is
+    /// left of `max_steps` after `steps`; 0 outside empty bricks.
     fn empty_skip(&self, scene: &Scene, p: Vec3, steps: u32) -> u32 {
         let Some(brick) = scene.empty_space.empty_brick_at(p) else {
             return 0;
@@ -76,8 +117,81 @@ impl Leg {
         let exit = scene
             .empty_space
             .brick_exit(brick, a, volume.world_to_texture(start + self.dir) - a);
-        ((exit / scene.step_mm - 0.5).ceil().max(0.0) as u32).min(scene.max_steps - steps)
+        let skip = (exit / scene.step_mm - 0.5).ceil().max(0.0) as u32;
+        skip.min(self.whole_steps_left(scene.step_mm))
+            .min(scene.max_steps - steps)
     }
+
+    /// Whole steps between the current step's start and the face.
+    fn whole_steps_left(&self, step_mm: f32) -> u32 {
+        ((self.exit - self.along as f32 * step_mm) / step_mm).floor().max(0.0) as u32
+    }
+}
+
+/// Distance from `origin` (inside the box or on it) along `dir` to where it leaves the box, and the outward normal of
+/// that face. A direction with no component leaves by no face along that axis.
+fn box_exit(origin: Vec3, dir: Vec3, (lo, hi): (Vec3, Vec3)) -> (f32, Vec3) {
+    let mut best = (f32::INFINITY, Vec3::ZERO);
+    for axis in 0..3 {
+        let d = dir[axis];
+        let (t, sign) = if d > 0.0 {
+            ((hi[axis] - origin[axis]) / d, 1.0)
+        } else if d < 0.0 {
+            ((lo[axis] - origin[axis]) / d, -1.0)
+        } else {
+            continue;
+        };
+        if t < best.0 {
+            let mut n = Vec3::ZERO;
+            n[axis] = sign;
+            best = (t.max(0.0), n);
+        }
+    }
+    if best.0.is_finite() {
+        best
+    } else {
+        (0.0, Vec3::ZERO)
+    }
+}
+
+/// Where a ray from outside enters the box (`intersect_box`'s `t0`) and the outward normal of the face it enters by;
+/// no face when the ray starts inside.
+fn entry_face(ray: &Ray, (lo, hi): (Vec3, Vec3), t0: f32) -> Option<Vec3> {
+    if t0 <= 0.0 {
+        return None;
+    }
+    let p = ray.origin + ray.dir * t0;
+    let mut best = (f32::INFINITY, None);
+    for axis in 0..3 {
+        let d = ray.dir[axis];
+        if d == 0.0 {
+            continue;
+        }
+        // The face the ray enters by on this axis, and how far p lies from it.
+        let (plane, sign) = if d > 0.0 { (lo[axis], -1.0) } else { (hi[axis], 1.0) };
+        let off = (p[axis] - plane).abs();
+        if off < best.0 {
+            let mut n = Vec3::ZERO;
+            n[axis] = sign;
+            best = (off, Some(n));
+        }
+    }
+    best.1
+}
+
+/// Where a path left the volume towards the background (or stopped): for tests of the geometry.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathEnd {
+    pub band: usize,
+    pub position: Vec3,
+    pub dir: Vec3,
+    pub reflections: u32,
+}
+
+/// What the marches write: each band's final reflectance, and optionally where each path ended.
+struct Sink<'a, const N: usize> {
+    out: [f32; N],
+    ends: Option<&'a mut Vec<PathEnd>>,
 }
 
 #[derive(Clone, Copy)]
@@ -89,38 +203,88 @@ struct Path<const N: usize> {
 }
 
 pub(super) fn trace<const N: usize>(scene: &Scene, tables: &RefractiveTables, ray: Ray) -> Rgb {
+    let mut sink = Sink::<N> {
+        out: [0f32; N],
+        ends: None,
+    };
+    trace_into(scene, tables, ray, &mut sink);
     let bands = tables.spectral.km.bands;
-    let mut out = [0f32; N];
-    match intersect_box(&ray, scene.volume.bounds()) {
-        Some((t0, _)) => {
-            let path = Path {
-                leg: Leg {
-                    origin: ray.origin + ray.dir * t0,
-                    dir: ray.dir,
-                    along: 0,
-                    reflections: 0,
-                },
-                n_prev: [1.0; N],
-                steps: 0,
-                stack: Stack::clear(),
-            };
-            march(scene, tables, path, 0, bands, &mut out);
-        }
-        None => background(
+    tables.spectral.to_rgb(sink.out[..bands].iter().copied())
+}
+
+/// Where every band's path through `scene` (a refractive scene) leaves towards the background, for the pixel ray
+/// `ray`; empty for other modes. Paths that end opaque inside the volume are not listed.
+pub fn path_ends(scene: &Scene, ray: Ray) -> Vec<PathEnd> {
+    let super::ModeTables::Refractive(tables) = &scene.mode else {
+        return Vec::new();
+    };
+    if tables.spectral.km.bands > crate::spectrum::MAX_BANDS {
+        return Vec::new();
+    }
+    let mut ends = Vec::new();
+    let mut sink = Sink::<{ crate::spectrum::MAX_BANDS }> {
+        out: [0f32; crate::spectrum::MAX_BANDS],
+        ends: Some(&mut ends),
+    };
+    trace_into(scene, tables, ray, &mut sink);
+    ends
+}
+
+fn trace_into<const N: usize>(scene: &Scene, tables: &RefractiveTables, ray: Ray, sink: &mut Sink<N>) {
+    let bands = tables.spectral.km.bands;
+    let bounds = scene.volume.bounds();
+    let composition = tables.spectral.composition;
+    let Some((t0, _)) = intersect_box(&ray, bounds) else {
+        let leg = Leg::new(ray.origin, ray.dir, 0, bounds);
+        background(
             scene,
             tables,
-            &Stack::<N>::clear(),
+            &Stack::<N>::clear(composition),
+            &leg,
             ray.origin,
             ray.dir,
             0,
             bands,
-            &mut out,
-        ),
+            sink,
+        );
+        return;
+    };
+    let entry = ray.origin + ray.dir * t0;
+    let mut path = Path {
+        leg: Leg::new(entry, ray.dir, 0, bounds),
+        n_prev: [1.0; N],
+        steps: 0,
+        stack: Stack::clear(composition),
+    };
+    // The face the ray enters by is an interface with the air outside.
+    if let Some(normal) = entry_face(&ray, bounds, t0) {
+        let mut n_face = [1f32; N];
+        let v = scene.volume.sample(scene.volume.world_to_texture(entry));
+        tables.spectral.ks.lookup_ior_bands(v, 0..bands, &mut n_face);
+        if (0..bands).any(|b| (n_face[b] - 1.0).abs() > SAME_INDEX) {
+            let first = refract(ray.dir, normal, 1.0, n_face[0]);
+            let shared = (1..bands).all(|b| same(first, refract(ray.dir, normal, 1.0, n_face[b])));
+            path.n_prev = n_face;
+            if shared {
+                if let Interaction::Refracted(d) = first {
+                    path.leg = Leg::new(entry, d, 0, bounds);
+                }
+            } else {
+                let mut pk = Packet::from_path(&path);
+                for b in 0..bands {
+                    if let Interaction::Refracted(d) = refract(ray.dir, normal, 1.0, n_face[b]) {
+                        pk.legs[b] = Leg::new(entry, d, 0, bounds);
+                    }
+                }
+                march_packet(scene, tables, pk, 0, bands, sink);
+                return;
+            }
+        }
     }
-    tables.spectral.to_rgb(out[..bands].iter().copied())
+    march(scene, tables, path, 0, bands, sink);
 }
 
-/// Marches `path` for bands `lo..hi`, writing their final reflectance into `out`.
+/// Marches `path` for bands `lo..hi`, writing their final reflectance into the sink.
 #[allow(clippy::needless_range_loop)] // bands index several parallel arrays
 fn march<const N: usize>(
     scene: &Scene,
@@ -128,18 +292,43 @@ fn march<const N: usize>(
     mut path: Path<N>,
     lo: usize,
     hi: usize,
-    out: &mut [f32; N],
+    sink: &mut Sink<N>,
 ) {
     let volume = &scene.volume;
     let dt = scene.step_mm;
     let (mut r_l, mut t_l, mut n_cur) = ([0f32; N], [0f32; N], [0f32; N]);
     while path.steps < scene.max_steps {
-        let p = volume.world_to_texture(path.leg.at(dt, 0, 0.5));
-        if !inside_unit_cube(p) {
-            break;
+        let len = path.leg.step_len(dt);
+        if len == 0.0 {
+            // At the face the leg leaves by: out into the air, or totally reflected back inside.
+            let normal = path.leg.exit_normal;
+            let first = refract(path.leg.dir, normal, path.n_prev[lo], 1.0);
+            if !(lo + 1..hi).all(|b| same(first, refract(path.leg.dir, normal, path.n_prev[b], 1.0))) {
+                // The bands part here: each meets the face on its own.
+                for b in lo..hi {
+                    march(scene, tables, path, b, b + 1, sink);
+                }
+                return;
+            }
+            let at_face = path.leg.exit_point();
+            match first {
+                Interaction::TotalInternalReflection(d) if path.leg.reflections < scene.max_reflections => {
+                    path.leg = Leg::new(at_face, d, path.leg.reflections + 1, volume.bounds());
+                    path.steps += 1;
+                    continue;
+                }
+                Interaction::Refracted(d) => {
+                    return background(scene, tables, &path.stack, &path.leg, at_face, d, lo, hi, sink);
+                }
+                _ => {
+                    let dir = path.leg.dir;
+                    return background(scene, tables, &path.stack, &path.leg, at_face, dir, lo, hi, sink);
+                }
+            }
         }
+        let mut p = volume.world_to_texture(path.leg.at(dt, 0, 0.5 * len / dt));
         // Empty bricks are clear air: skip them, unless this sample is where the ray leaves a denser medium.
-        if in_air(&path.n_prev[lo..hi]) {
+        if len == dt && in_air(&path.n_prev[lo..hi]) {
             let skip = path.leg.empty_skip(scene, p, path.steps);
             if skip > 0 {
                 path.leg.along += skip;
@@ -148,7 +337,8 @@ fn march<const N: usize>(
             }
         }
         let v = volume.sample(p);
-        tables.ior.lookup_ior_bands(v, lo..hi, &mut n_cur);
+        tables.spectral.ks.lookup_ior_bands(v, lo..hi, &mut n_cur);
+        let mut len = len;
         if (lo..hi).any(|b| (n_cur[b] - path.n_prev[b]).abs() > SAME_INDEX) {
             let gradient = scene.gradient(p);
             // Refract every band of the bundle; if they disagree, split.
@@ -157,7 +347,7 @@ fn march<const N: usize>(
             let shared = (lo + 1..hi).all(|b| same(first, refract(dir, gradient, path.n_prev[b], n_cur[b])));
             if !shared {
                 // The packet takes this sample again, now band by band.
-                march_packet(scene, tables, Packet::from_path(&path), lo, hi, out);
+                march_packet(scene, tables, Packet::from_path(&path), lo, hi, sink);
                 return;
             }
             if path.leg.bend(first, scene) {
@@ -165,27 +355,22 @@ fn march<const N: usize>(
                 path.steps += 1;
                 continue;
             }
+            // The step goes on along the new direction, as far as the volume reaches.
+            len = path.leg.step_len(dt);
+            p = volume.world_to_texture(path.leg.at(dt, 0, 0.5 * len / dt));
         }
         path.n_prev[lo..hi].copy_from_slice(&n_cur[lo..hi]);
-        finish_step(scene, tables, &mut path, v, p, lo, hi, &mut r_l, &mut t_l);
+        finish_step(scene, tables, &mut path, v, p, len, lo, hi, &mut r_l, &mut t_l);
         if path.stack.is_opaque(lo, hi) {
-            out[lo..hi].copy_from_slice(&path.stack.r[lo..hi]);
+            sink.out[lo..hi].copy_from_slice(&path.stack.r[lo..hi]);
             return;
         }
     }
-    background(
-        scene,
-        tables,
-        &path.stack,
-        path.leg.at(dt, 0, 0.0),
-        path.leg.dir,
-        lo,
-        hi,
-        out,
-    );
+    let (position, dir) = (path.leg.at(dt, 0, 0.0), path.leg.dir);
+    background(scene, tables, &path.stack, &path.leg, position, dir, lo, hi, sink);
 }
 
-/// Adds the layer of this step (along the possibly new direction) and moves on.
+/// Adds the layer of this step (of `len` mm, along the possibly new direction) and moves on.
 #[allow(clippy::too_many_arguments)]
 fn finish_step<const N: usize>(
     scene: &Scene,
@@ -193,12 +378,17 @@ fn finish_step<const N: usize>(
     path: &mut Path<N>,
     v: f32,
     p: Vec3,
+    len: f32,
     lo: usize,
     hi: usize,
     r_l: &mut [f32; N],
     t_l: &mut [f32; N],
 ) {
-    tables.spectral.km.lookup_bands(v, lo..hi, r_l, t_l);
+    if len == scene.step_mm {
+        tables.spectral.km.lookup_bands(v, lo..hi, r_l, t_l);
+    } else {
+        partial_layer(&tables.spectral, v, len, lo, hi, r_l, t_l);
+    }
     if let Some(sh) = scene.shading {
         let f = shading_factor(scene.gradient(p), path.leg.dir, scene.volume.min_spacing(), sh);
         r_l[lo..hi].iter_mut().for_each(|r| *r *= f);
@@ -229,6 +419,16 @@ impl<const N: usize> Packet<N> {
         }
     }
 
+    /// Band `b` on its own, as a path.
+    fn path(&self, b: usize) -> Path<N> {
+        Path {
+            leg: self.legs[b],
+            n_prev: self.n_prev,
+            steps: self.steps,
+            stack: self.stack,
+        }
+    }
+
     /// True when every band's point `skip` steps ahead lies within the share radius of the leader's.
     fn shares_samples(&self, lo: usize, hi: usize, leader: usize, skip: u32, scene: &Scene) -> bool {
         let at = |b: usize| self.legs[b].at(scene.step_mm, skip, 0.5);
@@ -236,9 +436,15 @@ impl<const N: usize> Packet<N> {
         let r2 = scene.share_radius_mm * scene.share_radius_mm;
         (lo..hi).all(|b| at(b).distance_squared(centre) <= r2)
     }
+
+    /// True when some band's current step is not a whole step inside the volume (it reaches its face).
+    fn near_a_face(&self, lo: usize, hi: usize, step_mm: f32) -> bool {
+        (lo..hi).any(|b| self.legs[b].step_len(step_mm) != step_mm)
+    }
 }
 
-/// Marches the packet of bands `lo..hi` (see the module comment), writing their final reflectance into `out`.
+/// Marches the packet of bands `lo..hi` (see the module comment), writing their final reflectance into the sink.
+/// A single band, and every band near a face, goes on as a path of its own.
 #[allow(clippy::needless_range_loop)] // bands index several parallel arrays
 fn march_packet<const N: usize>(
     scene: &Scene,
@@ -246,35 +452,40 @@ fn march_packet<const N: usize>(
     mut pk: Packet<N>,
     lo: usize,
     hi: usize,
-    out: &mut [f32; N],
+    sink: &mut Sink<N>,
 ) {
     let volume = &scene.volume;
     let dt = scene.step_mm;
     let leader = (lo + hi - 1) / 2;
     let (mut r_l, mut t_l, mut n_cur) = ([0f32; N], [0f32; N], [0f32; N]);
     while pk.steps < scene.max_steps {
-        if hi - lo > 1 && !pk.shares_samples(lo, hi, leader, 0, scene) {
+        if hi - lo == 1 || pk.near_a_face(lo, hi, dt) {
+            for b in lo..hi {
+                march(scene, tables, pk.path(b), b, b + 1, sink);
+            }
+            return;
+        }
+        if !pk.shares_samples(lo, hi, leader, 0, scene) {
             let mid = lo + (hi - lo) / 2;
-            march_packet(scene, tables, pk, lo, mid, out);
-            march_packet(scene, tables, pk, mid, hi, out);
+            march_packet(scene, tables, pk, lo, mid, sink);
+            march_packet(scene, tables, pk, mid, hi, sink);
             return;
         }
         let p = volume.world_to_texture(pk.legs[leader].at(dt, 0, 0.5));
-        if !inside_unit_cube(p) {
-            break;
-        }
         // Empty bricks are clear air: skip them, unless a band is leaving a denser medium here. A packet skips only
         // as far as its bands still share samples, so that no band jumps over what it should have seen.
         if in_air(&pk.n_prev[lo..hi]) {
-            let skip = pk.legs[leader].empty_skip(scene, p, pk.steps);
-            if skip > 0 && (hi - lo == 1 || pk.shares_samples(lo, hi, leader, skip, scene)) {
+            let skip = (lo..hi)
+                .map(|b| pk.legs[b].whole_steps_left(dt))
+                .fold(pk.legs[leader].empty_skip(scene, p, pk.steps), u32::min);
+            if skip > 0 && pk.shares_samples(lo, hi, leader, skip, scene) {
                 pk.legs[lo..hi].iter_mut().for_each(|leg| leg.along += skip);
                 pk.steps += skip;
                 continue;
             }
         }
         let v = volume.sample(p);
-        tables.ior.lookup_ior_bands(v, lo..hi, &mut n_cur);
+        tables.spectral.ks.lookup_ior_bands(v, lo..hi, &mut n_cur);
         let gradient = if (lo..hi).any(|b| (n_cur[b] - pk.n_prev[b]).abs() > SAME_INDEX) || scene.shading.is_some() {
             scene.gradient(p)
         } else {
@@ -299,13 +510,23 @@ fn march_packet<const N: usize>(
         }
         pk.steps += 1;
         if pk.stack.is_opaque(lo, hi) {
-            out[lo..hi].copy_from_slice(&pk.stack.r[lo..hi]);
+            sink.out[lo..hi].copy_from_slice(&pk.stack.r[lo..hi]);
             return;
         }
     }
     for b in lo..hi {
-        let leg = &pk.legs[b];
-        background(scene, tables, &pk.stack, leg.at(dt, 0, 0.0), leg.dir, b, b + 1, out);
+        let leg = pk.legs[b];
+        background(
+            scene,
+            tables,
+            &pk.stack,
+            &leg,
+            leg.at(dt, 0, 0.0),
+            leg.dir,
+            b,
+            b + 1,
+            sink,
+        );
     }
 }
 
@@ -324,20 +545,18 @@ fn same(a: Interaction, b: Interaction) -> bool {
     }
 }
 
-fn inside_unit_cube(p: Vec3) -> bool {
-    p.cmpge(Vec3::ZERO).all() && p.cmple(Vec3::ONE).all()
-}
-
+/// The stack of bands `lo..hi` over the background where the ray from `position` along `dir` meets it.
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 fn background<const N: usize>(
     scene: &Scene,
     tables: &RefractiveTables,
     stack: &Stack<N>,
+    leg: &Leg,
     position: Vec3,
     dir: Vec3,
     lo: usize,
     hi: usize,
-    out: &mut [f32; N],
+    sink: &mut Sink<N>,
 ) {
     let bg = &tables.spectral.background;
     let hit = scene.background_plane.hit(position, dir);
@@ -346,6 +565,14 @@ fn background<const N: usize>(
             Some((u, v)) => bg.sample_band(u, v, b),
             None => bg.mean[b],
         };
-        out[b] = stack.over_background(b, r_b);
+        sink.out[b] = stack.over_background(b, r_b);
+        if let Some(ends) = sink.ends.as_deref_mut() {
+            ends.push(PathEnd {
+                band: b,
+                position,
+                dir,
+                reflections: leg.reflections,
+            });
+        }
     }
 }

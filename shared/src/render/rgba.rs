@@ -16,6 +16,7 @@ pub(super) fn trace(scene: &Scene, tables: &RgbaTables, ray: Ray) -> Rgb {
     if let Some((t0, t1)) = intersect_box(&ray, volume.bounds()) {
         let dt = scene.step_mm;
         let segments = scene.segments(t0, t1);
+        let last_len = scene.last_segment_mm(t0, t1, segments);
         // The ray in texture space is affine in t: p(t) = a + b t.
         let a = volume.world_to_texture(ray.origin);
         let b = volume.world_to_texture(ray.origin + ray.dir) - a;
@@ -34,12 +35,16 @@ pub(super) fn trace(scene: &Scene, tables: &RgbaTables, ray: Ray) -> Rgb {
                     continue;
                 }
             }
-            let s_back = volume.sample(a + b * (t_front + dt));
-            let seg = table.lookup(s_front, s_back);
+            let len = if i + 1 == segments { last_len } else { dt };
+            let s_back = volume.sample(a + b * (t_front + len));
+            let mut seg = table.lookup(s_front, s_back);
+            if len != dt {
+                partial_segment(&mut seg, len / dt);
+            }
             if seg[3] > 0.0 || seg[0] > 0.0 || seg[1] > 0.0 || seg[2] > 0.0 {
                 let f = match scene.shading {
                     Some(sh) => {
-                        let g = scene.gradient(a + b * (t_front + 0.5 * dt));
+                        let g = scene.gradient(a + b * (t_front + 0.5 * len));
                         shading_factor(g, ray.dir, volume.min_spacing(), sh)
                     }
                     None => 1.0,
@@ -61,4 +66,22 @@ pub(super) fn trace(scene: &Scene, tables: &RgbaTables, ray: Ray) -> Rgb {
     };
     let rest = (1.0 - alpha).max(0.0) as f64;
     Rgb::new(colour.x as f64, colour.y as f64, colour.z as f64) + background * rest
+}
+
+/// A pre-integrated segment cut to `fraction` of a step: opacity corrected for the length,
+/// `1 - (1 - alpha)^fraction`, and the associated colour scaled with it (exact for a segment of constant colour and
+/// extinction; a clear segment stays clear).
+#[inline]
+pub(super) fn partial_segment(seg: &mut [f32; 4], fraction: f32) {
+    let alpha = seg[3];
+    let corrected = if alpha >= 1.0 {
+        1.0
+    } else {
+        -((fraction * (-alpha).ln_1p()).exp_m1())
+    };
+    let scale = if alpha > 1e-6 { corrected / alpha } else { fraction };
+    for c in &mut seg[..3] {
+        *c *= scale;
+    }
+    seg[3] = corrected;
 }

@@ -7,11 +7,13 @@ use std::sync::Arc;
 use glam::Vec3;
 
 use super::background::{BackgroundImage, BackgroundPlane, SpectralBackground};
-use super::empty_space::EmptySpaceGrid;
+use super::empty_space::{entry_span, EmptySpaceGrid};
 use super::shading::Shading;
 use crate::camera::Camera;
 use crate::color::Rgb;
 use crate::material::map::MaterialMap;
+use crate::optics::km::KmComposition;
+use crate::optics::km_segments::{KmSegmentTable, SEGMENT_ENTRIES};
 use crate::optics::km_table::{KmTable, KsTable};
 use crate::spectrum::{WavelengthGrid, MAX_BANDS};
 use crate::transfer::preintegration::PreIntegrationTable;
@@ -45,12 +47,32 @@ pub struct RgbaTables {
     pub background: Arc<BackgroundImage>,
 }
 
+/// How the Kubelka-Munk modes turn a ray segment into a layer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KmSampling {
+    /// The segment between the values at its two ends, integrated over the material map by sub-layers
+    /// ([`KmSegmentTable`]): thin shells of material between samples are not missed, so no rings.
+    #[default]
+    Preintegrated,
+    /// One homogeneous layer with the material at the segment's midpoint (the paper's).
+    Point,
+}
+
 /// Tables of the Kubelka-Munk mode.
 #[derive(Debug, Clone)]
 pub struct SpectralTables {
     pub grid: Arc<WavelengthGrid>,
     /// R and T of one layer of the scene's step length, per scalar entry and band.
     pub km: Arc<KmTable>,
+    /// Mixed K, S (1/mm) and index per scalar entry and band: partial segments at the volume's faces, and the
+    /// index of refraction of the refractive mode.
+    pub ks: Arc<KsTable>,
+    /// Pre-integrated segments of the scene's step (spectral mode with [`KmSampling::Preintegrated`]).
+    pub segments: Option<Arc<KmSegmentTable>>,
+    /// What the straight-ray spectral march uses (the refractive march always samples points).
+    pub sampling: KmSampling,
+    pub composition: KmComposition,
     pub background: Arc<SpectralBackground>,
     /// Per band: linear sRGB of a unit reflectance in that band under D65 (white -> (1,1,1)).
     pub rgb_weights: Vec<Rgb>,
@@ -66,12 +88,10 @@ impl SpectralTables {
     }
 }
 
-/// Tables of the refractive mode.
+/// Tables of the refractive mode: the spectral ones, whose [`SpectralTables::ks`] holds the index of refraction.
 #[derive(Debug, Clone)]
 pub struct RefractiveTables {
     pub spectral: SpectralTables,
-    /// K, S and index per scalar entry and band; the march reads the index from it.
-    pub ior: Arc<KsTable>,
 }
 
 /// The tables of the scene's mode.
@@ -133,16 +153,18 @@ impl Scene {
         }
     }
 
-    /// Number of Kubelka-Munk layers between `t0` and `t1`: one per segment whose midpoint lies inside the box,
-    /// `ceil((t1 - t0) / step - 0.5)`, the same rule the refracting march applies when it stops at the first midpoint
-    /// outside the volume.
+    /// Length (mm) of the last of `segments` segments between `t0` and `t1`: what is left of the ray inside the
+    /// box, in (0, step]; exactly `step_mm` when that is within 1e-4 of a step, or when `max_steps` cut the ray.
     #[inline]
-    pub fn layers(&self, t0: f32, t1: f32) -> u32 {
-        let n = ((t1 - t0) / self.step_mm - 0.5).ceil();
-        if n.is_finite() && n > 0.0 {
-            (n as u32).min(self.max_steps)
+    pub fn last_segment_mm(&self, t0: f32, t1: f32, segments: u32) -> f32 {
+        if segments == 0 {
+            return self.step_mm;
+        }
+        let len = (t1 - t0) - (segments - 1) as f32 * self.step_mm;
+        if !len.is_finite() || len >= self.step_mm * (1.0 - PARTIAL_SEGMENT_TOLERANCE) {
+            self.step_mm
         } else {
-            0
+            len.max(0.0)
         }
     }
 
@@ -228,6 +250,9 @@ pub enum SceneError {
     Volume(String),
 }
 
+/// A last segment within this fraction of a step counts as a full step.
+pub const PARTIAL_SEGMENT_TOLERANCE: f32 = 1e-4;
+
 /// Largest dispersion tolerance, in voxels: beyond a few voxels the colour fringes dispersion makes are gone anyway.
 pub const MAX_DISPERSION_TOLERANCE: f32 = 16.0;
 
@@ -257,6 +282,10 @@ pub struct SceneBuilder {
     pub background: Arc<BackgroundImage>,
     pub empty_space_skipping: bool,
     pub min_max: Option<Arc<MinMaxGrid>>,
+    /// Layers of the spectral mode: pre-integrated (default) or point-sampled.
+    pub km_sampling: KmSampling,
+    /// Exact two-sided composition (default) or the paper's eq. (1).
+    pub km_composition: KmComposition,
 }
 
 impl SceneBuilder {
@@ -275,6 +304,8 @@ impl SceneBuilder {
             background: Arc::new(BackgroundImage::solid(Rgb::WHITE)),
             empty_space_skipping: true,
             min_max: None,
+            km_sampling: KmSampling::default(),
+            km_composition: KmComposition::default(),
         }
     }
 
@@ -322,9 +353,10 @@ impl SceneBuilder {
                 let table = PreIntegrationTable::build(tf, to_data, PREINTEGRATION_ENTRIES, self.step as f64)
                     .map_err(|e| SceneError::TransferFunction(e.to_string()))?;
                 let empty = match &min_max {
-                    Some(m) => {
-                        EmptySpaceGrid::classify(m, volume.dims(), table.size, |a, b| table.is_transparent(a, b))
-                    }
+                    Some(m) => EmptySpaceGrid::classify(m, volume.dims(), |lo, hi| {
+                        let (a, b) = entry_span(lo, hi, table.size);
+                        table.is_transparent(a, b)
+                    }),
                     None => EmptySpaceGrid::none(&volume),
                 };
                 let tables = RgbaTables {
@@ -342,37 +374,51 @@ impl SceneBuilder {
                 }
                 let km = KmTable::build(map, to_data, entries, step_mm as f64)
                     .map_err(|e| SceneError::Materials(e.to_string()))?;
+                let ks = KsTable::build(map, to_data, entries).map_err(|e| SceneError::Materials(e.to_string()))?;
+                let refractive = matches!(classification, Classification::Refractive { .. });
+                let sampling = if refractive {
+                    KmSampling::Point
+                } else {
+                    self.km_sampling
+                };
+                let segments = match sampling {
+                    KmSampling::Preintegrated => Some(Arc::new(
+                        KmSegmentTable::build(map, to_data, SEGMENT_ENTRIES, step_mm as f64)
+                            .map_err(|e| SceneError::Materials(e.to_string()))?,
+                    )),
+                    KmSampling::Point => None,
+                };
+                // A brick is empty when every sample in it is exactly clear in the tables the march reads: the
+                // layer (or segment) table, and K and S for a partial segment at a face; in the refractive mode its
+                // index must be that of air too, since clear but refracting media must not be skipped.
+                let clear = |lo: f32, hi: f32| {
+                    let (a, b) = entry_span(lo, hi, entries);
+                    let layers_clear = match &segments {
+                        Some(seg) => {
+                            let (sa, sb) = entry_span(lo, hi, seg.entries);
+                            seg.is_transparent(sa, sb)
+                        }
+                        None => km.is_transparent(a, b),
+                    };
+                    layers_clear && ks.is_clear(a, b) && (!refractive || ks.is_air_index(a, b))
+                };
+                let empty = match &min_max {
+                    Some(m) => EmptySpaceGrid::classify(m, volume.dims(), clear),
+                    None => EmptySpaceGrid::none(&volume),
+                };
                 let spectral = SpectralTables {
                     grid: grid.clone(),
                     background: Arc::new(self.background.to_spectral(grid)),
                     rgb_weights: grid.rgb_weights(),
                     km: Arc::new(km),
+                    ks: Arc::new(ks),
+                    segments,
+                    sampling,
+                    composition: self.km_composition,
                 };
-                if let Classification::Refractive { .. } = classification {
-                    let ior =
-                        KsTable::build(map, to_data, entries).map_err(|e| SceneError::Materials(e.to_string()))?;
-                    // Clear but refracting media must not be skipped: a brick is empty only if it is transparent
-                    // and its index is that of air.
-                    let empty = match &min_max {
-                        Some(m) => EmptySpaceGrid::classify(m, volume.dims(), entries, |a, b| {
-                            spectral.km.is_transparent(a, b) && ior.is_air_index(a, b)
-                        }),
-                        None => EmptySpaceGrid::none(&volume),
-                    };
-                    (
-                        ModeTables::Refractive(RefractiveTables {
-                            spectral,
-                            ior: Arc::new(ior),
-                        }),
-                        empty,
-                    )
+                if refractive {
+                    (ModeTables::Refractive(RefractiveTables { spectral }), empty)
                 } else {
-                    let empty = match &min_max {
-                        Some(m) => {
-                            EmptySpaceGrid::classify(m, volume.dims(), entries, |a, b| spectral.km.is_transparent(a, b))
-                        }
-                        None => EmptySpaceGrid::none(&volume),
-                    };
                     (ModeTables::Spectral(spectral), empty)
                 }
             }

@@ -1,95 +1,189 @@
-//! Spectral compositing with the Kubelka-Munk two-flux model (the paper's second mode): every segment is a layer
-//! with the R and T of its material mixture for the step length, layers are composed front to back (eq. 1) in all
-//! bands at once, and the stack is put over the opaque background (eq. 4).
+//! Spectral compositing with the Kubelka-Munk two-flux model (the paper's second mode): every segment of the ray is
+//! a layer (point-sampled at its midpoint, or pre-integrated between its two end values), layers are composed front
+//! to back in all bands at once with the exact two-sided composition (or the paper's eq. (1) on request), and the
+//! stack is put over the opaque background (eq. 4). The last segment, cut short by the volume's far face, is a
+//! layer of its own true length.
 
-use super::scene::{Scene, SpectralTables};
+use super::scene::{KmSampling, Scene, SpectralTables};
 use super::shading::shading_factor;
-use super::KM_MIN_TRANSMITTANCE;
+use super::KM_TERMINATION_INFLUENCE;
 use crate::camera::Ray;
 use crate::color::Rgb;
+use crate::optics::km::{self, KmComposition};
 use crate::volume::intersect_box;
 
-/// Reflectance and transmittance of the layers composed so far, per band.
+/// The layers composed so far, per band: reflectance seen from the front (`r`) and from behind (`rb`), and
+/// transmittance (see [`km::Stack`]; this is its band-parallel f32 form, operation for operation).
 #[derive(Clone, Copy)]
 pub(super) struct Stack<const N: usize> {
     pub r: [f32; N],
+    pub rb: [f32; N],
     pub t: [f32; N],
+    pub composition: KmComposition,
 }
 
 impl<const N: usize> Stack<N> {
-    pub fn clear() -> Self {
+    pub fn clear(composition: KmComposition) -> Self {
         Self {
             r: [0.0; N],
+            rb: [0.0; N],
             t: [1.0; N],
+            composition,
         }
     }
 
-    /// Puts a layer (r_l, t_l) under the stack for bands `lo..hi` (eq. 1, with 1 - R1 R2 from complements).
+    /// Puts a homogeneous layer (reflectance `r_l` from both sides, transmittance `t_l`) behind the stack for bands
+    /// `lo..hi`.
     #[inline]
     pub fn add_layer(&mut self, lo: usize, hi: usize, r_l: &[f32], t_l: &[f32]) {
+        self.add_segment(lo, hi, r_l, r_l, t_l);
+    }
+
+    /// Puts a segment seen from the front as `rf_l`, from behind as `rb_l`, with transmittance `t_l`, behind the
+    /// stack for bands `lo..hi` ([`km::Stack::then`], with `1 - Rb Rf_l` from complements, floored likewise).
+    #[inline]
+    pub fn add_segment(&mut self, lo: usize, hi: usize, rf_l: &[f32], rb_l: &[f32], t_l: &[f32]) {
+        let exact = self.composition == KmComposition::Exact;
         for b in lo..hi {
-            let (r1, t1, r2, t2) = (self.r[b], self.t[b], r_l[b], t_l[b]);
-            let den = ((1.0 - r1) + r1 * (1.0 - r2)).max(f32::MIN_POSITIVE);
-            self.r[b] = (r1 + t1 * t1 * r2 / den).min(1.0);
-            self.t[b] = t1 * t2 / den;
+            let (rf, rb, t) = (self.r[b], self.rb[b], self.t[b]);
+            // Floored at max(T, T_l) as in km::Stack::then (energy conservation guarantees it; rounding may not).
+            let den = ((1.0 - rb) + rb * (1.0 - rf_l[b]))
+                .max(t.max(t_l[b]))
+                .max(f32::MIN_POSITIVE);
+            let inv = 1.0 / den;
+            self.r[b] = (rf + t * t * rf_l[b] * inv).min(1.0);
+            self.rb[b] = if exact {
+                (rb_l[b] + t_l[b] * t_l[b] * rb * inv).min(1.0)
+            } else {
+                self.r[b]
+            };
+            self.t[b] = t * t_l[b] * inv;
         }
     }
 
-    /// True when no band lets enough light through for deeper layers to matter.
+    /// True when nothing behind can change any band's reflectance by more than [`KM_TERMINATION_INFLUENCE`]
+    /// ([`km::Stack::remaining_influence`]: `T^2 <= eps (1 - Rb)`).
     #[inline]
     pub fn is_opaque(&self, lo: usize, hi: usize) -> bool {
-        self.t[lo..hi].iter().all(|&t| t < KM_MIN_TRANSMITTANCE)
+        (lo..hi).all(|b| self.t[b] * self.t[b] <= KM_TERMINATION_INFLUENCE * (1.0 - self.rb[b]))
     }
 
-    /// Reflectance of the stack over an opaque background of reflectance `r_b` (eq. 4) for band `b`.
+    /// Reflectance of the stack over an opaque background of reflectance `r_g` (eq. 4) for band `b`.
     #[inline]
-    pub fn over_background(&self, b: usize, r_b: f32) -> f32 {
-        let (r, t) = (self.r[b], self.t[b]);
-        let den = ((1.0 - r) + r * (1.0 - r_b)).max(f32::MIN_POSITIVE);
-        (r + t * t * r_b / den).clamp(0.0, 1.0)
+    pub fn over_background(&self, b: usize, r_g: f32) -> f32 {
+        let (r, rb, t) = (self.r[b], self.rb[b], self.t[b]);
+        let r_g = r_g.clamp(0.0, 1.0);
+        let den = ((1.0 - rb) + rb * (1.0 - r_g)).max(t).max(f32::MIN_POSITIVE);
+        (r + t * t * r_g / den).clamp(0.0, 1.0)
+    }
+}
+
+/// The layer of a partial segment of `len_mm` at normalised value `v`, from the scene's K and S table (every
+/// band in `lo..hi`).
+#[inline]
+pub(super) fn partial_layer<const N: usize>(
+    tables: &SpectralTables,
+    v: f32,
+    len_mm: f32,
+    lo: usize,
+    hi: usize,
+    r_l: &mut [f32; N],
+    t_l: &mut [f32; N],
+) {
+    let (mut k, mut s) = ([0f32; N], [0f32; N]);
+    tables.ks.lookup_ks_bands(v, lo..hi, &mut k, &mut s);
+    for b in lo..hi {
+        let l = km::layer(k[b], s[b], len_mm);
+        r_l[b] = l.r;
+        t_l[b] = l.t;
     }
 }
 
 pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray) -> Rgb {
     let volume = &scene.volume;
     let bands = tables.km.bands;
-    let mut stack = Stack::<N>::clear();
+    let mut stack = Stack::<N>::clear(tables.composition);
     if let Some((t0, t1)) = intersect_box(&ray, volume.bounds()) {
         let dt = scene.step_mm;
-        let segments = scene.layers(t0, t1);
+        let segments = scene.segments(t0, t1);
+        let last_len = scene.last_segment_mm(t0, t1, segments);
         let a = volume.world_to_texture(ray.origin);
         let b = volume.world_to_texture(ray.origin + ray.dir) - a;
-        let (mut r_l, mut t_l) = ([0f32; N], [0f32; N]);
+        let (mut r_l, mut rb_l, mut t_l) = ([0f32; N], [0f32; N], [0f32; N]);
+        let mut seg = [[0f32; 3]; N];
+        let pre = match (&tables.segments, tables.sampling) {
+            (Some(p), KmSampling::Preintegrated) => Some(p),
+            _ => None,
+        };
         let mut i = 0u32;
+        // The value at the current segment's front end (pre-integrated sampling only).
+        let mut s_front = if pre.is_some() { volume.sample(a + b * t0) } else { 0.0 };
         while i < segments {
-            let t_mid = t0 + (i as f32 + 0.5) * dt;
-            let p = a + b * t_mid;
-            if let Some(brick) = scene.empty_space.empty_brick_at(p) {
-                // Jump to the first segment whose midpoint lies beyond the brick.
+            let t_front = t0 + i as f32 * dt;
+            let len = if i + 1 == segments { last_len } else { dt };
+            // Pre-integrated segments test the brick at their front (as RGBA does), point samples at the midpoint.
+            let probe = if pre.is_some() { t_front } else { t_front + 0.5 * len };
+            if let Some(brick) = scene.empty_space.empty_brick_at(a + b * probe) {
                 let exit = scene.empty_space.brick_exit(brick, a, b);
-                let next = (((exit - t0) / dt - 0.5).ceil().max(0.0) as u32).min(segments);
+                let next = if pre.is_some() {
+                    // The first segment whose back end leaves the brick.
+                    ((exit - t0) / dt).floor()
+                } else {
+                    // The first segment whose midpoint lies beyond the brick.
+                    ((exit - t0) / dt - 0.5).ceil()
+                };
+                let next = (next.max(0.0) as u32).min(segments);
                 if next > i {
                     i = next;
+                    if pre.is_some() && i < segments {
+                        s_front = volume.sample(a + b * (t0 + i as f32 * dt));
+                    }
                     continue;
                 }
             }
-            let v = volume.sample(p);
-            tables.km.lookup(v, &mut r_l[..bands], &mut t_l[..bands]);
-            if let Some(sh) = scene.shading {
-                let f = shading_factor(scene.gradient(p), ray.dir, volume.min_spacing(), sh);
-                r_l[..bands].iter_mut().for_each(|r| *r *= f);
+            let mid = a + b * (t_front + 0.5 * len);
+            let s_mid = match pre {
+                Some(p) => {
+                    let s_back = volume.sample(a + b * (t_front + len));
+                    if len == dt {
+                        p.lookup(s_front, s_back, &mut seg[..bands]);
+                        for (band, v) in seg[..bands].iter().enumerate() {
+                            (r_l[band], rb_l[band], t_l[band]) = (v[0], v[1], v[2]);
+                        }
+                    }
+                    s_front = s_back;
+                    (len != dt).then(|| volume.sample(mid))
+                }
+                None => Some(volume.sample(mid)),
+            };
+            match s_mid {
+                // A partial last segment: a layer of its true length.
+                Some(v) if len != dt => {
+                    partial_layer(tables, v, len, 0, bands, &mut r_l, &mut t_l);
+                    rb_l[..bands].copy_from_slice(&r_l[..bands]);
+                }
+                Some(v) => {
+                    tables.km.lookup(v, &mut r_l[..bands], &mut t_l[..bands]);
+                    rb_l[..bands].copy_from_slice(&r_l[..bands]);
+                }
+                None => {}
             }
-            stack.add_layer(0, bands, &r_l, &t_l);
+            if let Some(sh) = scene.shading {
+                let f = shading_factor(scene.gradient(mid), ray.dir, volume.min_spacing(), sh);
+                r_l[..bands].iter_mut().for_each(|r| *r *= f);
+                rb_l[..bands].iter_mut().for_each(|r| *r *= f);
+            }
+            stack.add_segment(0, bands, &r_l, &rb_l, &t_l);
             if stack.is_opaque(0, bands) {
                 break;
             }
             i += 1;
         }
     }
-    let mut r_b = [0f32; N];
+    let mut r_g = [0f32; N];
     match scene.background_plane.hit(ray.origin, ray.dir) {
-        Some((u, v)) => tables.background.sample_into(u, v, &mut r_b[..bands]),
-        None => r_b[..bands].copy_from_slice(&tables.background.mean),
+        Some((u, v)) => tables.background.sample_into(u, v, &mut r_g[..bands]),
+        None => r_g[..bands].copy_from_slice(&tables.background.mean),
     }
-    tables.to_rgb((0..bands).map(|b| stack.over_background(b, r_b[b])))
+    tables.to_rgb((0..bands).map(|b| stack.over_background(b, r_g[b])))
 }
