@@ -54,3 +54,37 @@ fn spectral_converges() {
 fn refractive_converges() {
     assert_converges(Fixture::GlassSphere, RenderMode::SpectralRefractive, 3.0);
 }
+
+/// Pre-integrated Kubelka-Munk segments integrate thin shells of material (in value) that point samples hit or
+/// miss, which draws rings and speckle: on the refractive cube's walls (materials 0.008 wide in value), against a
+/// fine point-sampled reference, their error at the usual steps 0.5 and 1 is at most half the point samples'.
+#[test]
+fn preintegrated_segments_at_least_halve_the_spectral_error() {
+    use spectravol_shared::presets::Builtin;
+    use spectravol_shared::render::background::BackgroundImage;
+    use spectravol_shared::render::{Classification, KmSampling, SceneBuilder};
+    use spectravol_shared::spectrum::WavelengthGrid;
+    use std::sync::Arc;
+    let preset = Builtin::RefractiveCube;
+    let volume = Arc::new(preset.generate_small(64).expect("small refractive cube"));
+    let grid = Arc::new(WavelengthGrid::visible(8).unwrap());
+    let classification = Classification::Spectral {
+        map: preset.material_map(&volume, &grid, false).unwrap(),
+        grid,
+    };
+    let frame = |step: f32, sampling: KmSampling| {
+        let mut b = SceneBuilder::new(volume.clone(), preset.camera(&volume), 48, 48);
+        b.background = Arc::new(BackgroundImage::from_pattern(preset.background()));
+        b.step = step;
+        b.km_sampling = sampling;
+        render(&b.build(&classification).expect("refractive cube scene"))
+    };
+    let fine = frame(1.0 / 32.0, KmSampling::Point);
+    for step in [0.5, 1.0] {
+        let point = diff_images(&frame(step, KmSampling::Point).srgb8, &fine.srgb8).unwrap();
+        let pre = diff_images(&frame(step, KmSampling::Preintegrated).srgb8, &fine.srgb8).unwrap();
+        println!("refractive cube, spectral, step {step}: point {point:?}, pre-integrated {pre:?}");
+        assert!(pre.mean * 2.0 <= point.mean, "step {step}: {pre:?} vs {point:?}");
+        assert!(pre.p99 * 2.0 <= point.p99, "step {step}: {pre:?} vs {point:?}");
+    }
+}

@@ -33,7 +33,7 @@ pub mod background;
 pub mod empty_space;
 pub mod fixtures;
 mod frame;
-mod refractive;
+pub mod refractive;
 mod rgba;
 pub mod scene;
 pub mod shading;
