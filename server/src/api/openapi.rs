@@ -102,6 +102,18 @@ pub fn document() -> Value {
             false,
             DISPERSION_TOLERANCE_DOC,
         ),
+        query_param(
+            "km_sampling",
+            json!({ "type": "string", "enum": ["preintegrated", "point"], "default": "preintegrated" }),
+            false,
+            KM_SAMPLING_DOC,
+        ),
+        query_param(
+            "km_composition",
+            json!({ "type": "string", "enum": ["exact", "paper"], "default": "exact" }),
+            false,
+            KM_COMPOSITION_DOC,
+        ),
     ];
     let png_response = json!({
         "description": "the rendered frame (sRGB PNG)",
@@ -216,7 +228,11 @@ pub fn document() -> Value {
                         "description": "the dataset's default_background when omitted, else black" },
                     "max_reflections": { "type": "integer", "minimum": 0, "maximum": 32, "default": 5 },
                     "dispersion_tolerance": { "type": "number", "minimum": 0, "maximum": 16, "default": 0.5,
-                        "description": DISPERSION_TOLERANCE_DOC }
+                        "description": DISPERSION_TOLERANCE_DOC },
+                    "km_sampling": { "type": "string", "enum": ["preintegrated", "point"], "default": "preintegrated",
+                        "description": KM_SAMPLING_DOC },
+                    "km_composition": { "type": "string", "enum": ["exact", "paper"], "default": "exact",
+                        "description": KM_COMPOSITION_DOC }
                 }
             },
             "Camera": { "oneOf": [ { "$ref": "#/components/schemas/OrbitCamera" }, { "$ref": "#/components/schemas/LookAtCamera" } ] },
@@ -298,7 +314,9 @@ pub fn document() -> Value {
             "RenderSettings": { "type": "object", "properties": {
                 "mode": { "$ref": "#/components/schemas/RenderMode" }, "bands": { "type": "integer" }, "step": { "type": "number" },
                 "renderer": { "type": "string", "enum": ["gpu", "cpu"] }, "width": { "type": "integer" }, "height": { "type": "integer" },
-                "dispersion_tolerance": { "type": "number", "description": "only in the spectral_refractive mode" } } }
+                "dispersion_tolerance": { "type": "number", "description": "only in the spectral_refractive mode" },
+                "km_sampling": { "type": "string", "enum": ["preintegrated", "point"], "description": "spectral modes (point in spectral_refractive)" },
+                "km_composition": { "type": "string", "enum": ["exact", "paper"], "description": "spectral modes" } } }
         } }
     })
 }
@@ -307,3 +325,14 @@ pub fn document() -> Value {
 const DISPERSION_TOLERANCE_DOC: &str = "spectral_refractive mode, voxels: once the bands disperse, each follows its \
     own path, but neighbouring bands share the volume samples of their middle band while their own sample points \
     lie within this distance of it; 0 samples every band on its own path (exact, slowest)";
+
+/// What `km_sampling` does.
+const KM_SAMPLING_DOC: &str = "spectral mode: `preintegrated` makes each step a layer integrated over the material \
+    map between the values at its two ends (thin shells of material are not missed: no rings or speckle), `point` \
+    one homogeneous layer with the material at its midpoint (the paper's; faster). spectral_refractive always \
+    samples points";
+
+/// What `km_composition` does.
+const KM_COMPOSITION_DOC: &str = "spectral modes: `exact` composes layers with the stack's reflectance seen from \
+    behind where light reflected by a deeper layer meets it (exact for any stack); `paper` uses the paper's eq. (1) \
+    as printed, exact only for stacks of identical layers, to reproduce the paper's images";

@@ -5,8 +5,8 @@ use crate::api::extract::{QueryParams, ValidJson};
 use crate::api::openapi;
 use crate::api::png::encode_png;
 use crate::api::types::{
-    Background, CameraSpec, LookAtCamera, OrbitCamera, RenderMode, RenderRequest, RenderSettings, DEFAULT_BANDS,
-    DEFAULT_DISPERSION_TOLERANCE, DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
+    Background, CameraSpec, KmSampling, LookAtCamera, OrbitCamera, RenderMode, RenderRequest, RenderSettings,
+    DEFAULT_BANDS, DEFAULT_DISPERSION_TOLERANCE, DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
 };
 use crate::formats::{self, Format, FormatError, ReadLimits};
 use crate::service::datasets::{
@@ -507,6 +507,8 @@ pub const RENDER_QUERY_PARAMS: &[&str] = &[
     "background",
     "max_reflections",
     "dispersion_tolerance",
+    "km_sampling",
+    "km_composition",
 ];
 
 /// Builds a [`RenderRequest`] from query parameters; the camera is an orbit unless `eye` is given.
@@ -583,6 +585,8 @@ pub fn render_request_from_query(query: Option<&str>) -> Result<RenderRequest, A
     }
     req.max_reflections = q.take("max_reflections")?.unwrap_or(DEFAULT_MAX_REFLECTIONS);
     req.dispersion_tolerance = q.take("dispersion_tolerance")?.unwrap_or(DEFAULT_DISPERSION_TOLERANCE);
+    req.km_sampling = q.take_enum("km_sampling")?.unwrap_or_default();
+    req.km_composition = q.take_enum("km_composition")?.unwrap_or_default();
     q.finish()?;
     Ok(req)
 }
@@ -618,6 +622,12 @@ async fn render_response(state: &AppState, job: RenderJob) -> Result<Response, A
         width: job.width,
         height: job.height,
         dispersion_tolerance: (job.mode == RenderMode::SpectralRefractive).then_some(job.dispersion_tolerance),
+        km_sampling: match job.mode {
+            RenderMode::Rgba => None,
+            RenderMode::Spectral => Some(job.km_sampling),
+            RenderMode::SpectralRefractive => Some(KmSampling::Point),
+        },
+        km_composition: (job.mode != RenderMode::Rgba).then_some(job.km_composition),
     };
     let out: RenderOutput = state.render(job).await?;
     let render_ms = out.render_time.as_secs_f64() * 1e3;

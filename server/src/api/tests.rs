@@ -564,10 +564,12 @@ fn every_render_query_parameter_is_accepted() {
     let q = "dataset=cube&width=8&height=8&azimuth=10&elevation=5&distance=3&target=0,0,0&fov=40&orthographic=false\
              &mode=spectral&step=1&bands=16&renderer=cpu&shading=false&gradient=sobel&precomputed_gradients=true\
              &transfer_function=%7B%22points%22%3A%5B%5D%7D&materials=%7B%22points%22%3A%5B%5D%7D&background=0.1,0.2,0.3\
-             &max_reflections=2&dispersion_tolerance=0.25";
+             &max_reflections=2&dispersion_tolerance=0.25&km_sampling=point&km_composition=paper";
     let req = render_request_from_query(Some(q)).unwrap();
     assert_eq!(req.mode, RenderMode::Spectral);
     assert_eq!(req.dispersion_tolerance, 0.25);
+    assert_eq!(req.km_sampling, crate::api::types::KmSampling::Point);
+    assert_eq!(req.km_composition, crate::api::types::KmComposition::Paper);
     assert_eq!(req.background, Some(Background::Color([0.1, 0.2, 0.3])));
     assert_eq!(req.gradient, GradientMethod::Sobel);
     let q = "dataset=cube&width=8&height=8&eye=1,2,3&target=0,0,0&up=0,0,1&background=squares";
@@ -613,6 +615,8 @@ async fn render_post_returns_png_with_headers() {
             width: 64,
             height: 32,
             dispersion_tolerance: None,
+            km_sampling: None,
+            km_composition: None,
         }
     );
     assert_eq!(&r.body[37..41], b"sRGB");
@@ -666,6 +670,45 @@ async fn render_spectral_with_inline_and_library_materials() {
     assert_eq!(r.status, StatusCode::OK, "{:?}", r.body);
     let settings: RenderSettings = serde_json::from_str(r.headers["x-settings"].to_str().unwrap()).unwrap();
     assert_eq!(settings.dispersion_tolerance, Some(0.0));
+    // The refractive march samples points, whatever was asked.
+    assert_eq!(settings.km_sampling, Some(crate::api::types::KmSampling::Point));
+}
+
+#[tokio::test]
+async fn km_sampling_and_composition_are_options_of_the_spectral_mode() {
+    use crate::api::types::{KmComposition, KmSampling};
+    let app = app(test_state());
+    let render = |sampling: &str, composition: &str| {
+        // A clear absorber in front of a scatterer, with a thin shell of scatterer between them in value.
+        let (absorb, scatter, zero) = (vec![0.2f32; 8], vec![2.0f32; 8], vec![0.0f32; 8]);
+        let body = json!({"dataset": "cube", "width": 24, "height": 24, "mode": "spectral", "bands": 8,
+        "km_sampling": sampling, "km_composition": composition, "background": "white",
+        "materials": {"points": [
+            {"value": 0, "material": {"k": zero, "s": zero, "ior": 1.0}},
+            {"value": 60, "material": {"k": absorb, "s": zero, "ior": 1.0}},
+            {"value": 62, "material": {"k": zero, "s": scatter, "ior": 1.0}},
+            {"value": 64, "material": {"k": absorb, "s": zero, "ior": 1.0}},
+            {"value": 255, "material": {"k": zero, "s": scatter, "ior": 1.0}}
+        ]}});
+        let app = app.clone();
+        async move {
+            let r = post_json(&app, "/api/v1/render", body.to_string()).await;
+            assert_eq!(r.status, StatusCode::OK, "{:?}", r.body);
+            let settings: RenderSettings = serde_json::from_str(r.headers["x-settings"].to_str().unwrap()).unwrap();
+            (settings, r.body)
+        }
+    };
+    let (s, exact) = render("preintegrated", "exact").await;
+    assert_eq!(
+        (s.km_sampling, s.km_composition),
+        (Some(KmSampling::Preintegrated), Some(KmComposition::Exact))
+    );
+    let (s, point) = render("point", "exact").await;
+    assert_eq!(s.km_sampling, Some(KmSampling::Point));
+    let (s, paper) = render("preintegrated", "paper").await;
+    assert_eq!(s.km_composition, Some(KmComposition::Paper));
+    // (That each option reaches the renderer is tests/tests/service.rs's job: this backend draws placeholders.)
+    let _ = (exact, point, paper);
 }
 
 /// (body, expected status, code, field)
@@ -771,6 +814,8 @@ fn bad_render_bodies() -> Vec<(String, StatusCode, &'static str, Option<&'static
             "invalid_value",
             Some("dispersion_tolerance"),
         ),
+        (with("km_sampling", json!("trilinear")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("km_sampling")),
+        (with("km_composition", json!("approximate")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("km_composition")),
         (with("background", json!("plaid")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("background")),
         (with("background", json!([1, 2])), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("background")),
         (

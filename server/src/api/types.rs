@@ -111,7 +111,18 @@ pub struct RenderRequest {
     /// sampled; 0 samples every dispersed band on its own path (exact, slowest).
     #[serde(default = "default_dispersion_tolerance")]
     pub dispersion_tolerance: f32,
+    /// Spectral mode: layers pre-integrated between the values at each step's ends (default), or point-sampled at
+    /// its midpoint (the paper's; faster, but misses thin shells of material). The refractive mode samples points.
+    #[serde(default)]
+    pub km_sampling: KmSampling,
+    /// Spectral modes: the exact two-sided composition of layers (default), or the paper's eq. (1), exact only for
+    /// stacks of identical layers (to reproduce the paper's images).
+    #[serde(default)]
+    pub km_composition: KmComposition,
 }
+
+pub use spectravol_shared::optics::km::KmComposition;
+pub use spectravol_shared::render::KmSampling;
 
 pub const DEFAULT_STEP: f32 = 0.5;
 pub const DEFAULT_BANDS: u32 = 31;
@@ -162,6 +173,8 @@ impl RenderRequest {
             background: None,
             max_reflections: DEFAULT_MAX_REFLECTIONS,
             dispersion_tolerance: DEFAULT_DISPERSION_TOLERANCE,
+            km_sampling: KmSampling::default(),
+            km_composition: KmComposition::default(),
         }
     }
 
@@ -726,4 +739,10 @@ pub struct RenderSettings {
     /// Voxels; only in the `spectral_refractive` mode.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dispersion_tolerance: Option<f32>,
+    /// Spectral modes: how layers were sampled (`point` in the refractive mode, whatever was asked).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub km_sampling: Option<KmSampling>,
+    /// Spectral modes: how layers were composed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub km_composition: Option<KmComposition>,
 }

@@ -55,6 +55,9 @@ pub enum GpuError {
     TooLarge(String),
     #[error("not supported by this adapter: {0}")]
     Unsupported(String),
+    /// A shader variant's WGSL could not be assembled (a malformed `//#` directive in the sources).
+    #[error("shader source: {0}")]
+    Shader(String),
     #[error("internal renderer error: {0}")]
     Internal(String),
 }

@@ -13,7 +13,7 @@ use spectravol_shared::volume::{Volume, VoxelData};
 use super::device::{GpuConfig, GpuContext};
 use super::readback::{GpuImage, OutputTarget};
 use super::resources;
-use super::shaders::{self, FrameParams, ShaderMode, ShaderVariant};
+use super::shaders::{self, Binding, FrameParams, ShaderMode, ShaderVariant};
 use super::GpuError;
 
 /// Storage buffers that are re-uploaded only when their key changes.
@@ -162,7 +162,7 @@ impl GpuRenderer {
             {
                 return Err(GpuError::Unsupported("unpack2x16float (SHADER_F16_IN_F32)".into()));
             }
-            let src = shaders::shader_source(variant);
+            let src = shaders::shader_source(variant).map_err(|e| GpuError::Shader(e.to_string()))?;
             let label = variant.label();
             let device = &self.ctx.device;
             let pipeline = self.ctx.scoped(&format!("pipeline {label}"), || {
@@ -403,37 +403,36 @@ impl GpuRenderer {
             (Some(p), Some(o), Some(r)) => (p, o, r),
             _ => return Err(GpuError::Internal("resources missing after upload".into())),
         };
-        fn entry(binding: u32, resource: wgpu::BindingResource<'_>) -> wgpu::BindGroupEntry<'_> {
-            wgpu::BindGroupEntry { binding, resource }
-        }
         let buf = |s: Slot| {
             self.buffers
                 .get(&s)
                 .map(|b| b.buffer.as_entire_binding())
                 .ok_or_else(|| GpuError::Internal(format!("{s:?} buffer missing")))
         };
-        let mut entries = vec![
-            entry(0, self.params.as_entire_binding()),
-            entry(1, wgpu::BindingResource::TextureView(&resident.view)),
-            entry(3, wgpu::BindingResource::TextureView(&output.view)),
-            entry(4, buf(Slot::Table)?),
-            entry(5, buf(Slot::Background)?),
-        ];
-        if variant.uses_gradient_texture() {
-            let g = resident
-                .gradient
-                .as_ref()
-                .ok_or_else(|| GpuError::Internal("gradient texture missing".into()))?;
-            entries.push(entry(2, wgpu::BindingResource::TextureView(&g.view)));
-        }
-        if variant.mode != ShaderMode::Rgba {
-            entries.push(entry(6, buf(Slot::Weights)?));
-        }
-        if variant.mode.refracts() {
-            entries.push(entry(7, buf(Slot::Ior)?));
-        }
-        if variant.empty_space_skipping {
-            entries.push(entry(8, buf(Slot::EmptyBricks)?));
+        // Exactly the bindings the variant's shader declares (the one table in `shaders::Binding`).
+        let mut entries = Vec::new();
+        for binding in shaders::bindings(variant) {
+            let resource = match binding {
+                Binding::Params => self.params.as_entire_binding(),
+                Binding::Volume => wgpu::BindingResource::TextureView(&resident.view),
+                Binding::GradientTexture => {
+                    let g = resident
+                        .gradient
+                        .as_ref()
+                        .ok_or_else(|| GpuError::Internal("gradient texture missing".into()))?;
+                    wgpu::BindingResource::TextureView(&g.view)
+                }
+                Binding::Output => wgpu::BindingResource::TextureView(&output.view),
+                Binding::ModeTable => buf(Slot::Table)?,
+                Binding::Background => buf(Slot::Background)?,
+                Binding::Weights => buf(Slot::Weights)?,
+                Binding::Ior => buf(Slot::Ior)?,
+                Binding::EmptyBricks => buf(Slot::EmptyBricks)?,
+            };
+            entries.push(wgpu::BindGroupEntry {
+                binding: binding.index(),
+                resource,
+            });
         }
 
         let ctx = &self.ctx;
@@ -442,7 +441,7 @@ impl GpuRenderer {
             ctx.queue.write_buffer(params_buf, 0, bytemuck::bytes_of(params));
             let bind_group = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("frame"),
-                layout: &pipeline.get_bind_group_layout(0),
+                layout: &pipeline.get_bind_group_layout(shaders::BIND_GROUP),
                 entries: &entries,
             });
             let mut encoder = ctx
@@ -454,7 +453,7 @@ impl GpuRenderer {
                     timestamp_writes: None,
                 });
                 pass.set_pipeline(pipeline);
-                pass.set_bind_group(0, &bind_group, &[]);
+                pass.set_bind_group(shaders::BIND_GROUP, &bind_group, &[]);
                 pass.dispatch_workgroups(
                     width.div_ceil(shaders::WORKGROUP),
                     height.div_ceil(shaders::WORKGROUP),

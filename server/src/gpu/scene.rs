@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use spectravol_shared::render::scene::{Gradients, ModeTables, Scene};
 use spectravol_shared::render::shading::SURFACE_GRADIENT;
-use spectravol_shared::render::{KM_MIN_TRANSMITTANCE, RGBA_OPAQUE_ALPHA};
+use spectravol_shared::render::{KM_TERMINATION_INFLUENCE, RGBA_OPAQUE_ALPHA};
 use spectravol_shared::volume::gradient::GradientOperator;
 
 use super::readback::GpuImage;
@@ -26,9 +26,9 @@ pub fn variant_for(scene: &Scene) -> ShaderVariant {
         },
         ModeTables::Refractive(t) => {
             let bands = t.spectral.km.bands as u32;
-            if t.ior.is_air_index(0, t.ior.entries.saturating_sub(1)) {
+            if t.spectral.ks.is_air_index(0, t.spectral.ks.entries.saturating_sub(1)) {
                 ShaderMode::Km { bands }
-            } else if t.ior.is_dispersive() {
+            } else if t.spectral.ks.is_dispersive() {
                 ShaderMode::KmDispersive { bands }
             } else {
                 ShaderMode::KmRefract { bands }
@@ -90,7 +90,7 @@ pub fn frame_params(scene: &Scene) -> FrameParams {
         min_spacing: volume.min_spacing(),
         surface_gradient: SURFACE_GRADIENT,
         opaque_alpha: RGBA_OPAQUE_ALPHA,
-        min_transmittance: KM_MIN_TRANSMITTANCE,
+        min_transmittance: KM_TERMINATION_INFLUENCE,
         _pad1: [0; 2],
     }
 }
@@ -126,7 +126,7 @@ fn validate(scene: &Scene) -> Result<(), GpuError> {
         }
         ModeTables::Spectral(t) => t,
         ModeTables::Refractive(t) => {
-            let (i, k) = (&t.ior, &t.spectral.km);
+            let (i, k) = (&t.spectral.ks, &t.spectral.km);
             if i.entries != k.entries || i.bands != k.bands || i.ior.len() != i.entries * i.bands {
                 return bad("index table does not match the KM table".into());
             }
@@ -193,8 +193,8 @@ impl GpuRenderer {
         }
         if let (ModeTables::Refractive(r), true) = (&scene.mode, variant.mode.refracts()) {
             let dispersive = matches!(variant.mode, ShaderMode::KmDispersive { .. });
-            self.upload(Slot::Ior, Key::of(&r.ior, dispersive as u64), || {
-                resources::pack_ior(&r.ior, dispersive)
+            self.upload(Slot::Ior, Key::of(&r.spectral.ks, dispersive as u64), || {
+                resources::pack_ior(&r.spectral.ks, dispersive)
             })?;
         }
         if variant.empty_space_skipping {

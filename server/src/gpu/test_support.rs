@@ -43,7 +43,9 @@ pub fn shared_renderer() -> Option<MutexGuard<'static, GpuRenderer>> {
             let info = &renderer.context().adapter_info().driver_info;
             match mesa_major(info) {
                 Some(found) if found >= major => {}
-                _ => panic!("the pinned adapter's driver is {info:?}; SPECTRAVOL_REQUIRE_MESA_MAJOR asks for Mesa >= {major}"),
+                _ => panic!(
+                    "the pinned adapter's driver is {info:?}; SPECTRAVOL_REQUIRE_MESA_MAJOR asks for Mesa >= {major}"
+                ),
             }
         }
         Some(Mutex::new(renderer))
@@ -52,7 +54,9 @@ pub fn shared_renderer() -> Option<MutexGuard<'static, GpuRenderer>> {
 }
 
 fn required_mesa_major() -> Option<u32> {
-    std::env::var("SPECTRAVOL_REQUIRE_MESA_MAJOR").ok().and_then(|v| v.trim().parse().ok())
+    std::env::var("SPECTRAVOL_REQUIRE_MESA_MAJOR")
+        .ok()
+        .and_then(|v| v.trim().parse().ok())
 }
 
 /// The major version in a Mesa driver string such as "Mesa 25.0.7-2~bpo12+1 (LLVM 19.1.4)".

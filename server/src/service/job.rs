@@ -2,8 +2,8 @@
 
 use crate::api::error::ApiError;
 use crate::api::types::{
-    Background, CameraSpec, GradientMethod, MaterialRef, MaterialsSpec, RenderMode, RenderRequest, RendererChoice,
-    TfPoint, TransferFunctionSpec,
+    Background, CameraSpec, GradientMethod, KmComposition, KmSampling, MaterialRef, MaterialsSpec, RenderMode,
+    RenderRequest, RendererChoice, TfPoint, TransferFunctionSpec,
 };
 use crate::config::Limits;
 use crate::service::datasets::DatasetMeta;
@@ -60,6 +60,8 @@ pub struct RenderJob {
     pub max_reflections: u32,
     /// Voxels; see `SceneBuilder::dispersion_tolerance`.
     pub dispersion_tolerance: f32,
+    pub km_sampling: KmSampling,
+    pub km_composition: KmComposition,
     pub progress: Progress,
 }
 
@@ -188,6 +190,8 @@ impl RenderJob {
             background: req.background.or(meta.default_background).unwrap_or_default(),
             max_reflections: req.max_reflections,
             dispersion_tolerance: req.dispersion_tolerance,
+            km_sampling: req.km_sampling,
+            km_composition: req.km_composition,
             progress: Progress::default(),
         })
     }

@@ -116,7 +116,7 @@ impl SceneFactory {
     /// The scene of `job` on `dataset`.
     pub fn build(&mut self, job: &RenderJob, dataset: &DatasetHandle) -> Result<Scene, RenderFailure> {
         let key = format!(
-            "{}@{:x} {:?} {} {} {} {:?} {} {:?} {:?} {:?} {} {}",
+            "{}@{:x} {:?} {} {} {} {:?} {} {:?} {:?} {:?} {} {} {:?} {:?}",
             dataset.meta.id,
             Arc::as_ptr(&dataset.voxels) as usize,
             job.mode,
@@ -130,6 +130,8 @@ impl SceneFactory {
             job.background,
             job.max_reflections,
             job.dispersion_tolerance,
+            job.km_sampling,
+            job.km_composition,
         );
         if let Some((k, scene)) = &self.last {
             if *k == key {
@@ -173,6 +175,8 @@ impl SceneFactory {
         b.step = job.step;
         b.max_reflections = job.max_reflections;
         b.dispersion_tolerance = job.dispersion_tolerance;
+        b.km_sampling = job.km_sampling;
+        b.km_composition = job.km_composition;
         b.shading = job.shading.then(Shading::default);
         b.gradients = gradients;
         b.background = Arc::new(background(&job.background));

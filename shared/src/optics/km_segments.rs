@@ -126,11 +126,11 @@ impl KmSegmentTable {
         let (r00, r01, r10, r11) = (row(b0, f0), row(b0, f0 + 1), row(b0 + 1, f0), row(b0 + 1, f0 + 1));
         // Nested a + (b - a) w, so that equal corners give exactly their value (a clear segment stays T = 1).
         for (i, o) in out.iter_mut().take(bands).enumerate() {
-            for c in 0..3 {
+            for (c, value) in o.iter_mut().enumerate() {
                 let j = i * 3 + c;
                 let lo = r00[j] + (r01[j] - r00[j]) * wf;
                 let hi = r10[j] + (r11[j] - r10[j]) * wf;
-                o[c] = lo + (hi - lo) * wb;
+                *value = lo + (hi - lo) * wb;
             }
         }
     }

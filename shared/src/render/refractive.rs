@@ -71,7 +71,7 @@ impl Leg {
     #[inline]
     fn step_len(&self, step_mm: f32) -> f32 {
         let left = self.exit - self.along as f32 * step_mm;
-        if !(left > 0.0) {
+        if left.is_nan() || left <= 0.0 {
             0.0
         } else if left >= step_mm * (1.0 - PARTIAL_SEGMENT_TOLERANCE) {
             step_mm
@@ -271,9 +271,9 @@ fn trace_into<const N: usize>(scene: &Scene, tables: &RefractiveTables, ray: Ray
                 }
             } else {
                 let mut pk = Packet::from_path(&path);
-                for b in 0..bands {
-                    if let Interaction::Refracted(d) = refract(ray.dir, normal, 1.0, n_face[b]) {
-                        pk.legs[b] = Leg::new(entry, d, 0, bounds);
+                for (leg, &n) in pk.legs.iter_mut().zip(&n_face).take(bands) {
+                    if let Interaction::Refracted(d) = refract(ray.dir, normal, 1.0, n) {
+                        *leg = Leg::new(entry, d, 0, bounds);
                     }
                 }
                 march_packet(scene, tables, pk, 0, bands, sink);

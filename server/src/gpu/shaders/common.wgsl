@@ -1,8 +1,7 @@
 // Ray set-up, box intersection, volume sampling, background, shading and output: shared by every variant.
 // Each function mirrors its CPU counterpart in spectravol_shared (named in the comment) operation by operation,
-// so that both round alike.
-
-const BIG: f32 = 3.0e38;
+// so that both round alike. The generated header (shaders/mod.rs) declares the constants the Rust side owns:
+// WORKGROUP_SIZE, BIG (the stand-in for f32::INFINITY), and where used MIN_POSITIVE, SAME_INDEX, SAME_DIRECTION.
 
 struct Ray {
     o: vec3<f32>,

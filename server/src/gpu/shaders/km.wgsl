@@ -7,8 +7,6 @@ struct Layer4 {
     t: vec4<f32>,
 }
 
-const MIN_POSITIVE: f32 = 1.17549435e-38;
-
 // Stack::add_layer.
 fn compose4(acc: Layer4, l: Layer4) -> Layer4 {
     let den = max((1.0 - acc.r) + acc.r * (1.0 - l.r), vec4<f32>(MIN_POSITIVE));

@@ -1,7 +1,7 @@
 // Spectral mode (render::spectral): one straight ray, every segment a layer with the R and T of the value at its
 // midpoint, composed front to back in all bands, then over the background plane.
 
-@compute @workgroup_size(8, 8, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, WORKGROUP_SIZE, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (gid.x >= P.width || gid.y >= P.height) {
         return;

@@ -1,31 +1,55 @@
 //! WGSL ray casters, specialised per scene.
 //!
 //! The sources are WGSL files with `//#if FLAG` / `//#else` / `//#endif` lines, assembled per [`ShaderVariant`]
-//! by [`shader_source`]: a generated header (band constants, the [`FrameParams`] uniform, only the bindings the
-//! variant uses) followed by one file per concern. A variant without a flag contains none of its code, so e.g. a
-//! scene without refraction carries no refraction code and specialised constants let the compiler unroll the band
-//! loops. Every shader mirrors the CPU reference in `spectravol_shared::render` line by line; the tables come from
-//! the `shared` crate unchanged (shaders only read them).
+//! by [`shader_source`]: a generated header (the constants the Rust side owns, band constants, the [`FrameParams`]
+//! uniform, only the bindings the variant uses) followed by one file per concern. A variant without a flag contains
+//! none of its code, so e.g. a scene without refraction carries no refraction code and specialised constants let
+//! the compiler unroll the band loops. Every shader mirrors the CPU reference in `spectravol_shared::render` line by
+//! line; the tables come from the `shared` crate unchanged (shaders only read them).
 //!
-//! Bindings (group 0): 0 params (uniform), 1 volume (normalised f32 per voxel, x fastest), 2 gradient texture
-//! (Rgba32Float, precomputed gradients), 3 output (texture_storage_2d<r32uint, write>, packed RGBA8 sRGB), 4 mode
-//! table (pre-integration RGBA or packed f16 KM pairs), 5 background texels (mean last), 6 band colour weights,
-//! 7 index of refraction per entry, 8 empty bricks; see [`shader_source`] for which variant declares which.
+//! Bindings (group [`BIND_GROUP`]): one table, [`Binding`], that both [`shader_source`] (the declarations) and the
+//! renderer's dispatch (the bind group entries) read through [`bindings`]; see each variant for its resource.
 
 use std::fmt::Write as _;
 
-const COMMON: &str = include_str!("common.wgsl");
-const GRADIENT: &str = include_str!("gradient.wgsl");
-const ESS: &str = include_str!("ess.wgsl");
-const RGBA: &str = include_str!("rgba.wgsl");
-const KM: &str = include_str!("km.wgsl");
-const KM_MARCH: &str = include_str!("km_march.wgsl");
-const REFRACT_MARCH: &str = include_str!("refract_march.wgsl");
+/// One WGSL file of the sources, named for error messages.
+#[derive(Debug, Clone, Copy)]
+struct WgslFile {
+    name: &'static str,
+    text: &'static str,
+}
+
+macro_rules! wgsl_file {
+    ($name:literal) => {
+        WgslFile {
+            name: $name,
+            text: include_str!($name),
+        }
+    };
+}
+
+const COMMON: WgslFile = wgsl_file!("common.wgsl");
+const GRADIENT: WgslFile = wgsl_file!("gradient.wgsl");
+const ESS: WgslFile = wgsl_file!("ess.wgsl");
+const RGBA: WgslFile = wgsl_file!("rgba.wgsl");
+const KM: WgslFile = wgsl_file!("km.wgsl");
+const KM_MARCH: WgslFile = wgsl_file!("km_march.wgsl");
+const REFRACT_MARCH: WgslFile = wgsl_file!("refract_march.wgsl");
 
 /// Compute shader entry point of every variant.
 pub const ENTRY_POINT: &str = "main";
-/// Workgroup size (x and y) of every variant.
+/// Workgroup size (x and y) of every variant; the header declares it as `WORKGROUP_SIZE`, which every entry point's
+/// `@workgroup_size` names.
 pub const WORKGROUP: u32 = 8;
+/// Two indices closer than this are the same medium; directions closer than this (component-wise) are one path.
+/// The CPU's own constants; declared in the header of refracting variants.
+pub use spectravol_shared::render::refractive::{SAME_DIRECTION, SAME_INDEX};
+/// The shaders' stand-in for `f32::INFINITY`, which WGSL cannot spell (`volume::intersect_box`,
+/// `EmptySpaceGrid::brick_exit`). Declared in every header.
+pub const BIG: f32 = 3.0e38;
+/// `f32::MIN_POSITIVE`, the floor of the KM compositing denominators (`render::spectral::Stack`). Declared in the
+/// header of spectral variants.
+pub const MIN_POSITIVE: f32 = f32::MIN_POSITIVE;
 /// Band counts [`ShaderVariant::all`] enumerates; any count in 1..=64 compiles.
 pub const REPRESENTATIVE_BANDS: [u32; 4] = [4, 8, 16, 31];
 /// Largest supported band count.
@@ -157,23 +181,23 @@ impl ShaderVariant {
         )
     }
 
-    fn flags(&self) -> Vec<&'static str> {
+    fn flags(&self) -> Vec<Flag> {
         let mut f = Vec::new();
         if self.shading {
-            f.push("SHADING");
+            f.push(Flag::Shading);
         }
         if self.needs_gradient() {
             f.push(match self.gradients {
-                GradientMode::Precomputed => "GRAD_TEX",
-                GradientMode::CentralDifference => "GRAD_CD",
-                GradientMode::Sobel => "GRAD_SOBEL",
+                GradientMode::Precomputed => Flag::GradTex,
+                GradientMode::CentralDifference => Flag::GradCd,
+                GradientMode::Sobel => Flag::GradSobel,
             });
         }
         if self.empty_space_skipping {
-            f.push("ESS");
+            f.push(Flag::Ess);
         }
         if let ShaderMode::KmDispersive { .. } = self.mode {
-            f.push("DISPERSIVE");
+            f.push(Flag::Dispersive);
         }
         f
     }
@@ -222,7 +246,7 @@ pub struct FrameParams {
     pub surface_gradient: f32,
     /// `shared::render::RGBA_OPAQUE_ALPHA`.
     pub opaque_alpha: f32,
-    /// `shared::render::KM_MIN_TRANSMITTANCE`.
+    /// `shared::render::KM_TERMINATION_INFLUENCE`.
     pub min_transmittance: f32,
     pub _pad1: [u32; 2],
 }
@@ -267,36 +291,130 @@ pub fn band_groups(bands: u32) -> u32 {
     bands.div_ceil(4)
 }
 
+/// The bind group of every variant's resources.
+pub const BIND_GROUP: u32 = 0;
+
+/// A resource of the ray caster at binding [`Binding::index`] of group [`BIND_GROUP`]. The one table of bindings:
+/// [`shader_source`] declares and the renderer binds exactly [`bindings`] of a variant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[repr(u32)]
+pub enum Binding {
+    /// [`FrameParams`] (uniform).
+    Params = 0,
+    /// The volume: a 3D texture of normalised values (R8Unorm for 8-bit data, R16Unorm for 16-bit data, R32Float
+    /// where the adapter lacks 16-bit norm formats), read with unfiltered `textureLoad`.
+    Volume = 1,
+    /// Precomputed gradients: an Rgba16Float 3D texture of f16 gradient x smallest spacing
+    /// (`GradientVolume::f16_texels`); only variants with [`GradientMode::Precomputed`] gradients.
+    GradientTexture = 2,
+    /// The image: `texture_storage_2d<r32uint, write>`, packed RGBA8 sRGB.
+    Output = 3,
+    /// The mode's table: pre-integration RGBA, or packed f16 KM (R, 1 - T) pairs.
+    ModeTable = 4,
+    /// Background texels (linear RGB, or reflectance per band), their mean last.
+    Background = 5,
+    /// Band colour weights (spectral variants).
+    Weights = 6,
+    /// Index of refraction per table entry (refracting variants).
+    Ior = 7,
+    /// Empty-brick flags (variants with empty-space skipping).
+    EmptyBricks = 8,
+}
+
+impl Binding {
+    /// Every binding, in index order.
+    pub const ALL: [Binding; 9] = [
+        Binding::Params,
+        Binding::Volume,
+        Binding::GradientTexture,
+        Binding::Output,
+        Binding::ModeTable,
+        Binding::Background,
+        Binding::Weights,
+        Binding::Ior,
+        Binding::EmptyBricks,
+    ];
+
+    /// The binding number in group [`BIND_GROUP`].
+    pub fn index(self) -> u32 {
+        self as u32
+    }
+
+    /// The WGSL declaration (after `@group(..) @binding(..)`) of this binding in `v`; `None` where `v` does not use
+    /// it.
+    pub fn declaration(self, v: &ShaderVariant) -> Option<&'static str> {
+        let rgba = v.mode == ShaderMode::Rgba;
+        match self {
+            Binding::Params => Some("var<uniform> P: Params;"),
+            Binding::Volume => Some("var volume_tex: texture_3d<f32>;"),
+            Binding::GradientTexture => v.uses_gradient_texture().then_some("var grad_tex: texture_3d<f32>;"),
+            Binding::Output => Some("var out_img: texture_storage_2d<r32uint, write>;"),
+            Binding::ModeTable if rgba => Some("var<storage, read> pre_table: array<vec4<f32>>;"),
+            Binding::ModeTable => Some("var<storage, read> km_table: array<vec4<u32>>;"),
+            Binding::Background if rgba => Some("var<storage, read> bg_rgb: array<vec4<f32>>;"),
+            Binding::Background => Some("var<storage, read> bg_spec: array<vec4<f32>>;"),
+            Binding::Weights => (!rgba).then_some("var<storage, read> weights: array<vec4<f32>>;"),
+            Binding::Ior => v.mode.refracts().then_some("var<storage, read> ior: array<vec4<f32>>;"),
+            Binding::EmptyBricks => v
+                .empty_space_skipping
+                .then_some("var<storage, read> empty_bricks: array<u32>;"),
+        }
+    }
+}
+
+/// The bindings `v` declares and the renderer binds, in index order.
+pub fn bindings(v: &ShaderVariant) -> Vec<Binding> {
+    Binding::ALL
+        .into_iter()
+        .filter(|b| b.declaration(v).is_some())
+        .collect()
+}
+
+/// The f32 constants the header of `v` declares, from their Rust sources: only those its code uses.
+pub fn f32_constants(v: &ShaderVariant) -> Vec<(&'static str, f32)> {
+    let mut c = vec![("BIG", BIG)];
+    if v.mode != ShaderMode::Rgba {
+        c.push(("MIN_POSITIVE", MIN_POSITIVE));
+    }
+    if v.mode.refracts() {
+        c.extend([("SAME_INDEX", SAME_INDEX), ("SAME_DIRECTION", SAME_DIRECTION)]);
+    }
+    c
+}
+
+/// A WGSL f32 literal of exactly `x` (finite): Rust's shortest round-trip digits with the `f` suffix.
+fn f32_literal(x: f32) -> String {
+    debug_assert!(x.is_finite());
+    format!("{x:e}f")
+}
+
+/// `shader_source` could not assemble a variant: a malformed `//#` directive in one of its files.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{file}: {error}")]
+pub struct ShaderSourceError {
+    pub file: &'static str,
+    pub error: PreprocessError,
+}
+
 /// The complete WGSL source of a variant.
-pub fn shader_source(v: &ShaderVariant) -> String {
+pub fn shader_source(v: &ShaderVariant) -> Result<String, ShaderSourceError> {
     let flags = v.flags();
     let mut s = String::with_capacity(16 * 1024);
     let _ = writeln!(s, "// spectravol ray caster, variant {}", v.label());
+    let _ = writeln!(s, "const WORKGROUP_SIZE: u32 = {WORKGROUP}u;");
+    for (name, value) in f32_constants(v) {
+        let _ = writeln!(s, "const {name}: f32 = {};", f32_literal(value));
+    }
     let bands = v.mode.bands();
     if bands > 0 {
         let _ = writeln!(s, "const BANDS: u32 = {bands}u;");
         let _ = writeln!(s, "const BANDS4: u32 = {}u;", band_groups(bands));
     }
     s.push_str(PARAMS_WGSL);
-    s.push_str("@group(0) @binding(0) var<uniform> P: Params;\n");
-    s.push_str("@group(0) @binding(1) var volume_tex: texture_3d<f32>;\n");
-    if v.uses_gradient_texture() {
-        s.push_str("@group(0) @binding(2) var grad_tex: texture_3d<f32>;\n");
-    }
-    s.push_str("@group(0) @binding(3) var out_img: texture_storage_2d<r32uint, write>;\n");
-    if v.mode == ShaderMode::Rgba {
-        s.push_str("@group(0) @binding(4) var<storage, read> pre_table: array<vec4<f32>>;\n");
-        s.push_str("@group(0) @binding(5) var<storage, read> bg_rgb: array<vec4<f32>>;\n");
-    } else {
-        s.push_str("@group(0) @binding(4) var<storage, read> km_table: array<vec4<u32>>;\n");
-        s.push_str("@group(0) @binding(5) var<storage, read> bg_spec: array<vec4<f32>>;\n");
-        s.push_str("@group(0) @binding(6) var<storage, read> weights: array<vec4<f32>>;\n");
-    }
-    if v.mode.refracts() {
-        s.push_str("@group(0) @binding(7) var<storage, read> ior: array<vec4<f32>>;\n");
-    }
-    if v.empty_space_skipping {
-        s.push_str("@group(0) @binding(8) var<storage, read> empty_bricks: array<u32>;\n");
+    for b in Binding::ALL {
+        if let Some(decl) = b.declaration(v) {
+            let _ = writeln!(s, "@group({BIND_GROUP}) @binding({}) {decl}", b.index());
+        }
     }
     let mut parts = vec![COMMON];
     if v.needs_gradient() {
@@ -312,35 +430,128 @@ pub fn shader_source(v: &ShaderVariant) -> String {
     }
     for p in parts {
         s.push('\n');
-        preprocess(p, &flags, &mut s);
+        preprocess(p.text, &flags, &mut s).map_err(|error| ShaderSourceError { file: p.name, error })?;
     }
-    s
+    Ok(s)
 }
 
-/// Keeps the lines whose enclosing `//#if FLAG` blocks are all active (nesting allowed).
-fn preprocess(src: &str, flags: &[&str], out: &mut String) {
-    // Each open block: (condition of this branch, whether we are in its else branch).
-    let mut stack: Vec<(bool, bool)> = Vec::new();
-    for line in src.lines() {
-        let t = line.trim();
-        if let Some(flag) = t.strip_prefix("//#if ") {
-            stack.push((flags.contains(&flag.trim()), false));
-            continue;
+/// A `//#if` flag: a feature of the variant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Flag {
+    Shading,
+    GradTex,
+    GradCd,
+    GradSobel,
+    Ess,
+    Dispersive,
+}
+
+impl Flag {
+    const ALL: [Flag; 6] = [
+        Flag::Shading,
+        Flag::GradTex,
+        Flag::GradCd,
+        Flag::GradSobel,
+        Flag::Ess,
+        Flag::Dispersive,
+    ];
+
+    /// The name `//#if` lines use.
+    fn name(self) -> &'static str {
+        match self {
+            Flag::Shading => "SHADING",
+            Flag::GradTex => "GRAD_TEX",
+            Flag::GradCd => "GRAD_CD",
+            Flag::GradSobel => "GRAD_SOBEL",
+            Flag::Ess => "ESS",
+            Flag::Dispersive => "DISPERSIVE",
         }
-        if t == "//#else" {
-            if let Some(top) = stack.last_mut() {
-                top.1 = true;
+    }
+
+    fn from_name(name: &str) -> Option<Flag> {
+        Flag::ALL.into_iter().find(|f| f.name() == name)
+    }
+}
+
+/// A malformed `//#` directive; lines count from 1.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PreprocessError {
+    #[error("line {line}: //#else without an open //#if")]
+    ElseWithoutIf { line: usize },
+    #[error("line {line}: //#endif without an open //#if")]
+    EndifWithoutIf { line: usize },
+    #[error("line {line}: second //#else for the //#if of line {opened}")]
+    SecondElse { line: usize, opened: usize },
+    #[error("line {line}: //#if never closed by an //#endif")]
+    Unclosed { line: usize },
+    #[error("line {line}: //#if without a flag name")]
+    MissingFlag { line: usize },
+    #[error("line {line}: unknown flag {flag:?} (known: {})", Flag::ALL.map(Flag::name).join(", "))]
+    UnknownFlag { line: usize, flag: String },
+    #[error("line {line}: unknown directive {directive:?} (known: //#if FLAG, //#else, //#endif)")]
+    UnknownDirective { line: usize, directive: String },
+}
+
+/// Keeps the lines whose enclosing `//#if FLAG` blocks are all active (nesting allowed); a line whose trimmed text
+/// starts with `//#` is a directive and must be `//#if FLAG`, `//#else` or `//#endif`.
+fn preprocess(src: &str, flags: &[Flag], out: &mut String) -> Result<(), PreprocessError> {
+    struct Block {
+        /// Whether the block's flag is set.
+        cond: bool,
+        /// Whether we are past its `//#else`.
+        in_else: bool,
+        /// Line of its `//#if`.
+        line: usize,
+    }
+    let mut stack: Vec<Block> = Vec::new();
+    for (i, text) in src.lines().enumerate() {
+        let line = i + 1;
+        let t = text.trim();
+        let Some(directive) = t.strip_prefix("//#") else {
+            if stack.iter().all(|b| b.cond != b.in_else) {
+                out.push_str(text);
+                out.push('\n');
             }
             continue;
+        };
+        let (keyword, arg) = match directive.split_once(char::is_whitespace) {
+            Some((k, a)) => (k, a.trim()),
+            None => (directive, ""),
+        };
+        match (keyword, arg) {
+            ("if", "") => return Err(PreprocessError::MissingFlag { line }),
+            ("if", name) => {
+                let flag = Flag::from_name(name).ok_or_else(|| PreprocessError::UnknownFlag {
+                    line,
+                    flag: name.to_string(),
+                })?;
+                stack.push(Block {
+                    cond: flags.contains(&flag),
+                    in_else: false,
+                    line,
+                });
+            }
+            ("else", "") => match stack.last_mut() {
+                None => return Err(PreprocessError::ElseWithoutIf { line }),
+                Some(b) if b.in_else => return Err(PreprocessError::SecondElse { line, opened: b.line }),
+                Some(b) => b.in_else = true,
+            },
+            ("endif", "") => {
+                if stack.pop().is_none() {
+                    return Err(PreprocessError::EndifWithoutIf { line });
+                }
+            }
+            _ => {
+                return Err(PreprocessError::UnknownDirective {
+                    line,
+                    directive: t.to_string(),
+                })
+            }
         }
-        if t == "//#endif" {
-            stack.pop();
-            continue;
-        }
-        if stack.iter().all(|&(cond, in_else)| cond != in_else) {
-            out.push_str(line);
-            out.push('\n');
-        }
+    }
+    match stack.last() {
+        Some(b) => Err(PreprocessError::Unclosed { line: b.line }),
+        None => Ok(()),
     }
 }
 

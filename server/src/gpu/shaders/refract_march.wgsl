@@ -1,29 +1,36 @@
 // Refractive mode (render::refractive): the bands march as one bundle; where the index changes the ray refracts or
 // is totally reflected about the gradient. The DISPERSIVE variant keeps an index per band and, where the bands
 // leave an interface in different directions, turns the bundle into a packet (render::refractive::Packet): every
-// band keeps its own path, and the packet samples the volume at its middle band's point while every band's point
-// lies within P.share_radius_mm of it; a packet that spreads further is halved (a small stack of band ranges
-// replaces the CPU's recursion). Without DISPERSIVE the index is the same in every band, so the bundle never
-// splits and one index per entry suffices.
-// Positions are `origin + dir * ((along + fraction) * step)`, computed afresh rather than accumulated.
+// band keeps its own leg, and the packet samples the volume at its middle band's point while every band's point
+// lies within P.share_radius_mm of it; a packet that spreads further is halved. The CPU's recursion over the
+// halves becomes a loop without a stack (see the packet loop in main). Without DISPERSIVE the index is the same in
+// every band, so the bundle never splits and one index per entry suffices.
+// SAME_INDEX and SAME_DIRECTION come from the generated header (render::refractive's constants).
 
-const SAME_INDEX: f32 = 1e-6;
-const SAME_DIRECTION: f32 = 1e-6;
 const REFRACTED: u32 = 0u;
 const REFLECTED: u32 = 1u;
 const NO_INTERFACE: u32 = 2u;
 
-struct Path {
+// refractive::Leg: one straight piece of a light path, and how many total internal reflections led to it.
+// Positions are `origin + dir * ((along + skip + fraction) * step)`, computed afresh rather than accumulated.
+// The CPU's Leg also carries the face it leaves the volume by (exit, exit_normal); this march does not model the
+// faces as interfaces (nor the CPU's partial last step) yet.
+struct Leg {
     origin: vec3<f32>,
     dir: vec3<f32>,
     along: u32,
     reflections: u32,
+}
+
+// refractive::Path, less its n_prev and stack, which main keeps in lane arrays (n_prev, acc).
+struct Path {
+    leg: Leg,
     steps: u32,
 }
 
-// Path::at.
-fn path_at(path: Path, fraction: f32) -> vec3<f32> {
-    return path.origin + path.dir * ((f32(path.along) + fraction) * P.step_mm);
+// Leg::at: the position `fraction` of a step past the current step's start, `skip` steps ahead.
+fn leg_at(leg: Leg, skip: u32, fraction: f32) -> vec3<f32> {
+    return leg.origin + leg.dir * ((f32(leg.along + skip) + fraction) * P.step_mm);
 }
 
 fn inside_unit_cube(p: vec3<f32>) -> bool {
@@ -76,39 +83,41 @@ fn refract(dir: vec3<f32>, gradient: vec3<f32>, n_from: f32, n_to: f32) -> Inter
 }
 
 struct Bent {
-    path: Path,
+    leg: Leg,
     reflected: bool,
 }
 
-// refractive::bend: turns the path at an interface; a reflection below the cap keeps the old medium.
-fn bend(path: Path, it: Interaction) -> Bent {
+// Leg::bend: turns the leg at an interface; `reflected` when it was totally reflected (and so stays in its medium).
+// Past the reflection cap a would-be reflection lets the ray go straight on into the new medium.
+fn bend(leg: Leg, it: Interaction) -> Bent {
     var out: Bent;
-    out.path = path;
+    out.leg = leg;
     out.reflected = false;
-    if (it.kind == REFLECTED && path.reflections < P.max_reflections) {
-        out.path.reflections += 1u;
+    if (it.kind == REFLECTED && leg.reflections < P.max_reflections) {
+        out.leg.reflections += 1u;
         out.reflected = true;
     } else if (it.kind != REFRACTED) {
         return out;
     }
     // The new straight piece starts where the bend happens.
-    out.path.origin = path_at(path, 0.0);
-    out.path.along = 0u;
-    out.path.dir = it.d;
+    out.leg.origin = leg_at(leg, 0u, 0.0);
+    out.leg.along = 0u;
+    out.leg.dir = it.d;
     return out;
 }
 
 //#if ESS
-// Steps to skip when the sample p lies in an empty brick (clear air): to the first whose midpoint leaves it.
-fn ess_skip(path: Path, p: vec3<f32>) -> u32 {
+// Leg::empty_skip: steps to skip when the sample at texture coordinate p lies in an empty brick (clear air): up to
+// the first whose midpoint leaves the brick, at most what is left of max_steps after `steps`; 0 outside empty bricks.
+fn empty_skip(leg: Leg, p: vec3<f32>, steps: u32) -> u32 {
     let brick = empty_brick_at(p);
     if (brick.w == 0u) {
         return 0u;
     }
-    let start = path_at(path, 0.0);
+    let start = leg_at(leg, 0u, 0.0);
     let a = to_tex(start);
-    let exit = brick_exit(brick.xyz, a, to_tex(start + path.dir) - a);
-    return clamp_steps(ceil(exit / P.step_mm - 0.5), P.max_steps - path.steps);
+    let exit = brick_exit(brick.xyz, a, to_tex(start + leg.dir) - a);
+    return clamp_steps(ceil(exit / P.step_mm - 0.5), P.max_steps - steps);
 }
 //#endif
 
@@ -133,7 +142,8 @@ fn same(a: Interaction, b: Interaction) -> bool {
     return a.kind == NO_INTERFACE || all(abs(a.d - b.d) <= vec3<f32>(SAME_DIRECTION));
 }
 
-// Packet state: one path per band, plus the bands' indices and stacks in the main function's lane arrays.
+// Packet state: Packet::legs, one leg per band, as one array per Leg field; the bands' indices (Packet::n_prev)
+// and stacks are the main function's lane arrays.
 var<private> pk_origin: array<vec3<f32>, BANDS>;
 var<private> pk_dir: array<vec3<f32>, BANDS>;
 var<private> pk_along: array<u32, BANDS>;
@@ -142,18 +152,27 @@ var<private> pk_reflections: array<u32, BANDS>;
 var<private> pk_end: array<u32, BANDS>;
 var<private> pk_steps: array<u32, BANDS>;
 
-fn pk_path(b: u32) -> Path {
-    var p: Path;
-    p.origin = pk_origin[b];
-    p.dir = pk_dir[b];
-    p.along = pk_along[b];
-    p.reflections = pk_reflections[b];
-    p.steps = 0u;
-    return p;
+// Packet::legs[b].
+fn pk_leg(b: u32) -> Leg {
+    var leg: Leg;
+    leg.origin = pk_origin[b];
+    leg.dir = pk_dir[b];
+    leg.along = pk_along[b];
+    leg.reflections = pk_reflections[b];
+    return leg;
 }
 
+// Packet::legs[b] = leg.
+fn pk_set_leg(b: u32, leg: Leg) {
+    pk_origin[b] = leg.origin;
+    pk_dir[b] = leg.dir;
+    pk_along[b] = leg.along;
+    pk_reflections[b] = leg.reflections;
+}
+
+// Packet::legs[b].at.
 fn pk_at(b: u32, skip: u32, fraction: f32) -> vec3<f32> {
-    return pk_origin[b] + pk_dir[b] * ((f32(pk_along[b] + skip) + fraction) * P.step_mm);
+    return leg_at(pk_leg(b), skip, fraction);
 }
 
 // Packet::shares_samples.
@@ -186,11 +205,8 @@ fn band_step(b: u32, in_range: bool, n_from: f32, n_to: f32, g: vec3<f32>) -> Ba
         return out;
     }
     if (abs(n_to - n_from) > SAME_INDEX) {
-        let bent = bend(pk_path(b), refract(pk_dir[b], g, n_from, n_to));
-        pk_origin[b] = bent.path.origin;
-        pk_dir[b] = bent.path.dir;
-        pk_along[b] = bent.path.along;
-        pk_reflections[b] = bent.path.reflections;
+        let bent = bend(pk_leg(b), refract(pk_dir[b], g, n_from, n_to));
+        pk_set_leg(b, bent.leg);
         if (bent.reflected) {
             return out;
         }
@@ -210,7 +226,7 @@ fn lane_in(j: u32, lo: u32, hi: u32) -> vec4<bool> {
 }
 //#endif
 
-@compute @workgroup_size(8, 8, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, WORKGROUP_SIZE, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (gid.x >= P.width || gid.y >= P.height) {
         return;
@@ -230,10 +246,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
 //#endif
     }
     var path: Path;
-    path.origin = ray.o;
-    path.dir = ray.d;
-    path.along = 0u;
-    path.reflections = 0u;
+    path.leg.origin = ray.o;
+    path.leg.dir = ray.d;
+    path.leg.along = 0u;
+    path.leg.reflections = 0u;
     path.steps = 0u;
     var is_opaque = false;
 //#if DISPERSIVE
@@ -241,12 +257,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
 //#endif
     let hit = box_hit(ray.o, ray.d);
     if (hit.x <= hit.y) {
-        path.origin = ray.o + ray.d * hit.x;
+        path.leg.origin = ray.o + ray.d * hit.x;
         loop {
             if (path.steps >= P.max_steps) {
                 break;
             }
-            let p = to_tex(path_at(path, 0.5));
+            let p = to_tex(leg_at(path.leg, 0u, 0.5));
             if (!inside_unit_cube(p)) {
                 break;
             }
@@ -261,9 +277,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             let air = abs(n_prev - 1.0) <= SAME_INDEX;
 //#endif
             if (air) {
-                let skip = ess_skip(path, p);
+                let skip = empty_skip(path.leg, p, path.steps);
                 if (skip > 0u) {
-                    path.along += skip;
+                    path.leg.along += skip;
                     path.steps += skip;
                     continue;
                 }
@@ -288,31 +304,28 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 have_g = true;
 //#if DISPERSIVE
                 // Refract every band of the bundle; if they disagree, split.
-                let first = refract(path.dir, g, n_prev[0].x, n_cur[0].x);
+                let first = refract(path.leg.dir, g, n_prev[0].x, n_cur[0].x);
                 var shared_path = true;
                 for (var band = 1u; band < BANDS; band += 1u) {
-                    let other = refract(path.dir, g, n_prev[band / 4u][band % 4u], n_cur[band / 4u][band % 4u]);
+                    let other = refract(path.leg.dir, g, n_prev[band / 4u][band % 4u], n_cur[band / 4u][band % 4u]);
                     if (!same(first, other)) {
                         shared_path = false;
                         break;
                     }
                 }
                 if (!shared_path) {
-                    // The packet takes this sample again, band by band.
+                    // The packet takes this sample again, band by band (Packet::from_path).
                     for (var b = 0u; b < BANDS; b += 1u) {
-                        pk_origin[b] = path.origin;
-                        pk_dir[b] = path.dir;
-                        pk_along[b] = path.along;
-                        pk_reflections[b] = path.reflections;
+                        pk_set_leg(b, path.leg);
                     }
                     packet = true;
                     break;
                 }
-                let bent = bend(path, first);
+                let bent = bend(path.leg, first);
 //#else
-                let bent = bend(path, refract(path.dir, g, n_prev, n_cur));
+                let bent = bend(path.leg, refract(path.leg.dir, g, n_prev, n_cur));
 //#endif
-                path = bent.path;
+                path.leg = bent.leg;
                 if (bent.reflected) {
                     // Totally reflected: the ray stays in its medium and never enters the sampled one.
                     path.steps += 1u;
@@ -326,7 +339,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             if (!have_g) {
                 g = gradient(p);
             }
-            f = shading_factor(g, path.dir);
+            f = shading_factor(g, path.leg.dir);
 //#endif
             var tmax = 0.0;
             for (var j = 0u; j < BANDS4; j += 1u) {
@@ -335,7 +348,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 acc[j] = compose4(acc[j], l);
                 tmax = max(tmax, max_t4(acc[j].t, j));
             }
-            path.along += 1u;
+            path.leg.along += 1u;
             path.steps += 1u;
             if (tmax < P.min_transmittance) {
                 is_opaque = true;
@@ -390,9 +403,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                     air = air && all(select(vec4<bool>(true), clear, lane_in(j, lo, hi)));
                 }
                 if (air) {
-                    var lp = pk_path(leader);
-                    lp.steps = steps;
-                    let skip = ess_skip(lp, p);
+                    let skip = empty_skip(pk_leg(leader), p, steps);
                     if (skip > 0u && (hi - lo == 1u || shares_samples(lo, hi, leader, skip))) {
                         for (var b = lo; b < hi; b += 1u) {
                             pk_along[b] += skip;
@@ -472,7 +483,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             rgb += to_rgb4(acc[j].r, j);
         }
     } else {
-        let bt = background_taps(path_at(path, 0.0), path.dir);
+        let bt = background_taps(leg_at(path.leg, 0u, 0.0), path.leg.dir);
         for (var j = 0u; j < BANDS4; j += 1u) {
             rgb += to_rgb4(over_background4(acc[j], background4(bt, j)), j);
         }

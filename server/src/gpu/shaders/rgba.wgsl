@@ -33,7 +33,7 @@ fn background_rgb(origin: vec3<f32>, dir: vec3<f32>) -> vec3<f32> {
     return acc;
 }
 
-@compute @workgroup_size(8, 8, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, WORKGROUP_SIZE, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (gid.x >= P.width || gid.y >= P.height) {
         return;

@@ -1,8 +1,12 @@
 use super::*;
 use std::mem::{offset_of, size_of};
 
+fn source(v: &ShaderVariant) -> String {
+    shader_source(v).unwrap_or_else(|e| panic!("{}: {e}", v.label()))
+}
+
 fn parse(v: &ShaderVariant) -> naga::Module {
-    let src = shader_source(v);
+    let src = source(v);
     match naga::front::wgsl::parse_str(&src) {
         Ok(m) => m,
         Err(e) => panic!("{}: {}", v.label(), e.emit_to_string(&src)),
@@ -16,7 +20,7 @@ fn every_variant_parses_and_validates() {
     assert_eq!(all.len(), 8 + 4 * 32, "{} variants", all.len());
     for v in &all {
         let module = parse(v);
-        let src = shader_source(v);
+        let src = source(v);
         // All capabilities, and the minimal set the renderer requires (f16 packing, downlevel SHADER_F16_IN_F32).
         for caps in [naga::valid::Capabilities::all(), REQUIRED_CAPABILITIES] {
             let mut validator = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps);
@@ -30,7 +34,7 @@ fn every_variant_parses_and_validates() {
 #[test]
 fn variants_contain_only_their_code() {
     for v in ShaderVariant::all() {
-        let src = shader_source(&v);
+        let src = source(&v);
         assert_eq!(src.contains("fn bend("), v.mode.refracts(), "{}", v.label());
         assert_eq!(src.contains("fn shading_factor("), v.shading, "{}", v.label());
         assert_eq!(src.contains("empty_bricks"), v.empty_space_skipping, "{}", v.label());
@@ -102,12 +106,280 @@ fn frame_params_layout_matches_wgsl() {
 }
 
 #[test]
-fn preprocessor_handles_else_and_nesting() {
-    let src = "a\n//#if X\nb\n//#if Y\nc\n//#else\nd\n//#endif\n//#else\ne\n//#endif\nf\n";
+fn header_constants_are_the_rust_values_bit_for_bit() {
+    for v in ShaderVariant::all() {
+        let module = parse(&v);
+        let value = |name: &str| {
+            let (_, c) = module
+                .constants
+                .iter()
+                .find(|(_, c)| c.name.as_deref() == Some(name))
+                .unwrap_or_else(|| panic!("{}: no constant {name}", v.label()));
+            module.global_expressions[c.init].clone()
+        };
+        for (name, x) in f32_constants(&v) {
+            match value(name) {
+                naga::Expression::Literal(naga::Literal::F32(y)) => {
+                    assert_eq!(
+                        y.to_bits(),
+                        x.to_bits(),
+                        "{}: {name} = {y:e}, Rust has {x:e}",
+                        v.label()
+                    )
+                }
+                e => panic!("{}: {name} is {e:?}", v.label()),
+            }
+        }
+        assert!(
+            matches!(
+                value("WORKGROUP_SIZE"),
+                naga::Expression::Literal(naga::Literal::U32(WORKGROUP))
+            ),
+            "{}",
+            v.label()
+        );
+        assert_eq!(module.entry_points.len(), 1);
+        let ep = &module.entry_points[0];
+        assert_eq!(ep.name, ENTRY_POINT);
+        assert_eq!(ep.workgroup_size, [WORKGROUP, WORKGROUP, 1], "{}", v.label());
+    }
+}
+
+#[test]
+fn f32_literals_round_trip() {
+    let values = [
+        BIG,
+        MIN_POSITIVE,
+        SAME_INDEX,
+        SAME_DIRECTION,
+        0.0,
+        -0.0,
+        1.0,
+        0.1,
+        f32::MAX,
+        f32::MIN,
+        f32::EPSILON,
+        1.0e-45, // the smallest subnormal
+        std::f32::consts::PI,
+    ];
+    for x in values {
+        let lit = f32_literal(x);
+        let digits = lit.strip_suffix('f').unwrap_or_else(|| panic!("{lit}: no f suffix"));
+        let y: f32 = digits.parse().unwrap_or_else(|e| panic!("{lit}: {e}"));
+        assert_eq!(y.to_bits(), x.to_bits(), "{lit}");
+    }
+    // The same values as the literals the WGSL files typed before the header declared the constants, as naga reads
+    // those.
+    let old = "const BIG: f32 = 3.0e38;\nconst MIN_POSITIVE: f32 = 1.17549435e-38;\nconst SAME_INDEX: f32 = 1e-6;\n\
+               const SAME_DIRECTION: f32 = 1e-6;\n";
+    let module = naga::front::wgsl::parse_str(old).unwrap_or_else(|e| panic!("{}", e.emit_to_string(old)));
+    let rust = [
+        ("BIG", BIG),
+        ("MIN_POSITIVE", MIN_POSITIVE),
+        ("SAME_INDEX", SAME_INDEX),
+        ("SAME_DIRECTION", SAME_DIRECTION),
+    ];
+    for (name, x) in rust {
+        let (_, c) = module
+            .constants
+            .iter()
+            .find(|(_, c)| c.name.as_deref() == Some(name))
+            .unwrap_or_else(|| panic!("no constant {name}"));
+        match module.global_expressions[c.init] {
+            naga::Expression::Literal(naga::Literal::F32(y)) => assert_eq!(y.to_bits(), x.to_bits(), "{name}"),
+            ref e => panic!("{name} is {e:?}"),
+        }
+    }
+}
+
+#[test]
+fn declared_bindings_are_exactly_the_bound_ones() {
+    for v in ShaderVariant::all() {
+        let module = parse(&v);
+        let mut declared: Vec<(u32, u32, String)> = module
+            .global_variables
+            .iter()
+            .filter_map(|(_, g)| {
+                let b = g.binding.as_ref()?;
+                Some((b.group, b.binding, g.name.clone().unwrap_or_default()))
+            })
+            .collect();
+        declared.sort();
+        // The renderer binds `bindings(v)`, each at `index()` of `BIND_GROUP`.
+        let bound: Vec<(u32, u32, String)> = bindings(&v)
+            .into_iter()
+            .map(|b| {
+                let decl = b
+                    .declaration(&v)
+                    .unwrap_or_else(|| panic!("{b:?} bound but not declared"));
+                // `var<space, access> NAME: TYPE;`
+                let before_type = decl.split(':').next().unwrap_or_default();
+                let name = before_type.split_whitespace().last().unwrap_or_default().to_string();
+                (BIND_GROUP, b.index(), name)
+            })
+            .collect();
+        assert_eq!(declared, bound, "{}", v.label());
+    }
+}
+
+#[test]
+fn binding_indices_are_unique_and_all_listed() {
+    let mut seen = std::collections::HashSet::new();
+    for b in Binding::ALL {
+        assert!(seen.insert(b.index()), "{b:?}: index {} used twice", b.index());
+    }
+    // ALL is in index order and complete: every variant's bindings come from it.
+    assert!(Binding::ALL.windows(2).all(|w| w[0].index() < w[1].index()));
+    assert_eq!(Binding::ALL.len(), Binding::EmptyBricks.index() as usize + 1);
+    for v in ShaderVariant::all() {
+        let b = bindings(&v);
+        for always in [
+            Binding::Params,
+            Binding::Volume,
+            Binding::Output,
+            Binding::ModeTable,
+            Binding::Background,
+        ] {
+            assert!(b.contains(&always), "{}: {always:?}", v.label());
+        }
+        assert_eq!(b.contains(&Binding::GradientTexture), v.uses_gradient_texture());
+        assert_eq!(b.contains(&Binding::Weights), v.mode != ShaderMode::Rgba);
+        assert_eq!(b.contains(&Binding::Ior), v.mode.refracts());
+        assert_eq!(b.contains(&Binding::EmptyBricks), v.empty_space_skipping);
+    }
+}
+
+fn run(src: &str, flags: &[Flag]) -> Result<String, PreprocessError> {
     let mut out = String::new();
-    preprocess(src, &["X"], &mut out);
-    assert_eq!(out, "a\nb\nd\nf\n");
-    out.clear();
-    preprocess(src, &[], &mut out);
-    assert_eq!(out, "a\ne\nf\n");
+    preprocess(src, flags, &mut out).map(|()| out)
+}
+
+#[test]
+fn preprocessor_handles_else_and_nesting() {
+    let src = "a\n//#if SHADING\nb\n//#if ESS\nc\n//#else\nd\n//#endif\n//#else\ne\n//#endif\nf\n";
+    assert_eq!(run(src, &[Flag::Shading]).as_deref(), Ok("a\nb\nd\nf\n"));
+    assert_eq!(run(src, &[Flag::Shading, Flag::Ess]).as_deref(), Ok("a\nb\nc\nf\n"));
+    assert_eq!(run(src, &[Flag::Ess]).as_deref(), Ok("a\ne\nf\n"));
+    assert_eq!(run(src, &[]).as_deref(), Ok("a\ne\nf\n"));
+    // Indented directives, three levels, an inner block inside an else branch.
+    let deep = "//#if ESS\n  //#if SHADING\n    //#if DISPERSIVE\nx\n    //#endif\n  //#else\n    //#if GRAD_CD\ny\n                    //#endif\n  //#endif\n//#endif\nz\n";
+    assert_eq!(
+        run(deep, &[Flag::Ess, Flag::Shading, Flag::Dispersive]).as_deref(),
+        Ok("x\nz\n")
+    );
+    assert_eq!(run(deep, &[Flag::Ess, Flag::GradCd]).as_deref(), Ok("y\nz\n"));
+    assert_eq!(
+        run(deep, &[Flag::GradCd, Flag::Shading, Flag::Dispersive]).as_deref(),
+        Ok("z\n")
+    );
+    // Every flag a variant can have is a name the preprocessor accepts.
+    for f in Flag::ALL {
+        assert_eq!(Flag::from_name(f.name()), Some(f));
+        let src = format!("//#if {}\nyes\n//#else\nno\n//#endif\n", f.name());
+        assert_eq!(run(&src, &[f]).as_deref(), Ok("yes\n"));
+        assert_eq!(run(&src, &[]).as_deref(), Ok("no\n"));
+    }
+}
+
+#[test]
+fn preprocessor_rejects_malformed_directives() {
+    use PreprocessError as E;
+    let cases: &[(&str, E)] = &[
+        ("a\n//#else\nb\n", E::ElseWithoutIf { line: 2 }),
+        ("//#if ESS\n//#endif\n//#endif\n", E::EndifWithoutIf { line: 3 }),
+        ("//#endif\n", E::EndifWithoutIf { line: 1 }),
+        (
+            "x\n//#if ESS\na\n//#else\nb\n//#else\nc\n//#endif\n",
+            E::SecondElse { line: 6, opened: 2 },
+        ),
+        ("//#if ESS\na\n", E::Unclosed { line: 1 }),
+        ("//#if ESS\n//#if SHADING\n//#endif\n", E::Unclosed { line: 1 }),
+        ("//#if ESS\n//#endif\n//#if SHADING\n//#else\n", E::Unclosed { line: 3 }),
+        ("//#if\n//#endif\n", E::MissingFlag { line: 1 }),
+        ("//#if   \n//#endif\n", E::MissingFlag { line: 1 }),
+        (
+            "//#if NOPE\n//#endif\n",
+            E::UnknownFlag {
+                line: 1,
+                flag: "NOPE".into(),
+            },
+        ),
+        (
+            "//#if shading\n//#endif\n",
+            E::UnknownFlag {
+                line: 1,
+                flag: "shading".into(),
+            },
+        ),
+        (
+            "//#if ESS SHADING\n//#endif\n",
+            E::UnknownFlag {
+                line: 1,
+                flag: "ESS SHADING".into(),
+            },
+        ),
+        (
+            "a\n//#ifdef ESS\n//#endif\n",
+            E::UnknownDirective {
+                line: 2,
+                directive: "//#ifdef ESS".into(),
+            },
+        ),
+        (
+            "//#elif ESS\n",
+            E::UnknownDirective {
+                line: 1,
+                directive: "//#elif ESS".into(),
+            },
+        ),
+        (
+            "//#if ESS\n//#endif ESS\n",
+            E::UnknownDirective {
+                line: 2,
+                directive: "//#endif ESS".into(),
+            },
+        ),
+        (
+            "//#if ESS\n//#else ESS\n//#endif\n",
+            E::UnknownDirective {
+                line: 2,
+                directive: "//#else ESS".into(),
+            },
+        ),
+        (
+            "//#\n",
+            E::UnknownDirective {
+                line: 1,
+                directive: "//#".into(),
+            },
+        ),
+    ];
+    for (src, want) in cases {
+        // Whatever the flags, a malformed source is an error (and the message names the line).
+        for flags in [&[][..], &Flag::ALL[..]] {
+            let got = run(src, flags);
+            assert_eq!(got.as_ref(), Err(want), "{src:?} with {flags:?}");
+        }
+        let line = match want {
+            E::ElseWithoutIf { line }
+            | E::EndifWithoutIf { line }
+            | E::SecondElse { line, .. }
+            | E::Unclosed { line }
+            | E::MissingFlag { line }
+            | E::UnknownFlag { line, .. }
+            | E::UnknownDirective { line, .. } => *line,
+        };
+        assert!(want.to_string().starts_with(&format!("line {line}: ")), "{want}");
+    }
+    let e = ShaderSourceError {
+        file: "ess.wgsl",
+        error: E::Unclosed { line: 4 },
+    };
+    assert_eq!(e.to_string(), "ess.wgsl: line 4: //#if never closed by an //#endif");
+}
+
+#[test]
+fn plain_comments_are_not_directives() {
+    let src = "// #if is only a directive without the space\n//! //#if inside a comment\nx // //#endif\n";
+    assert_eq!(run(src, &[]).as_deref(), Ok(src));
 }
