@@ -9,8 +9,11 @@ use spectravol_server::gpu::{variant_for, GpuRenderer};
 use spectravol_shared::material::map::MaterialMap;
 use spectravol_shared::material::{IndexOfRefraction, Material, SpectralCurve};
 use spectravol_shared::metric::{diff_images, TOLERANCE};
+use spectravol_shared::optics::km::KmComposition;
+use spectravol_shared::presets::Builtin;
+use spectravol_shared::render::background::BackgroundImage;
 use spectravol_shared::render::fixtures::Fixture;
-use spectravol_shared::render::{render, Classification, RenderMode, Scene};
+use spectravol_shared::render::{render, Classification, KmSampling, RenderMode, Scene, SceneBuilder};
 use spectravol_shared::spectrum::WavelengthGrid;
 
 const N: u32 = 48;
@@ -79,8 +82,13 @@ fn material(name: &str, k: f64, s: f64, n: f64) -> Material {
 
 /// The head fixture's geometry with one material everywhere above value 0.1 (air below).
 fn uniform_scene(mode: RenderMode, m: &Material, shading: bool) -> Scene {
+    uniform_scene_sampled(mode, m, shading, KmSampling::default())
+}
+
+fn uniform_scene_sampled(mode: RenderMode, m: &Material, shading: bool, sampling: KmSampling) -> Scene {
     let fixture = Fixture::Head;
     let mut b = fixture.builder(N, SIZE);
+    b.km_sampling = sampling;
     if !shading {
         b.shading = None;
     }
@@ -177,7 +185,8 @@ fn unit_index_everywhere_renders_like_the_spectral_mode() {
     let Some(mut r) = renderer() else { return };
     let tint = material("tint", 0.05, 0.02, 1.0);
     let refractive = uniform_scene(RenderMode::SpectralRefractive, &tint, true);
-    let spectral = uniform_scene(RenderMode::Spectral, &tint, true);
+    // The refractive march samples points: it is the point-sampled spectral mode when nothing refracts.
+    let spectral = uniform_scene_sampled(RenderMode::Spectral, &tint, true, KmSampling::Point);
     assert_eq!(variant_for(&refractive), variant_for(&spectral));
     let a = r.render_scene(&refractive, 400).unwrap_or_else(|e| panic!("{e}"));
     let b = r.render_scene(&spectral, 400).unwrap_or_else(|e| panic!("{e}"));
@@ -228,5 +237,123 @@ fn packets_of_dispersed_bands_match_the_cpu_reference() {
         );
     }
     check(bk7_head(96, 31, 0.0), 42, "bk7 head 96^3 31 bands exact".into());
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// Both ways of sampling layers and both ways of composing them, on every fixture: the GPU follows the CPU.
+#[test]
+fn km_sampling_and_composition_match_the_cpu_reference() {
+    let Some(mut r) = renderer() else { return };
+    let mut failures = Vec::new();
+    for (fi, fixture) in Fixture::ALL.into_iter().enumerate() {
+        for sampling in [KmSampling::Point, KmSampling::Preintegrated] {
+            for composition in [KmComposition::Exact, KmComposition::Paper] {
+                let mut b = fixture.builder(N, SIZE);
+                b.km_sampling = sampling;
+                b.km_composition = composition;
+                let c = fixture.classification(RenderMode::Spectral, &b.volume, BANDS);
+                let scene = b.build(&c).unwrap_or_else(|e| panic!("{e}"));
+                let what = format!("{} {sampling:?} {composition:?}", fixture.name());
+                let d = compare(&mut r, &scene, 500 + fi as u64, &what);
+                if let Err(e) = TOLERANCE.check(&d) {
+                    failures.push(format!("{what}: {e}"));
+                }
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// Material on the volume's faces: the convection built-in has dye on every face (every mode, both samplings),
+/// and glass filling the whole box refracts at its faces and is totally reflected inside them (one index, and a
+/// dispersing one). The GPU counts and cuts the last segment as the CPU does, and meets the faces as it does.
+#[test]
+fn material_on_the_faces_matches_the_cpu_reference() {
+    let Some(mut r) = renderer() else { return };
+    let mut failures = Vec::new();
+    let mut check = |scene: Scene, id: u64, what: String| {
+        let d = compare(&mut r, &scene, id, &what);
+        if let Err(e) = TOLERANCE.check(&d) {
+            failures.push(format!("{what}: {e}"));
+        }
+    };
+    let preset = Builtin::Convection;
+    let volume = Arc::new(preset.generate_small(N).unwrap_or_else(|e| panic!("{e}")));
+    let grid = Arc::new(WavelengthGrid::visible(BANDS).unwrap_or_else(|e| panic!("{e}")));
+    let builder = |step: f32, sampling: KmSampling| {
+        let mut b = SceneBuilder::new(volume.clone(), preset.camera(&volume), SIZE, SIZE);
+        b.background = Arc::new(BackgroundImage::from_pattern(preset.background()));
+        b.step = step;
+        b.km_sampling = sampling;
+        b
+    };
+    let map = preset
+        .material_map(&volume, &grid, false)
+        .unwrap_or_else(|e| panic!("{e}"));
+    for step in [0.5f32, 0.77] {
+        let rgba = Classification::Rgba(preset.transfer_function(&volume));
+        check(
+            builder(step, KmSampling::Point).build(&rgba).unwrap(),
+            600,
+            format!("convection rgba step {step}"),
+        );
+        for sampling in [KmSampling::Point, KmSampling::Preintegrated] {
+            let c = Classification::Spectral {
+                map: map.clone(),
+                grid: grid.clone(),
+            };
+            let scene = builder(step, sampling).build(&c).unwrap();
+            check(scene, 600, format!("convection spectral {sampling:?} step {step}"));
+        }
+        let c = Classification::Refractive {
+            map: map.clone(),
+            grid: grid.clone(),
+        };
+        check(
+            builder(step, KmSampling::Point).build(&c).unwrap(),
+            600,
+            format!("convection refractive step {step}"),
+        );
+    }
+    // Glass filling the box, seen at an angle: refraction at the entry and exit faces, and total internal
+    // reflection at the side faces for the rays that reach them.
+    let flat = Arc::new(
+        spectravol_shared::volume::Volume::new(
+            [24, 20, 28],
+            [1.0; 3],
+            spectravol_shared::volume::VoxelData::U8(vec![200; 24 * 20 * 28]),
+            (0.0, 255.0),
+        )
+        .unwrap_or_else(|e| panic!("{e}")),
+    );
+    let camera = spectravol_shared::camera::Camera::orbit(
+        35.0,
+        25.0,
+        70.0,
+        glam::Vec3::ZERO,
+        spectravol_shared::camera::Projection::Perspective { fov_y_deg: 40.0 },
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    for (name, glass) in [
+        ("n 1.5", material("glass", 0.01, 0.0, 1.5)),
+        ("sf11", {
+            let mut m = spectravol_shared::material::by_name("sf11").unwrap_or_else(|| panic!("sf11"));
+            m.k = SpectralCurve::Constant(0.01);
+            m
+        }),
+    ] {
+        let map = MaterialMap::from_materials(&grid, &[(0.0, &glass)]).unwrap_or_else(|e| panic!("{e}"));
+        let mut b = SceneBuilder::new(flat.clone(), camera, SIZE, SIZE);
+        b.background = Arc::new(BackgroundImage::from_pattern(
+            spectravol_shared::render::background::BackgroundPattern::Squares,
+        ));
+        let scene = b
+            .build(&Classification::Refractive {
+                map,
+                grid: grid.clone(),
+            })
+            .unwrap_or_else(|e| panic!("{e}"));
+        check(scene, 700, format!("glass box {name}"));
+    }
     assert!(failures.is_empty(), "{failures:#?}");
 }

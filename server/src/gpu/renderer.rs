@@ -24,6 +24,7 @@ pub(crate) enum Slot {
     Weights,
     Ior,
     EmptyBricks,
+    Ks,
 }
 
 /// What identifies a buffer's content: the address of an `Arc` the cache keeps alive, or a content hash.
@@ -428,6 +429,7 @@ impl GpuRenderer {
                 Binding::Weights => buf(Slot::Weights)?,
                 Binding::Ior => buf(Slot::Ior)?,
                 Binding::EmptyBricks => buf(Slot::EmptyBricks)?,
+                Binding::KsTable => buf(Slot::Ks)?,
             };
             entries.push(wgpu::BindGroupEntry {
                 binding: binding.index(),

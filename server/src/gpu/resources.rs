@@ -85,6 +85,20 @@ pub fn pack_ior(t: &KsTable, dispersive: bool) -> Vec<f32> {
     out
 }
 
+/// K then S per entry and lane group of four bands (padding lanes 0: a clear medium), for partial segments.
+pub fn pack_ks(t: &KsTable) -> Vec<f32> {
+    let b = t.bands.max(1);
+    let mut out = Vec::new();
+    for (k, s) in t.k.chunks(b).zip(t.s.chunks(b)) {
+        for group in 0..b.div_ceil(4) {
+            let lane = |v: &[f32], c: usize| v.get(group * 4 + c).copied().unwrap_or(0.0);
+            out.extend((0..4).map(|c| lane(k, c)));
+            out.extend((0..4).map(|c| lane(s, c)));
+        }
+    }
+    out
+}
+
 /// A 64-bit content key for cache invalidation of small buffers (std's SipHash over the bytes).
 pub fn content_key(parts: &[&[u8]]) -> u64 {
     use std::hash::{Hash, Hasher};

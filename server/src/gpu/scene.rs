@@ -5,9 +5,10 @@
 
 use std::time::Instant;
 
+use spectravol_shared::optics::km::KmComposition;
 use spectravol_shared::render::scene::{Gradients, ModeTables, Scene};
 use spectravol_shared::render::shading::SURFACE_GRADIENT;
-use spectravol_shared::render::{KM_TERMINATION_INFLUENCE, RGBA_OPAQUE_ALPHA};
+use spectravol_shared::render::{KmSampling, RGBA_OPAQUE_ALPHA};
 use spectravol_shared::volume::gradient::GradientOperator;
 
 use super::readback::GpuImage;
@@ -21,8 +22,13 @@ use super::GpuError;
 pub fn variant_for(scene: &Scene) -> ShaderVariant {
     let mode = match &scene.mode {
         ModeTables::Rgba(_) => ShaderMode::Rgba,
-        ModeTables::Spectral(t) => ShaderMode::Km {
-            bands: t.km.bands as u32,
+        ModeTables::Spectral(t) => match (&t.segments, t.sampling) {
+            (Some(_), KmSampling::Preintegrated) => ShaderMode::KmSegments {
+                bands: t.km.bands as u32,
+            },
+            _ => ShaderMode::Km {
+                bands: t.km.bands as u32,
+            },
         },
         ModeTables::Refractive(t) => {
             let bands = t.spectral.km.bands as u32;
@@ -90,8 +96,16 @@ pub fn frame_params(scene: &Scene) -> FrameParams {
         min_spacing: volume.min_spacing(),
         surface_gradient: SURFACE_GRADIENT,
         opaque_alpha: RGBA_OPAQUE_ALPHA,
-        min_transmittance: KM_TERMINATION_INFLUENCE,
-        _pad1: [0; 2],
+        km_exact: u32::from(
+            scene
+                .spectral_tables()
+                .is_none_or(|t| t.composition == KmComposition::Exact),
+        ),
+        seg_entries: scene
+            .spectral_tables()
+            .and_then(|t| t.segments.as_ref())
+            .map_or(0, |s| s.entries as u32),
+        _pad1: 0,
     }
 }
 
@@ -125,14 +139,18 @@ fn validate(scene: &Scene) -> Result<(), GpuError> {
             return Ok(());
         }
         ModeTables::Spectral(t) => t,
-        ModeTables::Refractive(t) => {
-            let (i, k) = (&t.spectral.ks, &t.spectral.km);
-            if i.entries != k.entries || i.bands != k.bands || i.ior.len() != i.entries * i.bands {
-                return bad("index table does not match the KM table".into());
-            }
-            &t.spectral
-        }
+        ModeTables::Refractive(t) => &t.spectral,
     };
+    let (ks, km) = (&spectral.ks, &spectral.km);
+    let rows = ks.entries * ks.bands;
+    if ks.entries != km.entries || ks.bands != km.bands || [ks.k.len(), ks.s.len(), ks.ior.len()] != [rows; 3] {
+        return bad("K, S and index table does not match the KM table".into());
+    }
+    if let Some(seg) = &spectral.segments {
+        if seg.entries < 2 || seg.bands != km.bands || seg.values.len() != seg.entries * seg.entries * seg.bands * 3 {
+            return bad(format!("segment table of side {}", seg.entries));
+        }
+    }
     let km = &spectral.km;
     if km.bands == 0 || km.bands > MAX_BANDS as usize {
         return Err(GpuError::Unsupported(format!(
@@ -183,7 +201,13 @@ impl GpuRenderer {
             ModeTables::Refractive(r) => Some(&r.spectral),
         };
         if let Some(s) = spectral {
-            self.upload(Slot::Table, Key::of(&s.km, 1), || s.km.packed_f16_pairs())?;
+            match (&s.segments, variant.mode) {
+                (Some(seg), ShaderMode::KmSegments { .. }) => {
+                    self.upload(Slot::Table, Key::of(seg, 2), || seg.packed_f16())?;
+                }
+                _ => self.upload(Slot::Table, Key::of(&s.km, 1), || s.km.packed_f16_pairs())?,
+            }
+            self.upload(Slot::Ks, Key::of(&s.ks, 3), || resources::pack_ks(&s.ks))?;
             self.upload(Slot::Background, Key::of(&s.background, 1), || {
                 resources::pack_spectral_background(&s.background)
             })?;

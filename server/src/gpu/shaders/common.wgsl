@@ -75,6 +75,23 @@ fn segment_count(t0: f32, t1: f32) -> u32 {
     return 0u;
 }
 
+// Scene::last_segment_mm: the length of the last of n segments, in (0, step]; a whole step within the tolerance.
+fn last_segment(t0: f32, t1: f32, n: u32) -> f32 {
+    if (n == 0u) {
+        return P.step_mm;
+    }
+    let len = (t1 - t0) - f32(n - 1u) * P.step_mm;
+    if (!is_finite(len) || len >= P.step_mm * (1.0 - PARTIAL_SEGMENT_TOLERANCE)) {
+        return P.step_mm;
+    }
+    return max(len, 0.0);
+}
+
+// A float step count clamped to [0, cap] before the conversion (so inf and NaN cannot overflow it).
+fn clamp_steps(x: f32, cap: u32) -> u32 {
+    return u32(clamp(x, 0.0, f32(cap)));
+}
+
 // Volume::world_to_texture.
 fn to_tex(p: vec3<f32>) -> vec3<f32> {
     return p / P.extent + 0.5;

@@ -24,8 +24,3 @@ fn brick_exit(b: vec3<u32>, o: vec3<f32>, d: vec3<f32>) -> f32 {
     }
     return t_exit;
 }
-
-// A float step count clamped to [0, cap] before the conversion (so inf and NaN cannot overflow it).
-fn clamp_steps(x: f32, cap: u32) -> u32 {
-    return u32(clamp(x, 0.0, f32(cap)));
-}

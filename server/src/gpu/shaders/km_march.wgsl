@@ -1,5 +1,8 @@
-// Spectral mode (render::spectral): one straight ray, every segment a layer with the R and T of the value at its
-// midpoint, composed front to back in all bands, then over the background plane.
+// Spectral mode (render::spectral): one straight ray; every segment a layer, composed front to back in all bands
+// with the two-sided composition, then over the background plane. Without SEGMENTS each segment is the layer of
+// the value at its midpoint (KmSampling::Point); with SEGMENTS it is pre-integrated between the values at its two
+// ends (KmSampling::Preintegrated). The last segment, cut by the far face, is the layer of its midpoint value at its
+// true length, from K and S.
 
 @compute @workgroup_size(WORKGROUP_SIZE, WORKGROUP_SIZE, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -9,48 +12,89 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let ray = ray_for_pixel(gid.x, gid.y);
     var acc: array<Layer4, BANDS4>;
     for (var j = 0u; j < BANDS4; j += 1u) {
-        acc[j].r = vec4<f32>(0.0);
-        acc[j].t = vec4<f32>(1.0);
+        acc[j] = clear_stack4();
     }
     let hit = box_hit(ray.o, ray.d);
     if (hit.x <= hit.y) {
         let t0 = hit.x;
         let dt = P.step_mm;
         let segments = segment_count(t0, hit.y);
+        let last_len = last_segment(t0, hit.y, segments);
         let a = to_tex(ray.o);
         let b = to_tex(ray.o + ray.d) - a;
         var i = 0u;
+//#if SEGMENTS
+        var s_front = sample_volume(a + b * t0);
+//#endif
         loop {
             if (i >= segments) {
                 break;
             }
-            let p = a + b * (t0 + (f32(i) + 0.5) * dt);
+            let t_front = t0 + f32(i) * dt;
+            var len = dt;
+            if (i + 1u == segments) {
+                len = last_len;
+            }
 //#if ESS
-            let brick = empty_brick_at(p);
+//#if SEGMENTS
+            // Pre-integrated segments test the brick at their front; the first whose back end leaves it is next.
+            let brick = empty_brick_at(a + b * t_front);
+//#else
+            // Point samples test it at their midpoint; the first whose midpoint lies beyond it is next.
+            let brick = empty_brick_at(a + b * (t_front + 0.5 * len));
+//#endif
             if (brick.w != 0u) {
-                // Jump to the first segment whose midpoint lies beyond the brick.
                 let exit = brick_exit(brick.xyz, a, b);
+//#if SEGMENTS
+                let next = clamp_steps(floor((exit - t0) / dt), segments);
+//#else
                 let next = clamp_steps(ceil((exit - t0) / dt - 0.5), segments);
+//#endif
                 if (next > i) {
                     i = next;
+//#if SEGMENTS
+                    if (i < segments) {
+                        s_front = sample_volume(a + b * (t0 + f32(i) * dt));
+                    }
+//#endif
                     continue;
                 }
             }
 //#endif
-            let tp = locate(sample_volume(p));
-//#if SHADING
-            let f = shading_factor(gradient(p), ray.d);
-//#endif
-            var tmax = 0.0;
-            for (var j = 0u; j < BANDS4; j += 1u) {
-                var l = km_lookup(tp, j);
-//#if SHADING
-                l.r *= f;
-//#endif
-                acc[j] = compose4(acc[j], l);
-                tmax = max(tmax, max_t4(acc[j].t, j));
+            let mid = a + b * (t_front + 0.5 * len);
+            let whole = len == dt;
+//#if SEGMENTS
+            let s_back = sample_volume(a + b * (t_front + len));
+            let front = locate_in(s_front, P.seg_entries);
+            let back = locate_in(s_back, P.seg_entries);
+            s_front = s_back;
+            var tp: Tpos;
+            if (!whole) {
+                tp = locate(sample_volume(mid));
             }
-            if (tmax < P.min_transmittance) {
+//#else
+            let tp = locate(sample_volume(mid));
+//#endif
+            var f = vec4<f32>(1.0);
+//#if SHADING
+            f = vec4<f32>(shading_factor(gradient(mid), ray.d));
+//#endif
+            var opaque = true;
+            for (var j = 0u; j < BANDS4; j += 1u) {
+                var l: Layer4;
+                if (whole) {
+//#if SEGMENTS
+                    l = seg_lookup(front, back, j);
+//#else
+                    l = km_lookup(tp, j);
+//#endif
+                } else {
+                    l = partial_layer4(tp, j, len);
+                }
+                acc[j] = compose4(acc[j], shaded4(l, f));
+                opaque = opaque && opaque4(acc[j], j);
+            }
+            if (opaque) {
                 break;
             }
             i += 1u;

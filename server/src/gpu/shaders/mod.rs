@@ -50,6 +50,10 @@ pub const BIG: f32 = 3.0e38;
 /// `f32::MIN_POSITIVE`, the floor of the KM compositing denominators (`render::spectral::Stack`). Declared in the
 /// header of spectral variants.
 pub const MIN_POSITIVE: f32 = f32::MIN_POSITIVE;
+/// A last segment within this fraction of a step is a whole step (`render::scene`); declared in every header.
+pub use spectravol_shared::render::scene::PARTIAL_SEGMENT_TOLERANCE;
+/// Early termination of the KM marches (`render::KM_TERMINATION_INFLUENCE`); declared in spectral headers.
+pub use spectravol_shared::render::KM_TERMINATION_INFLUENCE;
 /// Band counts [`ShaderVariant::all`] enumerates; any count in 1..=64 compiles.
 pub const REPRESENTATIVE_BANDS: [u32; 4] = [4, 8, 16, 31];
 /// Largest supported band count.
@@ -64,8 +68,10 @@ pub const REQUIRED_CAPABILITIES: naga::valid::Capabilities = naga::valid::Capabi
 pub enum ShaderMode {
     /// Pre-integrated RGBA transfer function, straight rays.
     Rgba,
-    /// Kubelka-Munk bands from the packed f16 R/T table, straight rays.
+    /// Kubelka-Munk bands from the packed f16 R/T table, straight rays, one point-sampled layer per step.
     Km { bands: u32 },
+    /// Kubelka-Munk bands, straight rays, each step a pre-integrated segment from the packed f16 segment table.
+    KmSegments { bands: u32 },
     /// KM with refraction by a wavelength-independent index: one path for all bands, never splits.
     KmRefract { bands: u32 },
     /// KM with a per-band index: the bundle splits into per-band paths where the bands disagree.
@@ -76,7 +82,10 @@ impl ShaderMode {
     pub fn bands(self) -> u32 {
         match self {
             ShaderMode::Rgba => 0,
-            ShaderMode::Km { bands } | ShaderMode::KmRefract { bands } | ShaderMode::KmDispersive { bands } => bands,
+            ShaderMode::Km { bands }
+            | ShaderMode::KmSegments { bands }
+            | ShaderMode::KmRefract { bands }
+            | ShaderMode::KmDispersive { bands } => bands,
         }
     }
     pub fn refracts(self) -> bool {
@@ -134,6 +143,7 @@ impl ShaderVariant {
         let mut modes = vec![ShaderMode::Rgba];
         for bands in REPRESENTATIVE_BANDS {
             modes.push(ShaderMode::Km { bands });
+            modes.push(ShaderMode::KmSegments { bands });
             modes.push(ShaderMode::KmRefract { bands });
             modes.push(ShaderMode::KmDispersive { bands });
         }
@@ -162,6 +172,7 @@ impl ShaderVariant {
         let mode = match self.mode {
             ShaderMode::Rgba => "rgba".to_string(),
             ShaderMode::Km { bands } => format!("km{bands}"),
+            ShaderMode::KmSegments { bands } => format!("km{bands}-segments"),
             ShaderMode::KmRefract { bands } => format!("km{bands}-refract"),
             ShaderMode::KmDispersive { bands } => format!("km{bands}-dispersive"),
         };
@@ -196,8 +207,10 @@ impl ShaderVariant {
         if self.empty_space_skipping {
             f.push(Flag::Ess);
         }
-        if let ShaderMode::KmDispersive { .. } = self.mode {
-            f.push(Flag::Dispersive);
+        match self.mode {
+            ShaderMode::KmDispersive { .. } => f.push(Flag::Dispersive),
+            ShaderMode::KmSegments { .. } => f.push(Flag::Segments),
+            _ => {}
         }
         f
     }
@@ -246,9 +259,11 @@ pub struct FrameParams {
     pub surface_gradient: f32,
     /// `shared::render::RGBA_OPAQUE_ALPHA`.
     pub opaque_alpha: f32,
-    /// `shared::render::KM_TERMINATION_INFLUENCE`.
-    pub min_transmittance: f32,
-    pub _pad1: [u32; 2],
+    /// 1: exact two-sided KM composition; 0: the paper's eq. (1) (`optics::km::KmComposition`).
+    pub km_exact: u32,
+    /// Entries per axis of the pre-integrated segment table (segment variants).
+    pub seg_entries: u32,
+    pub _pad1: u32,
 }
 
 const PARAMS_WGSL: &str = "struct Params {
@@ -281,8 +296,9 @@ const PARAMS_WGSL: &str = "struct Params {
     min_spacing: f32,
     surface_gradient: f32,
     opaque_alpha: f32,
-    min_transmittance: f32,
-    _pad1: vec2<u32>,
+    km_exact: u32,
+    seg_entries: u32,
+    _pad1: u32,
 }
 ";
 
@@ -309,7 +325,8 @@ pub enum Binding {
     GradientTexture = 2,
     /// The image: `texture_storage_2d<r32uint, write>`, packed RGBA8 sRGB.
     Output = 3,
-    /// The mode's table: pre-integration RGBA, or packed f16 KM (R, 1 - T) pairs.
+    /// The mode's table: pre-integration RGBA, packed f16 KM (R, 1 - T) pairs, or (pre-integrated segments) packed
+    /// f16 `(R front, 1 - T)` and `R back` per (front, back) pair (`KmSegmentTable::packed_f16`).
     ModeTable = 4,
     /// Background texels (linear RGB, or reflectance per band), their mean last.
     Background = 5,
@@ -319,11 +336,13 @@ pub enum Binding {
     Ior = 7,
     /// Empty-brick flags (variants with empty-space skipping).
     EmptyBricks = 8,
+    /// K and S per table entry as vec4 lanes (spectral variants): the layer of a partial last segment.
+    KsTable = 9,
 }
 
 impl Binding {
     /// Every binding, in index order.
-    pub const ALL: [Binding; 9] = [
+    pub const ALL: [Binding; 10] = [
         Binding::Params,
         Binding::Volume,
         Binding::GradientTexture,
@@ -333,6 +352,7 @@ impl Binding {
         Binding::Weights,
         Binding::Ior,
         Binding::EmptyBricks,
+        Binding::KsTable,
     ];
 
     /// The binding number in group [`BIND_GROUP`].
@@ -350,11 +370,15 @@ impl Binding {
             Binding::GradientTexture => v.uses_gradient_texture().then_some("var grad_tex: texture_3d<f32>;"),
             Binding::Output => Some("var out_img: texture_storage_2d<r32uint, write>;"),
             Binding::ModeTable if rgba => Some("var<storage, read> pre_table: array<vec4<f32>>;"),
+            Binding::ModeTable if matches!(v.mode, ShaderMode::KmSegments { .. }) => {
+                Some("var<storage, read> seg_table: array<vec4<u32>>;")
+            }
             Binding::ModeTable => Some("var<storage, read> km_table: array<vec4<u32>>;"),
             Binding::Background if rgba => Some("var<storage, read> bg_rgb: array<vec4<f32>>;"),
             Binding::Background => Some("var<storage, read> bg_spec: array<vec4<f32>>;"),
             Binding::Weights => (!rgba).then_some("var<storage, read> weights: array<vec4<f32>>;"),
             Binding::Ior => v.mode.refracts().then_some("var<storage, read> ior: array<vec4<f32>>;"),
+            Binding::KsTable => (!rgba).then_some("var<storage, read> ks_table: array<vec4<f32>>;"),
             Binding::EmptyBricks => v
                 .empty_space_skipping
                 .then_some("var<storage, read> empty_bricks: array<u32>;"),
@@ -373,8 +397,10 @@ pub fn bindings(v: &ShaderVariant) -> Vec<Binding> {
 /// The f32 constants the header of `v` declares, from their Rust sources: only those its code uses.
 pub fn f32_constants(v: &ShaderVariant) -> Vec<(&'static str, f32)> {
     let mut c = vec![("BIG", BIG)];
+    c.push(("PARTIAL_SEGMENT_TOLERANCE", PARTIAL_SEGMENT_TOLERANCE));
     if v.mode != ShaderMode::Rgba {
         c.push(("MIN_POSITIVE", MIN_POSITIVE));
+        c.push(("KM_TERMINATION_INFLUENCE", KM_TERMINATION_INFLUENCE));
     }
     if v.mode.refracts() {
         c.extend([("SAME_INDEX", SAME_INDEX), ("SAME_DIRECTION", SAME_DIRECTION)]);
@@ -425,7 +451,7 @@ pub fn shader_source(v: &ShaderVariant) -> Result<String, ShaderSourceError> {
     }
     match v.mode {
         ShaderMode::Rgba => parts.push(RGBA),
-        ShaderMode::Km { .. } => parts.extend([KM, KM_MARCH]),
+        ShaderMode::Km { .. } | ShaderMode::KmSegments { .. } => parts.extend([KM, KM_MARCH]),
         ShaderMode::KmRefract { .. } | ShaderMode::KmDispersive { .. } => parts.extend([KM, REFRACT_MARCH]),
     }
     for p in parts {
@@ -444,16 +470,18 @@ enum Flag {
     GradSobel,
     Ess,
     Dispersive,
+    Segments,
 }
 
 impl Flag {
-    const ALL: [Flag; 6] = [
+    const ALL: [Flag; 7] = [
         Flag::Shading,
         Flag::GradTex,
         Flag::GradCd,
         Flag::GradSobel,
         Flag::Ess,
         Flag::Dispersive,
+        Flag::Segments,
     ];
 
     /// The name `//#if` lines use.
@@ -465,6 +493,7 @@ impl Flag {
             Flag::GradSobel => "GRAD_SOBEL",
             Flag::Ess => "ESS",
             Flag::Dispersive => "DISPERSIVE",
+            Flag::Segments => "SEGMENTS",
         }
     }
 

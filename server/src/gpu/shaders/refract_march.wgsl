@@ -13,13 +13,14 @@ const NO_INTERFACE: u32 = 2u;
 
 // refractive::Leg: one straight piece of a light path, and how many total internal reflections led to it.
 // Positions are `origin + dir * ((along + skip + fraction) * step)`, computed afresh rather than accumulated.
-// The CPU's Leg also carries the face it leaves the volume by (exit, exit_normal); this march does not model the
-// faces as interfaces (nor the CPU's partial last step) yet.
+// `exit` is the distance from `origin` to the face the leg leaves the volume by, `normal` that face's outward normal.
 struct Leg {
     origin: vec3<f32>,
     dir: vec3<f32>,
     along: u32,
     reflections: u32,
+    exit: f32,
+    normal: vec3<f32>,
 }
 
 // refractive::Path, less its n_prev and stack, which main keeps in lane arrays (n_prev, acc).
@@ -28,9 +29,112 @@ struct Path {
     steps: u32,
 }
 
+// refractive::box_exit: how far from `origin` (inside the box or on it) along `dir` the box is left, and the
+// outward normal of that face.
+struct Exit {
+    t: f32,
+    normal: vec3<f32>,
+}
+
+fn box_exit(origin: vec3<f32>, dir: vec3<f32>) -> Exit {
+    let hi = 0.5 * P.extent;
+    let lo = -hi;
+    var best: Exit;
+    best.t = BIG;
+    best.normal = vec3<f32>(0.0);
+    for (var a = 0u; a < 3u; a += 1u) {
+        var t = BIG;
+        var sign = 0.0;
+        if (dir[a] > 0.0) {
+            t = (hi[a] - origin[a]) / dir[a];
+            sign = 1.0;
+        } else if (dir[a] < 0.0) {
+            t = (lo[a] - origin[a]) / dir[a];
+            sign = -1.0;
+        } else {
+            continue;
+        }
+        if (t < best.t) {
+            var n = vec3<f32>(0.0);
+            n[a] = sign;
+            best.t = max(t, 0.0);
+            best.normal = n;
+        }
+    }
+    if (!(best.t < BIG)) {
+        best.t = 0.0;
+        best.normal = vec3<f32>(0.0);
+    }
+    return best;
+}
+
+// Leg::new.
+fn new_leg(origin: vec3<f32>, dir: vec3<f32>, reflections: u32) -> Leg {
+    let e = box_exit(origin, dir);
+    var leg: Leg;
+    leg.origin = origin;
+    leg.dir = dir;
+    leg.along = 0u;
+    leg.reflections = reflections;
+    leg.exit = e.t;
+    leg.normal = e.normal;
+    return leg;
+}
+
 // Leg::at: the position `fraction` of a step past the current step's start, `skip` steps ahead.
 fn leg_at(leg: Leg, skip: u32, fraction: f32) -> vec3<f32> {
     return leg.origin + leg.dir * ((f32(leg.along + skip) + fraction) * P.step_mm);
+}
+
+// Leg::step_len: a whole step, what is left before the face, or 0 at the face.
+fn step_len(leg: Leg) -> f32 {
+    let left = leg.exit - f32(leg.along) * P.step_mm;
+    if (!(left > 0.0)) {
+        return 0.0;
+    }
+    if (left >= P.step_mm * (1.0 - PARTIAL_SEGMENT_TOLERANCE)) {
+        return P.step_mm;
+    }
+    return left;
+}
+
+// Leg::exit_point.
+fn exit_point(leg: Leg) -> vec3<f32> {
+    return leg.origin + leg.dir * leg.exit;
+}
+
+// Leg::whole_steps_left.
+fn whole_steps_left(leg: Leg) -> u32 {
+    return clamp_steps(floor((leg.exit - f32(leg.along) * P.step_mm) / P.step_mm), P.max_steps);
+}
+
+// refractive::entry_face: the outward normal of the face a ray from outside enters by at t0 (zero from inside).
+fn entry_face(o: vec3<f32>, d: vec3<f32>, t0: f32) -> vec3<f32> {
+    if (!(t0 > 0.0)) {
+        return vec3<f32>(0.0);
+    }
+    let hi = 0.5 * P.extent;
+    let p = o + d * t0;
+    var best = BIG;
+    var normal = vec3<f32>(0.0);
+    for (var a = 0u; a < 3u; a += 1u) {
+        if (d[a] == 0.0) {
+            continue;
+        }
+        var plane = hi[a];
+        var sign = 1.0;
+        if (d[a] > 0.0) {
+            plane = -hi[a];
+            sign = -1.0;
+        }
+        let off = abs(p[a] - plane);
+        if (off < best) {
+            best = off;
+            normal = vec3<f32>(0.0);
+            normal[a] = sign;
+        }
+    }
+    return normal;
 }
 
 fn inside_unit_cube(p: vec3<f32>) -> bool {
@@ -93,22 +197,44 @@ fn bend(leg: Leg, it: Interaction) -> Bent {
     var out: Bent;
     out.leg = leg;
     out.reflected = false;
+    var reflections = leg.reflections;
     if (it.kind == REFLECTED && leg.reflections < P.max_reflections) {
-        out.leg.reflections += 1u;
+        reflections += 1u;
         out.reflected = true;
     } else if (it.kind != REFRACTED) {
         return out;
     }
     // The new straight piece starts where the bend happens.
-    out.leg.origin = leg_at(leg, 0u, 0.0);
-    out.leg.along = 0u;
-    out.leg.dir = it.d;
+    out.leg = new_leg(leg_at(leg, 0u, 0.0), it.d, reflections);
+    return out;
+}
+
+// What a leg does at the face it leaves by: out into the air (`leaves`, along `dir`), or totally reflected back
+// inside as `leg` (refractive::march's face step).
+struct FaceStep {
+    leg: Leg,
+    leaves: bool,
+    dir: vec3<f32>,
+}
+
+fn face_step(leg: Leg, it: Interaction) -> FaceStep {
+    var out: FaceStep;
+    out.leg = leg;
+    out.leaves = true;
+    out.dir = leg.dir;
+    if (it.kind == REFLECTED && leg.reflections < P.max_reflections) {
+        out.leg = new_leg(exit_point(leg), it.d, leg.reflections + 1u);
+        out.leaves = false;
+    } else if (it.kind == REFRACTED) {
+        out.dir = it.d;
+    }
     return out;
 }
 
 //#if ESS
 // Leg::empty_skip: steps to skip when the sample at texture coordinate p lies in an empty brick (clear air): up to
-// the first whose midpoint leaves the brick, at most what is left of max_steps after `steps`; 0 outside empty bricks.
+// the first whose midpoint leaves the brick, no further than the last whole step before the face, at most what is
+// left of max_steps after `steps`; 0 outside empty bricks.
 fn empty_skip(leg: Leg, p: vec3<f32>, steps: u32) -> u32 {
     let brick = empty_brick_at(p);
     if (brick.w == 0u) {
@@ -117,7 +243,7 @@ fn empty_skip(leg: Leg, p: vec3<f32>, steps: u32) -> u32 {
     let start = leg_at(leg, 0u, 0.0);
     let a = to_tex(start);
     let exit = brick_exit(brick.xyz, a, to_tex(start + leg.dir) - a);
-    return clamp_steps(ceil(exit / P.step_mm - 0.5), P.max_steps - steps);
+    return min(min(clamp_steps(ceil(exit / P.step_mm - 0.5), P.max_steps), whole_steps_left(leg)), P.max_steps - steps);
 }
 //#endif
 
@@ -148,6 +274,8 @@ var<private> pk_origin: array<vec3<f32>, BANDS>;
 var<private> pk_dir: array<vec3<f32>, BANDS>;
 var<private> pk_along: array<u32, BANDS>;
 var<private> pk_reflections: array<u32, BANDS>;
+var<private> pk_exit: array<f32, BANDS>;
+var<private> pk_normal: array<vec3<f32>, BANDS>;
 // Pending packets: the one starting at band b ends before pk_end[b] and has taken pk_steps[b] steps.
 var<private> pk_end: array<u32, BANDS>;
 var<private> pk_steps: array<u32, BANDS>;
@@ -159,6 +287,8 @@ fn pk_leg(b: u32) -> Leg {
     leg.dir = pk_dir[b];
     leg.along = pk_along[b];
     leg.reflections = pk_reflections[b];
+    leg.exit = pk_exit[b];
+    leg.normal = pk_normal[b];
     return leg;
 }
 
@@ -168,6 +298,8 @@ fn pk_set_leg(b: u32, leg: Leg) {
     pk_dir[b] = leg.dir;
     pk_along[b] = leg.along;
     pk_reflections[b] = leg.reflections;
+    pk_exit[b] = leg.exit;
+    pk_normal[b] = leg.normal;
 }
 
 // Packet::legs[b].at.
@@ -186,6 +318,24 @@ fn shares_samples(lo: u32, hi: u32, leader: u32, skip: u32) -> bool {
         }
     }
     return true;
+}
+
+// Packet::near_a_face: some band's current step is not a whole step inside the volume.
+fn near_a_face(lo: u32, hi: u32) -> bool {
+    for (var b = lo; b < hi; b += 1u) {
+        if (step_len(pk_leg(b)) != P.step_mm) {
+            return true;
+        }
+    }
+    return false;
+}
+
+// Every band of lo..hi becomes a packet of its own, with `steps` taken.
+fn pk_singles(lo: u32, hi: u32, steps: u32) {
+    for (var b = lo; b < hi; b += 1u) {
+        pk_end[b] = b + 1u;
+        pk_steps[b] = steps;
+    }
 }
 
 // One band's part of a packet step: bends it at an interface; `take` is false when the band is outside the packet
@@ -224,6 +374,11 @@ fn lane_in(j: u32, lo: u32, hi: u32) -> vec4<bool> {
     let b = vec4<u32>(4u * j) + vec4<u32>(0u, 1u, 2u, 3u);
     return b >= vec4<u32>(lo) & b < vec4<u32>(hi);
 }
+
+// Lane c of a group as a mask (select, not a dynamic component write: see band_step).
+fn lane_mask(c: u32) -> vec4<bool> {
+    return vec4<u32>(0u, 1u, 2u, 3u) == vec4<u32>(c);
+}
 //#endif
 
 @compute @workgroup_size(WORKGROUP_SIZE, WORKGROUP_SIZE, 1)
@@ -239,33 +394,122 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var n_prev = 1.0;
 //#endif
     for (var j = 0u; j < BANDS4; j += 1u) {
-        acc[j].r = vec4<f32>(0.0);
-        acc[j].t = vec4<f32>(1.0);
+        acc[j] = clear_stack4();
 //#if DISPERSIVE
         n_prev[j] = vec4<f32>(1.0);
 //#endif
     }
     var path: Path;
-    path.leg.origin = ray.o;
-    path.leg.dir = ray.d;
-    path.leg.along = 0u;
-    path.leg.reflections = 0u;
+    path.leg = new_leg(ray.o, ray.d, 0u);
     path.steps = 0u;
+    // Where the path meets the background, unless it ends opaque.
+    var bg_pos = ray.o;
+    var bg_dir = ray.d;
     var is_opaque = false;
 //#if DISPERSIVE
     var packet = false;
 //#endif
     let hit = box_hit(ray.o, ray.d);
     if (hit.x <= hit.y) {
-        path.leg.origin = ray.o + ray.d * hit.x;
+        let entry = ray.o + ray.d * hit.x;
+        path.leg = new_leg(entry, ray.d, 0u);
+        // The face the ray enters by is an interface with the air outside.
+        let normal = entry_face(ray.o, ray.d, hit.x);
+        if (any(normal != vec3<f32>(0.0))) {
+            let tp0 = locate(sample_volume(to_tex(entry)));
+//#if DISPERSIVE
+            var glass = false;
+            var n_face: array<vec4<f32>, BANDS4>;
+            for (var j = 0u; j < BANDS4; j += 1u) {
+                n_face[j] = ior4(tp0, j);
+                glass = glass || any(abs(n_face[j] - 1.0) > vec4<f32>(SAME_INDEX));
+            }
+            if (glass) {
+                let first = refract(ray.d, normal, 1.0, n_face[0].x);
+                var shared_path = true;
+                for (var band = 1u; band < BANDS; band += 1u) {
+                    if (!same(first, refract(ray.d, normal, 1.0, n_face[band / 4u][band % 4u]))) {
+                        shared_path = false;
+                        break;
+                    }
+                }
+                n_prev = n_face;
+                if (shared_path) {
+                    if (first.kind == REFRACTED) {
+                        path.leg = new_leg(entry, first.d, 0u);
+                    }
+                } else {
+                    for (var b = 0u; b < BANDS; b += 1u) {
+                        let it = refract(ray.d, normal, 1.0, n_face[b / 4u][b % 4u]);
+                        var leg = path.leg;
+                        if (it.kind == REFRACTED) {
+                            leg = new_leg(entry, it.d, 0u);
+                        }
+                        pk_set_leg(b, leg);
+                    }
+                    pk_end[0] = BANDS;
+                    pk_steps[0] = 0u;
+                    packet = true;
+                }
+            }
+//#else
+            let n_face = ior[tp0.i].x + (ior[tp0.i + 1u].x - ior[tp0.i].x) * tp0.w;
+            if (abs(n_face - 1.0) > SAME_INDEX) {
+                let it = refract(ray.d, normal, 1.0, n_face);
+                n_prev = n_face;
+                if (it.kind == REFRACTED) {
+                    path.leg = new_leg(entry, it.d, 0u);
+                }
+            }
+//#endif
+        }
         loop {
+//#if DISPERSIVE
+            if (packet) {
+                break;
+            }
+//#endif
             if (path.steps >= P.max_steps) {
+                bg_pos = leg_at(path.leg, 0u, 0.0);
+                bg_dir = path.leg.dir;
                 break;
             }
-            let p = to_tex(leg_at(path.leg, 0u, 0.5));
-            if (!inside_unit_cube(p)) {
+            var len = step_len(path.leg);
+            if (len == 0.0) {
+                // At the face the leg leaves by: out into the air, or totally reflected back inside.
+//#if DISPERSIVE
+                let first = refract(path.leg.dir, path.leg.normal, n_prev[0].x, 1.0);
+                var shared_face = true;
+                for (var band = 1u; band < BANDS; band += 1u) {
+                    let other = refract(path.leg.dir, path.leg.normal, n_prev[band / 4u][band % 4u], 1.0);
+                    if (!same(first, other)) {
+                        shared_face = false;
+                        break;
+                    }
+                }
+                if (!shared_face) {
+                    // The bands part here: each meets the face on its own.
+                    for (var b = 0u; b < BANDS; b += 1u) {
+                        pk_set_leg(b, path.leg);
+                    }
+                    pk_singles(0u, BANDS, path.steps);
+                    packet = true;
+                    break;
+                }
+//#else
+                let first = refract(path.leg.dir, path.leg.normal, n_prev, 1.0);
+//#endif
+                let fs = face_step(path.leg, first);
+                if (!fs.leaves) {
+                    path.leg = fs.leg;
+                    path.steps += 1u;
+                    continue;
+                }
+                bg_pos = exit_point(path.leg);
+                bg_dir = fs.dir;
                 break;
             }
+            var p = to_tex(leg_at(path.leg, 0u, 0.5 * len / P.step_mm));
 //#if ESS
             // Empty bricks are clear air: skip them, unless this sample is where the ray leaves a denser medium.
 //#if DISPERSIVE
@@ -276,7 +520,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
 //#else
             let air = abs(n_prev - 1.0) <= SAME_INDEX;
 //#endif
-            if (air) {
+            if (len == P.step_mm && air) {
                 let skip = empty_skip(path.leg, p, path.steps);
                 if (skip > 0u) {
                     path.leg.along += skip;
@@ -297,11 +541,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             let n_cur = ior[tp.i].x + (ior[tp.i + 1u].x - ior[tp.i].x) * tp.w;
             let at_interface = abs(n_cur - n_prev) > SAME_INDEX;
 //#endif
-            var g = vec3<f32>(0.0);
-            var have_g = false;
             if (at_interface) {
-                g = gradient(p);
-                have_g = true;
+                let g = gradient(p);
 //#if DISPERSIVE
                 // Refract every band of the bundle; if they disagree, split.
                 let first = refract(path.leg.dir, g, n_prev[0].x, n_cur[0].x);
@@ -318,6 +559,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                     for (var b = 0u; b < BANDS; b += 1u) {
                         pk_set_leg(b, path.leg);
                     }
+                    pk_end[0] = BANDS;
+                    pk_steps[0] = path.steps;
                     packet = true;
                     break;
                 }
@@ -331,26 +574,30 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                     path.steps += 1u;
                     continue;
                 }
+                // The step goes on along the new direction, as far as the volume reaches.
+                len = step_len(path.leg);
+                p = to_tex(leg_at(path.leg, 0u, 0.5 * len / P.step_mm));
             }
             n_prev = n_cur;
-            // refractive::finish_step: the layer of this step along the possibly new direction.
-            var f = 1.0;
+            // refractive::finish_step: the layer of this step (of len mm) along the possibly new direction.
+            var f = vec4<f32>(1.0);
 //#if SHADING
-            if (!have_g) {
-                g = gradient(p);
-            }
-            f = shading_factor(g, path.leg.dir);
+            f = vec4<f32>(shading_factor(gradient(p), path.leg.dir));
 //#endif
-            var tmax = 0.0;
+            var opaque = true;
             for (var j = 0u; j < BANDS4; j += 1u) {
-                var l = km_lookup(tp, j);
-                l.r *= f;
-                acc[j] = compose4(acc[j], l);
-                tmax = max(tmax, max_t4(acc[j].t, j));
+                var l: Layer4;
+                if (len == P.step_mm) {
+                    l = km_lookup(tp, j);
+                } else {
+                    l = partial_layer4(tp, j, len);
+                }
+                acc[j] = compose4(acc[j], shaded4(l, f));
+                opaque = opaque && opaque4(acc[j], j);
             }
             path.leg.along += 1u;
             path.steps += 1u;
-            if (tmax < P.min_transmittance) {
+            if (opaque) {
                 is_opaque = true;
                 break;
             }
@@ -360,11 +607,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (packet) {
         // refractive::march_packet, depth first without a stack: packets are taken from the lowest band up; a
         // packet that halves goes on as its lower half, and its upper half waits as pk_end / pk_steps at its first
-        // band until every band below it is done.
-        for (var b = 0u; b < BANDS; b += 1u) {
-            pk_end[b] = BANDS;
-            pk_steps[b] = path.steps;
-        }
+        // band until every band below it is done. A single band (and every band near a face) marches on its own,
+        // as refractive::march does for one band, faces included.
         var lo = 0u;
         var rgb_p = vec3<f32>(0.0);
         loop {
@@ -373,6 +617,90 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             }
             let hi = pk_end[lo];
             var steps = pk_steps[lo];
+            if (hi - lo == 1u) {
+                let j = lo / 4u;
+                let c = lo % 4u;
+                let mask = lane_mask(c);
+                var leg = pk_leg(lo);
+                var n_b = n_prev[j][c];
+                var end_pos = vec3<f32>(0.0);
+                var end_dir = leg.dir;
+                var opaque = false;
+                loop {
+                    if (steps >= P.max_steps) {
+                        end_pos = leg_at(leg, 0u, 0.0);
+                        end_dir = leg.dir;
+                        break;
+                    }
+                    var len = step_len(leg);
+                    if (len == 0.0) {
+                        let fs = face_step(leg, refract(leg.dir, leg.normal, n_b, 1.0));
+                        if (!fs.leaves) {
+                            leg = fs.leg;
+                            steps += 1u;
+                            continue;
+                        }
+                        end_pos = exit_point(leg);
+                        end_dir = fs.dir;
+                        break;
+                    }
+                    var p = to_tex(leg_at(leg, 0u, 0.5 * len / P.step_mm));
+//#if ESS
+                    if (len == P.step_mm && abs(n_b - 1.0) <= SAME_INDEX) {
+                        let skip = empty_skip(leg, p, steps);
+                        if (skip > 0u) {
+                            leg.along += skip;
+                            steps += skip;
+                            continue;
+                        }
+                    }
+//#endif
+                    let tp = locate(sample_volume(p));
+                    let n_cur = ior4(tp, j)[c];
+                    if (abs(n_cur - n_b) > SAME_INDEX) {
+                        let bent = bend(leg, refract(leg.dir, gradient(p), n_b, n_cur));
+                        leg = bent.leg;
+                        if (bent.reflected) {
+                            steps += 1u;
+                            continue;
+                        }
+                        len = step_len(leg);
+                        p = to_tex(leg_at(leg, 0u, 0.5 * len / P.step_mm));
+                    }
+                    n_b = n_cur;
+                    var f = vec4<f32>(1.0);
+//#if SHADING
+                    f = vec4<f32>(shading_factor(gradient(p), leg.dir));
+//#endif
+                    var l: Layer4;
+                    if (len == P.step_mm) {
+                        l = km_lookup(tp, j);
+                    } else {
+                        l = partial_layer4(tp, j, len);
+                    }
+                    let composed = compose4(acc[j], shaded4(l, f));
+                    acc[j].r = select(acc[j].r, composed.r, mask);
+                    acc[j].rb = select(acc[j].rb, composed.rb, mask);
+                    acc[j].t = select(acc[j].t, composed.t, mask);
+                    leg.along += 1u;
+                    steps += 1u;
+                    let done = acc[j].t * acc[j].t <= KM_TERMINATION_INFLUENCE * (1.0 - acc[j].rb);
+                    if (any(done & mask)) {
+                        opaque = true;
+                        break;
+                    }
+                }
+                n_prev[j] = select(n_prev[j], vec4<f32>(n_b), mask);
+                pk_set_leg(lo, leg);
+                if (opaque) {
+                    rgb_p += acc[j].r[c] * weight_rgb(lo);
+                } else {
+                    let r_g = background4(background_taps(end_pos, end_dir), j);
+                    rgb_p += over_background4(acc[j], r_g)[c] * weight_rgb(lo);
+                }
+                lo = hi;
+                continue;
+            }
             let leader = (lo + hi - 1u) / 2u;
             let j0 = lo / 4u;
             let j1 = (hi + 3u) / 4u;
@@ -382,7 +710,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 if (steps >= P.max_steps) {
                     break;
                 }
-                if (hi - lo > 1u && !shares_samples(lo, hi, leader, 0u)) {
+                if (near_a_face(lo, hi)) {
+                    pk_singles(lo, hi, steps);
+                    halved = true;
+                    break;
+                }
+                if (!shares_samples(lo, hi, leader, 0u)) {
                     let mid = lo + (hi - lo) / 2u;
                     pk_end[lo] = mid;
                     pk_steps[lo] = steps;
@@ -392,19 +725,19 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                     break;
                 }
                 let p = to_tex(pk_at(leader, 0u, 0.5));
-                if (!inside_unit_cube(p)) {
-                    break;
-                }
 //#if ESS
-                // Skip empty bricks only as far as the bands still share samples.
+                // Skip empty bricks only as far as the bands still share samples, and no band passes its face.
                 var air = true;
                 for (var j = j0; j < j1; j += 1u) {
                     let clear = abs(n_prev[j] - 1.0) <= vec4<f32>(SAME_INDEX);
                     air = air && all(select(vec4<bool>(true), clear, lane_in(j, lo, hi)));
                 }
                 if (air) {
-                    let skip = empty_skip(pk_leg(leader), p, steps);
-                    if (skip > 0u && (hi - lo == 1u || shares_samples(lo, hi, leader, skip))) {
+                    var skip = empty_skip(pk_leg(leader), p, steps);
+                    for (var b = lo; b < hi; b += 1u) {
+                        skip = min(skip, whole_steps_left(pk_leg(b)));
+                    }
+                    if (skip > 0u && shares_samples(lo, hi, leader, skip)) {
                         for (var b = lo; b < hi; b += 1u) {
                             pk_along[b] += skip;
                         }
@@ -429,7 +762,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                     g = gradient(p);
                 }
 //#endif
-                var tmax = 0.0;
+                var all_opaque = true;
                 for (var j = j0; j < j1; j += 1u) {
                     let in_range = lane_in(j, lo, hi);
                     let s0 = band_step(4u * j, in_range.x, n_prev[j].x, n_cur[j].x, g);
@@ -438,16 +771,16 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                     let s3 = band_step(4u * j + 3u, in_range.w, n_prev[j].w, n_cur[j].w, g);
                     let take = vec4<bool>(s0.take, s1.take, s2.take, s3.take);
                     let f = vec4<f32>(s0.f, s1.f, s2.f, s3.f);
-                    var l = km_lookup(tp, j);
-                    l.r *= f;
-                    let composed = compose4(acc[j], l);
+                    let composed = compose4(acc[j], shaded4(km_lookup(tp, j), f));
                     acc[j].r = select(acc[j].r, composed.r, take);
+                    acc[j].rb = select(acc[j].rb, composed.rb, take);
                     acc[j].t = select(acc[j].t, composed.t, take);
                     n_prev[j] = select(n_prev[j], n_cur[j], take);
-                    tmax = max(tmax, max_t4(select(vec4<f32>(0.0), acc[j].t, lane_in(j, lo, hi)), j));
+                    let done = acc[j].t * acc[j].t <= KM_TERMINATION_INFLUENCE * (1.0 - acc[j].rb);
+                    all_opaque = all_opaque && all(done | !in_range);
                 }
                 steps += 1u;
-                if (tmax < P.min_transmittance) {
+                if (all_opaque) {
                     opaque = true;
                     break;
                 }
@@ -464,11 +797,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 for (var b = lo; b < hi; b += 1u) {
                     let j = b / 4u;
                     let c = b % 4u;
-                    let r_b = background4(background_taps(pk_at(b, 0u, 0.0), pk_dir[b]), j)[c];
-                    let r = acc[j].r[c];
-                    let t = acc[j].t[c];
-                    let den = max((1.0 - r) + r * (1.0 - r_b), MIN_POSITIVE);
-                    rgb_p += clamp(r + t * t * r_b / den, 0.0, 1.0) * weight_rgb(b);
+                    let r_g = background4(background_taps(pk_at(b, 0u, 0.0), pk_dir[b]), j);
+                    rgb_p += over_background4(acc[j], r_g)[c] * weight_rgb(b);
                 }
             }
             lo = hi;
@@ -483,7 +813,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             rgb += to_rgb4(acc[j].r, j);
         }
     } else {
-        let bt = background_taps(leg_at(path.leg, 0u, 0.0), path.leg.dir);
+        let bt = background_taps(bg_pos, bg_dir);
         for (var j = 0u; j < BANDS4; j += 1u) {
             rgb += to_rgb4(over_background4(acc[j], background4(bt, j)), j);
         }

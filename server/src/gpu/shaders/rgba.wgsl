@@ -20,6 +20,19 @@ fn preint(front: f32, back: f32) -> vec4<f32> {
     return lo + (hi - lo) * wb;
 }
 
+// rgba::partial_segment: opacity corrected for a fraction of a step, associated colour scaled with it.
+fn partial_segment(seg: vec4<f32>, fraction: f32) -> vec4<f32> {
+    var corrected = 1.0;
+    if (seg.a < 1.0) {
+        corrected = 1.0 - exp(fraction * log(1.0 - seg.a));
+    }
+    var scale = fraction;
+    if (seg.a > 1e-6) {
+        scale = corrected / seg.a;
+    }
+    return vec4<f32>(seg.rgb * scale, corrected);
+}
+
 fn background_rgb(origin: vec3<f32>, dir: vec3<f32>) -> vec3<f32> {
     let hit = plane_hit(origin, dir);
     if (hit.z == 0.0) {
@@ -46,6 +59,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let t0 = hit.x;
         let dt = P.step_mm;
         let segments = segment_count(t0, hit.y);
+        let last_len = last_segment(t0, hit.y, segments);
         // The ray in texture space is affine in t: p(t) = a + b t.
         let a = to_tex(ray.o);
         let b = to_tex(ray.o + ray.d) - a;
@@ -69,12 +83,19 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 }
             }
 //#endif
-            let s_back = sample_volume(a + b * (t_front + dt));
-            let seg = preint(s_front, s_back);
+            var len = dt;
+            if (i + 1u == segments) {
+                len = last_len;
+            }
+            let s_back = sample_volume(a + b * (t_front + len));
+            var seg = preint(s_front, s_back);
+            if (len != dt) {
+                seg = partial_segment(seg, len / dt);
+            }
             if (any(seg > vec4<f32>(0.0))) {
                 var f = 1.0;
 //#if SHADING
-                f = shading_factor(gradient(a + b * (t_front + 0.5 * dt)), ray.d);
+                f = shading_factor(gradient(a + b * (t_front + 0.5 * len)), ray.d);
 //#endif
                 let weight = 1.0 - alpha;
                 colour += weight * f * seg.rgb;

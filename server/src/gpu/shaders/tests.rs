@@ -16,8 +16,8 @@ fn parse(v: &ShaderVariant) -> naga::Module {
 #[test]
 fn every_variant_parses_and_validates() {
     let all = ShaderVariant::all();
-    // RGBA: 2 unshaded + 6 shaded; per band count: KM 8, refractive 12, dispersive 12.
-    assert_eq!(all.len(), 8 + 4 * 32, "{} variants", all.len());
+    // RGBA: 2 unshaded + 6 shaded; per band count: KM 8, KM segments 8, refractive 12, dispersive 12.
+    assert_eq!(all.len(), 8 + 4 * 40, "{} variants", all.len());
     for v in &all {
         let module = parse(v);
         let src = source(v);
@@ -94,7 +94,8 @@ fn frame_params_layout_matches_wgsl() {
         ("min_spacing", offset_of!(FrameParams, min_spacing)),
         ("surface_gradient", offset_of!(FrameParams, surface_gradient)),
         ("opaque_alpha", offset_of!(FrameParams, opaque_alpha)),
-        ("min_transmittance", offset_of!(FrameParams, min_transmittance)),
+        ("km_exact", offset_of!(FrameParams, km_exact)),
+        ("seg_entries", offset_of!(FrameParams, seg_entries)),
         ("_pad1", offset_of!(FrameParams, _pad1)),
     ];
     assert_eq!(members.len(), rust.len());
@@ -230,7 +231,7 @@ fn binding_indices_are_unique_and_all_listed() {
     }
     // ALL is in index order and complete: every variant's bindings come from it.
     assert!(Binding::ALL.windows(2).all(|w| w[0].index() < w[1].index()));
-    assert_eq!(Binding::ALL.len(), Binding::EmptyBricks.index() as usize + 1);
+    assert_eq!(Binding::ALL.len(), Binding::KsTable.index() as usize + 1);
     for v in ShaderVariant::all() {
         let b = bindings(&v);
         for always in [
