@@ -16,10 +16,11 @@ use spectravol_shared::camera::Camera;
 use spectravol_shared::material::by_name;
 use spectravol_shared::material::map::MaterialMap;
 use spectravol_shared::metric::{diff_images, ImageDiff};
+use spectravol_shared::presets::Builtin;
 use spectravol_shared::render::background::BackgroundImage;
 use spectravol_shared::render::fixtures::Fixture;
 use spectravol_shared::render::scene::Gradients;
-use spectravol_shared::render::{render, Classification, RenderMode, Scene, SceneBuilder};
+use spectravol_shared::render::{render, Classification, KmSampling, RenderMode, Scene, SceneBuilder};
 use spectravol_shared::spectrum::WavelengthGrid;
 use spectravol_shared::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
 use spectravol_shared::volume::{phantom, Volume};
@@ -119,7 +120,7 @@ impl Head {
     }
 
     fn scene(&self, mode: RenderMode, size: u32, step: f32, grid: Arc<WavelengthGrid>, bg: Rgb<f32>) -> Res<Scene> {
-        self.scene_with(mode, size, step, grid, bg, true, 0.0)
+        self.scene_with(mode, size, step, grid, bg, true, 0.0, KmSampling::default())
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -132,10 +133,12 @@ impl Head {
         bg: Rgb<f32>,
         dispersive: bool,
         dispersion_tolerance: f32,
+        sampling: KmSampling,
     ) -> Res<Scene> {
         let camera = Fixture::Head.camera(&self.volume);
         let mut b = SceneBuilder::new(self.volume.clone(), camera, size, size);
         b.step = step;
+        b.km_sampling = sampling;
         b.dispersion_tolerance = dispersion_tolerance;
         b.gradients = self.gradients.clone();
         b.background = Arc::new(BackgroundImage::solid(spectravol_shared::color::Rgb::new(
@@ -198,14 +201,24 @@ fn main() -> Res<()> {
     let (gpu_size, cpu_size) = (512u32, 128u32);
     let bg = Rgb([0.02f32, 0.02, 0.02]);
     // (mode, name, dispersive, dispersion tolerance in voxels, timed at a quarter of the pixels).
+    let pre = KmSampling::Preintegrated;
     let modes = [
-        (RenderMode::Rgba, "RGBA".to_string(), false, 0.0, false),
+        (RenderMode::Rgba, "RGBA".to_string(), false, 0.0, false, pre),
         (
             RenderMode::Spectral,
-            "spectral, 31 bands".to_string(),
+            "spectral, 31 bands (pre-integrated segments, the default)".to_string(),
             false,
             0.0,
             false,
+            pre,
+        ),
+        (
+            RenderMode::Spectral,
+            "spectral, 31 bands, km_sampling point".to_string(),
+            false,
+            0.0,
+            false,
+            KmSampling::Point,
         ),
         (
             RenderMode::SpectralRefractive,
@@ -213,6 +226,7 @@ fn main() -> Res<()> {
             false,
             0.0,
             false,
+            pre,
         ),
         (
             RenderMode::SpectralRefractive,
@@ -223,6 +237,7 @@ fn main() -> Res<()> {
             true,
             DEFAULT_DISPERSION_TOLERANCE,
             false,
+            pre,
         ),
         (
             RenderMode::SpectralRefractive,
@@ -230,6 +245,7 @@ fn main() -> Res<()> {
             true,
             0.0,
             true,
+            pre,
         ),
     ];
     writeln!(
@@ -248,13 +264,22 @@ fn main() -> Res<()> {
     )?;
     writeln!(md, "|---|---|---:|---:|---:|---:|---:|")?;
     let mut base: Option<(f64, f64)> = None;
-    for (i, (mode, name, dispersive, tolerance, quarter)) in modes.iter().enumerate() {
+    for (i, (mode, name, dispersive, tolerance, quarter, sampling)) in modes.iter().enumerate() {
         // The exact dispersive mode is timed at a quarter of the pixels and scaled, to keep the run short.
         let refr = *quarter;
         let (size, scale) = if refr { (gpu_size / 2, 4.0) } else { (gpu_size, 1.0) };
-        let scene = head.scene_with(*mode, size, 0.5, grid31.clone(), bg, *dispersive, *tolerance)?;
+        let scene = head.scene_with(*mode, size, 0.5, grid31.clone(), bg, *dispersive, *tolerance, *sampling)?;
         let gpu = time_gpu(&mut r, &scene, 1)? * scale;
-        let small = head.scene_with(*mode, cpu_size, 0.5, grid31.clone(), bg, *dispersive, *tolerance)?;
+        let small = head.scene_with(
+            *mode,
+            cpu_size,
+            0.5,
+            grid31.clone(),
+            bg,
+            *dispersive,
+            *tolerance,
+            *sampling,
+        )?;
         let cpu = time_cpu(&small, 1) * f64::from((gpu_size / cpu_size).pow(2));
         let (bg_gpu, bg_cpu) = *base.get_or_insert((gpu, cpu));
         let name = if refr {
@@ -339,6 +364,8 @@ fn main() -> Res<()> {
             p.label, p.ms, p.diff.mean, p.diff.p99, p.diff.max
         )?;
     }
+    km_sampling_speed_vs_error(&mut r, &mut md)?;
+    eprintln!("KM sampling series done at {:.0} s", t_start.elapsed().as_secs_f64());
     dispersion_speed_vs_error(&mut r, &mut md, &mut points)?;
     eprintln!("dispersion series done at {:.0} s", t_start.elapsed().as_secs_f64());
     writeln!(md, "\nTotal bench time {:.0} s.", t_start.elapsed().as_secs_f64())?;
@@ -346,6 +373,65 @@ fn main() -> Res<()> {
     std::fs::write(format!("{out_dir}/benchmarks.md"), &md)?;
     plot(&points).save(format!("{out_dir}/speed-vs-error.png"))?;
     println!("{md}");
+    Ok(())
+}
+
+/// Point-sampled against pre-integrated Kubelka-Munk layers at the usual steps, against a fine point-sampled CPU
+/// reference (step 1/32): on the refractive cube, whose walls are materials 0.008 wide in value (thin shells that
+/// point samples hit or miss: speckle and rings), and on the head phantom, whose material map is smooth.
+fn km_sampling_speed_vs_error(r: &mut GpuRenderer, md: &mut String) -> Res<()> {
+    let (n, size) = (128u32, 128u32);
+    let grid = Arc::new(WavelengthGrid::visible(31)?);
+    writeln!(
+        md,
+        "\n### Speed against error (Kubelka-Munk sampling)\n\n{n}^3 copies of the built-ins at {size}x{size}, 31 \
+         bands, spectral mode with the built-in's materials, shading, background and camera; error = CIEDE2000 \
+         against the CPU reference with point samples at step 1/32. `km_sampling` `preintegrated` (the default) \
+         against `point`; `paper` composition costs the same as `exact`. Before/after pictures: \
+         `docs/images/km-sampling-*.png`.\n"
+    )?;
+    writeln!(
+        md,
+        "| dataset | step | km_sampling | GPU ms | CPU ms | mean | p99 | max |"
+    )?;
+    writeln!(md, "|---|---:|---|---:|---:|---:|---:|---:|")?;
+    for (id, preset) in [(4u64, Builtin::RefractiveCube), (5, Builtin::Head)] {
+        let volume = Arc::new(preset.generate_small(n)?);
+        let classification = Classification::Spectral {
+            map: preset.material_map(&volume, &grid, false)?,
+            grid: grid.clone(),
+        };
+        let scene = |step: f32, sampling: KmSampling| -> Res<Scene> {
+            let mut b = SceneBuilder::new(volume.clone(), preset.camera(&volume), size, size);
+            b.background = Arc::new(BackgroundImage::from_pattern(preset.background()));
+            b.step = step;
+            b.km_sampling = sampling;
+            b.max_steps = 16384;
+            Ok(b.build(&classification)?)
+        };
+        let reference = render(&scene(1.0 / 32.0, KmSampling::Point)?);
+        for step in [0.5f32, 1.0] {
+            for sampling in [KmSampling::Point, KmSampling::Preintegrated] {
+                let s = scene(step, sampling)?;
+                let img = r.render_scene(&s, id)?.to_rgb_image()?;
+                let diff = diff_images(&reference.srgb8, &img)?;
+                let gpu = time_gpu(r, &s, id)?;
+                let cpu = time_cpu(&s, 1);
+                writeln!(
+                    md,
+                    "| {} | {step} | {} | {gpu:.1} | {cpu:.1} | {:.3} | {:.3} | {:.3} |",
+                    preset.name(),
+                    match sampling {
+                        KmSampling::Point => "point",
+                        KmSampling::Preintegrated => "preintegrated",
+                    },
+                    diff.mean,
+                    diff.p99,
+                    diff.max
+                )?;
+            }
+        }
+    }
     Ok(())
 }
 
@@ -367,6 +453,7 @@ fn dispersion_speed_vs_error(r: &mut GpuRenderer, md: &mut String, points: &mut 
             white,
             true,
             tolerance,
+            KmSampling::Point,
         )
     };
     let exact_scene = scene(0.0)?;

@@ -42,6 +42,20 @@ fn variants_contain_only_their_code() {
         assert_eq!(src.contains("fn shares_samples("), dispersive, "{}", v.label());
         assert_eq!(src.contains("grad_tex"), v.uses_gradient_texture(), "{}", v.label());
         assert_eq!(src.contains("fn gradient("), v.needs_gradient(), "{}", v.label());
+        let segments = matches!(v.mode, ShaderMode::KmSegments { .. });
+        assert_eq!(src.contains("fn seg_lookup("), segments, "{}", v.label());
+        assert_eq!(
+            src.contains("km_table"),
+            !segments && v.mode != ShaderMode::Rgba,
+            "{}",
+            v.label()
+        );
+        assert_eq!(
+            src.contains("fn partial_layer4("),
+            v.mode != ShaderMode::Rgba,
+            "{}",
+            v.label()
+        );
         assert!(!src.contains("//#"), "{}: unprocessed directive", v.label());
     }
 }
