@@ -8,7 +8,7 @@
 
 use glam::{UVec3, Vec3};
 
-use crate::volume::{MinMaxGrid, Volume};
+use crate::volume::{fast_floor, MinMaxGrid, Volume};
 
 /// The entries `first..=last` of a table of `entries` entries that linearly interpolated samples with values in
 /// `[lo, hi]` (normalised) can touch.
@@ -70,7 +70,9 @@ impl EmptySpaceGrid {
             return None;
         }
         let dims = Vec3::new(self.dims[0] as f32, self.dims[1] as f32, self.dims[2] as f32);
-        let voxel = (p * dims).floor().max(Vec3::ZERO);
+        let q = p * dims;
+        let floor = Vec3::new(fast_floor(q.x), fast_floor(q.y), fast_floor(q.z));
+        let voxel = floor.max(Vec3::ZERO);
         let b = (voxel / self.brick as f32)
             .as_uvec3()
             .min(UVec3::from(self.bricks) - UVec3::ONE);

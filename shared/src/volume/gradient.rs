@@ -207,8 +207,7 @@ impl GradientVolume {
     }
     /// Trilinear sample at normalised texture coordinates, clamp-to-edge.
     pub fn sample(&self, p_texture: Vec3) -> Vec3 {
-        let (nx, ny) = (self.dims[0] as usize, self.dims[1] as usize);
-        trilinear(self.dims, p_texture, |i, j, k| self.data[i + nx * (j + ny * k)])
+        trilinear(self.dims, p_texture, |i| self.data[i])
     }
 }
 

@@ -194,9 +194,11 @@ impl Volume {
 
     /// Trilinear sample at normalised texture coordinates with clamp-to-edge, as GPU linear filtering does.
     pub fn sample(&self, p_texture: Vec3) -> f32 {
-        trilinear(self.dims, p_texture, |i, j, k| {
-            self.data.normalised(self.index(i, j, k))
-        })
+        // One match per sample, not per texel.
+        match &*self.data {
+            VoxelData::U8(v) => trilinear(self.dims, p_texture, |i| f32::from(v[i]) * (1.0 / 255.0)),
+            VoxelData::U16(v) => trilinear(self.dims, p_texture, |i| f32::from(v[i]) * (1.0 / 65535.0)),
+        }
     }
 }
 
@@ -207,35 +209,56 @@ pub(crate) fn voxel_count(dims: [u32; 3]) -> Option<usize> {
         .checked_mul(dims[2] as usize)
 }
 
+/// `x.floor()` without a libm call (x86-64's baseline has no rounding instruction, and `floorf` dominated profiles):
+/// exact for every f32, since beyond 2^23 every f32 is an integer and the library floor is taken there.
+#[inline(always)]
+pub(crate) fn fast_floor(x: f32) -> f32 {
+    if x.abs() < 8_388_608.0 {
+        let t = x as i32 as f32;
+        if t > x {
+            t - 1.0
+        } else {
+            t
+        }
+    } else {
+        x.floor()
+    }
+}
+
 /// Per axis: the two clamped texel indices and the weight of the second, for texture coordinate `t` on `n` texels.
-#[inline]
+#[inline(always)]
 fn axis_taps(t: f32, n: u32) -> (usize, usize, f32) {
     let u = t * n as f32 - 0.5;
     // NaN coordinates sample texel 0 rather than propagating through the index arithmetic.
     let u = if u.is_nan() { 0.0 } else { u };
-    let f = u.floor();
+    let f = fast_floor(u);
     let w = u - f;
-    let last = i64::from(n) - 1;
-    let i0 = (f as i64).clamp(0, last) as usize;
-    let i1 = (f as i64 + 1).clamp(0, last) as usize;
+    let last = n as f32 - 1.0;
+    // Clamped in f32 (exact for these integers), then converted: the same indices as clamping the integer.
+    let i0 = f.clamp(0.0, last) as usize;
+    let i1 = (f + 1.0).clamp(0.0, last) as usize;
     (i0, i1, w)
 }
 
-/// Trilinear filter over a texel accessor (x fastest), clamp-to-edge.
-#[inline]
+/// Trilinear filter over texels addressed by linear index (x fastest), clamp-to-edge: the eight indices come from
+/// four row bases, and the arithmetic is `a (1 - w) + b w` in x, then y, then z (what the GPU mirrors).
+#[inline(always)]
 pub(crate) fn trilinear<T, F>(dims: [u32; 3], p: Vec3, fetch: F) -> T
 where
     T: Copy + std::ops::Mul<f32, Output = T> + std::ops::Add<Output = T>,
-    F: Fn(usize, usize, usize) -> T,
+    F: Fn(usize) -> T,
 {
     let (x0, x1, wx) = axis_taps(p.x, dims[0]);
     let (y0, y1, wy) = axis_taps(p.y, dims[1]);
     let (z0, z1, wz) = axis_taps(p.z, dims[2]);
+    let (nx, ny) = (dims[0] as usize, dims[1] as usize);
+    let (r00, r10) = (nx * (y0 + ny * z0), nx * (y1 + ny * z0));
+    let (r01, r11) = (nx * (y0 + ny * z1), nx * (y1 + ny * z1));
     let lerp = |a: T, b: T, w: f32| a * (1.0 - w) + b * w;
-    let c00 = lerp(fetch(x0, y0, z0), fetch(x1, y0, z0), wx);
-    let c10 = lerp(fetch(x0, y1, z0), fetch(x1, y1, z0), wx);
-    let c01 = lerp(fetch(x0, y0, z1), fetch(x1, y0, z1), wx);
-    let c11 = lerp(fetch(x0, y1, z1), fetch(x1, y1, z1), wx);
+    let c00 = lerp(fetch(r00 + x0), fetch(r00 + x1), wx);
+    let c10 = lerp(fetch(r10 + x0), fetch(r10 + x1), wx);
+    let c01 = lerp(fetch(r01 + x0), fetch(r01 + x1), wx);
+    let c11 = lerp(fetch(r11 + x0), fetch(r11 + x1), wx);
     lerp(lerp(c00, c10, wy), lerp(c01, c11, wy), wz)
 }
 
@@ -343,6 +366,26 @@ pub fn brick_min_max(volume: &Volume, brick: u32) -> Result<MinMaxGrid, VolumeEr
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn fast_floor_is_floor() {
+        let mut x = 0x1234_5678u32;
+        let specials = [0.0f32, -0.0, 0.5, -0.5, 1.0, -1.0, 0.999_999_9, -0.999_999_9, 8_388_607.5, -8_388_607.5, 8_388_608.0, 1e9, -1e9, 3e38, -3e38, f32::INFINITY, f32::NEG_INFINITY, f32::MIN_POSITIVE, -f32::MIN_POSITIVE];
+        for v in specials {
+            // Equal as numbers (-0 may come out as +0, which indexes and weighs alike).
+            assert_eq!(super::fast_floor(v), v.floor(), "{v}");
+        }
+        for _ in 0..200_000 {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            let v = f32::from_bits(x);
+            if v.is_finite() {
+                assert_eq!(super::fast_floor(v), v.floor(), "{v}");
+            }
+        }
+    }
+
+
     use super::*;
 
     fn ramp(dims: [u32; 3], spacing: [f32; 3]) -> Volume {

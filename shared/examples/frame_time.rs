@@ -1,0 +1,45 @@
+//! CPU frame time of the built-in head phantom (256x256x225) for profiling:
+//! `cargo run --release -p spectravol-shared --example frame_time -- [rgba|spectral|point] [SIZE] [FRAMES] [precomputed]`
+//! Prints one line per frame; run it under `perf record` or `valgrind --tool=callgrind` to see where time goes.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use spectravol_shared::presets::Builtin;
+use spectravol_shared::render::background::BackgroundImage;
+use spectravol_shared::render::scene::Gradients;
+use spectravol_shared::render::{render, Classification, KmSampling, SceneBuilder};
+use spectravol_shared::spectrum::WavelengthGrid;
+use spectravol_shared::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let mut args = std::env::args().skip(1);
+    let mode = args.next().unwrap_or_else(|| "rgba".into());
+    let size: u32 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(512);
+    let frames: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(3);
+    let precomputed = args.next().is_some_and(|s| s == "precomputed");
+    let preset = Builtin::Head;
+    let volume = Arc::new(preset.generate()?);
+    let grid = Arc::new(WavelengthGrid::paper());
+    let classification = match mode.as_str() {
+        "rgba" => Classification::Rgba(preset.transfer_function(&volume)),
+        _ => Classification::Spectral {
+            map: preset.material_map(&volume, &grid, false)?,
+            grid,
+        },
+    };
+    let mut b = SceneBuilder::new(volume.clone(), preset.camera(&volume), size, size);
+    b.background = Arc::new(BackgroundImage::from_pattern(preset.background()));
+    b.km_sampling = if mode == "point" { KmSampling::Point } else { KmSampling::Preintegrated };
+    if precomputed {
+        let g = GradientVolume::compute(&volume, GradientOperator::CentralDifference, Smoothing::Binomial);
+        b.gradients = Gradients::Precomputed(Arc::new(g));
+    }
+    let scene = b.build(&classification)?;
+    for i in 0..frames {
+        let t = Instant::now();
+        let f = render(&scene);
+        println!("frame {i}: {:.1} ms ({} px)", t.elapsed().as_secs_f64() * 1e3, f.linear.len());
+    }
+    Ok(())
+}
