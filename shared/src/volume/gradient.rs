@@ -117,6 +117,10 @@ pub fn gradient_at(volume: &Volume, p_texture: Vec3, op: GradientOperator) -> Ve
     let d = volume.dims();
     let s = volume.spacing();
     let h = Vec3::new(1.0 / d[0] as f32, 1.0 / d[1] as f32, 1.0 / d[2] as f32);
+    if op == GradientOperator::CentralDifference {
+        let d = volume.central_differences(p_texture, h);
+        return Vec3::new(d[0] / (2.0 * s[0]), d[1] / (2.0 * s[1]), d[2] / (2.0 * s[2]));
+    }
     let mut g = [0.0f32; 3];
     for a in 0..3 {
         let ea = Vec3::from_array(AXES[a].map(|v| v as f32)) * h;
@@ -248,6 +252,37 @@ fn binomial_smooth(volume: &Volume) -> Vec<f32> {
         std::mem::swap(&mut a, &mut b);
     }
     a
+}
+
+#[cfg(test)]
+mod fused_tests {
+    use super::*;
+
+    /// The fused central difference gives exactly the six separate samples' result.
+    #[test]
+    fn central_differences_are_bit_for_bit_the_separate_samples() {
+        let v = crate::volume::phantom::shepp_logan_3d([23, 19, 17]).unwrap();
+        let d = v.dims();
+        let s = v.spacing();
+        let h = Vec3::new(1.0 / d[0] as f32, 1.0 / d[1] as f32, 1.0 / d[2] as f32);
+        let mut x = 0x9e37_79b9u32;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            (x as f32 / u32::MAX as f32) * 1.2 - 0.1
+        };
+        for _ in 0..5000 {
+            let p = Vec3::new(next(), next(), next());
+            let mut want = [0.0f32; 3];
+            for (a, w) in want.iter_mut().enumerate() {
+                let ea = Vec3::from_array(AXES[a].map(|v| v as f32)) * h;
+                *w = (v.sample(p + ea) - v.sample(p - ea)) / (2.0 * s[a]);
+            }
+            let got = gradient_at(&v, p, GradientOperator::CentralDifference);
+            assert_eq!(got.to_array().map(f32::to_bits), want.map(f32::to_bits), "{p}");
+        }
+    }
 }
 
 #[cfg(test)]

@@ -165,6 +165,16 @@ impl Volume {
         i + self.dims[0] as usize * (j + self.dims[1] as usize * k)
     }
 
+    /// The central difference of trilinear samples one texel either side along each axis, `sample(p + h_a e_a) -
+    /// sample(p - h_a e_a)` per axis (unscaled), bit for bit what six [`Volume::sample`] calls give: the axes a
+    /// pair does not move along share their taps, and the voxel type is matched once.
+    pub(crate) fn central_differences(&self, p: Vec3, h: Vec3) -> [f32; 3] {
+        match &*self.data {
+            VoxelData::U8(v) => central_differences(self.dims, p, h, |i| f32::from(v[i]) * (1.0 / 255.0)),
+            VoxelData::U16(v) => central_differences(self.dims, p, h, |i| f32::from(v[i]) * (1.0 / 65535.0)),
+        }
+    }
+
     /// Normalised value of voxel `(i, j, k)`; indices beyond the volume clamp to the edge.
     pub fn normalised_at(&self, i: u32, j: u32, k: u32) -> f32 {
         let i = i.min(self.dims[0] - 1) as usize;
@@ -240,6 +250,26 @@ fn axis_taps(t: f32, n: u32) -> (usize, usize, f32) {
     (i0, i1, w)
 }
 
+/// The taps of texture coordinate `p` on every axis.
+#[inline(always)]
+pub(crate) fn taps3(dims: [u32; 3], p: Vec3) -> [(usize, usize, f32); 3] {
+    [axis_taps(p.x, dims[0]), axis_taps(p.y, dims[1]), axis_taps(p.z, dims[2])]
+}
+
+/// See [`Volume::central_differences`].
+#[inline(always)]
+fn central_differences(dims: [u32; 3], p: Vec3, h: Vec3, fetch: impl Fn(usize) -> f32 + Copy) -> [f32; 3] {
+    let base = taps3(dims, p);
+    let mut out = [0.0f32; 3];
+    for (a, o) in out.iter_mut().enumerate() {
+        let (mut plus, mut minus) = (base, base);
+        plus[a] = axis_taps(p[a] + h[a], dims[a]);
+        minus[a] = axis_taps(p[a] - h[a], dims[a]);
+        *o = trilinear_taps(dims, plus, fetch) - trilinear_taps(dims, minus, fetch);
+    }
+    out
+}
+
 /// Trilinear filter over texels addressed by linear index (x fastest), clamp-to-edge: the eight indices come from
 /// four row bases, and the arithmetic is `a (1 - w) + b w` in x, then y, then z (what the GPU mirrors).
 #[inline(always)]
@@ -248,9 +278,17 @@ where
     T: Copy + std::ops::Mul<f32, Output = T> + std::ops::Add<Output = T>,
     F: Fn(usize) -> T,
 {
-    let (x0, x1, wx) = axis_taps(p.x, dims[0]);
-    let (y0, y1, wy) = axis_taps(p.y, dims[1]);
-    let (z0, z1, wz) = axis_taps(p.z, dims[2]);
+    trilinear_taps(dims, taps3(dims, p), fetch)
+}
+
+/// [`trilinear`] with the taps given (samples that share an axis's coordinate share its taps, bit for bit).
+#[inline(always)]
+pub(crate) fn trilinear_taps<T, F>(dims: [u32; 3], taps: [(usize, usize, f32); 3], fetch: F) -> T
+where
+    T: Copy + std::ops::Mul<f32, Output = T> + std::ops::Add<Output = T>,
+    F: Fn(usize) -> T,
+{
+    let [(x0, x1, wx), (y0, y1, wy), (z0, z1, wz)] = taps;
     let (nx, ny) = (dims[0] as usize, dims[1] as usize);
     let (r00, r10) = (nx * (y0 + ny * z0), nx * (y1 + ny * z0));
     let (r01, r11) = (nx * (y0 + ny * z1), nx * (y1 + ny * z1));
