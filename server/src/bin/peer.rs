@@ -1,0 +1,372 @@
+//! Peer benchmark: our renderers against VTK's CPU ray caster (`vtkFixedPointVolumeRayCastMapper`, VTK from PyPI)
+//! in one run, on the same volume, transfer function, step, size, view and shading.
+//!
+//! `cargo run --profile test -p spectravol-server --bin peer [-- OUT_DIR]` runs `scripts/peer-setup` (a venv with
+//! VTK under target/peer-venv), renders each case with our CPU renderer, our GPU path (the adapter wgpu finds;
+//! lavapipe on machines without a GPU) and VTK (`bench/peer/vtk_render.py`), prints a markdown table headed by the
+//! devices and writes it to OUT_DIR/peer.md (default docs/) with side-by-side pictures in OUT_DIR/images/.
+//!
+//! Matching: VTK gets our volume as raw voxels with our spacing and voxel-centre placement, our transfer function
+//! in stored units (through `--value-range`), opacity per unit length min(spacing) (our alpha is per step of one
+//! smallest spacing, and both correct for the step the same way), sample distance = our step in mm, our camera
+//! (eye, target, up, vertical field of view), one ray per pixel, no auto-adjustment, and shading with our ambient
+//! and diffuse factors from a headlight (no specular). The rules and their known differences are spelled out at the
+//! top of bench/peer/vtk_render.py.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Arc;
+use std::time::Instant;
+
+use spectravol_server::formats::nifti::read_nifti;
+use spectravol_server::formats::ReadLimits;
+use spectravol_server::gpu::{variant_for, GpuConfig, GpuRenderer};
+use spectravol_shared::camera::{Camera, Projection};
+use spectravol_shared::color::Rgb;
+use spectravol_shared::presets::Builtin;
+use spectravol_shared::render::background::BackgroundImage;
+use spectravol_shared::render::scene::Gradients;
+use spectravol_shared::render::shading::Shading;
+use spectravol_shared::render::{render, Classification, KmSampling, Scene, SceneBuilder};
+use spectravol_shared::spectrum::WavelengthGrid;
+use spectravol_shared::transfer::{RgbaTransferFunction, TransferPoint};
+use spectravol_shared::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
+use spectravol_shared::volume::{Volume, VoxelData};
+
+type Res<T> = Result<T, Box<dyn std::error::Error>>;
+
+const FRAMES: usize = 3;
+const SIZE: u32 = 512;
+const STEP: f32 = 0.5;
+const CH2: &str = "/usr/share/mricron/templates/ch2.nii.gz";
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn time_cpu(scene: &Scene) -> (f64, image::RgbImage) {
+    let frame = render(scene);
+    let ms = median(
+        (0..FRAMES)
+            .map(|_| {
+                let t = Instant::now();
+                let _ = render(scene);
+                t.elapsed().as_secs_f64() * 1e3
+            })
+            .collect(),
+    );
+    (ms, frame.srgb8)
+}
+
+fn time_gpu(r: &mut GpuRenderer, scene: &Scene, id: u64) -> Res<(f64, image::RgbImage)> {
+    let img = r.render_scene(scene, id)?.to_rgb_image()?;
+    let mut t = Vec::new();
+    for _ in 0..FRAMES {
+        let t0 = Instant::now();
+        r.render_scene(scene, id)?;
+        t.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok((median(t), img))
+}
+
+/// One dataset of the comparison.
+struct Case {
+    name: &'static str,
+    volume: Arc<Volume>,
+    tf: RgbaTransferFunction,
+    camera: Camera,
+    background: Rgb,
+    /// The spectral rows' classification, when the dataset has materials.
+    spectral: Option<Classification>,
+}
+
+fn cases() -> Res<Vec<Case>> {
+    let mut out = Vec::new();
+    let head = Builtin::Head;
+    let volume = Arc::new(head.generate()?);
+    let grid = Arc::new(WavelengthGrid::paper());
+    out.push(Case {
+        name: "head phantom 256x256x225 u16",
+        tf: head.transfer_function(&volume),
+        camera: head.camera(&volume),
+        background: Rgb::new(0.02, 0.02, 0.02),
+        spectral: Some(Classification::Spectral {
+            map: head.material_map(&volume, &grid, false)?,
+            grid,
+        }),
+        volume,
+    });
+    match std::fs::read(CH2) {
+        Ok(bytes) => {
+            let file = read_nifti(&bytes, &ReadLimits::default())?;
+            let [lo, hi] = file.value_range;
+            let volume = Arc::new(Volume::new(file.dims, file.spacing, file.voxels, (lo, hi))?);
+            // A T1 head: background clear, skin faint, brain and white matter brighter.
+            let d = |f: f64| lo + f * (hi - lo);
+            let p = |v: f64, rgb: [f64; 3], alpha: f64| TransferPoint {
+                value: v,
+                rgb: Rgb::new(rgb[0], rgb[1], rgb[2]),
+                alpha,
+            };
+            let tf = RgbaTransferFunction::new(vec![
+                p(d(0.0), [0.0, 0.0, 0.0], 0.0),
+                p(d(0.15), [0.0, 0.0, 0.0], 0.0),
+                p(d(0.3), [0.8, 0.5, 0.4], 0.03),
+                p(d(0.6), [0.95, 0.85, 0.75], 0.08),
+                p(d(1.0), [1.0, 1.0, 0.95], 0.15),
+            ])?;
+            let side = volume.extent().max_element();
+            let camera = Camera::orbit(
+                35.0,
+                20.0,
+                2.2 * side,
+                glam::Vec3::ZERO,
+                Projection::Perspective { fov_y_deg: 30.0 },
+            )?;
+            out.push(Case {
+                name: "ch2 T1 MRI 181x217x181 u8 (mricron-data)",
+                volume,
+                tf,
+                camera,
+                background: Rgb::new(0.02, 0.02, 0.02),
+                spectral: None,
+            });
+        }
+        Err(e) => eprintln!("peer: {CH2} not readable ({e}); install mricron-data for the real scan"),
+    }
+    Ok(out)
+}
+
+fn scene(case: &Case, classification: &Classification, gradients: &Gradients, sampling: KmSampling) -> Res<Scene> {
+    let mut b = SceneBuilder::new(case.volume.clone(), case.camera, SIZE, SIZE);
+    b.step = STEP;
+    b.background = Arc::new(BackgroundImage::solid(case.background));
+    b.shading = Some(Shading::default());
+    b.gradients = gradients.clone();
+    b.km_sampling = sampling;
+    Ok(b.build(classification)?)
+}
+
+/// The venv's python, from `scripts/peer-setup` (which creates it on first use).
+fn peer_python(repo: &Path) -> Res<PathBuf> {
+    let out = Command::new(repo.join("scripts/peer-setup"))
+        .current_dir(repo)
+        .output()?;
+    if !out.status.success() {
+        return Err(format!("scripts/peer-setup failed: {}", String::from_utf8_lossy(&out.stderr)).into());
+    }
+    let stdout = String::from_utf8(out.stdout)?;
+    let last = stdout.lines().last().ok_or("scripts/peer-setup printed nothing")?;
+    Ok(PathBuf::from(last.trim()))
+}
+
+struct VtkResult {
+    ms: f64,
+    version: String,
+    threads: u64,
+}
+
+fn run_vtk(python: &Path, repo: &Path, case: &Case, work: &Path, png: &Path) -> Res<VtkResult> {
+    let raw = work.join("volume.raw");
+    let dtype = match case.volume.data() {
+        VoxelData::U8(v) => {
+            std::fs::write(&raw, v.as_slice())?;
+            "u8"
+        }
+        VoxelData::U16(v) => {
+            let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+            std::fs::write(&raw, bytes)?;
+            "u16"
+        }
+    };
+    let tf: Vec<serde_json::Value> = case
+        .tf
+        .points()
+        .iter()
+        .map(|p| serde_json::json!({"value": p.value, "rgb": [p.rgb.r, p.rgb.g, p.rgb.b], "alpha": p.alpha}))
+        .collect();
+    let tf_path = work.join("tf.json");
+    std::fs::write(&tf_path, serde_json::to_string(&tf)?)?;
+    let [dx, dy, dz] = case.volume.dims();
+    let [sx, sy, sz] = case.volume.spacing();
+    let (lo, hi) = case.volume.value_range();
+    let eye = case.camera.eye() - case.camera.target();
+    let distance = eye.length();
+    let elevation = (eye.y / distance).asin().to_degrees();
+    let azimuth = eye.x.atan2(eye.z).to_degrees();
+    let fov = match case.camera.projection() {
+        Projection::Perspective { fov_y_deg } => fov_y_deg,
+        Projection::Orthographic { .. } => return Err("the peer bench uses perspective cameras".into()),
+    };
+    let shading = Shading::default();
+    let bg = case.background;
+    let out = Command::new(python)
+        .arg(repo.join("bench/peer/vtk_render.py"))
+        .args(["--raw", &raw.to_string_lossy()])
+        .args(["--dims", &format!("{dx},{dy},{dz}")])
+        .args(["--dtype", dtype])
+        .args(["--spacing", &format!("{sx},{sy},{sz}")])
+        .args(["--value-range", &format!("{lo},{hi}")])
+        .args(["--tf", &tf_path.to_string_lossy()])
+        .args(["--step", &STEP.to_string()])
+        .args(["--width", &SIZE.to_string(), "--height", &SIZE.to_string()])
+        .args(["--azimuth", &azimuth.to_string(), "--elevation", &elevation.to_string()])
+        .args(["--distance", &distance.to_string(), "--fov", &fov.to_string()])
+        .args(["--shade", "on"])
+        .args([
+            "--ambient",
+            &shading.ambient.to_string(),
+            "--diffuse",
+            &shading.diffuse.to_string(),
+        ])
+        .args(["--background", &format!("{},{},{}", bg.r, bg.g, bg.b)])
+        .args(["--frames", &FRAMES.to_string()])
+        .args(["--out", &png.to_string_lossy(), "--encode-srgb"])
+        .output()?;
+    if !out.status.success() {
+        return Err(format!("vtk_render.py failed: {}", String::from_utf8_lossy(&out.stderr)).into());
+    }
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)?;
+    Ok(VtkResult {
+        ms: v["median_ms"].as_f64().ok_or("vtk_render.py: no median_ms")?,
+        version: v["vtk_version"].as_str().unwrap_or("?").to_string(),
+        threads: v["threads"].as_u64().unwrap_or(0),
+    })
+}
+
+fn side_by_side(images: &[&image::RgbImage]) -> image::RgbImage {
+    let w: u32 = images.iter().map(|i| i.width()).sum();
+    let h = images.iter().map(|i| i.height()).max().unwrap_or(0);
+    let mut out = image::RgbImage::new(w, h);
+    let mut x = 0;
+    for img in images {
+        image::imageops::replace(&mut out, *img, i64::from(x), 0);
+        x += img.width();
+    }
+    out
+}
+
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into())
+}
+
+fn main() -> Res<()> {
+    let out_dir = PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "docs".into()));
+    let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let work = repo.join("target/peer");
+    std::fs::create_dir_all(&work)?;
+    std::fs::create_dir_all(out_dir.join("images"))?;
+    let python = peer_python(&repo)?;
+    let mut r = GpuRenderer::new(&GpuConfig::from_env())?;
+    let info = r.context().adapter_info().clone();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut md = String::new();
+    let mut vtk_version = String::new();
+    let mut rows = String::new();
+    for (id, case) in cases()?.iter().enumerate() {
+        let id = id as u64 + 10;
+        let rgba = Classification::Rgba(case.tf.clone());
+        let on_the_fly = Gradients::OnTheFly(GradientOperator::CentralDifference);
+        let precomputed = Gradients::Precomputed(Arc::new(GradientVolume::compute(
+            &case.volume,
+            GradientOperator::CentralDifference,
+            Smoothing::Binomial,
+        )));
+        let stem = case.name.split_whitespace().next().unwrap_or("case").to_string();
+        let vtk_png = work.join(format!("{stem}-vtk.png"));
+        let vtk = run_vtk(&python, &repo, case, &work, &vtk_png)?;
+        vtk_version = format!("VTK {} ({} threads)", vtk.version, vtk.threads);
+        eprintln!("{}: VTK {:.0} ms", case.name, vtk.ms);
+        let mut row = |what: String, variant: String, ms: f64| -> Res<()> {
+            writeln!(
+                rows,
+                "| {} | {what} | `{variant}` | {ms:.0} | {:.2} |",
+                case.name,
+                ms / vtk.ms
+            )?;
+            Ok(())
+        };
+        row(
+            "VTK vtkFixedPointVolumeRayCastMapper, RGBA shaded".into(),
+            "-".into(),
+            vtk.ms,
+        )?;
+        let mut ours_png = None;
+        for (label, gradients) in [
+            ("on-the-fly gradients (API default)", &on_the_fly),
+            ("precomputed gradients", &precomputed),
+        ] {
+            let s = scene(case, &rgba, gradients, KmSampling::default())?;
+            let (cpu_ms, cpu_img) = time_cpu(&s);
+            row(format!("ours, CPU, RGBA shaded, {label}"), "cpu".into(), cpu_ms)?;
+            let (gpu_ms, _) = time_gpu(&mut r, &s, id)?;
+            row(
+                format!("ours, GPU ({}), RGBA shaded, {label}", info.name),
+                variant_for(&s).label(),
+                gpu_ms,
+            )?;
+            eprintln!("{} {label}: CPU {cpu_ms:.0} ms, GPU {gpu_ms:.0} ms", case.name);
+            ours_png.get_or_insert(cpu_img);
+        }
+        if let Some(spectral) = &case.spectral {
+            for sampling in [KmSampling::Point, KmSampling::Preintegrated] {
+                let s = scene(case, spectral, &on_the_fly, sampling)?;
+                let (cpu_ms, _) = time_cpu(&s);
+                let name = format!("{sampling:?}").to_lowercase();
+                row(
+                    format!("ours, CPU, spectral 31 bands, km_sampling {name}"),
+                    "cpu".into(),
+                    cpu_ms,
+                )?;
+                let (gpu_ms, _) = time_gpu(&mut r, &s, id)?;
+                row(
+                    format!("ours, GPU ({}), spectral 31 bands, km_sampling {name}", info.name),
+                    variant_for(&s).label(),
+                    gpu_ms,
+                )?;
+                eprintln!("{} spectral {name}: CPU {cpu_ms:.0} ms, GPU {gpu_ms:.0} ms", case.name);
+            }
+        }
+        if let (Some(ours), Ok(theirs)) = (ours_png, image::open(&vtk_png)) {
+            let pair = side_by_side(&[&ours, &theirs.to_rgb8()]);
+            pair.save(out_dir.join("images").join(format!("peer-{stem}.png")))?;
+        }
+    }
+    writeln!(md, "# Peer benchmark: spectravol against VTK's CPU ray caster\n")?;
+    writeln!(
+        md,
+        "Generated by `cargo run --profile test -p spectravol-server --bin peer` (median of {FRAMES} frames after \
+         one warm-up, {SIZE}x{SIZE}, step {STEP} of the smallest spacing, shading ambient 0.3 / diffuse 0.7 from a \
+         headlight, same transfer function, view and opacity units; how they are matched: the top of \
+         `bench/peer/vtk_render.py`). Ratios are ours / VTK in the same run: below 1 is faster than VTK.\n"
+    )?;
+    writeln!(
+        md,
+        "## CPU {} ({cores} threads); GPU path on {} ({}, {}); {vtk_version}\n",
+        cpu_model(),
+        info.name,
+        info.backend,
+        info.driver_info
+    )?;
+    writeln!(md, "| dataset | renderer | variant | ms | / VTK |")?;
+    writeln!(md, "|---|---|---|---:|---:|")?;
+    md.push_str(&rows);
+    writeln!(
+        md,
+        "\nPictures (ours on the CPU with on-the-fly gradients, left; VTK, right, its linear output sRGB-encoded): \
+         `images/peer-head.png`, `images/peer-ch2.png`.\n"
+    )?;
+    std::fs::write(out_dir.join("peer.md"), &md)?;
+    println!("{md}");
+    Ok(())
+}
