@@ -20,7 +20,7 @@ pub struct Cli {
 pub enum Command {
     /// Run the HTTP service.
     Serve(ServeArgs),
-    /// Render one frame from a JSON scene (the body of POST /api/v1/render) to a PNG file.
+    /// Render one frame from a JSON scene (the body of POST /api/v1/render) to an image file (PNG unless the scene gives `format`).
     Render(RenderArgs),
 }
 
@@ -42,7 +42,7 @@ pub struct ServeArgs {
 pub struct RenderArgs {
     /// Scene file: the JSON body of POST /api/v1/render.
     pub scene: PathBuf,
-    /// Output PNG file.
+    /// Output file: PNG, or what the scene's `format` asks for (jpeg, webp).
     #[arg(short, long)]
     pub output: PathBuf,
     #[command(flatten)]
@@ -89,6 +89,11 @@ pub struct LimitArgs {
     /// recently used datasets are evicted beyond it; built-ins are regenerated when needed again).
     #[arg(long, env = "SPECTRAVOL_MEMORY_BUDGET_MIB", default_value_t = 4096)]
     pub memory_budget_mib: u64,
+    /// Bytes of encoded frames kept to answer identical render requests without rendering (least recently used
+    /// frames go first; a dataset's frames go when it is deleted or evicted); 0 disables the cache (ETags and
+    /// 304 Not Modified still work).
+    #[arg(long, env = "SPECTRAVOL_FRAME_CACHE_BYTES", default_value_t = 64 << 20)]
+    pub frame_cache_bytes: u64,
 }
 
 impl Default for LimitArgs {
@@ -113,6 +118,8 @@ pub struct Limits {
     pub upload_timeout: Duration,
     pub max_concurrency: usize,
     pub memory_budget_bytes: u64,
+    /// 0: no frame cache.
+    pub frame_cache_bytes: u64,
 }
 
 impl Default for Limits {
@@ -130,6 +137,7 @@ impl Default for Limits {
             upload_timeout: Duration::from_secs(600),
             max_concurrency: 64,
             memory_budget_bytes: 4096 << 20,
+            frame_cache_bytes: 64 << 20,
         }
     }
 }
@@ -149,6 +157,7 @@ impl From<Limits> for LimitArgs {
             upload_timeout_s: l.upload_timeout.as_secs_f64(),
             max_concurrency: l.max_concurrency,
             memory_budget_mib: l.memory_budget_bytes >> 20,
+            frame_cache_bytes: l.frame_cache_bytes,
         }
     }
 }
@@ -190,6 +199,7 @@ impl LimitArgs {
             upload_timeout: secs("upload-timeout-s", self.upload_timeout_s)?,
             max_concurrency: self.max_concurrency,
             memory_budget_bytes: self.memory_budget_mib.saturating_mul(1 << 20),
+            frame_cache_bytes: self.frame_cache_bytes,
         })
     }
 }
@@ -221,6 +231,11 @@ mod tests {
             panic!("expected serve")
         };
         assert_eq!(args.limits.queue_depth, 2);
+        let cli = Cli::try_parse_from(["spectravol", "serve", "--frame-cache-bytes", "0"]).unwrap();
+        let Command::Serve(args) = cli.command else {
+            panic!("expected serve")
+        };
+        assert_eq!(args.limits.to_limits().unwrap().frame_cache_bytes, 0);
         assert!(Cli::try_parse_from(["spectravol", "serve", "--queue-depth", "0"]).is_err());
         let cli = Cli::try_parse_from(["spectravol", "render", "scene.json", "-o", "out.png"]).unwrap();
         assert!(matches!(cli.command, Command::Render(_)));

@@ -18,7 +18,7 @@ fn vec3_csv() -> Value {
 pub fn document() -> Value {
     let num = json!({ "type": "number" });
     let vec3 = json!({ "type": "array", "items": { "type": "number" }, "minItems": 3, "maxItems": 3 });
-    let render_query = vec![
+    let mut render_query = vec![
         query_param("dataset", json!({ "type": "string" }), true, "dataset id"),
         query_param("width", json!({ "type": "integer", "minimum": 1 }), true, "pixels"),
         query_param("height", json!({ "type": "integer", "minimum": 1 }), true, "pixels"),
@@ -114,18 +114,43 @@ pub fn document() -> Value {
             false,
             KM_COMPOSITION_DOC,
         ),
+        query_param(
+            "format",
+            json!({ "$ref": "#/components/schemas/OutputFormat" }),
+            false,
+            FORMAT_DOC,
+        ),
+        query_param(
+            "quality",
+            json!({ "type": "integer", "minimum": 1, "maximum": 100, "default": 85 }),
+            false,
+            QUALITY_DOC,
+        ),
     ];
-    let png_response = json!({
-        "description": "the rendered frame (sRGB PNG)",
-        "headers": {
-            "X-Render-Time-Ms": { "schema": { "type": "number" }, "description": "time inside the renderer" },
-            "X-Renderer": { "schema": { "type": "string" }, "description": "GPU adapter name, or cpu" },
-            "X-Settings": { "schema": { "type": "string" }, "description": "RenderSettings as compact JSON" }
-        },
-        "content": { "image/png": { "schema": { "type": "string", "format": "binary" } } }
+    render_query.push(if_none_match_param());
+    let binary = json!({ "schema": { "type": "string", "format": "binary" } });
+    let validators = json!({
+        "ETag": { "schema": { "type": "string" }, "description": ETAG_DOC },
+        "Cache-Control": { "schema": { "type": "string" }, "description": CACHE_CONTROL_DOC }
+    });
+    let mut frame_headers = json!({
+        "X-Render-Time-Ms": { "schema": { "type": "number" }, "description": "time inside the renderer (of the first render, for a cached frame)" },
+        "X-Encode-Time-Ms": { "schema": { "type": "number" }, "description": "time encoding the frame (of the first render, for a cached frame)" },
+        "X-Renderer": { "schema": { "type": "string" }, "description": "GPU adapter name, or cpu" },
+        "X-Settings": { "schema": { "type": "string" }, "description": "RenderSettings as compact JSON" },
+        "X-Cache": { "schema": { "type": "string", "enum": ["hit", "miss"] }, "description": "hit: answered from the frame cache without rendering" }
+    });
+    if let (Some(h), Some(v)) = (frame_headers.as_object_mut(), validators.as_object()) {
+        h.extend(v.clone());
+    }
+    let frame_response = json!({
+        "description": "the rendered frame in the requested format (sRGB)",
+        "headers": frame_headers,
+        "content": { "image/png": binary, "image/jpeg": binary, "image/webp": binary }
     });
     let render_errors = json!({
-        "200": png_response,
+        "200": frame_response,
+        "304": { "description": "If-None-Match named this frame's ETag: not rendered, no body", "headers": validators },
         "400": error_response("malformed request"),
         "404": error_response("unknown dataset"),
         "413": error_response("body too large"),
@@ -194,6 +219,7 @@ pub fn document() -> Value {
                 "get": { "operationId": "renderGet", "parameters": render_query, "responses": render_errors.clone() },
                 "post": {
                     "operationId": "render",
+                    "parameters": [if_none_match_param()],
                     "requestBody": { "required": true, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/RenderRequest" } } } },
                     "responses": render_errors
                 }
@@ -232,9 +258,12 @@ pub fn document() -> Value {
                     "km_sampling": { "type": "string", "enum": ["preintegrated", "point"], "default": "preintegrated",
                         "description": KM_SAMPLING_DOC },
                     "km_composition": { "type": "string", "enum": ["exact", "paper"], "default": "exact",
-                        "description": KM_COMPOSITION_DOC }
+                        "description": KM_COMPOSITION_DOC },
+                    "format": { "allOf": [{ "$ref": "#/components/schemas/OutputFormat" }], "description": FORMAT_DOC },
+                    "quality": { "type": "integer", "minimum": 1, "maximum": 100, "default": 85, "description": QUALITY_DOC }
                 }
             },
+            "OutputFormat": { "type": "string", "enum": ["png", "jpeg", "webp"], "default": "png" },
             "Camera": { "oneOf": [ { "$ref": "#/components/schemas/OrbitCamera" }, { "$ref": "#/components/schemas/LookAtCamera" } ] },
             "OrbitCamera": {
                 "type": "object", "additionalProperties": false, "required": ["azimuth_deg", "elevation_deg", "distance"],
@@ -309,6 +338,9 @@ pub fn document() -> Value {
                 "datasets_resident": { "type": "integer" },
                 "datasets": { "type": "object", "properties": { "datasets": { "type": "integer" }, "resident": { "type": "integer" }, "resident_bytes": { "type": "integer" }, "budget_bytes": { "type": "integer" } } },
                 "gpu_memory_used_bytes": { "type": "integer", "nullable": true },
+                "frame_cache": { "type": "object", "description": "encoded frames kept for identical requests (--frame-cache-bytes)", "properties": {
+                    "entries": { "type": "integer" }, "bytes": { "type": "integer" }, "budget_bytes": { "type": "integer" },
+                    "hits": { "type": "integer" }, "misses": { "type": "integer" } } },
                 "queue": { "type": "object", "properties": { "depth": { "type": "integer" }, "pending": { "type": "integer" } } },
                 "uptime_s": { "type": "integer" } } },
             "RenderSettings": { "type": "object", "properties": {
@@ -316,10 +348,28 @@ pub fn document() -> Value {
                 "renderer": { "type": "string", "enum": ["gpu", "cpu"] }, "width": { "type": "integer" }, "height": { "type": "integer" },
                 "dispersion_tolerance": { "type": "number", "description": "only in the spectral_refractive mode" },
                 "km_sampling": { "type": "string", "enum": ["preintegrated", "point"], "description": "spectral modes (point in spectral_refractive)" },
-                "km_composition": { "type": "string", "enum": ["exact", "paper"], "description": "spectral modes" } } }
+                "km_composition": { "type": "string", "enum": ["exact", "paper"], "description": "spectral modes" },
+                "format": { "$ref": "#/components/schemas/OutputFormat" },
+                "quality": { "type": "integer", "description": "jpeg only: the quality used" } } }
         } }
     })
 }
+
+fn if_none_match_param() -> Value {
+    json!({ "name": "If-None-Match", "in": "header", "required": false, "schema": { "type": "string" },
+        "description": "an ETag of an earlier frame (or a list, or *): 304 Not Modified without rendering when it names this request's frame" })
+}
+
+/// What `format` does, for both forms of the render request.
+const FORMAT_DOC: &str = "encoding of the frame: `png` (lossless, with an sRGB chunk), `jpeg` (lossy, at `quality`;     sides up to 65535) or `webp` (lossless VP8L; sides up to 16384)";
+
+/// What `quality` does.
+const QUALITY_DOC: &str =
+    "jpeg only, 1..=100 (default 85); given with png or webp (both lossless) it is a 422     naming `quality`";
+
+const ETAG_DOC: &str = "strong tag of this frame: a hash of the resolved render job (dataset defaults applied), the     dataset's content and the encoding; it changes when the dataset's content does (a deleted and re-uploaded     dataset gets a new id; a regenerated one new content) and on a server restart";
+
+const CACHE_CONTROL_DOC: &str = "`public, max-age=86400` for built-in datasets (content fixed by the id; a day, since an upgrade may render them differently); `no-cache` for uploads and data-directory files (revalidate with If-None-Match)";
 
 /// What `dispersion_tolerance` does, for both forms of the render request.
 const DISPERSION_TOLERANCE_DOC: &str = "spectral_refractive mode, voxels: once the bands disperse, each follows its \

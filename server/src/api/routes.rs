@@ -1,17 +1,18 @@
 //! The router, its middleware stack and the handlers.
 
+use crate::api::encode::encode_frame;
 use crate::api::error::ApiError;
 use crate::api::extract::{QueryParams, ValidJson};
 use crate::api::openapi;
-use crate::api::png::encode_png;
 use crate::api::types::{
-    Background, CameraSpec, KmSampling, LookAtCamera, OrbitCamera, RenderMode, RenderRequest, RenderSettings,
-    DEFAULT_BANDS, DEFAULT_DISPERSION_TOLERANCE, DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
+    Background, CameraSpec, FrameEncoding, KmSampling, LookAtCamera, OrbitCamera, RenderMode, RenderRequest,
+    RenderSettings, DEFAULT_BANDS, DEFAULT_DISPERSION_TOLERANCE, DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
 };
 use crate::formats::{self, Format, FormatError, ReadLimits};
 use crate::service::datasets::{
     decode_raw, DatasetMeta, DatasetStore, DecodeError, Endian, NewDataset, SourceDtype, StoreError,
 };
+use crate::service::frame_cache::{CachedFrame, FrameKey};
 use crate::service::job::RenderJob;
 use crate::service::state::AppState;
 use crate::service::worker::RenderOutput;
@@ -154,6 +155,7 @@ async fn health(State(state): State<AppState>) -> Json<serde_json::Value> {
         "datasets_resident": stats.resident,
         "datasets": stats,
         "gpu_memory_used_bytes": info.gpu_memory_used(),
+        "frame_cache": state.frames.stats(),
         "queue": { "depth": info.queue_depth, "pending": info.pending() },
         "uptime_s": state.started.elapsed().as_secs(),
     }))
@@ -469,17 +471,24 @@ fn length_mismatch(expected: u64, actual: u64) -> ApiError {
 
 async fn render_post(
     State(state): State<AppState>,
+    headers: HeaderMap,
     ValidJson(req): ValidJson<RenderRequest>,
 ) -> Result<Response, ApiError> {
+    let encoding = req.encoding();
     let job = state.prepare(req)?;
-    render_response(&state, job).await
+    render_response(&state, job, encoding, &headers).await
 }
 
 /// `GET /api/v1/render?dataset=..&width=..&height=..&azimuth=..` for `<img src>`.
-async fn render_get(State(state): State<AppState>, RawQuery(query): RawQuery) -> Result<Response, ApiError> {
+async fn render_get(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    RawQuery(query): RawQuery,
+) -> Result<Response, ApiError> {
     let req = render_request_from_query(query.as_deref())?;
+    let encoding = req.encoding();
     let job = state.prepare(req).map_err(camera_field_to_query)?;
-    render_response(&state, job).await
+    render_response(&state, job, encoding, &headers).await
 }
 
 /// The query parameters of `GET /api/v1/render` (the OpenAPI document lists the same; tested).
@@ -509,6 +518,8 @@ pub const RENDER_QUERY_PARAMS: &[&str] = &[
     "dispersion_tolerance",
     "km_sampling",
     "km_composition",
+    "format",
+    "quality",
 ];
 
 /// Builds a [`RenderRequest`] from query parameters; the camera is an orbit unless `eye` is given.
@@ -587,6 +598,8 @@ pub fn render_request_from_query(query: Option<&str>) -> Result<RenderRequest, A
     req.dispersion_tolerance = q.take("dispersion_tolerance")?.unwrap_or(DEFAULT_DISPERSION_TOLERANCE);
     req.km_sampling = q.take_enum("km_sampling")?.unwrap_or_default();
     req.km_composition = q.take_enum("km_composition")?.unwrap_or_default();
+    req.format = q.take_enum("format")?.unwrap_or_default();
+    req.quality = q.take("quality")?;
     q.finish()?;
     Ok(req)
 }
@@ -613,7 +626,60 @@ fn camera_field_to_query(mut e: ApiError) -> ApiError {
     e
 }
 
-async fn render_response(state: &AppState, job: RenderJob) -> Result<Response, ApiError> {
+/// `Cache-Control` of frames of a dataset whose content is fixed by its id (built-ins): the URL names the frame.
+/// A day, not forever: a built-in's content is fixed, but a server upgrade may render it differently, and the URL
+/// carries no version.
+const CACHE_IMMUTABLE: &str = "public, max-age=86400";
+/// Everything else (uploads, whose ids start again after a restart; data-directory files, which may change): a
+/// browser keeps the frame but asks again with `If-None-Match`, answered by a `304` without rendering.
+const CACHE_REVALIDATE: &str = "no-cache";
+
+/// Whether an `If-None-Match` header matches `etag` (weak comparison, as RFC 9110 has it for this header).
+fn if_none_match(headers: &HeaderMap, etag: &str) -> bool {
+    headers
+        .get_all(header::IF_NONE_MATCH)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(','))
+        .map(str::trim)
+        .any(|tag| tag == "*" || tag.strip_prefix("W/").unwrap_or(tag) == etag)
+}
+
+/// A render: `304 Not Modified` when the client's `If-None-Match` names this frame, the cached frame when there
+/// is one (`X-Cache: hit`), else rendered on the worker, encoded on a blocking thread and cached (`miss`).
+async fn render_response(
+    state: &AppState,
+    job: RenderJob,
+    encoding: FrameEncoding,
+    headers: &HeaderMap,
+) -> Result<Response, ApiError> {
+    let content = state.store.content(&job.dataset).ok_or_else(|| {
+        ApiError::not_found("dataset_not_found", format!("no dataset `{}`", job.dataset)).with_field("dataset")
+    })?;
+    let mut key = FrameKey::new(&job, encoding, content).map_err(ApiError::internal)?;
+    let mut etag = state.frames.etag(&key);
+    let cache_control = if content.immutable {
+        CACHE_IMMUTABLE
+    } else {
+        CACHE_REVALIDATE
+    };
+    let validators = |h: &mut HeaderMap, etag: &str| {
+        if let Ok(v) = HeaderValue::from_str(etag) {
+            h.insert(header::ETAG, v);
+        }
+        h.insert(header::CACHE_CONTROL, HeaderValue::from_static(cache_control));
+    };
+    if if_none_match(headers, &etag) {
+        let mut resp = StatusCode::NOT_MODIFIED.into_response();
+        validators(resp.headers_mut(), &etag);
+        return Ok(resp);
+    }
+    if let Some(frame) = state.frames.get(&key) {
+        let mut resp = frame_response(&frame, "hit");
+        validators(resp.headers_mut(), &etag);
+        return Ok(resp);
+    }
+
     let settings = RenderSettings {
         mode: job.mode,
         bands: job.bands,
@@ -628,40 +694,76 @@ async fn render_response(state: &AppState, job: RenderJob) -> Result<Response, A
             RenderMode::SpectralRefractive => Some(KmSampling::Point),
         },
         km_composition: (job.mode != RenderMode::Rgba).then_some(job.km_composition),
+        format: encoding.format,
+        quality: encoding.quality,
     };
     let out: RenderOutput = state.render(job).await?;
+    if out.content != key.content {
+        // The worker regenerated the voxels (evicted since the key was made): the frame is of the new content.
+        key.content = out.content;
+        etag = state.frames.etag(&key);
+    }
     let render_ms = out.render_time.as_secs_f64() * 1e3;
     let settings = RenderSettings {
         renderer: out.backend_kind.to_string(),
         ..settings
     };
     let renderer = out.renderer.clone();
-    // PNG encoding is CPU work too; a blocking thread keeps it off the runtime and off the render worker.
-    let png = tokio::task::spawn_blocking(move || encode_png(&out.image))
-        .await
-        .map_err(|e| ApiError::internal(format!("PNG task failed: {e}")))?
-        .map_err(|e| ApiError::internal(format!("PNG encoding failed: {e}")))?;
+    // Encoding is CPU work too; a blocking thread keeps it off the runtime and off the render worker.
+    let (body, encode_ms) = tokio::task::spawn_blocking(move || {
+        let started = std::time::Instant::now();
+        encode_frame(&out.image, encoding).map(|b| (b, started.elapsed().as_secs_f64() * 1e3))
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("encoding task failed: {e}")))?
+    .map_err(|e| ApiError::internal(format!("{} encoding failed: {e}", encoding.format.name())))?;
 
-    let mut resp = (StatusCode::OK, png).into_response();
+    let frame = Arc::new(CachedFrame {
+        body: body.into(),
+        content_type: encoding.format.content_type(),
+        render_ms,
+        encode_ms,
+        renderer,
+        settings: serde_json::to_string(&settings).unwrap_or_default(),
+    });
+    let store = &state.store;
+    let (dataset, version) = (key.dataset.clone(), key.content);
+    state
+        .frames
+        .insert(key, frame.clone(), || store.is_current(&dataset, version));
+    let mut resp = frame_response(&frame, "miss");
+    validators(resp.headers_mut(), &etag);
+    Ok(resp)
+}
+
+/// A `200` with the frame and its `Content-Type`, `X-Render-Time-Ms`, `X-Encode-Time-Ms`, `X-Renderer`,
+/// `X-Settings` (as first rendered) and `X-Cache`.
+fn frame_response(frame: &CachedFrame, cache: &'static str) -> Response {
+    let mut resp = (StatusCode::OK, frame.body.clone()).into_response();
     let h = resp.headers_mut();
-    h.insert(header::CONTENT_TYPE, HeaderValue::from_static("image/png"));
-    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
-    if let Ok(v) = HeaderValue::from_str(&format!("{render_ms:.2}")) {
-        h.insert("x-render-time-ms", v);
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static(frame.content_type));
+    for (name, ms) in [
+        ("x-render-time-ms", frame.render_ms),
+        ("x-encode-time-ms", frame.encode_ms),
+    ] {
+        if let Ok(v) = HeaderValue::from_str(&format!("{ms:.2}")) {
+            h.insert(name, v);
+        }
     }
     // Adapter names are plain ASCII in practice; anything else is replaced rather than dropped.
-    let safe: String = renderer
+    let safe: String = frame
+        .renderer
         .chars()
         .map(|c| if c.is_ascii_graphic() || c == ' ' { c } else { '?' })
         .collect();
     if let Ok(v) = HeaderValue::from_str(&safe) {
         h.insert("x-renderer", v);
     }
-    if let Ok(v) = serde_json::to_string(&settings)
-        .map_err(|_| ())
-        .and_then(|s| HeaderValue::from_str(&s).map_err(|_| ()))
-    {
-        h.insert("x-settings", v);
+    if let Ok(v) = HeaderValue::from_str(&frame.settings) {
+        if !v.is_empty() {
+            h.insert("x-settings", v);
+        }
     }
-    Ok(resp)
+    h.insert("x-cache", HeaderValue::from_static(cache));
+    resp
 }

@@ -505,6 +505,8 @@ async fn openapi_matches_the_code() {
     full.materials = Some(MaterialsSpec { points: vec![] });
     full.background = Some(Background::Pattern(BackgroundPattern::Black));
     full.camera = Some(CameraSpec::default());
+    full.format = OutputFormat::Jpeg;
+    full.quality = Some(85);
     assert_eq!(props("RenderRequest"), fields(serde_json::to_value(&full).unwrap()));
     let orbit = OrbitCamera {
         azimuth_deg: 0.0,
@@ -526,7 +528,11 @@ async fn openapi_matches_the_code() {
 
     // GET render query parameters are exactly the ones the parser takes.
     let params = doc["paths"]["/api/v1/render"]["get"]["parameters"].as_array().unwrap();
-    let mut names: Vec<&str> = params.iter().map(|p| p["name"].as_str().unwrap()).collect();
+    let mut names: Vec<&str> = params
+        .iter()
+        .filter(|p| p["in"] == "query")
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
     let mut expected = RENDER_QUERY_PARAMS.to_vec();
     names.sort();
     expected.sort();
@@ -564,7 +570,7 @@ fn every_render_query_parameter_is_accepted() {
     let q = "dataset=cube&width=8&height=8&azimuth=10&elevation=5&distance=3&target=0,0,0&fov=40&orthographic=false\
              &mode=spectral&step=1&bands=16&renderer=cpu&shading=false&gradient=sobel&precomputed_gradients=true\
              &transfer_function=%7B%22points%22%3A%5B%5D%7D&materials=%7B%22points%22%3A%5B%5D%7D&background=0.1,0.2,0.3\
-             &max_reflections=2&dispersion_tolerance=0.25&km_sampling=point&km_composition=paper";
+             &max_reflections=2&dispersion_tolerance=0.25&km_sampling=point&km_composition=paper&format=jpeg&quality=40";
     let req = render_request_from_query(Some(q)).unwrap();
     assert_eq!(req.mode, RenderMode::Spectral);
     assert_eq!(req.dispersion_tolerance, 0.25);
@@ -572,6 +578,7 @@ fn every_render_query_parameter_is_accepted() {
     assert_eq!(req.km_composition, crate::api::types::KmComposition::Paper);
     assert_eq!(req.background, Some(Background::Color([0.1, 0.2, 0.3])));
     assert_eq!(req.gradient, GradientMethod::Sobel);
+    assert_eq!((req.format, req.quality), (OutputFormat::Jpeg, Some(40)));
     let q = "dataset=cube&width=8&height=8&eye=1,2,3&target=0,0,0&up=0,0,1&background=squares";
     let req = render_request_from_query(Some(q)).unwrap();
     assert!(matches!(
@@ -617,8 +624,12 @@ async fn render_post_returns_png_with_headers() {
             dispersion_tolerance: None,
             km_sampling: None,
             km_composition: None,
+            format: OutputFormat::Png,
+            quality: None,
         }
     );
+    assert_eq!(r.headers["x-cache"], "miss");
+    assert!(r.headers["x-encode-time-ms"].to_str().unwrap().parse::<f64>().unwrap() >= 0.0);
     assert_eq!(&r.body[37..41], b"sRGB");
     assert_eq!(png_size(&r.body), (64, 32));
 
@@ -817,6 +828,52 @@ fn bad_render_bodies() -> Vec<(String, StatusCode, &'static str, Option<&'static
         (with("km_sampling", json!("trilinear")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("km_sampling")),
         (with("km_composition", json!("approximate")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("km_composition")),
         (with("background", json!("plaid")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("background")),
+        (with("format", json!("gif")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("format")),
+        (with("quality", json!(80)), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("quality")),
+        (
+            {
+                let mut b = ok();
+                b["format"] = json!("webp");
+                b["quality"] = json!(80);
+                b.to_string()
+            },
+            S::UNPROCESSABLE_ENTITY,
+            "invalid_value",
+            Some("quality"),
+        ),
+        (
+            {
+                let mut b = ok();
+                b["format"] = json!("jpeg");
+                b["quality"] = json!(0);
+                b.to_string()
+            },
+            S::UNPROCESSABLE_ENTITY,
+            "out_of_range",
+            Some("quality"),
+        ),
+        (
+            {
+                let mut b = ok();
+                b["format"] = json!("jpeg");
+                b["quality"] = json!(101);
+                b.to_string()
+            },
+            S::UNPROCESSABLE_ENTITY,
+            "out_of_range",
+            Some("quality"),
+        ),
+        (
+            {
+                let mut b = ok();
+                b["format"] = json!("jpeg");
+                b["quality"] = json!("high");
+                b.to_string()
+            },
+            S::UNPROCESSABLE_ENTITY,
+            "invalid_value",
+            Some("quality"),
+        ),
         (with("background", json!([1, 2])), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("background")),
         (
             with("transfer_function", json!({"points": [{"value": 0, "rgb": [0, 0, 0], "alpha": 2}]})),
@@ -936,6 +993,28 @@ async fn bad_get_render_queries() {
             "transfer_function",
         ),
         ("dataset=nope&width=8&height=8", "dataset_not_found", "dataset"),
+        ("dataset=cube&width=8&height=8&format=bmp", "invalid_value", "format"),
+        ("dataset=cube&width=8&height=8&quality=80", "invalid_value", "quality"),
+        (
+            "dataset=cube&width=8&height=8&format=webp&quality=80",
+            "invalid_value",
+            "quality",
+        ),
+        (
+            "dataset=cube&width=8&height=8&format=jpeg&quality=0",
+            "out_of_range",
+            "quality",
+        ),
+        (
+            "dataset=cube&width=8&height=8&format=jpeg&quality=-3",
+            "invalid_value",
+            "quality",
+        ),
+        (
+            "dataset=cube&width=8&height=8&format=jpeg&quality=9999999999",
+            "invalid_value",
+            "quality",
+        ),
     ];
     let mut wrong = Vec::new();
     for (q, code, field) in cases {
@@ -1230,4 +1309,340 @@ async fn evicted_builtin_is_regenerated_on_render() {
     // An upload larger than the whole budget is refused up front.
     let r = upload(&app, "name=huge&dims=16,16,32&dtype=u8", vec![0; 8192]).await;
     assert_eq!(r.status, StatusCode::PAYLOAD_TOO_LARGE);
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// Output formats and the frame cache
+
+fn render_body(extra: Value) -> String {
+    let mut b = json!({"dataset": "cube", "width": 24, "height": 16,
+        "camera": {"azimuth_deg": 30, "elevation_deg": 10, "distance": 3}});
+    if let (Some(b), Some(extra)) = (b.as_object_mut(), extra.as_object()) {
+        for (k, v) in extra {
+            b.insert(k.clone(), v.clone());
+        }
+    }
+    b.to_string()
+}
+
+async fn post_with(app: &Router, body: String, if_none_match: Option<&str>) -> Reply {
+    let mut req = Request::post("/api/v1/render").header(header::CONTENT_TYPE, "application/json");
+    if let Some(tag) = if_none_match {
+        req = req.header(header::IF_NONE_MATCH, tag);
+    }
+    send(app, req.body(Body::from(body)).unwrap()).await
+}
+
+fn frame_cache_entries(v: &Value) -> u64 {
+    v["frame_cache"]["entries"].as_u64().unwrap()
+}
+
+/// Counts renders, to see which answers did not render.
+struct CountingBackend(Arc<std::sync::atomic::AtomicUsize>);
+
+impl crate::service::backend::RenderBackend for CountingBackend {
+    fn name(&self) -> String {
+        "cpu".into()
+    }
+    fn is_cpu_fallback(&self) -> bool {
+        true
+    }
+    fn render(
+        &mut self,
+        job: &crate::service::job::RenderJob,
+        _dataset: &crate::service::datasets::DatasetHandle,
+    ) -> Result<crate::service::backend::RgbImageBytes, crate::service::backend::RenderFailure> {
+        self.0.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        Ok(placeholder_image(job))
+    }
+}
+
+fn counting(limits: Limits) -> (Router, Arc<std::sync::atomic::AtomicUsize>) {
+    let n = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let app = app(state_with(
+        limits,
+        RenderBackends::cpu_only(Box::new(CountingBackend(n.clone()))),
+    ));
+    (app, n)
+}
+
+fn renders(n: &std::sync::atomic::AtomicUsize) -> usize {
+    n.load(std::sync::atomic::Ordering::SeqCst)
+}
+
+#[tokio::test]
+async fn formats_set_the_content_type_and_settings() {
+    let app = app(test_state());
+    let mut etags = Vec::new();
+    for (extra, ty, quality) in [
+        (json!({}), "image/png", None),
+        (json!({"format": "png"}), "image/png", None),
+        (json!({"format": "jpeg"}), "image/jpeg", Some(85)),
+        (json!({"format": "jpeg", "quality": 50}), "image/jpeg", Some(50)),
+        (json!({"format": "jpeg", "quality": 90}), "image/jpeg", Some(90)),
+        (json!({"format": "webp"}), "image/webp", None),
+    ] {
+        let r = post_json(&app, "/api/v1/render", render_body(extra.clone())).await;
+        assert_eq!(r.status, StatusCode::OK, "{extra}: {:?}", r.body);
+        assert_eq!(r.headers[header::CONTENT_TYPE], ty, "{extra}");
+        let settings: RenderSettings = serde_json::from_str(r.headers["x-settings"].to_str().unwrap()).unwrap();
+        assert_eq!(settings.format.content_type(), ty, "{extra}");
+        assert_eq!(settings.quality, quality, "{extra}");
+        let img = image::load_from_memory(&r.body).unwrap();
+        assert_eq!((img.width(), img.height()), (24, 16), "{extra}");
+        etags.push(r.headers[header::ETAG].to_str().unwrap().to_string());
+    }
+    // `png` is the default: the same frame. Every other encoding is another frame with another tag.
+    assert_eq!(etags[0], etags[1]);
+    let mut distinct = etags[1..].to_vec();
+    distinct.sort();
+    distinct.dedup();
+    assert_eq!(distinct.len(), 5, "{etags:?}");
+    // The GET form takes the same fields.
+    let r = get(
+        &app,
+        "/api/v1/render?dataset=cube&width=24&height=16&azimuth=30&elevation=10&distance=3&format=jpeg&quality=50",
+    )
+    .await;
+    assert_eq!(r.headers[header::CONTENT_TYPE], "image/jpeg");
+    assert_eq!(r.headers[header::ETAG], etags[3].as_str());
+    assert_eq!(r.headers["x-cache"], "hit");
+}
+
+#[tokio::test]
+async fn identical_requests_are_answered_from_the_cache() {
+    let (app, n) = counting(test_limits());
+    let a = post_json(&app, "/api/v1/render", render_body(json!({}))).await;
+    assert_eq!(a.status, StatusCode::OK);
+    assert_eq!(a.headers["x-cache"], "miss");
+    let etag = a.headers[header::ETAG].to_str().unwrap().to_string();
+    assert!(etag.starts_with('"') && !etag.starts_with("W/"), "strong: {etag}");
+    // A built-in's content is fixed by its id: the frame can be cached for good.
+    assert_eq!(a.headers[header::CACHE_CONTROL], "public, max-age=86400");
+
+    let b = post_json(&app, "/api/v1/render", render_body(json!({}))).await;
+    assert_eq!(b.headers["x-cache"], "hit");
+    assert_eq!((&b.body, &b.headers[header::ETAG]), (&a.body, &a.headers[header::ETAG]));
+    for h in ["x-settings", "x-renderer", "x-render-time-ms", "x-encode-time-ms"] {
+        assert_eq!(b.headers[h], a.headers[h], "{h}");
+    }
+    assert_eq!(renders(&n), 1);
+    // The key is the resolved job: defaults spelled out and the GET form are the same frame.
+    let spelled = render_body(json!({"step": 0.5, "bands": 31, "mode": "rgba", "format": "png",
+        "camera": {"azimuth_deg": 30, "elevation_deg": 10, "distance": 3, "fov_deg": 30}}));
+    assert_eq!(
+        post_json(&app, "/api/v1/render", spelled).await.headers["x-cache"],
+        "hit"
+    );
+    let g = get(
+        &app,
+        "/api/v1/render?dataset=cube&width=24&height=16&azimuth=30&elevation=10&distance=3",
+    )
+    .await;
+    assert_eq!((g.headers["x-cache"].to_str().unwrap(), &g.body), ("hit", &a.body));
+    assert_eq!(renders(&n), 1);
+
+    // Another camera, size or setting is another frame.
+    for extra in [
+        json!({"camera": {"azimuth_deg": 31, "elevation_deg": 10, "distance": 3}}),
+        json!({"width": 25}),
+        json!({"step": 0.25}),
+        json!({"background": "white"}),
+    ] {
+        let r = post_json(&app, "/api/v1/render", render_body(extra.clone())).await;
+        assert_eq!(r.headers["x-cache"], "miss", "{extra}");
+        assert_ne!(r.headers[header::ETAG], a.headers[header::ETAG], "{extra}");
+    }
+    assert_eq!(renders(&n), 5);
+    let health = get(&app, "/health").await.json();
+    assert_eq!(frame_cache_entries(&health), 5);
+    assert_eq!(health["frame_cache"]["hits"], 3);
+}
+
+#[tokio::test]
+async fn if_none_match_answers_304_without_rendering() {
+    // With the cache off, so the 304 cannot come from a stored frame.
+    let (app, n) = counting(Limits {
+        frame_cache_bytes: 0,
+        ..test_limits()
+    });
+    let a = post_json(&app, "/api/v1/render", render_body(json!({}))).await;
+    let etag = a.headers[header::ETAG].to_str().unwrap().to_string();
+    assert_eq!(renders(&n), 1);
+    for tag in [
+        etag.clone(),
+        format!("W/{etag}"),
+        format!("\"other\", {etag}"),
+        "*".to_string(),
+    ] {
+        let r = post_with(&app, render_body(json!({})), Some(&tag)).await;
+        assert_eq!(r.status, StatusCode::NOT_MODIFIED, "{tag}");
+        assert!(r.body.is_empty(), "{tag}");
+        assert_eq!(r.headers[header::ETAG], etag.as_str());
+        assert_eq!(r.headers[header::CACHE_CONTROL], a.headers[header::CACHE_CONTROL]);
+    }
+    let q = "/api/v1/render?dataset=cube&width=24&height=16&azimuth=30&elevation=10&distance=3";
+    let r = send(
+        &app,
+        Request::get(q)
+            .header(header::IF_NONE_MATCH, &etag)
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::NOT_MODIFIED);
+    assert_eq!(renders(&n), 1);
+    // A tag of another frame renders: the cache is off, so every 200 is a miss.
+    let r = post_with(&app, render_body(json!({"width": 25})), Some(&etag)).await;
+    assert_eq!(
+        (r.status, r.headers["x-cache"].to_str().unwrap()),
+        (StatusCode::OK, "miss")
+    );
+    let r = post_with(&app, render_body(json!({})), None).await;
+    assert_eq!(
+        (r.status, r.headers["x-cache"].to_str().unwrap()),
+        (StatusCode::OK, "miss")
+    );
+    assert_eq!(
+        r.headers[header::ETAG],
+        etag.as_str(),
+        "same frame, same tag without the cache"
+    );
+    assert_eq!(renders(&n), 3);
+    assert_eq!(frame_cache_entries(&get(&app, "/health").await.json()), 0);
+    // Invalid requests stay errors whatever the client holds.
+    let r = post_with(&app, render_body(json!({"quality": 5})), Some("*")).await;
+    assert_eq!(r.error(), ("invalid_value".into(), Some("quality".into())));
+}
+
+#[tokio::test]
+async fn deleting_or_evicting_a_dataset_purges_its_frames() {
+    // The budget holds the 4 KiB built-in and one 4 KiB upload.
+    let (app, n) = counting(Limits {
+        memory_budget_bytes: 9000,
+        ..test_limits()
+    });
+    let upload_one = |name: &'static str| {
+        let app = app.clone();
+        async move {
+            let r = upload(&app, &format!("name={name}&dims=16,16,16&dtype=u8"), vec![7; 4096]).await;
+            assert_eq!(r.status, StatusCode::CREATED);
+            r.json()["id"].as_str().unwrap().to_string()
+        }
+    };
+    let render_of = |id: &str| json!({"dataset": id, "width": 8, "height": 8}).to_string();
+    let id = upload_one("a").await;
+    let first = post_json(&app, "/api/v1/render", render_of(&id)).await;
+    assert_eq!(first.headers["x-cache"], "miss");
+    // An upload's id names other data after a restart: browsers revalidate.
+    assert_eq!(first.headers[header::CACHE_CONTROL], "no-cache");
+    assert_eq!(
+        post_json(&app, "/api/v1/render", render_of(&id)).await.headers["x-cache"],
+        "hit"
+    );
+    post_json(&app, "/api/v1/render", render_body(json!({}))).await; // a frame of the built-in
+    assert_eq!(frame_cache_entries(&get(&app, "/health").await.json()), 2);
+
+    let r = send(
+        &app,
+        Request::delete(format!("/api/v1/datasets/{id}"))
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::NO_CONTENT);
+    assert_eq!(frame_cache_entries(&get(&app, "/health").await.json()), 1);
+    let r = post_with(
+        &app,
+        render_of(&id),
+        Some(first.headers[header::ETAG].to_str().unwrap()),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::NOT_FOUND);
+
+    // The same data again under the same name: a new id, a new frame, another tag.
+    let again = upload_one("a").await;
+    assert_ne!(again, id);
+    let r = post_json(&app, "/api/v1/render", render_of(&again)).await;
+    assert_eq!(r.headers["x-cache"], "miss");
+    assert_ne!(r.headers[header::ETAG], first.headers[header::ETAG]);
+    assert_eq!(frame_cache_entries(&get(&app, "/health").await.json()), 2);
+
+    // A second upload evicts the built-in's voxels (least recently used): its frames go with them, and its next
+    // frame is rendered from the regenerated voxels.
+    let _third = upload_one("b").await;
+    assert_eq!(get(&app, "/api/v1/datasets/cube").await.json()["resident"], false);
+    assert_eq!(frame_cache_entries(&get(&app, "/health").await.json()), 1);
+    let before = renders(&n);
+    let r = post_json(&app, "/api/v1/render", render_body(json!({}))).await;
+    assert_eq!(
+        (r.status, r.headers["x-cache"].to_str().unwrap()),
+        (StatusCode::OK, "miss")
+    );
+    assert_eq!(renders(&n), before + 1);
+    // Regenerating the built-in evicted the least recently used upload, and its frame with it; the new frame is
+    // cached under the regenerated content.
+    assert_eq!(
+        get(&app, &format!("/api/v1/datasets/{again}")).await.status,
+        StatusCode::NOT_FOUND
+    );
+    let health = get(&app, "/health").await.json();
+    assert_eq!(frame_cache_entries(&health), 1, "{health}");
+    let hit = post_json(&app, "/api/v1/render", render_body(json!({}))).await;
+    assert_eq!(hit.headers["x-cache"], "hit");
+    assert_eq!(hit.headers[header::ETAG], r.headers[header::ETAG]);
+    assert_eq!(renders(&n), before + 1);
+}
+
+#[tokio::test]
+async fn the_byte_bound_evicts_least_recently_used_frames() {
+    // Room for two and a half frames (placeholder frames of one size differ by a few bytes between views).
+    let probe = app(test_state());
+    post_json(&probe, "/api/v1/render", render_body(json!({}))).await;
+    let one = get(&probe, "/health").await.json()["frame_cache"]["bytes"]
+        .as_u64()
+        .unwrap();
+    let budget = 2 * one + one / 2;
+    let (app, n) = counting(Limits {
+        frame_cache_bytes: budget,
+        ..test_limits()
+    });
+    let view = |az: u32| render_body(json!({"camera": {"azimuth_deg": az, "elevation_deg": 10, "distance": 3}}));
+    for az in [0, 1, 2] {
+        assert_eq!(
+            post_json(&app, "/api/v1/render", view(az)).await.headers["x-cache"],
+            "miss"
+        );
+    }
+    let stats = get(&app, "/health").await.json()["frame_cache"].clone();
+    assert_eq!(stats["entries"], 2, "{stats}");
+    assert!(stats["bytes"].as_u64().unwrap() <= budget, "{stats}");
+    assert_eq!(stats["budget_bytes"], budget);
+    // The oldest went first; the two newest are still there.
+    for (az, expected) in [(2, "hit"), (1, "hit"), (0, "miss")] {
+        assert_eq!(
+            post_json(&app, "/api/v1/render", view(az)).await.headers["x-cache"],
+            expected,
+            "{az}"
+        );
+    }
+    assert_eq!(renders(&n), 4);
+}
+
+#[test]
+fn size_limits_of_the_formats() {
+    let limits = Limits {
+        max_width: 70000,
+        max_height: 70000,
+        max_pixels: u64::MAX,
+        ..test_limits()
+    };
+    let mut req = RenderRequest::new("cube", 20000, 8);
+    assert!(req.validate(&limits).is_ok());
+    req.format = OutputFormat::Webp;
+    assert_eq!(req.validate(&limits).unwrap_err().field.as_deref(), Some("width"));
+    req.format = OutputFormat::Jpeg;
+    assert!(req.validate(&limits).is_ok());
+    req.height = 66000;
+    assert_eq!(req.validate(&limits).unwrap_err().field.as_deref(), Some("height"));
 }

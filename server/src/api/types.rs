@@ -119,6 +119,12 @@ pub struct RenderRequest {
     /// stacks of identical layers (to reproduce the paper's images).
     #[serde(default)]
     pub km_composition: KmComposition,
+    /// Encoding of the frame: `png` (default, lossless), `jpeg` (lossy, see `quality`) or `webp` (lossless).
+    #[serde(default)]
+    pub format: OutputFormat,
+    /// JPEG quality, 1..=100 (default 85); only with `format: "jpeg"` (PNG and WebP are lossless).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quality: Option<u32>,
 }
 
 pub use spectravol_shared::optics::km::KmComposition;
@@ -135,6 +141,12 @@ pub const MAX_STEP: f32 = 16.0;
 pub const DEFAULT_DISPERSION_TOLERANCE: f32 = 0.5;
 pub use spectravol_shared::render::MAX_DISPERSION_TOLERANCE;
 pub const DEFAULT_FOV_DEG: f32 = 30.0;
+/// JPEG quality when `format` is `jpeg` and `quality` is not given.
+pub const DEFAULT_JPEG_QUALITY: u8 = 85;
+/// The largest side a lossless WebP image may have (the VP8L header's 14-bit width and height).
+pub const MAX_WEBP_SIDE: u32 = 16384;
+/// The largest side of a baseline JPEG (16-bit width and height in the frame header).
+pub const MAX_JPEG_SIDE: u32 = 65535;
 pub const MAX_TF_POINTS: usize = 256;
 
 fn default_step() -> f32 {
@@ -175,6 +187,23 @@ impl RenderRequest {
             dispersion_tolerance: DEFAULT_DISPERSION_TOLERANCE,
             km_sampling: KmSampling::default(),
             km_composition: KmComposition::default(),
+            format: OutputFormat::default(),
+            quality: None,
+        }
+    }
+
+    /// The encoding this request asks for, defaults resolved (meaningful once [`Self::validate`] passed).
+    pub fn encoding(&self) -> FrameEncoding {
+        FrameEncoding {
+            format: self.format,
+            quality: match self.format {
+                OutputFormat::Jpeg => Some(
+                    self.quality
+                        .and_then(|q| u8::try_from(q).ok())
+                        .unwrap_or(DEFAULT_JPEG_QUALITY),
+                ),
+                OutputFormat::Png | OutputFormat::Webp => None,
+            },
         }
     }
 
@@ -242,7 +271,87 @@ impl RenderRequest {
         if let Some(bg) = &self.background {
             bg.validate("background")?;
         }
+        if let Some(q) = self.quality {
+            if self.format != OutputFormat::Jpeg {
+                return Err(ApiError::invalid(
+                    "quality",
+                    format!(
+                        "`quality` applies to `format` jpeg only; {} is lossless",
+                        self.format.name()
+                    ),
+                ));
+            }
+            if !(1..=100).contains(&q) {
+                return Err(ApiError::out_of_range(
+                    "quality",
+                    format!("`quality` must be in 1..=100, got {q}"),
+                ));
+            }
+        }
+        let max_side = match self.format {
+            OutputFormat::Png => None,
+            OutputFormat::Jpeg => Some(MAX_JPEG_SIDE),
+            OutputFormat::Webp => Some(MAX_WEBP_SIDE),
+        };
+        if let Some(max) = max_side {
+            for (field, v) in [("width", self.width), ("height", self.height)] {
+                if v > max {
+                    return Err(ApiError::out_of_range(
+                        field,
+                        format!("`{field}` must be at most {max} for `format` {}", self.format.name()),
+                    ));
+                }
+            }
+        }
         Ok(())
+    }
+}
+
+/// How a frame is encoded for the response.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutputFormat {
+    /// Lossless, with an `sRGB` chunk (the default).
+    #[default]
+    Png,
+    /// Lossy baseline JPEG at `quality`.
+    Jpeg,
+    /// Lossless WebP (VP8L). The pure-Rust encoder has no lossy mode.
+    Webp,
+}
+
+impl OutputFormat {
+    pub fn name(self) -> &'static str {
+        match self {
+            OutputFormat::Png => "png",
+            OutputFormat::Jpeg => "jpeg",
+            OutputFormat::Webp => "webp",
+        }
+    }
+
+    /// The response's `Content-Type`.
+    pub fn content_type(self) -> &'static str {
+        match self {
+            OutputFormat::Png => "image/png",
+            OutputFormat::Jpeg => "image/jpeg",
+            OutputFormat::Webp => "image/webp",
+        }
+    }
+}
+
+/// A request's encoding with its defaults resolved: `quality` is set for JPEG only.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+pub struct FrameEncoding {
+    pub format: OutputFormat,
+    pub quality: Option<u8>,
+}
+
+impl Default for FrameEncoding {
+    fn default() -> Self {
+        FrameEncoding {
+            format: OutputFormat::Png,
+            quality: None,
+        }
     }
 }
 
@@ -745,4 +854,10 @@ pub struct RenderSettings {
     /// Spectral modes: how layers were composed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub km_composition: Option<KmComposition>,
+    /// The encoding of the body.
+    #[serde(default)]
+    pub format: OutputFormat,
+    /// JPEG only: the quality it was encoded at.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quality: Option<u8>,
 }

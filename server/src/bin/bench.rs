@@ -368,6 +368,16 @@ fn main() -> Res<()> {
     eprintln!("KM sampling series done at {:.0} s", t_start.elapsed().as_secs_f64());
     dispersion_speed_vs_error(&mut r, &mut md, &mut points)?;
     eprintln!("dispersion series done at {:.0} s", t_start.elapsed().as_secs_f64());
+    // Frame encoding: the 512x512 RGBA head frame through the service's encoders (spectravol_server::api::encode).
+    let g = r.render_scene(&head.scene(RenderMode::Rgba, gpu_size, 0.5, grid31.clone(), bg)?, 1)?;
+    let frame = spectravol_server::service::backend::RgbImageBytes {
+        width: g.width,
+        height: g.height,
+        data: g.to_rgb8(),
+    };
+    let what = format!("The {dims:?} head phantom, RGBA, rendered by {}", info.name);
+    let report = spectravol_server::api::encode::encoding_report(&what, &frame, 5)?;
+    writeln!(md, "\n{report}")?;
     writeln!(md, "\nTotal bench time {:.0} s.", t_start.elapsed().as_secs_f64())?;
     std::fs::create_dir_all(&out_dir)?;
     std::fs::write(format!("{out_dir}/benchmarks.md"), &md)?;

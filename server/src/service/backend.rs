@@ -11,7 +11,7 @@ use crate::service::materials::OpticsLibrary;
 use std::fmt;
 
 /// A rendered frame: 8-bit **sRGB-encoded** RGB, row-major, top row first, `data.len() == width * height * 3`.
-/// Backends convert their linear radiance to sRGB; the service only encodes PNG.
+/// Backends convert their linear radiance to sRGB; the service only encodes it (PNG, JPEG or WebP).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RgbImageBytes {
     pub width: u32,

@@ -135,7 +135,7 @@ pub fn register_data_dir(store: &DatasetStore, dir: Arc<DataDir>, limits: ReadLi
                 .map(|f| f.into_dataset(name.clone()))
                 .map_err(|e| e.to_string())
         });
-        match store.register_builtin(&id, generator) {
+        match store.register_file(&id, generator) {
             Ok(meta) => {
                 ok += 1;
                 tracing::info!(dataset = %id, dims = ?meta.dims, "loaded data-directory file");

@@ -4,6 +4,7 @@ pub mod backend;
 pub mod builtins;
 pub mod cpu;
 pub mod datasets;
+pub mod frame_cache;
 pub mod gpu_backend;
 pub mod job;
 pub mod materials;

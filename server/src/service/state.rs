@@ -1,12 +1,13 @@
 //! Shared application state and the render pipeline: request -> job -> worker -> frame.
 
+use crate::api::encode::encode_frame;
 use crate::api::error::ApiError;
 use crate::api::extract::parse_json;
-use crate::api::png::encode_png;
 use crate::api::types::RenderRequest;
 use crate::config::Limits;
 use crate::service::backend::RenderBackends;
 use crate::service::datasets::DatasetStore;
+use crate::service::frame_cache::FrameCache;
 use crate::service::job::RenderJob;
 use crate::service::materials::MaterialLibrary;
 use crate::service::worker::{timeout_error, RenderOutput, RenderWorker};
@@ -20,6 +21,8 @@ pub struct AppState {
     pub store: Arc<DatasetStore>,
     pub worker: Arc<RenderWorker>,
     pub materials: Arc<dyn MaterialLibrary>,
+    /// Encoded frames of recent renders (`--frame-cache-bytes`); purged per dataset by the store.
+    pub frames: Arc<FrameCache>,
     pub started: Instant,
 }
 
@@ -32,11 +35,13 @@ impl AppState {
         materials: Arc<dyn MaterialLibrary>,
     ) -> std::io::Result<Self> {
         let worker = RenderWorker::spawn(backends, store.clone(), limits.queue_depth)?;
+        let frames = FrameCache::attached_to(&store, limits.frame_cache_bytes);
         Ok(AppState {
             limits: Arc::new(limits),
             store,
             worker: Arc::new(worker),
             materials,
+            frames,
             started: Instant::now(),
         })
     }
@@ -66,7 +71,8 @@ impl AppState {
         }
     }
 
-    /// The `render` command: a JSON scene (a render request body) to PNG bytes, blocking.
+    /// The `render` command: a JSON scene (a render request body) to image bytes (PNG unless the scene gives
+    /// `format`), blocking.
     pub fn render_scene_blocking(&self, scene: &[u8]) -> Result<(RenderOutput, Vec<u8>), ApiError> {
         self.render_scene_with_progress(scene, &crate::service::job::Progress::default())
     }
@@ -78,11 +84,12 @@ impl AppState {
         progress: &crate::service::job::Progress,
     ) -> Result<(RenderOutput, Vec<u8>), ApiError> {
         let req: RenderRequest = parse_json(scene)?;
+        let encoding = req.encoding();
         let mut job = self.prepare(req)?;
         job.progress = progress.clone();
         let out = self.render_blocking(job)?;
-        let png = encode_png(&out.image).map_err(ApiError::internal)?;
-        Ok((out, png))
+        let bytes = encode_frame(&out.image, encoding).map_err(ApiError::internal)?;
+        Ok((out, bytes))
     }
 
     /// Blocking variant for code outside the async runtime (the `render` command).
@@ -110,5 +117,9 @@ mod tests {
             .render_scene_blocking(br#"{"dataset": "cube", "width": 0, "height": 7}"#)
             .unwrap_err();
         assert_eq!(err.field.as_deref(), Some("width"));
+        let (_, jpeg) = state
+            .render_scene_blocking(br#"{"dataset": "cube", "width": 12, "height": 7, "format": "jpeg"}"#)
+            .unwrap();
+        assert_eq!(image::guess_format(&jpeg).unwrap(), image::ImageFormat::Jpeg);
     }
 }

@@ -24,6 +24,8 @@ pub struct RenderOutput {
     pub renderer: String,
     /// `gpu` or `cpu`: which backend ran.
     pub backend_kind: &'static str,
+    /// [`crate::service::datasets::ContentId::version`] of the voxels rendered.
+    pub content: u64,
 }
 
 pub type RenderReply = Result<RenderOutput, ApiError>;
@@ -189,6 +191,7 @@ fn run_job(backends: &mut RenderBackends, store: &DatasetStore, job: &RenderJob)
         render_time,
         renderer: backend.name(),
         backend_kind: kind,
+        content: dataset.content,
     })
 }
 
