@@ -30,7 +30,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let mut b = SceneBuilder::new(volume.clone(), preset.camera(&volume), size, size);
     b.background = Arc::new(BackgroundImage::from_pattern(preset.background()));
-    b.km_sampling = if mode == "point" { KmSampling::Point } else { KmSampling::Preintegrated };
+    b.km_sampling = if mode == "point" {
+        KmSampling::Point
+    } else {
+        KmSampling::Preintegrated
+    };
     if precomputed {
         let g = GradientVolume::compute(&volume, GradientOperator::CentralDifference, Smoothing::Binomial);
         b.gradients = Gradients::Precomputed(Arc::new(g));
@@ -39,7 +43,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for i in 0..frames {
         let t = Instant::now();
         let f = render(&scene);
-        println!("frame {i}: {:.1} ms ({} px)", t.elapsed().as_secs_f64() * 1e3, f.linear.len());
+        println!(
+            "frame {i}: {:.1} ms ({} px)",
+            t.elapsed().as_secs_f64() * 1e3,
+            f.linear.len()
+        );
     }
     Ok(())
 }

@@ -253,7 +253,11 @@ fn axis_taps(t: f32, n: u32) -> (usize, usize, f32) {
 /// The taps of texture coordinate `p` on every axis.
 #[inline(always)]
 pub(crate) fn taps3(dims: [u32; 3], p: Vec3) -> [(usize, usize, f32); 3] {
-    [axis_taps(p.x, dims[0]), axis_taps(p.y, dims[1]), axis_taps(p.z, dims[2])]
+    [
+        axis_taps(p.x, dims[0]),
+        axis_taps(p.y, dims[1]),
+        axis_taps(p.z, dims[2]),
+    ]
 }
 
 /// See [`Volume::central_differences`].
@@ -407,7 +411,27 @@ mod tests {
     #[test]
     fn fast_floor_is_floor() {
         let mut x = 0x1234_5678u32;
-        let specials = [0.0f32, -0.0, 0.5, -0.5, 1.0, -1.0, 0.999_999_9, -0.999_999_9, 8_388_607.5, -8_388_607.5, 8_388_608.0, 1e9, -1e9, 3e38, -3e38, f32::INFINITY, f32::NEG_INFINITY, f32::MIN_POSITIVE, -f32::MIN_POSITIVE];
+        let specials = [
+            0.0f32,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            0.999_999_9,
+            -0.999_999_9,
+            8_388_607.5,
+            -8_388_607.5,
+            8_388_608.0,
+            1e9,
+            -1e9,
+            3e38,
+            -3e38,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::MIN_POSITIVE,
+            -f32::MIN_POSITIVE,
+        ];
         for v in specials {
             // Equal as numbers (-0 may come out as +0, which indexes and weighs alike).
             assert_eq!(super::fast_floor(v), v.floor(), "{v}");
@@ -422,7 +446,6 @@ mod tests {
             }
         }
     }
-
 
     use super::*;
 
