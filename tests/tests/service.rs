@@ -133,6 +133,14 @@ async fn health_datasets_materials_and_openapi() {
     assert_eq!(h["cpu_fallback"].as_bool(), Some(!gpu), "{h}");
     if gpu {
         assert_ne!(h["adapter"], "cpu", "{h}");
+        assert!(
+            ["hardware", "software"].contains(&h["adapter_kind"].as_str().unwrap_or("")),
+            "{h}"
+        );
+        // The tests run on Mesa >= 25 (scripts/test), whose lavapipe is not known to leak.
+        if std::env::var("SPECTRAVOL_REQUIRE_MESA_MAJOR").is_ok() {
+            assert_eq!(h["warnings"], serde_json::json!([]), "{h}");
+        }
     } else {
         eprintln!("NOTE: no GPU adapter (not even lavapipe): the service runs on the CPU fallback");
     }

@@ -334,6 +334,10 @@ pub fn document() -> Value {
                 "orientation": { "type": "string", "description": "datasets read from volume files: `RAS` (x, y, z run towards patient right, anterior, superior), `RAS (oblique, up to N° approximated)` or `file order` (no usable orientation in the file)" } } },
             "Health": { "type": "object", "properties": {
                 "status": { "type": "string" }, "adapter": { "type": "string" }, "backend": { "type": "string" },
+                "adapter_kind": { "type": "string", "enum": ["hardware", "software", "cpu", "none"],
+                    "description": "software: a software GPU adapter (lavapipe) that runs on the CPU's cores" },
+                "warnings": { "type": "array", "items": { "type": "string" },
+                    "description": "what an operator should know, e.g. a lavapipe older than Mesa 25, which leaks memory on every frame" },
                 "cpu_fallback": { "type": "boolean" }, "gpu_available": { "type": "boolean" },
                 "datasets_resident": { "type": "integer" },
                 "datasets": { "type": "object", "properties": { "datasets": { "type": "integer" }, "resident": { "type": "integer" }, "resident_bytes": { "type": "integer" }, "budget_bytes": { "type": "integer" } } },

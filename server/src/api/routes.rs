@@ -150,6 +150,8 @@ async fn health(State(state): State<AppState>) -> Json<serde_json::Value> {
         "status": "ok",
         "adapter": info.adapter,
         "backend": info.backend_api,
+        "adapter_kind": info.adapter_kind,
+        "warnings": info.warnings,
         "cpu_fallback": info.cpu_fallback,
         "gpu_available": info.available.gpu,
         "datasets_resident": stats.resident,

@@ -84,6 +84,8 @@ async fn health_reports_renderer_and_store() {
     assert_eq!(v["adapter"], "cpu");
     assert_eq!(v["backend"], "cpu");
     assert_eq!(v["cpu_fallback"], true);
+    assert_eq!(v["adapter_kind"], "cpu");
+    assert_eq!(v["warnings"], json!([]));
     assert_eq!(v["datasets_resident"], 1);
     assert_eq!(v["queue"]["depth"], 4);
     assert!(v["gpu_memory_used_bytes"].is_null());

@@ -51,7 +51,38 @@ pub struct AdapterSummary {
     pub driver_info: String,
 }
 
+/// First Mesa release whose lavapipe neither leaks per frame nor is 1.5x slower than today's (bookworm's 22.3 leaks
+/// about 640 KiB a frame in this service).
+pub const FIRST_GOOD_LAVAPIPE_MESA: u32 = 25;
+
+/// The major version in a Mesa driver string such as "Mesa 25.0.7-2~bpo12+1 (LLVM 19.1.4)".
+pub fn mesa_major(driver_info: &str) -> Option<u32> {
+    let rest = &driver_info[driver_info.find("Mesa ")? + 5..];
+    rest.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()
+}
+
 impl AdapterSummary {
+    /// A software adapter (lavapipe, SwiftShader, WARP): the GPU path then runs on the CPU's cores.
+    pub fn is_software(&self) -> bool {
+        self.device_type == "Cpu"
+    }
+
+    /// What an operator should know about this adapter: a lavapipe older than Mesa 25 leaks memory on every frame.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if let Some(major) = mesa_major(&self.driver_info) {
+            if self.is_software() && major < FIRST_GOOD_LAVAPIPE_MESA {
+                out.push(format!(
+                    "{} from Mesa {major} leaks about 640 KiB per frame and is 1.5x slower than Mesa \
+                     {FIRST_GOOD_LAVAPIPE_MESA}; install mesa-vulkan-drivers >= {FIRST_GOOD_LAVAPIPE_MESA} (on Debian \
+                     bookworm from bookworm-backports)",
+                    self.name
+                ));
+            }
+        }
+        out
+    }
+
     fn from_info(info: &wgpu::AdapterInfo) -> Self {
         Self {
             name: info.name.clone(),
@@ -276,5 +307,37 @@ impl GpuContext {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod mesa_tests {
+    use super::*;
+
+    fn summary(device_type: &str, driver_info: &str) -> AdapterSummary {
+        AdapterSummary {
+            name: "llvmpipe (LLVM 15.0.6, 256 bits)".into(),
+            backend: "Vulkan".into(),
+            device_type: device_type.into(),
+            driver: "llvmpipe".into(),
+            driver_info: driver_info.into(),
+        }
+    }
+
+    #[test]
+    fn mesa_versions_are_read_from_driver_strings() {
+        assert_eq!(mesa_major("Mesa 25.0.7-2~bpo12+1 (LLVM 19.1.4)"), Some(25));
+        assert_eq!(mesa_major("Mesa 22.3.6 (LLVM 15.0.6)"), Some(22));
+        assert_eq!(mesa_major("NVIDIA 550.54"), None);
+        assert_eq!(mesa_major("Mesa "), None);
+    }
+
+    #[test]
+    fn a_leaking_lavapipe_is_warned_about() {
+        assert_eq!(summary("Cpu", "Mesa 22.3.6 (LLVM 15.0.6)").warnings().len(), 1);
+        assert!(summary("Cpu", "Mesa 25.0.7-2~bpo12+1").warnings().is_empty());
+        assert!(summary("DiscreteGpu", "Mesa 22.3.6").warnings().is_empty());
+        assert!(summary("Cpu", "SwiftShader").warnings().is_empty());
+        assert!(summary("Cpu", "x").is_software() && !summary("IntegratedGpu", "x").is_software());
     }
 }

@@ -8,7 +8,7 @@
 use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::Duration;
 
-use super::device::list_adapters;
+use super::device::{list_adapters, mesa_major};
 use super::{GpuConfig, GpuRenderer};
 
 /// The pinned configuration, with a poll timeout generous enough for lavapipe on a small machine.
@@ -57,22 +57,4 @@ fn required_mesa_major() -> Option<u32> {
     std::env::var("SPECTRAVOL_REQUIRE_MESA_MAJOR")
         .ok()
         .and_then(|v| v.trim().parse().ok())
-}
-
-/// The major version in a Mesa driver string such as "Mesa 25.0.7-2~bpo12+1 (LLVM 19.1.4)".
-pub fn mesa_major(driver_info: &str) -> Option<u32> {
-    let rest = &driver_info[driver_info.find("Mesa ")? + 5..];
-    rest.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::mesa_major;
-
-    #[test]
-    fn mesa_versions_are_read_from_driver_strings() {
-        assert_eq!(mesa_major("Mesa 25.0.7-2~bpo12+1 (LLVM 19.1.4)"), Some(25));
-        assert_eq!(mesa_major("Mesa 22.3.6 (LLVM 15.0.6)"), Some(22));
-        assert_eq!(mesa_major("NVIDIA 550.54"), None);
-    }
 }

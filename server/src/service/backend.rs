@@ -74,6 +74,15 @@ pub trait RenderBackend: Send + 'static {
             "unknown".into()
         }
     }
+    /// `hardware` or `software` for a GPU backend (a software adapter runs on the CPU's cores), `cpu` for the CPU
+    /// reference renderer.
+    fn adapter_kind(&self) -> &'static str {
+        "cpu"
+    }
+    /// What an operator should know about this backend (logged at start-up, listed by `/health`).
+    fn warnings(&self) -> Vec<String> {
+        Vec::new()
+    }
     /// Device memory currently allocated by this backend, if it knows.
     fn gpu_memory_used(&self) -> Option<u64> {
         None

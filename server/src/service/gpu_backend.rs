@@ -7,7 +7,7 @@ use std::collections::hash_map::DefaultHasher;
 use std::hash::{Hash, Hasher};
 use std::sync::Arc;
 
-use crate::gpu::device::GpuConfig;
+use crate::gpu::device::{AdapterSummary, GpuConfig};
 use crate::gpu::renderer::GpuRenderer;
 use crate::gpu::GpuError;
 use crate::service::backend::{RenderBackend, RenderFailure, RenderFailureKind, RgbImageBytes};
@@ -24,6 +24,7 @@ pub struct GpuBackend {
     renderer: Option<GpuRenderer>,
     name: String,
     api: String,
+    adapter: AdapterSummary,
     scenes: SceneFactory,
     /// Resident volume keys, least recently used first, with their dataset ids.
     resident: Vec<(u64, String)>,
@@ -62,11 +63,16 @@ impl GpuBackend {
         let renderer = GpuRenderer::new(&config)?;
         let info = renderer.context().adapter_info();
         let (name, api) = (info.name.clone(), info.backend.clone());
+        let adapter = info.clone();
+        for w in adapter.warnings() {
+            tracing::warn!("{w}");
+        }
         Ok(Self {
             config,
             renderer: Some(renderer),
             name,
             api,
+            adapter,
             scenes: SceneFactory::new(library),
             resident: Vec::new(),
             budget_bytes,
@@ -124,6 +130,18 @@ impl RenderBackend for GpuBackend {
 
     fn backend_api(&self) -> String {
         self.api.clone()
+    }
+
+    fn adapter_kind(&self) -> &'static str {
+        if self.adapter.is_software() {
+            "software"
+        } else {
+            "hardware"
+        }
+    }
+
+    fn warnings(&self) -> Vec<String> {
+        self.adapter.warnings()
     }
 
     fn gpu_memory_used(&self) -> Option<u64> {

@@ -41,6 +41,10 @@ struct WorkItem {
 pub struct WorkerInfo {
     pub adapter: String,
     pub backend_api: String,
+    /// `hardware`, `software` (a software GPU adapter) or `cpu`, of the backend `auto` uses.
+    pub adapter_kind: &'static str,
+    /// What an operator should know about the backends (e.g. a lavapipe known to leak).
+    pub warnings: Vec<String>,
     pub cpu_fallback: bool,
     pub available: Availability,
     gpu_memory_used: AtomicU64,
@@ -76,6 +80,12 @@ impl RenderWorker {
         let info = Arc::new(WorkerInfo {
             adapter: primary.map_or_else(|| "none".to_string(), |b| b.name()),
             backend_api: primary.map_or_else(|| "none".to_string(), |b| b.backend_api()),
+            adapter_kind: primary.map_or("none", |b| b.adapter_kind()),
+            warnings: [&backends.gpu, &backends.cpu]
+                .into_iter()
+                .flatten()
+                .flat_map(|b| b.warnings())
+                .collect(),
             cpu_fallback: primary.is_none_or(|b| b.is_cpu_fallback()),
             available: Availability {
                 gpu: backends.gpu.is_some(),
