@@ -8,6 +8,7 @@
 pub use spectravol_shared as shared;
 
 pub mod api;
+pub mod bench_support;
 pub mod config;
 pub mod formats;
 pub mod gpu;

@@ -11,6 +11,7 @@ use std::time::Instant;
 
 use image::{Rgb, RgbImage};
 use spectravol_server::api::types::DEFAULT_DISPERSION_TOLERANCE;
+use spectravol_server::bench_support::{cpu_model, median};
 use spectravol_server::gpu::{variant_for, GpuConfig, GpuRenderer};
 use spectravol_shared::camera::Camera;
 use spectravol_shared::material::by_name;
@@ -29,11 +30,6 @@ type Res<T> = Result<T, Box<dyn std::error::Error>>;
 
 const FRAMES: usize = 3;
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 fn time_gpu(r: &mut GpuRenderer, scene: &Scene, id: u64) -> Res<f64> {
     r.render_scene(scene, id)?; // warm-up: pipeline creation, lazy shader compilation, uploads
     let mut t = Vec::new();
@@ -46,16 +42,7 @@ fn time_gpu(r: &mut GpuRenderer, scene: &Scene, id: u64) -> Res<f64> {
 }
 
 fn time_cpu(scene: &Scene, frames: usize) -> f64 {
-    let _ = render(scene);
-    median(
-        (0..frames)
-            .map(|_| {
-                let t0 = Instant::now();
-                let _ = render(scene);
-                t0.elapsed().as_secs_f64() * 1e3
-            })
-            .collect(),
-    )
+    spectravol_server::bench_support::time_cpu(scene, frames).0
 }
 
 /// The head phantom's materials; the refractive mode turns the skull into BK7 so that rays refract and disperse,
@@ -148,18 +135,6 @@ impl Head {
         )));
         Ok(b.build(&head_classification(&self.volume, mode, grid, dispersive)?)?)
     }
-}
-
-fn cpu_model() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|m| m.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown".into())
 }
 
 struct Point {

@@ -19,6 +19,7 @@ use std::process::Command;
 use std::sync::Arc;
 use std::time::Instant;
 
+use spectravol_server::bench_support::{cpu_model, median};
 use spectravol_server::formats::nifti::read_nifti;
 use spectravol_server::formats::ReadLimits;
 use spectravol_server::gpu::{variant_for, GpuConfig, GpuRenderer};
@@ -28,7 +29,7 @@ use spectravol_shared::presets::Builtin;
 use spectravol_shared::render::background::BackgroundImage;
 use spectravol_shared::render::scene::Gradients;
 use spectravol_shared::render::shading::Shading;
-use spectravol_shared::render::{render, Classification, KmSampling, Scene, SceneBuilder};
+use spectravol_shared::render::{Classification, KmSampling, Scene, SceneBuilder};
 use spectravol_shared::spectrum::WavelengthGrid;
 use spectravol_shared::transfer::{RgbaTransferFunction, TransferPoint};
 use spectravol_shared::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
@@ -41,22 +42,8 @@ const SIZE: u32 = 512;
 const STEP: f32 = 0.5;
 const CH2: &str = "/usr/share/mricron/templates/ch2.nii.gz";
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 fn time_cpu(scene: &Scene) -> (f64, image::RgbImage) {
-    let frame = render(scene);
-    let ms = median(
-        (0..FRAMES)
-            .map(|_| {
-                let t = Instant::now();
-                let _ = render(scene);
-                t.elapsed().as_secs_f64() * 1e3
-            })
-            .collect(),
-    );
+    let (ms, frame) = spectravol_server::bench_support::time_cpu(scene, FRAMES);
     (ms, frame.srgb8)
 }
 
@@ -246,18 +233,6 @@ fn side_by_side(images: &[&image::RgbImage]) -> image::RgbImage {
         x += img.width();
     }
     out
-}
-
-fn cpu_model() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|m| m.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown".into())
 }
 
 fn main() -> Res<()> {
