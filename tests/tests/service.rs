@@ -106,11 +106,15 @@ async fn post_json(addr: SocketAddr, path: &str, body: &str) -> Response {
 
 /// Starts the service with small built-ins and the real backends.
 async fn start() -> (SocketAddr, AppState) {
-    let limits = Limits {
+    start_with(Limits {
         queue_depth: 16,
         request_timeout: Duration::from_secs(120),
         ..Limits::default()
-    };
+    })
+    .await
+}
+
+async fn start_with(limits: Limits) -> (SocketAddr, AppState) {
     let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
     assert_eq!(register_builtins(&store, builtin_datasets_sized(Some(40))), 4);
     let library = Arc::new(OpticsLibrary::default());
@@ -338,5 +342,59 @@ async fn concurrent_renders_all_complete() {
         let r = t.await.expect("task");
         assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
         assert_eq!(r.png().dimensions(), (24, 24));
+    }
+}
+
+/// An expensive frame whose deadline passes is stopped, on the CPU and on the GPU path (bands of rows), so that a
+/// cheap request sent after it does not wait for it: before, the worker finished every frame it had started.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_expensive_frame_past_its_deadline_stops_and_a_cheap_one_follows() {
+    let (addr, _) = start_with(Limits {
+        queue_depth: 4,
+        request_timeout: Duration::from_secs(8),
+        ..Limits::default()
+    })
+    .await;
+    for renderer in ["gpu", "cpu"] {
+        // Minutes of work on 2 cores: 2048^2 rays, 64 bands of pre-integrated segments, steps of 0.02 voxel.
+        let expensive = format!(
+            r#"{{"dataset":"head","width":2048,"height":2048,"mode":"spectral","bands":64,"step":0.02,
+               "renderer":"{renderer}"}}"#
+        );
+        let cheap = format!(r#"{{"dataset":"cube","width":16,"height":16,"renderer":"{renderer}"}}"#);
+        // The same variant at 8x8 first: lavapipe compiles a shader at its first dispatch, which takes seconds for
+        // a 64-band one and is not what this test is about.
+        let warm = expensive.replace("2048", "8");
+        let tw = std::time::Instant::now();
+        let w = post_json(addr, "/api/v1/render", &warm).await;
+        println!("{renderer}: warm-up {} in {:?}", w.status, tw.elapsed());
+        if renderer == "gpu" && w.status == 422 && w.json()["error"]["code"] == "renderer_unavailable" {
+            eprintln!("NOTE: no GPU adapter, the GPU half is skipped");
+            continue;
+        }
+        assert_eq!(
+            w.status,
+            200,
+            "{renderer} warm-up: {}",
+            String::from_utf8_lossy(&w.body)
+        );
+        let t0 = std::time::Instant::now();
+        let slow = tokio::spawn(async move { post_json(addr, "/api/v1/render", &expensive).await });
+        tokio::time::sleep(Duration::from_secs(4)).await;
+        let fast = post_json(addr, "/api/v1/render", &cheap).await;
+        let slow = slow.await.expect("join");
+        if renderer == "gpu" && fast.status == 422 && fast.json()["error"]["code"] == "renderer_unavailable" {
+            eprintln!("NOTE: no GPU adapter, the GPU half is skipped");
+            continue;
+        }
+        let elapsed = t0.elapsed();
+        println!(
+            "{renderer}: expensive {} then cheap {} after {elapsed:?}",
+            slow.status, fast.status
+        );
+        assert_eq!(slow.status, 504, "{renderer}: {}", String::from_utf8_lossy(&slow.body));
+        // The cheap frame waited behind the stopped one until its 8 s deadline at most, and was not timed out.
+        assert_eq!(fast.status, 200, "{renderer}: {}", String::from_utf8_lossy(&fast.body));
+        assert!(elapsed < Duration::from_secs(40), "{renderer}: {elapsed:?}");
     }
 }

@@ -60,6 +60,9 @@ pub enum GpuError {
     Shader(String),
     #[error("internal renderer error: {0}")]
     Internal(String),
+    /// The caller asked the frame to stop (nobody waits for it any more); not a device problem.
+    #[error("the frame was stopped: nobody waits for it")]
+    Stopped,
 }
 
 impl GpuError {

@@ -16,6 +16,19 @@ use super::resources;
 use super::shaders::{self, Binding, FrameParams, ShaderMode, ShaderVariant};
 use super::GpuError;
 
+/// How long one submission of a frame should take: frames are cast in bands of rows sized from the last band's
+/// time, so that a frame nobody waits for stops within about this (after its first band, one workgroup row), while
+/// submissions stay few next to the work.
+pub const BAND_TARGET: Duration = Duration::from_millis(50);
+
+/// Rows of the next band after `rows` rows took `took`: scaled towards [`BAND_TARGET`] (at most 4x per band), a
+/// multiple of the workgroup size, at least one workgroup row.
+fn next_band_rows(rows: u32, took: Duration) -> u32 {
+    let ratio = BAND_TARGET.as_secs_f64() / took.as_secs_f64().max(1e-6);
+    let rows = (f64::from(rows) * ratio.clamp(0.25, 4.0)).round() as u32;
+    (rows.div_ceil(shaders::WORKGROUP) * shaders::WORKGROUP).max(shaders::WORKGROUP)
+}
+
 /// Storage buffers that are re-uploaded only when their key changes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub(crate) enum Slot {
@@ -371,12 +384,15 @@ impl GpuRenderer {
     }
 
     /// Dispatches `variant` with `params` over the resources uploaded for this frame and reads the image back.
+    /// Casts the frame in bands of rows, one submission each, sized to take about [`BAND_TARGET`], asking `stop()`
+    /// between them: a frame nobody waits for stops after at most one band ([`GpuError::Stopped`]).
     pub(crate) fn dispatch(
         &mut self,
         dataset_id: u64,
         variant: &ShaderVariant,
         params: &FrameParams,
         started: Instant,
+        stop: &dyn Fn() -> bool,
     ) -> Result<GpuImage, GpuError> {
         let (width, height) = (params.width, params.height);
         let limits = self.ctx.device.limits();
@@ -439,38 +455,70 @@ impl GpuRenderer {
 
         let ctx = &self.ctx;
         let params_buf = &self.params;
-        let submission = ctx.scoped("frame submission", || {
-            ctx.queue.write_buffer(params_buf, 0, bytemuck::bytes_of(params));
-            let bind_group = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+        let bind_group = ctx.scoped("frame bind group", || {
+            ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("frame"),
                 layout: &pipeline.get_bind_group_layout(shaders::BIND_GROUP),
                 entries: &entries,
-            });
-            let mut encoder = ctx
-                .device
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("frame") });
-            {
-                let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some("ray cast"),
-                    timestamp_writes: None,
-                });
-                pass.set_pipeline(pipeline);
-                pass.set_bind_group(shaders::BIND_GROUP, &bind_group, &[]);
-                pass.dispatch_workgroups(
-                    width.div_ceil(shaders::WORKGROUP),
-                    height.div_ceil(shaders::WORKGROUP),
-                    1,
-                );
-            }
-            output.encode_copy(&mut encoder);
-            ctx.queue.submit([encoder.finish()])
+            })
         })?;
-        ctx.wait(Some(submission))?;
+        let mut band_rows = shaders::WORKGROUP;
+        let mut row = 0;
+        while row < height {
+            let band_started = Instant::now();
+            if stop() {
+                return Err(GpuError::Stopped);
+            }
+            let rows = band_rows.min(height - row);
+            let band = FrameParams {
+                row_offset: row,
+                ..*params
+            };
+            let last = row + rows >= height;
+            let submission = ctx.scoped("frame submission", || {
+                // Written before this band's submission, which is waited for before the next write.
+                ctx.queue.write_buffer(params_buf, 0, bytemuck::bytes_of(&band));
+                let mut encoder = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("frame band"),
+                });
+                {
+                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                        label: Some("ray cast"),
+                        timestamp_writes: None,
+                    });
+                    pass.set_pipeline(pipeline);
+                    pass.set_bind_group(shaders::BIND_GROUP, &bind_group, &[]);
+                    pass.dispatch_workgroups(width.div_ceil(shaders::WORKGROUP), rows.div_ceil(shaders::WORKGROUP), 1);
+                }
+                if last {
+                    output.encode_copy(&mut encoder);
+                }
+                ctx.queue.submit([encoder.finish()])
+            })?;
+            ctx.wait(Some(submission))?;
+            row += rows;
+            band_rows = next_band_rows(rows, band_started.elapsed());
+        }
         let image = output.read(ctx)?;
         self.last_stats = FrameStats {
             prepare: t1 - started,
             gpu_and_readback: t1.elapsed(),
         };
         Ok(image)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bands_grow_and_shrink_towards_the_target_in_whole_workgroup_rows() {
+        let w = shaders::WORKGROUP;
+        assert_eq!(next_band_rows(w, Duration::from_millis(1)), 4 * w);
+        assert_eq!(next_band_rows(8 * w, Duration::from_secs(10)), 2 * w);
+        assert_eq!(next_band_rows(w, Duration::from_secs(10)), w);
+        assert_eq!(next_band_rows(16, Duration::from_millis(50)), 16);
+        assert_eq!(next_band_rows(16, Duration::ZERO) % w, 0);
     }
 }

@@ -105,7 +105,7 @@ pub fn frame_params(scene: &Scene) -> FrameParams {
             .spectral_tables()
             .and_then(|t| t.segments.as_ref())
             .map_or(0, |s| s.entries as u32),
-        _pad1: 0,
+        row_offset: 0,
     }
 }
 
@@ -175,6 +175,17 @@ impl GpuRenderer {
     /// Renders `scene` on the GPU. `dataset_id` keys the resident volume (and its gradient texture): the same id
     /// must mean the same voxels; tables are re-uploaded only when the scene carries a different `Arc`.
     pub fn render_scene(&mut self, scene: &Scene, dataset_id: u64) -> Result<GpuImage, GpuError> {
+        self.render_scene_until(scene, dataset_id, &|| false)
+    }
+
+    /// As [`Self::render_scene`], asking `stop()` between bands of rows: `Err(GpuError::Stopped)` once it says
+    /// true (a frame nobody waits for any more).
+    pub fn render_scene_until(
+        &mut self,
+        scene: &Scene,
+        dataset_id: u64,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<GpuImage, GpuError> {
         let started = Instant::now();
         self.context().check_health()?;
         validate(scene)?;
@@ -225,6 +236,6 @@ impl GpuRenderer {
             let es = &scene.empty_space;
             self.upload(Slot::EmptyBricks, Key::of(es, 0), || es.empty.clone())?;
         }
-        self.dispatch(dataset_id, &variant, &frame_params(scene), started)
+        self.dispatch(dataset_id, &variant, &frame_params(scene), started, stop)
     }
 }

@@ -35,6 +35,8 @@ pub enum RenderFailureKind {
     Device,
     /// A bug: 500.
     Internal,
+    /// Stopped on request: the client went away or the deadline passed (504 if anyone still asks).
+    Stopped,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -66,6 +68,17 @@ pub trait RenderBackend: Send + 'static {
     fn is_cpu_fallback(&self) -> bool;
     /// Renders one frame. `dataset` voxels are resident for the duration of the call.
     fn render(&mut self, job: &RenderJob, dataset: &DatasetHandle) -> Result<RgbImageBytes, RenderFailure>;
+    /// As [`Self::render`], but stops soon after `stop()` turns true (nobody waits for the frame any more), with
+    /// [`RenderFailureKind::Stopped`]. Backends that cannot stop render the whole frame.
+    fn render_until(
+        &mut self,
+        job: &RenderJob,
+        dataset: &DatasetHandle,
+        stop: &(dyn Fn() -> bool + Sync),
+    ) -> Result<RgbImageBytes, RenderFailure> {
+        let _ = stop;
+        self.render(job, dataset)
+    }
     /// Graphics API in use (`vulkan`, `gl`, ...) or `cpu`.
     fn backend_api(&self) -> String {
         if self.is_cpu_fallback() {

@@ -2,7 +2,7 @@
 
 use std::sync::Arc;
 
-use crate::service::backend::{RenderBackend, RenderFailure, RgbImageBytes};
+use crate::service::backend::{RenderBackend, RenderFailure, RenderFailureKind, RgbImageBytes};
 use crate::service::datasets::DatasetHandle;
 use crate::service::job::RenderJob;
 use crate::service::materials::OpticsLibrary;
@@ -30,8 +30,18 @@ impl RenderBackend for CpuBackend {
     }
 
     fn render(&mut self, job: &RenderJob, dataset: &DatasetHandle) -> Result<RgbImageBytes, RenderFailure> {
+        self.render_until(job, dataset, &|| false)
+    }
+
+    fn render_until(
+        &mut self,
+        job: &RenderJob,
+        dataset: &DatasetHandle,
+        stop: &(dyn Fn() -> bool + Sync),
+    ) -> Result<RgbImageBytes, RenderFailure> {
         let scene = self.scenes.build(job, dataset)?;
-        let frame = spectravol_shared::render::render_with_progress(&scene, |rows| job.progress.set(rows));
+        let frame = spectravol_shared::render::render_until(&scene, |rows| job.progress.set(rows), stop)
+            .ok_or_else(|| RenderFailure::new(RenderFailureKind::Stopped, "stopped: nobody waits for the frame"))?;
         Ok(RgbImageBytes {
             width: frame.width,
             height: frame.height,

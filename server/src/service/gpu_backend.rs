@@ -35,6 +35,7 @@ pub struct GpuBackend {
 fn failure(e: GpuError) -> RenderFailure {
     let kind = match e {
         GpuError::OutOfMemory(_) => RenderFailureKind::OutOfMemory,
+        GpuError::Stopped => RenderFailureKind::Stopped,
         GpuError::InvalidScene(_) | GpuError::TooLarge(_) | GpuError::Unsupported(_) => RenderFailureKind::Unsupported,
         _ if e.is_fatal() => RenderFailureKind::Device,
         _ => RenderFailureKind::Internal,
@@ -149,10 +150,19 @@ impl RenderBackend for GpuBackend {
     }
 
     fn render(&mut self, job: &RenderJob, dataset: &DatasetHandle) -> Result<RgbImageBytes, RenderFailure> {
+        self.render_until(job, dataset, &|| false)
+    }
+
+    fn render_until(
+        &mut self,
+        job: &RenderJob,
+        dataset: &DatasetHandle,
+        stop: &(dyn Fn() -> bool + Sync),
+    ) -> Result<RgbImageBytes, RenderFailure> {
         let scene = self.scenes.build(job, dataset)?;
         let key = Self::volume_key(dataset);
         self.touch(key, &dataset.meta.id);
-        let result = self.renderer()?.render_scene(&scene, key);
+        let result = self.renderer()?.render_scene_until(&scene, key, stop);
         self.enforce_budget();
         match result {
             Ok(image) => {

@@ -12,7 +12,7 @@ use crate::service::job::RenderJob;
 use crate::service::materials::MaterialLibrary;
 use crate::service::worker::{timeout_error, RenderOutput, RenderWorker};
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// Cheap to clone; every handler gets one.
 #[derive(Clone)]
@@ -92,9 +92,10 @@ impl AppState {
         Ok((out, bytes))
     }
 
-    /// Blocking variant for code outside the async runtime (the `render` command).
+    /// Blocking variant for code outside the async runtime (the `render` command): no request timeout applies, the
+    /// caller waits as long as the frame takes (a frame is stopped only when nobody waits for it).
     pub fn render_blocking(&self, job: RenderJob) -> Result<RenderOutput, ApiError> {
-        let deadline = Instant::now() + self.limits.request_timeout;
+        let deadline = Instant::now() + Duration::from_secs(100 * 365 * 86_400);
         let rx = self.worker.submit(job, deadline)?;
         rx.blocking_recv()
             .map_err(|_| ApiError::internal("the render worker dropped the job"))?

@@ -147,7 +147,10 @@ fn worker_loop(mut backends: RenderBackends, store: Arc<DatasetStore>, rx: Recei
             let _ = item.reply.send(Err(timeout_error()));
             continue;
         }
-        let result = run_job(&mut backends, &store, &item.job);
+        // Stop a frame whose client has gone or whose deadline has passed: nobody waits for it any more.
+        let (reply, deadline) = (&item.reply, item.deadline);
+        let stop = move || reply.is_closed() || Instant::now() >= deadline;
+        let result = run_job(&mut backends, &store, &item.job, &stop);
         if let Some(mem) = backends.primary().and_then(|b| b.gpu_memory_used()) {
             info.gpu_memory_used.store(mem, Ordering::Relaxed);
         }
@@ -165,7 +168,12 @@ pub(crate) fn timeout_error() -> ApiError {
     )
 }
 
-fn run_job(backends: &mut RenderBackends, store: &DatasetStore, job: &RenderJob) -> RenderReply {
+fn run_job(
+    backends: &mut RenderBackends,
+    store: &DatasetStore,
+    job: &RenderJob,
+    stop: &(dyn Fn() -> bool + Sync),
+) -> RenderReply {
     let dataset = store.get(&job.dataset).map_err(|e| match e {
         StoreError::NotFound(id) => ApiError::not_found("dataset_not_found", format!("no dataset `{id}`")),
         other => ApiError::internal(other.to_string()),
@@ -181,7 +189,7 @@ fn run_job(backends: &mut RenderBackends, store: &DatasetStore, job: &RenderJob)
     };
     let started = Instant::now();
     // A backend panic becomes a 500 for this request instead of killing the worker (and every later render).
-    let result = catch_unwind(AssertUnwindSafe(|| backend.render(job, &dataset)))
+    let result = catch_unwind(AssertUnwindSafe(|| backend.render_until(job, &dataset, stop)))
         .unwrap_or_else(|_| Err(RenderFailure::new(RenderFailureKind::Internal, "renderer panicked")));
     let render_time = started.elapsed();
     let image = result.map_err(failure_to_error)?;
@@ -222,5 +230,6 @@ fn failure_to_error(f: RenderFailure) -> ApiError {
         RenderFailureKind::OutOfMemory => ApiError::service_unavailable("out_of_memory", f.message, 5),
         RenderFailureKind::Device => ApiError::service_unavailable("device_error", f.message, 5),
         RenderFailureKind::Internal => ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "render_failed", f.message),
+        RenderFailureKind::Stopped => timeout_error(),
     }
 }

@@ -55,6 +55,9 @@ pub const RGBA_OPAQUE_ALPHA: f32 = 0.995;
 /// [`crate::optics::km::Stack::remaining_influence`]; `T` alone is no bound, since `1 / (1 - Rb)` is unbounded).
 pub const KM_TERMINATION_INFLUENCE: f32 = 1e-4;
 
+/// How often (in pixels of a row) a cancellable render asks whether to stop.
+pub const STOP_CHECK_PIXELS: u32 = 16;
+
 /// Renders `scene` on all cores.
 pub fn render(scene: &Scene) -> Frame {
     render_with_progress(scene, |_| {})
@@ -62,18 +65,45 @@ pub fn render(scene: &Scene) -> Frame {
 
 /// Renders `scene`, calling `progress(rows_done)` as rows finish (from worker threads).
 pub fn render_with_progress(scene: &Scene, progress: impl Fn(u32) + Sync) -> Frame {
+    render_until(scene, progress, || false).unwrap_or_else(|| unreachable!("never asked to stop"))
+}
+
+/// Renders `scene` unless `stop()` turns true (asked every [`STOP_CHECK_PIXELS`] pixels, from worker threads):
+/// then it returns `None` within about that many pixels' time per thread, so a frame nobody waits for any more
+/// stops.
+pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn() -> bool + Sync) -> Option<Frame> {
     let (w, h) = (scene.width, scene.height);
     let done = std::sync::atomic::AtomicU32::new(0);
+    let stopped = std::sync::atomic::AtomicBool::new(false);
     let rows: Vec<Vec<Rgb>> = (0..h)
         .into_par_iter()
         .map(|y| {
-            let row = (0..w).map(|x| sanitize(render_pixel(scene, x, y))).collect();
+            if stopped.load(std::sync::atomic::Ordering::Relaxed) || stop() {
+                stopped.store(true, std::sync::atomic::Ordering::Relaxed);
+                return Vec::new();
+            }
+            let mut row = Vec::with_capacity(w as usize);
+            for x in 0..w {
+                if x % STOP_CHECK_PIXELS == STOP_CHECK_PIXELS - 1 && stop() {
+                    stopped.store(true, std::sync::atomic::Ordering::Relaxed);
+                    return Vec::new();
+                }
+                row.push(sanitize(render_pixel(scene, x, y)));
+            }
             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             progress(n);
             row
         })
         .collect();
-    Frame::from_linear(w, h, rows.into_iter().flatten().collect(), GamutMapping::Clip)
+    if stopped.into_inner() {
+        return None;
+    }
+    Some(Frame::from_linear(
+        w,
+        h,
+        rows.into_iter().flatten().collect(),
+        GamutMapping::Clip,
+    ))
 }
 
 /// Linear sRGB of one pixel.
@@ -120,6 +150,23 @@ mod tests {
                 assert!(d.max < 0.5, "{fixture:?} {mode:?}: {d:?}");
             }
         }
+    }
+
+    #[test]
+    fn a_render_asked_to_stop_stops() {
+        let scene = Fixture::Head.scene(RenderMode::Spectral, 24, 64, 0.5, 8).unwrap();
+        assert!(render_until(&scene, |_| {}, || true).is_none());
+        // Asked to stop after a few rows: it stops, having rendered far from all of them.
+        let rows = std::sync::atomic::AtomicU32::new(0);
+        let stopped = render_until(
+            &scene,
+            |n| rows.store(n, std::sync::atomic::Ordering::Relaxed),
+            || rows.load(std::sync::atomic::Ordering::Relaxed) >= 4,
+        );
+        assert!(stopped.is_none());
+        assert!(rows.load(std::sync::atomic::Ordering::Relaxed) < 64);
+        let full = render_until(&scene, |_| {}, || false).unwrap();
+        assert_eq!(full.srgb8, render(&scene).srgb8);
     }
 
     #[test]

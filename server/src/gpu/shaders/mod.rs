@@ -263,7 +263,9 @@ pub struct FrameParams {
     pub km_exact: u32,
     /// Entries per axis of the pre-integrated segment table (segment variants).
     pub seg_entries: u32,
-    pub _pad1: u32,
+    /// First image row of this dispatch: frames are cast in bands of rows, so that a frame nobody waits for can
+    /// stop between bands.
+    pub row_offset: u32,
 }
 
 const PARAMS_WGSL: &str = "struct Params {
@@ -298,7 +300,7 @@ const PARAMS_WGSL: &str = "struct Params {
     opaque_alpha: f32,
     km_exact: u32,
     seg_entries: u32,
-    _pad1: u32,
+    row_offset: u32,
 }
 ";
 

@@ -110,7 +110,7 @@ fn frame_params_layout_matches_wgsl() {
         ("opaque_alpha", offset_of!(FrameParams, opaque_alpha)),
         ("km_exact", offset_of!(FrameParams, km_exact)),
         ("seg_entries", offset_of!(FrameParams, seg_entries)),
-        ("_pad1", offset_of!(FrameParams, _pad1)),
+        ("row_offset", offset_of!(FrameParams, row_offset)),
     ];
     assert_eq!(members.len(), rust.len());
     for (m, (name, off)) in members.iter().zip(rust) {
