@@ -21,6 +21,7 @@ const state = {
   seq: 0, // last request issued
   shownSeq: 0, // last frame drawn
   inFlight: false,
+  inFlightQuality: null, // "preview" or "full" while a request is in flight
   frames: [], // recent shown frames: {seq, quality, width, height, step, azimuth, elevation, distance}
   last: null, // the last frame shown, same shape plus renderTimeMs, renderer, settings
   error: null, // text of the last error, null after a successful frame
@@ -115,6 +116,11 @@ function buildUrl(quality) {
     step: String(step),
     bands: s.bands,
   });
+  if (quality === "preview") {
+    // Previews as JPEG at quality 50, as trame does while the user interacts; the final frame stays lossless PNG.
+    q.set("format", "jpeg");
+    q.set("quality", "50");
+  }
   const meta = datasetMeta(s.dataset);
   if (s.mode === "rgba") {
     const tf = tfPreset(s.tf, meta);
@@ -130,6 +136,11 @@ function buildUrl(quality) {
 /// Asks for a frame. `abort`: a settings change makes the frame in flight useless, so cancel it.
 function request(quality, { abort = false } = {}) {
   if (!state.ready) return;
+  if (state.inFlight && !abort && quality === "preview" && state.inFlightQuality === "full") {
+    // The camera moved on: nobody wants the full frame in flight any more. Aborting it closes its connection, and
+    // the server stops the frame instead of finishing it, so the preview does not wait behind it.
+    abort = true;
+  }
   if (state.inFlight && !abort) {
     // Coalesce: a full request is never downgraded by a later preview.
     pending = pending === "full" || quality === "full" ? "full" : "preview";
@@ -147,9 +158,11 @@ async function send(quality) {
   controller = new AbortController();
   const signal = controller.signal;
   state.inFlight = true;
+  state.inFlightQuality = quality;
   badge(`${quality === "full" ? "rendering" : "preview"}…`);
   try {
-    const resp = await fetch(url, { signal, cache: "no-store" });
+    // The browser's HTTP cache may answer: frames carry ETags, and built-ins' frames may be kept for a day.
+    const resp = await fetch(url, { signal });
     if (!resp.ok) {
       throw new Error(await errorText(resp));
     }
@@ -185,6 +198,7 @@ async function send(quality) {
   } finally {
     if (seq === state.seq) {
       state.inFlight = false;
+      state.inFlightQuality = null;
       controller = null;
       const next = pending;
       pending = null;

@@ -398,3 +398,31 @@ async fn an_expensive_frame_past_its_deadline_stops_and_a_cheap_one_follows() {
         assert!(elapsed < Duration::from_secs(40), "{renderer}: {elapsed:?}");
     }
 }
+
+/// A client that goes away (the web client aborts a full frame when the camera moves on) stops its frame: the
+/// connection's close drops the request, the worker sees nobody waits, and a cheap request right after it is
+/// answered long before the expensive frame could have finished or timed out.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_frame_whose_client_hangs_up_stops() {
+    let (addr, _) = start_with(Limits {
+        queue_depth: 4,
+        request_timeout: Duration::from_secs(120),
+        ..Limits::default()
+    })
+    .await;
+    let body = r#"{"dataset":"head","width":2048,"height":2048,"mode":"spectral","bands":64,"step":0.02,"renderer":"cpu"}"#;
+    let mut conn = tokio::net::TcpStream::connect(addr).await.expect("connect");
+    let head = format!(
+        "POST /api/v1/render HTTP/1.1\r\nHost: localhost\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n",
+        body.len()
+    );
+    conn.write_all(head.as_bytes()).await.expect("write");
+    conn.write_all(body.as_bytes()).await.expect("write");
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    drop(conn);
+    let t0 = std::time::Instant::now();
+    let cheap = post_json(addr, "/api/v1/render", r#"{"dataset":"cube","width":16,"height":16,"renderer":"cpu"}"#).await;
+    println!("cheap frame {} after the hang-up, {:?}", cheap.status, t0.elapsed());
+    assert_eq!(cheap.status, 200, "{}", String::from_utf8_lossy(&cheap.body));
+    assert!(t0.elapsed() < Duration::from_secs(30), "{:?}", t0.elapsed());
+}
