@@ -410,7 +410,8 @@ async fn a_frame_whose_client_hangs_up_stops() {
         ..Limits::default()
     })
     .await;
-    let body = r#"{"dataset":"head","width":2048,"height":2048,"mode":"spectral","bands":64,"step":0.02,"renderer":"cpu"}"#;
+    let body =
+        r#"{"dataset":"head","width":2048,"height":2048,"mode":"spectral","bands":64,"step":0.02,"renderer":"cpu"}"#;
     let mut conn = tokio::net::TcpStream::connect(addr).await.expect("connect");
     let head = format!(
         "POST /api/v1/render HTTP/1.1\r\nHost: localhost\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n",
@@ -421,7 +422,12 @@ async fn a_frame_whose_client_hangs_up_stops() {
     tokio::time::sleep(Duration::from_millis(1500)).await;
     drop(conn);
     let t0 = std::time::Instant::now();
-    let cheap = post_json(addr, "/api/v1/render", r#"{"dataset":"cube","width":16,"height":16,"renderer":"cpu"}"#).await;
+    let cheap = post_json(
+        addr,
+        "/api/v1/render",
+        r#"{"dataset":"cube","width":16,"height":16,"renderer":"cpu"}"#,
+    )
+    .await;
     println!("cheap frame {} after the hang-up, {:?}", cheap.status, t0.elapsed());
     assert_eq!(cheap.status, 200, "{}", String::from_utf8_lossy(&cheap.body));
     assert!(t0.elapsed() < Duration::from_secs(30), "{:?}", t0.elapsed());
