@@ -185,6 +185,7 @@ async function send(quality) {
       renderTimeMs: Number(resp.headers.get("x-render-time-ms")),
       renderer: resp.headers.get("x-renderer") || "",
       settings: parseJson(resp.headers.get("x-settings")),
+      shownAt: performance.now(), // ms, for the preview rate the browser test measures
     };
     state.shownSeq = seq;
     state.last = frame;

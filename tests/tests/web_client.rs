@@ -301,6 +301,26 @@ fn web_client_orbits_and_reports_errors_in_chromium() {
         .filter(|f| f["seq"].as_u64().unwrap() > seq_before && f["quality"] == "preview")
         .collect();
     assert!(!previews.is_empty(), "no preview frames during the drag: {frames:?}");
+    // The preview rate during the drag: printed for docs/benchmarks.md, not asserted (timing is the bench's job).
+    let shown: Vec<f64> = previews.iter().filter_map(|p| p["shownAt"].as_f64()).collect();
+    if let (Some(t_first), Some(t_last)) = (shown.first(), shown.last()) {
+        let span_s = (t_last - t_first) / 1e3;
+        let rate = if span_s > 0.0 {
+            (shown.len() - 1) as f64 / span_s
+        } else {
+            0.0
+        };
+        println!(
+            "web client preview rate: {} previews during a 1.44 s drag, {rate:.1} per second between the first and \
+             the last ({}x{} previews of a {}x{} view, {})",
+            shown.len(),
+            previews[0]["width"],
+            previews[0]["height"],
+            full_w,
+            first["last"]["height"],
+            first["last"]["settings"]["mode"],
+        );
+    }
     for p in &previews {
         assert_ne!(
             p["azimuth"].as_f64().unwrap(),

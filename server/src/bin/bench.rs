@@ -356,7 +356,16 @@ fn main() -> Res<()> {
     writeln!(md, "\n{report}")?;
     writeln!(md, "\nTotal bench time {:.0} s.", t_start.elapsed().as_secs_f64())?;
     std::fs::create_dir_all(&out_dir)?;
-    std::fs::write(format!("{out_dir}/benchmarks.md"), &md)?;
+    // Sections after the marker are measured elsewhere (the browser test's preview rate) and kept as they are.
+    let path = format!("{out_dir}/benchmarks.md");
+    if let Some(kept) = std::fs::read_to_string(&path)
+        .ok()
+        .and_then(|old| old.find(KEPT_MARKER).map(|i| old[i..].to_string()))
+    {
+        md.push('\n');
+        md.push_str(&kept);
+    }
+    std::fs::write(&path, &md)?;
     plot(&points).save(format!("{out_dir}/speed-vs-error.png"))?;
     println!("{md}");
     Ok(())
@@ -490,6 +499,9 @@ fn dispersion_speed_vs_error(r: &mut GpuRenderer, md: &mut String, points: &mut 
 }
 
 const PLOT_MAX_ERR: f64 = 10.0;
+
+/// Where the part of docs/benchmarks.md that other measurements write begins; the bench keeps it.
+const KEPT_MARKER: &str = "<!-- kept by the bench:";
 
 /// A minimal scatter plot: axes with decade / unit ticks, one dot per point.
 fn plot(points: &[Point]) -> RgbImage {
