@@ -31,6 +31,8 @@ use crate::service::materials::OpticsLibrary;
 
 /// Datasets whose derived data is kept.
 const CACHED_DATASETS: usize = 4;
+/// Scenes (their tables) kept for reuse while only the camera or the image size changes.
+const CACHED_SCENES: usize = 4;
 
 struct DatasetEntry {
     id: String,
@@ -46,9 +48,10 @@ pub struct SceneFactory {
     library: Arc<OpticsLibrary>,
     datasets: VecDeque<DatasetEntry>,
     grids: Vec<Arc<WavelengthGrid>>,
-    /// The last scene and what it was built from, apart from camera and size: consecutive frames of an
-    /// orbiting viewer differ only there, and reuse its tables.
-    last: Option<(String, Scene)>,
+    /// The last few scenes and what they were built from, apart from camera and size, most recent at the back:
+    /// consecutive frames of an orbiting viewer differ only there and reuse the tables, also when a viewer's
+    /// previews (twice the step) and full frames alternate.
+    recent: VecDeque<(String, Scene)>,
 }
 
 fn invalid(message: impl Into<String>) -> RenderFailure {
@@ -61,7 +64,7 @@ impl SceneFactory {
             library,
             datasets: VecDeque::new(),
             grids: Vec::new(),
-            last: None,
+            recent: VecDeque::new(),
         }
     }
 
@@ -133,17 +136,22 @@ impl SceneFactory {
             job.km_sampling,
             job.km_composition,
         );
-        if let Some((k, scene)) = &self.last {
-            if *k == key {
-                let volume = scene.volume.clone();
-                let camera = camera(&job.camera, job.fov_deg, job.orthographic, &volume)?;
-                return scene
+        if let Some(pos) = self.recent.iter().position(|(k, _)| *k == key) {
+            if let Some(hit) = self.recent.remove(pos) {
+                let camera = camera(&job.camera, job.fov_deg, job.orthographic, &hit.1.volume)?;
+                let scene = hit
+                    .1
                     .reframed(camera, job.width, job.height)
                     .map_err(|e| invalid(e.to_string()));
+                self.recent.push_back(hit);
+                return scene;
             }
         }
         let scene = self.build_uncached(job, dataset)?;
-        self.last = Some((key, scene.clone()));
+        if self.recent.len() >= CACHED_SCENES {
+            self.recent.pop_front();
+        }
+        self.recent.push_back((key, scene.clone()));
         Ok(scene)
     }
 
@@ -342,6 +350,69 @@ mod tests {
         assert!(
             Arc::ptr_eq(&factory.volume(&handle).unwrap(), &volume),
             "the volume is cached"
+        );
+    }
+
+    /// A viewer's previews (twice the step) and full frames alternate: both scenes' tables are kept and reused.
+    #[test]
+    fn alternating_previews_and_full_frames_reuse_their_tables() {
+        use crate::api::types::{CameraSpec, OrbitCamera, RenderRequest};
+        let store = DatasetStore::new(1 << 30);
+        let n = 16u32;
+        let meta = store
+            .insert(NewDataset {
+                name: "ramp".into(),
+                dims: [n, n, n],
+                spacing: [1.0; 3],
+                dtype: SourceDtype::U8,
+                value_range: [0.0, 255.0],
+                voxels: VoxelData::U8((0..n * n * n).map(|i| (i % 251) as u8).collect()),
+                default_transfer_function: None,
+                default_materials: None,
+                default_background: None,
+                default_camera: None,
+                orientation: None,
+                units: None,
+            })
+            .unwrap();
+        let handle = store.get(&meta.id).unwrap();
+        let library = Arc::new(OpticsLibrary::default());
+        let mut factory = SceneFactory::new(library.clone());
+        let job = |step: f32, azimuth: f32| {
+            let mut req = RenderRequest::new(meta.id.clone(), 8, 8);
+            req.step = step;
+            req.camera = Some(CameraSpec::Orbit(OrbitCamera {
+                azimuth_deg: azimuth,
+                elevation_deg: 20.0,
+                distance: 2.5,
+                target: None,
+                fov_deg: None,
+                orthographic: false,
+            }));
+            let available = crate::service::job::Availability { gpu: false, cpu: true };
+            RenderJob::prepare(
+                req,
+                &handle.meta,
+                library.as_ref(),
+                &crate::config::Limits::default(),
+                available,
+            )
+            .unwrap()
+        };
+        let table = |s: &Scene| match &s.mode {
+            spectravol_shared::render::ModeTables::Rgba(t) => Arc::as_ptr(&t.preintegration),
+            _ => unreachable!("an RGBA job"),
+        };
+        let full = factory.build(&job(0.5, 10.0), &handle).unwrap();
+        let preview = factory.build(&job(1.0, 20.0), &handle).unwrap();
+        assert_ne!(table(&full), table(&preview));
+        let full_again = factory.build(&job(0.5, 30.0), &handle).unwrap();
+        let preview_again = factory.build(&job(1.0, 40.0), &handle).unwrap();
+        assert_eq!(table(&full), table(&full_again), "the full frame's tables were rebuilt");
+        assert_eq!(
+            table(&preview),
+            table(&preview_again),
+            "the preview's tables were rebuilt"
         );
     }
 }
