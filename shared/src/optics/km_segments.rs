@@ -118,6 +118,18 @@ impl KmSegmentTable {
     /// bilinear between entries, for every band: `[r_front, r_back, t]` into `out` (`bands` elements).
     #[inline]
     pub fn lookup(&self, front: f32, back: f32, out: &mut [[f32; 3]]) {
+        let n = self.bands.min(out.len());
+        let (mut rf, mut rb, mut t) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        self.lookup_into(front, back, &mut rf, &mut rb, &mut t);
+        for (i, o) in out.iter_mut().take(n).enumerate() {
+            *o = [rf[i], rb[i], t[i]];
+        }
+    }
+
+    /// As [`Self::lookup`], into one slice per quantity (what the renderers' band arrays are); writes
+    /// `min(bands, len)` values into each.
+    #[inline]
+    pub fn lookup_into(&self, front: f32, back: f32, out_rf: &mut [f32], out_rb: &mut [f32], out_t: &mut [f32]) {
         let n = self.entries;
         let (f0, wf) = locate(front, n);
         let (b0, wb) = locate(back, n);
@@ -125,13 +137,16 @@ impl KmSegmentTable {
         let row = |b: usize, f: usize| &self.values[(b * n + f) * bands * 3..][..bands * 3];
         let (r00, r01, r10, r11) = (row(b0, f0), row(b0, f0 + 1), row(b0 + 1, f0), row(b0 + 1, f0 + 1));
         // Nested a + (b - a) w, so that equal corners give exactly their value (a clear segment stays T = 1).
-        for (i, o) in out.iter_mut().take(bands).enumerate() {
-            for (c, value) in o.iter_mut().enumerate() {
-                let j = i * 3 + c;
-                let lo = r00[j] + (r01[j] - r00[j]) * wf;
-                let hi = r10[j] + (r11[j] - r10[j]) * wf;
-                *value = lo + (hi - lo) * wb;
-            }
+        let lerp2 = |j: usize| {
+            let lo = r00[j] + (r01[j] - r00[j]) * wf;
+            let hi = r10[j] + (r11[j] - r10[j]) * wf;
+            lo + (hi - lo) * wb
+        };
+        let n = bands.min(out_rf.len()).min(out_rb.len()).min(out_t.len());
+        for i in 0..n {
+            out_rf[i] = lerp2(i * 3);
+            out_rb[i] = lerp2(i * 3 + 1);
+            out_t[i] = lerp2(i * 3 + 2);
         }
     }
 

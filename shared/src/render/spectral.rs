@@ -110,7 +110,6 @@ pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray:
         let a = volume.world_to_texture(ray.origin);
         let b = volume.world_to_texture(ray.origin + ray.dir) - a;
         let (mut r_l, mut rb_l, mut t_l) = ([0f32; N], [0f32; N], [0f32; N]);
-        let mut seg = [[0f32; 3]; N];
         let pre = match (&tables.segments, tables.sampling) {
             (Some(p), KmSampling::Preintegrated) => Some(p),
             _ => None,
@@ -146,10 +145,13 @@ pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray:
                 Some(p) => {
                     let s_back = volume.sample(a + b * (t_front + len));
                     if len == dt {
-                        p.lookup(s_front, s_back, &mut seg[..bands]);
-                        for (band, v) in seg[..bands].iter().enumerate() {
-                            (r_l[band], rb_l[band], t_l[band]) = (v[0], v[1], v[2]);
-                        }
+                        p.lookup_into(
+                            s_front,
+                            s_back,
+                            &mut r_l[..bands],
+                            &mut rb_l[..bands],
+                            &mut t_l[..bands],
+                        );
                     }
                     s_front = s_back;
                     (len != dt).then(|| volume.sample(mid))
