@@ -17,14 +17,7 @@ use std::time::Instant;
 
 /// Encodes an sRGB frame as `encoding` asks.
 pub fn encode_frame(img: &RgbImageBytes, encoding: FrameEncoding) -> Result<Vec<u8>, String> {
-    if !img.is_consistent() {
-        return Err(format!(
-            "image buffer has {} bytes for {}x{} RGB",
-            img.data.len(),
-            img.width,
-            img.height
-        ));
-    }
+    img.check_consistent()?;
     match encoding.format {
         OutputFormat::Png => encode_png(img),
         OutputFormat::Jpeg => {

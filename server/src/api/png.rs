@@ -26,14 +26,7 @@ pub fn encode_png_with(
     compression: CompressionType,
     filter: FilterType,
 ) -> Result<Vec<u8>, String> {
-    if !img.is_consistent() {
-        return Err(format!(
-            "image buffer has {} bytes for {}x{} RGB",
-            img.data.len(),
-            img.width,
-            img.height
-        ));
-    }
+    img.check_consistent()?;
     let mut out = Vec::with_capacity(img.data.len() / 2 + 1024);
     PngEncoder::new_with_quality(&mut out, compression, filter)
         .write_image(&img.data, img.width, img.height, ExtendedColorType::Rgb8)

@@ -23,6 +23,19 @@ impl RgbImageBytes {
     pub fn is_consistent(&self) -> bool {
         u64::from(self.width) * u64::from(self.height) * 3 == self.data.len() as u64
     }
+
+    /// [`Self::is_consistent`] as the error encoders report.
+    pub fn check_consistent(&self) -> Result<(), String> {
+        if self.is_consistent() {
+            return Ok(());
+        }
+        Err(format!(
+            "image buffer has {} bytes for {}x{} RGB",
+            self.data.len(),
+            self.width,
+            self.height
+        ))
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

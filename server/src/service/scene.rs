@@ -318,17 +318,17 @@ fn background(bg: &Background) -> BackgroundImage {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::service::datasets::{DatasetStore, NewDataset, SourceDtype, VoxelData};
+    use crate::service::datasets::{DatasetHandle, DatasetStore, NewDataset, SourceDtype, VoxelData};
 
-    #[test]
-    fn the_renderers_volume_shares_the_stores_voxels() {
+    /// A 16^3 u8 ramp dataset with `spacing`, as the store hands it to a backend.
+    fn ramp(spacing: [f32; 3]) -> DatasetHandle {
         let store = DatasetStore::new(1 << 30);
         let n = 16u32;
         let meta = store
             .insert(NewDataset {
                 name: "ramp".into(),
                 dims: [n, n, n],
-                spacing: [1.0, 1.0, 2.0],
+                spacing,
                 dtype: SourceDtype::U8,
                 value_range: [0.0, 255.0],
                 voxels: VoxelData::U8((0..n * n * n).map(|i| (i % 251) as u8).collect()),
@@ -340,7 +340,12 @@ mod tests {
                 units: None,
             })
             .unwrap();
-        let handle = store.get(&meta.id).unwrap();
+        store.get(&meta.id).unwrap()
+    }
+
+    #[test]
+    fn the_renderers_volume_shares_the_stores_voxels() {
+        let handle = ramp([1.0, 1.0, 2.0]);
         let mut factory = SceneFactory::new(Arc::new(OpticsLibrary::default()));
         let volume = factory.volume(&handle).unwrap();
         assert!(
@@ -357,25 +362,8 @@ mod tests {
     #[test]
     fn alternating_previews_and_full_frames_reuse_their_tables() {
         use crate::api::types::{CameraSpec, OrbitCamera, RenderRequest};
-        let store = DatasetStore::new(1 << 30);
-        let n = 16u32;
-        let meta = store
-            .insert(NewDataset {
-                name: "ramp".into(),
-                dims: [n, n, n],
-                spacing: [1.0; 3],
-                dtype: SourceDtype::U8,
-                value_range: [0.0, 255.0],
-                voxels: VoxelData::U8((0..n * n * n).map(|i| (i % 251) as u8).collect()),
-                default_transfer_function: None,
-                default_materials: None,
-                default_background: None,
-                default_camera: None,
-                orientation: None,
-                units: None,
-            })
-            .unwrap();
-        let handle = store.get(&meta.id).unwrap();
+        let handle = ramp([1.0; 3]);
+        let meta = &handle.meta;
         let library = Arc::new(OpticsLibrary::default());
         let mut factory = SceneFactory::new(library.clone());
         let job = |step: f32, azimuth: f32| {
