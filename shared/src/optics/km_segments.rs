@@ -189,7 +189,8 @@ impl KmSegmentTable {
 fn locate(v: f32, entries: usize) -> (usize, f32) {
     let last = entries - 1;
     let pos = if v > 0.0 { v.min(1.0) * last as f32 } else { 0.0 };
-    let i = (pos.floor() as usize).min(last - 1);
+    // pos >= 0, so truncation is the floor (without a libm call).
+    let i = (pos as usize).min(last - 1);
     (i, (pos - i as f32).clamp(0.0, 1.0))
 }
 

@@ -66,6 +66,12 @@ impl EmptySpaceGrid {
     /// The brick containing texture coordinate `p` ([0,1]^3), if it is empty.
     #[inline]
     pub fn empty_brick_at(&self, p: Vec3) -> Option<UVec3> {
+        self.brick_at(p).and_then(|(b, empty)| empty.then_some(b))
+    }
+
+    /// The brick containing texture coordinate `p` and whether it is empty; `None` when nothing is skipped.
+    #[inline]
+    pub fn brick_at(&self, p: Vec3) -> Option<(UVec3, bool)> {
         if self.brick == u32::MAX {
             return None;
         }
@@ -77,7 +83,7 @@ impl EmptySpaceGrid {
             .as_uvec3()
             .min(UVec3::from(self.bricks) - UVec3::ONE);
         let idx = (b.z * self.bricks[1] + b.y) * self.bricks[0] + b.x;
-        (self.empty.get(idx as usize).copied().unwrap_or(0) != 0).then_some(b)
+        Some((b, self.empty.get(idx as usize).copied().unwrap_or(0) != 0))
     }
 
     /// Ray parameter where a ray (in texture space: origin `o`, direction `d` per unit t) leaves brick `b`.
@@ -96,5 +102,51 @@ impl EmptySpaceGrid {
             }
         }
         t_exit
+    }
+}
+
+/// Empty-space skipping along one ray (texture space `a + b t`): reads the grid once per brick the ray visits, not
+/// once per sample, by remembering where the ray leaves the occupied brick it last found. Exact like the per-sample
+/// test: it only ever skips where the grid says empty, and a probe it answers from memory lies in an occupied brick
+/// (up to rounding at the brick's face, where sampling is the conservative answer).
+#[derive(Debug, Clone, Copy)]
+pub struct RaySkipper<'a> {
+    grid: &'a EmptySpaceGrid,
+    a: Vec3,
+    b: Vec3,
+    occupied_until: f32,
+}
+
+impl<'a> RaySkipper<'a> {
+    pub fn new(grid: &'a EmptySpaceGrid, a: Vec3, b: Vec3) -> Self {
+        Self {
+            grid,
+            a,
+            b,
+            occupied_until: f32::NEG_INFINITY,
+        }
+    }
+
+    /// When the ray point at `t` lies in an empty brick: the ray parameter where the ray leaves that brick.
+    #[inline]
+    pub fn empty_until(&mut self, t: f32) -> Option<f32> {
+        if t < self.occupied_until {
+            return None;
+        }
+        match self.grid.brick_at(self.a + self.b * t) {
+            None => {
+                self.occupied_until = f32::INFINITY;
+                None
+            }
+            Some((brick, empty)) => {
+                let exit = self.grid.brick_exit(brick, self.a, self.b);
+                if empty {
+                    Some(exit)
+                } else {
+                    self.occupied_until = exit;
+                    None
+                }
+            }
+        }
     }
 }

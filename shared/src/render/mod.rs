@@ -29,6 +29,23 @@ macro_rules! with_capacity {
     };
 }
 
+/// Evaluates `$body` with `$t` bound to `$volume`'s voxels at their concrete type ([`crate::volume::Texels`]): the
+/// one match on the voxel type per ray.
+macro_rules! with_texels {
+    ($volume:expr, $t:ident => $body:expr) => {
+        match $volume.data() {
+            crate::volume::VoxelData::U8(v) => {
+                let $t = crate::volume::Texels::new($volume.dims(), v);
+                $body
+            }
+            crate::volume::VoxelData::U16(v) => {
+                let $t = crate::volume::Texels::new($volume.dims(), v);
+                $body
+            }
+        }
+    };
+}
+
 pub mod background;
 pub mod empty_space;
 pub mod fixtures;

@@ -2,14 +2,19 @@
 
 use glam::Vec3;
 
+use super::empty_space::RaySkipper;
 use super::scene::{RgbaTables, Scene};
 use super::shading::shading_factor;
 use super::RGBA_OPAQUE_ALPHA;
 use crate::camera::Ray;
 use crate::color::Rgb;
-use crate::volume::intersect_box;
+use crate::volume::{intersect_box, Texel, Texels};
 
 pub(super) fn trace(scene: &Scene, tables: &RgbaTables, ray: Ray) -> Rgb {
+    with_texels!(scene.volume, texels => trace_in(scene, tables, ray, texels))
+}
+
+fn trace_in<T: Texel>(scene: &Scene, tables: &RgbaTables, ray: Ray, texels: Texels<'_, T>) -> Rgb {
     let volume = &scene.volume;
     let mut colour = Vec3::ZERO;
     let mut alpha = 0.0f32;
@@ -22,21 +27,21 @@ pub(super) fn trace(scene: &Scene, tables: &RgbaTables, ray: Ray) -> Rgb {
         let b = volume.world_to_texture(ray.origin + ray.dir) - a;
         let table = &tables.preintegration;
         let mut i = 0u32;
-        let mut s_front = volume.sample(a + b * t0);
+        let mut s_front = texels.sample(a + b * t0);
+        let mut skipper = RaySkipper::new(&scene.empty_space, a, b);
         while i < segments {
             let t_front = t0 + i as f32 * dt;
-            if let Some(brick) = scene.empty_space.empty_brick_at(a + b * t_front) {
+            if let Some(exit) = skipper.empty_until(t_front) {
                 // Jump to the first segment whose back end leaves the brick.
-                let exit = scene.empty_space.brick_exit(brick, a, b);
                 let next = (((exit - t0) / dt).floor().max(0.0) as u32).min(segments);
                 if next > i {
                     i = next;
-                    s_front = volume.sample(a + b * (t0 + i as f32 * dt));
+                    s_front = texels.sample(a + b * (t0 + i as f32 * dt));
                     continue;
                 }
             }
             let len = if i + 1 == segments { last_len } else { dt };
-            let s_back = volume.sample(a + b * (t_front + len));
+            let s_back = texels.sample(a + b * (t_front + len));
             let mut seg = table.lookup(s_front, s_back);
             if len != dt {
                 partial_segment(&mut seg, len / dt);
@@ -44,7 +49,7 @@ pub(super) fn trace(scene: &Scene, tables: &RgbaTables, ray: Ray) -> Rgb {
             if seg[3] > 0.0 || seg[0] > 0.0 || seg[1] > 0.0 || seg[2] > 0.0 {
                 let f = match scene.shading {
                     Some(sh) => {
-                        let g = scene.gradient(a + b * (t_front + 0.5 * len));
+                        let g = scene.gradient_in(texels, a + b * (t_front + 0.5 * len));
                         shading_factor(g, ray.dir, volume.min_spacing(), sh)
                     }
                     None => 1.0,

@@ -19,7 +19,7 @@ use crate::spectrum::{WavelengthGrid, MAX_BANDS};
 use crate::transfer::preintegration::PreIntegrationTable;
 use crate::transfer::RgbaTransferFunction;
 use crate::volume::gradient::{gradient_at, GradientOperator, GradientVolume};
-use crate::volume::{brick_min_max, MinMaxGrid, Volume};
+use crate::volume::{brick_min_max, MinMaxGrid, Texel, Texels, Volume};
 
 /// Entries of the pre-integration table per axis.
 pub const PREINTEGRATION_ENTRIES: usize = 256;
@@ -172,6 +172,19 @@ impl Scene {
     #[inline]
     pub fn gradient(&self, p: Vec3) -> Vec3 {
         match &self.gradients {
+            Gradients::OnTheFly(op) => gradient_at(&self.volume, p, *op),
+            Gradients::Precomputed(g) => g.sample(p),
+        }
+    }
+
+    /// [`Scene::gradient`], reading the scalar field through `texels`, which must be this scene's volume's.
+    #[inline(always)]
+    pub fn gradient_in<T: Texel>(&self, texels: Texels<'_, T>, p: Vec3) -> Vec3 {
+        match &self.gradients {
+            // What `gradient_at` computes, without matching the voxel type again.
+            Gradients::OnTheFly(GradientOperator::CentralDifference) => {
+                Vec3::from_array(texels.central_differences(p)) / (2.0 * Vec3::from_array(self.volume.spacing()))
+            }
             Gradients::OnTheFly(op) => gradient_at(&self.volume, p, *op),
             Gradients::Precomputed(g) => g.sample(p),
         }

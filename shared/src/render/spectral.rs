@@ -4,13 +4,14 @@
 //! stack is put over the opaque background (eq. 4). The last segment, cut short by the volume's far face, is a
 //! layer of its own true length.
 
+use super::empty_space::RaySkipper;
 use super::scene::{KmSampling, Scene, SpectralTables};
 use super::shading::shading_factor;
 use super::KM_TERMINATION_INFLUENCE;
 use crate::camera::Ray;
 use crate::color::Rgb;
 use crate::optics::km::{self, KmComposition};
-use crate::volume::intersect_box;
+use crate::volume::{intersect_box, Texel, Texels};
 
 /// The layers composed so far, per band: reflectance seen from the front (`r`) and from behind (`rb`), and
 /// transmittance (see [`km::Stack`]; this is its band-parallel f32 form, operation for operation).
@@ -100,6 +101,10 @@ pub(super) fn partial_layer<const N: usize>(
 }
 
 pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray) -> Rgb {
+    with_texels!(scene.volume, texels => trace_in::<N, _>(scene, tables, ray, texels))
+}
+
+fn trace_in<const N: usize, T: Texel>(scene: &Scene, tables: &SpectralTables, ray: Ray, texels: Texels<'_, T>) -> Rgb {
     let volume = &scene.volume;
     let bands = tables.km.bands;
     let mut stack = Stack::<N>::clear(tables.composition);
@@ -116,14 +121,14 @@ pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray:
         };
         let mut i = 0u32;
         // The value at the current segment's front end (pre-integrated sampling only).
-        let mut s_front = if pre.is_some() { volume.sample(a + b * t0) } else { 0.0 };
+        let mut s_front = if pre.is_some() { texels.sample(a + b * t0) } else { 0.0 };
+        let mut skipper = RaySkipper::new(&scene.empty_space, a, b);
         while i < segments {
             let t_front = t0 + i as f32 * dt;
             let len = if i + 1 == segments { last_len } else { dt };
             // Pre-integrated segments test the brick at their front (as RGBA does), point samples at the midpoint.
             let probe = if pre.is_some() { t_front } else { t_front + 0.5 * len };
-            if let Some(brick) = scene.empty_space.empty_brick_at(a + b * probe) {
-                let exit = scene.empty_space.brick_exit(brick, a, b);
+            if let Some(exit) = skipper.empty_until(probe) {
                 let next = if pre.is_some() {
                     // The first segment whose back end leaves the brick.
                     ((exit - t0) / dt).floor()
@@ -135,7 +140,7 @@ pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray:
                 if next > i {
                     i = next;
                     if pre.is_some() && i < segments {
-                        s_front = volume.sample(a + b * (t0 + i as f32 * dt));
+                        s_front = texels.sample(a + b * (t0 + i as f32 * dt));
                     }
                     continue;
                 }
@@ -143,7 +148,7 @@ pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray:
             let mid = a + b * (t_front + 0.5 * len);
             let s_mid = match pre {
                 Some(p) => {
-                    let s_back = volume.sample(a + b * (t_front + len));
+                    let s_back = texels.sample(a + b * (t_front + len));
                     if len == dt {
                         p.lookup_into(
                             s_front,
@@ -154,9 +159,9 @@ pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray:
                         );
                     }
                     s_front = s_back;
-                    (len != dt).then(|| volume.sample(mid))
+                    (len != dt).then(|| texels.sample(mid))
                 }
-                None => Some(volume.sample(mid)),
+                None => Some(texels.sample(mid)),
             };
             match s_mid {
                 // A partial last segment: a layer of its true length.
@@ -171,7 +176,7 @@ pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray:
                 None => {}
             }
             if let Some(sh) = scene.shading {
-                let f = shading_factor(scene.gradient(mid), ray.dir, volume.min_spacing(), sh);
+                let f = shading_factor(scene.gradient_in(texels, mid), ray.dir, volume.min_spacing(), sh);
                 r_l[..bands].iter_mut().for_each(|r| *r *= f);
                 rb_l[..bands].iter_mut().for_each(|r| *r *= f);
             }

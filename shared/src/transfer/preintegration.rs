@@ -107,19 +107,17 @@ impl PreIntegrationTable {
         let top = (self.size - 1) as f32;
         let locate = |v: f32| {
             let x = if v.is_nan() { 0.0 } else { v.clamp(0.0, 1.0) * top };
-            let i = (x.floor() as usize).min(self.size - 2);
+            // x >= 0, so truncation is the floor (without a libm call).
+            let i = (x as usize).min(self.size - 2);
             (i, x - i as f32)
         };
         let ((f0, wf), (b0, wb)) = (locate(front), locate(back));
-        let at = |f: usize, b: usize| self.rgba[b * self.size + f];
+        // Lane-wise the same operations as per channel, four at a time.
+        let at = |f: usize, b: usize| glam::Vec4::from_array(self.rgba[b * self.size + f]);
         let (a00, a10, a01, a11) = (at(f0, b0), at(f0 + 1, b0), at(f0, b0 + 1), at(f0 + 1, b0 + 1));
-        let mut out = [0.0f32; 4];
-        for c in 0..4 {
-            let lo = a00[c] + (a10[c] - a00[c]) * wf;
-            let hi = a01[c] + (a11[c] - a01[c]) * wf;
-            out[c] = lo + (hi - lo) * wb;
-        }
-        out
+        let lo = a00 + (a10 - a00) * wf;
+        let hi = a01 + (a11 - a01) * wf;
+        (lo + (hi - lo) * wb).to_array()
     }
 
     /// True when segments whose two values both lie in the entry range `first..=last` are exactly transparent:

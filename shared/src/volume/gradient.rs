@@ -116,11 +116,11 @@ pub fn gradient_at_voxel(volume: &Volume, i: u32, j: u32, k: u32, op: GradientOp
 pub fn gradient_at(volume: &Volume, p_texture: Vec3, op: GradientOperator) -> Vec3 {
     let d = volume.dims();
     let s = volume.spacing();
-    let h = Vec3::new(1.0 / d[0] as f32, 1.0 / d[1] as f32, 1.0 / d[2] as f32);
     if op == GradientOperator::CentralDifference {
-        let d = volume.central_differences(p_texture, h);
+        let d = volume.central_differences(p_texture);
         return Vec3::new(d[0] / (2.0 * s[0]), d[1] / (2.0 * s[1]), d[2] / (2.0 * s[2]));
     }
+    let h = Vec3::new(1.0 / d[0] as f32, 1.0 / d[1] as f32, 1.0 / d[2] as f32);
     let mut g = [0.0f32; 3];
     for a in 0..3 {
         let ea = Vec3::from_array(AXES[a].map(|v| v as f32)) * h;
@@ -258,9 +258,12 @@ fn binomial_smooth(volume: &Volume) -> Vec<f32> {
 mod fused_tests {
     use super::*;
 
-    /// The fused central difference gives exactly the six separate samples' result.
+    /// The fused central difference gives the six separate samples' result up to float rounding, also within a
+    /// texel of the faces and outside the box, where taps clamp. The separate samples' positions `p +- 1/n` round
+    /// (by up to an ulp of p, i.e. `2^-23 n` texels on n texels, times a value difference of at most 1), while the
+    /// fused one is exactly a texel either side, hence the tolerance.
     #[test]
-    fn central_differences_are_bit_for_bit_the_separate_samples() {
+    fn central_differences_equal_the_separate_samples() {
         let v = crate::volume::phantom::shepp_logan_3d([23, 19, 17]).unwrap();
         let d = v.dims();
         let s = v.spacing();
@@ -280,7 +283,10 @@ mod fused_tests {
                 *w = (v.sample(p + ea) - v.sample(p - ea)) / (2.0 * s[a]);
             }
             let got = gradient_at(&v, p, GradientOperator::CentralDifference);
-            assert_eq!(got.to_array().map(f32::to_bits), want.map(f32::to_bits), "{p}");
+            for a in 0..3 {
+                let tolerance = 4.0 * f32::EPSILON * d[a] as f32 / (2.0 * s[a]);
+                assert!((got[a] - want[a]).abs() <= tolerance, "{p} axis {a}: {got} vs {want:?}");
+            }
         }
     }
 }
