@@ -106,15 +106,16 @@ impl EmptySpaceGrid {
 }
 
 /// Empty-space skipping along one ray (texture space `a + b t`): reads the grid once per brick the ray visits, not
-/// once per sample, by remembering where the ray leaves the occupied brick it last found. Exact like the per-sample
-/// test: it only ever skips where the grid says empty, and a probe it answers from memory lies in an occupied brick
-/// (up to rounding at the brick's face, where sampling is the conservative answer).
+/// once per sample, by remembering where the ray leaves the brick it last looked up. Exact like the per-sample test:
+/// it only ever skips where the grid says empty. A probe it answers from memory lies in that brick (up to rounding
+/// at the brick's face, where sampling is the conservative answer): an occupied brick is sampled; in an empty one
+/// the caller has already jumped to the last segment that starts inside it, which must be sampled too.
 #[derive(Debug, Clone, Copy)]
 pub struct RaySkipper<'a> {
     grid: &'a EmptySpaceGrid,
     a: Vec3,
     b: Vec3,
-    occupied_until: f32,
+    known_until: f32,
 }
 
 impl<'a> RaySkipper<'a> {
@@ -123,29 +124,26 @@ impl<'a> RaySkipper<'a> {
             grid,
             a,
             b,
-            occupied_until: f32::NEG_INFINITY,
+            known_until: f32::NEG_INFINITY,
         }
     }
 
-    /// When the ray point at `t` lies in an empty brick: the ray parameter where the ray leaves that brick.
+    /// When the ray point at `t` lies in an empty brick not met before: the ray parameter where the ray leaves
+    /// that brick. `None`: sample at `t`.
     #[inline]
     pub fn empty_until(&mut self, t: f32) -> Option<f32> {
-        if t < self.occupied_until {
+        if t < self.known_until {
             return None;
         }
         match self.grid.brick_at(self.a + self.b * t) {
             None => {
-                self.occupied_until = f32::INFINITY;
+                self.known_until = f32::INFINITY;
                 None
             }
             Some((brick, empty)) => {
                 let exit = self.grid.brick_exit(brick, self.a, self.b);
-                if empty {
-                    Some(exit)
-                } else {
-                    self.occupied_until = exit;
-                    None
-                }
+                self.known_until = exit;
+                empty.then_some(exit)
             }
         }
     }

@@ -65,6 +65,12 @@ fn trace_in<T: Texel>(scene: &Scene, tables: &RgbaTables, ray: Ray, texels: Texe
             i += 1;
         }
     }
+    background_behind(scene, tables, ray, colour, alpha)
+}
+
+/// A ray's composited `colour` and `alpha` over the background it sees.
+#[inline]
+pub(super) fn background_behind(scene: &Scene, tables: &RgbaTables, ray: Ray, colour: Vec3, alpha: f32) -> Rgb {
     let background = match scene.background_plane.hit(ray.origin, ray.dir) {
         Some((u, v)) => tables.background.sample(u, v),
         None => tables.background.mean(),

@@ -107,8 +107,8 @@ impl PreIntegrationTable {
         let top = (self.size - 1) as f32;
         let locate = |v: f32| {
             let x = if v.is_nan() { 0.0 } else { v.clamp(0.0, 1.0) * top };
-            // x >= 0, so truncation is the floor (without a libm call).
-            let i = (x as usize).min(self.size - 2);
+            // x >= 0, so truncation is the floor (without a libm call); x <= size - 1 < 2^31 (MAX_TABLE_SIZE).
+            let i = (x as i32 as usize).min(self.size - 2);
             (i, x - i as f32)
         };
         let ((f0, wf), (b0, wb)) = (locate(front), locate(back));

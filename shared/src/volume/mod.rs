@@ -271,16 +271,37 @@ pub(crate) fn voxel_count(dims: [u32; 3]) -> Option<usize> {
 /// exact for every f32, since beyond 2^23 every f32 is an integer and the library floor is taken there.
 #[inline(always)]
 pub(crate) fn fast_floor(x: f32) -> f32 {
+    floor_parts(x).0
+}
+
+/// `floor(x)` as f32 and as i32 (saturating), from one conversion: texel indices are then clamped as integers,
+/// cheaper than clamping in f32 and converting each (the same indices, since the floor is an exact integer).
+#[inline(always)]
+fn floor_parts(x: f32) -> (f32, i32) {
     if x.abs() < 8_388_608.0 {
-        let t = x as i32 as f32;
+        let i = x as i32;
+        let t = i as f32;
         if t > x {
-            t - 1.0
+            (t - 1.0, i - 1)
         } else {
-            t
+            (t, i)
         }
     } else {
-        x.floor()
+        let f = x.floor();
+        (f, f as i32)
     }
+}
+
+/// Texel `i` clamped to `0..=last`.
+#[inline(always)]
+fn clamp_texel(i: i32, last: i32) -> usize {
+    i.clamp(0, last) as usize
+}
+
+/// The last texel index on `n` texels.
+#[inline(always)]
+fn last_texel(n: u32) -> i32 {
+    n.saturating_sub(1).min(i32::MAX as u32) as i32
 }
 
 /// Per axis: the two clamped texel indices and the weight of the second, for texture coordinate `t` on `n` texels.
@@ -289,13 +310,10 @@ fn axis_taps(t: f32, n: u32) -> (usize, usize, f32) {
     let u = t * n as f32 - 0.5;
     // NaN coordinates sample texel 0 rather than propagating through the index arithmetic.
     let u = if u.is_nan() { 0.0 } else { u };
-    let f = fast_floor(u);
+    let (f, fi) = floor_parts(u);
     let w = u - f;
-    let last = n as f32 - 1.0;
-    // Clamped in f32 (exact for these integers), then converted: the same indices as clamping the integer.
-    let i0 = f.clamp(0.0, last) as usize;
-    let i1 = (f + 1.0).clamp(0.0, last) as usize;
-    (i0, i1, w)
+    let last = last_texel(n);
+    (clamp_texel(fi, last), clamp_texel(fi.saturating_add(1), last), w)
 }
 
 /// The taps of texture coordinate `p` on every axis.
@@ -318,36 +336,35 @@ fn central_differences(dims: [u32; 3], p: Vec3, fetch: impl Fn(usize) -> f32 + C
     let (sy, wy) = difference_taps(p.y, dims[1]);
     let (sz, wz) = difference_taps(p.z, dims[2]);
     let (nx, nxy) = (dims[0] as usize, dims[0] as usize * dims[1] as usize);
-    // Linear offsets of each axis's four texels.
-    let (ox, oy, oz) = (sx, sy.map(|y| y * nx), sz.map(|z| z * nxy));
-    // The difference of the two samples along an axis, from its four texels at `base + o[k]`.
-    #[inline(always)]
-    fn along(fetch: impl Fn(usize) -> f32, base: usize, o: [usize; 4], w: f32) -> f32 {
-        let t = [
-            fetch(base + o[0]),
-            fetch(base + o[1]),
-            fetch(base + o[2]),
-            fetch(base + o[3]),
-        ];
-        lerp(t[2] - t[0], t[3] - t[1], w)
+    let (oy, oz) = (sy.map(|y| y * nx), sz.map(|z| z * nxy));
+    // The difference of the two samples along an axis on one row of the core: texels `base + o[0..4]`.
+    macro_rules! along {
+        ($base:expr, $o:expr, $w:expr) => {{
+            let base = $base;
+            lerp(
+                fetch(base + $o[2]) - fetch(base + $o[0]),
+                fetch(base + $o[3]) - fetch(base + $o[1]),
+                $w,
+            )
+        }};
     }
-    // Bilinear across: the differences at the core's four rows (`u` and `v` are the other axes' core offsets).
-    #[inline(always)]
-    fn across(
-        fetch: impl Fn(usize) -> f32 + Copy,
-        o: [usize; 4],
-        w: f32,
-        (u, wu): ([usize; 4], f32),
-        (v, wv): ([usize; 4], f32),
-    ) -> f32 {
-        let d = |a: usize, b: usize| along(fetch, u[a] + v[b], o, w);
-        lerp(lerp(d(1, 1), d(2, 1), wu), lerp(d(1, 2), d(2, 2), wu), wv)
-    }
-    [
-        across(fetch, ox, wx, (oy, wy), (oz, wz)),
-        across(fetch, oy, wy, (ox, wx), (oz, wz)),
-        across(fetch, oz, wz, (ox, wx), (oy, wy)),
-    ]
+    // Along x on the core's rows (y, z) in {1, 2}^2, then bilinear in y and z; likewise for y and z.
+    let dx = lerp(
+        lerp(along!(oy[1] + oz[1], sx, wx), along!(oy[2] + oz[1], sx, wx), wy),
+        lerp(along!(oy[1] + oz[2], sx, wx), along!(oy[2] + oz[2], sx, wx), wy),
+        wz,
+    );
+    let dy = lerp(
+        lerp(along!(sx[1] + oz[1], oy, wy), along!(sx[2] + oz[1], oy, wy), wx),
+        lerp(along!(sx[1] + oz[2], oy, wy), along!(sx[2] + oz[2], oy, wy), wx),
+        wz,
+    );
+    let dz = lerp(
+        lerp(along!(sx[1] + oy[1], oz, wz), along!(sx[2] + oy[1], oz, wz), wx),
+        lerp(along!(sx[1] + oy[2], oz, wz), along!(sx[2] + oy[2], oz, wz), wx),
+        wy,
+    );
+    [dx, dy, dz]
 }
 
 #[inline(always)]
@@ -362,11 +379,11 @@ fn lerp(a: f32, b: f32, w: f32) -> f32 {
 fn difference_taps(t: f32, n: u32) -> ([usize; 4], f32) {
     let u = t * n as f32 - 0.5;
     let u = if u.is_nan() { 0.0 } else { u };
-    let f = fast_floor(u);
+    let (f, fi) = floor_parts(u);
     let w = u - f;
-    let last = n as f32 - 1.0;
-    let at = |k: f32| (f + k).clamp(0.0, last) as usize;
-    ([at(-1.0), at(0.0), at(1.0), at(2.0)], w)
+    let last = last_texel(n);
+    let at = |k: i32| clamp_texel(fi.saturating_add(k), last);
+    ([at(-1), at(0), at(1), at(2)], w)
 }
 
 /// Trilinear filter over texels addressed by linear index (x fastest), clamp-to-edge: the eight indices come from
