@@ -36,6 +36,90 @@ pub struct ServeArgs {
     pub data_dir: Option<PathBuf>,
     #[command(flatten)]
     pub limits: LimitArgs,
+    #[command(flatten)]
+    pub connections: ConnectionArgs,
+}
+
+/// Limits on connections (`serve` only), each settable by flag or environment variable.
+#[derive(Debug, Clone, Args)]
+pub struct ConnectionArgs {
+    /// Seconds a client has to send a request's head (request line and headers): from the connection's accept for
+    /// its first request, from the first byte for later ones. A connection that takes longer is closed.
+    #[arg(long, env = "SPECTRAVOL_HEADER_READ_TIMEOUT_S", default_value_t = 10.0)]
+    pub header_read_timeout_s: f64,
+    /// Seconds a keep-alive connection may wait for its next request, or a response make no progress because the
+    /// client stopped reading, before the connection is closed.
+    #[arg(long, env = "SPECTRAVOL_IDLE_TIMEOUT_S", default_value_t = 30.0)]
+    pub idle_timeout_s: f64,
+    /// Open connections at most; further ones wait in the listen backlog until one closes.
+    #[arg(long, env = "SPECTRAVOL_MAX_CONNECTIONS", default_value_t = 512)]
+    pub max_connections: usize,
+    /// Seconds graceful shutdown (SIGTERM, Ctrl-C) waits for requests in flight before it closes the connections
+    /// left and exits.
+    #[arg(long, env = "SPECTRAVOL_SHUTDOWN_TIMEOUT_S", default_value_t = 10.0)]
+    pub shutdown_timeout_s: f64,
+}
+
+impl Default for ConnectionArgs {
+    fn default() -> Self {
+        ConnectionArgs::from(ConnectionLimits::default())
+    }
+}
+
+/// Explicit limits of the connection layer ([`crate::serve::serve`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConnectionLimits {
+    pub header_read_timeout: Duration,
+    pub idle_timeout: Duration,
+    /// At least 1.
+    pub max_connections: usize,
+    pub shutdown_timeout: Duration,
+}
+
+impl Default for ConnectionLimits {
+    fn default() -> Self {
+        ConnectionLimits {
+            header_read_timeout: Duration::from_secs(10),
+            idle_timeout: Duration::from_secs(30),
+            max_connections: 512,
+            shutdown_timeout: Duration::from_secs(10),
+        }
+    }
+}
+
+impl From<ConnectionLimits> for ConnectionArgs {
+    fn from(l: ConnectionLimits) -> Self {
+        ConnectionArgs {
+            header_read_timeout_s: l.header_read_timeout.as_secs_f64(),
+            idle_timeout_s: l.idle_timeout.as_secs_f64(),
+            max_connections: l.max_connections,
+            shutdown_timeout_s: l.shutdown_timeout.as_secs_f64(),
+        }
+    }
+}
+
+impl ConnectionArgs {
+    /// Converts to [`ConnectionLimits`], rejecting values that would make the service unusable.
+    pub fn to_limits(&self) -> Result<ConnectionLimits, String> {
+        if self.max_connections == 0 {
+            return Err("max-connections must be > 0".into());
+        }
+        Ok(ConnectionLimits {
+            header_read_timeout: seconds("header-read-timeout-s", self.header_read_timeout_s)?,
+            idle_timeout: seconds("idle-timeout-s", self.idle_timeout_s)?,
+            max_connections: self.max_connections,
+            shutdown_timeout: seconds("shutdown-timeout-s", self.shutdown_timeout_s)?,
+        })
+    }
+}
+
+/// A positive, finite number of seconds (below 1e7) as a duration.
+fn seconds(name: &str, s: f64) -> Result<Duration, String> {
+    if s.is_finite() && s > 0.0 && s < 1e7 {
+        Ok(Duration::from_secs_f64(s))
+    } else {
+        Err(format!("{name} must be a positive number of seconds"))
+    }
 }
 
 #[derive(Debug, Clone, Args)]
@@ -70,7 +154,8 @@ pub struct LimitArgs {
     /// Maximum voxels along one axis of a dataset.
     #[arg(long, env = "SPECTRAVOL_MAX_DIM", default_value_t = 2048)]
     pub max_dim: u32,
-    /// Maximum ray-marching steps per ray (bounds volume diagonal / step).
+    /// Maximum ray-marching steps per ray (volume diagonal / step): a request needing more is refused with a 422
+    /// naming `step`, and the renderers stop rays there.
     #[arg(long = "max-steps", env = "SPECTRAVOL_MAX_STEPS", default_value_t = 16384)]
     pub max_steps_per_ray: u32,
     /// Render jobs that may wait behind the running one; a full queue answers 503.
@@ -79,12 +164,16 @@ pub struct LimitArgs {
     /// Per-request timeout in seconds for renders and other JSON routes.
     #[arg(long, env = "SPECTRAVOL_REQUEST_TIMEOUT_S", default_value_t = 60.0)]
     pub request_timeout_s: f64,
-    /// Timeout in seconds for a dataset upload (large bodies take longer).
+    /// Timeout in seconds for a dataset upload (large bodies take longer); an upload that times out stores nothing.
     #[arg(long, env = "SPECTRAVOL_UPLOAD_TIMEOUT_S", default_value_t = 600.0)]
     pub upload_timeout_s: f64,
-    /// Requests handled at once; more are shed with 503.
+    /// Requests handled at once, uploads and health checks apart; more are shed with 503.
     #[arg(long, env = "SPECTRAVOL_MAX_CONCURRENCY", default_value_t = 64)]
     pub max_concurrency: usize,
+    /// Dataset uploads handled at once (a bound of their own, so slow upload bodies cannot take the permits of
+    /// renders); more are shed with 503.
+    #[arg(long, env = "SPECTRAVOL_MAX_UPLOAD_CONCURRENCY", default_value_t = 4)]
+    pub max_upload_concurrency: usize,
     /// Memory budget in MiB for resident datasets, applied to host memory and, separately, to GPU memory (least
     /// recently used datasets are evicted beyond it; built-ins are regenerated when needed again).
     #[arg(long, env = "SPECTRAVOL_MEMORY_BUDGET_MIB", default_value_t = 4096)]
@@ -116,7 +205,10 @@ pub struct Limits {
     pub queue_depth: usize,
     pub request_timeout: Duration,
     pub upload_timeout: Duration,
+    /// Requests in flight apart from uploads and `/health`.
     pub max_concurrency: usize,
+    /// Uploads in flight.
+    pub max_upload_concurrency: usize,
     pub memory_budget_bytes: u64,
     /// 0: no frame cache.
     pub frame_cache_bytes: u64,
@@ -136,6 +228,7 @@ impl Default for Limits {
             request_timeout: Duration::from_secs(60),
             upload_timeout: Duration::from_secs(600),
             max_concurrency: 64,
+            max_upload_concurrency: 4,
             memory_budget_bytes: 4096 << 20,
             frame_cache_bytes: 64 << 20,
         }
@@ -156,6 +249,7 @@ impl From<Limits> for LimitArgs {
             request_timeout_s: l.request_timeout.as_secs_f64(),
             upload_timeout_s: l.upload_timeout.as_secs_f64(),
             max_concurrency: l.max_concurrency,
+            max_upload_concurrency: l.max_upload_concurrency,
             memory_budget_mib: l.memory_budget_bytes >> 20,
             frame_cache_bytes: l.frame_cache_bytes,
         }
@@ -165,13 +259,6 @@ impl From<Limits> for LimitArgs {
 impl LimitArgs {
     /// Converts to [`Limits`], rejecting values that would make the service unusable.
     pub fn to_limits(&self) -> Result<Limits, String> {
-        let secs = |name: &str, s: f64| {
-            if s.is_finite() && s > 0.0 && s < 1e7 {
-                Ok(Duration::from_secs_f64(s))
-            } else {
-                Err(format!("{name} must be a positive number of seconds"))
-            }
-        };
         let nonzero = |name: &str, v: u64| {
             if v == 0 {
                 Err(format!("{name} must be > 0"))
@@ -186,6 +273,7 @@ impl LimitArgs {
         nonzero("max-steps", self.max_steps_per_ray.into())?;
         nonzero("queue-depth", self.queue_depth.into())?;
         nonzero("max-concurrency", self.max_concurrency as u64)?;
+        nonzero("max-upload-concurrency", self.max_upload_concurrency as u64)?;
         Ok(Limits {
             max_width: self.max_width,
             max_height: self.max_height,
@@ -195,9 +283,10 @@ impl LimitArgs {
             max_dim: self.max_dim,
             max_steps_per_ray: self.max_steps_per_ray,
             queue_depth: self.queue_depth as usize,
-            request_timeout: secs("request-timeout-s", self.request_timeout_s)?,
-            upload_timeout: secs("upload-timeout-s", self.upload_timeout_s)?,
+            request_timeout: seconds("request-timeout-s", self.request_timeout_s)?,
+            upload_timeout: seconds("upload-timeout-s", self.upload_timeout_s)?,
             max_concurrency: self.max_concurrency,
+            max_upload_concurrency: self.max_upload_concurrency,
             memory_budget_bytes: self.memory_budget_mib.saturating_mul(1 << 20),
             frame_cache_bytes: self.frame_cache_bytes,
         })
@@ -221,7 +310,74 @@ mod tests {
             panic!("expected serve")
         };
         assert_eq!(args.limits.to_limits().unwrap(), Limits::default());
+        assert_eq!(args.connections.to_limits().unwrap(), ConnectionLimits::default());
         assert_eq!(args.addr.to_string(), "127.0.0.1:8080");
+    }
+
+    #[test]
+    fn connection_flags_parse_and_are_checked() {
+        let cli = Cli::try_parse_from([
+            "spectravol",
+            "serve",
+            "--header-read-timeout-s",
+            "2.5",
+            "--idle-timeout-s",
+            "7",
+            "--max-connections",
+            "3",
+            "--shutdown-timeout-s",
+            "1",
+            "--max-upload-concurrency",
+            "2",
+        ])
+        .unwrap();
+        let Command::Serve(args) = cli.command else {
+            panic!("expected serve")
+        };
+        let c = args.connections.to_limits().unwrap();
+        assert_eq!(c.header_read_timeout, Duration::from_millis(2500));
+        assert_eq!(c.idle_timeout, Duration::from_secs(7));
+        assert_eq!((c.max_connections, c.shutdown_timeout), (3, Duration::from_secs(1)));
+        assert_eq!(args.limits.to_limits().unwrap().max_upload_concurrency, 2);
+        for bad in [
+            ["--max-connections", "0"],
+            ["--header-read-timeout-s", "0"],
+            ["--idle-timeout-s", "inf"],
+            ["--shutdown-timeout-s", "-1"],
+        ] {
+            let cli = Cli::try_parse_from([
+                "spectravol".to_string(),
+                "serve".into(),
+                format!("{}={}", bad[0], bad[1]),
+            ])
+            .unwrap();
+            let Command::Serve(args) = cli.command else {
+                panic!("expected serve")
+            };
+            assert!(args.connections.to_limits().is_err(), "{bad:?}");
+        }
+        // `--help` documents each with its default and environment variable.
+        let help = Cli::try_parse_from(["spectravol", "serve", "--help"])
+            .unwrap_err()
+            .to_string();
+        for (flag, env, default) in [
+            ("--header-read-timeout-s", "SPECTRAVOL_HEADER_READ_TIMEOUT_S", "10"),
+            ("--idle-timeout-s", "SPECTRAVOL_IDLE_TIMEOUT_S", "30"),
+            ("--max-connections", "SPECTRAVOL_MAX_CONNECTIONS", "512"),
+            ("--shutdown-timeout-s", "SPECTRAVOL_SHUTDOWN_TIMEOUT_S", "10"),
+            ("--max-upload-concurrency", "SPECTRAVOL_MAX_UPLOAD_CONCURRENCY", "4"),
+        ] {
+            let at = help.find(flag).unwrap_or_else(|| panic!("{flag} missing from --help"));
+            let entry = &help[at..];
+            let entry = &entry[..entry.find("\n\n").unwrap_or(entry.len())];
+            assert!(entry.contains(&format!("[env: {env}=")), "{entry}");
+            assert!(entry.contains(&format!("[default: {default}]")), "{entry}");
+        }
+        let cli = Cli::try_parse_from(["spectravol", "serve", "--max-upload-concurrency", "0"]).unwrap();
+        let Command::Serve(args) = cli.command else {
+            panic!("expected serve")
+        };
+        assert!(args.limits.to_limits().is_err());
     }
 
     #[test]

@@ -69,6 +69,7 @@ fn serve(args: ServeArgs) -> Result<(), String> {
         }
         None => None,
     };
+    let connections = args.connections.to_limits()?;
     let state = build_state(&args.limits, data_dir)?;
     let info = state.worker.info();
     if info.cpu_fallback {
@@ -80,22 +81,30 @@ fn serve(args: ServeArgs) -> Result<(), String> {
         .enable_all()
         .build()
         .map_err(|e| format!("tokio runtime: {e}"))?;
-    runtime.block_on(async move {
+    let result = runtime.block_on(async move {
         let listener = tokio::net::TcpListener::bind(args.addr)
             .await
             .map_err(|e| format!("cannot listen on {}: {e}", args.addr))?;
         let local = listener.local_addr().map_err(|e| e.to_string())?;
-        tracing::info!(addr = %local, "listening");
-        axum::serve(listener, app(state))
-            .with_graceful_shutdown(shutdown_signal())
+        tracing::info!(
+            addr = %local,
+            max_connections = connections.max_connections,
+            header_read_timeout_s = connections.header_read_timeout.as_secs_f64(),
+            idle_timeout_s = connections.idle_timeout.as_secs_f64(),
+            "listening"
+        );
+        spectravol_server::serve::serve(listener, app(state), connections, shutdown_signal())
             .await
             .map_err(|e| format!("server error: {e}"))?;
         tracing::info!("shut down");
         Ok(())
-    })
+    });
+    // Blocking work still running (an upload being decoded) is not waited for: the shutdown deadline has passed.
+    runtime.shutdown_timeout(Duration::from_millis(100));
+    result
 }
 
-/// Resolves on SIGINT (Ctrl-C) or SIGTERM; in-flight requests then finish before the server exits.
+/// Resolves on SIGINT (Ctrl-C) or SIGTERM; requests in flight then have `--shutdown-timeout-s` to finish.
 async fn shutdown_signal() {
     let ctrl_c = async {
         if let Err(e) = tokio::signal::ctrl_c().await {

@@ -7,7 +7,8 @@ use std::time::Duration;
 
 use serde_json::Value;
 use spectravol_server::app;
-use spectravol_server::config::Limits;
+use spectravol_server::config::{ConnectionLimits, Limits};
+use spectravol_server::serve::serve;
 use spectravol_server::service::backend::default_backends;
 use spectravol_server::service::builtins::{builtin_datasets_sized, register_builtins};
 use spectravol_server::service::datasets::DatasetStore;
@@ -115,6 +116,10 @@ async fn start() -> (SocketAddr, AppState) {
 }
 
 async fn start_with(limits: Limits) -> (SocketAddr, AppState) {
+    start_with_connections(limits, ConnectionLimits::default()).await
+}
+
+async fn start_with_connections(limits: Limits, connections: ConnectionLimits) -> (SocketAddr, AppState) {
     let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
     assert_eq!(register_builtins(&store, builtin_datasets_sized(Some(40))), 4);
     let library = Arc::new(OpticsLibrary::default());
@@ -123,7 +128,7 @@ async fn start_with(limits: Limits) -> (SocketAddr, AppState) {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.expect("bind");
     let addr = listener.local_addr().expect("addr");
     let router = app(state.clone());
-    tokio::spawn(async move { axum::serve(listener, router).await });
+    tokio::spawn(serve(listener, router, connections, std::future::pending()));
     (addr, state)
 }
 
@@ -431,4 +436,44 @@ async fn a_frame_whose_client_hangs_up_stops() {
     println!("cheap frame {} after the hang-up, {:?}", cheap.status, t0.elapsed());
     assert_eq!(cheap.status, 200, "{}", String::from_utf8_lossy(&cheap.body));
     assert!(t0.elapsed() < Duration::from_secs(30), "{:?}", t0.elapsed());
+}
+
+/// The review's stalled-connection attack: 200 requests whose head is never finished. Each used to hold its
+/// connection (and a file descriptor) for good; now each is closed at the header timeout, and the server answers
+/// throughout.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stalled_request_heads_are_dropped_at_the_header_timeout() {
+    let (addr, _) = start_with_connections(
+        Limits::default(),
+        ConnectionLimits {
+            header_read_timeout: Duration::from_millis(500),
+            ..ConnectionLimits::default()
+        },
+    )
+    .await;
+    let mut stalled = Vec::new();
+    for i in 0..200 {
+        let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
+        s.write_all(format!("GET /health HTTP/1.1\r\nHost: x\r\nX-Stalled: {i}").as_bytes())
+            .await
+            .expect("write");
+        stalled.push(s);
+    }
+    assert_eq!(
+        get(addr, "/health").await.status,
+        200,
+        "the server answers while they stall"
+    );
+    let t0 = std::time::Instant::now();
+    for (i, s) in stalled.iter_mut().enumerate() {
+        let mut rest = Vec::new();
+        let closed = tokio::time::timeout(Duration::from_secs(10), s.read_to_end(&mut rest)).await;
+        assert!(
+            closed.is_ok(),
+            "stalled request {i} still open after {:?}",
+            t0.elapsed()
+        );
+    }
+    println!("200 stalled heads closed within {:?}", t0.elapsed());
+    assert_eq!(get(addr, "/health").await.status, 200);
 }

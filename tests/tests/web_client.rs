@@ -47,7 +47,10 @@ fn start_server() -> SocketAddr {
             .unwrap();
         rt.block_on(async move {
             let listener = tokio::net::TcpListener::from_std(listener).unwrap();
-            axum::serve(listener, app(state)).await.unwrap();
+            let limits = spectravol_server::config::ConnectionLimits::default();
+            spectravol_server::serve::serve(listener, app(state), limits, std::future::pending())
+                .await
+                .unwrap();
         });
     });
     addr

@@ -7,8 +7,11 @@ pub mod openapi;
 pub mod png;
 pub mod routes;
 pub mod static_files;
+pub mod text;
 pub mod types;
 
+#[cfg(test)]
+mod limits_tests;
 #[cfg(test)]
 mod tests;
 

@@ -155,9 +155,11 @@ pub fn document() -> Value {
         "404": error_response("unknown dataset"),
         "413": error_response("body too large"),
         "422": error_response("invalid field (see error.field)"),
+        "500": error_response("internal error (code internal or render_failed)"),
         "503": error_response("queue full or overloaded (Retry-After)"),
         "504": error_response("render timed out")
     });
+    let hidden = "; control (Cc), format (Cf: bidirectional, zero-width, byte-order mark, soft hyphen) and line or paragraph separator characters are refused (422 invalid_value naming the parameter)";
 
     json!({
         "openapi": "3.0.3",
@@ -167,7 +169,7 @@ pub fn document() -> Value {
             "description": "Spectral volume rendering (RGBA, Kubelka-Munk spectral, refractive) over HTTP. Units: world positions (camera eye, target) are in mm with the volume centred at the origin and extents dims x spacing; orbit distances are in multiples of the volume's largest side; Kubelka-Munk absorption K and scattering S are in 1/mm; transfer-function and material-map values are in the dataset's data units (see value_range); colours are linear sRGB in [0, 1]; transfer-function alpha is the opacity of one sample at step 1 (one smallest voxel spacing), corrected for other steps. Errors are {\"error\": {\"code\", \"message\", \"field\"}}."
         },
         "paths": {
-            "/health": { "get": { "operationId": "health", "responses": {
+            "/health": { "get": { "operationId": "health", "description": "Never shed by the concurrency limits or load shedding, so a busy server still answers it.", "responses": {
                 "200": { "description": "renderer and store status", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Health" } } } }
             } } },
             "/api/v1/openapi.json": { "get": { "operationId": "openapi", "responses": {
@@ -182,9 +184,9 @@ pub fn document() -> Value {
                     "operationId": "uploadDataset",
                     "description": "With format=raw (the default): raw voxels (x fastest) as the body, exactly dims x dtype size bytes; i16 is stored as u16 offset by 32768 (value range [-32768, 32767]); f32 is scaled to u16 between its min and max (NaN/inf rejected). With format=nrrd (attached header, raw or gzip encoding) or format=nifti (NIfTI-1 .nii or .nii.gz, scl_slope/scl_inter applied): the whole file as the body, at most the upload limit; with format=dicom one DICOM file (a slice or multi-frame; uncompressed transfer syntaxes only, compressed ones are 422 unsupported_file) or an uncompressed tar archive of a series' slice files, sorted by ImagePositionPatient along the slice normal (else InstanceNumber), RescaleSlope/RescaleIntercept applied (units HU for CT); dims, dtype, spacing and endian come from the file headers and must not be given. Data other than unscaled u8/u16/i16 is scaled to u16 between its min and max in data units. NRRD (anatomical space), NIfTI (sform/qform) and DICOM orientation is applied as the nearest axis swaps and flips into RAS+ (+x patient right, +y anterior, +z superior; oblique data approximated, see the dataset's orientation); files without it stay in file order.",
                     "parameters": [
-                        query_param("name", json!({ "type": "string", "minLength": 1, "maxLength": 128 }), true, ""),
+                        query_param("name", json!({ "type": "string", "minLength": 1, "maxLength": 128 }), true, &format!("display name, 1..=128 characters{hidden}")),
                         query_param("format", json!({ "type": "string", "enum": ["raw", "nrrd", "nifti", "dicom"], "default": "raw" }), false, "body format"),
-                        query_param("units", json!({ "type": "string", "maxLength": 32 }), false, "units of the data values, e.g. HU"),
+                        query_param("units", json!({ "type": "string", "maxLength": 32 }), false, &format!("units of the data values, e.g. HU{hidden}")),
                         query_param("dims", vec3_csv(), false, "X,Y,Z voxels; required for raw"),
                         query_param("dtype", json!({ "type": "string", "enum": ["u8", "u16", "i16", "f32"] }), false, "required for raw"),
                         query_param("spacing", vec3_csv(), false, "raw only: SX,SY,SZ in mm, default 1,1,1"),
@@ -195,7 +197,10 @@ pub fn document() -> Value {
                         "201": { "description": "created", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Dataset" } } } },
                         "400": error_response("raw body length does not match dims x dtype"),
                         "413": error_response("larger than the upload limit or memory budget, or file dims over the limits"),
-                        "422": error_response("invalid parameter, non-finite voxel, or an invalid or unsupported file (code invalid_file or unsupported_file, field body)")
+                        "422": error_response("invalid parameter, non-finite voxel, or an invalid or unsupported file (code invalid_file or unsupported_file, field body; the message names the header field, e.g. an NRRD byte skip past the limit)"),
+                        "500": error_response("internal error"),
+                        "503": error_response("too many uploads at once (--max-upload-concurrency; overloaded, Retry-After)"),
+                        "504": error_response("the upload did not finish within the upload timeout; nothing was stored")
                     }
                 }
             },

@@ -4,6 +4,7 @@ use crate::api::encode::encode_frame;
 use crate::api::error::ApiError;
 use crate::api::extract::{QueryParams, ValidJson};
 use crate::api::openapi;
+use crate::api::text::has_hidden_characters;
 use crate::api::types::{
     Background, CameraSpec, FrameEncoding, KmSampling, LookAtCamera, OrbitCamera, RenderMode, RenderRequest,
     RenderSettings, DEFAULT_BANDS, DEFAULT_DISPERSION_TOLERANCE, DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
@@ -21,15 +22,16 @@ use axum::error_handling::HandleErrorLayer;
 use axum::extract::{Path, RawQuery, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
-use axum::routing::get;
+use axum::routing::{get, post};
 use axum::{middleware, Json, Router};
 use http_body_util::BodyExt;
 use serde::Serialize;
 use serde_json::json;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tower::limit::GlobalConcurrencyLimitLayer;
 use tower::{BoxError, ServiceBuilder};
+use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::trace::TraceLayer;
 
@@ -47,50 +49,78 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("post", "/api/v1/render"),
 ];
 
-/// The whole service as a router, ready for `axum::serve` or `tower::ServiceExt::oneshot`.
+/// The whole service as a router, ready for [`crate::serve::serve`] or `tower::ServiceExt::oneshot`.
 pub fn app(state: AppState) -> Router {
     let limits = state.limits.clone();
     // Backstop only: renders answer their own 504 at `request_timeout`; this catches anything else that hangs.
     let json_timeout = limits.request_timeout + Duration::from_secs(2);
+    let timeout = |after: Duration| {
+        ServiceBuilder::new()
+            .layer(HandleErrorLayer::new(middleware_error))
+            .timeout(after)
+    };
+    // Router::layer wraps each route separately, so each limit uses one shared semaphore (the Global variant of
+    // ConcurrencyLimitLayer); load_shed answers 503 at once instead of queueing past the limit.
+    let shed = |max: usize| {
+        ServiceBuilder::new()
+            .layer(HandleErrorLayer::new(middleware_error))
+            .load_shed()
+            .layer(GlobalConcurrencyLimitLayer::new(max))
+    };
+
+    // Health: outside every concurrency limit and load shedding, so that a load balancer or an orchestrator sees a
+    // busy server as alive; only the timeout.
+    let health_routes = Router::new().route("/health", get(health)).layer(timeout(json_timeout));
 
     // JSON (and bodiless) routes: small bodies, the normal timeout.
     let json_routes = Router::new()
-        .route("/health", get(health))
         .route("/api/v1/openapi.json", get(openapi_doc))
+        .route("/api/v1/datasets", get(list_datasets))
         .route("/api/v1/datasets/{id}", get(get_dataset).delete(delete_dataset))
         .route("/api/v1/materials", get(materials))
         .route("/api/v1/render", get(render_get).post(render_post))
         .layer(RequestBodyLimitLayer::new(limits.max_json_bytes))
-        .layer(
-            ServiceBuilder::new()
-                .layer(HandleErrorLayer::new(middleware_error))
-                .timeout(json_timeout),
-        );
-
-    // Uploads stream their body with their own size check and get a longer timeout.
-    let upload_routes = Router::new()
-        .route("/api/v1/datasets", get(list_datasets).post(upload_dataset))
-        .layer(
-            ServiceBuilder::new()
-                .layer(HandleErrorLayer::new(middleware_error))
-                .timeout(limits.upload_timeout),
-        );
-
-    json_routes
-        .merge(upload_routes)
+        .layer(timeout(json_timeout));
+    #[cfg(test)]
+    let json_routes = json_routes.route("/test/panic", get(test_panic));
+    let general_routes = json_routes
         .merge(crate::api::static_files::routes())
         .fallback(no_route)
-        // Router::layer wraps each route separately, so the limit uses one shared semaphore (the Global variant
-        // of ConcurrencyLimitLayer); load_shed answers 503 at once instead of queueing past the limit.
-        .layer(
-            ServiceBuilder::new()
-                .layer(HandleErrorLayer::new(middleware_error))
-                .load_shed()
-                .layer(GlobalConcurrencyLimitLayer::new(limits.max_concurrency)),
-        )
+        .layer(shed(limits.max_concurrency));
+
+    // Uploads stream their body with their own size check, get a longer timeout and a concurrency bound of their
+    // own: slow upload bodies cannot take the permits renders need.
+    let upload_routes = Router::new()
+        .route("/api/v1/datasets", post(upload_dataset))
+        .layer(timeout(limits.upload_timeout))
+        .layer(shed(limits.max_upload_concurrency));
+
+    health_routes
+        .merge(upload_routes)
+        .merge(general_routes)
+        // A panic anywhere below becomes this request's 500 in the API's error format; the connection and the
+        // server carry on.
+        .layer(CatchPanicLayer::custom(panic_response))
         .layer(middleware::map_response(json_error_bodies))
         .layer(TraceLayer::new_for_http())
         .with_state(state)
+}
+
+/// The answer to a request whose handling panicked; the panic's message goes to the log, not to the client.
+fn panic_response(panic: Box<dyn std::any::Any + Send + 'static>) -> Response {
+    let what = panic
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_default();
+    tracing::error!(panic = %what, "a request handler panicked");
+    ApiError::internal("the server failed while handling this request").into_response()
+}
+
+/// A handler that panics: the panic layer's test.
+#[cfg(test)]
+async fn test_panic() -> Response {
+    panic!("test panic")
 }
 
 async fn middleware_error(err: BoxError) -> ApiError {
@@ -252,18 +282,21 @@ async fn upload_dataset(
     let limits = &state.limits;
     let mut q = QueryParams::parse(query.as_deref())?;
     let name = q.require_str("name")?;
-    if name.trim().is_empty() || name.chars().count() > 128 || name.chars().any(char::is_control) {
-        return Err(ApiError::invalid("name", "`name` must be 1..=128 printable characters"));
+    if name.trim().is_empty() || name.chars().count() > 128 || has_hidden_characters(&name) {
+        return Err(ApiError::invalid(
+            "name",
+            "`name` must be 1..=128 printable characters (no control, format, bidi or zero-width characters)",
+        ));
     }
     let format: Format = q.take_enum("format")?.unwrap_or(Format::Raw);
     let units = q.take_str("units");
     if units
         .as_ref()
-        .is_some_and(|u| u.chars().count() > 32 || u.chars().any(char::is_control))
+        .is_some_and(|u| u.chars().count() > 32 || has_hidden_characters(u))
     {
         return Err(ApiError::invalid(
             "units",
-            "`units` must be at most 32 printable characters",
+            "`units` must be at most 32 printable characters (no control, format, bidi or zero-width characters)",
         ));
     }
     if format != Format::Raw {
@@ -339,6 +372,8 @@ async fn upload_dataset(
 
     // Decoding (f32 min/max, histogram) is CPU work over possibly a gigabyte: keep it off the async runtime.
     let store = state.store.clone();
+    let commit = UploadCommit::new(store.clone());
+    let ticket = commit.ticket();
     let meta = tokio::task::spawn_blocking(move || {
         let (voxels, value_range) = decode_raw(buf, dtype, endian, voxels).map_err(|e| match e {
             DecodeError::NonFinite { index } => ApiError::new(
@@ -365,18 +400,146 @@ async fn upload_dataset(
             default_camera: None,
             orientation: None,
         };
-        insert_upload(&store, new)
+        insert_upload(&store, new, &ticket)
     })
     .await
     .map_err(|e| ApiError::internal(format!("upload task failed: {e}")))??;
+    commit.answered();
     created(&meta)
 }
 
-fn insert_upload(store: &DatasetStore, new: NewDataset) -> Result<Arc<DatasetMeta>, ApiError> {
-    store.insert(new).map_err(|e| match e {
-        StoreError::OverBudget { .. } => ApiError::payload_too_large(e.to_string()),
-        other => ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_dataset", other.to_string()),
-    })
+/// Inserts an upload's dataset if its request is still waiting for it (see [`UploadCommit`]).
+fn insert_upload(store: &DatasetStore, new: NewDataset, ticket: &CommitTicket) -> Result<Arc<DatasetMeta>, ApiError> {
+    #[cfg(test)]
+    let _gate = upload_gate::enter(&new.name);
+    match store.insert_if(new, |id| ticket.claim(id)) {
+        Ok(Some(meta)) => Ok(meta),
+        // Nobody reads this: the request has already been answered.
+        Ok(None) => Err(ApiError::internal(
+            "the upload's request ended before its dataset was stored",
+        )),
+        Err(e @ StoreError::OverBudget { .. }) => Err(ApiError::payload_too_large(e.to_string())),
+        Err(other) => Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_dataset",
+            other.to_string(),
+        )),
+    }
+}
+
+/// Ties an upload's insertion to its request. The voxels are decoded on a blocking thread, which the request
+/// cannot stop; if the request ends without its 201 (the upload timeout answered 504, the client went away, a
+/// panic), the thread's insertion is declined, and a dataset it inserted just before is removed again.
+struct UploadCommit {
+    state: Arc<Mutex<CommitState>>,
+    store: Arc<DatasetStore>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum CommitState {
+    /// The request waits for the dataset.
+    Open,
+    /// Inserted under this id; the request has not answered yet.
+    Inserted(String),
+    /// Answered with 201: the dataset stays.
+    Answered,
+    /// The request ended without the dataset: nothing may be inserted.
+    Abandoned,
+}
+
+/// The blocking thread's side of an [`UploadCommit`].
+struct CommitTicket(Arc<Mutex<CommitState>>);
+
+fn lock_commit(state: &Mutex<CommitState>) -> std::sync::MutexGuard<'_, CommitState> {
+    // Every update is one assignment; a panic elsewhere cannot leave the state half-written.
+    state.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl UploadCommit {
+    fn new(store: Arc<DatasetStore>) -> Self {
+        UploadCommit {
+            state: Arc::new(Mutex::new(CommitState::Open)),
+            store,
+        }
+    }
+
+    fn ticket(&self) -> CommitTicket {
+        CommitTicket(self.state.clone())
+    }
+
+    /// The 201 goes out: the dataset stays.
+    fn answered(self) {
+        *lock_commit(&self.state) = CommitState::Answered;
+    }
+}
+
+impl Drop for UploadCommit {
+    fn drop(&mut self) {
+        // The state's lock is released before the store's is taken: `claim` runs under the store's lock and takes
+        // the state's, so holding both here could deadlock.
+        let previous = std::mem::replace(&mut *lock_commit(&self.state), CommitState::Abandoned);
+        if let CommitState::Inserted(id) = previous {
+            if self.store.remove(&id).is_ok() {
+                tracing::warn!(dataset = %id, "upload ended before its answer (timeout or client gone): removed");
+            }
+        }
+    }
+}
+
+impl CommitTicket {
+    /// Called by the store, under its lock, with the new dataset's id: whether it may be added.
+    fn claim(&self, id: &str) -> bool {
+        let mut state = lock_commit(&self.0);
+        if *state == CommitState::Open {
+            *state = CommitState::Inserted(id.to_string());
+            true
+        } else {
+            false
+        }
+    }
+}
+
+/// Holds uploads of a given dataset name just before their insertion, where an upload timeout can overtake them.
+#[cfg(test)]
+pub(crate) mod upload_gate {
+    use std::sync::mpsc::{channel, Receiver, Sender};
+    use std::sync::Mutex;
+    use std::time::Duration;
+
+    type Gate = (String, Receiver<()>, Sender<()>);
+    static GATES: Mutex<Vec<Gate>> = Mutex::new(Vec::new());
+
+    /// The next upload named `name` waits before its insertion until `release` gets a message (at most 10 s);
+    /// `passed` gets one once its insertion was attempted.
+    pub fn hold(name: &str) -> (Sender<()>, Receiver<()>) {
+        let (release_tx, release_rx) = channel();
+        let (passed_tx, passed_rx) = channel();
+        GATES
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push((name.to_string(), release_rx, passed_tx));
+        (release_tx, passed_rx)
+    }
+
+    /// Waits at the gate for `name`, if there is one; the returned guard reports the passage when dropped.
+    pub(super) fn enter(name: &str) -> Option<Passed> {
+        let gate = {
+            let mut gates = GATES.lock().unwrap_or_else(|e| e.into_inner());
+            gates.iter().position(|g| g.0 == name).map(|i| gates.remove(i))
+        };
+        gate.map(|(_, release, passed)| {
+            let _ = release.recv_timeout(Duration::from_secs(10));
+            Passed(passed)
+        })
+    }
+
+    pub(super) struct Passed(Sender<()>);
+
+    impl Drop for Passed {
+        fn drop(&mut self) {
+            let _ = self.0.send(());
+        }
+    }
 }
 
 /// A whole NRRD, NIfTI or DICOM file (or a tar of DICOM files) as the body: streamed into a buffer bounded by the
@@ -420,14 +583,17 @@ async fn upload_file(
         max_dim: state.limits.max_dim,
     };
     let store = state.store.clone();
+    let commit = UploadCommit::new(store.clone());
+    let ticket = commit.ticket();
     let meta = tokio::task::spawn_blocking(move || {
         let file = formats::read(format, buf, None, &read_limits).map_err(format_error)?;
         let mut new = file.into_dataset(name);
         new.units = units.or(new.units);
-        insert_upload(&store, new)
+        insert_upload(&store, new, &ticket)
     })
     .await
     .map_err(|e| ApiError::internal(format!("upload task failed: {e}")))??;
+    commit.answered();
     created(&meta)
 }
 
@@ -768,4 +934,32 @@ fn frame_response(frame: &CachedFrame, cache: &'static str) -> Response {
     }
     h.insert("x-cache", HeaderValue::from_static(cache));
     resp
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::service::testing::sphere;
+
+    #[test]
+    fn an_upload_commit_keeps_only_answered_datasets() {
+        let store = Arc::new(DatasetStore::new(1 << 20));
+        // Inserted, then the request ended without its answer: removed again.
+        let commit = UploadCommit::new(store.clone());
+        let meta = insert_upload(&store, sphere(4), &commit.ticket()).unwrap();
+        assert!(store.meta(&meta.id).is_some());
+        drop(commit);
+        assert!(store.meta(&meta.id).is_none());
+        // The request ended first: the insertion is declined.
+        let commit = UploadCommit::new(store.clone());
+        let ticket = commit.ticket();
+        drop(commit);
+        assert!(insert_upload(&store, sphere(4), &ticket).is_err());
+        assert!(store.list().is_empty());
+        // Answered: the dataset stays.
+        let commit = UploadCommit::new(store.clone());
+        let meta = insert_upload(&store, sphere(4), &commit.ticket()).unwrap();
+        commit.answered();
+        assert!(store.meta(&meta.id).is_some());
+    }
 }

@@ -307,8 +307,19 @@ pub fn read_nrrd(
         Encoding::Gzip => {
             let skip = u64::try_from(byte_skip)
                 .map_err(|_| FormatError::header(F, "byte skip", "-1 is only valid with raw encoding"))?;
+            // The skip is inside the decompressed stream: skip and payload together are bounded like the payload,
+            // so a huge skip over a gzip bomb cannot keep the reader inflating.
+            if skip.saturating_add(nbytes) > limits.max_bytes {
+                return Err(FormatError::header(
+                    F,
+                    "byte skip",
+                    format!(
+                        "{skip} bytes to skip before {nbytes} bytes of voxels exceed the limit of {} decompressed bytes",
+                        limits.max_bytes
+                    ),
+                ));
+            }
             let mut gz = GzDecoder::new(data);
-            // The skip is inside the decompressed stream; bound it like the payload.
             if skip > 0 {
                 let skipped =
                     std::io::copy(&mut (&mut gz).take(skip), &mut std::io::sink()).map_err(|e| FormatError::Gzip {

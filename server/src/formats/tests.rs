@@ -32,6 +32,40 @@ fn tmpdir(name: &str) -> std::path::PathBuf {
     d
 }
 
+/// A gzip NRRD of 2x2x2 u8 voxels after `skip` zero bytes in the decompressed stream, with `byte skip: {skip}`.
+fn nrrd_gzip_with_byte_skip(skip: usize) -> Vec<u8> {
+    let mut stream = vec![0u8; skip];
+    stream.extend(1..=8u8);
+    let mut file = format!("NRRD0004\ntype: uchar\ndimension: 3\nsizes: 2 2 2\nencoding: gzip\nbyte skip: {skip}\n\n")
+        .into_bytes();
+    file.extend(gzip(&stream));
+    file
+}
+
+#[test]
+fn nrrd_gzip_byte_skip_is_bounded() {
+    // Within the limit (1 MiB of decompressed data here): skipped.
+    let v = read_nrrd(&nrrd_gzip_with_byte_skip(1000), &limits(), None).unwrap();
+    assert_eq!(v.voxels, VoxelData::U8((1..=8).collect()));
+    // Past it: refused before inflating anything, even though the stream really holds that many bytes.
+    let err = read_nrrd(&nrrd_gzip_with_byte_skip(2 << 20), &limits(), None).unwrap_err();
+    assert!(
+        matches!(&err, FormatError::Header { key, .. } if key == "byte skip"),
+        "{err}"
+    );
+    assert!(err.to_string().contains("limit"), "{err}");
+    // A skip of a billion gigabytes over a few bytes of gzip: refused, not inflated.
+    let mut bomb =
+        b"NRRD0004\ntype: uchar\ndimension: 3\nsizes: 2 2 2\nencoding: gzip\nbyte skip: 1000000000000000000\n\n"
+            .to_vec();
+    bomb.extend(gzip(&[0u8; 64]));
+    let err = read_nrrd(&bomb, &limits(), None).unwrap_err();
+    assert!(
+        matches!(&err, FormatError::Header { key, .. } if key == "byte skip"),
+        "{err}"
+    );
+}
+
 #[test]
 fn raw_all_dtypes_and_endianness() {
     let p = |dtype, endian| RawParams {

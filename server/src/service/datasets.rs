@@ -397,6 +397,19 @@ impl DatasetStore {
 
     /// Adds an uploaded dataset under a fresh id. Either the whole dataset is added or nothing is.
     pub fn insert(&self, new: NewDataset) -> Result<Arc<DatasetMeta>, StoreError> {
+        self.insert_if(new, |_| true)?
+            .ok_or_else(|| StoreError::Invalid("the insertion was declined".into()))
+    }
+
+    /// [`Self::insert`], unless `commit`, called with the new id under the store's lock once the dataset is built
+    /// and just before it is added, declines: then nothing is added and the answer is `Ok(None)`. An upload ties its
+    /// insertion to its request this way, so that a request that has already been answered with an error does not
+    /// add its dataset afterwards. `commit` must not call back into the store.
+    pub fn insert_if(
+        &self,
+        new: NewDataset,
+        commit: impl FnOnce(&str) -> bool,
+    ) -> Result<Option<Arc<DatasetMeta>>, StoreError> {
         let bytes = new.voxels.byte_size();
         self.check_budget(bytes)?;
         // Histogram etc. are computed before taking the lock; the id is assigned under it.
@@ -409,11 +422,14 @@ impl DatasetStore {
                 break candidate;
             }
         };
+        if !commit(&id) {
+            return Ok(None);
+        }
         let meta = DatasetMeta { id, ..meta };
         let (meta, evicted) = Self::install(&mut inner, self.budget_bytes, meta, Some(voxels), None, false);
         drop(inner);
         self.notify(&evicted);
-        Ok(meta)
+        Ok(Some(meta))
     }
 
     fn check_budget(&self, bytes: u64) -> Result<(), StoreError> {
@@ -777,6 +793,26 @@ mod tests {
             default_camera: None,
             orientation: None,
         }
+    }
+
+    #[test]
+    fn a_declined_insert_adds_nothing_and_evicts_nothing() {
+        // The budget holds one of the two.
+        let store = DatasetStore::new(5000);
+        let kept = store.insert(cube(16, "kept")).unwrap();
+        let mut offered = None;
+        let declined = store
+            .insert_if(cube(16, "declined"), |id| {
+                offered = Some(id.to_string());
+                false
+            })
+            .unwrap();
+        assert!(declined.is_none());
+        assert!(offered.is_some_and(|id| store.meta(&id).is_none()));
+        assert_eq!(store.list().len(), 1);
+        assert!(store.is_resident(&kept.id), "a declined insert evicted another dataset");
+        let accepted = store.insert_if(cube(2, "accepted"), |_| true).unwrap().unwrap();
+        assert!(store.meta(&accepted.id).is_some());
     }
 
     #[test]

@@ -80,6 +80,8 @@ impl FrameKey {
             dispersion_tolerance,
             km_sampling,
             km_composition,
+            // A server-wide limit: the same for every frame a cache holds.
+            max_steps: _,
             progress: _,
         } = job;
         // The resolved field of view and projection stand for the camera's optional ones.

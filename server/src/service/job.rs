@@ -62,6 +62,9 @@ pub struct RenderJob {
     pub dispersion_tolerance: f32,
     pub km_sampling: KmSampling,
     pub km_composition: KmComposition,
+    /// Most steps along one ray (`--max-steps`): the request was checked against it, and the renderers stop a ray
+    /// there.
+    pub max_steps: u32,
     pub progress: Progress,
 }
 
@@ -192,6 +195,7 @@ impl RenderJob {
             dispersion_tolerance: req.dispersion_tolerance,
             km_sampling: req.km_sampling,
             km_composition: req.km_composition,
+            max_steps: limits.max_steps_per_ray,
             progress: Progress::default(),
         })
     }

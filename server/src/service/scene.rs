@@ -119,7 +119,7 @@ impl SceneFactory {
     /// The scene of `job` on `dataset`.
     pub fn build(&mut self, job: &RenderJob, dataset: &DatasetHandle) -> Result<Scene, RenderFailure> {
         let key = format!(
-            "{}@{:x} {:?} {} {} {} {:?} {} {:?} {:?} {:?} {} {} {:?} {:?}",
+            "{}@{:x} {:?} {} {} {} {:?} {} {:?} {:?} {:?} {} {} {:?} {:?} {}",
             dataset.meta.id,
             Arc::as_ptr(&dataset.voxels) as usize,
             job.mode,
@@ -135,6 +135,7 @@ impl SceneFactory {
             job.dispersion_tolerance,
             job.km_sampling,
             job.km_composition,
+            job.max_steps,
         );
         if let Some(pos) = self.recent.iter().position(|(k, _)| *k == key) {
             if let Some(hit) = self.recent.remove(pos) {
@@ -181,6 +182,8 @@ impl SceneFactory {
         let camera = camera(&job.camera, job.fov_deg, job.orthographic, &volume)?;
         let mut b = SceneBuilder::new(volume.clone(), camera, job.width, job.height);
         b.step = job.step;
+        // The service's limit (`--max-steps`), not the builder's default: the request was validated against it.
+        b.max_steps = job.max_steps;
         b.max_reflections = job.max_reflections;
         b.dispersion_tolerance = job.dispersion_tolerance;
         b.km_sampling = job.km_sampling;
@@ -356,6 +359,36 @@ mod tests {
             Arc::ptr_eq(&factory.volume(&handle).unwrap(), &volume),
             "the volume is cached"
         );
+    }
+
+    /// `--max-steps` reaches the scene: a ray of more steps than the builder's default (4096) renders when the
+    /// service allows it, and a request over a small limit is refused naming `step`, before it reaches a renderer.
+    #[test]
+    fn the_scene_gets_the_services_step_limit() {
+        use crate::api::types::RenderRequest;
+        use crate::config::Limits;
+        let handle = ramp([1.0; 3]);
+        let library = Arc::new(OpticsLibrary::default());
+        let available = crate::service::job::Availability { gpu: false, cpu: true };
+        let prepare = |step: f32, max_steps: u32| {
+            let mut req = RenderRequest::new(handle.meta.id.clone(), 4, 4);
+            req.step = step;
+            let limits = Limits {
+                max_steps_per_ray: max_steps,
+                ..Limits::default()
+            };
+            RenderJob::prepare(req, &handle.meta, library.as_ref(), &limits, available)
+        };
+        // The 16^3 ramp's diagonal is 27.7 voxels: 5543 steps of 0.005.
+        let job = prepare(0.005, 8000).unwrap();
+        let mut factory = SceneFactory::new(library.clone());
+        let scene = factory.build(&job, &handle).unwrap();
+        assert_eq!(scene.max_steps, 8000);
+        let small = prepare(0.5, 100).unwrap();
+        assert_eq!(factory.build(&small, &handle).unwrap().max_steps, 100);
+        let err = prepare(0.25, 100).unwrap_err();
+        assert_eq!(err.field.as_deref(), Some("step"), "{err}");
+        assert_eq!(err.status.as_u16(), 422);
     }
 
     /// A viewer's previews (twice the step) and full frames alternate: both scenes' tables are kept and reused.
