@@ -2,6 +2,8 @@
 // Scheduling: one request in flight; camera moves while it runs are coalesced into one follow-up request, and a
 // settings change aborts it. Every answer carries a sequence number and only the newest request's answer is shown.
 
+import { CostModel, planPreview, workUnits } from "./preview.js";
+
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
 // Cap on each side of a full frame, in device pixels; `?maxside=` lowers it (tests on slow CPU renderers).
@@ -30,6 +32,8 @@ const state = {
 };
 window.spectravol = state;
 
+// Measured render cost per dataset, mode and band count: previews are sized from it (preview.js).
+const costs = new CostModel();
 let controller = null; // AbortController of the request in flight
 let pending = null; // quality of a request waiting for the one in flight
 let settleTimer = 0;
@@ -93,15 +97,26 @@ function materialsPreset(name, meta) {
   };
 }
 
+function costKey(s, bands) {
+  return `${s.dataset}|${s.mode}|${bands ?? ""}`;
+}
+
 function buildUrl(quality) {
   const s = settings();
   let [w, h] = fullSize();
   let step = s.step;
+  let bands = s.bands === "" ? null : Number(s.bands);
   if (quality === "preview") {
-    // A quarter of the pixels and twice the step: about 8x cheaper.
-    w = Math.max(1, Math.round(w / 2));
-    h = Math.max(1, Math.round(h / 2));
-    step = Math.min(16, step * 2);
+    // As large as the measured cost allows at 10 previews per second: at most a quarter of the pixels, twice
+    // (or four times) the step, and fewer bands in the spectral modes.
+    const spectral = s.mode !== "rgba";
+    const plan = planPreview({ width: w, height: h, step, bands, spectral }, undefined);
+    const estimate = costs.estimate(costKey(s, plan.bands), costKey(s, bands));
+    ({ width: w, height: h, step, bands } = planPreview(
+      { width: w, height: h, step, bands, spectral },
+      estimate,
+      costs.overheadMs,
+    ));
   }
   const c = state.camera;
   const q = new URLSearchParams({
@@ -114,7 +129,7 @@ function buildUrl(quality) {
     target: c.target.map((v) => v.toFixed(2)).join(","),
     mode: s.mode,
     step: String(step),
-    bands: s.bands,
+    bands: bands === null ? "" : String(bands),
   });
   if (quality === "preview") {
     // Previews as JPEG at quality 50, as trame does while the user interacts; the final frame stays lossless PNG.
@@ -130,7 +145,7 @@ function buildUrl(quality) {
     if (m) q.set("materials", JSON.stringify(m));
     if (s.mode === "spectral_refractive" && s.dispersion !== "") q.set("dispersion_tolerance", s.dispersion);
   }
-  return { url: `/api/v1/render?${q}`, width: w, height: h, step };
+  return { url: `/api/v1/render?${q}`, width: w, height: h, step, key: costKey(s, bands) };
 }
 
 /// Asks for a frame. `abort`: a settings change makes the frame in flight useless, so cancel it.
@@ -153,7 +168,8 @@ function request(quality, { abort = false } = {}) {
 
 async function send(quality) {
   const seq = ++state.seq;
-  const { url, width, height, step } = buildUrl(quality);
+  const { url, width, height, step, key } = buildUrl(quality);
+  const sentAt = performance.now();
   const cam = { ...state.camera };
   controller = new AbortController();
   const signal = controller.signal;
@@ -173,6 +189,10 @@ async function send(quality) {
       return;
     }
     draw(bitmap, quality);
+    const renderTimeMs = Number(resp.headers.get("x-render-time-ms"));
+    if (resp.headers.get("x-cache") !== "hit") {
+      costs.record(key, workUnits(width, height, step), renderTimeMs, performance.now() - sentAt);
+    }
     const frame = {
       seq,
       quality,
@@ -182,7 +202,7 @@ async function send(quality) {
       azimuth: cam.azimuth,
       elevation: cam.elevation,
       distance: cam.distance,
-      renderTimeMs: Number(resp.headers.get("x-render-time-ms")),
+      renderTimeMs,
       renderer: resp.headers.get("x-renderer") || "",
       settings: parseJson(resp.headers.get("x-settings")),
       shownAt: performance.now(), // ms, for the preview rate the browser test measures

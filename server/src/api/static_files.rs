@@ -8,10 +8,16 @@ use axum::Router;
 
 const INDEX_HTML: &str = include_str!("../../../client-web/index.html");
 const APP_JS: &str = include_str!("../../../client-web/app.js");
+const PREVIEW_JS: &str = include_str!("../../../client-web/preview.js");
 const STYLE_CSS: &str = include_str!("../../../client-web/style.css");
 
 /// The web client's (method, path) pairs: not API routes, so not in the OpenAPI document.
-pub const STATIC_ROUTES: &[(&str, &str)] = &[("get", "/"), ("get", "/app.js"), ("get", "/style.css")];
+pub const STATIC_ROUTES: &[(&str, &str)] = &[
+    ("get", "/"),
+    ("get", "/app.js"),
+    ("get", "/preview.js"),
+    ("get", "/style.css"),
+];
 
 /// Routes for the embedded client; merged into [`crate::api::app`].
 pub fn routes<S: Clone + Send + Sync + 'static>() -> Router<S> {
@@ -20,6 +26,10 @@ pub fn routes<S: Clone + Send + Sync + 'static>() -> Router<S> {
         .route(
             "/app.js",
             get(|| async { file(APP_JS, "text/javascript; charset=utf-8") }),
+        )
+        .route(
+            "/preview.js",
+            get(|| async { file(PREVIEW_JS, "text/javascript; charset=utf-8") }),
         )
         .route(
             "/style.css",

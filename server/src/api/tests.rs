@@ -547,6 +547,7 @@ async fn web_client_files_are_served_with_types() {
     for (path, ty) in [
         ("/", "text/html"),
         ("/app.js", "text/javascript"),
+        ("/preview.js", "text/javascript"),
         ("/style.css", "text/css"),
     ] {
         let r = get(&app, path).await;
@@ -564,6 +565,17 @@ async fn web_client_files_are_served_with_types() {
     // The page references exactly the files that are served.
     let index = String::from_utf8(get(&app, "/").await.body.to_vec()).unwrap();
     assert!(index.contains("app.js") && index.contains("style.css"));
+    // Every module app.js imports is served.
+    let app_js = String::from_utf8(get(&app, "/app.js").await.body.to_vec()).unwrap();
+    for line in app_js.lines().filter(|l| l.starts_with("import ")) {
+        let module = line.rsplit(['"', '\'']).nth(1).unwrap().trim_start_matches('.');
+        assert!(
+            crate::api::static_files::STATIC_ROUTES
+                .iter()
+                .any(|(_, p)| *p == module),
+            "app.js imports {module}, which is not served"
+        );
+    }
 }
 
 #[test]
@@ -1137,13 +1149,15 @@ async fn concurrency_limit_sheds_load() {
     });
     let a = tokio::spawn(send_owned(app.clone(), render_req(0.0)));
     wait_started(&started).await;
-    let r = get(&app, "/health").await;
+    let r = get(&app, "/api/v1/datasets").await;
     assert_eq!(r.status, StatusCode::SERVICE_UNAVAILABLE);
     assert_eq!(r.error().0, "overloaded");
     assert!(r.headers.contains_key(header::RETRY_AFTER));
+    // Health checks are never shed.
+    assert_eq!(get(&app, "/health").await.status, StatusCode::OK);
     release.send(()).unwrap();
     assert_eq!(a.await.unwrap().status, StatusCode::OK);
-    assert_eq!(get(&app, "/health").await.status, StatusCode::OK);
+    assert_eq!(get(&app, "/api/v1/datasets").await.status, StatusCode::OK);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -1230,13 +1244,14 @@ async fn serves_over_a_real_listener_and_shuts_down() {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(async move {
-        axum::serve(listener, app(test_state()))
-            .with_graceful_shutdown(async {
-                let _ = stop_rx.await;
-            })
-            .await
-    });
+    let server = tokio::spawn(crate::serve::serve(
+        listener,
+        app(test_state()),
+        crate::config::ConnectionLimits::default(),
+        async {
+            let _ = stop_rx.await;
+        },
+    ));
 
     let (status, _, body) = http(
         addr,
