@@ -2,8 +2,8 @@
 // target rate, chosen from the measured cost of this dataset's recent frames. No DOM: unit-tested under Node's
 // built-in test runner (client-web/test/).
 
-/** Time a preview may take from request to screen: 10 previews per second. */
-export const PREVIEW_TARGET_MS = 100;
+/** Time a preview may take from request to screen: 10 previews per second with 15% to spare for the estimates' error. */
+export const PREVIEW_TARGET_MS = 85;
 /** A preview has at most a quarter of the view's pixels (each side halved)... */
 export const MIN_DIVISOR = 2;
 /** ...and at least 1/256 of them (each side cut by 16). */

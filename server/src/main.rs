@@ -74,6 +74,13 @@ fn serve(args: ServeArgs) -> Result<(), String> {
     let info = state.worker.info();
     if info.cpu_fallback {
         tracing::warn!(adapter = %info.adapter, "no GPU adapter: rendering on the CPU reference renderer");
+    } else if info.auto_renderer == "cpu" {
+        tracing::info!(
+            adapter = %info.adapter,
+            adapter_kind = info.adapter_kind,
+            "the only GPU adapter is a software one: renderer auto uses the CPU renderer (faster on the same cores); \
+             renderer gpu still reaches the adapter"
+        );
     } else {
         tracing::info!(adapter = %info.adapter, backend = %info.backend_api, "rendering on the GPU");
     }

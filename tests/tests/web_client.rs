@@ -30,9 +30,14 @@ const ELEMENT_KEY: &str = "element-6066-11e4-a52e-4f735466cecf";
 
 /// Starts the service on 127.0.0.1:0 in a background runtime; returns its address.
 fn start_server() -> SocketAddr {
+    start_server_with(Some(48))
+}
+
+/// [`start_server`] with built-ins of `small`^3 voxels, or full size for `None`.
+fn start_server_with(small: Option<u32>) -> SocketAddr {
     let limits = Limits::default();
     let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
-    register_builtins(&store, builtin_datasets_sized(Some(48)));
+    register_builtins(&store, builtin_datasets_sized(small));
     let materials = Arc::new(OpticsLibrary::default());
     let backends = RenderBackends::cpu_only(Box::new(CpuBackend::new(materials.clone())));
     let state = AppState::new(limits, store, backends, materials).unwrap();
@@ -137,6 +142,11 @@ fn dechunk(mut s: &str) -> String {
 
 impl Driver {
     fn start(tmp: &Path) -> Driver {
+        Self::start_sized(tmp, (900, 600))
+    }
+
+    /// A browser with a window of `size` CSS pixels.
+    fn start_sized(tmp: &Path, size: (u32, u32)) -> Driver {
         for bin in [CHROMIUM, CHROMEDRIVER] {
             assert!(
                 Path::new(bin).exists(),
@@ -172,7 +182,8 @@ impl Driver {
             "browserName": "chrome",
             "goog:chromeOptions": { "binary": CHROMIUM, "args": [
                 "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run",
-                "--disable-dev-shm-usage", "--window-size=900,600", format!("--user-data-dir={}", profile.display()),
+                "--disable-dev-shm-usage", format!("--window-size={},{}", size.0, size.1),
+                format!("--user-data-dir={}", profile.display()),
             ] }
         } } });
         let v = d.call("POST", "/session", Some(caps));
@@ -222,6 +233,26 @@ impl Driver {
         );
         v[ELEMENT_KEY].as_str().unwrap().to_string()
     }
+}
+
+/// A drag across the view: `moves` pointer moves of 10 CSS pixels, `ms` apart, then release.
+fn drag(d: &Driver, canvas: &str, moves: usize, ms: u64) {
+    let mut actions = vec![
+        json!({ "type": "pointerMove", "duration": 0, "origin": { ELEMENT_KEY: canvas }, "x": -80, "y": 0 }),
+        json!({ "type": "pointerDown", "button": 0 }),
+    ];
+    for _ in 0..moves {
+        actions.push(json!({ "type": "pointerMove", "duration": ms, "origin": "pointer", "x": 10, "y": 2 }));
+    }
+    actions.push(json!({ "type": "pointerUp", "button": 0 }));
+    d.call(
+        "POST",
+        "/actions",
+        Some(
+            json!({ "actions": [{ "type": "pointer", "id": "mouse", "parameters": { "pointerType": "mouse" },
+            "actions": actions }] }),
+        ),
+    );
 }
 
 /// A settled full frame: the newest request answered, full quality, nothing in flight.
@@ -419,4 +450,105 @@ fn web_client_orbits_and_reports_errors_in_chromium() {
     std::fs::write(&shot, &png).unwrap();
     println!("screenshot: {}", shot.display());
     println!("browser test took {:.1} s", t0.elapsed().as_secs_f64());
+}
+
+/// Interaction at the web client's default view size (a 1200x900 window) on every full-size built-in, in RGBA and
+/// in spectral mode, with the CPU renderer: previews keep coming during a drag, each smaller than the view, and the
+/// full frame of the final camera follows. The preview rate is printed for docs/benchmarks.md (a measurement, not
+/// an assertion: timing belongs to benchmarks on this shared machine).
+#[test]
+fn previews_keep_coming_on_full_size_builtins() {
+    if std::env::var("SPECTRAVOL_BROWSER_TESTS").ok().as_deref() != Some("1") {
+        eprintln!("\n*** NOTE: the preview-rate browser test did NOT run: set SPECTRAVOL_BROWSER_TESTS=1 ***\n");
+        return;
+    }
+    let tmp = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
+    let addr = start_server_with(None);
+    let d = Driver::start_sized(&tmp, (1200, 900));
+    // Moves at 20 per second, faster than previews can come: the rate measures the client and server, not the
+    // pointer.
+    let (moves, ms) = (40usize, 50u64);
+    let drag_s = (moves as u64 * ms) as f64 / 1e3;
+    let mut table = Vec::new();
+    for dataset in ["head", "cube", "refractive-cube", "convection"] {
+        d.call(
+            "POST",
+            "/url",
+            Some(json!({ "url": format!("http://{addr}/?dataset={dataset}") })),
+        );
+        for mode in ["rgba", "spectral"] {
+            let before = d.page_state()["seq"].as_u64().unwrap_or(0);
+            d.js(&format!(
+                "const m = document.getElementById('mode'); if (m.value !== '{mode}') {{ m.value = '{mode}'; \
+                 m.dispatchEvent(new Event('change')); }}"
+            ));
+            let first = d.wait_for(
+                &format!("{dataset} {mode}: a full frame"),
+                Duration::from_secs(180),
+                |s| {
+                    (settled_full(s) && (mode == "rgba" || s["shownSeq"].as_u64().unwrap_or(0) > before))
+                        || s["error"].is_string()
+                },
+            );
+            assert_eq!(first["error"], Value::Null, "{dataset} {mode}");
+            assert_eq!(first["last"]["settings"]["mode"], mode, "{dataset}");
+            let (full_w, full_h) = (
+                first["last"]["width"].as_u64().unwrap(),
+                first["last"]["height"].as_u64().unwrap(),
+            );
+            let full_ms = first["last"]["renderTimeMs"].as_f64().unwrap_or(f64::NAN);
+            let seq0 = first["seq"].as_u64().unwrap();
+            drag(&d, &d.element("#view"), moves, ms);
+            let after = d.wait_for(
+                &format!("{dataset} {mode}: the frame after the drag"),
+                Duration::from_secs(180),
+                |s| settled_full(s) && s["shownSeq"].as_u64().unwrap_or(0) > seq0,
+            );
+            assert_eq!(after["error"], Value::Null, "{dataset} {mode}");
+            let previews: Vec<&Value> = after["frames"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .filter(|f| f["seq"].as_u64().unwrap() > seq0 && f["quality"] == "preview")
+                .collect();
+            assert!(!previews.is_empty(), "{dataset} {mode}: no previews during the drag");
+            for p in &previews {
+                assert!(
+                    p["width"].as_u64().unwrap() < full_w,
+                    "{dataset} {mode}: preview not smaller: {p}"
+                );
+            }
+            assert_eq!(
+                after["last"]["azimuth"], after["camera"]["azimuth"],
+                "{dataset} {mode}: stale final frame"
+            );
+            let shown: Vec<f64> = previews.iter().filter_map(|p| p["shownAt"].as_f64()).collect();
+            let span_s = (shown[shown.len() - 1] - shown[0]) / 1e3;
+            let rate = if span_s > 0.0 {
+                (shown.len() - 1) as f64 / span_s
+            } else {
+                f64::NAN
+            };
+            let median = |key: &str| {
+                let mut v: Vec<f64> = previews.iter().filter_map(|p| p[key].as_f64()).collect();
+                v.sort_by(f64::total_cmp);
+                v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+            };
+            let last = previews[previews.len() - 1];
+            table.push(format!(
+                "| {dataset} | {mode} | {full_w}x{full_h} | {full_ms:.0} | {}x{} step {} | {:.0} | {} | {rate:.1} |",
+                last["width"],
+                last["height"],
+                last["step"],
+                median("renderTimeMs"),
+                shown.len(),
+            ));
+        }
+    }
+    println!(
+        "web client preview rate at the default view (1200x900 window), CPU renderer, full-size built-ins, a {drag_s:.2} s \
+         drag of {moves} moves:\n| dataset | mode | view | full frame ms | last preview | preview render ms (median) | \
+         previews shown | previews per second |\n|---|---|---|---:|---|---:|---:|---:|\n{}",
+        table.join("\n")
+    );
 }

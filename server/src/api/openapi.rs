@@ -235,7 +235,8 @@ pub fn document() -> Value {
                 "type": "object", "required": ["code", "message", "field"],
                 "properties": { "code": { "type": "string" }, "message": { "type": "string" }, "field": { "type": "string", "nullable": true } } } } },
             "RenderMode": { "type": "string", "enum": ["rgba", "spectral", "spectral_refractive"] },
-            "Renderer": { "type": "string", "enum": ["auto", "gpu", "cpu"] },
+            "Renderer": { "type": "string", "enum": ["auto", "gpu", "cpu"],
+                "description": "auto: the GPU on a hardware adapter, else the CPU renderer (also where the only adapter is a software one such as lavapipe, which is slower than the CPU renderer on the same cores); /health's auto_renderer and the X-Renderer header say which" },
             "Gradient": { "type": "string", "enum": ["central", "sobel"] },
             "Vec3": vec3,
             "RenderRequest": {
@@ -344,6 +345,8 @@ pub fn document() -> Value {
                 "warnings": { "type": "array", "items": { "type": "string" },
                     "description": "what an operator should know, e.g. a lavapipe older than Mesa 25, which leaks memory on every frame" },
                 "cpu_fallback": { "type": "boolean" }, "gpu_available": { "type": "boolean" },
+                "auto_renderer": { "type": "string", "enum": ["gpu", "cpu", "none"],
+                    "description": "what `renderer: auto` serves from: the GPU on a hardware adapter, the CPU renderer where the only adapter is a software one (it is faster there) or there is none" },
                 "datasets_resident": { "type": "integer" },
                 "datasets": { "type": "object", "properties": { "datasets": { "type": "integer" }, "resident": { "type": "integer" }, "resident_bytes": { "type": "integer" }, "budget_bytes": { "type": "integer" } } },
                 "gpu_memory_used_bytes": { "type": "integer", "nullable": true },

@@ -183,6 +183,7 @@ async fn health(State(state): State<AppState>) -> Json<serde_json::Value> {
         "adapter_kind": info.adapter_kind,
         "warnings": info.warnings,
         "cpu_fallback": info.cpu_fallback,
+        "auto_renderer": info.auto_renderer,
         "gpu_available": info.available.gpu,
         "datasets_resident": stats.resident,
         "datasets": stats,

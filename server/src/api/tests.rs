@@ -1663,3 +1663,26 @@ fn size_limits_of_the_formats() {
     req.height = 66000;
     assert_eq!(req.validate(&limits).unwrap_err().field.as_deref(), Some("height"));
 }
+
+/// `renderer: auto` serves from a hardware GPU, but from the CPU renderer where the only adapter is a software one;
+/// `/health` and `X-Renderer` say which. An explicit `gpu` still gets the software adapter.
+#[tokio::test]
+async fn auto_prefers_the_cpu_renderer_over_a_software_adapter() {
+    use crate::service::testing::{state_with, AdapterKindBackend};
+    for (kind, auto) in [("hardware", "hardware test adapter"), ("software", "cpu")] {
+        let backends = RenderBackends {
+            gpu: Some(Box::new(AdapterKindBackend(kind))),
+            cpu: Some(Box::new(PlaceholderBackend)),
+        };
+        let app = app(state_with(test_limits(), backends));
+        let health = get(&app, "/health").await.json();
+        assert_eq!(health["adapter_kind"], kind);
+        let want = if kind == "software" { "cpu" } else { "gpu" };
+        assert_eq!(health["auto_renderer"], want, "{kind}");
+        let r = get(&app, "/api/v1/render?dataset=cube&width=8&height=8").await;
+        assert_eq!(r.status, StatusCode::OK);
+        assert_eq!(r.headers["x-renderer"], auto, "{kind}");
+        let r = get(&app, "/api/v1/render?dataset=cube&width=8&height=8&renderer=gpu").await;
+        assert_eq!(r.headers["x-renderer"], format!("{kind} test adapter"));
+    }
+}

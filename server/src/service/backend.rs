@@ -115,8 +115,8 @@ pub trait RenderBackend: Send + 'static {
     }
 }
 
-/// The backends the worker owns: a GPU one when an adapter exists, and the CPU one. `renderer: auto` uses the GPU
-/// when present, else the CPU.
+/// The backends the worker owns: a GPU one when an adapter exists, and the CPU one. `renderer: auto` follows
+/// [`RenderBackends::auto_kind`].
 #[derive(Default)]
 pub struct RenderBackends {
     pub gpu: Option<Box<dyn RenderBackend>>,
@@ -131,9 +131,22 @@ impl RenderBackends {
         }
     }
 
-    /// The backend `auto` picks.
+    /// The GPU backend when there is one, else the CPU one: whose adapter `/health` describes.
     pub fn primary(&self) -> Option<&dyn RenderBackend> {
         self.gpu.as_deref().or(self.cpu.as_deref())
+    }
+
+    /// Which backend `renderer: auto` serves from (`"gpu"` or `"cpu"`), by a documented rule: the GPU when its
+    /// adapter is hardware; the CPU renderer where the only adapter is a software one (wgpu's `DeviceType::Cpu`,
+    /// e.g. lavapipe), since that runs on the same cores and the CPU renderer is faster there (docs/peer.md, same
+    /// run); otherwise whichever exists.
+    pub fn auto_kind(&self) -> Option<&'static str> {
+        match (&self.gpu, &self.cpu) {
+            (Some(g), Some(_)) if g.adapter_kind() == "software" => Some("cpu"),
+            (Some(_), _) => Some("gpu"),
+            (None, Some(_)) => Some("cpu"),
+            (None, None) => None,
+        }
     }
 }
 

@@ -164,3 +164,21 @@ impl crate::service::backend::RenderBackend for UnavailableBackend {
         ))
     }
 }
+
+/// A GPU-like backend whose adapter is of the given kind (`hardware` or `software`); renders the placeholder.
+pub struct AdapterKindBackend(pub &'static str);
+
+impl RenderBackend for AdapterKindBackend {
+    fn name(&self) -> String {
+        format!("{} test adapter", self.0)
+    }
+    fn is_cpu_fallback(&self) -> bool {
+        false
+    }
+    fn adapter_kind(&self) -> &'static str {
+        self.0
+    }
+    fn render(&mut self, job: &RenderJob, _dataset: &DatasetHandle) -> Result<RgbImageBytes, RenderFailure> {
+        Ok(placeholder_image(job))
+    }
+}

@@ -46,6 +46,8 @@ pub struct WorkerInfo {
     /// What an operator should know about the backends (e.g. a lavapipe known to leak).
     pub warnings: Vec<String>,
     pub cpu_fallback: bool,
+    /// The backend `renderer: auto` serves from: `gpu`, `cpu` or `none` ([`RenderBackends::auto_kind`]).
+    pub auto_renderer: &'static str,
     pub available: Availability,
     gpu_memory_used: AtomicU64,
     pending: AtomicUsize,
@@ -87,6 +89,7 @@ impl RenderWorker {
                 .flat_map(|b| b.warnings())
                 .collect(),
             cpu_fallback: primary.is_none_or(|b| b.is_cpu_fallback()),
+            auto_renderer: backends.auto_kind().unwrap_or("none"),
             available: Availability {
                 gpu: backends.gpu.is_some(),
                 cpu: backends.cpu.is_some(),
@@ -179,10 +182,10 @@ fn run_job(
         other => ApiError::internal(other.to_string()),
     })?;
     let (backend, kind): (&mut Box<dyn RenderBackend>, &'static str) = match job.renderer {
-        RendererChoice::Auto => match (&mut backends.gpu, &mut backends.cpu) {
-            (Some(g), _) => (g, "gpu"),
-            (None, Some(c)) => (c, "cpu"),
-            (None, None) => return Err(unavailable()),
+        RendererChoice::Auto => match (backends.auto_kind(), &mut backends.gpu, &mut backends.cpu) {
+            (Some("cpu"), _, Some(c)) => (c, "cpu"),
+            (Some(_), Some(g), _) => (g, "gpu"),
+            _ => return Err(unavailable()),
         },
         RendererChoice::Gpu => (backends.gpu.as_mut().ok_or_else(unavailable)?, "gpu"),
         RendererChoice::Cpu => (backends.cpu.as_mut().ok_or_else(unavailable)?, "cpu"),

@@ -92,24 +92,37 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
     let (w, h) = (scene.width, scene.height);
     let done = std::sync::atomic::AtomicU32::new(0);
     let stopped = std::sync::atomic::AtomicBool::new(false);
-    let rows: Vec<Vec<Rgb>> = (0..h)
+    // Bands of TILE rows, each walked in TILE x TILE tiles: neighbouring rays run one after another, so the
+    // voxels one ray brought into the cache serve the next (rows alone lose them by the row's end).
+    let bands: Vec<Vec<Rgb>> = (0..h.div_ceil(TILE))
         .into_par_iter()
-        .map(|y| {
+        .map(|band| {
+            let y0 = band * TILE;
+            let rows = TILE.min(h - y0);
             if stopped.load(std::sync::atomic::Ordering::Relaxed) || stop() {
                 stopped.store(true, std::sync::atomic::Ordering::Relaxed);
                 return Vec::new();
             }
-            let mut row = Vec::with_capacity(w as usize);
-            for x in 0..w {
-                if x % STOP_CHECK_PIXELS == STOP_CHECK_PIXELS - 1 && stop() {
-                    stopped.store(true, std::sync::atomic::Ordering::Relaxed);
-                    return Vec::new();
+            let mut pixels = vec![Rgb::default(); (w * rows) as usize];
+            let mut since_check = 0;
+            for x0 in (0..w).step_by(TILE as usize) {
+                for y in y0..y0 + rows {
+                    for x in x0..(x0 + TILE).min(w) {
+                        since_check += 1;
+                        if since_check == STOP_CHECK_PIXELS {
+                            since_check = 0;
+                            if stop() {
+                                stopped.store(true, std::sync::atomic::Ordering::Relaxed);
+                                return Vec::new();
+                            }
+                        }
+                        pixels[((y - y0) * w + x) as usize] = sanitize(render_pixel(scene, x, y));
+                    }
                 }
-                row.push(sanitize(render_pixel(scene, x, y)));
             }
-            let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            let n = done.fetch_add(rows, std::sync::atomic::Ordering::Relaxed) + rows;
             progress(n);
-            row
+            pixels
         })
         .collect();
     if stopped.into_inner() {
@@ -118,10 +131,13 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
     Some(Frame::from_linear(
         w,
         h,
-        rows.into_iter().flatten().collect(),
+        bands.into_iter().flatten().collect(),
         GamutMapping::Clip,
     ))
 }
+
+/// Side of the square tiles the CPU renderer walks (pixels).
+const TILE: u32 = 8;
 
 /// Linear sRGB of one pixel.
 pub fn render_pixel(scene: &Scene, x: u32, y: u32) -> Rgb {
