@@ -172,6 +172,13 @@ pub fn document() -> Value {
             "/health": { "get": { "operationId": "health", "description": "Never shed by the concurrency limits or load shedding, so a busy server still answers it.", "responses": {
                 "200": { "description": "renderer and store status", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Health" } } } }
             } } },
+            "/health/live": { "get": { "operationId": "healthLive", "description": "Liveness: the process answers HTTP. Never shed.", "responses": {
+                "200": { "description": "alive", "content": { "application/json": { "schema": { "type": "object", "properties": { "status": { "type": "string", "enum": ["live"] } } } } } }
+            } } },
+            "/health/ready": { "get": { "operationId": "healthReady", "description": "Readiness: renders can be served. 503 while the render worker has stopped (`worker_stopped`) or the GPU renderer is lost and not yet rebuilt (`gpu_unavailable`; the idle worker retries every 5 s). Never shed.", "responses": {
+                "200": { "description": "ready", "content": { "application/json": { "schema": { "type": "object", "properties": { "status": { "type": "string", "enum": ["ready"] } } } } } },
+                "503": error_response("not ready: `worker_stopped` or `gpu_unavailable` (Retry-After)")
+            } } },
             "/api/v1/openapi.json": { "get": { "operationId": "openapi", "responses": {
                 "200": { "description": "this document", "content": { "application/json": { "schema": { "type": "object" } } } }
             } } },
@@ -339,7 +346,9 @@ pub fn document() -> Value {
                 "default_camera": { "$ref": "#/components/schemas/Camera" },
                 "orientation": { "type": "string", "description": "datasets read from volume files: `RAS` (x, y, z run towards patient right, anterior, superior), `RAS (oblique, up to N° approximated)` or `file order` (no usable orientation in the file)" } } },
             "Health": { "type": "object", "properties": {
-                "status": { "type": "string" }, "adapter": { "type": "string" }, "backend": { "type": "string" },
+                "status": { "type": "string", "enum": ["ok", "degraded"], "description": "degraded: renders cannot be served now; `problems` says why (as /health/ready's 503)" },
+                "problems": { "type": "array", "items": { "type": "string", "enum": ["worker_stopped", "gpu_unavailable"] } },
+                "adapter": { "type": "string" }, "backend": { "type": "string" },
                 "adapter_kind": { "type": "string", "enum": ["hardware", "software", "cpu", "none"],
                     "description": "software: a software GPU adapter (lavapipe) that runs on the CPU's cores" },
                 "warnings": { "type": "array", "items": { "type": "string" },

@@ -39,6 +39,8 @@ use tower_http::trace::TraceLayer;
 /// client's files are [`crate::api::static_files::STATIC_ROUTES`].
 pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/health"),
+    ("get", "/health/live"),
+    ("get", "/health/ready"),
     ("get", "/api/v1/openapi.json"),
     ("get", "/api/v1/datasets"),
     ("post", "/api/v1/datasets"),
@@ -70,7 +72,11 @@ pub fn app(state: AppState) -> Router {
 
     // Health: outside every concurrency limit and load shedding, so that a load balancer or an orchestrator sees a
     // busy server as alive; only the timeout.
-    let health_routes = Router::new().route("/health", get(health)).layer(timeout(json_timeout));
+    let health_routes = Router::new()
+        .route("/health", get(health))
+        .route("/health/live", get(health_live))
+        .route("/health/ready", get(health_ready))
+        .layer(timeout(json_timeout));
 
     // JSON (and bodiless) routes: small bodies, the normal timeout.
     let json_routes = Router::new()
@@ -80,6 +86,8 @@ pub fn app(state: AppState) -> Router {
         .route("/api/v1/materials", get(materials))
         .route("/api/v1/render", get(render_get).post(render_post))
         .layer(RequestBodyLimitLayer::new(limits.max_json_bytes))
+        // The limit is --max-json-bytes (the layer above), not axum's own 2 MiB default for extracted bodies.
+        .layer(axum::extract::DefaultBodyLimit::disable())
         .layer(timeout(json_timeout));
     #[cfg(test)]
     let json_routes = json_routes.route("/test/panic", get(test_panic));
@@ -173,11 +181,27 @@ async fn no_route() -> ApiError {
 
 // ---------------------------------------------------------------------------------------------------------------
 
+/// Liveness: the process answers HTTP (an orchestrator restarts it when this fails).
+async fn health_live() -> Json<serde_json::Value> {
+    Json(json!({ "status": "live" }))
+}
+
+/// Readiness: 200 while renders can be served; 503 (`worker_stopped`, `gpu_unavailable`) while not, so a load
+/// balancer sends requests elsewhere.
+async fn health_ready(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
+    match state.worker.info().unreadiness().first() {
+        None => Ok(Json(json!({ "status": "ready" }))),
+        Some(why) => Err(ApiError::service_unavailable(why.code(), why.message(), 5)),
+    }
+}
+
 async fn health(State(state): State<AppState>) -> Json<serde_json::Value> {
     let info = state.worker.info();
     let stats = state.store.stats();
+    let problems: Vec<&str> = info.unreadiness().iter().map(|u| u.code()).collect();
     Json(json!({
-        "status": "ok",
+        "status": if problems.is_empty() { "ok" } else { "degraded" },
+        "problems": problems,
         "adapter": info.adapter,
         "backend": info.backend_api,
         "adapter_kind": info.adapter_kind,

@@ -1686,3 +1686,78 @@ async fn auto_prefers_the_cpu_renderer_over_a_software_adapter() {
         assert_eq!(r.headers["x-renderer"], format!("{kind} test adapter"));
     }
 }
+
+/// `/health/live` always answers; `/health/ready` answers 503 `gpu_unavailable` while the GPU is lost, and the idle
+/// worker rebuilds it; a dead worker makes it 503 `worker_stopped` and `/health` degraded.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn readiness_follows_the_gpu_and_the_worker() {
+    use crate::service::testing::{LostGpuBackend, WorkerKillingBackend};
+    let lost = RenderBackends {
+        gpu: Some(Box::new(LostGpuBackend { recoveries_needed: 1 })),
+        cpu: Some(Box::new(PlaceholderBackend)),
+    };
+    let app = app(state_with(test_limits(), lost));
+    assert_eq!(get(&app, "/health/live").await.status, StatusCode::OK);
+    let r = get(&app, "/health/ready").await;
+    assert_eq!(r.status, StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(r.error().0, "gpu_unavailable");
+    assert!(r.headers.contains_key(header::RETRY_AFTER));
+    let h = get(&app, "/health").await.json();
+    assert_eq!(
+        (h["status"].clone(), h["problems"].clone()),
+        (json!("degraded"), json!(["gpu_unavailable"]))
+    );
+    // The idle worker retries the GPU (every 5 s) and readiness recovers.
+    let t0 = std::time::Instant::now();
+    while get(&app, "/health/ready").await.status != StatusCode::OK {
+        assert!(t0.elapsed() < Duration::from_secs(15), "the lost GPU was never rebuilt");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert_eq!(get(&app, "/health").await.json()["status"], "ok");
+
+    let killing = RenderBackends {
+        gpu: Some(Box::new(WorkerKillingBackend { rendered: false })),
+        cpu: Some(Box::new(PlaceholderBackend)),
+    };
+    let app = crate::app(state_with(test_limits(), killing));
+    assert_eq!(get(&app, "/health/ready").await.status, StatusCode::OK);
+    let r = get(&app, "/api/v1/render?dataset=cube&width=8&height=8&renderer=gpu").await;
+    assert_eq!(r.status, StatusCode::OK);
+    let t0 = std::time::Instant::now();
+    loop {
+        let r = get(&app, "/health/ready").await;
+        if r.status == StatusCode::SERVICE_UNAVAILABLE {
+            assert_eq!(r.error().0, "worker_stopped");
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(5), "the dead worker went unnoticed");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert_eq!(get(&app, "/health").await.json()["problems"], json!(["worker_stopped"]));
+    assert_eq!(get(&app, "/health/live").await.status, StatusCode::OK);
+}
+
+/// `--max-json-bytes` is the JSON body limit in both directions: above axum's 2 MiB default a larger body is taken,
+/// and one over the configured limit is 413.
+#[tokio::test]
+async fn the_json_limit_is_the_configured_one_above_two_mib() {
+    let limits = Limits {
+        max_json_bytes: 4 << 20,
+        ..test_limits()
+    };
+    let app = app(state_with(
+        limits,
+        RenderBackends::cpu_only(Box::new(PlaceholderBackend)),
+    ));
+    let body = |pad: usize| {
+        format!(
+            "{{\"dataset\": \"cube\", \"width\": 8, \"height\": 8}}{}",
+            " ".repeat(pad)
+        )
+    };
+    let r = post_json(&app, "/api/v1/render", body(3 << 20)).await;
+    assert_eq!(r.status, StatusCode::OK, "{:?}", r.body.get(..200));
+    let r = post_json(&app, "/api/v1/render", body(5 << 20)).await;
+    assert_eq!(r.status, StatusCode::PAYLOAD_TOO_LARGE);
+    assert_eq!(r.error().0, "payload_too_large");
+}

@@ -109,6 +109,12 @@ pub trait RenderBackend: Send + 'static {
     fn warnings(&self) -> Vec<String> {
         Vec::new()
     }
+    /// False while the backend cannot render (a GPU whose device is lost and not rebuilt); `/health/ready` says so.
+    fn healthy(&self) -> bool {
+        true
+    }
+    /// Tries to become healthy again (called by the idle worker while [`Self::healthy`] is false).
+    fn recover(&mut self) {}
     /// Device memory currently allocated by this backend, if it knows.
     fn gpu_memory_used(&self) -> Option<u64> {
         None

@@ -133,6 +133,17 @@ impl RenderBackend for GpuBackend {
         self.api.clone()
     }
 
+    fn healthy(&self) -> bool {
+        self.renderer.as_ref().is_some_and(|r| !r.is_lost())
+    }
+
+    fn recover(&mut self) {
+        match self.renderer() {
+            Ok(_) => tracing::info!(adapter = %self.name, "GPU renderer rebuilt"),
+            Err(e) => tracing::warn!(adapter = %self.name, "GPU renderer still unavailable: {}", e.message),
+        }
+    }
+
     fn adapter_kind(&self) -> &'static str {
         if self.adapter.is_software() {
             "software"

@@ -182,3 +182,50 @@ impl RenderBackend for AdapterKindBackend {
         Ok(placeholder_image(job))
     }
 }
+
+/// A GPU-like backend that reports itself unhealthy (a lost device) until `recover` has been called
+/// `recoveries_needed` times.
+pub struct LostGpuBackend {
+    pub recoveries_needed: u32,
+}
+
+impl RenderBackend for LostGpuBackend {
+    fn name(&self) -> String {
+        "lost test adapter".into()
+    }
+    fn is_cpu_fallback(&self) -> bool {
+        false
+    }
+    fn healthy(&self) -> bool {
+        self.recoveries_needed == 0
+    }
+    fn recover(&mut self) {
+        self.recoveries_needed = self.recoveries_needed.saturating_sub(1);
+    }
+    fn render(&mut self, job: &RenderJob, _dataset: &DatasetHandle) -> Result<RgbImageBytes, RenderFailure> {
+        Ok(placeholder_image(job))
+    }
+}
+
+/// Renders, then panics outside the render (in its health check), which ends the worker thread: a stand-in for a
+/// worker bug.
+pub struct WorkerKillingBackend {
+    pub rendered: bool,
+}
+
+impl RenderBackend for WorkerKillingBackend {
+    fn name(&self) -> String {
+        "worker-killing test adapter".into()
+    }
+    fn is_cpu_fallback(&self) -> bool {
+        false
+    }
+    fn healthy(&self) -> bool {
+        assert!(!self.rendered, "test: the worker dies here");
+        true
+    }
+    fn render(&mut self, job: &RenderJob, _dataset: &DatasetHandle) -> Result<RgbImageBytes, RenderFailure> {
+        self.rendered = true;
+        Ok(placeholder_image(job))
+    }
+}

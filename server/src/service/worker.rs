@@ -8,8 +8,8 @@ use crate::service::datasets::{DatasetStore, StoreError};
 use crate::service::job::{Availability, RenderJob};
 use axum::http::StatusCode;
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::oneshot;
@@ -52,9 +52,47 @@ pub struct WorkerInfo {
     gpu_memory_used: AtomicU64,
     pending: AtomicUsize,
     pub queue_depth: usize,
+    /// False once the worker thread has ended (it should not; a panic outside a render would end it).
+    alive: AtomicBool,
+    /// False while the GPU backend cannot render (device lost, rebuild failed); the worker retries when idle.
+    gpu_healthy: AtomicBool,
+}
+
+/// Why the service cannot serve renders now (`/health/ready` answers 503 with it, `/health` lists it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Unreadiness {
+    WorkerStopped,
+    GpuUnavailable,
+}
+
+impl Unreadiness {
+    pub fn code(self) -> &'static str {
+        match self {
+            Unreadiness::WorkerStopped => "worker_stopped",
+            Unreadiness::GpuUnavailable => "gpu_unavailable",
+        }
+    }
+    pub fn message(self) -> &'static str {
+        match self {
+            Unreadiness::WorkerStopped => "the render worker has stopped",
+            Unreadiness::GpuUnavailable => "the GPU renderer is lost and not rebuilt yet (retried while idle)",
+        }
+    }
 }
 
 impl WorkerInfo {
+    /// What keeps the service from serving renders now; empty when ready.
+    pub fn unreadiness(&self) -> Vec<Unreadiness> {
+        let mut out = Vec::new();
+        if !self.alive.load(Ordering::Relaxed) {
+            out.push(Unreadiness::WorkerStopped);
+        }
+        if !self.gpu_healthy.load(Ordering::Relaxed) {
+            out.push(Unreadiness::GpuUnavailable);
+        }
+        out
+    }
+
     pub fn gpu_memory_used(&self) -> Option<u64> {
         match self.gpu_memory_used.load(Ordering::Relaxed) {
             u64::MAX => None,
@@ -97,6 +135,8 @@ impl RenderWorker {
             gpu_memory_used: AtomicU64::new(primary.and_then(|b| b.gpu_memory_used()).unwrap_or(u64::MAX)),
             pending: AtomicUsize::new(0),
             queue_depth: queue_depth.max(1),
+            alive: AtomicBool::new(true),
+            gpu_healthy: AtomicBool::new(backends.gpu.as_ref().is_none_or(|g| g.healthy())),
         });
         // A sync_channel of capacity 0 would be a rendezvous, refusing every job while one renders.
         let (tx, rx) = sync_channel(queue_depth.max(1));
@@ -137,9 +177,35 @@ impl RenderWorker {
     }
 }
 
+/// Marks the worker dead when its thread ends, by return or by panic.
+struct AliveGuard(Arc<WorkerInfo>);
+
+impl Drop for AliveGuard {
+    fn drop(&mut self) {
+        self.0.alive.store(false, Ordering::Relaxed);
+        tracing::error!("the render worker has stopped");
+    }
+}
+
+/// How long the worker waits for a job before retrying a lost GPU.
+const GPU_RECOVERY_INTERVAL: Duration = Duration::from_secs(5);
+
 fn worker_loop(mut backends: RenderBackends, store: Arc<DatasetStore>, rx: Receiver<WorkItem>, info: Arc<WorkerInfo>) {
     tracing::info!(adapter = %info.adapter, cpu_fallback = info.cpu_fallback, "render worker started");
-    while let Ok(item) = rx.recv() {
+    let _alive = AliveGuard(info.clone());
+    loop {
+        let item = match rx.recv_timeout(GPU_RECOVERY_INTERVAL) {
+            Ok(item) => item,
+            Err(RecvTimeoutError::Timeout) => {
+                // Idle: a lost GPU is rebuilt now rather than by the next request, so readiness recovers.
+                if let Some(g) = backends.gpu.as_mut().filter(|g| !g.healthy()) {
+                    g.recover();
+                    info.gpu_healthy.store(g.healthy(), Ordering::Relaxed);
+                }
+                continue;
+            }
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
         info.pending.fetch_sub(1, Ordering::Relaxed);
         // Skip work nobody waits for: the client disconnected or the request already timed out.
         if item.reply.is_closed() {
@@ -154,11 +220,13 @@ fn worker_loop(mut backends: RenderBackends, store: Arc<DatasetStore>, rx: Recei
         let (reply, deadline) = (&item.reply, item.deadline);
         let stop = move || reply.is_closed() || Instant::now() >= deadline;
         let result = run_job(&mut backends, &store, &item.job, &stop);
+        // The receiver may have given up meanwhile; nothing to do then.
+        let _ = item.reply.send(result);
         if let Some(mem) = backends.primary().and_then(|b| b.gpu_memory_used()) {
             info.gpu_memory_used.store(mem, Ordering::Relaxed);
         }
-        // The receiver may have given up meanwhile; nothing to do then.
-        let _ = item.reply.send(result);
+        info.gpu_healthy
+            .store(backends.gpu.as_ref().is_none_or(|g| g.healthy()), Ordering::Relaxed);
     }
     tracing::info!("render worker stopped");
 }

@@ -22,16 +22,55 @@ fn gradient(p: vec3<f32>) -> vec3<f32> {
 //#endif
 
 //#if GRAD_CD
-// gradient::gradient_at, central differences of trilinear samples one voxel either side.
+// volume::difference_taps: texels f - 1, f, f + 1, f + 2 (clamped to the edge) around t on n texels, f = floor(u),
+// and the weight of f + 1 (NaN -> 0, as axis_taps).
+struct DiffTaps {
+    i: vec4<f32>,
+    w: f32,
+}
+
+fn difference_taps(t: f32, n: u32) -> DiffTaps {
+    var u = t * f32(n) - 0.5;
+    if (is_nan(u)) {
+        u = 0.0;
+    }
+    let f = floor(u);
+    let last = f32(n - 1u);
+    return DiffTaps(clamp(vec4<f32>(f - 1.0, f, f + 1.0, f + 2.0), vec4<f32>(0.0), vec4<f32>(last)), u - f);
+}
+
+// The difference of the samples one texel either side along the axis whose four texel values are a.
+fn diff_along(a: vec4<f32>, w: f32) -> f32 {
+    return lerp_taps(a.z - a.x, a.w - a.y, w);
+}
+
+// gradient::gradient_at (Volume::central_differences): per axis, the trilinear filter of the per-row differences
+// sample(p + e/n) - sample(p - e/n), exactly one texel either side; 32 texels in all.
 fn gradient(p: vec3<f32>) -> vec3<f32> {
-    let h = 1.0 / vec3<f32>(P.dims);
-    let ex = vec3<f32>(h.x, 0.0, 0.0);
-    let ey = vec3<f32>(0.0, h.y, 0.0);
-    let ez = vec3<f32>(0.0, 0.0, h.z);
-    let gx = (sample_volume(p + ex) - sample_volume(p - ex)) / (2.0 * P.spacing.x);
-    let gy = (sample_volume(p + ey) - sample_volume(p - ey)) / (2.0 * P.spacing.y);
-    let gz = (sample_volume(p + ez) - sample_volume(p - ez)) / (2.0 * P.spacing.z);
-    return vec3<f32>(gx, gy, gz);
+    let sx = difference_taps(p.x, P.dims.x);
+    let sy = difference_taps(p.y, P.dims.y);
+    let sz = difference_taps(p.z, P.dims.z);
+    var d = array<f32, 4>(0.0, 0.0, 0.0, 0.0);
+    // Along x on the core's rows (y, z) in {1, 2}^2, then bilinear in y and z.
+    for (var r = 0u; r < 4u; r += 1u) {
+        let y = select(sy.i.y, sy.i.z, (r & 1u) == 1u);
+        let z = select(sz.i.y, sz.i.z, r >= 2u);
+        d[r] = diff_along(vec4<f32>(voxel(sx.i.x, y, z), voxel(sx.i.y, y, z), voxel(sx.i.z, y, z), voxel(sx.i.w, y, z)), sx.w);
+    }
+    let dx = lerp_taps(lerp_taps(d[0], d[1], sy.w), lerp_taps(d[2], d[3], sy.w), sz.w);
+    for (var r = 0u; r < 4u; r += 1u) {
+        let x = select(sx.i.y, sx.i.z, (r & 1u) == 1u);
+        let z = select(sz.i.y, sz.i.z, r >= 2u);
+        d[r] = diff_along(vec4<f32>(voxel(x, sy.i.x, z), voxel(x, sy.i.y, z), voxel(x, sy.i.z, z), voxel(x, sy.i.w, z)), sy.w);
+    }
+    let dy = lerp_taps(lerp_taps(d[0], d[1], sx.w), lerp_taps(d[2], d[3], sx.w), sz.w);
+    for (var r = 0u; r < 4u; r += 1u) {
+        let x = select(sx.i.y, sx.i.z, (r & 1u) == 1u);
+        let y = select(sy.i.y, sy.i.z, r >= 2u);
+        d[r] = diff_along(vec4<f32>(voxel(x, y, sz.i.x), voxel(x, y, sz.i.y), voxel(x, y, sz.i.z), voxel(x, y, sz.i.w)), sz.w);
+    }
+    let dz = lerp_taps(lerp_taps(d[0], d[1], sx.w), lerp_taps(d[2], d[3], sx.w), sy.w);
+    return vec3<f32>(dx, dy, dz) / (2.0 * P.spacing);
 }
 //#endif
 
