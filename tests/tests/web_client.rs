@@ -61,6 +61,10 @@ fn start_server_with(small: Option<u32>) -> SocketAddr {
     addr
 }
 
+/// The browser tests run one at a time: two browsers on this machine's cores would distort the measured preview
+/// rate and each other's timeouts.
+static ONE_BROWSER_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Kills chromedriver (and with it the browser) when the test ends, pass or fail.
 struct Driver {
     child: Child,
@@ -176,7 +180,10 @@ impl Driver {
             assert!(t0.elapsed() < Duration::from_secs(20), "chromedriver did not start");
             std::thread::sleep(Duration::from_millis(100));
         }
-        let profile = tmp.join(format!("chromium-profile-{}", std::process::id()));
+        // One profile per browser: Chromium instances sharing one would hand their windows to each other.
+        static BROWSERS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let n = BROWSERS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let profile = tmp.join(format!("chromium-profile-{}-{n}", std::process::id()));
         let _ = std::fs::remove_dir_all(&profile);
         let caps = json!({ "capabilities": { "alwaysMatch": {
             "browserName": "chrome",
@@ -289,6 +296,7 @@ fn web_client_orbits_and_reports_errors_in_chromium() {
         );
         return;
     }
+    let _one = ONE_BROWSER_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let t0 = Instant::now();
     let tmp = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
     let addr = start_server();
@@ -462,6 +470,7 @@ fn previews_keep_coming_on_full_size_builtins() {
         eprintln!("\n*** NOTE: the preview-rate browser test did NOT run: set SPECTRAVOL_BROWSER_TESTS=1 ***\n");
         return;
     }
+    let _one = ONE_BROWSER_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
     let addr = start_server_with(None);
     let d = Driver::start_sized(&tmp, (1200, 900));
