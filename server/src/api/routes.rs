@@ -35,6 +35,8 @@ use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::trace::TraceLayer;
 
+use crate::api::request_id::RequestId;
+
 /// Every API (method, path) the router serves; the OpenAPI document must list exactly these (tested). The web
 /// client's files are [`crate::api::static_files::STATIC_ROUTES`].
 pub const ROUTES: &[(&str, &str)] = &[
@@ -110,7 +112,17 @@ pub fn app(state: AppState) -> Router {
         // server carry on.
         .layer(CatchPanicLayer::custom(panic_response))
         .layer(middleware::map_response(json_error_bodies))
-        .layer(TraceLayer::new_for_http())
+        .layer(
+            TraceLayer::new_for_http().make_span_with(|req: &axum::extract::Request| {
+                let id = req
+                    .extensions()
+                    .get::<RequestId>()
+                    .and_then(|id| id.0.to_str().ok())
+                    .unwrap_or("");
+                tracing::info_span!("request", method = %req.method(), uri = %req.uri(), request_id = %id)
+            }),
+        )
+        .layer(middleware::from_fn(crate::api::request_id::request_id))
         .with_state(state)
 }
 

@@ -1761,3 +1761,23 @@ async fn the_json_limit_is_the_configured_one_above_two_mib() {
     assert_eq!(r.status, StatusCode::PAYLOAD_TOO_LARGE);
     assert_eq!(r.error().0, "payload_too_large");
 }
+
+/// Every response carries `X-Request-Id`: the client's when it is a plain token, else a fresh one (errors too).
+#[tokio::test]
+async fn request_ids_are_echoed_or_generated() {
+    let app = app(test_state());
+    let with = |id: &'static str| {
+        Request::get("/health")
+            .header("x-request-id", id)
+            .body(Body::empty())
+            .unwrap()
+    };
+    let r = send(&app, with("abc-123")).await;
+    assert_eq!(r.headers["x-request-id"], "abc-123");
+    let r = send(&app, with("two words")).await;
+    assert_ne!(r.headers["x-request-id"], "two words");
+    let (a, b) = (get(&app, "/health").await, get(&app, "/api/v1/datasets/nope").await);
+    assert_eq!(b.status, StatusCode::NOT_FOUND);
+    let (ia, ib) = (&a.headers["x-request-id"], &b.headers["x-request-id"]);
+    assert!(!ia.is_empty() && ia != ib, "{ia:?} {ib:?}");
+}
