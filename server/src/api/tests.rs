@@ -1781,3 +1781,32 @@ async fn request_ids_are_echoed_or_generated() {
     let (ia, ib) = (&a.headers["x-request-id"], &b.headers["x-request-id"]);
     assert!(!ia.is_empty() && ia != ib, "{ia:?} {ib:?}");
 }
+
+/// A deleted dataset is forgotten by the backends' caches (their scenes and volumes), not only by the store.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn deleted_datasets_leave_the_renderers_caches() {
+    use crate::service::testing::ForgetfulBackend;
+    let forgotten = Arc::new(std::sync::Mutex::new(Vec::new()));
+    let app = app(state_with(
+        test_limits(),
+        RenderBackends::cpu_only(Box::new(ForgetfulBackend(forgotten.clone()))),
+    ));
+    let body: Vec<u8> = (0..32u8).collect();
+    let r = upload(&app, "name=ramp&dims=4,4,2&dtype=u8&spacing=1,1,1", body).await;
+    let id = r.json()["id"].as_str().unwrap().to_string();
+    let r = get(&app, &format!("/api/v1/render?dataset={id}&width=8&height=8")).await;
+    assert_eq!(r.status, StatusCode::OK);
+    let r = send(
+        &app,
+        Request::delete(format!("/api/v1/datasets/{id}"))
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::NO_CONTENT);
+    let t0 = std::time::Instant::now();
+    while !forgotten.lock().unwrap().contains(&id) {
+        assert!(t0.elapsed() < Duration::from_secs(10), "the worker never forgot {id}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}

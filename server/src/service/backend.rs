@@ -115,6 +115,10 @@ pub trait RenderBackend: Send + 'static {
     }
     /// Tries to become healthy again (called by the idle worker while [`Self::healthy`] is false).
     fn recover(&mut self) {}
+    /// Drops whatever this backend caches for the datasets `ids`, which left the store (deleted or evicted).
+    fn forget_datasets(&mut self, ids: &[String]) {
+        let _ = ids;
+    }
     /// Device memory currently allocated by this backend, if it knows.
     fn gpu_memory_used(&self) -> Option<u64> {
         None

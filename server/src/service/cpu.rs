@@ -33,6 +33,10 @@ impl RenderBackend for CpuBackend {
         self.render_until(job, dataset, &|| false)
     }
 
+    fn forget_datasets(&mut self, ids: &[String]) {
+        self.scenes.forget(ids);
+    }
+
     fn render_until(
         &mut self,
         job: &RenderJob,

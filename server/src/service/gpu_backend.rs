@@ -137,6 +137,22 @@ impl RenderBackend for GpuBackend {
         self.renderer.as_ref().is_some_and(|r| !r.is_lost())
     }
 
+    fn forget_datasets(&mut self, ids: &[String]) {
+        self.scenes.forget(ids);
+        let gone: Vec<u64> = self
+            .resident
+            .iter()
+            .filter(|(_, id)| ids.contains(id))
+            .map(|(k, _)| *k)
+            .collect();
+        self.resident.retain(|(_, id)| !ids.contains(id));
+        if let Some(r) = self.renderer.as_mut() {
+            for key in gone {
+                r.evict_volume(key);
+            }
+        }
+    }
+
     fn recover(&mut self) {
         match self.renderer() {
             Ok(_) => tracing::info!(adapter = %self.name, "GPU renderer rebuilt"),

@@ -68,6 +68,14 @@ impl SceneFactory {
         }
     }
 
+    /// Drops everything cached for the datasets `ids` (deleted or evicted from the store), so their voxels and
+    /// derived data are freed now rather than when newer datasets push them out.
+    pub fn forget(&mut self, ids: &[String]) {
+        self.datasets.retain(|e| !ids.contains(&e.id));
+        self.recent
+            .retain(|(key, _)| !ids.iter().any(|id| key.starts_with(&format!("{id}@"))));
+    }
+
     /// The `shared` volume of a dataset (cached).
     pub fn volume(&mut self, dataset: &DatasetHandle) -> Result<Arc<Volume>, RenderFailure> {
         Ok(self.entry(dataset)?.volume.clone())
@@ -344,6 +352,28 @@ mod tests {
             })
             .unwrap();
         store.get(&meta.id).unwrap()
+    }
+
+    /// A forgotten dataset's voxels are no longer held by the factory: neither its volume nor its scenes.
+    #[test]
+    fn forgetting_a_dataset_frees_its_voxels() {
+        use crate::api::types::RenderRequest;
+        use crate::config::Limits;
+        let handle = ramp([1.0; 3]);
+        let library = Arc::new(OpticsLibrary::default());
+        let mut factory = SceneFactory::new(library.clone());
+        let available = crate::service::job::Availability { gpu: false, cpu: true };
+        let req = RenderRequest::new(handle.meta.id.clone(), 4, 4);
+        let job = RenderJob::prepare(req, &handle.meta, library.as_ref(), &Limits::default(), available).unwrap();
+        let scene = factory.build(&job, &handle).unwrap();
+        drop(scene);
+        let (voxels, id) = (handle.voxels.clone(), handle.meta.id.clone());
+        drop(handle);
+        assert!(Arc::strong_count(&voxels) > 1, "the factory holds the voxels");
+        factory.forget(&["someone-else".to_string()]);
+        assert!(Arc::strong_count(&voxels) > 1);
+        factory.forget(&[id]);
+        assert_eq!(Arc::strong_count(&voxels), 1, "the factory still holds the voxels");
     }
 
     #[test]

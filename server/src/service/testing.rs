@@ -229,3 +229,21 @@ impl RenderBackend for WorkerKillingBackend {
         Ok(placeholder_image(job))
     }
 }
+
+/// The placeholder renderer that records which datasets the worker told it to forget.
+pub struct ForgetfulBackend(pub Arc<Mutex<Vec<String>>>);
+
+impl RenderBackend for ForgetfulBackend {
+    fn name(&self) -> String {
+        "cpu".into()
+    }
+    fn is_cpu_fallback(&self) -> bool {
+        true
+    }
+    fn render(&mut self, job: &RenderJob, _dataset: &DatasetHandle) -> Result<RgbImageBytes, RenderFailure> {
+        Ok(placeholder_image(job))
+    }
+    fn forget_datasets(&mut self, ids: &[String]) {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).extend_from_slice(ids);
+    }
+}

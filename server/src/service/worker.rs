@@ -10,7 +10,7 @@ use axum::http::StatusCode;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::sync::oneshot;
 
@@ -141,9 +141,15 @@ impl RenderWorker {
         // A sync_channel of capacity 0 would be a rendezvous, refusing every job while one renders.
         let (tx, rx) = sync_channel(queue_depth.max(1));
         let thread_info = info.clone();
+        // Datasets that leave the store (deleted, evicted): the worker drops the backends' caches of them.
+        let dropped: Arc<Mutex<Vec<String>>> = Arc::default();
+        let mailbox = dropped.clone();
+        store.on_drop(Arc::new(move |id: &str| {
+            mailbox.lock().unwrap_or_else(|e| e.into_inner()).push(id.to_string());
+        }));
         std::thread::Builder::new()
             .name("render-worker".into())
-            .spawn(move || worker_loop(backends, store, rx, thread_info))?;
+            .spawn(move || worker_loop(backends, store, rx, thread_info, dropped))?;
         Ok(RenderWorker { tx, info })
     }
 
@@ -190,10 +196,27 @@ impl Drop for AliveGuard {
 /// How long the worker waits for a job before retrying a lost GPU.
 const GPU_RECOVERY_INTERVAL: Duration = Duration::from_secs(5);
 
-fn worker_loop(mut backends: RenderBackends, store: Arc<DatasetStore>, rx: Receiver<WorkItem>, info: Arc<WorkerInfo>) {
+/// Hands the datasets that left the store since the last call to every backend to forget.
+fn forget_dropped(backends: &mut RenderBackends, dropped: &Mutex<Vec<String>>) {
+    let ids = std::mem::take(&mut *dropped.lock().unwrap_or_else(|e| e.into_inner()));
+    if !ids.is_empty() {
+        for b in [&mut backends.gpu, &mut backends.cpu].into_iter().flatten() {
+            b.forget_datasets(&ids);
+        }
+    }
+}
+
+fn worker_loop(
+    mut backends: RenderBackends,
+    store: Arc<DatasetStore>,
+    rx: Receiver<WorkItem>,
+    info: Arc<WorkerInfo>,
+    dropped: Arc<Mutex<Vec<String>>>,
+) {
     tracing::info!(adapter = %info.adapter, cpu_fallback = info.cpu_fallback, "render worker started");
     let _alive = AliveGuard(info.clone());
     loop {
+        forget_dropped(&mut backends, &dropped);
         let item = match rx.recv_timeout(GPU_RECOVERY_INTERVAL) {
             Ok(item) => item,
             Err(RecvTimeoutError::Timeout) => {
