@@ -46,8 +46,9 @@ __all__ = [
 
 Quality = Literal["preview", "full"]
 
-#: Time a preview may take from request to screen: 10 previews per second.
-PREVIEW_TARGET_MS = 100.0
+#: Time a preview may take from request to screen: 10 previews per second with 15% to spare for the estimates'
+#: error (as client-web/preview.js).
+PREVIEW_TARGET_MS = 85.0
 #: A preview has at most a quarter of the view's pixels (each side halved)...
 MIN_DIVISOR = 2.0
 #: ...and at least 1/256 of them (each side cut by 16).
