@@ -8,47 +8,14 @@ use crate::service::backend::RenderBackends;
 use crate::service::cpu::CpuBackend;
 use crate::service::materials::OpticsLibrary;
 use crate::service::testing::*;
-use axum::body::{to_bytes, Body, Bytes};
-use axum::http::{header, HeaderMap, Request, StatusCode};
+use axum::body::{Body, Bytes};
+use axum::http::{header, Request, StatusCode};
 use axum::Router;
 use serde_json::{json, Value};
 use std::sync::{mpsc, Arc, Mutex};
 use std::time::Duration;
-use tower::ServiceExt;
 
-struct Reply {
-    status: StatusCode,
-    headers: HeaderMap,
-    body: Bytes,
-}
-
-impl Reply {
-    fn json(&self) -> Value {
-        serde_json::from_slice(&self.body).unwrap_or_else(|e| panic!("not JSON ({e}): {:?}", self.body))
-    }
-    /// `(code, field)` of a JSON error.
-    fn error(&self) -> (String, Option<String>) {
-        let v = self.json();
-        let e = &v["error"];
-        assert!(e["message"].is_string(), "error without message: {v}");
-        (
-            e["code"].as_str().unwrap_or_default().to_string(),
-            e["field"].as_str().map(str::to_string),
-        )
-    }
-}
-
-async fn send(app: Router, req: Request<Body>) -> Reply {
-    let resp = app.oneshot(req).await.unwrap();
-    let status = resp.status();
-    let headers = resp.headers().clone();
-    let body = to_bytes(resp.into_body(), usize::MAX).await.unwrap();
-    Reply { status, headers, body }
-}
-
-async fn get(app: &Router, uri: &str) -> Reply {
-    send(app.clone(), Request::get(uri).body(Body::empty()).unwrap()).await
-}
+use super::tests::{get, send_owned as send};
 
 fn upload_req(query: &str, body: impl Into<Body>) -> Request<Body> {
     Request::post(format!("/api/v1/datasets?{query}"))

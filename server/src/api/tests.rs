@@ -16,18 +16,19 @@ use std::sync::{mpsc, Arc, Mutex};
 use std::time::Duration;
 use tower::ServiceExt;
 
-struct Reply {
-    status: StatusCode,
-    headers: HeaderMap,
-    body: Bytes,
+/// A response read whole; shared with the other API test modules.
+pub(super) struct Reply {
+    pub(super) status: StatusCode,
+    pub(super) headers: HeaderMap,
+    pub(super) body: Bytes,
 }
 
 impl Reply {
-    fn json(&self) -> Value {
+    pub(super) fn json(&self) -> Value {
         serde_json::from_slice(&self.body).unwrap_or_else(|e| panic!("not JSON ({e}): {:?}", self.body))
     }
     /// `(code, field)` of a JSON error.
-    fn error(&self) -> (String, Option<String>) {
+    pub(super) fn error(&self) -> (String, Option<String>) {
         let v = self.json();
         let e = &v["error"];
         assert!(e["message"].is_string(), "error without message: {v}");
@@ -46,7 +47,7 @@ async fn send(app: &Router, req: Request<Body>) -> Reply {
     Reply { status, headers, body }
 }
 
-async fn get(app: &Router, uri: &str) -> Reply {
+pub(super) async fn get(app: &Router, uri: &str) -> Reply {
     send(app, Request::get(uri).body(Body::empty()).unwrap()).await
 }
 
@@ -1173,7 +1174,7 @@ async fn slow_render_times_out_with_504() {
     let _ = release.send(());
 }
 
-async fn send_owned(app: Router, req: Request<Body>) -> Reply {
+pub(super) async fn send_owned(app: Router, req: Request<Body>) -> Reply {
     send(&app, req).await
 }
 
