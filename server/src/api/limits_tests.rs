@@ -10,12 +10,12 @@ use crate::service::materials::OpticsLibrary;
 use crate::service::testing::*;
 use axum::body::{Body, Bytes};
 use axum::http::{header, Request, StatusCode};
-use axum::Router;
+
 use serde_json::{json, Value};
-use std::sync::{mpsc, Arc, Mutex};
+use std::sync::Arc;
 use std::time::Duration;
 
-use super::tests::{get, send_owned as send};
+use super::tests::{gated, get, send_owned as send, wait_started};
 
 fn upload_req(query: &str, body: impl Into<Body>) -> Request<Body> {
     Request::post(format!("/api/v1/datasets?{query}"))
@@ -55,33 +55,6 @@ impl http_body::Body for Trickle {
             .poll_recv(cx)
             .map(|chunk| chunk.map(|c| Ok(http_body::Frame::data(c))))
     }
-}
-
-fn gated(limits: Limits) -> (Router, mpsc::Receiver<()>, mpsc::Sender<()>) {
-    let (started_tx, started_rx) = mpsc::channel();
-    let (release_tx, release_rx) = mpsc::channel();
-    let backend = GatedBackend {
-        started: started_tx,
-        release: Arc::new(Mutex::new(release_rx)),
-    };
-    let state = state_with(
-        limits,
-        RenderBackends {
-            gpu: Some(Box::new(backend)),
-            cpu: None,
-        },
-    );
-    (app(state), started_rx, release_tx)
-}
-
-async fn wait_started(rx: &mpsc::Receiver<()>) {
-    for _ in 0..500 {
-        if rx.try_recv().is_ok() {
-            return;
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    panic!("render never started");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -1073,7 +1073,8 @@ async fn transport_level_errors_are_json() {
 // ---------------------------------------------------------------------------------------------------------------
 // Load
 
-fn gated(limits: Limits) -> (Router, mpsc::Receiver<()>, mpsc::Sender<()>) {
+/// A router over a backend that signals each render's start and waits for a release; shared with limits_tests.
+pub(super) fn gated(limits: Limits) -> (Router, mpsc::Receiver<()>, mpsc::Sender<()>) {
     let (started_tx, started_rx) = mpsc::channel();
     let (release_tx, release_rx) = mpsc::channel();
     let backend = GatedBackend {
@@ -1099,7 +1100,7 @@ fn render_req(azimuth: f32) -> Request<Body> {
         .unwrap()
 }
 
-async fn wait_started(rx: &mpsc::Receiver<()>) {
+pub(super) async fn wait_started(rx: &mpsc::Receiver<()>) {
     for _ in 0..500 {
         if rx.try_recv().is_ok() {
             return;
