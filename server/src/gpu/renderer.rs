@@ -367,19 +367,13 @@ impl GpuRenderer {
     fn gradient_texture(&self, g: &Arc<GradientVolume>) -> Result<ResidentGradient, GpuError> {
         let dims = g.dims();
         let texels = resources::gradient_texels(g);
-        // f16, the precision `shared` stores them at, so that shading and refraction normals equal the CPU's.
-        let (texture, view) = self.texture_3d(
-            "gradient volume",
-            dims,
-            wgpu::TextureFormat::Rgba16Float,
-            bytemuck::cast_slice(&texels),
-            8,
-        )?;
+        // The i16 lanes `shared` stores, so that shading and refraction normals equal the CPU's.
+        let (texture, view) = self.texture_3d("gradient volume", dims, wgpu::TextureFormat::Rgba16Sint, texels, 8)?;
         Ok(ResidentGradient {
             source: g.clone(),
             _texture: texture,
             view,
-            bytes: texels.len() as u64 * 2,
+            bytes: texels.len() as u64,
         })
     }
 

@@ -17,9 +17,9 @@ pub fn volume_values(volume: &Volume) -> Vec<f32> {
     (0..volume.voxel_count()).map(|i| data.normalised(i)).collect()
 }
 
-/// Precomputed gradients as RGBA16F texels (w = 0), voxel order, baked by `shared`.
-pub fn gradient_texels(g: &GradientVolume) -> Vec<u16> {
-    g.f16_texels()
+/// Precomputed gradients with their values as Rgba16Sint texels, voxel order, baked by `shared`.
+pub fn gradient_texels(g: &GradientVolume) -> &[u8] {
+    bytemuck::cast_slice(g.texels())
 }
 
 /// Spreads `bands` values into vec4 lanes (`band_groups(bands) * 4` floats), padding with `pad`.

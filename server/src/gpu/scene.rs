@@ -106,6 +106,11 @@ pub fn frame_params(scene: &Scene) -> FrameParams {
             .and_then(|t| t.segments.as_ref())
             .map_or(0, |s| s.entries as u32),
         row_offset: 0,
+        gradient_unit: match &scene.gradients {
+            Gradients::Precomputed(g) => g.unit(),
+            Gradients::OnTheFly(_) => 0.0,
+        },
+        _pad: [0; 3],
     }
 }
 

@@ -130,11 +130,18 @@ impl<'a> RaySkipper<'a> {
 
     /// When the ray point at `t` lies in an empty brick not met before: the ray parameter where the ray leaves
     /// that brick. `None`: sample at `t`.
-    #[inline]
+    #[inline(always)]
     pub fn empty_until(&mut self, t: f32) -> Option<f32> {
+        // Most probes land in the brick met last: answered without a call.
         if t < self.known_until {
             return None;
         }
+        self.look_up(t)
+    }
+
+    /// [`RaySkipper::empty_until`] in a brick not met before.
+    #[inline(never)]
+    fn look_up(&mut self, t: f32) -> Option<f32> {
         match self.grid.brick_at(self.a + self.b * t) {
             None => {
                 self.known_until = f32::INFINITY;

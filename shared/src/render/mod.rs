@@ -46,6 +46,8 @@ macro_rules! with_texels {
     };
 }
 
+#[macro_use]
+mod field;
 pub mod background;
 pub mod empty_space;
 pub mod fixtures;

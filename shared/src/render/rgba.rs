@@ -3,18 +3,19 @@
 use glam::Vec3;
 
 use super::empty_space::RaySkipper;
+use super::field::Field;
 use super::scene::{RgbaTables, Scene};
 use super::shading::shading_factor;
 use super::RGBA_OPAQUE_ALPHA;
 use crate::camera::Ray;
 use crate::color::Rgb;
-use crate::volume::{intersect_box, Texel, Texels};
+use crate::volume::intersect_box;
 
 pub(super) fn trace(scene: &Scene, tables: &RgbaTables, ray: Ray) -> Rgb {
-    with_texels!(scene.volume, texels => trace_in(scene, tables, ray, texels))
+    with_field!(scene, field => trace_in(scene, tables, ray, field))
 }
 
-fn trace_in<T: Texel>(scene: &Scene, tables: &RgbaTables, ray: Ray, texels: Texels<'_, T>) -> Rgb {
+fn trace_in(scene: &Scene, tables: &RgbaTables, ray: Ray, field: impl Field) -> Rgb {
     let volume = &scene.volume;
     let mut colour = Vec3::ZERO;
     let mut alpha = 0.0f32;
@@ -27,7 +28,7 @@ fn trace_in<T: Texel>(scene: &Scene, tables: &RgbaTables, ray: Ray, texels: Texe
         let b = volume.world_to_texture(ray.origin + ray.dir) - a;
         let table = &tables.preintegration;
         let mut i = 0u32;
-        let mut s_front = texels.sample(a + b * t0);
+        let mut s_front = field.value(a + b * t0);
         let mut skipper = RaySkipper::new(&scene.empty_space, a, b);
         while i < segments {
             let t_front = t0 + i as f32 * dt;
@@ -36,12 +37,12 @@ fn trace_in<T: Texel>(scene: &Scene, tables: &RgbaTables, ray: Ray, texels: Texe
                 let next = (((exit - t0) / dt).floor().max(0.0) as u32).min(segments);
                 if next > i {
                     i = next;
-                    s_front = texels.sample(a + b * (t0 + i as f32 * dt));
+                    s_front = field.value(a + b * (t0 + i as f32 * dt));
                     continue;
                 }
             }
             let len = if i + 1 == segments { last_len } else { dt };
-            let s_back = texels.sample(a + b * (t_front + len));
+            let s_back = field.value(a + b * (t_front + len));
             let mut seg = table.lookup(s_front, s_back);
             if len != dt {
                 partial_segment(&mut seg, len / dt);
@@ -49,7 +50,7 @@ fn trace_in<T: Texel>(scene: &Scene, tables: &RgbaTables, ray: Ray, texels: Texe
             if seg[3] > 0.0 || seg[0] > 0.0 || seg[1] > 0.0 || seg[2] > 0.0 {
                 let f = match scene.shading {
                     Some(sh) => {
-                        let g = scene.gradient_in(texels, a + b * (t_front + 0.5 * len));
+                        let g = field.gradient(a + b * (t_front + 0.5 * len));
                         shading_factor(g, ray.dir, volume.min_spacing(), sh)
                     }
                     None => 1.0,

@@ -5,13 +5,14 @@
 //! layer of its own true length.
 
 use super::empty_space::RaySkipper;
+use super::field::Field;
 use super::scene::{KmSampling, Scene, SpectralTables};
 use super::shading::shading_factor;
 use super::KM_TERMINATION_INFLUENCE;
 use crate::camera::Ray;
 use crate::color::Rgb;
 use crate::optics::km::{self, KmComposition};
-use crate::volume::{intersect_box, Texel, Texels};
+use crate::volume::intersect_box;
 
 /// The layers composed so far, per band: reflectance seen from the front (`r`) and from behind (`rb`), and
 /// transmittance (see [`km::Stack`]; this is its band-parallel f32 form, operation for operation).
@@ -101,10 +102,10 @@ pub(super) fn partial_layer<const N: usize>(
 }
 
 pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray) -> Rgb {
-    with_texels!(scene.volume, texels => trace_in::<N, _>(scene, tables, ray, texels))
+    with_field!(scene, field => trace_in::<N>(scene, tables, ray, field))
 }
 
-fn trace_in<const N: usize, T: Texel>(scene: &Scene, tables: &SpectralTables, ray: Ray, texels: Texels<'_, T>) -> Rgb {
+fn trace_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, field: impl Field) -> Rgb {
     let volume = &scene.volume;
     let bands = tables.km.bands;
     let mut stack = Stack::<N>::clear(tables.composition);
@@ -121,7 +122,7 @@ fn trace_in<const N: usize, T: Texel>(scene: &Scene, tables: &SpectralTables, ra
         };
         let mut i = 0u32;
         // The value at the current segment's front end (pre-integrated sampling only).
-        let mut s_front = if pre.is_some() { texels.sample(a + b * t0) } else { 0.0 };
+        let mut s_front = if pre.is_some() { field.value(a + b * t0) } else { 0.0 };
         let mut skipper = RaySkipper::new(&scene.empty_space, a, b);
         while i < segments {
             let t_front = t0 + i as f32 * dt;
@@ -140,15 +141,17 @@ fn trace_in<const N: usize, T: Texel>(scene: &Scene, tables: &SpectralTables, ra
                 if next > i {
                     i = next;
                     if pre.is_some() && i < segments {
-                        s_front = texels.sample(a + b * (t0 + i as f32 * dt));
+                        s_front = field.value(a + b * (t0 + i as f32 * dt));
                     }
                     continue;
                 }
             }
             let mid = a + b * (t_front + 0.5 * len);
+            // A point sample reads its value and the gradient at one point: one fetch from packed voxels.
+            let mut g_mid = None;
             let s_mid = match pre {
                 Some(p) => {
-                    let s_back = texels.sample(a + b * (t_front + len));
+                    let s_back = field.value(a + b * (t_front + len));
                     if len == dt {
                         p.lookup_into(
                             s_front,
@@ -159,9 +162,14 @@ fn trace_in<const N: usize, T: Texel>(scene: &Scene, tables: &SpectralTables, ra
                         );
                     }
                     s_front = s_back;
-                    (len != dt).then(|| texels.sample(mid))
+                    (len != dt).then(|| field.value(mid))
                 }
-                None => Some(texels.sample(mid)),
+                None if scene.shading.is_some() => {
+                    let (v, g) = field.value_and_gradient(mid);
+                    g_mid = Some(g);
+                    Some(v)
+                }
+                None => Some(field.value(mid)),
             };
             match s_mid {
                 // A partial last segment: a layer of its true length.
@@ -176,7 +184,8 @@ fn trace_in<const N: usize, T: Texel>(scene: &Scene, tables: &SpectralTables, ra
                 None => {}
             }
             if let Some(sh) = scene.shading {
-                let f = shading_factor(scene.gradient_in(texels, mid), ray.dir, volume.min_spacing(), sh);
+                let g = g_mid.unwrap_or_else(|| field.gradient(mid));
+                let f = shading_factor(g, ray.dir, volume.min_spacing(), sh);
                 r_l[..bands].iter_mut().for_each(|r| *r *= f);
                 rb_l[..bands].iter_mut().for_each(|r| *r *= f);
             }

@@ -102,13 +102,16 @@ impl PreIntegrationTable {
 
     /// Bilinear look-up for a segment from normalised value `front` to `back` (both clamped to [0, 1]; NaN reads as
     /// 0). This is the filtering the GPU shader does by hand with `textureLoad`.
-    #[inline]
+    #[inline(always)]
     pub fn lookup(&self, front: f32, back: f32) -> [f32; 4] {
         let top = (self.size - 1) as f32;
         let locate = |v: f32| {
-            let x = if v.is_nan() { 0.0 } else { v.clamp(0.0, 1.0) * top };
-            // x >= 0, so truncation is the floor (without a libm call); x <= size - 1 < 2^31 (MAX_TABLE_SIZE).
-            let i = (x as i32 as usize).min(self.size - 2);
+            // `max` first: NaN reads as 0 (`clamp` would keep it).
+            #[allow(clippy::manual_clamp)]
+            let x = v.max(0.0).min(1.0) * top;
+            // SAFETY: 0 <= x <= size - 1 < 2^31 (MAX_TABLE_SIZE), so the truncation (the floor, without a libm
+            // call) is in range.
+            let i = (unsafe { x.to_int_unchecked::<u32>() } as usize).min(self.size - 2);
             (i, x - i as f32)
         };
         let ((f0, wf), (b0, wb)) = (locate(front), locate(back));

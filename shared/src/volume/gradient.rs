@@ -1,7 +1,7 @@
 //! Gradients of the normalised scalar field, in units of normalised value per mm (world frame, anisotropic spacing
 //! accounted for). They serve as surface normals for shading and as the interface normals of refraction.
 
-use glam::Vec3;
+use glam::{Vec3, Vec4};
 use rayon::prelude::*;
 
 use super::{trilinear, Volume};
@@ -144,60 +144,73 @@ pub fn gradient_at(volume: &Volume, p_texture: Vec3, op: GradientOperator) -> Ve
     Vec3::from_array(g)
 }
 
-/// Precomputed gradients on the voxel grid (same layout as the volume), sampled trilinearly like the scalar field.
+/// Precomputed gradients on the voxel grid (same layout as the volume), sampled trilinearly like the scalar field,
+/// each voxel packed with its scalar value.
 ///
-/// Stored at f16 precision in units of the smallest spacing (gradient x `scale`, at most about 1 for normalised
-/// data, so no overflow): the GPU keeps them as an RGBA16F texture, half the memory of f32, and the CPU samples the
-/// very same values (each f16 texel as f32, divided by `scale`). The relative rounding error is at most 2^-11 (a
-/// normal direction within 5e-4 rad).
+/// One texel per voxel, four i16 lanes: the gradient's x, y and z as multiples of [`GradientVolume::unit`]
+/// (rounded to nearest; `unit` is the largest component's magnitude / 32767, so the absolute error is at most
+/// `unit / 2` per component, under 2^-16 of the largest gradient), and the voxel's value as a 16-bit count minus
+/// 32768 (8-bit counts times 257: the same normalised value). One 8-byte load per corner then gives a sample's
+/// value and its gradient together, and trilinear filtering runs on all four lanes at once. The GPU keeps the same
+/// texels as an Rgba16Sint texture, so both sample the very same values.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GradientVolume {
     dims: [u32; 3],
-    /// The volume's smallest spacing (mm).
-    scale: f32,
-    data: Vec<Vec3>,
+    /// Gradient (normalised value per mm) of one stored step.
+    unit: f32,
+    texels: Vec<[i16; 4]>,
 }
 
-/// `g` rounded as the GPU stores it: f16 of `g * scale`, read back and divided by `scale`.
-fn to_f16_precision(g: Vec3, scale: f32) -> Vec3 {
-    let q = |x: f32| half::f16::from_f32(x * scale).to_f32() / scale;
-    Vec3::new(q(g.x), q(g.y), q(g.z))
-}
+/// Lane of [`GradientVolume`]'s texels that holds the value.
+pub const VALUE_LANE: usize = 3;
+/// Offset of the value lane: stored = count - 32768.
+const VALUE_OFFSET: f32 = 32768.0;
 
 impl GradientVolume {
     pub fn compute(volume: &Volume, op: GradientOperator, smoothing: Smoothing) -> GradientVolume {
         let dims = volume.dims();
         let spacing = volume.spacing();
-        let scale = volume.min_spacing();
-        let mut data = match smoothing {
+        let gradients = match smoothing {
             Smoothing::None => gradient_field(volume, dims, spacing, op),
             Smoothing::Binomial => {
                 let values = binomial_smooth(volume);
                 gradient_field(&Dense { dims, values: &values }, dims, spacing, op)
             }
         };
-        data.par_iter_mut().for_each(|g| *g = to_f16_precision(*g, scale));
-        GradientVolume { dims, scale, data }
+        let largest = gradients
+            .par_iter()
+            .map(|g| if g.is_finite() { g.abs().max_element() } else { 0.0 })
+            .reduce(|| 0.0, f32::max);
+        // An all-zero field stores zeros under any unit.
+        let unit = if largest > 0.0 { largest / 32767.0 } else { 1.0 };
+        let quantise = |x: f32| (x / unit).round().clamp(-32767.0, 32767.0) as i16;
+        let count = |idx: usize| -> u16 {
+            match volume.data() {
+                super::VoxelData::U8(v) => u16::from(v[idx]) * 257,
+                super::VoxelData::U16(v) => v[idx],
+            }
+        };
+        let texels = gradients
+            .par_iter()
+            .enumerate()
+            .map(|(idx, g)| {
+                let g = if g.is_finite() { *g } else { Vec3::ZERO };
+                let value = (i32::from(count(idx)) - VALUE_OFFSET as i32) as i16;
+                [quantise(g.x), quantise(g.y), quantise(g.z), value]
+            })
+            .collect();
+        GradientVolume { dims, unit, texels }
     }
-    /// The gradients as RGBA16F texels for the GPU (f16 bits of gradient x `scale`, w = 0), voxel order; the
-    /// shader divides by the volume's smallest spacing, which is `scale`.
-    pub fn f16_texels(&self) -> Vec<u16> {
-        let bits = |x: f32| half::f16::from_f32(x * self.scale).to_bits();
-        self.data
-            .iter()
-            .flat_map(|g| [bits(g.x), bits(g.y), bits(g.z), 0])
-            .collect()
+    /// The texels as the GPU's Rgba16Sint texture takes them (voxel order, x fastest).
+    pub fn texels(&self) -> &[[i16; 4]] {
+        &self.texels
     }
-    /// mm: see the type's comment.
-    pub fn scale(&self) -> f32 {
-        self.scale
+    /// Gradient (normalised value per mm) of one stored step: see the type's comment.
+    pub fn unit(&self) -> f32 {
+        self.unit
     }
     pub fn dims(&self) -> [u32; 3] {
         self.dims
-    }
-    /// Gradients in voxel order (x fastest); `Vec3` is `Pod`, so this casts to `&[f32]` for upload.
-    pub fn as_slice(&self) -> &[Vec3] {
-        &self.data
     }
     /// Gradient at voxel `(i, j, k)`, clamped to the edge.
     pub fn at(&self, i: u32, j: u32, k: u32) -> Vec3 {
@@ -207,12 +220,57 @@ impl GradientVolume {
             j.min(d[1] - 1) as usize,
             k.min(d[2] - 1) as usize,
         );
-        self.data[i + d[0] as usize * (j + d[1] as usize * k)]
+        let t = self.texels[i + d[0] as usize * (j + d[1] as usize * k)];
+        Vec3::new(f32::from(t[0]), f32::from(t[1]), f32::from(t[2])) * self.unit
     }
-    /// Trilinear sample at normalised texture coordinates, clamp-to-edge.
+    /// Trilinear sample of the gradient at normalised texture coordinates, clamp-to-edge.
+    #[inline(always)]
     pub fn sample(&self, p_texture: Vec3) -> Vec3 {
-        trilinear(self.dims, p_texture, |i| self.data[i])
+        self.sample_lanes(p_texture).truncate() * self.unit
     }
+    /// Trilinear sample of the value at normalised texture coordinates, clamp-to-edge: [`Volume::sample`] up to
+    /// rounding.
+    #[inline(always)]
+    pub fn sample_value(&self, p_texture: Vec3) -> f32 {
+        Self::value_of(self.sample_lanes(p_texture))
+    }
+    /// The four lanes trilinearly filtered at once: gradient in `unit`s (xyz), value lane (w).
+    #[inline(always)]
+    pub fn sample_lanes(&self, p_texture: Vec3) -> Vec4 {
+        debug_assert_eq!(super::voxel_count(self.dims), Some(self.texels.len()));
+        trilinear(self.dims, p_texture, |i| {
+            // SAFETY: trilinear taps clamp every axis index to `0..dims[a]`, so the linear index is below the
+            // product of the dimensions, and `compute` made one texel per voxel.
+            widen(*unsafe { self.texels.get_unchecked(i) })
+        })
+    }
+    /// The normalised value of filtered lanes.
+    #[inline(always)]
+    pub fn value_of(lanes: Vec4) -> f32 {
+        (lanes.w + VALUE_OFFSET) * (1.0 / 65535.0)
+    }
+    /// The gradient (per mm) of filtered lanes.
+    #[inline(always)]
+    pub fn gradient_of(&self, lanes: Vec4) -> Vec3 {
+        lanes.truncate() * self.unit
+    }
+}
+
+/// Four i16 lanes as f32 (exact).
+#[inline(always)]
+fn widen(t: [i16; 4]) -> Vec4 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_cvtepi32_ps, _mm_cvtsi64_si128, _mm_srai_epi32, _mm_unpacklo_epi16};
+        // SAFETY: SSE2 is part of the x86-64 baseline. Each i16 lands in the top half of a 32-bit lane, and the
+        // arithmetic shift sign-extends it: four conversions in one instruction instead of four scalar ones.
+        unsafe {
+            let v = _mm_cvtsi64_si128(bytemuck::cast::<[i16; 4], i64>(t));
+            Vec4::from(_mm_cvtepi32_ps(_mm_srai_epi32::<16>(_mm_unpacklo_epi16(v, v))))
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    Vec4::new(f32::from(t[0]), f32::from(t[1]), f32::from(t[2]), f32::from(t[3]))
 }
 
 fn gradient_field(grid: &impl Grid, dims: [u32; 3], spacing: [f32; 3], op: GradientOperator) -> Vec<Vec3> {
@@ -319,23 +377,56 @@ mod tests {
         (a - b).abs().max_element() <= 1e-4 * b.abs().max_element().max(1e-6)
     }
 
-    /// Within the f16 storage's rounding (2^-11 relative, plus the subnormal step of f16 / scale).
-    fn close_f16(a: Vec3, b: Vec3) -> bool {
-        (a - b).abs().max_element() <= 1e-3 * b.abs().max_element() + 1e-6
+    /// Within the i16 storage's rounding: half a step of the largest component / 32767, per component.
+    fn close_stored(a: Vec3, b: Vec3, largest: f32) -> bool {
+        (a - b).abs().max_element() <= 0.5 * largest / 32767.0 * 1.001 + 1e-4 * b.abs().max_element()
     }
 
     #[test]
-    fn the_gpu_texels_hold_exactly_the_values_the_cpu_samples() {
+    fn texels_hold_the_quantised_gradient_and_the_exact_value() {
         let v = ramp([6, 5, 4], [0.3, 0.7, 1.9], [123, 456, 789]);
         for smoothing in [Smoothing::None, Smoothing::Binomial] {
             let gv = GradientVolume::compute(&v, GradientOperator::Sobel, smoothing);
-            let texels = gv.f16_texels();
-            assert_eq!(texels.len(), gv.as_slice().len() * 4);
-            for (g, t) in gv.as_slice().iter().zip(texels.chunks(4)) {
-                let back = |bits: u16| half::f16::from_bits(bits).to_f32() / gv.scale();
-                assert_eq!(Vec3::new(back(t[0]), back(t[1]), back(t[2])), *g);
-                assert_eq!(t[3], 0);
+            assert_eq!(gv.texels().len(), v.voxel_count());
+            // The largest component is stored as +-32767 exactly.
+            let top = gv
+                .texels()
+                .iter()
+                .flat_map(|t| t[..3].iter())
+                .map(|c| c.unsigned_abs())
+                .max();
+            assert_eq!(top, Some(32767));
+            for (idx, t) in gv.texels().iter().enumerate() {
+                let value = GradientVolume::value_of(Vec4::new(0.0, 0.0, 0.0, f32::from(t[VALUE_LANE])));
+                assert_eq!(value, v.data().normalised(idx), "{idx}");
             }
+        }
+        // 8-bit counts land on the same normalised values.
+        let v8 = Volume::new(
+            [3, 2, 2],
+            [1.0; 3],
+            VoxelData::U8(vec![0, 1, 2, 127, 128, 254, 255, 9, 8, 7, 6, 5]),
+            (0.0, 1.0),
+        )
+        .unwrap();
+        let gv = GradientVolume::compute(&v8, GradientOperator::CentralDifference, Smoothing::None);
+        for (idx, t) in gv.texels().iter().enumerate() {
+            let value = GradientVolume::value_of(Vec4::new(0.0, 0.0, 0.0, f32::from(t[VALUE_LANE])));
+            assert!((value - v8.data().normalised(idx)).abs() < 1e-7, "{idx}");
+        }
+    }
+
+    #[test]
+    fn the_value_lane_samples_like_the_volume() {
+        let v = crate::volume::phantom::sphere(12).unwrap();
+        let gv = GradientVolume::compute(&v, GradientOperator::CentralDifference, Smoothing::Binomial);
+        for p in [
+            Vec3::new(0.31, 0.52, 0.47),
+            Vec3::splat(0.0),
+            Vec3::splat(1.0),
+            Vec3::new(-0.2, 0.5, 1.3),
+        ] {
+            assert!((gv.sample_value(p) - v.sample(p)).abs() < 1e-6, "{p}");
         }
     }
 
@@ -351,12 +442,15 @@ mod tests {
                     for i in 0..dims[0] {
                         let g = gradient_at_voxel(&v, i, j, k, op);
                         assert!(close(g, want), "{op:?} ({i},{j},{k}): {g} vs {want}");
-                        assert_eq!(to_f16_precision(g, v.min_spacing()), gv.at(i, j, k));
-                        assert!(close_f16(gv.at(i, j, k), want));
+                        assert!(close_stored(gv.at(i, j, k), want, want.abs().max_element()));
                     }
                 }
             }
-            assert!(close_f16(gv.sample(Vec3::new(0.3, 0.61, 0.47)), want));
+            assert!(close_stored(
+                gv.sample(Vec3::new(0.3, 0.61, 0.47)),
+                want,
+                want.abs().max_element()
+            ));
             // On the fly, away from the half-voxel border.
             let g = gradient_at(&v, Vec3::new(0.4, 0.55, 0.5), op);
             assert!(close(g, want), "{op:?} on the fly: {g}");
@@ -379,7 +473,7 @@ mod tests {
         for op in OPS {
             for smoothing in [Smoothing::None, Smoothing::Binomial] {
                 let gv = GradientVolume::compute(&v, op, smoothing);
-                assert!(gv.as_slice().iter().all(|g| *g == Vec3::ZERO));
+                assert!(gv.texels().iter().all(|t| t[..3] == [0, 0, 0]));
                 assert_eq!(normalize_or_zero(gv.sample(Vec3::splat(0.5))), Vec3::ZERO);
             }
             assert_eq!(gradient_at(&v, Vec3::splat(0.3), op), Vec3::ZERO);
@@ -399,7 +493,10 @@ mod tests {
             for k in 2..dims[2] - 2 {
                 for j in 2..dims[1] - 2 {
                     for i in 2..dims[0] - 2 {
-                        assert!(close_f16(gv.at(i, j, k), want), "{op:?} ({i},{j},{k})");
+                        assert!(
+                            close_stored(gv.at(i, j, k), want, gv.unit() * 32767.0),
+                            "{op:?} ({i},{j},{k})"
+                        );
                     }
                 }
             }

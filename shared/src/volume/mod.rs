@@ -16,7 +16,7 @@ pub mod phantom;
 
 use std::sync::Arc;
 
-use glam::{UVec3, Vec3};
+use glam::{UVec3, Vec3, Vec3A};
 
 use crate::camera::Ray;
 
@@ -242,21 +242,36 @@ pub struct Texels<'a, T> {
 
 impl<'a, T: Texel> Texels<'a, T> {
     /// `data` is `dims`' voxels, x fastest (as a [`Volume`] holds them).
+    ///
+    /// Panics when `data` does not hold exactly that many voxels: the unchecked reads below rely on it.
     pub fn new(dims: [u32; 3], data: &'a [T]) -> Self {
-        debug_assert_eq!(voxel_count(dims), Some(data.len()));
+        assert_eq!(
+            voxel_count(dims),
+            Some(data.len()),
+            "texels must match their dimensions"
+        );
         Self { dims, data }
+    }
+
+    /// The voxel at linear index `i`, which comes from clamped taps ([`taps3`], [`difference_taps3`]).
+    #[inline(always)]
+    fn fetch(&self, i: usize) -> f32 {
+        debug_assert!(i < self.data.len());
+        // SAFETY: taps clamp every axis index to `0..dims[a]`, so the linear index is below the product of the
+        // dimensions, which `new` checked to be the data's length.
+        unsafe { self.data.get_unchecked(i) }.normalised()
     }
 
     /// [`Volume::sample`].
     #[inline(always)]
     pub fn sample(&self, p_texture: Vec3) -> f32 {
-        trilinear(self.dims, p_texture, |i| self.data[i].normalised())
+        trilinear(self.dims, p_texture, |i| self.fetch(i))
     }
 
     /// [`Volume::central_differences`].
     #[inline(always)]
     pub fn central_differences(&self, p_texture: Vec3) -> [f32; 3] {
-        central_differences(self.dims, p_texture, |i| self.data[i].normalised())
+        central_differences(self.dims, p_texture, |i| self.fetch(i))
     }
 }
 
@@ -271,59 +286,52 @@ pub(crate) fn voxel_count(dims: [u32; 3]) -> Option<usize> {
 /// exact for every f32, since beyond 2^23 every f32 is an integer and the library floor is taken there.
 #[inline(always)]
 pub(crate) fn fast_floor(x: f32) -> f32 {
-    floor_parts(x).0
-}
-
-/// `floor(x)` as f32 and as i32 (saturating), from one conversion: texel indices are then clamped as integers,
-/// cheaper than clamping in f32 and converting each (the same indices, since the floor is an exact integer).
-#[inline(always)]
-fn floor_parts(x: f32) -> (f32, i32) {
     if x.abs() < 8_388_608.0 {
-        let i = x as i32;
-        let t = i as f32;
+        let t = x as i32 as f32;
         if t > x {
-            (t - 1.0, i - 1)
+            t - 1.0
         } else {
-            (t, i)
+            t
         }
     } else {
-        let f = x.floor();
-        (f, f as i32)
+        x.floor()
     }
 }
 
-/// Texel `i` clamped to `0..=last`.
+/// Texture coordinate `p` on `dims` texels, per axis: `f = floor(u)` of `u = t n - 1/2` (NaN coordinates read as
+/// 0, so that they sample texel 0 rather than propagate through the index arithmetic), the weight `u - f` of texel
+/// `f + 1`, and the last texel `n - 1`, all three axes at once in SIMD lanes (`floor` has no baseline x86-64
+/// instruction, and a scalar floor per axis dominated profiles).
 #[inline(always)]
-fn clamp_texel(i: i32, last: i32) -> usize {
-    i.clamp(0, last) as usize
+fn texel_floor3(dims: [u32; 3], p: Vec3) -> (Vec3A, Vec3A, Vec3A) {
+    let n = Vec3A::new(dims[0] as f32, dims[1] as f32, dims[2] as f32);
+    let u = Vec3A::from(p) * n - 0.5;
+    let u = Vec3A::select(u.is_nan_mask(), Vec3A::ZERO, u);
+    let f = u.floor();
+    // n >= 1 texels (a volume has no empty axis); n - 1 is exact below 2^24.
+    (f, u - f, (n - 1.0).max(Vec3A::ZERO))
 }
 
-/// The last texel index on `n` texels.
+/// Integer texel indices of the lanes of `f` (exact integers) clamped to `0..=last`, clamped as floats, so that
+/// huge and infinite coordinates land on the edge like small ones.
 #[inline(always)]
-fn last_texel(n: u32) -> i32 {
-    n.saturating_sub(1).min(i32::MAX as u32) as i32
+fn clamped_texels(f: Vec3A, last: Vec3A) -> [usize; 3] {
+    let c = f.max(Vec3A::ZERO).min(last);
+    // In range after the clamp, so truncation is exact and cannot saturate: one conversion for the three lanes.
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: SSE2 is part of the x86-64 baseline, so the instruction always exists.
+    let i: [i32; 4] = bytemuck::cast(unsafe { std::arch::x86_64::_mm_cvttps_epi32(c.into()) });
+    #[cfg(not(target_arch = "x86_64"))]
+    let i = [c.x as i32, c.y as i32, c.z as i32];
+    [i[0] as usize, i[1] as usize, i[2] as usize]
 }
 
-/// Per axis: the two clamped texel indices and the weight of the second, for texture coordinate `t` on `n` texels.
-#[inline(always)]
-fn axis_taps(t: f32, n: u32) -> (usize, usize, f32) {
-    let u = t * n as f32 - 0.5;
-    // NaN coordinates sample texel 0 rather than propagating through the index arithmetic.
-    let u = if u.is_nan() { 0.0 } else { u };
-    let (f, fi) = floor_parts(u);
-    let w = u - f;
-    let last = last_texel(n);
-    (clamp_texel(fi, last), clamp_texel(fi.saturating_add(1), last), w)
-}
-
-/// The taps of texture coordinate `p` on every axis.
+/// The taps of texture coordinate `p` on every axis: the two clamped texel indices and the weight of the second.
 #[inline(always)]
 pub(crate) fn taps3(dims: [u32; 3], p: Vec3) -> [(usize, usize, f32); 3] {
-    [
-        axis_taps(p.x, dims[0]),
-        axis_taps(p.y, dims[1]),
-        axis_taps(p.z, dims[2]),
-    ]
+    let (f, w, last) = texel_floor3(dims, p);
+    let (i0, i1) = (clamped_texels(f, last), clamped_texels(f + 1.0, last));
+    [(i0[0], i1[0], w.x), (i0[1], i1[1], w.y), (i0[2], i1[2], w.z)]
 }
 
 /// See [`Volume::central_differences`]. Per axis `a`, the two samples one texel apart share their weights, so
@@ -332,9 +340,8 @@ pub(crate) fn taps3(dims: [u32; 3], p: Vec3) -> [(usize, usize, f32); 3] {
 /// the 2x2x2 core once and 8 texels beyond it per axis: 32 fetches instead of 48, 21 lerps instead of 42.
 #[inline(always)]
 fn central_differences(dims: [u32; 3], p: Vec3, fetch: impl Fn(usize) -> f32 + Copy) -> [f32; 3] {
-    let (sx, wx) = difference_taps(p.x, dims[0]);
-    let (sy, wy) = difference_taps(p.y, dims[1]);
-    let (sz, wz) = difference_taps(p.z, dims[2]);
+    let ([sx, sy, sz], w) = difference_taps3(dims, p);
+    let (wx, wy, wz) = (w.x, w.y, w.z);
     let (nx, nxy) = (dims[0] as usize, dims[0] as usize * dims[1] as usize);
     let (oy, oz) = (sy.map(|y| y * nx), sz.map(|z| z * nxy));
     // The difference of the two samples along an axis on one row of the core: texels `base + o[0..4]`.
@@ -372,18 +379,15 @@ fn lerp(a: f32, b: f32, w: f32) -> f32 {
     a * (1.0 - w) + b * w
 }
 
-/// Texels `f - 1, f, f + 1, f + 2` (clamped to the volume) around texture coordinate `t` on `n` texels,
+/// Per axis, texels `f - 1, f, f + 1, f + 2` (clamped to the volume) around texture coordinate `p`,
 /// `f = floor(t n - 1/2)`, and the weight of `f + 1`: a sample one texel either side filters `f + 1, f + 2` or
 /// `f - 1, f` with that same weight.
 #[inline(always)]
-fn difference_taps(t: f32, n: u32) -> ([usize; 4], f32) {
-    let u = t * n as f32 - 0.5;
-    let u = if u.is_nan() { 0.0 } else { u };
-    let (f, fi) = floor_parts(u);
-    let w = u - f;
-    let last = last_texel(n);
-    let at = |k: i32| clamp_texel(fi.saturating_add(k), last);
-    ([at(-1), at(0), at(1), at(2)], w)
+fn difference_taps3(dims: [u32; 3], p: Vec3) -> ([[usize; 4]; 3], Vec3A) {
+    let (f, w, last) = texel_floor3(dims, p);
+    let at = |k: f32| clamped_texels(f + k, last);
+    let (m, z, o, t) = (at(-1.0), at(0.0), at(1.0), at(2.0));
+    ([0, 1, 2].map(|a| [m[a], z[a], o[a], t[a]]), w)
 }
 
 /// Trilinear filter over texels addressed by linear index (x fastest), clamp-to-edge: the eight indices come from

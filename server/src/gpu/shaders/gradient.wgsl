@@ -1,12 +1,12 @@
 // Gradient of the normalised scalar per mm at texture coordinate p (Scene::gradient).
 
 //#if GRAD_TEX
-// One stored gradient: f16 of gradient x smallest spacing (GradientVolume::f16_texels), back in mm^-1.
+// One stored gradient, in steps of P.gradient_unit (GradientVolume::texels; exact as f32).
 fn grad_texel(x: f32, y: f32, z: f32) -> vec3<f32> {
-    return textureLoad(grad_tex, vec3<i32>(i32(x), i32(y), i32(z)), 0).xyz / P.min_spacing;
+    return vec3<f32>(textureLoad(grad_tex, vec3<i32>(i32(x), i32(y), i32(z)), 0).xyz);
 }
 
-// GradientVolume::sample: trilinear by hand over the precomputed gradients.
+// GradientVolume::sample: trilinear by hand over the stored steps, then scaled to mm^-1.
 fn gradient(p: vec3<f32>) -> vec3<f32> {
     let tx = axis_taps(p.x, P.dims.x);
     let ty = axis_taps(p.y, P.dims.y);
@@ -17,7 +17,7 @@ fn gradient(p: vec3<f32>) -> vec3<f32> {
     let c11 = lerp_taps3(grad_texel(tx.x, ty.y, tz.y), grad_texel(tx.y, ty.y, tz.y), tx.z);
     let c0 = lerp_taps3(c00, c10, ty.z);
     let c1 = lerp_taps3(c01, c11, ty.z);
-    return lerp_taps3(c0, c1, tz.z);
+    return lerp_taps3(c0, c1, tz.z) * P.gradient_unit;
 }
 //#endif
 

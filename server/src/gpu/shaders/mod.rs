@@ -266,6 +266,11 @@ pub struct FrameParams {
     /// First image row of this dispatch: frames are cast in bands of rows, so that a frame nobody waits for can
     /// stop between bands.
     pub row_offset: u32,
+    /// `shared::volume::gradient::GradientVolume::unit`: the gradient (mm^-1) of one stored step (variants with
+    /// precomputed gradients; 0 otherwise).
+    pub gradient_unit: f32,
+    /// Pads the struct to WGSL's 16-byte multiple.
+    pub _pad: [u32; 3],
 }
 
 const PARAMS_WGSL: &str = "struct Params {
@@ -301,6 +306,7 @@ const PARAMS_WGSL: &str = "struct Params {
     km_exact: u32,
     seg_entries: u32,
     row_offset: u32,
+    gradient_unit: f32,
 }
 ";
 
@@ -322,8 +328,9 @@ pub enum Binding {
     /// The volume: a 3D texture of normalised values (R8Unorm for 8-bit data, R16Unorm for 16-bit data, R32Float
     /// where the adapter lacks 16-bit norm formats), read with unfiltered `textureLoad`.
     Volume = 1,
-    /// Precomputed gradients: an Rgba16Float 3D texture of f16 gradient x smallest spacing
-    /// (`GradientVolume::f16_texels`); only variants with [`GradientMode::Precomputed`] gradients.
+    /// Precomputed gradients: an Rgba16Sint 3D texture of the gradient in steps of `gradient_unit` (xyz) and the
+    /// value (w), the very texels the CPU samples (`GradientVolume::texels`); only variants with
+    /// [`GradientMode::Precomputed`] gradients.
     GradientTexture = 2,
     /// The image: `texture_storage_2d<r32uint, write>`, packed RGBA8 sRGB.
     Output = 3,
@@ -369,7 +376,7 @@ impl Binding {
         match self {
             Binding::Params => Some("var<uniform> P: Params;"),
             Binding::Volume => Some("var volume_tex: texture_3d<f32>;"),
-            Binding::GradientTexture => v.uses_gradient_texture().then_some("var grad_tex: texture_3d<f32>;"),
+            Binding::GradientTexture => v.uses_gradient_texture().then_some("var grad_tex: texture_3d<i32>;"),
             Binding::Output => Some("var out_img: texture_storage_2d<r32uint, write>;"),
             Binding::ModeTable if rgba => Some("var<storage, read> pre_table: array<vec4<f32>>;"),
             Binding::ModeTable if matches!(v.mode, ShaderMode::KmSegments { .. }) => {

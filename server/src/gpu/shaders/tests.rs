@@ -111,6 +111,7 @@ fn frame_params_layout_matches_wgsl() {
         ("km_exact", offset_of!(FrameParams, km_exact)),
         ("seg_entries", offset_of!(FrameParams, seg_entries)),
         ("row_offset", offset_of!(FrameParams, row_offset)),
+        ("gradient_unit", offset_of!(FrameParams, gradient_unit)),
     ];
     assert_eq!(members.len(), rust.len());
     for (m, (name, off)) in members.iter().zip(rust) {
