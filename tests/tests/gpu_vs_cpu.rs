@@ -357,3 +357,34 @@ fn material_on_the_faces_matches_the_cpu_reference() {
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
+
+/// Hardware filtering (`Filtering::Hardware`), a speed choice, still meets the one tolerance against the CPU
+/// reference (exact filtering) on every fixture and mode. Refracting variants filter exactly whatever is asked: there
+/// a sample a hair off moves an interface, and with it the rest of the path.
+#[test]
+fn hardware_filtering_meets_the_tolerance_where_it_applies() {
+    use spectravol_shared::render::Filtering;
+    let Some(mut r) = renderer() else { return };
+    let mut failures = Vec::new();
+    for (fi, fixture) in Fixture::ALL.into_iter().enumerate() {
+        for mode in MODES {
+            let mut scene = fixture
+                .scene(mode, N, SIZE, 0.5, BANDS)
+                .unwrap_or_else(|e| panic!("{fixture:?} {mode:?}: {e}"));
+            scene.filtering = Filtering::Hardware;
+            let variant = variant_for(&scene);
+            assert_eq!(
+                variant.hardware_filtering,
+                !variant.mode.refracts(),
+                "{}",
+                variant.label()
+            );
+            let what = format!("{} {mode:?} hardware filtering", fixture.name());
+            let d = compare(&mut r, &scene, 100 + fi as u64, &what);
+            if let Err(e) = TOLERANCE.check(&d) {
+                failures.push(format!("{what}: {e}"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}

@@ -66,8 +66,8 @@ def render_body(
     """The JSON body of ``POST /api/v1/render``. Options left ``None`` are left out, so the server's defaults (and
     the dataset's default camera, transfer function, materials and background) apply. ``options`` are further
     fields of the request, passed as they are (``shading``, ``gradient``, ``precomputed_gradients``,
-    ``max_reflections``, ``dispersion_tolerance``, ``km_sampling``, ``km_composition``); the server refuses
-    unknown ones with a 422 naming them."""
+    ``max_reflections``, ``dispersion_tolerance``, ``km_sampling``, ``km_composition``, ``filtering``); the server
+    refuses unknown ones with a 422 naming them."""
     body: Dict[str, Any] = {"dataset": _dataset_id(dataset), "width": width, "height": height}
     cam = camera_json(camera)
     if cam is not None:

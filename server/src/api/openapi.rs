@@ -115,6 +115,12 @@ pub fn document() -> Value {
             KM_COMPOSITION_DOC,
         ),
         query_param(
+            "filtering",
+            json!({ "type": "string", "enum": ["exact", "hardware"], "default": "exact" }),
+            false,
+            FILTERING_DOC,
+        ),
+        query_param(
             "format",
             json!({ "$ref": "#/components/schemas/OutputFormat" }),
             false,
@@ -272,6 +278,8 @@ pub fn document() -> Value {
                         "description": KM_SAMPLING_DOC },
                     "km_composition": { "type": "string", "enum": ["exact", "paper"], "default": "exact",
                         "description": KM_COMPOSITION_DOC },
+                    "filtering": { "type": "string", "enum": ["exact", "hardware"], "default": "exact",
+                        "description": FILTERING_DOC },
                     "format": { "allOf": [{ "$ref": "#/components/schemas/OutputFormat" }], "description": FORMAT_DOC },
                     "quality": { "type": "integer", "minimum": 1, "maximum": 100, "default": 85, "description": QUALITY_DOC }
                 }
@@ -402,6 +410,13 @@ const KM_SAMPLING_DOC: &str = "spectral mode: `preintegrated` makes each step a 
     map between the values at its two ends (thin shells of material are not missed: no rings or speckle), `point` \
     one homogeneous layer with the material at its midpoint (the paper's; faster). spectral_refractive always \
     samples points";
+
+/// What `filtering` does.
+const FILTERING_DOC: &str =
+    "GPU renderer: scalar samples trilinearly filtered by hand from eight texel loads with f32 \
+weights (`exact`, what the CPU reference does) or by the GPU's linear sampler (`hardware`: one fetch, with the \
+hardware's sub-texel weight precision; within the project's image tolerance of `exact`, errors in docs/benchmarks.md). \
+The CPU renderer and scenes that refract always filter exactly.";
 
 /// What `km_composition` does.
 const KM_COMPOSITION_DOC: &str = "spectral modes: `exact` composes layers with the stack's reflectance seen from \

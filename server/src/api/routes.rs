@@ -723,6 +723,7 @@ pub const RENDER_QUERY_PARAMS: &[&str] = &[
     "dispersion_tolerance",
     "km_sampling",
     "km_composition",
+    "filtering",
     "format",
     "quality",
 ];
@@ -803,6 +804,7 @@ pub fn render_request_from_query(query: Option<&str>) -> Result<RenderRequest, A
     req.dispersion_tolerance = q.take("dispersion_tolerance")?.unwrap_or(DEFAULT_DISPERSION_TOLERANCE);
     req.km_sampling = q.take_enum("km_sampling")?.unwrap_or_default();
     req.km_composition = q.take_enum("km_composition")?.unwrap_or_default();
+    req.filtering = q.take_enum("filtering")?.unwrap_or_default();
     req.format = q.take_enum("format")?.unwrap_or_default();
     req.quality = q.take("quality")?;
     q.finish()?;

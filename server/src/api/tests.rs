@@ -585,12 +585,13 @@ fn every_render_query_parameter_is_accepted() {
     let q = "dataset=cube&width=8&height=8&azimuth=10&elevation=5&distance=3&target=0,0,0&fov=40&orthographic=false\
              &mode=spectral&step=1&bands=16&renderer=cpu&shading=false&gradient=sobel&precomputed_gradients=true\
              &transfer_function=%7B%22points%22%3A%5B%5D%7D&materials=%7B%22points%22%3A%5B%5D%7D&background=0.1,0.2,0.3\
-             &max_reflections=2&dispersion_tolerance=0.25&km_sampling=point&km_composition=paper&format=jpeg&quality=40";
+             &max_reflections=2&dispersion_tolerance=0.25&km_sampling=point&km_composition=paper&filtering=hardware&format=jpeg&quality=40";
     let req = render_request_from_query(Some(q)).unwrap();
     assert_eq!(req.mode, RenderMode::Spectral);
     assert_eq!(req.dispersion_tolerance, 0.25);
     assert_eq!(req.km_sampling, crate::api::types::KmSampling::Point);
     assert_eq!(req.km_composition, crate::api::types::KmComposition::Paper);
+    assert_eq!(req.filtering, crate::api::types::Filtering::Hardware);
     assert_eq!(req.background, Some(Background::Color([0.1, 0.2, 0.3])));
     assert_eq!(req.gradient, GradientMethod::Sobel);
     assert_eq!((req.format, req.quality), (OutputFormat::Jpeg, Some(40)));
@@ -842,6 +843,7 @@ fn bad_render_bodies() -> Vec<(String, StatusCode, &'static str, Option<&'static
         ),
         (with("km_sampling", json!("trilinear")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("km_sampling")),
         (with("km_composition", json!("approximate")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("km_composition")),
+        (with("filtering", json!("bilinear")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("filtering")),
         (with("background", json!("plaid")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("background")),
         (with("format", json!("gif")), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("format")),
         (with("quality", json!(80)), S::UNPROCESSABLE_ENTITY, "invalid_value", Some("quality")),

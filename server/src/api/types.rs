@@ -119,6 +119,11 @@ pub struct RenderRequest {
     /// stacks of identical layers (to reproduce the paper's images).
     #[serde(default)]
     pub km_composition: KmComposition,
+    /// GPU renderer: scalar samples filtered exactly by hand (`exact`, default) or by the GPU's linear sampler
+    /// (`hardware`: one fetch instead of eight, within the project's image tolerance of exact; refracting scenes and
+    /// the CPU renderer always filter exactly).
+    #[serde(default)]
+    pub filtering: Filtering,
     /// Encoding of the frame: `png` (default, lossless), `jpeg` (lossy, see `quality`) or `webp` (lossless).
     #[serde(default)]
     pub format: OutputFormat,
@@ -128,6 +133,7 @@ pub struct RenderRequest {
 }
 
 pub use spectravol_shared::optics::km::KmComposition;
+pub use spectravol_shared::render::Filtering;
 pub use spectravol_shared::render::KmSampling;
 
 pub const DEFAULT_STEP: f32 = 0.5;
@@ -187,6 +193,7 @@ impl RenderRequest {
             dispersion_tolerance: DEFAULT_DISPERSION_TOLERANCE,
             km_sampling: KmSampling::default(),
             km_composition: KmComposition::default(),
+            filtering: Filtering::default(),
             format: OutputFormat::default(),
             quality: None,
         }

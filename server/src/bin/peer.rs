@@ -25,11 +25,12 @@ use spectravol_server::formats::ReadLimits;
 use spectravol_server::gpu::{variant_for, GpuConfig, GpuRenderer};
 use spectravol_shared::camera::{Camera, Projection};
 use spectravol_shared::color::Rgb;
+use spectravol_shared::metric::{diff_images, ImageDiff};
 use spectravol_shared::presets::Builtin;
 use spectravol_shared::render::background::BackgroundImage;
 use spectravol_shared::render::scene::Gradients;
 use spectravol_shared::render::shading::Shading;
-use spectravol_shared::render::{Classification, KmSampling, Scene, SceneBuilder};
+use spectravol_shared::render::{Classification, Filtering, KmSampling, Scene, SceneBuilder};
 use spectravol_shared::spectrum::WavelengthGrid;
 use spectravol_shared::transfer::{RgbaTransferFunction, TransferPoint};
 use spectravol_shared::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
@@ -262,10 +263,12 @@ fn main() -> Res<()> {
         let vtk = run_vtk(&python, &repo, case, &work, &vtk_png)?;
         vtk_version = format!("VTK {} ({} threads)", vtk.version, vtk.threads);
         eprintln!("{}: VTK {:.0} ms", case.name, vtk.ms);
-        let mut row = |what: String, variant: String, ms: f64| -> Res<()> {
+        // `error`: CIEDE2000 against our exact image of the same mode (the API default's, CPU).
+        let mut row = |what: String, variant: String, ms: f64, error: Option<&ImageDiff>| -> Res<()> {
+            let error = error.map_or("-".to_string(), |d| format!("{:.3} / {:.2}", d.mean, d.p99));
             writeln!(
                 rows,
-                "| {} | {what} | `{variant}` | {ms:.0} | {:.2} |",
+                "| {} | {what} | `{variant}` | {ms:.0} | {:.2} | {error} |",
                 case.name,
                 ms / vtk.ms
             )?;
@@ -275,24 +278,44 @@ fn main() -> Res<()> {
             "VTK vtkFixedPointVolumeRayCastMapper, RGBA shaded".into(),
             "-".into(),
             vtk.ms,
+            None,
         )?;
-        let mut ours_png = None;
+        let mut reference: Option<image::RgbImage> = None;
         for (label, gradients) in [
             ("on-the-fly gradients (API default)", &on_the_fly),
             ("precomputed gradients", &precomputed),
         ] {
-            let s = scene(case, &rgba, gradients, KmSampling::default())?;
+            let mut s = scene(case, &rgba, gradients, KmSampling::default())?;
             let (cpu_ms, cpu_img) = time_cpu(&s);
-            row(format!("ours, CPU, RGBA shaded, {label}"), "cpu".into(), cpu_ms)?;
-            let (gpu_ms, _) = time_gpu(&mut r, &s, id)?;
+            let exact = reference.get_or_insert_with(|| cpu_img.clone()).clone();
+            let err = |img: &image::RgbImage| diff_images(&exact, img).ok();
+            row(
+                format!("ours, CPU, RGBA shaded, {label}"),
+                "cpu".into(),
+                cpu_ms,
+                err(&cpu_img).as_ref(),
+            )?;
+            let (gpu_ms, gpu_img) = time_gpu(&mut r, &s, id)?;
             row(
                 format!("ours, GPU ({}), RGBA shaded, {label}", info.name),
                 variant_for(&s).label(),
                 gpu_ms,
+                err(&gpu_img).as_ref(),
             )?;
-            eprintln!("{} {label}: CPU {cpu_ms:.0} ms, GPU {gpu_ms:.0} ms", case.name);
-            ours_png.get_or_insert(cpu_img);
+            s.filtering = Filtering::Hardware;
+            let (hw_ms, hw_img) = time_gpu(&mut r, &s, id)?;
+            row(
+                format!("ours, GPU ({}), RGBA shaded, {label}, hardware filtering", info.name),
+                variant_for(&s).label(),
+                hw_ms,
+                err(&hw_img).as_ref(),
+            )?;
+            eprintln!(
+                "{} {label}: CPU {cpu_ms:.0} ms, GPU {gpu_ms:.0} ms, GPU hardware filtering {hw_ms:.0} ms",
+                case.name
+            );
         }
+        let ours_png = reference;
         if let Some(spectral) = &case.spectral {
             for sampling in [KmSampling::Point, KmSampling::Preintegrated] {
                 let s = scene(case, spectral, &on_the_fly, sampling)?;
@@ -302,12 +325,14 @@ fn main() -> Res<()> {
                     format!("ours, CPU, spectral 31 bands, km_sampling {name}"),
                     "cpu".into(),
                     cpu_ms,
+                    None,
                 )?;
                 let (gpu_ms, _) = time_gpu(&mut r, &s, id)?;
                 row(
                     format!("ours, GPU ({}), spectral 31 bands, km_sampling {name}", info.name),
                     variant_for(&s).label(),
                     gpu_ms,
+                    None,
                 )?;
                 eprintln!("{} spectral {name}: CPU {cpu_ms:.0} ms, GPU {gpu_ms:.0} ms", case.name);
             }
@@ -333,8 +358,13 @@ fn main() -> Res<()> {
         info.backend,
         info.driver_info
     )?;
-    writeln!(md, "| dataset | renderer | variant | ms | / VTK |")?;
-    writeln!(md, "|---|---|---|---:|---:|")?;
+    writeln!(
+        md,
+        "The last column is the CIEDE2000 mean / 99th percentile of an RGBA row's image against ours on the CPU with \
+         the API defaults (exact filtering, on-the-fly gradients): what a speed choice costs in accuracy.\n"
+    )?;
+    writeln!(md, "| dataset | renderer | variant | ms | / VTK | CIEDE2000 vs exact |")?;
+    writeln!(md, "|---|---|---|---:|---:|---:|")?;
     md.push_str(&rows);
     writeln!(
         md,

@@ -77,6 +77,8 @@ struct ResidentVolume {
     view: wgpu::TextureView,
     bytes: u64,
     gradient: Option<ResidentGradient>,
+    /// Whether the linear sampler may filter the texture (hardware filtering).
+    filterable: bool,
 }
 
 impl ResidentVolume {
@@ -102,6 +104,8 @@ pub struct GpuRenderer {
     buffers: HashMap<Slot, CachedBuffer>,
     output: Option<OutputTarget>,
     last_stats: FrameStats,
+    /// Linear, clamp-to-edge: the volume's sampler for variants with hardware filtering.
+    linear_sampler: wgpu::Sampler,
 }
 
 impl GpuRenderer {
@@ -118,9 +122,22 @@ impl GpuRenderer {
                 mapped_at_creation: false,
             })
         })?;
+        let linear_sampler = ctx.scoped("renderer set-up", || {
+            ctx.device.create_sampler(&wgpu::SamplerDescriptor {
+                label: Some("volume linear"),
+                address_mode_u: wgpu::AddressMode::ClampToEdge,
+                address_mode_v: wgpu::AddressMode::ClampToEdge,
+                address_mode_w: wgpu::AddressMode::ClampToEdge,
+                mag_filter: wgpu::FilterMode::Linear,
+                min_filter: wgpu::FilterMode::Linear,
+                mipmap_filter: wgpu::MipmapFilterMode::Nearest,
+                ..Default::default()
+            })
+        })?;
         Ok(Self {
             ctx,
             params,
+            linear_sampler,
             pipelines: HashMap::new(),
             volumes: HashMap::new(),
             buffers: HashMap::new(),
@@ -337,6 +354,11 @@ impl GpuRenderer {
         })
     }
 
+    /// Whether dataset `dataset_id`'s resident volume can be sampled with the linear sampler.
+    pub(crate) fn volume_filterable(&self, dataset_id: u64) -> bool {
+        self.volumes.get(&dataset_id).is_some_and(|v| v.filterable)
+    }
+
     /// The volume as a 3D texture read with unfiltered loads: R8Unorm for 8-bit data, R16Unorm for 16-bit data
     /// where the adapter offers it, else the normalised values as R32Float.
     fn volume_texture(&self, volume: &Volume) -> Result<ResidentVolume, GpuError> {
@@ -355,12 +377,15 @@ impl GpuRenderer {
             }
         };
         let (texture, view) = self.texture_3d("volume", dims, format, &bytes, texel)?;
+        let filterable = format != wgpu::TextureFormat::R32Float
+            || self.ctx.device.features().contains(wgpu::Features::FLOAT32_FILTERABLE);
         Ok(ResidentVolume {
             dims,
             _texture: texture,
             view,
             bytes: bytes.len() as u64,
             gradient: None,
+            filterable,
         })
     }
 
@@ -439,6 +464,7 @@ impl GpuRenderer {
                 Binding::Weights => buf(Slot::Weights)?,
                 Binding::Ior => buf(Slot::Ior)?,
                 Binding::EmptyBricks => buf(Slot::EmptyBricks)?,
+                Binding::VolumeSampler => wgpu::BindingResource::Sampler(&self.linear_sampler),
                 Binding::KsTable => buf(Slot::Ks)?,
             };
             entries.push(wgpu::BindGroupEntry {

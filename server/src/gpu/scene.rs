@@ -8,7 +8,7 @@ use std::time::Instant;
 use spectravol_shared::optics::km::KmComposition;
 use spectravol_shared::render::scene::{Gradients, ModeTables, Scene};
 use spectravol_shared::render::shading::SURFACE_GRADIENT;
-use spectravol_shared::render::{KmSampling, RGBA_OPAQUE_ALPHA};
+use spectravol_shared::render::{Filtering, KmSampling, RGBA_OPAQUE_ALPHA};
 use spectravol_shared::volume::gradient::GradientOperator;
 
 use super::readback::GpuImage;
@@ -49,6 +49,7 @@ pub fn variant_for(scene: &Scene) -> ShaderVariant {
     let es = &scene.empty_space;
     let skipping = es.brick != u32::MAX && es.empty.iter().any(|&e| e != 0);
     ShaderVariant::new(mode, scene.shading.is_some(), gradients, skipping)
+        .with_hardware_filtering(scene.filtering == Filtering::Hardware)
 }
 
 /// The uniform block of `scene`.
@@ -200,6 +201,9 @@ impl GpuRenderer {
             _ => None,
         };
         self.ensure_volume(dataset_id, &scene.volume, gradient)?;
+        // A volume kept as R32Float (no 16-bit norm formats) cannot be linearly filtered on every adapter: it is
+        // sampled exactly instead.
+        let variant = variant.with_hardware_filtering(variant.hardware_filtering && self.volume_filterable(dataset_id));
         match &scene.mode {
             ModeTables::Rgba(t) => {
                 self.upload(Slot::Table, Key::of(&t.preintegration, 0), || {

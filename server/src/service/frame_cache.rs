@@ -53,6 +53,7 @@ struct Canonical<'a> {
     dispersion_tolerance: f32,
     km_sampling: crate::api::types::KmSampling,
     km_composition: crate::api::types::KmComposition,
+    filtering: crate::api::types::Filtering,
     encoding: FrameEncoding,
 }
 
@@ -80,6 +81,7 @@ impl FrameKey {
             dispersion_tolerance,
             km_sampling,
             km_composition,
+            filtering,
             // A server-wide limit: the same for every frame a cache holds.
             max_steps: _,
             progress: _,
@@ -111,6 +113,7 @@ impl FrameKey {
             dispersion_tolerance: *dispersion_tolerance,
             km_sampling: *km_sampling,
             km_composition: *km_composition,
+            filtering: *filtering,
             encoding,
         })
         .map_err(|e| format!("frame key: {e}"))?;

@@ -2,8 +2,8 @@
 
 use crate::api::error::ApiError;
 use crate::api::types::{
-    Background, CameraSpec, GradientMethod, KmComposition, KmSampling, MaterialRef, MaterialsSpec, RenderMode,
-    RenderRequest, RendererChoice, TfPoint, TransferFunctionSpec,
+    Background, CameraSpec, Filtering, GradientMethod, KmComposition, KmSampling, MaterialRef, MaterialsSpec,
+    RenderMode, RenderRequest, RendererChoice, TfPoint, TransferFunctionSpec,
 };
 use crate::config::Limits;
 use crate::service::datasets::DatasetMeta;
@@ -62,6 +62,7 @@ pub struct RenderJob {
     pub dispersion_tolerance: f32,
     pub km_sampling: KmSampling,
     pub km_composition: KmComposition,
+    pub filtering: Filtering,
     /// Most steps along one ray (`--max-steps`): the request was checked against it, and the renderers stop a ray
     /// there.
     pub max_steps: u32,
@@ -195,6 +196,7 @@ impl RenderJob {
             dispersion_tolerance: req.dispersion_tolerance,
             km_sampling: req.km_sampling,
             km_composition: req.km_composition,
+            filtering: req.filtering,
             max_steps: limits.max_steps_per_ray,
             progress: Progress::default(),
         })

@@ -151,6 +151,11 @@ impl SceneFactory {
                 let scene = hit
                     .1
                     .reframed(camera, job.width, job.height)
+                    .map(|mut s| {
+                        // Not in the key: it changes no table, only how the GPU samples.
+                        s.filtering = job.filtering;
+                        s
+                    })
                     .map_err(|e| invalid(e.to_string()));
                 self.recent.push_back(hit);
                 return scene;
@@ -196,6 +201,7 @@ impl SceneFactory {
         b.dispersion_tolerance = job.dispersion_tolerance;
         b.km_sampling = job.km_sampling;
         b.km_composition = job.km_composition;
+        b.filtering = job.filtering;
         b.shading = job.shading.then(Shading::default);
         b.gradients = gradients;
         b.background = Arc::new(background(&job.background));

@@ -60,7 +60,8 @@ mod spectral;
 
 pub use frame::Frame;
 pub use scene::{
-    Classification, KmSampling, ModeTables, RenderMode, Scene, SceneBuilder, SceneError, MAX_DISPERSION_TOLERANCE,
+    Classification, Filtering, KmSampling, ModeTables, RenderMode, Scene, SceneBuilder, SceneError,
+    MAX_DISPERSION_TOLERANCE,
 };
 
 use rayon::prelude::*;

@@ -40,6 +40,20 @@ pub enum Gradients {
     Precomputed(Arc<GradientVolume>),
 }
 
+/// How a GPU renderer filters the volume's scalar samples. The CPU renderer always filters exactly: `Hardware` is a
+/// speed choice of the GPU path, with its error against `Exact` measured in docs/benchmarks.md.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Filtering {
+    /// Trilinear by hand: eight texel loads weighted in f32, the CPU reference's arithmetic.
+    #[default]
+    Exact,
+    /// The GPU's linear sampler: one fetch, with weights at the hardware's sub-texel precision (8 bits on most
+    /// GPUs and on lavapipe). Gradients are still computed as `gradients` says. Where a scene refracts, samples
+    /// are filtered exactly anyway: a sample a hair off moves an interface, and with it the rest of the path.
+    Hardware,
+}
+
 /// Tables of the RGBA mode.
 #[derive(Debug, Clone)]
 pub struct RgbaTables {
@@ -118,6 +132,8 @@ pub struct Scene {
     pub share_radius_mm: f32,
     pub shading: Option<Shading>,
     pub gradients: Gradients,
+    /// GPU renderers only; see [`Filtering`].
+    pub filtering: Filtering,
     pub empty_space: Arc<EmptySpaceGrid>,
     pub background_plane: BackgroundPlane,
     pub mode: ModeTables,
@@ -299,6 +315,8 @@ pub struct SceneBuilder {
     pub km_sampling: KmSampling,
     /// Exact two-sided composition (default) or the paper's eq. (1).
     pub km_composition: KmComposition,
+    /// GPU renderers only: exact (default) or hardware filtering of scalar samples.
+    pub filtering: Filtering,
 }
 
 impl SceneBuilder {
@@ -319,6 +337,7 @@ impl SceneBuilder {
             min_max: None,
             km_sampling: KmSampling::default(),
             km_composition: KmComposition::default(),
+            filtering: Filtering::default(),
         }
     }
 
@@ -448,6 +467,7 @@ impl SceneBuilder {
             share_radius_mm,
             shading: self.shading,
             gradients: self.gradients,
+            filtering: self.filtering,
             empty_space: Arc::new(empty_space),
             background_plane,
             mode,

@@ -124,6 +124,14 @@ fn voxel(x: f32, y: f32, z: f32) -> f32 {
     return textureLoad(volume_tex, vec3<i32>(i32(x), i32(y), i32(z)), 0).x;
 }
 
+//#if HW_FILTER
+// Filtering::Hardware: the linear sampler, clamp-to-edge, one fetch; its weights have the hardware's sub-texel
+// precision (8 bits on most GPUs and on lavapipe), not the CPU's f32. Coordinates as Volume::sample (texel centres at
+// (i + 0.5) / n).
+fn sample_volume(p: vec3<f32>) -> f32 {
+    return textureSampleLevel(volume_tex, volume_sampler, p, 0.0).x;
+}
+//#else
 // Volume::sample: trilinear by hand (full f32 weights, unlike fixed-point texture filtering).
 fn sample_volume(p: vec3<f32>) -> f32 {
     let tx = axis_taps(p.x, P.dims.x);
@@ -137,6 +145,7 @@ fn sample_volume(p: vec3<f32>) -> f32 {
     let c1 = lerp_taps(c01, c11, ty.z);
     return lerp_taps(c0, c1, tz.z);
 }
+//#endif
 
 // BackgroundPlane::hit: (u, v, 1) where the ray meets the plane, (0, 0, 0) when it never does.
 fn plane_hit(origin: vec3<f32>, dir: vec3<f32>) -> vec3<f32> {

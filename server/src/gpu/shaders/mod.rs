@@ -112,6 +112,9 @@ pub struct ShaderVariant {
     pub shading: bool,
     pub gradients: GradientMode,
     pub empty_space_skipping: bool,
+    /// Scalar samples from the GPU's linear sampler (one fetch) instead of eight texel loads weighted in f32
+    /// (`shared::render::scene::Filtering`).
+    pub hardware_filtering: bool,
 }
 
 impl ShaderVariant {
@@ -123,11 +126,20 @@ impl ShaderVariant {
             shading,
             gradients,
             empty_space_skipping,
+            hardware_filtering: false,
         };
         if !v.needs_gradient() {
             v.gradients = GradientMode::default();
         }
         v
+    }
+
+    /// The same variant with scalar samples from the linear sampler (`true`) or filtered by hand (`false`).
+    /// Refracting variants always filter by hand: a sample a hair off moves an interface, and with it the rest of
+    /// the path (tens of CIEDE2000 units on the glass sphere with the sampler).
+    pub fn with_hardware_filtering(mut self, hardware: bool) -> Self {
+        self.hardware_filtering = hardware && !self.mode.refracts();
+        self
     }
 
     pub fn needs_gradient(&self) -> bool {
@@ -156,9 +168,11 @@ impl ShaderVariant {
                     GradientMode::Sobel,
                 ] {
                     for ess in [false, true] {
-                        let v = ShaderVariant::new(mode, shading, gradients, ess);
-                        if !out.contains(&v) {
-                            out.push(v);
+                        for hardware in [false, true] {
+                            let v = ShaderVariant::new(mode, shading, gradients, ess).with_hardware_filtering(hardware);
+                            if !out.contains(&v) {
+                                out.push(v);
+                            }
                         }
                     }
                 }
@@ -186,9 +200,10 @@ impl ShaderVariant {
             }
         };
         format!(
-            "{mode}{}{grad}{}",
+            "{mode}{}{grad}{}{}",
             if self.shading { "-shaded" } else { "" },
-            if self.empty_space_skipping { "-ess" } else { "" }
+            if self.empty_space_skipping { "-ess" } else { "" },
+            if self.hardware_filtering { "-hwfilter" } else { "" }
         )
     }
 
@@ -206,6 +221,9 @@ impl ShaderVariant {
         }
         if self.empty_space_skipping {
             f.push(Flag::Ess);
+        }
+        if self.hardware_filtering {
+            f.push(Flag::HwFilter);
         }
         match self.mode {
             ShaderMode::KmDispersive { .. } => f.push(Flag::Dispersive),
@@ -347,11 +365,13 @@ pub enum Binding {
     EmptyBricks = 8,
     /// K and S per table entry as vec4 lanes (spectral variants): the layer of a partial last segment.
     KsTable = 9,
+    /// The volume's linear, clamp-to-edge sampler (variants with hardware filtering).
+    VolumeSampler = 10,
 }
 
 impl Binding {
     /// Every binding, in index order.
-    pub const ALL: [Binding; 10] = [
+    pub const ALL: [Binding; 11] = [
         Binding::Params,
         Binding::Volume,
         Binding::GradientTexture,
@@ -362,6 +382,7 @@ impl Binding {
         Binding::Ior,
         Binding::EmptyBricks,
         Binding::KsTable,
+        Binding::VolumeSampler,
     ];
 
     /// The binding number in group [`BIND_GROUP`].
@@ -391,6 +412,7 @@ impl Binding {
             Binding::EmptyBricks => v
                 .empty_space_skipping
                 .then_some("var<storage, read> empty_bricks: array<u32>;"),
+            Binding::VolumeSampler => v.hardware_filtering.then_some("var volume_sampler: sampler;"),
         }
     }
 }
@@ -480,10 +502,11 @@ enum Flag {
     Ess,
     Dispersive,
     Segments,
+    HwFilter,
 }
 
 impl Flag {
-    const ALL: [Flag; 7] = [
+    const ALL: [Flag; 8] = [
         Flag::Shading,
         Flag::GradTex,
         Flag::GradCd,
@@ -491,6 +514,7 @@ impl Flag {
         Flag::Ess,
         Flag::Dispersive,
         Flag::Segments,
+        Flag::HwFilter,
     ];
 
     /// The name `//#if` lines use.
@@ -503,6 +527,7 @@ impl Flag {
             Flag::Ess => "ESS",
             Flag::Dispersive => "DISPERSIVE",
             Flag::Segments => "SEGMENTS",
+            Flag::HwFilter => "HW_FILTER",
         }
     }
 
