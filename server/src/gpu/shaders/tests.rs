@@ -16,8 +16,14 @@ fn parse(v: &ShaderVariant) -> naga::Module {
 #[test]
 fn every_variant_parses_and_validates() {
     let all = ShaderVariant::all();
-    // RGBA: 2 unshaded + 6 shaded; per band count: KM 8, KM segments 8, refractive 12, dispersive 12.
-    assert_eq!(all.len(), 8 + 4 * 40, "{} variants", all.len());
+    // RGBA: 2 unshaded + 6 shaded; per band count: KM 8, KM segments 8, refractive 12, dispersive 12; the
+    // non-refracting ones each with hardware filtering too.
+    assert_eq!(
+        all.len(),
+        2 * 8 + 4 * (2 * 8 + 2 * 8 + 12 + 12),
+        "{} variants",
+        all.len()
+    );
     for v in &all {
         let module = parse(v);
         let src = source(v);
@@ -246,7 +252,7 @@ fn binding_indices_are_unique_and_all_listed() {
     }
     // ALL is in index order and complete: every variant's bindings come from it.
     assert!(Binding::ALL.windows(2).all(|w| w[0].index() < w[1].index()));
-    assert_eq!(Binding::ALL.len(), Binding::KsTable.index() as usize + 1);
+    assert_eq!(Binding::ALL.len(), Binding::VolumeSampler.index() as usize + 1);
     for v in ShaderVariant::all() {
         let b = bindings(&v);
         for always in [
@@ -259,6 +265,7 @@ fn binding_indices_are_unique_and_all_listed() {
             assert!(b.contains(&always), "{}: {always:?}", v.label());
         }
         assert_eq!(b.contains(&Binding::GradientTexture), v.uses_gradient_texture());
+        assert_eq!(b.contains(&Binding::VolumeSampler), v.hardware_filtering);
         assert_eq!(b.contains(&Binding::Weights), v.mode != ShaderMode::Rgba);
         assert_eq!(b.contains(&Binding::Ior), v.mode.refracts());
         assert_eq!(b.contains(&Binding::EmptyBricks), v.empty_space_skipping);
