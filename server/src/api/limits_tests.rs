@@ -58,7 +58,7 @@ impl http_body::Body for Trickle {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn health_is_never_shed() {
+async fn health_and_metrics_are_never_shed() {
     let (app, started, release) = gated(Limits {
         max_concurrency: 1,
         max_upload_concurrency: 1,
@@ -77,6 +77,7 @@ async fn health_is_never_shed() {
         let r = get(&app, "/health").await;
         assert_eq!(r.status, StatusCode::OK);
         assert_eq!(r.json()["status"], "ok");
+        assert_eq!(get(&app, "/metrics").await.status, StatusCode::OK);
     }
     release.send(()).unwrap();
     assert_eq!(render.await.unwrap().status, StatusCode::OK);

@@ -3,6 +3,7 @@
 pub mod encode;
 pub mod error;
 pub mod extract;
+pub mod metrics;
 pub mod openapi;
 pub mod png;
 pub mod request_id;

@@ -185,6 +185,9 @@ pub fn document() -> Value {
                 "200": { "description": "ready", "content": { "application/json": { "schema": { "type": "object", "properties": { "status": { "type": "string", "enum": ["ready"] } } } } } },
                 "503": error_response("not ready: `worker_stopped` or `gpu_unavailable` (Retry-After)")
             } } },
+            "/metrics": { "get": { "operationId": "metrics", "description": "Prometheus / OpenMetrics text: `spectravol_http_requests_total` by route pattern, method and status; `spectravol_render_seconds` (histogram) by mode and renderer; `spectravol_render_queue_wait_seconds` (histogram), `spectravol_render_queue_depth` and `_capacity`; `spectravol_datasets`, `spectravol_datasets_resident`, `spectravol_resident_bytes`, `spectravol_memory_budget_bytes`; `spectravol_renders_cancelled_total` (nobody waited any more), `spectravol_gpu_device_losses_total`; `spectravol_ready`. Never shed.", "responses": {
+                "200": { "description": "the metrics", "content": { "application/openmetrics-text": { "schema": { "type": "string" } } } }
+            } } },
             "/api/v1/openapi.json": { "get": { "operationId": "openapi", "responses": {
                 "200": { "description": "this document", "content": { "application/json": { "schema": { "type": "object" } } } }
             } } },

@@ -43,6 +43,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/health"),
     ("get", "/health/live"),
     ("get", "/health/ready"),
+    ("get", "/metrics"),
     ("get", "/api/v1/openapi.json"),
     ("get", "/api/v1/datasets"),
     ("post", "/api/v1/datasets"),
@@ -72,12 +73,13 @@ pub fn app(state: AppState) -> Router {
             .layer(GlobalConcurrencyLimitLayer::new(max))
     };
 
-    // Health: outside every concurrency limit and load shedding, so that a load balancer or an orchestrator sees a
-    // busy server as alive; only the timeout.
+    // Health and metrics: outside every concurrency limit and load shedding, so that a load balancer, an
+    // orchestrator or a scraper sees a busy server as alive; only the timeout.
     let health_routes = Router::new()
         .route("/health", get(health))
         .route("/health/live", get(health_live))
         .route("/health/ready", get(health_ready))
+        .route("/metrics", get(crate::api::metrics::metrics))
         .layer(timeout(json_timeout));
 
     // JSON (and bodiless) routes: small bodies, the normal timeout.
@@ -112,6 +114,10 @@ pub fn app(state: AppState) -> Router {
         // server carry on.
         .layer(CatchPanicLayer::custom(panic_response))
         .layer(middleware::map_response(json_error_bodies))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            crate::api::metrics::count_requests,
+        ))
         .layer(
             TraceLayer::new_for_http().make_span_with(|req: &axum::extract::Request| {
                 let id = req

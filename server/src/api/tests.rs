@@ -614,6 +614,45 @@ fn every_render_query_parameter_is_accepted() {
 // Rendering
 
 #[tokio::test]
+async fn metrics_count_requests_by_route_and_renders_by_mode() {
+    let app = app(test_state());
+    let body = json!({"dataset": "cube", "width": 8, "height": 8});
+    assert_eq!(
+        post_json(&app, "/api/v1/render", body.to_string()).await.status,
+        StatusCode::OK
+    );
+    assert_eq!(get(&app, "/api/v1/datasets/nope").await.status, StatusCode::NOT_FOUND);
+    assert_eq!(get(&app, "/no/such/route").await.status, StatusCode::NOT_FOUND);
+    let r = get(&app, "/metrics").await;
+    assert_eq!(r.status, StatusCode::OK);
+    assert!(r.headers[header::CONTENT_TYPE]
+        .to_str()
+        .unwrap()
+        .starts_with("application/openmetrics-text"));
+    let text = std::str::from_utf8(&r.body).unwrap();
+    for line in [
+        r#"spectravol_http_requests_total{route="/api/v1/render",method="POST",status="200"} 1"#,
+        // Route patterns, never raw paths: ids and probes do not grow the label set.
+        r#"spectravol_http_requests_total{route="/api/v1/datasets/{id}",method="GET",status="404"} 1"#,
+        r#"spectravol_http_requests_total{route="unmatched",method="GET",status="404"} 1"#,
+        r#"spectravol_render_seconds_count{mode="rgba",renderer="cpu"} 1"#,
+        "spectravol_render_queue_wait_seconds_count 1",
+        "spectravol_render_queue_depth 0",
+        "spectravol_renders_cancelled_total 0",
+        "spectravol_gpu_device_losses_total 0",
+        "spectravol_ready 1",
+    ] {
+        assert!(text.lines().any(|l| l == line), "no `{line}` in\n{text}");
+    }
+    let datasets = dataset_count(&get(&app, "/api/v1/datasets").await.json());
+    assert!(
+        text.lines().any(|l| l == format!("spectravol_datasets {datasets}")),
+        "{text}"
+    );
+    assert!(text.ends_with("# EOF\n"));
+}
+
+#[tokio::test]
 async fn render_post_returns_png_with_headers() {
     let app = app(test_state());
     let body = json!({

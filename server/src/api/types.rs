@@ -386,6 +386,17 @@ pub enum RenderMode {
     SpectralRefractive,
 }
 
+impl RenderMode {
+    /// The name in requests.
+    pub fn name(self) -> &'static str {
+        match self {
+            RenderMode::Rgba => "rgba",
+            RenderMode::Spectral => "spectral",
+            RenderMode::SpectralRefractive => "spectral_refractive",
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RendererChoice {

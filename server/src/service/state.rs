@@ -10,6 +10,7 @@ use crate::service::datasets::DatasetStore;
 use crate::service::frame_cache::FrameCache;
 use crate::service::job::RenderJob;
 use crate::service::materials::MaterialLibrary;
+use crate::service::metrics::Metrics;
 use crate::service::worker::{timeout_error, RenderOutput, RenderWorker};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -23,6 +24,8 @@ pub struct AppState {
     pub materials: Arc<dyn MaterialLibrary>,
     /// Encoded frames of recent renders (`--frame-cache-bytes`); purged per dataset by the store.
     pub frames: Arc<FrameCache>,
+    /// What `/metrics` exports.
+    pub metrics: Arc<Metrics>,
     pub started: Instant,
 }
 
@@ -42,6 +45,7 @@ impl AppState {
             worker: Arc::new(worker),
             materials,
             frames,
+            metrics: Arc::new(Metrics::default()),
             started: Instant::now(),
         })
     }
@@ -62,10 +66,19 @@ impl AppState {
 
     /// Renders on the worker, waiting at most the request timeout (from now, queueing included).
     pub async fn render(&self, job: RenderJob) -> Result<RenderOutput, ApiError> {
-        let deadline = Instant::now() + self.limits.request_timeout;
+        let submitted = Instant::now();
+        let deadline = submitted + self.limits.request_timeout;
+        let mode = job.mode;
         let rx = self.worker.submit(job, deadline)?;
         match tokio::time::timeout_at(deadline.into(), rx).await {
-            Ok(Ok(reply)) => reply,
+            Ok(Ok(reply)) => {
+                if let Ok(out) = &reply {
+                    let waited = submitted.elapsed().saturating_sub(out.render_time);
+                    self.metrics
+                        .render(mode.name(), out.backend_kind, out.render_time, waited);
+                }
+                reply
+            }
             Ok(Err(_)) => Err(ApiError::internal("the render worker dropped the job")),
             Err(_) => Err(timeout_error()),
         }

@@ -56,6 +56,10 @@ pub struct WorkerInfo {
     alive: AtomicBool,
     /// False while the GPU backend cannot render (device lost, rebuild failed); the worker retries when idle.
     gpu_healthy: AtomicBool,
+    /// Jobs dropped or stopped because nobody waited for them any more (client gone, deadline passed).
+    cancelled: AtomicU64,
+    /// Times the GPU backend went from healthy to unable to render.
+    device_losses: AtomicU64,
 }
 
 /// Why the service cannot serve renders now (`/health/ready` answers 503 with it, `/health` lists it).
@@ -104,6 +108,16 @@ impl WorkerInfo {
     pub fn pending(&self) -> usize {
         self.pending.load(Ordering::Relaxed)
     }
+
+    /// Jobs dropped or stopped since start-up because nobody waited for them any more.
+    pub fn cancelled(&self) -> u64 {
+        self.cancelled.load(Ordering::Relaxed)
+    }
+
+    /// GPU device losses since start-up.
+    pub fn device_losses(&self) -> u64 {
+        self.device_losses.load(Ordering::Relaxed)
+    }
 }
 
 /// Handle to the worker thread. Dropping the last handle closes the queue; the thread finishes the queued jobs
@@ -137,6 +151,8 @@ impl RenderWorker {
             queue_depth: queue_depth.max(1),
             alive: AtomicBool::new(true),
             gpu_healthy: AtomicBool::new(backends.gpu.as_ref().is_none_or(|g| g.healthy())),
+            cancelled: AtomicU64::new(0),
+            device_losses: AtomicU64::new(0),
         });
         // A sync_channel of capacity 0 would be a rendezvous, refusing every job while one renders.
         let (tx, rx) = sync_channel(queue_depth.max(1));
@@ -233,23 +249,30 @@ fn worker_loop(
         // Skip work nobody waits for: the client disconnected or the request already timed out.
         if item.reply.is_closed() {
             tracing::debug!(dataset = %item.job.dataset, "skipping render: client gone");
+            info.cancelled.fetch_add(1, Ordering::Relaxed);
             continue;
         }
         if Instant::now() >= item.deadline {
             let _ = item.reply.send(Err(timeout_error()));
+            info.cancelled.fetch_add(1, Ordering::Relaxed);
             continue;
         }
         // Stop a frame whose client has gone or whose deadline has passed: nobody waits for it any more.
         let (reply, deadline) = (&item.reply, item.deadline);
         let stop = move || reply.is_closed() || Instant::now() >= deadline;
         let result = run_job(&mut backends, &store, &item.job, &stop);
+        if result.is_err() && stop() {
+            info.cancelled.fetch_add(1, Ordering::Relaxed);
+        }
         // The receiver may have given up meanwhile; nothing to do then.
         let _ = item.reply.send(result);
         if let Some(mem) = backends.primary().and_then(|b| b.gpu_memory_used()) {
             info.gpu_memory_used.store(mem, Ordering::Relaxed);
         }
-        info.gpu_healthy
-            .store(backends.gpu.as_ref().is_none_or(|g| g.healthy()), Ordering::Relaxed);
+        let healthy = backends.gpu.as_ref().is_none_or(|g| g.healthy());
+        if info.gpu_healthy.swap(healthy, Ordering::Relaxed) && !healthy {
+            info.device_losses.fetch_add(1, Ordering::Relaxed);
+        }
     }
     tracing::info!("render worker stopped");
 }
