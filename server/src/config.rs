@@ -20,6 +20,9 @@ pub struct Cli {
 pub enum Command {
     /// Run the HTTP service.
     Serve(ServeArgs),
+    /// Check a running service: GET its readiness (or any health) URL; exit status 0 on a 2xx answer, 1 otherwise
+    /// (for a container's HEALTHCHECK; needs no curl).
+    Health(HealthArgs),
     /// Render one frame from a JSON scene (the body of POST /api/v1/render) to an image file (PNG unless the scene gives `format`).
     Render(RenderArgs),
 }
@@ -34,6 +37,16 @@ pub struct ServeArgs {
     /// and symlinks out are refused).
     #[arg(long, env = "SPECTRAVOL_DATA_DIR")]
     pub data_dir: Option<PathBuf>,
+    /// Directory that makes uploads durable (created if missing): each upload is written there (temporary file,
+    /// fsync, rename) before its 201, gets an unguessable id (`ds-` and 32 hex digits), is read again after an
+    /// eviction and is indexed at the next start. Several servers may share one; each finds the others' uploads by
+    /// id. Without it uploads live in memory only (ids `ds-1`, `ds-2`, ... and lost on eviction and restart).
+    #[arg(long, env = "SPECTRAVOL_STORE_DIR")]
+    pub store_dir: Option<PathBuf>,
+    /// Name sent in every response's `X-Served-By` header (which replica answered behind a router); the host
+    /// name when not given, none when empty.
+    #[arg(long, env = "SPECTRAVOL_SERVED_BY")]
+    pub served_by: Option<String>,
     #[command(flatten)]
     pub limits: LimitArgs,
     #[command(flatten)]
@@ -113,12 +126,42 @@ impl ConnectionArgs {
     }
 }
 
+/// The default `--served-by`: the host name (a container's is its id or its `hostname:`), else `spectravol`.
+pub fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .ok()
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .map(|h| h.trim().to_string())
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "spectravol".into())
+}
+
 /// A positive, finite number of seconds (below 1e7) as a duration.
 fn seconds(name: &str, s: f64) -> Result<Duration, String> {
     if s.is_finite() && s > 0.0 && s < 1e7 {
         Ok(Duration::from_secs_f64(s))
     } else {
         Err(format!("{name} must be a positive number of seconds"))
+    }
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct HealthArgs {
+    /// URL to GET (http only): a 2xx answer within the timeout is healthy.
+    #[arg(
+        long,
+        env = "SPECTRAVOL_HEALTH_URL",
+        default_value = "http://127.0.0.1:8080/health/ready"
+    )]
+    pub url: String,
+    /// Seconds to wait for the answer, connecting included.
+    #[arg(long, env = "SPECTRAVOL_HEALTH_TIMEOUT_S", default_value_t = 3.0)]
+    pub timeout_s: f64,
+}
+
+impl HealthArgs {
+    pub fn timeout(&self) -> Result<Duration, String> {
+        seconds("timeout-s", self.timeout_s)
     }
 }
 

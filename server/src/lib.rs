@@ -12,6 +12,7 @@ pub mod bench_support;
 pub mod config;
 pub mod formats;
 pub mod gpu;
+pub mod health_check;
 pub mod serve;
 pub mod service;
 

@@ -1,7 +1,8 @@
-//! `spectravol`: the HTTP service (`serve`) and a one-frame renderer for scripts (`render`).
+//! `spectravol`: the HTTP service (`serve`), a one-frame renderer for scripts (`render`) and a health probe
+//! (`health`).
 
 use clap::Parser;
-use spectravol_server::config::{Cli, Command, LimitArgs, RenderArgs, ServeArgs};
+use spectravol_server::config::{host_name, Cli, Command, HealthArgs, LimitArgs, RenderArgs, ServeArgs};
 use spectravol_server::formats::datadir::DataDir;
 use spectravol_server::formats::ReadLimits;
 use spectravol_server::service::backend::default_backends;
@@ -9,6 +10,7 @@ use spectravol_server::service::builtins::{builtin_datasets, register_builtins, 
 use spectravol_server::service::datasets::DatasetStore;
 use spectravol_server::service::job::Progress;
 use spectravol_server::service::materials::OpticsLibrary;
+use spectravol_server::service::store_dir::StoreDir;
 use spectravol_server::{app, AppState};
 use std::io::{IsTerminal, Write};
 use std::process::ExitCode;
@@ -27,6 +29,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Serve(args) => serve(args),
         Command::Render(args) => render(args),
+        Command::Health(args) => health(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -37,9 +40,23 @@ fn main() -> ExitCode {
     }
 }
 
-fn build_state(limits: &LimitArgs, data_dir: Option<DataDir>) -> Result<AppState, String> {
+fn health(args: HealthArgs) -> Result<(), String> {
+    let status = spectravol_server::health_check::check(&args.url, args.timeout()?)?;
+    println!("{} {status}", args.url);
+    Ok(())
+}
+
+fn build_state(limits: &LimitArgs, data_dir: Option<DataDir>, store_dir: Option<StoreDir>) -> Result<AppState, String> {
     let limits = limits.to_limits()?;
-    let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
+    let store = Arc::new(match store_dir {
+        Some(dir) => {
+            let root = dir.root().display().to_string();
+            let store = DatasetStore::with_store_dir(limits.memory_budget_bytes, dir);
+            tracing::info!(dir = %root, datasets = store.stats().datasets, "store directory indexed");
+            store
+        }
+        None => DatasetStore::new(limits.memory_budget_bytes),
+    });
     let n = register_builtins(&store, builtin_datasets());
     if let Some(dir) = data_dir {
         let read_limits = ReadLimits {
@@ -69,8 +86,13 @@ fn serve(args: ServeArgs) -> Result<(), String> {
         }
         None => None,
     };
+    let store_dir = match &args.store_dir {
+        Some(dir) => Some(StoreDir::open(dir).map_err(|e| format!("store dir {}: {e}", dir.display()))?),
+        None => None,
+    };
     let connections = args.connections.to_limits()?;
-    let state = build_state(&args.limits, data_dir)?;
+    let served_by = args.served_by.clone().unwrap_or_else(host_name);
+    let state = build_state(&args.limits, data_dir, store_dir)?.with_served_by(&served_by)?;
     let info = state.worker.info();
     if info.cpu_fallback {
         tracing::warn!(adapter = %info.adapter, "no GPU adapter: rendering on the CPU reference renderer");
@@ -82,7 +104,12 @@ fn serve(args: ServeArgs) -> Result<(), String> {
              renderer gpu still reaches the adapter"
         );
     } else {
-        tracing::info!(adapter = %info.adapter, backend = %info.backend_api, "rendering on the GPU");
+        tracing::info!(
+            adapter = %info.adapter,
+            adapter_kind = info.adapter_kind,
+            backend = %info.backend_api,
+            "rendering on the GPU"
+        );
     }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -95,6 +122,7 @@ fn serve(args: ServeArgs) -> Result<(), String> {
         let local = listener.local_addr().map_err(|e| e.to_string())?;
         tracing::info!(
             addr = %local,
+            served_by = %served_by,
             max_connections = connections.max_connections,
             header_read_timeout_s = connections.header_read_timeout.as_secs_f64(),
             idle_timeout_s = connections.idle_timeout.as_secs_f64(),
@@ -141,7 +169,7 @@ async fn shutdown_signal() {
 
 fn render(args: RenderArgs) -> Result<(), String> {
     let scene = std::fs::read(&args.scene).map_err(|e| format!("{}: {e}", args.scene.display()))?;
-    let state = build_state(&args.limits, None)?;
+    let state = build_state(&args.limits, None, None)?;
     // Only for the progress line; the real parse (with field-named errors) happens in render_scene_blocking.
     let size = serde_json::from_slice::<serde_json::Value>(&scene).unwrap_or_default();
     let (w, h) = (

@@ -30,6 +30,20 @@ impl<T: DeserializeOwned + Validate> FromRequest<AppState> for ValidJson<T> {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &AppState) -> Result<Self, Self::Rejection> {
+        let JsonBody(bytes) = JsonBody::from_request(req, state).await?;
+        let value: T = parse_json(&bytes)?;
+        value.validate(&state.limits)?;
+        Ok(ValidJson(value))
+    }
+}
+
+/// A JSON body's bytes, unparsed: `Content-Type: application/json` checked (415), the body limit applied (413).
+pub struct JsonBody(pub Bytes);
+
+impl FromRequest<AppState> for JsonBody {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &AppState) -> Result<Self, Self::Rejection> {
         let is_json = req
             .headers()
             .get(header::CONTENT_TYPE)
@@ -51,9 +65,48 @@ impl<T: DeserializeOwned + Validate> FromRequest<AppState> for ValidJson<T> {
                 ApiError::bad_request("body_read_failed", rejection.body_text())
             }
         })?;
-        let value: T = parse_json(&bytes)?;
-        value.validate(&state.limits)?;
-        Ok(ValidJson(value))
+        Ok(JsonBody(bytes))
+    }
+}
+
+/// The body of `POST /api/v1/datasets/{id}/render`: a render request whose `dataset` may be left out (the path
+/// names it) or must be the path's id (422 `dataset_mismatch` naming `dataset` otherwise); parsed and validated as
+/// [`ValidJson`] does.
+pub fn render_request_for_dataset(bytes: &[u8], id: &str, limits: &Limits) -> Result<RenderRequest, ApiError> {
+    let mut object = match serde_json::from_slice::<serde_json::Value>(bytes) {
+        Ok(serde_json::Value::Object(object)) => object,
+        // Not a JSON object (or not JSON): the error the plain route gives for the same body.
+        _ => {
+            let req: RenderRequest = parse_json(bytes)?;
+            check_dataset(&req.dataset, id)?;
+            req.validate(limits)?;
+            return Ok(req);
+        }
+    };
+    match object.get("dataset") {
+        None => {
+            object.insert("dataset".into(), serde_json::Value::String(id.to_string()));
+        }
+        Some(serde_json::Value::String(d)) => check_dataset(d, id)?,
+        // Not a string: the plain route's type error below names it.
+        Some(_) => {}
+    }
+    let req: RenderRequest =
+        serde_path_to_error::deserialize(serde_json::Value::Object(object)).map_err(map_json_error)?;
+    req.validate(limits)?;
+    Ok(req)
+}
+
+fn check_dataset(body: &str, path: &str) -> Result<(), ApiError> {
+    if body == path {
+        Ok(())
+    } else {
+        Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "dataset_mismatch",
+            format!("the body names dataset `{body}`, the path `{path}`; leave `dataset` out or make them agree"),
+        )
+        .with_field("dataset"))
     }
 }
 

@@ -14,6 +14,8 @@ pub mod types;
 #[cfg(test)]
 mod limits_tests;
 #[cfg(test)]
+mod replica_tests;
+#[cfg(test)]
 mod tests;
 
 pub use error::ApiError;

@@ -161,12 +161,12 @@ pub fn document() -> Value {
     });
     let hidden = "; control (Cc), format (Cf: bidirectional, zero-width, byte-order mark, soft hyphen) and line or paragraph separator characters are refused (422 invalid_value naming the parameter)";
 
-    json!({
+    let mut doc = json!({
         "openapi": "3.0.3",
         "info": {
             "title": "spectravol",
             "version": env!("CARGO_PKG_VERSION"),
-            "description": "Spectral volume rendering (RGBA, Kubelka-Munk spectral, refractive) over HTTP. Units: world positions (camera eye, target) are in mm with the volume centred at the origin and extents dims x spacing; orbit distances are in multiples of the volume's largest side; Kubelka-Munk absorption K and scattering S are in 1/mm; transfer-function and material-map values are in the dataset's data units (see value_range); colours are linear sRGB in [0, 1]; transfer-function alpha is the opacity of one sample at step 1 (one smallest voxel spacing), corrected for other steps. Errors are {\"error\": {\"code\", \"message\", \"field\"}}. Every response carries X-Request-Id: the request's own when it is 1-128 characters of A-Za-z0-9._:-, else a generated one; the server's log lines for the request carry it too."
+            "description": "Spectral volume rendering (RGBA, Kubelka-Munk spectral, refractive) over HTTP. Units: world positions (camera eye, target) are in mm with the volume centred at the origin and extents dims x spacing; orbit distances are in multiples of the volume's largest side; Kubelka-Munk absorption K and scattering S are in 1/mm; transfer-function and material-map values are in the dataset's data units (see value_range); colours are linear sRGB in [0, 1]; transfer-function alpha is the opacity of one sample at step 1 (one smallest voxel spacing), corrected for other steps. Errors are {\"error\": {\"code\", \"message\", \"field\"}}. Every response carries X-Request-Id: the request's own when it is 1-128 characters of A-Za-z0-9._:-, else a generated one; the server's log lines for the request carry it too. Every response also carries X-Served-By, the server's --served-by name (its host name by default), which tells the replica that answered behind a router."
         },
         "paths": {
             "/health": { "get": { "operationId": "health", "description": "Never shed by the concurrency limits or load shedding, so a busy server still answers it.", "responses": {
@@ -233,6 +233,16 @@ pub fn document() -> Value {
                     "operationId": "render",
                     "parameters": [if_none_match_param()],
                     "requestBody": { "required": true, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/RenderRequest" } } } },
+                    "responses": render_errors.clone()
+                }
+            },
+            "/api/v1/datasets/{id}/render": {
+                "parameters": [ { "name": "id", "in": "path", "required": true, "schema": { "type": "string" }, "description": "the dataset to render" } ],
+                "post": {
+                    "operationId": "renderDataset",
+                    "description": "POST /api/v1/render with the dataset in the path, so that a router can send every request for a dataset to one replica without reading the body (nginx `hash $dataset_id consistent`). The body may leave `dataset` out; given, it must be the path's id (422 dataset_mismatch naming dataset).",
+                    "parameters": [if_none_match_param()],
+                    "requestBody": { "required": true, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/DatasetRenderRequest" } } } },
                     "responses": render_errors
                 }
             }
@@ -373,7 +383,14 @@ pub fn document() -> Value {
                 "format": { "$ref": "#/components/schemas/OutputFormat" },
                 "quality": { "type": "integer", "description": "jpeg only: the quality used" } } }
         } }
-    })
+    });
+    // The body of POST /api/v1/datasets/{id}/render: RenderRequest with `dataset` optional (the path names it).
+    let mut dataset_render = doc["components"]["schemas"]["RenderRequest"].clone();
+    dataset_render["required"] = json!(["width", "height"]);
+    dataset_render["properties"]["dataset"] =
+        json!({ "type": "string", "description": "optional; when given, the path's id" });
+    doc["components"]["schemas"]["DatasetRenderRequest"] = dataset_render;
+    doc
 }
 
 fn if_none_match_param() -> Value {

@@ -2,7 +2,7 @@
 
 use crate::api::encode::encode_frame;
 use crate::api::error::ApiError;
-use crate::api::extract::{QueryParams, ValidJson};
+use crate::api::extract::{render_request_for_dataset, JsonBody, QueryParams, ValidJson};
 use crate::api::openapi;
 use crate::api::text::has_hidden_characters;
 use crate::api::types::{
@@ -51,6 +51,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/api/v1/materials"),
     ("get", "/api/v1/render"),
     ("post", "/api/v1/render"),
+    ("post", "/api/v1/datasets/{id}/render"),
 ];
 
 /// The whole service as a router, ready for [`crate::serve::serve`] or `tower::ServiceExt::oneshot`.
@@ -87,6 +88,7 @@ pub fn app(state: AppState) -> Router {
         .route("/api/v1/datasets/{id}", get(get_dataset).delete(delete_dataset))
         .route("/api/v1/materials", get(materials))
         .route("/api/v1/render", get(render_get).post(render_post))
+        .route("/api/v1/datasets/{id}/render", post(render_dataset_post))
         .layer(RequestBodyLimitLayer::new(limits.max_json_bytes))
         // The limit is --max-json-bytes (the layer above), not axum's own 2 MiB default for extracted bodies.
         .layer(axum::extract::DefaultBodyLimit::disable())
@@ -123,7 +125,16 @@ pub fn app(state: AppState) -> Router {
             }),
         )
         .layer(middleware::from_fn(crate::api::request_id::request_id))
+        .layer(middleware::map_response_with_state(state.clone(), served_by))
         .with_state(state)
+}
+
+/// `X-Served-By` (`--served-by`) on every response, errors included: which replica behind a router answered.
+async fn served_by(State(state): State<AppState>, mut resp: Response) -> Response {
+    if let Some(name) = &state.served_by {
+        resp.headers_mut().insert("x-served-by", name.clone());
+    }
+    resp
 }
 
 /// The answer to a request whose handling panicked; the panic's message goes to the log, not to the client.
@@ -456,6 +467,14 @@ fn insert_upload(store: &DatasetStore, new: NewDataset, ticket: &CommitTicket) -
             "the upload's request ended before its dataset was stored",
         )),
         Err(e @ StoreError::OverBudget { .. }) => Err(ApiError::payload_too_large(e.to_string())),
+        Err(e @ StoreError::Storage(_)) => {
+            tracing::error!("upload not stored: {e}");
+            Err(ApiError::new(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                "store_write_failed",
+                "the dataset could not be written to the store directory",
+            ))
+        }
         Err(other) => Err(ApiError::new(
             StatusCode::UNPROCESSABLE_ENTITY,
             "invalid_dataset",
@@ -679,6 +698,20 @@ async fn render_post(
     headers: HeaderMap,
     ValidJson(req): ValidJson<RenderRequest>,
 ) -> Result<Response, ApiError> {
+    let encoding = req.encoding();
+    let job = state.prepare(req)?;
+    render_response(&state, job, encoding, &headers).await
+}
+
+/// `POST /api/v1/datasets/{id}/render`: the body of `POST /api/v1/render`, the dataset named by the path (so that a
+/// router can send every request for a dataset to the same replica without parsing JSON).
+async fn render_dataset_post(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    JsonBody(body): JsonBody,
+) -> Result<Response, ApiError> {
+    let req = render_request_for_dataset(&body, &id, &state.limits)?;
     let encoding = req.encoding();
     let job = state.prepare(req)?;
     render_response(&state, job, encoding, &headers).await

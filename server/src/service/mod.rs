@@ -10,6 +10,7 @@ pub mod job;
 pub mod materials;
 pub mod scene;
 pub mod state;
+pub mod store_dir;
 pub mod worker;
 
 #[cfg(test)]

@@ -11,6 +11,7 @@ use crate::service::frame_cache::FrameCache;
 use crate::service::job::RenderJob;
 use crate::service::materials::MaterialLibrary;
 use crate::service::worker::{timeout_error, RenderOutput, RenderWorker};
+use axum::http::HeaderValue;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -24,6 +25,8 @@ pub struct AppState {
     /// Encoded frames of recent renders (`--frame-cache-bytes`); purged per dataset by the store.
     pub frames: Arc<FrameCache>,
     pub started: Instant,
+    /// `X-Served-By` on every response (`--served-by`): which replica answered.
+    pub served_by: Option<HeaderValue>,
 }
 
 impl AppState {
@@ -43,7 +46,18 @@ impl AppState {
             materials,
             frames,
             started: Instant::now(),
+            served_by: None,
         })
+    }
+
+    /// Names this server in every response's `X-Served-By`; an empty name sends none.
+    pub fn with_served_by(mut self, name: &str) -> Result<Self, String> {
+        self.served_by = if name.is_empty() {
+            None
+        } else {
+            Some(HeaderValue::from_str(name).map_err(|_| format!("served-by `{name}` is not a valid header value"))?)
+        };
+        Ok(self)
     }
 
     /// Validates and resolves a request into a job.

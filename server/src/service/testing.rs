@@ -247,3 +247,23 @@ impl RenderBackend for ForgetfulBackend {
         self.0.lock().unwrap_or_else(|e| e.into_inner()).extend_from_slice(ids);
     }
 }
+
+/// State like [`test_state`] whose uploads are durable in `dir` (`--store-dir`), answering with `X-Served-By:
+/// served_by`: several of these over one directory are replicas sharing a store, one made again is a restart.
+pub fn state_with_store_dir(dir: &std::path::Path, served_by: &str) -> AppState {
+    let limits = test_limits();
+    let store_dir = crate::service::store_dir::StoreDir::open(dir).expect("store dir");
+    let store = Arc::new(DatasetStore::with_store_dir(limits.memory_budget_bytes, store_dir));
+    store
+        .register_builtin("cube", Arc::new(|| Ok(sphere(16))))
+        .expect("test builtin");
+    AppState::new(
+        limits,
+        store,
+        RenderBackends::cpu_only(Box::new(PlaceholderBackend)),
+        test_library(),
+    )
+    .expect("spawn worker")
+    .with_served_by(served_by)
+    .expect("served-by")
+}
