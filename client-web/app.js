@@ -1,4 +1,5 @@
-// spectravol web client: orbits a camera around a volume and shows frames from GET /api/v1/render.
+// spectravol web client: orbits a camera around a volume and shows frames from POST /api/v1/datasets/{id}/render
+// (the dataset in the path, so that a router in front of several replicas sends all of a dataset's frames to one).
 // Scheduling: one request in flight; camera moves while it runs are coalesced into one follow-up request, and a
 // settings change aborts it. Every answer carries a sequence number and only the newest request's answer is shown.
 
@@ -101,7 +102,7 @@ function costKey(s, bands) {
   return `${s.dataset}|${s.mode}|${bands ?? ""}`;
 }
 
-function buildUrl(quality) {
+function buildRequest(quality) {
   const s = settings();
   let [w, h] = fullSize();
   let step = s.step;
@@ -119,33 +120,43 @@ function buildUrl(quality) {
     ));
   }
   const c = state.camera;
-  const q = new URLSearchParams({
-    dataset: s.dataset,
-    width: String(w),
-    height: String(h),
-    azimuth: c.azimuth.toFixed(2),
-    elevation: c.elevation.toFixed(2),
-    distance: c.distance.toFixed(3),
-    target: c.target.map((v) => v.toFixed(2)).join(","),
+  // Rounded as before, so that the same view gives the same body (the server's frame cache answers repeats).
+  const round = (v, digits) => Number(v.toFixed(digits));
+  const body = {
+    width: w,
+    height: h,
+    camera: {
+      azimuth_deg: round(c.azimuth, 2),
+      elevation_deg: round(c.elevation, 2),
+      distance: round(c.distance, 3),
+      target: c.target.map((v) => round(v, 2)),
+    },
     mode: s.mode,
-    step: String(step),
-    bands: bands === null ? "" : String(bands),
-  });
+    step,
+  };
+  if (bands !== null) body.bands = bands;
   if (quality === "preview") {
     // Previews as JPEG at quality 50, as trame does while the user interacts; the final frame stays lossless PNG.
-    q.set("format", "jpeg");
-    q.set("quality", "50");
+    body.format = "jpeg";
+    body.quality = 50;
   }
   const meta = datasetMeta(s.dataset);
   if (s.mode === "rgba") {
     const tf = tfPreset(s.tf, meta);
-    if (tf) q.set("transfer_function", JSON.stringify(tf));
+    if (tf) body.transfer_function = tf;
   } else {
     const m = materialsPreset(s.materials, meta);
-    if (m) q.set("materials", JSON.stringify(m));
-    if (s.mode === "spectral_refractive" && s.dispersion !== "") q.set("dispersion_tolerance", s.dispersion);
+    if (m) body.materials = m;
+    if (s.mode === "spectral_refractive" && s.dispersion !== "") body.dispersion_tolerance = Number(s.dispersion);
   }
-  return { url: `/api/v1/render?${q}`, width: w, height: h, step, key: costKey(s, bands) };
+  return {
+    url: `/api/v1/datasets/${encodeURIComponent(s.dataset)}/render`,
+    body: JSON.stringify(body),
+    width: w,
+    height: h,
+    step,
+    key: costKey(s, bands),
+  };
 }
 
 /// Asks for a frame. `abort`: a settings change makes the frame in flight useless, so cancel it.
@@ -168,7 +179,7 @@ function request(quality, { abort = false } = {}) {
 
 async function send(quality) {
   const seq = ++state.seq;
-  const { url, width, height, step, key } = buildUrl(quality);
+  const { url, body, width, height, step, key } = buildRequest(quality);
   const sentAt = performance.now();
   const cam = { ...state.camera };
   controller = new AbortController();
@@ -177,8 +188,8 @@ async function send(quality) {
   state.inFlightQuality = quality;
   badge(`${quality === "full" ? "rendering" : "preview"}…`);
   try {
-    // The browser's HTTP cache may answer: frames carry ETags, and built-ins' frames may be kept for a day.
-    const resp = await fetch(url, { signal });
+    // A POST is not answered from the browser's HTTP cache; the server's frame cache answers repeated views.
+    const resp = await fetch(url, { method: "POST", headers: { "content-type": "application/json" }, body, signal });
     if (!resp.ok) {
       throw new Error(await errorText(resp));
     }
