@@ -438,5 +438,28 @@ mod tests {
         assert!(Cli::try_parse_from(["spectravol", "serve", "--queue-depth", "0"]).is_err());
         let cli = Cli::try_parse_from(["spectravol", "render", "scene.json", "-o", "out.png"]).unwrap();
         assert!(matches!(cli.command, Command::Render(_)));
+        let cli = Cli::try_parse_from(["spectravol", "serve", "--store-dir", "/s", "--served-by", "r1"]).unwrap();
+        let Command::Serve(args) = cli.command else {
+            panic!("expected serve")
+        };
+        assert_eq!(args.store_dir.as_deref(), Some(std::path::Path::new("/s")));
+        assert_eq!(args.served_by.as_deref(), Some("r1"));
+    }
+
+    #[test]
+    fn the_health_command_has_defaults_for_a_container() {
+        let cli = Cli::try_parse_from(["spectravol", "health"]).unwrap();
+        let Command::Health(args) = cli.command else {
+            panic!("expected health")
+        };
+        assert_eq!(args.url, "http://127.0.0.1:8080/health/ready");
+        assert_eq!(args.timeout().unwrap(), Duration::from_secs(3));
+        let cli =
+            Cli::try_parse_from(["spectravol", "health", "--url", "http://x:1/health", "--timeout-s", "0"]).unwrap();
+        let Command::Health(args) = cli.command else {
+            panic!("expected health")
+        };
+        assert!(args.timeout().is_err());
+        assert!(!host_name().is_empty());
     }
 }

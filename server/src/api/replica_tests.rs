@@ -226,3 +226,32 @@ async fn replicas_sharing_a_store_see_each_others_uploads() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_health_command_checks_a_real_server() {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(crate::serve::serve(
+        listener,
+        app(test_state()),
+        crate::config::ConnectionLimits::default(),
+        async {
+            let _ = stop_rx.await;
+        },
+    ));
+    let check = |path: &'static str| {
+        let url = format!("http://{addr}{path}");
+        tokio::task::spawn_blocking(move || crate::health_check::check(&url, std::time::Duration::from_secs(5)))
+    };
+    assert_eq!(check("/health/ready").await.unwrap(), Ok(200));
+    assert_eq!(check("/health").await.unwrap(), Ok(200));
+    let err = check("/no/such/route").await.unwrap().unwrap_err();
+    assert!(err.contains("404"), "{err}");
+    let _ = stop_tx.send(());
+    server.await.unwrap().unwrap();
+    assert!(
+        check("/health/ready").await.unwrap().is_err(),
+        "answered after shutdown"
+    );
+}
