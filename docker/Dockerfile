@@ -51,11 +51,11 @@ COPY --from=build /out/spectravol /usr/local/bin/spectravol
 # The service: every flag of `spectravol serve` has its SPECTRAVOL_* variable (`docker run ... serve --help`).
 #   /var/lib/spectravol  the durable dataset store (uploads survive restarts; replicas may share it)
 #   /data                an optional read-only directory of volume files, served as datasets `file:<path>`
-# Graceful shutdown gets 8 s, inside `docker stop`'s 10 s before SIGKILL.
+# Graceful shutdown gets 7 s (the process is gone about 0.3 s later), inside `docker stop`'s 10 s before SIGKILL.
 ENV SPECTRAVOL_ADDR=0.0.0.0:8080 \
     SPECTRAVOL_STORE_DIR=/var/lib/spectravol \
     SPECTRAVOL_DATA_DIR=/data \
-    SPECTRAVOL_SHUTDOWN_TIMEOUT_S=8 \
+    SPECTRAVOL_SHUTDOWN_TIMEOUT_S=7 \
     XDG_RUNTIME_DIR=/run/spectravol \
     NVIDIA_DRIVER_CAPABILITIES=graphics,compute,utility
 USER spectravol:spectravol

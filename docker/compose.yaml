@@ -16,7 +16,7 @@ x-spectravol: &spectravol
     context: ..
     dockerfile: docker/Dockerfile
   restart: unless-stopped
-  # SIGTERM, then SIGKILL after this; the server's own shutdown deadline is 8 s (SPECTRAVOL_SHUTDOWN_TIMEOUT_S).
+  # SIGTERM, then SIGKILL after this; the server's own shutdown deadline is 7 s (SPECTRAVOL_SHUTDOWN_TIMEOUT_S).
   stop_grace_period: 10s
   healthcheck:
     test: ["CMD", "spectravol", "health", "--url", "http://127.0.0.1:8080/health/ready"]

@@ -19,7 +19,7 @@ spec:
         runAsUser: 10001
         runAsGroup: 10001
         fsGroup: 10001
-      # The server's own shutdown deadline is 8 s (SPECTRAVOL_SHUTDOWN_TIMEOUT_S in the image).
+      # The server's own shutdown deadline is 7 s (SPECTRAVOL_SHUTDOWN_TIMEOUT_S in the image).
       terminationGracePeriodSeconds: 15
       containers:
         - name: spectravol
