@@ -7,12 +7,13 @@
 #
 # Build arguments:
 #   BASE_IMAGE  the runtime's base, Debian bookworm (default debian:bookworm-slim)
-#   RUST_IMAGE  the build stage's image, Rust >= 1.85 on bookworm (default rust:1.85-slim-bookworm)
+#   RUST_IMAGE  the build stage's image, Rust >= 1.90 on bookworm (default rust:1.90-slim-bookworm; Cargo.lock's
+#               ordered-float 5.5, under wgpu-hal, needs 1.90)
 #   PREBUILT    a path in the build context of an already built (release, stripped) `spectravol` for bookworm: the
 #               build stage copies it instead of running cargo. scripts/docker-build uses it; the runtime stage is
 #               the same either way.
 ARG BASE_IMAGE=debian:bookworm-slim
-ARG RUST_IMAGE=rust:1.85-slim-bookworm
+ARG RUST_IMAGE=rust:1.90-slim-bookworm
 
 FROM ${RUST_IMAGE} AS build
 # Marks the classic builder's leftover image of this stage (scripts/docker-build removes it).
