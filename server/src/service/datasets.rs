@@ -705,7 +705,10 @@ impl DatasetStore {
                 .clone()
                 .ok_or_else(|| StoreError::NotFound(id.to_string()))?
         };
-        tracing::info!(dataset = id, "regenerating built-in dataset");
+        tracing::info!(
+            dataset = id,
+            "loading voxels not in memory (a built-in regenerated, a data file or a stored upload read)"
+        );
         let new = run_generator(&generator)?;
         let (_, voxels) = build(id.to_string(), new, true)?;
         let mut inner = self.lock();
