@@ -167,12 +167,12 @@ pub fn document() -> Value {
     });
     let hidden = "; control (Cc), format (Cf: bidirectional, zero-width, byte-order mark, soft hyphen) and line or paragraph separator characters are refused (422 invalid_value naming the parameter)";
 
-    json!({
+    let mut doc = json!({
         "openapi": "3.0.3",
         "info": {
             "title": "spectravol",
             "version": env!("CARGO_PKG_VERSION"),
-            "description": "Spectral volume rendering (RGBA, Kubelka-Munk spectral, refractive) over HTTP. Units: world positions (camera eye, target) are in mm with the volume centred at the origin and extents dims x spacing; orbit distances are in multiples of the volume's largest side; Kubelka-Munk absorption K and scattering S are in 1/mm; transfer-function and material-map values are in the dataset's data units (see value_range); colours are linear sRGB in [0, 1]; transfer-function alpha is the opacity of one sample at step 1 (one smallest voxel spacing), corrected for other steps. Errors are {\"error\": {\"code\", \"message\", \"field\"}}. Every response carries X-Request-Id: the request's own when it is 1-128 characters of A-Za-z0-9._:-, else a generated one; the server's log lines for the request carry it too."
+            "description": "Spectral volume rendering (RGBA, Kubelka-Munk spectral, refractive) over HTTP. Units: world positions (camera eye, target) are in mm with the volume centred at the origin and extents dims x spacing; orbit distances are in multiples of the volume's largest side; Kubelka-Munk absorption K and scattering S are in 1/mm; transfer-function and material-map values are in the dataset's data units (see value_range); colours are linear sRGB in [0, 1]; transfer-function alpha is the opacity of one sample at step 1 (one smallest voxel spacing), corrected for other steps. Errors are {\"error\": {\"code\", \"message\", \"field\"}}. Every response carries X-Request-Id: the request's own when it is 1-128 characters of A-Za-z0-9._:-, else a generated one; the server's log lines for the request carry it too. Every response also carries X-Served-By, the server's --served-by name (its host name by default), which tells the replica that answered behind a router."
         },
         "paths": {
             "/health": { "get": { "operationId": "health", "description": "Never shed by the concurrency limits or load shedding, so a busy server still answers it.", "responses": {
@@ -198,7 +198,7 @@ pub fn document() -> Value {
                 } },
                 "post": {
                     "operationId": "uploadDataset",
-                    "description": "With format=raw (the default): raw voxels (x fastest) as the body, exactly dims x dtype size bytes; i16 is stored as u16 offset by 32768 (value range [-32768, 32767]); f32 is scaled to u16 between its min and max (NaN/inf rejected). With format=nrrd (attached header, raw or gzip encoding) or format=nifti (NIfTI-1 .nii or .nii.gz, scl_slope/scl_inter applied): the whole file as the body, at most the upload limit; with format=dicom one DICOM file (a slice or multi-frame; uncompressed transfer syntaxes only, compressed ones are 422 unsupported_file) or an uncompressed tar archive of a series' slice files, sorted by ImagePositionPatient along the slice normal (else InstanceNumber), RescaleSlope/RescaleIntercept applied (units HU for CT); dims, dtype, spacing and endian come from the file headers and must not be given. Data other than unscaled u8/u16/i16 is scaled to u16 between its min and max in data units. NRRD (anatomical space), NIfTI (sform/qform) and DICOM orientation is applied as the nearest axis swaps and flips into RAS+ (+x patient right, +y anterior, +z superior; oblique data approximated, see the dataset's orientation); files without it stay in file order.",
+                    "description": "With --store-dir the dataset is written there before the 201 and gets an unguessable id (ds- and 32 hex digits); without it ids are ds-1, ds-2, ... and the dataset lives in memory only. With format=raw (the default): raw voxels (x fastest) as the body, exactly dims x dtype size bytes; i16 is stored as u16 offset by 32768 (value range [-32768, 32767]); f32 is scaled to u16 between its min and max (NaN/inf rejected). With format=nrrd (attached header, raw or gzip encoding) or format=nifti (NIfTI-1 .nii or .nii.gz, scl_slope/scl_inter applied): the whole file as the body, at most the upload limit; with format=dicom one DICOM file (a slice or multi-frame; uncompressed transfer syntaxes only, compressed ones are 422 unsupported_file) or an uncompressed tar archive of a series' slice files, sorted by ImagePositionPatient along the slice normal (else InstanceNumber), RescaleSlope/RescaleIntercept applied (units HU for CT); dims, dtype, spacing and endian come from the file headers and must not be given. Data other than unscaled u8/u16/i16 is scaled to u16 between its min and max in data units. NRRD (anatomical space), NIfTI (sform/qform) and DICOM orientation is applied as the nearest axis swaps and flips into RAS+ (+x patient right, +y anterior, +z superior; oblique data approximated, see the dataset's orientation); files without it stay in file order.",
                     "parameters": [
                         query_param("name", json!({ "type": "string", "minLength": 1, "maxLength": 128 }), true, &format!("display name, 1..=128 characters{hidden}")),
                         query_param("format", json!({ "type": "string", "enum": ["raw", "nrrd", "nifti", "dicom"], "default": "raw" }), false, "body format"),
@@ -214,7 +214,7 @@ pub fn document() -> Value {
                         "400": error_response("raw body length does not match dims x dtype"),
                         "413": error_response("larger than the upload limit or memory budget, or file dims over the limits"),
                         "422": error_response("invalid parameter, non-finite voxel, or an invalid or unsupported file (code invalid_file or unsupported_file, field body; the message names the header field, e.g. an NRRD byte skip past the limit)"),
-                        "500": error_response("internal error"),
+                        "500": error_response("internal error, or store_write_failed: the dataset could not be written to --store-dir (nothing was stored)"),
                         "503": error_response("too many uploads at once (--max-upload-concurrency; overloaded, Retry-After)"),
                         "504": error_response("the upload did not finish within the upload timeout; nothing was stored")
                     }
@@ -242,6 +242,16 @@ pub fn document() -> Value {
                     "operationId": "render",
                     "parameters": [if_none_match_param()],
                     "requestBody": { "required": true, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/RenderRequest" } } } },
+                    "responses": render_errors.clone()
+                }
+            },
+            "/api/v1/datasets/{id}/render": {
+                "parameters": [ { "name": "id", "in": "path", "required": true, "schema": { "type": "string" }, "description": "the dataset to render" } ],
+                "post": {
+                    "operationId": "renderDataset",
+                    "description": "POST /api/v1/render with the dataset in the path, so that a router can send every request for a dataset to one replica without reading the body (nginx `hash $dataset_id consistent`). The body may leave `dataset` out; given, it must be the path's id (422 dataset_mismatch naming dataset).",
+                    "parameters": [if_none_match_param()],
+                    "requestBody": { "required": true, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/DatasetRenderRequest" } } } },
                     "responses": render_errors
                 }
             }
@@ -384,7 +394,14 @@ pub fn document() -> Value {
                 "format": { "$ref": "#/components/schemas/OutputFormat" },
                 "quality": { "type": "integer", "description": "jpeg only: the quality used" } } }
         } }
-    })
+    });
+    // The body of POST /api/v1/datasets/{id}/render: RenderRequest with `dataset` optional (the path names it).
+    let mut dataset_render = doc["components"]["schemas"]["RenderRequest"].clone();
+    dataset_render["required"] = json!(["width", "height"]);
+    dataset_render["properties"]["dataset"] =
+        json!({ "type": "string", "description": "optional; when given, the path's id" });
+    doc["components"]["schemas"]["DatasetRenderRequest"] = dataset_render;
+    doc
 }
 
 fn if_none_match_param() -> Value {

@@ -11,6 +11,7 @@ pub mod materials;
 pub mod metrics;
 pub mod scene;
 pub mod state;
+pub mod store_dir;
 pub mod worker;
 
 #[cfg(test)]
