@@ -13,6 +13,7 @@
 //! A [`Material`] is a description (curves and formulas, serialisable); [`Material::on_grid`] turns it into
 //! [`MaterialSamples`] on a [`WavelengthGrid`], which is what renderers and [`map::MaterialMap`] use.
 
+pub mod from_rgba;
 pub mod map;
 
 use std::sync::OnceLock;
