@@ -139,3 +139,10 @@ impl IntoResponse for ApiError {
         resp
     }
 }
+
+/// Materials that cannot be derived from a transfer function: 422 naming the transfer function (or `bands`).
+impl From<crate::service::derived::DeriveError> for ApiError {
+    fn from(e: crate::service::derived::DeriveError) -> Self {
+        ApiError::invalid(e.field(), e.to_string())
+    }
+}

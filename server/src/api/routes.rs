@@ -901,6 +901,7 @@ async fn render_response(
         km_composition: (job.mode != RenderMode::Rgba).then_some(job.km_composition),
         format: encoding.format,
         quality: encoding.quality,
+        materials: job.materials_source,
     };
     let out: RenderOutput = state.render(job).await?;
     if out.content != key.content {

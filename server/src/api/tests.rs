@@ -641,6 +641,7 @@ async fn render_post_returns_png_with_headers() {
             km_composition: None,
             format: OutputFormat::Png,
             quality: None,
+            materials: None,
         }
     );
     assert_eq!(r.headers["x-cache"], "miss");
@@ -698,6 +699,38 @@ async fn render_spectral_with_inline_and_library_materials() {
     assert_eq!(settings.dispersion_tolerance, Some(0.0));
     // The refractive march samples points, whatever was asked.
     assert_eq!(settings.km_sampling, Some(crate::api::types::KmSampling::Point));
+}
+
+/// Spectral requests without materials: derived from the request's transfer function, else the dataset's default
+/// materials, else derived from the dataset's transfer function; `X-Settings` says which.
+#[tokio::test]
+async fn spectral_requests_without_materials_derive_them_from_the_transfer_function() {
+    use crate::service::derived::MaterialsSource;
+    let app = app(test_state());
+    let up = upload(&app, "name=mine&dims=4,4,4&dtype=u8", vec![128u8; 64]).await;
+    assert_eq!(up.status, StatusCode::CREATED, "{:?}", up.body);
+    let id = up.json()["id"].as_str().unwrap().to_string();
+    let source = |body: Value| {
+        let app = app.clone();
+        async move {
+            let r = post_json(&app, "/api/v1/render", body.to_string()).await;
+            assert_eq!(r.status, StatusCode::OK, "{:?}", r.body);
+            let settings: RenderSettings = serde_json::from_str(r.headers["x-settings"].to_str().unwrap()).unwrap();
+            settings.materials
+        }
+    };
+    for mode in ["spectral", "spectral_refractive"] {
+        let body = json!({"dataset": id, "width": 8, "height": 8, "mode": mode, "bands": 8});
+        assert_eq!(source(body).await, Some(MaterialsSource::TransferFunction), "{mode}");
+    }
+    let tf = json!({"points": [{"value": 0, "rgb": [0, 0, 0], "alpha": 0}, {"value": 255, "rgb": [1, 0.5, 0], "alpha": 0.3}]});
+    let body = json!({"dataset": id, "width": 8, "height": 8, "mode": "spectral", "transfer_function": tf});
+    assert_eq!(source(body).await, Some(MaterialsSource::TransferFunction));
+    let body = json!({"dataset": id, "width": 8, "height": 8, "mode": "spectral", "bands": 4,
+        "materials": {"points": [{"value": 0, "material": "tissue"}]}});
+    assert_eq!(source(body).await, Some(MaterialsSource::Request));
+    let body = json!({"dataset": id, "width": 8, "height": 8, "mode": "rgba"});
+    assert_eq!(source(body).await, None);
 }
 
 #[tokio::test]
@@ -903,7 +936,19 @@ fn bad_render_bodies() -> Vec<(String, StatusCode, &'static str, Option<&'static
             Some("transfer_function.points[0].rgb"),
         ),
         (with("transfer_function", json!({"points": []})), S::UNPROCESSABLE_ENTITY, "out_of_range", Some("transfer_function.points")),
-        (with("mode", json!("spectral")), S::UNPROCESSABLE_ENTITY, "missing_field", Some("materials")),
+        (
+            {
+                // Spectral without materials derives them from the transfer function, which must then be a function.
+                let mut b = ok();
+                b["mode"] = json!("spectral");
+                b["transfer_function"] = json!({"points": [
+                    {"value": 1, "rgb": [1, 0, 0], "alpha": 0.5}, {"value": 1, "rgb": [0, 1, 0], "alpha": 0.5}]});
+                b.to_string()
+            },
+            S::UNPROCESSABLE_ENTITY,
+            "invalid_value",
+            Some("transfer_function"),
+        ),
         (
             with("materials", json!({"points": [{"value": 1, "material": {"k": [0.1], "s": [0.1]}}]})),
             S::UNPROCESSABLE_ENTITY,

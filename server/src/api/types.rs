@@ -860,4 +860,8 @@ pub struct RenderSettings {
     /// JPEG only: the quality it was encoded at.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub quality: Option<u8>,
+    /// Spectral modes: where the materials came from (`request`, `preset`, `dataset` or `transfer_function`,
+    /// derived from the transfer function in use).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub materials: Option<crate::service::derived::MaterialsSource>,
 }

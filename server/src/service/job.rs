@@ -7,6 +7,7 @@ use crate::api::types::{
 };
 use crate::config::Limits;
 use crate::service::datasets::DatasetMeta;
+use crate::service::derived::{materials_from_transfer_function, MaterialsSource};
 use crate::service::materials::MaterialLibrary;
 use axum::http::StatusCode;
 
@@ -53,9 +54,12 @@ pub struct RenderJob {
     pub precomputed_gradients: bool,
     /// Sorted by value, values in data units.
     pub transfer_function: TransferFunctionSpec,
-    /// Sorted by value; library names exist in the library. `None` only in `rgba` mode when the dataset has no
-    /// default materials.
+    /// Sorted by value; library names exist in the library. In the spectral modes always set: the request's, the
+    /// dataset's default, or derived from the transfer function (see [`MaterialsSource`]). `None` only in `rgba`
+    /// mode when the dataset has no default materials.
     pub materials: Option<MaterialsSpec>,
+    /// Spectral modes: where `materials` came from.
+    pub materials_source: Option<MaterialsSource>,
     pub background: Background,
     pub max_reflections: u32,
     /// Voxels; see `SceneBuilder::dispersion_tolerance`.
@@ -134,14 +138,23 @@ impl RenderJob {
             .with_field("renderer"));
         }
 
+        let request_tf = req.transfer_function.is_some();
         let transfer_function = req
             .transfer_function
             .or_else(|| meta.default_transfer_function.clone())
             .unwrap_or_else(|| fallback_transfer_function(meta))
             .sorted();
 
-        let materials = match req.materials.or_else(|| meta.default_materials.clone()) {
-            Some(m) => {
+        // Spectral requests without materials take them from the transfer function when the request gives one,
+        // else the dataset's default materials, else derive them from the dataset's transfer function.
+        let spectral = req.mode != RenderMode::Rgba;
+        let chosen = match req.materials {
+            Some(m) => Some((m, MaterialsSource::Request)),
+            None if spectral && request_tf => None,
+            None => meta.default_materials.clone().map(|m| (m, MaterialsSource::Dataset)),
+        };
+        let (materials, materials_source) = match chosen {
+            Some((m, source)) => {
                 // Dataset defaults are checked too: their inline spectra must match this request's band count.
                 m.validate("materials", req.bands)?;
                 for (i, p) in m.points.iter().enumerate() {
@@ -156,20 +169,18 @@ impl RenderJob {
                         }
                     }
                 }
-                Some(m.sorted())
+                (Some(m.sorted()), spectral.then_some(source))
             }
-            None if req.mode != RenderMode::Rgba => {
-                return Err(ApiError::new(
-                    StatusCode::UNPROCESSABLE_ENTITY,
-                    "missing_field",
-                    format!(
-                        "dataset `{}` has no default materials; `materials` is required for this mode",
-                        meta.id
-                    ),
-                )
-                .with_field("materials"))
+            None if spectral => {
+                let derived = materials_from_transfer_function(
+                    &transfer_function,
+                    "transfer_function",
+                    req.bands,
+                    f64::from(min_spacing),
+                )?;
+                (Some(derived), Some(MaterialsSource::TransferFunction))
             }
-            None => None,
+            None => (None, None),
         };
 
         let camera = req.camera.or_else(|| meta.default_camera.clone()).unwrap_or_default();
@@ -190,6 +201,7 @@ impl RenderJob {
             precomputed_gradients: req.precomputed_gradients,
             transfer_function,
             materials,
+            materials_source,
             background: req.background.or(meta.default_background).unwrap_or_default(),
             max_reflections: req.max_reflections,
             dispersion_tolerance: req.dispersion_tolerance,

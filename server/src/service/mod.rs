@@ -4,6 +4,7 @@ pub mod backend;
 pub mod builtins;
 pub mod cpu;
 pub mod datasets;
+pub mod derived;
 pub mod frame_cache;
 pub mod gpu_backend;
 pub mod job;
@@ -12,5 +13,7 @@ pub mod scene;
 pub mod state;
 pub mod worker;
 
+#[cfg(test)]
+mod look_alike_tests;
 #[cfg(test)]
 pub mod testing;

@@ -1,0 +1,177 @@
+//! Materials derived from an RGBA transfer function for spectral requests that give none (the math is
+//! `spectravol_shared::material::from_rgba`; this turns its map into the request types a job carries).
+
+use std::sync::{Arc, Mutex, OnceLock};
+
+use serde::{Deserialize, Serialize};
+use spectravol_shared::color::Rgb;
+use spectravol_shared::material::from_rgba::{FromRgba, FromRgbaError, LayerOpacity};
+use spectravol_shared::spectrum::{GridError, WavelengthGrid};
+use spectravol_shared::transfer::{RgbaTransferFunction, TransferError, TransferPoint};
+
+use crate::api::types::{InlineMaterial, IorSpec, MaterialPoint, MaterialRef, MaterialsSpec, TransferFunctionSpec};
+
+/// Where a spectral job's materials came from (reported in `X-Settings`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MaterialsSource {
+    /// The request's `materials`.
+    Request,
+    /// The materials of the request's `preset`.
+    Preset,
+    /// The dataset's default materials.
+    Dataset,
+    /// Derived from the transfer function in use (the request's, the preset's or the dataset's).
+    TransferFunction,
+}
+
+/// Why materials could not be derived. Becomes HTTP in the API layer (422 naming `field`).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DeriveError {
+    #[error("{field}: {source}")]
+    TransferFunction { field: &'static str, source: TransferError },
+    #[error("bands: {0}")]
+    Bands(#[from] GridError),
+    #[error("materials derived from `{field}`: {source}")]
+    Derive { field: &'static str, source: FromRgbaError },
+}
+
+impl DeriveError {
+    /// The request field the error is about.
+    pub fn field(&self) -> &'static str {
+        match self {
+            DeriveError::TransferFunction { field, .. } | DeriveError::Derive { field, .. } => field,
+            DeriveError::Bands(_) => "bands",
+        }
+    }
+}
+
+/// The shared crate's transfer function of a request's (colours clamped to [0, 1], as the colour space allows).
+pub fn shared_transfer_function(
+    tf: &TransferFunctionSpec,
+    field: &'static str,
+) -> Result<RgbaTransferFunction, DeriveError> {
+    let points = tf
+        .points
+        .iter()
+        .map(|p| TransferPoint {
+            value: f64::from(p.value),
+            rgb: Rgb::new(
+                f64::from(p.rgb[0]).clamp(0.0, 1.0),
+                f64::from(p.rgb[1]).clamp(0.0, 1.0),
+                f64::from(p.rgb[2]).clamp(0.0, 1.0),
+            ),
+            alpha: f64::from(p.alpha),
+        })
+        .collect();
+    RgbaTransferFunction::new(points).map_err(|source| DeriveError::TransferFunction { field, source })
+}
+
+/// Wavelength grids by band count, built once (their weights integrate the CIE tables at 1 nm).
+fn grid(bands: u32) -> Result<Arc<WavelengthGrid>, GridError> {
+    static GRIDS: OnceLock<Mutex<Vec<Arc<WavelengthGrid>>>> = OnceLock::new();
+    let mut grids = GRIDS
+        .get_or_init(Default::default)
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    if let Some(g) = grids.iter().find(|g| g.len() == bands as usize) {
+        return Ok(g.clone());
+    }
+    let g = Arc::new(WavelengthGrid::visible(bands as usize)?);
+    grids.push(g.clone());
+    Ok(g)
+}
+
+/// Inline materials (one K and S per band, index of refraction 1) following `tf` on `bands` bands, for a volume
+/// whose smallest voxel spacing (the transfer function's unit step) is `unit_step_mm`. `field` names the
+/// transfer function in errors.
+pub fn materials_from_transfer_function(
+    tf: &TransferFunctionSpec,
+    field: &'static str,
+    bands: u32,
+    unit_step_mm: f64,
+) -> Result<MaterialsSpec, DeriveError> {
+    materials_with_opacity(tf, field, bands, unit_step_mm, LayerOpacity::default())
+}
+
+/// [`materials_from_transfer_function`] with another meaning of a layer's opacity (for measurements).
+pub fn materials_with_opacity(
+    tf: &TransferFunctionSpec,
+    field: &'static str,
+    bands: u32,
+    unit_step_mm: f64,
+    opacity: LayerOpacity,
+) -> Result<MaterialsSpec, DeriveError> {
+    let tf = shared_transfer_function(&tf.sorted(), field)?;
+    let grid = grid(bands)?;
+    let map = FromRgba::new(&grid, unit_step_mm)
+        .and_then(|f| f.with_opacity(opacity).map(&tf))
+        .map_err(|source| DeriveError::Derive { field, source })?;
+    let points = map
+        .points()
+        .iter()
+        .map(|p| MaterialPoint {
+            value: p.value as f32,
+            material: MaterialRef::Inline(InlineMaterial {
+                k: p.material.k.to_f32(),
+                s: p.material.s.to_f32(),
+                ior: IorSpec::Constant(1.0),
+            }),
+        })
+        .collect::<Vec<_>>();
+    // Values closer than f32 resolution collapse; the map needs them strictly increasing.
+    let mut out: Vec<MaterialPoint> = Vec::with_capacity(points.len());
+    for p in points {
+        if out.last().is_none_or(|last| p.value > last.value) {
+            out.push(p);
+        }
+    }
+    Ok(MaterialsSpec { points: out })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::api::types::TfPoint;
+
+    fn tf(points: &[(f32, [f32; 3], f32)]) -> TransferFunctionSpec {
+        TransferFunctionSpec {
+            points: points
+                .iter()
+                .map(|&(value, rgb, alpha)| TfPoint { value, rgb, alpha })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn derives_inline_materials_on_the_requests_bands() {
+        let spec = tf(&[
+            (0.0, [0.0; 3], 0.0),
+            (100.0, [0.9, 0.5, 0.4], 0.1),
+            (200.0, [2.0, 1.0, 1.0], 1.0),
+        ]);
+        for bands in [1, 8, 31, 64] {
+            let m = materials_from_transfer_function(&spec, "transfer_function", bands, 0.7).unwrap();
+            m.validate("materials", bands).unwrap();
+            assert!(m.points.len() > 3);
+            assert!(m.points.windows(2).all(|w| w[0].value < w[1].value));
+            let MaterialRef::Inline(first) = &m.points[0].material else {
+                panic!("inline expected")
+            };
+            assert!(first.k.iter().chain(&first.s).all(|&v| v == 0.0));
+        }
+    }
+
+    #[test]
+    fn errors_name_the_transfer_function_and_bands() {
+        // Unsorted input is sorted first; equal values cannot make a derived map.
+        let dup = tf(&[(1.0, [0.5; 3], 0.5), (1.0, [0.5; 3], 0.5)]);
+        let e = materials_from_transfer_function(&dup, "transfer_function", 8, 1.0).unwrap_err();
+        assert_eq!(e.field(), "transfer_function");
+        let ok = tf(&[(1.0, [0.5; 3], 0.5)]);
+        let e = materials_from_transfer_function(&ok, "transfer_function", 0, 1.0).unwrap_err();
+        assert_eq!(e.field(), "bands");
+        let e = materials_from_transfer_function(&ok, "preset", 8, 0.0).unwrap_err();
+        assert_eq!(e.field(), "preset");
+    }
+}
