@@ -83,7 +83,12 @@ pub fn document() -> Value {
             false,
             "TransferFunction as JSON",
         ),
-        query_param("materials", json!({ "type": "string" }), false, "Materials as JSON"),
+        query_param(
+            "materials",
+            json!({ "type": "string" }),
+            false,
+            &format!("Materials as JSON; {MATERIALS_DOC}"),
+        ),
         query_param(
             "background",
             json!({ "type": "string" }),
@@ -262,7 +267,7 @@ pub fn document() -> Value {
                     "gradient": { "$ref": "#/components/schemas/Gradient" },
                     "precomputed_gradients": { "type": "boolean", "default": false },
                     "transfer_function": { "$ref": "#/components/schemas/TransferFunction" },
-                    "materials": { "$ref": "#/components/schemas/Materials" },
+                    "materials": { "allOf": [{ "$ref": "#/components/schemas/Materials" }], "description": MATERIALS_DOC },
                     "background": { "allOf": [{ "$ref": "#/components/schemas/Background" }],
                         "description": "the dataset's default_background when omitted, else black" },
                     "max_reflections": { "type": "integer", "minimum": 0, "maximum": 32, "default": 5 },
@@ -371,7 +376,9 @@ pub fn document() -> Value {
                 "km_sampling": { "type": "string", "enum": ["preintegrated", "point"], "description": "spectral modes (point in spectral_refractive)" },
                 "km_composition": { "type": "string", "enum": ["exact", "paper"], "description": "spectral modes" },
                 "format": { "$ref": "#/components/schemas/OutputFormat" },
-                "quality": { "type": "integer", "description": "jpeg only: the quality used" } } }
+                "quality": { "type": "integer", "description": "jpeg only: the quality used" },
+                "materials": { "type": "string", "enum": ["request", "preset", "dataset", "transfer_function"],
+                    "description": "spectral modes: where the materials came from (transfer_function: derived from the transfer function in use)" } } }
         } }
     })
 }
@@ -396,6 +403,19 @@ const CACHE_CONTROL_DOC: &str = "`public, max-age=86400` for built-in datasets (
 const DISPERSION_TOLERANCE_DOC: &str = "spectral_refractive mode, voxels: once the bands disperse, each follows its \
     own path, but neighbouring bands share the volume samples of their middle band while their own sample points \
     lie within this distance of it; 0 samples every band on its own path (exact, slowest)";
+
+/// Where the spectral modes' materials come from, and how they are derived from a transfer function.
+const MATERIALS_DOC: &str = "spectral modes: the material map. When omitted, materials are derived from the \
+    transfer function: from the request's `transfer_function` when it gives one, else the dataset's \
+    default_materials are used where it has them, else they are derived from the dataset's transfer function \
+    (X-Settings' `materials` says which). Derived materials: each colour point becomes a bounded reflectance \
+    spectrum (Jakob-Hanika fit, clamped to [1e-4, 1 - 1e-4]) taken as the infinitely thick layer's reflectance \
+    R_inf, so K/S = (1 - R_inf)^2 / (2 R_inf); K and S are scaled so that a layer one unit step thick (the \
+    smallest voxel spacing) hides 1 - alpha of what lies behind it, as in the RGBA mode: its transmittance T has \
+    T^2 = 1 - alpha (light crosses it in and back out; alpha capped at 1 - 1e-6). Alpha 0 is clear; segments with \
+    some opacity are sampled at 4 points so that the material map follows the transfer function's colour and \
+    alpha between its points; the index of refraction is 1 (no refraction). Opaque regions match the RGBA image's \
+    colours; translucent ones come out somewhat darker (a scattering layer reflects less than RGBA's emission)";
 
 /// What `km_sampling` does.
 const KM_SAMPLING_DOC: &str = "spectral mode: `preintegrated` makes each step a layer integrated over the material \
