@@ -7,6 +7,7 @@
 //! `tau = -ln(1 - alpha)` per unit length ([`alpha_to_extinction`]).
 
 pub mod preintegration;
+pub mod presets;
 
 use crate::color::Rgb;
 
