@@ -502,17 +502,8 @@ mod tests {
         let mut c = vec![0u64; 200];
         c[0] = 600_000;
         c[1] = 100_000;
-        for i in 20..40 {
-            c[i] = 2_000;
-        }
-        for i in 60..90 {
-            c[i] = 8_000;
-        }
-        for i in 100..130 {
-            c[i] = 9_000;
-        }
-        for i in 170..180 {
-            c[i] = 1_000;
+        for (range, n) in [(20..40, 2_000), (60..90, 8_000), (100..130, 9_000), (170..180, 1_000)] {
+            c[range].iter_mut().for_each(|v| *v = n);
         }
         let data = summary(c, 0.0, 200.0, DataKind::Mri);
         let tf = Preset::MriBrain.transfer_function(&data).unwrap();
