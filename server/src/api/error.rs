@@ -146,3 +146,16 @@ impl From<crate::service::derived::DeriveError> for ApiError {
         ApiError::invalid(e.field(), e.to_string())
     }
 }
+
+/// A preset that is unknown, given with a transfer function, or cannot be made for the dataset: 422 naming
+/// `preset`.
+impl From<crate::service::presets::PresetError> for ApiError {
+    fn from(e: crate::service::presets::PresetError) -> Self {
+        use crate::service::presets::PresetError;
+        let code = match e {
+            PresetError::Unknown(_) => "unknown_preset",
+            PresetError::WithTransferFunction | PresetError::Build { .. } => "invalid_value",
+        };
+        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, code, e.to_string()).with_field("preset")
+    }
+}

@@ -5,6 +5,7 @@ pub mod error;
 pub mod extract;
 pub mod openapi;
 pub mod png;
+pub mod presets;
 pub mod request_id;
 pub mod routes;
 pub mod static_files;

@@ -83,6 +83,7 @@ pub fn document() -> Value {
             false,
             "TransferFunction as JSON",
         ),
+        query_param("preset", json!({ "type": "string" }), false, PRESET_DOC),
         query_param(
             "materials",
             json!({ "type": "string" }),
@@ -232,6 +233,15 @@ pub fn document() -> Value {
                 "200": { "description": "the material library", "content": { "application/json": { "schema": {
                     "type": "object", "properties": { "materials": { "type": "array", "items": { "type": "object", "properties": { "name": { "type": "string" } } } } } } } } }
             } } },
+            "/api/v1/presets": { "get": { "operationId": "listPresets",
+                "description": "Transfer-function presets (and, for CT, material presets from the library) with the datasets each suits (by data_kind: ct presets suit datasets in Hounsfield units, mri-brain other scans read from medical files, auto any). With ?dataset=ID each preset is resolved for that dataset: its transfer function in the dataset's data units, its library materials where it has them, whether it suits the dataset and whether it is the dataset's default. A render request names one as `preset`.",
+                "parameters": [ query_param("dataset", json!({ "type": "string" }), false, "resolve every preset for this dataset") ],
+                "responses": {
+                    "200": { "description": "the presets", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Presets" } } } },
+                    "400": error_response("malformed query"),
+                    "404": error_response("unknown dataset"),
+                    "422": error_response("unknown query parameter")
+                } } },
             "/api/v1/render": {
                 "get": { "operationId": "renderGet", "parameters": render_query, "responses": render_errors.clone() },
                 "post": {
@@ -267,6 +277,7 @@ pub fn document() -> Value {
                     "gradient": { "$ref": "#/components/schemas/Gradient" },
                     "precomputed_gradients": { "type": "boolean", "default": false },
                     "transfer_function": { "$ref": "#/components/schemas/TransferFunction" },
+                    "preset": { "type": "string", "description": PRESET_DOC },
                     "materials": { "allOf": [{ "$ref": "#/components/schemas/Materials" }], "description": MATERIALS_DOC },
                     "background": { "allOf": [{ "$ref": "#/components/schemas/Background" }],
                         "description": "the dataset's default_background when omitted, else black" },
@@ -344,6 +355,9 @@ pub fn document() -> Value {
                 "value_range": { "type": "array", "items": { "type": "number" }, "description": "data units of stored 0 and stored max" },
                 "data_range": { "type": "array", "items": { "type": "number" }, "description": "min and max present, data units" },
                 "histogram": { "type": "array", "items": { "type": "integer" }, "description": "256 bins over value_range" },
+                "data_histogram": { "type": "array", "items": { "type": "integer" }, "description": "256 bins over data_range (the values present)" },
+                "data_kind": { "type": "string", "enum": ["ct", "mri", "other"], "description": "ct: units HU, or no units and values from air (-1000 HU, padding to -3100) up, read from a medical file; mri: another scan read from NRRD, NIfTI or DICOM; other: raw data and built-ins" },
+                "default_preset": { "type": "string", "description": "datasets that came without a transfer function: the preset their default_transfer_function was made from (ct-skin for CT, mri-brain for MRI, else auto: the histogram's dominant background value clear)" },
                 "builtin": { "type": "boolean" }, "voxel_bytes": { "type": "integer" }, "resident": { "type": "boolean" },
                 "default_transfer_function": { "$ref": "#/components/schemas/TransferFunction" },
                 "default_materials": { "$ref": "#/components/schemas/Materials" },
@@ -369,6 +383,19 @@ pub fn document() -> Value {
                     "hits": { "type": "integer" }, "misses": { "type": "integer" } } },
                 "queue": { "type": "object", "properties": { "depth": { "type": "integer" }, "pending": { "type": "integer" } } },
                 "uptime_s": { "type": "integer" } } },
+            "Presets": { "type": "object", "properties": {
+                "dataset": { "type": "string", "description": "with ?dataset: the dataset they are resolved for" },
+                "data_kind": { "type": "string", "enum": ["ct", "mri", "other"] },
+                "presets": { "type": "array", "items": { "type": "object", "properties": {
+                    "name": { "type": "string", "enum": ["auto", "ct-skin", "ct-bone", "ct-vessels", "mri-brain"] },
+                    "description": { "type": "string" },
+                    "kind": { "type": "string", "enum": ["any", "ct", "mri"], "description": "the data_kind it is made for" },
+                    "library_materials": { "type": "boolean", "description": "the spectral modes use its library material map; else materials are derived from its transfer function" },
+                    "datasets": { "type": "array", "items": { "type": "string" }, "description": "ids of the datasets it suits" },
+                    "suits": { "type": "boolean", "description": "with ?dataset" },
+                    "default": { "type": "boolean", "description": "with ?dataset: the dataset's default transfer function is this preset" },
+                    "transfer_function": { "$ref": "#/components/schemas/TransferFunction" },
+                    "materials": { "$ref": "#/components/schemas/Materials" } } } } } },
             "RenderSettings": { "type": "object", "properties": {
                 "mode": { "$ref": "#/components/schemas/RenderMode" }, "bands": { "type": "integer" }, "step": { "type": "number" },
                 "renderer": { "type": "string", "enum": ["gpu", "cpu"] }, "width": { "type": "integer" }, "height": { "type": "integer" },
@@ -403,6 +430,13 @@ const CACHE_CONTROL_DOC: &str = "`public, max-age=86400` for built-in datasets (
 const DISPERSION_TOLERANCE_DOC: &str = "spectral_refractive mode, voxels: once the bands disperse, each follows its \
     own path, but neighbouring bands share the volume samples of their middle band while their own sample points \
     lie within this distance of it; 0 samples every band on its own path (exact, slowest)";
+
+/// What `preset` does.
+const PRESET_DOC: &str = "a preset name from GET /api/v1/presets (auto, ct-skin, ct-bone, ct-vessels, mri-brain) \
+    instead of `transfer_function` (both given: 422 naming `preset`; an unknown name: 422 unknown_preset naming \
+    `preset`); it is resolved for the dataset (auto and mri-brain from its histogram). In the spectral modes the CT \
+    presets bring library materials (air, soft-tissue, bone, haemoglobin) unless `materials` is given; the others \
+    derive materials from their transfer function";
 
 /// Where the spectral modes' materials come from, and how they are derived from a transfer function.
 const MATERIALS_DOC: &str = "spectral modes: the material map. When omitted, materials are derived from the \

@@ -49,6 +49,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/api/v1/datasets/{id}"),
     ("delete", "/api/v1/datasets/{id}"),
     ("get", "/api/v1/materials"),
+    ("get", "/api/v1/presets"),
     ("get", "/api/v1/render"),
     ("post", "/api/v1/render"),
 ];
@@ -86,6 +87,7 @@ pub fn app(state: AppState) -> Router {
         .route("/api/v1/datasets", get(list_datasets))
         .route("/api/v1/datasets/{id}", get(get_dataset).delete(delete_dataset))
         .route("/api/v1/materials", get(materials))
+        .route("/api/v1/presets", get(crate::api::presets::list_presets))
         .route("/api/v1/render", get(render_get).post(render_post))
         .layer(RequestBodyLimitLayer::new(limits.max_json_bytes))
         // The limit is --max-json-bytes (the layer above), not axum's own 2 MiB default for extracted bodies.
@@ -717,6 +719,7 @@ pub const RENDER_QUERY_PARAMS: &[&str] = &[
     "gradient",
     "precomputed_gradients",
     "transfer_function",
+    "preset",
     "materials",
     "background",
     "max_reflections",
@@ -790,6 +793,7 @@ pub fn render_request_from_query(query: Option<&str>) -> Result<RenderRequest, A
     req.gradient = q.take_enum("gradient")?.unwrap_or_default();
     req.precomputed_gradients = q.take_bool("precomputed_gradients")?.unwrap_or(false);
     req.transfer_function = q.take_json("transfer_function")?;
+    req.preset = q.take_str("preset");
     req.materials = q.take_json("materials")?;
     if let Some(bg) = q.take_str("background") {
         req.background = Some(Background::parse(&bg).ok_or_else(|| {

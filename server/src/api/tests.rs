@@ -506,6 +506,7 @@ async fn openapi_matches_the_code() {
     let mut full = RenderRequest::new("cube", 1, 1);
     full.transfer_function = Some(TransferFunctionSpec { points: vec![] });
     full.materials = Some(MaterialsSpec { points: vec![] });
+    full.preset = Some("auto".into());
     full.background = Some(Background::Pattern(BackgroundPattern::Black));
     full.camera = Some(CameraSpec::default());
     full.format = OutputFormat::Jpeg;
@@ -731,6 +732,187 @@ async fn spectral_requests_without_materials_derive_them_from_the_transfer_funct
     assert_eq!(source(body).await, Some(MaterialsSource::Request));
     let body = json!({"dataset": id, "width": 8, "height": 8, "mode": "rgba"});
     assert_eq!(source(body).await, None);
+}
+
+/// Raw i16 bytes of a 8x8x8 CT-like cube in HU: air around a block of soft tissue with a bone core.
+fn small_ct_bytes() -> Vec<u8> {
+    let mut out = Vec::new();
+    for z in 0..8i32 {
+        for y in 0..8i32 {
+            for x in 0..8i32 {
+                let edge = [x, y, z].iter().map(|&c| (2 * c - 7).abs()).max().unwrap_or(0);
+                let hu: i16 = match edge {
+                    0..=1 => 900,
+                    2..=4 => 40,
+                    _ => -1000,
+                };
+                out.extend_from_slice(&hu.to_le_bytes());
+            }
+        }
+    }
+    out
+}
+
+#[tokio::test]
+async fn uploads_get_a_default_transfer_function_from_their_data() {
+    let app = app(test_state());
+    // A CT in HU: the ct-skin preset, air clear.
+    let up = upload(&app, "name=ct&dims=8,8,8&dtype=i16&units=HU", small_ct_bytes()).await;
+    assert_eq!(up.status, StatusCode::CREATED, "{:?}", up.body);
+    let ct = up.json();
+    assert_eq!(
+        (ct["data_kind"].as_str(), ct["default_preset"].as_str()),
+        (Some("ct"), Some("ct-skin"))
+    );
+    assert_eq!(ct["data_histogram"].as_array().unwrap().len(), 256);
+    let tf: TransferFunctionSpec = serde_json::from_value(ct["default_transfer_function"].clone()).unwrap();
+    let alpha_at = |tf: &TransferFunctionSpec, v: f32| {
+        let tf = crate::service::derived::shared_transfer_function(tf, "t").unwrap();
+        tf.eval(f64::from(v)).1
+    };
+    assert_eq!(alpha_at(&tf, -1000.0), 0.0, "air is clear");
+    assert!(alpha_at(&tf, 900.0) > alpha_at(&tf, 40.0) && alpha_at(&tf, 40.0) > 0.0);
+    // Raw u8 without units: auto; the dominant value (the background) is clear, the rest visible.
+    let mut voxels = vec![10u8; 512];
+    for v in voxels.iter_mut().skip(200).take(100) {
+        *v = 200;
+    }
+    let up = upload(&app, "name=raw&dims=8,8,8&dtype=u8", voxels).await;
+    let raw = up.json();
+    assert_eq!(
+        (raw["data_kind"].as_str(), raw["default_preset"].as_str()),
+        (Some("other"), Some("auto"))
+    );
+    let tf: TransferFunctionSpec = serde_json::from_value(raw["default_transfer_function"].clone()).unwrap();
+    assert_eq!(alpha_at(&tf, 10.0), 0.0);
+    assert!(alpha_at(&tf, 200.0) > 0.0);
+}
+
+#[tokio::test]
+async fn presets_are_listed_with_the_datasets_they_suit() {
+    let app = app(test_state());
+    let up = upload(&app, "name=ct&dims=8,8,8&dtype=i16&units=HU", small_ct_bytes()).await;
+    let id = up.json()["id"].as_str().unwrap().to_string();
+    let list = get(&app, "/api/v1/presets").await;
+    assert_eq!(list.status, StatusCode::OK);
+    let presets = list.json()["presets"].as_array().unwrap().clone();
+    let names: Vec<&str> = presets.iter().map(|p| p["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["auto", "ct-skin", "ct-bone", "ct-vessels", "mri-brain"]);
+    let suits = |name: &str| -> Vec<String> {
+        let p = presets.iter().find(|p| p["name"] == name).unwrap();
+        serde_json::from_value(p["datasets"].clone()).unwrap()
+    };
+    assert_eq!(suits("ct-bone"), vec![id.clone()]);
+    assert!(suits("auto").contains(&"cube".to_string()) && suits("auto").contains(&id));
+    assert!(suits("mri-brain").is_empty());
+    // Resolved for one dataset: transfer functions in its units, CT material presets from the library.
+    let one = get(&app, &format!("/api/v1/presets?dataset={id}")).await.json();
+    assert_eq!(
+        (one["dataset"].as_str(), one["data_kind"].as_str()),
+        (Some(id.as_str()), Some("ct"))
+    );
+    let bone = one["presets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "ct-bone")
+        .unwrap()
+        .clone();
+    assert_eq!(
+        (bone["suits"].as_bool(), bone["default"].as_bool()),
+        (Some(true), Some(false))
+    );
+    let tf: TransferFunctionSpec = serde_json::from_value(bone["transfer_function"].clone()).unwrap();
+    assert!(tf.points.iter().any(|p| p.value == 150.0 && p.alpha == 0.0));
+    let m: MaterialsSpec = serde_json::from_value(bone["materials"].clone()).unwrap();
+    assert!(m
+        .points
+        .iter()
+        .any(|p| p.material == MaterialRef::Library("bone".into())));
+    let skin = one["presets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "ct-skin")
+        .unwrap()
+        .clone();
+    assert_eq!(skin["default"].as_bool(), Some(true));
+    let r = get(&app, "/api/v1/presets?dataset=nope").await;
+    assert_eq!(
+        (r.status, r.json()["error"]["field"].as_str()),
+        (StatusCode::NOT_FOUND, Some("dataset"))
+    );
+    let r = get(&app, "/api/v1/presets?datset=cube").await;
+    assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY, "{:?}", r.body);
+    assert_eq!(r.json()["error"]["field"].as_str(), Some("datset"));
+}
+
+#[tokio::test]
+async fn requests_name_a_preset_instead_of_a_transfer_function() {
+    use crate::service::derived::MaterialsSource;
+    let app = app(test_state());
+    let up = upload(&app, "name=ct&dims=8,8,8&dtype=i16&units=HU", small_ct_bytes()).await;
+    let id = up.json()["id"].as_str().unwrap().to_string();
+    let render = |body: Value| {
+        let app = app.clone();
+        async move { post_json(&app, "/api/v1/render", body.to_string()).await }
+    };
+    let r = render(json!({"dataset": id, "width": 8, "height": 8, "preset": "ct-bone"})).await;
+    assert_eq!(r.status, StatusCode::OK, "{:?}", r.body);
+    for (preset, source) in [
+        ("ct-vessels", MaterialsSource::Preset),
+        ("auto", MaterialsSource::TransferFunction),
+    ] {
+        let r =
+            render(json!({"dataset": id, "width": 8, "height": 8, "preset": preset, "mode": "spectral", "bands": 8}))
+                .await;
+        assert_eq!(r.status, StatusCode::OK, "{:?}", r.body);
+        let settings: RenderSettings = serde_json::from_str(r.headers["x-settings"].to_str().unwrap()).unwrap();
+        assert_eq!(settings.materials, Some(source), "{preset}");
+    }
+    // The query form too.
+    let r = get(
+        &app,
+        &format!("/api/v1/render?dataset={id}&width=8&height=8&preset=ct-skin"),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::OK, "{:?}", r.body);
+    // Errors name `preset`.
+    let tf = json!({"points": [{"value": 0, "rgb": [1, 1, 1], "alpha": 0.5}]});
+    for (body, code) in [
+        (
+            json!({"dataset": id, "width": 8, "height": 8, "preset": "ct-lungs"}),
+            "unknown_preset",
+        ),
+        (
+            json!({"dataset": id, "width": 8, "height": 8, "preset": "ct-bone", "transfer_function": tf}),
+            "invalid_value",
+        ),
+        (
+            json!({"dataset": id, "width": 8, "height": 8, "preset": ""}),
+            "invalid_value",
+        ),
+        (
+            json!({"dataset": id, "width": 8, "height": 8, "preset": 3}),
+            "invalid_value",
+        ),
+    ] {
+        let r = render(body.clone()).await;
+        assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {:?}", r.body);
+        let e = r.json();
+        assert_eq!(
+            (e["error"]["code"].as_str(), e["error"]["field"].as_str()),
+            (Some(code), Some("preset")),
+            "{body}"
+        );
+    }
+    let r = get(
+        &app,
+        &format!("/api/v1/render?dataset={id}&width=8&height=8&preset=nope"),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(r.json()["error"]["field"].as_str(), Some("preset"));
 }
 
 #[tokio::test]

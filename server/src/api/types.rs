@@ -99,6 +99,10 @@ pub struct RenderRequest {
     /// RGBA transfer function; the dataset's default when omitted.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub transfer_function: Option<TransferFunctionSpec>,
+    /// A preset from `GET /api/v1/presets` instead of `transfer_function` (and, where the preset has them, of the
+    /// spectral modes' materials).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preset: Option<String>,
     /// Material transfer function (spectral modes); the dataset's default when omitted.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub materials: Option<MaterialsSpec>,
@@ -181,6 +185,7 @@ impl RenderRequest {
             gradient: GradientMethod::default(),
             precomputed_gradients: false,
             transfer_function: None,
+            preset: None,
             materials: None,
             background: None,
             max_reflections: DEFAULT_MAX_REFLECTIONS,
@@ -264,6 +269,14 @@ impl RenderRequest {
         }
         if let Some(tf) = &self.transfer_function {
             tf.validate("transfer_function")?;
+        }
+        if let Some(p) = &self.preset {
+            if p.is_empty() || p.len() > 64 {
+                return Err(ApiError::invalid(
+                    "preset",
+                    "`preset` must be a preset name (see GET /api/v1/presets)",
+                ));
+            }
         }
         if let Some(m) = &self.materials {
             m.validate("materials", self.bands)?;

@@ -3,7 +3,9 @@
 //! uploaded datasets have no other copy, so evicting one removes it.
 
 use crate::api::types::{Background, CameraSpec, MaterialsSpec, TransferFunctionSpec};
+use crate::service::presets;
 use serde::{Deserialize, Serialize};
+use spectravol_shared::transfer::presets::{DataKind, Preset};
 use std::collections::HashMap;
 use std::fmt;
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -120,6 +122,14 @@ pub struct DatasetMeta {
     pub data_range: [f64; 2],
     /// Voxel counts in [`HISTOGRAM_BINS`] equal bins over `value_range`.
     pub histogram: Vec<u64>,
+    /// Voxel counts in [`HISTOGRAM_BINS`] equal bins over `data_range` (the values present): what presets and a
+    /// transfer-function editor work from.
+    pub data_histogram: Vec<u64>,
+    /// `ct` (Hounsfield units), `mri` (another scan read from a medical file format) or `other`.
+    pub data_kind: DataKind,
+    /// For datasets that came without a transfer function: the preset their default one is (`GET /api/v1/presets`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub default_preset: Option<String>,
     pub builtin: bool,
     /// Bytes of stored voxels.
     pub voxel_bytes: u64,
@@ -631,19 +641,40 @@ fn build(id: String, new: NewDataset, builtin: bool) -> Result<(DatasetMeta, Arc
     }
     let storage = StorageType::of(&new.voxels);
     let max = storage.max_stored();
-    let mut histogram = vec![0u64; HISTOGRAM_BINS];
-    let (mut lo, mut hi) = (u32::MAX, 0u32);
-    let mut count_value = |s: u32| {
-        histogram[(s as usize * HISTOGRAM_BINS) / (max as usize + 1)] += 1;
-        lo = lo.min(s);
-        hi = hi.max(s);
-    };
+    // Counts per stored value (at most 65536), binned twice below.
+    let mut counts = vec![0u64; max as usize + 1];
     match &new.voxels {
-        VoxelData::U8(v) => v.iter().for_each(|s| count_value(u32::from(*s))),
-        VoxelData::U16(v) => v.iter().for_each(|s| count_value(u32::from(*s))),
+        VoxelData::U8(v) => v.iter().for_each(|s| counts[usize::from(*s)] += 1),
+        VoxelData::U16(v) => v.iter().for_each(|s| counts[usize::from(*s)] += 1),
+    }
+    let mut histogram = vec![0u64; HISTOGRAM_BINS];
+    for (s, &c) in counts.iter().enumerate() {
+        histogram[(s * HISTOGRAM_BINS) / (max as usize + 1)] += c;
+    }
+    let lo = counts.iter().position(|&c| c > 0).unwrap_or(0);
+    let hi = counts.iter().rposition(|&c| c > 0).unwrap_or(0);
+    let mut data_histogram = vec![0u64; HISTOGRAM_BINS];
+    for (s, &c) in counts.iter().enumerate().take(hi + 1).skip(lo) {
+        data_histogram[((s - lo) * HISTOGRAM_BINS) / (hi - lo + 1)] += c;
     }
     let [r0, r1] = new.value_range;
-    let to_data = |s: u32| r0 + (r1 - r0) * f64::from(s) / f64::from(max);
+    let to_data = |s: usize| r0 + (r1 - r0) * s as f64 / f64::from(max);
+    let data_range = [to_data(lo), to_data(hi)];
+    let data_kind = presets::data_kind(new.units.as_deref(), data_range, new.orientation.as_deref());
+    // A dataset without a transfer function gets the preset of its kind, made from its histogram.
+    let (default_transfer_function, default_preset) = match new.default_transfer_function {
+        Some(tf) => (Some(tf), None),
+        None => {
+            let preset = Preset::default_for(data_kind);
+            let made = presets::summary(&data_histogram, data_range, data_kind, new.dims, new.spacing)
+                .and_then(|data| preset.transfer_function(&data));
+            match made {
+                Ok(tf) => (Some(presets::tf_spec(&tf)), Some(preset.name().to_string())),
+                // Only an inconsistent histogram fails; the job's grey ramp then stands in.
+                Err(_) => (None, None),
+            }
+        }
+    };
     let meta = DatasetMeta {
         id,
         name: new.name,
@@ -652,11 +683,14 @@ fn build(id: String, new: NewDataset, builtin: bool) -> Result<(DatasetMeta, Arc
         dtype: new.dtype,
         storage,
         value_range: new.value_range,
-        data_range: [to_data(lo), to_data(hi)],
+        data_range,
         histogram,
+        data_histogram,
+        data_kind,
+        default_preset,
         builtin,
         voxel_bytes: new.voxels.byte_size(),
-        default_transfer_function: new.default_transfer_function,
+        default_transfer_function,
         default_materials: new.default_materials,
         default_background: new.default_background,
         units: new.units,

@@ -9,6 +9,7 @@ use crate::config::Limits;
 use crate::service::datasets::DatasetMeta;
 use crate::service::derived::{materials_from_transfer_function, MaterialsSource};
 use crate::service::materials::MaterialLibrary;
+use crate::service::presets::{self, PresetError};
 use axum::http::StatusCode;
 
 /// Rows of the frame finished so far, for a progress display (the `render` command). The CPU renderer counts rows
@@ -138,20 +139,38 @@ impl RenderJob {
             .with_field("renderer"));
         }
 
-        let request_tf = req.transfer_function.is_some();
+        // A preset stands for the transfer function (and, where it has them, the materials).
+        let preset = match &req.preset {
+            Some(_) if req.transfer_function.is_some() => return Err(PresetError::WithTransferFunction.into()),
+            Some(name) => Some(presets::resolve(name, meta)?),
+            None => None,
+        };
+        let tf_field = if preset.is_some() {
+            "preset"
+        } else {
+            "transfer_function"
+        };
+        let request_tf = req.transfer_function.is_some() || preset.is_some();
+        let (preset_tf, preset_materials) = match preset {
+            Some(p) => (Some(p.transfer_function), p.materials),
+            None => (None, None),
+        };
         let transfer_function = req
             .transfer_function
+            .or(preset_tf)
             .or_else(|| meta.default_transfer_function.clone())
             .unwrap_or_else(|| fallback_transfer_function(meta))
             .sorted();
 
-        // Spectral requests without materials take them from the transfer function when the request gives one,
-        // else the dataset's default materials, else derive them from the dataset's transfer function.
+        // Spectral requests without materials take the preset's, else derive them from the transfer function when
+        // the request gives one (or a preset without materials), else take the dataset's default materials, else
+        // derive them from the dataset's transfer function.
         let spectral = req.mode != RenderMode::Rgba;
-        let chosen = match req.materials {
-            Some(m) => Some((m, MaterialsSource::Request)),
-            None if spectral && request_tf => None,
-            None => meta.default_materials.clone().map(|m| (m, MaterialsSource::Dataset)),
+        let chosen = match (req.materials, preset_materials) {
+            (Some(m), _) => Some((m, MaterialsSource::Request)),
+            (None, Some(m)) => Some((m, MaterialsSource::Preset)),
+            (None, None) if spectral && request_tf => None,
+            (None, None) => meta.default_materials.clone().map(|m| (m, MaterialsSource::Dataset)),
         };
         let (materials, materials_source) = match chosen {
             Some((m, source)) => {
@@ -172,12 +191,8 @@ impl RenderJob {
                 (Some(m.sorted()), spectral.then_some(source))
             }
             None if spectral => {
-                let derived = materials_from_transfer_function(
-                    &transfer_function,
-                    "transfer_function",
-                    req.bands,
-                    f64::from(min_spacing),
-                )?;
+                let derived =
+                    materials_from_transfer_function(&transfer_function, tf_field, req.bands, f64::from(min_spacing))?;
                 (Some(derived), Some(MaterialsSource::TransferFunction))
             }
             None => (None, None),

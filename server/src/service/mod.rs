@@ -9,6 +9,7 @@ pub mod frame_cache;
 pub mod gpu_backend;
 pub mod job;
 pub mod materials;
+pub mod presets;
 pub mod scene;
 pub mod state;
 pub mod worker;

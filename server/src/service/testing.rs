@@ -118,6 +118,11 @@ pub fn test_library() -> Arc<StaticMaterialLibrary> {
     Arc::new(StaticMaterialLibrary::new(vec![
         ("glass".into(), serde_json::json!({ "ior": 1.5 })),
         ("tissue".into(), serde_json::json!({})),
+        // The names the CT presets use.
+        ("air".into(), serde_json::json!({})),
+        ("soft-tissue".into(), serde_json::json!({})),
+        ("bone".into(), serde_json::json!({})),
+        ("haemoglobin".into(), serde_json::json!({})),
     ]))
 }
 

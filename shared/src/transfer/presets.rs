@@ -124,7 +124,8 @@ impl Histogram {
 }
 
 /// What kind of data a dataset holds, as far as its metadata tells.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum DataKind {
     /// CT in Hounsfield units.
     Ct,
