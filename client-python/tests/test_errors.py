@@ -149,8 +149,9 @@ def test_render_fields(client: spectravol.Client, kwargs: Any, status: int, code
 def test_dataset_dependent_render_errors(client: spectravol.Client) -> None:
     ds = client.upload(marker_volume(0, 9, np.uint8), 1.0, name="no materials")
     try:
-        # Uploads have no default materials: the spectral modes need them given.
-        fails(lambda: client.render(ds, width=8, height=8, mode="spectral"), 422, "missing_field", "materials")
+        # Uploads have no default materials: the spectral modes derive them from the transfer function.
+        client.render(ds, width=8, height=8, mode="spectral")
+        fails(lambda: client.render(ds, width=8, height=8, preset="ct-lungs"), 422, "unknown_preset", "preset")
         fails(
             lambda: client.render(
                 ds, width=8, height=8, mode="spectral", materials={"points": [{"value": 0, "material": "kryptonite"}]}
