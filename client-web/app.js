@@ -3,6 +3,7 @@
 // settings change aborts it. Every answer carries a sequence number and only the newest request's answer is shown.
 
 import { CostModel, planPreview, workUnits } from "./preview.js";
+import { keepChoice, tfChoices, tfParams } from "./presets.js";
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
@@ -20,6 +21,7 @@ const state = {
   camera: structuredClone(DEFAULT_CAMERA),
   datasets: [],
   materialNames: [],
+  presets: null, // GET /api/v1/presets?dataset= of the chosen dataset
   seq: 0, // last request issued
   shownSeq: 0, // last frame drawn
   inFlight: false,
@@ -64,25 +66,6 @@ function settings() {
 
 function datasetMeta(id) {
   return state.datasets.find((d) => d.id === id);
-}
-
-function tfPreset(name, meta) {
-  const [lo, hi] = meta ? meta.value_range : [0, 1];
-  const at = (t) => lo + t * (hi - lo);
-  switch (name) {
-    case "gray":
-      return { points: [{ value: at(0.1), rgb: [0, 0, 0], alpha: 0 }, { value: at(1), rgb: [1, 1, 1], alpha: 0.6 }] };
-    case "hot":
-      return {
-        points: [
-          { value: at(0.1), rgb: [0, 0, 0], alpha: 0 },
-          { value: at(0.4), rgb: [0.9, 0.1, 0.0], alpha: 0.3 },
-          { value: at(1), rgb: [1, 0.9, 0.3], alpha: 0.9 },
-        ],
-      };
-    default:
-      return null; // the dataset's default
-  }
 }
 
 function materialsPreset(name, meta) {
@@ -137,10 +120,10 @@ function buildUrl(quality) {
     q.set("quality", "50");
   }
   const meta = datasetMeta(s.dataset);
-  if (s.mode === "rgba") {
-    const tf = tfPreset(s.tf, meta);
-    if (tf) q.set("transfer_function", JSON.stringify(tf));
-  } else {
+  // The transfer function (a preset, a ramp or the dataset's default) applies in every mode: the spectral modes
+  // derive their materials from it unless a material preset is chosen.
+  for (const [k, v] of Object.entries(tfParams(s.tf, meta?.value_range))) q.set(k, v);
+  if (s.mode !== "rgba") {
     const m = materialsPreset(s.materials, meta);
     if (m) q.set("materials", JSON.stringify(m));
     if (s.mode === "spectral_refractive" && s.dispersion !== "") q.set("dispersion_tolerance", s.dispersion);
@@ -439,7 +422,6 @@ canvas.addEventListener("keydown", (ev) => {
 
 function syncPresetControls() {
   const rgba = $("mode").value === "rgba";
-  $("tf").disabled = !rgba;
   $("materials").disabled = rgba;
   $("dispersion").disabled = $("mode").value !== "spectral_refractive";
 }
@@ -450,8 +432,27 @@ function settingsChanged() {
   request("full", { abort: true });
 }
 
-for (const id of ["dataset", "mode", "tf", "materials", "step", "bands", "dispersion"]) {
+for (const id of ["mode", "tf", "materials", "step", "bands", "dispersion"]) {
   $(id).addEventListener("change", settingsChanged);
+}
+$("dataset").addEventListener("change", async () => {
+  await loadPresets($("dataset").value);
+  settingsChanged();
+});
+
+/// Fills the transfer-function select with the choices the dataset offers (its presets from the server).
+async function loadPresets(id) {
+  let answer = null;
+  try {
+    answer = await getJson(`/api/v1/presets?dataset=${encodeURIComponent(id)}`);
+  } catch {
+    // Without the list the default and the ramps remain.
+  }
+  const choices = tfChoices(answer);
+  const keep = keepChoice($("tf").value, choices);
+  $("tf").replaceChildren(...choices.map((c) => option(c.value, c.label)));
+  $("tf").value = keep;
+  state.presets = answer;
 }
 $("controls").addEventListener("submit", (ev) => ev.preventDefault()); // Enter in a field must not reload
 $("reset").addEventListener("click", reset);
@@ -479,7 +480,7 @@ async function getJson(url) {
 }
 
 async function init() {
-  $("tf").append(option("", "dataset default"), option("gray", "gray ramp"), option("hot", "hot"));
+  $("tf").append(...tfChoices(null).map((c) => option(c.value, c.label)));
   $("materials").append(option("", "dataset default"));
   try {
     const [ds, mats] = await Promise.all([getJson("/api/v1/datasets"), getJson("/api/v1/materials")]);
@@ -496,6 +497,7 @@ async function init() {
     setError(`cannot load datasets: ${e.message || e}`);
     return;
   }
+  await loadPresets($("dataset").value);
   syncPresetControls();
   state.ready = true;
   request("full");

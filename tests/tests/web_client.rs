@@ -423,6 +423,30 @@ fn web_client_orbits_and_reports_errors_in_chromium() {
     assert_eq!(spectral["error"], Value::Null, "spectral with a material preset failed");
     assert_eq!(spectral["last"]["settings"]["mode"], "spectral");
 
+    // The transfer-function select offers the presets that suit the dataset (auto for a built-in); choosing one
+    // renders it, in the spectral mode with materials derived from it.
+    let seq_p = spectral["seq"].as_u64().unwrap();
+    d.js(
+        "const p = document.getElementById('materials'); p.value = ''; p.dispatchEvent(new Event('change'));\
+         const t = document.getElementById('tf'); t.value = 'preset:auto'; t.dispatchEvent(new Event('change'));",
+    );
+    let preset = d.wait_for("a frame of the auto preset", Duration::from_secs(30), |s| {
+        (settled_full(s) && s["shownSeq"].as_u64().unwrap_or(0) > seq_p) || s["error"].is_string()
+    });
+    assert_eq!(preset["error"], Value::Null, "the auto preset failed");
+    assert_eq!(preset["last"]["settings"]["materials"], "transfer_function");
+    assert!(
+        preset["presets"]["presets"].as_array().is_some_and(|p| !p.is_empty()),
+        "the presets were not loaded: {}",
+        preset["presets"]
+    );
+    d.js("const t = document.getElementById('tf'); t.value = ''; t.dispatchEvent(new Event('change'));");
+    let spectral = d.wait_for("a spectral frame with the default", Duration::from_secs(30), |s| {
+        (settled_full(s) && s["shownSeq"].as_u64().unwrap_or(0) > preset["seq"].as_u64().unwrap_or(0))
+            || s["error"].is_string()
+    });
+    assert_eq!(spectral["error"], Value::Null);
+
     // Refraction with the dispersion tolerance control: the server reports the tolerance it used.
     let seq3 = spectral["seq"].as_u64().unwrap();
     d.js(

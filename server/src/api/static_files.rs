@@ -9,6 +9,7 @@ use axum::Router;
 const INDEX_HTML: &str = include_str!("../../../client-web/index.html");
 const APP_JS: &str = include_str!("../../../client-web/app.js");
 const PREVIEW_JS: &str = include_str!("../../../client-web/preview.js");
+const PRESETS_JS: &str = include_str!("../../../client-web/presets.js");
 const STYLE_CSS: &str = include_str!("../../../client-web/style.css");
 
 /// The web client's (method, path) pairs: not API routes, so not in the OpenAPI document.
@@ -16,6 +17,7 @@ pub const STATIC_ROUTES: &[(&str, &str)] = &[
     ("get", "/"),
     ("get", "/app.js"),
     ("get", "/preview.js"),
+    ("get", "/presets.js"),
     ("get", "/style.css"),
 ];
 
@@ -30,6 +32,10 @@ pub fn routes<S: Clone + Send + Sync + 'static>() -> Router<S> {
         .route(
             "/preview.js",
             get(|| async { file(PREVIEW_JS, "text/javascript; charset=utf-8") }),
+        )
+        .route(
+            "/presets.js",
+            get(|| async { file(PRESETS_JS, "text/javascript; charset=utf-8") }),
         )
         .route(
             "/style.css",

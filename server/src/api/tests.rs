@@ -550,6 +550,7 @@ async fn web_client_files_are_served_with_types() {
         ("/", "text/html"),
         ("/app.js", "text/javascript"),
         ("/preview.js", "text/javascript"),
+        ("/presets.js", "text/javascript"),
         ("/style.css", "text/css"),
     ] {
         let r = get(&app, path).await;
