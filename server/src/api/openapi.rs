@@ -83,7 +83,13 @@ pub fn document() -> Value {
             false,
             "TransferFunction as JSON",
         ),
-        query_param("materials", json!({ "type": "string" }), false, "Materials as JSON"),
+        query_param("preset", json!({ "type": "string" }), false, PRESET_DOC),
+        query_param(
+            "materials",
+            json!({ "type": "string" }),
+            false,
+            &format!("Materials as JSON; {MATERIALS_DOC}"),
+        ),
         query_param(
             "background",
             json!({ "type": "string" }),
@@ -236,6 +242,15 @@ pub fn document() -> Value {
                 "200": { "description": "the material library", "content": { "application/json": { "schema": {
                     "type": "object", "properties": { "materials": { "type": "array", "items": { "type": "object", "properties": { "name": { "type": "string" } } } } } } } } }
             } } },
+            "/api/v1/presets": { "get": { "operationId": "listPresets",
+                "description": "Transfer-function presets (and, for CT, material presets from the library) with the datasets each suits (by data_kind: ct presets suit datasets in Hounsfield units, mri-brain other scans read from medical files, auto any). With ?dataset=ID each preset is resolved for that dataset: its transfer function in the dataset's data units, its library materials where it has them, whether it suits the dataset and whether it is the dataset's default. A render request names one as `preset`.",
+                "parameters": [ query_param("dataset", json!({ "type": "string" }), false, "resolve every preset for this dataset") ],
+                "responses": {
+                    "200": { "description": "the presets", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Presets" } } } },
+                    "400": error_response("malformed query"),
+                    "404": error_response("unknown dataset"),
+                    "422": error_response("unknown query parameter")
+                } } },
             "/api/v1/render": {
                 "get": { "operationId": "renderGet", "parameters": render_query, "responses": render_errors.clone() },
                 "post": {
@@ -281,7 +296,8 @@ pub fn document() -> Value {
                     "gradient": { "$ref": "#/components/schemas/Gradient" },
                     "precomputed_gradients": { "type": "boolean", "default": false },
                     "transfer_function": { "$ref": "#/components/schemas/TransferFunction" },
-                    "materials": { "$ref": "#/components/schemas/Materials" },
+                    "preset": { "type": "string", "description": PRESET_DOC },
+                    "materials": { "allOf": [{ "$ref": "#/components/schemas/Materials" }], "description": MATERIALS_DOC },
                     "background": { "allOf": [{ "$ref": "#/components/schemas/Background" }],
                         "description": "the dataset's default_background when omitted, else black" },
                     "max_reflections": { "type": "integer", "minimum": 0, "maximum": 32, "default": 5 },
@@ -360,6 +376,9 @@ pub fn document() -> Value {
                 "value_range": { "type": "array", "items": { "type": "number" }, "description": "data units of stored 0 and stored max" },
                 "data_range": { "type": "array", "items": { "type": "number" }, "description": "min and max present, data units" },
                 "histogram": { "type": "array", "items": { "type": "integer" }, "description": "256 bins over value_range" },
+                "data_histogram": { "type": "array", "items": { "type": "integer" }, "description": "256 bins over data_range (the values present)" },
+                "data_kind": { "type": "string", "enum": ["ct", "mri", "other"], "description": "ct: units HU, or no units and values from air (-1000 HU, padding to -3100) up, read from a medical file; mri: another scan read from NRRD, NIfTI or DICOM; other: raw data and built-ins" },
+                "default_preset": { "type": "string", "description": "datasets that came without a transfer function: the preset their default_transfer_function was made from (ct-skin for CT, mri-brain for MRI, else auto: the histogram's dominant background value clear)" },
                 "builtin": { "type": "boolean" }, "voxel_bytes": { "type": "integer" }, "resident": { "type": "boolean" },
                 "default_transfer_function": { "$ref": "#/components/schemas/TransferFunction" },
                 "default_materials": { "$ref": "#/components/schemas/Materials" },
@@ -385,6 +404,19 @@ pub fn document() -> Value {
                     "hits": { "type": "integer" }, "misses": { "type": "integer" } } },
                 "queue": { "type": "object", "properties": { "depth": { "type": "integer" }, "pending": { "type": "integer" } } },
                 "uptime_s": { "type": "integer" } } },
+            "Presets": { "type": "object", "properties": {
+                "dataset": { "type": "string", "description": "with ?dataset: the dataset they are resolved for" },
+                "data_kind": { "type": "string", "enum": ["ct", "mri", "other"] },
+                "presets": { "type": "array", "items": { "type": "object", "properties": {
+                    "name": { "type": "string", "enum": ["auto", "ct-skin", "ct-bone", "ct-vessels", "mri-brain"] },
+                    "description": { "type": "string" },
+                    "kind": { "type": "string", "enum": ["any", "ct", "mri"], "description": "the data_kind it is made for" },
+                    "library_materials": { "type": "boolean", "description": "the spectral modes use its library material map; else materials are derived from its transfer function" },
+                    "datasets": { "type": "array", "items": { "type": "string" }, "description": "ids of the datasets it suits" },
+                    "suits": { "type": "boolean", "description": "with ?dataset" },
+                    "default": { "type": "boolean", "description": "with ?dataset: the dataset's default transfer function is this preset" },
+                    "transfer_function": { "$ref": "#/components/schemas/TransferFunction" },
+                    "materials": { "$ref": "#/components/schemas/Materials" } } } } } },
             "RenderSettings": { "type": "object", "properties": {
                 "mode": { "$ref": "#/components/schemas/RenderMode" }, "bands": { "type": "integer" }, "step": { "type": "number" },
                 "renderer": { "type": "string", "enum": ["gpu", "cpu"] }, "width": { "type": "integer" }, "height": { "type": "integer" },
@@ -392,7 +424,9 @@ pub fn document() -> Value {
                 "km_sampling": { "type": "string", "enum": ["preintegrated", "point"], "description": "spectral modes (point in spectral_refractive)" },
                 "km_composition": { "type": "string", "enum": ["exact", "paper"], "description": "spectral modes" },
                 "format": { "$ref": "#/components/schemas/OutputFormat" },
-                "quality": { "type": "integer", "description": "jpeg only: the quality used" } } }
+                "quality": { "type": "integer", "description": "jpeg only: the quality used" },
+                "materials": { "type": "string", "enum": ["request", "preset", "dataset", "transfer_function"],
+                    "description": "spectral modes: where the materials came from (transfer_function: derived from the transfer function in use)" } } }
         } }
     });
     // The body of POST /api/v1/datasets/{id}/render: RenderRequest with `dataset` optional (the path names it).
@@ -424,6 +458,26 @@ const CACHE_CONTROL_DOC: &str = "`public, max-age=86400` for built-in datasets (
 const DISPERSION_TOLERANCE_DOC: &str = "spectral_refractive mode, voxels: once the bands disperse, each follows its \
     own path, but neighbouring bands share the volume samples of their middle band while their own sample points \
     lie within this distance of it; 0 samples every band on its own path (exact, slowest)";
+
+/// What `preset` does.
+const PRESET_DOC: &str = "a preset name from GET /api/v1/presets (auto, ct-skin, ct-bone, ct-vessels, mri-brain) \
+    instead of `transfer_function` (both given: 422 naming `preset`; an unknown name: 422 unknown_preset naming \
+    `preset`); it is resolved for the dataset (auto and mri-brain from its histogram). In the spectral modes the CT \
+    presets bring library materials (air, soft-tissue, bone, haemoglobin) unless `materials` is given; the others \
+    derive materials from their transfer function";
+
+/// Where the spectral modes' materials come from, and how they are derived from a transfer function.
+const MATERIALS_DOC: &str = "spectral modes: the material map. When omitted, materials are derived from the \
+    transfer function: from the request's `transfer_function` when it gives one, else the dataset's \
+    default_materials are used where it has them, else they are derived from the dataset's transfer function \
+    (X-Settings' `materials` says which). Derived materials: each colour point becomes a bounded reflectance \
+    spectrum (Jakob-Hanika fit, clamped to [1e-4, 1 - 1e-4]) taken as the infinitely thick layer's reflectance \
+    R_inf, so K/S = (1 - R_inf)^2 / (2 R_inf); K and S are scaled so that a layer one unit step thick (the \
+    smallest voxel spacing) hides 1 - alpha of what lies behind it, as in the RGBA mode: its transmittance T has \
+    T^2 = 1 - alpha (light crosses it in and back out; alpha capped at 1 - 1e-6). Alpha 0 is clear; segments with \
+    some opacity are sampled at 4 points so that the material map follows the transfer function's colour and \
+    alpha between its points; the index of refraction is 1 (no refraction). Opaque regions match the RGBA image's \
+    colours; translucent ones come out somewhat darker (a scattering layer reflects less than RGBA's emission)";
 
 /// What `km_sampling` does.
 const KM_SAMPLING_DOC: &str = "spectral mode: `preintegrated` makes each step a layer integrated over the material \

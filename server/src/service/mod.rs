@@ -4,15 +4,19 @@ pub mod backend;
 pub mod builtins;
 pub mod cpu;
 pub mod datasets;
+pub mod derived;
 pub mod frame_cache;
 pub mod gpu_backend;
 pub mod job;
 pub mod materials;
 pub mod metrics;
+pub mod presets;
 pub mod scene;
 pub mod state;
 pub mod store_dir;
 pub mod worker;
 
+#[cfg(test)]
+mod look_alike_tests;
 #[cfg(test)]
 pub mod testing;
