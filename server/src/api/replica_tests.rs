@@ -1,7 +1,7 @@
 //! Replicas behind a router: `POST /api/v1/datasets/{id}/render`, `X-Served-By`, and uploads that are durable in a
 //! store directory shared by several servers (and kept across restarts).
 
-use crate::api::tests::{send, Reply};
+use crate::api::tests::{send, spawn_server, Reply};
 use crate::app;
 use crate::service::store_dir::{is_stored_id, random_id};
 use crate::service::testing::*;
@@ -229,17 +229,7 @@ async fn replicas_sharing_a_store_see_each_others_uploads() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_health_command_checks_a_real_server() {
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(crate::serve::serve(
-        listener,
-        app(test_state()),
-        crate::config::ConnectionLimits::default(),
-        async {
-            let _ = stop_rx.await;
-        },
-    ));
+    let (addr, stop_tx, server) = spawn_server().await;
     let check = |path: &'static str| {
         let url = format!("http://{addr}{path}");
         tokio::task::spawn_blocking(move || crate::health_check::check(&url, std::time::Duration::from_secs(5)))

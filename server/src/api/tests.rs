@@ -1510,8 +1510,13 @@ async fn http(addr: std::net::SocketAddr, request: String) -> (u16, String, Vec<
     (status, head, buf[split..].to_vec())
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn serves_over_a_real_listener_and_shuts_down() {
+/// The test app served over a real listener on 127.0.0.1:0 with the default connection limits: its address, the
+/// sender that shuts it down, and the server task.
+pub(super) async fn spawn_server() -> (
+    std::net::SocketAddr,
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<std::io::Result<()>>,
+) {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
@@ -1523,6 +1528,12 @@ async fn serves_over_a_real_listener_and_shuts_down() {
             let _ = stop_rx.await;
         },
     ));
+    (addr, stop_tx, server)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn serves_over_a_real_listener_and_shuts_down() {
+    let (addr, stop_tx, server) = spawn_server().await;
 
     let (status, _, body) = http(
         addr,
