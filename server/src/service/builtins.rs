@@ -7,8 +7,7 @@ use spectravol_shared::presets::Builtin;
 use spectravol_shared::render::background::BackgroundPattern as SharedPattern;
 
 use crate::api::types::{
-    Background, BackgroundPattern, CameraSpec, MaterialPoint, MaterialRef, MaterialsSpec, OrbitCamera, TfPoint,
-    TransferFunctionSpec,
+    Background, BackgroundPattern, CameraSpec, MaterialPoint, MaterialRef, MaterialsSpec, OrbitCamera,
 };
 use crate::formats::datadir::DataDir;
 use crate::formats::ReadLimits;
@@ -46,17 +45,7 @@ fn generate(preset: Builtin, small: Option<u32>) -> Result<NewDataset, String> {
     }
     .map_err(|e| e.to_string())?;
     let tf = preset.transfer_function(&volume);
-    let default_transfer_function = TransferFunctionSpec {
-        points: tf
-            .points()
-            .iter()
-            .map(|p| TfPoint {
-                value: p.value as f32,
-                rgb: [p.rgb.r as f32, p.rgb.g as f32, p.rgb.b as f32],
-                alpha: p.alpha as f32,
-            })
-            .collect(),
-    };
+    let default_transfer_function = crate::service::presets::tf_spec(&tf);
     // Library names, so that the defaults work at every band count; the default mode decides refraction.
     let refractive = preset.default_mode() == spectravol_shared::render::RenderMode::SpectralRefractive;
     let default_materials = MaterialsSpec {
