@@ -380,7 +380,8 @@ fn hardware_filtering_meets_the_tolerance_where_it_applies() {
                 variant.label()
             );
             let what = format!("{} {mode:?} hardware filtering", fixture.name());
-            let d = compare(&mut r, &scene, 100 + fi as u64, &what);
+            // Ids key resident volumes: one no other test of this file uses.
+            let d = compare(&mut r, &scene, 800 + fi as u64, &what);
             if let Err(e) = TOLERANCE.check(&d) {
                 failures.push(format!("{what}: {e}"));
             }
