@@ -16,17 +16,31 @@ use super::resources;
 use super::shaders::{self, Binding, FrameParams, ShaderMode, ShaderVariant};
 use super::GpuError;
 
-/// How long one submission of a frame should take: frames are cast in bands of rows sized from the last band's
-/// time, so that a frame nobody waits for stops within about this (after its first band, one workgroup row), while
-/// submissions stay few next to the work.
+/// How long one submission of a frame should take: frames are cast in chunks of rows and columns sized from the
+/// last chunk's time, so that a frame nobody waits for stops within about this (after its first chunk, one
+/// workgroup row of [`FIRST_CHUNK_COLUMNS`] pixels), while submissions stay few next to the work.
 pub const BAND_TARGET: Duration = Duration::from_millis(50);
 
-/// Rows of the next band after `rows` rows took `took`: scaled towards [`BAND_TARGET`] (at most 4x per band), a
-/// multiple of the workgroup size, at least one workgroup row.
-fn next_band_rows(rows: u32, took: Duration) -> u32 {
-    let ratio = BAND_TARGET.as_secs_f64() / took.as_secs_f64().max(1e-6);
-    let rows = (f64::from(rows) * ratio.clamp(0.25, 4.0)).round() as u32;
-    (rows.div_ceil(shaders::WORKGROUP) * shaders::WORKGROUP).max(shaders::WORKGROUP)
+/// Columns of a frame's first chunk: one workgroup row of this many pixels, so that even a frame of minutes per row
+/// stops soon after it is no longer wanted.
+pub const FIRST_CHUNK_COLUMNS: u32 = 8 * shaders::WORKGROUP;
+
+/// The next chunk `(rows, columns)` after one of `rows` x `cols` pixels took `took`, on a frame `width` wide: the
+/// pixel count scaled towards [`BAND_TARGET`] (at most 4x either way), columns growing to the full width before
+/// rows grow, both whole workgroups and at least one.
+fn next_chunk(rows: u32, cols: u32, width: u32, took: Duration) -> (u32, u32) {
+    let w = shaders::WORKGROUP;
+    let ratio = (BAND_TARGET.as_secs_f64() / took.as_secs_f64().max(1e-6)).clamp(0.25, 4.0);
+    let pixels = f64::from(rows) * f64::from(cols) * ratio;
+    let whole = |n: f64| ((n.round() as u32).div_ceil(w) * w).max(w);
+    let full = width.div_ceil(w) * w;
+    let cols = whole(pixels / f64::from(w)).min(full);
+    let rows = if cols >= full {
+        whole(pixels / f64::from(full))
+    } else {
+        w
+    };
+    (rows, cols)
 }
 
 /// Storage buffers that are re-uploaded only when their key changes.
@@ -403,8 +417,8 @@ impl GpuRenderer {
     }
 
     /// Dispatches `variant` with `params` over the resources uploaded for this frame and reads the image back.
-    /// Casts the frame in bands of rows, one submission each, sized to take about [`BAND_TARGET`], asking `stop()`
-    /// between them: a frame nobody waits for stops after at most one band ([`GpuError::Stopped`]).
+    /// Casts the frame in chunks of rows and columns, one submission each, sized to take about [`BAND_TARGET`],
+    /// asking `stop()` between them: a frame nobody waits for stops after at most one chunk ([`GpuError::Stopped`]).
     pub(crate) fn dispatch(
         &mut self,
         dataset_id: u64,
@@ -482,42 +496,53 @@ impl GpuRenderer {
                 entries: &entries,
             })
         })?;
-        let mut band_rows = shaders::WORKGROUP;
+        // Chunks of rows x columns, one submission each, asking `stop()` before each.
+        let (mut band_rows, mut cols) = (shaders::WORKGROUP, FIRST_CHUNK_COLUMNS.min(width));
         let mut row = 0;
         while row < height {
-            let band_started = Instant::now();
-            if stop() {
-                return Err(GpuError::Stopped);
-            }
             let rows = band_rows.min(height - row);
-            let band = FrameParams {
-                row_offset: row,
-                ..*params
-            };
-            let last = row + rows >= height;
-            let submission = ctx.scoped("frame submission", || {
-                // Written before this band's submission, which is waited for before the next write.
-                ctx.queue.write_buffer(params_buf, 0, bytemuck::bytes_of(&band));
-                let mut encoder = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                    label: Some("frame band"),
-                });
-                {
-                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                        label: Some("ray cast"),
-                        timestamp_writes: None,
+            let mut col = 0;
+            while col < width {
+                if stop() {
+                    return Err(GpuError::Stopped);
+                }
+                let chunk_started = Instant::now();
+                let chunk_cols = cols.min(width - col);
+                let chunk = FrameParams {
+                    row_offset: row,
+                    col_offset: col,
+                    ..*params
+                };
+                let last = row + rows >= height && col + chunk_cols >= width;
+                let submission = ctx.scoped("frame submission", || {
+                    // Written before this chunk's submission, which is waited for before the next write.
+                    ctx.queue.write_buffer(params_buf, 0, bytemuck::bytes_of(&chunk));
+                    let mut encoder = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                        label: Some("frame chunk"),
                     });
-                    pass.set_pipeline(pipeline);
-                    pass.set_bind_group(shaders::BIND_GROUP, &bind_group, &[]);
-                    pass.dispatch_workgroups(width.div_ceil(shaders::WORKGROUP), rows.div_ceil(shaders::WORKGROUP), 1);
-                }
-                if last {
-                    output.encode_copy(&mut encoder);
-                }
-                ctx.queue.submit([encoder.finish()])
-            })?;
-            ctx.wait(Some(submission))?;
+                    {
+                        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                            label: Some("ray cast"),
+                            timestamp_writes: None,
+                        });
+                        pass.set_pipeline(pipeline);
+                        pass.set_bind_group(shaders::BIND_GROUP, &bind_group, &[]);
+                        pass.dispatch_workgroups(
+                            chunk_cols.div_ceil(shaders::WORKGROUP),
+                            rows.div_ceil(shaders::WORKGROUP),
+                            1,
+                        );
+                    }
+                    if last {
+                        output.encode_copy(&mut encoder);
+                    }
+                    ctx.queue.submit([encoder.finish()])
+                })?;
+                ctx.wait(Some(submission))?;
+                col += chunk_cols;
+                (band_rows, cols) = next_chunk(rows, chunk_cols, width, chunk_started.elapsed());
+            }
             row += rows;
-            band_rows = next_band_rows(rows, band_started.elapsed());
         }
         let image = output.read(ctx)?;
         self.last_stats = FrameStats {
@@ -533,12 +558,23 @@ mod tests {
     use super::*;
 
     #[test]
-    fn bands_grow_and_shrink_towards_the_target_in_whole_workgroup_rows() {
+    fn chunks_grow_columns_first_and_shrink_towards_the_target_in_whole_workgroups() {
         let w = shaders::WORKGROUP;
-        assert_eq!(next_band_rows(w, Duration::from_millis(1)), 4 * w);
-        assert_eq!(next_band_rows(8 * w, Duration::from_secs(10)), 2 * w);
-        assert_eq!(next_band_rows(w, Duration::from_secs(10)), w);
-        assert_eq!(next_band_rows(16, Duration::from_millis(50)), 16);
-        assert_eq!(next_band_rows(16, Duration::ZERO) % w, 0);
+        let (fast, slow, on_target) = (Duration::from_millis(1), Duration::from_secs(10), BAND_TARGET);
+        // Columns grow 4x up to the full (workgroup-rounded) width; rows stay one workgroup meanwhile.
+        assert_eq!(next_chunk(w, 8 * w, 1000, fast), (w, 32 * w));
+        // Reaching the full width, what is left of the pixel budget goes to rows: 4 x 8 x 512 px over 1000 columns.
+        assert_eq!(next_chunk(w, 64 * w, 1000, fast), (2 * w, 1000_u32.div_ceil(w) * w));
+        // At the full width, rows grow.
+        let full = 1000_u32.div_ceil(w) * w;
+        assert_eq!(next_chunk(w, full, 1000, fast), (4 * w, full));
+        // Slow chunks shrink rows first (at full width), then columns, never below one workgroup.
+        assert_eq!(next_chunk(8 * w, full, 1000, slow), (2 * w, full));
+        assert_eq!(next_chunk(w, full, 1000, slow).0, w);
+        assert!(next_chunk(w, full, 1000, slow).1 < full);
+        assert_eq!(next_chunk(w, w, 1000, slow), (w, w));
+        assert_eq!(next_chunk(2 * w, full, 1000, on_target), (2 * w, full));
+        let (r, c) = next_chunk(16, 24, 1000, Duration::ZERO);
+        assert_eq!((r % w, c % w), (0, 0));
     }
 }

@@ -111,7 +111,8 @@ pub fn frame_params(scene: &Scene) -> FrameParams {
             Gradients::Precomputed(g) => g.unit(),
             Gradients::OnTheFly(_) => 0.0,
         },
-        _pad: [0; 3],
+        col_offset: 0,
+        _pad: [0; 2],
     }
 }
 
@@ -184,7 +185,7 @@ impl GpuRenderer {
         self.render_scene_until(scene, dataset_id, &|| false)
     }
 
-    /// As [`Self::render_scene`], asking `stop()` between bands of rows: `Err(GpuError::Stopped)` once it says
+    /// As [`Self::render_scene`], asking `stop()` between chunks of the frame: `Err(GpuError::Stopped)` once it says
     /// true (a frame nobody waits for any more).
     pub fn render_scene_until(
         &mut self,

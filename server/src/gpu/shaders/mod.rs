@@ -281,14 +281,17 @@ pub struct FrameParams {
     pub km_exact: u32,
     /// Entries per axis of the pre-integrated segment table (segment variants).
     pub seg_entries: u32,
-    /// First image row of this dispatch: frames are cast in bands of rows, so that a frame nobody waits for can
+    /// First image row of this dispatch: frames are cast in chunks of rows (and columns), so that a frame nobody waits for can
     /// stop between bands.
     pub row_offset: u32,
     /// `shared::volume::gradient::GradientVolume::unit`: the gradient (mm^-1) of one stored step (variants with
     /// precomputed gradients; 0 otherwise).
     pub gradient_unit: f32,
+    /// First image column of this dispatch: the first rows are cast in chunks of columns too, so that even a frame
+    /// of minutes per row can stop soon.
+    pub col_offset: u32,
     /// Pads the struct to WGSL's 16-byte multiple.
-    pub _pad: [u32; 3],
+    pub _pad: [u32; 2],
 }
 
 const PARAMS_WGSL: &str = "struct Params {
@@ -325,6 +328,7 @@ const PARAMS_WGSL: &str = "struct Params {
     seg_entries: u32,
     row_offset: u32,
     gradient_unit: f32,
+    col_offset: u32,
 }
 ";
 

@@ -48,8 +48,8 @@ fn background_rgb(origin: vec3<f32>, dir: vec3<f32>) -> vec3<f32> {
 
 @compute @workgroup_size(WORKGROUP_SIZE, WORKGROUP_SIZE, 1)
 fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
-    // The frame is cast in bands of rows (FrameParams::row_offset).
-    let gid = vec2<u32>(invocation.x, invocation.y + P.row_offset);
+    // The frame is cast in chunks of rows and columns (FrameParams::row_offset, col_offset).
+    let gid = vec2<u32>(invocation.x + P.col_offset, invocation.y + P.row_offset);
     if (gid.x >= P.width || gid.y >= P.height) {
         return;
     }

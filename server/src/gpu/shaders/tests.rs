@@ -118,6 +118,7 @@ fn frame_params_layout_matches_wgsl() {
         ("seg_entries", offset_of!(FrameParams, seg_entries)),
         ("row_offset", offset_of!(FrameParams, row_offset)),
         ("gradient_unit", offset_of!(FrameParams, gradient_unit)),
+        ("col_offset", offset_of!(FrameParams, col_offset)),
     ];
     assert_eq!(members.len(), rust.len());
     for (m, (name, off)) in members.iter().zip(rust) {
