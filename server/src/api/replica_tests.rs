@@ -1,7 +1,7 @@
 //! Replicas behind a router: `POST /api/v1/datasets/{id}/render`, `X-Served-By`, and uploads that are durable in a
 //! store directory shared by several servers (and kept across restarts).
 
-use crate::api::tests::{send, spawn_server, Reply};
+use crate::api::tests::{delete, send, spawn_server, Reply};
 use crate::app;
 use crate::service::store_dir::{is_stored_id, random_id};
 use crate::service::testing::*;
@@ -159,13 +159,7 @@ async fn uploads_survive_a_restart_and_eviction() {
     assert_ne!(other, id);
 
     // Delete removes the file; the dataset does not come back after the next restart.
-    let r = send(
-        &second,
-        Request::delete(format!("/api/v1/datasets/{id}"))
-            .body(Body::empty())
-            .unwrap(),
-    )
-    .await;
+    let r = delete(&second, &format!("/api/v1/datasets/{id}")).await;
     assert_eq!(r.status, StatusCode::NO_CONTENT);
     assert!(!dir.join(format!("{id}.svol")).exists());
     drop(second);
@@ -205,13 +199,7 @@ async fn replicas_sharing_a_store_see_each_others_uploads() {
     let list = send(&a, Request::get("/api/v1/datasets").body(Body::empty()).unwrap()).await;
     assert!(list.body.windows(other.len()).any(|w| w == other.as_bytes()));
     // Deleted on b: gone on a as well.
-    let r = send(
-        &b,
-        Request::delete(format!("/api/v1/datasets/{id}"))
-            .body(Body::empty())
-            .unwrap(),
-    )
-    .await;
+    let r = delete(&b, &format!("/api/v1/datasets/{id}")).await;
     assert_eq!(r.status, StatusCode::NO_CONTENT);
     assert_eq!(
         render(&a, &id, json!({"width": 8, "height": 8})).await.status,

@@ -51,6 +51,10 @@ pub(super) async fn get(app: &Router, uri: &str) -> Reply {
     send(app, Request::get(uri).body(Body::empty()).unwrap()).await
 }
 
+pub(super) async fn delete(app: &Router, uri: &str) -> Reply {
+    send(app, Request::delete(uri).body(Body::empty()).unwrap()).await
+}
+
 async fn post_json(app: &Router, uri: &str, body: impl Into<String>) -> Reply {
     let req = Request::post(uri)
         .header(header::CONTENT_TYPE, "application/json")
@@ -144,25 +148,13 @@ async fn upload_render_delete_roundtrip() {
     assert_eq!(r.status, StatusCode::OK);
     assert_eq!(dataset_count(&get(&app, "/api/v1/datasets").await.json()), 2);
 
-    let r = send(
-        &app,
-        Request::delete(format!("/api/v1/datasets/{id}"))
-            .body(Body::empty())
-            .unwrap(),
-    )
-    .await;
+    let r = delete(&app, &format!("/api/v1/datasets/{id}")).await;
     assert_eq!(r.status, StatusCode::NO_CONTENT);
     assert_eq!(
         get(&app, &format!("/api/v1/datasets/{id}")).await.status,
         StatusCode::NOT_FOUND
     );
-    let r = send(
-        &app,
-        Request::delete(format!("/api/v1/datasets/{id}"))
-            .body(Body::empty())
-            .unwrap(),
-    )
-    .await;
+    let r = delete(&app, &format!("/api/v1/datasets/{id}")).await;
     assert_eq!(r.status, StatusCode::NOT_FOUND);
 }
 
@@ -434,11 +426,7 @@ async fn upload_parameter_errors_name_the_parameter() {
 #[tokio::test]
 async fn builtin_cannot_be_deleted() {
     let app = app(test_state());
-    let r = send(
-        &app,
-        Request::delete("/api/v1/datasets/cube").body(Body::empty()).unwrap(),
-    )
-    .await;
+    let r = delete(&app, "/api/v1/datasets/cube").await;
     assert_eq!(r.status, StatusCode::FORBIDDEN);
     assert_eq!(r.error(), ("builtin_dataset".into(), Some("id".into())));
     assert_eq!(get(&app, "/api/v1/datasets/cube").await.status, StatusCode::OK);
@@ -1842,13 +1830,7 @@ async fn deleting_or_evicting_a_dataset_purges_its_frames() {
     post_json(&app, "/api/v1/render", render_body(json!({}))).await; // a frame of the built-in
     assert_eq!(frame_cache_entries(&get(&app, "/health").await.json()), 2);
 
-    let r = send(
-        &app,
-        Request::delete(format!("/api/v1/datasets/{id}"))
-            .body(Body::empty())
-            .unwrap(),
-    )
-    .await;
+    let r = delete(&app, &format!("/api/v1/datasets/{id}")).await;
     assert_eq!(r.status, StatusCode::NO_CONTENT);
     assert_eq!(frame_cache_entries(&get(&app, "/health").await.json()), 1);
     let r = post_with(
@@ -2078,13 +2060,7 @@ async fn deleted_datasets_leave_the_renderers_caches() {
     let id = r.json()["id"].as_str().unwrap().to_string();
     let r = get(&app, &format!("/api/v1/render?dataset={id}&width=8&height=8")).await;
     assert_eq!(r.status, StatusCode::OK);
-    let r = send(
-        &app,
-        Request::delete(format!("/api/v1/datasets/{id}"))
-            .body(Body::empty())
-            .unwrap(),
-    )
-    .await;
+    let r = delete(&app, &format!("/api/v1/datasets/{id}")).await;
     assert_eq!(r.status, StatusCode::NO_CONTENT);
     let t0 = std::time::Instant::now();
     while !forgotten.lock().unwrap().contains(&id) {

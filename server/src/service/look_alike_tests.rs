@@ -35,6 +35,14 @@ use crate::service::scene::SceneFactory;
 /// the colour. The cube's p99 is its edges against the squares. The bound is the largest mean (4.3) with a margin.
 pub const LOOK_ALIKE_MEAN: f64 = 5.0;
 
+/// Voxel `v`'s centre in [-1/2, 1/2]^3 and its radius in the head-shaped ellipsoid of both synthetic scans (1 on its
+/// surface).
+fn head_radius(dims: [u32; 3], v: [u32; 3]) -> ([f32; 3], f32) {
+    let p = [0, 1, 2].map(|a| (v[a] as f32 + 0.5) / dims[a] as f32 - 0.5);
+    let r = ((p[0] / 0.42).powi(2) + (p[1] / 0.38).powi(2) + (p[2] / 0.45).powi(2)).sqrt();
+    (p, r)
+}
+
 /// A 48x48x40 CT-like volume in Hounsfield units, uploaded as raw little-endian i16 with `units=HU`: air, a head
 /// of fat-covered soft tissue with a skull and a contrast-filled vessel, and a little deterministic noise.
 pub fn synthetic_ct() -> NewDataset {
@@ -44,12 +52,7 @@ pub fn synthetic_ct() -> NewDataset {
     for z in 0..dims[2] {
         for y in 0..dims[1] {
             for x in 0..dims[0] {
-                let p = [
-                    (x as f32 + 0.5) / dims[0] as f32 - 0.5,
-                    (y as f32 + 0.5) / dims[1] as f32 - 0.5,
-                    (z as f32 + 0.5) / dims[2] as f32 - 0.5,
-                ];
-                let r = ((p[0] / 0.42).powi(2) + (p[1] / 0.38).powi(2) + (p[2] / 0.45).powi(2)).sqrt();
+                let (p, r) = head_radius(dims, [x, y, z]);
                 let mut hu = if r > 1.0 {
                     -1000.0
                 } else if r > 0.93 {
@@ -174,12 +177,7 @@ pub fn synthetic_mri() -> NewDataset {
     for z in 0..dims[2] {
         for y in 0..dims[1] {
             for x in 0..dims[0] {
-                let p = [
-                    (x as f32 + 0.5) / dims[0] as f32 - 0.5,
-                    (y as f32 + 0.5) / dims[1] as f32 - 0.5,
-                    (z as f32 + 0.5) / dims[2] as f32 - 0.5,
-                ];
-                let r = ((p[0] / 0.42).powi(2) + (p[1] / 0.38).powi(2) + (p[2] / 0.45).powi(2)).sqrt();
+                let (_, r) = head_radius(dims, [x, y, z]);
                 let v: f32 = match r {
                     r if r > 1.0 => 10.0,
                     r if r > 0.92 => 800.0,
