@@ -120,6 +120,31 @@ impl Builtin {
         }
     }
 
+    /// The isosurfaces the `isosurface` and `mixed` styles show by default (values in data units, colours linear
+    /// sRGB, materials from the library for the KM modes).
+    pub fn isosurfaces(self, volume: &Volume) -> Vec<crate::render::surface::Isosurface> {
+        use crate::render::surface::Isosurface;
+        let d = |v: f64| volume.to_data_units(v);
+        let with = |mut iso: Isosurface, name: &str| {
+            iso.material = Some(material(name));
+            iso
+        };
+        match self {
+            Builtin::Cube => vec![Isosurface::coloured(d(0.5), [0.2, 0.35, 0.9], 1.0)],
+            Builtin::RefractiveCube => vec![Isosurface::coloured(d(0.5), [0.85, 0.85, 0.9], 0.6)],
+            // Every value below the skull's is crossed at its outer face too, so the skull comes first and lets
+            // the inner structures (ventricles and tumours, around brain at 0.2) show through.
+            Builtin::Head => vec![
+                with(Isosurface::coloured(d(0.6), [1.0, 0.95, 0.85], 0.35), "bone"),
+                with(Isosurface::coloured(d(0.25), [0.8, 0.35, 0.3], 0.9), "soft-tissue"),
+            ],
+            Builtin::Convection => vec![
+                Isosurface::coloured(d(0.75), [0.9, 0.3, 0.1], 1.0),
+                Isosurface::coloured(d(0.3), [0.2, 0.4, 0.9], 0.5),
+            ],
+        }
+    }
+
     /// Orbit parameters (azimuth, elevation in degrees, distance in multiples of the volume's largest extent).
     pub fn default_orbit(self) -> (f32, f32, f32) {
         match self {

@@ -77,6 +77,14 @@ fn preintegrated_segments_at_least_halve_the_spectral_error() {
         b.background = Arc::new(BackgroundImage::from_pattern(preset.background()));
         b.step = step;
         b.km_sampling = sampling;
+        // Matte light: the claim is about sampling the materials; a highlight follows the gradients, which both
+        // samplings read at the same points, and at step 1 it adds the same error to both.
+        b.shading = Some(spectravol_shared::render::shading::Shading {
+            ambient: 0.3,
+            diffuse: 0.7,
+            specular: 0.0,
+            ..Default::default()
+        });
         render(&b.build(&classification).expect("refractive cube scene"))
     };
     let fine = frame(1.0 / 32.0, KmSampling::Point);

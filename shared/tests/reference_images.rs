@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use spectravol_shared::metric::assert_matches_reference;
 use spectravol_shared::render::fixtures::Fixture;
+use spectravol_shared::render::surface::RenderStyle;
 use spectravol_shared::render::{render, RenderMode};
 
 fn reference(name: &str) -> PathBuf {
@@ -35,5 +36,40 @@ fn refractive_glass_sphere() {
         Fixture::GlassSphere,
         RenderMode::SpectralRefractive,
         "refractive-glass-sphere",
+    );
+}
+
+/// The head in a surface style (the paper's Fig. 1 b-d), with shadows from a light above and left of the viewer.
+fn check_styled(mode: RenderMode, style: RenderStyle, shadows: bool, name: &str) {
+    let fixture = Fixture::Head;
+    let mut b = fixture.styled_builder(48, 64, style, shadows);
+    b.step = 0.5;
+    let classification = fixture.classification(mode, &b.volume, 31);
+    let frame = render(&b.build(&classification).expect("styled fixture scene"));
+    assert_matches_reference(&reference(name), &frame.srgb8);
+}
+
+#[test]
+fn rgba_head_isosurfaces_with_shadows() {
+    check_styled(
+        RenderMode::Rgba,
+        RenderStyle::Isosurface,
+        true,
+        "rgba-head-isosurface-shadows",
+    );
+}
+
+#[test]
+fn spectral_head_mixed() {
+    check_styled(RenderMode::Spectral, RenderStyle::Mixed, false, "spectral-head-mixed");
+}
+
+#[test]
+fn spectral_head_isosurfaces_with_shadows() {
+    check_styled(
+        RenderMode::Spectral,
+        RenderStyle::Isosurface,
+        true,
+        "spectral-head-isosurface-shadows",
     );
 }

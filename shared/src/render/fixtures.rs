@@ -12,6 +12,8 @@ use glam::Vec3;
 
 use super::background::{BackgroundImage, BackgroundPattern};
 use super::scene::{Classification, Gradients, RenderMode, Scene, SceneBuilder, SceneError};
+use super::shading::LightDirection;
+use super::surface::{Isosurface, RenderStyle};
 use crate::camera::{Camera, Projection};
 use crate::color::Rgb;
 use crate::material::by_name;
@@ -141,6 +143,31 @@ impl Fixture {
                 }
             }
         }
+    }
+
+    /// The isosurfaces of the `isosurface` and `mixed` styles.
+    pub fn isosurfaces(self, volume: &Volume) -> Vec<Isosurface> {
+        match self.preset() {
+            Some(p) => p.isosurfaces(volume),
+            None => vec![Isosurface::coloured(volume.to_data_units(0.4), [0.8, 0.8, 0.9], 0.6)],
+        }
+    }
+
+    /// [`Fixture::builder`] in `style` with the fixture's isosurfaces (and shadows on request, from a light above
+    /// and to the left of the viewer so that they show).
+    pub fn styled_builder(self, n: u32, size: u32, style: RenderStyle, shadows: bool) -> SceneBuilder {
+        let mut b = self.builder(n, size);
+        b.style = style;
+        if style.has_surfaces() {
+            b.isosurfaces = self.isosurfaces(&b.volume);
+        }
+        if let Some(sh) = &mut b.shading {
+            sh.shadows = shadows;
+            if shadows {
+                sh.light = LightDirection::View(Vec3::new(-0.5, 0.6, 0.65));
+            }
+        }
+        b
     }
 
     /// A builder for this fixture at `n`^3 voxels and `size` x `size` pixels with the fixture's camera and

@@ -57,6 +57,7 @@ mod rgba;
 pub mod scene;
 pub mod shading;
 mod spectral;
+pub mod surface;
 
 pub use frame::Frame;
 pub use scene::{
@@ -184,6 +185,29 @@ mod tests {
                 let (a, f) = (render(&skipped), render(&full));
                 let d = diff_images(&a.srgb8, &f.srgb8).unwrap();
                 assert!(d.max < 0.5, "{fixture:?} {mode:?}: {d:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn empty_space_skipping_changes_nothing_for_surfaces() {
+        use super::surface::RenderStyle;
+        // The cube's plateau sits right at its iso value, so every brick holds a crossing; the sphere and head skip.
+        for fixture in [Fixture::Head, Fixture::GlassSphere] {
+            for mode in [RenderMode::Rgba, RenderMode::Spectral] {
+                for style in [RenderStyle::Isosurface, RenderStyle::Mixed] {
+                    let mut b = fixture.styled_builder(40, 32, style, true);
+                    let c = fixture.classification(mode, &b.volume, 8);
+                    let skipped = b.clone().build(&c).unwrap();
+                    assert!(
+                        skipped.empty_space.empty_fraction() > 0.1,
+                        "{fixture:?} {mode:?} {style:?} skips nothing"
+                    );
+                    b.empty_space_skipping = false;
+                    let full = b.build(&c).unwrap();
+                    let d = diff_images(&render(&skipped).srgb8, &render(&full).srgb8).unwrap();
+                    assert!(d.max < 0.5, "{fixture:?} {mode:?} {style:?}: {d:?}");
+                }
             }
         }
     }

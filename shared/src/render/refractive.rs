@@ -20,7 +20,7 @@
 use glam::Vec3;
 
 use super::scene::{RefractiveTables, Scene, PARTIAL_SEGMENT_TOLERANCE};
-use super::shading::shading_factor;
+use super::shading::{lit_reflectance, Lit};
 use super::spectral::{partial_layer, Stack};
 use crate::camera::Ray;
 use crate::color::Rgb;
@@ -389,9 +389,20 @@ fn finish_step<const N: usize>(
     } else {
         partial_layer(&tables.spectral, v, len, lo, hi, r_l, t_l);
     }
-    if let Some(sh) = scene.shading {
-        let f = shading_factor(scene.gradient(p), path.leg.dir, scene.volume.min_spacing(), sh);
-        r_l[lo..hi].iter_mut().for_each(|r| *r *= f);
+    if let Some(sh) = &scene.shading {
+        // The light travels along the path: a headlight for every leg.
+        let lit = Lit::at(
+            scene.gradient(p),
+            path.leg.dir,
+            None,
+            scene.volume.min_spacing(),
+            sh,
+            false,
+        );
+        let light = &tables.spectral.light;
+        for b in lo..hi {
+            r_l[b] = lit_reflectance(&lit, r_l[b], t_l[b], light[b], 1.0);
+        }
     }
     path.stack.add_layer(lo, hi, r_l, t_l);
     path.leg.along += 1;
@@ -502,8 +513,9 @@ fn march_packet<const N: usize>(
                 continue;
             }
             pk.n_prev[b] = n_cur[b];
-            if let Some(sh) = scene.shading {
-                r_l[b] *= shading_factor(gradient, leg.dir, volume.min_spacing(), sh);
+            if let Some(sh) = &scene.shading {
+                let lit = Lit::at(gradient, leg.dir, None, volume.min_spacing(), sh, false);
+                r_l[b] = lit_reflectance(&lit, r_l[b], t_l[b], tables.spectral.light[b], 1.0);
             }
             pk.stack.add_layer(b, b + 1, &r_l, &t_l);
             leg.along += 1;

@@ -5,14 +5,48 @@ use glam::Vec3;
 use super::empty_space::RaySkipper;
 use super::field::Field;
 use super::scene::{RgbaTables, Scene};
-use super::shading::shading_factor;
+use super::shading::Lit;
+use super::surface::{first_crossing, march_shadow, Occlusion, RenderStyle, MAX_SURFACE_HITS, SHADOW_OPAQUE};
 use super::RGBA_OPAQUE_ALPHA;
 use crate::camera::Ray;
 use crate::color::Rgb;
 use crate::volume::intersect_box;
 
 pub(super) fn trace(scene: &Scene, tables: &RgbaTables, ray: Ray) -> Rgb {
-    with_field!(scene, field => trace_in(scene, tables, ray, field))
+    match scene.style {
+        RenderStyle::Volume => with_field!(scene, field => trace_in(scene, tables, ray, field)),
+        RenderStyle::Isosurface | RenderStyle::Mixed => {
+            with_field!(scene, field => trace_surfaces_in(scene, tables, ray, field))
+        }
+    }
+}
+
+/// The lit colour of a sample (premultiplied `colour`, opacity `alpha`) under `lit`, whose light reaches it with
+/// fraction `shadow`: `f_c c + spec_c alpha` per channel (`render::shading`).
+#[inline(always)]
+fn lit_colour(scene: &Scene, lit: &Lit, colour: Vec3, alpha: f32, shadow: f32) -> Vec3 {
+    let e = scene.shading.map_or([1.0; 3], |s| s.light_colour);
+    Vec3::new(
+        lit.factor(e[0], shadow) * colour.x + lit.highlight(e[0], shadow) * alpha,
+        lit.factor(e[1], shadow) * colour.y + lit.highlight(e[1], shadow) * alpha,
+        lit.factor(e[2], shadow) * colour.z + lit.highlight(e[2], shadow) * alpha,
+    )
+}
+
+/// The lighting of a volume sample at texture point `p` (unlit without shading).
+#[inline(always)]
+fn volume_lit(scene: &Scene, field: &impl Field, p: Vec3, dir: Vec3) -> Lit {
+    match &scene.shading {
+        Some(sh) => Lit::at(
+            field.gradient(p),
+            dir,
+            scene.light_dir,
+            scene.volume.min_spacing(),
+            sh,
+            false,
+        ),
+        None => Lit::UNLIT,
+    }
 }
 
 fn trace_in(scene: &Scene, tables: &RgbaTables, ray: Ray, field: impl Field) -> Rgb {
@@ -48,15 +82,9 @@ fn trace_in(scene: &Scene, tables: &RgbaTables, ray: Ray, field: impl Field) -> 
                 partial_segment(&mut seg, len / dt);
             }
             if seg[3] > 0.0 || seg[0] > 0.0 || seg[1] > 0.0 || seg[2] > 0.0 {
-                let f = match scene.shading {
-                    Some(sh) => {
-                        let g = field.gradient(a + b * (t_front + 0.5 * len));
-                        shading_factor(g, ray.dir, volume.min_spacing(), sh)
-                    }
-                    None => 1.0,
-                };
+                let lit = volume_lit(scene, &field, a + b * (t_front + 0.5 * len), ray.dir);
                 let weight = 1.0 - alpha;
-                colour += weight * f * Vec3::new(seg[0], seg[1], seg[2]);
+                colour += weight * lit_colour(scene, &lit, Vec3::new(seg[0], seg[1], seg[2]), seg[3], 1.0);
                 alpha += weight * seg[3];
                 if alpha >= RGBA_OPAQUE_ALPHA {
                     break;
@@ -67,6 +95,144 @@ fn trace_in(scene: &Scene, tables: &RgbaTables, ray: Ray, field: impl Field) -> 
         }
     }
     background_behind(scene, tables, ray, colour, alpha)
+}
+
+/// The isosurface and mixed styles (`render::surface`): segments as in [`trace_in`], each searched for the first
+/// crossing of a surface; in `mixed` the volume is composited up to each crossing and after it.
+fn trace_surfaces_in(scene: &Scene, tables: &RgbaTables, ray: Ray, field: impl Field) -> Rgb {
+    let volume = &scene.volume;
+    let surfaces = &*scene.surfaces;
+    let mixed = scene.style == RenderStyle::Mixed;
+    let mut colour = Vec3::ZERO;
+    let mut alpha = 0.0f32;
+    'march: {
+        let Some((t0, t1)) = intersect_box(&ray, volume.bounds()) else {
+            break 'march;
+        };
+        let dt = scene.step_mm;
+        let segments = scene.segments(t0, t1);
+        let last_len = scene.last_segment_mm(t0, t1, segments);
+        let a = volume.world_to_texture(ray.origin);
+        let b = volume.world_to_texture(ray.origin + ray.dir) - a;
+        let table = &tables.preintegration;
+        let mut hits = 0u32;
+        let mut i = 0u32;
+        let mut s_front = field.value(a + b * t0);
+        let mut skipper = RaySkipper::new(&scene.empty_space, a, b);
+        while i < segments {
+            let t_front = t0 + i as f32 * dt;
+            if let Some(exit) = skipper.empty_until(t_front) {
+                let next = (((exit - t0) / dt).floor().max(0.0) as u32).min(segments);
+                if next > i {
+                    i = next;
+                    s_front = field.value(a + b * (t0 + i as f32 * dt));
+                    continue;
+                }
+            }
+            let len = if i + 1 == segments { last_len } else { dt };
+            let t_back = t_front + len;
+            let s_back = field.value(a + b * t_back);
+            // The piece of the segment not yet composited: from (t_lo, s_lo) to the next crossing or the back end.
+            let (mut t_lo, mut s_lo) = (t_front, s_front);
+            loop {
+                let crossing = if hits < MAX_SURFACE_HITS {
+                    first_crossing(&field, a, b, &surfaces.values, (t_lo, s_lo), (t_back, s_back))
+                } else {
+                    None
+                };
+                let (t_hi, s_hi) = match crossing {
+                    Some((t, k)) => (t, surfaces.values[k]),
+                    None => (t_back, s_back),
+                };
+                if mixed && t_hi > t_lo {
+                    let mut seg = table.lookup(s_lo, s_hi);
+                    let piece = t_hi - t_lo;
+                    if piece != dt {
+                        partial_segment(&mut seg, piece / dt);
+                    }
+                    if seg[3] > 0.0 || seg[0] > 0.0 || seg[1] > 0.0 || seg[2] > 0.0 {
+                        let lit = volume_lit(scene, &field, a + b * (t_lo + 0.5 * piece), ray.dir);
+                        let weight = 1.0 - alpha;
+                        colour += weight * lit_colour(scene, &lit, Vec3::new(seg[0], seg[1], seg[2]), seg[3], 1.0);
+                        alpha += weight * seg[3];
+                        if alpha >= RGBA_OPAQUE_ALPHA {
+                            break 'march;
+                        }
+                    }
+                }
+                let Some((t_hit, k)) = crossing else {
+                    break;
+                };
+                hits += 1;
+                let p = a + b * t_hit;
+                let surface_alpha = surfaces.opacity[k];
+                let c = Vec3::from_array(surfaces.colour[k]) * surface_alpha;
+                let lit = match &scene.shading {
+                    Some(sh) => Lit::at(
+                        field.gradient(p),
+                        ray.dir,
+                        scene.light_dir,
+                        volume.min_spacing(),
+                        sh,
+                        true,
+                    ),
+                    None => Lit::UNLIT,
+                };
+                let shadow = match &scene.shading {
+                    Some(sh) if sh.shadows => {
+                        let l = scene.light_dir.unwrap_or(-ray.dir);
+                        let mut light = ShadowRgba { tables, passed: 1.0 };
+                        march_shadow(
+                            scene,
+                            &field,
+                            surfaces,
+                            mixed,
+                            ray.origin + ray.dir * t_hit,
+                            l,
+                            &mut light,
+                        );
+                        light.passed
+                    }
+                    _ => 1.0,
+                };
+                let weight = 1.0 - alpha;
+                colour += weight * lit_colour(scene, &lit, c, surface_alpha, shadow);
+                alpha += weight * surface_alpha;
+                if alpha >= RGBA_OPAQUE_ALPHA {
+                    break 'march;
+                }
+                (t_lo, s_lo) = (t_hit, surfaces.values[k]);
+            }
+            s_front = s_back;
+            i += 1;
+        }
+    }
+    background_behind(scene, tables, ray, colour, alpha)
+}
+
+/// A shadow ray's light in RGBA mode: one fraction for all channels (opacity is one number).
+struct ShadowRgba<'a> {
+    tables: &'a RgbaTables,
+    passed: f32,
+}
+
+impl Occlusion for ShadowRgba<'_> {
+    #[inline]
+    fn volume(&mut self, s_front: f32, s_back: f32, fraction: f32) {
+        let mut seg = self.tables.preintegration.lookup(s_front, s_back);
+        if fraction != 1.0 {
+            partial_segment(&mut seg, fraction);
+        }
+        self.passed *= 1.0 - seg[3].clamp(0.0, 1.0);
+    }
+    #[inline]
+    fn surface(&mut self, opacity: f32) {
+        self.passed *= 1.0 - opacity;
+    }
+    #[inline]
+    fn is_dark(&self) -> bool {
+        self.passed <= SHADOW_OPAQUE
+    }
 }
 
 /// A ray's composited `colour` and `alpha` over the background it sees.

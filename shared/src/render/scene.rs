@@ -8,7 +8,8 @@ use glam::Vec3;
 
 use super::background::{BackgroundImage, BackgroundPlane, SpectralBackground};
 use super::empty_space::{entry_span, EmptySpaceGrid};
-use super::shading::Shading;
+use super::shading::{Shading, ShadingError};
+use super::surface::{Isosurface, RenderStyle, Surfaces, MAX_ISOSURFACES};
 use crate::camera::Camera;
 use crate::color::Rgb;
 use crate::material::map::MaterialMap;
@@ -90,6 +91,9 @@ pub struct SpectralTables {
     pub background: Arc<SpectralBackground>,
     /// Per band: linear sRGB of a unit reflectance in that band under D65 (white -> (1,1,1)).
     pub rgb_weights: Vec<Rgb>,
+    /// Per band: the light's spectrum relative to D65, in [0, 1] (all 1: white light); it scales the direct
+    /// light (`render::shading`).
+    pub light: Vec<f32>,
 }
 
 impl SpectralTables {
@@ -131,6 +135,11 @@ pub struct Scene {
     /// within this distance (mm) of it; see [`SceneBuilder::dispersion_tolerance`].
     pub share_radius_mm: f32,
     pub shading: Option<Shading>,
+    /// Unit world-space direction toward the light for this camera; `None`: the headlight (each ray's own).
+    pub light_dir: Option<Vec3>,
+    pub style: RenderStyle,
+    /// The isosurfaces (empty in the volume style).
+    pub surfaces: Arc<Surfaces>,
     pub gradients: Gradients,
     /// GPU renderers only; see [`Filtering`].
     pub filtering: Filtering,
@@ -152,6 +161,7 @@ impl Scene {
         }
         let mut scene = self.clone();
         scene.background_plane = BackgroundPlane::new(&camera, width, height, self.volume.bounds());
+        scene.light_dir = self.shading.and_then(|s| s.light_direction(&camera));
         scene.camera = camera;
         scene.width = width;
         scene.height = height;
@@ -277,6 +287,12 @@ pub enum SceneError {
     TransferFunction(String),
     #[error("volume: {0}")]
     Volume(String),
+    #[error(transparent)]
+    Shading(#[from] ShadingError),
+    #[error("isosurfaces: {0}")]
+    Isosurfaces(String),
+    #[error("style: {0}")]
+    Style(String),
 }
 
 /// A last segment within this fraction of a step counts as a full step.
@@ -317,6 +333,12 @@ pub struct SceneBuilder {
     pub km_composition: KmComposition,
     /// GPU renderers only: exact (default) or hardware filtering of scalar samples.
     pub filtering: Filtering,
+    pub style: RenderStyle,
+    /// The isosurfaces of the `isosurface` and `mixed` styles (at most [`MAX_ISOSURFACES`]).
+    pub isosurfaces: Vec<Isosurface>,
+    /// KM modes: the light's spectrum per band relative to D65, in [0, 1]; `None`: the light colour's reflectance
+    /// spectrum (all 1 for white).
+    pub light_spectrum: Option<Vec<f32>>,
 }
 
 impl SceneBuilder {
@@ -338,6 +360,9 @@ impl SceneBuilder {
             km_sampling: KmSampling::default(),
             km_composition: KmComposition::default(),
             filtering: Filtering::default(),
+            style: RenderStyle::default(),
+            isosurfaces: Vec::new(),
+            light_spectrum: None,
         }
     }
 
@@ -357,7 +382,15 @@ impl SceneBuilder {
         {
             return Err(SceneError::DispersionTolerance(self.dispersion_tolerance));
         }
+        let shading = self.shading.map(Shading::validated).transpose()?;
         let volume = self.volume;
+        let surfaces = bake_surfaces(&self.isosurfaces, self.style, &volume, classification)?;
+        if shading.is_some_and(|s| s.shadows) && !self.style.has_surfaces() {
+            return Err(SceneError::Style(
+                "shadows need the isosurface or mixed style (shadow rays start at surfaces)".into(),
+            ));
+        }
+        let has_volume = self.style.has_volume();
         let step_mm = self.step * volume.min_spacing();
         let (lo, hi) = volume.bounds();
         let diagonal = (hi - lo).length();
@@ -387,7 +420,7 @@ impl SceneBuilder {
                 let empty = match &min_max {
                     Some(m) => EmptySpaceGrid::classify(m, volume.dims(), |lo, hi| {
                         let (a, b) = entry_span(lo, hi, table.size);
-                        table.is_transparent(a, b)
+                        (!has_volume || table.is_transparent(a, b)) && !surfaces.any_in(lo, hi)
                     }),
                     None => EmptySpaceGrid::none(&volume),
                 };
@@ -432,7 +465,8 @@ impl SceneBuilder {
                         }
                         None => km.is_transparent(a, b),
                     };
-                    layers_clear && ks.is_clear(a, b) && (!refractive || ks.is_air_index(a, b))
+                    let volume_clear = layers_clear && ks.is_clear(a, b) && (!refractive || ks.is_air_index(a, b));
+                    (!has_volume || volume_clear) && !surfaces.any_in(lo, hi)
                 };
                 let empty = match &min_max {
                     Some(m) => EmptySpaceGrid::classify(m, volume.dims(), clear),
@@ -442,6 +476,7 @@ impl SceneBuilder {
                     grid: grid.clone(),
                     background: Arc::new(self.background.to_spectral(grid)),
                     rgb_weights: grid.rgb_weights(),
+                    light: light_spectrum(self.light_spectrum.as_deref(), shading.as_ref(), grid)?,
                     km: Arc::new(km),
                     ks: Arc::new(ks),
                     segments,
@@ -465,7 +500,10 @@ impl SceneBuilder {
             max_steps: self.max_steps,
             max_reflections: self.max_reflections,
             share_radius_mm,
-            shading: self.shading,
+            shading,
+            light_dir: shading.and_then(|s| s.light_direction(&self.camera)),
+            style: self.style,
+            surfaces: Arc::new(surfaces),
             gradients: self.gradients,
             filtering: self.filtering,
             empty_space: Arc::new(empty_space),
@@ -473,4 +511,124 @@ impl SceneBuilder {
             mode,
         })
     }
+}
+
+/// The light's spectrum per band relative to D65: the one given (checked), or the light colour's reflectance
+/// spectrum (exactly 1 in every band for white light).
+fn light_spectrum(
+    given: Option<&[f32]>,
+    shading: Option<&Shading>,
+    grid: &WavelengthGrid,
+) -> Result<Vec<f32>, SceneError> {
+    if let Some(l) = given {
+        if l.len() != grid.len() {
+            return Err(SceneError::Shading(ShadingError::Spectrum(format!(
+                "has {} values but the wavelength grid has {} bands",
+                l.len(),
+                grid.len()
+            ))));
+        }
+        if let Some(bad) = l.iter().find(|v| !(v.is_finite() && (0.0..=1.0).contains(*v))) {
+            return Err(SceneError::Shading(ShadingError::Spectrum(format!(
+                "values must be finite and in 0..=1, got {bad}"
+            ))));
+        }
+        return Ok(l.to_vec());
+    }
+    let colour = shading.map_or([1.0; 3], |s| s.light_colour);
+    if colour == [1.0; 3] {
+        return Ok(vec![1.0; grid.len()]);
+    }
+    Ok(reflectance_of(
+        Rgb::new(colour[0] as f64, colour[1] as f64, colour[2] as f64),
+        grid,
+    ))
+}
+
+/// A bounded reflectance spectrum of a linear sRGB colour on `grid` (Jakob-Hanika, as backgrounds and derived
+/// materials use).
+fn reflectance_of(colour: Rgb, grid: &WavelengthGrid) -> Vec<f32> {
+    use crate::color::rgb_to_spectrum::{JakobHanika, RgbToSpectrum};
+    let spectrum = JakobHanika::new(grid).reflectance(Rgb::new(
+        colour.r.clamp(0.0, 1.0),
+        colour.g.clamp(0.0, 1.0),
+        colour.b.clamp(0.0, 1.0),
+    ));
+    spectrum.values().iter().map(|&v| v.clamp(0.0, 1.0) as f32).collect()
+}
+
+/// Checks the isosurfaces against the style and bakes them for the volume and the classification's mode.
+fn bake_surfaces(
+    isosurfaces: &[Isosurface],
+    style: RenderStyle,
+    volume: &Volume,
+    classification: &Classification,
+) -> Result<Surfaces, SceneError> {
+    if !style.has_surfaces() {
+        return Ok(Surfaces::default());
+    }
+    if isosurfaces.is_empty() {
+        return Err(SceneError::Isosurfaces(format!(
+            "the {} style needs at least one isosurface",
+            if style == RenderStyle::Mixed {
+                "mixed"
+            } else {
+                "isosurface"
+            }
+        )));
+    }
+    if isosurfaces.len() > MAX_ISOSURFACES {
+        return Err(SceneError::Isosurfaces(format!(
+            "at most {MAX_ISOSURFACES}, got {}",
+            isosurfaces.len()
+        )));
+    }
+    let grid = match classification {
+        Classification::Rgba(_) => None,
+        Classification::Spectral { grid, .. } => Some(grid),
+        Classification::Refractive { .. } => {
+            return Err(SceneError::Style(
+                "isosurfaces are rendered in the rgba and spectral modes; spectral_refractive renders the volume style only"
+                    .into(),
+            ))
+        }
+    };
+    let mut out = Surfaces::default();
+    for (i, iso) in isosurfaces.iter().enumerate() {
+        if !iso.value.is_finite() {
+            return Err(SceneError::Isosurfaces(format!("[{i}].value must be finite")));
+        }
+        if !(iso.opacity.is_finite() && (0.0..=1.0).contains(&iso.opacity)) {
+            return Err(SceneError::Isosurfaces(format!(
+                "[{i}].opacity must be finite and in 0..=1, got {}",
+                iso.opacity
+            )));
+        }
+        let c = iso.colour;
+        if ![c.r, c.g, c.b].iter().all(|v| v.is_finite() && (0.0..=1.0).contains(v)) {
+            return Err(SceneError::Isosurfaces(format!(
+                "[{i}].color must be finite and in 0..=1 per channel"
+            )));
+        }
+        out.values.push(volume.to_normalised(iso.value) as f32);
+        out.opacity.push(iso.opacity);
+        out.colour.push([c.r as f32, c.g as f32, c.b as f32]);
+        if let Some(grid) = grid {
+            let r = match &iso.material {
+                Some(m) => {
+                    let samples = m.on_grid(grid);
+                    samples
+                        .k
+                        .values()
+                        .iter()
+                        .zip(samples.s.values())
+                        .map(|(&k, &s)| crate::optics::km::r_infinity(k, s) as f32)
+                        .collect()
+                }
+                None => reflectance_of(c, grid),
+            };
+            out.reflectance.push(r);
+        }
+    }
+    Ok(out)
 }

@@ -1,65 +1,276 @@
-//! Diffuse shading, shared by every mode and by the GPU shaders (which mirror [`shading_factor`] line by line).
+//! Lighting, shared by every mode and style and by the GPU shaders (which mirror [`Lit::at`] line by line).
 //!
-//! A headlight: the light comes from the viewer along the current ray direction. The factor scales what a sample
-//! reflects (premultiplied colour in RGBA mode, the layer reflectance R in the Kubelka-Munk modes; transmittance
-//! is never changed, so R + T <= 1 still holds):
+//! One directional light: the headlight (from the viewer along each ray, the default) or a direction fixed in
+//! view or world space ([`LightDirection`]). A sample's shading scales what it reflects (premultiplied colour in
+//! RGBA mode, the layer reflectance R in the Kubelka-Munk modes) and adds a specular highlight; transmittance is
+//! never changed, and in the KM modes the result is capped at `1 - T`, so `R + T <= 1` still holds:
 //!
 //! ```text
-//! f = 1 + w * (ambient + diffuse * |n . l| - 1),   w = clamp(|g| * min_spacing / SURFACE_GRADIENT, 0, 1)
+//! f_c    = ambient + S_c E_c ((1 - w)(1 - ambient) + w diffuse |n . l|)
+//! spec_c = S_c E_c w specular |n . h|^shininess           h = (l + v) / |l + v|
+//! RGBA:  c' = f_c c + spec_c alpha           KM: R' = min(f_c R + spec_c (1 - T), 1 - T)
 //! ```
 //!
-//! `w` fades shading in with the gradient magnitude `|g|` (normalised value per mm), so homogeneous regions, whose
-//! gradient direction is noise, stay unshaded, and a zero gradient gives exactly f = 1 (no NaN from normalising).
+//! `w = clamp(|g| min_spacing / SURFACE_GRADIENT, 0, 1)` fades shading in with the gradient magnitude `|g|`
+//! (normalised value per mm), so homogeneous regions, whose gradient direction is noise, stay unshaded (`f = 1`
+//! with the white light and no shadow), and a zero gradient gives no NaN. `E_c` is the light's colour per channel
+//! (RGBA) or its spectrum relative to D65 per band (KM), `S_c` the fraction of the light that reaches the sample
+//! past the volume's opacity and surfaces (1 without shadows). Lighting is two-sided (`|n . l|`, `|n . h|`): a
+//! volume's samples have no inside. Isosurfaces are shaded with the same formula and `w = 1`.
 
 use glam::Vec3;
 
+use crate::camera::Camera;
+
 /// Change of normalised value per voxel at which a sample counts as fully a surface (5% of the range per voxel).
 pub const SURFACE_GRADIENT: f32 = 0.05;
+/// Largest accepted shininess (a Phong exponent).
+pub const MAX_SHININESS: f32 = 1000.0;
 
-/// Diffuse shading parameters. `ambient + diffuse <= 1` keeps reflectance from growing.
+/// Where the light comes from: a unit vector pointing toward the light.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum LightDirection {
+    /// From the eye along every ray (a light on the camera): `l = -ray direction`.
+    #[default]
+    Headlight,
+    /// Fixed relative to the camera: x right, y up, z from the scene toward the viewer (`[0, 0, 1]` is a light
+    /// behind the viewer, along the view axis). It turns with the camera.
+    View(Vec3),
+    /// Fixed in the volume's world space (mm axes): it stays put while the camera orbits.
+    World(Vec3),
+}
+
+/// Lighting parameters. `ambient + diffuse + specular <= 1` keeps reflectance from growing under white light.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Shading {
     pub ambient: f32,
     pub diffuse: f32,
+    pub specular: f32,
+    pub shininess: f32,
+    pub light: LightDirection,
+    /// Linear sRGB of the light in RGBA mode (white: `[1, 1, 1]`); the KM modes take its spectrum from
+    /// [`crate::render::scene::SpectralTables::light`].
+    pub light_colour: [f32; 3],
+    /// Cast shadow rays toward the light (see `render::shadow`).
+    pub shadows: bool,
 }
 
 impl Default for Shading {
+    /// VTK's defaults (ambient 0.1, diffuse 0.7, specular 0.2, specular power 10), which users of its ray casters
+    /// know, under a white headlight, without shadows.
     fn default() -> Self {
         Self {
-            ambient: 0.3,
+            ambient: 0.1,
             diffuse: 0.7,
+            specular: 0.2,
+            shininess: 10.0,
+            light: LightDirection::Headlight,
+            light_colour: [1.0; 3],
+            shadows: false,
         }
     }
 }
 
-/// The shading factor for a sample with gradient `gradient` (per mm) on a ray travelling along unit `dir`.
+/// Errors validating [`Shading`]; each names its parameter.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ShadingError {
+    #[error("{0} must be finite and in 0..=1, got {1}")]
+    Coefficient(&'static str, f32),
+    #[error("shininess must be finite and in 0..={MAX_SHININESS}, got {0}")]
+    Shininess(f32),
+    #[error("light.direction must be a finite, non-zero vector, got {0:?}")]
+    Direction([f32; 3]),
+    #[error("light.color must be finite and in 0..=1 per channel, got {0:?}")]
+    Colour([f32; 3]),
+    #[error("light.spectrum {0}")]
+    Spectrum(String),
+}
+
+impl Shading {
+    /// Checks every parameter and normalises the light direction.
+    pub fn validated(mut self) -> Result<Shading, ShadingError> {
+        for (name, v) in [
+            ("ambient", self.ambient),
+            ("diffuse", self.diffuse),
+            ("specular", self.specular),
+        ] {
+            if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
+                return Err(ShadingError::Coefficient(name, v));
+            }
+        }
+        if !(self.shininess.is_finite() && (0.0..=MAX_SHININESS).contains(&self.shininess)) {
+            return Err(ShadingError::Shininess(self.shininess));
+        }
+        self.light = match self.light {
+            LightDirection::Headlight => LightDirection::Headlight,
+            LightDirection::View(d) => LightDirection::View(unit_direction(d)?),
+            LightDirection::World(d) => LightDirection::World(unit_direction(d)?),
+        };
+        if !self
+            .light_colour
+            .iter()
+            .all(|c| c.is_finite() && (0.0..=1.0).contains(c))
+        {
+            return Err(ShadingError::Colour(self.light_colour));
+        }
+        Ok(self)
+    }
+
+    /// The unit world-space direction toward the light seen by `camera`; `None` for the headlight, whose
+    /// direction is each ray's own.
+    pub fn light_direction(&self, camera: &Camera) -> Option<Vec3> {
+        match self.light {
+            LightDirection::Headlight => None,
+            LightDirection::View(d) => {
+                let v = camera.right() * d.x + camera.up() * d.y - camera.forward() * d.z;
+                Some(v.normalize_or(-camera.forward()))
+            }
+            LightDirection::World(d) => Some(d),
+        }
+    }
+}
+
+fn unit_direction(d: Vec3) -> Result<Vec3, ShadingError> {
+    let len = d.length();
+    if d.is_finite() && len.is_finite() && len > 1e-12 {
+        Ok(d / len)
+    } else {
+        Err(ShadingError::Direction(d.to_array()))
+    }
+}
+
+/// The lighting of one sample, before the light's colour and shadow: `f = ambient + E S direct`,
+/// `spec = E S specular`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lit {
+    pub ambient: f32,
+    pub direct: f32,
+    pub specular: f32,
+}
+
+impl Lit {
+    /// No lighting: the sample reflects what it is (`f = 1`, no highlight).
+    pub const UNLIT: Lit = Lit {
+        ambient: 1.0,
+        direct: 0.0,
+        specular: 0.0,
+    };
+
+    /// Lighting of a sample with gradient `gradient` (per mm) on a ray travelling along unit `dir`, lit from unit
+    /// `light` (toward the light; `None`: the headlight, `-dir`). `surface` forces `w = 1` (isosurfaces).
+    #[inline]
+    pub fn at(
+        gradient: Vec3,
+        dir: Vec3,
+        light: Option<Vec3>,
+        min_spacing_mm: f32,
+        shading: &Shading,
+        surface: bool,
+    ) -> Lit {
+        let len = gradient.length();
+        // Zero, NaN and infinite gradients leave the sample unshaded (f = ambient + direct = 1).
+        if !len.is_finite() || len <= 0.0 {
+            return Lit {
+                ambient: shading.ambient,
+                direct: 1.0 - shading.ambient,
+                specular: 0.0,
+            };
+        }
+        let w = if surface {
+            1.0
+        } else {
+            (len * min_spacing_mm / SURFACE_GRADIENT).clamp(0.0, 1.0)
+        };
+        let n = gradient / len;
+        let l = light.unwrap_or(-dir);
+        let cos = n.dot(l).abs().min(1.0);
+        // Half vector between the light and the viewer (-dir); the headlight's is the light itself.
+        let cos_h = match light {
+            None => cos,
+            Some(l) => {
+                let h = l - dir;
+                let hl = h.length();
+                if hl > 1e-6 {
+                    (n.dot(h) / hl).abs().min(1.0)
+                } else {
+                    0.0
+                }
+            }
+        };
+        Lit {
+            ambient: shading.ambient,
+            direct: (1.0 - w) * (1.0 - shading.ambient) + w * shading.diffuse * cos,
+            specular: w * shading.specular * phong(cos_h, shading.shininess),
+        }
+    }
+
+    /// The factor on reflected light of a channel whose light is `e` (colour or spectrum) and reaches the sample
+    /// with fraction `s`.
+    #[inline(always)]
+    pub fn factor(&self, e: f32, s: f32) -> f32 {
+        self.ambient + e * s * self.direct
+    }
+
+    /// The specular highlight of that channel, per unit opacity.
+    #[inline(always)]
+    pub fn highlight(&self, e: f32, s: f32) -> f32 {
+        e * s * self.specular
+    }
+}
+
+/// `x^p` for `x` in [0, 1], 0 at `x = 0` whatever `p` (WGSL's `pow` is undefined there): `exp2(p log2 x)`.
+#[inline(always)]
+pub fn phong(x: f32, p: f32) -> f32 {
+    if x > 0.0 {
+        (p * x.log2()).exp2()
+    } else {
+        0.0
+    }
+}
+
+/// The shading factor with white light and no shadow: `f = ambient + direct` (no highlight).
 #[inline]
 pub fn shading_factor(gradient: Vec3, dir: Vec3, min_spacing_mm: f32, shading: Shading) -> f32 {
-    let len = gradient.length();
-    // Zero, NaN and infinite gradients leave the sample unshaded.
-    if !len.is_finite() || len <= 0.0 || len.is_nan() {
-        return 1.0;
-    }
-    let w = (len * min_spacing_mm / SURFACE_GRADIENT).clamp(0.0, 1.0);
-    let cos = (gradient.dot(dir) / len).abs().min(1.0);
-    1.0 + w * (shading.ambient + shading.diffuse * cos - 1.0)
+    let lit = Lit::at(gradient, dir, None, min_spacing_mm, &shading, false);
+    lit.factor(1.0, 1.0)
+}
+
+/// A KM layer's reflectance `r` (with transmittance `t`) lit by `lit` in a band of light `e` reaching it with
+/// fraction `s`: `min(f r + spec (1 - t), 1 - t)`, never below 0.
+#[inline(always)]
+pub fn lit_reflectance(lit: &Lit, r: f32, t: f32, e: f32, s: f32) -> f32 {
+    let opacity = (1.0 - t).max(0.0);
+    (lit.factor(e, s) * r + lit.highlight(e, s) * opacity)
+        .min(opacity)
+        .max(0.0)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    fn matte() -> Shading {
+        Shading {
+            ambient: 0.3,
+            diffuse: 0.7,
+            specular: 0.0,
+            ..Shading::default()
+        }
+    }
+
     #[test]
     fn zero_and_non_finite_gradients_do_not_shade() {
         let s = Shading::default();
-        assert_eq!(shading_factor(Vec3::ZERO, Vec3::Z, 1.0, s), 1.0);
-        assert_eq!(shading_factor(Vec3::splat(f32::NAN), Vec3::Z, 1.0, s), 1.0);
-        assert_eq!(shading_factor(Vec3::splat(f32::INFINITY), Vec3::Z, 1.0, s), 1.0);
+        for g in [Vec3::ZERO, Vec3::splat(f32::NAN), Vec3::splat(f32::INFINITY)] {
+            let lit = Lit::at(g, Vec3::Z, None, 1.0, &s, false);
+            assert_eq!(lit.factor(1.0, 1.0), 1.0);
+            assert_eq!(lit.highlight(1.0, 1.0), 0.0);
+        }
     }
 
     #[test]
     fn strong_surfaces_get_lambert_shading() {
-        let s = Shading::default();
+        let s = matte();
         let facing = shading_factor(Vec3::new(0.0, 0.0, -10.0), Vec3::Z, 1.0, s);
         assert!((facing - 1.0).abs() < 1e-6);
         let edge_on = shading_factor(Vec3::new(10.0, 0.0, 0.0), Vec3::Z, 1.0, s);
@@ -67,5 +278,98 @@ mod tests {
         // Weak gradients fade towards unshaded.
         let weak = shading_factor(Vec3::new(0.01, 0.0, 0.0), Vec3::Z, 1.0, s);
         assert!(weak > 0.85 && weak < 1.0, "{weak}");
+    }
+
+    #[test]
+    fn the_headlight_highlight_peaks_facing_the_viewer() {
+        let s = Shading::default();
+        let facing = Lit::at(Vec3::new(0.0, 0.0, -10.0), Vec3::Z, None, 1.0, &s, false);
+        assert!((facing.specular - s.specular).abs() < 1e-6);
+        let tilted = Lit::at(Vec3::new(5.0, 0.0, -10.0), Vec3::Z, None, 1.0, &s, false);
+        let cos: f32 = 10.0 / 125f32.sqrt();
+        assert!((tilted.specular - s.specular * cos.powf(s.shininess)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_directional_light_uses_its_own_direction_and_half_vector() {
+        let s = Shading::default();
+        // Light from +x, viewer along -z (ray along +z): the half vector is (1, 0, -1) / sqrt 2.
+        let l = Vec3::X;
+        let lit_x = Lit::at(Vec3::new(10.0, 0.0, 0.0), Vec3::Z, Some(l), 1.0, &s, true);
+        assert!((lit_x.direct - s.diffuse).abs() < 1e-6);
+        let h = Vec3::new(1.0, 0.0, -1.0).normalize();
+        let lit_h = Lit::at(h * 10.0, Vec3::Z, Some(l), 1.0, &s, true);
+        assert!((lit_h.specular - s.specular).abs() < 1e-5, "{lit_h:?}");
+        // A light straight behind the volume, seen against: no half vector, no highlight.
+        let behind = Lit::at(Vec3::Z, Vec3::Z, Some(Vec3::Z), 1.0, &s, true);
+        assert_eq!(behind.specular, 0.0);
+    }
+
+    #[test]
+    fn shadow_and_light_colour_scale_only_the_direct_light() {
+        let s = Shading::default();
+        let lit = Lit::at(Vec3::new(0.0, 0.0, -10.0), Vec3::Z, None, 1.0, &s, false);
+        assert!((lit.factor(1.0, 0.0) - s.ambient).abs() < 1e-6);
+        assert_eq!(lit.highlight(1.0, 0.0), 0.0);
+        assert!((lit.factor(0.5, 1.0) - (s.ambient + 0.5 * s.diffuse)).abs() < 1e-6);
+        // Homogeneous regions (w = 0) in full shadow keep only the ambient part too.
+        let flat = Lit::at(Vec3::new(1e-6, 0.0, 0.0), Vec3::Z, None, 1.0, &s, false);
+        assert!((flat.factor(1.0, 0.0) - s.ambient).abs() < 1e-4);
+        assert!((flat.factor(1.0, 1.0) - 1.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn lit_km_reflectance_never_exceeds_the_layers_opacity() {
+        let s = Shading {
+            ambient: 1.0,
+            diffuse: 1.0,
+            specular: 1.0,
+            ..Shading::default()
+        };
+        let lit = Lit::at(Vec3::new(0.0, 0.0, -10.0), Vec3::Z, None, 1.0, &s, true);
+        for (r, t) in [(0.0, 1.0), (0.5, 0.5), (0.999, 0.0), (0.0, 0.0), (1.0, 0.0)] {
+            let lr = lit_reflectance(&lit, r, t, 1.0, 1.0);
+            assert!(lr >= 0.0 && lr + t <= 1.0 + 1e-6, "{r} {t}: {lr}");
+        }
+        // A clear layer stays clear whatever the light.
+        assert_eq!(lit_reflectance(&lit, 0.0, 1.0, 1.0, 1.0), 0.0);
+        // Default coefficients sum to 1: a facing white scatterer keeps its reflectance.
+        let d = Shading::default();
+        let lit = Lit::at(Vec3::new(0.0, 0.0, -10.0), Vec3::Z, None, 1.0, &d, true);
+        assert!((lit_reflectance(&lit, 0.6, 0.4, 1.0, 1.0) - 0.6).abs() < 1e-6);
+    }
+
+    #[test]
+    fn phong_is_zero_at_zero_and_one_at_one() {
+        assert_eq!(phong(0.0, 0.0), 0.0);
+        assert_eq!(phong(0.0, 10.0), 0.0);
+        assert_eq!(phong(1.0, 1000.0), 1.0);
+        assert!((phong(0.5, 2.0) - 0.25).abs() < 1e-6);
+    }
+
+    #[test]
+    fn validation_names_the_parameter_and_normalises_the_direction() {
+        let bad = Shading {
+            specular: f32::NAN,
+            ..Shading::default()
+        };
+        assert!(matches!(bad.validated(), Err(ShadingError::Coefficient("specular", _))));
+        let s = Shading {
+            light: LightDirection::World(Vec3::new(0.0, 3.0, 4.0)),
+            ..Shading::default()
+        }
+        .validated()
+        .unwrap();
+        assert_eq!(s.light, LightDirection::World(Vec3::new(0.0, 0.6, 0.8)));
+        let zero = Shading {
+            light: LightDirection::View(Vec3::ZERO),
+            ..Shading::default()
+        };
+        assert!(matches!(zero.validated(), Err(ShadingError::Direction(_))));
+        let shiny = Shading {
+            shininess: 1e9,
+            ..Shading::default()
+        };
+        assert!(matches!(shiny.validated(), Err(ShadingError::Shininess(_))));
     }
 }

@@ -7,7 +7,8 @@
 use super::empty_space::RaySkipper;
 use super::field::Field;
 use super::scene::{KmSampling, Scene, SpectralTables};
-use super::shading::shading_factor;
+use super::shading::{lit_reflectance, Lit};
+use super::surface::{first_crossing, march_shadow, Occlusion, RenderStyle, MAX_SURFACE_HITS, SHADOW_OPAQUE};
 use super::KM_TERMINATION_INFLUENCE;
 use crate::camera::Ray;
 use crate::color::Rgb;
@@ -102,7 +103,30 @@ pub(super) fn partial_layer<const N: usize>(
 }
 
 pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray) -> Rgb {
-    with_field!(scene, field => trace_in::<N>(scene, tables, ray, field))
+    match scene.style {
+        RenderStyle::Volume => with_field!(scene, field => trace_in::<N>(scene, tables, ray, field)),
+        RenderStyle::Isosurface | RenderStyle::Mixed => {
+            with_field!(scene, field => trace_surfaces_in::<N>(scene, tables, ray, field))
+        }
+    }
+}
+
+/// Lights a layer (`r_l` seen from the front, `rb_l` from behind, transmittance `t_l`) in every band under `lit`,
+/// with the light's spectrum and the fraction `shadow` of it that reaches the layer (`render::shading`).
+#[inline(always)]
+fn light_layer<const N: usize>(
+    tables: &SpectralTables,
+    lit: &Lit,
+    shadow: Option<&[f32; N]>,
+    r_l: &mut [f32; N],
+    rb_l: &mut [f32; N],
+    t_l: &[f32; N],
+) {
+    for b in 0..tables.km.bands {
+        let s = shadow.map_or(1.0, |s| s[b]);
+        r_l[b] = lit_reflectance(lit, r_l[b], t_l[b], tables.light[b], s);
+        rb_l[b] = lit_reflectance(lit, rb_l[b], t_l[b], tables.light[b], s);
+    }
 }
 
 fn trace_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, field: impl Field) -> Rgb {
@@ -183,11 +207,10 @@ fn trace_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, fi
                 }
                 None => {}
             }
-            if let Some(sh) = scene.shading {
+            if let Some(sh) = &scene.shading {
                 let g = g_mid.unwrap_or_else(|| field.gradient(mid));
-                let f = shading_factor(g, ray.dir, volume.min_spacing(), sh);
-                r_l[..bands].iter_mut().for_each(|r| *r *= f);
-                rb_l[..bands].iter_mut().for_each(|r| *r *= f);
+                let lit = Lit::at(g, ray.dir, scene.light_dir, volume.min_spacing(), sh, false);
+                light_layer(tables, &lit, None, &mut r_l, &mut rb_l, &t_l);
             }
             stack.add_segment(0, bands, &r_l, &rb_l, &t_l);
             if stack.is_opaque(0, bands) {
@@ -202,4 +225,181 @@ fn trace_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, fi
         None => r_g[..bands].copy_from_slice(&tables.background.mean),
     }
     tables.to_rgb((0..bands).map(|b| stack.over_background(b, r_g[b])))
+}
+
+/// The isosurface and mixed styles in the KM modes (`render::surface`): segments as in [`trace_in`], each searched
+/// for the first crossing of a surface. A surface is a layer reflecting `opacity R` (its material's `R_inf` or its
+/// colour's spectrum) and transmitting `1 - opacity`; in `mixed` the volume before and after it in the segment is
+/// a layer of the piece's midpoint value and true length (a whole segment is looked up as in the volume style).
+fn trace_surfaces_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, field: impl Field) -> Rgb {
+    let volume = &scene.volume;
+    let surfaces = &*scene.surfaces;
+    let mixed = scene.style == RenderStyle::Mixed;
+    let bands = tables.km.bands;
+    let mut stack = Stack::<N>::clear(tables.composition);
+    'march: {
+        let Some((t0, t1)) = intersect_box(&ray, volume.bounds()) else {
+            break 'march;
+        };
+        let dt = scene.step_mm;
+        let segments = scene.segments(t0, t1);
+        let last_len = scene.last_segment_mm(t0, t1, segments);
+        let a = volume.world_to_texture(ray.origin);
+        let b = volume.world_to_texture(ray.origin + ray.dir) - a;
+        let (mut r_l, mut rb_l, mut t_l) = ([0f32; N], [0f32; N], [0f32; N]);
+        let pre = match (&tables.segments, tables.sampling) {
+            (Some(p), KmSampling::Preintegrated) => Some(p),
+            _ => None,
+        };
+        let mut hits = 0u32;
+        let mut i = 0u32;
+        let mut s_front = field.value(a + b * t0);
+        let mut skipper = RaySkipper::new(&scene.empty_space, a, b);
+        while i < segments {
+            let t_front = t0 + i as f32 * dt;
+            if let Some(exit) = skipper.empty_until(t_front) {
+                let next = (((exit - t0) / dt).floor().max(0.0) as u32).min(segments);
+                if next > i {
+                    i = next;
+                    s_front = field.value(a + b * (t0 + i as f32 * dt));
+                    continue;
+                }
+            }
+            let len = if i + 1 == segments { last_len } else { dt };
+            let t_back = t_front + len;
+            let s_back = field.value(a + b * t_back);
+            let (mut t_lo, mut s_lo) = (t_front, s_front);
+            loop {
+                let crossing = if hits < MAX_SURFACE_HITS {
+                    first_crossing(&field, a, b, &surfaces.values, (t_lo, s_lo), (t_back, s_back))
+                } else {
+                    None
+                };
+                let (t_hi, s_hi) = match crossing {
+                    Some((t, k)) => (t, surfaces.values[k]),
+                    None => (t_back, s_back),
+                };
+                if mixed && t_hi > t_lo {
+                    let piece = t_hi - t_lo;
+                    let mid = a + b * (t_lo + 0.5 * piece);
+                    if piece == dt {
+                        match pre {
+                            Some(p) => {
+                                p.lookup_into(s_lo, s_hi, &mut r_l[..bands], &mut rb_l[..bands], &mut t_l[..bands])
+                            }
+                            None => {
+                                tables.km.lookup(field.value(mid), &mut r_l[..bands], &mut t_l[..bands]);
+                                rb_l[..bands].copy_from_slice(&r_l[..bands]);
+                            }
+                        }
+                    } else {
+                        partial_layer(tables, field.value(mid), piece, 0, bands, &mut r_l, &mut t_l);
+                        rb_l[..bands].copy_from_slice(&r_l[..bands]);
+                    }
+                    if let Some(sh) = &scene.shading {
+                        let lit = Lit::at(
+                            field.gradient(mid),
+                            ray.dir,
+                            scene.light_dir,
+                            volume.min_spacing(),
+                            sh,
+                            false,
+                        );
+                        light_layer(tables, &lit, None, &mut r_l, &mut rb_l, &t_l);
+                    }
+                    stack.add_segment(0, bands, &r_l, &rb_l, &t_l);
+                    if stack.is_opaque(0, bands) {
+                        break 'march;
+                    }
+                }
+                let Some((t_hit, k)) = crossing else {
+                    break;
+                };
+                hits += 1;
+                let p = a + b * t_hit;
+                let opacity = surfaces.opacity[k];
+                for band in 0..bands {
+                    r_l[band] = opacity * surfaces.reflectance[k][band];
+                    t_l[band] = 1.0 - opacity;
+                }
+                rb_l[..bands].copy_from_slice(&r_l[..bands]);
+                if let Some(sh) = &scene.shading {
+                    let lit = Lit::at(
+                        field.gradient(p),
+                        ray.dir,
+                        scene.light_dir,
+                        volume.min_spacing(),
+                        sh,
+                        true,
+                    );
+                    let mut shadow = ShadowKm::<N> {
+                        tables,
+                        passed: [1.0; N],
+                        bands,
+                    };
+                    if sh.shadows {
+                        let l = scene.light_dir.unwrap_or(-ray.dir);
+                        march_shadow(
+                            scene,
+                            &field,
+                            surfaces,
+                            mixed,
+                            ray.origin + ray.dir * t_hit,
+                            l,
+                            &mut shadow,
+                        );
+                    }
+                    light_layer(tables, &lit, Some(&shadow.passed), &mut r_l, &mut rb_l, &t_l);
+                }
+                stack.add_segment(0, bands, &r_l, &rb_l, &t_l);
+                if stack.is_opaque(0, bands) {
+                    break 'march;
+                }
+                (t_lo, s_lo) = (t_hit, surfaces.values[k]);
+            }
+            s_front = s_back;
+            i += 1;
+        }
+    }
+    let mut r_g = [0f32; N];
+    match scene.background_plane.hit(ray.origin, ray.dir) {
+        Some((u, v)) => tables.background.sample_into(u, v, &mut r_g[..bands]),
+        None => r_g[..bands].copy_from_slice(&tables.background.mean),
+    }
+    tables.to_rgb((0..bands).map(|b| stack.over_background(b, r_g[b])))
+}
+
+/// A shadow ray's light per band in the KM modes: the light crosses each layer once on its way in, so it keeps `T`
+/// of the layer of each segment's midpoint value (the K/S table at the segment's true length).
+struct ShadowKm<'a, const N: usize> {
+    tables: &'a SpectralTables,
+    passed: [f32; N],
+    bands: usize,
+}
+
+impl<const N: usize> Occlusion for ShadowKm<'_, N> {
+    #[inline]
+    fn volume(&mut self, s_front: f32, s_back: f32, fraction: f32) {
+        let (mut r, mut t) = ([0f32; N], [0f32; N]);
+        let v = 0.5 * (s_front + s_back);
+        if fraction == 1.0 {
+            self.tables.km.lookup(v, &mut r[..self.bands], &mut t[..self.bands]);
+        } else {
+            let len = fraction * self.tables.km.step_mm as f32;
+            partial_layer(self.tables, v, len, 0, self.bands, &mut r, &mut t);
+        }
+        for (p, t) in self.passed[..self.bands].iter_mut().zip(&t) {
+            *p *= t;
+        }
+    }
+    #[inline]
+    fn surface(&mut self, opacity: f32) {
+        for p in &mut self.passed[..self.bands] {
+            *p *= 1.0 - opacity;
+        }
+    }
+    #[inline]
+    fn is_dark(&self) -> bool {
+        self.passed[..self.bands].iter().all(|&p| p <= SHADOW_OPAQUE)
+    }
 }
