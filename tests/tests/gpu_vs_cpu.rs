@@ -70,6 +70,47 @@ fn every_mode_on_every_fixture_matches_the_cpu_reference() {
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
+/// The isosurface and mixed styles (the paper's Fig. 1 b-d), with and without shadows, lit by a view-space light
+/// (and by the headlight), in RGBA and both KM samplings, against the CPU.
+#[test]
+fn surface_styles_and_shadows_match_the_cpu_reference() {
+    use spectravol_shared::render::shading::LightDirection;
+    use spectravol_shared::render::surface::RenderStyle;
+    let Some(mut r) = renderer() else { return };
+    let mut failures = Vec::new();
+    let mut id = 900;
+    for fixture in [Fixture::Head, Fixture::BlueCube] {
+        for style in [RenderStyle::Isosurface, RenderStyle::Mixed] {
+            for shadows in [false, true] {
+                for (mode, sampling) in [
+                    (RenderMode::Rgba, KmSampling::Preintegrated),
+                    (RenderMode::Spectral, KmSampling::Preintegrated),
+                    (RenderMode::Spectral, KmSampling::Point),
+                ] {
+                    let mut b = fixture.styled_builder(N, SIZE, style, shadows);
+                    b.km_sampling = sampling;
+                    if !shadows {
+                        // The headlight, with a coloured light in RGBA.
+                        if let Some(sh) = &mut b.shading {
+                            sh.light = LightDirection::Headlight;
+                            sh.light_colour = [1.0, 0.9, 0.7];
+                        }
+                    }
+                    let c = fixture.classification(mode, &b.volume, BANDS);
+                    let scene = b.build(&c).unwrap_or_else(|e| panic!("{e}"));
+                    let what = format!("{} {mode:?} {sampling:?} {style:?} shadows {shadows}", fixture.name());
+                    let d = compare(&mut r, &scene, id, &what);
+                    id += 1;
+                    if let Err(e) = TOLERANCE.check(&d) {
+                        failures.push(format!("{what}: {e}"));
+                    }
+                }
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
 fn material(name: &str, k: f64, s: f64, n: f64) -> Material {
     Material {
         name: name.into(),

@@ -52,6 +52,7 @@ pub(crate) enum Slot {
     Ior,
     EmptyBricks,
     Ks,
+    Light,
 }
 
 /// What identifies a buffer's content: the address of an `Arc` the cache keeps alive, or a content hash.
@@ -480,6 +481,7 @@ impl GpuRenderer {
                 Binding::EmptyBricks => buf(Slot::EmptyBricks)?,
                 Binding::VolumeSampler => wgpu::BindingResource::Sampler(&self.linear_sampler),
                 Binding::KsTable => buf(Slot::Ks)?,
+                Binding::LightTable => buf(Slot::Light)?,
             };
             entries.push(wgpu::BindGroupEntry {
                 binding: binding.index(),

@@ -5,6 +5,7 @@
 use spectravol_shared::color::Rgb;
 use spectravol_shared::optics::km_table::KsTable;
 use spectravol_shared::render::background::{BackgroundImage, SpectralBackground};
+use spectravol_shared::render::surface::Surfaces;
 use spectravol_shared::transfer::preintegration::PreIntegrationTable;
 use spectravol_shared::volume::gradient::GradientVolume;
 use spectravol_shared::volume::Volume;
@@ -41,6 +42,17 @@ pub fn pack_weights(weights: &[Rgb]) -> Vec<f32> {
     for c in 0..3 {
         let ch: Vec<f32> = weights.iter().map(|w| w.to_array()[c] as f32).collect();
         lanes(&ch, b, 0.0, &mut out);
+    }
+    out
+}
+
+/// The light table of spectral variants: the light's spectrum in band lanes, then each surface's reflectance.
+pub fn pack_light(light: &[f32], surfaces: &Surfaces) -> Vec<f32> {
+    let b = light.len();
+    let mut out = Vec::new();
+    lanes(light, b, 1.0, &mut out);
+    for r in &surfaces.reflectance {
+        lanes(r, b, 0.0, &mut out);
     }
     out
 }

@@ -8,13 +8,16 @@ use std::time::Instant;
 use spectravol_shared::optics::km::KmComposition;
 use spectravol_shared::render::scene::{Gradients, ModeTables, Scene};
 use spectravol_shared::render::shading::SURFACE_GRADIENT;
+use spectravol_shared::render::surface::RenderStyle;
 use spectravol_shared::render::{Filtering, KmSampling, RGBA_OPAQUE_ALPHA};
 use spectravol_shared::volume::gradient::GradientOperator;
 
 use super::readback::GpuImage;
 use super::renderer::{GpuRenderer, Key, Slot};
 use super::resources::{self, content_key};
-use super::shaders::{band_groups, FrameParams, GradientMode, ShaderMode, ShaderVariant, MAX_BANDS};
+use super::shaders::{
+    band_groups, FrameParams, GradientMode, ShaderMode, ShaderStyle, ShaderVariant, MAX_BANDS, MAX_ISOSURFACES,
+};
 use super::GpuError;
 
 /// The shader variant `scene` needs: only what it models (no refraction code where the index is 1 everywhere, no
@@ -48,8 +51,14 @@ pub fn variant_for(scene: &Scene) -> ShaderVariant {
     };
     let es = &scene.empty_space;
     let skipping = es.brick != u32::MAX && es.empty.iter().any(|&e| e != 0);
+    let style = match scene.style {
+        RenderStyle::Volume => ShaderStyle::Volume,
+        RenderStyle::Isosurface => ShaderStyle::Isosurface,
+        RenderStyle::Mixed => ShaderStyle::Mixed,
+    };
     ShaderVariant::new(mode, scene.shading.is_some(), gradients, skipping)
         .with_hardware_filtering(scene.filtering == Filtering::Hardware)
+        .with_style(style, scene.shading.is_some_and(|s| s.shadows))
 }
 
 /// The uniform block of `scene`.
@@ -67,6 +76,7 @@ pub fn frame_params(scene: &Scene) -> FrameParams {
         ),
     };
     let shading = scene.shading.unwrap_or_default();
+    let surfaces = &scene.surfaces;
     FrameParams {
         eye: basis.eye,
         ortho: basis.orthographic,
@@ -112,8 +122,21 @@ pub fn frame_params(scene: &Scene) -> FrameParams {
             Gradients::OnTheFly(_) => 0.0,
         },
         col_offset: 0,
-        _pad: [0; 2],
+        specular: shading.specular,
+        shininess: shading.shininess,
+        light_dir: scene.light_dir.unwrap_or_default().to_array(),
+        headlight: u32::from(scene.light_dir.is_none()),
+        light_colour: shading.light_colour,
+        iso_count: surfaces.len() as u32,
+        iso_values: lanes4(&surfaces.values),
+        iso_opacity: lanes4(&surfaces.opacity),
+        iso_colour: std::array::from_fn(|k| surfaces.colour.get(k).map_or([0.0; 4], |c| [c[0], c[1], c[2], 1.0])),
     }
+}
+
+/// The first four values, zero-padded.
+fn lanes4(v: &[f32]) -> [f32; 4] {
+    std::array::from_fn(|i| v.get(i).copied().unwrap_or(0.0))
 }
 
 /// Checks what the shaders index with, so that a malformed table is an error rather than an out-of-bounds read.
@@ -122,6 +145,13 @@ fn validate(scene: &Scene) -> Result<(), GpuError> {
     let voxels = scene.volume.voxel_count();
     if voxels > u32::MAX as usize {
         return Err(GpuError::TooLarge(format!("{voxels} voxels")));
+    }
+    let surfaces = &scene.surfaces;
+    if surfaces.len() > MAX_ISOSURFACES
+        || surfaces.opacity.len() != surfaces.len()
+        || surfaces.colour.len() != surfaces.len()
+    {
+        return bad(format!("{} isosurfaces", surfaces.len()));
     }
     let es = &scene.empty_space;
     if es.brick != u32::MAX {
@@ -170,6 +200,12 @@ fn validate(scene: &Scene) -> Result<(), GpuError> {
     }
     if km.words_per_entry() != 4 * band_groups(km.bands as u32) as usize {
         return bad("KM table packing".into());
+    }
+    if spectral.light.len() != km.bands
+        || surfaces.reflectance.len() != surfaces.len()
+        || surfaces.reflectance.iter().any(|r| r.len() != km.bands)
+    {
+        return bad("light spectrum or surface reflectances have another band count".into());
     }
     let bg = &spectral.background;
     if bg.bands != km.bands || spectral.rgb_weights.len() != km.bands || bg.mean.len() != km.bands {
@@ -232,6 +268,11 @@ impl GpuRenderer {
             self.upload(Slot::Background, Key::of(&s.background, 1), || {
                 resources::pack_spectral_background(&s.background)
             })?;
+            if variant.uses_light_table() {
+                let light = resources::pack_light(&s.light, &scene.surfaces);
+                let key = content_key(&[b"light", bytemuck::cast_slice(&light)]);
+                self.upload(Slot::Light, Key::content(key), || light)?;
+            }
             let weights = resources::pack_weights(&s.rgb_weights);
             let key = content_key(&[b"weights", bytemuck::cast_slice(&weights)]);
             self.upload(Slot::Weights, Key::content(key), || weights)?;

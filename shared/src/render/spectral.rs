@@ -370,7 +370,7 @@ fn trace_surfaces_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray
 }
 
 /// A shadow ray's light per band in the KM modes: the light crosses each layer once on its way in, so it keeps `T`
-/// of the layer of each segment's midpoint value (the K/S table at the segment's true length).
+/// of the layer of the value halfway between each segment's ends (from K and S, at the segment's true length).
 struct ShadowKm<'a, const N: usize> {
     tables: &'a SpectralTables,
     passed: [f32; N],
@@ -382,12 +382,9 @@ impl<const N: usize> Occlusion for ShadowKm<'_, N> {
     fn volume(&mut self, s_front: f32, s_back: f32, fraction: f32) {
         let (mut r, mut t) = ([0f32; N], [0f32; N]);
         let v = 0.5 * (s_front + s_back);
-        if fraction == 1.0 {
-            self.tables.km.lookup(v, &mut r[..self.bands], &mut t[..self.bands]);
-        } else {
-            let len = fraction * self.tables.km.step_mm as f32;
-            partial_layer(self.tables, v, len, 0, self.bands, &mut r, &mut t);
-        }
+        // From K and S at the true length, whole segments too: the GPU's segment variants carry no R/T table.
+        let len = fraction * self.tables.km.step_mm as f32;
+        partial_layer(self.tables, v, len, 0, self.bands, &mut r, &mut t);
         for (p, t) in self.passed[..self.bands].iter_mut().zip(&t) {
             *p *= t;
         }

@@ -188,15 +188,50 @@ fn bilinear(u: f32, v: f32) -> Taps {
 }
 
 //#if SHADING
-// shading::shading_factor, the headlight along the current ray direction `dir`.
-fn shading_factor(g: vec3<f32>, dir: vec3<f32>) -> f32 {
-    let len = sqrt(dot(g, g));
-    let w = clamp(len * P.min_spacing / P.surface_gradient, 0.0, 1.0);
-    if (!is_finite(len) || !(len > 0.0)) {
-        return 1.0;
+// shading::phong: x^p, 0 at x = 0 whatever p.
+fn phong(x: f32, p: f32) -> f32 {
+    if (x > 0.0) {
+        return exp2(p * log2(x));
     }
-    let c = min(abs(dot(g, dir) / len), 1.0);
-    return 1.0 + w * (P.ambient + P.diffuse * c - 1.0);
+    return 0.0;
+}
+
+// shading::Lit::at: (ambient, direct, specular) of a sample with gradient g on a ray along unit dir, lit from unit
+// l when `directional` (else the headlight, -dir); `surface` forces full shading (isosurfaces).
+fn lit_at(g: vec3<f32>, dir: vec3<f32>, l_dir: vec3<f32>, directional: bool, surface: bool) -> vec3<f32> {
+    let len = sqrt(dot(g, g));
+    if (!is_finite(len) || !(len > 0.0)) {
+        return vec3<f32>(P.ambient, 1.0 - P.ambient, 0.0);
+    }
+    var w = 1.0;
+    if (!surface) {
+        w = clamp(len * P.min_spacing / P.surface_gradient, 0.0, 1.0);
+    }
+    let n = g / len;
+    var l = -dir;
+    if (directional) {
+        l = l_dir;
+    }
+    let c = min(abs(dot(n, l)), 1.0);
+    var ch = c;
+    if (directional) {
+        let h = l - dir;
+        let hl = sqrt(dot(h, h));
+        ch = 0.0;
+        if (hl > 1e-6) {
+            ch = min(abs(dot(n, h) / hl), 1.0);
+        }
+    }
+    return vec3<f32>(
+        P.ambient,
+        (1.0 - w) * (1.0 - P.ambient) + w * P.diffuse * c,
+        w * P.specular * phong(ch, P.shininess)
+    );
+}
+
+// The scene's light at a sample on a ray along dir (volume samples; surface = true for isosurfaces).
+fn scene_lit(g: vec3<f32>, dir: vec3<f32>, surface: bool) -> vec3<f32> {
+    return lit_at(g, dir, P.light_dir, P.headlight == 0u, surface);
 }
 //#endif
 

@@ -48,13 +48,25 @@ fn opaque4(acc: Layer4, j: u32) -> bool {
     return all(done | !lane_valid(j));
 }
 
-// Shading scales what a layer reflects, from both sides.
-fn shaded4(l: Layer4, f: vec4<f32>) -> Layer4 {
+//#if SHADING
+// shading::lit_reflectance in lanes, from both sides: R' = min(f R + spec (1 - T), 1 - T), never below 0, with
+// f = ambient + E S direct and spec = E S specular per lane (E: the light's spectrum, light_tab[j]; S: `shadow`).
+fn lit_layer4(l: Layer4, amb: vec4<f32>, direct: vec4<f32>, spec: vec4<f32>, j: u32, shadow: vec4<f32>) -> Layer4 {
+    let es = light_tab[j] * shadow;
+    let f = amb + es * direct;
+    let hl = es * spec;
+    let opacity = max(1.0 - l.t, vec4<f32>(0.0));
     var out = l;
-    out.r = l.r * f;
-    out.rb = l.rb * f;
+    out.r = max(min(f * l.r + hl * opacity, opacity), vec4<f32>(0.0));
+    out.rb = max(min(f * l.rb + hl * opacity, opacity), vec4<f32>(0.0));
     return out;
 }
+
+// lit_layer4 with one lighting (ambient, direct, specular) for every lane.
+fn lit4(l: Layer4, lit: vec3<f32>, j: u32, shadow: vec4<f32>) -> Layer4 {
+    return lit_layer4(l, vec4<f32>(lit.x), vec4<f32>(lit.y), vec4<f32>(lit.z), j, shadow);
+}
+//#endif
 
 // optics::km::layer, the stable form, in vec4 lanes (K, S in 1/mm, d in mm; inputs are table values, finite and
 // non-negative).
@@ -111,6 +123,8 @@ fn locate_in(v: f32, entries: u32) -> Tpos {
     return tp;
 }
 
+// The tables of volume samples (not in the isosurface style, which reads none of them).
+//#if VOLUME
 //#if SEGMENTS
 //#else
 // Entry e, lane group j of the packed table: unpack2x16float gives (R, 1 - T).
@@ -172,6 +186,7 @@ fn seg_lookup(front: Tpos, back: Tpos, j: u32) -> Layer4 {
     let hi = lerp_layer4(seg_entry(back.i + 1u, front.i, j), seg_entry(back.i + 1u, front.i + 1u, j), front.w);
     return lerp_layer4(lo, hi, back.w);
 }
+//#endif
 //#endif
 
 // Background reflectance of lane group j where the ray (origin, dir) meets the background plane.

@@ -4,6 +4,231 @@
 // ends (KmSampling::Preintegrated). The last segment, cut by the far face, is the layer of its midpoint value at its
 // true length, from K and S.
 
+//#if ISO
+// A surface's reflectance in lane group j (light_tab after the light's spectrum).
+fn surface_r4(k: u32, j: u32) -> vec4<f32> {
+    return light_tab[BANDS4 * (1u + k) + j];
+}
+
+//#if MIXED
+// The volume between (t_lo, s_lo) and (t_hi, s_hi) as a layer in lane group j (spectral::trace_surfaces_in): a
+// whole segment as in the volume style, a piece as the layer of its midpoint value and true length.
+fn piece4(a: vec3<f32>, b: vec3<f32>, t_lo: f32, s_lo: f32, t_hi: f32, s_hi: f32, j: u32) -> Layer4 {
+    let piece = t_hi - t_lo;
+    let mid = a + b * (t_lo + 0.5 * piece);
+    if (piece == P.step_mm) {
+//#if SEGMENTS
+        return seg_lookup(locate_in(s_lo, P.seg_entries), locate_in(s_hi, P.seg_entries), j);
+//#else
+        return km_lookup(locate(sample_volume(mid)), j);
+//#endif
+    }
+    return partial_layer4(locate(sample_volume(mid)), j, piece);
+}
+//#endif
+
+//#if SHADOWS
+// spectral::ShadowKm: the light per band that reaches the world point `from` along unit l, past the surfaces
+// (and in MIXED the layers of the volume, each once: T of the layer of the value halfway between a segment's ends).
+fn shadow_km(origin: vec3<f32>, l: vec3<f32>) -> array<vec4<f32>, BANDS4> {
+    var passed: array<vec4<f32>, BANDS4>;
+    for (var j = 0u; j < BANDS4; j += 1u) {
+        passed[j] = vec4<f32>(1.0);
+    }
+    let o = origin + l * (SHADOW_OFFSET_VOXELS * P.min_spacing);
+    let hit = box_hit(o, l);
+    if (!(hit.x <= hit.y)) {
+        return passed;
+    }
+    let t0 = hit.x;
+    let dt = P.step_mm;
+    let segments = segment_count(t0, hit.y);
+    let last_len = last_segment(t0, hit.y, segments);
+    let a = to_tex(o);
+    let b = to_tex(o + l) - a;
+    var i = 0u;
+    var s_front = sample_volume(a + b * t0);
+    loop {
+        if (i >= segments) {
+            break;
+        }
+        let t_front = t0 + f32(i) * dt;
+//#if ESS
+        let brick = empty_brick_at(a + b * t_front);
+        if (brick.w != 0u) {
+            let exit = brick_exit(brick.xyz, a, b);
+            let next = clamp_steps(floor((exit - t0) / dt), segments);
+            if (next > i) {
+                i = next;
+                s_front = sample_volume(a + b * (t0 + f32(i) * dt));
+                continue;
+            }
+        }
+//#endif
+        var len = dt;
+        if (i + 1u == segments) {
+            len = last_len;
+        }
+        let s_back = sample_volume(a + b * (t_front + len));
+        var through = 1.0;
+        for (var k = 0u; k < P.iso_count; k += 1u) {
+            let v = P.iso_values[k];
+            if (crosses(s_front - v, s_back - v)) {
+                through *= 1.0 - P.iso_opacity[k];
+            }
+        }
+        var dark = true;
+//#if MIXED
+        let tp = locate(0.5 * (s_front + s_back));
+        let fraction = len / dt;
+//#endif
+        for (var j = 0u; j < BANDS4; j += 1u) {
+//#if MIXED
+            passed[j] *= partial_layer4(tp, j, fraction * P.step_mm).t;
+//#endif
+            passed[j] *= through;
+            dark = dark && all(passed[j] <= vec4<f32>(SHADOW_OPAQUE) | !lane_valid(j));
+        }
+        if (dark) {
+            return passed;
+        }
+        s_front = s_back;
+        i += 1u;
+    }
+    return passed;
+}
+//#endif
+
+// spectral::trace_surfaces_in: the isosurface and mixed styles.
+@compute @workgroup_size(WORKGROUP_SIZE, WORKGROUP_SIZE, 1)
+fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
+    let gid = vec2<u32>(invocation.x + P.col_offset, invocation.y + P.row_offset);
+    if (gid.x >= P.width || gid.y >= P.height) {
+        return;
+    }
+    let ray = ray_for_pixel(gid.x, gid.y);
+    var acc: array<Layer4, BANDS4>;
+    for (var j = 0u; j < BANDS4; j += 1u) {
+        acc[j] = clear_stack4();
+    }
+    let hit = box_hit(ray.o, ray.d);
+    if (hit.x <= hit.y) {
+        let t0 = hit.x;
+        let dt = P.step_mm;
+        let segments = segment_count(t0, hit.y);
+        let last_len = last_segment(t0, hit.y, segments);
+        let a = to_tex(ray.o);
+        let b = to_tex(ray.o + ray.d) - a;
+        var hits = 0u;
+        var i = 0u;
+        var s_front = sample_volume(a + b * t0);
+        var done = false;
+        loop {
+            if (i >= segments || done) {
+                break;
+            }
+            let t_front = t0 + f32(i) * dt;
+//#if ESS
+            let brick = empty_brick_at(a + b * t_front);
+            if (brick.w != 0u) {
+                let exit = brick_exit(brick.xyz, a, b);
+                let next = clamp_steps(floor((exit - t0) / dt), segments);
+                if (next > i) {
+                    i = next;
+                    s_front = sample_volume(a + b * (t0 + f32(i) * dt));
+                    continue;
+                }
+            }
+//#endif
+            var len = dt;
+            if (i + 1u == segments) {
+                len = last_len;
+            }
+            let t_back = t_front + len;
+            let s_back = sample_volume(a + b * t_back);
+            var t_lo = t_front;
+            var s_lo = s_front;
+            loop {
+                var c: Crossing;
+                c.found = false;
+                if (hits < MAX_SURFACE_HITS) {
+                    c = first_crossing(a, b, t_lo, s_lo, t_back, s_back);
+                }
+                var t_hi = t_back;
+                var s_hi = s_back;
+                if (c.found) {
+                    t_hi = c.t;
+                    s_hi = P.iso_values[c.k];
+                }
+//#if MIXED
+                if (t_hi > t_lo) {
+//#if SHADING
+                    let piece = t_hi - t_lo;
+                    let vlit = scene_lit(gradient(a + b * (t_lo + 0.5 * piece)), ray.d, false);
+//#endif
+                    var opaque = true;
+                    for (var j = 0u; j < BANDS4; j += 1u) {
+                        var l = piece4(a, b, t_lo, s_lo, t_hi, s_hi, j);
+//#if SHADING
+                        l = lit4(l, vlit, j, vec4<f32>(1.0));
+//#endif
+                        acc[j] = compose4(acc[j], l);
+                        opaque = opaque && opaque4(acc[j], j);
+                    }
+                    if (opaque) {
+                        done = true;
+                        break;
+                    }
+                }
+//#endif
+                if (!c.found) {
+                    break;
+                }
+                hits += 1u;
+                let p = a + b * c.t;
+                let sa = P.iso_opacity[c.k];
+//#if SHADING
+                let lit = scene_lit(gradient(p), ray.d, true);
+//#if SHADOWS
+                var l_dir = -ray.d;
+                if (P.headlight == 0u) {
+                    l_dir = P.light_dir;
+                }
+                let shadow = shadow_km(ray.o + ray.d * c.t, l_dir);
+//#endif
+//#endif
+                var opaque = true;
+                for (var j = 0u; j < BANDS4; j += 1u) {
+                    var l = layer4(sa * surface_r4(c.k, j), vec4<f32>(1.0 - sa));
+//#if SHADING
+//#if SHADOWS
+                    l = lit4(l, lit, j, shadow[j]);
+//#else
+                    l = lit4(l, lit, j, vec4<f32>(1.0));
+//#endif
+//#endif
+                    acc[j] = compose4(acc[j], l);
+                    opaque = opaque && opaque4(acc[j], j);
+                }
+                if (opaque) {
+                    done = true;
+                    break;
+                }
+                t_lo = c.t;
+                s_lo = P.iso_values[c.k];
+            }
+            s_front = s_back;
+            i += 1u;
+        }
+    }
+    let bt = background_taps(ray.o, ray.d);
+    var rgb = vec3<f32>(0.0);
+    for (var j = 0u; j < BANDS4; j += 1u) {
+        rgb += to_rgb4(over_background4(acc[j], background4(bt, j)), j);
+    }
+    store_rgb(gid.x, gid.y, rgb);
+}
+//#else
 @compute @workgroup_size(WORKGROUP_SIZE, WORKGROUP_SIZE, 1)
 fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
     // The frame is cast in chunks of rows and columns (FrameParams::row_offset, col_offset).
@@ -77,9 +302,8 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
 //#else
             let tp = locate(sample_volume(mid));
 //#endif
-            var f = vec4<f32>(1.0);
 //#if SHADING
-            f = vec4<f32>(shading_factor(gradient(mid), ray.d));
+            let lit = scene_lit(gradient(mid), ray.d, false);
 //#endif
             var opaque = true;
             for (var j = 0u; j < BANDS4; j += 1u) {
@@ -93,7 +317,10 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                 } else {
                     l = partial_layer4(tp, j, len);
                 }
-                acc[j] = compose4(acc[j], shaded4(l, f));
+//#if SHADING
+                l = lit4(l, lit, j, vec4<f32>(1.0));
+//#endif
+                acc[j] = compose4(acc[j], l);
                 opaque = opaque && opaque4(acc[j], j);
             }
             if (opaque) {
@@ -109,3 +336,4 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
     }
     store_rgb(gid.x, gid.y, rgb);
 }
+//#endif

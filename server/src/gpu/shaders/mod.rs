@@ -34,6 +34,7 @@ const ESS: WgslFile = wgsl_file!("ess.wgsl");
 const RGBA: WgslFile = wgsl_file!("rgba.wgsl");
 const KM: WgslFile = wgsl_file!("km.wgsl");
 const KM_MARCH: WgslFile = wgsl_file!("km_march.wgsl");
+const SURFACE: WgslFile = wgsl_file!("surface.wgsl");
 const REFRACT_MARCH: WgslFile = wgsl_file!("refract_march.wgsl");
 
 /// Compute shader entry point of every variant.
@@ -52,6 +53,10 @@ pub const BIG: f32 = 3.0e38;
 pub const MIN_POSITIVE: f32 = f32::MIN_POSITIVE;
 /// A last segment within this fraction of a step is a whole step (`render::scene`); declared in every header.
 pub use spectravol_shared::render::scene::PARTIAL_SEGMENT_TOLERANCE;
+/// Isosurface constants (`render::surface`); declared in the header of variants with surfaces.
+pub use spectravol_shared::render::surface::{
+    BISECTION_STEPS, MAX_ISOSURFACES, MAX_SURFACE_HITS, SHADOW_OFFSET_VOXELS, SHADOW_OPAQUE,
+};
 /// Early termination of the KM marches (`render::KM_TERMINATION_INFLUENCE`); declared in spectral headers.
 pub use spectravol_shared::render::KM_TERMINATION_INFLUENCE;
 /// Band counts [`ShaderVariant::all`] enumerates; any count in 1..=64 compiles.
@@ -105,10 +110,23 @@ pub enum GradientMode {
     Sobel,
 }
 
+/// What the ray caster composites; mirrors `shared::render::surface::RenderStyle`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum ShaderStyle {
+    #[default]
+    Volume,
+    Isosurface,
+    Mixed,
+}
+
 /// One specialisation of the ray caster; the pipeline cache key.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct ShaderVariant {
     pub mode: ShaderMode,
+    /// Isosurfaces (straight-ray modes only: refracting modes render the volume style).
+    pub style: ShaderStyle,
+    /// Shadow rays from surfaces toward the light (surface styles with shading only).
+    pub shadows: bool,
     pub shading: bool,
     pub gradients: GradientMode,
     pub empty_space_skipping: bool,
@@ -123,6 +141,8 @@ impl ShaderVariant {
     pub fn new(mode: ShaderMode, shading: bool, gradients: GradientMode, empty_space_skipping: bool) -> Self {
         let mut v = Self {
             mode,
+            style: ShaderStyle::Volume,
+            shadows: false,
             shading,
             gradients,
             empty_space_skipping,
@@ -132,6 +152,23 @@ impl ShaderVariant {
             v.gradients = GradientMode::default();
         }
         v
+    }
+
+    /// The same variant in `style` (kept at the volume style in refracting modes), with shadow rays where it has
+    /// surfaces and shading.
+    pub fn with_style(mut self, style: ShaderStyle, shadows: bool) -> Self {
+        self.style = if self.mode.refracts() {
+            ShaderStyle::Volume
+        } else {
+            style
+        };
+        self.shadows = shadows && self.shading && self.style != ShaderStyle::Volume;
+        self
+    }
+
+    /// Whether the spectral variant reads the light table (the light's spectrum, the surfaces' reflectances).
+    pub fn uses_light_table(&self) -> bool {
+        self.mode != ShaderMode::Rgba && (self.shading || self.style != ShaderStyle::Volume)
     }
 
     /// The same variant with scalar samples from the linear sampler (`true`) or filtered by hand (`false`).
@@ -169,9 +206,19 @@ impl ShaderVariant {
                 ] {
                     for ess in [false, true] {
                         for hardware in [false, true] {
-                            let v = ShaderVariant::new(mode, shading, gradients, ess).with_hardware_filtering(hardware);
-                            if !out.contains(&v) {
-                                out.push(v);
+                            for (style, shadows) in [
+                                (ShaderStyle::Volume, false),
+                                (ShaderStyle::Isosurface, false),
+                                (ShaderStyle::Isosurface, true),
+                                (ShaderStyle::Mixed, false),
+                                (ShaderStyle::Mixed, true),
+                            ] {
+                                let v = ShaderVariant::new(mode, shading, gradients, ess)
+                                    .with_hardware_filtering(hardware)
+                                    .with_style(style, shadows);
+                                if !out.contains(&v) {
+                                    out.push(v);
+                                }
                             }
                         }
                     }
@@ -199,8 +246,14 @@ impl ShaderVariant {
                 GradientMode::Sobel => "-gradsobel",
             }
         };
+        let style = match self.style {
+            ShaderStyle::Volume => "",
+            ShaderStyle::Isosurface => "-iso",
+            ShaderStyle::Mixed => "-mixed",
+        };
         format!(
-            "{mode}{}{grad}{}{}",
+            "{mode}{style}{}{}{grad}{}{}",
+            if self.shadows { "-shadows" } else { "" },
             if self.shading { "-shaded" } else { "" },
             if self.empty_space_skipping { "-ess" } else { "" },
             if self.hardware_filtering { "-hwfilter" } else { "" }
@@ -224,6 +277,18 @@ impl ShaderVariant {
         }
         if self.hardware_filtering {
             f.push(Flag::HwFilter);
+        }
+        if self.style != ShaderStyle::Volume {
+            f.push(Flag::Iso);
+        }
+        if self.style == ShaderStyle::Mixed {
+            f.push(Flag::Mixed);
+        }
+        if self.style != ShaderStyle::Isosurface {
+            f.push(Flag::Volume);
+        }
+        if self.shadows {
+            f.push(Flag::Shadows);
         }
         match self.mode {
             ShaderMode::KmDispersive { .. } => f.push(Flag::Dispersive),
@@ -290,8 +355,21 @@ pub struct FrameParams {
     /// First image column of this dispatch: the first rows are cast in chunks of columns too, so that even a frame
     /// of minutes per row can stop soon.
     pub col_offset: u32,
-    /// Pads the struct to WGSL's 16-byte multiple.
-    pub _pad: [u32; 2],
+    /// `shared::render::shading::Shading`.
+    pub specular: f32,
+    pub shininess: f32,
+    /// Unit world direction toward the light (`Scene::light_dir`), when `headlight` is 0.
+    pub light_dir: [f32; 3],
+    /// 1: the light comes from the eye along every ray.
+    pub headlight: u32,
+    /// Linear sRGB of the light (RGBA variants).
+    pub light_colour: [f32; 3],
+    /// Number of isosurfaces (surface variants).
+    pub iso_count: u32,
+    /// Normalised iso values, opacities and linear sRGB colours (`Scene::surfaces`), up to [`MAX_ISOSURFACES`].
+    pub iso_values: [f32; 4],
+    pub iso_opacity: [f32; 4],
+    pub iso_colour: [[f32; 4]; 4],
 }
 
 const PARAMS_WGSL: &str = "struct Params {
@@ -329,6 +407,15 @@ const PARAMS_WGSL: &str = "struct Params {
     row_offset: u32,
     gradient_unit: f32,
     col_offset: u32,
+    specular: f32,
+    shininess: f32,
+    light_dir: vec3<f32>,
+    headlight: u32,
+    light_colour: vec3<f32>,
+    iso_count: u32,
+    iso_values: vec4<f32>,
+    iso_opacity: vec4<f32>,
+    iso_colour: array<vec4<f32>, 4>,
 }
 ";
 
@@ -371,11 +458,14 @@ pub enum Binding {
     KsTable = 9,
     /// The volume's linear, clamp-to-edge sampler (variants with hardware filtering).
     VolumeSampler = 10,
+    /// Spectral variants with shading or surfaces: the light's spectrum relative to D65 (BANDS4 lanes), then each
+    /// surface's reflectance (BANDS4 lanes per surface), from `SpectralTables::light` and `Scene::surfaces`.
+    LightTable = 11,
 }
 
 impl Binding {
     /// Every binding, in index order.
-    pub const ALL: [Binding; 11] = [
+    pub const ALL: [Binding; 12] = [
         Binding::Params,
         Binding::Volume,
         Binding::GradientTexture,
@@ -387,6 +477,7 @@ impl Binding {
         Binding::EmptyBricks,
         Binding::KsTable,
         Binding::VolumeSampler,
+        Binding::LightTable,
     ];
 
     /// The binding number in group [`BIND_GROUP`].
@@ -398,11 +489,14 @@ impl Binding {
     /// it.
     pub fn declaration(self, v: &ShaderVariant) -> Option<&'static str> {
         let rgba = v.mode == ShaderMode::Rgba;
+        // The isosurface style reads no table of volume samples.
+        let volume_tables = v.style != ShaderStyle::Isosurface;
         match self {
             Binding::Params => Some("var<uniform> P: Params;"),
             Binding::Volume => Some("var volume_tex: texture_3d<f32>;"),
             Binding::GradientTexture => v.uses_gradient_texture().then_some("var grad_tex: texture_3d<i32>;"),
             Binding::Output => Some("var out_img: texture_storage_2d<r32uint, write>;"),
+            Binding::ModeTable if !volume_tables => None,
             Binding::ModeTable if rgba => Some("var<storage, read> pre_table: array<vec4<f32>>;"),
             Binding::ModeTable if matches!(v.mode, ShaderMode::KmSegments { .. }) => {
                 Some("var<storage, read> seg_table: array<vec4<u32>>;")
@@ -412,11 +506,14 @@ impl Binding {
             Binding::Background => Some("var<storage, read> bg_spec: array<vec4<f32>>;"),
             Binding::Weights => (!rgba).then_some("var<storage, read> weights: array<vec4<f32>>;"),
             Binding::Ior => v.mode.refracts().then_some("var<storage, read> ior: array<vec4<f32>>;"),
-            Binding::KsTable => (!rgba).then_some("var<storage, read> ks_table: array<vec4<f32>>;"),
+            Binding::KsTable => (!rgba && volume_tables).then_some("var<storage, read> ks_table: array<vec4<f32>>;"),
             Binding::EmptyBricks => v
                 .empty_space_skipping
                 .then_some("var<storage, read> empty_bricks: array<u32>;"),
             Binding::VolumeSampler => v.hardware_filtering.then_some("var volume_sampler: sampler;"),
+            Binding::LightTable => v
+                .uses_light_table()
+                .then_some("var<storage, read> light_tab: array<vec4<f32>>;"),
         }
     }
 }
@@ -440,7 +537,24 @@ pub fn f32_constants(v: &ShaderVariant) -> Vec<(&'static str, f32)> {
     if v.mode.refracts() {
         c.extend([("SAME_INDEX", SAME_INDEX), ("SAME_DIRECTION", SAME_DIRECTION)]);
     }
+    if v.shadows {
+        c.extend([
+            ("SHADOW_OFFSET_VOXELS", SHADOW_OFFSET_VOXELS),
+            ("SHADOW_OPAQUE", SHADOW_OPAQUE),
+        ]);
+    }
     c
+}
+
+/// The u32 constants the header of `v` declares.
+pub fn u32_constants(v: &ShaderVariant) -> Vec<(&'static str, u32)> {
+    if v.style == ShaderStyle::Volume {
+        return Vec::new();
+    }
+    vec![
+        ("BISECTION_STEPS", BISECTION_STEPS),
+        ("MAX_SURFACE_HITS", MAX_SURFACE_HITS),
+    ]
 }
 
 /// A WGSL f32 literal of exactly `x` (finite): Rust's shortest round-trip digits with the `f` suffix.
@@ -466,6 +580,9 @@ pub fn shader_source(v: &ShaderVariant) -> Result<String, ShaderSourceError> {
     for (name, value) in f32_constants(v) {
         let _ = writeln!(s, "const {name}: f32 = {};", f32_literal(value));
     }
+    for (name, value) in u32_constants(v) {
+        let _ = writeln!(s, "const {name}: u32 = {value}u;");
+    }
     let bands = v.mode.bands();
     if bands > 0 {
         let _ = writeln!(s, "const BANDS: u32 = {bands}u;");
@@ -483,6 +600,9 @@ pub fn shader_source(v: &ShaderVariant) -> Result<String, ShaderSourceError> {
     }
     if v.empty_space_skipping {
         parts.push(ESS);
+    }
+    if v.style != ShaderStyle::Volume {
+        parts.push(SURFACE);
     }
     match v.mode {
         ShaderMode::Rgba => parts.push(RGBA),
@@ -507,10 +627,15 @@ enum Flag {
     Dispersive,
     Segments,
     HwFilter,
+    Iso,
+    Mixed,
+    Shadows,
+    /// The variant composites volume samples (every style but `isosurface`): it reads the mode's tables.
+    Volume,
 }
 
 impl Flag {
-    const ALL: [Flag; 8] = [
+    const ALL: [Flag; 12] = [
         Flag::Shading,
         Flag::GradTex,
         Flag::GradCd,
@@ -519,6 +644,10 @@ impl Flag {
         Flag::Dispersive,
         Flag::Segments,
         Flag::HwFilter,
+        Flag::Iso,
+        Flag::Mixed,
+        Flag::Shadows,
+        Flag::Volume,
     ];
 
     /// The name `//#if` lines use.
@@ -532,6 +661,10 @@ impl Flag {
             Flag::Dispersive => "DISPERSIVE",
             Flag::Segments => "SEGMENTS",
             Flag::HwFilter => "HW_FILTER",
+            Flag::Iso => "ISO",
+            Flag::Mixed => "MIXED",
+            Flag::Shadows => "SHADOWS",
+            Flag::Volume => "VOLUME",
         }
     }
 

@@ -344,13 +344,13 @@ fn pk_singles(lo: u32, hi: u32, steps: u32) {
 // with writes to `take[c]` / `f[c]` came out wrong on lavapipe (Mesa 22.3) for whole 8-pixel SIMD rows.
 struct BandStep {
     take: bool,
-    f: f32,
+    lit: vec3<f32>,
 }
 
 fn band_step(b: u32, in_range: bool, n_from: f32, n_to: f32, g: vec3<f32>) -> BandStep {
     var out: BandStep;
     out.take = false;
-    out.f = 1.0;
+    out.lit = vec3<f32>(1.0, 0.0, 0.0);
     if (!in_range) {
         return out;
     }
@@ -363,7 +363,8 @@ fn band_step(b: u32, in_range: bool, n_from: f32, n_to: f32, g: vec3<f32>) -> Ba
     }
     out.take = true;
 //#if SHADING
-    out.f = shading_factor(g, pk_dir[b]);
+    // The light travels along the path: a headlight for every leg.
+    out.lit = lit_at(g, pk_dir[b], vec3<f32>(0.0), false, false);
 //#endif
     pk_along[b] += 1u;
     return out;
@@ -582,9 +583,8 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
             }
             n_prev = n_cur;
             // refractive::finish_step: the layer of this step (of len mm) along the possibly new direction.
-            var f = vec4<f32>(1.0);
 //#if SHADING
-            f = vec4<f32>(shading_factor(gradient(p), path.leg.dir));
+            let lit = lit_at(gradient(p), path.leg.dir, vec3<f32>(0.0), false, false);
 //#endif
             var opaque = true;
             for (var j = 0u; j < BANDS4; j += 1u) {
@@ -594,7 +594,10 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                 } else {
                     l = partial_layer4(tp, j, len);
                 }
-                acc[j] = compose4(acc[j], shaded4(l, f));
+//#if SHADING
+                l = lit4(l, lit, j, vec4<f32>(1.0));
+//#endif
+                acc[j] = compose4(acc[j], l);
                 opaque = opaque && opaque4(acc[j], j);
             }
             path.leg.along += 1u;
@@ -670,9 +673,8 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                         p = to_tex(leg_at(leg, 0u, 0.5 * len / P.step_mm));
                     }
                     n_b = n_cur;
-                    var f = vec4<f32>(1.0);
 //#if SHADING
-                    f = vec4<f32>(shading_factor(gradient(p), leg.dir));
+                    let lit = lit_at(gradient(p), leg.dir, vec3<f32>(0.0), false, false);
 //#endif
                     var l: Layer4;
                     if (len == P.step_mm) {
@@ -680,7 +682,10 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                     } else {
                         l = partial_layer4(tp, j, len);
                     }
-                    let composed = compose4(acc[j], shaded4(l, f));
+//#if SHADING
+                    l = lit4(l, lit, j, vec4<f32>(1.0));
+//#endif
+                    let composed = compose4(acc[j], l);
                     acc[j].r = select(acc[j].r, composed.r, mask);
                     acc[j].rb = select(acc[j].rb, composed.rb, mask);
                     acc[j].t = select(acc[j].t, composed.t, mask);
@@ -772,8 +777,18 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                     let s2 = band_step(4u * j + 2u, in_range.z, n_prev[j].z, n_cur[j].z, g);
                     let s3 = band_step(4u * j + 3u, in_range.w, n_prev[j].w, n_cur[j].w, g);
                     let take = vec4<bool>(s0.take, s1.take, s2.take, s3.take);
-                    let f = vec4<f32>(s0.f, s1.f, s2.f, s3.f);
-                    let composed = compose4(acc[j], shaded4(km_lookup(tp, j), f));
+                    var l = km_lookup(tp, j);
+//#if SHADING
+                    l = lit_layer4(
+                        l,
+                        vec4<f32>(s0.lit.x, s1.lit.x, s2.lit.x, s3.lit.x),
+                        vec4<f32>(s0.lit.y, s1.lit.y, s2.lit.y, s3.lit.y),
+                        vec4<f32>(s0.lit.z, s1.lit.z, s2.lit.z, s3.lit.z),
+                        j,
+                        vec4<f32>(1.0)
+                    );
+//#endif
+                    let composed = compose4(acc[j], l);
                     acc[j].r = select(acc[j].r, composed.r, take);
                     acc[j].rb = select(acc[j].rb, composed.rb, take);
                     acc[j].t = select(acc[j].t, composed.t, take);

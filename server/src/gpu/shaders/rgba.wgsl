@@ -1,6 +1,7 @@
 // RGBA mode (render::rgba): pre-integrated segments between the values at a segment's two ends, shading with the
 // gradient at the segment's midpoint, front-to-back compositing, then the background plane.
 
+//#if VOLUME
 // PreIntegrationTable::lookup: bilinear in (front, back) by hand.
 fn preint(front: f32, back: f32) -> vec4<f32> {
     let n = P.entries;
@@ -33,6 +34,14 @@ fn partial_segment(seg: vec4<f32>, fraction: f32) -> vec4<f32> {
     return vec4<f32>(seg.rgb * scale, corrected);
 }
 
+//#endif
+
+// rgba::lit_colour: f_c c + spec_c alpha per channel, with the light's colour reaching the sample by `shadow`.
+fn lit_colour(lit: vec3<f32>, c: vec3<f32>, alpha: f32, shadow: f32) -> vec3<f32> {
+    let es = P.light_colour * shadow;
+    return (vec3<f32>(lit.x) + es * lit.y) * c + es * lit.z * alpha;
+}
+
 fn background_rgb(origin: vec3<f32>, dir: vec3<f32>) -> vec3<f32> {
     let hit = plane_hit(origin, dir);
     if (hit.z == 0.0) {
@@ -46,6 +55,190 @@ fn background_rgb(origin: vec3<f32>, dir: vec3<f32>) -> vec3<f32> {
     return acc;
 }
 
+//#if ISO
+//#if SHADOWS
+// surface::march_shadow in RGBA mode: the fraction of the light that reaches the world point `from` along unit l,
+// past the surfaces (and in MIXED the volume's opacity).
+fn shadow_rgba(origin: vec3<f32>, l: vec3<f32>) -> f32 {
+    let o = origin + l * (SHADOW_OFFSET_VOXELS * P.min_spacing);
+    let hit = box_hit(o, l);
+    var passed = 1.0;
+    if (!(hit.x <= hit.y)) {
+        return passed;
+    }
+    let t0 = hit.x;
+    let dt = P.step_mm;
+    let segments = segment_count(t0, hit.y);
+    let last_len = last_segment(t0, hit.y, segments);
+    let a = to_tex(o);
+    let b = to_tex(o + l) - a;
+    var i = 0u;
+    var s_front = sample_volume(a + b * t0);
+    loop {
+        if (i >= segments) {
+            break;
+        }
+        let t_front = t0 + f32(i) * dt;
+//#if ESS
+        let brick = empty_brick_at(a + b * t_front);
+        if (brick.w != 0u) {
+            let exit = brick_exit(brick.xyz, a, b);
+            let next = clamp_steps(floor((exit - t0) / dt), segments);
+            if (next > i) {
+                i = next;
+                s_front = sample_volume(a + b * (t0 + f32(i) * dt));
+                continue;
+            }
+        }
+//#endif
+        var len = dt;
+        if (i + 1u == segments) {
+            len = last_len;
+        }
+        let s_back = sample_volume(a + b * (t_front + len));
+//#if MIXED
+        var seg = preint(s_front, s_back);
+        let fraction = len / dt;
+        if (fraction != 1.0) {
+            seg = partial_segment(seg, fraction);
+        }
+        passed *= 1.0 - clamp(seg.a, 0.0, 1.0);
+//#endif
+        for (var k = 0u; k < P.iso_count; k += 1u) {
+            let v = P.iso_values[k];
+            if (crosses(s_front - v, s_back - v)) {
+                passed *= 1.0 - P.iso_opacity[k];
+            }
+        }
+        if (passed <= SHADOW_OPAQUE) {
+            return passed;
+        }
+        s_front = s_back;
+        i += 1u;
+    }
+    return passed;
+}
+//#endif
+
+// rgba::trace_surfaces_in: the isosurface and mixed styles.
+@compute @workgroup_size(WORKGROUP_SIZE, WORKGROUP_SIZE, 1)
+fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
+    let gid = vec2<u32>(invocation.x + P.col_offset, invocation.y + P.row_offset);
+    if (gid.x >= P.width || gid.y >= P.height) {
+        return;
+    }
+    let ray = ray_for_pixel(gid.x, gid.y);
+    var colour = vec3<f32>(0.0);
+    var alpha = 0.0;
+    let hit = box_hit(ray.o, ray.d);
+    if (hit.x <= hit.y) {
+        let t0 = hit.x;
+        let dt = P.step_mm;
+        let segments = segment_count(t0, hit.y);
+        let last_len = last_segment(t0, hit.y, segments);
+        let a = to_tex(ray.o);
+        let b = to_tex(ray.o + ray.d) - a;
+        var hits = 0u;
+        var i = 0u;
+        var s_front = sample_volume(a + b * t0);
+        var done = false;
+        loop {
+            if (i >= segments || done) {
+                break;
+            }
+            let t_front = t0 + f32(i) * dt;
+//#if ESS
+            let brick = empty_brick_at(a + b * t_front);
+            if (brick.w != 0u) {
+                let exit = brick_exit(brick.xyz, a, b);
+                let next = clamp_steps(floor((exit - t0) / dt), segments);
+                if (next > i) {
+                    i = next;
+                    s_front = sample_volume(a + b * (t0 + f32(i) * dt));
+                    continue;
+                }
+            }
+//#endif
+            var len = dt;
+            if (i + 1u == segments) {
+                len = last_len;
+            }
+            let t_back = t_front + len;
+            let s_back = sample_volume(a + b * t_back);
+            // The piece of the segment not yet composited: from (t_lo, s_lo) to the next crossing or the back end.
+            var t_lo = t_front;
+            var s_lo = s_front;
+            loop {
+                var c: Crossing;
+                c.found = false;
+                if (hits < MAX_SURFACE_HITS) {
+                    c = first_crossing(a, b, t_lo, s_lo, t_back, s_back);
+                }
+                var t_hi = t_back;
+                var s_hi = s_back;
+                if (c.found) {
+                    t_hi = c.t;
+                    s_hi = P.iso_values[c.k];
+                }
+//#if MIXED
+                if (t_hi > t_lo) {
+                    var seg = preint(s_lo, s_hi);
+                    let piece = t_hi - t_lo;
+                    if (piece != dt) {
+                        seg = partial_segment(seg, piece / dt);
+                    }
+                    if (any(seg > vec4<f32>(0.0))) {
+                        var lit = vec3<f32>(1.0, 0.0, 0.0);
+//#if SHADING
+                        lit = scene_lit(gradient(a + b * (t_lo + 0.5 * piece)), ray.d, false);
+//#endif
+                        let weight = 1.0 - alpha;
+                        colour += weight * lit_colour(lit, seg.rgb, seg.a, 1.0);
+                        alpha += weight * seg.a;
+                        if (alpha >= P.opaque_alpha) {
+                            done = true;
+                            break;
+                        }
+                    }
+                }
+//#endif
+                if (!c.found) {
+                    break;
+                }
+                hits += 1u;
+                let p = a + b * c.t;
+                let sa = P.iso_opacity[c.k];
+                let col = P.iso_colour[c.k].rgb * sa;
+                var lit = vec3<f32>(1.0, 0.0, 0.0);
+                var shadow = 1.0;
+//#if SHADING
+                lit = scene_lit(gradient(p), ray.d, true);
+//#if SHADOWS
+                var l = -ray.d;
+                if (P.headlight == 0u) {
+                    l = P.light_dir;
+                }
+                shadow = shadow_rgba(ray.o + ray.d * c.t, l);
+//#endif
+//#endif
+                let weight = 1.0 - alpha;
+                colour += weight * lit_colour(lit, col, sa, shadow);
+                alpha += weight * sa;
+                if (alpha >= P.opaque_alpha) {
+                    done = true;
+                    break;
+                }
+                t_lo = c.t;
+                s_lo = P.iso_values[c.k];
+            }
+            s_front = s_back;
+            i += 1u;
+        }
+    }
+    let rest = max(1.0 - alpha, 0.0);
+    store_rgb(gid.x, gid.y, colour + background_rgb(ray.o, ray.d) * rest);
+}
+//#else
 @compute @workgroup_size(WORKGROUP_SIZE, WORKGROUP_SIZE, 1)
 fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
     // The frame is cast in chunks of rows and columns (FrameParams::row_offset, col_offset).
@@ -95,12 +288,12 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                 seg = partial_segment(seg, len / dt);
             }
             if (any(seg > vec4<f32>(0.0))) {
-                var f = 1.0;
+                var lit = vec3<f32>(1.0, 0.0, 0.0);
 //#if SHADING
-                f = shading_factor(gradient(a + b * (t_front + 0.5 * len)), ray.d);
+                lit = scene_lit(gradient(a + b * (t_front + 0.5 * len)), ray.d, false);
 //#endif
                 let weight = 1.0 - alpha;
-                colour += weight * f * seg.rgb;
+                colour += weight * lit_colour(lit, seg.rgb, seg.a, 1.0);
                 alpha += weight * seg.a;
                 if (alpha >= P.opaque_alpha) {
                     break;
@@ -113,3 +306,4 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
     let rest = max(1.0 - alpha, 0.0);
     store_rgb(gid.x, gid.y, colour + background_rgb(ray.o, ray.d) * rest);
 }
+//#endif

@@ -16,11 +16,13 @@ fn parse(v: &ShaderVariant) -> naga::Module {
 #[test]
 fn every_variant_parses_and_validates() {
     let all = ShaderVariant::all();
-    // RGBA: 2 unshaded + 6 shaded; per band count: KM 8, KM segments 8, refractive 12, dispersive 12; the
-    // non-refracting ones each with hardware filtering too.
+    // RGBA, KM and KM segments (per band count): 2 unshaded + 6 shaded, each with hardware filtering too, and each
+    // in the volume, isosurface and mixed styles, the shaded surface styles with shadows too (3 or 5 styles);
+    // refractive 12 and dispersive 12 per band count (volume style, exact filtering only).
+    let straight = 2 * 2 * 3 + 6 * 2 * 5;
     assert_eq!(
         all.len(),
-        2 * 8 + 4 * (2 * 8 + 2 * 8 + 12 + 12),
+        straight + 4 * (2 * straight + 12 + 12),
         "{} variants",
         all.len()
     );
@@ -30,8 +32,22 @@ fn every_variant_parses_and_validates() {
         // All capabilities, and the minimal set the renderer requires (f16 packing, downlevel SHADER_F16_IN_F32).
         for caps in [naga::valid::Capabilities::all(), REQUIRED_CAPABILITIES] {
             let mut validator = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps);
-            if let Err(e) = validator.validate(&module) {
-                panic!("{} ({caps:?}): {}", v.label(), e.emit_to_string(&src));
+            let info = match validator.validate(&module) {
+                Ok(info) => info,
+                Err(e) => panic!("{} ({caps:?}): {}", v.label(), e.emit_to_string(&src)),
+            };
+            // The renderer's layout comes from the pipeline, which leaves out bindings its entry point never
+            // reads: a declared binding must be used, or the bind group would not match the layout.
+            let entry = info.get_entry_point(0);
+            for (handle, global) in module.global_variables.iter() {
+                if global.binding.is_some() {
+                    assert!(
+                        !entry[handle].is_empty(),
+                        "{}: {:?} declared but unused by the entry point",
+                        v.label(),
+                        global.name
+                    );
+                }
             }
         }
     }
@@ -42,23 +58,30 @@ fn variants_contain_only_their_code() {
     for v in ShaderVariant::all() {
         let src = source(&v);
         assert_eq!(src.contains("fn bend("), v.mode.refracts(), "{}", v.label());
-        assert_eq!(src.contains("fn shading_factor("), v.shading, "{}", v.label());
+        assert_eq!(src.contains("fn lit_at("), v.shading, "{}", v.label());
+        let surfaces = v.style != ShaderStyle::Volume;
+        assert_eq!(src.contains("fn first_crossing("), surfaces, "{}", v.label());
+        assert_eq!(src.contains("fn shadow_"), v.shadows, "{}", v.label());
+        assert_eq!(src.contains("light_tab"), v.uses_light_table(), "{}", v.label());
+        assert!(!v.shadows || (surfaces && v.shading), "{}", v.label());
+        assert!(!surfaces || !v.mode.refracts(), "{}", v.label());
         assert_eq!(src.contains("empty_bricks"), v.empty_space_skipping, "{}", v.label());
         let dispersive = matches!(v.mode, ShaderMode::KmDispersive { .. });
         assert_eq!(src.contains("fn shares_samples("), dispersive, "{}", v.label());
         assert_eq!(src.contains("grad_tex"), v.uses_gradient_texture(), "{}", v.label());
         assert_eq!(src.contains("fn gradient("), v.needs_gradient(), "{}", v.label());
         let segments = matches!(v.mode, ShaderMode::KmSegments { .. });
-        assert_eq!(src.contains("fn seg_lookup("), segments, "{}", v.label());
+        let volume = v.style != ShaderStyle::Isosurface;
+        assert_eq!(src.contains("fn seg_lookup("), segments && volume, "{}", v.label());
         assert_eq!(
             src.contains("km_table"),
-            !segments && v.mode != ShaderMode::Rgba,
+            !segments && v.mode != ShaderMode::Rgba && volume,
             "{}",
             v.label()
         );
         assert_eq!(
             src.contains("fn partial_layer4("),
-            v.mode != ShaderMode::Rgba,
+            v.mode != ShaderMode::Rgba && volume,
             "{}",
             v.label()
         );
@@ -119,6 +142,15 @@ fn frame_params_layout_matches_wgsl() {
         ("row_offset", offset_of!(FrameParams, row_offset)),
         ("gradient_unit", offset_of!(FrameParams, gradient_unit)),
         ("col_offset", offset_of!(FrameParams, col_offset)),
+        ("specular", offset_of!(FrameParams, specular)),
+        ("shininess", offset_of!(FrameParams, shininess)),
+        ("light_dir", offset_of!(FrameParams, light_dir)),
+        ("headlight", offset_of!(FrameParams, headlight)),
+        ("light_colour", offset_of!(FrameParams, light_colour)),
+        ("iso_count", offset_of!(FrameParams, iso_count)),
+        ("iso_values", offset_of!(FrameParams, iso_values)),
+        ("iso_opacity", offset_of!(FrameParams, iso_opacity)),
+        ("iso_colour", offset_of!(FrameParams, iso_colour)),
     ];
     assert_eq!(members.len(), rust.len());
     for (m, (name, off)) in members.iter().zip(rust) {
@@ -152,6 +184,13 @@ fn header_constants_are_the_rust_values_bit_for_bit() {
                 }
                 e => panic!("{}: {name} is {e:?}", v.label()),
             }
+        }
+        for (name, x) in u32_constants(&v) {
+            assert!(
+                matches!(value(name), naga::Expression::Literal(naga::Literal::U32(y)) if y == x),
+                "{}: {name}",
+                v.label()
+            );
         }
         assert!(
             matches!(
@@ -253,18 +292,19 @@ fn binding_indices_are_unique_and_all_listed() {
     }
     // ALL is in index order and complete: every variant's bindings come from it.
     assert!(Binding::ALL.windows(2).all(|w| w[0].index() < w[1].index()));
-    assert_eq!(Binding::ALL.len(), Binding::VolumeSampler.index() as usize + 1);
+    assert_eq!(Binding::ALL.len(), Binding::LightTable.index() as usize + 1);
     for v in ShaderVariant::all() {
         let b = bindings(&v);
-        for always in [
-            Binding::Params,
-            Binding::Volume,
-            Binding::Output,
-            Binding::ModeTable,
-            Binding::Background,
-        ] {
+        for always in [Binding::Params, Binding::Volume, Binding::Output, Binding::Background] {
             assert!(b.contains(&always), "{}: {always:?}", v.label());
         }
+        assert_eq!(
+            b.contains(&Binding::ModeTable),
+            v.style != ShaderStyle::Isosurface,
+            "{}",
+            v.label()
+        );
+        assert_eq!(b.contains(&Binding::LightTable), v.uses_light_table(), "{}", v.label());
         assert_eq!(b.contains(&Binding::GradientTexture), v.uses_gradient_texture());
         assert_eq!(b.contains(&Binding::VolumeSampler), v.hardware_filtering);
         assert_eq!(b.contains(&Binding::Weights), v.mode != ShaderMode::Rgba);
