@@ -123,8 +123,12 @@ impl Builtin {
     /// The isosurfaces the `isosurface` and `mixed` styles show by default (values in data units, colours linear
     /// sRGB, materials from the library for the KM modes).
     pub fn isosurfaces(self, volume: &Volume) -> Vec<crate::render::surface::Isosurface> {
+        self.isosurfaces_in(&|v| volume.to_data_units(v))
+    }
+
+    /// [`Builtin::isosurfaces`] for a volume whose normalised values map to data units by `d`.
+    pub fn isosurfaces_in(self, d: &dyn Fn(f64) -> f64) -> Vec<crate::render::surface::Isosurface> {
         use crate::render::surface::Isosurface;
-        let d = |v: f64| volume.to_data_units(v);
         let with = |mut iso: Isosurface, name: &str| {
             iso.material = Some(material(name));
             iso

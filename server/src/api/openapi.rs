@@ -138,6 +138,24 @@ pub fn document() -> Value {
             false,
             QUALITY_DOC,
         ),
+        query_param(
+            "style",
+            json!({ "$ref": "#/components/schemas/RenderStyle" }),
+            false,
+            STYLE_DOC,
+        ),
+        query_param(
+            "isosurfaces",
+            json!({ "type": "string" }),
+            false,
+            "JSON array of Isosurface (see the POST body)",
+        ),
+        query_param(
+            "lighting",
+            json!({ "type": "string" }),
+            false,
+            "JSON Lighting object (see the POST body)",
+        ),
     ];
     render_query.push(if_none_match_param());
     let binary = json!({ "schema": { "type": "string", "format": "binary" } });
@@ -310,7 +328,43 @@ pub fn document() -> Value {
                     "filtering": { "type": "string", "enum": ["exact", "hardware"], "default": "exact",
                         "description": FILTERING_DOC },
                     "format": { "allOf": [{ "$ref": "#/components/schemas/OutputFormat" }], "description": FORMAT_DOC },
-                    "quality": { "type": "integer", "minimum": 1, "maximum": 100, "default": 85, "description": QUALITY_DOC }
+                    "quality": { "type": "integer", "minimum": 1, "maximum": 100, "default": 85, "description": QUALITY_DOC },
+                    "style": { "allOf": [{ "$ref": "#/components/schemas/RenderStyle" }], "description": STYLE_DOC },
+                    "isosurfaces": { "type": "array", "minItems": 1, "maxItems": 4,
+                        "items": { "$ref": "#/components/schemas/Isosurface" },
+                        "description": "surfaces of the isosurface and mixed styles; the dataset's default ones when omitted (a built-in's own, else one where the transfer function turns visible)" },
+                    "lighting": { "$ref": "#/components/schemas/Lighting" }
+                }
+            },
+            "RenderStyle": { "type": "string", "enum": ["volume", "isosurface", "mixed"], "default": "volume" },
+            "Isosurface": {
+                "type": "object", "additionalProperties": false, "required": ["value"],
+                "properties": {
+                    "value": { "type": "number", "description": "iso value in data units" },
+                    "rgb": { "type": "array", "items": { "type": "number", "minimum": 0, "maximum": 1 }, "minItems": 3, "maxItems": 3,
+                        "default": [0.9, 0.9, 0.9], "description": "linear sRGB (rgba mode; the spectral modes' reflectance when no material is given)" },
+                    "alpha": { "type": "number", "minimum": 0, "maximum": 1, "default": 1, "description": "opacity (1: opaque)" },
+                    "material": { "type": "string", "description": "spectral modes: a library material whose infinitely thick layer (R_inf) the surface reflects" }
+                }
+            },
+            "Lighting": {
+                "type": "object", "additionalProperties": false,
+                "description": LIGHTING_DOC,
+                "properties": {
+                    "ambient": { "type": "number", "minimum": 0, "maximum": 1, "default": 0.1 },
+                    "diffuse": { "type": "number", "minimum": 0, "maximum": 1, "default": 0.7 },
+                    "specular": { "type": "number", "minimum": 0, "maximum": 1, "default": 0.2 },
+                    "shininess": { "type": "number", "minimum": 0, "maximum": 1000, "default": 10 },
+                    "shadows": { "type": "boolean", "default": false,
+                        "description": "shadow rays from the isosurfaces toward the light (isosurface and mixed styles; needs shading)" },
+                    "light": { "type": "object", "additionalProperties": false, "properties": {
+                        "direction": { "$ref": "#/components/schemas/Vec3", "description": "toward the light; omitted: the headlight (from the eye along every ray)" },
+                        "space": { "type": "string", "enum": ["view", "world"], "default": "view",
+                            "description": "view: x right, y up, z toward the viewer (turns with the camera); world: the volume's mm axes" },
+                        "rgb": { "type": "array", "items": { "type": "number", "minimum": 0, "maximum": 1 }, "minItems": 3, "maxItems": 3,
+                            "description": "linear sRGB of the light (default white); in the spectral modes its reflectance spectrum" },
+                        "spectrum": { "type": "array", "items": { "type": "number", "minimum": 0, "maximum": 1 },
+                            "description": "spectral modes: the light per band relative to D65, one value per band (instead of rgb)" } } }
                 }
             },
             "OutputFormat": { "type": "string", "enum": ["png", "jpeg", "webp"], "default": "png" },
@@ -426,7 +480,9 @@ pub fn document() -> Value {
                 "format": { "$ref": "#/components/schemas/OutputFormat" },
                 "quality": { "type": "integer", "description": "jpeg only: the quality used" },
                 "materials": { "type": "string", "enum": ["request", "preset", "dataset", "transfer_function"],
-                    "description": "spectral modes: where the materials came from (transfer_function: derived from the transfer function in use)" } } }
+                    "description": "spectral modes: where the materials came from (transfer_function: derived from the transfer function in use)" },
+                "style": { "$ref": "#/components/schemas/RenderStyle" },
+                "isosurfaces": { "type": "integer", "description": "surface styles: how many isosurfaces were drawn" } } }
         } }
     });
     // The body of POST /api/v1/datasets/{id}/render: RenderRequest with `dataset` optional (the path names it).
@@ -484,6 +540,12 @@ const KM_SAMPLING_DOC: &str = "spectral mode: `preintegrated` makes each step a 
     map between the values at its two ends (thin shells of material are not missed: no rings or speckle), `point` \
     one homogeneous layer with the material at its midpoint (the paper's; faster). spectral_refractive always \
     samples points";
+
+/// What `style` does.
+const STYLE_DOC: &str = "volume: direct volume rendering (default); isosurface: the isosurfaces alone, each crossing refined by bisection so the surface does not move with the step; mixed: the volume up to each isosurface, then the surface. The surface styles render in the rgba and spectral modes (spectral_refractive: 422).";
+
+/// What `lighting` does.
+const LIGHTING_DOC: &str = "with shading: f = ambient + diffuse |n.l| scales what a sample reflects and specular |n.h|^shininess adds a highlight (VTK's defaults: 0.1, 0.7, 0.2, 10), two-sided, from one directional light; in the spectral modes the result is capped at 1 - T so R + T <= 1. The spectral_refractive mode lights each path leg by a headlight along it.";
 
 /// What `filtering` does.
 const FILTERING_DOC: &str =

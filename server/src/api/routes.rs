@@ -7,7 +7,7 @@ use crate::api::openapi;
 use crate::api::text::has_hidden_characters;
 use crate::api::types::{
     Background, CameraSpec, FrameEncoding, KmSampling, LookAtCamera, OrbitCamera, RenderMode, RenderRequest,
-    RenderSettings, DEFAULT_BANDS, DEFAULT_DISPERSION_TOLERANCE, DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
+    RenderSettings, RenderStyle, DEFAULT_BANDS, DEFAULT_DISPERSION_TOLERANCE, DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
 };
 use crate::formats::{self, Format, FormatError, ReadLimits};
 use crate::service::datasets::{
@@ -768,6 +768,9 @@ pub const RENDER_QUERY_PARAMS: &[&str] = &[
     "filtering",
     "format",
     "quality",
+    "style",
+    "isosurfaces",
+    "lighting",
 ];
 
 /// Builds a [`RenderRequest`] from query parameters; the camera is an orbit unless `eye` is given.
@@ -850,6 +853,9 @@ pub fn render_request_from_query(query: Option<&str>) -> Result<RenderRequest, A
     req.filtering = q.take_enum("filtering")?.unwrap_or_default();
     req.format = q.take_enum("format")?.unwrap_or_default();
     req.quality = q.take("quality")?;
+    req.style = q.take_enum("style")?.unwrap_or_default();
+    req.isosurfaces = q.take_json("isosurfaces")?;
+    req.lighting = q.take_json("lighting")?.unwrap_or_default();
     q.finish()?;
     Ok(req)
 }
@@ -947,6 +953,8 @@ async fn render_response(
         format: encoding.format,
         quality: encoding.quality,
         materials: job.materials_source,
+        style: job.style,
+        isosurfaces: (job.style != RenderStyle::Volume).then_some(job.isosurfaces.len()),
     };
     let out: RenderOutput = state.render(job).await?;
     if out.content != key.content {

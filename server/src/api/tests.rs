@@ -499,6 +499,7 @@ async fn openapi_matches_the_code() {
     full.camera = Some(CameraSpec::default());
     full.format = OutputFormat::Jpeg;
     full.quality = Some(85);
+    full.isosurfaces = Some(vec![]);
     assert_eq!(props("RenderRequest"), fields(serde_json::to_value(&full).unwrap()));
     let orbit = OrbitCamera {
         azimuth_deg: 0.0,
@@ -672,6 +673,8 @@ async fn render_post_returns_png_with_headers() {
             format: OutputFormat::Png,
             quality: None,
             materials: None,
+            style: RenderStyle::Volume,
+            isosurfaces: None,
         }
     );
     assert_eq!(r.headers["x-cache"], "miss");
@@ -2067,4 +2070,78 @@ async fn deleted_datasets_leave_the_renderers_caches() {
         assert!(t0.elapsed() < Duration::from_secs(10), "the worker never forgot {id}");
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
+}
+
+#[tokio::test]
+async fn surface_styles_and_lighting_are_validated_by_field() {
+    let app = app(test_state());
+    let base = json!({"dataset": "cube", "width": 16, "height": 16});
+    let cases = [
+        (json!({"style": "isosurface", "mode": "spectral_refractive"}), "style"),
+        (json!({"style": "isosurface", "isosurfaces": []}), "isosurfaces"),
+        (
+            json!({"style": "mixed", "isosurfaces": [{"value": 1}, {"value": 2}, {"value": 3}, {"value": 4}, {"value": 5}]}),
+            "isosurfaces",
+        ),
+        (
+            json!({"style": "isosurface", "isosurfaces": [{"value": 0.5, "alpha": 2}]}),
+            "isosurfaces[0].alpha",
+        ),
+        (
+            json!({"style": "isosurface", "isosurfaces": [{"value": 0.5}, {"value": 0.6, "rgb": [0, 0, -1]}]}),
+            "isosurfaces[1].rgb",
+        ),
+        (
+            json!({"style": "isosurface", "mode": "spectral", "isosurfaces": [{"value": 0.5, "material": "unobtainium"}]}),
+            "isosurfaces[0].material",
+        ),
+        (json!({"lighting": {"shininess": 2000}}), "lighting.shininess"),
+        (json!({"lighting": {"specular": -0.1}}), "lighting.specular"),
+        (
+            json!({"lighting": {"light": {"direction": [0, 0, 0]}}}),
+            "lighting.light.direction",
+        ),
+        (
+            json!({"lighting": {"light": {"spectrum": [1, 1]}}}),
+            "lighting.light.spectrum",
+        ),
+        (
+            json!({"mode": "spectral", "bands": 4, "lighting": {"light": {"spectrum": [1, 1]}}}),
+            "lighting.light.spectrum",
+        ),
+        (json!({"lighting": {"shadows": true}}), "lighting.shadows"),
+        (
+            json!({"style": "isosurface", "shading": false, "lighting": {"shadows": true}}),
+            "lighting.shadows",
+        ),
+        (
+            json!({"lighting": {"light": {"space": "screen"}}}),
+            "lighting.light.space",
+        ),
+        (json!({"style": "surface"}), "style"),
+    ];
+    for (extra, field) in cases {
+        let mut body = base.clone();
+        for (k, v) in extra.as_object().unwrap() {
+            body[k] = v.clone();
+        }
+        let r = post_json(&app, "/api/v1/render", body.to_string()).await;
+        assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {:?}", r.body);
+        assert_eq!(r.error().1.as_deref(), Some(field), "{body}");
+    }
+    // The same fields through the query of GET.
+    let r = get(
+        &app,
+        "/api/v1/render?dataset=cube&width=16&height=16&style=isosurface&lighting=%7B%22shininess%22%3A2000%7D",
+    )
+    .await;
+    assert_eq!(r.error().1.as_deref(), Some("lighting.shininess"));
+    let ok = get(
+        &app,
+        "/api/v1/render?dataset=cube&width=16&height=16&style=mixed&isosurfaces=%5B%7B%22value%22%3A0.4%7D%5D&lighting=%7B%22shadows%22%3Atrue%7D",
+    )
+    .await;
+    assert_eq!(ok.status, StatusCode::OK, "{:?}", ok.body);
+    let settings: RenderSettings = serde_json::from_str(ok.headers["x-settings"].to_str().unwrap()).unwrap();
+    assert_eq!((settings.style, settings.isosurfaces), (RenderStyle::Mixed, Some(1)));
 }

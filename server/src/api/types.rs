@@ -134,6 +134,208 @@ pub struct RenderRequest {
     /// JPEG quality, 1..=100 (default 85); only with `format: "jpeg"` (PNG and WebP are lossless).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub quality: Option<u32>,
+    /// What the frame shows: `volume` (direct volume rendering, default), `isosurface` (the isosurfaces alone) or
+    /// `mixed` (the volume up to each isosurface, then the surface); the surface styles in `rgba` and `spectral`.
+    #[serde(default)]
+    pub style: RenderStyle,
+    /// The isosurfaces of the `isosurface` and `mixed` styles (1 to 4); the dataset's default ones when omitted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub isosurfaces: Option<Vec<IsosurfaceSpec>>,
+    /// Lighting of shaded samples and surfaces (with `shading`); VTK's defaults under a white headlight.
+    #[serde(default)]
+    pub lighting: LightingSpec,
+}
+
+pub use spectravol_shared::render::surface::{RenderStyle, MAX_ISOSURFACES};
+
+/// One isosurface: where the data cross `value`, a surface of colour `rgb` (linear sRGB) and opacity `alpha`; in the
+/// spectral modes it reflects `material`'s infinitely thick layer (`R_inf`), or the colour's reflectance spectrum.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IsosurfaceSpec {
+    /// In data units, like transfer-function values.
+    pub value: f32,
+    #[serde(default = "default_surface_rgb")]
+    pub rgb: [f32; 3],
+    #[serde(default = "default_one")]
+    pub alpha: f32,
+    /// A library material (`GET /api/v1/materials`), spectral modes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub material: Option<String>,
+}
+
+fn default_surface_rgb() -> [f32; 3] {
+    [0.9, 0.9, 0.9]
+}
+fn default_one() -> f32 {
+    1.0
+}
+
+/// Lighting parameters (`shared::render::shading`): `f = ambient + diffuse |n.l|` scales what a sample reflects and
+/// `specular |n.h|^shininess` adds a highlight, from one directional light.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LightingSpec {
+    #[serde(default = "default_ambient")]
+    pub ambient: f32,
+    #[serde(default = "default_diffuse")]
+    pub diffuse: f32,
+    #[serde(default = "default_specular")]
+    pub specular: f32,
+    #[serde(default = "default_shininess")]
+    pub shininess: f32,
+    /// Shadow rays from the isosurfaces toward the light (surface styles).
+    #[serde(default)]
+    pub shadows: bool,
+    #[serde(default)]
+    pub light: LightSpec,
+}
+
+impl Default for LightingSpec {
+    fn default() -> Self {
+        let d = spectravol_shared::render::shading::Shading::default();
+        LightingSpec {
+            ambient: d.ambient,
+            diffuse: d.diffuse,
+            specular: d.specular,
+            shininess: d.shininess,
+            shadows: false,
+            light: LightSpec::default(),
+        }
+    }
+}
+
+fn default_ambient() -> f32 {
+    LightingSpec::default().ambient
+}
+fn default_diffuse() -> f32 {
+    LightingSpec::default().diffuse
+}
+fn default_specular() -> f32 {
+    LightingSpec::default().specular
+}
+fn default_shininess() -> f32 {
+    LightingSpec::default().shininess
+}
+
+/// The light: a direction toward it (none: the headlight, from the eye along every ray), in view space (x right, y
+/// up, z toward the viewer; it turns with the camera) or world space (mm axes of the volume), and its colour.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LightSpec {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub direction: Option<[f32; 3]>,
+    #[serde(default)]
+    pub space: LightSpace,
+    /// Linear sRGB, each in 0..=1 (default white); in the spectral modes its reflectance spectrum.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rgb: Option<[f32; 3]>,
+    /// Spectral modes: the light's spectrum relative to D65, one value in 0..=1 per band (instead of `rgb`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spectrum: Option<Vec<f32>>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LightSpace {
+    #[default]
+    View,
+    World,
+}
+
+/// Largest accepted `lighting.shininess`.
+pub use spectravol_shared::render::shading::MAX_SHININESS;
+
+impl IsosurfaceSpec {
+    fn validate(&self, field: &str) -> Result<(), ApiError> {
+        finite(&format!("{field}.value"), self.value)?;
+        unit_range(&format!("{field}.alpha"), self.alpha)?;
+        for c in self.rgb {
+            unit_range(&format!("{field}.rgb"), c)?;
+        }
+        if let Some(m) = &self.material {
+            if m.is_empty() || m.len() > 64 {
+                return Err(ApiError::invalid(
+                    format!("{field}.material"),
+                    "`material` must be a library material name (see GET /api/v1/materials)",
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl LightingSpec {
+    fn validate(&self, bands: u32, mode: RenderMode) -> Result<(), ApiError> {
+        for (name, v) in [
+            ("lighting.ambient", self.ambient),
+            ("lighting.diffuse", self.diffuse),
+            ("lighting.specular", self.specular),
+        ] {
+            unit_range(name, v)?;
+        }
+        finite("lighting.shininess", self.shininess)?;
+        if !(0.0..=MAX_SHININESS).contains(&self.shininess) {
+            return Err(ApiError::out_of_range(
+                "lighting.shininess",
+                format!("`lighting.shininess` must be in 0..={MAX_SHININESS}"),
+            ));
+        }
+        if let Some(d) = self.light.direction {
+            for c in d {
+                finite("lighting.light.direction", c)?;
+            }
+            if d.iter().map(|c| c * c).sum::<f32>() < 1e-12 {
+                return Err(ApiError::invalid(
+                    "lighting.light.direction",
+                    "`lighting.light.direction` must not be zero",
+                ));
+            }
+        }
+        if let Some(rgb) = self.light.rgb {
+            for c in rgb {
+                unit_range("lighting.light.rgb", c)?;
+            }
+        }
+        if let Some(sp) = &self.light.spectrum {
+            if mode == RenderMode::Rgba {
+                return Err(ApiError::invalid(
+                    "lighting.light.spectrum",
+                    "`lighting.light.spectrum` applies to the spectral modes; use `rgb` in rgba mode",
+                ));
+            }
+            if self.light.rgb.is_some() {
+                return Err(ApiError::invalid(
+                    "lighting.light.spectrum",
+                    "give `lighting.light.spectrum` or `rgb`, not both",
+                ));
+            }
+            if sp.len() != bands as usize {
+                return Err(ApiError::invalid(
+                    "lighting.light.spectrum",
+                    format!(
+                        "`lighting.light.spectrum` needs one value per band ({bands}), got {}",
+                        sp.len()
+                    ),
+                ));
+            }
+            for &v in sp {
+                unit_range("lighting.light.spectrum", v)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+fn unit_range(field: &str, v: f32) -> Result<(), ApiError> {
+    finite(field, v)?;
+    if !(0.0..=1.0).contains(&v) {
+        return Err(ApiError::out_of_range(
+            field,
+            format!("`{field}` must be in 0..=1, got {v}"),
+        ));
+    }
+    Ok(())
 }
 
 pub use spectravol_shared::optics::km::KmComposition;
@@ -201,6 +403,9 @@ impl RenderRequest {
             filtering: Filtering::default(),
             format: OutputFormat::default(),
             quality: None,
+            style: RenderStyle::default(),
+            isosurfaces: None,
+            lighting: LightingSpec::default(),
         }
     }
 
@@ -290,6 +495,36 @@ impl RenderRequest {
         }
         if let Some(bg) = &self.background {
             bg.validate("background")?;
+        }
+        if self.style != RenderStyle::Volume && self.mode == RenderMode::SpectralRefractive {
+            return Err(ApiError::invalid(
+                "style",
+                "the isosurface and mixed styles are rendered in the rgba and spectral modes; spectral_refractive renders the volume style",
+            ));
+        }
+        if let Some(isos) = &self.isosurfaces {
+            if isos.is_empty() || isos.len() > MAX_ISOSURFACES {
+                return Err(ApiError::out_of_range(
+                    "isosurfaces",
+                    format!(
+                        "`isosurfaces` must hold 1..={MAX_ISOSURFACES} surfaces, got {}",
+                        isos.len()
+                    ),
+                ));
+            }
+            for (i, iso) in isos.iter().enumerate() {
+                iso.validate(&format!("isosurfaces[{i}]"))?;
+            }
+        }
+        self.lighting.validate(self.bands, self.mode)?;
+        if self.lighting.shadows && self.style == RenderStyle::Volume {
+            return Err(ApiError::invalid(
+                "lighting.shadows",
+                "shadows fall from isosurfaces: use `style` isosurface or mixed",
+            ));
+        }
+        if self.lighting.shadows && !self.shading {
+            return Err(ApiError::invalid("lighting.shadows", "shadows need `shading`"));
         }
         if let Some(q) = self.quality {
             if self.format != OutputFormat::Jpeg {
@@ -895,4 +1130,10 @@ pub struct RenderSettings {
     /// derived from the transfer function in use).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub materials: Option<crate::service::derived::MaterialsSource>,
+    /// What the frame shows.
+    #[serde(default)]
+    pub style: RenderStyle,
+    /// Surface styles: how many isosurfaces were drawn (the request's or the dataset's defaults).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub isosurfaces: Option<usize>,
 }

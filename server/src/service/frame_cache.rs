@@ -55,6 +55,9 @@ struct Canonical<'a> {
     km_sampling: crate::api::types::KmSampling,
     km_composition: crate::api::types::KmComposition,
     filtering: crate::api::types::Filtering,
+    style: crate::api::types::RenderStyle,
+    isosurfaces: &'a [crate::api::types::IsosurfaceSpec],
+    lighting: &'a crate::api::types::LightingSpec,
     encoding: FrameEncoding,
 }
 
@@ -84,6 +87,9 @@ impl FrameKey {
             km_sampling,
             km_composition,
             filtering,
+            style,
+            isosurfaces,
+            lighting,
             // A server-wide limit: the same for every frame a cache holds.
             max_steps: _,
             progress: _,
@@ -117,6 +123,9 @@ impl FrameKey {
             km_sampling: *km_sampling,
             km_composition: *km_composition,
             filtering: *filtering,
+            style: *style,
+            isosurfaces,
+            lighting,
             encoding,
         })
         .map_err(|e| format!("frame key: {e}"))?;

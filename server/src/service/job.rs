@@ -2,8 +2,8 @@
 
 use crate::api::error::ApiError;
 use crate::api::types::{
-    Background, CameraSpec, Filtering, GradientMethod, KmComposition, KmSampling, MaterialRef, MaterialsSpec,
-    RenderMode, RenderRequest, RendererChoice, TfPoint, TransferFunctionSpec,
+    Background, CameraSpec, Filtering, GradientMethod, IsosurfaceSpec, KmComposition, KmSampling, LightingSpec,
+    MaterialRef, MaterialsSpec, RenderMode, RenderRequest, RenderStyle, RendererChoice, TfPoint, TransferFunctionSpec,
 };
 use crate::config::Limits;
 use crate::service::datasets::DatasetMeta;
@@ -68,6 +68,11 @@ pub struct RenderJob {
     pub km_sampling: KmSampling,
     pub km_composition: KmComposition,
     pub filtering: Filtering,
+    pub style: RenderStyle,
+    /// The surfaces of the `isosurface` and `mixed` styles (the request's, the dataset's default, or one where the
+    /// transfer function turns visible); empty in the volume style. Material names exist in the library.
+    pub isosurfaces: Vec<IsosurfaceSpec>,
+    pub lighting: LightingSpec,
     /// Most steps along one ray (`--max-steps`): the request was checked against it, and the renderers stop a ray
     /// there.
     pub max_steps: u32,
@@ -199,6 +204,26 @@ impl RenderJob {
             None => (None, None),
         };
 
+        let isosurfaces = match req.style {
+            RenderStyle::Volume => Vec::new(),
+            _ => req
+                .isosurfaces
+                .clone()
+                .unwrap_or_else(|| default_isosurfaces(meta, &transfer_function)),
+        };
+        for (i, iso) in isosurfaces.iter().enumerate() {
+            if let Some(name) = &iso.material {
+                if !library.contains(name) {
+                    return Err(ApiError::new(
+                        StatusCode::UNPROCESSABLE_ENTITY,
+                        "unknown_material",
+                        format!("no material `{name}` in the library (see GET /api/v1/materials)"),
+                    )
+                    .with_field(format!("isosurfaces[{i}].material")));
+                }
+            }
+        }
+
         let camera = req.camera.or_else(|| meta.default_camera.clone()).unwrap_or_default();
         Ok(RenderJob {
             dataset: req.dataset,
@@ -224,8 +249,39 @@ impl RenderJob {
             km_sampling: req.km_sampling,
             km_composition: req.km_composition,
             filtering: req.filtering,
+            style: req.style,
+            isosurfaces,
+            lighting: req.lighting,
             max_steps: limits.max_steps_per_ray,
             progress: Progress::default(),
         })
     }
+}
+
+/// The isosurfaces a surface style shows when the request names none: a built-in's own, else one opaque surface
+/// where the transfer function first turns visible (its colour there), else one at the middle of the data.
+pub fn default_isosurfaces(meta: &DatasetMeta, tf: &TransferFunctionSpec) -> Vec<IsosurfaceSpec> {
+    if meta.builtin {
+        if let Some(b) = spectravol_shared::presets::Builtin::from_name(&meta.id) {
+            let [lo, hi] = meta.value_range;
+            return b
+                .isosurfaces_in(&|v| lo + v * (hi - lo))
+                .into_iter()
+                .map(|iso| IsosurfaceSpec {
+                    value: iso.value as f32,
+                    rgb: iso.colour.to_array().map(|c| c as f32),
+                    alpha: iso.opacity,
+                    material: iso.material.map(|m| m.name),
+                })
+                .collect();
+        }
+    }
+    let visible = tf.points.iter().find(|p| p.alpha > 0.0);
+    let [lo, hi] = meta.data_range;
+    vec![IsosurfaceSpec {
+        value: visible.map_or(((lo + hi) / 2.0) as f32, |p| p.value),
+        rgb: visible.map_or([0.9; 3], |p| p.rgb),
+        alpha: 1.0,
+        material: None,
+    }]
 }

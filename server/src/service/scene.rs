@@ -14,7 +14,8 @@ use spectravol_shared::material::map::{MaterialMap, MaterialPoint as MapPoint};
 use spectravol_shared::material::{IndexOfRefraction, MaterialSamples};
 use spectravol_shared::render::background::{BackgroundImage, BackgroundPattern as SharedPattern};
 use spectravol_shared::render::scene::{Gradients, BRICK_SIZE};
-use spectravol_shared::render::shading::Shading;
+use spectravol_shared::render::shading::{LightDirection, Shading};
+use spectravol_shared::render::surface::Isosurface;
 use spectravol_shared::render::{Classification, Scene, SceneBuilder};
 use spectravol_shared::spectrum::{SampledSpectrum, WavelengthGrid};
 use spectravol_shared::transfer::{RgbaTransferFunction, TransferPoint};
@@ -22,7 +23,8 @@ use spectravol_shared::volume::gradient::{GradientOperator, GradientVolume, Smoo
 use spectravol_shared::volume::{brick_min_max, MinMaxGrid, Volume};
 
 use crate::api::types::{
-    Background, BackgroundPattern, CameraSpec, GradientMethod, IorModel, IorSpec, MaterialRef, RenderMode,
+    Background, BackgroundPattern, CameraSpec, GradientMethod, IorModel, IorSpec, LightSpace, LightingSpec,
+    MaterialRef, RenderMode,
 };
 use crate::service::backend::{RenderFailure, RenderFailureKind};
 use crate::service::datasets::DatasetHandle;
@@ -127,7 +129,7 @@ impl SceneFactory {
     /// The scene of `job` on `dataset`.
     pub fn build(&mut self, job: &RenderJob, dataset: &DatasetHandle) -> Result<Scene, RenderFailure> {
         let key = format!(
-            "{}@{:x} {:?} {} {} {} {:?} {} {:?} {:?} {:?} {} {} {:?} {:?} {}",
+            "{}@{:x} {:?} {} {} {} {:?} {} {:?} {:?} {:?} {} {} {:?} {:?} {} {:?} {:?} {:?}",
             dataset.meta.id,
             Arc::as_ptr(&dataset.voxels) as usize,
             job.mode,
@@ -144,6 +146,9 @@ impl SceneFactory {
             job.km_sampling,
             job.km_composition,
             job.max_steps,
+            job.style,
+            job.isosurfaces,
+            job.lighting,
         );
         if let Some(pos) = self.recent.iter().position(|(k, _)| *k == key) {
             if let Some(hit) = self.recent.remove(pos) {
@@ -202,7 +207,10 @@ impl SceneFactory {
         b.km_sampling = job.km_sampling;
         b.km_composition = job.km_composition;
         b.filtering = job.filtering;
-        b.shading = job.shading.then(Shading::default);
+        b.shading = job.shading.then(|| shading(&job.lighting));
+        b.style = job.style;
+        b.isosurfaces = self.isosurfaces(job)?;
+        b.light_spectrum = job.lighting.light.spectrum.clone();
         b.gradients = gradients;
         b.background = Arc::new(background(&job.background));
         b.min_max = Some(min_max);
@@ -219,6 +227,31 @@ impl SceneFactory {
             }
         };
         b.build(&classification).map_err(|e| invalid(e.to_string()))
+    }
+
+    /// The job's isosurfaces with their library materials.
+    fn isosurfaces(&self, job: &RenderJob) -> Result<Vec<Isosurface>, RenderFailure> {
+        job.isosurfaces
+            .iter()
+            .enumerate()
+            .map(|(i, iso)| {
+                let material = match &iso.material {
+                    Some(name) => Some(
+                        self.library
+                            .get(name)
+                            .ok_or_else(|| invalid(format!("isosurfaces[{i}].material: unknown material {name}")))?
+                            .clone(),
+                    ),
+                    None => None,
+                };
+                Ok(Isosurface {
+                    value: f64::from(iso.value),
+                    colour: Rgb::new(iso.rgb[0].into(), iso.rgb[1].into(), iso.rgb[2].into()),
+                    opacity: iso.alpha,
+                    material,
+                })
+            })
+            .collect()
     }
 
     fn material_map(&self, job: &RenderJob, grid: &WavelengthGrid) -> Result<MaterialMap, RenderFailure> {
@@ -471,5 +504,23 @@ mod tests {
             table(&preview_again),
             "the preview's tables were rebuilt"
         );
+    }
+}
+
+/// The scene's lighting from the job's (validated) parameters.
+fn shading(l: &LightingSpec) -> Shading {
+    let direction = match (l.light.direction, l.light.space) {
+        (None, _) => LightDirection::Headlight,
+        (Some(d), LightSpace::View) => LightDirection::View(Vec3::from_array(d)),
+        (Some(d), LightSpace::World) => LightDirection::World(Vec3::from_array(d)),
+    };
+    Shading {
+        ambient: l.ambient,
+        diffuse: l.diffuse,
+        specular: l.specular,
+        shininess: l.shininess,
+        light: direction,
+        light_colour: l.light.rgb.unwrap_or([1.0; 3]),
+        shadows: l.shadows,
     }
 }
