@@ -343,8 +343,9 @@ pub fn document() -> Value {
                     "properties": { "value": { "type": "number", "description": "data units" }, "rgb": { "$ref": "#/components/schemas/Vec3" }, "alpha": { "type": "number", "minimum": 0, "maximum": 1 } } } } } },
             "Materials": { "type": "object", "additionalProperties": false, "required": ["points"], "properties": {
                 "points": { "type": "array", "minItems": 1, "maxItems": 256, "items": {
-                    "type": "object", "additionalProperties": false, "required": ["value", "material"],
-                    "properties": { "value": { "type": "number" }, "material": { "$ref": "#/components/schemas/Material" } } } } } },
+                    "type": "object", "additionalProperties": false, "required": ["value"],
+                    "properties": { "value": { "type": "number" }, "material": { "allOf": [{ "$ref": "#/components/schemas/Material" }], "nullable": true,
+                        "description": "omitted or null: the material derived from the transfer function at this value" } } } } } },
             "Material": { "oneOf": [
                 { "type": "string", "description": "library name" },
                 { "type": "object", "additionalProperties": false, "required": ["k", "s"], "properties": {
@@ -477,7 +478,10 @@ const MATERIALS_DOC: &str = "spectral modes: the material map. When omitted, mat
     T^2 = 1 - alpha (light crosses it in and back out; alpha capped at 1 - 1e-6). Alpha 0 is clear; segments with \
     some opacity are sampled at 4 points so that the material map follows the transfer function's colour and \
     alpha between its points; the index of refraction is 1 (no refraction). Opaque regions match the RGBA image's \
-    colours; translucent ones come out somewhat darker (a scattering layer reflects less than RGBA's emission)";
+    colours; translucent ones come out somewhat darker (a scattering layer reflects less than RGBA's emission). \
+    A point without a material (omitted or null) takes the derived ones: a run of such points becomes the derived \
+    map over its values, blending into the given materials on either side as between any two points (what the web \
+    client's editor sends for points with no material picked)";
 
 /// What `km_sampling` does.
 const KM_SAMPLING_DOC: &str = "spectral mode: `preintegrated` makes each step a layer integrated over the material \

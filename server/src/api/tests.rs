@@ -763,6 +763,51 @@ async fn spectral_requests_without_materials_derive_them_from_the_transfer_funct
     assert_eq!(source(body).await, None);
 }
 
+/// A material point without a material (omitted or null) stands for the one derived from the transfer function:
+/// accepted in both request forms, the materials still the request's, and what else a point may hold is checked.
+#[tokio::test]
+async fn material_points_without_a_material_are_derived_from_the_transfer_function() {
+    use crate::service::derived::MaterialsSource;
+    let app = app(test_state());
+    let tf = json!({"points": [{"value": 0, "rgb": [0, 0, 0], "alpha": 0}, {"value": 255, "rgb": [1, 0.5, 0], "alpha": 0.3}]});
+    let materials =
+        json!({"points": [{"value": 0}, {"value": 128, "material": null}, {"value": 255, "material": "tissue"}]});
+    let body = json!({"dataset": "cube", "width": 8, "height": 8, "mode": "spectral", "bands": 4,
+        "transfer_function": tf, "materials": materials});
+    let r = post_json(&app, "/api/v1/render", body.to_string()).await;
+    assert_eq!(r.status, StatusCode::OK, "{:?}", r.body);
+    let settings: RenderSettings = serde_json::from_str(r.headers["x-settings"].to_str().unwrap()).unwrap();
+    assert_eq!(settings.materials, Some(MaterialsSource::Request));
+
+    let parsed: MaterialsSpec = serde_json::from_value(materials.clone()).unwrap();
+    assert!(parsed.points[..2]
+        .iter()
+        .all(|p| p.material.is_from_transfer_function()));
+    // Serialized back, such a point has no material again.
+    assert_eq!(
+        serde_json::to_value(&parsed).unwrap()["points"][0],
+        json!({"value": 0.0})
+    );
+
+    let encoded: String = json!({"points": [{"value": 10}, {"value": 200, "material": "tissue"}]})
+        .to_string()
+        .bytes()
+        .map(|b| match b {
+            b'a'..=b'z' | b'A'..=b'Z' | b'0'..=b'9' => char::from(b).to_string(),
+            _ => format!("%{b:02X}"),
+        })
+        .collect();
+    let q = format!("/api/v1/render?dataset=cube&width=8&height=8&mode=spectral&bands=4&materials={encoded}");
+    assert_eq!(get(&app, &q).await.status, StatusCode::OK);
+
+    let bad = json!({"dataset": "cube", "width": 8, "height": 8, "mode": "spectral",
+        "materials": {"points": [{"value": 0, "material": 3}]}});
+    let r = post_json(&app, "/api/v1/render", bad.to_string()).await;
+    assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY, "{:?}", r.body);
+    let (_, field) = r.error();
+    assert_eq!(field.as_deref(), Some("materials.points[0].material"));
+}
+
 /// Raw i16 bytes of a 8x8x8 CT-like cube in HU: air around a block of soft tissue with a bone core.
 fn small_ct_bytes() -> Vec<u8> {
     let mut out = Vec::new();

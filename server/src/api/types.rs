@@ -649,6 +649,11 @@ pub struct MaterialsSpec {
 #[serde(deny_unknown_fields)]
 pub struct MaterialPoint {
     pub value: f32,
+    /// Omitted (or null): the material derived from the transfer function at `value`.
+    #[serde(
+        default = "MaterialRef::from_transfer_function",
+        skip_serializing_if = "MaterialRef::is_from_transfer_function"
+    )]
     pub material: MaterialRef,
 }
 
@@ -658,6 +663,21 @@ pub enum MaterialRef {
     /// A name from `GET /api/v1/materials`.
     Library(String),
     Inline(InlineMaterial),
+    /// The material derived from the request's transfer function at the point's value, as for a spectral request
+    /// without materials (a point given without a material). Replaced by inline materials when the job is
+    /// prepared, so renderers never see it.
+    FromTransferFunction,
+}
+
+impl MaterialRef {
+    /// The reference a point without a material has.
+    pub fn from_transfer_function() -> Self {
+        MaterialRef::FromTransferFunction
+    }
+
+    pub fn is_from_transfer_function(&self) -> bool {
+        matches!(self, MaterialRef::FromTransferFunction)
+    }
 }
 
 impl<'de> Deserialize<'de> for MaterialRef {
@@ -666,8 +686,9 @@ impl<'de> Deserialize<'de> for MaterialRef {
         match v {
             Value::String(s) => Ok(MaterialRef::Library(s)),
             v @ Value::Object(_) => nested(v).map(MaterialRef::Inline),
+            Value::Null => Ok(MaterialRef::FromTransferFunction),
             other => Err(D::Error::custom(format!(
-                "expected a material name or an object {{k, s, ior}}, got {}",
+                "expected a material name, an object {{k, s, ior}} or null (derived from the transfer function), got {}",
                 kind_of(&other)
             ))),
         }
@@ -786,6 +807,7 @@ impl MaterialsSpec {
                     }
                     m.ior.validate(&format!("{base}.material.ior"))?;
                 }
+                MaterialRef::FromTransferFunction => {}
             }
         }
         Ok(())

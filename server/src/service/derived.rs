@@ -129,6 +129,81 @@ pub fn materials_with_opacity(
     Ok(MaterialsSpec { points: out })
 }
 
+/// `materials` (sorted by value) with every point that has no material ([`MaterialRef::FromTransferFunction`])
+/// replaced by the materials derived from `tf`: a run of such points between two given materials becomes the derived
+/// map over the run's values (its end points, and the derived points in between), so that a map of only such points
+/// is the derived map itself and the materials on either side blend into it as between any two points.
+pub fn fill_from_transfer_function(
+    materials: &MaterialsSpec,
+    tf: &TransferFunctionSpec,
+    field: &'static str,
+    bands: u32,
+    unit_step_mm: f64,
+) -> Result<MaterialsSpec, DeriveError> {
+    let open = |p: &MaterialPoint| p.material.is_from_transfer_function();
+    if !materials.points.iter().any(open) {
+        return Ok(materials.clone());
+    }
+    let derived = materials_from_transfer_function(tf, field, bands, unit_step_mm)?;
+    let mut out = Vec::with_capacity(materials.points.len() + derived.points.len());
+    let mut rest = materials.points.as_slice();
+    while let Some((first, tail)) = rest.split_first() {
+        if !open(first) {
+            out.push(first.clone());
+            rest = tail;
+            continue;
+        }
+        let run = rest.iter().take_while(|p| open(p)).count();
+        let (from, to) = (first.value, rest[run - 1].value);
+        out.push(derived_at(&derived, from));
+        out.extend(
+            derived
+                .points
+                .iter()
+                .filter(|p| p.value > from && p.value < to)
+                .cloned(),
+        );
+        if to > from {
+            out.push(derived_at(&derived, to));
+        }
+        rest = &rest[run..];
+    }
+    Ok(MaterialsSpec { points: out })
+}
+
+/// The point at `value` of a derived map (inline materials, values strictly increasing, at least one point): K and S
+/// interpolated linearly between its neighbours, as the renderers interpolate a material map, and the end
+/// materials beyond its ends.
+fn derived_at(map: &MaterialsSpec, value: f32) -> MaterialPoint {
+    let upper = map.points.partition_point(|p| p.value <= value);
+    let material = match (
+        upper.checked_sub(1).and_then(|i| map.points.get(i)),
+        map.points.get(upper),
+    ) {
+        (Some(lo), Some(hi)) => match (&lo.material, &hi.material) {
+            (MaterialRef::Inline(a), MaterialRef::Inline(b)) if hi.value > lo.value => {
+                let t = f64::from(value - lo.value) / f64::from(hi.value - lo.value);
+                let mix = |x: &[f32], y: &[f32]| -> Vec<f32> {
+                    x.iter()
+                        .zip(y)
+                        .map(|(&x, &y)| (f64::from(x) + t * (f64::from(y) - f64::from(x))) as f32)
+                        .collect()
+                };
+                MaterialRef::Inline(InlineMaterial {
+                    k: mix(&a.k, &b.k),
+                    s: mix(&a.s, &b.s),
+                    ior: IorSpec::Constant(1.0),
+                })
+            }
+            _ => lo.material.clone(),
+        },
+        (Some(only), None) | (None, Some(only)) => only.material.clone(),
+        // An empty map: nothing to derive from, and the material map check reports the unresolved point.
+        (None, None) => MaterialRef::FromTransferFunction,
+    };
+    MaterialPoint { value, material }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -160,6 +235,83 @@ mod tests {
             };
             assert!(first.k.iter().chain(&first.s).all(|&v| v == 0.0));
         }
+    }
+
+    fn point(value: f32, material: MaterialRef) -> MaterialPoint {
+        MaterialPoint { value, material }
+    }
+
+    #[test]
+    fn points_without_a_material_take_the_derived_ones() {
+        let spec = tf(&[
+            (0.0, [0.0; 3], 0.0),
+            (100.0, [0.9, 0.5, 0.4], 0.1),
+            (200.0, [0.2, 0.3, 1.0], 0.6),
+        ]);
+        let derived = materials_from_transfer_function(&spec, "transfer_function", 8, 0.7).unwrap();
+        let open = MaterialRef::FromTransferFunction;
+
+        // Only points without a material, at the transfer function's points: the derived map itself.
+        let all_open = MaterialsSpec {
+            points: [0.0, 100.0, 200.0].map(|v| point(v, open.clone())).to_vec(),
+        };
+        let filled = fill_from_transfer_function(&all_open, &spec, "transfer_function", 8, 0.7).unwrap();
+        assert_eq!(filled, derived);
+
+        // A library material keeps its name; the run of open points after it is the derived map over the run.
+        let mixed = MaterialsSpec {
+            points: vec![
+                point(0.0, MaterialRef::Library("air".into())),
+                point(100.0, open.clone()),
+                point(200.0, open.clone()),
+            ],
+        };
+        let filled = fill_from_transfer_function(&mixed, &spec, "transfer_function", 8, 0.7).unwrap();
+        assert_eq!(filled.points[0], mixed.points[0]);
+        let from_100: Vec<&MaterialPoint> = derived.points.iter().filter(|p| p.value >= 100.0).collect();
+        assert_eq!(filled.points.len(), 1 + from_100.len());
+        assert!(filled.points[1..].iter().zip(&from_100).all(|(a, b)| a == *b));
+        filled.validate("materials", 8).unwrap();
+
+        // An open point between two derived points is interpolated, as the renderers interpolate a map; beyond the
+        // ends it takes the end materials.
+        let one = |v: f32| MaterialsSpec {
+            points: vec![point(v, open.clone())],
+        };
+        let at = |v: f32| fill_from_transfer_function(&one(v), &spec, "transfer_function", 8, 0.7).unwrap();
+        let (lo, hi) = derived
+            .points
+            .windows(2)
+            .find(|w| w[0].value < 160.0 && w[1].value > 160.0)
+            .map(|w| (w[0].clone(), w[1].clone()))
+            .unwrap();
+        let (MaterialRef::Inline(a), MaterialRef::Inline(b), MaterialRef::Inline(m)) =
+            (&lo.material, &hi.material, &at(160.0).points[0].material)
+        else {
+            panic!("inline expected")
+        };
+        let t = (160.0 - lo.value) / (hi.value - lo.value);
+        for band in 0..8 {
+            assert!((m.k[band] - (a.k[band] + t * (b.k[band] - a.k[band]))).abs() < 1e-5);
+            assert!((m.s[band] - (a.s[band] + t * (b.s[band] - a.s[band]))).abs() < 1e-5);
+        }
+        assert_eq!(at(-50.0).points[0].material, derived.points[0].material);
+        assert_eq!(
+            at(900.0).points[0].material,
+            derived.points[derived.points.len() - 1].material
+        );
+
+        // Nothing to fill: unchanged, and no derivation (so no error from a transfer function that cannot make one).
+        let named = MaterialsSpec {
+            points: vec![point(0.0, MaterialRef::Library("bone".into()))],
+        };
+        let dup = tf(&[(1.0, [0.5; 3], 0.5), (1.0, [0.5; 3], 0.5)]);
+        assert_eq!(
+            fill_from_transfer_function(&named, &dup, "transfer_function", 8, 0.7).unwrap(),
+            named
+        );
+        let e = fill_from_transfer_function(&one(1.0), &dup, "transfer_function", 8, 0.7).unwrap_err();
+        assert_eq!(e.field(), "transfer_function");
     }
 
     #[test]

@@ -7,7 +7,7 @@ use crate::api::types::{
 };
 use crate::config::Limits;
 use crate::service::datasets::DatasetMeta;
-use crate::service::derived::{materials_from_transfer_function, MaterialsSource};
+use crate::service::derived::{fill_from_transfer_function, materials_from_transfer_function, MaterialsSource};
 use crate::service::materials::MaterialLibrary;
 use crate::service::presets::{self, PresetError};
 use axum::http::StatusCode;
@@ -189,7 +189,19 @@ impl RenderJob {
                         }
                     }
                 }
-                (Some(m.sorted()), spectral.then_some(source))
+                // Points without a material take the ones derived from the transfer function in use.
+                let m = if spectral {
+                    fill_from_transfer_function(
+                        &m.sorted(),
+                        &transfer_function,
+                        tf_field,
+                        req.bands,
+                        f64::from(min_spacing),
+                    )?
+                } else {
+                    m.sorted()
+                };
+                (Some(m), spectral.then_some(source))
             }
             None if spectral => {
                 let derived =

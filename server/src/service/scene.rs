@@ -234,6 +234,12 @@ impl SceneFactory {
                     .get(name)
                     .ok_or_else(|| invalid(format!("materials.points[{i}].material: unknown material {name}")))?
                     .on_grid(grid),
+                // RenderJob::prepare fills these in; one left here is a bug, reported rather than rendered wrongly.
+                MaterialRef::FromTransferFunction => {
+                    return Err(invalid(format!(
+                        "materials.points[{i}].material: not derived from the transfer function"
+                    )))
+                }
                 MaterialRef::Inline(m) => {
                     let ior = index_of_refraction(&m.ior);
                     ior.validate()
@@ -425,6 +431,63 @@ mod tests {
         let err = prepare(0.25, 100).unwrap_err();
         assert_eq!(err.field.as_deref(), Some("step"), "{err}");
         assert_eq!(err.status.as_u16(), 422);
+    }
+
+    /// A spectral request's points without a material take the materials derived from its transfer function: all
+    /// of them so is the same job as no materials at all; next to a library material they build a scene.
+    #[test]
+    fn points_without_a_material_are_derived_before_the_scene_is_built() {
+        use crate::api::types::{MaterialPoint, MaterialsSpec, RenderRequest, TfPoint, TransferFunctionSpec};
+        let handle = ramp([0.5; 3]);
+        let library = Arc::new(OpticsLibrary::default());
+        let available = crate::service::job::Availability { gpu: false, cpu: true };
+        let tf = TransferFunctionSpec {
+            points: [
+                (0.0, [0.0; 3], 0.0),
+                (120.0, [0.9, 0.4, 0.3], 0.2),
+                (255.0, [0.3, 0.5, 1.0], 0.7),
+            ]
+            .map(|(value, rgb, alpha)| TfPoint { value, rgb, alpha })
+            .to_vec(),
+        };
+        let request = |materials: Option<Vec<(f32, MaterialRef)>>| {
+            let mut req = RenderRequest::new(handle.meta.id.clone(), 8, 8);
+            req.mode = RenderMode::Spectral;
+            req.bands = 8;
+            req.transfer_function = Some(tf.clone());
+            req.materials = materials.map(|points| MaterialsSpec {
+                points: points
+                    .into_iter()
+                    .map(|(value, material)| MaterialPoint { value, material })
+                    .collect(),
+            });
+            RenderJob::prepare(
+                req,
+                &handle.meta,
+                library.as_ref(),
+                &crate::config::Limits::default(),
+                available,
+            )
+            .unwrap()
+        };
+        let derived = request(None);
+        let open = request(Some(
+            tf.points
+                .iter()
+                .map(|p| (p.value, MaterialRef::FromTransferFunction))
+                .collect(),
+        ));
+        assert_eq!(open.materials, derived.materials);
+        let mixed = request(Some(vec![
+            (0.0, MaterialRef::FromTransferFunction),
+            (120.0, MaterialRef::FromTransferFunction),
+            (255.0, MaterialRef::Library("bone".into())),
+        ]));
+        let points = &mixed.materials.as_ref().unwrap().points;
+        assert_eq!(points.last().unwrap().material, MaterialRef::Library("bone".into()));
+        assert!(points.iter().all(|p| !p.material.is_from_transfer_function()));
+        let mut factory = SceneFactory::new(library.clone());
+        factory.build(&mixed, &handle).unwrap();
     }
 
     /// A viewer's previews (twice the step) and full frames alternate: both scenes' tables are kept and reused.
