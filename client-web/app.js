@@ -1,45 +1,93 @@
-// spectravol web client: orbits a camera around a volume and shows frames from POST /api/v1/datasets/{id}/render
-// (the dataset in the path, so that a router in front of several replicas sends all of a dataset's frames to one).
-// Scheduling: one request in flight; camera moves while it runs are coalesced into one follow-up request, and a
-// settings change aborts it. Every answer carries a sequence number and only the newest request's answer is shown.
+// spectravol web client, the page's view and input: orbits a camera around a volume, edits its transfer function
+// and shows frames from POST /api/v1/datasets/{id}/render. The parts without DOM live in their own modules, each
+// unit-tested under Node (client-web/test/): camera maths (camera.js), when to ask for which frame (scheduler.js),
+// the API (api.js), preview sizes (preview.js), preset choices (presets.js) and the editor's model (tf-model.js).
 
+import * as cam from "./camera.js";
+import * as api from "./api.js";
+import { FrameScheduler, PREVIEW } from "./scheduler.js";
 import { CostModel, planPreview, workUnits } from "./preview.js";
-import { keepChoice, tfChoices, tfParams } from "./presets.js";
+import { choiceSpecs, keepChoice, tfChoices } from "./presets.js";
+import { editorDomain, fromSpecs } from "./tf-model.js";
+import { TfEditor } from "./tf-editor.js";
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
 // Cap on each side of a full frame, in device pixels; `?maxside=` lowers it (tests on slow CPU renderers).
 const MAX_SIDE = Math.max(16, Math.min(1024, Number(params.get("maxside")) || 1024));
 const SETTLE_MS = 180; // no input for this long ends a wheel/key interaction
-const DEFAULT_CAMERA = { azimuth: 30, elevation: 20, distance: 2.5, target: [0, 0, 0] };
-const FOV_DEG = 30;
 
 const canvas = $("view");
 const ctx = canvas.getContext("2d");
 
-// Everything the tests read (window.spectravol); kept plain data.
-const state = {
-  camera: structuredClone(DEFAULT_CAMERA),
-  datasets: [],
-  materialNames: [],
-  presets: null, // GET /api/v1/presets?dataset= of the chosen dataset
-  seq: 0, // last request issued
-  shownSeq: 0, // last frame drawn
-  inFlight: false,
-  inFlightQuality: null, // "preview" or "full" while a request is in flight
-  frames: [], // recent shown frames: {seq, quality, width, height, step, azimuth, elevation, distance}
-  last: null, // the last frame shown, same shape plus renderTimeMs, renderer, settings
-  error: null, // text of the last error, null after a successful frame
-  interacting: false,
-  ready: false,
-};
-window.spectravol = state;
-
 // Measured render cost per dataset, mode and band count: previews are sized from it (preview.js).
 const costs = new CostModel();
-let controller = null; // AbortController of the request in flight
-let pending = null; // quality of a request waiting for the one in flight
-let settleTimer = 0;
+
+const scheduler = new FrameScheduler({
+  render: renderFrame,
+  show: showFrame,
+  fail: (e) => setError(String(e)),
+  discard: (frame) => frame.bitmap.close(),
+  changed: showBadge,
+});
+
+const editor = new TfEditor(
+  {
+    canvas: $("tf-canvas"),
+    value: $("tf-value"),
+    colour: $("tf-colour"),
+    alpha: $("tf-alpha"),
+    alphaOut: $("tf-alpha-out"),
+    material: $("tf-material"),
+    remove: $("tf-delete"),
+    lo: $("tf-lo"),
+    hi: $("tf-hi"),
+    pointBox: $("tf-point"),
+  },
+  (phase) => {
+    state.tfEdited = true;
+    if (phase === "moving") scheduler.motion();
+    else if (phase === "done") scheduler.settle();
+    else scheduler.restart();
+  },
+);
+
+// Everything the browser test reads (window.spectravol): plain data, and getters JSON.stringify includes.
+const state = {
+  camera: cam.defaultCamera(),
+  datasets: [],
+  meta: null, // GET /api/v1/datasets/{id} of the chosen dataset
+  materialNames: [],
+  presets: null, // GET /api/v1/presets?dataset= of the chosen dataset
+  tfSource: "", // the choice last loaded into the editor
+  tfEdited: false, // the editor changed since
+  frames: [], // recent shown frames: {seq, quality, width, height, step, azimuth, elevation, distance, shownAt}
+  last: null, // the last frame shown, same shape plus renderTimeMs, renderer, settings
+  lastRequest: null, // {seq, quality, dataset, body} of the last request sent
+  error: null, // text of the last error, null after a successful frame
+  get seq() {
+    return scheduler.seq;
+  },
+  get shownSeq() {
+    return scheduler.shownSeq;
+  },
+  get inFlight() {
+    return scheduler.inFlight;
+  },
+  get inFlightQuality() {
+    return scheduler.inFlightQuality;
+  },
+  get interacting() {
+    return scheduler.interacting;
+  },
+  get ready() {
+    return scheduler.ready;
+  },
+  get editor() {
+    return { points: editor.points, selected: editor.selected, domain: editor.domain };
+  },
+};
+window.spectravol = state;
 
 // ---------------------------------------------------------------------------------------------------------------
 // Requests
@@ -47,203 +95,84 @@ let settleTimer = 0;
 function fullSize() {
   const r = canvas.getBoundingClientRect();
   const dpr = window.devicePixelRatio || 1;
-  let w = Math.max(1, Math.round(r.width * dpr));
-  let h = Math.max(1, Math.round(r.height * dpr));
+  const w = Math.max(1, Math.round(r.width * dpr));
+  const h = Math.max(1, Math.round(r.height * dpr));
   const scale = Math.min(1, MAX_SIDE / Math.max(w, h)); // keep the aspect ratio under the cap
   return [Math.max(1, Math.round(w * scale)), Math.max(1, Math.round(h * scale))];
 }
 
-function settings() {
-  return {
-    dataset: $("dataset").value,
-    mode: $("mode").value,
-    step: Number($("step").value),
-    bands: $("bands").value.trim(),
-    dispersion: $("dispersion").value.trim(),
-    tf: $("tf").value,
-    materials: $("materials").value,
-  };
+function costKey(dataset, mode, bands) {
+  return `${dataset}|${mode}|${bands ?? ""}`;
 }
 
-function datasetMeta(id) {
-  return state.datasets.find((d) => d.id === id);
-}
-
-function materialsPreset(name, meta) {
-  if (!name) return null;
-  const [lo, hi] = meta ? meta.value_range : [0, 1];
-  // Air below a threshold, the chosen material above it.
-  return {
-    points: [
-      { value: lo, material: "air" },
-      { value: lo + 0.3 * (hi - lo), material: name },
-    ],
-  };
-}
-
-function costKey(s, bands) {
-  return `${s.dataset}|${s.mode}|${bands ?? ""}`;
-}
-
-function buildRequest(quality) {
-  const s = settings();
-  let [w, h] = fullSize();
-  let step = s.step;
-  let bands = s.bands === "" ? null : Number(s.bands);
-  if (quality === "preview") {
-    // As large as the measured cost allows at 10 previews per second: at most a quarter of the pixels, twice
-    // (or four times) the step, and fewer bands in the spectral modes.
-    const spectral = s.mode !== "rgba";
-    const plan = planPreview({ width: w, height: h, step, bands, spectral }, undefined);
-    const estimate = costs.estimate(costKey(s, plan.bands), costKey(s, bands));
-    ({ width: w, height: h, step, bands } = planPreview(
-      { width: w, height: h, step, bands, spectral },
-      estimate,
-      costs.overheadMs,
-    ));
+/** The frame request of the current view and settings: full size, or a preview sized from the measured cost. */
+function frameRequest(quality) {
+  const dataset = $("dataset").value;
+  const mode = $("mode").value;
+  let [width, height] = fullSize();
+  let step = Number($("step").value);
+  const bandsText = $("bands").value.trim();
+  let bands = bandsText === "" ? null : Number(bandsText);
+  const key = (b) => costKey(dataset, mode, b);
+  if (quality === PREVIEW) {
+    // As large as the measured cost allows at 10 previews per second: at most a quarter of the pixels, twice (or
+    // four times) the step, and fewer bands in the spectral modes.
+    const view = { width, height, step, bands, spectral: mode !== "rgba" };
+    const cheap = planPreview(view, undefined);
+    ({ width, height, step, bands } = planPreview(view, costs.estimate(key(cheap.bands), key(bands)), costs.overheadMs));
   }
-  const c = state.camera;
-  // Rounded as before, so that the same view gives the same body (the server's frame cache answers repeats).
-  const round = (v, digits) => Number(v.toFixed(digits));
-  const body = {
-    width: w,
-    height: h,
-    camera: {
-      azimuth_deg: round(c.azimuth, 2),
-      elevation_deg: round(c.elevation, 2),
-      distance: round(c.distance, 3),
-      target: c.target.map((v) => round(v, 2)),
-    },
-    mode: s.mode,
+  const dispersionText = $("dispersion").value.trim();
+  const body = api.renderBody({
+    width,
+    height,
+    camera: state.camera,
+    mode,
     step,
-  };
-  if (bands !== null) body.bands = bands;
-  if (quality === "preview") {
-    // Previews as JPEG at quality 50, as trame does while the user interacts; the final frame stays lossless PNG.
-    body.format = "jpeg";
-    body.quality = 50;
-  }
-  const meta = datasetMeta(s.dataset);
-  // The transfer function (a preset, a ramp or the dataset's default) applies in every mode: the spectral modes
-  // derive their materials from it unless a material preset is chosen.
-  for (const [k, v] of Object.entries(tfParams(s.tf, meta?.value_range))) {
-    body[k] = k === "transfer_function" ? JSON.parse(v) : v;
-  }
-  if (s.mode !== "rgba") {
-    const m = materialsPreset(s.materials, meta);
-    if (m) body.materials = m;
-    if (s.mode === "spectral_refractive" && s.dispersion !== "") body.dispersion_tolerance = Number(s.dispersion);
-  }
-  return {
-    url: `/api/v1/datasets/${encodeURIComponent(s.dataset)}/render`,
-    body: JSON.stringify(body),
-    width: w,
-    height: h,
-    step,
-    key: costKey(s, bands),
-  };
+    bands,
+    points: editor.points,
+    dispersion: dispersionText === "" ? null : Number(dispersionText),
+    preview: quality === PREVIEW,
+  });
+  return { dataset, body, width, height, step, key: key(bands) };
 }
 
-/// Asks for a frame. `abort`: a settings change makes the frame in flight useless, so cancel it.
-function request(quality, { abort = false } = {}) {
-  if (!state.ready) return;
-  if (state.inFlight && !abort && quality === "preview" && state.inFlightQuality === "full") {
-    // The camera moved on: nobody wants the full frame in flight any more. Aborting it closes its connection, and
-    // the server stops the frame instead of finishing it, so the preview does not wait behind it.
-    abort = true;
-  }
-  if (state.inFlight && !abort) {
-    // Coalesce: a full request is never downgraded by a later preview.
-    pending = pending === "full" || quality === "full" ? "full" : "preview";
-    return;
-  }
-  if (controller) controller.abort();
-  pending = null;
-  send(quality);
-}
-
-async function send(quality) {
-  const seq = ++state.seq;
-  const { url, body, width, height, step, key } = buildRequest(quality);
+/** The scheduler's `render`: sends the request (built now) and decodes its frame. */
+async function renderFrame(quality, signal, seq) {
+  const req = frameRequest(quality);
+  state.lastRequest = { seq, quality, dataset: req.dataset, body: req.body };
+  const cameraThen = { ...state.camera };
   const sentAt = performance.now();
-  const cam = { ...state.camera };
-  controller = new AbortController();
-  const signal = controller.signal;
-  state.inFlight = true;
-  state.inFlightQuality = quality;
-  badge(`${quality === "full" ? "rendering" : "preview"}…`);
-  try {
-    // A POST is not answered from the browser's HTTP cache; the server's frame cache answers repeated views.
-    const resp = await fetch(url, { method: "POST", headers: { "content-type": "application/json" }, body, signal });
-    if (!resp.ok) {
-      throw new Error(await errorText(resp));
-    }
-    const blob = await resp.blob();
-    const bitmap = await createImageBitmap(blob);
-    if (seq !== state.seq) {
-      bitmap.close(); // superseded while decoding
-      return;
-    }
-    draw(bitmap, quality);
-    const renderTimeMs = Number(resp.headers.get("x-render-time-ms"));
-    if (resp.headers.get("x-cache") !== "hit") {
-      costs.record(key, workUnits(width, height, step), renderTimeMs, performance.now() - sentAt);
-    }
-    const frame = {
+  const answer = await api.renderFrame(req.dataset, req.body, signal);
+  const bitmap = await createImageBitmap(answer.blob);
+  if (!answer.cacheHit) {
+    costs.record(req.key, workUnits(req.width, req.height, req.step), answer.renderTimeMs, performance.now() - sentAt);
+  }
+  return {
+    bitmap,
+    info: {
       seq,
       quality,
-      width,
-      height,
-      step,
-      azimuth: cam.azimuth,
-      elevation: cam.elevation,
-      distance: cam.distance,
-      renderTimeMs,
-      renderer: resp.headers.get("x-renderer") || "",
-      settings: parseJson(resp.headers.get("x-settings")),
-      shownAt: performance.now(), // ms, for the preview rate the browser test measures
-    };
-    state.shownSeq = seq;
-    state.last = frame;
-    state.frames.push(frame);
-    if (state.frames.length > 100) state.frames.shift();
-    setError(null);
-    showInfo(frame);
-  } catch (e) {
-    if (signal.aborted || seq !== state.seq) return; // superseded: not an error
-    setError(String(e.message || e));
-  } finally {
-    if (seq === state.seq) {
-      state.inFlight = false;
-      state.inFlightQuality = null;
-      controller = null;
-      const next = pending;
-      pending = null;
-      if (next) send(next);
-      else if (!state.interacting && state.last && state.last.quality !== "full" && !state.error) send("full");
-      // On an error the previous frame stays up; the badge says it is not the requested one.
-      else badge(state.error ? "error: showing the last good frame" : state.last ? state.last.quality : "");
-    }
-  }
+      width: req.width,
+      height: req.height,
+      step: req.step,
+      azimuth: cameraThen.azimuth,
+      elevation: cameraThen.elevation,
+      distance: cameraThen.distance,
+      renderTimeMs: answer.renderTimeMs,
+      renderer: answer.renderer,
+      settings: answer.settings,
+    },
+  };
 }
 
-async function errorText(resp) {
-  const body = await resp.text();
-  try {
-    const e = JSON.parse(body).error;
-    const where = e.field ? ` (field ${e.field})` : "";
-    return `${resp.status} ${e.code}: ${e.message}${where}`;
-  } catch {
-    return `${resp.status} ${resp.statusText}: ${body.slice(0, 200)}`;
-  }
-}
-
-function parseJson(s) {
-  try {
-    return s ? JSON.parse(s) : null;
-  } catch {
-    return null;
-  }
+function showFrame({ bitmap, info }) {
+  draw(bitmap, info.quality);
+  const frame = { ...info, shownAt: performance.now() }; // ms, for the preview rate the browser test measures
+  state.last = frame;
+  state.frames.push(frame);
+  if (state.frames.length > 100) state.frames.shift();
+  setError(null);
+  showInfo(frame);
 }
 
 // ---------------------------------------------------------------------------------------------------------------
@@ -262,7 +191,12 @@ function draw(bitmap, quality) {
   canvas.dataset.quality = quality;
 }
 
-function badge(text) {
+function showBadge() {
+  let text;
+  if (scheduler.inFlight) text = scheduler.inFlightQuality === PREVIEW ? "preview…" : "rendering…";
+  // On an error the previous frame stays up; the badge says it is not the requested one.
+  else if (state.error) text = "error: showing the last good frame";
+  else text = state.last ? state.last.quality : "";
   $("badge").textContent = text;
 }
 
@@ -271,11 +205,12 @@ function setError(text) {
   const el = $("error");
   el.hidden = !text;
   el.textContent = text || "";
+  showBadge();
 }
 
 function showInfo(f) {
   $("info-frame").textContent = `#${f.seq} ${f.quality} ${f.width}×${f.height} step ${f.step}`;
-  $("info-time").textContent = `${f.renderTimeMs.toFixed(1)} ms`;
+  $("info-time").textContent = Number.isFinite(f.renderTimeMs) ? `${f.renderTimeMs.toFixed(1)} ms` : "-";
   $("info-renderer").textContent = f.renderer;
   $("info-settings").textContent = f.settings ? JSON.stringify(f.settings) : "-";
   showCamera();
@@ -283,59 +218,35 @@ function showInfo(f) {
 
 function showCamera() {
   const c = state.camera;
-  $("info-camera").textContent =
-    `az ${c.azimuth.toFixed(1)}° el ${c.elevation.toFixed(1)}° d ${c.distance.toFixed(2)}`;
+  $("info-camera").textContent = `az ${c.azimuth.toFixed(1)}° el ${c.elevation.toFixed(1)}° d ${c.distance.toFixed(2)}`;
 }
 
 // ---------------------------------------------------------------------------------------------------------------
-// Camera
+// Camera input
 
-function orbit(dAz, dEl) {
-  const c = state.camera;
-  c.azimuth = (((c.azimuth + dAz) % 360) + 360) % 360;
-  c.elevation = Math.max(-89, Math.min(89, c.elevation + dEl)); // the poles are invalid for the server
+function setCamera(next) {
+  state.camera = next;
+  showCamera();
 }
 
-function zoom(factor) {
-  const c = state.camera;
-  c.distance = Math.max(0.2, Math.min(50, c.distance * factor));
-}
-
-/// Moves the target by (dx, dy) CSS pixels in the image plane; mm per pixel from the view's height.
-function pan(dx, dy) {
-  const c = state.camera;
-  const meta = datasetMeta($("dataset").value);
-  const size = meta ? Math.max(...meta.dims.map((d, i) => d * meta.spacing[i])) : 1;
-  const hPx = Math.max(1, canvas.getBoundingClientRect().height);
-  const mmPerPx = (2 * c.distance * size * Math.tan((FOV_DEG * Math.PI) / 360)) / hPx;
-  // The server's orbit basis (shared/src/camera.rs): forward = -offset, right = forward × up.
-  const a = (c.azimuth * Math.PI) / 180, e = (c.elevation * Math.PI) / 180;
-  const f = [-Math.cos(e) * Math.sin(a), -Math.sin(e), -Math.cos(e) * Math.cos(a)];
-  const u = [-Math.sin(e) * Math.sin(a), Math.cos(e), -Math.sin(e) * Math.cos(a)];
-  const r = [f[1] * u[2] - f[2] * u[1], f[2] * u[0] - f[0] * u[2], f[0] * u[1] - f[1] * u[0]];
-  for (let i = 0; i < 3; i++) c.target[i] += (-dx * r[i] + dy * u[i]) * mmPerPx;
+function panBy(dx, dy) {
+  const viewHeightPx = canvas.getBoundingClientRect().height;
+  setCamera(cam.pan(state.camera, dx, dy, { extentMm: cam.extentMm(state.meta), viewHeightPx }));
 }
 
 function reset() {
-  state.camera = structuredClone(DEFAULT_CAMERA);
-  moved();
+  setCamera(cam.cameraFromSpec(state.meta?.default_camera));
+  scheduler.motion();
   endInteraction();
-}
-
-/// The camera changed during an interaction: ask for a preview.
-function moved() {
-  state.interacting = true;
-  showCamera();
-  request("preview");
 }
 
 function endInteraction() {
   clearTimeout(settleTimer);
-  state.interacting = false;
-  request("full");
+  scheduler.settle();
 }
 
 /// Wheel and key input has no "up" event that ends it: end after a quiet spell.
+let settleTimer = 0;
 function settleSoon() {
   clearTimeout(settleTimer);
   settleTimer = setTimeout(() => {
@@ -358,29 +269,30 @@ canvas.addEventListener("pointerdown", (ev) => {
 canvas.addEventListener("pointermove", (ev) => {
   const p = pointers.get(ev.pointerId);
   if (!p) return;
-  const dx = ev.clientX - p.x, dy = ev.clientY - p.y;
+  const dx = ev.clientX - p.x;
+  const dy = ev.clientY - p.y;
   p.x = ev.clientX;
   p.y = ev.clientY;
   if (pointers.size >= 2) {
     const now = pinchInfo();
     if (pinch && now.dist > 0) {
-      zoom(pinch.dist / now.dist);
-      pan(now.cx - pinch.cx, now.cy - pinch.cy);
+      setCamera(cam.zoom(state.camera, pinch.dist / now.dist));
+      panBy(now.cx - pinch.cx, now.cy - pinch.cy);
     }
     pinch = now;
   } else if (p.pan || ev.shiftKey) {
-    pan(dx, dy);
+    panBy(dx, dy);
   } else {
-    orbit(-dx * 0.4, dy * 0.4);
+    setCamera(cam.dragOrbit(state.camera, dx, dy));
   }
-  if (dx !== 0 || dy !== 0) moved();
+  if (dx !== 0 || dy !== 0) scheduler.motion();
 });
 
 function pointerEnd(ev) {
   if (!pointers.delete(ev.pointerId)) return;
   pinch = pointers.size === 2 ? pinchInfo() : null;
   // Only a real drag ends in a new full frame; a plain click changed nothing.
-  if (pointers.size === 0 && state.interacting) endInteraction();
+  if (pointers.size === 0 && scheduler.interacting) endInteraction();
 }
 canvas.addEventListener("pointerup", pointerEnd);
 canvas.addEventListener("pointercancel", pointerEnd);
@@ -396,26 +308,25 @@ canvas.addEventListener(
   "wheel",
   (ev) => {
     ev.preventDefault();
-    // deltaMode 1 is lines (Firefox); normalise to pixels.
-    const dy = ev.deltaMode === 1 ? ev.deltaY * 16 : ev.deltaY;
-    zoom(Math.exp(dy * 0.001));
-    moved();
+    setCamera(cam.zoom(state.camera, cam.wheelZoomFactor(ev.deltaY, ev.deltaMode)));
+    scheduler.motion();
     settleSoon();
   },
   { passive: false },
 );
 
 canvas.addEventListener("keydown", (ev) => {
-  const step = ev.altKey ? 1 : 5;
+  const deg = ev.altKey ? 1 : 5;
   const panPx = 20;
+  const c = state.camera;
   const keys = {
-    ArrowLeft: () => (ev.shiftKey ? pan(-panPx, 0) : orbit(step, 0)),
-    ArrowRight: () => (ev.shiftKey ? pan(panPx, 0) : orbit(-step, 0)),
-    ArrowUp: () => (ev.shiftKey ? pan(0, -panPx) : orbit(0, step)),
-    ArrowDown: () => (ev.shiftKey ? pan(0, panPx) : orbit(0, -step)),
-    "+": () => zoom(0.9),
-    "=": () => zoom(0.9),
-    "-": () => zoom(1 / 0.9),
+    ArrowLeft: () => (ev.shiftKey ? panBy(-panPx, 0) : setCamera(cam.orbit(c, deg, 0))),
+    ArrowRight: () => (ev.shiftKey ? panBy(panPx, 0) : setCamera(cam.orbit(c, -deg, 0))),
+    ArrowUp: () => (ev.shiftKey ? panBy(0, -panPx) : setCamera(cam.orbit(c, 0, deg))),
+    ArrowDown: () => (ev.shiftKey ? panBy(0, panPx) : setCamera(cam.orbit(c, 0, -deg))),
+    "+": () => setCamera(cam.zoom(c, 0.9)),
+    "=": () => setCamera(cam.zoom(c, 0.9)),
+    "-": () => setCamera(cam.zoom(c, 1 / 0.9)),
   };
   if (ev.key === "r" || ev.key === "R" || ev.key === "Home") {
     ev.preventDefault();
@@ -426,47 +337,35 @@ canvas.addEventListener("keydown", (ev) => {
   if (!f) return;
   ev.preventDefault();
   f();
-  moved();
+  scheduler.motion();
   settleSoon();
 });
 
 // ---------------------------------------------------------------------------------------------------------------
 // Controls
 
-function syncPresetControls() {
-  const rgba = $("mode").value === "rgba";
-  $("materials").disabled = rgba;
+function syncModeControls() {
+  editor.setSpectral($("mode").value !== "rgba");
   $("dispersion").disabled = $("mode").value !== "spectral_refractive";
 }
 
-function settingsChanged() {
-  syncPresetControls();
-  state.interacting = false;
-  request("full", { abort: true });
+for (const id of ["mode", "step", "bands", "dispersion"]) {
+  $(id).addEventListener("change", () => {
+    syncModeControls();
+    scheduler.restart();
+  });
 }
 
-for (const id of ["mode", "tf", "materials", "step", "bands", "dispersion"]) {
-  $(id).addEventListener("change", settingsChanged);
-}
 $("dataset").addEventListener("change", async () => {
-  await loadPresets($("dataset").value);
-  settingsChanged();
+  await loadDataset($("dataset").value, { keepView: false });
+  scheduler.restart();
 });
 
-/// Fills the transfer-function select with the choices the dataset offers (its presets from the server).
-async function loadPresets(id) {
-  let answer = null;
-  try {
-    answer = await getJson(`/api/v1/presets?dataset=${encodeURIComponent(id)}`);
-  } catch {
-    // Without the list the default and the ramps remain.
-  }
-  const choices = tfChoices(answer);
-  const keep = keepChoice($("tf").value, choices);
-  $("tf").replaceChildren(...choices.map((c) => option(c.value, c.label)));
-  $("tf").value = keep;
-  state.presets = answer;
-}
+$("tf").addEventListener("change", () => {
+  loadChoice($("tf").value);
+  scheduler.restart();
+});
+
 $("controls").addEventListener("submit", (ev) => ev.preventDefault()); // Enter in a field must not reload
 $("reset").addEventListener("click", reset);
 
@@ -474,10 +373,12 @@ let resizeTimer = 0;
 new ResizeObserver(() => {
   // Window resizes come in bursts; render once they stop.
   clearTimeout(resizeTimer);
-  resizeTimer = setTimeout(() => request("full"), 120);
+  resizeTimer = setTimeout(() => scheduler.request("full"), 120);
 }).observe(canvas);
 // A move between screens changes the device pixel ratio without resizing the element.
-matchMedia(`(resolution: ${window.devicePixelRatio || 1}dppx)`).addEventListener?.("change", () => request("full"));
+matchMedia(`(resolution: ${window.devicePixelRatio || 1}dppx)`).addEventListener?.("change", () =>
+  scheduler.request("full"),
+);
 
 function option(value, text) {
   const o = document.createElement("option");
@@ -486,34 +387,58 @@ function option(value, text) {
   return o;
 }
 
-async function getJson(url) {
-  const resp = await fetch(url, { cache: "no-store" });
-  if (!resp.ok) throw new Error(await errorText(resp));
-  return resp.json();
+/** Loads a transfer-function choice (presets.js) into the editor, over the dataset's histogram. */
+function loadChoice(choice) {
+  const specs = choiceSpecs(choice, state.meta, state.presets) ?? choiceSpecs("", state.meta, state.presets);
+  const points = fromSpecs(specs.transferFunction, specs.materials);
+  const meta = state.meta;
+  editor.load(points, {
+    domain: editorDomain(meta?.data_range ?? meta?.value_range, points),
+    counts: meta?.data_histogram,
+    range: meta?.data_range,
+  });
+  state.tfSource = choice;
+  state.tfEdited = false;
+}
+
+/** Fetches the dataset's metadata and presets, fills the transfer-function choices (keeping the current choice where
+ * the dataset offers it) and loads the choice into the editor. */
+async function loadDataset(id, { keepView }) {
+  const [meta, presets] = await Promise.all([
+    api.getDataset(id).catch((e) => {
+      setError(`cannot load dataset ${id}: ${e}`);
+      return state.datasets.find((d) => d.id === id) ?? null;
+    }),
+    // Without the presets the dataset's default and the ramps remain.
+    api.listPresets(id).catch(() => null),
+  ]);
+  state.meta = meta;
+  state.presets = presets;
+  const choices = tfChoices(presets);
+  const choice = keepChoice(state.tfSource, choices);
+  $("tf").replaceChildren(...choices.map((c) => option(c.value, c.label)));
+  $("tf").value = choice;
+  loadChoice(choice);
+  if (!keepView) setCamera(cam.cameraFromSpec(meta?.default_camera));
 }
 
 async function init() {
   $("tf").append(...tfChoices(null).map((c) => option(c.value, c.label)));
-  $("materials").append(option("", "dataset default"));
   try {
-    const [ds, mats] = await Promise.all([getJson("/api/v1/datasets"), getJson("/api/v1/materials")]);
+    const [ds, mats] = await Promise.all([api.listDatasets(), api.listMaterials()]);
     state.datasets = ds.datasets;
     for (const d of ds.datasets) $("dataset").append(option(d.id, `${d.id} (${d.dims.join("×")})`));
     const wanted = params.get("dataset");
     if (wanted && ds.datasets.some((d) => d.id === wanted)) $("dataset").value = wanted;
     state.materialNames = mats.materials.map((m) => m.name);
-    // Presets need "air" for the empty part of the volume.
-    if (state.materialNames.includes("air")) {
-      for (const n of state.materialNames.filter((n) => n !== "air")) $("materials").append(option(n, n));
-    }
+    editor.setMaterials(state.materialNames);
   } catch (e) {
-    setError(`cannot load datasets: ${e.message || e}`);
+    setError(`cannot load datasets: ${e}`);
     return;
   }
-  await loadPresets($("dataset").value);
-  syncPresetControls();
-  state.ready = true;
-  request("full");
+  await loadDataset($("dataset").value, { keepView: false });
+  syncModeControls();
+  scheduler.start();
 }
 
 init();

@@ -1,7 +1,7 @@
 // Transfer-function choices of the panel, without DOM: the dataset's default, the presets that suit the dataset
-// (GET /api/v1/presets?dataset=ID) and two ramps over the value range; and the render parameters of a choice.
+// (GET /api/v1/presets?dataset=ID) and two ramps over the data's values; and what a choice loads into the editor.
 
-/// The ramps the panel always offers, over the dataset's value range.
+/// The ramps the panel always offers, over the values present in the dataset.
 export const RAMPS = [
   ["gray", "gray ramp"],
   ["hot", "hot"],
@@ -21,15 +21,35 @@ export function tfChoices(presets) {
   return out;
 }
 
-/// The query parameters a choice adds to a render request: `{ preset }` for a preset, `{ transfer_function }` (as
-/// JSON) for a ramp, nothing for the dataset's default. `valueRange` is the dataset's `value_range`.
-export function tfParams(choice, valueRange) {
+/// The transfer function and material map a choice loads into the editor, as `{ transferFunction, materials }` in
+/// the API's shapes (`materials` null where the choice has none), or null for a preset the answer lacks. `meta` is
+/// the dataset's `GET /api/v1/datasets/{id}`, `presets` the answer of `GET /api/v1/presets?dataset=ID`.
+/// - "": the dataset's defaults: its default transfer function (else its default preset's, else the grey ramp the
+///   server falls back to) and its default materials;
+/// - "preset:NAME": the preset resolved for the dataset, with its library materials where it has them;
+/// - a ramp: over the values present in the data (`data_range`), materials derived from it.
+export function choiceSpecs(choice, meta, presets) {
+  const list = Array.isArray(presets?.presets) ? presets.presets : [];
   if (typeof choice === "string" && choice.startsWith("preset:")) {
-    const name = choice.slice("preset:".length);
-    return name ? { preset: name } : {};
+    const p = list.find((q) => q.name === choice.slice("preset:".length));
+    if (!p?.transfer_function) return null;
+    return { transferFunction: p.transfer_function, materials: p.materials ?? null };
   }
-  const tf = ramp(choice, valueRange);
-  return tf ? { transfer_function: JSON.stringify(tf) } : {};
+  const range = Array.isArray(meta?.data_range) ? meta.data_range : meta?.value_range;
+  const r = ramp(choice, range);
+  if (r) return { transferFunction: r, materials: null };
+  const fallback = list.find((q) => q.default)?.transfer_function;
+  const [lo, hi] = Array.isArray(meta?.value_range) ? meta.value_range : [0, 1];
+  const serverRamp = {
+    points: [
+      { value: lo, rgb: [0, 0, 0], alpha: 0 },
+      { value: hi, rgb: [1, 1, 1], alpha: 1 },
+    ],
+  };
+  return {
+    transferFunction: meta?.default_transfer_function ?? fallback ?? serverRamp,
+    materials: meta?.default_materials ?? null,
+  };
 }
 
 /// A ramp's transfer function over `[lo, hi]`, or null for an unknown name.

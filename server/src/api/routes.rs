@@ -38,7 +38,7 @@ use tower_http::trace::TraceLayer;
 use crate::api::request_id::RequestId;
 
 /// Every API (method, path) the router serves; the OpenAPI document must list exactly these (tested). The web
-/// client's files are [`crate::api::static_files::STATIC_ROUTES`].
+/// client's files are [`crate::api::static_files::FILES`].
 pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/health"),
     ("get", "/health/live"),

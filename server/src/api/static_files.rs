@@ -6,41 +6,40 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::Router;
 
-const INDEX_HTML: &str = include_str!("../../../client-web/index.html");
-const APP_JS: &str = include_str!("../../../client-web/app.js");
-const PREVIEW_JS: &str = include_str!("../../../client-web/preview.js");
-const PRESETS_JS: &str = include_str!("../../../client-web/presets.js");
-const STYLE_CSS: &str = include_str!("../../../client-web/style.css");
+const JS: &str = "text/javascript; charset=utf-8";
+
+/// The web client's files: (path, body, content type). Every ES module a file imports must be here (tested).
+pub const FILES: &[(&str, &str, &str)] = &[
+    (
+        "/",
+        include_str!("../../../client-web/index.html"),
+        "text/html; charset=utf-8",
+    ),
+    (
+        "/style.css",
+        include_str!("../../../client-web/style.css"),
+        "text/css; charset=utf-8",
+    ),
+    ("/app.js", include_str!("../../../client-web/app.js"), JS),
+    ("/api.js", include_str!("../../../client-web/api.js"), JS),
+    ("/camera.js", include_str!("../../../client-web/camera.js"), JS),
+    ("/scheduler.js", include_str!("../../../client-web/scheduler.js"), JS),
+    ("/preview.js", include_str!("../../../client-web/preview.js"), JS),
+    ("/presets.js", include_str!("../../../client-web/presets.js"), JS),
+    ("/tf-model.js", include_str!("../../../client-web/tf-model.js"), JS),
+    ("/tf-editor.js", include_str!("../../../client-web/tf-editor.js"), JS),
+];
 
 /// The web client's (method, path) pairs: not API routes, so not in the OpenAPI document.
-pub const STATIC_ROUTES: &[(&str, &str)] = &[
-    ("get", "/"),
-    ("get", "/app.js"),
-    ("get", "/preview.js"),
-    ("get", "/presets.js"),
-    ("get", "/style.css"),
-];
+pub fn static_routes() -> impl Iterator<Item = (&'static str, &'static str)> {
+    FILES.iter().map(|(path, _, _)| ("get", *path))
+}
 
 /// Routes for the embedded client; merged into [`crate::api::app`].
 pub fn routes<S: Clone + Send + Sync + 'static>() -> Router<S> {
-    Router::new()
-        .route("/", get(|| async { file(INDEX_HTML, "text/html; charset=utf-8") }))
-        .route(
-            "/app.js",
-            get(|| async { file(APP_JS, "text/javascript; charset=utf-8") }),
-        )
-        .route(
-            "/preview.js",
-            get(|| async { file(PREVIEW_JS, "text/javascript; charset=utf-8") }),
-        )
-        .route(
-            "/presets.js",
-            get(|| async { file(PRESETS_JS, "text/javascript; charset=utf-8") }),
-        )
-        .route(
-            "/style.css",
-            get(|| async { file(STYLE_CSS, "text/css; charset=utf-8") }),
-        )
+    FILES.iter().fold(Router::new(), |router, &(path, body, content_type)| {
+        router.route(path, get(move || async move { file(body, content_type) }))
+    })
 }
 
 fn file(body: &'static str, content_type: &'static str) -> Response {

@@ -533,39 +533,44 @@ async fn openapi_matches_the_code() {
 
 #[tokio::test]
 async fn web_client_files_are_served_with_types() {
+    use crate::api::static_files::{static_routes, FILES};
     let app = app(test_state());
-    for (path, ty) in [
-        ("/", "text/html"),
-        ("/app.js", "text/javascript"),
-        ("/preview.js", "text/javascript"),
-        ("/presets.js", "text/javascript"),
-        ("/style.css", "text/css"),
-    ] {
+    let type_of = |path: &str| match path.rsplit_once('.').map(|(_, ext)| ext) {
+        Some("js") => "text/javascript",
+        Some("css") => "text/css",
+        _ => "text/html",
+    };
+    let mut bodies = Vec::new();
+    for (_, path) in static_routes() {
         let r = get(&app, path).await;
         assert_eq!(r.status, StatusCode::OK, "{path}");
         let ct = r.headers[header::CONTENT_TYPE].to_str().unwrap();
-        assert!(ct.starts_with(ty), "{path}: {ct}");
+        assert!(ct.starts_with(type_of(path)), "{path}: {ct}");
         assert_eq!(r.headers[header::CACHE_CONTROL], "no-cache", "{path}");
         assert!(!r.body.is_empty(), "{path}");
+        bodies.push((path, String::from_utf8(r.body.to_vec()).unwrap()));
     }
     // Every static route is listed, and none of them is in the API document.
     let doc = openapi::document();
-    for (_, path) in crate::api::static_files::STATIC_ROUTES {
-        assert!(doc["paths"].get(*path).is_none(), "{path} is not an API route");
+    for (_, path) in static_routes() {
+        assert!(doc["paths"].get(path).is_none(), "{path} is not an API route");
     }
-    // The page references exactly the files that are served.
-    let index = String::from_utf8(get(&app, "/").await.body.to_vec()).unwrap();
-    assert!(index.contains("app.js") && index.contains("style.css"));
-    // Every module app.js imports is served.
-    let app_js = String::from_utf8(get(&app, "/app.js").await.body.to_vec()).unwrap();
-    for line in app_js.lines().filter(|l| l.starts_with("import ")) {
-        let module = line.rsplit(['"', '\'']).nth(1).unwrap().trim_start_matches('.');
-        assert!(
-            crate::api::static_files::STATIC_ROUTES
-                .iter()
-                .any(|(_, p)| *p == module),
-            "app.js imports {module}, which is not served"
-        );
+    // The page loads app.js as a module, and the stylesheet.
+    let index = &bodies.iter().find(|(p, _)| *p == "/").unwrap().1;
+    assert!(index.contains(r#"<script type="module" src="app.js">"#) && index.contains("style.css"));
+    // Every module a served module imports (`import ... from "./x.js";`, one statement a line) is served.
+    for (path, body) in bodies.iter().filter(|(p, _)| p.ends_with(".js")) {
+        for line in body.lines().filter(|l| l.starts_with("import ")) {
+            let module = line
+                .rsplit(['"', '\''])
+                .nth(1)
+                .unwrap_or_else(|| panic!("{path}: an import over several lines: {line}"))
+                .trim_start_matches('.');
+            assert!(
+                FILES.iter().any(|(p, _, _)| *p == module),
+                "{path} imports {module}, which is not served"
+            );
+        }
     }
 }
 
