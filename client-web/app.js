@@ -88,6 +88,8 @@ const state = {
   },
 };
 window.spectravol = state;
+// The editor itself, for the browser test to find where a point is drawn (TfEditor.pointPosition).
+window.spectravolEditor = editor;
 
 // ---------------------------------------------------------------------------------------------------------------
 // Requests

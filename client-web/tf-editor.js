@@ -166,7 +166,7 @@ export class TfEditor {
   }
 
   /** Keys on the focused canvas: left/right step the selected point's value (shift: 10x), up/down its opacity,
-   * Delete removes it, Tab-like [ and ] select the previous/next point. */
+   * Delete removes it, [ and ] select the previous and next point. */
   key(ev) {
     if (this.selected < 0) return;
     const span = this.domain[1] - this.domain[0];
@@ -194,6 +194,19 @@ export class TfEditor {
       clearTimeout(this.keyTimer);
       this.keyTimer = setTimeout(() => this.onEdit("done"), KEY_SETTLE_MS);
     }
+  }
+
+  /** Where point `index` is drawn, in CSS pixels from the canvas's top-left corner (for the browser test, which
+   * drags points with WebDriver), or null. */
+  pointPosition(index) {
+    const p = this.points[index];
+    if (!p) return null;
+    const w = this.el.canvas.clientWidth - 2 * PAD_PX;
+    const h = this.el.canvas.clientHeight - 2 * PAD_PX;
+    return {
+      x: PAD_PX + tf.valueToX(p.value, this.domain) * w,
+      y: PAD_PX + (1 - tf.alphaToY(p.alpha)) * h,
+    };
   }
 
   // -------------------------------------------------------------------------------------------------------------

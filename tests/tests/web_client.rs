@@ -1,7 +1,9 @@
 //! The web client in a real browser: headless Chromium driven over WebDriver (Debian's `chromium` and
 //! `chromium-driver`) against the real router on a local port, with small built-ins and the CPU renderer so the
 //! test is quick and needs no GPU. It drags the view, checks that previews with a changed camera arrive and that
-//! the frame after release is full quality, provokes a server error, and saves a screenshot.
+//! the frame after release is full quality, provokes a server error, and saves a screenshot; it edits the transfer
+//! function (points added and dragged on the editor's canvas, a library material picked, a preset loaded) on a
+//! built-in and on an uploaded CT at 1200x900, where the panel must not scroll sideways.
 //!
 //! Runs only with `SPECTRAVOL_BROWSER_TESTS=1` (scripts/test sets it and installs the browser); with the variable
 //! set and no browser installed it fails.
@@ -267,6 +269,114 @@ fn settled_full(s: &Value) -> bool {
     s["last"]["quality"] == "full" && s["inFlight"] == false && s["shownSeq"] == s["seq"]
 }
 
+/// A settled full frame newer than request `seq`, or an error on the page.
+fn newer_full_or_error(seq: u64) -> impl Fn(&Value) -> bool {
+    move |s: &Value| (settled_full(s) && s["shownSeq"].as_u64().unwrap_or(0) > seq) || s["error"].is_string()
+}
+
+/// A hash of the pixels on the view's canvas: tells whether the frame shown changed.
+fn view_hash(d: &Driver) -> u64 {
+    d.js(
+        "const c = document.getElementById('view'); const px = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;\
+         let h = 2166136261; for (let i = 0; i < px.length; i++) { if (i % 4 !== 3) { h ^= px[i]; h = Math.imul(h, 16777619); } }\
+         return h >>> 0;",
+    )
+    .as_u64()
+    .expect("a hash")
+}
+
+/// A press at `from` (CSS pixels from the element's centre, WebDriver's origin), `moves` moves of `step`, release.
+fn drag_on(d: &Driver, element: &str, from: (i64, i64), moves: usize, step: (i64, i64)) {
+    let mut actions = vec![
+        json!({ "type": "pointerMove", "duration": 0, "origin": { ELEMENT_KEY: element }, "x": from.0, "y": from.1 }),
+        json!({ "type": "pointerDown", "button": 0 }),
+    ];
+    for _ in 0..moves {
+        actions.push(json!({ "type": "pointerMove", "duration": 100, "origin": "pointer", "x": step.0, "y": step.1 }));
+    }
+    actions.push(json!({ "type": "pointerUp", "button": 0 }));
+    d.call(
+        "POST",
+        "/actions",
+        Some(
+            json!({ "actions": [{ "type": "pointer", "id": "mouse", "parameters": { "pointerType": "mouse" },
+            "actions": actions }] }),
+        ),
+    );
+}
+
+/// Where the editor draws its selected point, in CSS pixels from the editor canvas's centre.
+fn selected_point_offset(d: &Driver) -> (i64, i64) {
+    let v = d.js(
+        "const e = window.spectravolEditor; const p = e.pointPosition(e.selected); const c = e.el.canvas;\
+         return [Math.round(p.x - c.clientWidth / 2), Math.round(p.y - c.clientHeight / 2)];",
+    );
+    (v[0].as_i64().expect("x offset"), v[1].as_i64().expect("y offset"))
+}
+
+/// The transfer function a request sent, as (value, rgb, alpha) rounded to 1e-6, and the editor's points alike.
+fn sent_and_shown_points(s: &Value) -> (Vec<String>, Vec<String>) {
+    let fmt = |p: &Value| {
+        let r = |v: &Value| format!("{:.6}", v.as_f64().unwrap_or(f64::NAN));
+        let rgb: Vec<String> = p["rgb"]
+            .as_array()
+            .map(|a| a.iter().map(r).collect())
+            .unwrap_or_default();
+        format!("{} {} {}", r(&p["value"]), rgb.join(","), r(&p["alpha"]))
+    };
+    let list = |v: &Value| v.as_array().map(|a| a.iter().map(fmt).collect()).unwrap_or_default();
+    (
+        list(&s["lastRequest"]["body"]["transfer_function"]["points"]),
+        list(&s["editor"]["points"]),
+    )
+}
+
+/// Uploads `body` with `POST /api/v1/datasets?{query}` to the service at `addr`; returns the new dataset's id.
+fn upload(addr: SocketAddr, query: &str, body: &[u8]) -> String {
+    let mut s = TcpStream::connect(addr).expect("connect to the server");
+    s.set_read_timeout(Some(Duration::from_secs(60))).expect("timeout");
+    write!(
+        s,
+        "POST /api/v1/datasets?{query} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/octet-stream\r\n\
+         Content-Length: {}\r\nConnection: close\r\n\r\n",
+        body.len()
+    )
+    .expect("write the head");
+    s.write_all(body).expect("write the body");
+    let mut answer = String::new();
+    s.read_to_string(&mut answer).expect("read the answer");
+    assert!(answer.starts_with("HTTP/1.1 201"), "upload failed: {answer}");
+    let json = answer.split_once("\r\n\r\n").map(|(_, b)| b).unwrap_or_default();
+    let v: Value = serde_json::from_str(json).unwrap_or_else(|e| panic!("{e}: {json}"));
+    v["id"].as_str().expect("an id").to_string()
+}
+
+/// Raw little-endian i16 voxels of an `n`^3 CT-like phantom in Hounsfield units: air around a ball of soft tissue
+/// with a bone core.
+fn ct_phantom(n: i32) -> Vec<u8> {
+    let mut out = Vec::with_capacity((n * n * n * 2) as usize);
+    let c = (n - 1) as f64 / 2.0;
+    for z in 0..n {
+        for y in 0..n {
+            for x in 0..n {
+                let r = [x, y, z]
+                    .iter()
+                    .map(|&v| (f64::from(v) - c).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+                    / c;
+                let hu: i16 = match r {
+                    r if r < 0.35 => 1200,
+                    r if r < 0.85 => 40,
+                    _ => -1000,
+                };
+                out.extend_from_slice(&hu.to_le_bytes());
+            }
+        }
+    }
+    out
+}
+
 fn base64_decode(s: &str) -> Vec<u8> {
     let val = |c: u8| match c {
         b'A'..=b'Z' => c - b'A',
@@ -410,26 +520,28 @@ fn web_client_orbits_and_reports_errors_in_chromium() {
     std::fs::write(&shot, &png).unwrap();
     println!("screenshot: {}", shot.display());
 
-    // Spectral mode with a material preset from the library renders without an error.
+    // Spectral mode with a library material picked for the editor's selected point renders without an error.
     let seq2 = keyed["seq"].as_u64().unwrap();
     d.js(
         "const m = document.getElementById('mode'); m.value = 'spectral'; m.dispatchEvent(new Event('change'));\
-         const p = document.getElementById('materials'); p.value = p.options[p.options.length - 1].value;\
+         const p = document.getElementById('tf-material'); p.value = p.options[p.options.length - 1].value;\
          p.dispatchEvent(new Event('change'));",
     );
     let spectral = d.wait_for("a spectral frame", Duration::from_secs(30), |s| {
         (settled_full(s) && s["shownSeq"].as_u64().unwrap_or(0) > seq2) || s["error"].is_string()
     });
-    assert_eq!(spectral["error"], Value::Null, "spectral with a material preset failed");
+    assert_eq!(
+        spectral["error"],
+        Value::Null,
+        "spectral with a library material failed"
+    );
     assert_eq!(spectral["last"]["settings"]["mode"], "spectral");
+    assert_eq!(spectral["last"]["settings"]["materials"], "request");
 
     // The transfer-function select offers the presets that suit the dataset (auto for a built-in); choosing one
-    // renders it, in the spectral mode with materials derived from it.
+    // loads it into the editor and renders it, in the spectral mode with materials derived from it.
     let seq_p = spectral["seq"].as_u64().unwrap();
-    d.js(
-        "const p = document.getElementById('materials'); p.value = ''; p.dispatchEvent(new Event('change'));\
-         const t = document.getElementById('tf'); t.value = 'preset:auto'; t.dispatchEvent(new Event('change'));",
-    );
+    d.js("const t = document.getElementById('tf'); t.value = 'preset:auto'; t.dispatchEvent(new Event('change'));");
     let preset = d.wait_for("a frame of the auto preset", Duration::from_secs(30), |s| {
         (settled_full(s) && s["shownSeq"].as_u64().unwrap_or(0) > seq_p) || s["error"].is_string()
     });
@@ -584,4 +696,218 @@ fn previews_keep_coming_on_full_size_builtins() {
          previews shown | previews per second |\n|---|---|---|---:|---|---:|---:|---:|\n{}",
         table.join("\n")
     );
+}
+
+/// The transfer-function editor in a 1200x900 window, on a built-in and on an uploaded CT (its defaults made from its
+/// data, HU presets with library materials): no sideways scrollbar on the panel; a point added and dragged on the
+/// editor's canvas gives previews, then a full frame that differs, whose request sends the editor's points; moving the
+/// point again gives another new frame; a preset loads into the editor; the spectral mode with a library material
+/// picked for a point renders with no error shown.
+#[test]
+fn web_client_edits_the_transfer_function_in_chromium() {
+    if std::env::var("SPECTRAVOL_BROWSER_TESTS").ok().as_deref() != Some("1") {
+        eprintln!("\n*** NOTE: the editor's browser test did NOT run: set SPECTRAVOL_BROWSER_TESTS=1 ***\n");
+        return;
+    }
+    let _one = ONE_BROWSER_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
+    let addr = start_server();
+    let ct = upload(
+        addr,
+        "name=ct&dims=32,32,32&dtype=i16&spacing=1,1,1&units=HU",
+        &ct_phantom(32),
+    );
+    let d = Driver::start_sized(&tmp, (1200, 900));
+
+    for (dataset, preset) in [("head", "preset:auto"), (ct.as_str(), "preset:ct-bone")] {
+        d.call(
+            "POST",
+            "/url",
+            Some(json!({ "url": format!("http://{addr}/?dataset={dataset}&maxside=160") })),
+        );
+        let first = d.wait_for(
+            &format!("{dataset}: the first full frame"),
+            Duration::from_secs(60),
+            |s| settled_full(s) || s["error"].is_string(),
+        );
+        assert_eq!(first["error"], Value::Null, "{dataset}");
+        let (sent, shown) = sent_and_shown_points(&first);
+        assert!(!shown.is_empty(), "{dataset}: the editor has no points");
+        assert_eq!(sent, shown, "{dataset}: the request does not send the editor's points");
+
+        // No horizontal scrollbar: the panel's content fits its width (and the page's fits the window).
+        let widths = d.js(
+            "const p = document.getElementById('panel'); const r = document.documentElement;\
+             return [p.scrollWidth, p.clientWidth, r.scrollWidth, r.clientWidth];",
+        );
+        let w: Vec<u64> = widths.as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+        assert!(
+            w[0] <= w[1],
+            "{dataset}: the panel scrolls sideways: scrollWidth {} > clientWidth {}",
+            w[0],
+            w[1]
+        );
+        assert!(
+            w[2] <= w[3],
+            "{dataset}: the page scrolls sideways: {} > {}",
+            w[2],
+            w[3]
+        );
+
+        // Add a point high up (nearly opaque) left of the middle, and drag it: previews, then a new full frame.
+        let editor = d.element("#tf-canvas");
+        let hash0 = view_hash(&d);
+        let seq0 = first["seq"].as_u64().unwrap();
+        let count0 = shown.len();
+        drag_on(&d, &editor, (-30, -55), 8, (2, 1));
+        let added = d.wait_for(
+            &format!("{dataset}: the frame after adding a point"),
+            Duration::from_secs(60),
+            newer_full_or_error(seq0),
+        );
+        assert_eq!(added["error"], Value::Null, "{dataset}: adding a point");
+        let (sent, shown) = sent_and_shown_points(&added);
+        assert_eq!(shown.len(), count0 + 1, "{dataset}: no point was added");
+        assert_eq!(sent, shown, "{dataset}: the request does not send the edited points");
+        let previews = added["frames"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|f| f["seq"].as_u64().unwrap_or(0) > seq0 && f["quality"] == "preview")
+            .count();
+        assert!(
+            previews > 0,
+            "{dataset}: no preview while the point was dragged: {}",
+            added["frames"]
+        );
+        let hash1 = view_hash(&d);
+        assert_ne!(
+            hash0, hash1,
+            "{dataset}: the frame did not change with the transfer function"
+        );
+
+        // Move the new point to the right: its value grows and another new frame comes.
+        let selected = added["editor"]["selected"].as_u64().unwrap() as usize;
+        let value_before = added["editor"]["points"][selected]["value"].as_f64().unwrap();
+        let seq1 = added["seq"].as_u64().unwrap();
+        drag_on(&d, &editor, selected_point_offset(&d), 5, (8, 0));
+        let moved = d.wait_for(
+            &format!("{dataset}: the frame after moving the point"),
+            Duration::from_secs(60),
+            newer_full_or_error(seq1),
+        );
+        assert_eq!(moved["error"], Value::Null, "{dataset}: moving a point");
+        assert_eq!(
+            sent_and_shown_points(&moved).1.len(),
+            count0 + 1,
+            "{dataset}: the drag added a point"
+        );
+        let value_after = moved["editor"]["points"][moved["editor"]["selected"].as_u64().unwrap() as usize]["value"]
+            .as_f64()
+            .unwrap();
+        assert!(
+            value_after > value_before,
+            "{dataset}: the point did not move right: {value_before} -> {value_after}"
+        );
+        let (sent, shown) = sent_and_shown_points(&moved);
+        assert_eq!(sent, shown, "{dataset}: the request does not send the moved point");
+        assert_ne!(
+            view_hash(&d),
+            hash1,
+            "{dataset}: the frame did not change with the moved point"
+        );
+
+        // The spectral mode, then a library material for the selected point: the request's materials name it.
+        let seq2 = moved["seq"].as_u64().unwrap();
+        d.js("const m = document.getElementById('mode'); m.value = 'spectral'; m.dispatchEvent(new Event('change'));");
+        let spectral = d.wait_for(
+            &format!("{dataset}: a spectral frame"),
+            Duration::from_secs(60),
+            newer_full_or_error(seq2),
+        );
+        assert_eq!(spectral["error"], Value::Null, "{dataset}: spectral");
+        assert_eq!(spectral["last"]["settings"]["mode"], "spectral", "{dataset}");
+        let hash2 = view_hash(&d);
+        let seq3 = spectral["seq"].as_u64().unwrap();
+        d.js(
+            "const m = document.getElementById('tf-material'); m.value = 'bone'; m.dispatchEvent(new Event('change'));",
+        );
+        let material = d.wait_for(
+            &format!("{dataset}: a frame with a material"),
+            Duration::from_secs(60),
+            newer_full_or_error(seq3),
+        );
+        assert_eq!(material["error"], Value::Null, "{dataset}: spectral with a material");
+        assert_eq!(material["last"]["settings"]["materials"], "request", "{dataset}");
+        let point = &material["editor"]["points"][material["editor"]["selected"].as_u64().unwrap() as usize];
+        assert_eq!(point["material"], "bone", "{dataset}");
+        let named: Vec<&Value> = material["lastRequest"]["body"]["materials"]["points"]
+            .as_array()
+            .map(|a| a.iter().filter(|p| p["material"] == "bone").collect())
+            .unwrap_or_default();
+        assert!(
+            named.iter().any(|p| p["value"] == point["value"]),
+            "{dataset}: the request's materials lack the picked one: {}",
+            material["lastRequest"]["body"]
+        );
+        assert_ne!(view_hash(&d), hash2, "{dataset}: the material did not change the frame");
+
+        // A preset loads into the editor (a CT preset with its library materials) and renders in the spectral mode.
+        let seq4 = material["seq"].as_u64().unwrap();
+        d.js(&format!(
+            "const t = document.getElementById('tf'); t.value = '{preset}'; t.dispatchEvent(new Event('change'));"
+        ));
+        let loaded = d.wait_for(
+            &format!("{dataset}: a frame of {preset}"),
+            Duration::from_secs(60),
+            newer_full_or_error(seq4),
+        );
+        assert_eq!(loaded["error"], Value::Null, "{dataset}: {preset}");
+        assert_eq!(loaded["tfSource"], preset, "{dataset}");
+        let (sent, shown) = sent_and_shown_points(&loaded);
+        assert_eq!(sent, shown, "{dataset}: {preset}");
+        let resolved = loaded["presets"]["presets"]
+            .as_array()
+            .and_then(|a| {
+                a.iter()
+                    .find(|p| format!("preset:{}", p["name"].as_str().unwrap_or("")) == preset)
+            })
+            .cloned()
+            .unwrap_or(Value::Null);
+        let preset_values: Vec<String> = resolved["transfer_function"]["points"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .map(|p| format!("{:.6}", p["value"].as_f64().unwrap_or(f64::NAN)))
+                    .collect()
+            })
+            .unwrap_or_default();
+        assert!(
+            !preset_values.is_empty(),
+            "{dataset}: {preset} is not in the presets: {}",
+            loaded["presets"]
+        );
+        assert!(
+            preset_values
+                .iter()
+                .all(|v| shown.iter().any(|p| p.starts_with(&format!("{v} ")))),
+            "{dataset}: the editor does not hold {preset}'s points: {shown:?}"
+        );
+        let has_materials = resolved["materials"].is_object();
+        assert_eq!(
+            loaded["last"]["settings"]["materials"],
+            if has_materials { "request" } else { "transfer_function" },
+            "{dataset}: {preset}"
+        );
+        let shown_error = d.js("const e = document.getElementById('error'); return e.hidden ? '' : e.textContent;");
+        assert_eq!(shown_error, "", "{dataset}: an error is shown");
+
+        let png = base64_decode(d.call("GET", "/screenshot", None).as_str().unwrap());
+        let shot = tmp.join(format!(
+            "web_client_editor_{}.png",
+            if dataset == "head" { "builtin" } else { "upload" }
+        ));
+        std::fs::write(&shot, &png).unwrap();
+        println!("screenshot: {}", shot.display());
+    }
 }
