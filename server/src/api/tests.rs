@@ -534,39 +534,44 @@ async fn openapi_matches_the_code() {
 
 #[tokio::test]
 async fn web_client_files_are_served_with_types() {
+    use crate::api::static_files::{static_routes, FILES};
     let app = app(test_state());
-    for (path, ty) in [
-        ("/", "text/html"),
-        ("/app.js", "text/javascript"),
-        ("/preview.js", "text/javascript"),
-        ("/presets.js", "text/javascript"),
-        ("/style.css", "text/css"),
-    ] {
+    let type_of = |path: &str| match path.rsplit_once('.').map(|(_, ext)| ext) {
+        Some("js") => "text/javascript",
+        Some("css") => "text/css",
+        _ => "text/html",
+    };
+    let mut bodies = Vec::new();
+    for (_, path) in static_routes() {
         let r = get(&app, path).await;
         assert_eq!(r.status, StatusCode::OK, "{path}");
         let ct = r.headers[header::CONTENT_TYPE].to_str().unwrap();
-        assert!(ct.starts_with(ty), "{path}: {ct}");
+        assert!(ct.starts_with(type_of(path)), "{path}: {ct}");
         assert_eq!(r.headers[header::CACHE_CONTROL], "no-cache", "{path}");
         assert!(!r.body.is_empty(), "{path}");
+        bodies.push((path, String::from_utf8(r.body.to_vec()).unwrap()));
     }
     // Every static route is listed, and none of them is in the API document.
     let doc = openapi::document();
-    for (_, path) in crate::api::static_files::STATIC_ROUTES {
-        assert!(doc["paths"].get(*path).is_none(), "{path} is not an API route");
+    for (_, path) in static_routes() {
+        assert!(doc["paths"].get(path).is_none(), "{path} is not an API route");
     }
-    // The page references exactly the files that are served.
-    let index = String::from_utf8(get(&app, "/").await.body.to_vec()).unwrap();
-    assert!(index.contains("app.js") && index.contains("style.css"));
-    // Every module app.js imports is served.
-    let app_js = String::from_utf8(get(&app, "/app.js").await.body.to_vec()).unwrap();
-    for line in app_js.lines().filter(|l| l.starts_with("import ")) {
-        let module = line.rsplit(['"', '\'']).nth(1).unwrap().trim_start_matches('.');
-        assert!(
-            crate::api::static_files::STATIC_ROUTES
-                .iter()
-                .any(|(_, p)| *p == module),
-            "app.js imports {module}, which is not served"
-        );
+    // The page loads app.js as a module, and the stylesheet.
+    let index = &bodies.iter().find(|(p, _)| *p == "/").unwrap().1;
+    assert!(index.contains(r#"<script type="module" src="app.js">"#) && index.contains("style.css"));
+    // Every module a served module imports (`import ... from "./x.js";`, one statement a line) is served.
+    for (path, body) in bodies.iter().filter(|(p, _)| p.ends_with(".js")) {
+        for line in body.lines().filter(|l| l.starts_with("import ")) {
+            let module = line
+                .rsplit(['"', '\''])
+                .nth(1)
+                .unwrap_or_else(|| panic!("{path}: an import over several lines: {line}"))
+                .trim_start_matches('.');
+            assert!(
+                FILES.iter().any(|(p, _, _)| *p == module),
+                "{path} imports {module}, which is not served"
+            );
+        }
     }
 }
 
@@ -764,6 +769,51 @@ async fn spectral_requests_without_materials_derive_them_from_the_transfer_funct
     assert_eq!(source(body).await, Some(MaterialsSource::Request));
     let body = json!({"dataset": id, "width": 8, "height": 8, "mode": "rgba"});
     assert_eq!(source(body).await, None);
+}
+
+/// A material point without a material (omitted or null) stands for the one derived from the transfer function:
+/// accepted in both request forms, the materials still the request's, and what else a point may hold is checked.
+#[tokio::test]
+async fn material_points_without_a_material_are_derived_from_the_transfer_function() {
+    use crate::service::derived::MaterialsSource;
+    let app = app(test_state());
+    let tf = json!({"points": [{"value": 0, "rgb": [0, 0, 0], "alpha": 0}, {"value": 255, "rgb": [1, 0.5, 0], "alpha": 0.3}]});
+    let materials =
+        json!({"points": [{"value": 0}, {"value": 128, "material": null}, {"value": 255, "material": "tissue"}]});
+    let body = json!({"dataset": "cube", "width": 8, "height": 8, "mode": "spectral", "bands": 4,
+        "transfer_function": tf, "materials": materials});
+    let r = post_json(&app, "/api/v1/render", body.to_string()).await;
+    assert_eq!(r.status, StatusCode::OK, "{:?}", r.body);
+    let settings: RenderSettings = serde_json::from_str(r.headers["x-settings"].to_str().unwrap()).unwrap();
+    assert_eq!(settings.materials, Some(MaterialsSource::Request));
+
+    let parsed: MaterialsSpec = serde_json::from_value(materials.clone()).unwrap();
+    assert!(parsed.points[..2]
+        .iter()
+        .all(|p| p.material.is_from_transfer_function()));
+    // Serialized back, such a point has no material again.
+    assert_eq!(
+        serde_json::to_value(&parsed).unwrap()["points"][0],
+        json!({"value": 0.0})
+    );
+
+    let encoded: String = json!({"points": [{"value": 10}, {"value": 200, "material": "tissue"}]})
+        .to_string()
+        .bytes()
+        .map(|b| match b {
+            b'a'..=b'z' | b'A'..=b'Z' | b'0'..=b'9' => char::from(b).to_string(),
+            _ => format!("%{b:02X}"),
+        })
+        .collect();
+    let q = format!("/api/v1/render?dataset=cube&width=8&height=8&mode=spectral&bands=4&materials={encoded}");
+    assert_eq!(get(&app, &q).await.status, StatusCode::OK);
+
+    let bad = json!({"dataset": "cube", "width": 8, "height": 8, "mode": "spectral",
+        "materials": {"points": [{"value": 0, "material": 3}]}});
+    let r = post_json(&app, "/api/v1/render", bad.to_string()).await;
+    assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY, "{:?}", r.body);
+    let (_, field) = r.error();
+    assert_eq!(field.as_deref(), Some("materials.points[0].material"));
 }
 
 /// Raw i16 bytes of a 8x8x8 CT-like cube in HU: air around a block of soft tissue with a bone core.
