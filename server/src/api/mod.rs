@@ -14,6 +14,8 @@ pub mod text;
 pub mod types;
 
 #[cfg(test)]
+mod abuse_tests;
+#[cfg(test)]
 mod limits_tests;
 #[cfg(test)]
 mod replica_tests;

@@ -475,6 +475,11 @@ fn insert_upload(store: &DatasetStore, new: NewDataset, ticket: &CommitTicket) -
             "the upload's request ended before its dataset was stored",
         )),
         Err(e @ StoreError::OverBudget { .. }) => Err(ApiError::payload_too_large(e.to_string())),
+        Err(e @ StoreError::BudgetFull { .. }) => Err(ApiError::new(
+            StatusCode::INSUFFICIENT_STORAGE,
+            "memory_budget_full",
+            e.to_string(),
+        )),
         Err(e @ StoreError::Storage(_)) => {
             tracing::error!("upload not stored: {e}");
             Err(ApiError::new(

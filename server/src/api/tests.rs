@@ -1560,19 +1560,21 @@ async fn serves_over_a_real_listener_and_shuts_down() {
 
 #[tokio::test]
 async fn evicted_builtin_is_regenerated_on_render() {
-    // The budget holds the 4 KiB built-in or a 4 KiB upload, not both.
+    // The budget holds two of the 4 KiB built-ins and 4 KiB uploads.
     let limits = Limits {
-        memory_budget_bytes: 6000,
+        memory_budget_bytes: 9000,
         ..test_limits()
     };
-    let app = app(state_with(
-        limits,
-        RenderBackends::cpu_only(Box::new(PlaceholderBackend)),
-    ));
+    let state = state_with(limits, RenderBackends::cpu_only(Box::new(PlaceholderBackend)));
+    state
+        .store
+        .register_builtin("cube2", Arc::new(|| Ok(sphere(16))))
+        .unwrap();
+    let app = app(state);
     let r = upload(&app, "name=big&dims=16,16,16&dtype=u8", vec![7; 4096]).await;
     assert_eq!(r.status, StatusCode::CREATED);
     let id = r.json()["id"].as_str().unwrap().to_string();
-    assert_eq!(get(&app, "/health").await.json()["datasets_resident"], 1);
+    assert_eq!(get(&app, "/health").await.json()["datasets_resident"], 2);
     let cube = get(&app, "/api/v1/datasets/cube").await.json();
     assert_eq!(
         (cube["resident"].clone(), cube["dims"].clone()),
@@ -1587,15 +1589,20 @@ async fn evicted_builtin_is_regenerated_on_render() {
     .await;
     assert_eq!(r.status, StatusCode::OK);
     assert_eq!(get(&app, "/api/v1/datasets/cube").await.json()["resident"], true);
-    // The upload was least recently used and has no other copy, so it is gone.
+    // The other built-in made room; the upload, which has no other copy, is kept.
+    assert_eq!(get(&app, "/api/v1/datasets/cube2").await.json()["resident"], false);
     assert_eq!(
-        get(&app, &format!("/api/v1/datasets/{id}")).await.status,
-        StatusCode::NOT_FOUND
+        get(&app, &format!("/api/v1/datasets/{id}")).await.json()["resident"],
+        true
     );
 
     // An upload larger than the whole budget is refused up front.
-    let r = upload(&app, "name=huge&dims=16,16,32&dtype=u8", vec![0; 8192]).await;
+    let r = upload(&app, "name=huge&dims=16,16,40&dtype=u8", vec![0; 10240]).await;
     assert_eq!(r.status, StatusCode::PAYLOAD_TOO_LARGE);
+    // One the budget could hold alone, but not next to the pinned upload and room for a built-in: 507.
+    let r = upload(&app, "name=more&dims=16,16,16&dtype=u8", vec![0; 4096]).await;
+    assert_eq!(r.status, StatusCode::INSUFFICIENT_STORAGE);
+    assert_eq!(r.error().0, "memory_budget_full");
 }
 
 // ---------------------------------------------------------------------------------------------------------------
@@ -1804,11 +1811,17 @@ async fn if_none_match_answers_304_without_rendering() {
 
 #[tokio::test]
 async fn deleting_or_evicting_a_dataset_purges_its_frames() {
-    // The budget holds the 4 KiB built-in and one 4 KiB upload.
-    let (app, n) = counting(Limits {
-        memory_budget_bytes: 9000,
-        ..test_limits()
-    });
+    // The budget holds two 4 KiB built-ins, or one and a 4 KiB upload.
+    let n = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let state = state_with(
+        Limits {
+            memory_budget_bytes: 9000,
+            ..test_limits()
+        },
+        RenderBackends::cpu_only(Box::new(CountingBackend(n.clone()))),
+    );
+    let store = state.store.clone();
+    let app = app(state);
     let upload_one = |name: &'static str| {
         let app = app.clone();
         async move {
@@ -1849,9 +1862,9 @@ async fn deleting_or_evicting_a_dataset_purges_its_frames() {
     assert_ne!(r.headers[header::ETAG], first.headers[header::ETAG]);
     assert_eq!(frame_cache_entries(&get(&app, "/health").await.json()), 2);
 
-    // A second upload evicts the built-in's voxels (least recently used): its frames go with them, and its next
-    // frame is rendered from the regenerated voxels.
-    let _third = upload_one("b").await;
+    // Another built-in evicts the first one's voxels (least recently used; the upload is pinned): its frames go
+    // with them, and its next frame is rendered from the regenerated voxels.
+    store.register_builtin("cube2", Arc::new(|| Ok(sphere(16)))).unwrap();
     assert_eq!(get(&app, "/api/v1/datasets/cube").await.json()["resident"], false);
     assert_eq!(frame_cache_entries(&get(&app, "/health").await.json()), 1);
     let before = renders(&n);
@@ -1861,14 +1874,12 @@ async fn deleting_or_evicting_a_dataset_purges_its_frames() {
         (StatusCode::OK, "miss")
     );
     assert_eq!(renders(&n), before + 1);
-    // Regenerating the built-in evicted the least recently used upload, and its frame with it; the new frame is
-    // cached under the regenerated content.
-    assert_eq!(
-        get(&app, &format!("/api/v1/datasets/{again}")).await.status,
-        StatusCode::NOT_FOUND
-    );
+    // Regenerating the built-in evicted the other one, not the upload, whose frame stays; the new frame is cached
+    // under the regenerated content.
+    assert_eq!(get(&app, "/api/v1/datasets/cube2").await.json()["resident"], false);
+    assert_eq!(get(&app, &format!("/api/v1/datasets/{again}")).await.status, StatusCode::OK);
     let health = get(&app, "/health").await.json();
-    assert_eq!(frame_cache_entries(&health), 1, "{health}");
+    assert_eq!(frame_cache_entries(&health), 2, "{health}");
     let hit = post_json(&app, "/api/v1/render", render_body(json!({}))).await;
     assert_eq!(hit.headers["x-cache"], "hit");
     assert_eq!(hit.headers[header::ETAG], r.headers[header::ETAG]);

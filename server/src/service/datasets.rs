@@ -1,9 +1,10 @@
 //! The dataset store: metadata for every dataset, voxels for the resident ones, least-recently-used eviction under a
 //! memory budget. Built-in datasets keep a generator, so their voxels can be evicted and regenerated on demand.
-//! Without a store directory uploaded datasets have no other copy, so evicting one removes it; with one
-//! ([`DatasetStore::with_store_dir`], `--store-dir`) every upload is written there before it is acknowledged, its
-//! voxels are read back after an eviction, and datasets stored there by an earlier run or by another server sharing
-//! the directory are found by id.
+//! Without a store directory uploaded datasets have no other copy, so they are pinned: never evicted while listed,
+//! and an upload the budget cannot hold next to them (and next to room for the largest regenerable dataset) is
+//! refused ([`StoreError::BudgetFull`]). With one ([`DatasetStore::with_store_dir`], `--store-dir`) every upload is
+//! written there before it is acknowledged, its voxels are read back after an eviction, and datasets stored there
+//! by an earlier run or by another server sharing the directory are found by id.
 
 use crate::api::types::{Background, CameraSpec, MaterialsSpec, TransferFunctionSpec};
 use crate::service::presets;
@@ -225,6 +226,15 @@ pub enum StoreError {
     Generator(String),
     /// The store directory could not be written or read.
     Storage(String),
+    /// The budget cannot hold `bytes` more that may not be evicted: `held` bytes are taken by uploads kept in memory
+    /// only (pinned) and uploads in progress, and `room` bytes are kept free for the largest dataset that can be
+    /// regenerated (a built-in, a data-directory file or a stored upload), so that every listed dataset can render.
+    BudgetFull {
+        bytes: u64,
+        held: u64,
+        room: u64,
+        budget: u64,
+    },
 }
 
 impl fmt::Display for StoreError {
@@ -242,6 +252,18 @@ impl fmt::Display for StoreError {
             StoreError::Invalid(m) => write!(f, "invalid dataset: {m}"),
             StoreError::Generator(m) => write!(f, "built-in dataset generator failed: {m}"),
             StoreError::Storage(m) => write!(f, "dataset store: {m}"),
+            StoreError::BudgetFull {
+                bytes,
+                held,
+                room,
+                budget,
+            } => write!(
+                f,
+                "the memory budget of {budget} bytes cannot hold this dataset's {bytes} bytes: uploads kept in memory \
+                 (never evicted without --store-dir) and uploads in progress hold {held} bytes, and {room} bytes stay \
+                 free for the largest built-in or stored dataset; delete an upload, or run the server with \
+                 --store-dir (uploads then live on disk and are evicted from memory like built-ins)"
+            ),
         }
     }
 }
@@ -284,15 +306,66 @@ struct Entry {
     file: Option<PathBuf>,
 }
 
+impl Entry {
+    /// Without a generator the voxels have no other copy (an upload in a memory-only store): never evicted.
+    fn pinned(&self) -> bool {
+        self.generator.is_none()
+    }
+
+    fn resident_bytes(&self) -> u64 {
+        self.voxels.as_ref().map_or(0, |v| v.byte_size())
+    }
+}
+
 struct Inner {
     entries: HashMap<String, Entry>,
     clock: u64,
     resident_bytes: u64,
+    /// Of `resident_bytes`, those of pinned entries ([`Entry::pinned`]).
+    pinned_bytes: u64,
+    /// Bytes reserved by uploads in progress ([`Reservation`]), not yet resident.
+    reserved_bytes: u64,
     next_upload: u64,
     next_content: u64,
 }
 
 impl Inner {
+    /// Bytes kept free for the largest dataset that can be evicted and regenerated, so that it can always be
+    /// loaded again next to the pinned uploads.
+    fn regenerable_room(&self) -> u64 {
+        self.entries
+            .values()
+            .filter(|e| !e.pinned())
+            .map(|e| e.meta.voxel_bytes)
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// Whether `bytes` more that cannot be evicted (a pinned upload, a reservation) fit under `budget` next to what
+    /// is held already and the room kept for regenerable datasets.
+    fn check_unevictable(&self, budget: u64, bytes: u64) -> Result<(), StoreError> {
+        let held = self.pinned_bytes + self.reserved_bytes;
+        let room = self.regenerable_room();
+        if held.saturating_add(bytes).saturating_add(room) > budget {
+            return Err(StoreError::BudgetFull {
+                bytes,
+                held,
+                room,
+                budget,
+            });
+        }
+        Ok(())
+    }
+
+    /// Takes `entry`'s voxels out of the byte counts.
+    fn uncount(&mut self, entry: &Entry) {
+        let bytes = entry.resident_bytes();
+        self.resident_bytes = self.resident_bytes.saturating_sub(bytes);
+        if entry.pinned() {
+            self.pinned_bytes = self.pinned_bytes.saturating_sub(bytes);
+        }
+    }
+
     fn new_content(&mut self) -> u64 {
         self.next_content += 1;
         self.next_content
@@ -320,13 +393,16 @@ pub struct DatasetStore {
 }
 
 impl DatasetStore {
-    /// A store in memory only: uploads get ids `ds-1`, `ds-2`, ... and are lost on eviction and restart.
+    /// A store in memory only: uploads get ids `ds-1`, `ds-2`, ..., are pinned in memory while listed (never
+    /// evicted; one the budget cannot hold is refused) and are lost on restart.
     pub fn new(budget_bytes: u64) -> Self {
         DatasetStore {
             inner: Mutex::new(Inner {
                 entries: HashMap::new(),
                 clock: 0,
                 resident_bytes: 0,
+                pinned_bytes: 0,
+                reserved_bytes: 0,
                 next_upload: 1,
                 next_content: 0,
             }),
@@ -415,9 +491,7 @@ impl DatasetStore {
             let mut inner = self.lock();
             match inner.entries.get(id) {
                 Some(e) if e.file.as_ref() == Some(&file) => inner.entries.remove(id).map(|entry| {
-                    inner.resident_bytes = inner
-                        .resident_bytes
-                        .saturating_sub(entry.voxels.as_ref().map_or(0, |v| v.byte_size()));
+                    inner.uncount(&entry);
                 }),
                 _ => None,
             }
@@ -531,6 +605,11 @@ impl DatasetStore {
     ) -> Result<Option<Arc<DatasetMeta>>, StoreError> {
         let bytes = new.voxels.byte_size();
         self.check_budget(bytes)?;
+        if self.dir.is_none() {
+            // Pinned (no other copy): it must fit next to the other pinned uploads and leave room for the largest
+            // dataset that can be regenerated.
+            self.lock().check_unevictable(self.budget_bytes, bytes)?;
+        }
         // Histogram etc. are computed before taking the lock; the id is assigned under it.
         let (meta, voxels) = build(String::new(), new, false)?;
         if let Some(dir) = &self.dir {
@@ -566,6 +645,8 @@ impl DatasetStore {
             return Ok(Some(meta));
         }
         let mut inner = self.lock();
+        // Checked again under the lock: another upload may have been added since.
+        inner.check_unevictable(self.budget_bytes, bytes)?;
         let id = loop {
             let candidate = format!("ds-{}", inner.next_upload);
             inner.next_upload += 1;
@@ -608,6 +689,9 @@ impl DatasetStore {
         inner.clock += 1;
         if let Some(v) = &voxels {
             inner.resident_bytes += v.byte_size();
+            if generator.is_none() {
+                inner.pinned_bytes += v.byte_size();
+            }
         }
         let id = meta.id.clone();
         let content = inner.new_content();
@@ -627,27 +711,23 @@ impl DatasetStore {
         (meta, evicted)
     }
 
-    /// Evicts least recently used voxels until the budget holds, never the entry `keep`; returns the evicted ids.
+    /// Evicts least recently used voxels that can be loaded again until the budget holds (reservations included),
+    /// never the entry `keep` and never a pinned upload; returns the evicted ids.
     fn evict_to_budget(inner: &mut Inner, budget: u64, keep: &str) -> Vec<String> {
         let mut evicted = Vec::new();
-        while inner.resident_bytes > budget {
+        while inner.resident_bytes + inner.reserved_bytes > budget {
             let victim = inner
                 .entries
                 .iter()
-                .filter(|(id, e)| e.voxels.is_some() && id.as_str() != keep)
+                .filter(|(id, e)| e.voxels.is_some() && !e.pinned() && id.as_str() != keep)
                 .min_by_key(|(_, e)| e.last_used)
                 .map(|(id, _)| id.clone());
             let Some(id) = victim else { break };
             let Some(entry) = inner.entries.get_mut(&id) else { break };
-            let bytes = entry.voxels.as_ref().map_or(0, |v| v.byte_size());
+            let bytes = entry.resident_bytes();
+            entry.voxels = None;
             inner.resident_bytes = inner.resident_bytes.saturating_sub(bytes);
-            if entry.generator.is_some() {
-                entry.voxels = None;
-                tracing::info!(dataset = %id, bytes, "evicted dataset voxels (regenerated or read again on demand)");
-            } else {
-                inner.entries.remove(&id);
-                tracing::warn!(dataset = %id, bytes, "evicted uploaded dataset to stay within the memory budget");
-            }
+            tracing::info!(dataset = %id, bytes, "evicted dataset voxels (regenerated or read again on demand)");
             evicted.push(id);
         }
         evicted
@@ -771,9 +851,7 @@ impl DatasetStore {
                     .entries
                     .remove(id)
                     .ok_or_else(|| StoreError::NotFound(id.to_string()))?;
-                inner.resident_bytes = inner
-                    .resident_bytes
-                    .saturating_sub(entry.voxels.as_ref().map_or(0, |v| v.byte_size()));
+                inner.uncount(&entry);
                 Ok((entry.meta, entry.file))
             }
         }
@@ -1020,8 +1098,7 @@ mod tests {
 
     #[test]
     fn a_declined_insert_adds_nothing_and_evicts_nothing() {
-        // The budget holds one of the two.
-        let store = DatasetStore::new(5000);
+        let store = DatasetStore::new(9000);
         let kept = store.insert(cube(16, "kept")).unwrap();
         let mut offered = None;
         let declined = store
@@ -1083,7 +1160,8 @@ mod tests {
 
     #[test]
     fn builtins_evict_and_regenerate() {
-        let store = DatasetStore::new(1000);
+        // Room for two of the 512-byte built-ins.
+        let store = DatasetStore::new(1100);
         let calls = Arc::new(AtomicUsize::new(0));
         let c = calls.clone();
         store
@@ -1099,20 +1177,57 @@ mod tests {
         assert!(store
             .remove("cube")
             .is_err_and(|e| e == StoreError::Builtin("cube".into())));
-        // A 729-byte upload pushes the 512-byte built-in out; its metadata stays.
-        let up = store.insert(cube(9, "big")).unwrap();
+        store.register_builtin("b", Arc::new(|| Ok(cube(8, "B")))).unwrap();
+        store.register_builtin("c", Arc::new(|| Ok(cube(8, "C")))).unwrap();
+        // The third pushed the least recently used out; its metadata stays.
         assert!(!store.is_resident("cube"));
         assert!(store.meta("cube").is_some());
-        // Using the built-in regenerates it and evicts the (now least recently used) upload entirely.
+        // Using it regenerates it and evicts the least recently used other built-in.
         let h = store.get("cube").unwrap();
         assert_eq!(h.voxels.len(), 512);
         assert_eq!(calls.load(Ordering::SeqCst), 2);
-        assert!(store.meta(&up.id).is_none());
-        assert_eq!(store.stats().resident_bytes, 512);
+        assert!(!store.is_resident("b") && store.is_resident("c"));
+        assert_eq!(store.stats().resident_bytes, 1024);
+    }
+
+    #[test]
+    fn memory_only_uploads_are_pinned_and_refused_when_the_budget_cannot_hold_them() {
+        // Two 512-byte built-ins; room for the built-ins (one at a time) and 1000 bytes of uploads.
+        let store = DatasetStore::new(1512);
+        store.register_builtin("a", Arc::new(|| Ok(cube(8, "A")))).unwrap();
+        store.register_builtin("b", Arc::new(|| Ok(cube(8, "B")))).unwrap();
+        let up = store.insert(cube(9, "729 bytes")).unwrap();
+        // The upload pushed a built-in out, never the other way round.
+        assert!(store.is_resident(&up.id));
+        for _ in 0..3 {
+            for id in ["a", "b"] {
+                assert_eq!(store.get(id).unwrap().voxels.len(), 512);
+                assert!(store.is_resident(&up.id), "a built-in evicted the upload");
+            }
+        }
+        assert!(store.stats().resident_bytes <= 1512);
+        // 729 + 343 + 512 of room for a built-in > 1512: refused, and nothing evicted for it.
+        let err = store.insert(cube(7, "343 bytes")).unwrap_err();
+        assert_eq!(
+            err,
+            StoreError::BudgetFull {
+                bytes: 343,
+                held: 729,
+                room: 512,
+                budget: 1512
+            }
+        );
+        assert!(err.to_string().contains("--store-dir"), "{err}");
+        assert_eq!(store.list().len(), 3);
+        // Deleting the upload makes room again.
+        store.remove(&up.id).unwrap();
+        let small = store.insert(cube(7, "343 bytes")).unwrap();
+        assert!(store.get(&small.id).is_ok());
     }
 
     #[test]
     fn content_versions_and_drop_listeners() {
+        // Room for one of the two built-ins.
         let store = DatasetStore::new(1000);
         let dropped = Arc::new(Mutex::new(Vec::<String>::new()));
         let d = dropped.clone();
@@ -1123,20 +1238,21 @@ mod tests {
         let builtin = store.content("cube").unwrap();
         assert!(builtin.immutable);
         assert!(store.is_current("cube", builtin.version));
-        // An upload that pushes the built-in's voxels out: notified, no longer current.
-        let up = store.insert(cube(9, "big")).unwrap();
-        let upload = store.content(&up.id).unwrap();
-        assert!(!upload.immutable);
-        assert_ne!(upload.version, builtin.version);
+        // Another built-in pushes the first one's voxels out: notified, no longer current.
+        store
+            .register_builtin("other", Arc::new(|| Ok(cube(8, "Other"))))
+            .unwrap();
+        let other = store.content("other").unwrap();
+        assert_ne!(other.version, builtin.version);
         assert_eq!(*dropped.lock().unwrap(), vec!["cube".to_string()]);
         assert!(!store.is_current("cube", builtin.version));
-        // Regenerated: new content; the upload is evicted (and notified) in turn.
+        // Regenerated: new content; the other is evicted (and notified) in turn, keeping its metadata.
         let h = store.get("cube").unwrap();
         assert_eq!(Some(h.content), store.content("cube").map(|c| c.version));
         assert_ne!(h.content, builtin.version);
-        assert_eq!(dropped.lock().unwrap().last(), Some(&up.id));
-        assert_eq!(store.content(&up.id), None);
-        // A file-backed dataset is not immutable; deletion notifies.
+        assert_eq!(dropped.lock().unwrap().last(), Some(&"other".to_string()));
+        assert!(!store.is_current("other", other.version));
+        // Uploads are not immutable; a file-backed dataset is not either; deletion notifies.
         let store = DatasetStore::new(1 << 20);
         let d = dropped.clone();
         store.on_drop(Arc::new(move |id| d.lock().unwrap().push(id.to_string())));
@@ -1145,6 +1261,7 @@ mod tests {
             .unwrap();
         assert!(!store.content("file:a.nrrd").unwrap().immutable);
         let up = store.insert(cube(4, "x")).unwrap();
+        assert!(!store.content(&up.id).unwrap().immutable);
         store.remove(&up.id).unwrap();
         assert_eq!(dropped.lock().unwrap().last(), Some(&up.id));
     }
