@@ -201,6 +201,13 @@ pub struct LimitArgs {
     /// naming `step`, and the renderers stop rays there.
     #[arg(long = "max-steps", env = "SPECTRAVOL_MAX_STEPS", default_value_t = 16384)]
     pub max_steps_per_ray: u32,
+    /// Largest estimated cost of one render, in band-samples: width x height x steps across the volume x bands
+    /// (1 in rgba) x (1 + max_reflections) in spectral_refractive x 10 there with dispersion_tolerance 0. A request
+    /// over it is refused before queueing with a 422 `render_too_expensive` naming the field that drives the cost.
+    /// The default admits a 4096x4096 RGBA frame or a 1024x1024 refractive one with 31 bands, and refuses a
+    /// 4096x4096 refractive one with 64 bands and exact dispersion.
+    #[arg(long, env = "SPECTRAVOL_MAX_RENDER_COST", default_value_t = DEFAULT_MAX_RENDER_COST)]
+    pub max_render_cost: u64,
     /// Render jobs that may wait behind the running one; a full queue answers 503.
     #[arg(long, env = "SPECTRAVOL_QUEUE_DEPTH", default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..))]
     pub queue_depth: u32,
@@ -234,6 +241,9 @@ impl Default for LimitArgs {
     }
 }
 
+/// The default `--max-render-cost`: 10^12 band-samples.
+pub const DEFAULT_MAX_RENDER_COST: u64 = 1_000_000_000_000;
+
 /// Explicit limits that every request is checked against.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Limits {
@@ -244,6 +254,8 @@ pub struct Limits {
     pub max_json_bytes: usize,
     pub max_dim: u32,
     pub max_steps_per_ray: u32,
+    /// Largest estimated render cost in band-samples ([`crate::service::job::RenderCost`]); at least 1.
+    pub max_render_cost: u64,
     /// At least 1.
     pub queue_depth: usize,
     pub request_timeout: Duration,
@@ -267,6 +279,7 @@ impl Default for Limits {
             max_json_bytes: 1 << 20,
             max_dim: 2048,
             max_steps_per_ray: 16384,
+            max_render_cost: DEFAULT_MAX_RENDER_COST,
             queue_depth: 8,
             request_timeout: Duration::from_secs(60),
             upload_timeout: Duration::from_secs(600),
@@ -288,6 +301,7 @@ impl From<Limits> for LimitArgs {
             max_json_bytes: l.max_json_bytes,
             max_dim: l.max_dim,
             max_steps_per_ray: l.max_steps_per_ray,
+            max_render_cost: l.max_render_cost,
             queue_depth: l.queue_depth as u32,
             request_timeout_s: l.request_timeout.as_secs_f64(),
             upload_timeout_s: l.upload_timeout.as_secs_f64(),
@@ -314,6 +328,7 @@ impl LimitArgs {
         nonzero("max-pixels", self.max_pixels)?;
         nonzero("max-dim", self.max_dim.into())?;
         nonzero("max-steps", self.max_steps_per_ray.into())?;
+        nonzero("max-render-cost", self.max_render_cost)?;
         nonzero("queue-depth", self.queue_depth.into())?;
         nonzero("max-concurrency", self.max_concurrency as u64)?;
         nonzero("max-upload-concurrency", self.max_upload_concurrency as u64)?;
@@ -325,6 +340,7 @@ impl LimitArgs {
             max_json_bytes: self.max_json_bytes,
             max_dim: self.max_dim,
             max_steps_per_ray: self.max_steps_per_ray,
+            max_render_cost: self.max_render_cost,
             queue_depth: self.queue_depth as usize,
             request_timeout: seconds("request-timeout-s", self.request_timeout_s)?,
             upload_timeout: seconds("upload-timeout-s", self.upload_timeout_s)?,
@@ -409,6 +425,7 @@ mod tests {
             ("--max-connections", "SPECTRAVOL_MAX_CONNECTIONS", "512"),
             ("--shutdown-timeout-s", "SPECTRAVOL_SHUTDOWN_TIMEOUT_S", "10"),
             ("--max-upload-concurrency", "SPECTRAVOL_MAX_UPLOAD_CONCURRENCY", "4"),
+            ("--max-render-cost", "SPECTRAVOL_MAX_RENDER_COST", "1000000000000"),
         ] {
             let at = help.find(flag).unwrap_or_else(|| panic!("{flag} missing from --help"));
             let entry = &help[at..];
@@ -416,11 +433,18 @@ mod tests {
             assert!(entry.contains(&format!("[env: {env}=")), "{entry}");
             assert!(entry.contains(&format!("[default: {default}]")), "{entry}");
         }
-        let cli = Cli::try_parse_from(["spectravol", "serve", "--max-upload-concurrency", "0"]).unwrap();
+        for flag in ["--max-upload-concurrency", "--max-render-cost"] {
+            let cli = Cli::try_parse_from(["spectravol", "serve", flag, "0"]).unwrap();
+            let Command::Serve(args) = cli.command else {
+                panic!("expected serve")
+            };
+            assert!(args.limits.to_limits().is_err(), "{flag} 0");
+        }
+        let cli = Cli::try_parse_from(["spectravol", "serve", "--max-render-cost", "5000"]).unwrap();
         let Command::Serve(args) = cli.command else {
             panic!("expected serve")
         };
-        assert!(args.limits.to_limits().is_err());
+        assert_eq!(args.limits.to_limits().unwrap().max_render_cost, 5000);
     }
 
     #[test]

@@ -122,3 +122,108 @@ async fn memory_only_uploads_survive_rendering_the_builtins() {
     assert!(health["datasets"]["resident_bytes"].as_u64().unwrap() <= 64 * MIB, "{health}");
 }
 
+// ---------------------------------------------------------------------------------------------------------------
+// 2. The render cost budget
+
+/// State with built-ins of the real ones' sizes (`refractive-cube` 128^3, `head` 256x256x225; filled, u8) under the
+/// default limits but a larger memory budget.
+fn full_size_state(limits: Limits) -> AppState {
+    let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
+    for (id, dims) in [("refractive-cube", [128, 128, 128]), ("head", [256, 256, 225])] {
+        store
+            .register_builtin(id, Arc::new(move || Ok(filled(id, dims, 50))))
+            .expect("test builtin");
+    }
+    AppState::new(
+        limits,
+        store,
+        RenderBackends::cpu_only(Box::new(PlaceholderBackend)),
+        test_library(),
+    )
+    .expect("spawn worker")
+}
+
+fn request(v: Value) -> crate::api::types::RenderRequest {
+    serde_json::from_value(v).expect("a render request")
+}
+
+#[tokio::test]
+async fn the_cost_budget_admits_normal_requests_and_refuses_the_issues_example() {
+    let state = full_size_state(Limits {
+        memory_budget_bytes: 64 * MIB,
+        ..Limits::default()
+    });
+    // The README's requests, the web client's largest full frames (1024 per side) in every mode, and the largest
+    // RGBA frame.
+    for ok in [
+        json!({"dataset": "refractive-cube", "width": 512, "height": 512, "mode": "spectral", "bands": 31}),
+        json!({"dataset": "refractive-cube", "width": 384, "height": 384, "mode": "spectral_refractive"}),
+        json!({"dataset": "head", "width": 512, "height": 512, "mode": "rgba"}),
+        json!({"dataset": "head", "width": 1024, "height": 1024, "mode": "spectral"}),
+        json!({"dataset": "refractive-cube", "width": 1024, "height": 1024, "mode": "spectral_refractive"}),
+        json!({"dataset": "refractive-cube", "width": 1024, "height": 1024, "mode": "spectral_refractive",
+               "dispersion_tolerance": 0}),
+        json!({"dataset": "head", "width": 4096, "height": 4096, "mode": "rgba"}),
+    ] {
+        assert!(state.prepare(request(ok.clone())).is_ok(), "{ok}");
+    }
+    // The issue's: 4096x4096, 64 bands, exact dispersion.
+    let app = app(state);
+    let r = render(
+        &app,
+        json!({"dataset": "refractive-cube", "width": 4096, "height": 4096, "mode": "spectral_refractive",
+               "bands": 64, "dispersion_tolerance": 0, "renderer": "cpu"}),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(r.error(), ("render_too_expensive".into(), Some("width".into())));
+    let message = r.json()["error"]["message"].as_str().unwrap_or_default().to_string();
+    for field in ["`width`", "`height`", "`step`", "`bands`", "`max_reflections`", "`dispersion_tolerance`", "--max-render-cost"] {
+        assert!(message.contains(field), "{field} missing from: {message}");
+    }
+    // The same as a GET.
+    let r = get(
+        &app,
+        "/api/v1/render?dataset=refractive-cube&width=4096&height=4096&mode=spectral_refractive&bands=64&dispersion_tolerance=0",
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(r.error(), ("render_too_expensive".into(), Some("width".into())));
+}
+
+#[tokio::test]
+async fn the_cost_refusal_names_the_field_that_drives_it() {
+    // 16^3 test sphere: 56 steps at 0.5. A budget of 64 x 64 pixels x 56 steps x 31 bands.
+    let max = 64 * 64 * 56 * 31;
+    let app = app(state_with(
+        Limits {
+            max_render_cost: max,
+            ..test_limits()
+        },
+        RenderBackends::cpu_only(Box::new(PlaceholderBackend)),
+    ));
+    let base = json!({"dataset": "cube", "width": 64, "height": 64, "mode": "spectral"});
+    let with = |extra: Value| {
+        let mut b = base.clone();
+        for (k, v) in extra.as_object().unwrap() {
+            b[k] = v.clone();
+        }
+        b
+    };
+    assert_eq!(render(&app, base.clone()).await.status, StatusCode::OK);
+    for (extra, field) in [
+        (json!({"bands": 64}), "bands"),
+        (json!({"step": 0.2}), "step"),
+        (json!({"width": 65}), "width"),
+        (json!({"width": 32, "height": 129}), "height"),
+        (json!({"mode": "spectral_refractive", "width": 16, "height": 16, "max_reflections": 32}), "max_reflections"),
+        (json!({"mode": "spectral_refractive", "width": 16, "height": 16, "max_reflections": 1, "dispersion_tolerance": 0}), "dispersion_tolerance"),
+    ] {
+        let r = render(&app, with(extra.clone())).await;
+        assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY, "{extra}");
+        assert_eq!(r.error(), ("render_too_expensive".into(), Some(field.into())), "{extra}");
+    }
+    // RGBA counts one band: 31 times the pixels fit.
+    let r = render(&app, json!({"dataset": "cube", "width": 352, "height": 352, "mode": "rgba"})).await;
+    assert_eq!(r.status, StatusCode::OK);
+}

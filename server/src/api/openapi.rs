@@ -166,7 +166,7 @@ pub fn document() -> Value {
         "400": error_response("malformed request"),
         "404": error_response("unknown dataset"),
         "413": error_response("body too large"),
-        "422": error_response("invalid field (see error.field)"),
+        "422": error_response("invalid field (see error.field); render_too_expensive: the estimated cost (width x height x steps across the volume x bands, 1 in rgba, x (1 + max_reflections) and x 10 for dispersion_tolerance 0 in spectral_refractive) is over --max-render-cost (default 10^12 band-samples), naming the field that drives it most (width, height, step, bands, max_reflections or dispersion_tolerance)"),
         "500": error_response("internal error (code internal or render_failed)"),
         "503": error_response("queue full or overloaded (Retry-After)"),
         "504": error_response("render timed out")

@@ -3,7 +3,8 @@
 use crate::api::error::ApiError;
 use crate::api::types::{
     Background, CameraSpec, Filtering, GradientMethod, KmComposition, KmSampling, MaterialRef, MaterialsSpec,
-    RenderMode, RenderRequest, RendererChoice, TfPoint, TransferFunctionSpec,
+    RenderMode, RenderRequest, RendererChoice, TfPoint, TransferFunctionSpec, DEFAULT_BANDS, DEFAULT_MAX_REFLECTIONS,
+    DEFAULT_STEP,
 };
 use crate::config::Limits;
 use crate::service::datasets::DatasetMeta;
@@ -74,6 +75,108 @@ pub struct RenderJob {
     pub progress: Progress,
 }
 
+/// How much slower exact dispersion (`dispersion_tolerance` 0: every band samples on its own path) is counted than
+/// the default tolerance, where neighbouring bands share samples (about ten times, docs/benchmarks.md).
+pub const EXACT_DISPERSION_FACTOR: u64 = 10;
+
+/// The estimated work of a render in band-samples, checked against `--max-render-cost` before a job is queued:
+/// `pixels x steps x bands x paths x dispersion`. An upper bound of what the renderers do: every ray is counted
+/// with the steps of the volume's diagonal, and in `spectral_refractive` every reflection as another traversal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RenderCost {
+    /// `width x height`.
+    pub pixels: u64,
+    /// Steps across the volume's diagonal at the request's step.
+    pub steps: u64,
+    /// Spectral bands; 1 in `rgba`.
+    pub bands: u64,
+    /// `1 + max_reflections` in `spectral_refractive`, else 1.
+    pub paths: u64,
+    /// [`EXACT_DISPERSION_FACTOR`] in `spectral_refractive` with `dispersion_tolerance` 0, else 1.
+    pub dispersion: u64,
+}
+
+impl RenderCost {
+    /// The cost of `req` with `steps` steps per ray (already checked against `--max-steps`).
+    pub fn of(req: &RenderRequest, steps: f64) -> RenderCost {
+        let refractive = req.mode == RenderMode::SpectralRefractive;
+        RenderCost {
+            pixels: u64::from(req.width) * u64::from(req.height),
+            steps: steps.ceil().max(1.0) as u64,
+            bands: if req.mode == RenderMode::Rgba {
+                1
+            } else {
+                u64::from(req.bands)
+            },
+            paths: if refractive {
+                1 + u64::from(req.max_reflections)
+            } else {
+                1
+            },
+            dispersion: if refractive && req.dispersion_tolerance == 0.0 {
+                EXACT_DISPERSION_FACTOR
+            } else {
+                1
+            },
+        }
+    }
+
+    /// The product, saturating.
+    pub fn total(&self) -> u64 {
+        [self.steps, self.bands, self.paths, self.dispersion]
+            .iter()
+            .fold(self.pixels, |acc, f| acc.saturating_mul(*f))
+    }
+
+    /// The request field that drives the cost most, against the defaults (a 512x512 frame at step 0.5 with 31
+    /// bands and 5 reflections; exact dispersion counts 10): what a client should lower first.
+    pub fn driver(&self, req: &RenderRequest) -> &'static str {
+        let pixels = self.pixels as f64 / f64::from(512u32 * 512);
+        let pixel_field = if req.height > req.width { "height" } else { "width" };
+        let mut candidates = vec![(pixel_field, pixels), ("step", f64::from(DEFAULT_STEP / req.step))];
+        if self.bands > 1 {
+            candidates.push(("bands", self.bands as f64 / f64::from(DEFAULT_BANDS)));
+        }
+        if self.paths > 1 {
+            candidates.push((
+                "max_reflections",
+                self.paths as f64 / f64::from(1 + DEFAULT_MAX_REFLECTIONS),
+            ));
+        }
+        if self.dispersion > 1 {
+            candidates.push(("dispersion_tolerance", self.dispersion as f64));
+        }
+        // Only a factor above its default is named; with every factor at or below its default (a small budget), the
+        // pixels are what is left to lower.
+        candidates
+            .into_iter()
+            .fold((pixel_field, 1.0), |best, c| if c.1 > best.1 { c } else { best })
+            .0
+    }
+
+    /// The 422 for a request over `max` band-samples.
+    fn refusal(&self, req: &RenderRequest, max: u64) -> ApiError {
+        ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "render_too_expensive",
+            format!(
+                "the render is estimated at {} band-samples, over the limit of {max} (--max-render-cost): {} pixels \
+                 (`width` x `height`) x {} steps across the volume (`step`) x {} bands (`bands`) x {} paths \
+                 (1 + `max_reflections`) x {} (`dispersion_tolerance` 0 counts {EXACT_DISPERSION_FACTOR}x); lower \
+                 `{}` first",
+                self.total(),
+                self.pixels,
+                self.steps,
+                self.bands,
+                self.paths,
+                self.dispersion,
+                self.driver(req),
+            ),
+        )
+        .with_field(self.driver(req))
+    }
+}
+
 /// Which backends the worker has, for choosing `renderer` before queueing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Availability {
@@ -124,6 +227,10 @@ impl RenderJob {
                     req.step, steps, limits.max_steps_per_ray
                 ),
             ));
+        }
+        let cost = RenderCost::of(&req, steps);
+        if cost.total() > limits.max_render_cost {
+            return Err(cost.refusal(&req, limits.max_render_cost));
         }
 
         let usable = match req.renderer {
