@@ -46,6 +46,8 @@ pub enum RenderFailureKind {
     OutOfMemory,
     /// Device lost or similar: 503.
     Device,
+    /// The device did not finish in time (busy, not lost; the backend keeps its state): 503, retry later.
+    DeviceTimeout,
     /// A bug: 500.
     Internal,
     /// Stopped on request: the client went away or the deadline passed (504 if anyone still asks).

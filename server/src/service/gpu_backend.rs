@@ -36,11 +36,20 @@ fn failure(e: GpuError) -> RenderFailure {
     let kind = match e {
         GpuError::OutOfMemory(_) => RenderFailureKind::OutOfMemory,
         GpuError::Stopped => RenderFailureKind::Stopped,
+        GpuError::Timeout(_) => RenderFailureKind::DeviceTimeout,
         GpuError::InvalidScene(_) | GpuError::TooLarge(_) | GpuError::Unsupported(_) => RenderFailureKind::Unsupported,
         _ if e.is_fatal() => RenderFailureKind::Device,
         _ => RenderFailureKind::Internal,
     };
     RenderFailure::new(kind, e.to_string())
+}
+
+/// Whether `e` means the device can no longer be trusted, so that the renderer and every resident volume are
+/// dropped and rebuilt. A wait that timed out is not that: the GPU is busy (a long chunk, another process), the
+/// frame fails but the renderer and its volumes are kept; a real loss shows as [`GpuError::DeviceLost`] (the
+/// device-lost callback) or a failed poll or map, and is handled then.
+pub fn drops_renderer(e: &GpuError) -> bool {
+    e.is_fatal() && !matches!(e, GpuError::Timeout(_))
 }
 
 impl GpuBackend {
@@ -201,12 +210,81 @@ impl RenderBackend for GpuBackend {
                 })
             }
             Err(e) => {
-                if e.is_fatal() {
+                if drops_renderer(&e) {
                     tracing::error!("GPU failure, the renderer will be rebuilt: {e}");
                     self.renderer = None;
+                } else if matches!(e, GpuError::Timeout(_)) {
+                    tracing::warn!("GPU wait timed out; the frame fails, the renderer and its volumes are kept: {e}");
                 }
                 Err(failure(e))
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::api::types::{RenderRequest, RendererChoice};
+    use crate::config::Limits;
+    use crate::gpu::device::list_adapters;
+    use crate::gpu::test_support::pinned_config;
+    use crate::service::datasets::DatasetStore;
+    use crate::service::job::Availability;
+    use std::time::Duration;
+
+    #[test]
+    fn only_a_real_device_loss_drops_the_renderer() {
+        assert!(!drops_renderer(&GpuError::Timeout(Duration::from_secs(60))));
+        for lost in [
+            GpuError::DeviceLost("x".into()),
+            GpuError::Poll("x".into()),
+            GpuError::Map("x".into()),
+            GpuError::Uncaptured("x".into()),
+        ] {
+            assert!(drops_renderer(&lost), "{lost}");
+        }
+        for kept in [GpuError::Stopped, GpuError::OutOfMemory("x".into()), GpuError::Validation("x".into())] {
+            assert!(!drops_renderer(&kept), "{kept}");
+        }
+        assert_eq!(
+            failure(GpuError::Timeout(Duration::from_secs(1))).kind,
+            RenderFailureKind::DeviceTimeout
+        );
+        assert_eq!(failure(GpuError::DeviceLost("x".into())).kind, RenderFailureKind::Device);
+    }
+
+    /// A real timeout: with a poll timeout of zero every wait for the GPU times out. The frame fails with a
+    /// timeout, and the renderer and the volume it uploaded stay.
+    #[test]
+    fn a_gpu_timeout_keeps_the_renderer_and_its_volumes() {
+        if list_adapters(wgpu::Backends::all()).is_empty() {
+            eprintln!("SKIP: no GPU adapter at all on this machine");
+            return;
+        }
+        let library = Arc::new(OpticsLibrary::default());
+        let config = GpuConfig {
+            poll_timeout: Duration::ZERO,
+            ..pinned_config()
+        };
+        let mut backend = GpuBackend::new(config, library.clone(), 1 << 30).expect("the pinned adapter");
+        let store = DatasetStore::new(1 << 20);
+        store
+            .register_builtin("cube", Arc::new(|| Ok(crate::service::testing::sphere(16))))
+            .unwrap();
+        let meta = store.meta("cube").unwrap();
+        let mut req = RenderRequest::new("cube", 16, 16);
+        req.renderer = RendererChoice::Gpu;
+        let available = Availability { gpu: true, cpu: true };
+        let job = RenderJob::prepare(req, &meta, library.as_ref(), &Limits::default(), available).unwrap();
+        let dataset = store.get("cube").unwrap();
+        for _ in 0..2 {
+            let err = backend.render_until(&job, &dataset, &|| false).unwrap_err();
+            assert_eq!(err.kind, RenderFailureKind::DeviceTimeout, "{err}");
+            assert!(backend.healthy());
+            let renderer = backend.renderer.as_ref().expect("the renderer is kept");
+            assert_eq!(renderer.resident_volumes(), vec![GpuBackend::volume_key(&dataset)]);
+            assert!(backend.gpu_memory_used().unwrap_or(0) >= 4096);
         }
     }
 }

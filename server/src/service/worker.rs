@@ -346,6 +346,7 @@ fn failure_to_error(f: RenderFailure) -> ApiError {
         }
         RenderFailureKind::OutOfMemory => ApiError::service_unavailable("out_of_memory", f.message, 5),
         RenderFailureKind::Device => ApiError::service_unavailable("device_error", f.message, 5),
+        RenderFailureKind::DeviceTimeout => ApiError::service_unavailable("gpu_timeout", f.message, 5),
         RenderFailureKind::Internal => ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "render_failed", f.message),
         RenderFailureKind::Stopped => timeout_error(),
     }
