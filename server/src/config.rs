@@ -228,6 +228,10 @@ pub struct LimitArgs {
     /// recently used datasets are evicted beyond it; built-ins are regenerated when needed again).
     #[arg(long, env = "SPECTRAVOL_MEMORY_BUDGET_MIB", default_value_t = 4096)]
     pub memory_budget_mib: u64,
+    /// Uploaded datasets held at most (uploads in progress included; built-ins and --data-dir files do not count);
+    /// more are refused with 507 `too_many_datasets`.
+    #[arg(long, env = "SPECTRAVOL_MAX_DATASETS", default_value_t = 1000)]
+    pub max_datasets: usize,
     /// Bytes of encoded frames kept to answer identical render requests without rendering (least recently used
     /// frames go first; a dataset's frames go when it is deleted or evicted); 0 disables the cache (ETags and
     /// 304 Not Modified still work).
@@ -265,6 +269,8 @@ pub struct Limits {
     /// Uploads in flight.
     pub max_upload_concurrency: usize,
     pub memory_budget_bytes: u64,
+    /// Uploaded datasets at most; at least 1.
+    pub max_datasets: usize,
     /// 0: no frame cache.
     pub frame_cache_bytes: u64,
 }
@@ -286,6 +292,7 @@ impl Default for Limits {
             max_concurrency: 64,
             max_upload_concurrency: 4,
             memory_budget_bytes: 4096 << 20,
+            max_datasets: 1000,
             frame_cache_bytes: 64 << 20,
         }
     }
@@ -308,6 +315,7 @@ impl From<Limits> for LimitArgs {
             max_concurrency: l.max_concurrency,
             max_upload_concurrency: l.max_upload_concurrency,
             memory_budget_mib: l.memory_budget_bytes >> 20,
+            max_datasets: l.max_datasets,
             frame_cache_bytes: l.frame_cache_bytes,
         }
     }
@@ -329,6 +337,7 @@ impl LimitArgs {
         nonzero("max-dim", self.max_dim.into())?;
         nonzero("max-steps", self.max_steps_per_ray.into())?;
         nonzero("max-render-cost", self.max_render_cost)?;
+        nonzero("max-datasets", self.max_datasets as u64)?;
         nonzero("queue-depth", self.queue_depth.into())?;
         nonzero("max-concurrency", self.max_concurrency as u64)?;
         nonzero("max-upload-concurrency", self.max_upload_concurrency as u64)?;
@@ -347,6 +356,7 @@ impl LimitArgs {
             max_concurrency: self.max_concurrency,
             max_upload_concurrency: self.max_upload_concurrency,
             memory_budget_bytes: self.memory_budget_mib.saturating_mul(1 << 20),
+            max_datasets: self.max_datasets,
             frame_cache_bytes: self.frame_cache_bytes,
         })
     }
@@ -426,6 +436,7 @@ mod tests {
             ("--shutdown-timeout-s", "SPECTRAVOL_SHUTDOWN_TIMEOUT_S", "10"),
             ("--max-upload-concurrency", "SPECTRAVOL_MAX_UPLOAD_CONCURRENCY", "4"),
             ("--max-render-cost", "SPECTRAVOL_MAX_RENDER_COST", "1000000000000"),
+            ("--max-datasets", "SPECTRAVOL_MAX_DATASETS", "1000"),
         ] {
             let at = help.find(flag).unwrap_or_else(|| panic!("{flag} missing from --help"));
             let entry = &help[at..];
@@ -433,7 +444,7 @@ mod tests {
             assert!(entry.contains(&format!("[env: {env}=")), "{entry}");
             assert!(entry.contains(&format!("[default: {default}]")), "{entry}");
         }
-        for flag in ["--max-upload-concurrency", "--max-render-cost"] {
+        for flag in ["--max-upload-concurrency", "--max-render-cost", "--max-datasets"] {
             let cli = Cli::try_parse_from(["spectravol", "serve", flag, "0"]).unwrap();
             let Command::Serve(args) = cli.command else {
                 panic!("expected serve")

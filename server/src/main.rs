@@ -51,11 +51,11 @@ fn build_state(limits: &LimitArgs, data_dir: Option<DataDir>, store_dir: Option<
     let store = Arc::new(match store_dir {
         Some(dir) => {
             let root = dir.root().display().to_string();
-            let store = DatasetStore::with_store_dir(limits.memory_budget_bytes, dir);
+            let store = DatasetStore::with_store_dir(limits.memory_budget_bytes, dir).with_max_uploads(limits.max_datasets);
             tracing::info!(dir = %root, datasets = store.stats().datasets, "store directory indexed");
             store
         }
-        None => DatasetStore::new(limits.memory_budget_bytes),
+        None => DatasetStore::new(limits.memory_budget_bytes).with_max_uploads(limits.max_datasets),
     });
     let n = register_builtins(&store, builtin_datasets());
     if let Some(dir) = data_dir {

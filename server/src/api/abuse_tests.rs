@@ -227,3 +227,132 @@ async fn the_cost_refusal_names_the_field_that_drives_it() {
     let r = render(&app, json!({"dataset": "cube", "width": 352, "height": 352, "mode": "rgba"})).await;
     assert_eq!(r.status, StatusCode::OK);
 }
+
+// ---------------------------------------------------------------------------------------------------------------
+// 4. Memory accounting
+
+/// A request body that sends what it is given and ends when the sender is dropped.
+struct Trickle(tokio::sync::mpsc::Receiver<axum::body::Bytes>);
+
+impl http_body::Body for Trickle {
+    type Data = axum::body::Bytes;
+    type Error = std::convert::Infallible;
+    fn poll_frame(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Option<Result<http_body::Frame<axum::body::Bytes>, Self::Error>>> {
+        self.0
+            .poll_recv(cx)
+            .map(|chunk| chunk.map(|c| Ok(http_body::Frame::data(c))))
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_uploads_are_reserved_against_the_budget_together() {
+    // 8 MiB: each 5 MiB upload fits next to the 4 KiB built-in, two do not.
+    let app = app(state_with(
+        Limits {
+            max_upload_bytes: 8 * MIB,
+            ..test_limits()
+        },
+        RenderBackends::cpu_only(Box::new(PlaceholderBackend)),
+    ));
+    let five = 5 * MIB as usize;
+    let (tx, rx) = tokio::sync::mpsc::channel(1);
+    let first = tokio::spawn(send(
+        app.clone(),
+        upload_req("name=first&dims=1024,1024,5&dtype=u8", Body::new(Trickle(rx))),
+    ));
+    let chunk = axum::body::Bytes::from(vec![1u8; five / 5]);
+    tx.send(chunk.clone()).await.unwrap();
+    // The channel holds one chunk: this returns once the handler has read the first, so it has its reservation.
+    tx.send(chunk.clone()).await.unwrap();
+    let health = get(&app, "/health").await.json();
+    assert_eq!(health["memory"]["reserved_bytes"], 5 * MIB, "{health}");
+    assert_eq!(health["memory"]["used_bytes"], 5 * MIB + 4096, "{health}");
+    assert_eq!(health["memory"]["budget_bytes"], 8 * MIB, "{health}");
+    // The second is refused at once, before its body is read, not accepted beside the first.
+    let second = send(app.clone(), upload_req("name=second&dims=1024,1024,5&dtype=u8", vec![2u8; five])).await;
+    assert_eq!(second.status, StatusCode::INSUFFICIENT_STORAGE);
+    assert_eq!(second.error().0, "memory_budget_full");
+    for _ in 0..3 {
+        tx.send(chunk.clone()).await.unwrap();
+    }
+    drop(tx);
+    let first = first.await.unwrap();
+    assert_eq!(first.status, StatusCode::CREATED, "{:?}", first.body);
+    let health = get(&app, "/health").await.json();
+    assert_eq!(health["memory"]["reserved_bytes"], 0, "{health}");
+    assert_eq!(health["memory"]["pinned_bytes"], 5 * MIB, "{health}");
+    let names: Vec<Value> = get(&app, "/api/v1/datasets").await.json()["datasets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["name"].clone())
+        .collect();
+    assert_eq!(names, vec![json!("Test sphere"), json!("first")]);
+
+    // A failed upload gives its reservation back.
+    let r = send(app.clone(), upload_req("name=short&dims=16,16,16&dtype=u8", vec![0u8; 100])).await;
+    assert_eq!(r.status, StatusCode::BAD_REQUEST);
+    assert_eq!(get(&app, "/health").await.json()["memory"]["reserved_bytes"], 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_number_of_datasets_is_capped() {
+    let app = app(state_with(
+        Limits {
+            max_datasets: 2,
+            ..test_limits()
+        },
+        RenderBackends::cpu_only(Box::new(PlaceholderBackend)),
+    ));
+    let up = |name: &str| upload_req(&format!("name={name}&dims=2,2,2&dtype=u8"), vec![0u8; 8]);
+    let a = send(app.clone(), up("a")).await;
+    assert_eq!(a.status, StatusCode::CREATED);
+    // An upload in progress holds a place too.
+    let (tx, rx) = tokio::sync::mpsc::channel(1);
+    let slow = tokio::spawn(send(
+        app.clone(),
+        upload_req("name=slow&dims=2,2,2&dtype=u8", Body::new(Trickle(rx))),
+    ));
+    tx.send(axum::body::Bytes::from_static(&[0u8; 4])).await.unwrap();
+    tx.send(axum::body::Bytes::from_static(&[0u8; 4])).await.unwrap();
+    let r = send(app.clone(), up("c")).await;
+    assert_eq!(r.status, StatusCode::INSUFFICIENT_STORAGE);
+    assert_eq!(r.error().0, "too_many_datasets");
+    assert!(r.json()["error"]["message"].as_str().unwrap_or_default().contains("--max-datasets"));
+    // File uploads count the same.
+    let nrrd = crate::formats::nrrd::write_nrrd("uchar", [2, 2, 2], [1.0; 3], &[7u8; 8], false);
+    let r = send(app.clone(), upload_req("name=file&format=nrrd", nrrd.clone())).await;
+    assert_eq!(r.error().0, "too_many_datasets");
+    drop(tx);
+    assert_eq!(slow.await.unwrap().status, StatusCode::CREATED);
+    let id = a.json()["id"].as_str().unwrap().to_string();
+    let r = send(
+        app.clone(),
+        Request::delete(format!("/api/v1/datasets/{id}")).body(Body::empty()).unwrap(),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::NO_CONTENT);
+    assert_eq!(send(app.clone(), upload_req("name=file&format=nrrd", nrrd)).await.status, StatusCode::CREATED);
+    let health = get(&app, "/health").await.json();
+    assert_eq!((health["datasets"]["uploads"].clone(), health["datasets"]["max_uploads"].clone()), (json!(2), json!(2)));
+}
+
+#[tokio::test]
+async fn precomputed_gradients_over_the_budget_are_refused() {
+    // The 16^3 test sphere: 4 KiB of voxels, 32 KiB of gradients (8 B/voxel).
+    let app = app(state_with(
+        Limits {
+            memory_budget_bytes: 30_000,
+            ..test_limits()
+        },
+        RenderBackends::cpu_only(Box::new(PlaceholderBackend)),
+    ));
+    let body = |pre: bool| json!({"dataset": "cube", "width": 8, "height": 8, "precomputed_gradients": pre});
+    assert_eq!(render(&app, body(false)).await.status, StatusCode::OK);
+    let r = render(&app, body(true)).await;
+    assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(r.error(), ("out_of_range".into(), Some("precomputed_gradients".into())));
+}

@@ -191,7 +191,7 @@ pub fn document() -> Value {
                 "200": { "description": "ready", "content": { "application/json": { "schema": { "type": "object", "properties": { "status": { "type": "string", "enum": ["ready"] } } } } } },
                 "503": error_response("not ready: `worker_stopped` or `gpu_unavailable` (Retry-After)")
             } } },
-            "/metrics": { "get": { "operationId": "metrics", "description": "Prometheus / OpenMetrics text: `spectravol_http_requests_total` by route pattern, method and status; `spectravol_render_seconds` (histogram) by mode and renderer; `spectravol_render_queue_wait_seconds` (histogram), `spectravol_render_queue_depth` and `_capacity`; `spectravol_datasets`, `spectravol_datasets_resident`, `spectravol_resident_bytes`, `spectravol_memory_budget_bytes`; `spectravol_renders_cancelled_total` (nobody waited any more), `spectravol_gpu_device_losses_total`; `spectravol_ready`. Never shed.", "responses": {
+            "/metrics": { "get": { "operationId": "metrics", "description": "Prometheus / OpenMetrics text: `spectravol_http_requests_total` by route pattern, method and status; `spectravol_render_seconds` (histogram) by mode and renderer; `spectravol_render_queue_wait_seconds` (histogram), `spectravol_render_queue_depth` and `_capacity`; `spectravol_datasets`, `spectravol_datasets_resident`, `spectravol_resident_bytes`, `spectravol_pinned_bytes` (uploads without another copy, never evicted), `spectravol_reserved_bytes` (held for uploads in progress), `spectravol_memory_budget_bytes`; `spectravol_renders_cancelled_total` (nobody waited any more), `spectravol_gpu_device_losses_total`; `spectravol_ready`. Never shed.", "responses": {
                 "200": { "description": "the metrics", "content": { "application/openmetrics-text": { "schema": { "type": "string" } } } }
             } } },
             "/api/v1/openapi.json": { "get": { "operationId": "openapi", "responses": {
@@ -221,7 +221,7 @@ pub fn document() -> Value {
                         "413": error_response("larger than the upload limit or memory budget, or file dims over the limits"),
                         "422": error_response("invalid parameter, non-finite voxel, or an invalid or unsupported file (code invalid_file or unsupported_file, field body; the message names the header field, e.g. an NRRD byte skip past the limit)"),
                         "500": error_response("internal error, or store_write_failed: the dataset could not be written to --store-dir (nothing was stored)"),
-                        "507": error_response("memory_budget_full: without --store-dir, uploads are kept in memory and never evicted; this one does not fit next to them (and room for the largest built-in) in --memory-budget-mib"),
+                        "507": error_response("memory_budget_full: the memory budget (--memory-budget-mib) cannot hold this upload next to the uploads kept in memory (without --store-dir they are never evicted), the uploads in progress (a raw upload reserves its size before its body is read) and room for the largest built-in; too_many_datasets: --max-datasets uploads are held (uploads in progress included)"),
                         "503": error_response("too many uploads at once (--max-upload-concurrency; overloaded, Retry-After)"),
                         "504": error_response("the upload did not finish within the upload timeout; nothing was stored")
                     }
@@ -398,7 +398,8 @@ pub fn document() -> Value {
                 "auto_renderer": { "type": "string", "enum": ["gpu", "cpu", "none"],
                     "description": "what `renderer: auto` serves from: the GPU on a hardware adapter, the CPU renderer where the only adapter is a software one (it is faster there) or there is none" },
                 "datasets_resident": { "type": "integer" },
-                "datasets": { "type": "object", "properties": { "datasets": { "type": "integer" }, "resident": { "type": "integer" }, "resident_bytes": { "type": "integer" }, "budget_bytes": { "type": "integer" } } },
+                "datasets": { "type": "object", "properties": { "datasets": { "type": "integer" }, "resident": { "type": "integer" }, "resident_bytes": { "type": "integer" }, "pinned_bytes": { "type": "integer" }, "reserved_bytes": { "type": "integer" }, "used_bytes": { "type": "integer" }, "budget_bytes": { "type": "integer" }, "uploads": { "type": "integer" }, "max_uploads": { "type": "integer", "description": "--max-datasets" } } },
+                "memory": { "type": "object", "description": "the host memory budget (--memory-budget-mib) of resident voxels: used_bytes is resident voxels (pinned uploads included) plus reservations of uploads in progress", "properties": { "budget_bytes": { "type": "integer" }, "used_bytes": { "type": "integer" }, "used_fraction": { "type": "number" }, "pinned_bytes": { "type": "integer", "description": "uploads kept in memory only (no --store-dir), never evicted" }, "reserved_bytes": { "type": "integer", "description": "held for uploads in progress" } } },
                 "gpu_memory_used_bytes": { "type": "integer", "nullable": true },
                 "frame_cache": { "type": "object", "description": "encoded frames kept for identical requests (--frame-cache-bytes)", "properties": {
                     "entries": { "type": "integer" }, "bytes": { "type": "integer" }, "budget_bytes": { "type": "integer" },

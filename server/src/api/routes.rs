@@ -11,7 +11,7 @@ use crate::api::types::{
 };
 use crate::formats::{self, Format, FormatError, ReadLimits};
 use crate::service::datasets::{
-    decode_raw, DatasetMeta, DatasetStore, DecodeError, Endian, NewDataset, SourceDtype, StoreError,
+    decode_raw, DatasetMeta, DatasetStore, DecodeError, Endian, NewDataset, Reservation, SourceDtype, StoreError,
 };
 use crate::service::frame_cache::{CachedFrame, FrameKey};
 use crate::service::job::RenderJob;
@@ -242,6 +242,13 @@ async fn health(State(state): State<AppState>) -> Json<serde_json::Value> {
         "gpu_available": info.available.gpu,
         "datasets_resident": stats.resident,
         "datasets": stats,
+        "memory": {
+            "budget_bytes": stats.budget_bytes,
+            "used_bytes": stats.used_bytes,
+            "used_fraction": if stats.budget_bytes > 0 { stats.used_bytes as f64 / stats.budget_bytes as f64 } else { 0.0 },
+            "pinned_bytes": stats.pinned_bytes,
+            "reserved_bytes": stats.reserved_bytes,
+        },
         "gpu_memory_used_bytes": info.gpu_memory_used(),
         "frame_cache": state.frames.stats(),
         "queue": { "depth": info.queue_depth, "pending": info.pending() },
@@ -399,6 +406,9 @@ async fn upload_dataset(
             "the dataset needs {stored} bytes, more than the memory budget of {budget} bytes"
         )));
     }
+    // Held against the budget (and --max-datasets) before the body is read, so that uploads that each fit but not
+    // together are refused as they start; given back if this one fails.
+    let reservation = state.store.reserve(stored).map_err(store_error)?;
     let declared = headers
         .get(header::CONTENT_LENGTH)
         .and_then(|v| v.to_str().ok())
@@ -456,7 +466,7 @@ async fn upload_dataset(
             default_camera: None,
             orientation: None,
         };
-        insert_upload(&store, new, &ticket)
+        insert_upload(&store, new, Some(reservation), &ticket)
     })
     .await
     .map_err(|e| ApiError::internal(format!("upload task failed: {e}")))??;
@@ -465,34 +475,43 @@ async fn upload_dataset(
 }
 
 /// Inserts an upload's dataset if its request is still waiting for it (see [`UploadCommit`]).
-fn insert_upload(store: &DatasetStore, new: NewDataset, ticket: &CommitTicket) -> Result<Arc<DatasetMeta>, ApiError> {
+fn insert_upload(
+    store: &DatasetStore,
+    new: NewDataset,
+    reservation: Option<Reservation>,
+    ticket: &CommitTicket,
+) -> Result<Arc<DatasetMeta>, ApiError> {
     #[cfg(test)]
     let _gate = upload_gate::enter(&new.name);
-    match store.insert_if(new, |id| ticket.claim(id)) {
+    match store.insert_reserved(new, reservation, |id| ticket.claim(id)) {
         Ok(Some(meta)) => Ok(meta),
         // Nobody reads this: the request has already been answered.
         Ok(None) => Err(ApiError::internal(
             "the upload's request ended before its dataset was stored",
         )),
-        Err(e @ StoreError::OverBudget { .. }) => Err(ApiError::payload_too_large(e.to_string())),
-        Err(e @ StoreError::BudgetFull { .. }) => Err(ApiError::new(
-            StatusCode::INSUFFICIENT_STORAGE,
-            "memory_budget_full",
-            e.to_string(),
-        )),
-        Err(e @ StoreError::Storage(_)) => {
+        Err(e) => Err(store_error(e)),
+    }
+}
+
+/// What an upload's client sees of a store error.
+fn store_error(e: StoreError) -> ApiError {
+    match e {
+        e @ StoreError::OverBudget { .. } => ApiError::payload_too_large(e.to_string()),
+        e @ StoreError::BudgetFull { .. } => {
+            ApiError::new(StatusCode::INSUFFICIENT_STORAGE, "memory_budget_full", e.to_string())
+        }
+        e @ StoreError::TooManyDatasets { .. } => {
+            ApiError::new(StatusCode::INSUFFICIENT_STORAGE, "too_many_datasets", e.to_string())
+        }
+        e @ StoreError::Storage(_) => {
             tracing::error!("upload not stored: {e}");
-            Err(ApiError::new(
+            ApiError::new(
                 StatusCode::INTERNAL_SERVER_ERROR,
                 "store_write_failed",
                 "the dataset could not be written to the store directory",
-            ))
+            )
         }
-        Err(other) => Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "invalid_dataset",
-            other.to_string(),
-        )),
+        other => ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_dataset", other.to_string()),
     }
 }
 
@@ -632,6 +651,8 @@ async fn upload_file(
     if let Some(n) = declared.filter(|n| *n > max) {
         return Err(too_big(n));
     }
+    // A place under --max-datasets now; the voxels' bytes are checked once the file is read.
+    let reservation = state.store.reserve(0).map_err(store_error)?;
     let mut buf: Vec<u8> = Vec::with_capacity(declared.unwrap_or(0).min(16 << 20) as usize);
     let mut body = body;
     while let Some(frame) = body.frame().await {
@@ -658,7 +679,7 @@ async fn upload_file(
         let file = formats::read(format, buf, None, &read_limits).map_err(format_error)?;
         let mut new = file.into_dataset(name);
         new.units = units.or(new.units);
-        insert_upload(&store, new, &ticket)
+        insert_upload(&store, new, Some(reservation), &ticket)
     })
     .await
     .map_err(|e| ApiError::internal(format!("upload task failed: {e}")))??;
@@ -1034,7 +1055,7 @@ mod tests {
         let store = Arc::new(DatasetStore::new(1 << 20));
         // Inserted, then the request ended without its answer: removed again.
         let commit = UploadCommit::new(store.clone());
-        let meta = insert_upload(&store, sphere(4), &commit.ticket()).unwrap();
+        let meta = insert_upload(&store, sphere(4), None, &commit.ticket()).unwrap();
         assert!(store.meta(&meta.id).is_some());
         drop(commit);
         assert!(store.meta(&meta.id).is_none());
@@ -1042,11 +1063,11 @@ mod tests {
         let commit = UploadCommit::new(store.clone());
         let ticket = commit.ticket();
         drop(commit);
-        assert!(insert_upload(&store, sphere(4), &ticket).is_err());
+        assert!(insert_upload(&store, sphere(4), None, &ticket).is_err());
         assert!(store.list().is_empty());
         // Answered: the dataset stays.
         let commit = UploadCommit::new(store.clone());
-        let meta = insert_upload(&store, sphere(4), &commit.ticket()).unwrap();
+        let meta = insert_upload(&store, sphere(4), None, &commit.ticket()).unwrap();
         commit.answered();
         assert!(store.meta(&meta.id).is_some());
     }

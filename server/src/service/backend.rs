@@ -162,7 +162,8 @@ impl RenderBackends {
     }
 }
 
-/// Chooses the backends at start-up (`gpu_budget_bytes`: the GPU memory datasets may keep resident): the wgpu
+/// Chooses the backends at start-up (`gpu_budget_bytes`: the GPU memory datasets may keep resident, and each
+/// backend's host memory for derived data such as precomputed gradients): the wgpu
 /// renderer when an adapter exists (configured by `WGPU_BACKEND`,
 /// `WGPU_ADAPTER_NAME`, `WGPU_POWER_PREF`), and always the CPU reference renderer, which `renderer: auto` falls
 /// back to when there is no GPU.
@@ -174,6 +175,6 @@ pub fn default_backends(library: Arc<OpticsLibrary>, gpu_budget_bytes: u64) -> R
     }
     RenderBackends {
         gpu: gpu.ok().map(|g| Box::new(g) as Box<dyn RenderBackend>),
-        cpu: Some(Box::new(CpuBackend::new(library))),
+        cpu: Some(Box::new(CpuBackend::new(library).with_derived_budget(gpu_budget_bytes))),
     }
 }

@@ -18,6 +18,12 @@ impl CpuBackend {
             scenes: SceneFactory::new(library),
         }
     }
+
+    /// Keeps at most `bytes` of derived data (precomputed gradients; see [`SceneFactory::with_derived_budget`]).
+    pub fn with_derived_budget(mut self, bytes: u64) -> Self {
+        self.scenes = self.scenes.with_derived_budget(bytes);
+        self
+    }
 }
 
 impl RenderBackend for CpuBackend {

@@ -235,6 +235,8 @@ pub enum StoreError {
         room: u64,
         budget: u64,
     },
+    /// The store holds `max` uploads (uploads in progress included): `--max-datasets`.
+    TooManyDatasets { max: usize },
 }
 
 impl fmt::Display for StoreError {
@@ -264,6 +266,11 @@ impl fmt::Display for StoreError {
                  free for the largest built-in or stored dataset; delete an upload, or run the server with \
                  --store-dir (uploads then live on disk and are evicted from memory like built-ins)"
             ),
+            StoreError::TooManyDatasets { max } => write!(
+                f,
+                "the store holds {max} uploaded datasets (uploads in progress included), the limit of \
+                 --max-datasets; delete one first"
+            ),
         }
     }
 }
@@ -274,8 +281,50 @@ impl std::error::Error for StoreError {}
 pub struct StoreStats {
     pub datasets: usize,
     pub resident: usize,
+    /// Voxels in memory, pinned uploads included.
     pub resident_bytes: u64,
+    /// Of `resident_bytes`, uploads without another copy (memory-only store), which are never evicted.
+    pub pinned_bytes: u64,
+    /// Held for uploads in progress.
+    pub reserved_bytes: u64,
+    /// `resident_bytes + reserved_bytes`: what the budget is checked against.
+    pub used_bytes: u64,
     pub budget_bytes: u64,
+    /// Uploaded datasets (not built-ins or data-directory files), and their limit (`--max-datasets`).
+    pub uploads: usize,
+    pub max_uploads: usize,
+}
+
+/// Bytes of the memory budget (and a place under `--max-datasets`) held for an upload in progress: taken before its
+/// body is read, so that concurrent uploads that each fit but not together are refused while they start, not
+/// after their bodies came in; handed to [`DatasetStore::insert_reserved`], or given back when dropped.
+pub struct Reservation {
+    store: Arc<DatasetStore>,
+    bytes: u64,
+    active: bool,
+}
+
+impl Reservation {
+    pub fn bytes(&self) -> u64 {
+        self.bytes
+    }
+
+    /// Gives the bytes and the place back, under the store's lock.
+    fn release(&mut self, inner: &mut Inner) {
+        if std::mem::replace(&mut self.active, false) {
+            inner.reserved_bytes = inner.reserved_bytes.saturating_sub(self.bytes);
+            inner.reserved_count = inner.reserved_count.saturating_sub(1);
+        }
+    }
+}
+
+impl Drop for Reservation {
+    fn drop(&mut self) {
+        if self.active {
+            let store = self.store.clone();
+            self.release(&mut store.lock());
+        }
+    }
 }
 
 /// What a dataset's rendered frames may be cached under: see [`DatasetStore::content`].
@@ -323,8 +372,9 @@ struct Inner {
     resident_bytes: u64,
     /// Of `resident_bytes`, those of pinned entries ([`Entry::pinned`]).
     pinned_bytes: u64,
-    /// Bytes reserved by uploads in progress ([`Reservation`]), not yet resident.
+    /// Bytes reserved by uploads in progress ([`Reservation`]), not yet resident, and how many there are.
     reserved_bytes: u64,
+    reserved_count: usize,
     next_upload: u64,
     next_content: u64,
 }
@@ -343,8 +393,9 @@ impl Inner {
 
     /// Whether `bytes` more that cannot be evicted (a pinned upload, a reservation) fit under `budget` next to what
     /// is held already and the room kept for regenerable datasets.
-    fn check_unevictable(&self, budget: u64, bytes: u64) -> Result<(), StoreError> {
-        let held = self.pinned_bytes + self.reserved_bytes;
+    /// `own`: bytes of this request's own reservation, already in `reserved_bytes`.
+    fn check_unevictable(&self, budget: u64, bytes: u64, own: u64) -> Result<(), StoreError> {
+        let held = (self.pinned_bytes + self.reserved_bytes).saturating_sub(own);
         let room = self.regenerable_room();
         if held.saturating_add(bytes).saturating_add(room) > budget {
             return Err(StoreError::BudgetFull {
@@ -353,6 +404,20 @@ impl Inner {
                 room,
                 budget,
             });
+        }
+        Ok(())
+    }
+
+    /// Uploads listed (built-ins and data-directory files apart).
+    fn uploads(&self) -> usize {
+        self.entries.values().filter(|e| !e.meta.builtin).count()
+    }
+
+    /// Whether one more upload fits under `max` (`own`: this upload's reservation is among the reserved ones).
+    fn check_count(&self, max: usize, own: bool) -> Result<(), StoreError> {
+        let taken = self.uploads() + self.reserved_count - usize::from(own);
+        if taken >= max {
+            return Err(StoreError::TooManyDatasets { max });
         }
         Ok(())
     }
@@ -390,6 +455,8 @@ pub struct DatasetStore {
     budget_bytes: u64,
     listeners: Mutex<Vec<DropListener>>,
     dir: Option<StoreDir>,
+    /// Uploads held at most (`--max-datasets`).
+    max_uploads: usize,
 }
 
 impl DatasetStore {
@@ -403,13 +470,42 @@ impl DatasetStore {
                 resident_bytes: 0,
                 pinned_bytes: 0,
                 reserved_bytes: 0,
+                reserved_count: 0,
                 next_upload: 1,
                 next_content: 0,
             }),
             budget_bytes,
             listeners: Mutex::new(Vec::new()),
             dir: None,
+            max_uploads: usize::MAX,
         }
+    }
+
+    /// At most `max` uploaded datasets (uploads in progress included); more are refused
+    /// ([`StoreError::TooManyDatasets`]). Built-ins and data-directory files do not count.
+    pub fn with_max_uploads(mut self, max: usize) -> Self {
+        self.max_uploads = max;
+        self
+    }
+
+    /// Holds `bytes` of the budget and a place for an upload in progress (see [`Reservation`]), evicting what can
+    /// be loaded again to make room; refused when the budget cannot hold them next to the pinned uploads, the other
+    /// reservations and room for the largest regenerable dataset, or when `--max-datasets` is reached.
+    pub fn reserve(self: &Arc<Self>, bytes: u64) -> Result<Reservation, StoreError> {
+        self.check_budget(bytes)?;
+        let mut inner = self.lock();
+        inner.check_count(self.max_uploads, false)?;
+        inner.check_unevictable(self.budget_bytes, bytes, 0)?;
+        inner.reserved_bytes += bytes;
+        inner.reserved_count += 1;
+        let evicted = Self::evict_to_budget(&mut inner, self.budget_bytes, "");
+        drop(inner);
+        self.notify(&evicted);
+        Ok(Reservation {
+            store: self.clone(),
+            bytes,
+            active: true,
+        })
     }
 
     /// A store whose uploads are durable in `dir`: each gets an unguessable id (`ds-` and 32 hex digits), is
@@ -603,12 +699,29 @@ impl DatasetStore {
         new: NewDataset,
         commit: impl FnOnce(&str) -> bool,
     ) -> Result<Option<Arc<DatasetMeta>>, StoreError> {
+        self.insert_reserved(new, None, commit)
+    }
+
+    /// [`Self::insert_if`] for an upload that holds `reservation` ([`Self::reserve`]): its bytes and place become
+    /// the dataset's.
+    pub fn insert_reserved(
+        &self,
+        new: NewDataset,
+        mut reservation: Option<Reservation>,
+        commit: impl FnOnce(&str) -> bool,
+    ) -> Result<Option<Arc<DatasetMeta>>, StoreError> {
         let bytes = new.voxels.byte_size();
+        let own = reservation.as_ref().map_or(0, |r| r.bytes);
+        let own_place = reservation.is_some();
         self.check_budget(bytes)?;
-        if self.dir.is_none() {
-            // Pinned (no other copy): it must fit next to the other pinned uploads and leave room for the largest
-            // dataset that can be regenerated.
-            self.lock().check_unevictable(self.budget_bytes, bytes)?;
+        {
+            let inner = self.lock();
+            inner.check_count(self.max_uploads, own_place)?;
+            if self.dir.is_none() {
+                // Pinned (no other copy): it must fit next to the other pinned uploads and leave room for the
+                // largest dataset that can be regenerated.
+                inner.check_unevictable(self.budget_bytes, bytes, own)?;
+            }
         }
         // Histogram etc. are computed before taking the lock; the id is assigned under it.
         let (meta, voxels) = build(String::new(), new, false)?;
@@ -623,12 +736,16 @@ impl DatasetStore {
                 .save(&meta, &voxels)
                 .map_err(|e| StoreError::Storage(format!("cannot write dataset `{}`: {e}", meta.id)))?;
             let mut inner = self.lock();
-            if !commit(&meta.id) {
+            let counted = inner.check_count(self.max_uploads, own_place);
+            if counted.is_err() || !commit(&meta.id) {
                 drop(inner);
                 if let Err(e) = dir.remove(&meta.id) {
                     tracing::error!(dataset = %meta.id, "declined upload's file not removed: {e}");
                 }
-                return Ok(None);
+                return counted.map(|()| None);
+            }
+            if let Some(r) = reservation.as_mut() {
+                r.release(&mut inner);
             }
             let generator = stored_generator(path.clone());
             let (meta, evicted) = Self::install(
@@ -646,7 +763,8 @@ impl DatasetStore {
         }
         let mut inner = self.lock();
         // Checked again under the lock: another upload may have been added since.
-        inner.check_unevictable(self.budget_bytes, bytes)?;
+        inner.check_count(self.max_uploads, own_place)?;
+        inner.check_unevictable(self.budget_bytes, bytes, own)?;
         let id = loop {
             let candidate = format!("ds-{}", inner.next_upload);
             inner.next_upload += 1;
@@ -656,6 +774,9 @@ impl DatasetStore {
         };
         if !commit(&id) {
             return Ok(None);
+        }
+        if let Some(r) = reservation.as_mut() {
+            r.release(&mut inner);
         }
         let meta = DatasetMeta { id, ..meta };
         let (meta, evicted) = Self::install(&mut inner, self.budget_bytes, meta, Some(voxels), None, false, None);
@@ -863,7 +984,12 @@ impl DatasetStore {
             datasets: inner.entries.len(),
             resident: inner.entries.values().filter(|e| e.voxels.is_some()).count(),
             resident_bytes: inner.resident_bytes,
+            pinned_bytes: inner.pinned_bytes,
+            reserved_bytes: inner.reserved_bytes,
+            used_bytes: inner.resident_bytes + inner.reserved_bytes,
             budget_bytes: self.budget_bytes,
+            uploads: inner.uploads(),
+            max_uploads: self.max_uploads,
         }
     }
 }
@@ -1149,7 +1275,12 @@ mod tests {
                 datasets: 0,
                 resident: 0,
                 resident_bytes: 0,
-                budget_bytes: 1 << 20
+                pinned_bytes: 0,
+                reserved_bytes: 0,
+                used_bytes: 0,
+                budget_bytes: 1 << 20,
+                uploads: 0,
+                max_uploads: usize::MAX,
             }
         );
         assert_eq!(

@@ -83,7 +83,9 @@ impl GpuBackend {
             name,
             api,
             adapter,
-            scenes: SceneFactory::new(library),
+            // Host-side derived data (precomputed gradients) under the same budget; their GPU copies count in
+            // `memory_used_bytes` against it too.
+            scenes: SceneFactory::new(library).with_derived_budget(budget_bytes),
             resident: Vec::new(),
             budget_bytes,
         })

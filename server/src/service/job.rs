@@ -228,6 +228,19 @@ impl RenderJob {
                 ),
             ));
         }
+        let gradient_bytes = meta
+            .voxel_count()
+            .saturating_mul(crate::service::scene::GRADIENT_BYTES_PER_VOXEL);
+        if req.precomputed_gradients && gradient_bytes > limits.memory_budget_bytes {
+            return Err(ApiError::out_of_range(
+                "precomputed_gradients",
+                format!(
+                    "precomputed gradients of this dataset take {gradient_bytes} bytes (8 per voxel), more than the \
+                     memory budget of {} bytes (--memory-budget-mib)",
+                    limits.memory_budget_bytes
+                ),
+            ));
+        }
         let cost = RenderCost::of(&req, steps);
         if cost.total() > limits.max_render_cost {
             return Err(cost.refusal(&req, limits.max_render_cost));

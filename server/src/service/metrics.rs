@@ -119,6 +119,16 @@ impl Metrics {
             gauge(store.resident_bytes),
         );
         r.register(
+            "pinned_bytes",
+            "Of the resident bytes, uploads without another copy (no --store-dir), never evicted",
+            gauge(store.pinned_bytes),
+        );
+        r.register(
+            "reserved_bytes",
+            "Bytes of the memory budget held for uploads in progress",
+            gauge(store.reserved_bytes),
+        );
+        r.register(
             "memory_budget_bytes",
             "The voxel memory budget (--memory-budget-mib)",
             gauge(store.budget_bytes),

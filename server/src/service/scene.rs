@@ -52,6 +52,16 @@ pub struct SceneFactory {
     /// consecutive frames of an orbiting viewer differ only there and reuse the tables, also when a viewer's
     /// previews (twice the step) and full frames alternate.
     recent: VecDeque<(String, Scene)>,
+    /// Bytes of precomputed gradient volumes (8 per voxel) kept at most, over every cached dataset: the memory
+    /// budget (`--memory-budget-mib`), applied to this derived data on its own.
+    derived_budget: u64,
+}
+
+/// Bytes of a precomputed gradient volume: four 16-bit lanes per voxel.
+pub const GRADIENT_BYTES_PER_VOXEL: u64 = 8;
+
+fn gradient_bytes(g: &GradientVolume) -> u64 {
+    g.texels().len() as u64 * GRADIENT_BYTES_PER_VOXEL
 }
 
 fn invalid(message: impl Into<String>) -> RenderFailure {
@@ -65,7 +75,52 @@ impl SceneFactory {
             datasets: VecDeque::new(),
             grids: Vec::new(),
             recent: VecDeque::new(),
+            derived_budget: u64::MAX,
         }
+    }
+
+    /// Keeps at most `bytes` of precomputed gradients; a dataset whose gradients alone take more is refused.
+    pub fn with_derived_budget(mut self, bytes: u64) -> Self {
+        self.derived_budget = bytes;
+        self
+    }
+
+    /// Bytes of derived data held (precomputed gradient volumes).
+    pub fn derived_bytes(&self) -> u64 {
+        self.datasets
+            .iter()
+            .flat_map(|e| e.gradients.iter())
+            .map(|(_, g)| gradient_bytes(g))
+            .sum()
+    }
+
+    /// Makes room for `bytes` of gradients of the dataset at the back (the current one): drops other datasets'
+    /// gradients, least recently used first, then this one's other operator. Scenes built with them keep theirs
+    /// alive until they leave the scene cache, which is cleared of them too.
+    fn make_room_for_gradients(&mut self, bytes: u64) -> Result<(), RenderFailure> {
+        if bytes > self.derived_budget {
+            return Err(invalid(format!(
+                "precomputed gradients of this dataset take {bytes} bytes, more than the memory budget of {} bytes \
+                 (--memory-budget-mib); render with precomputed_gradients false",
+                self.derived_budget
+            )));
+        }
+        let mut dropped = Vec::new();
+        let last = self.datasets.len().saturating_sub(1);
+        for i in 0..=last {
+            while self.derived_bytes() + bytes > self.derived_budget {
+                let Some(e) = self.datasets.get_mut(i) else { break };
+                if e.gradients.pop().is_none() {
+                    break;
+                }
+                dropped.push(e.id.clone());
+            }
+        }
+        if !dropped.is_empty() {
+            self.recent
+                .retain(|(key, _)| !dropped.iter().any(|id| key.starts_with(&format!("{id}@"))));
+        }
+        Ok(())
     }
 
     /// Drops everything cached for the datasets `ids` (deleted or evicted from the store), so their voxels and
@@ -178,13 +233,17 @@ impl SceneFactory {
         let entry = self.entry(dataset)?;
         let volume = entry.volume.clone();
         let min_max = entry.min_max.clone();
+        let cached = entry.gradients.iter().find(|(o, _)| *o == op).map(|(_, g)| g.clone());
         let gradients = if precomputed {
-            let g = match entry.gradients.iter().find(|(o, _)| *o == op) {
-                Some((_, g)) => g.clone(),
+            let g = match cached {
+                Some(g) => g,
                 None => {
+                    self.make_room_for_gradients(dataset.meta.voxel_count().saturating_mul(GRADIENT_BYTES_PER_VOXEL))?;
                     // Smoothed, as the paper suggests for precomputed gradients of noisy data.
                     let g = Arc::new(GradientVolume::compute(&volume, op, Smoothing::Binomial));
-                    entry.gradients.push((op, g.clone()));
+                    if let Some(entry) = self.datasets.back_mut() {
+                        entry.gradients.push((op, g.clone()));
+                    }
                     g
                 }
             };
@@ -358,6 +417,45 @@ mod tests {
             })
             .unwrap();
         store.get(&meta.id).unwrap()
+    }
+
+    /// Precomputed gradients (8 B/voxel) are kept under the derived-data budget: another operator's or another
+    /// dataset's make room, and a dataset whose gradients alone are over it is refused.
+    #[test]
+    fn precomputed_gradients_stay_under_the_derived_budget() {
+        use crate::api::types::{GradientMethod, RenderRequest};
+        use crate::config::Limits;
+        let a = ramp([1.0; 3]);
+        let mut b = ramp([1.0, 1.0, 2.0]);
+        b.meta = Arc::new(crate::service::datasets::DatasetMeta {
+            id: "other".into(),
+            ..(*b.meta).clone()
+        });
+        let one = 16 * 16 * 16 * GRADIENT_BYTES_PER_VOXEL;
+        let library = Arc::new(OpticsLibrary::default());
+        let available = crate::service::job::Availability { gpu: false, cpu: true };
+        let job = |h: &DatasetHandle, gradient: GradientMethod| {
+            let mut req = RenderRequest::new(h.meta.id.clone(), 4, 4);
+            req.precomputed_gradients = true;
+            req.gradient = gradient;
+            RenderJob::prepare(req, &h.meta, library.as_ref(), &Limits::default(), available).unwrap()
+        };
+        let mut factory = SceneFactory::new(library.clone()).with_derived_budget(one + one / 2);
+        factory.build(&job(&a, GradientMethod::Central), &a).unwrap();
+        assert_eq!(factory.derived_bytes(), one);
+        factory.build(&job(&a, GradientMethod::Sobel), &a).unwrap();
+        assert_eq!(factory.derived_bytes(), one, "the other operator's gradients made room");
+        factory.build(&job(&b, GradientMethod::Central), &b).unwrap();
+        assert_eq!(factory.derived_bytes(), one, "the other dataset's gradients made room");
+        let mut small = SceneFactory::new(library.clone()).with_derived_budget(one - 1);
+        let err = small.build(&job(&a, GradientMethod::Central), &a).unwrap_err();
+        assert!(err.message.contains("precomputed_gradients"), "{}", err.message);
+        assert_eq!(small.derived_bytes(), 0);
+        // Without the cap (the default) both operators stay.
+        let mut open = SceneFactory::new(library.clone());
+        open.build(&job(&a, GradientMethod::Central), &a).unwrap();
+        open.build(&job(&a, GradientMethod::Sobel), &a).unwrap();
+        assert_eq!(open.derived_bytes(), 2 * one);
     }
 
     /// A forgotten dataset's voxels are no longer held by the factory: neither its volume nor its scenes.

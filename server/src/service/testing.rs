@@ -141,7 +141,7 @@ pub fn test_state() -> AppState {
 }
 
 pub fn state_with(limits: Limits, backends: RenderBackends) -> AppState {
-    let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
+    let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes).with_max_uploads(limits.max_datasets));
     store
         .register_builtin("cube", Arc::new(|| Ok(sphere(16))))
         .expect("test builtin");
@@ -258,7 +258,9 @@ impl RenderBackend for ForgetfulBackend {
 pub fn state_with_store_dir(dir: &std::path::Path, served_by: &str) -> AppState {
     let limits = test_limits();
     let store_dir = crate::service::store_dir::StoreDir::open(dir).expect("store dir");
-    let store = Arc::new(DatasetStore::with_store_dir(limits.memory_budget_bytes, store_dir));
+    let store = Arc::new(
+        DatasetStore::with_store_dir(limits.memory_budget_bytes, store_dir).with_max_uploads(limits.max_datasets),
+    );
     store
         .register_builtin("cube", Arc::new(|| Ok(sphere(16))))
         .expect("test builtin");
