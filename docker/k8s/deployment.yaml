@@ -40,6 +40,10 @@ spec:
               value: graphics,compute,utility
             - name: SPECTRAVOL_MEMORY_BUDGET_MIB
               value: "8192"
+            # The Ingress's host (ingress.yaml): other names are 403 host_not_allowed (localhost and IP
+            # addresses, which the probes use, always pass).
+            - name: SPECTRAVOL_ALLOWED_HOSTS
+              value: spectravol.example.com
           resources:
             requests:
               cpu: "2"

@@ -51,6 +51,54 @@ pub struct ServeArgs {
     pub limits: LimitArgs,
     #[command(flatten)]
     pub connections: ConnectionArgs,
+    #[command(flatten)]
+    pub access: AccessArgs,
+}
+
+/// Who may use the API (`serve` only), each settable by flag or environment variable.
+#[derive(Debug, Clone, Default, Args)]
+pub struct AccessArgs {
+    /// A bearer token that uploads and deletions (and, with --token-for-renders, renders) must send as
+    /// `Authorization: Bearer <token>` (401 otherwise); at least 16 printable characters. Repeatable; the
+    /// environment variable takes a comma-separated list. Without any token uploads and deletions are open to whoever
+    /// reaches the port.
+    #[arg(
+        long = "token",
+        env = "SPECTRAVOL_TOKEN",
+        value_delimiter = ',',
+        hide_env_values = true
+    )]
+    pub tokens: Vec<String>,
+    /// A file of tokens, one per line (blank lines and `#` comments skipped), accepted like --token.
+    #[arg(long, env = "SPECTRAVOL_TOKEN_FILE")]
+    pub token_file: Option<PathBuf>,
+    /// Renders need a token too (GET and POST /api/v1/render, POST /api/v1/datasets/{id}/render).
+    #[arg(long, env = "SPECTRAVOL_TOKEN_FOR_RENDERS")]
+    pub token_for_renders: bool,
+    /// Host names the server may be reached by (the `Host` header, port ignored; `.example.org` also allows the
+    /// names below it, `*` every name), besides `localhost`, `*.localhost` and IP addresses, which are always
+    /// allowed. Any other `Host` is 403 `host_not_allowed`, which stops DNS rebinding. /health* and /metrics are
+    /// not checked. Comma-separated.
+    #[arg(long, env = "SPECTRAVOL_ALLOWED_HOSTS", value_delimiter = ',')]
+    pub allowed_hosts: Vec<String>,
+    /// Origins (`https://viewer.example.org`, or `*`) whose pages may call the API from a browser (CORS). None by
+    /// default: no CORS headers are sent, and a browser's cross-site request to /api/ (`Sec-Fetch-Site:
+    /// cross-site`: another site's form, <img> or fetch) is 403 `cross_site_request`. Comma-separated.
+    #[arg(long, env = "SPECTRAVOL_CORS_ORIGINS", value_delimiter = ',')]
+    pub cors_origins: Vec<String>,
+}
+
+impl AccessArgs {
+    /// The access rules; reads the token file.
+    pub fn to_policy(&self) -> Result<crate::api::access::AccessPolicy, String> {
+        crate::api::access::AccessPolicy::new(
+            self.tokens.clone(),
+            self.token_file.as_deref(),
+            self.token_for_renders,
+            &self.allowed_hosts,
+            &self.cors_origins,
+        )
+    }
 }
 
 /// Limits on connections (`serve` only), each settable by flag or environment variable.
@@ -479,6 +527,54 @@ mod tests {
         };
         assert_eq!(args.store_dir.as_deref(), Some(std::path::Path::new("/s")));
         assert_eq!(args.served_by.as_deref(), Some("r1"));
+    }
+
+    #[test]
+    fn access_flags_parse_and_are_documented() {
+        let cli = Cli::try_parse_from([
+            "spectravol",
+            "serve",
+            "--token",
+            "0123456789abcdef-one",
+            "--token",
+            "0123456789abcdef-two",
+            "--token-for-renders",
+            "--allowed-hosts",
+            "a.example,.b.example",
+            "--cors-origins",
+            "https://c.example",
+        ])
+        .unwrap();
+        let Command::Serve(args) = cli.command else {
+            panic!("expected serve")
+        };
+        assert_eq!(args.access.tokens.len(), 2);
+        assert_eq!(args.access.allowed_hosts, vec!["a.example", ".b.example"]);
+        let policy = args.access.to_policy().unwrap();
+        assert!(policy.has_tokens() && policy.token_for_renders);
+        assert!(policy.host_allowed("x.b.example") && !policy.host_allowed("c.example"));
+        assert!(policy.cors_layer().is_some());
+        let cli = Cli::try_parse_from(["spectravol", "serve"]).unwrap();
+        let Command::Serve(args) = cli.command else {
+            panic!("expected serve")
+        };
+        let default = args.access.to_policy().unwrap();
+        assert!(!default.has_tokens() && default.cors_layer().is_none());
+        let help = Cli::try_parse_from(["spectravol", "serve", "--help"])
+            .unwrap_err()
+            .to_string();
+        for (flag, env) in [
+            ("--token ", "SPECTRAVOL_TOKEN"),
+            ("--token-file", "SPECTRAVOL_TOKEN_FILE"),
+            ("--token-for-renders", "SPECTRAVOL_TOKEN_FOR_RENDERS"),
+            ("--allowed-hosts", "SPECTRAVOL_ALLOWED_HOSTS"),
+            ("--cors-origins", "SPECTRAVOL_CORS_ORIGINS"),
+        ] {
+            let at = help.find(flag).unwrap_or_else(|| panic!("{flag} missing from --help"));
+            let entry = &help[at..];
+            let entry = &entry[..entry.find("\n\n").unwrap_or(entry.len())];
+            assert!(entry.contains(&format!("[env: {env}")), "{entry}");
+        }
     }
 
     #[test]

@@ -11,7 +11,7 @@ use spectravol_server::service::datasets::DatasetStore;
 use spectravol_server::service::job::Progress;
 use spectravol_server::service::materials::OpticsLibrary;
 use spectravol_server::service::store_dir::StoreDir;
-use spectravol_server::{app, AppState};
+use spectravol_server::AppState;
 use std::io::{IsTerminal, Write};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -51,7 +51,8 @@ fn build_state(limits: &LimitArgs, data_dir: Option<DataDir>, store_dir: Option<
     let store = Arc::new(match store_dir {
         Some(dir) => {
             let root = dir.root().display().to_string();
-            let store = DatasetStore::with_store_dir(limits.memory_budget_bytes, dir).with_max_uploads(limits.max_datasets);
+            let store =
+                DatasetStore::with_store_dir(limits.memory_budget_bytes, dir).with_max_uploads(limits.max_datasets);
             tracing::info!(dir = %root, datasets = store.stats().datasets, "store directory indexed");
             store
         }
@@ -91,6 +92,13 @@ fn serve(args: ServeArgs) -> Result<(), String> {
         None => None,
     };
     let connections = args.connections.to_limits()?;
+    let access = args.access.to_policy()?;
+    if !access.has_tokens() && !args.addr.ip().is_loopback() {
+        tracing::warn!(
+            addr = %args.addr,
+            "listening beyond loopback without --token: anyone who reaches the port can upload and delete datasets"
+        );
+    }
     let served_by = args.served_by.clone().unwrap_or_else(host_name);
     let state = build_state(&args.limits, data_dir, store_dir)?.with_served_by(&served_by)?;
     let info = state.worker.info();
@@ -128,7 +136,8 @@ fn serve(args: ServeArgs) -> Result<(), String> {
             idle_timeout_s = connections.idle_timeout.as_secs_f64(),
             "listening"
         );
-        spectravol_server::serve::serve(listener, app(state), connections, shutdown_signal())
+        let router = spectravol_server::api::routes::app_with_access(state, access);
+        spectravol_server::serve::serve(listener, router, connections, shutdown_signal())
             .await
             .map_err(|e| format!("server error: {e}"))?;
         tracing::info!("shut down");

@@ -95,9 +95,10 @@ def render_body(
 class Client:
     """A spectravol server at ``url`` (e.g. ``http://127.0.0.1:8080``).
 
-    ``token``: sent as ``Authorization: Bearer <token>`` on every request. The server has no authentication of its
-    own (``spectravol serve --help`` has no token option) and ignores the header; it is there for a reverse proxy
-    or gateway in front of it that checks one.
+    ``token``: sent as ``Authorization: Bearer <token>`` on every request: what a server started with ``--token``
+    (or ``SPECTRAVOL_TOKEN``, ``--token-file``) asks of uploads and deletions, and of renders with
+    ``--token-for-renders`` (401 ``token_required`` or ``invalid_token`` otherwise); a server without tokens
+    ignores it.
 
     ``timeout``: seconds for connecting and for each read or write of a request (httpx's meaning); uploads use
     ``upload_timeout``, since the server may take a while to decode a large volume.

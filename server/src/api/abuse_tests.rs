@@ -114,12 +114,18 @@ async fn memory_only_uploads_survive_rendering_the_builtins() {
         }
     }
     for id in &ids {
-        assert_eq!(get(&app, &format!("/api/v1/datasets/{id}")).await.status, StatusCode::OK);
+        assert_eq!(
+            get(&app, &format!("/api/v1/datasets/{id}")).await.status,
+            StatusCode::OK
+        );
         let r = render(&app, json!({"dataset": id, "width": 8, "height": 8})).await;
         assert_eq!(r.status, StatusCode::OK, "{id}");
     }
     let health = get(&app, "/health").await.json();
-    assert!(health["datasets"]["resident_bytes"].as_u64().unwrap() <= 64 * MIB, "{health}");
+    assert!(
+        health["datasets"]["resident_bytes"].as_u64().unwrap() <= 64 * MIB,
+        "{health}"
+    );
 }
 
 // ---------------------------------------------------------------------------------------------------------------
@@ -178,7 +184,15 @@ async fn the_cost_budget_admits_normal_requests_and_refuses_the_issues_example()
     assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY);
     assert_eq!(r.error(), ("render_too_expensive".into(), Some("width".into())));
     let message = r.json()["error"]["message"].as_str().unwrap_or_default().to_string();
-    for field in ["`width`", "`height`", "`step`", "`bands`", "`max_reflections`", "`dispersion_tolerance`", "--max-render-cost"] {
+    for field in [
+        "`width`",
+        "`height`",
+        "`step`",
+        "`bands`",
+        "`max_reflections`",
+        "`dispersion_tolerance`",
+        "--max-render-cost",
+    ] {
         assert!(message.contains(field), "{field} missing from: {message}");
     }
     // The same as a GET.
@@ -216,15 +230,29 @@ async fn the_cost_refusal_names_the_field_that_drives_it() {
         (json!({"step": 0.2}), "step"),
         (json!({"width": 65}), "width"),
         (json!({"width": 32, "height": 129}), "height"),
-        (json!({"mode": "spectral_refractive", "width": 16, "height": 16, "max_reflections": 32}), "max_reflections"),
-        (json!({"mode": "spectral_refractive", "width": 16, "height": 16, "max_reflections": 1, "dispersion_tolerance": 0}), "dispersion_tolerance"),
+        (
+            json!({"mode": "spectral_refractive", "width": 16, "height": 16, "max_reflections": 32}),
+            "max_reflections",
+        ),
+        (
+            json!({"mode": "spectral_refractive", "width": 16, "height": 16, "max_reflections": 1, "dispersion_tolerance": 0}),
+            "dispersion_tolerance",
+        ),
     ] {
         let r = render(&app, with(extra.clone())).await;
         assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY, "{extra}");
-        assert_eq!(r.error(), ("render_too_expensive".into(), Some(field.into())), "{extra}");
+        assert_eq!(
+            r.error(),
+            ("render_too_expensive".into(), Some(field.into())),
+            "{extra}"
+        );
     }
     // RGBA counts one band: 31 times the pixels fit.
-    let r = render(&app, json!({"dataset": "cube", "width": 352, "height": 352, "mode": "rgba"})).await;
+    let r = render(
+        &app,
+        json!({"dataset": "cube", "width": 352, "height": 352, "mode": "rgba"}),
+    )
+    .await;
     assert_eq!(r.status, StatusCode::OK);
 }
 
@@ -272,7 +300,11 @@ async fn concurrent_uploads_are_reserved_against_the_budget_together() {
     assert_eq!(health["memory"]["used_bytes"], 5 * MIB + 4096, "{health}");
     assert_eq!(health["memory"]["budget_bytes"], 8 * MIB, "{health}");
     // The second is refused at once, before its body is read, not accepted beside the first.
-    let second = send(app.clone(), upload_req("name=second&dims=1024,1024,5&dtype=u8", vec![2u8; five])).await;
+    let second = send(
+        app.clone(),
+        upload_req("name=second&dims=1024,1024,5&dtype=u8", vec![2u8; five]),
+    )
+    .await;
     assert_eq!(second.status, StatusCode::INSUFFICIENT_STORAGE);
     assert_eq!(second.error().0, "memory_budget_full");
     for _ in 0..3 {
@@ -293,7 +325,11 @@ async fn concurrent_uploads_are_reserved_against_the_budget_together() {
     assert_eq!(names, vec![json!("Test sphere"), json!("first")]);
 
     // A failed upload gives its reservation back.
-    let r = send(app.clone(), upload_req("name=short&dims=16,16,16&dtype=u8", vec![0u8; 100])).await;
+    let r = send(
+        app.clone(),
+        upload_req("name=short&dims=16,16,16&dtype=u8", vec![0u8; 100]),
+    )
+    .await;
     assert_eq!(r.status, StatusCode::BAD_REQUEST);
     assert_eq!(get(&app, "/health").await.json()["memory"]["reserved_bytes"], 0);
 }
@@ -321,7 +357,10 @@ async fn the_number_of_datasets_is_capped() {
     let r = send(app.clone(), up("c")).await;
     assert_eq!(r.status, StatusCode::INSUFFICIENT_STORAGE);
     assert_eq!(r.error().0, "too_many_datasets");
-    assert!(r.json()["error"]["message"].as_str().unwrap_or_default().contains("--max-datasets"));
+    assert!(r.json()["error"]["message"]
+        .as_str()
+        .unwrap_or_default()
+        .contains("--max-datasets"));
     // File uploads count the same.
     let nrrd = crate::formats::nrrd::write_nrrd("uchar", [2, 2, 2], [1.0; 3], &[7u8; 8], false);
     let r = send(app.clone(), upload_req("name=file&format=nrrd", nrrd.clone())).await;
@@ -331,13 +370,26 @@ async fn the_number_of_datasets_is_capped() {
     let id = a.json()["id"].as_str().unwrap().to_string();
     let r = send(
         app.clone(),
-        Request::delete(format!("/api/v1/datasets/{id}")).body(Body::empty()).unwrap(),
+        Request::delete(format!("/api/v1/datasets/{id}"))
+            .body(Body::empty())
+            .unwrap(),
     )
     .await;
     assert_eq!(r.status, StatusCode::NO_CONTENT);
-    assert_eq!(send(app.clone(), upload_req("name=file&format=nrrd", nrrd)).await.status, StatusCode::CREATED);
+    assert_eq!(
+        send(app.clone(), upload_req("name=file&format=nrrd", nrrd))
+            .await
+            .status,
+        StatusCode::CREATED
+    );
     let health = get(&app, "/health").await.json();
-    assert_eq!((health["datasets"]["uploads"].clone(), health["datasets"]["max_uploads"].clone()), (json!(2), json!(2)));
+    assert_eq!(
+        (
+            health["datasets"]["uploads"].clone(),
+            health["datasets"]["max_uploads"].clone()
+        ),
+        (json!(2), json!(2))
+    );
 }
 
 #[tokio::test]
@@ -355,4 +407,279 @@ async fn precomputed_gradients_over_the_budget_are_refused() {
     let r = render(&app, body(true)).await;
     assert_eq!(r.status, StatusCode::UNPROCESSABLE_ENTITY);
     assert_eq!(r.error(), ("out_of_range".into(), Some("precomputed_gradients".into())));
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// 5. Access
+
+const TOKEN: &str = "test-token-0123456789";
+
+fn guarded(token_for_renders: bool, hosts: &[&str], origins: &[&str]) -> Router {
+    let policy = crate::api::access::AccessPolicy::new(
+        vec![TOKEN.to_string()],
+        None,
+        token_for_renders,
+        &hosts.iter().map(|h| h.to_string()).collect::<Vec<_>>(),
+        &origins.iter().map(|o| o.to_string()).collect::<Vec<_>>(),
+    )
+    .unwrap();
+    crate::api::routes::app_with_access(test_state(), policy)
+}
+
+fn with_header(mut req: Request<Body>, name: &'static str, value: &str) -> Request<Body> {
+    req.headers_mut()
+        .insert(name, axum::http::HeaderValue::from_str(value).unwrap());
+    req
+}
+
+fn bearer(req: Request<Body>, token: &str) -> Request<Body> {
+    with_header(req, "authorization", &format!("Bearer {token}"))
+}
+
+fn small_upload() -> Request<Body> {
+    upload_req("name=a&dims=2,2,2&dtype=u8", vec![0u8; 8])
+}
+
+fn render_get_req() -> Request<Body> {
+    Request::get("/api/v1/render?dataset=cube&width=8&height=8")
+        .body(Body::empty())
+        .unwrap()
+}
+
+/// A JSON error with `status` and `code`.
+fn assert_refused(r: &Reply, status: StatusCode, code: &str) {
+    assert_eq!(r.status, status, "{:?}", r.body);
+    assert_eq!(r.headers[header::CONTENT_TYPE], "application/json");
+    assert_eq!(r.error().0, code);
+}
+
+#[tokio::test]
+async fn mutations_need_a_token_when_one_is_configured() {
+    let app = guarded(false, &[], &[]);
+    let r = send(app.clone(), small_upload()).await;
+    assert_refused(&r, StatusCode::UNAUTHORIZED, "token_required");
+    assert!(r.headers[header::WWW_AUTHENTICATE]
+        .to_str()
+        .unwrap()
+        .starts_with("Bearer"));
+    let r = send(app.clone(), bearer(small_upload(), "test-token-wrong-0000")).await;
+    assert_refused(&r, StatusCode::UNAUTHORIZED, "invalid_token");
+    assert!(r.headers[header::WWW_AUTHENTICATE]
+        .to_str()
+        .unwrap()
+        .contains("invalid_token"));
+    let r = send(app.clone(), with_header(small_upload(), "authorization", TOKEN)).await;
+    assert_refused(&r, StatusCode::UNAUTHORIZED, "invalid_token");
+    let r = send(app.clone(), bearer(small_upload(), TOKEN)).await;
+    assert_eq!(r.status, StatusCode::CREATED);
+    let id = r.json()["id"].as_str().unwrap().to_string();
+    let delete = || {
+        Request::delete(format!("/api/v1/datasets/{id}"))
+            .body(Body::empty())
+            .unwrap()
+    };
+    assert_refused(
+        &send(app.clone(), delete()).await,
+        StatusCode::UNAUTHORIZED,
+        "token_required",
+    );
+    assert_eq!(
+        get(&app, &format!("/api/v1/datasets/{id}")).await.status,
+        StatusCode::OK
+    );
+    // Renders and reads stay open without --token-for-renders.
+    assert_eq!(send(app.clone(), render_get_req()).await.status, StatusCode::OK);
+    assert_eq!(
+        render(&app, json!({"dataset": "cube", "width": 8, "height": 8}))
+            .await
+            .status,
+        StatusCode::OK
+    );
+    assert_eq!(get(&app, "/api/v1/datasets").await.status, StatusCode::OK);
+    assert_eq!(
+        send(app.clone(), bearer(delete(), TOKEN)).await.status,
+        StatusCode::NO_CONTENT
+    );
+    // Without any token configured (the default), mutations are open as before.
+    let open = app_default();
+    assert_eq!(send(open, small_upload()).await.status, StatusCode::CREATED);
+}
+
+fn app_default() -> Router {
+    app(test_state())
+}
+
+#[tokio::test]
+async fn renders_need_the_token_with_token_for_renders() {
+    let app = guarded(true, &[], &[]);
+    let post = || render_req(json!({"dataset": "cube", "width": 8, "height": 8}));
+    let by_path = || {
+        Request::post("/api/v1/datasets/cube/render")
+            .header(header::CONTENT_TYPE, "application/json")
+            .body(Body::from(r#"{"width": 8, "height": 8}"#))
+            .unwrap()
+    };
+    for (name, req) in [("get", render_get_req()), ("post", post()), ("path", by_path())] {
+        assert_refused(
+            &send(app.clone(), req).await,
+            StatusCode::UNAUTHORIZED,
+            "token_required",
+        );
+        let _ = name;
+    }
+    for req in [render_get_req(), post(), by_path()] {
+        assert_eq!(send(app.clone(), bearer(req, TOKEN)).await.status, StatusCode::OK);
+    }
+    // Health, metrics and reads stay open.
+    for uri in [
+        "/health",
+        "/health/ready",
+        "/metrics",
+        "/api/v1/datasets",
+        "/api/v1/openapi.json",
+    ] {
+        assert_eq!(get(&app, uri).await.status, StatusCode::OK, "{uri}");
+    }
+}
+
+#[tokio::test]
+async fn only_allowed_host_names_reach_the_api() {
+    let app = app_default();
+    let at = |host: &str, uri: &str| with_header(Request::get(uri).body(Body::empty()).unwrap(), "host", host);
+    for host in [
+        "localhost:8080",
+        "127.0.0.1:8080",
+        "[::1]:8080",
+        "10.0.0.7",
+        "viewer.localhost",
+    ] {
+        assert_eq!(
+            send(app.clone(), at(host, "/api/v1/datasets")).await.status,
+            StatusCode::OK,
+            "{host}"
+        );
+    }
+    // DNS rebinding: a page of evil.example whose name now resolves to this server.
+    let r = send(app.clone(), at("evil.example:8080", "/api/v1/datasets")).await;
+    assert_refused(&r, StatusCode::FORBIDDEN, "host_not_allowed");
+    let r = send(app.clone(), with_header(small_upload(), "host", "evil.example")).await;
+    assert_refused(&r, StatusCode::FORBIDDEN, "host_not_allowed");
+    // Probes are not checked: an orchestrator names the server as it likes.
+    assert_eq!(
+        send(app.clone(), at("spectravol-0.internal", "/health/ready"))
+            .await
+            .status,
+        StatusCode::OK
+    );
+    assert_eq!(
+        send(app.clone(), at("prometheus-target", "/metrics")).await.status,
+        StatusCode::OK
+    );
+    // --allowed-hosts adds names.
+    let app = guarded(false, &["spectravol.example.com", ".corp.test"], &[]);
+    for host in ["spectravol.example.com", "a.corp.test:443"] {
+        assert_eq!(
+            send(app.clone(), at(host, "/api/v1/datasets")).await.status,
+            StatusCode::OK,
+            "{host}"
+        );
+    }
+    let r = send(app.clone(), at("evil.example", "/api/v1/datasets")).await;
+    assert_refused(&r, StatusCode::FORBIDDEN, "host_not_allowed");
+}
+
+#[tokio::test]
+async fn cors_is_off_by_default_and_cross_site_pages_are_refused() {
+    let app = app_default();
+    let origin = "https://viewer.example.org";
+    // Same-origin and non-browser requests: served, with no CORS headers.
+    let r = send(app.clone(), with_header(render_get_req(), "origin", origin)).await;
+    assert_eq!(r.status, StatusCode::OK);
+    assert!(!r.headers.contains_key("access-control-allow-origin"));
+    // Another site's <img> or form (the browser says cross-site): refused.
+    let cross = |req: Request<Body>| with_header(with_header(req, "sec-fetch-site", "cross-site"), "origin", origin);
+    assert_refused(
+        &send(app.clone(), cross(render_get_req())).await,
+        StatusCode::FORBIDDEN,
+        "cross_site_request",
+    );
+    assert_refused(
+        &send(app.clone(), cross(small_upload())).await,
+        StatusCode::FORBIDDEN,
+        "cross_site_request",
+    );
+    let r = send(
+        app.clone(),
+        with_header(render_get_req(), "sec-fetch-site", "same-origin"),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::OK);
+
+    // --cors-origins: that origin may call the API and read the answers; preflights are answered.
+    let app = guarded(false, &[], &[origin]);
+    let r = send(app.clone(), cross(render_get_req())).await;
+    assert_eq!(r.status, StatusCode::OK);
+    assert_eq!(r.headers["access-control-allow-origin"], origin);
+    assert!(r.headers["access-control-expose-headers"]
+        .to_str()
+        .unwrap()
+        .contains("x-render-time-ms"));
+    let preflight = Request::builder()
+        .method("OPTIONS")
+        .uri("/api/v1/datasets?name=a&dims=2,2,2&dtype=u8")
+        .header("origin", origin)
+        .header("access-control-request-method", "POST")
+        .header("access-control-request-headers", "authorization,content-type")
+        .body(Body::empty())
+        .unwrap();
+    let r = send(app.clone(), preflight).await;
+    assert!(r.status.is_success(), "{}", r.status);
+    assert_eq!(r.headers["access-control-allow-origin"], origin);
+    // An upload from there still needs the token.
+    let r = send(app.clone(), cross(small_upload())).await;
+    assert_refused(&r, StatusCode::UNAUTHORIZED, "token_required");
+    assert_eq!(r.headers["access-control-allow-origin"], origin);
+    // Another origin is not allowed.
+    let r = send(
+        app.clone(),
+        with_header(
+            with_header(render_get_req(), "sec-fetch-site", "cross-site"),
+            "origin",
+            "https://evil.example",
+        ),
+    )
+    .await;
+    assert_refused(&r, StatusCode::FORBIDDEN, "cross_site_request");
+    assert!(!r.headers.contains_key("access-control-allow-origin"));
+}
+
+#[tokio::test]
+async fn uploads_require_their_content_type() {
+    let app = app_default();
+    for content_type in [
+        None,
+        Some("text/plain"),
+        Some("application/x-www-form-urlencoded"),
+        Some("multipart/form-data; boundary=x"),
+    ] {
+        let mut req = Request::post("/api/v1/datasets?name=a&dims=2,2,2&dtype=u8");
+        if let Some(t) = content_type {
+            req = req.header(header::CONTENT_TYPE, t);
+        }
+        let r = send(app.clone(), req.body(Body::from(vec![0u8; 8])).unwrap()).await;
+        assert_refused(&r, StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type");
+        assert!(r.json()["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("application/octet-stream"));
+    }
+    let r = send(
+        app.clone(),
+        Request::post("/api/v1/datasets?name=a&dims=2,2,2&dtype=u8")
+            .header(header::CONTENT_TYPE, "Application/Octet-Stream; charset=binary")
+            .body(Body::from(vec![0u8; 8]))
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::CREATED);
 }

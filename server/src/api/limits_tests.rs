@@ -19,6 +19,7 @@ use super::tests::{gated, get, send_owned as send, wait_started};
 
 fn upload_req(query: &str, body: impl Into<Body>) -> Request<Body> {
     Request::post(format!("/api/v1/datasets?{query}"))
+        .header(header::CONTENT_TYPE, "application/octet-stream")
         .body(body.into())
         .unwrap()
 }

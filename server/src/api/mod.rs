@@ -1,5 +1,6 @@
 //! The HTTP layer: routes, request types, the error type, extractors, the OpenAPI document, frame encoding (PNG, JPEG, WebP).
 
+pub mod access;
 pub mod encode;
 pub mod error;
 pub mod extract;

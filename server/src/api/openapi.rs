@@ -164,6 +164,8 @@ pub fn document() -> Value {
         "200": frame_response,
         "304": { "description": "If-None-Match named this frame's ETag: not rendered, no body", "headers": validators },
         "400": error_response("malformed request"),
+        "401": error_response("with --token-for-renders: no bearer token (token_required) or another one (invalid_token)"),
+        "403": error_response("host_not_allowed: the Host is not localhost, an IP address or one of --allowed-hosts; cross_site_request: another site's page (Sec-Fetch-Site: cross-site) whose origin is not in --cors-origins"),
         "404": error_response("unknown dataset"),
         "413": error_response("body too large"),
         "422": error_response("invalid field (see error.field); render_too_expensive: the estimated cost (width x height x steps across the volume x bands, 1 in rgba, x (1 + max_reflections) and x 10 for dispersion_tolerance 0 in spectral_refractive) is over --max-render-cost (default 10^12 band-samples), naming the field that drives it most (width, height, step, bands, max_reflections or dispersion_tolerance)"),
@@ -204,6 +206,7 @@ pub fn document() -> Value {
                 } },
                 "post": {
                     "operationId": "uploadDataset",
+                    "security": [{}, { "bearer": [] }],
                     "description": "With --store-dir the dataset is written there before the 201 and gets an unguessable id (ds- and 32 hex digits); without it ids are ds-1, ds-2, ... and the dataset lives in memory only, pinned: it is never evicted while listed, and an upload the memory budget cannot hold next to the pinned ones and room for the largest built-in is refused (507 memory_budget_full). With format=raw (the default): raw voxels (x fastest) as the body, exactly dims x dtype size bytes; i16 is stored as u16 offset by 32768 (value range [-32768, 32767]); f32 is scaled to u16 between its min and max (NaN/inf rejected). With format=nrrd (attached header, raw or gzip encoding) or format=nifti (NIfTI-1 .nii or .nii.gz, scl_slope/scl_inter applied): the whole file as the body, at most the upload limit; with format=dicom one DICOM file (a slice or multi-frame; uncompressed transfer syntaxes only, compressed ones are 422 unsupported_file) or an uncompressed tar archive of a series' slice files, sorted by ImagePositionPatient along the slice normal (else InstanceNumber), RescaleSlope/RescaleIntercept applied (units HU for CT); dims, dtype, spacing and endian come from the file headers and must not be given. Data other than unscaled u8/u16/i16 is scaled to u16 between its min and max in data units. NRRD (anatomical space), NIfTI (sform/qform) and DICOM orientation is applied as the nearest axis swaps and flips into RAS+ (+x patient right, +y anterior, +z superior; oblique data approximated, see the dataset's orientation); files without it stay in file order.",
                     "parameters": [
                         query_param("name", json!({ "type": "string", "minLength": 1, "maxLength": 128 }), true, &format!("display name, 1..=128 characters{hidden}")),
@@ -218,6 +221,9 @@ pub fn document() -> Value {
                     "responses": {
                         "201": { "description": "created", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Dataset" } } } },
                         "400": error_response("raw body length does not match dims x dtype"),
+                        "401": error_response("the server has --token: no bearer token (token_required) or another one (invalid_token)"),
+                        "403": error_response("host_not_allowed: the Host is not localhost, an IP address or one of --allowed-hosts; cross_site_request: another site's page whose origin is not in --cors-origins"),
+                        "415": error_response("Content-Type is not application/octet-stream (unsupported_media_type)"),
                         "413": error_response("larger than the upload limit or memory budget, or file dims over the limits"),
                         "422": error_response("invalid parameter, non-finite voxel, or an invalid or unsupported file (code invalid_file or unsupported_file, field body; the message names the header field, e.g. an NRRD byte skip past the limit)"),
                         "500": error_response("internal error, or store_write_failed: the dataset could not be written to --store-dir (nothing was stored)"),
@@ -233,9 +239,10 @@ pub fn document() -> Value {
                     "200": { "description": "the dataset", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Dataset" } } } },
                     "404": error_response("unknown dataset")
                 } },
-                "delete": { "operationId": "deleteDataset", "responses": {
+                "delete": { "operationId": "deleteDataset", "security": [{}, { "bearer": [] }], "responses": {
                     "204": { "description": "deleted" },
-                    "403": error_response("built-in datasets cannot be deleted"),
+                    "401": error_response("the server has --token: no bearer token (token_required) or another one (invalid_token)"),
+                    "403": error_response("built-in datasets cannot be deleted (builtin_dataset), or host_not_allowed, cross_site_request (as for uploads)"),
                     "404": error_response("unknown dataset")
                 } }
             },
@@ -272,7 +279,9 @@ pub fn document() -> Value {
                 }
             }
         },
-        "components": { "schemas": {
+        "components": {
+          "securitySchemes": { "bearer": { "type": "http", "scheme": "bearer", "description": "--token / SPECTRAVOL_TOKEN / --token-file: required for uploads and deletions when the server has tokens, and for renders with --token-for-renders" } },
+          "schemas": {
             "Error": { "type": "object", "required": ["error"], "properties": { "error": {
                 "type": "object", "required": ["code", "message", "field"],
                 "properties": { "code": { "type": "string" }, "message": { "type": "string" }, "field": { "type": "string", "nullable": true } } } } },

@@ -35,6 +35,7 @@ use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::trace::TraceLayer;
 
+use crate::api::access::AccessPolicy;
 use crate::api::request_id::RequestId;
 
 /// Every API (method, path) the router serves; the OpenAPI document must list exactly these (tested). The web
@@ -56,9 +57,17 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("post", "/api/v1/datasets/{id}/render"),
 ];
 
-/// The whole service as a router, ready for [`crate::serve::serve`] or `tower::ServiceExt::oneshot`.
+/// The whole service as a router with the default access rules ([`AccessPolicy::default`]: no tokens, the
+/// default `Host` allowlist, no CORS), ready for [`crate::serve::serve`] or `tower::ServiceExt::oneshot`.
 pub fn app(state: AppState) -> Router {
+    app_with_access(state, AccessPolicy::default())
+}
+
+/// The whole service under `access` (`--token`, `--allowed-hosts`, `--cors-origins`, ...).
+pub fn app_with_access(state: AppState, access: AccessPolicy) -> Router {
     let limits = state.limits.clone();
+    let cors = access.cors_layer();
+    let access = Arc::new(access);
     // Backstop only: renders answer their own 504 at `request_timeout`; this catches anything else that hangs.
     let json_timeout = limits.request_timeout + Duration::from_secs(2);
     let timeout = |after: Duration| {
@@ -111,13 +120,21 @@ pub fn app(state: AppState) -> Router {
         .layer(timeout(limits.upload_timeout))
         .layer(shed(limits.max_upload_concurrency));
 
-    health_routes
+    let routes = health_routes
         .merge(upload_routes)
         .merge(general_routes)
         // A panic anywhere below becomes this request's 500 in the API's error format; the connection and the
         // server carry on.
         .layer(CatchPanicLayer::custom(panic_response))
         .layer(middleware::map_response(json_error_bodies))
+        // Host allowlist, cross-site refusal and tokens, before any limit or handler (refusals are counted below).
+        .layer(middleware::from_fn_with_state(access, crate::api::access::enforce));
+    // CORS outside the access checks: preflights are answered here, and refusals carry the CORS headers too.
+    let routes = match cors {
+        Some(cors) => routes.layer(cors),
+        None => routes,
+    };
+    routes
         .layer(middleware::from_fn_with_state(
             state.clone(),
             crate::api::metrics::count_requests,
@@ -343,6 +360,19 @@ async fn upload_dataset(
     body: Body,
 ) -> Result<Response, ApiError> {
     let limits = &state.limits;
+    // A non-simple content type: another site's form cannot send it without a CORS preflight.
+    let octet_stream = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .is_some_and(|t| t.trim().eq_ignore_ascii_case("application/octet-stream"));
+    if !octet_stream {
+        return Err(ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_media_type",
+            "uploads take `Content-Type: application/octet-stream` (raw voxels or a whole NRRD, NIfTI or DICOM file)",
+        ));
+    }
     let mut q = QueryParams::parse(query.as_deref())?;
     let name = q.require_str("name")?;
     if name.trim().is_empty() || name.chars().count() > 128 || has_hidden_characters(&name) {

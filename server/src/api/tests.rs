@@ -64,6 +64,7 @@ async fn post_json(app: &Router, uri: &str, body: impl Into<String>) -> Reply {
 
 async fn upload(app: &Router, query: &str, body: Vec<u8>) -> Reply {
     let req = Request::post(format!("/api/v1/datasets?{query}"))
+        .header(header::CONTENT_TYPE, "application/octet-stream")
         .body(Body::from(body))
         .unwrap();
     send(app, req).await
@@ -366,6 +367,7 @@ async fn failed_uploads_leave_nothing_behind() {
         vec![vec![0u8; 4], vec![0u8; 4], vec![0u8; 4]],
     ] {
         let req = Request::post("/api/v1/datasets?name=x&dims=2,2,2&dtype=u8")
+            .header(header::CONTENT_TYPE, "application/octet-stream")
             .body(Body::new(Chunks(chunks)))
             .unwrap();
         let r = send(&app, req).await;
@@ -1525,7 +1527,7 @@ async fn serves_over_a_real_listener_and_shuts_down() {
 
     let (status, _, body) = http(
         addr,
-        "GET /health HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n".into(),
+        "GET /health HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n".into(),
     )
     .await;
     assert_eq!(status, 200);
@@ -1534,7 +1536,7 @@ async fn serves_over_a_real_listener_and_shuts_down() {
 
     let json = json!({"dataset": "cube", "width": 20, "height": 10}).to_string();
     let req = format!(
-        "POST /api/v1/render HTTP/1.1\r\nHost: x\r\nConnection: close\r\nContent-Type: application/json\r\n\
+        "POST /api/v1/render HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\nContent-Type: application/json\r\n\
          Content-Length: {}\r\n\r\n{json}",
         json.len()
     );
@@ -1545,8 +1547,8 @@ async fn serves_over_a_real_listener_and_shuts_down() {
 
     let raw = [1u8; 8];
     let req = format!(
-        "POST /api/v1/datasets?name=tcp&dims=2,2,2&dtype=u8 HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\
-         Content-Length: {}\r\n\r\n",
+        "POST /api/v1/datasets?name=tcp&dims=2,2,2&dtype=u8 HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\
+         Content-Type: application/octet-stream\r\nContent-Length: {}\r\n\r\n",
         raw.len()
     );
     let mut bytes = req.into_bytes();
@@ -1877,7 +1879,10 @@ async fn deleting_or_evicting_a_dataset_purges_its_frames() {
     // Regenerating the built-in evicted the other one, not the upload, whose frame stays; the new frame is cached
     // under the regenerated content.
     assert_eq!(get(&app, "/api/v1/datasets/cube2").await.json()["resident"], false);
-    assert_eq!(get(&app, &format!("/api/v1/datasets/{again}")).await.status, StatusCode::OK);
+    assert_eq!(
+        get(&app, &format!("/api/v1/datasets/{again}")).await.status,
+        StatusCode::OK
+    );
     let health = get(&app, "/health").await.json();
     assert_eq!(frame_cache_entries(&health), 2, "{health}");
     let hit = post_json(&app, "/api/v1/render", render_body(json!({}))).await;

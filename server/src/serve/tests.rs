@@ -13,7 +13,7 @@ use tokio::net::TcpStream;
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 
-const HEALTH: &[u8] = b"GET /health HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n";
+const HEALTH: &[u8] = b"GET /health HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n";
 
 /// Serves `router` with `limits` until the returned sender fires (or is dropped).
 async fn start(
@@ -113,7 +113,7 @@ async fn a_stalled_request_head_is_closed_after_the_header_timeout() {
     let mut trickle = TcpStream::connect(addr).await.unwrap();
     let mut closed = false;
     for b in
-        b"GET /health HTTP/1.1\r\nHost: x\r\nX-Slow: aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa"
+        b"GET /health HTTP/1.1\r\nHost: localhost\r\nX-Slow: aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa"
     {
         if trickle.write_all(&[*b]).await.is_err() || !open_for(&mut trickle, Duration::from_millis(50)).await {
             closed = true;
@@ -136,7 +136,9 @@ async fn an_idle_keep_alive_connection_is_closed_after_the_idle_timeout() {
     let (addr, _stop, _server) = start(app(test_state()), limits(300, 1500)).await;
     let mut s = TcpStream::connect(addr).await.unwrap();
     for _ in 0..2 {
-        s.write_all(b"GET /health HTTP/1.1\r\nHost: x\r\n\r\n").await.unwrap();
+        s.write_all(b"GET /health HTTP/1.1\r\nHost: localhost\r\n\r\n")
+            .await
+            .unwrap();
         assert_eq!(status(&read_response(&mut s).await), 200);
     }
     let idle = Instant::now();
@@ -165,7 +167,9 @@ async fn connections_beyond_the_cap_wait_until_one_closes() {
     let a = TcpStream::connect(addr).await.unwrap();
     let mut b = TcpStream::connect(addr).await.unwrap();
     // B is served: the cap counts open connections, not requests.
-    b.write_all(b"GET /health HTTP/1.1\r\nHost: x\r\n\r\n").await.unwrap();
+    b.write_all(b"GET /health HTTP/1.1\r\nHost: localhost\r\n\r\n")
+        .await
+        .unwrap();
     assert_eq!(status(&read_response(&mut b).await), 200);
 
     // The third connects (the kernel's backlog) but is not served while two are open.
@@ -200,7 +204,7 @@ async fn shutdown_finishes_requests_in_flight() {
     let (addr, stop, server) = start(app(state), limits(5_000, 5_000)).await;
     let body = r#"{"dataset":"cube","width":8,"height":8}"#;
     let request = format!(
-        "POST /api/v1/render HTTP/1.1\r\nHost: x\r\nConnection: close\r\nContent-Type: application/json\r\n\
+        "POST /api/v1/render HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\nContent-Type: application/json\r\n\
          Content-Length: {}\r\n\r\n{body}",
         body.len()
     );
@@ -238,7 +242,8 @@ async fn shutdown_has_a_deadline_for_stalled_connections() {
     // minutes), so graceful shutdown alone would wait for it.
     let mut s = TcpStream::connect(addr).await.unwrap();
     s.write_all(
-        b"POST /api/v1/datasets?name=stalled&dims=10,10,1&dtype=u8 HTTP/1.1\r\nHost: x\r\nContent-Length: 100\r\n\r\n0123456789",
+        b"POST /api/v1/datasets?name=stalled&dims=10,10,1&dtype=u8 HTTP/1.1\r\nHost: localhost\r\nContent-Type: application/octet-stream\r\n\
+          Content-Length: 100\r\n\r\n0123456789",
     )
     .await
     .unwrap();

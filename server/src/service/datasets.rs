@@ -236,7 +236,9 @@ pub enum StoreError {
         budget: u64,
     },
     /// The store holds `max` uploads (uploads in progress included): `--max-datasets`.
-    TooManyDatasets { max: usize },
+    TooManyDatasets {
+        max: usize,
+    },
 }
 
 impl fmt::Display for StoreError {

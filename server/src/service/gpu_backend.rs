@@ -246,14 +246,21 @@ mod tests {
         ] {
             assert!(drops_renderer(&lost), "{lost}");
         }
-        for kept in [GpuError::Stopped, GpuError::OutOfMemory("x".into()), GpuError::Validation("x".into())] {
+        for kept in [
+            GpuError::Stopped,
+            GpuError::OutOfMemory("x".into()),
+            GpuError::Validation("x".into()),
+        ] {
             assert!(!drops_renderer(&kept), "{kept}");
         }
         assert_eq!(
             failure(GpuError::Timeout(Duration::from_secs(1))).kind,
             RenderFailureKind::DeviceTimeout
         );
-        assert_eq!(failure(GpuError::DeviceLost("x".into())).kind, RenderFailureKind::Device);
+        assert_eq!(
+            failure(GpuError::DeviceLost("x".into())).kind,
+            RenderFailureKind::Device
+        );
     }
 
     /// A real timeout: with a poll timeout of zero every wait for the GPU times out. The frame fails with a
