@@ -683,3 +683,28 @@ async fn uploads_require_their_content_type() {
     .await;
     assert_eq!(r.status, StatusCode::CREATED);
 }
+
+// ---------------------------------------------------------------------------------------------------------------
+// 6. Readiness
+
+#[tokio::test]
+async fn readiness_fails_while_the_store_directory_is_unavailable() {
+    let dir = std::env::temp_dir().join(format!("spectravol-ready-{}", crate::service::store_dir::random_id()));
+    let app = app(state_with_store_dir(&dir, "r1"));
+    assert_eq!(get(&app, "/health/ready").await.status, StatusCode::OK);
+    std::fs::remove_dir_all(&dir).unwrap();
+    let r = get(&app, "/health/ready").await;
+    assert_eq!(r.status, StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(r.error().0, "store_unavailable");
+    assert!(r.headers.contains_key(header::RETRY_AFTER));
+    let health = get(&app, "/health").await.json();
+    assert_eq!(health["status"], "degraded");
+    assert_eq!(health["problems"], json!(["store_unavailable"]));
+    let metrics = String::from_utf8(get(&app, "/metrics").await.body.to_vec()).unwrap();
+    assert!(metrics.contains("spectravol_ready 0"), "{metrics}");
+    // Back again: ready, and no probe file is left behind.
+    std::fs::create_dir_all(&dir).unwrap();
+    assert_eq!(get(&app, "/health/ready").await.status, StatusCode::OK);
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -14,7 +14,11 @@ const CONTENT_TYPE: &str = "application/openmetrics-text; version=1.0.0; charset
 pub async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError> {
     let text = state
         .metrics
-        .encode(&state.store.stats(), state.worker.info())
+        .encode(
+            &state.store.stats(),
+            state.worker.info(),
+            state.unreadiness().is_empty(),
+        )
         .map_err(|e| ApiError::internal(format!("metrics encoding failed: {e}")))?;
     let mut resp = (StatusCode::OK, text).into_response();
     resp.headers_mut()

@@ -189,9 +189,9 @@ pub fn document() -> Value {
             "/health/live": { "get": { "operationId": "healthLive", "description": "Liveness: the process answers HTTP. Never shed.", "responses": {
                 "200": { "description": "alive", "content": { "application/json": { "schema": { "type": "object", "properties": { "status": { "type": "string", "enum": ["live"] } } } } } }
             } } },
-            "/health/ready": { "get": { "operationId": "healthReady", "description": "Readiness: renders can be served. 503 while the render worker has stopped (`worker_stopped`) or the GPU renderer is lost and not yet rebuilt (`gpu_unavailable`; the idle worker retries every 5 s). Never shed.", "responses": {
+            "/health/ready": { "get": { "operationId": "healthReady", "description": "Readiness: renders can be served. 503 while the render worker has stopped (`worker_stopped`), the GPU renderer is lost and not yet rebuilt (`gpu_unavailable`; the idle worker retries every 5 s) or the store directory (--store-dir) is missing or cannot be written (`store_unavailable`). Never shed.", "responses": {
                 "200": { "description": "ready", "content": { "application/json": { "schema": { "type": "object", "properties": { "status": { "type": "string", "enum": ["ready"] } } } } } },
-                "503": error_response("not ready: `worker_stopped` or `gpu_unavailable` (Retry-After)")
+                "503": error_response("not ready: `worker_stopped`, `gpu_unavailable` or `store_unavailable` (Retry-After)")
             } } },
             "/metrics": { "get": { "operationId": "metrics", "description": "Prometheus / OpenMetrics text: `spectravol_http_requests_total` by route pattern, method and status; `spectravol_render_seconds` (histogram) by mode and renderer; `spectravol_render_queue_wait_seconds` (histogram), `spectravol_render_queue_depth` and `_capacity`; `spectravol_datasets`, `spectravol_datasets_resident`, `spectravol_resident_bytes`, `spectravol_pinned_bytes` (uploads without another copy, never evicted), `spectravol_reserved_bytes` (held for uploads in progress), `spectravol_memory_budget_bytes`; `spectravol_renders_cancelled_total` (nobody waited any more), `spectravol_gpu_device_losses_total`; `spectravol_ready`. Never shed.", "responses": {
                 "200": { "description": "the metrics", "content": { "application/openmetrics-text": { "schema": { "type": "string" } } } }
@@ -397,7 +397,7 @@ pub fn document() -> Value {
                 "orientation": { "type": "string", "description": "datasets read from volume files: `RAS` (x, y, z run towards patient right, anterior, superior), `RAS (oblique, up to N° approximated)` or `file order` (no usable orientation in the file)" } } },
             "Health": { "type": "object", "properties": {
                 "status": { "type": "string", "enum": ["ok", "degraded"], "description": "degraded: renders cannot be served now; `problems` says why (as /health/ready's 503)" },
-                "problems": { "type": "array", "items": { "type": "string", "enum": ["worker_stopped", "gpu_unavailable"] } },
+                "problems": { "type": "array", "items": { "type": "string", "enum": ["worker_stopped", "gpu_unavailable", "store_unavailable"] } },
                 "adapter": { "type": "string" }, "backend": { "type": "string" },
                 "adapter_kind": { "type": "string", "enum": ["hardware", "software", "cpu", "none"],
                     "description": "software: a software GPU adapter (lavapipe) that runs on the CPU's cores" },

@@ -237,7 +237,7 @@ async fn health_live() -> Json<serde_json::Value> {
 /// Readiness: 200 while renders can be served; 503 (`worker_stopped`, `gpu_unavailable`) while not, so a load
 /// balancer sends requests elsewhere.
 async fn health_ready(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
-    match state.worker.info().unreadiness().first() {
+    match state.unreadiness().first() {
         None => Ok(Json(json!({ "status": "ready" }))),
         Some(why) => Err(ApiError::service_unavailable(why.code(), why.message(), 5)),
     }
@@ -246,7 +246,7 @@ async fn health_ready(State(state): State<AppState>) -> Result<Json<serde_json::
 async fn health(State(state): State<AppState>) -> Json<serde_json::Value> {
     let info = state.worker.info();
     let stats = state.store.stats();
-    let problems: Vec<&str> = info.unreadiness().iter().map(|u| u.code()).collect();
+    let problems: Vec<&str> = state.unreadiness().iter().map(|u| u.code()).collect();
     Json(json!({
         "status": if problems.is_empty() { "ok" } else { "degraded" },
         "problems": problems,

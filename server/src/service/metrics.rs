@@ -79,7 +79,8 @@ impl Metrics {
     }
 
     /// The Prometheus text exposition of everything, with the gauges as `store` and `worker` say now.
-    pub fn encode(&self, store: &StoreStats, worker: &WorkerInfo) -> Result<String, std::fmt::Error> {
+    /// `ready`: whether `/health/ready` answers 200.
+    pub fn encode(&self, store: &StoreStats, worker: &WorkerInfo, ready: bool) -> Result<String, std::fmt::Error> {
         let mut r = Registry::with_prefix("spectravol");
         r.register(
             "http_requests",
@@ -143,9 +144,9 @@ impl Metrics {
             "Times the GPU backend became unable to render",
             ConstCounter::new(worker.device_losses()),
         );
-        let ready = Gauge::<i64, std::sync::atomic::AtomicI64>::default();
-        ready.set(i64::from(worker.unreadiness().is_empty()));
-        r.register("ready", "1 when /health/ready answers 200", ready);
+        let ready_gauge = Gauge::<i64, std::sync::atomic::AtomicI64>::default();
+        ready_gauge.set(i64::from(ready));
+        r.register("ready", "1 when /health/ready answers 200", ready_gauge);
         let mut out = String::new();
         prometheus_client::encoding::text::encode(&mut out, &r)?;
         Ok(out)

@@ -64,6 +64,19 @@ impl AppState {
         Ok(self)
     }
 
+    /// What keeps the service from serving now (`/health/ready` answers 503 with the first): the worker, the GPU,
+    /// and with `--store-dir` whether the directory can be written.
+    pub fn unreadiness(&self) -> Vec<crate::service::worker::Unreadiness> {
+        let mut out = self.worker.info().unreadiness();
+        if let Some(dir) = self.store.store_dir() {
+            if let Err(e) = dir.check_writable() {
+                tracing::warn!(dir = %dir.root().display(), "store directory unavailable: {e}");
+                out.push(crate::service::worker::Unreadiness::StoreUnavailable);
+            }
+        }
+        out
+    }
+
     /// Validates and resolves a request into a job.
     pub fn prepare(&self, req: RenderRequest) -> Result<RenderJob, ApiError> {
         let meta = self.store.meta(&req.dataset).ok_or_else(|| {

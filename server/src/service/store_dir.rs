@@ -67,6 +67,15 @@ impl StoreDir {
         &self.root
     }
 
+    /// Whether files can still be created in the directory (it may have been removed, remounted read-only or
+    /// filled up since the start): creates, writes and removes a probe file, which listings skip.
+    pub fn check_writable(&self) -> io::Result<()> {
+        let probe = self.root.join(format!(".probe-{}", random_id()));
+        let result = File::create_new(&probe).and_then(|mut f| f.write_all(b"ready"));
+        let _ = fs::remove_file(&probe);
+        result
+    }
+
     /// The file of `id`; `None` unless [`is_stored_id`].
     pub fn path_of(&self, id: &str) -> Option<PathBuf> {
         is_stored_id(id).then(|| self.root.join(format!("{id}.{EXTENSION}")))

@@ -67,6 +67,8 @@ pub struct WorkerInfo {
 pub enum Unreadiness {
     WorkerStopped,
     GpuUnavailable,
+    /// The store directory (`--store-dir`) cannot be written: uploads would fail, stored datasets may not load.
+    StoreUnavailable,
 }
 
 impl Unreadiness {
@@ -74,12 +76,14 @@ impl Unreadiness {
         match self {
             Unreadiness::WorkerStopped => "worker_stopped",
             Unreadiness::GpuUnavailable => "gpu_unavailable",
+            Unreadiness::StoreUnavailable => "store_unavailable",
         }
     }
     pub fn message(self) -> &'static str {
         match self {
             Unreadiness::WorkerStopped => "the render worker has stopped",
             Unreadiness::GpuUnavailable => "the GPU renderer is lost and not rebuilt yet (retried while idle)",
+            Unreadiness::StoreUnavailable => "the store directory (--store-dir) is missing or cannot be written",
         }
     }
 }
