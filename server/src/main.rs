@@ -179,7 +179,7 @@ async fn shutdown_signal() {
 fn render(args: RenderArgs) -> Result<(), String> {
     let scene = std::fs::read(&args.scene).map_err(|e| format!("{}: {e}", args.scene.display()))?;
     let state = build_state(&args.limits, None, None)?;
-    // Only for the progress line; the real parse (with field-named errors) happens in render_scene_blocking.
+    // Only for the progress line; the real parse (with field-named errors) happens in render_scene.
     let size = serde_json::from_slice::<serde_json::Value>(&scene).unwrap_or_default();
     let (w, h) = (
         size["width"].as_u64().unwrap_or(0),
@@ -220,7 +220,7 @@ fn render(args: RenderArgs) -> Result<(), String> {
             }
         })
     };
-    let result = state.render_scene_with_progress(&scene, &progress);
+    let result = spectravol_server::api::scene_file::render_scene(&state, &scene, &progress);
     done.store(true, Ordering::Relaxed);
     let _ = ticker.join();
     let (out, png) = result.map_err(|e| format!("{}: {}", args.scene.display(), e.to_json()))?;

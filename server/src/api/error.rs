@@ -140,6 +140,33 @@ impl IntoResponse for ApiError {
     }
 }
 
+/// The service's domain errors as HTTP: the one place their status codes are decided.
+impl From<crate::service::error::ServiceError> for ApiError {
+    fn from(e: crate::service::error::ServiceError) -> Self {
+        use crate::service::backend::RenderFailureKind as Kind;
+        use crate::service::error::ServiceError as E;
+        let message = e.to_string();
+        match e {
+            E::DatasetNotFound(_) => ApiError::not_found("dataset_not_found", message).with_field("dataset"),
+            E::QueueFull { .. } => ApiError::service_unavailable("queue_full", message, 1),
+            E::WorkerStopped => ApiError::service_unavailable("renderer_unavailable", message, 5),
+            E::Timeout => ApiError::new(StatusCode::GATEWAY_TIMEOUT, "timeout", message),
+            E::RendererUnavailable => {
+                ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "renderer_unavailable", message).with_field("renderer")
+            }
+            E::Render(f) => match f.kind {
+                Kind::Unsupported => ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "render_unsupported", f.message),
+                Kind::OutOfMemory => ApiError::service_unavailable("out_of_memory", f.message, 5),
+                Kind::Device => ApiError::service_unavailable("device_error", f.message, 5),
+                Kind::DeviceTimeout => ApiError::service_unavailable("gpu_timeout", f.message, 5),
+                Kind::Internal => ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "render_failed", f.message),
+                Kind::Stopped => ApiError::new(StatusCode::GATEWAY_TIMEOUT, "timeout", f.message),
+            },
+            E::Internal(m) => ApiError::internal(m),
+        }
+    }
+}
+
 /// Materials that cannot be derived from a transfer function: 422 naming the transfer function (or `bands`).
 impl From<crate::service::derived::DeriveError> for ApiError {
     fn from(e: crate::service::derived::DeriveError) -> Self {

@@ -10,6 +10,7 @@ pub mod png;
 pub mod presets;
 pub mod request_id;
 pub mod routes;
+pub mod scene_file;
 pub mod static_files;
 pub mod text;
 pub mod types;

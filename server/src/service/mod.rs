@@ -5,6 +5,7 @@ pub mod builtins;
 pub mod cpu;
 pub mod datasets;
 pub mod derived;
+pub mod error;
 pub mod frame_cache;
 pub mod gpu_backend;
 pub mod job;

@@ -1,17 +1,16 @@
 //! Shared application state and the render pipeline: request -> job -> worker -> frame.
 
-use crate::api::encode::encode_frame;
 use crate::api::error::ApiError;
-use crate::api::extract::parse_json;
 use crate::api::types::RenderRequest;
 use crate::config::Limits;
 use crate::service::backend::RenderBackends;
 use crate::service::datasets::DatasetStore;
+use crate::service::error::ServiceError;
 use crate::service::frame_cache::FrameCache;
 use crate::service::job::RenderJob;
 use crate::service::materials::MaterialLibrary;
 use crate::service::metrics::Metrics;
-use crate::service::worker::{timeout_error, RenderOutput, RenderWorker};
+use crate::service::worker::{RenderOutput, RenderWorker};
 use axum::http::HeaderValue;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -92,7 +91,7 @@ impl AppState {
     }
 
     /// Renders on the worker, waiting at most the request timeout (from now, queueing included).
-    pub async fn render(&self, job: RenderJob) -> Result<RenderOutput, ApiError> {
+    pub async fn render(&self, job: RenderJob) -> Result<RenderOutput, ServiceError> {
         let submitted = Instant::now();
         let deadline = submitted + self.limits.request_timeout;
         let mode = job.mode;
@@ -106,61 +105,17 @@ impl AppState {
                 }
                 reply
             }
-            Ok(Err(_)) => Err(ApiError::internal("the render worker dropped the job")),
-            Err(_) => Err(timeout_error()),
+            Ok(Err(_)) => Err(ServiceError::Internal("the render worker dropped the job".into())),
+            Err(_) => Err(ServiceError::Timeout),
         }
-    }
-
-    /// The `render` command: a JSON scene (a render request body) to image bytes (PNG unless the scene gives
-    /// `format`), blocking.
-    pub fn render_scene_blocking(&self, scene: &[u8]) -> Result<(RenderOutput, Vec<u8>), ApiError> {
-        self.render_scene_with_progress(scene, &crate::service::job::Progress::default())
-    }
-
-    /// As [`Self::render_scene_blocking`], reporting finished rows to `progress`.
-    pub fn render_scene_with_progress(
-        &self,
-        scene: &[u8],
-        progress: &crate::service::job::Progress,
-    ) -> Result<(RenderOutput, Vec<u8>), ApiError> {
-        let req: RenderRequest = parse_json(scene)?;
-        let encoding = req.encoding();
-        let mut job = self.prepare(req)?;
-        job.progress = progress.clone();
-        let out = self.render_blocking(job)?;
-        let bytes = encode_frame(&out.image, encoding).map_err(ApiError::internal)?;
-        Ok((out, bytes))
     }
 
     /// Blocking variant for code outside the async runtime (the `render` command): no request timeout applies, the
     /// caller waits as long as the frame takes (a frame is stopped only when nobody waits for it).
-    pub fn render_blocking(&self, job: RenderJob) -> Result<RenderOutput, ApiError> {
+    pub fn render_blocking(&self, job: RenderJob) -> Result<RenderOutput, ServiceError> {
         let deadline = Instant::now() + Duration::from_secs(100 * 365 * 86_400);
         let rx = self.worker.submit(job, deadline)?;
         rx.blocking_recv()
-            .map_err(|_| ApiError::internal("the render worker dropped the job"))?
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use crate::service::testing::test_state;
-
-    #[test]
-    fn render_scene_outside_the_runtime() {
-        let state = test_state();
-        let (out, png) = state
-            .render_scene_blocking(br#"{"dataset": "cube", "width": 12, "height": 7}"#)
-            .unwrap();
-        assert_eq!((out.image.width, out.image.height), (12, 7));
-        assert_eq!(image::load_from_memory(&png).unwrap().width(), 12);
-        let err = state
-            .render_scene_blocking(br#"{"dataset": "cube", "width": 0, "height": 7}"#)
-            .unwrap_err();
-        assert_eq!(err.field.as_deref(), Some("width"));
-        let (_, jpeg) = state
-            .render_scene_blocking(br#"{"dataset": "cube", "width": 12, "height": 7, "format": "jpeg"}"#)
-            .unwrap();
-        assert_eq!(image::guess_format(&jpeg).unwrap(), image::ImageFormat::Jpeg);
+            .map_err(|_| ServiceError::Internal("the render worker dropped the job".into()))?
     }
 }

@@ -1,12 +1,11 @@
 //! The render worker: one OS thread that owns the backends and renders queued jobs in order. HTTP handlers never
 //! render on the async runtime; they queue a job with a oneshot reply channel and await the reply.
 
-use crate::api::error::ApiError;
 use crate::api::types::RendererChoice;
 use crate::service::backend::{RenderBackend, RenderBackends, RenderFailure, RenderFailureKind, RgbImageBytes};
 use crate::service::datasets::{DatasetStore, StoreError};
+use crate::service::error::ServiceError;
 use crate::service::job::{Availability, RenderJob};
-use axum::http::StatusCode;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
@@ -28,7 +27,7 @@ pub struct RenderOutput {
     pub content: u64,
 }
 
-pub type RenderReply = Result<RenderOutput, ApiError>;
+pub type RenderReply = Result<RenderOutput, ServiceError>;
 
 struct WorkItem {
     job: RenderJob,
@@ -177,8 +176,8 @@ impl RenderWorker {
         &self.info
     }
 
-    /// Queues a job without blocking; a full queue is 503 with `Retry-After`.
-    pub fn submit(&self, job: RenderJob, deadline: Instant) -> Result<oneshot::Receiver<RenderReply>, ApiError> {
+    /// Queues a job without blocking; a full queue is [`ServiceError::QueueFull`].
+    pub fn submit(&self, job: RenderJob, deadline: Instant) -> Result<oneshot::Receiver<RenderReply>, ServiceError> {
         let (reply, rx) = oneshot::channel();
         self.info.pending.fetch_add(1, Ordering::Relaxed);
         match self.tx.try_send(WorkItem { job, deadline, reply }) {
@@ -186,17 +185,10 @@ impl RenderWorker {
             Err(e) => {
                 self.info.pending.fetch_sub(1, Ordering::Relaxed);
                 Err(match e {
-                    TrySendError::Full(_) => ApiError::service_unavailable(
-                        "queue_full",
-                        format!(
-                            "render queue is full ({} waiting); retry shortly",
-                            self.info.queue_depth
-                        ),
-                        1,
-                    ),
-                    TrySendError::Disconnected(_) => {
-                        ApiError::service_unavailable("renderer_unavailable", "the render worker has stopped", 5)
-                    }
+                    TrySendError::Full(_) => ServiceError::QueueFull {
+                        depth: self.info.queue_depth,
+                    },
+                    TrySendError::Disconnected(_) => ServiceError::WorkerStopped,
                 })
             }
         }
@@ -257,7 +249,7 @@ fn worker_loop(
             continue;
         }
         if Instant::now() >= item.deadline {
-            let _ = item.reply.send(Err(timeout_error()));
+            let _ = item.reply.send(Err(ServiceError::Timeout));
             info.cancelled.fetch_add(1, Ordering::Relaxed);
             continue;
         }
@@ -281,14 +273,6 @@ fn worker_loop(
     tracing::info!("render worker stopped");
 }
 
-pub(crate) fn timeout_error() -> ApiError {
-    ApiError::new(
-        StatusCode::GATEWAY_TIMEOUT,
-        "timeout",
-        "the render did not finish within the request timeout",
-    )
-}
-
 fn run_job(
     backends: &mut RenderBackends,
     store: &DatasetStore,
@@ -296,26 +280,29 @@ fn run_job(
     stop: &(dyn Fn() -> bool + Sync),
 ) -> RenderReply {
     let dataset = store.get(&job.dataset).map_err(|e| match e {
-        StoreError::NotFound(id) => ApiError::not_found("dataset_not_found", format!("no dataset `{id}`")),
-        other => ApiError::internal(other.to_string()),
+        StoreError::NotFound(id) => ServiceError::DatasetNotFound(id),
+        other => ServiceError::Internal(other.to_string()),
     })?;
     let (backend, kind): (&mut Box<dyn RenderBackend>, &'static str) = match job.renderer {
         RendererChoice::Auto => match (backends.auto_kind(), &mut backends.gpu, &mut backends.cpu) {
             (Some("cpu"), _, Some(c)) => (c, "cpu"),
             (Some(_), Some(g), _) => (g, "gpu"),
-            _ => return Err(unavailable()),
+            _ => return Err(ServiceError::RendererUnavailable),
         },
-        RendererChoice::Gpu => (backends.gpu.as_mut().ok_or_else(unavailable)?, "gpu"),
-        RendererChoice::Cpu => (backends.cpu.as_mut().ok_or_else(unavailable)?, "cpu"),
+        RendererChoice::Gpu => (backends.gpu.as_mut().ok_or(ServiceError::RendererUnavailable)?, "gpu"),
+        RendererChoice::Cpu => (backends.cpu.as_mut().ok_or(ServiceError::RendererUnavailable)?, "cpu"),
     };
     let started = Instant::now();
     // A backend panic becomes a 500 for this request instead of killing the worker (and every later render).
     let result = catch_unwind(AssertUnwindSafe(|| backend.render_until(job, &dataset, stop)))
         .unwrap_or_else(|_| Err(RenderFailure::new(RenderFailureKind::Internal, "renderer panicked")));
     let render_time = started.elapsed();
-    let image = result.map_err(failure_to_error)?;
+    let image = result.map_err(|f| match f.kind {
+        RenderFailureKind::Stopped => ServiceError::Timeout,
+        _ => ServiceError::Render(f),
+    })?;
     if !image.is_consistent() || image.width != job.width || image.height != job.height {
-        return Err(ApiError::internal(format!(
+        return Err(ServiceError::Internal(format!(
             "renderer returned a {}x{} image with {} bytes for a {}x{} request",
             image.width,
             image.height,
@@ -332,26 +319,4 @@ fn run_job(
         backend_kind: kind,
         content: dataset.content,
     })
-}
-
-fn unavailable() -> ApiError {
-    ApiError::new(
-        StatusCode::UNPROCESSABLE_ENTITY,
-        "renderer_unavailable",
-        "the requested renderer is not available",
-    )
-    .with_field("renderer")
-}
-
-fn failure_to_error(f: RenderFailure) -> ApiError {
-    match f.kind {
-        RenderFailureKind::Unsupported => {
-            ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "render_unsupported", f.message)
-        }
-        RenderFailureKind::OutOfMemory => ApiError::service_unavailable("out_of_memory", f.message, 5),
-        RenderFailureKind::Device => ApiError::service_unavailable("device_error", f.message, 5),
-        RenderFailureKind::DeviceTimeout => ApiError::service_unavailable("gpu_timeout", f.message, 5),
-        RenderFailureKind::Internal => ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "render_failed", f.message),
-        RenderFailureKind::Stopped => timeout_error(),
-    }
 }
