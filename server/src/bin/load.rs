@@ -29,6 +29,7 @@ struct Options {
     max_growth: f64,
     size: u32,
     renderers: Vec<String>,
+    modes: Vec<String>,
     server_args: Vec<String>,
 }
 
@@ -47,6 +48,7 @@ fn parse_options() -> Result<Options, String> {
         max_growth: 0.10,
         size: 48,
         renderers: vec!["gpu".into(), "cpu".into()],
+        modes: vec!["rgba".into(), "spectral".into(), "spectral_refractive".into()],
         server_args: Vec::new(),
     };
     while let Some(flag) = args.next() {
@@ -64,6 +66,7 @@ fn parse_options() -> Result<Options, String> {
             "--max-growth" => o.max_growth = num(&value)?,
             "--size" => o.size = num(&value)? as u32,
             "--renderers" => o.renderers = value.split(',').map(str::to_string).collect(),
+            "--modes" => o.modes = value.split(',').map(str::to_string).collect(),
             other => return Err(format!("unknown option {other}")),
         }
     }
@@ -171,7 +174,10 @@ impl Client {
             s.set_read_timeout(Some(Duration::from_secs(120)))?;
             self.conn = Some(BufReader::new(s));
         }
-        let conn = self.conn.as_mut().ok_or_else(|| std::io::Error::other("no connection"))?;
+        let conn = self
+            .conn
+            .as_mut()
+            .ok_or_else(|| std::io::Error::other("no connection"))?;
         let body = json.unwrap_or("");
         let head = format!(
             "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n",
@@ -245,8 +251,16 @@ fn load(o: &Options) -> Result<bool, String> {
     let addr = server.addr;
     // Warm-up: every request kind once, so that built-ins are generated and pipelines made.
     let mut warm = Client::new(addr).map_err(|e| e.to_string())?;
-    for (ds, mode) in [("cube", "rgba"), ("head", "spectral"), ("refractive-cube", "spectral_refractive")] {
-        let _ = warm.request("POST", "/api/v1/render", Some(&render_body(ds, mode, "cpu", o.size, 0.0)));
+    for (ds, mode) in [
+        ("cube", "rgba"),
+        ("head", "spectral"),
+        ("refractive-cube", "spectral_refractive"),
+    ] {
+        let _ = warm.request(
+            "POST",
+            "/api/v1/render",
+            Some(&render_body(ds, mode, "cpu", o.size, 0.0)),
+        );
     }
     let rss_before = server.rss_kib();
     let tally = Arc::new(Mutex::new(Tally::default()));
@@ -265,12 +279,35 @@ fn load(o: &Options) -> Result<bool, String> {
                     let (method, path, body, frame) = match i % 8 {
                         0 => ("GET", "/api/v1/datasets".to_string(), None, false),
                         1 => ("GET", "/health".to_string(), None, false),
-                        2 | 5 => ("POST", "/api/v1/render".to_string(), Some(render_body("cube", "rgba", "auto", size, azimuth)), true),
-                        3 | 6 => ("POST", "/api/v1/render".to_string(), Some(render_body("head", "spectral", "auto", size, azimuth)), true),
-                        4 => ("POST", "/api/v1/render".to_string(), Some(render_body("refractive-cube", "spectral_refractive", "auto", size, azimuth)), true),
+                        2 | 5 => (
+                            "POST",
+                            "/api/v1/render".to_string(),
+                            Some(render_body("cube", "rgba", "auto", size, azimuth)),
+                            true,
+                        ),
+                        3 | 6 => (
+                            "POST",
+                            "/api/v1/render".to_string(),
+                            Some(render_body("head", "spectral", "auto", size, azimuth)),
+                            true,
+                        ),
+                        4 => (
+                            "POST",
+                            "/api/v1/render".to_string(),
+                            Some(render_body(
+                                "refractive-cube",
+                                "spectral_refractive",
+                                "auto",
+                                size,
+                                azimuth,
+                            )),
+                            true,
+                        ),
                         _ => (
                             "GET",
-                            format!("/api/v1/render?dataset=convection&width={size}&height={size}&azimuth={azimuth:.3}"),
+                            format!(
+                                "/api/v1/render?dataset=convection&width={size}&height={size}&azimuth={azimuth:.3}"
+                            ),
                             None,
                             true,
                         ),
@@ -345,13 +382,15 @@ fn load(o: &Options) -> Result<bool, String> {
 }
 
 fn soak(o: &Options) -> Result<bool, String> {
-    let mut args = vec!["--frame-cache-bytes".to_string(), "0".to_string()];
+    // A variant's first frame on lavapipe includes its shader compilation, which can take a minute on a busy
+    // machine: the request timeout is raised for the soak.
+    let mut args = ["--frame-cache-bytes", "0", "--request-timeout-s", "600"]
+        .map(String::from)
+        .to_vec();
     args.extend(o.server_args.iter().cloned());
     let server = Server::start(&args)?;
     let mut client = Client::new(server.addr).map_err(|e| e.to_string())?;
-    let health = client
-        .request("GET", "/health", None)
-        .map_err(|e| e.to_string())?;
+    let health = client.request("GET", "/health", None).map_err(|e| e.to_string())?;
     let health: serde_json::Value = serde_json::from_slice(&health.body).unwrap_or_default();
     println!(
         "adapter: {} ({}), frames of {}x{} px, 8 bands, frame cache off",
@@ -366,13 +405,26 @@ fn soak(o: &Options) -> Result<bool, String> {
     let mut ok = true;
     let mut n = 0usize;
     for renderer in &o.renderers {
-        for (mode, dataset) in [("rgba", "cube"), ("spectral", "cube"), ("spectral_refractive", "refractive-cube")] {
+        for (mode, dataset) in [
+            ("rgba", "cube"),
+            ("spectral", "cube"),
+            ("spectral_refractive", "refractive-cube"),
+        ] {
+            if !o.modes.iter().any(|m| m == mode) {
+                continue;
+            }
             let mut frame = |client: &mut Client| -> Result<(), String> {
                 n += 1;
                 let body = render_body(dataset, mode, renderer, o.size, n as f64 * 0.37);
-                let r = client.request("POST", "/api/v1/render", Some(&body)).map_err(|e| e.to_string())?;
+                let r = client
+                    .request("POST", "/api/v1/render", Some(&body))
+                    .map_err(|e| e.to_string())?;
                 if r.status != 200 {
-                    return Err(format!("{renderer} {mode}: {} {}", r.status, String::from_utf8_lossy(&r.body)));
+                    return Err(format!(
+                        "{renderer} {mode}: {} {}",
+                        r.status,
+                        String::from_utf8_lossy(&r.body)
+                    ));
                 }
                 Ok(())
             };
