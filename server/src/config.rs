@@ -51,6 +51,54 @@ pub struct ServeArgs {
     pub limits: LimitArgs,
     #[command(flatten)]
     pub connections: ConnectionArgs,
+    #[command(flatten)]
+    pub access: AccessArgs,
+}
+
+/// Who may use the API (`serve` only), each settable by flag or environment variable.
+#[derive(Debug, Clone, Default, Args)]
+pub struct AccessArgs {
+    /// A bearer token that uploads and deletions (and, with --token-for-renders, renders) must send as
+    /// `Authorization: Bearer <token>` (401 otherwise); at least 16 printable characters. Repeatable; the
+    /// environment variable takes a comma-separated list. Without any token uploads and deletions are open to whoever
+    /// reaches the port.
+    #[arg(
+        long = "token",
+        env = "SPECTRAVOL_TOKEN",
+        value_delimiter = ',',
+        hide_env_values = true
+    )]
+    pub tokens: Vec<String>,
+    /// A file of tokens, one per line (blank lines and `#` comments skipped), accepted like --token.
+    #[arg(long, env = "SPECTRAVOL_TOKEN_FILE")]
+    pub token_file: Option<PathBuf>,
+    /// Renders need a token too (GET and POST /api/v1/render, POST /api/v1/datasets/{id}/render).
+    #[arg(long, env = "SPECTRAVOL_TOKEN_FOR_RENDERS")]
+    pub token_for_renders: bool,
+    /// Host names the server may be reached by (the `Host` header, port ignored; `.example.org` also allows the
+    /// names below it, `*` every name), besides `localhost`, `*.localhost` and IP addresses, which are always
+    /// allowed. Any other `Host` is 403 `host_not_allowed`, which stops DNS rebinding. /health* and /metrics are
+    /// not checked. Comma-separated.
+    #[arg(long, env = "SPECTRAVOL_ALLOWED_HOSTS", value_delimiter = ',')]
+    pub allowed_hosts: Vec<String>,
+    /// Origins (`https://viewer.example.org`, or `*`) whose pages may call the API from a browser (CORS). None by
+    /// default: no CORS headers are sent, and a browser's cross-site request to /api/ (`Sec-Fetch-Site:
+    /// cross-site`: another site's form, <img> or fetch) is 403 `cross_site_request`. Comma-separated.
+    #[arg(long, env = "SPECTRAVOL_CORS_ORIGINS", value_delimiter = ',')]
+    pub cors_origins: Vec<String>,
+}
+
+impl AccessArgs {
+    /// The access rules; reads the token file.
+    pub fn to_policy(&self) -> Result<crate::api::access::AccessPolicy, String> {
+        crate::api::access::AccessPolicy::new(
+            self.tokens.clone(),
+            self.token_file.as_deref(),
+            self.token_for_renders,
+            &self.allowed_hosts,
+            &self.cors_origins,
+        )
+    }
 }
 
 /// Limits on connections (`serve` only), each settable by flag or environment variable.
@@ -201,6 +249,13 @@ pub struct LimitArgs {
     /// naming `step`, and the renderers stop rays there.
     #[arg(long = "max-steps", env = "SPECTRAVOL_MAX_STEPS", default_value_t = 16384)]
     pub max_steps_per_ray: u32,
+    /// Largest estimated cost of one render, in band-samples: width x height x steps across the volume x bands
+    /// (1 in rgba) x (1 + max_reflections) in spectral_refractive x 10 there with dispersion_tolerance 0. A request
+    /// over it is refused before queueing with a 422 `render_too_expensive` naming the field that drives the cost.
+    /// The default admits a 4096x4096 RGBA frame or a 1024x1024 refractive one with 31 bands, and refuses a
+    /// 4096x4096 refractive one with 64 bands and exact dispersion.
+    #[arg(long, env = "SPECTRAVOL_MAX_RENDER_COST", default_value_t = DEFAULT_MAX_RENDER_COST)]
+    pub max_render_cost: u64,
     /// Render jobs that may wait behind the running one; a full queue answers 503.
     #[arg(long, env = "SPECTRAVOL_QUEUE_DEPTH", default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..))]
     pub queue_depth: u32,
@@ -221,6 +276,10 @@ pub struct LimitArgs {
     /// recently used datasets are evicted beyond it; built-ins are regenerated when needed again).
     #[arg(long, env = "SPECTRAVOL_MEMORY_BUDGET_MIB", default_value_t = 4096)]
     pub memory_budget_mib: u64,
+    /// Uploaded datasets held at most (uploads in progress included; built-ins and --data-dir files do not count);
+    /// more are refused with 507 `too_many_datasets`.
+    #[arg(long, env = "SPECTRAVOL_MAX_DATASETS", default_value_t = 1000)]
+    pub max_datasets: usize,
     /// Bytes of encoded frames kept to answer identical render requests without rendering (least recently used
     /// frames go first; a dataset's frames go when it is deleted or evicted); 0 disables the cache (ETags and
     /// 304 Not Modified still work).
@@ -234,6 +293,9 @@ impl Default for LimitArgs {
     }
 }
 
+/// The default `--max-render-cost`: 10^12 band-samples.
+pub const DEFAULT_MAX_RENDER_COST: u64 = 1_000_000_000_000;
+
 /// Explicit limits that every request is checked against.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Limits {
@@ -244,6 +306,8 @@ pub struct Limits {
     pub max_json_bytes: usize,
     pub max_dim: u32,
     pub max_steps_per_ray: u32,
+    /// Largest estimated render cost in band-samples ([`crate::service::job::RenderCost`]); at least 1.
+    pub max_render_cost: u64,
     /// At least 1.
     pub queue_depth: usize,
     pub request_timeout: Duration,
@@ -253,6 +317,8 @@ pub struct Limits {
     /// Uploads in flight.
     pub max_upload_concurrency: usize,
     pub memory_budget_bytes: u64,
+    /// Uploaded datasets at most; at least 1.
+    pub max_datasets: usize,
     /// 0: no frame cache.
     pub frame_cache_bytes: u64,
 }
@@ -267,12 +333,14 @@ impl Default for Limits {
             max_json_bytes: 1 << 20,
             max_dim: 2048,
             max_steps_per_ray: 16384,
+            max_render_cost: DEFAULT_MAX_RENDER_COST,
             queue_depth: 8,
             request_timeout: Duration::from_secs(60),
             upload_timeout: Duration::from_secs(600),
             max_concurrency: 64,
             max_upload_concurrency: 4,
             memory_budget_bytes: 4096 << 20,
+            max_datasets: 1000,
             frame_cache_bytes: 64 << 20,
         }
     }
@@ -288,12 +356,14 @@ impl From<Limits> for LimitArgs {
             max_json_bytes: l.max_json_bytes,
             max_dim: l.max_dim,
             max_steps_per_ray: l.max_steps_per_ray,
+            max_render_cost: l.max_render_cost,
             queue_depth: l.queue_depth as u32,
             request_timeout_s: l.request_timeout.as_secs_f64(),
             upload_timeout_s: l.upload_timeout.as_secs_f64(),
             max_concurrency: l.max_concurrency,
             max_upload_concurrency: l.max_upload_concurrency,
             memory_budget_mib: l.memory_budget_bytes >> 20,
+            max_datasets: l.max_datasets,
             frame_cache_bytes: l.frame_cache_bytes,
         }
     }
@@ -314,6 +384,8 @@ impl LimitArgs {
         nonzero("max-pixels", self.max_pixels)?;
         nonzero("max-dim", self.max_dim.into())?;
         nonzero("max-steps", self.max_steps_per_ray.into())?;
+        nonzero("max-render-cost", self.max_render_cost)?;
+        nonzero("max-datasets", self.max_datasets as u64)?;
         nonzero("queue-depth", self.queue_depth.into())?;
         nonzero("max-concurrency", self.max_concurrency as u64)?;
         nonzero("max-upload-concurrency", self.max_upload_concurrency as u64)?;
@@ -325,12 +397,14 @@ impl LimitArgs {
             max_json_bytes: self.max_json_bytes,
             max_dim: self.max_dim,
             max_steps_per_ray: self.max_steps_per_ray,
+            max_render_cost: self.max_render_cost,
             queue_depth: self.queue_depth as usize,
             request_timeout: seconds("request-timeout-s", self.request_timeout_s)?,
             upload_timeout: seconds("upload-timeout-s", self.upload_timeout_s)?,
             max_concurrency: self.max_concurrency,
             max_upload_concurrency: self.max_upload_concurrency,
             memory_budget_bytes: self.memory_budget_mib.saturating_mul(1 << 20),
+            max_datasets: self.max_datasets,
             frame_cache_bytes: self.frame_cache_bytes,
         })
     }
@@ -409,6 +483,8 @@ mod tests {
             ("--max-connections", "SPECTRAVOL_MAX_CONNECTIONS", "512"),
             ("--shutdown-timeout-s", "SPECTRAVOL_SHUTDOWN_TIMEOUT_S", "10"),
             ("--max-upload-concurrency", "SPECTRAVOL_MAX_UPLOAD_CONCURRENCY", "4"),
+            ("--max-render-cost", "SPECTRAVOL_MAX_RENDER_COST", "1000000000000"),
+            ("--max-datasets", "SPECTRAVOL_MAX_DATASETS", "1000"),
         ] {
             let at = help.find(flag).unwrap_or_else(|| panic!("{flag} missing from --help"));
             let entry = &help[at..];
@@ -416,11 +492,18 @@ mod tests {
             assert!(entry.contains(&format!("[env: {env}=")), "{entry}");
             assert!(entry.contains(&format!("[default: {default}]")), "{entry}");
         }
-        let cli = Cli::try_parse_from(["spectravol", "serve", "--max-upload-concurrency", "0"]).unwrap();
+        for flag in ["--max-upload-concurrency", "--max-render-cost", "--max-datasets"] {
+            let cli = Cli::try_parse_from(["spectravol", "serve", flag, "0"]).unwrap();
+            let Command::Serve(args) = cli.command else {
+                panic!("expected serve")
+            };
+            assert!(args.limits.to_limits().is_err(), "{flag} 0");
+        }
+        let cli = Cli::try_parse_from(["spectravol", "serve", "--max-render-cost", "5000"]).unwrap();
         let Command::Serve(args) = cli.command else {
             panic!("expected serve")
         };
-        assert!(args.limits.to_limits().is_err());
+        assert_eq!(args.limits.to_limits().unwrap().max_render_cost, 5000);
     }
 
     #[test]
@@ -444,6 +527,54 @@ mod tests {
         };
         assert_eq!(args.store_dir.as_deref(), Some(std::path::Path::new("/s")));
         assert_eq!(args.served_by.as_deref(), Some("r1"));
+    }
+
+    #[test]
+    fn access_flags_parse_and_are_documented() {
+        let cli = Cli::try_parse_from([
+            "spectravol",
+            "serve",
+            "--token",
+            "0123456789abcdef-one",
+            "--token",
+            "0123456789abcdef-two",
+            "--token-for-renders",
+            "--allowed-hosts",
+            "a.example,.b.example",
+            "--cors-origins",
+            "https://c.example",
+        ])
+        .unwrap();
+        let Command::Serve(args) = cli.command else {
+            panic!("expected serve")
+        };
+        assert_eq!(args.access.tokens.len(), 2);
+        assert_eq!(args.access.allowed_hosts, vec!["a.example", ".b.example"]);
+        let policy = args.access.to_policy().unwrap();
+        assert!(policy.has_tokens() && policy.token_for_renders);
+        assert!(policy.host_allowed("x.b.example") && !policy.host_allowed("c.example"));
+        assert!(policy.cors_layer().is_some());
+        let cli = Cli::try_parse_from(["spectravol", "serve"]).unwrap();
+        let Command::Serve(args) = cli.command else {
+            panic!("expected serve")
+        };
+        let default = args.access.to_policy().unwrap();
+        assert!(!default.has_tokens() && default.cors_layer().is_none());
+        let help = Cli::try_parse_from(["spectravol", "serve", "--help"])
+            .unwrap_err()
+            .to_string();
+        for (flag, env) in [
+            ("--token ", "SPECTRAVOL_TOKEN"),
+            ("--token-file", "SPECTRAVOL_TOKEN_FILE"),
+            ("--token-for-renders", "SPECTRAVOL_TOKEN_FOR_RENDERS"),
+            ("--allowed-hosts", "SPECTRAVOL_ALLOWED_HOSTS"),
+            ("--cors-origins", "SPECTRAVOL_CORS_ORIGINS"),
+        ] {
+            let at = help.find(flag).unwrap_or_else(|| panic!("{flag} missing from --help"));
+            let entry = &help[at..];
+            let entry = &entry[..entry.find("\n\n").unwrap_or(entry.len())];
+            assert!(entry.contains(&format!("[env: {env}")), "{entry}");
+        }
     }
 
     #[test]

@@ -11,7 +11,7 @@ use spectravol_server::service::datasets::DatasetStore;
 use spectravol_server::service::job::Progress;
 use spectravol_server::service::materials::OpticsLibrary;
 use spectravol_server::service::store_dir::StoreDir;
-use spectravol_server::{app, AppState};
+use spectravol_server::AppState;
 use std::io::{IsTerminal, Write};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -51,11 +51,12 @@ fn build_state(limits: &LimitArgs, data_dir: Option<DataDir>, store_dir: Option<
     let store = Arc::new(match store_dir {
         Some(dir) => {
             let root = dir.root().display().to_string();
-            let store = DatasetStore::with_store_dir(limits.memory_budget_bytes, dir);
+            let store =
+                DatasetStore::with_store_dir(limits.memory_budget_bytes, dir).with_max_uploads(limits.max_datasets);
             tracing::info!(dir = %root, datasets = store.stats().datasets, "store directory indexed");
             store
         }
-        None => DatasetStore::new(limits.memory_budget_bytes),
+        None => DatasetStore::new(limits.memory_budget_bytes).with_max_uploads(limits.max_datasets),
     });
     let n = register_builtins(&store, builtin_datasets());
     if let Some(dir) = data_dir {
@@ -91,6 +92,13 @@ fn serve(args: ServeArgs) -> Result<(), String> {
         None => None,
     };
     let connections = args.connections.to_limits()?;
+    let access = args.access.to_policy()?;
+    if !access.has_tokens() && !args.addr.ip().is_loopback() {
+        tracing::warn!(
+            addr = %args.addr,
+            "listening beyond loopback without --token: anyone who reaches the port can upload and delete datasets"
+        );
+    }
     let served_by = args.served_by.clone().unwrap_or_else(host_name);
     let state = build_state(&args.limits, data_dir, store_dir)?.with_served_by(&served_by)?;
     let info = state.worker.info();
@@ -128,7 +136,8 @@ fn serve(args: ServeArgs) -> Result<(), String> {
             idle_timeout_s = connections.idle_timeout.as_secs_f64(),
             "listening"
         );
-        spectravol_server::serve::serve(listener, app(state), connections, shutdown_signal())
+        let router = spectravol_server::api::routes::app_with_access(state, access);
+        spectravol_server::serve::serve(listener, router, connections, shutdown_signal())
             .await
             .map_err(|e| format!("server error: {e}"))?;
         tracing::info!("shut down");
@@ -170,7 +179,7 @@ async fn shutdown_signal() {
 fn render(args: RenderArgs) -> Result<(), String> {
     let scene = std::fs::read(&args.scene).map_err(|e| format!("{}: {e}", args.scene.display()))?;
     let state = build_state(&args.limits, None, None)?;
-    // Only for the progress line; the real parse (with field-named errors) happens in render_scene_blocking.
+    // Only for the progress line; the real parse (with field-named errors) happens in render_scene.
     let size = serde_json::from_slice::<serde_json::Value>(&scene).unwrap_or_default();
     let (w, h) = (
         size["width"].as_u64().unwrap_or(0),
@@ -211,7 +220,7 @@ fn render(args: RenderArgs) -> Result<(), String> {
             }
         })
     };
-    let result = state.render_scene_with_progress(&scene, &progress);
+    let result = spectravol_server::api::scene_file::render_scene(&state, &scene, &progress);
     done.store(true, Ordering::Relaxed);
     let _ = ticker.join();
     let (out, png) = result.map_err(|e| format!("{}: {}", args.scene.display(), e.to_json()))?;

@@ -1,5 +1,6 @@
 //! The HTTP layer: routes, request types, the error type, extractors, the OpenAPI document, frame encoding (PNG, JPEG, WebP).
 
+pub mod access;
 pub mod encode;
 pub mod error;
 pub mod extract;
@@ -9,10 +10,13 @@ pub mod png;
 pub mod presets;
 pub mod request_id;
 pub mod routes;
+pub mod scene_file;
 pub mod static_files;
 pub mod text;
 pub mod types;
 
+#[cfg(test)]
+mod abuse_tests;
 #[cfg(test)]
 mod limits_tests;
 #[cfg(test)]

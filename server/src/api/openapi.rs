@@ -182,9 +182,11 @@ pub fn document() -> Value {
         "200": frame_response,
         "304": { "description": "If-None-Match named this frame's ETag: not rendered, no body", "headers": validators },
         "400": error_response("malformed request"),
+        "401": error_response("with --token-for-renders: no bearer token (token_required) or another one (invalid_token)"),
+        "403": error_response("host_not_allowed: the Host is not localhost, an IP address or one of --allowed-hosts; cross_site_request: another site's page (Sec-Fetch-Site: cross-site) whose origin is not in --cors-origins"),
         "404": error_response("unknown dataset"),
         "413": error_response("body too large"),
-        "422": error_response("invalid field (see error.field)"),
+        "422": error_response("invalid field (see error.field); render_too_expensive: the estimated cost (width x height x steps across the volume x bands, 1 in rgba, x (1 + max_reflections) and x 10 for dispersion_tolerance 0 in spectral_refractive) is over --max-render-cost (default 10^12 band-samples), naming the field that drives it most (width, height, step, bands, max_reflections or dispersion_tolerance)"),
         "500": error_response("internal error (code internal or render_failed)"),
         "503": error_response("queue full or overloaded (Retry-After)"),
         "504": error_response("render timed out")
@@ -205,11 +207,11 @@ pub fn document() -> Value {
             "/health/live": { "get": { "operationId": "healthLive", "description": "Liveness: the process answers HTTP. Never shed.", "responses": {
                 "200": { "description": "alive", "content": { "application/json": { "schema": { "type": "object", "properties": { "status": { "type": "string", "enum": ["live"] } } } } } }
             } } },
-            "/health/ready": { "get": { "operationId": "healthReady", "description": "Readiness: renders can be served. 503 while the render worker has stopped (`worker_stopped`) or the GPU renderer is lost and not yet rebuilt (`gpu_unavailable`; the idle worker retries every 5 s). Never shed.", "responses": {
+            "/health/ready": { "get": { "operationId": "healthReady", "description": "Readiness: renders can be served. 503 while the render worker has stopped (`worker_stopped`), the GPU renderer is lost and not yet rebuilt (`gpu_unavailable`; the idle worker retries every 5 s) or the store directory (--store-dir) is missing or cannot be written (`store_unavailable`). Never shed.", "responses": {
                 "200": { "description": "ready", "content": { "application/json": { "schema": { "type": "object", "properties": { "status": { "type": "string", "enum": ["ready"] } } } } } },
-                "503": error_response("not ready: `worker_stopped` or `gpu_unavailable` (Retry-After)")
+                "503": error_response("not ready: `worker_stopped`, `gpu_unavailable` or `store_unavailable` (Retry-After)")
             } } },
-            "/metrics": { "get": { "operationId": "metrics", "description": "Prometheus / OpenMetrics text: `spectravol_http_requests_total` by route pattern, method and status; `spectravol_render_seconds` (histogram) by mode and renderer; `spectravol_render_queue_wait_seconds` (histogram), `spectravol_render_queue_depth` and `_capacity`; `spectravol_datasets`, `spectravol_datasets_resident`, `spectravol_resident_bytes`, `spectravol_memory_budget_bytes`; `spectravol_renders_cancelled_total` (nobody waited any more), `spectravol_gpu_device_losses_total`; `spectravol_ready`. Never shed.", "responses": {
+            "/metrics": { "get": { "operationId": "metrics", "description": "Prometheus / OpenMetrics text: `spectravol_http_requests_total` by route pattern, method and status; `spectravol_render_seconds` (histogram) by mode and renderer; `spectravol_render_queue_wait_seconds` (histogram), `spectravol_render_queue_depth` and `_capacity`; `spectravol_datasets`, `spectravol_datasets_resident`, `spectravol_resident_bytes`, `spectravol_pinned_bytes` (uploads without another copy, never evicted), `spectravol_reserved_bytes` (held for uploads in progress), `spectravol_memory_budget_bytes`; `spectravol_renders_cancelled_total` (nobody waited any more), `spectravol_gpu_device_losses_total`; `spectravol_ready`. Never shed.", "responses": {
                 "200": { "description": "the metrics", "content": { "application/openmetrics-text": { "schema": { "type": "string" } } } }
             } } },
             "/api/v1/openapi.json": { "get": { "operationId": "openapi", "responses": {
@@ -222,7 +224,8 @@ pub fn document() -> Value {
                 } },
                 "post": {
                     "operationId": "uploadDataset",
-                    "description": "With --store-dir the dataset is written there before the 201 and gets an unguessable id (ds- and 32 hex digits); without it ids are ds-1, ds-2, ... and the dataset lives in memory only. With format=raw (the default): raw voxels (x fastest) as the body, exactly dims x dtype size bytes; i16 is stored as u16 offset by 32768 (value range [-32768, 32767]); f32 is scaled to u16 between its min and max (NaN/inf rejected). With format=nrrd (attached header, raw or gzip encoding) or format=nifti (NIfTI-1 .nii or .nii.gz, scl_slope/scl_inter applied): the whole file as the body, at most the upload limit; with format=dicom one DICOM file (a slice or multi-frame; uncompressed transfer syntaxes only, compressed ones are 422 unsupported_file) or an uncompressed tar archive of a series' slice files, sorted by ImagePositionPatient along the slice normal (else InstanceNumber), RescaleSlope/RescaleIntercept applied (units HU for CT); dims, dtype, spacing and endian come from the file headers and must not be given. Data other than unscaled u8/u16/i16 is scaled to u16 between its min and max in data units. NRRD (anatomical space), NIfTI (sform/qform) and DICOM orientation is applied as the nearest axis swaps and flips into RAS+ (+x patient right, +y anterior, +z superior; oblique data approximated, see the dataset's orientation); files without it stay in file order.",
+                    "security": [{}, { "bearer": [] }],
+                    "description": "With --store-dir the dataset is written there before the 201 and gets an unguessable id (ds- and 32 hex digits); without it ids are ds-1, ds-2, ... and the dataset lives in memory only, pinned: it is never evicted while listed, and an upload the memory budget cannot hold next to the pinned ones and room for the largest built-in is refused (507 memory_budget_full). With format=raw (the default): raw voxels (x fastest) as the body, exactly dims x dtype size bytes; i16 is stored as u16 offset by 32768 (value range [-32768, 32767]); f32 is scaled to u16 between its min and max (NaN/inf rejected). With format=nrrd (attached header, raw or gzip encoding) or format=nifti (NIfTI-1 .nii or .nii.gz, scl_slope/scl_inter applied): the whole file as the body, at most the upload limit; with format=dicom one DICOM file (a slice or multi-frame; uncompressed transfer syntaxes only, compressed ones are 422 unsupported_file) or an uncompressed tar archive of a series' slice files, sorted by ImagePositionPatient along the slice normal (else InstanceNumber), RescaleSlope/RescaleIntercept applied (units HU for CT); dims, dtype, spacing and endian come from the file headers and must not be given. Data other than unscaled u8/u16/i16 is scaled to u16 between its min and max in data units. NRRD (anatomical space), NIfTI (sform/qform) and DICOM orientation is applied as the nearest axis swaps and flips into RAS+ (+x patient right, +y anterior, +z superior; oblique data approximated, see the dataset's orientation); files without it stay in file order.",
                     "parameters": [
                         query_param("name", json!({ "type": "string", "minLength": 1, "maxLength": 128 }), true, &format!("display name, 1..=128 characters{hidden}")),
                         query_param("format", json!({ "type": "string", "enum": ["raw", "nrrd", "nifti", "dicom"], "default": "raw" }), false, "body format"),
@@ -236,9 +239,13 @@ pub fn document() -> Value {
                     "responses": {
                         "201": { "description": "created", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Dataset" } } } },
                         "400": error_response("raw body length does not match dims x dtype"),
+                        "401": error_response("the server has --token: no bearer token (token_required) or another one (invalid_token)"),
+                        "403": error_response("host_not_allowed: the Host is not localhost, an IP address or one of --allowed-hosts; cross_site_request: another site's page whose origin is not in --cors-origins"),
+                        "415": error_response("Content-Type is not application/octet-stream (unsupported_media_type)"),
                         "413": error_response("larger than the upload limit or memory budget, or file dims over the limits"),
                         "422": error_response("invalid parameter, non-finite voxel, or an invalid or unsupported file (code invalid_file or unsupported_file, field body; the message names the header field, e.g. an NRRD byte skip past the limit)"),
                         "500": error_response("internal error, or store_write_failed: the dataset could not be written to --store-dir (nothing was stored)"),
+                        "507": error_response("memory_budget_full: the memory budget (--memory-budget-mib) cannot hold this upload next to the uploads kept in memory (without --store-dir they are never evicted), the uploads in progress (a raw upload reserves its size before its body is read) and room for the largest built-in; too_many_datasets: --max-datasets uploads are held (uploads in progress included)"),
                         "503": error_response("too many uploads at once (--max-upload-concurrency; overloaded, Retry-After)"),
                         "504": error_response("the upload did not finish within the upload timeout; nothing was stored")
                     }
@@ -250,9 +257,10 @@ pub fn document() -> Value {
                     "200": { "description": "the dataset", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Dataset" } } } },
                     "404": error_response("unknown dataset")
                 } },
-                "delete": { "operationId": "deleteDataset", "responses": {
+                "delete": { "operationId": "deleteDataset", "security": [{}, { "bearer": [] }], "responses": {
                     "204": { "description": "deleted" },
-                    "403": error_response("built-in datasets cannot be deleted"),
+                    "401": error_response("the server has --token: no bearer token (token_required) or another one (invalid_token)"),
+                    "403": error_response("built-in datasets cannot be deleted (builtin_dataset), or host_not_allowed, cross_site_request (as for uploads)"),
                     "404": error_response("unknown dataset")
                 } }
             },
@@ -289,7 +297,9 @@ pub fn document() -> Value {
                 }
             }
         },
-        "components": { "schemas": {
+        "components": {
+          "securitySchemes": { "bearer": { "type": "http", "scheme": "bearer", "description": "--token / SPECTRAVOL_TOKEN / --token-file: required for uploads and deletions when the server has tokens, and for renders with --token-for-renders" } },
+          "schemas": {
             "Error": { "type": "object", "required": ["error"], "properties": { "error": {
                 "type": "object", "required": ["code", "message", "field"],
                 "properties": { "code": { "type": "string" }, "message": { "type": "string" }, "field": { "type": "string", "nullable": true } } } } },
@@ -442,7 +452,7 @@ pub fn document() -> Value {
                 "orientation": { "type": "string", "description": "datasets read from volume files: `RAS` (x, y, z run towards patient right, anterior, superior), `RAS (oblique, up to N° approximated)` or `file order` (no usable orientation in the file)" } } },
             "Health": { "type": "object", "properties": {
                 "status": { "type": "string", "enum": ["ok", "degraded"], "description": "degraded: renders cannot be served now; `problems` says why (as /health/ready's 503)" },
-                "problems": { "type": "array", "items": { "type": "string", "enum": ["worker_stopped", "gpu_unavailable"] } },
+                "problems": { "type": "array", "items": { "type": "string", "enum": ["worker_stopped", "gpu_unavailable", "store_unavailable"] } },
                 "adapter": { "type": "string" }, "backend": { "type": "string" },
                 "adapter_kind": { "type": "string", "enum": ["hardware", "software", "cpu", "none"],
                     "description": "software: a software GPU adapter (lavapipe) that runs on the CPU's cores" },
@@ -452,7 +462,8 @@ pub fn document() -> Value {
                 "auto_renderer": { "type": "string", "enum": ["gpu", "cpu", "none"],
                     "description": "what `renderer: auto` serves from: the GPU on a hardware adapter, the CPU renderer where the only adapter is a software one (it is faster there) or there is none" },
                 "datasets_resident": { "type": "integer" },
-                "datasets": { "type": "object", "properties": { "datasets": { "type": "integer" }, "resident": { "type": "integer" }, "resident_bytes": { "type": "integer" }, "budget_bytes": { "type": "integer" } } },
+                "datasets": { "type": "object", "properties": { "datasets": { "type": "integer" }, "resident": { "type": "integer" }, "resident_bytes": { "type": "integer" }, "pinned_bytes": { "type": "integer" }, "reserved_bytes": { "type": "integer" }, "used_bytes": { "type": "integer" }, "budget_bytes": { "type": "integer" }, "uploads": { "type": "integer" }, "max_uploads": { "type": "integer", "description": "--max-datasets" } } },
+                "memory": { "type": "object", "description": "the host memory budget (--memory-budget-mib) of resident voxels: used_bytes is resident voxels (pinned uploads included) plus reservations of uploads in progress", "properties": { "budget_bytes": { "type": "integer" }, "used_bytes": { "type": "integer" }, "used_fraction": { "type": "number" }, "pinned_bytes": { "type": "integer", "description": "uploads kept in memory only (no --store-dir), never evicted" }, "reserved_bytes": { "type": "integer", "description": "held for uploads in progress" } } },
                 "gpu_memory_used_bytes": { "type": "integer", "nullable": true },
                 "frame_cache": { "type": "object", "description": "encoded frames kept for identical requests (--frame-cache-bytes)", "properties": {
                     "entries": { "type": "integer" }, "bytes": { "type": "integer" }, "budget_bytes": { "type": "integer" },

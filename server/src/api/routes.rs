@@ -11,7 +11,7 @@ use crate::api::types::{
 };
 use crate::formats::{self, Format, FormatError, ReadLimits};
 use crate::service::datasets::{
-    decode_raw, DatasetMeta, DatasetStore, DecodeError, Endian, NewDataset, SourceDtype, StoreError,
+    decode_raw, DatasetMeta, DatasetStore, DecodeError, Endian, NewDataset, Reservation, SourceDtype, StoreError,
 };
 use crate::service::frame_cache::{CachedFrame, FrameKey};
 use crate::service::job::RenderJob;
@@ -35,6 +35,7 @@ use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::trace::TraceLayer;
 
+use crate::api::access::AccessPolicy;
 use crate::api::request_id::RequestId;
 
 /// Every API (method, path) the router serves; the OpenAPI document must list exactly these (tested). The web
@@ -56,9 +57,17 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("post", "/api/v1/datasets/{id}/render"),
 ];
 
-/// The whole service as a router, ready for [`crate::serve::serve`] or `tower::ServiceExt::oneshot`.
+/// The whole service as a router with the default access rules ([`AccessPolicy::default`]: no tokens, the
+/// default `Host` allowlist, no CORS), ready for [`crate::serve::serve`] or `tower::ServiceExt::oneshot`.
 pub fn app(state: AppState) -> Router {
+    app_with_access(state, AccessPolicy::default())
+}
+
+/// The whole service under `access` (`--token`, `--allowed-hosts`, `--cors-origins`, ...).
+pub fn app_with_access(state: AppState, access: AccessPolicy) -> Router {
     let limits = state.limits.clone();
+    let cors = access.cors_layer();
+    let access = Arc::new(access);
     // Backstop only: renders answer their own 504 at `request_timeout`; this catches anything else that hangs.
     let json_timeout = limits.request_timeout + Duration::from_secs(2);
     let timeout = |after: Duration| {
@@ -111,13 +120,21 @@ pub fn app(state: AppState) -> Router {
         .layer(timeout(limits.upload_timeout))
         .layer(shed(limits.max_upload_concurrency));
 
-    health_routes
+    let routes = health_routes
         .merge(upload_routes)
         .merge(general_routes)
         // A panic anywhere below becomes this request's 500 in the API's error format; the connection and the
         // server carry on.
         .layer(CatchPanicLayer::custom(panic_response))
         .layer(middleware::map_response(json_error_bodies))
+        // Host allowlist, cross-site refusal and tokens, before any limit or handler (refusals are counted below).
+        .layer(middleware::from_fn_with_state(access, crate::api::access::enforce));
+    // CORS outside the access checks: preflights are answered here, and refusals carry the CORS headers too.
+    let routes = match cors {
+        Some(cors) => routes.layer(cors),
+        None => routes,
+    };
+    routes
         .layer(middleware::from_fn_with_state(
             state.clone(),
             crate::api::metrics::count_requests,
@@ -220,7 +237,7 @@ async fn health_live() -> Json<serde_json::Value> {
 /// Readiness: 200 while renders can be served; 503 (`worker_stopped`, `gpu_unavailable`) while not, so a load
 /// balancer sends requests elsewhere.
 async fn health_ready(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
-    match state.worker.info().unreadiness().first() {
+    match state.unreadiness().first() {
         None => Ok(Json(json!({ "status": "ready" }))),
         Some(why) => Err(ApiError::service_unavailable(why.code(), why.message(), 5)),
     }
@@ -229,7 +246,7 @@ async fn health_ready(State(state): State<AppState>) -> Result<Json<serde_json::
 async fn health(State(state): State<AppState>) -> Json<serde_json::Value> {
     let info = state.worker.info();
     let stats = state.store.stats();
-    let problems: Vec<&str> = info.unreadiness().iter().map(|u| u.code()).collect();
+    let problems: Vec<&str> = state.unreadiness().iter().map(|u| u.code()).collect();
     Json(json!({
         "status": if problems.is_empty() { "ok" } else { "degraded" },
         "problems": problems,
@@ -242,6 +259,13 @@ async fn health(State(state): State<AppState>) -> Json<serde_json::Value> {
         "gpu_available": info.available.gpu,
         "datasets_resident": stats.resident,
         "datasets": stats,
+        "memory": {
+            "budget_bytes": stats.budget_bytes,
+            "used_bytes": stats.used_bytes,
+            "used_fraction": if stats.budget_bytes > 0 { stats.used_bytes as f64 / stats.budget_bytes as f64 } else { 0.0 },
+            "pinned_bytes": stats.pinned_bytes,
+            "reserved_bytes": stats.reserved_bytes,
+        },
         "gpu_memory_used_bytes": info.gpu_memory_used(),
         "frame_cache": state.frames.stats(),
         "queue": { "depth": info.queue_depth, "pending": info.pending() },
@@ -336,6 +360,19 @@ async fn upload_dataset(
     body: Body,
 ) -> Result<Response, ApiError> {
     let limits = &state.limits;
+    // A non-simple content type: another site's form cannot send it without a CORS preflight.
+    let octet_stream = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .is_some_and(|t| t.trim().eq_ignore_ascii_case("application/octet-stream"));
+    if !octet_stream {
+        return Err(ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_media_type",
+            "uploads take `Content-Type: application/octet-stream` (raw voxels or a whole NRRD, NIfTI or DICOM file)",
+        ));
+    }
     let mut q = QueryParams::parse(query.as_deref())?;
     let name = q.require_str("name")?;
     if name.trim().is_empty() || name.chars().count() > 128 || has_hidden_characters(&name) {
@@ -399,6 +436,9 @@ async fn upload_dataset(
             "the dataset needs {stored} bytes, more than the memory budget of {budget} bytes"
         )));
     }
+    // Held against the budget (and --max-datasets) before the body is read, so that uploads that each fit but not
+    // together are refused as they start; given back if this one fails.
+    let reservation = state.store.reserve(stored).map_err(store_error)?;
     let declared = headers
         .get(header::CONTENT_LENGTH)
         .and_then(|v| v.to_str().ok())
@@ -456,7 +496,7 @@ async fn upload_dataset(
             default_camera: None,
             orientation: None,
         };
-        insert_upload(&store, new, &ticket)
+        insert_upload(&store, new, Some(reservation), &ticket)
     })
     .await
     .map_err(|e| ApiError::internal(format!("upload task failed: {e}")))??;
@@ -465,29 +505,43 @@ async fn upload_dataset(
 }
 
 /// Inserts an upload's dataset if its request is still waiting for it (see [`UploadCommit`]).
-fn insert_upload(store: &DatasetStore, new: NewDataset, ticket: &CommitTicket) -> Result<Arc<DatasetMeta>, ApiError> {
+fn insert_upload(
+    store: &DatasetStore,
+    new: NewDataset,
+    reservation: Option<Reservation>,
+    ticket: &CommitTicket,
+) -> Result<Arc<DatasetMeta>, ApiError> {
     #[cfg(test)]
     let _gate = upload_gate::enter(&new.name);
-    match store.insert_if(new, |id| ticket.claim(id)) {
+    match store.insert_reserved(new, reservation, |id| ticket.claim(id)) {
         Ok(Some(meta)) => Ok(meta),
         // Nobody reads this: the request has already been answered.
         Ok(None) => Err(ApiError::internal(
             "the upload's request ended before its dataset was stored",
         )),
-        Err(e @ StoreError::OverBudget { .. }) => Err(ApiError::payload_too_large(e.to_string())),
-        Err(e @ StoreError::Storage(_)) => {
+        Err(e) => Err(store_error(e)),
+    }
+}
+
+/// What an upload's client sees of a store error.
+fn store_error(e: StoreError) -> ApiError {
+    match e {
+        e @ StoreError::OverBudget { .. } => ApiError::payload_too_large(e.to_string()),
+        e @ StoreError::BudgetFull { .. } => {
+            ApiError::new(StatusCode::INSUFFICIENT_STORAGE, "memory_budget_full", e.to_string())
+        }
+        e @ StoreError::TooManyDatasets { .. } => {
+            ApiError::new(StatusCode::INSUFFICIENT_STORAGE, "too_many_datasets", e.to_string())
+        }
+        e @ StoreError::Storage(_) => {
             tracing::error!("upload not stored: {e}");
-            Err(ApiError::new(
+            ApiError::new(
                 StatusCode::INTERNAL_SERVER_ERROR,
                 "store_write_failed",
                 "the dataset could not be written to the store directory",
-            ))
+            )
         }
-        Err(other) => Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "invalid_dataset",
-            other.to_string(),
-        )),
+        other => ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_dataset", other.to_string()),
     }
 }
 
@@ -627,6 +681,8 @@ async fn upload_file(
     if let Some(n) = declared.filter(|n| *n > max) {
         return Err(too_big(n));
     }
+    // A place under --max-datasets now; the voxels' bytes are checked once the file is read.
+    let reservation = state.store.reserve(0).map_err(store_error)?;
     let mut buf: Vec<u8> = Vec::with_capacity(declared.unwrap_or(0).min(16 << 20) as usize);
     let mut body = body;
     while let Some(frame) = body.frame().await {
@@ -653,7 +709,7 @@ async fn upload_file(
         let file = formats::read(format, buf, None, &read_limits).map_err(format_error)?;
         let mut new = file.into_dataset(name);
         new.units = units.or(new.units);
-        insert_upload(&store, new, &ticket)
+        insert_upload(&store, new, Some(reservation), &ticket)
     })
     .await
     .map_err(|e| ApiError::internal(format!("upload task failed: {e}")))??;
@@ -1037,7 +1093,7 @@ mod tests {
         let store = Arc::new(DatasetStore::new(1 << 20));
         // Inserted, then the request ended without its answer: removed again.
         let commit = UploadCommit::new(store.clone());
-        let meta = insert_upload(&store, sphere(4), &commit.ticket()).unwrap();
+        let meta = insert_upload(&store, sphere(4), None, &commit.ticket()).unwrap();
         assert!(store.meta(&meta.id).is_some());
         drop(commit);
         assert!(store.meta(&meta.id).is_none());
@@ -1045,11 +1101,11 @@ mod tests {
         let commit = UploadCommit::new(store.clone());
         let ticket = commit.ticket();
         drop(commit);
-        assert!(insert_upload(&store, sphere(4), &ticket).is_err());
+        assert!(insert_upload(&store, sphere(4), None, &ticket).is_err());
         assert!(store.list().is_empty());
         // Answered: the dataset stays.
         let commit = UploadCommit::new(store.clone());
-        let meta = insert_upload(&store, sphere(4), &commit.ticket()).unwrap();
+        let meta = insert_upload(&store, sphere(4), None, &commit.ticket()).unwrap();
         commit.answered();
         assert!(store.meta(&meta.id).is_some());
     }

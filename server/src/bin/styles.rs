@@ -40,7 +40,13 @@ const PANELS: [(&str, RenderStyle, bool); 4] = [
     ("mixed (isosurfaces in the volume)", RenderStyle::Mixed, false),
 ];
 
-fn scene(volume: &Arc<Volume>, mode: RenderMode, style: RenderStyle, shadows: bool, grid: &Arc<WavelengthGrid>) -> Res<Scene> {
+fn scene(
+    volume: &Arc<Volume>,
+    mode: RenderMode,
+    style: RenderStyle,
+    shadows: bool,
+    grid: &Arc<WavelengthGrid>,
+) -> Res<Scene> {
     let preset = Builtin::Head;
     let mut b = SceneBuilder::new(volume.clone(), preset.camera(volume), SIZE, SIZE);
     b.background = Arc::new(BackgroundImage::from_pattern(preset.background()));
@@ -100,7 +106,10 @@ fn main() -> Res<()> {
          \"x volume\" is the frame time over the volume style's in the same mode on the same backend; CIEDE2000 \
          compares the GPU frame with the CPU's.\n"
     )?;
-    writeln!(md, "| mode | style | GPU ms | x volume | CPU ms | x volume | GPU vs CPU mean / max |")?;
+    writeln!(
+        md,
+        "| mode | style | GPU ms | x volume | CPU ms | x volume | GPU vs CPU mean / max |"
+    )?;
     writeln!(md, "| --- | --- | ---: | ---: | ---: | ---: | --- |")?;
     let mut rows: Vec<Vec<RgbImage>> = Vec::new();
     for (mode, mode_name) in [(RenderMode::Rgba, "RGBA"), (RenderMode::Spectral, "spectral, 31 bands")] {
