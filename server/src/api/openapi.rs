@@ -439,6 +439,8 @@ pub fn document() -> Value {
                 "default_materials": { "$ref": "#/components/schemas/Materials" },
                 "default_background": { "$ref": "#/components/schemas/Background" },
                 "default_camera": { "$ref": "#/components/schemas/Camera" },
+                "default_isosurfaces": { "type": "array", "items": { "$ref": "#/components/schemas/Isosurface" },
+                    "description": "what the isosurface and mixed styles show when a request gives no isosurfaces: a built-in's own; for other datasets one opaque surface where the transfer function first turns visible, in its colour there (this list is the dataset's default transfer function's; a request with its own transfer_function gets that one's), else at the middle of data_range" },
                 "orientation": { "type": "string", "description": "datasets read from volume files: `RAS` (x, y, z run towards patient right, anterior, superior), `RAS (oblique, up to N° approximated)` or `file order` (no usable orientation in the file)" } } },
             "Health": { "type": "object", "properties": {
                 "status": { "type": "string", "enum": ["ok", "degraded"], "description": "degraded: renders cannot be served now; `problems` says why (as /health/ready's 503)" },

@@ -6,15 +6,16 @@ use crate::api::extract::{render_request_for_dataset, JsonBody, QueryParams, Val
 use crate::api::openapi;
 use crate::api::text::has_hidden_characters;
 use crate::api::types::{
-    Background, CameraSpec, FrameEncoding, KmSampling, LookAtCamera, OrbitCamera, RenderMode, RenderRequest,
-    RenderSettings, RenderStyle, DEFAULT_BANDS, DEFAULT_DISPERSION_TOLERANCE, DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
+    Background, CameraSpec, FrameEncoding, IsosurfaceSpec, KmSampling, LookAtCamera, OrbitCamera, RenderMode,
+    RenderRequest, RenderSettings, RenderStyle, DEFAULT_BANDS, DEFAULT_DISPERSION_TOLERANCE, DEFAULT_MAX_REFLECTIONS,
+    DEFAULT_STEP,
 };
 use crate::formats::{self, Format, FormatError, ReadLimits};
 use crate::service::datasets::{
     decode_raw, DatasetMeta, DatasetStore, DecodeError, Endian, NewDataset, SourceDtype, StoreError,
 };
 use crate::service::frame_cache::{CachedFrame, FrameKey};
-use crate::service::job::RenderJob;
+use crate::service::job::{default_isosurfaces, fallback_transfer_function, RenderJob};
 use crate::service::state::AppState;
 use crate::service::worker::RenderOutput;
 use axum::body::Body;
@@ -277,6 +278,25 @@ struct DatasetView<'a> {
     #[serde(flatten)]
     meta: &'a DatasetMeta,
     resident: bool,
+    /// The isosurfaces the surface styles show when a request names none and gives no transfer function (a
+    /// built-in's own; other datasets' one where their default transfer function turns visible), so that a client
+    /// can show what it will get.
+    default_isosurfaces: Vec<IsosurfaceSpec>,
+}
+
+impl<'a> DatasetView<'a> {
+    fn new(meta: &'a DatasetMeta, resident: bool) -> Self {
+        let tf = meta
+            .default_transfer_function
+            .clone()
+            .unwrap_or_else(|| fallback_transfer_function(meta))
+            .sorted();
+        DatasetView {
+            meta,
+            resident,
+            default_isosurfaces: default_isosurfaces(meta, &tf),
+        }
+    }
 }
 
 async fn list_datasets(State(state): State<AppState>) -> Json<serde_json::Value> {
@@ -304,10 +324,7 @@ fn dataset_not_found(id: &str) -> ApiError {
 
 async fn get_dataset(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
     let meta = state.store.meta(&id).ok_or_else(|| dataset_not_found(&id))?;
-    let view = DatasetView {
-        meta: &meta,
-        resident: state.store.is_resident(&id),
-    };
+    let view = DatasetView::new(&meta, state.store.is_resident(&id));
     Ok(Json(view).into_response())
 }
 
@@ -674,7 +691,7 @@ pub fn format_error(e: FormatError) -> ApiError {
 
 fn created(meta: &DatasetMeta) -> Result<Response, ApiError> {
     tracing::info!(dataset = %meta.id, name = %meta.name, dims = ?meta.dims, "uploaded dataset");
-    let mut resp = (StatusCode::CREATED, Json(DatasetView { meta, resident: true })).into_response();
+    let mut resp = (StatusCode::CREATED, Json(DatasetView::new(meta, true))).into_response();
     if let Ok(loc) = HeaderValue::from_str(&format!("/api/v1/datasets/{}", meta.id)) {
         resp.headers_mut().insert(header::LOCATION, loc);
     }

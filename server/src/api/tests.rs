@@ -78,6 +78,59 @@ fn dataset_count(v: &Value) -> usize {
     v["datasets"].as_array().map_or(0, |a| a.len())
 }
 
+/// `GET /api/v1/datasets/{id}` lists the isosurfaces the surface styles show without `isosurfaces`: a built-in's
+/// own, an upload's where its default transfer function turns visible.
+#[tokio::test]
+async fn datasets_list_their_default_isosurfaces() {
+    let app = app(test_state());
+    let v = get(&app, "/api/v1/datasets/cube").await.json();
+    let isos = v["default_isosurfaces"].as_array().expect("default_isosurfaces");
+    assert_eq!(isos.len(), 1, "{v}");
+    // The built-in cube's: half way up its value range, blue, opaque.
+    assert_eq!(isos[0]["value"], json!(127.5));
+    let rgb: Vec<f64> = isos[0]["rgb"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_f64().unwrap())
+        .collect();
+    for (c, want) in rgb.iter().zip([0.2, 0.35, 0.9]) {
+        assert!((c - want).abs() < 1e-6, "{rgb:?}");
+    }
+    assert_eq!(isos[0]["alpha"], json!(1.0));
+    assert!(isos[0].get("material").is_none(), "{}", isos[0]);
+    // They are the surfaces a request without `isosurfaces` gets.
+    let r = post_json(
+        &app,
+        "/api/v1/render",
+        json!({"dataset": "cube", "width": 8, "height": 8, "style": "isosurface"}).to_string(),
+    )
+    .await;
+    assert_eq!(r.status, StatusCode::OK, "{:?}", r.body);
+    let settings: RenderSettings = serde_json::from_str(r.headers["x-settings"].to_str().unwrap()).unwrap();
+    assert_eq!(settings.isosurfaces, Some(isos.len()));
+
+    // An upload: where its default transfer function first turns visible, in its colour there; the upload's answer
+    // lists them too.
+    let raw: Vec<u8> = (0..64u8).map(|i| i * 4).collect();
+    let up = upload(&app, "name=ramp&dims=4,4,4&dtype=u8", raw).await.json();
+    let id = up["id"].as_str().unwrap();
+    let v = get(&app, &format!("/api/v1/datasets/{id}")).await.json();
+    assert_eq!(v["default_isosurfaces"], up["default_isosurfaces"]);
+    let visible = v["default_transfer_function"]["points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["alpha"].as_f64().unwrap() > 0.0)
+        .cloned()
+        .expect("a visible point");
+    assert_eq!(
+        v["default_isosurfaces"],
+        json!([{"value": visible["value"], "rgb": visible["rgb"], "alpha": 1.0}]),
+        "{v}"
+    );
+}
+
 // ---------------------------------------------------------------------------------------------------------------
 
 #[tokio::test]
