@@ -94,9 +94,21 @@ export const PREVIEW_JPEG_QUALITY = 50;
  * The body of a render request: `width` x `height` pixels of `camera` in `mode` at `step` (and `bands` unless null);
  * the editor's `points` as the transfer function in every mode and, in the spectral modes, the material map they
  * make where some point has a library material (else the server derives every material from the transfer function);
- * `dispersion` (voxels, unless null) in the refractive mode; JPEG for a `preview`.
+ * `dispersion` (voxels, unless null) in the refractive mode; JPEG for a `preview`; and `surfaces`, the request's
+ * `style`, `isosurfaces` and `lighting` where they are not at their defaults (surfaces.js, `surfaceFields`).
  */
-export function renderBody({ width, height, camera, mode, step, bands = null, points, dispersion = null, preview = false }) {
+export function renderBody({
+  width,
+  height,
+  camera,
+  mode,
+  step,
+  bands = null,
+  points,
+  dispersion = null,
+  preview = false,
+  surfaces = null,
+}) {
   const body = { width, height, camera: cameraForRequest(camera), mode, step };
   if (bands !== null) body.bands = bands;
   if (preview) {
@@ -111,5 +123,8 @@ export function renderBody({ width, height, camera, mode, step, bands = null, po
     }
   }
   if (mode === "spectral_refractive" && dispersion !== null) body.dispersion_tolerance = dispersion;
+  if (surfaces) {
+    for (const key of ["style", "isosurfaces", "lighting"]) if (surfaces[key] !== undefined) body[key] = surfaces[key];
+  }
   return body;
 }

@@ -1,7 +1,8 @@
 // spectravol web client, the page's view and input: orbits a camera around a volume, edits its transfer function
 // and shows frames from POST /api/v1/datasets/{id}/render. The parts without DOM live in their own modules, each
 // unit-tested under Node (client-web/test/): camera maths (camera.js), when to ask for which frame (scheduler.js),
-// the API (api.js), preview sizes (preview.js), preset choices (presets.js) and the editor's model (tf-model.js).
+// the API (api.js), preview sizes (preview.js), preset choices (presets.js), the editor's model (tf-model.js) and the
+// style, isosurface and lighting controls' model (surfaces.js).
 
 import * as cam from "./camera.js";
 import * as api from "./api.js";
@@ -10,6 +11,8 @@ import { CostModel, planPreview, workUnits } from "./preview.js";
 import { choiceSpecs, keepChoice, tfChoices } from "./presets.js";
 import { editorDomain, fromSpecs } from "./tf-model.js";
 import { TfEditor } from "./tf-editor.js";
+import * as sf from "./surfaces.js";
+import { formatValue, hexToLinear, linearToHex } from "./tf-model.js";
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
@@ -46,11 +49,22 @@ const editor = new TfEditor(
   },
   (phase) => {
     state.tfEdited = true;
+    followIsoDefaults();
     if (phase === "moving") scheduler.motion();
     else if (phase === "done") scheduler.settle();
     else scheduler.restart();
   },
 );
+
+// The style, isosurface and lighting controls (surfaces.js): what the user chose, which the request sends as far as
+// the mode allows (the style select shows the effective style, e.g. volume with refraction).
+const surf = {
+  style: "volume",
+  isosurfaces: [], // shown in the controls: the dataset's defaults until edited
+  isoEdited: false, // edited since the dataset was loaded; until then they follow the defaults
+  selected: 0,
+  lighting: sf.defaultLighting(),
+};
 
 // Everything the browser test reads (window.spectravol): plain data, and getters JSON.stringify includes.
 const state = {
@@ -85,6 +99,17 @@ const state = {
   },
   get editor() {
     return { points: editor.points, selected: editor.selected, domain: editor.domain };
+  },
+  get surfaces() {
+    return {
+      style: surf.style,
+      effectiveStyle: sf.effectiveStyle(surf.style, $("mode").value),
+      isosurfaces: surf.isosurfaces,
+      isoEdited: surf.isoEdited,
+      selected: surf.selected,
+      defaults: isoDefaults(),
+      lighting: surf.lighting,
+    };
   },
 };
 window.spectravol = state;
@@ -134,6 +159,13 @@ function frameRequest(quality) {
     points: editor.points,
     dispersion: dispersionText === "" ? null : Number(dispersionText),
     preview: quality === PREVIEW,
+    surfaces: sf.surfaceFields({
+      style: surf.style,
+      mode,
+      isosurfaces: surf.isosurfaces,
+      defaults: isoDefaults(),
+      lighting: surf.lighting,
+    }),
   });
   return { dataset, body, width, height, step, key: key(bands) };
 }
@@ -349,7 +381,179 @@ canvas.addEventListener("keydown", (ev) => {
 function syncModeControls() {
   editor.setSpectral($("mode").value !== "rgba");
   $("dispersion").disabled = $("mode").value !== "spectral_refractive";
+  syncSurfaceControls();
 }
+
+// Style, isosurfaces and lighting. Each edit re-renders through the scheduler like the editor's: "moving" (a slider
+// or colour being dragged: previews), "done" (it ended: the full frame), "changed" (a discrete change: the full
+// frame, what is in flight aborted).
+
+function isoDefaults() {
+  return sf.defaultIsosurfaces(state.meta, editor.points);
+}
+
+/** Until the isosurfaces are edited they are the dataset's defaults, which for an upload follow the transfer
+ * function. */
+function followIsoDefaults() {
+  if (surf.isoEdited) return;
+  surf.isosurfaces = isoDefaults();
+  surf.selected = Math.min(surf.selected, surf.isosurfaces.length - 1);
+  syncSurfaceControls();
+}
+
+function surfaceEdit(phase) {
+  syncSurfaceControls();
+  if (phase === "moving") scheduler.motion();
+  else if (phase === "done") scheduler.settle();
+  else scheduler.restart();
+}
+
+function editIsosurfaces(isosurfaces, selected, phase) {
+  surf.isosurfaces = isosurfaces;
+  surf.selected = selected;
+  surf.isoEdited = true;
+  surfaceEdit(phase);
+}
+
+function editSelectedIsosurface(patch, phase) {
+  if (!surf.isosurfaces[surf.selected]) return;
+  editIsosurfaces(sf.updateIsosurface(surf.isosurfaces, surf.selected, patch), surf.selected, phase);
+}
+
+function setIfIdle(el, value) {
+  // The control being dragged or typed in keeps what it shows (a range input snaps, a number input reformats).
+  if (document.activeElement !== el || el.type === "color") el.value = value;
+}
+
+function fillSelect(select, options) {
+  if (select.options.length !== options.length || [...select.options].some((o, i) => o.value !== options[i][0] || o.textContent !== options[i][1])) {
+    select.replaceChildren(...options.map(([v, label]) => option(v, label)));
+  }
+}
+
+/** The controls show `surf`, the mode and the style allow what they do, and the editor marks the iso values. */
+function syncSurfaceControls() {
+  const mode = $("mode").value;
+  const allowed = sf.surfaceStylesAllowed(mode);
+  const style = sf.effectiveStyle(surf.style, mode);
+  const surfaces = sf.isSurfaceStyle(style);
+  $("style").value = style;
+  $("style").disabled = !allowed;
+  $("style-note").hidden = allowed;
+
+  const isos = surf.isosurfaces;
+  const iso = isos[surf.selected];
+  $("iso-editor").disabled = !surfaces;
+  fillSelect(
+    $("iso-pick"),
+    isos.map((s, i) => [String(i), sf.isosurfaceLabel(s, i, mode)]),
+  );
+  $("iso-pick").value = String(surf.selected);
+  $("iso-add").disabled = !surfaces || isos.length >= sf.MAX_ISOSURFACES;
+  $("iso-remove").disabled = !surfaces || isos.length <= 1;
+  if (iso) {
+    const [lo, hi] = sf.isoDomain(state.meta, isos);
+    const slider = $("iso-value");
+    slider.min = String(lo);
+    slider.max = String(hi);
+    setIfIdle(slider, String(iso.value));
+    setIfIdle($("iso-number"), String(Number(iso.value.toPrecision(6))));
+    $("iso-value-out").textContent = formatValue(iso.value);
+    setIfIdle($("iso-colour"), linearToHex(iso.rgb));
+    setIfIdle($("iso-alpha"), String(iso.alpha));
+    $("iso-alpha-out").textContent = iso.alpha.toFixed(2);
+    const options = [["", "none (the colour's)"], ...state.materialNames.map((n) => [n, n])];
+    if (iso.material && !options.some(([v]) => v === iso.material)) options.push([iso.material, iso.material]);
+    fillSelect($("iso-material"), options);
+    $("iso-material").value = iso.material ?? "";
+  }
+  $("iso-material").disabled = !surfaces || mode === "rgba";
+  editor.setMarkers(surfaces ? isos.map((s, i) => ({ value: s.value, rgb: s.rgb, selected: i === surf.selected })) : []);
+
+  const l = surf.lighting;
+  for (const key of ["ambient", "diffuse", "specular", "shininess"]) {
+    setIfIdle($(key), String(l[key]));
+    $(`${key}-out`).textContent = key === "shininess" ? String(l[key]) : l[key].toFixed(2);
+  }
+  $("shadows").checked = l.shadows && surfaces;
+  $("shadows").disabled = !surfaces;
+  $("light-dir").value = sf.lightPreset(l.light);
+  $("light-space").value = l.light.space;
+  setIfIdle($("light-az"), String(l.light.azimuth));
+  setIfIdle($("light-el"), String(l.light.elevation));
+  $("light-az-out").textContent = `${l.light.azimuth}°`;
+  $("light-el-out").textContent = `${l.light.elevation}°`;
+  for (const id of ["light-space", "light-az", "light-el"]) $(id).disabled = l.light.headlight;
+  setIfIdle($("light-colour"), linearToHex(l.light.rgb));
+}
+
+$("style").addEventListener("change", () => {
+  surf.style = $("style").value;
+  surfaceEdit("changed");
+});
+$("iso-pick").addEventListener("change", () => {
+  surf.selected = Number($("iso-pick").value) || 0;
+  syncSurfaceControls();
+});
+$("iso-add").addEventListener("click", () => {
+  const added = sf.addIsosurface(
+    surf.isosurfaces,
+    sf.newIsosurface(surf.isosurfaces, sf.isoDomain(state.meta, surf.isosurfaces), editor.points),
+  );
+  if (added.index >= 0) editIsosurfaces(added.isosurfaces, added.index, "changed");
+});
+$("iso-remove").addEventListener("click", () => {
+  const removed = sf.removeIsosurface(surf.isosurfaces, surf.selected);
+  if (removed.index >= 0) editIsosurfaces(removed.isosurfaces, removed.index, "changed");
+});
+for (const [event, phase] of [["input", "moving"], ["change", "done"]]) {
+  $("iso-value").addEventListener(event, () => editSelectedIsosurface({ value: Number($("iso-value").value) }, phase));
+  $("iso-colour").addEventListener(event, () => {
+    const rgb = hexToLinear($("iso-colour").value);
+    if (rgb) editSelectedIsosurface({ rgb }, phase);
+  });
+  $("iso-alpha").addEventListener(event, () => editSelectedIsosurface({ alpha: Number($("iso-alpha").value) }, phase));
+  for (const key of ["ambient", "diffuse", "specular", "shininess"]) {
+    $(key).addEventListener(event, () => {
+      surf.lighting = { ...surf.lighting, [key]: Number($(key).value) };
+      surfaceEdit(phase);
+    });
+  }
+  for (const [id, key] of [["light-az", "azimuth"], ["light-el", "elevation"]]) {
+    $(id).addEventListener(event, () => {
+      surf.lighting = { ...surf.lighting, light: { ...surf.lighting.light, headlight: false, [key]: Number($(id).value) } };
+      surfaceEdit(phase);
+    });
+  }
+  $("light-colour").addEventListener(event, () => {
+    const rgb = hexToLinear($("light-colour").value);
+    if (!rgb) return;
+    surf.lighting = { ...surf.lighting, light: { ...surf.lighting.light, rgb } };
+    surfaceEdit(phase);
+  });
+}
+$("iso-number").addEventListener("change", () => {
+  const v = Number($("iso-number").value);
+  if ($("iso-number").value.trim() === "" || !Number.isFinite(v)) return syncSurfaceControls();
+  editSelectedIsosurface({ value: v }, "changed");
+});
+$("iso-material").addEventListener("change", () => editSelectedIsosurface({ material: $("iso-material").value }, "changed"));
+$("shadows").addEventListener("change", () => {
+  surf.lighting = { ...surf.lighting, shadows: $("shadows").checked };
+  surfaceEdit("changed");
+});
+$("light-dir").addEventListener("change", () => {
+  surf.lighting = { ...surf.lighting, light: sf.withLightPreset(surf.lighting.light, $("light-dir").value) };
+  surfaceEdit("changed");
+});
+$("light-space").addEventListener("change", () => {
+  surf.lighting = { ...surf.lighting, light: { ...surf.lighting.light, space: $("light-space").value } };
+  surfaceEdit("changed");
+});
+$("lighting-reset").addEventListener("click", () => {
+  surf.lighting = sf.defaultLighting();
+  surfaceEdit("changed");
+});
 
 for (const id of ["mode", "step", "bands", "dispersion"]) {
   $(id).addEventListener("change", () => {
@@ -401,6 +605,7 @@ function loadChoice(choice) {
   });
   state.tfSource = choice;
   state.tfEdited = false;
+  followIsoDefaults();
 }
 
 /** Fetches the dataset's metadata and presets, fills the transfer-function choices (keeping the current choice where
@@ -420,6 +625,8 @@ async function loadDataset(id, { keepView }) {
   const choice = keepChoice(state.tfSource, choices);
   $("tf").replaceChildren(...choices.map((c) => option(c.value, c.label)));
   $("tf").value = choice;
+  surf.isoEdited = false; // a new dataset starts at its own isosurfaces
+  surf.selected = 0;
   loadChoice(choice);
   if (!keepView) setCamera(cam.cameraFromSpec(meta?.default_camera));
 }

@@ -29,6 +29,8 @@ export class TfEditor {
     this.spectral = false;
     this.drag = null;
     this.keyTimer = 0;
+    /** Values marked on the plot (the isosurfaces): [{ value, rgb, selected }]. */
+    this.markers = [];
     this.listen();
     new ResizeObserver(() => this.draw()).observe(el.canvas);
   }
@@ -48,6 +50,12 @@ export class TfEditor {
   setMaterials(names) {
     this.materialNames = names;
     this.sync();
+  }
+
+  /** Marks `markers` ([{ value, rgb, selected }], e.g. the iso values) on the plot as vertical lines. */
+  setMarkers(markers) {
+    this.markers = markers;
+    this.draw();
   }
 
   /** Materials apply in the spectral modes only; in RGBA their picker is disabled. */
@@ -270,6 +278,21 @@ export class TfEditor {
       const x0 = X(Math.max(0, b.x0));
       const x1 = Math.max(x0 + 1, X(Math.min(1, b.x1)));
       ctx.fillRect(x0, Y(b.height), x1 - x0, Y(0) - Y(b.height));
+    }
+
+    // Marked values (the isosurfaces): dashed vertical lines in their colours, the selected one solid.
+    for (const m of this.markers) {
+      const x = tf.valueToX(m.value, this.domain);
+      if (!(x >= 0 && x <= 1)) continue;
+      ctx.save();
+      ctx.strokeStyle = tf.linearToHex(m.rgb);
+      ctx.lineWidth = (m.selected ? 2 : 1.25) * dpr;
+      ctx.setLineDash(m.selected ? [] : [4 * dpr, 3 * dpr]);
+      ctx.beginPath();
+      ctx.moveTo(X(x), Y(0));
+      ctx.lineTo(X(x), Y(1));
+      ctx.stroke();
+      ctx.restore();
     }
 
     const pts = this.points;

@@ -3,7 +3,8 @@
 //! test is quick and needs no GPU. It drags the view, checks that previews with a changed camera arrive and that
 //! the frame after release is full quality, provokes a server error, and saves a screenshot; it edits the transfer
 //! function (points added and dragged on the editor's canvas, a library material picked, a preset loaded) on a
-//! built-in and on an uploaded CT at 1200x900, where the panel must not scroll sideways.
+//! built-in and on an uploaded CT at 1200x900, where the panel must not scroll sideways; and it renders the head as
+//! isosurfaces with a directional light and shadows, moving the iso value and a lighting slider.
 //!
 //! Runs only with `SPECTRAVOL_BROWSER_TESTS=1` (scripts/test sets it and installs the browser); with the variable
 //! set and no browser installed it fails.
@@ -910,4 +911,229 @@ fn web_client_edits_the_transfer_function_in_chromium() {
         std::fs::write(&shot, &png).unwrap();
         println!("screenshot: {}", shot.display());
     }
+}
+
+/// Drags the range input `css` (scrolled into view first: pointer actions do not scroll) from its middle by `moves`
+/// moves of `dx` CSS pixels.
+fn drag_slider(d: &Driver, css: &str, moves: usize, dx: i64) {
+    d.js(&format!(
+        "document.querySelector('{css}').scrollIntoView({{ block: 'center', inline: 'nearest' }});"
+    ));
+    drag_on(d, &d.element(css), (0, 0), moves, (dx, 0));
+}
+
+/// The error the page shows, "" when none.
+fn shown_error(d: &Driver) -> String {
+    d.js("const e = document.getElementById('error'); return e.hidden ? '' : e.textContent;")
+        .as_str()
+        .unwrap_or("")
+        .to_string()
+}
+
+/// The style, isosurface and lighting controls on the built-in head in a 1200x900 window: the isosurface style,
+/// a light from the upper left and shadows, the iso value dragged and a lighting slider dragged each give a new,
+/// different frame whose request carries the fields, with no error shown and no sideways scroll on the panel; the
+/// refractive mode disables the surface styles (its frames are volume renderings), and the spectral mode brings
+/// the chosen style back with the surfaces' library materials.
+#[test]
+fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
+    if std::env::var("SPECTRAVOL_BROWSER_TESTS").ok().as_deref() != Some("1") {
+        eprintln!("\n*** NOTE: the isosurface and lighting browser test did NOT run: set SPECTRAVOL_BROWSER_TESTS=1 ***\n");
+        return;
+    }
+    let _one = ONE_BROWSER_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
+    let addr = start_server();
+    let d = Driver::start_sized(&tmp, (1200, 900));
+    d.call(
+        "POST",
+        "/url",
+        Some(json!({ "url": format!("http://{addr}/?dataset=head&maxside=160") })),
+    );
+    let first = d.wait_for("the first full frame", Duration::from_secs(60), |s| {
+        settled_full(s) || s["error"].is_string()
+    });
+    assert_eq!(first["error"], Value::Null);
+    // The volume style at the defaults: the request has none of the new fields, the controls show the head's own
+    // isosurfaces (bone and soft tissue), and the surface controls are off.
+    let body = &first["lastRequest"]["body"];
+    for key in ["style", "isosurfaces", "lighting"] {
+        assert!(body.get(key).is_none(), "{key} sent at its default: {body}");
+    }
+    assert_eq!(first["last"]["settings"]["style"], "volume");
+    let isos = first["surfaces"]["isosurfaces"].as_array().cloned().unwrap_or_default();
+    let listed = first["meta"]["default_isosurfaces"].as_array().cloned().unwrap_or_default();
+    assert_eq!(isos.len(), 2, "the head's isosurfaces: {}", first["surfaces"]);
+    assert_eq!(
+        isos.iter().map(|s| s["value"].clone()).collect::<Vec<_>>(),
+        listed.iter().map(|s| s["value"].clone()).collect::<Vec<_>>(),
+        "the controls do not show the dataset's default isosurfaces"
+    );
+    assert_eq!(isos[0]["material"], "bone");
+    let disabled = |id: &str| d.js(&format!("return document.getElementById('{id}').disabled;")) == json!(true);
+    assert!(disabled("iso-editor") && disabled("shadows"), "surface controls enabled in the volume style");
+
+    // The isosurface style: the dataset's surfaces (none sent), a new frame.
+    let hash0 = view_hash(&d);
+    let seq0 = first["seq"].as_u64().unwrap();
+    d.js("const s = document.getElementById('style'); s.value = 'isosurface'; s.dispatchEvent(new Event('change'));");
+    let iso = d.wait_for(
+        "an isosurface frame",
+        Duration::from_secs(60),
+        newer_full_or_error(seq0),
+    );
+    assert_eq!(iso["error"], Value::Null, "isosurface style");
+    assert_eq!(iso["lastRequest"]["body"]["style"], "isosurface");
+    assert!(iso["lastRequest"]["body"].get("isosurfaces").is_none(), "the defaults were sent");
+    assert_eq!(iso["last"]["settings"]["style"], "isosurface");
+    assert_eq!(iso["last"]["settings"]["isosurfaces"], 2);
+    assert!(!disabled("iso-editor") && !disabled("shadows"), "surface controls off in the isosurface style");
+    let hash1 = view_hash(&d);
+    assert_ne!(hash0, hash1, "the isosurface style did not change the frame");
+
+    // A light from the upper left (view space), then shadows.
+    let seq1 = iso["seq"].as_u64().unwrap();
+    d.js("const s = document.getElementById('light-dir'); s.value = 'upper-left'; s.dispatchEvent(new Event('change'));");
+    let lit = d.wait_for(
+        "a frame lit from the upper left",
+        Duration::from_secs(60),
+        newer_full_or_error(seq1),
+    );
+    assert_eq!(lit["error"], Value::Null, "upper-left light");
+    let light = &lit["lastRequest"]["body"]["lighting"]["light"];
+    let dir: Vec<f64> = light["direction"]
+        .as_array()
+        .map(|a| a.iter().filter_map(Value::as_f64).collect())
+        .unwrap_or_default();
+    assert!(
+        dir.len() == 3 && dir[0] < 0.0 && dir[1] > 0.0 && dir[2] > 0.0,
+        "not a view-space light from the upper left: {light}"
+    );
+    assert!(light.get("space").is_none(), "view space is the default: {light}");
+    let hash2 = view_hash(&d);
+    assert_ne!(hash1, hash2, "the light's direction did not change the frame");
+
+    let seq2 = lit["seq"].as_u64().unwrap();
+    d.call("POST", &format!("/element/{}/click", d.element("#shadows")), None);
+    let shadowed = d.wait_for(
+        "a frame with shadows",
+        Duration::from_secs(60),
+        newer_full_or_error(seq2),
+    );
+    assert_eq!(shadowed["error"], Value::Null, "shadows");
+    assert_eq!(shadowed["lastRequest"]["body"]["lighting"]["shadows"], true);
+    assert_eq!(shadowed["lastRequest"]["body"]["style"], "isosurface");
+    let hash3 = view_hash(&d);
+    assert_ne!(hash2, hash3, "shadows did not change the frame");
+
+    // The panel, with every surface control enabled, does not scroll sideways.
+    let widths = d.js(
+        "const p = document.getElementById('panel'); const r = document.documentElement;\
+         return [p.scrollWidth, p.clientWidth, r.scrollWidth, r.clientWidth];",
+    );
+    let w: Vec<u64> = widths.as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+    assert!(w[0] <= w[1], "the panel scrolls sideways: {w:?}");
+    assert!(w[2] <= w[3], "the page scrolls sideways: {w:?}");
+
+    // Drag the selected surface's iso value: previews, then a full frame that sends the surfaces with the new value.
+    let selected = shadowed["surfaces"]["selected"].as_u64().unwrap() as usize;
+    let value0 = shadowed["surfaces"]["isosurfaces"][selected]["value"].as_f64().unwrap();
+    let seq3 = shadowed["seq"].as_u64().unwrap();
+    drag_slider(&d, "#iso-value", 6, 8);
+    let moved = d.wait_for(
+        "the frame after moving the iso value",
+        Duration::from_secs(60),
+        newer_full_or_error(seq3),
+    );
+    assert_eq!(moved["error"], Value::Null, "moving the iso value");
+    let value1 = moved["surfaces"]["isosurfaces"][selected]["value"].as_f64().unwrap();
+    assert!(
+        (value1 - value0).abs() > 1e-3,
+        "the iso value did not move: {value0} -> {value1}"
+    );
+    let sent = &moved["lastRequest"]["body"]["isosurfaces"];
+    assert_eq!(
+        sent.as_array().map(Vec::len),
+        Some(2),
+        "the request lacks the surfaces: {}",
+        moved["lastRequest"]["body"]
+    );
+    assert!(
+        (sent[selected]["value"].as_f64().unwrap() - value1).abs() < 1e-9,
+        "the request does not send the value shown: {sent}"
+    );
+    assert!(sent[0].get("material").is_none(), "a material sent in RGBA: {sent}");
+    assert_eq!(moved["lastRequest"]["body"]["lighting"]["shadows"], true);
+    let previews = moved["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| f["seq"].as_u64().unwrap_or(0) > seq3 && f["quality"] == "preview")
+        .count();
+    assert!(previews > 0, "no preview while the iso value was dragged");
+    let hash4 = view_hash(&d);
+    assert_ne!(hash3, hash4, "the iso value did not change the frame");
+
+    // Drag the ambient slider: a new frame whose lighting has the ambient shown.
+    let seq4 = moved["seq"].as_u64().unwrap();
+    drag_slider(&d, "#ambient", 4, 6);
+    let ambient = d.wait_for(
+        "the frame after the ambient slider",
+        Duration::from_secs(60),
+        newer_full_or_error(seq4),
+    );
+    assert_eq!(ambient["error"], Value::Null, "ambient");
+    let shown = ambient["surfaces"]["lighting"]["ambient"].as_f64().unwrap();
+    assert!((shown - 0.1).abs() > 0.05, "the ambient slider did not move: {shown}");
+    assert_eq!(
+        ambient["lastRequest"]["body"]["lighting"]["ambient"].as_f64(),
+        Some(shown),
+        "the request does not send the ambient shown: {}",
+        ambient["lastRequest"]["body"]
+    );
+    let hash5 = view_hash(&d);
+    assert_ne!(hash4, hash5, "the ambient did not change the frame");
+    assert_eq!(shown_error(&d), "", "an error is shown");
+
+    // Refraction: the style select is disabled and shows the volume, with a note; no surface fields are sent.
+    let seq5 = ambient["seq"].as_u64().unwrap();
+    d.js("const m = document.getElementById('mode'); m.value = 'spectral_refractive'; m.dispatchEvent(new Event('change'));");
+    let refractive = d.wait_for(
+        "a refractive frame",
+        Duration::from_secs(90),
+        newer_full_or_error(seq5),
+    );
+    assert_eq!(refractive["error"], Value::Null, "refraction with the surface controls set");
+    assert!(disabled("style"), "the style select is enabled with refraction");
+    assert_eq!(d.js("return document.getElementById('style').value;"), "volume");
+    assert_eq!(
+        d.js("return document.getElementById('style-note').hidden;"),
+        false,
+        "no note says why"
+    );
+    assert!(disabled("shadows") && disabled("iso-editor"), "surface controls enabled with refraction");
+    let body = &refractive["lastRequest"]["body"];
+    assert!(body.get("style").is_none() && body.get("isosurfaces").is_none(), "{body}");
+    assert!(body["lighting"].get("shadows").is_none(), "shadows sent with refraction: {body}");
+    assert_eq!(refractive["last"]["settings"]["style"], "volume");
+
+    // The spectral mode: the isosurface style again, its surfaces with their library materials.
+    let seq6 = refractive["seq"].as_u64().unwrap();
+    d.js("const m = document.getElementById('mode'); m.value = 'spectral'; m.dispatchEvent(new Event('change'));");
+    let spectral = d.wait_for(
+        "a spectral isosurface frame",
+        Duration::from_secs(60),
+        newer_full_or_error(seq6),
+    );
+    assert_eq!(spectral["error"], Value::Null, "spectral isosurfaces");
+    assert_eq!(spectral["lastRequest"]["body"]["style"], "isosurface");
+    assert_eq!(spectral["last"]["settings"]["style"], "isosurface");
+    assert_eq!(spectral["lastRequest"]["body"]["isosurfaces"][0]["material"], "bone");
+    assert_eq!(spectral["lastRequest"]["body"]["lighting"]["shadows"], true);
+    assert_eq!(shown_error(&d), "", "an error is shown");
+
+    let png = base64_decode(d.call("GET", "/screenshot", None).as_str().unwrap());
+    let shot = tmp.join("web_client_isosurfaces.png");
+    std::fs::write(&shot, &png).unwrap();
+    println!("screenshot: {}", shot.display());
 }

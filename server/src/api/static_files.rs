@@ -28,6 +28,7 @@ pub const FILES: &[(&str, &str, &str)] = &[
     ("/presets.js", include_str!("../../../client-web/presets.js"), JS),
     ("/tf-model.js", include_str!("../../../client-web/tf-model.js"), JS),
     ("/tf-editor.js", include_str!("../../../client-web/tf-editor.js"), JS),
+    ("/surfaces.js", include_str!("../../../client-web/surfaces.js"), JS),
 ];
 
 /// The web client's (method, path) pairs: not API routes, so not in the OpenAPI document.
