@@ -171,7 +171,13 @@ impl Scene {
     /// Number of segments between the box entry `t0` and exit `t1`.
     #[inline]
     pub fn segments(&self, t0: f32, t1: f32) -> u32 {
-        let n = ((t1 - t0) / self.step_mm).ceil();
+        self.segments_of(t0, t1, self.step_mm)
+    }
+
+    /// [`Scene::segments`] for segments of `dt` mm (shadow rays march coarser).
+    #[inline]
+    pub fn segments_of(&self, t0: f32, t1: f32, dt: f32) -> u32 {
+        let n = ((t1 - t0) / dt).ceil();
         if n.is_finite() && n > 0.0 {
             (n as u32).min(self.max_steps)
         } else {
@@ -183,12 +189,18 @@ impl Scene {
     /// box, in (0, step]; exactly `step_mm` when that is within 1e-4 of a step, or when `max_steps` cut the ray.
     #[inline]
     pub fn last_segment_mm(&self, t0: f32, t1: f32, segments: u32) -> f32 {
+        self.last_segment_of(t0, t1, segments, self.step_mm)
+    }
+
+    /// [`Scene::last_segment_mm`] for segments of `dt` mm.
+    #[inline]
+    pub fn last_segment_of(&self, t0: f32, t1: f32, segments: u32, dt: f32) -> f32 {
         if segments == 0 {
-            return self.step_mm;
+            return dt;
         }
-        let len = (t1 - t0) - (segments - 1) as f32 * self.step_mm;
-        if !len.is_finite() || len >= self.step_mm * (1.0 - PARTIAL_SEGMENT_TOLERANCE) {
-            self.step_mm
+        let len = (t1 - t0) - (segments - 1) as f32 * dt;
+        if !len.is_finite() || len >= dt * (1.0 - PARTIAL_SEGMENT_TOLERANCE) {
+            dt
         } else {
             len.max(0.0)
         }

@@ -15,8 +15,8 @@
 //! or material map is clear there too), and the field is continuous, so no crossing lies inside it.
 //!
 //! **Shadows.** From a surface point, a shadow ray toward the light starts [`SHADOW_OFFSET_VOXELS`] voxels off the
-//! surface (so the surface does not shadow itself where it was found) and marches segments of the scene's step to
-//! the volume's face, skipping empty bricks. It multiplies the light that gets through by `1 - opacity` of every
+//! surface (so the surface does not shadow itself where it was found) and marches segments of
+//! [`SHADOW_STEP_FACTOR`] view steps to the volume's face, skipping empty bricks. It multiplies the light that gets through by `1 - opacity` of every
 //! surface it crosses and, in `mixed`, by the volume's transmittance: `1 - alpha` per pre-integrated RGBA segment,
 //! the layer's `T` per band in the KM modes (light crosses it once on its way in). It stops once less than
 //! [`SHADOW_OPAQUE`] gets through in every channel.
@@ -40,6 +40,9 @@ pub const MAX_SURFACE_HITS: u32 = 8;
 pub const SHADOW_OFFSET_VOXELS: f32 = 1.0;
 /// A shadow ray stops once at most this fraction of the light gets through in every channel.
 pub const SHADOW_OPAQUE: f32 = 1e-3;
+/// Shadow rays march segments of this many view steps: shadows are soft in what they show, and each surface a ray
+/// composites casts one, so their samples are what the surface styles' shadows cost.
+pub const SHADOW_STEP_FACTOR: f32 = 2.0;
 
 /// What a render shows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
@@ -203,9 +206,9 @@ pub(crate) fn march_shadow(
     let Some((t0, t1)) = intersect_box(&ray, volume.bounds()) else {
         return;
     };
-    let dt = scene.step_mm;
-    let segments = scene.segments(t0, t1);
-    let last_len = scene.last_segment_mm(t0, t1, segments);
+    let dt = scene.step_mm * SHADOW_STEP_FACTOR;
+    let segments = scene.segments_of(t0, t1, dt);
+    let last_len = scene.last_segment_of(t0, t1, segments, dt);
     let a = volume.world_to_texture(ray.origin);
     let b = volume.world_to_texture(ray.origin + ray.dir) - a;
     let mut skipper = RaySkipper::new(&scene.empty_space, a, b);
@@ -224,7 +227,8 @@ pub(crate) fn march_shadow(
         let len = if i + 1 == segments { last_len } else { dt };
         let s_back = field.value(a + b * (t_front + len));
         if with_volume {
-            occlusion.volume(s_front, s_back, len / dt);
+            // The tables are of the view step: a shadow segment is that many of them.
+            occlusion.volume(s_front, s_back, len / scene.step_mm);
         }
         for (&v, &opacity) in surfaces.values.iter().zip(&surfaces.opacity) {
             if crosses(s_front - v, s_back - v) {

@@ -68,7 +68,12 @@ fn box_hit(o: vec3<f32>, d: vec3<f32>) -> vec2<f32> {
 
 // Scene::segments.
 fn segment_count(t0: f32, t1: f32) -> u32 {
-    let n = ceil((t1 - t0) / P.step_mm);
+    return segment_count_of(t0, t1, P.step_mm);
+}
+
+// Scene::segments_of: segments of dt mm.
+fn segment_count_of(t0: f32, t1: f32, dt: f32) -> u32 {
+    let n = ceil((t1 - t0) / dt);
     if (is_finite(n) && n > 0.0) {
         return u32(min(n, f32(P.max_steps)));
     }
@@ -77,12 +82,17 @@ fn segment_count(t0: f32, t1: f32) -> u32 {
 
 // Scene::last_segment_mm: the length of the last of n segments, in (0, step]; a whole step within the tolerance.
 fn last_segment(t0: f32, t1: f32, n: u32) -> f32 {
+    return last_segment_of(t0, t1, n, P.step_mm);
+}
+
+// Scene::last_segment_of: the same for segments of dt mm.
+fn last_segment_of(t0: f32, t1: f32, n: u32, dt: f32) -> f32 {
     if (n == 0u) {
-        return P.step_mm;
+        return dt;
     }
-    let len = (t1 - t0) - f32(n - 1u) * P.step_mm;
-    if (!is_finite(len) || len >= P.step_mm * (1.0 - PARTIAL_SEGMENT_TOLERANCE)) {
-        return P.step_mm;
+    let len = (t1 - t0) - f32(n - 1u) * dt;
+    if (!is_finite(len) || len >= dt * (1.0 - PARTIAL_SEGMENT_TOLERANCE)) {
+        return dt;
     }
     return max(len, 0.0);
 }

@@ -41,9 +41,9 @@ fn shadow_km(origin: vec3<f32>, l: vec3<f32>) -> array<vec4<f32>, BANDS4> {
         return passed;
     }
     let t0 = hit.x;
-    let dt = P.step_mm;
-    let segments = segment_count(t0, hit.y);
-    let last_len = last_segment(t0, hit.y, segments);
+    let dt = P.step_mm * SHADOW_STEP_FACTOR;
+    let segments = segment_count_of(t0, hit.y, dt);
+    let last_len = last_segment_of(t0, hit.y, segments, dt);
     let a = to_tex(o);
     let b = to_tex(o + l) - a;
     var i = 0u;
@@ -80,7 +80,8 @@ fn shadow_km(origin: vec3<f32>, l: vec3<f32>) -> array<vec4<f32>, BANDS4> {
         var dark = true;
 //#if MIXED
         let tp = locate(0.5 * (s_front + s_back));
-        let fraction = len / dt;
+        // The tables are of the view step: a shadow segment is that many of them.
+        let fraction = len / P.step_mm;
 //#endif
         for (var j = 0u; j < BANDS4; j += 1u) {
 //#if MIXED

@@ -55,7 +55,7 @@ pub const MIN_POSITIVE: f32 = f32::MIN_POSITIVE;
 pub use spectravol_shared::render::scene::PARTIAL_SEGMENT_TOLERANCE;
 /// Isosurface constants (`render::surface`); declared in the header of variants with surfaces.
 pub use spectravol_shared::render::surface::{
-    BISECTION_STEPS, MAX_ISOSURFACES, MAX_SURFACE_HITS, SHADOW_OFFSET_VOXELS, SHADOW_OPAQUE,
+    BISECTION_STEPS, MAX_ISOSURFACES, MAX_SURFACE_HITS, SHADOW_OFFSET_VOXELS, SHADOW_OPAQUE, SHADOW_STEP_FACTOR,
 };
 /// Early termination of the KM marches (`render::KM_TERMINATION_INFLUENCE`); declared in spectral headers.
 pub use spectravol_shared::render::KM_TERMINATION_INFLUENCE;
@@ -541,6 +541,7 @@ pub fn f32_constants(v: &ShaderVariant) -> Vec<(&'static str, f32)> {
         c.extend([
             ("SHADOW_OFFSET_VOXELS", SHADOW_OFFSET_VOXELS),
             ("SHADOW_OPAQUE", SHADOW_OPAQUE),
+            ("SHADOW_STEP_FACTOR", SHADOW_STEP_FACTOR),
         ]);
     }
     c

@@ -67,9 +67,9 @@ fn shadow_rgba(origin: vec3<f32>, l: vec3<f32>) -> f32 {
         return passed;
     }
     let t0 = hit.x;
-    let dt = P.step_mm;
-    let segments = segment_count(t0, hit.y);
-    let last_len = last_segment(t0, hit.y, segments);
+    let dt = P.step_mm * SHADOW_STEP_FACTOR;
+    let segments = segment_count_of(t0, hit.y, dt);
+    let last_len = last_segment_of(t0, hit.y, segments, dt);
     let a = to_tex(o);
     let b = to_tex(o + l) - a;
     var i = 0u;
@@ -98,7 +98,8 @@ fn shadow_rgba(origin: vec3<f32>, l: vec3<f32>) -> f32 {
         let s_back = sample_volume(a + b * (t_front + len));
 //#if MIXED
         var seg = preint(s_front, s_back);
-        let fraction = len / dt;
+        // The tables are of the view step: a shadow segment is that many of them.
+        let fraction = len / P.step_mm;
         if (fraction != 1.0) {
             seg = partial_segment(seg, fraction);
         }
