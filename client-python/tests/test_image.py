@@ -115,3 +115,19 @@ def test_an_undecodable_image_raises_on_decoding() -> None:
     assert img.settings == {} and img.render_time_ms is None
     with pytest.raises(Exception):
         img.to_numpy()
+
+
+def test_surface_styles_and_lighting(client: spectravol.Client) -> None:
+    iso = [{"value": 0.5, "rgb": [0.9, 0.3, 0.2]}]
+    body = spectravol.render_body("cube", width=24, height=24, style="isosurface", isosurfaces=iso,
+                                  lighting={"specular": 0.5, "shadows": True})
+    assert body["style"] == "isosurface" and body["isosurfaces"] == iso
+    assert body["lighting"] == {"specular": 0.5, "shadows": True}
+    surface = client.render("cube", width=24, height=24, renderer="cpu", style="isosurface", isosurfaces=iso,
+                            lighting={"shadows": True, "light": {"direction": [1, 1, 1]}})
+    assert surface.settings["style"] == "isosurface" and surface.settings["isosurfaces"] == 1
+    volume = client.render("cube", width=24, height=24, renderer="cpu")
+    assert not np.array_equal(surface.to_numpy(), volume.to_numpy())
+    with pytest.raises(spectravol.SpectravolError) as err:
+        client.render("cube", width=24, height=24, style="volume", lighting={"shadows": True})
+    assert err.value.status == 422 and err.value.field == "lighting.shadows"

@@ -61,6 +61,9 @@ def render_body(
     transfer_function: Optional[Mapping[str, Any]] = None,
     materials: Optional[Mapping[str, Any]] = None,
     background: Optional[Union[str, Sequence[float]]] = None,
+    style: Optional[str] = None,
+    isosurfaces: Optional[Sequence[Mapping[str, Any]]] = None,
+    lighting: Optional[Mapping[str, Any]] = None,
     **options: Any,
 ) -> Dict[str, Any]:
     """The JSON body of ``POST /api/v1/render``. Options left ``None`` are left out, so the server's defaults (and
@@ -81,9 +84,13 @@ def render_body(
         ("quality", quality),
         ("transfer_function", transfer_function),
         ("materials", materials),
+        ("style", style),
+        ("lighting", None if lighting is None else dict(lighting)),
     ):
         if value is not None:
             body[key] = value
+    if isosurfaces is not None:
+        body["isosurfaces"] = [dict(surface) for surface in isosurfaces]
     if background is not None:
         body["background"] = background if isinstance(background, str) else [float(c) for c in background]
     for key, value in options.items():
@@ -334,6 +341,9 @@ class Client:
         transfer_function: Optional[Mapping[str, Any]] = None,
         materials: Optional[Mapping[str, Any]] = None,
         background: Optional[Union[str, Sequence[float]]] = None,
+        style: Optional[str] = None,
+        isosurfaces: Optional[Sequence[Mapping[str, Any]]] = None,
+        lighting: Optional[Mapping[str, Any]] = None,
         **options: Any,
     ) -> RenderedImage:
         """Renders one frame (``POST /api/v1/render``).
@@ -343,8 +353,12 @@ class Client:
         ``step``: in smallest voxel spacings (default 0.5). ``bands``: spectral bands, 1..64 (default 31).
         ``renderer``: ``"auto"``, ``"gpu"`` or ``"cpu"``. ``format``: ``"png"`` (default), ``"jpeg"`` (with
         ``quality`` 1..100) or ``"webp"``. ``transfer_function`` (``{"points": [{"value", "rgb", "alpha"}]}``) and
-        ``materials`` (``{"points": [{"value", "material"}]}``) are in the dataset's data units. Further request
-        fields go in ``options``; see :func:`render_body`.
+        ``materials`` (``{"points": [{"value", "material"}]}``) are in the dataset's data units. ``style``:
+        ``"volume"`` (default), ``"isosurface"`` or ``"mixed"`` (the volume up to the first surface, then the
+        surface); ``isosurfaces``: up to 4 ``{"value", "rgb", "alpha", "material"}`` (the dataset's
+        ``default_isosurfaces`` when ``None``); ``lighting``: ``{"ambient", "diffuse", "specular", "shininess",
+        "shadows", "light": {"direction", "space", "rgb", "spectrum"}}`` (VTK's defaults under a white headlight
+        when ``None``). Further request fields go in ``options``; see :func:`render_body`.
         """
         body = render_body(
             dataset,
@@ -360,6 +374,9 @@ class Client:
             transfer_function=transfer_function,
             materials=materials,
             background=background,
+            style=style,
+            isosurfaces=isosurfaces,
+            lighting=lighting,
             **options,
         )
         return self.render_json(body)
