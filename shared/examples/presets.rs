@@ -1,6 +1,6 @@
 //! Renders every built-in dataset in every mode with its defaults on the CPU reference renderer:
 //! `cargo run --release -p spectravol-shared --example presets -- OUT_DIR [SIZE] [N]` (N: voxels per side, small
-//! copies; 0 for the full-size datasets).
+//! copies; 0 for the full-size datasets). Also writes `OUT_DIR/sheet.png`: a row per dataset, a column per mode.
 
 use std::sync::Arc;
 
@@ -16,13 +16,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let n: u32 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(96);
     std::fs::create_dir_all(&out)?;
     let grid = Arc::new(WavelengthGrid::paper());
-    for preset in Builtin::ALL {
+    let mut sheet = image::RgbImage::new(size * 3, size * Builtin::ALL.len() as u32);
+    for (row, preset) in Builtin::ALL.into_iter().enumerate() {
         let volume = Arc::new(if n == 0 {
             preset.generate()?
         } else {
             preset.generate_small(n)?
         });
-        for mode in [RenderMode::Rgba, RenderMode::Spectral, RenderMode::SpectralRefractive] {
+        for (col, mode) in [RenderMode::Rgba, RenderMode::Spectral, RenderMode::SpectralRefractive]
+            .into_iter()
+            .enumerate()
+        {
             let mut b = SceneBuilder::new(volume.clone(), preset.camera(&volume), size, size);
             b.background = Arc::new(BackgroundImage::from_pattern(preset.background()));
             let c = match mode {
@@ -41,8 +45,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let frame = render(&scene);
             let path = out.join(format!("{}-{mode:?}.png", preset.name()).to_lowercase());
             frame.srgb8.save(&path)?;
+            image::imageops::replace(
+                &mut sheet,
+                &frame.srgb8,
+                (col as u32 * size).into(),
+                (row as u32 * size).into(),
+            );
             println!("{} ({:.0} ms)", path.display(), start.elapsed().as_secs_f64() * 1e3);
         }
     }
+    sheet.save(out.join("sheet.png"))?;
     Ok(())
 }

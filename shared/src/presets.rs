@@ -5,8 +5,9 @@
 //!   cube yellow turns green and red loses its colour.
 //! - `refractive-cube` (Fig. 5): a dense-flint glass cube in an open box with red, green, blue and white walls:
 //!   refraction, total internal reflection, dispersion.
-//! - `head`: a 3D Shepp-Logan head phantom of 256x256x225 voxels (u16) with soft tissue, blood-like and bone
-//!   materials.
+//! - `head`: a 3D Shepp-Logan head phantom of 256x256x225 voxels (u16) inside a scalp, its edges blurred over two
+//!   voxels (`phantom::head_phantom`): translucent skin and skull over a faint brain with red tumours, skin over
+//!   bone as isosurfaces (the paper's Fig. 1).
 //! - `convection` (Fig. 7): a convection-like temperature field of 256x256x64 voxels, in kelvin.
 
 use glam::Vec3;
@@ -43,6 +44,11 @@ pub fn extra_materials() -> Vec<Material> {
         library("cc-blue").diluted("cool-dye", 0.005),
         library("cc-orange").diluted("warm-dye", 0.005),
         library("cc-red").diluted("hot-dye", 0.05),
+        // The head's: skin over a translucent skull, so that what lies inside shows as in the paper's Fig. 1.
+        library("soft-tissue").diluted("skin", 2.0),
+        library("soft-tissue").diluted("faint-tissue", 0.05),
+        library("bone").diluted("translucent-bone", 0.05),
+        library("cc-red").diluted("tumour", 0.08),
     ]
 }
 
@@ -78,7 +84,7 @@ impl Builtin {
         match self {
             Builtin::Cube => "Fig. 4: a semi-transparent blue cube before yellow and red squares",
             Builtin::RefractiveCube => "Fig. 5: a dense-flint glass cube in a box with coloured walls",
-            Builtin::Head => "3D Shepp-Logan head phantom, 256x256x225, u16",
+            Builtin::Head => "3D Shepp-Logan head phantom in a scalp, 256x256x225, u16",
             Builtin::Convection => "Fig. 7: convection-like temperature field in kelvin, 256x256x64",
         }
     }
@@ -97,7 +103,7 @@ impl Builtin {
         match self {
             Builtin::Cube => phantom::cube(128),
             Builtin::RefractiveCube => phantom::refractive_box(128),
-            Builtin::Head => phantom::shepp_logan_3d([256, 256, 225]),
+            Builtin::Head => phantom::head_phantom([256, 256, 225]),
             Builtin::Convection => phantom::convection([256, 256, 64]),
         }
     }
@@ -107,7 +113,7 @@ impl Builtin {
         match self {
             Builtin::Cube => phantom::cube(n),
             Builtin::RefractiveCube => phantom::refractive_box(n),
-            Builtin::Head => phantom::shepp_logan_3d([n, n, n * 225 / 256]),
+            Builtin::Head => phantom::head_phantom([n, n, n * 225 / 256]),
             Builtin::Convection => phantom::convection([n, n, (n / 4).max(2)]),
         }
     }
@@ -136,11 +142,11 @@ impl Builtin {
         match self {
             Builtin::Cube => vec![Isosurface::coloured(d(0.5), [0.2, 0.35, 0.9], 1.0)],
             Builtin::RefractiveCube => vec![Isosurface::coloured(d(0.5), [0.85, 0.85, 0.9], 0.6)],
-            // Every value below the skull's is crossed at its outer face too, so the skull comes first and lets
-            // the inner structures (ventricles and tumours, around brain at 0.2) show through.
+            // As in the paper's Fig. 1: translucent skin (air to scalp, below the brain's value so that the skull's
+            // inner face does not cross it) over opaque bone (scalp to skull).
             Builtin::Head => vec![
-                with(Isosurface::coloured(d(0.6), [1.0, 0.95, 0.85], 0.35), "bone"),
-                with(Isosurface::coloured(d(0.25), [0.8, 0.35, 0.3], 0.9), "soft-tissue"),
+                with(Isosurface::coloured(d(0.1), [0.95, 0.75, 0.65], 0.4), "skin"),
+                with(Isosurface::coloured(d(0.7), [1.0, 0.95, 0.85], 1.0), "bone"),
             ],
             Builtin::Convection => vec![
                 Isosurface::coloured(d(0.75), [0.9, 0.3, 0.1], 1.0),
@@ -212,12 +218,19 @@ impl Builtin {
                 }
                 points
             }
+            // Air and ventricles (0) clear, the brain (0.2) a faint haze, the tumours (0.3) red, the scalp (0.45)
+            // translucent skin, the skull (1) translucent ivory: every structure shows through the ones before it.
             Builtin::Head => vec![
                 p(0.0, clear, 0.0),
-                p(0.1, clear, 0.0),
-                p(0.2, [0.8, 0.45, 0.4], 0.02),
-                p(0.35, [0.9, 0.6, 0.5], 0.05),
-                p(0.8, [1.0, 0.95, 0.85], 0.08),
+                p(0.12, clear, 0.0),
+                p(0.2, [0.8, 0.55, 0.5], 0.002),
+                p(0.25, [0.8, 0.55, 0.5], 0.002),
+                p(0.3, [0.85, 0.2, 0.15], 0.3),
+                p(0.35, [0.8, 0.55, 0.5], 0.002),
+                p(0.4, [0.95, 0.7, 0.6], 0.01),
+                p(0.45, [0.95, 0.7, 0.6], 0.06),
+                p(0.55, [0.95, 0.7, 0.6], 0.02),
+                p(0.85, [1.0, 0.95, 0.85], 0.1),
                 p(1.0, [1.0, 0.95, 0.85], 0.1),
             ],
             // A cold-to-hot map with the mean temperature clear, as usual for plumes.
@@ -267,12 +280,18 @@ impl Builtin {
                 }
                 points
             }
+            // As the transfer function: clear air, a faint brain, blood-red tumours, skin, a translucent skull.
             Builtin::Head => vec![
                 (d(0.0), m("air")),
-                (d(0.1), m("air")),
-                (d(0.2), m("soft-tissue")),
-                (d(0.5), m("haemoglobin")),
-                (d(1.0), m("bone")),
+                (d(0.12), m("air")),
+                (d(0.2), m("faint-tissue")),
+                (d(0.25), m("faint-tissue")),
+                (d(0.3), m("tumour")),
+                (d(0.35), m("faint-tissue")),
+                (d(0.45), m("skin")),
+                (d(0.55), m("skin")),
+                (d(0.85), m("translucent-bone")),
+                (d(1.0), m("translucent-bone")),
             ],
             // Cold water blue, hot water orange-red, the mean clear; dilute pigments keep the volume translucent.
             Builtin::Convection => vec![

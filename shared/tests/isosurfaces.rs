@@ -205,9 +205,10 @@ fn a_transparent_surface_in_mixed_leaves_the_volume_style() {
         }
         let mixed = render(&b.build(&c).unwrap());
         // The volume is cut at each crossing into two pieces of their true lengths: the same light, up to how a
-        // piece is integrated. RGBA pieces are pre-integrated like whole segments; KM pieces are layers of their
-        // midpoint value, which see the phantom's step-like shells less well than pre-integrated segments
-        // (measured: mean 0.71, p99 5.8 CIEDE2000 at these crossings, which lie on those shells).
+        // piece is integrated. RGBA pieces are pre-integrated like whole segments; KM pieces are PIECE_SUBLAYERS
+        // sub-layers between their end values, close to the pre-integrated segment but not the same (one layer of
+        // the midpoint value instead gave mean 2.7, p99 20 on this head, whose skin crossing lies on the thin
+        // shells of material in its edges).
         let d = diff_images(&mixed.srgb8, &reference.srgb8).unwrap();
         let (mean, p99) = if mode == RenderMode::Rgba {
             (0.5, 3.0)

@@ -30,9 +30,17 @@ fn blue_cube_with(material: &Material, refractive: bool, bands: usize) -> Scene 
 }
 
 fn blue_cube_sampled(material: &Material, refractive: bool, bands: usize, sampling: KmSampling) -> Scene {
+    blue_cube_lit(material, refractive, bands, sampling, true)
+}
+
+/// `specular: false` leaves the highlight out: a glossy black surface still shows it.
+fn blue_cube_lit(material: &Material, refractive: bool, bands: usize, sampling: KmSampling, specular: bool) -> Scene {
     let fixture = Fixture::BlueCube;
     let mut b = fixture.builder(32, 32);
     b.km_sampling = sampling;
+    if let (false, Some(sh)) = (specular, &mut b.shading) {
+        sh.specular = 0.0;
+    }
     let grid = Arc::new(WavelengthGrid::visible(bands).unwrap());
     let air = by_name("air").unwrap();
     let map = MaterialMap::from_materials(&grid, &[(0.0, &air), (0.4, &air), (0.45, material)]).unwrap();
@@ -86,10 +94,10 @@ fn clear_media_show_exactly_the_background() {
 #[test]
 fn huge_absorption_is_black_and_finite() {
     for refractive in [false, true] {
-        let scene = blue_cube_with(&uniform(1e6, 0.0, 1.0), refractive, 8);
+        let scene = blue_cube_lit(&uniform(1e6, 0.0, 1.0), refractive, 8, KmSampling::default(), false);
         let frame = render(&scene);
         assert_finite(&frame);
-        // The centre of the image looks straight into the cube.
+        // The centre of the image looks straight into the cube (matte: no highlight on its face).
         let c = frame.linear[(16 * 32 + 16) as usize];
         assert!(
             c.r.abs() < 1e-6 && c.g.abs() < 1e-6 && c.b.abs() < 1e-6,

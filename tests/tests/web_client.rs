@@ -938,7 +938,9 @@ fn shown_error(d: &Driver) -> String {
 #[test]
 fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
     if std::env::var("SPECTRAVOL_BROWSER_TESTS").ok().as_deref() != Some("1") {
-        eprintln!("\n*** NOTE: the isosurface and lighting browser test did NOT run: set SPECTRAVOL_BROWSER_TESTS=1 ***\n");
+        eprintln!(
+            "\n*** NOTE: the isosurface and lighting browser test did NOT run: set SPECTRAVOL_BROWSER_TESTS=1 ***\n"
+        );
         return;
     }
     let _one = ONE_BROWSER_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -962,7 +964,10 @@ fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
     }
     assert_eq!(first["last"]["settings"]["style"], "volume");
     let isos = first["surfaces"]["isosurfaces"].as_array().cloned().unwrap_or_default();
-    let listed = first["meta"]["default_isosurfaces"].as_array().cloned().unwrap_or_default();
+    let listed = first["meta"]["default_isosurfaces"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
     assert_eq!(isos.len(), 2, "the head's isosurfaces: {}", first["surfaces"]);
     assert_eq!(
         isos.iter().map(|s| s["value"].clone()).collect::<Vec<_>>(),
@@ -971,7 +976,10 @@ fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
     );
     assert_eq!(isos[0]["material"], "bone");
     let disabled = |id: &str| d.js(&format!("return document.getElementById('{id}').disabled;")) == json!(true);
-    assert!(disabled("iso-editor") && disabled("shadows"), "surface controls enabled in the volume style");
+    assert!(
+        disabled("iso-editor") && disabled("shadows"),
+        "surface controls enabled in the volume style"
+    );
 
     // The isosurface style: the dataset's surfaces (none sent), a new frame.
     let hash0 = view_hash(&d);
@@ -984,16 +992,24 @@ fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
     );
     assert_eq!(iso["error"], Value::Null, "isosurface style");
     assert_eq!(iso["lastRequest"]["body"]["style"], "isosurface");
-    assert!(iso["lastRequest"]["body"].get("isosurfaces").is_none(), "the defaults were sent");
+    assert!(
+        iso["lastRequest"]["body"].get("isosurfaces").is_none(),
+        "the defaults were sent"
+    );
     assert_eq!(iso["last"]["settings"]["style"], "isosurface");
     assert_eq!(iso["last"]["settings"]["isosurfaces"], 2);
-    assert!(!disabled("iso-editor") && !disabled("shadows"), "surface controls off in the isosurface style");
+    assert!(
+        !disabled("iso-editor") && !disabled("shadows"),
+        "surface controls off in the isosurface style"
+    );
     let hash1 = view_hash(&d);
     assert_ne!(hash0, hash1, "the isosurface style did not change the frame");
 
     // A light from the upper left (view space), then shadows.
     let seq1 = iso["seq"].as_u64().unwrap();
-    d.js("const s = document.getElementById('light-dir'); s.value = 'upper-left'; s.dispatchEvent(new Event('change'));");
+    d.js(
+        "const s = document.getElementById('light-dir'); s.value = 'upper-left'; s.dispatchEvent(new Event('change'));",
+    );
     let lit = d.wait_for(
         "a frame lit from the upper left",
         Duration::from_secs(60),
@@ -1098,12 +1114,12 @@ fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
     // Refraction: the style select is disabled and shows the volume, with a note; no surface fields are sent.
     let seq5 = ambient["seq"].as_u64().unwrap();
     d.js("const m = document.getElementById('mode'); m.value = 'spectral_refractive'; m.dispatchEvent(new Event('change'));");
-    let refractive = d.wait_for(
-        "a refractive frame",
-        Duration::from_secs(90),
-        newer_full_or_error(seq5),
+    let refractive = d.wait_for("a refractive frame", Duration::from_secs(90), newer_full_or_error(seq5));
+    assert_eq!(
+        refractive["error"],
+        Value::Null,
+        "refraction with the surface controls set"
     );
-    assert_eq!(refractive["error"], Value::Null, "refraction with the surface controls set");
     assert!(disabled("style"), "the style select is enabled with refraction");
     assert_eq!(d.js("return document.getElementById('style').value;"), "volume");
     assert_eq!(
@@ -1111,10 +1127,19 @@ fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
         false,
         "no note says why"
     );
-    assert!(disabled("shadows") && disabled("iso-editor"), "surface controls enabled with refraction");
+    assert!(
+        disabled("shadows") && disabled("iso-editor"),
+        "surface controls enabled with refraction"
+    );
     let body = &refractive["lastRequest"]["body"];
-    assert!(body.get("style").is_none() && body.get("isosurfaces").is_none(), "{body}");
-    assert!(body["lighting"].get("shadows").is_none(), "shadows sent with refraction: {body}");
+    assert!(
+        body.get("style").is_none() && body.get("isosurfaces").is_none(),
+        "{body}"
+    );
+    assert!(
+        body["lighting"].get("shadows").is_none(),
+        "shadows sent with refraction: {body}"
+    );
     assert_eq!(refractive["last"]["settings"]["style"], "volume");
 
     // The spectral mode: the isosurface style again, its surfaces with their library materials.

@@ -39,6 +39,8 @@ const PANELS: [(&str, RenderStyle, bool); 4] = [
     ("isosurfaces + shadows", RenderStyle::Isosurface, true),
     ("mixed (isosurfaces in the volume)", RenderStyle::Mixed, false),
 ];
+/// Timed besides the panels (shadows against the same scene without them, in both surface styles).
+const EXTRA: (&str, RenderStyle, bool) = ("mixed + shadows", RenderStyle::Mixed, true);
 
 fn scene(
     volume: &Arc<Volume>,
@@ -101,8 +103,8 @@ fn main() -> Res<()> {
     )?;
     writeln!(
         md,
-        "Built-in head (256x256x225), {SIZE}x{SIZE}, step 0.5, the head's isosurfaces (skull 0.6 at opacity 0.35, \
-         inner structures 0.25 at 0.9), a view-space light above left; median of {FRAMES} frames after a warm-up. \
+        "Built-in head (256x256x225), {SIZE}x{SIZE}, step 0.5, the head's isosurfaces (skin 0.1 at opacity 0.4 over opaque bone 0.7), \
+         a view-space light above left; median of {FRAMES} frames after a warm-up. \
          \"x volume\" is the frame time over the volume style's in the same mode on the same backend; CIEDE2000 \
          compares the GPU frame with the CPU's.\n"
     )?;
@@ -112,10 +114,13 @@ fn main() -> Res<()> {
     )?;
     writeln!(md, "| --- | --- | ---: | ---: | ---: | ---: | --- |")?;
     let mut rows: Vec<Vec<RgbImage>> = Vec::new();
+    // Per mode: (style, shadows, GPU ms, CPU ms), for the shadows' cost against the same style without them.
+    let mut shadow_costs: Vec<(&str, Vec<(RenderStyle, bool, f64, f64)>)> = Vec::new();
     for (mode, mode_name) in [(RenderMode::Rgba, "RGBA"), (RenderMode::Spectral, "spectral, 31 bands")] {
         let mut row = Vec::new();
+        let mut times = Vec::new();
         let (mut gpu_volume, mut cpu_volume) = (0.0, 0.0);
-        for (name, style, shadows) in PANELS {
+        for (name, style, shadows) in PANELS.into_iter().chain([EXTRA]) {
             let s = scene(&volume, mode, style, shadows, &grid)?;
             let (gpu_ms, gpu_img) = time_gpu(&mut r, &s)?;
             let (cpu_ms, cpu_frame) = time_cpu(&s, FRAMES);
@@ -142,19 +147,48 @@ fn main() -> Res<()> {
                 },
                 if shadows { "-shadows" } else { "" }
             );
+            times.push((style, shadows, gpu_ms, cpu_ms));
+            eprintln!("{mode_name} {name}: GPU {gpu_ms:.0} ms, CPU {cpu_ms:.0} ms");
+            if (name, style, shadows) == EXTRA {
+                continue;
+            }
             std::fs::create_dir_all(out_dir.join("images"))?;
             gpu_img.save(out_dir.join("images").join(file))?;
             row.push(gpu_img);
-            eprintln!("{mode_name} {name}: GPU {gpu_ms:.0} ms, CPU {cpu_ms:.0} ms");
         }
         rows.push(row);
+        shadow_costs.push((mode_name, times));
     }
     // Shadows against the same style without them.
     writeln!(
         md,
-        "\nShadow rays (one per surface hit, through the surfaces and, in `mixed`, the volume) cost the \"isosurfaces + \
-         shadows\" row over the \"isosurfaces\" row; the issue's bound is 3x.\n"
+        "\nShadow rays (one per surface a ray composites, through the surfaces and, in `mixed`, the volume's \
+         opacity) against the same scene without them (the issue's bound is 3x):\n"
     )?;
+    writeln!(
+        md,
+        "| mode | style | GPU: with / without shadows | CPU: with / without shadows |"
+    )?;
+    writeln!(md, "| --- | --- | ---: | ---: |")?;
+    for (mode_name, times) in &shadow_costs {
+        for style in [RenderStyle::Isosurface, RenderStyle::Mixed] {
+            let find = |shadows: bool| times.iter().find(|t| t.0 == style && t.1 == shadows);
+            if let (Some(with), Some(without)) = (find(true), find(false)) {
+                writeln!(
+                    md,
+                    "| {mode_name} | {} | {:.2}x | {:.2}x |",
+                    if style == RenderStyle::Mixed {
+                        "mixed"
+                    } else {
+                        "isosurfaces"
+                    },
+                    with.2 / without.2,
+                    with.3 / without.3
+                )?;
+            }
+        }
+    }
+    writeln!(md)?;
     let mut grid_img = RgbImage::new(SIZE * 4, SIZE * 2);
     for (y, row) in rows.iter().enumerate() {
         for (x, img) in row.iter().enumerate() {

@@ -4,7 +4,7 @@
 //! - [`Fixture::BlueCube`]: the paper's Fig. 4, a homogeneous blue absorber in front of yellow and red squares.
 //! - [`Fixture::GlassSphere`]: a dense-flint (SF11) sphere before a checkerboard: strong refraction, dispersion and
 //!   total internal reflection.
-//! - [`Fixture::Head`]: a 3D Shepp-Logan head phantom with soft tissue and bone.
+//! - [`Fixture::Head`]: the built-in head phantom (Shepp-Logan in a scalp) at a small size.
 
 use std::sync::Arc;
 
@@ -47,7 +47,7 @@ impl Fixture {
         let v = match self {
             Fixture::BlueCube => phantom::cube(n),
             Fixture::GlassSphere => phantom::sphere(n),
-            Fixture::Head => phantom::shepp_logan_3d([n, n, n]),
+            Fixture::Head => phantom::head_phantom([n, n, n]),
         };
         v.unwrap_or_else(|e| panic!("fixture {} volume at n = {n}: {e}", self.name()))
     }

@@ -8,7 +8,9 @@ use super::empty_space::RaySkipper;
 use super::field::Field;
 use super::scene::{KmSampling, Scene, SpectralTables};
 use super::shading::{lit_reflectance, Lit};
-use super::surface::{first_crossing, march_shadow, Occlusion, RenderStyle, MAX_SURFACE_HITS, SHADOW_OPAQUE};
+use super::surface::{
+    first_crossing, march_shadow, Occlusion, RenderStyle, MAX_SURFACE_HITS, PIECE_SUBLAYERS, SHADOW_OPAQUE,
+};
 use super::KM_TERMINATION_INFLUENCE;
 use crate::camera::Ray;
 use crate::color::Rgb;
@@ -100,6 +102,29 @@ pub(super) fn partial_layer<const N: usize>(
         r_l[b] = l.r;
         t_l[b] = l.t;
     }
+}
+
+/// A piece of a segment, `len_mm` long from value `s.0` to `s.1`, as [`PIECE_SUBLAYERS`] layers of the values
+/// between them (`render::surface`), composed front to back as the stack composes: front reflectance, back
+/// reflectance and transmittance per band into `out`.
+fn piece_layer<const N: usize>(
+    tables: &SpectralTables,
+    s: (f32, f32),
+    len_mm: f32,
+    bands: usize,
+    out: (&mut [f32; N], &mut [f32; N], &mut [f32; N]),
+) {
+    let n = PIECE_SUBLAYERS as f32;
+    let mut piece = Stack::<N>::clear(tables.composition);
+    let (mut r_l, mut t_l) = ([0f32; N], [0f32; N]);
+    for m in 0..PIECE_SUBLAYERS {
+        let v = s.0 + (s.1 - s.0) * ((m as f32 + 0.5) / n);
+        partial_layer(tables, v, len_mm / n, 0, bands, &mut r_l, &mut t_l);
+        piece.add_segment(0, bands, &r_l, &r_l, &t_l);
+    }
+    out.0[..bands].copy_from_slice(&piece.r[..bands]);
+    out.1[..bands].copy_from_slice(&piece.rb[..bands]);
+    out.2[..bands].copy_from_slice(&piece.t[..bands]);
 }
 
 pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray) -> Rgb {
@@ -230,7 +255,8 @@ fn trace_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, fi
 /// The isosurface and mixed styles in the KM modes (`render::surface`): segments as in [`trace_in`], each searched
 /// for the first crossing of a surface. A surface is a layer reflecting `opacity R` (its material's `R_inf` or its
 /// colour's spectrum) and transmitting `1 - opacity`; in `mixed` the volume before and after it in the segment is
-/// a layer of the piece's midpoint value and true length (a whole segment is looked up as in the volume style).
+/// a piece of its true length made of [`PIECE_SUBLAYERS`] sub-layers (a whole segment is looked up as in the
+/// volume style).
 fn trace_surfaces_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, field: impl Field) -> Rgb {
     let volume = &scene.volume;
     let surfaces = &*scene.surfaces;
@@ -293,8 +319,7 @@ fn trace_surfaces_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray
                             }
                         }
                     } else {
-                        partial_layer(tables, field.value(mid), piece, 0, bands, &mut r_l, &mut t_l);
-                        rb_l[..bands].copy_from_slice(&r_l[..bands]);
+                        piece_layer(tables, (s_lo, s_hi), piece, bands, (&mut r_l, &mut rb_l, &mut t_l));
                     }
                     if let Some(sh) = &scene.shading {
                         let lit = Lit::at(

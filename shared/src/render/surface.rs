@@ -34,6 +34,10 @@ use crate::volume::intersect_box;
 pub const MAX_ISOSURFACES: usize = 4;
 /// Bisections of a crossing's segment before the final secant step.
 pub const BISECTION_STEPS: u32 = 8;
+/// `mixed`, KM modes: a piece of a segment cut by a crossing is this many sub-layers of values interpolated
+/// linearly between its ends (the model pre-integrated segments assume), each of its own K and S; one layer of the
+/// midpoint value would turn a piece that spans a thin shell of material into a slab of it.
+pub const PIECE_SUBLAYERS: u32 = 4;
 /// Most surfaces one ray composites (after that it goes on through the volume only, or stops in `isosurface`).
 pub const MAX_SURFACE_HITS: u32 = 8;
 /// Where a shadow ray starts: this many voxels (of the smallest spacing) from the surface toward the light.

@@ -132,6 +132,7 @@ pub fn sphere(n: u32) -> Result<Volume, VolumeError> {
 }
 
 /// One ellipsoid of the head phantom in the phantom frame [-1, 1]^3.
+#[derive(Clone, Copy)]
 struct Ellipsoid {
     value: f32,
     axes: [f32; 3],
@@ -223,23 +224,9 @@ pub fn shepp_logan_3d(dims: [u32; 3]) -> Result<Volume, VolumeError> {
         let z = 2.0 * (k as f32 + 0.5) / nz - 1.0;
         let mut sum = vec![0.0f32; row.len()];
         for e in &SHEPP_LOGAN {
-            // In the ellipsoid's frame (rotated by -phi about z) the inequality is a quadratic in dx = x - x0:
-            // qa dx^2 + qb dx + qc <= 0, so each row meets each ellipsoid in one interval of x.
-            let (s, c) = e.phi_deg.to_radians().sin_cos();
-            let [ia, ib, ic] = e.axes.map(|a| 1.0 / (a * a));
-            let (dy, dz) = (y - e.centre[1], z - e.centre[2]);
-            let qa = c * c * ia + s * s * ib;
-            let qb = 2.0 * c * s * dy * (ia - ib);
-            let qc = dy * dy * (s * s * ia + c * c * ib) + dz * dz * ic - 1.0;
-            let disc = qb * qb - 4.0 * qa * qc;
-            if disc < 0.0 {
+            let Some((x0, x1)) = row_interval(e, e.axes, y, z) else {
                 continue;
-            }
-            let root = disc.sqrt();
-            let (x0, x1) = (
-                (-qb - root) / (2.0 * qa) + e.centre[0],
-                (-qb + root) / (2.0 * qa) + e.centre[0],
-            );
+            };
             // Voxel i has x = 2 (i + 0.5) / nx - 1; the voxels inside are those with x0 <= x <= x1.
             let i0 = ((x0 + 1.0) * 0.5 * nx - 0.5).ceil().max(0.0) as usize;
             let i1 = ((x1 + 1.0) * 0.5 * nx - 0.5).floor();
@@ -257,6 +244,104 @@ pub fn shepp_logan_3d(dims: [u32; 3]) -> Result<Volume, VolumeError> {
     })?;
     let spacing = dims.map(|d| SHEPP_LOGAN_EXTENT_MM / d.max(1) as f32);
     Volume::new(dims, spacing, VoxelData::U16(data), (0.0, 1.0))
+}
+
+/// The scalp of [`head_phantom`]: a shell of soft tissue this thick (phantom units: 5 mm) around the skull.
+const SCALP_THICKNESS: f32 = 0.05;
+/// Width (voxels) of [`head_phantom`]'s edges.
+pub const HEAD_EDGE_VOXELS: f32 = 2.0;
+/// Value of [`head_phantom`]'s scalp (normalised; between the brain's 0.2 and the skull's 1).
+pub const SCALP_VALUE: f32 = 0.45;
+
+/// The built-in head: [`shepp_logan_3d`]'s ellipsoids inside a scalp of soft tissue ([`SCALP_VALUE`],
+/// [`SCALP_THICKNESS`] thick), every surface blurred over [`HEAD_EDGE_VOXELS`] voxels.
+///
+/// Like a CT head (and the paper's Fig. 1), the outermost surface is then skin over bone: a low iso value finds the
+/// skin (air to scalp) and the ventricles, a high one the skull, which a value between them does not reach from
+/// outside. Each voxel holds the sum of `value x coverage` over the ellipsoids, the coverage a linear ramp of the
+/// voxel's signed distance to the ellipsoid's surface (in voxels, to first order: the implicit function over its
+/// gradient), as a scanner's point spread blurs real edges: the voxelised phantom's staircase would otherwise show as
+/// terraces and rings on every shaded surface, and central differences over a one-voxel ramp still show them. Air 0,
+/// scalp 0.45, skull 1, brain 0.2, ventricles 0, tumours 0.3.
+pub fn head_phantom(dims: [u32; 3]) -> Result<Volume, VolumeError> {
+    let ramp = HEAD_EDGE_VOXELS;
+    let skull = &SHEPP_LOGAN[0];
+    let mut ellipsoids = vec![Ellipsoid {
+        value: SCALP_VALUE,
+        axes: skull.axes.map(|a| a + SCALP_THICKNESS),
+        centre: skull.centre,
+        phi_deg: skull.phi_deg,
+    }];
+    ellipsoids.extend(SHEPP_LOGAN.iter().enumerate().map(|(i, e)| Ellipsoid {
+        value: if i == 0 { e.value - SCALP_VALUE } else { e.value },
+        ..*e
+    }));
+    let [nx, ny, nz] = dims.map(|d| d.max(1) as f32);
+    // Phantom units per voxel along each axis.
+    let h = [2.0 / nx, 2.0 / ny, 2.0 / nz];
+    let margin = ramp * h[0].max(h[1]).max(h[2]);
+    let data = generate_rows(dims, |j, k, row| {
+        let y = 2.0 * (j as f32 + 0.5) / ny - 1.0;
+        let z = 2.0 * (k as f32 + 0.5) / nz - 1.0;
+        let mut sum = vec![0.0f32; row.len()];
+        for e in &ellipsoids {
+            let (s, c) = e.phi_deg.to_radians().sin_cos();
+            // The voxels with some coverage lie within the ellipsoid grown by a voxel: its interval on this row.
+            let Some((x0, x1)) = row_interval(e, e.axes.map(|a| a + margin), y, z) else {
+                continue;
+            };
+            let i0 = ((x0 + 1.0) * 0.5 * nx - 0.5).ceil().max(0.0) as usize;
+            let i1 = ((x1 + 1.0) * 0.5 * nx - 0.5).floor();
+            if i1 < 0.0 {
+                continue;
+            }
+            let i1 = (i1 as usize).min(row.len() - 1);
+            let inv = e.axes.map(|a| 1.0 / a);
+            let (dy, dz) = (y - e.centre[1], z - e.centre[2]);
+            for (i, v) in sum.iter_mut().enumerate().take(i1 + 1).skip(i0) {
+                let dx = 2.0 * (i as f32 + 0.5) / nx - 1.0 - e.centre[0];
+                // In the ellipsoid's frame, scaled to the unit sphere: r = 1 on the surface.
+                let u = [(c * dx + s * dy) * inv[0], (-s * dx + c * dy) * inv[1], dz * inv[2]];
+                let r = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+                let coverage = if r < 1e-6 {
+                    1.0
+                } else {
+                    // Gradient of r in the ellipsoid's frame, back in the phantom frame, then per voxel.
+                    let g = [u[0] * inv[0] / r, u[1] * inv[1] / r, u[2] * inv[2] / r];
+                    let gv = [(c * g[0] - s * g[1]) * h[0], (s * g[0] + c * g[1]) * h[1], g[2] * h[2]];
+                    let per_voxel = (gv[0] * gv[0] + gv[1] * gv[1] + gv[2] * gv[2]).sqrt();
+                    (0.5 - (r - 1.0) / (per_voxel * ramp)).clamp(0.0, 1.0)
+                };
+                *v += e.value * coverage;
+            }
+        }
+        for (o, v) in row.iter_mut().zip(&sum) {
+            *o = to_u16(*v);
+        }
+    })?;
+    let spacing = dims.map(|d| SHEPP_LOGAN_EXTENT_MM / d.max(1) as f32);
+    Volume::new(dims, spacing, VoxelData::U16(data), (0.0, 1.0))
+}
+
+/// Where the row at `(y, z)` (phantom frame, x along the row) meets ellipsoid `e` with its axes replaced by `axes`.
+fn row_interval(e: &Ellipsoid, axes: [f32; 3], y: f32, z: f32) -> Option<(f32, f32)> {
+    // In the ellipsoid's frame (rotated by -phi about z) the inequality is a quadratic in dx = x - x0:
+    // qa dx^2 + qb dx + qc <= 0, so each row meets each ellipsoid in one interval of x.
+    let (s, c) = e.phi_deg.to_radians().sin_cos();
+    let [ia, ib, ic] = axes.map(|a| 1.0 / (a * a));
+    let (dy, dz) = (y - e.centre[1], z - e.centre[2]);
+    let qa = c * c * ia + s * s * ib;
+    let qb = 2.0 * c * s * dy * (ia - ib);
+    let qc = dy * dy * (s * s * ia + c * c * ib) + dz * dz * ic - 1.0;
+    let disc = qb * qb - 4.0 * qa * qc;
+    if disc < 0.0 {
+        return None;
+    }
+    let root = disc.sqrt();
+    Some((
+        (-qb - root) / (2.0 * qa) + e.centre[0],
+        (-qb + root) / (2.0 * qa) + e.centre[0],
+    ))
 }
 
 /// Value range of [`convection`]: temperature in kelvin of normalised 0 and 1.
@@ -334,6 +419,36 @@ mod tests {
     }
 
     #[test]
+    fn head_phantom_has_skin_over_bone_and_smooth_surfaces() {
+        let n = 128;
+        let v = head_phantom([n, n, n]).unwrap();
+        let at = |p: [f32; 3]| {
+            let t = p.map(|c| ((c + 1.0) * 0.5 * n as f32) as u32);
+            v.normalised_at(t[0], t[1], t[2])
+        };
+        assert_eq!(at([0.0, 0.0, -0.9]), 0.0); // outside the scalp (z axis 0.86)
+        assert!((at([0.0, 0.0, 0.0]) - 0.2).abs() < 1e-4); // brain
+        assert!(at([0.22, 0.0, 0.0]).abs() < 1e-4); // ventricle
+        assert!((at([0.0, 0.35, -0.15]) - 0.3).abs() < 1e-4); // tumour
+                                                              // Along the vertical axis from the top: air, then scalp, then skull, then brain; never a jump of more than
+                                                              // the ramp of one voxel allows between neighbours (the skull's 0.8 over a voxel or two).
+        let column: Vec<f32> = (0..n).rev().map(|j| v.normalised_at(n / 2, j, n / 2)).collect();
+        assert_eq!(column[0], 0.0);
+        let scalp = column.iter().position(|&c| (c - SCALP_VALUE).abs() < 0.02);
+        let skull = column.iter().position(|&c| c > 0.95);
+        assert!(matches!((scalp, skull), (Some(a), Some(b)) if a < b), "{column:?}");
+        // Coverage ramps: some voxel on each boundary holds a value strictly between its neighbours' plateaus.
+        assert!(column.iter().any(|&c| c > 0.01 && c < SCALP_VALUE - 0.02), "{column:?}");
+        // The same at the classic phantom's interior (values add up as there).
+        let classic = shepp_logan_3d([n, n, n]).unwrap();
+        assert_eq!(
+            v.normalised_at(n / 2, n / 2, n / 2),
+            classic.normalised_at(n / 2, n / 2, n / 2)
+        );
+        assert_eq!(v, head_phantom([n, n, n]).unwrap());
+    }
+
+    #[test]
     fn convection_is_smooth_and_in_range() {
         let v = convection([40, 30, 40]).unwrap();
         assert_eq!(v.value_range(), CONVECTION_RANGE_K);
@@ -355,6 +470,8 @@ mod tests {
     fn large_phantoms_are_fast() {
         let start = std::time::Instant::now();
         let v = shepp_logan_3d([256, 256, 225]).unwrap();
+        let h = head_phantom([256, 256, 225]).unwrap();
+        assert_eq!(h.voxel_count(), 256 * 256 * 225);
         let c = convection([256, 256, 225]).unwrap();
         let elapsed = start.elapsed();
         eprintln!("elapsed: {elapsed:?}");

@@ -12,7 +12,8 @@ fn surface_r4(k: u32, j: u32) -> vec4<f32> {
 
 //#if MIXED
 // The volume between (t_lo, s_lo) and (t_hi, s_hi) as a layer in lane group j (spectral::trace_surfaces_in): a
-// whole segment as in the volume style, a piece as the layer of its midpoint value and true length.
+// whole segment as in the volume style, a piece as PIECE_SUBLAYERS layers of the values between its ends
+// (spectral::piece_layer).
 fn piece4(a: vec3<f32>, b: vec3<f32>, t_lo: f32, s_lo: f32, t_hi: f32, s_hi: f32, j: u32) -> Layer4 {
     let piece = t_hi - t_lo;
     let mid = a + b * (t_lo + 0.5 * piece);
@@ -23,7 +24,13 @@ fn piece4(a: vec3<f32>, b: vec3<f32>, t_lo: f32, s_lo: f32, t_hi: f32, s_hi: f32
         return km_lookup(locate(sample_volume(mid)), j);
 //#endif
     }
-    return partial_layer4(locate(sample_volume(mid)), j, piece);
+    let n = f32(PIECE_SUBLAYERS);
+    var l = layer4(vec4<f32>(0.0), vec4<f32>(1.0));
+    for (var m = 0u; m < PIECE_SUBLAYERS; m += 1u) {
+        let v = s_lo + (s_hi - s_lo) * ((f32(m) + 0.5) / n);
+        l = compose4(l, partial_layer4(locate(v), j, piece / n));
+    }
+    return l;
 }
 //#endif
 

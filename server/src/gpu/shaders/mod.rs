@@ -55,7 +55,8 @@ pub const MIN_POSITIVE: f32 = f32::MIN_POSITIVE;
 pub use spectravol_shared::render::scene::PARTIAL_SEGMENT_TOLERANCE;
 /// Isosurface constants (`render::surface`); declared in the header of variants with surfaces.
 pub use spectravol_shared::render::surface::{
-    BISECTION_STEPS, MAX_ISOSURFACES, MAX_SURFACE_HITS, SHADOW_OFFSET_VOXELS, SHADOW_OPAQUE, SHADOW_STEP_FACTOR,
+    BISECTION_STEPS, MAX_ISOSURFACES, MAX_SURFACE_HITS, PIECE_SUBLAYERS, SHADOW_OFFSET_VOXELS, SHADOW_OPAQUE,
+    SHADOW_STEP_FACTOR,
 };
 /// Early termination of the KM marches (`render::KM_TERMINATION_INFLUENCE`); declared in spectral headers.
 pub use spectravol_shared::render::KM_TERMINATION_INFLUENCE;
@@ -555,6 +556,7 @@ pub fn u32_constants(v: &ShaderVariant) -> Vec<(&'static str, u32)> {
     vec![
         ("BISECTION_STEPS", BISECTION_STEPS),
         ("MAX_SURFACE_HITS", MAX_SURFACE_HITS),
+        ("PIECE_SUBLAYERS", PIECE_SUBLAYERS),
     ]
 }
 

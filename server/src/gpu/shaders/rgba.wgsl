@@ -140,6 +140,17 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
         let a = to_tex(ray.o);
         let b = to_tex(ray.o + ray.d) - a;
         var hits = 0u;
+//#if SHADOWS
+        // Shadow rays wait until the march is done and then run together: a lane that meets a surface a step
+        // before its neighbours does not make them idle through its shadow ray (SIMD lanes on lavapipe). What a
+        // surface's direct light adds is linear in its shadow factor, so it is kept and scaled afterwards.
+        var shadow_from: array<vec3<f32>, MAX_SURFACE_HITS>;
+        var shadowed: array<vec3<f32>, MAX_SURFACE_HITS>;
+        var light = -ray.d;
+        if (P.headlight == 0u) {
+            light = P.light_dir;
+        }
+//#endif
         var i = 0u;
         var s_front = sample_volume(a + b * t0);
         var done = false;
@@ -206,24 +217,24 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                 if (!c.found) {
                     break;
                 }
-                hits += 1u;
                 let p = a + b * c.t;
                 let sa = P.iso_opacity[c.k];
                 let col = P.iso_colour[c.k].rgb * sa;
                 var lit = vec3<f32>(1.0, 0.0, 0.0);
-                var shadow = 1.0;
 //#if SHADING
                 lit = scene_lit(gradient(p), ray.d, true);
-//#if SHADOWS
-                var l = -ray.d;
-                if (P.headlight == 0u) {
-                    l = P.light_dir;
-                }
-                shadow = shadow_rgba(ray.o + ray.d * c.t, l);
-//#endif
 //#endif
                 let weight = 1.0 - alpha;
-                colour += weight * lit_colour(lit, col, sa, shadow);
+//#if SHADOWS
+                // lit_colour(lit, col, sa, shadow) = lit_colour(lit, col, sa, 0) + shadow * (its direct part).
+                let unshadowed = lit_colour(lit, col, sa, 0.0);
+                colour += weight * unshadowed;
+                shadow_from[hits] = ray.o + ray.d * c.t;
+                shadowed[hits] = weight * (lit_colour(lit, col, sa, 1.0) - unshadowed);
+//#else
+                colour += weight * lit_colour(lit, col, sa, 1.0);
+//#endif
+                hits += 1u;
                 alpha += weight * sa;
                 if (alpha >= P.opaque_alpha) {
                     done = true;
@@ -235,6 +246,11 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
             s_front = s_back;
             i += 1u;
         }
+//#if SHADOWS
+        for (var k = 0u; k < hits; k += 1u) {
+            colour += shadow_rgba(shadow_from[k], light) * shadowed[k];
+        }
+//#endif
     }
     let rest = max(1.0 - alpha, 0.0);
     store_rgb(gid.x, gid.y, colour + background_rgb(ray.o, ray.d) * rest);
