@@ -26,6 +26,8 @@ use spectravol_shared::spectrum::WavelengthGrid;
 use spectravol_shared::volume::Volume;
 
 type Res<T> = Result<T, Box<dyn std::error::Error>>;
+/// One timed row: style, shadows, GPU ms, CPU ms.
+type Timing = (RenderStyle, bool, f64, f64);
 
 const FRAMES: usize = 3;
 const SIZE: u32 = 320;
@@ -115,7 +117,7 @@ fn main() -> Res<()> {
     writeln!(md, "| --- | --- | ---: | ---: | ---: | ---: | --- |")?;
     let mut rows: Vec<Vec<RgbImage>> = Vec::new();
     // Per mode: (style, shadows, GPU ms, CPU ms), for the shadows' cost against the same style without them.
-    let mut shadow_costs: Vec<(&str, Vec<(RenderStyle, bool, f64, f64)>)> = Vec::new();
+    let mut shadow_costs: Vec<(&str, Vec<Timing>)> = Vec::new();
     for (mode, mode_name) in [(RenderMode::Rgba, "RGBA"), (RenderMode::Spectral, "spectral, 31 bands")] {
         let mut row = Vec::new();
         let mut times = Vec::new();

@@ -430,6 +430,24 @@ fn background(bg: &Background) -> BackgroundImage {
     BackgroundImage::from_pattern(pattern)
 }
 
+/// The scene's lighting from the job's (validated) parameters.
+fn shading(l: &LightingSpec) -> Shading {
+    let direction = match (l.light.direction, l.light.space) {
+        (None, _) => LightDirection::Headlight,
+        (Some(d), LightSpace::View) => LightDirection::View(Vec3::from_array(d)),
+        (Some(d), LightSpace::World) => LightDirection::World(Vec3::from_array(d)),
+    };
+    Shading {
+        ambient: l.ambient,
+        diffuse: l.diffuse,
+        specular: l.specular,
+        shininess: l.shininess,
+        light: direction,
+        light_colour: l.light.rgb.unwrap_or([1.0; 3]),
+        shadows: l.shadows,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -665,23 +683,5 @@ mod tests {
             table(&preview_again),
             "the preview's tables were rebuilt"
         );
-    }
-}
-
-/// The scene's lighting from the job's (validated) parameters.
-fn shading(l: &LightingSpec) -> Shading {
-    let direction = match (l.light.direction, l.light.space) {
-        (None, _) => LightDirection::Headlight,
-        (Some(d), LightSpace::View) => LightDirection::View(Vec3::from_array(d)),
-        (Some(d), LightSpace::World) => LightDirection::World(Vec3::from_array(d)),
-    };
-    Shading {
-        ambient: l.ambient,
-        diffuse: l.diffuse,
-        specular: l.specular,
-        shininess: l.shininess,
-        light: direction,
-        light_colour: l.light.rgb.unwrap_or([1.0; 3]),
-        shadows: l.shadows,
     }
 }
