@@ -957,7 +957,7 @@ fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
     });
     assert_eq!(first["error"], Value::Null);
     // The volume style at the defaults: the request has none of the new fields, the controls show the head's own
-    // isosurfaces (bone and soft tissue), and the surface controls are off.
+    // isosurfaces (skin over bone), and the surface controls are off.
     let body = &first["lastRequest"]["body"];
     for key in ["style", "isosurfaces", "lighting"] {
         assert!(body.get(key).is_none(), "{key} sent at its default: {body}");
@@ -974,7 +974,8 @@ fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
         listed.iter().map(|s| s["value"].clone()).collect::<Vec<_>>(),
         "the controls do not show the dataset's default isosurfaces"
     );
-    assert_eq!(isos[0]["material"], "bone");
+    assert_eq!(isos[0]["material"], "skin");
+    assert_eq!(isos[1]["material"], "bone");
     let disabled = |id: &str| d.js(&format!("return document.getElementById('{id}').disabled;")) == json!(true);
     assert!(
         disabled("iso-editor") && disabled("shadows"),
@@ -1153,7 +1154,7 @@ fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
     assert_eq!(spectral["error"], Value::Null, "spectral isosurfaces");
     assert_eq!(spectral["lastRequest"]["body"]["style"], "isosurface");
     assert_eq!(spectral["last"]["settings"]["style"], "isosurface");
-    assert_eq!(spectral["lastRequest"]["body"]["isosurfaces"][0]["material"], "bone");
+    assert_eq!(spectral["lastRequest"]["body"]["isosurfaces"][0]["material"], "skin");
     assert_eq!(spectral["lastRequest"]["body"]["lighting"]["shadows"], true);
     assert_eq!(shown_error(&d), "", "an error is shown");
 
