@@ -70,6 +70,7 @@ def test_too_large(client: spectravol.Client) -> None:
             "/api/v1/datasets",
             params={"name": "big", "format": "nifti"},
             content=bytes(MAX_UPLOAD_BYTES + 1),
+            headers={"content-type": "application/octet-stream"},
         ),
         413,
         "payload_too_large",
@@ -86,7 +87,11 @@ def test_too_large(client: spectravol.Client) -> None:
 def test_body_length_mismatch(client: spectravol.Client) -> None:
     fails(
         lambda: client.request(
-            "POST", "/api/v1/datasets", params={"name": "short", "dims": "4,4,4", "dtype": "u8"}, content=bytes(63)
+            "POST",
+            "/api/v1/datasets",
+            params={"name": "short", "dims": "4,4,4", "dtype": "u8"},
+            content=bytes(63),
+            headers={"content-type": "application/octet-stream"},
         ),
         400,
         "length_mismatch",

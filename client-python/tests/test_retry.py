@@ -148,7 +148,7 @@ class SlowUpload:
         self.sock = socket.create_connection((host, int(port)))
         head = (
             "POST /api/v1/datasets?name=slow&dims=100,1,1&dtype=u8 HTTP/1.1\r\n"
-            f"Host: {host}\r\nContent-Length: 100\r\n\r\n"
+            f"Host: {host}\r\nContent-Type: application/octet-stream\r\nContent-Length: 100\r\n\r\n"
         )
         self.sock.sendall(head.encode() + bytes(10))
         time.sleep(0.2)  # the server has the request (and the permit) now
