@@ -10,7 +10,7 @@ use spectravol_shared::material::{by_name, IndexOfRefraction, Material, Spectral
 use spectravol_shared::metric::{diff_images, TOLERANCE};
 use spectravol_shared::render::fixtures::Fixture;
 use spectravol_shared::render::{
-    render, Classification, Frame, KmSampling, RenderMode, Scene, SceneBuilder, MAX_DISPERSION_TOLERANCE,
+    render, Classification, Frame, KmSampling, ModeTables, RenderMode, Scene, SceneBuilder, MAX_DISPERSION_TOLERANCE,
 };
 use spectravol_shared::spectrum::WavelengthGrid;
 use spectravol_shared::volume::{Volume, VoxelData};
@@ -94,7 +94,9 @@ fn clear_media_show_exactly_the_background() {
 #[test]
 fn huge_absorption_is_black_and_finite() {
     for refractive in [false, true] {
-        let scene = blue_cube_lit(&uniform(1e6, 0.0, 1.0), refractive, 8, KmSampling::default(), false);
+        // A hint of refraction keeps the refractive march (an index of 1 everywhere renders as the spectral mode).
+        let ior = if refractive { 1.001 } else { 1.0 };
+        let scene = blue_cube_lit(&uniform(1e6, 0.0, ior), refractive, 8, KmSampling::default(), false);
         let frame = render(&scene);
         assert_finite(&frame);
         // The centre of the image looks straight into the cube (matte: no highlight on its face).
@@ -104,7 +106,7 @@ fn huge_absorption_is_black_and_finite() {
             "refractive {refractive}: {c:?}"
         );
         // Huge scattering instead: a white, finite reflector.
-        let frame = render(&blue_cube_with(&uniform(0.0, 1e6, 1.0), refractive, 8));
+        let frame = render(&blue_cube_with(&uniform(0.0, 1e6, ior), refractive, 8));
         assert_finite(&frame);
         let c = frame.linear[(16 * 32 + 16) as usize];
         assert!(c.g > 0.2, "refractive {refractive}: {c:?}");
@@ -114,11 +116,18 @@ fn huge_absorption_is_black_and_finite() {
 #[test]
 fn refractive_mode_without_refraction_equals_spectral_mode() {
     let tint = by_name("blue-tint").unwrap();
-    // The refractive march samples points, like the spectral mode's point sampling.
-    let straight = render(&blue_cube_sampled(&tint, false, 16, KmSampling::Point));
-    let refractive = render(&blue_cube_with(&tint, true, 16));
-    let d = diff_images(&straight.srgb8, &refractive.srgb8).unwrap();
-    assert!(d.max < 0.5, "{d:?}");
+    // Nothing bends (index 1 everywhere, as the air outside): the scene is the spectral mode's, with its sampling.
+    let refractive_scene = blue_cube_with(&tint, true, 16);
+    assert!(matches!(refractive_scene.mode, ModeTables::Spectral(_)));
+    let straight = render(&blue_cube_sampled(&tint, false, 16, KmSampling::default()));
+    assert_eq!(straight.linear, render(&refractive_scene).linear);
+    // The refractive march itself agrees with the spectral mode's point samples where nothing bends.
+    let point = render(&blue_cube_sampled(&tint, false, 16, KmSampling::Point));
+    let d = diff_images(&point.srgb8, &straight.srgb8).unwrap();
+    assert!(d.mean < 1.0, "{d:?}");
+    // A uniform glass bends rays at the volume's faces: the refractive march.
+    let glass = blue_cube_with(&uniform(0.01, 0.0, 1.5), true, 16);
+    assert!(matches!(glass.mode, ModeTables::Refractive(_)));
 }
 
 #[test]

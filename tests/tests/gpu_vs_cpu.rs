@@ -226,8 +226,8 @@ fn unit_index_everywhere_renders_like_the_spectral_mode() {
     let Some(mut r) = renderer() else { return };
     let tint = material("tint", 0.05, 0.02, 1.0);
     let refractive = uniform_scene(RenderMode::SpectralRefractive, &tint, true);
-    // The refractive march samples points: it is the point-sampled spectral mode when nothing refracts.
-    let spectral = uniform_scene_sampled(RenderMode::Spectral, &tint, true, KmSampling::Point);
+    // Nothing bends (index 1, as the air outside): the scene is the spectral mode's, with its default sampling.
+    let spectral = uniform_scene_sampled(RenderMode::Spectral, &tint, true, KmSampling::default());
     assert_eq!(variant_for(&refractive), variant_for(&spectral));
     let a = r.render_scene(&refractive, 400).unwrap_or_else(|e| panic!("{e}"));
     let b = r.render_scene(&spectral, 400).unwrap_or_else(|e| panic!("{e}"));

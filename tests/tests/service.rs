@@ -385,7 +385,9 @@ async fn an_expensive_frame_past_its_deadline_stops_and_a_cheap_one_follows() {
         );
         let t0 = std::time::Instant::now();
         let slow = tokio::spawn(async move { post_json(addr, "/api/v1/render", &expensive).await });
-        tokio::time::sleep(Duration::from_secs(4)).await;
+        // Sent 6 s in, the cheap frame's own 8 s deadline leaves 6 s past the expensive one's for it to stop: on
+        // lavapipe a chunk of this frame takes up to ~3 s through the built-in head, which hides no ray early.
+        tokio::time::sleep(Duration::from_secs(6)).await;
         let fast = post_json(addr, "/api/v1/render", &cheap).await;
         let slow = slow.await.expect("join");
         if renderer == "gpu" && fast.status == 422 && fast.json()["error"]["code"] == "renderer_unavailable" {

@@ -489,7 +489,7 @@ pub fn document() -> Value {
                 "mode": { "$ref": "#/components/schemas/RenderMode" }, "bands": { "type": "integer" }, "step": { "type": "number" },
                 "renderer": { "type": "string", "enum": ["gpu", "cpu"] }, "width": { "type": "integer" }, "height": { "type": "integer" },
                 "dispersion_tolerance": { "type": "number", "description": "only in the spectral_refractive mode" },
-                "km_sampling": { "type": "string", "enum": ["preintegrated", "point"], "description": "spectral modes (point in spectral_refractive)" },
+                "km_sampling": { "type": "string", "enum": ["preintegrated", "point"], "description": "spectral modes (point in spectral_refractive where a material bends light)" },
                 "km_composition": { "type": "string", "enum": ["exact", "paper"], "description": "spectral modes" },
                 "format": { "$ref": "#/components/schemas/OutputFormat" },
                 "quality": { "type": "integer", "description": "jpeg only: the quality used" },
@@ -555,8 +555,9 @@ const MATERIALS_DOC: &str = "spectral modes: the material map. When omitted, mat
 /// What `km_sampling` does.
 const KM_SAMPLING_DOC: &str = "spectral mode: `preintegrated` makes each step a layer integrated over the material \
     map between the values at its two ends (thin shells of material are not missed: no rings or speckle), `point` \
-    one homogeneous layer with the material at its midpoint (the paper's; faster). spectral_refractive always \
-    samples points";
+    one homogeneous layer with the material at its midpoint (the paper's; faster). spectral_refractive samples \
+    points where a material bends light; where none does (every index 1, as the air outside) it renders as the \
+    spectral mode, with this sampling";
 
 /// What `style` does.
 const STYLE_DOC: &str = "volume: direct volume rendering (default); isosurface: the isosurfaces alone, each crossing refined by bisection so the surface does not move with the step; mixed: the volume up to each isosurface, then the surface. The surface styles render in the rgba and spectral modes (spectral_refractive: 422).";

@@ -6,9 +6,8 @@ use crate::api::extract::{render_request_for_dataset, JsonBody, QueryParams, Val
 use crate::api::openapi;
 use crate::api::text::has_hidden_characters;
 use crate::api::types::{
-    Background, CameraSpec, FrameEncoding, IsosurfaceSpec, KmSampling, LookAtCamera, OrbitCamera, RenderMode,
-    RenderRequest, RenderSettings, RenderStyle, DEFAULT_BANDS, DEFAULT_DISPERSION_TOLERANCE, DEFAULT_MAX_REFLECTIONS,
-    DEFAULT_STEP,
+    Background, CameraSpec, FrameEncoding, IsosurfaceSpec, LookAtCamera, OrbitCamera, RenderMode, RenderRequest,
+    RenderSettings, RenderStyle, DEFAULT_BANDS, DEFAULT_DISPERSION_TOLERANCE, DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
 };
 use crate::formats::{self, Format, FormatError, ReadLimits};
 use crate::service::datasets::{
@@ -1017,11 +1016,7 @@ async fn render_response(
         width: job.width,
         height: job.height,
         dispersion_tolerance: (job.mode == RenderMode::SpectralRefractive).then_some(job.dispersion_tolerance),
-        km_sampling: match job.mode {
-            RenderMode::Rgba => None,
-            RenderMode::Spectral => Some(job.km_sampling),
-            RenderMode::SpectralRefractive => Some(KmSampling::Point),
-        },
+        km_sampling: (job.mode != RenderMode::Rgba).then_some(job.km_sampling),
         km_composition: (job.mode != RenderMode::Rgba).then_some(job.km_composition),
         format: encoding.format,
         quality: encoding.quality,

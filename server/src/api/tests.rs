@@ -1087,6 +1087,25 @@ async fn km_sampling_and_composition_are_options_of_the_spectral_mode() {
     assert_eq!(s.km_composition, Some(KmComposition::Paper));
     // (That each option reaches the renderer is tests/tests/service.rs's job: this backend draws placeholders.)
     let _ = (exact, point, paper);
+    // The refractive mode: where every index is 1 nothing bends and the spectral mode's sampling is used (and
+    // said); where a material bends light, points.
+    let refractive = |ior: f32| {
+        let (k, zero) = (vec![0.2f32; 8], vec![0.0f32; 8]);
+        let body = json!({"dataset": "cube", "width": 8, "height": 8, "mode": "spectral_refractive", "bands": 8,
+        "materials": {"points": [
+            {"value": 0, "material": {"k": zero, "s": zero, "ior": 1.0}},
+            {"value": 255, "material": {"k": k, "s": k, "ior": ior}}
+        ]}});
+        let app = app.clone();
+        async move {
+            let r = post_json(&app, "/api/v1/render", body.to_string()).await;
+            assert_eq!(r.status, StatusCode::OK, "{:?}", r.body);
+            let settings: RenderSettings = serde_json::from_str(r.headers["x-settings"].to_str().unwrap()).unwrap();
+            settings.km_sampling
+        }
+    };
+    assert_eq!(refractive(1.0).await, Some(KmSampling::Preintegrated));
+    assert_eq!(refractive(1.5).await, Some(KmSampling::Point));
 }
 
 /// (body, expected status, code, field)

@@ -116,7 +116,8 @@ pub struct RenderRequest {
     #[serde(default = "default_dispersion_tolerance")]
     pub dispersion_tolerance: f32,
     /// Spectral mode: layers pre-integrated between the values at each step's ends (default), or point-sampled at
-    /// its midpoint (the paper's; faster, but misses thin shells of material). The refractive mode samples points.
+    /// its midpoint (the paper's; faster, but misses thin shells of material). The refractive mode samples points
+    /// where a material bends light; where none does it renders as the spectral mode, with this sampling.
     #[serde(default)]
     pub km_sampling: KmSampling,
     /// Spectral modes: the exact two-sided composition of layers (default), or the paper's eq. (1), exact only for
@@ -1136,7 +1137,8 @@ pub struct RenderSettings {
     /// Voxels; only in the `spectral_refractive` mode.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dispersion_tolerance: Option<f32>,
-    /// Spectral modes: how layers were sampled (`point` in the refractive mode, whatever was asked).
+    /// Spectral modes: how layers were sampled (`point` in the refractive mode where a material bends light,
+    /// whatever was asked).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub km_sampling: Option<KmSampling>,
     /// Spectral modes: how layers were composed.

@@ -2,9 +2,9 @@
 
 use crate::api::error::ApiError;
 use crate::api::types::{
-    Background, CameraSpec, Filtering, GradientMethod, IsosurfaceSpec, KmComposition, KmSampling, LightingSpec,
-    MaterialRef, MaterialsSpec, RenderMode, RenderRequest, RenderStyle, RendererChoice, TfPoint, TransferFunctionSpec,
-    DEFAULT_BANDS, DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
+    Background, CameraSpec, Filtering, GradientMethod, IorSpec, IsosurfaceSpec, KmComposition, KmSampling,
+    LightingSpec, MaterialRef, MaterialsSpec, RenderMode, RenderRequest, RenderStyle, RendererChoice, TfPoint,
+    TransferFunctionSpec, DEFAULT_BANDS, DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
 };
 use crate::config::Limits;
 use crate::service::datasets::DatasetMeta;
@@ -361,6 +361,18 @@ impl RenderJob {
             }
         }
 
+        // The refractive march samples points; a refractive scene where no material bends light renders as the
+        // spectral mode, with its sampling (`render::scene`).
+        let bends_light = req.mode == RenderMode::SpectralRefractive
+            && materials.as_ref().is_some_and(|m| {
+                m.points.iter().any(|p| match &p.material {
+                    MaterialRef::Library(name) => !library.has_air_index(name),
+                    MaterialRef::Inline(inline) => {
+                        !matches!(inline.ior, IorSpec::Constant(n) if (n - 1.0).abs() <= 1e-6)
+                    }
+                    MaterialRef::FromTransferFunction => false,
+                })
+            });
         let camera = req.camera.or_else(|| meta.default_camera.clone()).unwrap_or_default();
         Ok(RenderJob {
             dataset: req.dataset,
@@ -383,7 +395,11 @@ impl RenderJob {
             background: req.background.or(meta.default_background).unwrap_or_default(),
             max_reflections: req.max_reflections,
             dispersion_tolerance: req.dispersion_tolerance,
-            km_sampling: req.km_sampling,
+            km_sampling: if bends_light {
+                KmSampling::Point
+            } else {
+                req.km_sampling
+            },
             km_composition: req.km_composition,
             filtering: req.filtering,
             style: req.style,

@@ -8,6 +8,11 @@ pub trait MaterialLibrary: Send + Sync + 'static {
     fn list_json(&self) -> Value;
     /// Whether `name` can be used in a request's `materials.points[].material`.
     fn contains(&self, name: &str) -> bool;
+    /// Whether library material `name` has the air's index of refraction (1) in every band, so that no ray bends
+    /// at it; unknown or unsure: false.
+    fn has_air_index(&self, _name: &str) -> bool {
+        false
+    }
 }
 
 /// A fixed list of named materials with arbitrary JSON descriptions.
@@ -91,6 +96,12 @@ impl MaterialLibrary for OpticsLibrary {
             "bands_nm": centres,
             "materials": materials,
         })
+    }
+
+    fn has_air_index(&self, name: &str) -> bool {
+        self.get(name).is_some_and(
+            |m| matches!(m.ior, spectravol_shared::material::IndexOfRefraction::Constant(n) if (n - 1.0).abs() <= 1e-6),
+        )
     }
 
     fn contains(&self, name: &str) -> bool {

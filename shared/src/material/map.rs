@@ -232,6 +232,12 @@ impl MaterialMap {
         self.points.iter().any(|p| !p.material.ior.is_constant(IOR_TOL))
     }
 
+    /// True when some ray bends: inside the volume ([`MaterialMap::has_refraction`]) or at its faces, where the
+    /// air outside has index 1.
+    pub fn bends_light(&self) -> bool {
+        self.has_refraction() || (self.points[0].material.ior.values()[0] - 1.0).abs() > IOR_TOL
+    }
+
     /// True when the index of refraction is not one constant over every point and band, so that rays bend somewhere.
     pub fn has_refraction(&self) -> bool {
         let n0 = self.points[0].material.ior.values()[0];
@@ -372,6 +378,7 @@ mod tests {
         let tint = by_name("blue-tint").unwrap();
         let plain = MaterialMap::from_materials(&grid, &[(0.0, &air), (1.0, &red), (2.0, &tint)]).unwrap();
         assert!(!plain.is_dispersive() && !plain.has_refraction());
+        assert!(!plain.bends_light());
         let glass = MaterialMap::from_materials(&grid, &[(0.0, &air), (1.0, &bk7)]).unwrap();
         assert!(glass.is_dispersive() && glass.has_refraction());
         let constant = by_name("air")

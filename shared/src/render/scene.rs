@@ -394,6 +394,20 @@ impl SceneBuilder {
         {
             return Err(SceneError::DispersionTolerance(self.dispersion_tolerance));
         }
+        // A refractive scene whose materials all have the air's index bends no ray: it is the spectral mode's
+        // straight march with its sampling (pre-integrated by default, no sampling rings), not point samples along
+        // paths that stay straight.
+        let straight;
+        let classification = match classification {
+            Classification::Refractive { map, grid } if !map.bends_light() => {
+                straight = Classification::Spectral {
+                    map: map.clone(),
+                    grid: grid.clone(),
+                };
+                &straight
+            }
+            c => c,
+        };
         let shading = self.shading.map(Shading::validated).transpose()?;
         let volume = self.volume;
         let surfaces = bake_surfaces(&self.isosurfaces, self.style, &volume, classification)?;
