@@ -55,6 +55,7 @@ mod frame;
 pub mod refractive;
 mod rgba;
 pub mod scene;
+mod segments;
 pub mod shading;
 mod spectral;
 pub mod surface;

@@ -5,6 +5,7 @@ use glam::Vec3;
 use super::empty_space::RaySkipper;
 use super::field::Field;
 use super::scene::{RgbaTables, Scene};
+use super::segments::Segments;
 use super::shading::Lit;
 use super::surface::{first_crossing, march_shadow, Occlusion, RenderStyle, MAX_SURFACE_HITS, SHADOW_OPAQUE};
 use super::RGBA_OPAQUE_ALPHA;
@@ -110,28 +111,13 @@ fn trace_surfaces_in(scene: &Scene, tables: &RgbaTables, ray: Ray, field: impl F
             break 'march;
         };
         let dt = scene.step_mm;
-        let segments = scene.segments(t0, t1);
-        let last_len = scene.last_segment_mm(t0, t1, segments);
         let a = volume.world_to_texture(ray.origin);
         let b = volume.world_to_texture(ray.origin + ray.dir) - a;
         let table = &tables.preintegration;
         let mut hits = 0u32;
-        let mut i = 0u32;
-        let mut s_front = field.value(a + b * t0);
-        let mut skipper = RaySkipper::new(&scene.empty_space, a, b);
-        while i < segments {
-            let t_front = t0 + i as f32 * dt;
-            if let Some(exit) = skipper.empty_until(t_front) {
-                let next = (((exit - t0) / dt).floor().max(0.0) as u32).min(segments);
-                if next > i {
-                    i = next;
-                    s_front = field.value(a + b * (t0 + i as f32 * dt));
-                    continue;
-                }
-            }
-            let len = if i + 1 == segments { last_len } else { dt };
-            let t_back = t_front + len;
-            let s_back = field.value(a + b * t_back);
+        for seg in Segments::new(scene, field, (a, b), (t0, t1), dt) {
+            let (t_front, s_front, s_back) = (seg.t_front, seg.s_front, seg.s_back);
+            let t_back = t_front + seg.len;
             // The piece of the segment not yet composited: from (t_lo, s_lo) to the next crossing or the back end.
             let (mut t_lo, mut s_lo) = (t_front, s_front);
             loop {
@@ -203,8 +189,6 @@ fn trace_surfaces_in(scene: &Scene, tables: &RgbaTables, ray: Ray, field: impl F
                 }
                 (t_lo, s_lo) = (t_hit, surfaces.values[k]);
             }
-            s_front = s_back;
-            i += 1;
         }
     }
     background_behind(scene, tables, ray, colour, alpha)

@@ -7,6 +7,7 @@
 use super::empty_space::RaySkipper;
 use super::field::Field;
 use super::scene::{KmSampling, Scene, SpectralTables};
+use super::segments::Segments;
 use super::shading::{lit_reflectance, Lit};
 use super::surface::{
     first_crossing, march_shadow, Occlusion, RenderStyle, MAX_SURFACE_HITS, PIECE_SUBLAYERS, SHADOW_OPAQUE,
@@ -268,8 +269,6 @@ fn trace_surfaces_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray
             break 'march;
         };
         let dt = scene.step_mm;
-        let segments = scene.segments(t0, t1);
-        let last_len = scene.last_segment_mm(t0, t1, segments);
         let a = volume.world_to_texture(ray.origin);
         let b = volume.world_to_texture(ray.origin + ray.dir) - a;
         let (mut r_l, mut rb_l, mut t_l) = ([0f32; N], [0f32; N], [0f32; N]);
@@ -278,22 +277,9 @@ fn trace_surfaces_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray
             _ => None,
         };
         let mut hits = 0u32;
-        let mut i = 0u32;
-        let mut s_front = field.value(a + b * t0);
-        let mut skipper = RaySkipper::new(&scene.empty_space, a, b);
-        while i < segments {
-            let t_front = t0 + i as f32 * dt;
-            if let Some(exit) = skipper.empty_until(t_front) {
-                let next = (((exit - t0) / dt).floor().max(0.0) as u32).min(segments);
-                if next > i {
-                    i = next;
-                    s_front = field.value(a + b * (t0 + i as f32 * dt));
-                    continue;
-                }
-            }
-            let len = if i + 1 == segments { last_len } else { dt };
-            let t_back = t_front + len;
-            let s_back = field.value(a + b * t_back);
+        for seg in Segments::new(scene, field, (a, b), (t0, t1), dt) {
+            let (t_front, s_front, s_back) = (seg.t_front, seg.s_front, seg.s_back);
+            let t_back = t_front + seg.len;
             let (mut t_lo, mut s_lo) = (t_front, s_front);
             loop {
                 let crossing = if hits < MAX_SURFACE_HITS {
@@ -382,8 +368,6 @@ fn trace_surfaces_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray
                 }
                 (t_lo, s_lo) = (t_hit, surfaces.values[k]);
             }
-            s_front = s_back;
-            i += 1;
         }
     }
     let mut r_g = [0f32; N];

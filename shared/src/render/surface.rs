@@ -23,9 +23,9 @@
 
 use glam::Vec3;
 
-use super::empty_space::RaySkipper;
 use super::field::Field;
 use super::scene::Scene;
+use super::segments::Segments;
 use crate::camera::Ray;
 use crate::color::Rgb;
 use crate::volume::intersect_box;
@@ -210,29 +210,13 @@ pub(crate) fn march_shadow(
     let Some((t0, t1)) = intersect_box(&ray, volume.bounds()) else {
         return;
     };
-    let dt = scene.step_mm * SHADOW_STEP_FACTOR;
-    let segments = scene.segments_of(t0, t1, dt);
-    let last_len = scene.last_segment_of(t0, t1, segments, dt);
     let a = volume.world_to_texture(ray.origin);
     let b = volume.world_to_texture(ray.origin + ray.dir) - a;
-    let mut skipper = RaySkipper::new(&scene.empty_space, a, b);
-    let mut s_front = field.value(a + b * t0);
-    let mut i = 0u32;
-    while i < segments {
-        let t_front = t0 + i as f32 * dt;
-        if let Some(exit) = skipper.empty_until(t_front) {
-            let next = (((exit - t0) / dt).floor().max(0.0) as u32).min(segments);
-            if next > i {
-                i = next;
-                s_front = field.value(a + b * (t0 + i as f32 * dt));
-                continue;
-            }
-        }
-        let len = if i + 1 == segments { last_len } else { dt };
-        let s_back = field.value(a + b * (t_front + len));
+    for seg in Segments::new(scene, *field, (a, b), (t0, t1), scene.step_mm * SHADOW_STEP_FACTOR) {
+        let (s_front, s_back) = (seg.s_front, seg.s_back);
         if with_volume {
             // The tables are of the view step: a shadow segment is that many of them.
-            occlusion.volume(s_front, s_back, len / scene.step_mm);
+            occlusion.volume(s_front, s_back, seg.len / scene.step_mm);
         }
         for (&v, &opacity) in surfaces.values.iter().zip(&surfaces.opacity) {
             if crosses(s_front - v, s_back - v) {
@@ -242,8 +226,6 @@ pub(crate) fn march_shadow(
         if occlusion.is_dark() {
             return;
         }
-        s_front = s_back;
-        i += 1;
     }
 }
 
