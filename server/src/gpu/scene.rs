@@ -34,10 +34,9 @@ pub fn variant_for(scene: &Scene) -> ShaderVariant {
             },
         },
         ModeTables::Refractive(t) => {
+            // (A scene where nothing bends light is built as the spectral mode: `SceneBuilder::build`.)
             let bands = t.spectral.km.bands as u32;
-            if t.spectral.ks.is_air_index(0, t.spectral.ks.entries.saturating_sub(1)) {
-                ShaderMode::Km { bands }
-            } else if t.spectral.ks.is_dispersive() {
+            if t.spectral.ks.is_dispersive() {
                 ShaderMode::KmDispersive { bands }
             } else {
                 ShaderMode::KmRefract { bands }
