@@ -2,14 +2,14 @@
 //! 181x217x181 at 1 mm), installed by `scripts/test`. It is read through the NIfTI reader, stored like an upload and
 //! rendered with the CPU reference backend through the service; the image must show the head.
 
-use spectravol_server::api::types::{Background, RenderRequest, TfPoint, TransferFunctionSpec};
 use spectravol_server::config::Limits;
 use spectravol_server::formats::nifti::read_nifti;
 use spectravol_server::formats::ReadLimits;
 use spectravol_server::service::backend::RenderBackends;
 use spectravol_server::service::cpu::CpuBackend;
-use spectravol_server::service::datasets::DatasetStore;
+use spectravol_server::service::datasets::{DatasetStore, NewDataset};
 use spectravol_server::service::materials::OpticsLibrary;
+use spectravol_server::service::request::{Background, RenderRequest, TfPoint, TransferFunctionSpec};
 use spectravol_server::AppState;
 use std::sync::Arc;
 
@@ -35,7 +35,7 @@ fn ch2_mri_loads_and_renders_a_head() {
 
     let limits = Limits::default();
     let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
-    let meta = store.insert(file.into_dataset("ch2".into())).expect("insert");
+    let meta = store.insert(NewDataset::from_file(file, "ch2".into())).expect("insert");
     assert!(meta.data_range[1] > meta.data_range[0]);
     let library = Arc::new(OpticsLibrary::default());
     let backends = RenderBackends::cpu_only(Box::new(CpuBackend::new(library.clone())));

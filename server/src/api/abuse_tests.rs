@@ -149,7 +149,7 @@ fn full_size_state(limits: Limits) -> AppState {
     .expect("spawn worker")
 }
 
-fn request(v: Value) -> crate::api::types::RenderRequest {
+fn request(v: Value) -> crate::service::request::RenderRequest {
     serde_json::from_value(v).expect("a render request")
 }
 

@@ -7,8 +7,8 @@
 //! `encode::tests::frame_encoding_report` and kept in `docs/benchmarks.md`.
 
 use crate::api::png::encode_png;
-use crate::api::types::{FrameEncoding, OutputFormat, DEFAULT_JPEG_QUALITY};
 use crate::service::backend::RgbImageBytes;
+use crate::service::request::{FrameEncoding, OutputFormat, DEFAULT_JPEG_QUALITY};
 use image::codecs::jpeg::JpegEncoder;
 use image::codecs::webp::WebPEncoder;
 use image::{ExtendedColorType, ImageEncoder};
@@ -119,7 +119,6 @@ pub fn encoding_report(what: &str, img: &RgbImageBytes, reps: usize) -> Result<S
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::api::types::RenderRequest;
     use crate::config::Limits;
     use crate::service::backend::RenderBackend;
     use crate::service::builtins::{builtin_datasets_sized, register_builtins};
@@ -127,6 +126,7 @@ mod tests {
     use crate::service::datasets::DatasetStore;
     use crate::service::job::{Availability, RenderJob};
     use crate::service::materials::OpticsLibrary;
+    use crate::service::request::RenderRequest;
     use std::sync::Arc;
 
     fn gradient(w: u32, h: u32) -> RgbImageBytes {

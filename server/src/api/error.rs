@@ -167,6 +167,42 @@ impl From<crate::service::error::ServiceError> for ApiError {
     }
 }
 
+/// A field with a bad value: 422 naming it.
+impl From<crate::service::request::FieldError> for ApiError {
+    fn from(e: crate::service::request::FieldError) -> Self {
+        use crate::service::request::FieldErrorKind as Kind;
+        let code = match e.kind {
+            Kind::Invalid => "invalid_value",
+            Kind::OutOfRange => "out_of_range",
+            Kind::NotFinite => "not_finite",
+        };
+        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, code, e.message).with_field(e.field)
+    }
+}
+
+/// A request that cannot become a job: 404 for its dataset, else 422 naming the field.
+impl From<crate::service::job::JobError> for ApiError {
+    fn from(e: crate::service::job::JobError) -> Self {
+        use crate::service::job::JobError as E;
+        let message = e.to_string();
+        match e {
+            E::Field(f) => f.into(),
+            E::DatasetNotFound(_) => ApiError::not_found("dataset_not_found", message).with_field("dataset"),
+            E::TooExpensive { field, .. } => {
+                ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "render_too_expensive", message).with_field(field)
+            }
+            E::RendererUnavailable(_) => {
+                ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "renderer_unavailable", message).with_field("renderer")
+            }
+            E::UnknownMaterial { field, .. } => {
+                ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "unknown_material", message).with_field(field)
+            }
+            E::Preset(p) => p.into(),
+            E::Derive(d) => d.into(),
+        }
+    }
+}
+
 /// Materials that cannot be derived from a transfer function: 422 naming the transfer function (or `bands`).
 impl From<crate::service::derived::DeriveError> for ApiError {
     fn from(e: crate::service::derived::DeriveError) -> Self {

@@ -1,8 +1,8 @@
 //! Extractors that turn every way a request can be wrong into an [`ApiError`] naming the field.
 
 use crate::api::error::ApiError;
-use crate::api::types::{join_path, split_nested, RenderRequest};
 use crate::config::Limits;
+use crate::service::request::{join_path, split_nested, RenderRequest};
 use crate::service::state::AppState;
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
@@ -22,7 +22,7 @@ pub trait Validate {
 
 impl Validate for RenderRequest {
     fn validate(&self, limits: &Limits) -> Result<(), ApiError> {
-        RenderRequest::validate(self, limits)
+        Ok(RenderRequest::validate(self, limits)?)
     }
 }
 

@@ -1,7 +1,7 @@
 //! The service under abuse (issue 12): load shedding that spares `/health`, the upload bound, panics, uploads that
 //! time out, hidden characters in names, NRRD byte skips, `--max-steps`.
 
-use crate::api::routes::upload_gate;
+use crate::api::upload::upload_gate;
 use crate::app;
 use crate::config::Limits;
 use crate::service::backend::RenderBackends;

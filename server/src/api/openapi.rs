@@ -1,6 +1,7 @@
 //! The hand-written OpenAPI 3 document served at `/api/v1/openapi.json`. Tests check it against the router's
 //! routes, the request structs' fields and the render query parameters.
 
+use axum::Json;
 use serde_json::{json, Value};
 
 fn error_response(description: &str) -> Value {
@@ -560,7 +561,7 @@ const KM_SAMPLING_DOC: &str = "spectral mode: `preintegrated` makes each step a 
     spectral mode, with this sampling";
 
 /// What `style` does.
-const STYLE_DOC: &str = "volume: direct volume rendering (default); isosurface: the isosurfaces alone, each crossing refined by bisection so the surface does not move with the step; mixed: the volume up to each isosurface, then the surface. The surface styles render in the rgba and spectral modes (spectral_refractive: 422).";
+const STYLE_DOC: &str = "volume: direct volume rendering (default); isosurface: the isosurfaces alone, each crossing refined by bisection so the surface does not move with the step; mixed: the volume up to each isosurface, then the surface. The surface styles render in the rgba and spectral modes, and in spectral_refractive where no material bends light (every index 1, rendered as the spectral mode); where one does, 422 naming style.";
 
 /// What `lighting` does.
 const LIGHTING_DOC: &str = "with shading: f = ambient + diffuse |n.l| scales what a sample reflects and specular |n.h|^shininess adds a highlight (VTK's defaults: 0.1, 0.7, 0.2, 10), two-sided, from one directional light; in the spectral modes the result is capped at 1 - T so R + T <= 1. The spectral_refractive mode lights each path leg by a headlight along it.";
@@ -576,3 +577,8 @@ The CPU renderer and scenes that refract always filter exactly.";
 const KM_COMPOSITION_DOC: &str = "spectral modes: `exact` composes layers with the stack's reflectance seen from \
     behind where light reflected by a deeper layer meets it (exact for any stack); `paper` uses the paper's eq. (1) \
     as printed, exact only for stacks of identical layers, to reproduce the paper's images";
+
+/// `GET /api/v1/openapi.json`.
+pub async fn openapi_doc() -> Json<Value> {
+    Json(document())
+}

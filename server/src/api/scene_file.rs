@@ -4,8 +4,8 @@
 use crate::api::encode::encode_frame;
 use crate::api::error::ApiError;
 use crate::api::extract::parse_json;
-use crate::api::types::RenderRequest;
 use crate::service::job::Progress;
+use crate::service::request::RenderRequest;
 use crate::service::state::AppState;
 use crate::service::worker::RenderOutput;
 

@@ -1,11 +1,12 @@
 //! Endpoint tests: through `tower::ServiceExt::oneshot`, and over a real TCP listener.
 
 use crate::api::openapi;
-use crate::api::routes::{render_request_from_query, RENDER_QUERY_PARAMS, ROUTES};
-use crate::api::types::*;
+use crate::api::render::{render_request_from_query, RENDER_QUERY_PARAMS};
+use crate::api::routes::ROUTES;
 use crate::app;
 use crate::config::Limits;
 use crate::service::backend::RenderBackends;
+use crate::service::request::*;
 use crate::service::testing::UnavailableBackend;
 use crate::service::testing::*;
 use axum::body::{to_bytes, Body, Bytes};
@@ -640,9 +641,9 @@ fn every_render_query_parameter_is_accepted() {
     let req = render_request_from_query(Some(q)).unwrap();
     assert_eq!(req.mode, RenderMode::Spectral);
     assert_eq!(req.dispersion_tolerance, 0.25);
-    assert_eq!(req.km_sampling, crate::api::types::KmSampling::Point);
-    assert_eq!(req.km_composition, crate::api::types::KmComposition::Paper);
-    assert_eq!(req.filtering, crate::api::types::Filtering::Hardware);
+    assert_eq!(req.km_sampling, crate::service::request::KmSampling::Point);
+    assert_eq!(req.km_composition, crate::service::request::KmComposition::Paper);
+    assert_eq!(req.filtering, crate::service::request::Filtering::Hardware);
     assert_eq!(req.background, Some(Background::Color([0.1, 0.2, 0.3])));
     assert_eq!(req.gradient, GradientMethod::Sobel);
     assert_eq!((req.format, req.quality), (OutputFormat::Jpeg, Some(40)));
@@ -791,7 +792,7 @@ async fn render_spectral_with_inline_and_library_materials() {
     let settings: RenderSettings = serde_json::from_str(r.headers["x-settings"].to_str().unwrap()).unwrap();
     assert_eq!(settings.dispersion_tolerance, Some(0.0));
     // The refractive march samples points, whatever was asked.
-    assert_eq!(settings.km_sampling, Some(crate::api::types::KmSampling::Point));
+    assert_eq!(settings.km_sampling, Some(crate::service::request::KmSampling::Point));
 }
 
 /// Spectral requests without materials: derived from the request's transfer function, else the dataset's default
@@ -1054,7 +1055,7 @@ async fn requests_name_a_preset_instead_of_a_transfer_function() {
 
 #[tokio::test]
 async fn km_sampling_and_composition_are_options_of_the_spectral_mode() {
-    use crate::api::types::{KmComposition, KmSampling};
+    use crate::service::request::{KmComposition, KmSampling};
     let app = app(test_state());
     let render = |sampling: &str, composition: &str| {
         // A clear absorber in front of a scatterer, with a thin shell of scatterer between them in value.
@@ -1106,6 +1107,35 @@ async fn km_sampling_and_composition_are_options_of_the_spectral_mode() {
     };
     assert_eq!(refractive(1.0).await, Some(KmSampling::Preintegrated));
     assert_eq!(refractive(1.5).await, Some(KmSampling::Point));
+}
+
+/// A refractive request whose materials bend no light takes the surface styles: it is the spectral mode's scene,
+/// so the frame is the spectral mode's, pixel for pixel; where a material refracts, `style` is refused.
+#[tokio::test]
+async fn surface_styles_render_in_the_refractive_mode_where_nothing_bends() {
+    let app = app(test_state());
+    let frame = |mode: &str, ior: f32| {
+        let (k, zero) = (vec![0.2f32; 8], vec![0.0f32; 8]);
+        let body = json!({"dataset": "cube", "width": 12, "height": 12, "mode": mode, "bands": 8,
+        "renderer": "cpu", "style": "mixed", "lighting": {"shadows": true},
+        "isosurfaces": [{"value": 128, "material": "bone"}],
+        "materials": {"points": [
+            {"value": 0, "material": {"k": zero, "s": zero, "ior": 1.0}},
+            {"value": 255, "material": {"k": k, "s": k, "ior": ior}}
+        ]}});
+        let app = app.clone();
+        async move { post_json(&app, "/api/v1/render", body.to_string()).await }
+    };
+    let refractive = frame("spectral_refractive", 1.0).await;
+    assert_eq!(refractive.status, StatusCode::OK, "{:?}", refractive.body);
+    let spectral = frame("spectral", 1.0).await;
+    assert_eq!(spectral.status, StatusCode::OK, "{:?}", spectral.body);
+    assert_eq!(refractive.body, spectral.body, "the same scene, the same PNG");
+    let settings: RenderSettings = serde_json::from_str(refractive.headers["x-settings"].to_str().unwrap()).unwrap();
+    assert_eq!(settings.style, RenderStyle::Mixed);
+    let bent = frame("spectral_refractive", 1.5).await;
+    assert_eq!(bent.status, StatusCode::UNPROCESSABLE_ENTITY, "{:?}", bent.body);
+    assert_eq!(bent.error().1.as_deref(), Some("style"));
 }
 
 /// (body, expected status, code, field)
@@ -2062,11 +2092,11 @@ fn size_limits_of_the_formats() {
     let mut req = RenderRequest::new("cube", 20000, 8);
     assert!(req.validate(&limits).is_ok());
     req.format = OutputFormat::Webp;
-    assert_eq!(req.validate(&limits).unwrap_err().field.as_deref(), Some("width"));
+    assert_eq!(req.validate(&limits).unwrap_err().field, "width");
     req.format = OutputFormat::Jpeg;
     assert!(req.validate(&limits).is_ok());
     req.height = 66000;
-    assert_eq!(req.validate(&limits).unwrap_err().field.as_deref(), Some("height"));
+    assert_eq!(req.validate(&limits).unwrap_err().field, "height");
 }
 
 /// `renderer: auto` serves from a hardware GPU, but from the CPU renderer where the only adapter is a software one;
@@ -2215,7 +2245,11 @@ async fn surface_styles_and_lighting_are_validated_by_field() {
     let app = app(test_state());
     let base = json!({"dataset": "cube", "width": 16, "height": 16});
     let cases = [
-        (json!({"style": "isosurface", "mode": "spectral_refractive"}), "style"),
+        (
+            json!({"style": "isosurface", "mode": "spectral_refractive", "bands": 4, "materials": {"points": [
+                {"value": 255, "material": {"k": [0.1, 0.1, 0.1, 0.1], "s": [0.1, 0.1, 0.1, 0.1], "ior": 1.5}}]}}),
+            "style",
+        ),
         (json!({"style": "isosurface", "isosurfaces": []}), "isosurfaces"),
         (
             json!({"style": "mixed", "isosurfaces": [{"value": 1}, {"value": 2}, {"value": 3}, {"value": 4}, {"value": 5}]}),

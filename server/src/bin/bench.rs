@@ -10,9 +10,9 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use image::{Rgb, RgbImage};
-use spectravol_server::api::types::DEFAULT_DISPERSION_TOLERANCE;
 use spectravol_server::bench_support::{cpu_model, median};
 use spectravol_server::gpu::{variant_for, GpuConfig, GpuRenderer};
+use spectravol_server::service::request::DEFAULT_DISPERSION_TOLERANCE;
 use spectravol_shared::camera::Camera;
 use spectravol_shared::material::by_name;
 use spectravol_shared::material::map::MaterialMap;

@@ -32,7 +32,7 @@
 
 use super::orientation::{Orientation, PatientFrame};
 use super::{check_dims, decode, FormatError, ReadLimits, VolumeFile};
-use crate::service::datasets::{Endian, SourceDtype};
+use crate::formats::raw::{Endian, SourceDtype};
 use dicom_core::value::{PrimitiveValue, Value};
 use dicom_core::Tag;
 use dicom_dictionary_std::tags;

@@ -1,5 +1,6 @@
 //! Volume file readers: raw, NRRD, NIfTI-1 and DICOM CT/MR series ([`dicom`], with dicom-rs). Nothing here knows
-//! about HTTP; the upload route calls [`read`], the data directory [`datadir::DataDir::read`].
+//! about HTTP or the dataset store; the upload route calls [`read`], the data directory [`datadir::DataDir::read`],
+//! and the service turns a [`VolumeFile`] into a dataset.
 //!
 //! Every reader checks the header's dims against [`ReadLimits`] before it allocates anything for the voxels, reads
 //! compressed data through a `take()` bounded by the byte count the header implies (a gzip bomb stops there), and
@@ -22,14 +23,16 @@ pub mod dicom;
 pub mod nifti;
 pub mod nrrd;
 pub mod orientation;
+pub mod raw;
 
 #[cfg(test)]
 mod dicom_tests;
 #[cfg(test)]
 mod tests;
 
-use crate::service::datasets::{decode_raw, quantize, DecodeError, Endian, NewDataset, SourceDtype, VoxelData};
 use orientation::Orientation;
+use raw::{decode_raw, quantize, DecodeError, Endian, SourceDtype};
+use spectravol_shared::volume::VoxelData;
 use std::io::Read;
 
 /// Bounds on what a reader may allocate.
@@ -70,28 +73,6 @@ pub struct VolumeFile {
 }
 
 impl VolumeFile {
-    pub fn into_dataset(self, name: String) -> NewDataset {
-        // The store requires u8 data to be stored as u8 and everything else as u16; scaled u8 data became u16.
-        let dtype = match (&self.voxels, self.dtype) {
-            (VoxelData::U16(_), SourceDtype::U8) => SourceDtype::U16,
-            (_, d) => d,
-        };
-        NewDataset {
-            name,
-            dims: self.dims,
-            spacing: self.spacing,
-            dtype,
-            value_range: self.value_range,
-            voxels: self.voxels,
-            default_transfer_function: None,
-            default_materials: None,
-            default_background: None,
-            default_camera: None,
-            units: self.units,
-            orientation: Some(self.orientation.describe()),
-        }
-    }
-
     /// Reorders dims, spacing and voxels by `orientation` and records it.
     pub(crate) fn oriented(self, format: &'static str, orientation: Orientation) -> Result<VolumeFile, FormatError> {
         let (voxels, dims, spacing) = orientation

@@ -13,7 +13,7 @@
 
 use super::orientation::{nifti_quaternion_columns, Orientation, PatientFrame};
 use super::{check_dims, decode, read_exact_bounded, FormatError, ReadLimits, VolumeFile};
-use crate::service::datasets::{Endian, SourceDtype};
+use crate::formats::raw::{Endian, SourceDtype};
 use flate2::read::GzDecoder;
 use std::io::Read;
 

@@ -10,7 +10,7 @@
 
 use super::orientation::{normal_of, Orientation, PatientFrame};
 use super::{check_dims, decode, read_exact_bounded, FormatError, ReadLimits, VolumeFile};
-use crate::service::datasets::{Endian, SourceDtype};
+use crate::formats::raw::{Endian, SourceDtype};
 use flate2::read::GzDecoder;
 use std::io::Read;
 

@@ -25,7 +25,7 @@
 //! The renderer places volume x, y, z along its world x, y, z, so after this a camera's world directions are RAS+
 //! directions for every oriented file.
 
-use crate::service::datasets::VoxelData;
+use spectravol_shared::volume::VoxelData;
 
 /// Smallest |determinant| of the matrix of unit direction columns accepted; below it the columns are taken as
 /// linearly dependent (a volume of 0.001 means the axes are within about 0.06° of a common plane).

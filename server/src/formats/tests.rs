@@ -205,7 +205,10 @@ fn nifti_types_scaling_and_gzip() {
     let v = read_nifti(&write_nifti([2, 1, 1], [1.0; 3], 2, 8, 0.0, 0.0, &[3, 4]), &limits()).unwrap();
     assert_eq!(v.voxels, VoxelData::U8(vec![3, 4]));
     let v = read_nifti(&write_nifti([2, 1, 1], [1.0; 3], 2, 8, 0.5, 0.0, &[3, 4]), &limits()).unwrap();
-    assert_eq!(v.into_dataset("x".into()).dtype, SourceDtype::U16);
+    assert_eq!(
+        crate::service::datasets::NewDataset::from_file(v, "x".into()).dtype,
+        SourceDtype::U16
+    );
     let i: Vec<u8> = [-5i32, 70000].iter().flat_map(|x| x.to_le_bytes()).collect();
     let v = read_nifti(&write_nifti([2, 1, 1], [1.0; 3], 8, 32, 0.0, 0.0, &i), &limits()).unwrap();
     assert_eq!(v.value_range, [-5.0, 70000.0]);

@@ -6,12 +6,12 @@ use std::sync::Arc;
 use spectravol_shared::presets::Builtin;
 use spectravol_shared::render::background::BackgroundPattern as SharedPattern;
 
-use crate::api::types::{
-    Background, BackgroundPattern, CameraSpec, MaterialPoint, MaterialRef, MaterialsSpec, OrbitCamera,
-};
 use crate::formats::datadir::DataDir;
 use crate::formats::ReadLimits;
 use crate::service::datasets::{DatasetStore, Generator, NewDataset, SourceDtype, VoxelData};
+use crate::service::request::{
+    Background, BackgroundPattern, CameraSpec, MaterialPoint, MaterialRef, MaterialsSpec, OrbitCamera,
+};
 
 /// A built-in dataset: its id and the generator that (re)creates it.
 pub struct BuiltinSpec {
@@ -121,7 +121,7 @@ pub fn register_data_dir(store: &DatasetStore, dir: Arc<DataDir>, limits: ReadLi
         let (d, name) = (dir.clone(), rel.clone());
         let generator: Generator = Arc::new(move || {
             d.read(&name, &limits)
-                .map(|f| f.into_dataset(name.clone()))
+                .map(|f| NewDataset::from_file(f, name.clone()))
                 .map_err(|e| e.to_string())
         });
         match store.register_file(&id, generator) {

@@ -9,7 +9,9 @@ use spectravol_shared::material::from_rgba::{FromRgba, FromRgbaError, LayerOpaci
 use spectravol_shared::spectrum::{GridError, WavelengthGrid};
 use spectravol_shared::transfer::{RgbaTransferFunction, TransferError, TransferPoint};
 
-use crate::api::types::{InlineMaterial, IorSpec, MaterialPoint, MaterialRef, MaterialsSpec, TransferFunctionSpec};
+use crate::service::request::{
+    InlineMaterial, IorSpec, MaterialPoint, MaterialRef, MaterialsSpec, TransferFunctionSpec,
+};
 
 /// Where a spectral job's materials came from (reported in `X-Settings`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -207,7 +209,7 @@ fn derived_at(map: &MaterialsSpec, value: f32) -> MaterialPoint {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::api::types::TfPoint;
+    use crate::service::request::TfPoint;
 
     fn tf(points: &[(f32, [f32; 3], f32)]) -> TransferFunctionSpec {
         TransferFunctionSpec {

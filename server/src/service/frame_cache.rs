@@ -7,9 +7,9 @@
 //! Frames of a dataset are purged when its voxels leave the store (deletion, eviction), and a frame is stored
 //! only while the content it was rendered from is still current ([`DatasetStore::is_current`]).
 
-use crate::api::types::{CameraSpec, FrameEncoding};
 use crate::service::datasets::{ContentId, DatasetStore};
 use crate::service::job::RenderJob;
+use crate::service::request::{CameraSpec, FrameEncoding};
 use axum::body::Bytes;
 use lru::LruCache;
 use serde::Serialize;
@@ -38,26 +38,26 @@ struct Canonical<'a> {
     camera: &'a CameraSpec,
     fov_deg: f32,
     orthographic: bool,
-    mode: crate::api::types::RenderMode,
+    mode: crate::service::request::RenderMode,
     step: f32,
     step_mm: f32,
     bands: u32,
-    renderer: crate::api::types::RendererChoice,
+    renderer: crate::service::request::RendererChoice,
     shading: bool,
-    gradient: crate::api::types::GradientMethod,
+    gradient: crate::service::request::GradientMethod,
     precomputed_gradients: bool,
-    transfer_function: &'a crate::api::types::TransferFunctionSpec,
-    materials: &'a Option<crate::api::types::MaterialsSpec>,
+    transfer_function: &'a crate::service::request::TransferFunctionSpec,
+    materials: &'a Option<crate::service::request::MaterialsSpec>,
     materials_source: Option<crate::service::derived::MaterialsSource>,
-    background: &'a crate::api::types::Background,
+    background: &'a crate::service::request::Background,
     max_reflections: u32,
     dispersion_tolerance: f32,
-    km_sampling: crate::api::types::KmSampling,
-    km_composition: crate::api::types::KmComposition,
-    filtering: crate::api::types::Filtering,
-    style: crate::api::types::RenderStyle,
-    isosurfaces: &'a [crate::api::types::IsosurfaceSpec],
-    lighting: &'a crate::api::types::LightingSpec,
+    km_sampling: crate::service::request::KmSampling,
+    km_composition: crate::service::request::KmComposition,
+    filtering: crate::service::request::Filtering,
+    style: crate::service::request::RenderStyle,
+    isosurfaces: &'a [crate::service::request::IsosurfaceSpec],
+    lighting: &'a crate::service::request::LightingSpec,
     encoding: FrameEncoding,
 }
 

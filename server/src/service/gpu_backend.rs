@@ -227,12 +227,12 @@ impl RenderBackend for GpuBackend {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::api::types::{RenderRequest, RendererChoice};
     use crate::config::Limits;
     use crate::gpu::device::list_adapters;
     use crate::gpu::test_support::pinned_config;
     use crate::service::datasets::DatasetStore;
     use crate::service::job::Availability;
+    use crate::service::request::{RenderRequest, RendererChoice};
     use std::time::Duration;
 
     #[test]

@@ -1,17 +1,18 @@
 //! A [`RenderJob`]: a validated request with every default resolved, ready for a backend.
 
-use crate::api::error::ApiError;
-use crate::api::types::{
+use crate::config::Limits;
+use crate::service::datasets::DatasetMeta;
+use crate::service::derived::DeriveError;
+use crate::service::derived::{fill_from_transfer_function, materials_from_transfer_function, MaterialsSource};
+use crate::service::materials::MaterialLibrary;
+use crate::service::presets::{self, PresetError};
+use crate::service::request::FieldError;
+use crate::service::request::{
     Background, CameraSpec, Filtering, GradientMethod, IorSpec, IsosurfaceSpec, KmComposition, KmSampling,
     LightingSpec, MaterialRef, MaterialsSpec, RenderMode, RenderRequest, RenderStyle, RendererChoice, TfPoint,
     TransferFunctionSpec, DEFAULT_BANDS, DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
 };
-use crate::config::Limits;
-use crate::service::datasets::DatasetMeta;
-use crate::service::derived::{fill_from_transfer_function, materials_from_transfer_function, MaterialsSource};
-use crate::service::materials::MaterialLibrary;
-use crate::service::presets::{self, PresetError};
-use axum::http::StatusCode;
+use std::fmt;
 
 /// Rows of the frame finished so far, for a progress display (the `render` command). The CPU renderer counts rows
 /// as they finish; the GPU renders in one dispatch and sets it once, at the end.
@@ -164,12 +165,11 @@ impl RenderCost {
             .0
     }
 
-    /// The 422 for a request over `max` band-samples.
-    fn refusal(&self, req: &RenderRequest, max: u64) -> ApiError {
-        ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "render_too_expensive",
-            format!(
+    /// The refusal of a request over `max` band-samples.
+    fn refusal(&self, req: &RenderRequest, max: u64) -> JobError {
+        JobError::TooExpensive {
+            field: self.driver(req),
+            message: format!(
                 "the render is estimated at {} band-samples, over the limit of {max} (--max-render-cost): {} pixels \
                  (`width` x `height`) x {} steps across the volume (`step`) x {} bands (`bands`) x {} paths \
                  (1 + `max_reflections`, or 1 + a shadow ray per surface with `lighting.shadows`) x {} (`dispersion_tolerance` 0 counts {EXACT_DISPERSION_FACTOR}x); lower \
@@ -182,8 +182,84 @@ impl RenderCost {
                 self.dispersion,
                 self.driver(req),
             ),
-        )
-        .with_field(self.driver(req))
+        }
+    }
+}
+
+/// Why a request cannot become a job. Every variant names the request field to change; `api::error` maps them to
+/// HTTP (404 for the dataset, else 422).
+#[derive(Debug, Clone, PartialEq)]
+pub enum JobError {
+    /// A field's value is invalid on its own or for this dataset.
+    Field(FieldError),
+    /// No dataset with this id.
+    DatasetNotFound(String),
+    /// The estimated cost is over `--max-render-cost`; `field` is the factor to lower first.
+    TooExpensive { field: &'static str, message: String },
+    /// The requested renderer is not on this server.
+    RendererUnavailable(RendererChoice),
+    /// A material name the library does not have, at `field`.
+    UnknownMaterial { field: String, name: String },
+    /// The preset is unknown, given with a transfer function, or cannot be made for the dataset.
+    Preset(PresetError),
+    /// Materials cannot be derived from the transfer function.
+    Derive(DeriveError),
+}
+
+impl JobError {
+    /// The request field (JSON path) the error is about.
+    pub fn field(&self) -> String {
+        match self {
+            JobError::Field(f) => f.field.clone(),
+            JobError::DatasetNotFound(_) => "dataset".into(),
+            JobError::TooExpensive { field, .. } => (*field).into(),
+            JobError::RendererUnavailable(_) => "renderer".into(),
+            JobError::UnknownMaterial { field, .. } => field.clone(),
+            JobError::Preset(_) => "preset".into(),
+            JobError::Derive(d) => d.field().to_string(),
+        }
+    }
+}
+
+impl fmt::Display for JobError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            JobError::Field(e) => write!(f, "{}", e.message),
+            JobError::DatasetNotFound(id) => write!(f, "no dataset `{id}`"),
+            JobError::TooExpensive { message, .. } => write!(f, "{message}"),
+            JobError::RendererUnavailable(r) => {
+                write!(
+                    f,
+                    "{}",
+                    format!("renderer `{r:?}` is not available on this server").to_lowercase()
+                )
+            }
+            JobError::UnknownMaterial { name, .. } => {
+                write!(f, "no material `{name}` in the library (see GET /api/v1/materials)")
+            }
+            JobError::Preset(e) => write!(f, "{e}"),
+            JobError::Derive(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for JobError {}
+
+impl From<FieldError> for JobError {
+    fn from(e: FieldError) -> Self {
+        JobError::Field(e)
+    }
+}
+
+impl From<PresetError> for JobError {
+    fn from(e: PresetError) -> Self {
+        JobError::Preset(e)
+    }
+}
+
+impl From<DeriveError> for JobError {
+    fn from(e: DeriveError) -> Self {
+        JobError::Derive(e)
     }
 }
 
@@ -221,7 +297,7 @@ impl RenderJob {
         library: &dyn MaterialLibrary,
         limits: &Limits,
         available: Availability,
-    ) -> Result<RenderJob, ApiError> {
+    ) -> Result<RenderJob, JobError> {
         req.validate(limits)?;
 
         let min_spacing = meta.spacing.iter().copied().fold(f32::INFINITY, f32::min);
@@ -230,26 +306,26 @@ impl RenderJob {
         let diagonal = (ex * ex + ey * ey + ez * ez).sqrt();
         let steps = diagonal / f64::from(step_mm);
         if steps.is_nan() || steps > f64::from(limits.max_steps_per_ray) {
-            return Err(ApiError::out_of_range(
+            return Err(JobError::Field(FieldError::out_of_range(
                 "step",
                 format!(
                     "step {} gives {:.0} steps across the volume, more than the limit of {}",
                     req.step, steps, limits.max_steps_per_ray
                 ),
-            ));
+            )));
         }
         let gradient_bytes = meta
             .voxel_count()
             .saturating_mul(crate::service::scene::GRADIENT_BYTES_PER_VOXEL);
         if req.precomputed_gradients && gradient_bytes > limits.memory_budget_bytes {
-            return Err(ApiError::out_of_range(
+            return Err(JobError::Field(FieldError::out_of_range(
                 "precomputed_gradients",
                 format!(
                     "precomputed gradients of this dataset take {gradient_bytes} bytes (8 per voxel), more than the \
                      memory budget of {} bytes (--memory-budget-mib)",
                     limits.memory_budget_bytes
                 ),
-            ));
+            )));
         }
         let cost = RenderCost::of(&req, steps);
         if cost.total() > limits.max_render_cost {
@@ -262,12 +338,7 @@ impl RenderJob {
             RendererChoice::Cpu => available.cpu,
         };
         if !usable {
-            return Err(ApiError::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "renderer_unavailable",
-                format!("renderer `{:?}` is not available on this server", req.renderer).to_lowercase(),
-            )
-            .with_field("renderer"));
+            return Err(JobError::RendererUnavailable(req.renderer));
         }
 
         // A preset stands for the transfer function (and, where it has them, the materials).
@@ -310,12 +381,10 @@ impl RenderJob {
                 for (i, p) in m.points.iter().enumerate() {
                     if let MaterialRef::Library(name) = &p.material {
                         if !library.contains(name) {
-                            return Err(ApiError::new(
-                                StatusCode::UNPROCESSABLE_ENTITY,
-                                "unknown_material",
-                                format!("no material `{name}` in the library (see GET /api/v1/materials)"),
-                            )
-                            .with_field(format!("materials.points[{i}].material")));
+                            return Err(JobError::UnknownMaterial {
+                                field: format!("materials.points[{i}].material"),
+                                name: name.clone(),
+                            });
                         }
                     }
                 }
@@ -351,12 +420,10 @@ impl RenderJob {
         for (i, iso) in isosurfaces.iter().enumerate() {
             if let Some(name) = &iso.material {
                 if !library.contains(name) {
-                    return Err(ApiError::new(
-                        StatusCode::UNPROCESSABLE_ENTITY,
-                        "unknown_material",
-                        format!("no material `{name}` in the library (see GET /api/v1/materials)"),
-                    )
-                    .with_field(format!("isosurfaces[{i}].material")));
+                    return Err(JobError::UnknownMaterial {
+                        field: format!("isosurfaces[{i}].material"),
+                        name: name.clone(),
+                    });
                 }
             }
         }
@@ -373,6 +440,16 @@ impl RenderJob {
                     MaterialRef::FromTransferFunction => false,
                 })
             });
+        // Surfaces are found along straight rays: in the refractive mode only where nothing bends them.
+        if bends_light && req.style != RenderStyle::Volume {
+            return Err(FieldError::invalid(
+                "style",
+                "the isosurface and mixed styles follow straight rays: in spectral_refractive they need materials \
+                 that bend no light (every index 1, as the air outside); these materials refract, so only the volume \
+                 style renders here",
+            )
+            .into());
+        }
         let camera = req.camera.or_else(|| meta.default_camera.clone()).unwrap_or_default();
         Ok(RenderJob {
             dataset: req.dataset,

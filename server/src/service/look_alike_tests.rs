@@ -7,13 +7,14 @@ use std::sync::Arc;
 use spectravol_shared::material::from_rgba::LayerOpacity;
 use spectravol_shared::metric::{diff_images, ImageDiff};
 
-use crate::api::types::{RenderMode, RenderRequest, TransferFunctionSpec};
 use crate::config::Limits;
+use crate::formats::raw::decode_raw;
 use crate::service::builtins::builtin_datasets_sized;
-use crate::service::datasets::{decode_raw, DatasetStore, Endian, NewDataset, SourceDtype};
+use crate::service::datasets::{DatasetStore, Endian, NewDataset, SourceDtype};
 use crate::service::derived::materials_with_opacity;
 use crate::service::job::{fallback_transfer_function, Availability, RenderJob};
 use crate::service::materials::OpticsLibrary;
+use crate::service::request::{RenderMode, RenderRequest, TransferFunctionSpec};
 use crate::service::scene::SceneFactory;
 
 /// Mean CIEDE2000 allowed between an RGBA frame and the spectral frame of materials derived from its transfer
@@ -286,7 +287,7 @@ fn uploads_show_their_structure_with_defaults_only() {
         };
         // The whole box, as an opaque block (what an uploaded CT's grey ramp used to look like).
         let block = TransferFunctionSpec {
-            points: vec![crate::api::types::TfPoint {
+            points: vec![crate::service::request::TfPoint {
                 value: 0.0,
                 rgb: [0.5; 3],
                 alpha: 1.0,

@@ -12,6 +12,7 @@ pub mod job;
 pub mod materials;
 pub mod metrics;
 pub mod presets;
+pub mod request;
 pub mod scene;
 pub mod state;
 pub mod store_dir;

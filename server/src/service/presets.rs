@@ -4,8 +4,8 @@
 use spectravol_shared::transfer::presets::{DataKind, DataSummary, Histogram, Preset, PresetError as SharedError};
 use spectravol_shared::transfer::RgbaTransferFunction;
 
-use crate::api::types::{MaterialPoint, MaterialRef, MaterialsSpec, TfPoint, TransferFunctionSpec};
 use crate::service::datasets::DatasetMeta;
+use crate::service::request::{MaterialPoint, MaterialRef, MaterialsSpec, TfPoint, TransferFunctionSpec};
 
 /// Errors naming a preset. Become HTTP in the API layer (422 naming `preset`).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -22,14 +22,14 @@ use spectravol_shared::transfer::{RgbaTransferFunction, TransferPoint};
 use spectravol_shared::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
 use spectravol_shared::volume::{brick_min_max, MinMaxGrid, Volume};
 
-use crate::api::types::{
-    Background, BackgroundPattern, CameraSpec, GradientMethod, IorModel, IorSpec, LightSpace, LightingSpec,
-    MaterialRef, RenderMode,
-};
 use crate::service::backend::{RenderFailure, RenderFailureKind};
 use crate::service::datasets::DatasetHandle;
 use crate::service::job::RenderJob;
 use crate::service::materials::OpticsLibrary;
+use crate::service::request::{
+    Background, BackgroundPattern, CameraSpec, GradientMethod, IorModel, IorSpec, LightSpace, LightingSpec,
+    MaterialRef, RenderMode,
+};
 
 /// Datasets whose derived data is kept.
 const CACHED_DATASETS: usize = 4;
@@ -480,8 +480,8 @@ mod tests {
     /// dataset's make room, and a dataset whose gradients alone are over it is refused.
     #[test]
     fn precomputed_gradients_stay_under_the_derived_budget() {
-        use crate::api::types::{GradientMethod, RenderRequest};
         use crate::config::Limits;
+        use crate::service::request::{GradientMethod, RenderRequest};
         let a = ramp([1.0; 3]);
         let mut b = ramp([1.0, 1.0, 2.0]);
         b.meta = Arc::new(crate::service::datasets::DatasetMeta {
@@ -518,8 +518,8 @@ mod tests {
     /// A forgotten dataset's voxels are no longer held by the factory: neither its volume nor its scenes.
     #[test]
     fn forgetting_a_dataset_frees_its_voxels() {
-        use crate::api::types::RenderRequest;
         use crate::config::Limits;
+        use crate::service::request::RenderRequest;
         let handle = ramp([1.0; 3]);
         let library = Arc::new(OpticsLibrary::default());
         let mut factory = SceneFactory::new(library.clone());
@@ -556,8 +556,8 @@ mod tests {
     /// service allows it, and a request over a small limit is refused naming `step`, before it reaches a renderer.
     #[test]
     fn the_scene_gets_the_services_step_limit() {
-        use crate::api::types::RenderRequest;
         use crate::config::Limits;
+        use crate::service::request::RenderRequest;
         let handle = ramp([1.0; 3]);
         let library = Arc::new(OpticsLibrary::default());
         let available = crate::service::job::Availability { gpu: false, cpu: true };
@@ -578,15 +578,15 @@ mod tests {
         let small = prepare(0.5, 100).unwrap();
         assert_eq!(factory.build(&small, &handle).unwrap().max_steps, 100);
         let err = prepare(0.25, 100).unwrap_err();
-        assert_eq!(err.field.as_deref(), Some("step"), "{err}");
-        assert_eq!(err.status.as_u16(), 422);
+        assert_eq!(err.field(), "step", "{err}");
+        assert!(matches!(err, crate::service::job::JobError::Field(_)), "{err:?}");
     }
 
     /// A spectral request's points without a material take the materials derived from its transfer function: all
     /// of them so is the same job as no materials at all; next to a library material they build a scene.
     #[test]
     fn points_without_a_material_are_derived_before_the_scene_is_built() {
-        use crate::api::types::{MaterialPoint, MaterialsSpec, RenderRequest, TfPoint, TransferFunctionSpec};
+        use crate::service::request::{MaterialPoint, MaterialsSpec, RenderRequest, TfPoint, TransferFunctionSpec};
         let handle = ramp([0.5; 3]);
         let library = Arc::new(OpticsLibrary::default());
         let available = crate::service::job::Availability { gpu: false, cpu: true };
@@ -642,7 +642,7 @@ mod tests {
     /// A viewer's previews (twice the step) and full frames alternate: both scenes' tables are kept and reused.
     #[test]
     fn alternating_previews_and_full_frames_reuse_their_tables() {
-        use crate::api::types::{CameraSpec, OrbitCamera, RenderRequest};
+        use crate::service::request::{CameraSpec, OrbitCamera, RenderRequest};
         let handle = ramp([1.0; 3]);
         let meta = &handle.meta;
         let library = Arc::new(OpticsLibrary::default());

@@ -1,15 +1,14 @@
 //! Shared application state and the render pipeline: request -> job -> worker -> frame.
 
-use crate::api::error::ApiError;
-use crate::api::types::RenderRequest;
 use crate::config::Limits;
 use crate::service::backend::RenderBackends;
 use crate::service::datasets::DatasetStore;
 use crate::service::error::ServiceError;
 use crate::service::frame_cache::FrameCache;
-use crate::service::job::RenderJob;
+use crate::service::job::{JobError, RenderJob};
 use crate::service::materials::MaterialLibrary;
 use crate::service::metrics::Metrics;
+use crate::service::request::RenderRequest;
 use crate::service::worker::{RenderOutput, RenderWorker};
 use axum::http::HeaderValue;
 use std::sync::Arc;
@@ -77,10 +76,11 @@ impl AppState {
     }
 
     /// Validates and resolves a request into a job.
-    pub fn prepare(&self, req: RenderRequest) -> Result<RenderJob, ApiError> {
-        let meta = self.store.meta(&req.dataset).ok_or_else(|| {
-            ApiError::not_found("dataset_not_found", format!("no dataset `{}`", req.dataset)).with_field("dataset")
-        })?;
+    pub fn prepare(&self, req: RenderRequest) -> Result<RenderJob, JobError> {
+        let meta = self
+            .store
+            .meta(&req.dataset)
+            .ok_or_else(|| JobError::DatasetNotFound(req.dataset.clone()))?;
         RenderJob::prepare(
             req,
             &meta,

@@ -1,11 +1,11 @@
 //! Test-only backends and fixtures (compiled under `cfg(test)` only).
 
-use crate::api::types::CameraSpec;
 use crate::config::Limits;
 use crate::service::backend::{RenderBackend, RenderBackends, RenderFailure, RgbImageBytes};
 use crate::service::datasets::{DatasetHandle, DatasetStore, NewDataset, SourceDtype, VoxelData};
 use crate::service::job::RenderJob;
 use crate::service::materials::StaticMaterialLibrary;
+use crate::service::request::CameraSpec;
 use crate::service::state::AppState;
 use std::sync::mpsc::{Receiver, Sender};
 use std::sync::{Arc, Mutex};

@@ -1,11 +1,11 @@
 //! The render worker: one OS thread that owns the backends and renders queued jobs in order. HTTP handlers never
 //! render on the async runtime; they queue a job with a oneshot reply channel and await the reply.
 
-use crate::api::types::RendererChoice;
 use crate::service::backend::{RenderBackend, RenderBackends, RenderFailure, RenderFailureKind, RgbImageBytes};
 use crate::service::datasets::{DatasetStore, StoreError};
 use crate::service::error::ServiceError;
 use crate::service::job::{Availability, RenderJob};
+use crate::service::request::RendererChoice;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};

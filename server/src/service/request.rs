@@ -1,15 +1,71 @@
-//! Request and response bodies of the API, with their dataset-independent validation.
+//! The render request the service takes (the API's JSON bodies), and the settings it reports, with their
+//! dataset-independent validation. Validation answers a [`FieldError`] naming the field; `api::error` maps it to
+//! HTTP.
 //!
 //! Enums that are "one of several shapes" (camera, background, material, index of refraction) serialize untagged
 //! but deserialize by hand: they dispatch on the JSON shape first and then deserialize the chosen variant with
 //! path tracking, so a bad `camera.distance` is reported as `camera.distance` instead of serde's generic
 //! "data did not match any variant of untagged enum".
 
-use crate::api::error::ApiError;
 use crate::config::Limits;
 use serde::de::{DeserializeOwned, Error as _};
 use serde::{Deserialize, Deserializer, Serialize};
 use serde_json::Value;
+use std::fmt;
+
+/// What is wrong with a field's value.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FieldErrorKind {
+    /// Well-formed but not a value the field allows.
+    Invalid,
+    /// Outside its allowed range.
+    OutOfRange,
+    /// NaN or infinite (JSON `1e400`, query `inf`).
+    NotFinite,
+}
+
+/// A request field with a bad value: its JSON path (`camera.distance`) and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FieldError {
+    pub kind: FieldErrorKind,
+    pub field: String,
+    pub message: String,
+}
+
+impl FieldError {
+    pub fn invalid(field: impl Into<String>, message: impl Into<String>) -> Self {
+        FieldError {
+            kind: FieldErrorKind::Invalid,
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    pub fn out_of_range(field: impl Into<String>, message: impl Into<String>) -> Self {
+        FieldError {
+            kind: FieldErrorKind::OutOfRange,
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    pub fn not_finite(field: impl Into<String>) -> Self {
+        let field = field.into();
+        FieldError {
+            kind: FieldErrorKind::NotFinite,
+            message: format!("`{field}` must be a finite number"),
+            field,
+        }
+    }
+}
+
+impl fmt::Display for FieldError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} [field {}]", self.message, self.field)
+    }
+}
+
+impl std::error::Error for FieldError {}
 
 /// Marks a path inside an error message produced by a nested deserialization (see [`nested`]); the extractor
 /// splits it out again to build the full field path. A control character cannot appear in a field name.
@@ -248,7 +304,7 @@ pub enum LightSpace {
 pub use spectravol_shared::render::shading::MAX_SHININESS;
 
 impl IsosurfaceSpec {
-    fn validate(&self, field: &str) -> Result<(), ApiError> {
+    fn validate(&self, field: &str) -> Result<(), FieldError> {
         finite(&format!("{field}.value"), self.value)?;
         unit_range(&format!("{field}.alpha"), self.alpha)?;
         for c in self.rgb {
@@ -256,7 +312,7 @@ impl IsosurfaceSpec {
         }
         if let Some(m) = &self.material {
             if m.is_empty() || m.len() > 64 {
-                return Err(ApiError::invalid(
+                return Err(FieldError::invalid(
                     format!("{field}.material"),
                     "`material` must be a library material name (see GET /api/v1/materials)",
                 ));
@@ -267,7 +323,7 @@ impl IsosurfaceSpec {
 }
 
 impl LightingSpec {
-    fn validate(&self, bands: u32, mode: RenderMode) -> Result<(), ApiError> {
+    fn validate(&self, bands: u32, mode: RenderMode) -> Result<(), FieldError> {
         for (name, v) in [
             ("lighting.ambient", self.ambient),
             ("lighting.diffuse", self.diffuse),
@@ -277,7 +333,7 @@ impl LightingSpec {
         }
         finite("lighting.shininess", self.shininess)?;
         if !(0.0..=MAX_SHININESS).contains(&self.shininess) {
-            return Err(ApiError::out_of_range(
+            return Err(FieldError::out_of_range(
                 "lighting.shininess",
                 format!("`lighting.shininess` must be in 0..={MAX_SHININESS}"),
             ));
@@ -287,7 +343,7 @@ impl LightingSpec {
                 finite("lighting.light.direction", c)?;
             }
             if d.iter().map(|c| c * c).sum::<f32>() < 1e-12 {
-                return Err(ApiError::invalid(
+                return Err(FieldError::invalid(
                     "lighting.light.direction",
                     "`lighting.light.direction` must not be zero",
                 ));
@@ -300,19 +356,19 @@ impl LightingSpec {
         }
         if let Some(sp) = &self.light.spectrum {
             if mode == RenderMode::Rgba {
-                return Err(ApiError::invalid(
+                return Err(FieldError::invalid(
                     "lighting.light.spectrum",
                     "`lighting.light.spectrum` applies to the spectral modes; use `rgb` in rgba mode",
                 ));
             }
             if self.light.rgb.is_some() {
-                return Err(ApiError::invalid(
+                return Err(FieldError::invalid(
                     "lighting.light.spectrum",
                     "give `lighting.light.spectrum` or `rgb`, not both",
                 ));
             }
             if sp.len() != bands as usize {
-                return Err(ApiError::invalid(
+                return Err(FieldError::invalid(
                     "lighting.light.spectrum",
                     format!(
                         "`lighting.light.spectrum` needs one value per band ({bands}), got {}",
@@ -328,10 +384,10 @@ impl LightingSpec {
     }
 }
 
-fn unit_range(field: &str, v: f32) -> Result<(), ApiError> {
+fn unit_range(field: &str, v: f32) -> Result<(), FieldError> {
     finite(field, v)?;
     if !(0.0..=1.0).contains(&v) {
-        return Err(ApiError::out_of_range(
+        return Err(FieldError::out_of_range(
             field,
             format!("`{field}` must be in 0..=1, got {v}"),
         ));
@@ -426,16 +482,16 @@ impl RenderRequest {
     }
 
     /// Checks everything that does not depend on the dataset or the material library.
-    pub fn validate(&self, limits: &Limits) -> Result<(), ApiError> {
+    pub fn validate(&self, limits: &Limits) -> Result<(), FieldError> {
         if self.dataset.is_empty() {
-            return Err(ApiError::invalid("dataset", "`dataset` must not be empty"));
+            return Err(FieldError::invalid("dataset", "`dataset` must not be empty"));
         }
         for (field, v, max) in [
             ("width", self.width, limits.max_width),
             ("height", self.height, limits.max_height),
         ] {
             if v == 0 || v > max {
-                return Err(ApiError::out_of_range(
+                return Err(FieldError::out_of_range(
                     field,
                     format!("`{field}` must be in 1..={max}, got {v}"),
                 ));
@@ -443,7 +499,7 @@ impl RenderRequest {
         }
         let pixels = u64::from(self.width) * u64::from(self.height);
         if pixels > limits.max_pixels {
-            return Err(ApiError::out_of_range(
+            return Err(FieldError::out_of_range(
                 "width",
                 format!(
                     "width x height = {pixels} pixels exceeds the limit of {}",
@@ -456,26 +512,26 @@ impl RenderRequest {
         }
         finite("step", self.step)?;
         if !(self.step > 0.0 && self.step <= MAX_STEP) {
-            return Err(ApiError::out_of_range(
+            return Err(FieldError::out_of_range(
                 "step",
                 format!("`step` must be in (0, {MAX_STEP}]"),
             ));
         }
         if !(1..=MAX_BANDS).contains(&self.bands) {
-            return Err(ApiError::out_of_range(
+            return Err(FieldError::out_of_range(
                 "bands",
                 format!("`bands` must be in 1..={MAX_BANDS}"),
             ));
         }
         if self.max_reflections > MAX_REFLECTIONS {
-            return Err(ApiError::out_of_range(
+            return Err(FieldError::out_of_range(
                 "max_reflections",
                 format!("`max_reflections` must be in 0..={MAX_REFLECTIONS}"),
             ));
         }
         finite("dispersion_tolerance", self.dispersion_tolerance)?;
         if !(0.0..=MAX_DISPERSION_TOLERANCE).contains(&self.dispersion_tolerance) {
-            return Err(ApiError::out_of_range(
+            return Err(FieldError::out_of_range(
                 "dispersion_tolerance",
                 format!("`dispersion_tolerance` must be in 0..={MAX_DISPERSION_TOLERANCE} (voxels)"),
             ));
@@ -485,7 +541,7 @@ impl RenderRequest {
         }
         if let Some(p) = &self.preset {
             if p.is_empty() || p.len() > 64 {
-                return Err(ApiError::invalid(
+                return Err(FieldError::invalid(
                     "preset",
                     "`preset` must be a preset name (see GET /api/v1/presets)",
                 ));
@@ -497,15 +553,9 @@ impl RenderRequest {
         if let Some(bg) = &self.background {
             bg.validate("background")?;
         }
-        if self.style != RenderStyle::Volume && self.mode == RenderMode::SpectralRefractive {
-            return Err(ApiError::invalid(
-                "style",
-                "the isosurface and mixed styles are rendered in the rgba and spectral modes; spectral_refractive renders the volume style",
-            ));
-        }
         if let Some(isos) = &self.isosurfaces {
             if isos.is_empty() || isos.len() > MAX_ISOSURFACES {
-                return Err(ApiError::out_of_range(
+                return Err(FieldError::out_of_range(
                     "isosurfaces",
                     format!(
                         "`isosurfaces` must hold 1..={MAX_ISOSURFACES} surfaces, got {}",
@@ -519,17 +569,17 @@ impl RenderRequest {
         }
         self.lighting.validate(self.bands, self.mode)?;
         if self.lighting.shadows && self.style == RenderStyle::Volume {
-            return Err(ApiError::invalid(
+            return Err(FieldError::invalid(
                 "lighting.shadows",
                 "shadows fall from isosurfaces: use `style` isosurface or mixed",
             ));
         }
         if self.lighting.shadows && !self.shading {
-            return Err(ApiError::invalid("lighting.shadows", "shadows need `shading`"));
+            return Err(FieldError::invalid("lighting.shadows", "shadows need `shading`"));
         }
         if let Some(q) = self.quality {
             if self.format != OutputFormat::Jpeg {
-                return Err(ApiError::invalid(
+                return Err(FieldError::invalid(
                     "quality",
                     format!(
                         "`quality` applies to `format` jpeg only; {} is lossless",
@@ -538,7 +588,7 @@ impl RenderRequest {
                 ));
             }
             if !(1..=100).contains(&q) {
-                return Err(ApiError::out_of_range(
+                return Err(FieldError::out_of_range(
                     "quality",
                     format!("`quality` must be in 1..=100, got {q}"),
                 ));
@@ -552,7 +602,7 @@ impl RenderRequest {
         if let Some(max) = max_side {
             for (field, v) in [("width", self.width), ("height", self.height)] {
                 if v > max {
-                    return Err(ApiError::out_of_range(
+                    return Err(FieldError::out_of_range(
                         field,
                         format!("`{field}` must be at most {max} for `format` {}", self.format.name()),
                     ));
@@ -611,15 +661,15 @@ impl Default for FrameEncoding {
     }
 }
 
-pub(crate) fn finite(field: &str, v: f32) -> Result<(), ApiError> {
+pub(crate) fn finite(field: &str, v: f32) -> Result<(), FieldError> {
     if v.is_finite() {
         Ok(())
     } else {
-        Err(ApiError::not_finite(field))
+        Err(FieldError::not_finite(field))
     }
 }
 
-fn finite3(field: &str, v: [f32; 3]) -> Result<(), ApiError> {
+fn finite3(field: &str, v: [f32; 3]) -> Result<(), FieldError> {
     for (i, x) in v.iter().enumerate() {
         finite(&format!("{field}[{i}]"), *x)?;
     }
@@ -747,7 +797,7 @@ impl CameraSpec {
         }
     }
 
-    pub fn validate(&self, prefix: &str) -> Result<(), ApiError> {
+    pub fn validate(&self, prefix: &str) -> Result<(), FieldError> {
         let f = |name: &str| format!("{prefix}.{name}");
         let fov = match self {
             CameraSpec::Orbit(c) => {
@@ -756,13 +806,13 @@ impl CameraSpec {
                 finite(&f("distance"), c.distance)?;
                 // The poles are excluded: the view direction would be parallel to the up axis.
                 if !(c.elevation_deg > -90.0 && c.elevation_deg < 90.0) {
-                    return Err(ApiError::out_of_range(
+                    return Err(FieldError::out_of_range(
                         f("elevation_deg"),
                         "`elevation_deg` must be in (-90, 90)",
                     ));
                 }
                 if !(c.distance > 0.0 && c.distance <= 1e4) {
-                    return Err(ApiError::out_of_range(
+                    return Err(FieldError::out_of_range(
                         f("distance"),
                         "`distance` must be in (0, 10000]",
                     ));
@@ -779,11 +829,11 @@ impl CameraSpec {
                 let dir = [c.target[0] - c.eye[0], c.target[1] - c.eye[1], c.target[2] - c.eye[2]];
                 let dir_len2 = dot(dir, dir);
                 if dir_len2 <= 1e-12 || !dir_len2.is_finite() {
-                    return Err(ApiError::invalid(f("target"), "`eye` and `target` must differ"));
+                    return Err(FieldError::invalid(f("target"), "`eye` and `target` must differ"));
                 }
                 let up_len2 = dot(c.up, c.up);
                 if up_len2 <= 1e-12 || !up_len2.is_finite() {
-                    return Err(ApiError::invalid(f("up"), "`up` must be a non-zero vector"));
+                    return Err(FieldError::invalid(f("up"), "`up` must be a non-zero vector"));
                 }
                 let cross = [
                     dir[1] * c.up[2] - dir[2] * c.up[1],
@@ -792,7 +842,7 @@ impl CameraSpec {
                 ];
                 // sin^2 of the angle between view direction and up; too small means no usable camera frame.
                 if dot(cross, cross) <= 1e-8 * dir_len2 * up_len2 {
-                    return Err(ApiError::invalid(
+                    return Err(FieldError::invalid(
                         f("up"),
                         "`up` must not be parallel to the view direction",
                     ));
@@ -803,7 +853,7 @@ impl CameraSpec {
         if let Some(fov) = fov {
             finite(&f("fov_deg"), fov)?;
             if !(fov > 0.0 && fov < 180.0) {
-                return Err(ApiError::out_of_range(f("fov_deg"), "`fov_deg` must be in (0, 180)"));
+                return Err(FieldError::out_of_range(f("fov_deg"), "`fov_deg` must be in (0, 180)"));
             }
         }
         Ok(())
@@ -832,9 +882,9 @@ pub struct TfPoint {
     pub alpha: f32,
 }
 
-fn check_point_count(field: &str, n: usize) -> Result<(), ApiError> {
+fn check_point_count(field: &str, n: usize) -> Result<(), FieldError> {
     if n == 0 || n > MAX_TF_POINTS {
-        return Err(ApiError::out_of_range(
+        return Err(FieldError::out_of_range(
             field,
             format!("needs 1..={MAX_TF_POINTS} points, got {n}"),
         ));
@@ -843,7 +893,7 @@ fn check_point_count(field: &str, n: usize) -> Result<(), ApiError> {
 }
 
 impl TransferFunctionSpec {
-    pub fn validate(&self, prefix: &str) -> Result<(), ApiError> {
+    pub fn validate(&self, prefix: &str) -> Result<(), FieldError> {
         check_point_count(&format!("{prefix}.points"), self.points.len())?;
         for (i, p) in self.points.iter().enumerate() {
             let base = format!("{prefix}.points[{i}]");
@@ -851,13 +901,13 @@ impl TransferFunctionSpec {
             finite3(&format!("{base}.rgb"), p.rgb)?;
             finite(&format!("{base}.alpha"), p.alpha)?;
             if p.rgb.iter().any(|c| *c < 0.0) {
-                return Err(ApiError::out_of_range(
+                return Err(FieldError::out_of_range(
                     format!("{base}.rgb"),
                     "colour components must be >= 0",
                 ));
             }
             if !(0.0..=1.0).contains(&p.alpha) {
-                return Err(ApiError::out_of_range(
+                return Err(FieldError::out_of_range(
                     format!("{base}.alpha"),
                     "`alpha` must be in [0, 1]",
                 ));
@@ -985,12 +1035,12 @@ impl<'de> Deserialize<'de> for IorSpec {
 }
 
 impl IorSpec {
-    fn validate(&self, field: &str) -> Result<(), ApiError> {
+    fn validate(&self, field: &str) -> Result<(), FieldError> {
         match self {
             IorSpec::Constant(n) => {
                 finite(field, *n)?;
                 if !(1.0..=4.0).contains(n) {
-                    return Err(ApiError::out_of_range(field, "index of refraction must be in [1, 4]"));
+                    return Err(FieldError::out_of_range(field, "index of refraction must be in [1, 4]"));
                 }
             }
             IorSpec::Model(IorModel::Sellmeier { b, c }) => {
@@ -1002,7 +1052,7 @@ impl IorSpec {
                 finite(&format!("{field}.cauchy.b"), *b)?;
                 finite(&format!("{field}.cauchy.c"), *c)?;
                 if !(1.0..=4.0).contains(a) {
-                    return Err(ApiError::out_of_range(
+                    return Err(FieldError::out_of_range(
                         format!("{field}.cauchy.a"),
                         "`a` must be in [1, 4]",
                     ));
@@ -1014,7 +1064,7 @@ impl IorSpec {
 }
 
 impl MaterialsSpec {
-    pub fn validate(&self, prefix: &str, bands: u32) -> Result<(), ApiError> {
+    pub fn validate(&self, prefix: &str, bands: u32) -> Result<(), FieldError> {
         check_point_count(&format!("{prefix}.points"), self.points.len())?;
         for (i, p) in self.points.iter().enumerate() {
             let base = format!("{prefix}.points[{i}]");
@@ -1022,14 +1072,17 @@ impl MaterialsSpec {
             match &p.material {
                 MaterialRef::Library(name) => {
                     if name.is_empty() {
-                        return Err(ApiError::invalid(format!("{base}.material"), "material name is empty"));
+                        return Err(FieldError::invalid(
+                            format!("{base}.material"),
+                            "material name is empty",
+                        ));
                     }
                 }
                 MaterialRef::Inline(m) => {
                     for (name, v) in [("k", &m.k), ("s", &m.s)] {
                         let field = format!("{base}.material.{name}");
                         if v.len() != bands as usize {
-                            return Err(ApiError::invalid(
+                            return Err(FieldError::invalid(
                                 field,
                                 format!("`{name}` needs one value per band ({bands}), got {}", v.len()),
                             ));
@@ -1037,7 +1090,7 @@ impl MaterialsSpec {
                         for (j, x) in v.iter().enumerate() {
                             finite(&format!("{field}[{j}]"), *x)?;
                             if *x < 0.0 {
-                                return Err(ApiError::out_of_range(format!("{field}[{j}]"), "must be >= 0 (1/mm)"));
+                                return Err(FieldError::out_of_range(format!("{field}[{j}]"), "must be >= 0 (1/mm)"));
                             }
                         }
                     }
@@ -1097,11 +1150,11 @@ impl<'de> Deserialize<'de> for Background {
 }
 
 impl Background {
-    fn validate(&self, field: &str) -> Result<(), ApiError> {
+    fn validate(&self, field: &str) -> Result<(), FieldError> {
         if let Background::Color(c) = self {
             finite3(field, *c)?;
             if c.iter().any(|x| *x < 0.0) {
-                return Err(ApiError::out_of_range(field, "colour components must be >= 0"));
+                return Err(FieldError::out_of_range(field, "colour components must be >= 0"));
             }
         }
         Ok(())
