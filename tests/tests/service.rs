@@ -1,11 +1,9 @@
 //! The real service over a real `127.0.0.1:0` listener, with the real renderers (the wgpu renderer on lavapipe or
 //! any GPU, and the CPU reference), small built-in datasets, and every endpoint and error path.
 
-use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
 
-use serde_json::Value;
 use spectravol_server::app;
 use spectravol_server::config::{ConnectionLimits, Limits};
 use spectravol_server::serve::serve;
@@ -15,98 +13,11 @@ use spectravol_server::service::datasets::DatasetStore;
 use spectravol_server::service::materials::OpticsLibrary;
 use spectravol_server::AppState;
 use spectravol_shared::metric::{diff_images, TOLERANCE};
+use spectravol_tests::{AsyncClient, Body, Method};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
-struct Response {
-    status: u16,
-    headers: Vec<(String, String)>,
-    body: Vec<u8>,
-}
-
-impl Response {
-    fn header(&self, name: &str) -> Option<&str> {
-        self.headers
-            .iter()
-            .find(|(k, _)| k.eq_ignore_ascii_case(name))
-            .map(|(_, v)| v.as_str())
-    }
-    fn json(&self) -> Value {
-        serde_json::from_slice(&self.body)
-            .unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&self.body)))
-    }
-    fn error_field(&self) -> String {
-        self.json()["error"]["field"].as_str().unwrap_or("").to_string()
-    }
-    fn png(&self) -> image::RgbImage {
-        assert_eq!(
-            self.header("content-type"),
-            Some("image/png"),
-            "status {}: {}",
-            self.status,
-            String::from_utf8_lossy(&self.body)
-        );
-        image::load_from_memory(&self.body).expect("a PNG").to_rgb8()
-    }
-}
-
-/// One HTTP/1.1 request with `Connection: close`, read to the end.
-async fn request(addr: SocketAddr, method: &str, path: &str, content_type: &str, body: &[u8]) -> Response {
-    let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
-    let head = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: {content_type}\r\nContent-Length: {}\r\n\r\n",
-        body.len()
-    );
-    s.write_all(head.as_bytes()).await.expect("write");
-    s.write_all(body).await.expect("write body");
-    let mut buf = Vec::new();
-    s.read_to_end(&mut buf).await.expect("read");
-    let split = buf.windows(4).position(|w| w == b"\r\n\r\n").expect("end of headers") + 4;
-    let head = String::from_utf8_lossy(&buf[..split]).to_string();
-    let mut lines = head.lines();
-    let status = lines
-        .next()
-        .and_then(|l| l.split(' ').nth(1))
-        .and_then(|c| c.parse().ok())
-        .expect("status");
-    let headers = lines
-        .filter_map(|l| {
-            l.split_once(':')
-                .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
-        })
-        .collect::<Vec<_>>();
-    let mut body = buf[split..].to_vec();
-    if headers
-        .iter()
-        .any(|(k, v)| k.eq_ignore_ascii_case("transfer-encoding") && v.contains("chunked"))
-    {
-        body = dechunk(&body);
-    }
-    Response { status, headers, body }
-}
-
-fn dechunk(mut data: &[u8]) -> Vec<u8> {
-    let mut out = Vec::new();
-    while let Some(eol) = data.windows(2).position(|w| w == b"\r\n") {
-        let size = usize::from_str_radix(String::from_utf8_lossy(&data[..eol]).trim(), 16).unwrap_or(0);
-        if size == 0 {
-            break;
-        }
-        out.extend_from_slice(&data[eol + 2..eol + 2 + size]);
-        data = &data[eol + 2 + size + 2..];
-    }
-    out
-}
-
-async fn get(addr: SocketAddr, path: &str) -> Response {
-    request(addr, "GET", path, "text/plain", b"").await
-}
-
-async fn post_json(addr: SocketAddr, path: &str, body: &str) -> Response {
-    request(addr, "POST", path, "application/json", body.as_bytes()).await
-}
-
-/// Starts the service with small built-ins and the real backends.
-async fn start() -> (SocketAddr, AppState) {
+/// Starts the service with small built-ins and the real backends; returns a client for it.
+async fn start() -> (AsyncClient, AppState) {
     start_with(Limits {
         queue_depth: 16,
         request_timeout: Duration::from_secs(120),
@@ -115,11 +26,11 @@ async fn start() -> (SocketAddr, AppState) {
     .await
 }
 
-async fn start_with(limits: Limits) -> (SocketAddr, AppState) {
+async fn start_with(limits: Limits) -> (AsyncClient, AppState) {
     start_with_connections(limits, ConnectionLimits::default()).await
 }
 
-async fn start_with_connections(limits: Limits, connections: ConnectionLimits) -> (SocketAddr, AppState) {
+async fn start_with_connections(limits: Limits, connections: ConnectionLimits) -> (AsyncClient, AppState) {
     let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
     assert_eq!(register_builtins(&store, builtin_datasets_sized(Some(40))), 4);
     let library = Arc::new(OpticsLibrary::default());
@@ -129,13 +40,13 @@ async fn start_with_connections(limits: Limits, connections: ConnectionLimits) -
     let addr = listener.local_addr().expect("addr");
     let router = app(state.clone());
     tokio::spawn(serve(listener, router, connections, std::future::pending()));
-    (addr, state)
+    (AsyncClient::new(addr), state)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn health_datasets_materials_and_openapi() {
-    let (addr, _) = start().await;
-    let h = get(addr, "/health").await;
+    let (http, _) = start().await;
+    let h = http.get("/health").await;
     assert_eq!(h.status, 200);
     let h = h.json();
     let gpu = h["gpu_available"].as_bool().expect("gpu_available");
@@ -155,7 +66,7 @@ async fn health_datasets_materials_and_openapi() {
     }
     assert_eq!(h["datasets_resident"], 4);
 
-    let list = get(addr, "/api/v1/datasets").await.json();
+    let list = http.get("/api/v1/datasets").await.json();
     let ids: Vec<&str> = list["datasets"]
         .as_array()
         .unwrap()
@@ -165,12 +76,12 @@ async fn health_datasets_materials_and_openapi() {
     for id in ["cube", "refractive-cube", "head", "convection"] {
         assert!(ids.contains(&id), "{ids:?}");
     }
-    let head = get(addr, "/api/v1/datasets/head").await.json();
+    let head = http.get("/api/v1/datasets/head").await.json();
     assert_eq!(head["dtype"], "u16");
     assert_eq!(head["histogram"].as_array().map(|h| h.len()), Some(256));
-    assert_eq!(get(addr, "/api/v1/datasets/nope").await.status, 404);
+    assert_eq!(http.get("/api/v1/datasets/nope").await.status, 404);
 
-    let materials = get(addr, "/api/v1/materials").await.json();
+    let materials = http.get("/api/v1/materials").await.json();
     let bk7 = materials["materials"]
         .as_array()
         .unwrap()
@@ -182,13 +93,13 @@ async fn health_datasets_materials_and_openapi() {
     assert!(bk7["source"].as_str().unwrap().contains("Schott"), "{bk7}");
     assert_eq!(materials["units"]["k"], "1/mm");
 
-    let doc = get(addr, "/api/v1/openapi.json").await.json();
+    let doc = http.get("/api/v1/openapi.json").await.json();
     assert!(doc["paths"]["/api/v1/render"].is_object());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn gpu_and_cpu_renders_agree_end_to_end() {
-    let (addr, _) = start().await;
+    let (http, _) = start().await;
     for (dataset, mode) in [
         ("cube", "spectral"),
         ("cube", "rgba"),
@@ -199,14 +110,14 @@ async fn gpu_and_cpu_renders_agree_end_to_end() {
                 r#"{{"dataset":"{dataset}","width":48,"height":48,"mode":"{mode}","bands":8,"renderer":"{renderer}"}}"#
             )
         };
-        let cpu = post_json(addr, "/api/v1/render", &body("cpu")).await;
+        let cpu = http.post_json("/api/v1/render", &body("cpu")).await;
         assert_eq!(cpu.status, 200, "{}", String::from_utf8_lossy(&cpu.body));
         assert_eq!(cpu.header("x-renderer"), Some("cpu"));
         assert!(cpu
             .header("x-render-time-ms")
             .and_then(|t| t.parse::<f64>().ok())
             .is_some());
-        let gpu = post_json(addr, "/api/v1/render", &body("gpu")).await;
+        let gpu = http.post_json("/api/v1/render", &body("gpu")).await;
         if gpu.status == 422 && gpu.json()["error"]["code"] == "renderer_unavailable" {
             eprintln!("NOTE: no GPU adapter, GPU/CPU comparison skipped");
             return;
@@ -221,12 +132,10 @@ async fn gpu_and_cpu_renders_agree_end_to_end() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn get_form_upload_render_and_delete() {
-    let (addr, _) = start().await;
-    let r = get(
-        addr,
-        "/api/v1/render?dataset=cube&width=32&height=24&mode=spectral&bands=4&azimuth=40",
-    )
-    .await;
+    let (http, _) = start().await;
+    let r = http
+        .get("/api/v1/render?dataset=cube&width=32&height=24&mode=spectral&bands=4&azimuth=40")
+        .await;
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
     assert_eq!(r.png().dimensions(), (32, 24));
 
@@ -243,21 +152,20 @@ async fn get_form_upload_render_and_delete() {
             }
         })
         .collect();
-    let up = request(
-        addr,
-        "POST",
-        "/api/v1/datasets?name=ball&dims=16,16,16&dtype=u8&spacing=1,1,2",
-        "application/octet-stream",
-        &voxels,
-    )
-    .await;
+    let up = http
+        .post(
+            "/api/v1/datasets?name=ball&dims=16,16,16&dtype=u8&spacing=1,1,2",
+            "application/octet-stream",
+            voxels.as_slice(),
+        )
+        .await;
     assert_eq!(up.status, 201, "{}", String::from_utf8_lossy(&up.body));
     let id = up.json()["id"].as_str().unwrap().to_string();
     let tf = r#"{"points":[{"value":0,"rgb":[0,0,0],"alpha":0},{"value":100,"rgb":[1,0.5,0.2],"alpha":0.5},{"value":255,"rgb":[1,0.5,0.2],"alpha":0.5}]}"#;
     let body = format!(
         r#"{{"dataset":"{id}","width":32,"height":32,"mode":"rgba","transfer_function":{tf},"camera":{{"azimuth_deg":0,"elevation_deg":0,"distance":2}}}}"#
     );
-    let img = post_json(addr, "/api/v1/render", &body).await.png();
+    let img = http.post_json("/api/v1/render", &body).await.png();
     assert_ne!(
         img.get_pixel(16, 16),
         img.get_pixel(0, 0),
@@ -265,42 +173,36 @@ async fn get_form_upload_render_and_delete() {
     );
 
     // A body shorter than dims x dtype: rejected, and no half dataset remains.
-    let before = get(addr, "/api/v1/datasets").await.json()["datasets"]
+    let before = http.get("/api/v1/datasets").await.json()["datasets"]
         .as_array()
         .unwrap()
         .len();
-    let bad = request(
-        addr,
-        "POST",
-        "/api/v1/datasets?name=short&dims=16,16,16&dtype=u16&spacing=1,1,1",
-        "application/octet-stream",
-        &voxels,
-    )
-    .await;
+    let bad = http
+        .post(
+            "/api/v1/datasets?name=short&dims=16,16,16&dtype=u16&spacing=1,1,1",
+            "application/octet-stream",
+            voxels.as_slice(),
+        )
+        .await;
     assert!(matches!(bad.status, 400 | 413), "{}", bad.status);
     assert!(!bad.error_field().is_empty(), "the error names the field");
     assert_eq!(
-        get(addr, "/api/v1/datasets").await.json()["datasets"]
+        http.get("/api/v1/datasets").await.json()["datasets"]
             .as_array()
             .unwrap()
             .len(),
         before
     );
 
-    assert_eq!(
-        request(addr, "DELETE", &format!("/api/v1/datasets/{id}"), "text/plain", b"")
-            .await
-            .status,
-        204
-    );
-    assert_eq!(get(addr, &format!("/api/v1/datasets/{id}")).await.status, 404);
-    let builtin = request(addr, "DELETE", "/api/v1/datasets/cube", "text/plain", b"").await;
+    assert_eq!(http.delete(&format!("/api/v1/datasets/{id}")).await.status, 204);
+    assert_eq!(http.get(&format!("/api/v1/datasets/{id}")).await.status, 404);
+    let builtin = http.delete("/api/v1/datasets/cube").await;
     assert_eq!(builtin.status, 403);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_requests_get_json_errors_naming_the_field() {
-    let (addr, _) = start().await;
+    let (http, _) = start().await;
     let cases: [(&str, u16, &str); 7] = [
         (r#"{"dataset":"cube","width":32,"height":"#, 400, ""),
         (r#"{"dataset":"cube","width":32,"height":32,"colour":1}"#, 422, "colour"),
@@ -319,27 +221,30 @@ async fn bad_requests_get_json_errors_naming_the_field() {
         ),
     ];
     for (body, status, field) in cases {
-        let r = post_json(addr, "/api/v1/render", body).await;
+        let r = http.post_json("/api/v1/render", body).await;
         assert_eq!(r.status, status, "{body}: {}", String::from_utf8_lossy(&r.body));
         assert!(r.json()["error"]["code"].is_string(), "{body}");
         if !field.is_empty() {
             assert_eq!(r.error_field(), field, "{body}");
         }
     }
-    let r = post_json(addr, "/api/v1/render", r#"{"dataset":"missing","width":8,"height":8}"#).await;
+    let r = http
+        .post_json("/api/v1/render", r#"{"dataset":"missing","width":8,"height":8}"#)
+        .await;
     assert_eq!((r.status, r.error_field().as_str()), (404, "dataset"));
     // The service is still healthy after all that.
-    assert_eq!(get(addr, "/health").await.status, 200);
+    assert_eq!(http.get("/health").await.status, 200);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn concurrent_renders_all_complete() {
-    let (addr, _) = start().await;
+    let (http, _) = start().await;
     let tasks: Vec<_> = (0..6)
         .map(|i| {
+            let http = http.clone();
             tokio::spawn(async move {
                 let body = format!(r#"{{"dataset":"cube","width":24,"height":24,"mode":"spectral","bands":4,"camera":{{"azimuth_deg":{},"elevation_deg":10,"distance":2.5}}}}"#, i * 30);
-                post_json(addr, "/api/v1/render", &body).await
+                http.post_json("/api/v1/render", &body).await
             })
         })
         .collect();
@@ -354,7 +259,7 @@ async fn concurrent_renders_all_complete() {
 /// cheap request sent after it does not wait for it: before, the worker finished every frame it had started.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_expensive_frame_past_its_deadline_stops_and_a_cheap_one_follows() {
-    let (addr, _) = start_with(Limits {
+    let (http, _) = start_with(Limits {
         queue_depth: 4,
         request_timeout: Duration::from_secs(8),
         ..Limits::default()
@@ -371,7 +276,7 @@ async fn an_expensive_frame_past_its_deadline_stops_and_a_cheap_one_follows() {
         // a 64-band one and is not what this test is about.
         let warm = expensive.replace("2048", "8");
         let tw = std::time::Instant::now();
-        let w = post_json(addr, "/api/v1/render", &warm).await;
+        let w = http.post_json("/api/v1/render", &warm).await;
         println!("{renderer}: warm-up {} in {:?}", w.status, tw.elapsed());
         if renderer == "gpu" && w.status == 422 && w.json()["error"]["code"] == "renderer_unavailable" {
             eprintln!("NOTE: no GPU adapter, the GPU half is skipped");
@@ -384,11 +289,14 @@ async fn an_expensive_frame_past_its_deadline_stops_and_a_cheap_one_follows() {
             String::from_utf8_lossy(&w.body)
         );
         let t0 = std::time::Instant::now();
-        let slow = tokio::spawn(async move { post_json(addr, "/api/v1/render", &expensive).await });
+        let slow = {
+            let http = http.clone();
+            tokio::spawn(async move { http.post_json("/api/v1/render", &expensive).await })
+        };
         // Sent 6 s in, the cheap frame's own 8 s deadline leaves 6 s past the expensive one's for it to stop: on
         // lavapipe a chunk of this frame takes up to ~3 s through the built-in head, which hides no ray early.
         tokio::time::sleep(Duration::from_secs(6)).await;
-        let fast = post_json(addr, "/api/v1/render", &cheap).await;
+        let fast = http.post_json("/api/v1/render", &cheap).await;
         let slow = slow.await.expect("join");
         if renderer == "gpu" && fast.status == 422 && fast.json()["error"]["code"] == "renderer_unavailable" {
             eprintln!("NOTE: no GPU adapter, the GPU half is skipped");
@@ -411,7 +319,7 @@ async fn an_expensive_frame_past_its_deadline_stops_and_a_cheap_one_follows() {
 /// answered long before the expensive frame could have finished or timed out.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_frame_whose_client_hangs_up_stops() {
-    let (addr, _) = start_with(Limits {
+    let (http, _) = start_with(Limits {
         queue_depth: 4,
         request_timeout: Duration::from_secs(120),
         ..Limits::default()
@@ -419,22 +327,19 @@ async fn a_frame_whose_client_hangs_up_stops() {
     .await;
     let body =
         r#"{"dataset":"head","width":2048,"height":2048,"mode":"spectral","bands":64,"step":0.02,"renderer":"cpu"}"#;
-    let mut conn = tokio::net::TcpStream::connect(addr).await.expect("connect");
-    let head = format!(
-        "POST /api/v1/render HTTP/1.1\r\nHost: localhost\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n",
-        body.len()
-    );
-    conn.write_all(head.as_bytes()).await.expect("write");
-    conn.write_all(body.as_bytes()).await.expect("write");
-    tokio::time::sleep(Duration::from_millis(1500)).await;
-    drop(conn);
+    // The client gives up after 1.5 s: the timed-out request closes its connection.
+    let gave_up = http
+        .with_timeout(Duration::from_millis(1500))
+        .try_send(Method::POST, "/api/v1/render", Body::json_text(body))
+        .await;
+    println!("expensive frame given up: {:?}", gave_up.map(|r| r.status));
     let t0 = std::time::Instant::now();
-    let cheap = post_json(
-        addr,
-        "/api/v1/render",
-        r#"{"dataset":"cube","width":16,"height":16,"renderer":"cpu"}"#,
-    )
-    .await;
+    let cheap = http
+        .post_json(
+            "/api/v1/render",
+            r#"{"dataset":"cube","width":16,"height":16,"renderer":"cpu"}"#,
+        )
+        .await;
     println!("cheap frame {} after the hang-up, {:?}", cheap.status, t0.elapsed());
     assert_eq!(cheap.status, 200, "{}", String::from_utf8_lossy(&cheap.body));
     assert!(t0.elapsed() < Duration::from_secs(30), "{:?}", t0.elapsed());
@@ -445,7 +350,7 @@ async fn a_frame_whose_client_hangs_up_stops() {
 /// throughout.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn stalled_request_heads_are_dropped_at_the_header_timeout() {
-    let (addr, _) = start_with_connections(
+    let (http, _) = start_with_connections(
         Limits::default(),
         ConnectionLimits {
             header_read_timeout: Duration::from_millis(500),
@@ -453,16 +358,17 @@ async fn stalled_request_heads_are_dropped_at_the_header_timeout() {
         },
     )
     .await;
+    // Raw sockets: a request head left unfinished on purpose is not something an HTTP client sends.
     let mut stalled = Vec::new();
     for i in 0..200 {
-        let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
+        let mut s = tokio::net::TcpStream::connect(http.addr()).await.expect("connect");
         s.write_all(format!("GET /health HTTP/1.1\r\nHost: x\r\nX-Stalled: {i}").as_bytes())
             .await
             .expect("write");
         stalled.push(s);
     }
     assert_eq!(
-        get(addr, "/health").await.status,
+        http.get("/health").await.status,
         200,
         "the server answers while they stall"
     );
@@ -477,5 +383,5 @@ async fn stalled_request_heads_are_dropped_at_the_header_timeout() {
         );
     }
     println!("200 stalled heads closed within {:?}", t0.elapsed());
-    assert_eq!(get(addr, "/health").await.status, 200);
+    assert_eq!(http.get("/health").await.status, 200);
 }

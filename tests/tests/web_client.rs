@@ -9,8 +9,9 @@
 //! Runs only with `SPECTRAVOL_BROWSER_TESTS=1` (scripts/test sets it and installs the browser); with the variable
 //! set and no browser installed it fails.
 //!
-//! The WebDriver client is a few lines of HTTP/1.1 over `std::net::TcpStream` with `Connection: close`: the W3C
-//! protocol is plain JSON on localhost, and this keeps a WebDriver crate and its dependency tree out of the build.
+//! The WebDriver commands go through the tests' shared blocking HTTP client (`spectravol_tests::Client`, on
+//! `reqwest`), as does the CT upload: the W3C protocol is plain JSON on localhost, and this keeps a WebDriver crate
+//! and its dependency tree out of the build.
 
 use serde_json::{json, Value};
 use spectravol_server::config::Limits;
@@ -20,8 +21,8 @@ use spectravol_server::service::cpu::CpuBackend;
 use spectravol_server::service::datasets::DatasetStore;
 use spectravol_server::service::materials::OpticsLibrary;
 use spectravol_server::{app, AppState};
-use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
+use spectravol_tests::{Body, Client, Method};
+use std::net::{SocketAddr, TcpListener};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
@@ -71,80 +72,21 @@ static ONE_BROWSER_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 /// Kills chromedriver (and with it the browser) when the test ends, pass or fail.
 struct Driver {
     child: Child,
-    port: u16,
+    /// For chromedriver's port.
+    http: Client,
     session: Option<String>,
 }
 
 impl Drop for Driver {
     fn drop(&mut self) {
         if let Some(s) = self.session.take() {
-            let _ = http(self.port, "DELETE", &format!("/session/{s}"), None);
+            let _ = self
+                .http
+                .try_send(Method::DELETE, &format!("/session/{s}"), Body::Empty);
         }
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
-}
-
-/// One HTTP/1.1 request; returns (status, body).
-fn http(port: u16, method: &str, path: &str, body: Option<&Value>) -> std::io::Result<(u16, String)> {
-    let mut s = TcpStream::connect(("127.0.0.1", port))?;
-    s.set_read_timeout(Some(Duration::from_secs(60)))?;
-    let body = body.map(|b| b.to_string()).unwrap_or_default();
-    write!(
-        s,
-        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: application/json\r\n\
-         Content-Length: {}\r\nConnection: close\r\n\r\n{body}",
-        body.len()
-    )?;
-    // chromedriver keeps the connection open despite `Connection: close`: read the head, then Content-Length bytes.
-    let mut raw = Vec::new();
-    let mut buf = [0u8; 8192];
-    let head_end = loop {
-        if let Some(i) = raw.windows(4).position(|w| w == b"\r\n\r\n") {
-            break i + 4;
-        }
-        let n = s.read(&mut buf)?;
-        if n == 0 {
-            break raw.len();
-        }
-        raw.extend_from_slice(&buf[..n]);
-    };
-    let head = String::from_utf8_lossy(&raw[..head_end]).to_ascii_lowercase();
-    let status = head.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
-    let length = head
-        .lines()
-        .find_map(|l| l.strip_prefix("content-length:"))
-        .and_then(|v| v.trim().parse::<usize>().ok());
-    match length {
-        Some(len) => {
-            while raw.len() < head_end + len {
-                let n = s.read(&mut buf)?;
-                if n == 0 {
-                    break;
-                }
-                raw.extend_from_slice(&buf[..n]);
-            }
-        }
-        None => {
-            s.read_to_end(&mut raw)?;
-        }
-    }
-    let body = String::from_utf8_lossy(&raw[head_end.min(raw.len())..]).into_owned();
-    let chunked = head.contains("transfer-encoding: chunked");
-    Ok((status, if chunked { dechunk(&body) } else { body }))
-}
-
-fn dechunk(mut s: &str) -> String {
-    let mut out = String::new();
-    while let Some((size, rest)) = s.split_once("\r\n") {
-        let n = usize::from_str_radix(size.trim(), 16).unwrap_or(0);
-        if n == 0 || rest.len() < n {
-            break;
-        }
-        out.push_str(&rest[..n]);
-        s = rest[n..].trim_start_matches("\r\n");
-    }
-    out
 }
 
 impl Driver {
@@ -170,13 +112,15 @@ impl Driver {
             .unwrap();
         let mut d = Driver {
             child,
-            port,
+            http: Client::local(port),
             session: None,
         };
         let t0 = Instant::now();
         loop {
-            if let Ok((200, body)) = http(port, "GET", "/status", None) {
-                if serde_json::from_str::<Value>(&body).is_ok_and(|v| v["value"]["ready"] == true) {
+            if let Ok(r) = d.http.try_send(Method::GET, "/status", Body::Empty) {
+                if r.status == 200
+                    && serde_json::from_slice::<Value>(&r.body).is_ok_and(|v| v["value"]["ready"] == true)
+                {
                     break;
                 }
             }
@@ -208,9 +152,11 @@ impl Driver {
             None => path.to_string(),
         };
         let body = body.or_else(|| (method == "POST").then(|| json!({})));
-        let (status, text) = http(self.port, method, &path, body.as_ref()).unwrap();
+        let verb = Method::from_bytes(method.as_bytes()).expect("an HTTP method");
+        let r = self.http.send(verb, &path, body.map_or(Body::Empty, Body::Json));
+        let text = r.text();
         let v: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{method} {path}: {e}: {text}"));
-        assert_eq!(status, 200, "{method} {path}: {v}");
+        assert_eq!(r.status, 200, "{method} {path}: {v}");
         v["value"].clone()
     }
 
@@ -334,22 +280,9 @@ fn sent_and_shown_points(s: &Value) -> (Vec<String>, Vec<String>) {
 
 /// Uploads `body` with `POST /api/v1/datasets?{query}` to the service at `addr`; returns the new dataset's id.
 fn upload(addr: SocketAddr, query: &str, body: &[u8]) -> String {
-    let mut s = TcpStream::connect(addr).expect("connect to the server");
-    s.set_read_timeout(Some(Duration::from_secs(60))).expect("timeout");
-    write!(
-        s,
-        "POST /api/v1/datasets?{query} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/octet-stream\r\n\
-         Content-Length: {}\r\nConnection: close\r\n\r\n",
-        body.len()
-    )
-    .expect("write the head");
-    s.write_all(body).expect("write the body");
-    let mut answer = String::new();
-    s.read_to_string(&mut answer).expect("read the answer");
-    assert!(answer.starts_with("HTTP/1.1 201"), "upload failed: {answer}");
-    let json = answer.split_once("\r\n\r\n").map(|(_, b)| b).unwrap_or_default();
-    let v: Value = serde_json::from_str(json).unwrap_or_else(|e| panic!("{e}: {json}"));
-    v["id"].as_str().expect("an id").to_string()
+    let r = Client::new(addr).post(&format!("/api/v1/datasets?{query}"), "application/octet-stream", body);
+    assert_eq!(r.status, 201, "upload failed: {} {}", r.status, r.text());
+    r.json()["id"].as_str().expect("an id").to_string()
 }
 
 /// Raw little-endian i16 voxels of an `n`^3 CT-like phantom in Hounsfield units: air around a ball of soft tissue
