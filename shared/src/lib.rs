@@ -13,3 +13,4 @@ pub mod render;
 pub mod spectrum;
 pub mod transfer;
 pub mod volume;
+mod windows;

@@ -281,6 +281,51 @@ fn main() -> Res<()> {
         "\nPaper (Strengert et al.): spectral / RGBA 39x, refraction / RGBA 60x.\n"
     )?;
 
+    // What a transfer-function (or material, or step) edit costs before the first pixel: the scene's tables.
+    writeln!(
+        md,
+        "### Transfer-function edits: scene build on the CPU\n\nThe {}x{}x{} head phantom: `SceneBuilder::build` \
+         after a change of transfer function, materials or step (every table of the mode: pre-integration, KM \
+         segments, K/S, empty-space classification; the gradients are the volume's and stay), median of {FRAMES}. \
+         Every preview of a transfer-function drag in the web client pays this once.\n",
+        dims[0], dims[1], dims[2]
+    )?;
+    writeln!(md, "| mode | build ms |")?;
+    writeln!(md, "|---|---:|")?;
+    let builds = [
+        (RenderMode::Rgba, "RGBA (256x256 pre-integration table)", 31usize, pre),
+        (
+            RenderMode::Spectral,
+            "spectral, 31 bands, pre-integrated segments",
+            31,
+            pre,
+        ),
+        (
+            RenderMode::Spectral,
+            "spectral, 8 bands (the web client's previews), pre-integrated segments",
+            8,
+            pre,
+        ),
+        (
+            RenderMode::Spectral,
+            "spectral, 31 bands, km_sampling point",
+            31,
+            KmSampling::Point,
+        ),
+    ];
+    for (mode, name, bands, sampling) in builds {
+        let grid = Arc::new(WavelengthGrid::visible(bands)?);
+        let mut t = Vec::new();
+        for _ in 0..FRAMES {
+            let t0 = Instant::now();
+            let scene = head.scene_with(mode, 64, 0.5, grid.clone(), bg, false, 0.0, sampling)?;
+            t.push(t0.elapsed().as_secs_f64() * 1e3);
+            drop(scene);
+        }
+        writeln!(md, "| {name} | {:.1} |", median(t))?;
+    }
+    writeln!(md)?;
+
     // Speed against error, spectral mode, against a fine CPU reference.
     let n = 128u32;
     let size = 128u32;

@@ -18,6 +18,7 @@ use rayon::prelude::*;
 use super::km::{self, KmComposition, Stack};
 use super::km_table::KmTableError;
 use crate::material::map::MaterialMap;
+use crate::windows::windows;
 
 /// Entries per axis of the segment table (the front and back values); 256^2 x 31 bands x 3 values is 24 MiB.
 pub const SEGMENT_ENTRIES: usize = 256;
@@ -90,7 +91,10 @@ impl KmSegmentTable {
                     for (i, l) in sub.iter_mut().enumerate() {
                         *l = Stack::of(km::layer(k_mid[i], s_mid[i], h));
                     }
-                    for (front, stack) in windows(&sub, span).into_iter().enumerate() {
+                    for (front, stack) in windows(&sub, span, |a, b| a.then(b, KmComposition::Exact))
+                        .into_iter()
+                        .enumerate()
+                    {
                         let back = front + span;
                         let rising = [stack.r_front as f32, stack.r_back as f32, stack.t as f32];
                         out[back * entries + front] = rising;
@@ -194,37 +198,6 @@ fn locate(v: f32, entries: usize) -> (usize, f32) {
     (i, (pos - i as f32).clamp(0.0, 1.0))
 }
 
-/// Every window of `span` consecutive stacks of `seq`, composed front to back: element `i` is
-/// `seq[i] ... seq[i + span - 1]`. Blocks of `span`: a window is the suffix of its block composed with the prefix
-/// of the next.
-fn windows(seq: &[Stack<f64>], span: usize) -> Vec<Stack<f64>> {
-    let n = seq.len();
-    if span == 0 || span > n {
-        return Vec::new();
-    }
-    let exact = KmComposition::Exact;
-    let mut suffix = seq.to_vec();
-    let mut prefix = seq.to_vec();
-    for start in (0..n).step_by(span) {
-        let end = (start + span).min(n);
-        for i in (start..end - 1).rev() {
-            suffix[i] = seq[i].then(suffix[i + 1], exact);
-        }
-        for i in start + 1..end {
-            prefix[i] = prefix[i - 1].then(seq[i], exact);
-        }
-    }
-    (0..=n - span)
-        .map(|i| {
-            if i % span == 0 {
-                suffix[i]
-            } else {
-                suffix[i].then(prefix[i + span - 1], exact)
-            }
-        })
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -251,7 +224,7 @@ mod tests {
             .map(|i| Stack::of(km::layer(0.1 * i as f64, 1.0 + (i % 3) as f64, 0.3)))
             .collect();
         for span in 1..=11 {
-            let w = windows(&seq, span);
+            let w = windows(&seq, span, |a, b| a.then(b, KmComposition::Exact));
             assert_eq!(w.len(), 12 - span);
             for (i, got) in w.iter().enumerate() {
                 let want = seq[i..i + span]

@@ -25,6 +25,7 @@
 use rayon::prelude::*;
 
 use super::{alpha_to_extinction, RgbaTransferFunction, TransferError};
+use crate::windows::windows;
 
 pub const DEFAULT_TABLE_SIZE: usize = 256;
 /// Fine samples per table cell used by [`PreIntegrationTable::build`].
@@ -81,12 +82,45 @@ impl PreIntegrationTable {
                 [alpha_to_extinction(a), c.r, c.g, c.b]
             })
             .collect();
+        // Sub-interval k lies between fine samples k and k + 1; its mean colour is the same in every segment.
+        let colour: Vec<[f64; 3]> = fine
+            .windows(2)
+            .map(|w| [1, 2, 3].map(|ch| 0.5 * (w[0][ch] + w[1][ch])))
+            .collect();
         let mut rgba = vec![[0.0f32; 4]; size * size];
-        rgba.par_chunks_mut(size).enumerate().for_each(|(back, row)| {
-            for (front, out) in row.iter_mut().enumerate() {
-                *out = integrate_segment(&fine, front * samples_per_cell, back * samples_per_cell, step);
-            }
-        });
+        for k in 0..size {
+            let m = k * samples_per_cell;
+            rgba[k * size + k] = constant_segment(fine[m], step);
+        }
+        // Segments `d` entries long (|back - front| = d) cut their sub-intervals to the same length, so they are
+        // windows of d x samples_per_cell consecutive equal sub-layers composed by `over`: every window of one
+        // length costs O(n) (`crate::windows`), and each sub-layer's exponential is taken once per length rather
+        // than once per segment (the 256-entry table: 0.26 M exponentials and O(n^2) compositions, not 22 M of each).
+        let diagonals: Vec<Vec<(usize, [f32; 4])>> = (1..size)
+            .into_par_iter()
+            .map(|d| {
+                let span = d * samples_per_cell;
+                let h = step / span as f64;
+                let rising: Vec<Over> = fine
+                    .windows(2)
+                    .zip(&colour)
+                    .map(|(w, c)| Over::layer(-(-(0.5 * (w[0][0] + w[1][0])) * h).exp_m1(), *c))
+                    .collect();
+                let falling: Vec<Over> = rising.iter().rev().copied().collect();
+                let (up, down) = (windows(&rising, span, Over::then), windows(&falling, span, Over::then));
+                let mut out = Vec::with_capacity(2 * (size - d));
+                for lo in 0..size - d {
+                    let hi = lo + d;
+                    // Entries are [back * size + front]; falling from `hi` starts at sub-interval hi x spc - 1.
+                    out.push((hi * size + lo, up[lo * samples_per_cell].entry()));
+                    out.push((lo * size + hi, down[cells - hi * samples_per_cell].entry()));
+                }
+                out
+            })
+            .collect();
+        for (index, entry) in diagonals.into_iter().flatten() {
+            rgba[index] = entry;
+        }
         Ok(Self { size, step, rgba })
     }
 
@@ -137,39 +171,46 @@ impl PreIntegrationTable {
     }
 }
 
-/// Integrates one segment between fine sample indices `from` and `to`.
-fn integrate_segment(fine: &[[f64; 4]], from: usize, to: usize, step: f64) -> [f32; 4] {
-    let finish = |c: [f64; 3], alpha: f64| {
-        // Rounding could put colour a hair above opacity; associated colour never exceeds it.
-        let a = alpha.clamp(0.0, 1.0);
-        [c[0].min(a) as f32, c[1].min(a) as f32, c[2].min(a) as f32, a as f32]
-    };
-    if from == to {
-        // Constant scalar: the exact single-sample result.
-        let [tau, r, g, b] = fine[from];
-        let alpha = -(-tau * step).exp_m1();
-        return finish([r * alpha, g * alpha, b * alpha], alpha);
-    }
-    let n = from.abs_diff(to);
-    let h = step / n as f64;
-    let mut transmittance = 1.0f64;
-    let mut colour = [0.0f64; 3];
-    for q in 0..n {
-        let (m0, m1) = if to > from {
-            (from + q, from + q + 1)
-        } else {
-            (from - q, from - q - 1)
-        };
-        let (a, b) = (fine[m0], fine[m1]);
-        let tau = 0.5 * (a[0] + b[0]);
-        let seg_alpha = -(-tau * h).exp_m1();
-        let w = transmittance * seg_alpha;
-        for ch in 0..3 {
-            colour[ch] += w * 0.5 * (a[ch + 1] + b[ch + 1]);
+/// Associated colour and transmittance of a stack of sub-layers, composed front to back.
+#[derive(Clone, Copy, Debug)]
+struct Over {
+    colour: [f64; 3],
+    transmittance: f64,
+}
+
+impl Over {
+    /// A sub-layer of opacity `alpha` and colour `c`.
+    fn layer(alpha: f64, c: [f64; 3]) -> Self {
+        Over {
+            colour: c.map(|c| alpha * c),
+            transmittance: 1.0 - alpha,
         }
-        transmittance *= 1.0 - seg_alpha;
     }
-    finish(colour, 1.0 - transmittance)
+
+    /// `self` in front of `behind`.
+    fn then(self, behind: Over) -> Over {
+        Over {
+            colour: [0, 1, 2].map(|ch| self.colour[ch] + self.transmittance * behind.colour[ch]),
+            transmittance: self.transmittance * behind.transmittance,
+        }
+    }
+
+    /// The table entry: premultiplied colour (never above the opacity, which rounding could otherwise give) and
+    /// opacity.
+    fn entry(self) -> [f32; 4] {
+        finish(self.colour, 1.0 - self.transmittance)
+    }
+}
+
+fn finish(c: [f64; 3], alpha: f64) -> [f32; 4] {
+    let a = alpha.clamp(0.0, 1.0);
+    [c[0].min(a) as f32, c[1].min(a) as f32, c[2].min(a) as f32, a as f32]
+}
+
+/// A segment of constant scalar: the exact single-sample result.
+fn constant_segment([tau, r, g, b]: [f64; 4], step: f64) -> [f32; 4] {
+    let alpha = -(-tau * step).exp_m1();
+    finish([r * alpha, g * alpha, b * alpha], alpha)
 }
 
 #[cfg(test)]
@@ -201,6 +242,68 @@ mod tests {
 
     fn hu(s: f64) -> f64 {
         -1000.0 + s * 3000.0
+    }
+
+    /// Each segment integrated on its own, sub-interval by sub-interval (the table's former build, O(n^3)): the
+    /// table must hold these numbers.
+    fn segment_alone(fine: &[[f64; 4]], from: usize, to: usize, step: f64) -> [f32; 4] {
+        let n = from.abs_diff(to);
+        if n == 0 {
+            let [tau, r, g, b] = fine[from];
+            let alpha = -(-tau * step).exp_m1();
+            return [r * alpha, g * alpha, b * alpha, alpha].map(|x| x.min(alpha.clamp(0.0, 1.0)) as f32);
+        }
+        let h = step / n as f64;
+        let (mut transmittance, mut colour) = (1.0f64, [0.0f64; 3]);
+        for q in 0..n {
+            let (m0, m1) = if to > from {
+                (from + q, from + q + 1)
+            } else {
+                (from - q, from - q - 1)
+            };
+            let (a, b) = (fine[m0], fine[m1]);
+            let seg_alpha = -(-(0.5 * (a[0] + b[0])) * h).exp_m1();
+            let w = transmittance * seg_alpha;
+            for ch in 0..3 {
+                colour[ch] += w * 0.5 * (a[ch + 1] + b[ch + 1]);
+            }
+            transmittance *= 1.0 - seg_alpha;
+        }
+        let alpha = (1.0 - transmittance).clamp(0.0, 1.0);
+        [
+            colour[0].min(alpha) as f32,
+            colour[1].min(alpha) as f32,
+            colour[2].min(alpha) as f32,
+            alpha as f32,
+        ]
+    }
+
+    #[test]
+    fn the_table_is_every_segment_integrated_on_its_own() {
+        let tf = ct_tf();
+        for (size, spc, step) in [(17, 3, 0.5), (32, 4, 1.0), (9, 1, 2.5)] {
+            let t = PreIntegrationTable::build_with_resolution(&tf, hu, size, step, spc).unwrap();
+            let cells = (size - 1) * spc;
+            let fine: Vec<[f64; 4]> = (0..=cells)
+                .map(|m| {
+                    let (c, a) = tf.eval(hu(m as f64 / cells as f64));
+                    [alpha_to_extinction(a), c.r, c.g, c.b]
+                })
+                .collect();
+            for back in 0..size {
+                for front in 0..size {
+                    let alone = segment_alone(&fine, front * spc, back * spc, step);
+                    let got = t.get(front, back);
+                    // The same sums in another association: equal up to f64 rounding, so to f32 within an ulp.
+                    for (a, b) in got.iter().zip(alone) {
+                        assert!(
+                            (a - b).abs() <= 1e-6 * b.abs().max(1e-3),
+                            "size {size}, ({front}, {back}): {got:?} vs {alone:?}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]
@@ -316,13 +419,10 @@ mod tests {
     }
 
     #[test]
-    fn default_table_builds_quickly() {
-        let start = std::time::Instant::now();
+    fn default_table_has_every_entry_in_range() {
+        // Its build time is in docs/benchmarks.md ("Transfer-function changes"), not here.
         let t = PreIntegrationTable::build(&ct_tf(), hu, DEFAULT_TABLE_SIZE, 1.0).unwrap();
-        let elapsed = start.elapsed();
-        eprintln!("elapsed: {elapsed:?}");
         assert_eq!(t.rgba.len(), DEFAULT_TABLE_SIZE * DEFAULT_TABLE_SIZE);
-        // Release takes a small fraction of a second; the bound leaves room for debug builds and busy CPUs.
-        assert!(elapsed.as_secs_f32() < 20.0, "{elapsed:?}");
+        assert!(t.rgba.iter().flatten().all(|c| (0.0..=1.0).contains(c)));
     }
 }
