@@ -35,13 +35,32 @@ const points = [
   { value: 1200, rgb: [1, 1, 0.9], alpha: 0.9, material: FROM_COLOUR },
 ];
 
-test("the surface styles are refused in the refractive mode: it renders the volume", () => {
+test("the surface styles are refused in the refractive mode where a material bends light: it renders the volume", () => {
   assert.equal(sf.effectiveStyle("isosurface", "rgba"), "isosurface");
   assert.equal(sf.effectiveStyle("mixed", "spectral"), "mixed");
-  assert.equal(sf.effectiveStyle("isosurface", "spectral_refractive"), "volume");
-  assert.equal(sf.effectiveStyle("mixed", "spectral_refractive"), "volume");
+  assert.equal(sf.effectiveStyle("isosurface", "spectral_refractive", true), "volume");
+  assert.equal(sf.effectiveStyle("mixed", "spectral_refractive", true), "volume");
   assert.equal(sf.effectiveStyle("bogus", "rgba"), "volume");
-  assert.equal(sf.surfaceStylesAllowed("spectral_refractive"), false);
+  assert.equal(sf.surfaceStylesAllowed("spectral_refractive", true), false);
+  // Where nothing bends, the refractive mode is the spectral mode's scene and takes the surface styles.
+  assert.equal(sf.effectiveStyle("mixed", "spectral_refractive", false), "mixed");
+  assert.equal(sf.surfaceStylesAllowed("spectral_refractive"), true);
+  assert.equal(sf.surfaceFields({ style: "isosurface", mode: "spectral_refractive", isosurfaces: [], bendsLight: true }).style, undefined);
+  assert.equal(sf.surfaceFields({ style: "isosurface", mode: "spectral_refractive", isosurfaces: [] }).style, "isosurface");
+});
+
+test("materials bend light where their index is not 1 in some band, and points bend it where they use one", () => {
+  const bending = sf.bendingMaterials([
+    { name: "air", ior: [1, 1, 1] },
+    { name: "bk7", ior: [1.53, 1.52, 1.51] },
+    { name: "almost-air", ior: [1, 1 + 1e-7, 1] },
+    { name: "no-index" },
+  ]);
+  assert.deepEqual([...bending], ["bk7"]);
+  assert.deepEqual([...sf.bendingMaterials(undefined)], []);
+  const pts = (...materials) => materials.map((material, i) => ({ value: i, rgb: [1, 1, 1], alpha: 0.5, material }));
+  assert.equal(sf.pointsBendLight(pts(null, "air", ":blend"), bending), false);
+  assert.equal(sf.pointsBendLight(pts(null, "bk7"), bending), true);
 });
 
 test("a built-in's default isosurfaces are its own, whatever the transfer function", () => {
@@ -217,14 +236,15 @@ test("the request's surface fields: style, isosurfaces and lighting as the contr
   assert.equal(f.isosurfaces[0].material, "bone");
   assert.equal(f.lighting.shadows, true);
   closeAll(f.lighting.light.direction, [-0.5, Math.SQRT1_2, 0.5]);
-  // The refractive mode: no style, no isosurfaces and no shadows (the server would refuse them), the rest of the
-  // lighting still.
+  // The refractive mode where a material bends light: no style, no isosurfaces and no shadows (the server would
+  // refuse them), the rest of the lighting still.
   const r = sf.surfaceFields({
     style: "mixed",
     mode: "spectral_refractive",
     isosurfaces: moved,
     defaults,
     lighting: { ...shadowed, diffuse: 0.5 },
+    bendsLight: true,
   });
   assert.equal(r.style, undefined);
   assert.equal(r.isosurfaces, undefined);

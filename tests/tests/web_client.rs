@@ -866,8 +866,9 @@ fn shown_error(d: &Driver) -> String {
 /// The style, isosurface and lighting controls on the built-in head in a 1200x900 window: the isosurface style,
 /// a light from the upper left and shadows, the iso value dragged and a lighting slider dragged each give a new,
 /// different frame whose request carries the fields, with no error shown and no sideways scroll on the panel; the
-/// refractive mode disables the surface styles (its frames are volume renderings), and the spectral mode brings
-/// the chosen style back with the surfaces' library materials.
+/// refractive mode keeps the surface styles while no material bends light and disables them (its frames are volume
+/// renderings) once one does, and the spectral mode brings the chosen style back with the surfaces' library
+/// materials.
 #[test]
 fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
     if std::env::var("SPECTRAVOL_BROWSER_TESTS").ok().as_deref() != Some("1") {
@@ -1045,14 +1046,35 @@ fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
     assert_ne!(hash4, hash5, "the ambient did not change the frame");
     assert_eq!(shown_error(&d), "", "an error is shown");
 
-    // Refraction: the style select is disabled and shows the volume, with a note; no surface fields are sent.
+    // Refraction where no material bends light (the head's own materials, every index 1): the server renders the
+    // spectral mode's scene, surfaces included, so the style stays.
     let seq5 = ambient["seq"].as_u64().unwrap();
     d.js("const m = document.getElementById('mode'); m.value = 'spectral_refractive'; m.dispatchEvent(new Event('change'));");
-    let refractive = d.wait_for("a refractive frame", Duration::from_secs(90), newer_full_or_error(seq5));
+    let straight = d.wait_for("a refractive frame", Duration::from_secs(90), newer_full_or_error(seq5));
+    assert_eq!(
+        straight["error"],
+        Value::Null,
+        "refraction with the surface controls set"
+    );
+    assert!(!disabled("style"), "the style select is disabled where nothing bends");
+    assert_eq!(d.js("return document.getElementById('style').value;"), "isosurface");
+    assert_eq!(straight["lastRequest"]["body"]["style"], "isosurface");
+    assert_eq!(straight["last"]["settings"]["style"], "isosurface");
+    assert_eq!(straight["last"]["settings"]["mode"], "spectral_refractive");
+
+    // A material that refracts (BK7 on the selected point): the style select is disabled and shows the volume, with
+    // a note; no surface fields are sent.
+    let seq5b = straight["seq"].as_u64().unwrap();
+    d.js("const m = document.getElementById('tf-material'); m.value = 'bk7'; m.dispatchEvent(new Event('change'));");
+    let refractive = d.wait_for(
+        "a refracting frame",
+        Duration::from_secs(180),
+        newer_full_or_error(seq5b),
+    );
     assert_eq!(
         refractive["error"],
         Value::Null,
-        "refraction with the surface controls set"
+        "refraction through BK7 with the surface controls set"
     );
     assert!(disabled("style"), "the style select is enabled with refraction");
     assert_eq!(d.js("return document.getElementById('style').value;"), "volume");
