@@ -6,7 +6,7 @@ use crate::service::request::{join_path, split_nested, RenderRequest};
 use crate::service::state::AppState;
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
-use axum::http::{header, StatusCode};
+use axum::http::{header, HeaderMap, StatusCode};
 use serde::de::DeserializeOwned;
 use std::collections::HashMap;
 use std::str::FromStr;
@@ -40,23 +40,33 @@ impl<T: DeserializeOwned + Validate> FromRequest<AppState> for ValidJson<T> {
 /// A JSON body's bytes, unparsed: `Content-Type: application/json` checked (415), the body limit applied (413).
 pub struct JsonBody(pub Bytes);
 
+/// 415 with `message` unless the request's `Content-Type` is `media_type` (parameters such as `charset` aside).
+pub fn require_media_type(headers: &HeaderMap, media_type: &str, message: &'static str) -> Result<(), ApiError> {
+    let matches = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .is_some_and(|m| m.trim().eq_ignore_ascii_case(media_type));
+    if matches {
+        Ok(())
+    } else {
+        Err(ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_media_type",
+            message,
+        ))
+    }
+}
+
 impl FromRequest<AppState> for JsonBody {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &AppState) -> Result<Self, Self::Rejection> {
-        let is_json = req
-            .headers()
-            .get(header::CONTENT_TYPE)
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.split(';').next())
-            .is_some_and(|m| m.trim().eq_ignore_ascii_case("application/json"));
-        if !is_json {
-            return Err(ApiError::new(
-                StatusCode::UNSUPPORTED_MEDIA_TYPE,
-                "unsupported_media_type",
-                "expected `Content-Type: application/json`",
-            ));
-        }
+        require_media_type(
+            req.headers(),
+            "application/json",
+            "expected `Content-Type: application/json`",
+        )?;
         let bytes = Bytes::from_request(req, state).await.map_err(|rejection| {
             // The body limit (RequestBodyLimitLayer) surfaces here as a 413 rejection.
             if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {

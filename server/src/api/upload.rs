@@ -3,7 +3,7 @@
 
 use crate::api::datasets::DatasetView;
 use crate::api::error::ApiError;
-use crate::api::extract::QueryParams;
+use crate::api::extract::{require_media_type, QueryParams};
 use crate::api::text::has_hidden_characters;
 use crate::formats::raw::{decode_raw, DecodeError};
 use crate::formats::{self, Format, FormatError, ReadLimits};
@@ -27,18 +27,11 @@ pub async fn upload(
 ) -> Result<Response, ApiError> {
     let limits = &state.limits;
     // A non-simple content type: another site's form cannot send it without a CORS preflight.
-    let octet_stream = headers
-        .get(header::CONTENT_TYPE)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.split(';').next())
-        .is_some_and(|t| t.trim().eq_ignore_ascii_case("application/octet-stream"));
-    if !octet_stream {
-        return Err(ApiError::new(
-            StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            "unsupported_media_type",
-            "uploads take `Content-Type: application/octet-stream` (raw voxels or a whole NRRD, NIfTI or DICOM file)",
-        ));
-    }
+    require_media_type(
+        &headers,
+        "application/octet-stream",
+        "uploads take `Content-Type: application/octet-stream` (raw voxels or a whole NRRD, NIfTI or DICOM file)",
+    )?;
     let mut q = QueryParams::parse(query.as_deref())?;
     let name = q.require_str("name")?;
     if name.trim().is_empty() || name.chars().count() > 128 || has_hidden_characters(&name) {
