@@ -221,6 +221,13 @@ fn newer_full_or_error(seq: u64) -> impl Fn(&Value) -> bool {
     move |s: &Value| (settled_full(s) && s["shownSeq"].as_u64().unwrap_or(0) > seq) || s["error"].is_string()
 }
 
+/// Picks `value` in the page's select `id` as a user would: sets it and sends the `change` event.
+fn choose(d: &Driver, id: &str, value: &str) {
+    d.js(&format!(
+        "const m = document.getElementById('{id}'); m.value = '{value}'; m.dispatchEvent(new Event('change'));"
+    ));
+}
+
 /// A hash of the pixels on the view's canvas: tells whether the frame shown changed.
 fn view_hash(d: &Driver) -> u64 {
     d.js(
@@ -506,7 +513,7 @@ fn web_client_orbits_and_reports_errors_in_chromium() {
     assert_eq!(refractive["last"]["settings"]["mode"], "spectral_refractive");
     assert_eq!(refractive["last"]["settings"]["dispersion_tolerance"], 1.0);
     let seq2 = refractive["seq"].as_u64().unwrap();
-    d.js("const m = document.getElementById('mode'); m.value = 'spectral'; m.dispatchEvent(new Event('change'));");
+    choose(&d, "mode", "spectral");
     d.wait_for("a spectral frame again", Duration::from_secs(30), |s| {
         (settled_full(s) && s["shownSeq"].as_u64().unwrap_or(0) > seq2) || s["error"].is_string()
     });
@@ -753,7 +760,7 @@ fn web_client_edits_the_transfer_function_in_chromium() {
 
         // The spectral mode, then a library material for the selected point: the request's materials name it.
         let seq2 = moved["seq"].as_u64().unwrap();
-        d.js("const m = document.getElementById('mode'); m.value = 'spectral'; m.dispatchEvent(new Event('change'));");
+        choose(&d, "mode", "spectral");
         let spectral = d.wait_for(
             &format!("{dataset}: a spectral frame"),
             Duration::from_secs(60),
@@ -763,9 +770,7 @@ fn web_client_edits_the_transfer_function_in_chromium() {
         assert_eq!(spectral["last"]["settings"]["mode"], "spectral", "{dataset}");
         let hash2 = view_hash(&d);
         let seq3 = spectral["seq"].as_u64().unwrap();
-        d.js(
-            "const m = document.getElementById('tf-material'); m.value = 'bone'; m.dispatchEvent(new Event('change'));",
-        );
+        choose(&d, "tf-material", "bone");
         let material = d.wait_for(
             &format!("{dataset}: a frame with a material"),
             Duration::from_secs(60),
@@ -1049,7 +1054,7 @@ fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
     // Refraction where no material bends light (the head's own materials, every index 1): the server renders the
     // spectral mode's scene, surfaces included, so the style stays.
     let seq5 = ambient["seq"].as_u64().unwrap();
-    d.js("const m = document.getElementById('mode'); m.value = 'spectral_refractive'; m.dispatchEvent(new Event('change'));");
+    choose(&d, "mode", "spectral_refractive");
     let straight = d.wait_for("a refractive frame", Duration::from_secs(90), newer_full_or_error(seq5));
     assert_eq!(
         straight["error"],
@@ -1065,7 +1070,7 @@ fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
     // A material that refracts (BK7 on the selected point): the style select is disabled and shows the volume, with
     // a note; no surface fields are sent.
     let seq5b = straight["seq"].as_u64().unwrap();
-    d.js("const m = document.getElementById('tf-material'); m.value = 'bk7'; m.dispatchEvent(new Event('change'));");
+    choose(&d, "tf-material", "bk7");
     let refractive = d.wait_for(
         "a refracting frame",
         Duration::from_secs(180),
@@ -1100,7 +1105,7 @@ fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
 
     // The spectral mode: the isosurface style again, its surfaces with their library materials.
     let seq6 = refractive["seq"].as_u64().unwrap();
-    d.js("const m = document.getElementById('mode'); m.value = 'spectral'; m.dispatchEvent(new Event('change'));");
+    choose(&d, "mode", "spectral");
     let spectral = d.wait_for(
         "a spectral isosurface frame",
         Duration::from_secs(60),

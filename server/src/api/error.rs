@@ -180,26 +180,21 @@ impl From<crate::service::request::FieldError> for ApiError {
     }
 }
 
-/// A request that cannot become a job: 404 for its dataset, else 422 naming the field.
+/// A request that cannot become a job: 404 for its dataset, else 422 naming the field (`JobError::field`).
 impl From<crate::service::job::JobError> for ApiError {
     fn from(e: crate::service::job::JobError) -> Self {
         use crate::service::job::JobError as E;
-        let message = e.to_string();
-        match e {
-            E::Field(f) => f.into(),
-            E::DatasetNotFound(_) => ApiError::not_found("dataset_not_found", message).with_field("dataset"),
-            E::TooExpensive { field, .. } => {
-                ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "render_too_expensive", message).with_field(field)
-            }
-            E::RendererUnavailable(_) => {
-                ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "renderer_unavailable", message).with_field("renderer")
-            }
-            E::UnknownMaterial { field, .. } => {
-                ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "unknown_material", message).with_field(field)
-            }
-            E::Preset(p) => p.into(),
-            E::Derive(d) => d.into(),
-        }
+        let (message, field) = (e.to_string(), e.field());
+        let code = match e {
+            E::Field(f) => return f.into(),
+            E::Preset(p) => return p.into(),
+            E::Derive(d) => return d.into(),
+            E::DatasetNotFound(_) => return ApiError::not_found("dataset_not_found", message).with_field(field),
+            E::TooExpensive { .. } => "render_too_expensive",
+            E::RendererUnavailable(_) => "renderer_unavailable",
+            E::UnknownMaterial { .. } => "unknown_material",
+        };
+        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, code, message).with_field(field)
     }
 }
 

@@ -2,13 +2,13 @@
 
 use crate::config::Limits;
 use crate::service::datasets::DatasetMeta;
-use crate::service::derived::DeriveError;
-use crate::service::derived::{fill_from_transfer_function, materials_from_transfer_function, MaterialsSource};
+use crate::service::derived::{
+    fill_from_transfer_function, materials_from_transfer_function, DeriveError, MaterialsSource,
+};
 use crate::service::materials::MaterialLibrary;
 use crate::service::presets::{self, PresetError};
-use crate::service::request::FieldError;
 use crate::service::request::{
-    Background, CameraSpec, Filtering, GradientMethod, IorSpec, IsosurfaceSpec, KmComposition, KmSampling,
+    Background, CameraSpec, FieldError, Filtering, GradientMethod, IorSpec, IsosurfaceSpec, KmComposition, KmSampling,
     LightingSpec, MaterialRef, MaterialsSpec, RenderMode, RenderRequest, RenderStyle, RendererChoice, TfPoint,
     TransferFunctionSpec, DEFAULT_BANDS, DEFAULT_MAX_REFLECTIONS, DEFAULT_STEP,
 };

@@ -106,14 +106,15 @@ impl PreIntegrationTable {
                     .zip(&colour)
                     .map(|(w, c)| Over::layer(-(-(0.5 * (w[0][0] + w[1][0])) * h).exp_m1(), *c))
                     .collect();
-                let falling: Vec<Over> = rising.iter().rev().copied().collect();
-                let (up, down) = (windows(&rising, span, Over::then), windows(&falling, span, Over::then));
+                // The same sub-layers met from the other end: windows composed back to front.
+                let up = windows(&rising, span, Over::then);
+                let down = windows(&rising, span, |front, behind| behind.then(front));
                 let mut out = Vec::with_capacity(2 * (size - d));
                 for lo in 0..size - d {
-                    let hi = lo + d;
-                    // Entries are [back * size + front]; falling from `hi` starts at sub-interval hi x spc - 1.
-                    out.push((hi * size + lo, up[lo * samples_per_cell].entry()));
-                    out.push((lo * size + hi, down[cells - hi * samples_per_cell].entry()));
+                    let (hi, first) = (lo + d, lo * samples_per_cell);
+                    // Entries are [back * size + front].
+                    out.push((hi * size + lo, up[first].entry()));
+                    out.push((lo * size + hi, down[first].entry()));
                 }
                 out
             })
