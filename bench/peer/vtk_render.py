@@ -6,7 +6,7 @@ Run with the venv that scripts/peer-setup creates (it prints the python path):
     target/peer-venv/bin/python bench/peer/vtk_render.py --raw head.raw --dims 256,256,225 --dtype u8 \\
         --spacing 1,1,1 --tf '[{"value":0,"rgb":[0,0,0],"alpha":0},{"value":255,"rgb":[1,1,1],"alpha":0.2}]' \\
         --step 0.5 --width 512 --height 512 --azimuth 30 --elevation 20 --distance 640 --fov 30 \\
-        --shade on --ambient 0.3 --diffuse 0.7 --frames 5 --out vtk.png
+        --shade on --ambient 0.1 --diffuse 0.7 --specular 0.2 --specular-power 10 --frames 5 --out vtk.png
 
 prints one JSON object on stdout: {"vtk_version", "median_ms", "frames_ms", "threads", "mapper",
 "sample_distance_mm", "notes", ...}; VTK's own messages go to stderr. `--tf` takes the JSON text or a path to a
@@ -48,11 +48,12 @@ How the parameters are matched to spectravol's:
   stored as 8-bit": for an image comparison apply the sRGB curve (--encode-srgb applies it to the 8-bit
   readback, which loses precision in the darks) or compare in linear space. The background is given and
   treated the same way (linear). Timings are unaffected.
-- Shading. vtkVolumeProperty ShadeOn, SetAmbient(a), SetDiffuse(d), SetSpecular(0). VTK's default light is a
+- Shading. vtkVolumeProperty ShadeOn, SetAmbient(a), SetDiffuse(d), SetSpecular(s), SetSpecularPower(p) (the
+  peer bench passes our defaults, which are VTK's own: 0.1, 0.7, 0.2, 10). VTK's default light is a
   headlight but its AmbientColor is (0,0,0), and the volume shader multiplies Ka by the light's ambient colour,
   so the script installs its own headlight (ambient, diffuse colour 1, intensity 1). With the renderer's
   two-sided lighting (on, the default) VTK's vtkEncodedGradientShader flips normals facing away from the viewer,
-  so the diffuse term is Kd * |n.l|, as ours. Differences: VTK's normals are precomputed per voxel (central
+  so the diffuse term is Kd * |n.l| and the specular one Ks * |n.h|^p (h = l for a headlight), as ours. Differences: VTK's normals are precomputed per voxel (central
   differences, quantised directions), its light direction is the camera's view direction for every pixel (all
   lights are directional) where ours is each ray's direction, and it has no gradient-magnitude fade: ours is
   f = 1 + w*(a + d|n.l| - 1) with w = clamp(|g| min_spacing / 0.05, 0, 1), so homogeneous regions stay unshaded
@@ -154,6 +155,8 @@ def parse_args(argv):
     p.add_argument("--shade", type=on_off, default=True, help="on|off (default on)")
     p.add_argument("--ambient", type=float, default=0.3)
     p.add_argument("--diffuse", type=float, default=0.7)
+    p.add_argument("--specular", type=float, default=0.0)
+    p.add_argument("--specular-power", type=float, default=10.0)
     p.add_argument("--background", default=(0.0, 0.0, 0.0), type=lambda t: triple(t, float, "--background"),
                    help="r,g,b linear in 0..1 (default 0,0,0)")
     p.add_argument("--frames", type=int, default=5, help="timed frames after one warm-up (default 5)")
@@ -271,7 +274,8 @@ def main(argv):
     prop.SetShade(1 if a.shade else 0)
     prop.SetAmbient(a.ambient)
     prop.SetDiffuse(a.diffuse)
-    prop.SetSpecular(0.0)
+    prop.SetSpecular(a.specular)
+    prop.SetSpecularPower(a.specular_power)
 
     volume = vtkVolume()
     volume.SetMapper(mapper)
@@ -347,8 +351,8 @@ def main(argv):
         f"warm-up render (builds gradients and min/max volume) {warmup_ms:.1f} ms, not in frames_ms",
     ]
     if a.shade:
-        notes.append("shading: ambient + diffuse*|n.l| (two-sided headlight), per-voxel encoded normals, "
-                     "no gradient-magnitude fade")
+        notes.append(f"shading: ambient {a.ambient} + diffuse {a.diffuse}*|n.l| + specular {a.specular}*|n.h|^"
+                     f"{a.specular_power} (two-sided headlight), per-voxel encoded normals, no gradient-magnitude fade")
     result = {
         "vtk_version": vtkVersion.GetVTKVersion(),
         "median_ms": statistics.median(frames_ms),

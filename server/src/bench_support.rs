@@ -5,6 +5,16 @@ use std::time::Instant;
 
 use spectravol_shared::render::{render, Frame, Scene};
 
+/// Benchmarks measure the service as it ships (`cargo build --release`). A build with debug assertions (the dev and
+/// test profiles, at opt-level 2 here) renders the CPU path about 1.4x slower, so its figures would mislead: refused.
+pub fn require_release_build() -> Result<(), String> {
+    if cfg!(debug_assertions) {
+        Err("benchmarks measure the release build: run them with `cargo run --release`".into())
+    } else {
+        Ok(())
+    }
+}
+
 /// The CPU's model name, for the table headings (`unknown` where /proc/cpuinfo does not say).
 pub fn cpu_model() -> String {
     std::fs::read_to_string("/proc/cpuinfo")

@@ -14,7 +14,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use image::RgbImage;
-use spectravol_server::bench_support::{cpu_model, median, time_cpu};
+use spectravol_server::bench_support::{cpu_model, median, require_release_build, time_cpu};
 use spectravol_server::gpu::{variant_for, GpuConfig, GpuRenderer};
 use spectravol_shared::metric::diff_images;
 use spectravol_shared::presets::Builtin;
@@ -85,6 +85,7 @@ fn time_gpu(r: &mut GpuRenderer, scene: &Scene) -> Res<(f64, RgbImage)> {
 }
 
 fn main() -> Res<()> {
+    require_release_build()?;
     let out_dir = std::path::PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "docs".into()));
     let started = Instant::now();
     let mut config = GpuConfig::from_env();
