@@ -49,16 +49,16 @@ How the parameters are matched to spectravol's:
   readback, which loses precision in the darks) or compare in linear space. The background is given and
   treated the same way (linear). Timings are unaffected.
 - Shading. vtkVolumeProperty ShadeOn, SetAmbient(a), SetDiffuse(d), SetSpecular(s), SetSpecularPower(p) (the
-  peer bench passes our defaults, which are VTK's own: 0.1, 0.7, 0.2, 10). VTK's default light is a
-  headlight but its AmbientColor is (0,0,0), and the volume shader multiplies Ka by the light's ambient colour,
-  so the script installs its own headlight (ambient, diffuse colour 1, intensity 1). With the renderer's
-  two-sided lighting (on, the default) VTK's vtkEncodedGradientShader flips normals facing away from the viewer,
-  so the diffuse term is Kd * |n.l| and the specular one Ks * |n.h|^p (h = l for a headlight), as ours. Differences: VTK's normals are precomputed per voxel (central
-  differences, quantised directions), its light direction is the camera's view direction for every pixel (all
-  lights are directional) where ours is each ray's direction, and it has no gradient-magnitude fade: ours is
-  f = 1 + w*(a + d|n.l| - 1) with w = clamp(|g| min_spacing / 0.05, 0, 1), so homogeneous regions stay unshaded
-  in ours but get a + d|n.l| of a noisy normal in VTK (zero normals get a + d*ZeroNormalDiffuseIntensity).
-  Interpolation linear; gradient opacity off.
+  defaults are VTK's own, 0.1, 0.7, 0.2, 10, which are also ours; the peer bench passes its values explicitly).
+  VTK's default light is a headlight but its AmbientColor is (0,0,0), and the volume shader multiplies Ka by the
+  light's ambient colour, so the script installs its own headlight (ambient, diffuse colour 1, intensity 1). With
+  the renderer's two-sided lighting (on, the default) VTK's vtkEncodedGradientShader flips normals facing away from
+  the viewer, so the diffuse term is Kd * |n.l| and the specular one Ks * |n.h|^p (h = l for a headlight), as ours.
+  Differences: VTK's normals are precomputed per voxel (central differences, quantised directions), its light
+  direction is the camera's view direction for every pixel (all lights are directional) where ours is each ray's
+  direction, and it has no gradient-magnitude fade: ours is f = 1 + w*(a + d|n.l| - 1) with w = clamp(|g|
+  min_spacing / 0.05, 0, 1), so homogeneous regions stay unshaded in ours but get a + d|n.l| of a noisy normal in
+  VTK (zero normals get a + d*ZeroNormalDiffuseIntensity). Interpolation linear; gradient opacity off.
 - Timing. One warm-up Render() (it also builds the gradient/normal volumes and the space-leaping min/max
   volume, which VTK caches), then --frames timed calls of Render() + WaitForCompletion() with time.perf_counter;
   the readback for --out is not timed. The finished ray-cast image is drawn by OpenGL (Mesa llvmpipe through EGL,
@@ -153,9 +153,9 @@ def parse_args(argv):
     p.add_argument("--distance", type=float, default=None, help="mm (default 2.5 x the largest side)")
     p.add_argument("--fov", type=float, default=30.0, help="vertical field of view, degrees (default 30)")
     p.add_argument("--shade", type=on_off, default=True, help="on|off (default on)")
-    p.add_argument("--ambient", type=float, default=0.3)
+    p.add_argument("--ambient", type=float, default=0.1)
     p.add_argument("--diffuse", type=float, default=0.7)
-    p.add_argument("--specular", type=float, default=0.0)
+    p.add_argument("--specular", type=float, default=0.2)
     p.add_argument("--specular-power", type=float, default=10.0)
     p.add_argument("--background", default=(0.0, 0.0, 0.0), type=lambda t: triple(t, float, "--background"),
                    help="r,g,b linear in 0..1 (default 0,0,0)")

@@ -1,9 +1,9 @@
 //! Frame-time and speed-versus-error benchmark of the GPU path against the CPU reference.
 //!
-//! `cargo run --release -p spectravol-server --bin bench [-- OUT_DIR]` (it refuses a build with debug assertions) prints one markdown report for the
-//! adapter it finds (WGPU_BACKEND / WGPU_ADAPTER_NAME pick one) and writes it to OUT_DIR/benchmarks.md (default
-//! docs/) with the plot OUT_DIR/speed-vs-error.png. Sizes are chosen so that a run stays under ~10 minutes on a
-//! 2-core machine with lavapipe.
+//! `cargo run --release -p spectravol-server --bin bench [-- OUT_DIR]` (it refuses a build with debug assertions)
+//! prints one markdown report for the adapter it finds (WGPU_BACKEND / WGPU_ADAPTER_NAME pick one) and writes it to
+//! OUT_DIR/benchmarks.md (default docs/) with the plot OUT_DIR/speed-vs-error.png. Sizes are chosen so that a run stays
+//! under ~10 minutes on a 2-core machine with lavapipe.
 
 use std::fmt::Write as _;
 use std::sync::Arc;

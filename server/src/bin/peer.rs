@@ -1,18 +1,18 @@
 //! Peer benchmark: our renderers against VTK's CPU ray caster (`vtkFixedPointVolumeRayCastMapper`, VTK from PyPI)
 //! in one run, on the same volume, transfer function, step, size, view and shading.
 //!
-//! `cargo run --release -p spectravol-server --bin peer [-- OUT_DIR]` (the optimisation the service ships with;
-//! it refuses a build with debug assertions) runs `scripts/peer-setup` (a venv with
-//! VTK under target/peer-venv), renders each case with our CPU renderer, our GPU path (the adapter wgpu finds;
-//! lavapipe on machines without a GPU) and VTK (`bench/peer/vtk_render.py`), prints a markdown table headed by the
-//! devices and writes it to OUT_DIR/peer.md (default docs/) with side-by-side pictures in OUT_DIR/images/.
+//! `cargo run --release -p spectravol-server --bin peer [-- OUT_DIR]` (the build the service ships as; it refuses a
+//! build with debug assertions) runs `scripts/peer-setup` (a venv with VTK under target/peer-venv), renders each case
+//! with our CPU renderer, our GPU path (the adapter wgpu finds; lavapipe on machines without a GPU) and VTK
+//! (`bench/peer/vtk_render.py`), prints a markdown table headed by the devices and writes it to OUT_DIR/peer.md
+//! (default docs/) with side-by-side pictures in OUT_DIR/images/.
 //!
 //! Matching: VTK gets our volume as raw voxels with our spacing and voxel-centre placement, our transfer function
 //! in stored units (through `--value-range`), opacity per unit length min(spacing) (our alpha is per step of one
 //! smallest spacing, and both correct for the step the same way), sample distance = our step in mm, our camera
 //! (eye, target, up, vertical field of view), one ray per pixel, no auto-adjustment, and shading with our default
-//! ambient, diffuse, specular and shininess (VTK's own defaults) from a headlight. The rules and their known differences are spelled out at the
-//! top of bench/peer/vtk_render.py.
+//! ambient, diffuse, specular and shininess (VTK's own defaults) from a headlight. The rules and their known
+//! differences are spelled out at the top of bench/peer/vtk_render.py.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -128,11 +128,17 @@ fn cases() -> Res<Vec<Case>> {
     Ok(out)
 }
 
+/// The shading both renderers get: our defaults, which are VTK's own (ambient 0.1, diffuse 0.7, specular 0.2, power
+/// 10), from a headlight.
+fn peer_shading() -> Shading {
+    Shading::default()
+}
+
 fn scene(case: &Case, classification: &Classification, gradients: &Gradients, sampling: KmSampling) -> Res<Scene> {
     let mut b = SceneBuilder::new(case.volume.clone(), case.camera, SIZE, SIZE);
     b.step = STEP;
     b.background = Arc::new(BackgroundImage::solid(case.background));
-    b.shading = Some(Shading::default());
+    b.shading = Some(peer_shading());
     b.gradients = gradients.clone();
     b.km_sampling = sampling;
     Ok(b.build(classification)?)
@@ -189,7 +195,7 @@ fn run_vtk(python: &Path, repo: &Path, case: &Case, work: &Path, png: &Path) -> 
         Projection::Perspective { fov_y_deg } => fov_y_deg,
         Projection::Orthographic { .. } => return Err("the peer bench uses perspective cameras".into()),
     };
-    let shading = Shading::default();
+    let shading = peer_shading();
     let bg = case.background;
     let out = Command::new(python)
         .arg(repo.join("bench/peer/vtk_render.py"))
@@ -243,7 +249,7 @@ fn side_by_side(images: &[&image::RgbImage]) -> image::RgbImage {
 
 fn main() -> Res<()> {
     require_release_build()?;
-    let shading = Shading::default();
+    let shading = peer_shading();
     let out_dir = PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "docs".into()));
     let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let work = repo.join("target/peer");
