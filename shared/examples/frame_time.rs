@@ -1,5 +1,6 @@
 //! CPU frame time of the built-in head phantom (256x256x225) for profiling:
-//! `cargo run --release -p spectravol-shared --example frame_time -- [rgba|spectral|point] [SIZE] [FRAMES] [precomputed]`
+//! `cargo run --release -p spectravol-shared --example frame_time -- [rgba|spectral|point] [SIZE] [FRAMES] [precomputed|packed]`
+//! (`packed`: on-the-fly central differences read from packed per-voxel ones, as the service's CPU renderer does).
 //! Prints one line per frame; run it under `perf record` or `valgrind --tool=callgrind` to see where time goes.
 
 use std::sync::Arc;
@@ -17,7 +18,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mode = args.next().unwrap_or_else(|| "rgba".into());
     let size: u32 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(512);
     let frames: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(3);
-    let precomputed = args.next().is_some_and(|s| s == "precomputed");
+    let gradients = args.next().unwrap_or_default();
     let preset = Builtin::Head;
     let volume = Arc::new(preset.generate()?);
     let grid = Arc::new(WavelengthGrid::paper());
@@ -35,9 +36,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     } else {
         KmSampling::Preintegrated
     };
-    if precomputed {
-        let g = GradientVolume::compute(&volume, GradientOperator::CentralDifference, Smoothing::Binomial);
-        b.gradients = Gradients::Precomputed(Arc::new(g));
+    match gradients.as_str() {
+        "precomputed" => {
+            let g = GradientVolume::compute(&volume, GradientOperator::CentralDifference, Smoothing::Binomial);
+            b.gradients = Gradients::Precomputed(Arc::new(g));
+        }
+        "packed" => {
+            let t = Instant::now();
+            let g = GradientVolume::central_differences(&volume);
+            println!("packed central differences: {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
+            b.gradients = Gradients::CentralPacked(Arc::new(g));
+        }
+        _ => {}
     }
     let scene = b.build(&classification)?;
     for i in 0..frames {

@@ -288,3 +288,41 @@ fn the_dispersion_tolerance_is_validated() {
         assert!(b.build(&c).is_err(), "tolerance {bad} must be refused");
     }
 }
+
+/// The CPU renderer's way of serving on-the-fly central differences (packed per-voxel differences, one fetch of
+/// eight texels) renders what computing them from 32 texels renders, in the RGBA and spectral modes and every
+/// style, shadows included, on every fixture (material touching the faces too): any difference is the lanes'
+/// rounding, which may flip a pixel's 8-bit code. (The refractive mode keeps computing them: a path that bends and
+/// reflects many times amplifies the last bit of a normal, up to other pixels of the glass sphere.)
+#[test]
+fn packed_central_differences_render_as_computed_on_the_fly() {
+    use spectravol_shared::render::scene::Gradients;
+    use spectravol_shared::render::surface::RenderStyle;
+    use spectravol_shared::volume::gradient::{GradientOperator, GradientVolume};
+    let mut worst = 0.0f64;
+    for fixture in Fixture::ALL {
+        for mode in [RenderMode::Rgba, RenderMode::Spectral] {
+            for style in [RenderStyle::Volume, RenderStyle::Isosurface, RenderStyle::Mixed] {
+                let render_with = |packed: bool| {
+                    let mut b = fixture.styled_builder(40, 40, style, style.has_surfaces());
+                    b.gradients = if packed {
+                        Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&b.volume)))
+                    } else {
+                        Gradients::OnTheFly(GradientOperator::CentralDifference)
+                    };
+                    let c = fixture.classification(mode, &b.volume, 8);
+                    let frame = render(&b.build(&c).unwrap());
+                    assert_finite(&frame);
+                    frame.srgb8
+                };
+                let d = diff_images(&render_with(false), &render_with(true)).unwrap();
+                let case = format!("{} {mode:?} {style:?}", fixture.name());
+                println!("{case}: CIEDE2000 mean {:.4} p99 {:.4} max {:.4}", d.mean, d.p99, d.max);
+                // Rounding: at most a pixel's 8-bit code flipping here and there.
+                assert!(d.mean <= 0.01 && d.p99 <= 0.1 && d.max <= 1.0, "{case}: {d:?}");
+                worst = worst.max(d.max);
+            }
+        }
+    }
+    println!("worst CIEDE2000: {worst:.4}");
+}

@@ -39,7 +39,13 @@ fn start_server() -> SocketAddr {
 
 /// [`start_server`] with built-ins of `small`^3 voxels, or full size for `None`.
 fn start_server_with(small: Option<u32>) -> SocketAddr {
-    let limits = Limits::default();
+    // Full frames of the full-size built-ins at the default view take 10-50 s in the test profile on 2 shared cores
+    // (spectral head and convection the longest): the default 60 s request timeout would make a slow or busy CI
+    // host fail on timing, which this test does not assert.
+    let limits = Limits {
+        request_timeout: Duration::from_secs(300),
+        ..Limits::default()
+    };
     let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
     register_builtins(&store, builtin_datasets_sized(small));
     let materials = Arc::new(OpticsLibrary::default());
@@ -176,7 +182,11 @@ impl Driver {
             if ok(&s) {
                 return s;
             }
-            assert!(t0.elapsed() < timeout, "timed out waiting for {what}; page state: {s}");
+            assert!(
+                t0.elapsed() < timeout,
+                "timed out waiting for {what}; {}",
+                state_summary(&s)
+            );
             std::thread::sleep(Duration::from_millis(50));
         }
     }
@@ -189,6 +199,26 @@ impl Driver {
         );
         v[ELEMENT_KEY].as_str().unwrap().to_string()
     }
+}
+
+/// What a failed wait reports: the scheduler's and the last frames' state first (CI keeps only the start of a long
+/// message), the whole page state after it.
+fn state_summary(s: &Value) -> String {
+    let frames = s["frames"]
+        .as_array()
+        .map_or(&[][..], |f| &f[f.len().saturating_sub(3)..]);
+    let brief = |f: &Value| json!({ "seq": f["seq"], "quality": f["quality"], "width": f["width"] });
+    format!(
+        "seq {} shown {} in flight {} ({}), error {}, last request {} {}, last frames {}; page state: {s}",
+        s["seq"],
+        s["shownSeq"],
+        s["inFlight"],
+        s["inFlightQuality"],
+        s["error"],
+        s["lastRequest"]["seq"],
+        s["lastRequest"]["quality"],
+        Value::Array(frames.iter().map(brief).collect()),
+    )
 }
 
 /// A drag across the view: `moves` pointer moves of 10 CSS pixels, `ms` apart, then release.
@@ -588,9 +618,14 @@ fn previews_keep_coming_on_full_size_builtins() {
             let after = d.wait_for(
                 &format!("{dataset} {mode}: the frame after the drag"),
                 Duration::from_secs(180),
-                |s| settled_full(s) && s["shownSeq"].as_u64().unwrap_or(0) > seq0,
+                newer_full_or_error(seq0),
             );
-            assert_eq!(after["error"], Value::Null, "{dataset} {mode}");
+            assert_eq!(
+                after["error"],
+                Value::Null,
+                "{dataset} {mode}: {}",
+                state_summary(&after)
+            );
             let previews: Vec<&Value> = after["frames"]
                 .as_array()
                 .unwrap()

@@ -44,7 +44,10 @@ pub fn variant_for(scene: &Scene) -> ShaderVariant {
         }
     };
     let gradients = match &scene.gradients {
-        Gradients::OnTheFly(GradientOperator::CentralDifference) => GradientMode::CentralDifference,
+        // The packed central differences equal the on-the-fly ones, which a GPU computes from the volume itself.
+        Gradients::OnTheFly(GradientOperator::CentralDifference) | Gradients::CentralPacked(_) => {
+            GradientMode::CentralDifference
+        }
         Gradients::OnTheFly(GradientOperator::Sobel) => GradientMode::Sobel,
         Gradients::Precomputed(_) => GradientMode::Precomputed,
     };
@@ -118,7 +121,7 @@ pub fn frame_params(scene: &Scene) -> FrameParams {
         row_offset: 0,
         gradient_unit: match &scene.gradients {
             Gradients::Precomputed(g) => g.unit(),
-            Gradients::OnTheFly(_) => 0.0,
+            Gradients::OnTheFly(_) | Gradients::CentralPacked(_) => 0.0,
         },
         col_offset: 0,
         specular: shading.specular,

@@ -15,7 +15,7 @@ pub struct CpuBackend {
 impl CpuBackend {
     pub fn new(library: Arc<OpticsLibrary>) -> Self {
         Self {
-            scenes: SceneFactory::new(library),
+            scenes: SceneFactory::new(library).with_packed_central_differences(),
         }
     }
 

@@ -42,7 +42,9 @@ struct DatasetEntry {
     voxels: usize,
     volume: Arc<Volume>,
     min_max: Arc<MinMaxGrid>,
-    gradients: Vec<(GradientOperator, Arc<GradientVolume>)>,
+    /// By operator and smoothing: the smoothed ones of `precomputed_gradients`, the unsmoothed central differences
+    /// of [`SceneFactory::with_packed_central_differences`].
+    gradients: Vec<((GradientOperator, Smoothing), Arc<GradientVolume>)>,
 }
 
 /// Builds scenes from jobs, caching per-dataset data. Owned by one backend on the render worker thread.
@@ -57,6 +59,8 @@ pub struct SceneFactory {
     /// Bytes of precomputed gradient volumes (8 per voxel) kept at most, over every cached dataset: the memory
     /// budget (`--memory-budget-mib`), applied to this derived data on its own.
     derived_budget: u64,
+    /// Whether on-the-fly central differences are read from packed per-voxel differences where the budget allows.
+    pack_central_differences: bool,
 }
 
 /// Bytes of a precomputed gradient volume: four 16-bit lanes per voxel.
@@ -78,7 +82,20 @@ impl SceneFactory {
             grids: Vec::new(),
             recent: VecDeque::new(),
             derived_budget: u64::MAX,
+            pack_central_differences: false,
         }
+    }
+
+    /// Serves on-the-fly central differences (the default gradients) from a volume of each voxel's central
+    /// difference packed with its value ([`Gradients::CentralPacked`]: the same gradients up to rounding, one fetch
+    /// of 8 texels per sample instead of 32), built on a dataset's first such frame and kept under the derived
+    /// budget; where it does not fit, the frame computes them on the fly. For the CPU renderer: a GPU computes
+    /// them on the fly at no such cost. Not where light refracts: a path that bends and reflects many times
+    /// amplifies the last bit of its normals, so those frames keep the gradients their reference images were made
+    /// with (their cost is the paths', not the gradients').
+    pub fn with_packed_central_differences(mut self) -> Self {
+        self.pack_central_differences = true;
+        self
     }
 
     /// Keeps at most `bytes` of precomputed gradients; a dataset whose gradients alone take more is refused.
@@ -238,21 +255,49 @@ impl SceneFactory {
         let entry = self.entry(dataset)?;
         let volume = entry.volume.clone();
         let min_max = entry.min_max.clone();
-        let cached = entry.gradients.iter().find(|(o, _)| *o == op).map(|(_, g)| g.clone());
+        // Smoothed, as the paper suggests for precomputed gradients of noisy data.
+        let smoothing = if precomputed {
+            Smoothing::Binomial
+        } else {
+            Smoothing::None
+        };
+        let cached = entry
+            .gradients
+            .iter()
+            .find(|(k, _)| *k == (op, smoothing))
+            .map(|(_, g)| g.clone());
         let gradients = if precomputed {
             let g = match cached {
                 Some(g) => g,
                 None => {
                     self.make_room_for_gradients(dataset.meta.voxel_count().saturating_mul(GRADIENT_BYTES_PER_VOXEL))?;
-                    // Smoothed, as the paper suggests for precomputed gradients of noisy data.
-                    let g = Arc::new(GradientVolume::compute(&volume, op, Smoothing::Binomial));
+                    let g = Arc::new(GradientVolume::compute(&volume, op, smoothing));
                     if let Some(entry) = self.datasets.back_mut() {
-                        entry.gradients.push((op, g.clone()));
+                        entry.gradients.push(((op, smoothing), g.clone()));
                     }
                     g
                 }
             };
             Gradients::Precomputed(g)
+        } else if self.pack_central_differences
+            && op == GradientOperator::CentralDifference
+            && job.mode != RenderMode::SpectralRefractive
+        {
+            match cached {
+                Some(g) => Gradients::CentralPacked(g),
+                None => {
+                    let bytes = dataset.meta.voxel_count().saturating_mul(GRADIENT_BYTES_PER_VOXEL);
+                    if self.make_room_for_gradients(bytes).is_ok() {
+                        let g = Arc::new(GradientVolume::central_differences(&volume));
+                        if let Some(entry) = self.datasets.back_mut() {
+                            entry.gradients.push(((op, smoothing), g.clone()));
+                        }
+                        Gradients::CentralPacked(g)
+                    } else {
+                        Gradients::OnTheFly(op)
+                    }
+                }
+            }
         } else {
             Gradients::OnTheFly(op)
         };
@@ -513,6 +558,61 @@ mod tests {
         open.build(&job(&a, GradientMethod::Central), &a).unwrap();
         open.build(&job(&a, GradientMethod::Sobel), &a).unwrap();
         assert_eq!(open.derived_bytes(), 2 * one);
+    }
+
+    /// The CPU renderer's factory serves on-the-fly central differences from packed ones while they fit the derived
+    /// budget (made once per dataset, counted, and not for Sobel or precomputed requests), and computes them on the
+    /// fly where they do not fit, rather than refusing the frame.
+    #[test]
+    fn packed_central_differences_fit_the_derived_budget_or_are_computed_on_the_fly() {
+        use crate::config::Limits;
+        use crate::service::request::RenderRequest;
+        let a = ramp([1.0; 3]);
+        let one = 16 * 16 * 16 * GRADIENT_BYTES_PER_VOXEL;
+        let library = Arc::new(OpticsLibrary::default());
+        let available = crate::service::job::Availability { gpu: false, cpu: true };
+        let job = |gradient: GradientMethod| {
+            let mut req = RenderRequest::new(a.meta.id.clone(), 4, 4);
+            req.gradient = gradient;
+            RenderJob::prepare(req, &a.meta, library.as_ref(), &Limits::default(), available).unwrap()
+        };
+        let mut factory = SceneFactory::new(library.clone())
+            .with_derived_budget(one)
+            .with_packed_central_differences();
+        let scene = factory.build(&job(GradientMethod::Central), &a).unwrap();
+        let Gradients::CentralPacked(packed) = &scene.gradients else {
+            panic!("not packed: {:?}", scene.gradients);
+        };
+        assert_eq!(factory.derived_bytes(), one);
+        let again = factory.build(&job(GradientMethod::Central), &a).unwrap();
+        assert!(matches!(&again.gradients, Gradients::CentralPacked(g) if Arc::ptr_eq(g, packed)));
+        assert_eq!(factory.derived_bytes(), one, "made once");
+        let sobel = factory.build(&job(GradientMethod::Sobel), &a).unwrap();
+        assert!(matches!(sobel.gradients, Gradients::OnTheFly(GradientOperator::Sobel)));
+        let mut small = SceneFactory::new(library.clone())
+            .with_derived_budget(one - 1)
+            .with_packed_central_differences();
+        let scene = small.build(&job(GradientMethod::Central), &a).unwrap();
+        assert!(matches!(
+            scene.gradients,
+            Gradients::OnTheFly(GradientOperator::CentralDifference)
+        ));
+        assert_eq!(small.derived_bytes(), 0);
+        // Nor for the refractive mode, nor in a GPU's factory.
+        let mut refractive = RenderRequest::new(a.meta.id.clone(), 4, 4);
+        refractive.mode = RenderMode::SpectralRefractive;
+        let refractive = RenderJob::prepare(refractive, &a.meta, library.as_ref(), &Limits::default(), available);
+        let scene = factory.build(&refractive.unwrap(), &a).unwrap();
+        assert!(matches!(
+            scene.gradients,
+            Gradients::OnTheFly(GradientOperator::CentralDifference)
+        ));
+        let mut gpu = SceneFactory::new(library.clone());
+        let scene = gpu.build(&job(GradientMethod::Central), &a).unwrap();
+        assert!(matches!(
+            scene.gradients,
+            Gradients::OnTheFly(GradientOperator::CentralDifference)
+        ));
     }
 
     /// A forgotten dataset's voxels are no longer held by the factory: neither its volume nor its scenes.

@@ -39,6 +39,10 @@ pub enum Gradients {
     OnTheFly(GradientOperator),
     /// A precomputed gradient volume (Sobel or central differences, optionally smoothed), trilinearly sampled.
     Precomputed(Arc<GradientVolume>),
+    /// `OnTheFly(CentralDifference)`, read from a volume of per-voxel central differences
+    /// ([`GradientVolume::central_differences`]): the same gradients up to rounding, from one fetch of 8 texels
+    /// instead of 32 (the CPU renderer's choice where memory allows; a GPU computes them on the fly).
+    CentralPacked(Arc<GradientVolume>),
 }
 
 /// How a GPU renderer filters the volume's scalar samples. The CPU renderer always filters exactly: `Hardware` is a
@@ -212,6 +216,7 @@ impl Scene {
         match &self.gradients {
             Gradients::OnTheFly(op) => gradient_at(&self.volume, p, *op),
             Gradients::Precomputed(g) => g.sample(p),
+            Gradients::CentralPacked(g) => g.sample(p) * g.face_attenuation(p),
         }
     }
 
@@ -225,6 +230,7 @@ impl Scene {
             }
             Gradients::OnTheFly(op) => gradient_at(&self.volume, p, *op),
             Gradients::Precomputed(g) => g.sample(p),
+            Gradients::CentralPacked(g) => g.sample(p) * g.face_attenuation(p),
         }
     }
 

@@ -1,7 +1,7 @@
 //! Gradients of the normalised scalar field, in units of normalised value per mm (world frame, anisotropic spacing
 //! accounted for). They serve as surface normals for shading and as the interface normals of refraction.
 
-use glam::{Vec3, Vec4};
+use glam::{Vec3, Vec3A, Vec4};
 use rayon::prelude::*;
 
 use super::{trilinear, Volume};
@@ -177,6 +177,12 @@ impl GradientVolume {
                 gradient_field(&Dense { dims, values: &values }, dims, spacing, op)
             }
         };
+        Self::pack(volume, &gradients)
+    }
+
+    /// One texel per voxel from `gradients` (per voxel, in voxel order) and the volume's values.
+    fn pack(volume: &Volume, gradients: &[Vec3]) -> GradientVolume {
+        let dims = volume.dims();
         let largest = gradients
             .par_iter()
             .map(|g| if g.is_finite() { g.abs().max_element() } else { 0.0 })
@@ -201,6 +207,44 @@ impl GradientVolume {
             .collect();
         GradientVolume { dims, unit, texels }
     }
+
+    /// Each voxel's central difference of the unsmoothed field (index-clamped at the faces), packed with its value.
+    /// Trilinearly filtered and multiplied by [`GradientVolume::face_attenuation`], this is the on-the-fly central
+    /// difference of trilinear samples ([`gradient_at`]) up to the lanes' rounding: a difference is linear in the
+    /// samples, so the difference of two samples one texel apart is the filter of the texels' differences wherever
+    /// the taps do not clamp, and within half a texel of a face, where the on-the-fly stencil shortens, the
+    /// attenuation gives its shortened difference exactly (see `render::field::CentralField`).
+    pub fn central_differences(volume: &Volume) -> GradientVolume {
+        let (dims, spacing) = (volume.dims(), volume.spacing());
+        let (nx, ny) = (dims[0] as usize, dims[1] as usize);
+        let mut gradients = vec![Vec3::ZERO; volume.voxel_count()];
+        gradients.par_chunks_mut(nx * ny).enumerate().for_each(|(k, slice)| {
+            for (idx, g) in slice.iter_mut().enumerate() {
+                let [i, j, k] = [(idx % nx) as i64, (idx / nx) as i64, k as i64];
+                // Index-clamped and always over two spacings (not the one-sided border stencil of `compute`): the
+                // differences the on-the-fly stencil's clamped taps filter.
+                *g = Vec3::new(
+                    volume.fetch_clamped(i + 1, j, k) - volume.fetch_clamped(i - 1, j, k),
+                    volume.fetch_clamped(i, j + 1, k) - volume.fetch_clamped(i, j - 1, k),
+                    volume.fetch_clamped(i, j, k + 1) - volume.fetch_clamped(i, j, k - 1),
+                ) / (2.0 * Vec3::from_array(spacing));
+            }
+        });
+        Self::pack(volume, &gradients)
+    }
+
+    /// Per axis, how much of a texel-wide central difference the on-the-fly stencil spans at texture coordinate `p`:
+    /// 1 from half a texel inside the faces on, falling linearly to 1/2 at the faces (`1 + u` below texel 0's centre,
+    /// `n - u` above the last one's, `u = t n - 1/2`), 0 from half a texel outside on. A NaN coordinate reads as
+    /// `u = 0`, as sampling takes it.
+    #[inline(always)]
+    pub fn face_attenuation(&self, p: Vec3) -> Vec3 {
+        let n = Vec3A::new(self.dims[0] as f32, self.dims[1] as f32, self.dims[2] as f32);
+        let u = Vec3A::from(p) * n - 0.5;
+        let u = Vec3A::select(u.is_nan_mask(), Vec3A::ZERO, u);
+        Vec3::from((u + 1.0).min(n - u).clamp(Vec3A::ZERO, Vec3A::ONE))
+    }
+
     /// The texels as the GPU's Rgba16Sint texture takes them (voxel order, x fastest).
     pub fn texels(&self) -> &[[i16; 4]] {
         &self.texels
@@ -513,6 +557,51 @@ mod tests {
                 let a = gradient_at_voxel(&v, i, j, k, op);
                 let b = gradient_at(&v, p, op);
                 assert!((a - b).abs().max_element() < 1e-5, "{op:?} {a} {b}");
+            }
+        }
+    }
+
+    /// Packed per-voxel central differences, filtered and attenuated at the faces, are the on-the-fly central
+    /// differences up to the lanes' rounding: everywhere in and around the box (faces, half a texel outside and
+    /// beyond, NaN), on axes of 1, 2 and 3 texels, anisotropic spacing, 8- and 16-bit voxels.
+    #[test]
+    fn packed_central_differences_equal_the_on_the_fly_ones() {
+        let mut x = 0x2545_f491u32;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            x
+        };
+        let mut volumes = vec![crate::volume::phantom::shepp_logan_3d([23, 19, 17]).unwrap()];
+        for dims in [[1, 5, 4], [2, 3, 7], [3, 1, 2], [6, 5, 4]] {
+            let n = (dims[0] * dims[1] * dims[2]) as usize;
+            let spacing = [0.4, 1.3, 2.5];
+            let words = (0..n).map(|_| next() as u16).collect();
+            volumes.push(Volume::new(dims, spacing, VoxelData::U16(words), (0.0, 1.0)).unwrap());
+            let bytes = (0..n).map(|_| next() as u8).collect();
+            volumes.push(Volume::new(dims, spacing, VoxelData::U8(bytes), (0.0, 1.0)).unwrap());
+        }
+        for v in &volumes {
+            let packed = GradientVolume::central_differences(v);
+            // Every difference is at most the field's range (1) over two spacings.
+            let largest = 1.0 / (2.0 * v.spacing().into_iter().fold(f32::INFINITY, f32::min));
+            let mut points: Vec<Vec3> = (0..4000)
+                .map(|_| Vec3::from_array([0; 3].map(|_| (next() as f32 / u32::MAX as f32) * 1.6 - 0.3)))
+                .collect();
+            points.extend([Vec3::ZERO, Vec3::ONE, Vec3::splat(0.5), Vec3::new(f32::NAN, 0.5, 0.5)]);
+            for p in points {
+                let want = gradient_at(v, p, GradientOperator::CentralDifference);
+                let got = packed.sample(p) * packed.face_attenuation(p);
+                assert!(got.is_finite(), "{p}");
+                // The lanes' rounding, and that of the on-the-fly samples' weights.
+                let tolerance = 0.5 * largest / 32767.0 * 1.001 + 1e-5 * largest;
+                assert!(
+                    (got - want).abs().max_element() <= tolerance,
+                    "{:?} at {p}: {got} vs {want}",
+                    v.dims()
+                );
+                assert!((packed.sample_value(p) - v.sample(p)).abs() <= 1e-6, "{p}");
             }
         }
     }
