@@ -293,9 +293,10 @@ async fn an_expensive_frame_past_its_deadline_stops_and_a_cheap_one_follows() {
             let http = http.clone();
             tokio::spawn(async move { http.post_json("/api/v1/render", &expensive).await })
         };
-        // Sent 6 s in, the cheap frame's own 8 s deadline leaves 6 s past the expensive one's for it to stop: on
-        // lavapipe a chunk of this frame takes up to ~3 s through the built-in head, which hides no ray early.
-        tokio::time::sleep(Duration::from_secs(6)).await;
+        // Sent 8 s in, at the expensive frame's deadline, the cheap frame's own 8 s deadline leaves 8 s past it
+        // for the expensive one to stop: on lavapipe a chunk of this frame takes up to ~3 s through the built-in
+        // head, which hides no ray early, and over 6 s on a busy host (a CI run saw one).
+        tokio::time::sleep(Duration::from_secs(8)).await;
         let fast = http.post_json("/api/v1/render", &cheap).await;
         let slow = slow.await.expect("join");
         if renderer == "gpu" && fast.status == 422 && fast.json()["error"]["code"] == "renderer_unavailable" {

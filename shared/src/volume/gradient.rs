@@ -4,7 +4,7 @@
 use glam::{Vec3, Vec3A, Vec4};
 use rayon::prelude::*;
 
-use super::{trilinear, Volume};
+use super::{trilinear, Texel, Volume};
 
 /// Finite-difference stencil.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -187,9 +187,7 @@ impl GradientVolume {
             .par_iter()
             .map(|g| if g.is_finite() { g.abs().max_element() } else { 0.0 })
             .reduce(|| 0.0, f32::max);
-        // An all-zero field stores zeros under any unit.
-        let unit = if largest > 0.0 { largest / 32767.0 } else { 1.0 };
-        let quantise = |x: f32| (x / unit).round().clamp(-32767.0, 32767.0) as i16;
+        let unit = unit_for(largest);
         let count = |idx: usize| -> u16 {
             match volume.data() {
                 super::VoxelData::U8(v) => u16::from(v[idx]) * 257,
@@ -199,11 +197,7 @@ impl GradientVolume {
         let texels = gradients
             .par_iter()
             .enumerate()
-            .map(|(idx, g)| {
-                let g = if g.is_finite() { *g } else { Vec3::ZERO };
-                let value = (i32::from(count(idx)) - VALUE_OFFSET as i32) as i16;
-                [quantise(g.x), quantise(g.y), quantise(g.z), value]
-            })
+            .map(|(idx, g)| texel(*g, count(idx), unit))
             .collect();
         GradientVolume { dims, unit, texels }
     }
@@ -215,22 +209,40 @@ impl GradientVolume {
     /// the taps do not clamp, and within half a texel of a face, where the on-the-fly stencil shortens, the
     /// attenuation gives its shortened difference exactly (see `render::field::CentralField`).
     pub fn central_differences(volume: &Volume) -> GradientVolume {
-        let (dims, spacing) = (volume.dims(), volume.spacing());
-        let (nx, ny) = (dims[0] as usize, dims[1] as usize);
-        let mut gradients = vec![Vec3::ZERO; volume.voxel_count()];
-        gradients.par_chunks_mut(nx * ny).enumerate().for_each(|(k, slice)| {
-            for (idx, g) in slice.iter_mut().enumerate() {
-                let [i, j, k] = [(idx % nx) as i64, (idx / nx) as i64, k as i64];
-                // Index-clamped and always over two spacings (not the one-sided border stencil of `compute`): the
-                // differences the on-the-fly stencil's clamped taps filter.
-                *g = Vec3::new(
-                    volume.fetch_clamped(i + 1, j, k) - volume.fetch_clamped(i - 1, j, k),
-                    volume.fetch_clamped(i, j + 1, k) - volume.fetch_clamped(i, j - 1, k),
-                    volume.fetch_clamped(i, j, k + 1) - volume.fetch_clamped(i, j, k - 1),
-                ) / (2.0 * Vec3::from_array(spacing));
-            }
+        match volume.data() {
+            super::VoxelData::U8(v) => Self::central_differences_of(volume, v, |c| u16::from(c) * 257),
+            super::VoxelData::U16(v) => Self::central_differences_of(volume, v, |c| c),
+        }
+    }
+
+    /// [`GradientVolume::central_differences`] of voxels of type `T` (`count`: a voxel's 16-bit count): one pass
+    /// over the voxels for the largest component (the unit), one for the texels, and no gradient buffer between.
+    fn central_differences_of<T: Texel>(
+        volume: &Volume,
+        voxels: &[T],
+        count: impl Fn(T) -> u16 + Sync,
+    ) -> GradientVolume {
+        let dims = volume.dims();
+        let plane = dims[0] as usize * dims[1] as usize;
+        let two_spacings = 2.0 * Vec3::from_array(volume.spacing());
+        let largest = (0..dims[2] as usize)
+            .into_par_iter()
+            .map(|k| {
+                let mut largest = 0f32;
+                slice_differences(voxels, dims, two_spacings, k, |_, g| {
+                    largest = largest.max(g.abs().max_element());
+                });
+                largest
+            })
+            .reduce(|| 0.0, f32::max);
+        let unit = unit_for(largest);
+        let mut texels = vec![[0i16; 4]; voxels.len()];
+        texels.par_chunks_mut(plane).enumerate().for_each(|(k, out)| {
+            slice_differences(voxels, dims, two_spacings, k, |idx, g| {
+                out[idx] = texel(g, count(voxels[k * plane + idx]), unit);
+            });
         });
-        Self::pack(volume, &gradients)
+        GradientVolume { dims, unit, texels }
     }
 
     /// Per axis, how much of a texel-wide central difference the on-the-fly stencil spans at texture coordinate `p`:
@@ -297,6 +309,55 @@ impl GradientVolume {
     #[inline(always)]
     pub fn gradient_of(&self, lanes: Vec4) -> Vec3 {
         lanes.truncate() * self.unit
+    }
+}
+
+/// The unit of stored gradient steps for a field whose largest component's magnitude is `largest`: it is stored as
+/// +-32767. An all-zero field stores zeros under any unit.
+fn unit_for(largest: f32) -> f32 {
+    if largest > 0.0 {
+        largest / 32767.0
+    } else {
+        1.0
+    }
+}
+
+/// The texel of gradient `g` (rounded to `unit` steps; a non-finite one as zero) and a voxel's 16-bit count.
+#[inline]
+fn texel(g: Vec3, count: u16, unit: f32) -> [i16; 4] {
+    let g = if g.is_finite() { g } else { Vec3::ZERO };
+    let quantise = |x: f32| (x / unit).round().clamp(-32767.0, 32767.0) as i16;
+    let value = (i32::from(count) - VALUE_OFFSET as i32) as i16;
+    [quantise(g.x), quantise(g.y), quantise(g.z), value]
+}
+
+/// Calls `f` with the index within slice `k` and the central difference of every voxel of that slice:
+/// `(v[i+1] - v[i-1]) / (2 h)` per axis, indices clamped to the volume and always over two spacings (not the
+/// one-sided border stencil of `compute`), which is what the on-the-fly stencil's clamped taps filter.
+#[inline]
+fn slice_differences<T: Texel>(
+    voxels: &[T],
+    dims: [u32; 3],
+    two_spacings: Vec3,
+    k: usize,
+    mut f: impl FnMut(usize, Vec3),
+) {
+    let [nx, ny, nz] = dims.map(|n| n as usize);
+    let plane = nx * ny;
+    let at = |idx: usize| voxels[idx].normalised();
+    let (below, above) = (k.saturating_sub(1) * plane, (k + 1).min(nz - 1) * plane);
+    for j in 0..ny {
+        let (front, back) = (j.saturating_sub(1) * nx, (j + 1).min(ny - 1) * nx);
+        let row = j * nx;
+        for i in 0..nx {
+            let (left, right) = (i.saturating_sub(1), (i + 1).min(nx - 1));
+            let d = Vec3::new(
+                at(k * plane + row + right) - at(k * plane + row + left),
+                at(k * plane + back + i) - at(k * plane + front + i),
+                at(above + row + i) - at(below + row + i),
+            );
+            f(row + i, d / two_spacings);
+        }
     }
 }
 
