@@ -40,51 +40,42 @@ impl<T: Texel> Field for VoxelField<'_, T> {
     }
 }
 
-/// Values and gradients from a precomputed [`GradientVolume`] (which holds the values too).
+/// Values and gradients from a packed [`GradientVolume`] (which holds the values too): precomputed gradients, or
+/// with `CENTRAL` the on-the-fly central differences ([`super::scene::Gradients::CentralPacked`]) read from each
+/// voxel's central difference ([`GradientVolume::central_differences`]), attenuated at the faces as the on-the-fly
+/// stencil is. Either way one trilinear fetch of four lanes gives value and gradient (where [`VoxelField`] reads 8
+/// and 32 texels).
 #[derive(Clone, Copy)]
-pub(crate) struct PackedField<'a> {
+pub(crate) struct PackedField<'a, const CENTRAL: bool> {
     pub voxels: &'a GradientVolume,
 }
 
-impl Field for PackedField<'_> {
+impl<const CENTRAL: bool> PackedField<'_, CENTRAL> {
+    #[inline(always)]
+    fn at_faces(&self, g: Vec3, p: Vec3) -> Vec3 {
+        if CENTRAL {
+            g * self.voxels.face_attenuation(p)
+        } else {
+            g
+        }
+    }
+}
+
+impl<const CENTRAL: bool> Field for PackedField<'_, CENTRAL> {
     #[inline(always)]
     fn value(&self, p: Vec3) -> f32 {
         self.voxels.sample_value(p)
     }
     #[inline(always)]
     fn gradient(&self, p: Vec3) -> Vec3 {
-        self.voxels.sample(p)
-    }
-    #[inline(always)]
-    fn value_and_gradient(&self, p: Vec3) -> (f32, Vec3) {
-        let lanes = self.voxels.sample_lanes(p);
-        (GradientVolume::value_of(lanes), self.voxels.gradient_of(lanes))
-    }
-}
-
-/// The on-the-fly central differences ([`super::scene::Gradients::CentralPacked`]) read from a volume of each
-/// voxel's central difference ([`GradientVolume::central_differences`]): one trilinear fetch of four lanes gives the
-/// value and the gradient that [`VoxelField`] reads from 8 and 32 texels, equal up to rounding.
-#[derive(Clone, Copy)]
-pub(crate) struct CentralField<'a> {
-    pub voxels: &'a GradientVolume,
-}
-
-impl Field for CentralField<'_> {
-    #[inline(always)]
-    fn value(&self, p: Vec3) -> f32 {
-        self.voxels.sample_value(p)
-    }
-    #[inline(always)]
-    fn gradient(&self, p: Vec3) -> Vec3 {
-        self.voxels.sample(p) * self.voxels.face_attenuation(p)
+        self.at_faces(self.voxels.sample(p), p)
     }
     #[inline(always)]
     fn value_and_gradient(&self, p: Vec3) -> (f32, Vec3) {
         let lanes = self.voxels.sample_lanes(p);
         (
             GradientVolume::value_of(lanes),
-            self.voxels.gradient_of(lanes) * self.voxels.face_attenuation(p),
+            self.at_faces(self.voxels.gradient_of(lanes), p),
         )
     }
 }
@@ -95,11 +86,11 @@ macro_rules! with_field {
     ($scene:expr, $f:ident => $body:expr) => {
         match &$scene.gradients {
             crate::render::scene::Gradients::Precomputed(g) => {
-                let $f = crate::render::field::PackedField { voxels: g };
+                let $f = crate::render::field::PackedField::<false> { voxels: g };
                 $body
             }
             crate::render::scene::Gradients::CentralPacked(g) => {
-                let $f = crate::render::field::CentralField { voxels: g };
+                let $f = crate::render::field::PackedField::<true> { voxels: g };
                 $body
             }
             crate::render::scene::Gradients::OnTheFly(_) => {

@@ -207,7 +207,7 @@ impl GradientVolume {
     /// difference of trilinear samples ([`gradient_at`]) up to the lanes' rounding: a difference is linear in the
     /// samples, so the difference of two samples one texel apart is the filter of the texels' differences wherever
     /// the taps do not clamp, and within half a texel of a face, where the on-the-fly stencil shortens, the
-    /// attenuation gives its shortened difference exactly (see `render::field::CentralField`).
+    /// attenuation gives its shortened difference exactly (see `render::field::PackedField`).
     pub fn central_differences(volume: &Volume) -> GradientVolume {
         match volume.data() {
             super::VoxelData::U8(v) => Self::central_differences_of(volume, v, |c| u16::from(c) * 257),
