@@ -142,6 +142,26 @@ impl SceneFactory {
         Ok(())
     }
 
+    /// `cached`, or the gradient volume `make` builds (`bytes` of it) for the dataset at the back under `key`, once
+    /// [`SceneFactory::make_room_for_gradients`] has made room for it (its error where it alone is over the budget).
+    fn derived_gradients(
+        &mut self,
+        cached: Option<Arc<GradientVolume>>,
+        key: (GradientOperator, Smoothing),
+        bytes: u64,
+        make: impl FnOnce() -> GradientVolume,
+    ) -> Result<Arc<GradientVolume>, RenderFailure> {
+        if let Some(g) = cached {
+            return Ok(g);
+        }
+        self.make_room_for_gradients(bytes)?;
+        let g = Arc::new(make());
+        if let Some(entry) = self.datasets.back_mut() {
+            entry.gradients.push((key, g.clone()));
+        }
+        Ok(g)
+    }
+
     /// Drops everything cached for the datasets `ids` (deleted or evicted from the store), so their voxels and
     /// derived data are freed now rather than when newer datasets push them out.
     pub fn forget(&mut self, ids: &[String]) {
@@ -266,37 +286,19 @@ impl SceneFactory {
             .iter()
             .find(|(k, _)| *k == (op, smoothing))
             .map(|(_, g)| g.clone());
+        let key = (op, smoothing);
+        let bytes = dataset.meta.voxel_count().saturating_mul(GRADIENT_BYTES_PER_VOXEL);
         let gradients = if precomputed {
-            let g = match cached {
-                Some(g) => g,
-                None => {
-                    self.make_room_for_gradients(dataset.meta.voxel_count().saturating_mul(GRADIENT_BYTES_PER_VOXEL))?;
-                    let g = Arc::new(GradientVolume::compute(&volume, op, smoothing));
-                    if let Some(entry) = self.datasets.back_mut() {
-                        entry.gradients.push(((op, smoothing), g.clone()));
-                    }
-                    g
-                }
-            };
-            Gradients::Precomputed(g)
+            let make = || GradientVolume::compute(&volume, op, smoothing);
+            Gradients::Precomputed(self.derived_gradients(cached, key, bytes, make)?)
         } else if self.pack_central_differences
             && op == GradientOperator::CentralDifference
             && job.mode != RenderMode::SpectralRefractive
         {
-            match cached {
-                Some(g) => Gradients::CentralPacked(g),
-                None => {
-                    let bytes = dataset.meta.voxel_count().saturating_mul(GRADIENT_BYTES_PER_VOXEL);
-                    if self.make_room_for_gradients(bytes).is_ok() {
-                        let g = Arc::new(GradientVolume::central_differences(&volume));
-                        if let Some(entry) = self.datasets.back_mut() {
-                            entry.gradients.push(((op, smoothing), g.clone()));
-                        }
-                        Gradients::CentralPacked(g)
-                    } else {
-                        Gradients::OnTheFly(op)
-                    }
-                }
+            // Where they do not fit, the frame computes them on the fly rather than failing.
+            match self.derived_gradients(cached, key, bytes, || GradientVolume::central_differences(&volume)) {
+                Ok(g) => Gradients::CentralPacked(g),
+                Err(_) => Gradients::OnTheFly(op),
             }
         } else {
             Gradients::OnTheFly(op)

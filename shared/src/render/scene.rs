@@ -228,9 +228,7 @@ impl Scene {
             Gradients::OnTheFly(GradientOperator::CentralDifference) => {
                 Vec3::from_array(texels.central_differences(p)) / (2.0 * Vec3::from_array(self.volume.spacing()))
             }
-            Gradients::OnTheFly(op) => gradient_at(&self.volume, p, *op),
-            Gradients::Precomputed(g) => g.sample(p),
-            Gradients::CentralPacked(g) => g.sample(p) * g.face_attenuation(p),
+            _ => self.gradient(p),
         }
     }
 
