@@ -50,16 +50,14 @@ const editor = new TfEditor(
   (phase) => {
     state.tfEdited = true;
     followIsoDefaults();
-    // A material picked or removed may bend light, which takes the surface styles away in the refractive mode.
-    syncSurfaceControls();
     if (phase === "moving") scheduler.motion();
     else if (phase === "done") scheduler.settle();
     else scheduler.restart();
   },
 );
 
-// The style, isosurface and lighting controls (surfaces.js): what the user chose, which the request sends as far as
-// the mode allows (the style select shows the effective style, e.g. volume with refraction).
+// The style, isosurface and lighting controls (surfaces.js): what the user chose, which the request sends in every
+// mode (the style select shows the effective style).
 const surf = {
   style: "volume",
   isosurfaces: [], // shown in the controls: the dataset's defaults until edited
@@ -74,8 +72,6 @@ const state = {
   datasets: [],
   meta: null, // GET /api/v1/datasets/{id} of the chosen dataset
   materialNames: [],
-  // Library materials whose index is not 1 (surfaces.js, `bendingMaterials`).
-  bendingMaterials: new Set(),
   presets: null, // GET /api/v1/presets?dataset= of the chosen dataset
   tfSource: "", // the choice last loaded into the editor
   tfEdited: false, // the editor changed since
@@ -107,7 +103,7 @@ const state = {
   get surfaces() {
     return {
       style: surf.style,
-      effectiveStyle: sf.effectiveStyle(surf.style, $("mode").value, bendsLight($("mode").value)),
+      effectiveStyle: sf.effectiveStyle(surf.style, $("mode").value),
       isosurfaces: surf.isosurfaces,
       isoEdited: surf.isoEdited,
       selected: surf.selected,
@@ -169,7 +165,6 @@ function frameRequest(quality) {
       isosurfaces: surf.isosurfaces,
       defaults: isoDefaults(),
       lighting: surf.lighting,
-      bendsLight: bendsLight(mode),
     }),
   });
   return { dataset, body, width, height, step, key: key(bands) };
@@ -393,11 +388,6 @@ function syncModeControls() {
 // or colour being dragged: previews), "done" (it ended: the full frame), "changed" (a discrete change: the full
 // frame, what is in flight aborted).
 
-/** Whether a frame in `mode` bends light: the refractive mode with a library material whose index is not 1. */
-function bendsLight(mode) {
-  return mode === "spectral_refractive" && sf.pointsBendLight(editor.points, state.bendingMaterials);
-}
-
 function isoDefaults() {
   return sf.defaultIsosurfaces(state.meta, editor.points);
 }
@@ -441,15 +431,12 @@ function fillSelect(select, options) {
   }
 }
 
-/** The controls show `surf`, the mode and the style allow what they do, and the editor marks the iso values. */
+/** The controls show `surf`, the style allows what it does, and the editor marks the iso values. */
 function syncSurfaceControls() {
   const mode = $("mode").value;
-  const allowed = sf.surfaceStylesAllowed(mode, bendsLight(mode));
-  const style = sf.effectiveStyle(surf.style, mode, bendsLight(mode));
+  const style = sf.effectiveStyle(surf.style, mode);
   const surfaces = sf.isSurfaceStyle(style);
   $("style").value = style;
-  $("style").disabled = !allowed;
-  $("style-note").hidden = allowed;
 
   const isos = surf.isosurfaces;
   const iso = isos[surf.selected];
@@ -650,7 +637,6 @@ async function init() {
     const wanted = params.get("dataset");
     if (wanted && ds.datasets.some((d) => d.id === wanted)) $("dataset").value = wanted;
     state.materialNames = mats.materials.map((m) => m.name);
-    state.bendingMaterials = sf.bendingMaterials(mats.materials);
     editor.setMaterials(state.materialNames);
   } catch (e) {
     setError(`cannot load datasets: ${e}`);

@@ -43,32 +43,21 @@ function sameRgb(a, b) {
 }
 
 /**
- * The surface styles render in the `rgba` and `spectral` modes, and in `spectral_refractive` where no material
- * bends light (`bendsLight` false: every index 1, which the server renders as the spectral mode); where one does,
- * the server renders the volume only (and refuses another style).
+ * The surface styles render in every mode, `rgba`, `spectral` and `spectral_refractive`; in `spectral_refractive`
+ * the surfaces are found along the refracted paths. An unknown mode renders the volume only.
  */
-export function surfaceStylesAllowed(mode, bendsLight = false) {
-  return mode === "rgba" || mode === "spectral" || (mode === "spectral_refractive" && !bendsLight);
-}
-
-/** The names of the library materials (GET /api/v1/materials) whose index differs from the air's (1) in some band. */
-export function bendingMaterials(materials) {
-  const bends = (m) => Array.isArray(m?.ior) && m.ior.some((n) => Math.abs(n - 1) > 1e-6);
-  return new Set((Array.isArray(materials) ? materials : []).filter(bends).map((m) => m.name));
-}
-
-/** Whether the editor's `points` bend light: a point has a library material in `bending` (`bendingMaterials`). */
-export function pointsBendLight(points, bending) {
-  return points.some((p) => typeof p.material === "string" && bending.has(p.material));
+export function surfaceStylesAllowed(mode) {
+  return mode === "rgba" || mode === "spectral" || mode === "spectral_refractive";
 }
 
 export function isSurfaceStyle(style) {
   return style === "isosurface" || style === "mixed";
 }
 
-/** The style a request in `mode` renders for the chosen `style`: `volume` where the mode has no surface styles. */
-export function effectiveStyle(style, mode, bendsLight = false) {
-  return STYLES.includes(style) && surfaceStylesAllowed(mode, bendsLight) ? style : "volume";
+/** The style a request in `mode` renders for the chosen `style`: the chosen one in every mode (`volume` for an
+ * unknown style or mode). */
+export function effectiveStyle(style, mode) {
+  return STYLES.includes(style) && surfaceStylesAllowed(mode) ? style : "volume";
 }
 
 // ---------------------------------------------------------------------------------------------------------------
@@ -279,11 +268,11 @@ export function lightingRequest(lighting, style) {
 
 /**
  * The request's `style`, `isosurfaces` and `lighting` (as an object to merge into the body, each left out at its
- * default) for the chosen `style` in `mode` (whose materials bend light or not), the controls' `isosurfaces`
- * against the dataset's `defaults`, and `lighting`.
+ * default) for the chosen `style` in `mode` (every mode takes every style, with its isosurfaces and shadows), the
+ * controls' `isosurfaces` against the dataset's `defaults`, and `lighting`.
  */
-export function surfaceFields({ style, mode, isosurfaces, defaults, lighting, bendsLight = false }) {
-  const s = effectiveStyle(style, mode, bendsLight);
+export function surfaceFields({ style, mode, isosurfaces, defaults, lighting }) {
+  const s = effectiveStyle(style, mode);
   const out = {};
   if (s !== "volume") {
     out.style = s;

@@ -35,32 +35,17 @@ const points = [
   { value: 1200, rgb: [1, 1, 0.9], alpha: 0.9, material: FROM_COLOUR },
 ];
 
-test("the surface styles are refused in the refractive mode where a material bends light: it renders the volume", () => {
-  assert.equal(sf.effectiveStyle("isosurface", "rgba"), "isosurface");
-  assert.equal(sf.effectiveStyle("mixed", "spectral"), "mixed");
-  assert.equal(sf.effectiveStyle("isosurface", "spectral_refractive", true), "volume");
-  assert.equal(sf.effectiveStyle("mixed", "spectral_refractive", true), "volume");
+test("every mode takes every style, the refractive one too (its surfaces are found along the refracted paths)", () => {
+  for (const mode of ["rgba", "spectral", "spectral_refractive"]) {
+    assert.equal(sf.surfaceStylesAllowed(mode), true, mode);
+    for (const style of sf.STYLES) assert.equal(sf.effectiveStyle(style, mode), style, `${style} in ${mode}`);
+  }
   assert.equal(sf.effectiveStyle("bogus", "rgba"), "volume");
-  assert.equal(sf.surfaceStylesAllowed("spectral_refractive", true), false);
-  // Where nothing bends, the refractive mode is the spectral mode's scene and takes the surface styles.
-  assert.equal(sf.effectiveStyle("mixed", "spectral_refractive", false), "mixed");
-  assert.equal(sf.surfaceStylesAllowed("spectral_refractive"), true);
-  assert.equal(sf.surfaceFields({ style: "isosurface", mode: "spectral_refractive", isosurfaces: [], bendsLight: true }).style, undefined);
+  // An unknown mode is still refused the surface styles.
+  assert.equal(sf.surfaceStylesAllowed("bogus"), false);
+  assert.equal(sf.effectiveStyle("isosurface", "bogus"), "volume");
   assert.equal(sf.surfaceFields({ style: "isosurface", mode: "spectral_refractive", isosurfaces: [] }).style, "isosurface");
-});
-
-test("materials bend light where their index is not 1 in some band, and points bend it where they use one", () => {
-  const bending = sf.bendingMaterials([
-    { name: "air", ior: [1, 1, 1] },
-    { name: "bk7", ior: [1.53, 1.52, 1.51] },
-    { name: "almost-air", ior: [1, 1 + 1e-7, 1] },
-    { name: "no-index" },
-  ]);
-  assert.deepEqual([...bending], ["bk7"]);
-  assert.deepEqual([...sf.bendingMaterials(undefined)], []);
-  const pts = (...materials) => materials.map((material, i) => ({ value: i, rgb: [1, 1, 1], alpha: 0.5, material }));
-  assert.equal(sf.pointsBendLight(pts(null, "air", ":blend"), bending), false);
-  assert.equal(sf.pointsBendLight(pts(null, "bk7"), bending), true);
+  assert.equal(sf.surfaceFields({ style: "mixed", mode: "spectral_refractive", isosurfaces: [] }).style, "mixed");
 });
 
 test("a built-in's default isosurfaces are its own, whatever the transfer function", () => {
@@ -236,20 +221,35 @@ test("the request's surface fields: style, isosurfaces and lighting as the contr
   assert.equal(f.isosurfaces[0].material, "bone");
   assert.equal(f.lighting.shadows, true);
   closeAll(f.lighting.light.direction, [-0.5, Math.SQRT1_2, 0.5]);
-  // The refractive mode where a material bends light: no style, no isosurfaces and no shadows (the server would
-  // refuse them), the rest of the lighting still.
-  const r = sf.surfaceFields({
-    style: "mixed",
-    mode: "spectral_refractive",
-    isosurfaces: moved,
-    defaults,
-    lighting: { ...shadowed, diffuse: 0.5 },
-    bendsLight: true,
-  });
-  assert.equal(r.style, undefined);
-  assert.equal(r.isosurfaces, undefined);
-  assert.equal(r.lighting.shadows, undefined);
-  assert.equal(r.lighting.diffuse, 0.5);
+  // The refractive mode, whatever the materials' indices (the head's bone and a glass alike): the style, the edited
+  // isosurfaces (with their materials) and the shadows are sent as in the other modes, with the rest of the lighting.
+  for (const material of ["bone", "bk7"]) {
+    const glass = sf.updateIsosurface(moved, 0, { material });
+    const r = sf.surfaceFields({
+      style: "mixed",
+      mode: "spectral_refractive",
+      isosurfaces: glass,
+      defaults,
+      lighting: { ...shadowed, diffuse: 0.5 },
+    });
+    assert.equal(r.style, "mixed", material);
+    assert.equal(r.isosurfaces.length, 2, material);
+    assert.equal(r.isosurfaces[0].value, 0.7, material);
+    assert.equal(r.isosurfaces[0].material, material);
+    assert.equal(r.lighting.shadows, true, material);
+    assert.equal(r.lighting.diffuse, 0.5, material);
+    closeAll(r.lighting.light.direction, [-0.5, Math.SQRT1_2, 0.5]);
+  }
+  const iso = sf.surfaceFields({ style: "isosurface", mode: "spectral_refractive", isosurfaces, defaults, lighting: shadowed });
+  assert.equal(iso.style, "isosurface");
+  assert.equal(iso.isosurfaces, undefined, "at the dataset's defaults the server's own apply");
+  assert.equal(iso.lighting.shadows, true);
+  // And through renderBody, next to the refractive mode's dispersion tolerance.
+  const camera = { azimuth: 30, elevation: 20, distance: 2.5, target: [0, 0, 0] };
+  const body = renderBody({ width: 8, height: 8, camera, mode: "spectral_refractive", step: 0.5, points, dispersion: 1, surfaces: iso });
+  assert.equal(body.style, "isosurface");
+  assert.equal(body.lighting.shadows, true);
+  assert.equal(body.dispersion_tolerance, 1);
   // The volume style sends no isosurfaces, edited or not.
   assert.equal(sf.surfaceFields({ style: "volume", mode: "rgba", isosurfaces: moved, defaults, lighting }).isosurfaces, undefined);
 });

@@ -9,6 +9,8 @@ use std::sync::Arc;
 use glam::Vec3;
 use spectravol_shared::camera::{Camera, Projection};
 use spectravol_shared::color::Rgb;
+use spectravol_shared::material::map::MaterialMap;
+use spectravol_shared::material::{IndexOfRefraction, Material, SpectralCurve};
 use spectravol_shared::metric::diff_images;
 use spectravol_shared::optics::km::{KmComposition, Layer, Stack};
 use spectravol_shared::render::background::BackgroundImage;
@@ -107,21 +109,40 @@ fn two_planes_match_the_closed_form_in_rgba_with_and_without_shadows() {
     }
 }
 
+/// A clear, non-dispersive glass of index `n` (K = S = 0).
+fn clear_glass(n: f64) -> Material {
+    Material {
+        name: "clear-glass".into(),
+        source: "test".into(),
+        k: SpectralCurve::Constant(0.0),
+        s: SpectralCurve::Constant(0.0),
+        ior: IndexOfRefraction::Constant(n),
+    }
+}
+
+/// The KM modes: the spectral mode in air, and the refractive mode with clear glass (n = 1.5) from the front plane
+/// on, crossed face-on, so that the paths stay straight and the same closed form holds along them.
 #[test]
 fn two_planes_match_the_closed_form_in_the_km_modes() {
     let grid = Arc::new(WavelengthGrid::visible(8).unwrap());
-    let map = spectravol_shared::material::map::MaterialMap::from_materials(
-        &grid,
-        &[(0.0, &spectravol_shared::material::by_name("air").unwrap())],
-    )
-    .unwrap();
-    let classification = Classification::Spectral {
-        map,
-        grid: grid.clone(),
-    };
+    let air = spectravol_shared::material::by_name("air").unwrap();
+    let map = MaterialMap::from_materials(&grid, &[(0.0, &air)]).unwrap();
+    let glass = MaterialMap::from_materials(&grid, &[(0.0, &air), (32.0, &air), (48.0, &clear_glass(1.5))]).unwrap();
+    let classifications = [
+        Classification::Spectral {
+            map,
+            grid: grid.clone(),
+        },
+        Classification::Refractive {
+            map: glass,
+            grid: grid.clone(),
+        },
+    ];
     let s = Shading::default();
-    for shadows in [false, true] {
-        let scene = planes_builder(shadows).build(&classification).unwrap();
+    for (classification, shadows) in classifications.iter().flat_map(|c| [(c, false), (c, true)]) {
+        let scene = planes_builder(shadows).build(classification).unwrap();
+        let refractive = matches!(classification, Classification::Refractive { .. });
+        assert_eq!(scene.is_refractive(), refractive, "glass keeps the refractive march");
         let tables = scene.spectral_tables().unwrap();
         let (r_front, r_back) = (&scene.surfaces.reflectance[0], &scene.surfaces.reflectance[1]);
         let a1 = FRONT_OPACITY as f64;
@@ -147,7 +168,10 @@ fn two_planes_match_the_closed_form_in_the_km_modes() {
         let expect = tables.to_rgb(reflectance.iter().map(|&r| r as f32));
         let got = render_pixel(&scene, 1, 1);
         for (g, e) in [(got.r, expect.r), (got.g, expect.g), (got.b, expect.b)] {
-            assert!((g - e).abs() < 1e-4, "shadows {shadows}: {got:?} vs {expect:?}");
+            assert!(
+                (g - e).abs() < 1e-4,
+                "refractive {refractive}, shadows {shadows}: {got:?} vs {expect:?}"
+            );
         }
     }
 }
@@ -311,6 +335,123 @@ fn extreme_lighting_never_gives_nan() {
                     "{style:?} {mode:?} {shininess}"
                 );
             }
+        }
+    }
+}
+
+/// 64 x 8 x 48 voxels of 1 mm: air for z < 12, clear glass (n = 1.5, from value 64 on) beyond, and for z >= 30 on
+/// the x < 32 side (x < 0 mm) a denser part whose face at z = 6 mm (world) carries an opaque isosurface (value 192); the
+/// interface with air lies at z = -12 mm.
+fn slab_before_a_step() -> Arc<Volume> {
+    let (nx, ny, nz) = (64u32, 8u32, 48u32);
+    let mut v = Vec::new();
+    for z in 0..nz {
+        for _ in 0..ny {
+            for x in 0..nx {
+                v.push(match (z, x) {
+                    (0..=11, _) => 0u8,
+                    (30.., 0..=31) => 255,
+                    _ => 128,
+                });
+            }
+        }
+    }
+    Arc::new(Volume::new([nx, ny, nz], [1.0; 3], VoxelData::U8(v), (0.0, 255.0)).unwrap())
+}
+
+/// A surface seen through glass is where Snell's law puts it: looking 40 degrees off the slab's normal, each pixel
+/// of a row shows the isosurface exactly when its ray, refracted at the air-glass interface (sin t' = sin t / n),
+/// meets the surface's plane on the surface's side of its edge. The straight rays the other styles follow would put
+/// the edge about 5 mm (20 pixels) away.
+#[test]
+fn a_surface_seen_through_glass_is_where_snell_puts_it() {
+    let grid = Arc::new(WavelengthGrid::visible(4).unwrap());
+    let air = spectravol_shared::material::by_name("air").unwrap();
+    let map = MaterialMap::from_materials(&grid, &[(0.0, &air), (63.0, &air), (64.0, &clear_glass(1.5))]).unwrap();
+    let theta = 40f32.to_radians();
+    let d = Vec3::new(theta.sin(), 0.0, theta.cos());
+    // The edge ray's line in air passes z = 0 at x = 1.5 mm (traced back from the edge by hand).
+    let target = Vec3::new(1.5, 0.0, 0.0);
+    // Pixels of 0.25 mm: 16 mm across the row.
+    let camera = Camera::look_at(
+        target - d * 100.0,
+        target,
+        Vec3::Y,
+        Projection::Orthographic { height: 0.25 },
+    )
+    .unwrap();
+    let width = 64;
+    let mut b = SceneBuilder::new(slab_before_a_step(), camera, width, 1);
+    b.background = Arc::new(BackgroundImage::solid(Rgb::BLACK));
+    b.style = RenderStyle::Isosurface;
+    b.isosurfaces = vec![Isosurface::coloured(192.0, [1.0, 1.0, 1.0], 1.0)];
+    b.step = 0.25;
+    let scene = b
+        .build(&Classification::Refractive {
+            map,
+            grid: grid.clone(),
+        })
+        .unwrap();
+    assert!(scene.is_refractive());
+    // Interface and surface planes: where the trilinear field crosses 63.5 (the glass) and 192 (the surface).
+    let (z_glass, z_surface) = (-12.5 + 63.5 / 128.0, 5.5 + 64.0 / 127.0);
+    let (edge, n) = (0.0f32, 1.5f32);
+    let sin_t = theta.sin() / n;
+    let inside = Vec3::new(sin_t, 0.0, (1.0 - sin_t * sin_t).sqrt());
+    let (mut refracted_wrong, mut straight_wrong, mut checked) = (0, 0, 0);
+    for x in 0..width {
+        let ray = camera.ray(x as f32, 0.0, width, 1);
+        let at = |z: f32, o: Vec3, dir: Vec3| o + dir * ((z - o.z) / dir.z);
+        let entry = at(-24.0, ray.origin, ray.dir);
+        let on_glass = at(z_glass, ray.origin, ray.dir);
+        let bent = at(z_surface, on_glass, inside).x;
+        let straight = at(z_surface, ray.origin, ray.dir).x;
+        // Only rays entering by the face before the slab, and not within a millimetre of the edge (the trilinear
+        // corner rounds it, and the bend happens at the first sample past the interface).
+        if entry.x.abs() > 31.0 || (bent - edge).abs() < 1.0 {
+            continue;
+        }
+        checked += 1;
+        let c = render_pixel(&scene, x, 0);
+        let bright = c.r + c.g + c.b > 0.3;
+        refracted_wrong += (bright != (bent < edge)) as u32;
+        straight_wrong += (bright != (straight < edge)) as u32;
+    }
+    assert!(checked > 50, "{checked} pixels checked");
+    assert_eq!(
+        refracted_wrong, 0,
+        "{refracted_wrong} of {checked} pixels disagree with Snell's law"
+    );
+    assert!(
+        straight_wrong >= 15,
+        "straight rays would disagree in {straight_wrong} pixels only"
+    );
+}
+
+/// Mixed with fully transparent surfaces is the volume style in the refractive mode too (pieces of their true
+/// length along the same bent paths), and the surface styles stay finite with dispersion, total internal
+/// reflection and shadows.
+#[test]
+fn refractive_surfaces_leave_the_volume_alone_when_transparent() {
+    // SF11 and BK7 (the blue glass): both refract and disperse.
+    for fixture in [Fixture::GlassSphere, Fixture::BlueCube] {
+        let mode = RenderMode::SpectralRefractive;
+        let volume_style = fixture.styled_builder(40, 32, RenderStyle::Volume, false);
+        let c = fixture.classification(mode, &volume_style.volume, 8);
+        let reference_scene = volume_style.clone().build(&c).unwrap();
+        assert!(reference_scene.is_refractive(), "{fixture:?} bends light");
+        let reference = render(&reference_scene);
+        let mut b = fixture.styled_builder(40, 32, RenderStyle::Mixed, false);
+        for iso in &mut b.isosurfaces {
+            iso.opacity = 0.0;
+        }
+        let mixed = render(&b.build(&c).unwrap());
+        let d = diff_images(&mixed.srgb8, &reference.srgb8).unwrap();
+        assert!(d.mean < 1.0 && d.p99 < 8.0, "{fixture:?}: {d:?}");
+        for style in [RenderStyle::Isosurface, RenderStyle::Mixed] {
+            let b = fixture.styled_builder(32, 24, style, true);
+            let frame = render(&b.build(&c).unwrap());
+            assert!(frame.linear.iter().all(|c| c.is_finite()), "{fixture:?} {style:?}");
         }
     }
 }

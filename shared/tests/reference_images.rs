@@ -41,7 +41,10 @@ fn refractive_glass_sphere() {
 
 /// The head in a surface style (the paper's Fig. 1 b-d), with shadows from a light above and left of the viewer.
 fn check_styled(mode: RenderMode, style: RenderStyle, shadows: bool, name: &str) {
-    let fixture = Fixture::Head;
+    check_fixture_styled(Fixture::Head, mode, style, shadows, name);
+}
+
+fn check_fixture_styled(fixture: Fixture, mode: RenderMode, style: RenderStyle, shadows: bool, name: &str) {
     let mut b = fixture.styled_builder(48, 64, style, shadows);
     b.step = 0.5;
     let classification = fixture.classification(mode, &b.volume, 31);
@@ -71,5 +74,18 @@ fn spectral_head_isosurfaces_with_shadows() {
         RenderStyle::Isosurface,
         true,
         "spectral-head-isosurface-shadows",
+    );
+}
+
+/// Surfaces along bent paths: the SF11 sphere's surface, crossed again on the refracted and dispersed way out, in
+/// the mixed style with shadows.
+#[test]
+fn refractive_glass_sphere_mixed_with_shadows() {
+    check_fixture_styled(
+        Fixture::GlassSphere,
+        RenderMode::SpectralRefractive,
+        RenderStyle::Mixed,
+        true,
+        "refractive-glass-sphere-mixed-shadows",
     );
 }

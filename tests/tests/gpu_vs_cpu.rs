@@ -71,7 +71,8 @@ fn every_mode_on_every_fixture_matches_the_cpu_reference() {
 }
 
 /// The isosurface and mixed styles (the paper's Fig. 1 b-d), with and without shadows, lit by a view-space light
-/// (and by the headlight), in RGBA and both KM samplings, against the CPU.
+/// (and by the headlight), in RGBA, both KM samplings and along the bent (and, in the blue glass, dispersed) paths
+/// of the refractive mode, against the CPU.
 #[test]
 fn surface_styles_and_shadows_match_the_cpu_reference() {
     use spectravol_shared::render::shading::LightDirection;
@@ -79,14 +80,21 @@ fn surface_styles_and_shadows_match_the_cpu_reference() {
     let Some(mut r) = renderer() else { return };
     let mut failures = Vec::new();
     let mut id = 900;
-    for fixture in [Fixture::Head, Fixture::BlueCube] {
+    let straight = [
+        (RenderMode::Rgba, KmSampling::Preintegrated),
+        (RenderMode::Spectral, KmSampling::Preintegrated),
+        (RenderMode::Spectral, KmSampling::Point),
+    ];
+    // The refractive mode where the fixture refracts: SF11, and BK7 in the blue glass (the head's index is 1).
+    let bent = [(RenderMode::SpectralRefractive, KmSampling::Point)];
+    for (fixture, modes) in [
+        (Fixture::Head, &straight[..]),
+        (Fixture::BlueCube, &[&straight[..], &bent[..]].concat()[..]),
+        (Fixture::GlassSphere, &bent[..]),
+    ] {
         for style in [RenderStyle::Isosurface, RenderStyle::Mixed] {
             for shadows in [false, true] {
-                for (mode, sampling) in [
-                    (RenderMode::Rgba, KmSampling::Preintegrated),
-                    (RenderMode::Spectral, KmSampling::Preintegrated),
-                    (RenderMode::Spectral, KmSampling::Point),
-                ] {
+                for &(mode, sampling) in modes {
                     let mut b = fixture.styled_builder(N, SIZE, style, shadows);
                     b.km_sampling = sampling;
                     if !shadows {
@@ -98,6 +106,7 @@ fn surface_styles_and_shadows_match_the_cpu_reference() {
                     }
                     let c = fixture.classification(mode, &b.volume, BANDS);
                     let scene = b.build(&c).unwrap_or_else(|e| panic!("{e}"));
+                    assert_eq!(scene.is_refractive(), mode == RenderMode::SpectralRefractive);
                     let what = format!("{} {mode:?} {sampling:?} {style:?} shadows {shadows}", fixture.name());
                     let d = compare(&mut r, &scene, id, &what);
                     id += 1;
@@ -106,6 +115,34 @@ fn surface_styles_and_shadows_match_the_cpu_reference() {
                     }
                 }
             }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// Surfaces along paths bent by one index in every band (the non-dispersive refracting variants): the head's
+/// shape in a weakly absorbing material of n = 1.33, its fixture isosurfaces, with and without shadows.
+#[test]
+fn surfaces_along_non_dispersive_paths_match_the_cpu_reference() {
+    use spectravol_shared::render::surface::RenderStyle;
+    let Some(mut r) = renderer() else { return };
+    let m = material("water-like", 0.002, 0.01, 1.33);
+    let mut failures = Vec::new();
+    for (i, (style, shadows)) in [
+        (RenderStyle::Isosurface, false),
+        (RenderStyle::Isosurface, true),
+        (RenderStyle::Mixed, false),
+        (RenderStyle::Mixed, true),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let scene = uniform_scene_styled(RenderMode::SpectralRefractive, &m, style, shadows);
+        assert!(scene.is_refractive());
+        let what = format!("non-dispersive {style:?} shadows {shadows}");
+        let d = compare(&mut r, &scene, 950 + i as u64, &what);
+        if let Err(e) = TOLERANCE.check(&d) {
+            failures.push(format!("{what}: {e}"));
         }
     }
     assert!(failures.is_empty(), "{failures:#?}");
@@ -127,12 +164,25 @@ fn uniform_scene(mode: RenderMode, m: &Material, shading: bool) -> Scene {
 }
 
 fn uniform_scene_sampled(mode: RenderMode, m: &Material, shading: bool, sampling: KmSampling) -> Scene {
-    let fixture = Fixture::Head;
-    let mut b = fixture.builder(N, SIZE);
+    let mut b = Fixture::Head.builder(N, SIZE);
     b.km_sampling = sampling;
     if !shading {
         b.shading = None;
     }
+    uniform_scene_from(b, mode, m)
+}
+
+/// [`uniform_scene`] in a surface style with the head fixture's isosurfaces.
+fn uniform_scene_styled(
+    mode: RenderMode,
+    m: &Material,
+    style: spectravol_shared::render::surface::RenderStyle,
+    shadows: bool,
+) -> Scene {
+    uniform_scene_from(Fixture::Head.styled_builder(N, SIZE, style, shadows), mode, m)
+}
+
+fn uniform_scene_from(b: SceneBuilder, mode: RenderMode, m: &Material) -> Scene {
     let grid = Arc::new(WavelengthGrid::visible(BANDS).unwrap_or_else(|e| panic!("{e}")));
     let air = material("air", 0.0, 0.0, 1.0);
     let d = |v: f64| b.volume.to_data_units(v);

@@ -906,9 +906,9 @@ fn shown_error(d: &Driver) -> String {
 /// The style, isosurface and lighting controls on the built-in head in a 1200x900 window: the isosurface style,
 /// a light from the upper left and shadows, the iso value dragged and a lighting slider dragged each give a new,
 /// different frame whose request carries the fields, with no error shown and no sideways scroll on the panel; the
-/// refractive mode keeps the surface styles while no material bends light and disables them (its frames are volume
-/// renderings) once one does, and the spectral mode brings the chosen style back with the surfaces' library
-/// materials.
+/// refractive mode keeps the surface styles, with the head's own materials (every index 1) and once a material
+/// bends light (BK7: the surfaces are found along the refracted paths), sending the style, the isosurfaces and the
+/// shadows as the other modes do; and the spectral mode keeps the chosen style with the surfaces' library materials.
 #[test]
 fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
     if std::env::var("SPECTRAVOL_BROWSER_TESTS").ok().as_deref() != Some("1") {
@@ -1086,8 +1086,7 @@ fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
     assert_ne!(hash4, hash5, "the ambient did not change the frame");
     assert_eq!(shown_error(&d), "", "an error is shown");
 
-    // Refraction where no material bends light (the head's own materials, every index 1): the server renders the
-    // spectral mode's scene, surfaces included, so the style stays.
+    // Refraction with the head's own materials (every index 1, so the paths stay straight): the style stays.
     let seq5 = ambient["seq"].as_u64().unwrap();
     choose(&d, "mode", "spectral_refractive");
     let straight = d.wait_for("a refractive frame", Duration::from_secs(90), newer_full_or_error(seq5));
@@ -1102,8 +1101,8 @@ fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
     assert_eq!(straight["last"]["settings"]["style"], "isosurface");
     assert_eq!(straight["last"]["settings"]["mode"], "spectral_refractive");
 
-    // A material that refracts (BK7 on the selected point): the style select is disabled and shows the volume, with
-    // a note; no surface fields are sent.
+    // A material that refracts (BK7 on the selected point): the surfaces are found along the bent paths, so the
+    // style stays and the request still carries the style, the edited isosurfaces and the shadows.
     let seq5b = straight["seq"].as_u64().unwrap();
     choose(&d, "tf-material", "bk7");
     let refractive = d.wait_for(
@@ -1116,29 +1115,27 @@ fn web_client_renders_isosurfaces_and_lighting_in_chromium() {
         Value::Null,
         "refraction through BK7 with the surface controls set"
     );
-    assert!(disabled("style"), "the style select is enabled with refraction");
-    assert_eq!(d.js("return document.getElementById('style').value;"), "volume");
-    assert_eq!(
-        d.js("return document.getElementById('style-note').hidden;"),
-        false,
-        "no note says why"
-    );
+    assert!(!disabled("style"), "the style select is disabled with refraction");
+    assert_eq!(d.js("return document.getElementById('style').value;"), "isosurface");
     assert!(
-        disabled("shadows") && disabled("iso-editor"),
-        "surface controls enabled with refraction"
+        !disabled("shadows") && !disabled("iso-editor"),
+        "surface controls disabled with refraction"
     );
     let body = &refractive["lastRequest"]["body"];
-    assert!(
-        body.get("style").is_none() && body.get("isosurfaces").is_none(),
-        "{body}"
+    assert_eq!(body["style"], "isosurface", "{body}");
+    assert_eq!(
+        body["isosurfaces"].as_array().map(Vec::len),
+        Some(2),
+        "the edited surfaces not sent with refraction: {body}"
     );
-    assert!(
-        body["lighting"].get("shadows").is_none(),
-        "shadows sent with refraction: {body}"
+    assert_eq!(
+        body["lighting"]["shadows"], true,
+        "shadows not sent with refraction: {body}"
     );
-    assert_eq!(refractive["last"]["settings"]["style"], "volume");
+    assert_eq!(refractive["last"]["settings"]["style"], "isosurface");
+    assert_eq!(refractive["last"]["settings"]["mode"], "spectral_refractive");
 
-    // The spectral mode: the isosurface style again, its surfaces with their library materials.
+    // The spectral mode: the isosurface style still, its surfaces with their library materials.
     let seq6 = refractive["seq"].as_u64().unwrap();
     choose(&d, "mode", "spectral");
     let spectral = d.wait_for(

@@ -561,7 +561,7 @@ const KM_SAMPLING_DOC: &str = "spectral mode: `preintegrated` makes each step a 
     spectral mode, with this sampling";
 
 /// What `style` does.
-const STYLE_DOC: &str = "volume: direct volume rendering (default); isosurface: the isosurfaces alone, each crossing refined by bisection so the surface does not move with the step; mixed: the volume up to each isosurface, then the surface. The surface styles render in the rgba and spectral modes, and in spectral_refractive where no material bends light (every index 1, rendered as the spectral mode); where one does, 422 naming style.";
+const STYLE_DOC: &str = "volume: direct volume rendering (default); isosurface: the isosurfaces alone, each crossing refined by bisection so the surface does not move with the step; mixed: the volume up to each isosurface, then the surface. Every mode renders every style; in spectral_refractive the surfaces are found along the refracted paths (a surface is a layer, not an interface; lit by the headlight along its leg; shadow rays go straight toward that light; dispersed bands each find their own crossings), and where no material bends light (every index 1) the scene is the spectral mode's.";
 
 /// What `lighting` does.
 const LIGHTING_DOC: &str = "with shading: f = ambient + diffuse |n.l| scales what a sample reflects and specular |n.h|^shininess adds a highlight (VTK's defaults: 0.1, 0.7, 0.2, 10), two-sided, from one directional light; in the spectral modes the result is capped at 1 - T so R + T <= 1. The spectral_refractive mode lights each path leg by a headlight along it.";

@@ -1109,16 +1109,26 @@ async fn km_sampling_and_composition_are_options_of_the_spectral_mode() {
     assert_eq!(refractive(1.5).await, Some(KmSampling::Point));
 }
 
-/// A refractive request whose materials bend no light takes the surface styles: it is the spectral mode's scene,
-/// so the frame is the spectral mode's, pixel for pixel; where a material refracts, `style` is refused.
+/// A refractive request whose materials bend no light is the spectral mode's scene, surfaces included, so the frame
+/// is the spectral mode's, pixel for pixel; where a material refracts, the surfaces are found along the bent paths
+/// (point-sampled), which changes the frame.
 #[tokio::test]
-async fn surface_styles_render_in_the_refractive_mode_where_nothing_bends() {
-    let app = app(test_state());
+async fn surface_styles_render_in_the_refractive_mode_bent_or_not() {
+    use crate::service::cpu::CpuBackend;
+    use crate::service::datasets::DatasetStore;
+    use crate::service::materials::OpticsLibrary;
+    // The CPU reference renderer on the test's sphere, with the real material library (bone).
+    let limits = test_limits();
+    let store = Arc::new(DatasetStore::new(limits.memory_budget_bytes));
+    store.register_builtin("cube", Arc::new(|| Ok(sphere(16)))).unwrap();
+    let library = Arc::new(OpticsLibrary::default());
+    let backends = RenderBackends::cpu_only(Box::new(CpuBackend::new(library.clone())));
+    let app = app(crate::AppState::new(limits, store, backends, library).unwrap());
     let frame = |mode: &str, ior: f32| {
-        let (k, zero) = (vec![0.2f32; 8], vec![0.0f32; 8]);
+        let (k, zero) = (vec![0.002f32; 8], vec![0.0f32; 8]);
         let body = json!({"dataset": "cube", "width": 12, "height": 12, "mode": mode, "bands": 8,
         "renderer": "cpu", "style": "mixed", "lighting": {"shadows": true},
-        "isosurfaces": [{"value": 128, "material": "bone"}],
+        "isosurfaces": [{"value": 128, "material": "bone", "alpha": 0.4}],
         "materials": {"points": [
             {"value": 0, "material": {"k": zero, "s": zero, "ior": 1.0}},
             {"value": 255, "material": {"k": k, "s": k, "ior": ior}}
@@ -1134,8 +1144,13 @@ async fn surface_styles_render_in_the_refractive_mode_where_nothing_bends() {
     let settings: RenderSettings = serde_json::from_str(refractive.headers["x-settings"].to_str().unwrap()).unwrap();
     assert_eq!(settings.style, RenderStyle::Mixed);
     let bent = frame("spectral_refractive", 1.5).await;
-    assert_eq!(bent.status, StatusCode::UNPROCESSABLE_ENTITY, "{:?}", bent.body);
-    assert_eq!(bent.error().1.as_deref(), Some("style"));
+    assert_eq!(bent.status, StatusCode::OK, "{:?}", bent.body);
+    let settings: RenderSettings = serde_json::from_str(bent.headers["x-settings"].to_str().unwrap()).unwrap();
+    assert_eq!(
+        (settings.style, settings.km_sampling),
+        (RenderStyle::Mixed, Some(KmSampling::Point))
+    );
+    assert_ne!(bent.body, spectral.body, "refraction moves what the rays see");
 }
 
 /// (body, expected status, code, field)
@@ -2246,9 +2261,9 @@ async fn surface_styles_and_lighting_are_validated_by_field() {
     let base = json!({"dataset": "cube", "width": 16, "height": 16});
     let cases = [
         (
-            json!({"style": "isosurface", "mode": "spectral_refractive", "bands": 4, "materials": {"points": [
+            json!({"style": "isosurface", "mode": "spectral_refractive", "bands": 4, "isosurfaces": [], "materials": {"points": [
                 {"value": 255, "material": {"k": [0.1, 0.1, 0.1, 0.1], "s": [0.1, 0.1, 0.1, 0.1], "ior": 1.5}}]}}),
-            "style",
+            "isosurfaces",
         ),
         (json!({"style": "isosurface", "isosurfaces": []}), "isosurfaces"),
         (

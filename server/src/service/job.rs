@@ -440,16 +440,6 @@ impl RenderJob {
                     MaterialRef::FromTransferFunction => false,
                 })
             });
-        // Surfaces are found along straight rays: in the refractive mode only where nothing bends them.
-        if bends_light && req.style != RenderStyle::Volume {
-            return Err(FieldError::invalid(
-                "style",
-                "the isosurface and mixed styles follow straight rays: in spectral_refractive they need materials \
-                 that bend no light (every index 1, as the air outside); these materials refract, so only the volume \
-                 style renders here",
-            )
-            .into());
-        }
         let camera = req.camera.or_else(|| meta.default_camera.clone()).unwrap_or_default();
         Ok(RenderJob {
             dataset: req.dataset,

@@ -80,6 +80,22 @@ impl<const CENTRAL: bool> Field for PackedField<'_, CENTRAL> {
     }
 }
 
+/// The scene's own [`Scene::gradient`] over the volume's voxels, as the refractive march reads them: a path that
+/// bends amplifies any rounding, so it samples exactly what the GPU's refracting variants sample.
+#[derive(Clone, Copy)]
+pub(crate) struct SceneField<'a>(pub &'a Scene);
+
+impl Field for SceneField<'_> {
+    #[inline(always)]
+    fn value(&self, p: Vec3) -> f32 {
+        self.0.volume.sample(p)
+    }
+    #[inline(always)]
+    fn gradient(&self, p: Vec3) -> Vec3 {
+        self.0.gradient(p)
+    }
+}
+
 /// Evaluates `$body` with `$f` bound to `$scene`'s [`Field`] at its concrete type: the one match on the gradient
 /// source and the voxel type per ray.
 macro_rules! with_field {

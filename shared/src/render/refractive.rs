@@ -16,12 +16,22 @@
 //! normal (the volume's gradient is no guide there, since sampling clamps at the faces), and a leg that reaches the
 //! face it leaves by ends with a partial step of its true length, then refracts out about the face's normal or is
 //! totally reflected back inside. Near a face a packet dissolves into single bands, so each meets its face exactly.
+//!
+//! **Surfaces along bent paths** (the `isosurface` and `mixed` styles, [`super::surface`]). Every step of a leg is
+//! searched for crossings between its two ends, along the leg's own direction (after any bend at the step's
+//! sample), and refined there as on a straight ray; `mixed` composites the volume before, between and after them as
+//! pieces of their true length. Surfaces are layers, not interfaces: only the material map's index bends a path,
+//! so `isosurface` still refracts through the volume it does not show. A surface is lit, as the volume is here, by
+//! a headlight along its leg, and its shadow ray goes straight toward that light: it does not refract, since
+//! finding the light's bent way in is caustics, which a ray caster does not model. Where a bundle disperses, its
+//! bands march one by one (no packets): each finds its own crossings on its own path, with no sharing radius.
 
 use glam::Vec3;
 
+use super::field::{Field, SceneField};
 use super::scene::{RefractiveTables, Scene, PARTIAL_SEGMENT_TOLERANCE};
 use super::shading::{lit_reflectance, Lit};
-use super::spectral::{partial_layer, Stack};
+use super::spectral::{partial_layer, surface_segment, Stack, StraightPiece};
 use crate::camera::Ray;
 use crate::color::Rgb;
 use crate::optics::refraction::{refract, Interaction};
@@ -200,6 +210,10 @@ struct Path<const N: usize> {
     n_prev: [f32; N],
     steps: u32,
     stack: Stack<N>,
+    /// Surface styles: the field's value where the current step starts, when known (the last step's back end, or
+    /// the same point after a bend there); surfaces composited so far.
+    front: Option<f32>,
+    hits: u32,
 }
 
 pub(super) fn trace<const N: usize>(scene: &Scene, tables: &RefractiveTables, ray: Ray) -> Rgb {
@@ -255,6 +269,8 @@ fn trace_into<const N: usize>(scene: &Scene, tables: &RefractiveTables, ray: Ray
         n_prev: [1.0; N],
         steps: 0,
         stack: Stack::clear(composition),
+        front: None,
+        hits: 0,
     };
     // The face the ray enters by is an interface with the air outside.
     if let Some(normal) = entry_face(&ray, bounds, t0) {
@@ -276,7 +292,11 @@ fn trace_into<const N: usize>(scene: &Scene, tables: &RefractiveTables, ray: Ray
                         *leg = Leg::new(entry, d, 0, bounds);
                     }
                 }
-                march_packet(scene, tables, pk, 0, bands, sink);
+                if scene.style.has_surfaces() {
+                    singles(scene, tables, &pk, 0, bands, sink);
+                } else {
+                    march_packet(scene, tables, pk, 0, bands, sink);
+                }
                 return;
             }
         }
@@ -315,6 +335,7 @@ fn march<const N: usize>(
                 Interaction::TotalInternalReflection(d) if path.leg.reflections < scene.max_reflections => {
                     path.leg = Leg::new(at_face, d, path.leg.reflections + 1, volume.bounds());
                     path.steps += 1;
+                    path.front = None;
                     continue;
                 }
                 Interaction::Refracted(d) => {
@@ -333,6 +354,7 @@ fn march<const N: usize>(
             if skip > 0 {
                 path.leg.along += skip;
                 path.steps += skip;
+                path.front = None;
                 continue;
             }
         }
@@ -346,8 +368,13 @@ fn march<const N: usize>(
             let first = refract(dir, gradient, path.n_prev[lo], n_cur[lo]);
             let shared = (lo + 1..hi).all(|b| same(first, refract(dir, gradient, path.n_prev[b], n_cur[b])));
             if !shared {
-                // The packet takes this sample again, now band by band.
-                march_packet(scene, tables, Packet::from_path(&path), lo, hi, sink);
+                // The packet takes this sample again, now band by band; in the surface styles every band finds its
+                // own crossings on its own path.
+                if scene.style.has_surfaces() {
+                    singles(scene, tables, &Packet::from_path(&path), lo, hi, sink);
+                } else {
+                    march_packet(scene, tables, Packet::from_path(&path), lo, hi, sink);
+                }
                 return;
             }
             if path.leg.bend(first, scene) {
@@ -360,7 +387,11 @@ fn march<const N: usize>(
             p = volume.world_to_texture(path.leg.at(dt, 0, 0.5 * len / dt));
         }
         path.n_prev[lo..hi].copy_from_slice(&n_cur[lo..hi]);
-        finish_step(scene, tables, &mut path, v, p, len, lo, hi, &mut r_l, &mut t_l);
+        if scene.style.has_surfaces() {
+            surface_step(scene, tables, &mut path, len, lo, hi);
+        } else {
+            finish_step(scene, tables, &mut path, v, p, len, lo, hi, &mut r_l, &mut t_l);
+        }
         if path.stack.is_opaque(lo, hi) {
             sink.out[lo..hi].copy_from_slice(&path.stack.r[lo..hi]);
             return;
@@ -409,6 +440,62 @@ fn finish_step<const N: usize>(
     path.steps += 1;
 }
 
+/// The step of `len` mm along the path's leg in the surface styles (`render::surface`): every surface the leg
+/// crosses between the step's two ends, refined along the leg and lit by the headlight along it (shadow rays go
+/// straight toward that light: they do not refract), and in `mixed` the volume before, between and after them as
+/// pieces of their true length. Surfaces are layers, not interfaces: only the material map's index bends a path.
+fn surface_step<const N: usize>(
+    scene: &Scene,
+    tables: &RefractiveTables,
+    path: &mut Path<N>,
+    len: f32,
+    lo: usize,
+    hi: usize,
+) {
+    let field = SceneField(scene);
+    let volume = &scene.volume;
+    let (front, dir) = (path.leg.at(scene.step_mm, 0, 0.0), path.leg.dir);
+    let a = volume.world_to_texture(front);
+    let b = volume.world_to_texture(front + dir) - a;
+    let s_front = path.front.unwrap_or_else(|| field.value(a));
+    let s_back = field.value(a + b * len);
+    let piece = StraightPiece {
+        tex: (a, b),
+        world: (front, dir),
+        light: None,
+    };
+    let ends = ((0.0, s_front), (len, s_back));
+    let stack = &mut path.stack;
+    surface_segment(
+        scene,
+        &tables.spectral,
+        &field,
+        &piece,
+        ends.0,
+        ends.1,
+        (lo, hi),
+        stack,
+        &mut path.hits,
+    );
+    path.front = Some(s_back);
+    path.leg.along += 1;
+    path.steps += 1;
+}
+
+/// Every band of `lo..hi` of the packet `pk` marched on its own path.
+fn singles<const N: usize>(
+    scene: &Scene,
+    tables: &RefractiveTables,
+    pk: &Packet<N>,
+    lo: usize,
+    hi: usize,
+    sink: &mut Sink<N>,
+) {
+    for b in lo..hi {
+        march(scene, tables, pk.path(b), b, b + 1, sink);
+    }
+}
+
 /// Bands that have dispersed: each keeps its own leg; the packet samples the volume at its middle band's point
 /// (see the module comment).
 #[derive(Clone, Copy)]
@@ -418,6 +505,8 @@ struct Packet<const N: usize> {
     /// Samples taken or skipped, the same for every band of the packet.
     steps: u32,
     stack: Stack<N>,
+    /// Surfaces composited before the bands dispersed (surface styles, whose bands then march one by one).
+    hits: u32,
 }
 
 impl<const N: usize> Packet<N> {
@@ -427,6 +516,7 @@ impl<const N: usize> Packet<N> {
             n_prev: path.n_prev,
             steps: path.steps,
             stack: path.stack,
+            hits: path.hits,
         }
     }
 
@@ -437,6 +527,8 @@ impl<const N: usize> Packet<N> {
             n_prev: self.n_prev,
             steps: self.steps,
             stack: self.stack,
+            front: None,
+            hits: self.hits,
         }
     }
 
@@ -471,9 +563,7 @@ fn march_packet<const N: usize>(
     let (mut r_l, mut t_l, mut n_cur) = ([0f32; N], [0f32; N], [0f32; N]);
     while pk.steps < scene.max_steps {
         if hi - lo == 1 || pk.near_a_face(lo, hi, dt) {
-            for b in lo..hi {
-                march(scene, tables, pk.path(b), b, b + 1, sink);
-            }
+            singles(scene, tables, &pk, lo, hi, sink);
             return;
         }
         if !pk.shares_samples(lo, hi, leader, 0, scene) {

@@ -237,6 +237,12 @@ impl Scene {
     }
 
     /// The Kubelka-Munk tables of either spectral mode.
+    /// Whether rays follow bent paths (a refractive scene whose materials bend light; one whose index is 1
+    /// everywhere is built as the spectral mode's).
+    pub fn is_refractive(&self) -> bool {
+        matches!(self.mode, ModeTables::Refractive(_))
+    }
+
     pub fn spectral_tables(&self) -> Option<&SpectralTables> {
         match &self.mode {
             ModeTables::Rgba(_) => None,
@@ -495,8 +501,10 @@ impl SceneBuilder {
                         }
                         None => km.is_transparent(a, b),
                     };
-                    let volume_clear = layers_clear && ks.is_clear(a, b) && (!refractive || ks.is_air_index(a, b));
-                    (!has_volume || volume_clear) && !surfaces.any_in(lo, hi)
+                    // A refracting medium bends paths in every style, so its bricks are never empty.
+                    let volume_clear = layers_clear && ks.is_clear(a, b);
+                    let bends_nothing = !refractive || ks.is_air_index(a, b);
+                    (!has_volume || volume_clear) && bends_nothing && !surfaces.any_in(lo, hi)
                 };
                 let empty = match &min_max {
                     Some(m) => EmptySpaceGrid::classify(m, volume.dims(), clear),
@@ -615,13 +623,7 @@ fn bake_surfaces(
     }
     let grid = match classification {
         Classification::Rgba(_) => None,
-        Classification::Spectral { grid, .. } => Some(grid),
-        Classification::Refractive { .. } => {
-            return Err(SceneError::Style(
-                "isosurfaces are rendered in the rgba and spectral modes; spectral_refractive renders the volume style only"
-                    .into(),
-            ))
-        }
+        Classification::Spectral { grid, .. } | Classification::Refractive { grid, .. } => Some(grid),
     };
     let mut out = Surfaces::default();
     for (i, iso) in isosurfaces.iter().enumerate() {

@@ -4,6 +4,8 @@
 //! stack is put over the opaque background (eq. 4). The last segment, cut short by the volume's far face, is a
 //! layer of its own true length.
 
+use glam::Vec3;
+
 use super::empty_space::RaySkipper;
 use super::field::Field;
 use super::scene::{KmSampling, Scene, SpectralTables};
@@ -107,12 +109,12 @@ pub(super) fn partial_layer<const N: usize>(
 
 /// A piece of a segment, `len_mm` long from value `s.0` to `s.1`, as [`PIECE_SUBLAYERS`] layers of the values
 /// between them (`render::surface`), composed front to back as the stack composes: front reflectance, back
-/// reflectance and transmittance per band into `out`.
+/// reflectance and transmittance per band of `lo..hi` into `out`.
 fn piece_layer<const N: usize>(
     tables: &SpectralTables,
     s: (f32, f32),
     len_mm: f32,
-    bands: usize,
+    (lo, hi): (usize, usize),
     out: (&mut [f32; N], &mut [f32; N], &mut [f32; N]),
 ) {
     let n = PIECE_SUBLAYERS as f32;
@@ -120,12 +122,12 @@ fn piece_layer<const N: usize>(
     let (mut r_l, mut t_l) = ([0f32; N], [0f32; N]);
     for m in 0..PIECE_SUBLAYERS {
         let v = s.0 + (s.1 - s.0) * ((m as f32 + 0.5) / n);
-        partial_layer(tables, v, len_mm / n, 0, bands, &mut r_l, &mut t_l);
-        piece.add_segment(0, bands, &r_l, &r_l, &t_l);
+        partial_layer(tables, v, len_mm / n, lo, hi, &mut r_l, &mut t_l);
+        piece.add_segment(lo, hi, &r_l, &r_l, &t_l);
     }
-    out.0[..bands].copy_from_slice(&piece.r[..bands]);
-    out.1[..bands].copy_from_slice(&piece.rb[..bands]);
-    out.2[..bands].copy_from_slice(&piece.t[..bands]);
+    out.0[lo..hi].copy_from_slice(&piece.r[lo..hi]);
+    out.1[lo..hi].copy_from_slice(&piece.rb[lo..hi]);
+    out.2[lo..hi].copy_from_slice(&piece.t[lo..hi]);
 }
 
 pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray) -> Rgb {
@@ -137,22 +139,96 @@ pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray:
     }
 }
 
-/// Lights a layer (`r_l` seen from the front, `rb_l` from behind, transmittance `t_l`) in every band under `lit`,
-/// with the light's spectrum and the fraction `shadow` of it that reaches the layer (`render::shading`).
+/// Lights a layer (`r_l` seen from the front, `rb_l` from behind, transmittance `t_l`) in bands `lo..hi` under
+/// `lit`, with the light's spectrum and the fraction `shadow` of it that reaches the layer (`render::shading`).
 #[inline(always)]
-fn light_layer<const N: usize>(
+pub(super) fn light_layer<const N: usize>(
     tables: &SpectralTables,
     lit: &Lit,
     shadow: Option<&[f32; N]>,
+    (lo, hi): (usize, usize),
     r_l: &mut [f32; N],
     rb_l: &mut [f32; N],
     t_l: &[f32; N],
 ) {
-    for b in 0..tables.km.bands {
+    for b in lo..hi {
         let s = shadow.map_or(1.0, |s| s[b]);
         r_l[b] = lit_reflectance(lit, r_l[b], t_l[b], tables.light[b], s);
         rb_l[b] = lit_reflectance(lit, rb_l[b], t_l[b], tables.light[b], s);
     }
+}
+
+/// The volume between ray parameters `t_lo` (value `s_lo`) and `t_hi` (`s_hi`) of the ray `a + b t` (texture
+/// space) as one unlit layer in bands `lo..hi` (`render::surface`): a whole segment of `step_mm` as the volume
+/// style looks it up (pre-integrated between its ends, or the layer of its midpoint value), a piece as
+/// [`PIECE_SUBLAYERS`] layers of the values between its ends. Returns the piece's midpoint, where it is lit.
+#[allow(clippy::too_many_arguments)]
+fn volume_piece<const N: usize>(
+    tables: &SpectralTables,
+    field: &impl Field,
+    (a, b): (Vec3, Vec3),
+    (t_lo, s_lo): (f32, f32),
+    (t_hi, s_hi): (f32, f32),
+    step_mm: f32,
+    (lo, hi): (usize, usize),
+    (r_l, rb_l, t_l): (&mut [f32; N], &mut [f32; N], &mut [f32; N]),
+) -> Vec3 {
+    let piece = t_hi - t_lo;
+    let mid = a + b * (t_lo + 0.5 * piece);
+    let bands = tables.km.bands;
+    if piece == step_mm {
+        match (&tables.segments, tables.sampling) {
+            (Some(p), KmSampling::Preintegrated) => {
+                p.lookup_into(s_lo, s_hi, &mut r_l[..bands], &mut rb_l[..bands], &mut t_l[..bands]);
+            }
+            _ => {
+                tables.km.lookup_bands(field.value(mid), lo..hi, r_l, t_l);
+                rb_l[lo..hi].copy_from_slice(&r_l[lo..hi]);
+            }
+        }
+    } else {
+        piece_layer(tables, (s_lo, s_hi), piece, (lo, hi), (r_l, rb_l, t_l));
+    }
+    mid
+}
+
+/// Surface `k`, crossed at texture point `p` (world point `at`) by a ray along `dir`, as a layer in bands `lo..hi`
+/// (`render::surface`): it reflects `opacity R` (its material's `R_inf` or its colour's spectrum) and transmits
+/// `1 - opacity`, lit from `light` (`None`: the headlight along `dir`) and, with shadows, by what of the light a
+/// shadow ray brings to it.
+#[allow(clippy::too_many_arguments)]
+fn surface_layer<const N: usize>(
+    scene: &Scene,
+    tables: &SpectralTables,
+    field: &impl Field,
+    k: usize,
+    (p, at): (Vec3, Vec3),
+    dir: Vec3,
+    light: Option<Vec3>,
+    (lo, hi): (usize, usize),
+    (r_l, rb_l, t_l): (&mut [f32; N], &mut [f32; N], &mut [f32; N]),
+) {
+    let surfaces = &*scene.surfaces;
+    let opacity = surfaces.opacity[k];
+    for band in lo..hi {
+        r_l[band] = opacity * surfaces.reflectance[k][band];
+        t_l[band] = 1.0 - opacity;
+    }
+    rb_l[lo..hi].copy_from_slice(&r_l[lo..hi]);
+    let Some(sh) = &scene.shading else {
+        return;
+    };
+    let lit = Lit::at(field.gradient(p), dir, light, scene.volume.min_spacing(), sh, true);
+    let mut shadow = ShadowKm::<N> {
+        tables,
+        passed: [1.0; N],
+        bands: (lo, hi),
+    };
+    if sh.shadows {
+        let mixed = scene.style == RenderStyle::Mixed;
+        march_shadow(scene, field, surfaces, mixed, at, light.unwrap_or(-dir), &mut shadow);
+    }
+    light_layer(tables, &lit, Some(&shadow.passed), (lo, hi), r_l, rb_l, t_l);
 }
 
 fn trace_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, field: impl Field) -> Rgb {
@@ -236,7 +312,7 @@ fn trace_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, fi
             if let Some(sh) = &scene.shading {
                 let g = g_mid.unwrap_or_else(|| field.gradient(mid));
                 let lit = Lit::at(g, ray.dir, scene.light_dir, volume.min_spacing(), sh, false);
-                light_layer(tables, &lit, None, &mut r_l, &mut rb_l, &t_l);
+                light_layer(tables, &lit, None, (0, bands), &mut r_l, &mut rb_l, &t_l);
             }
             stack.add_segment(0, bands, &r_l, &rb_l, &t_l);
             if stack.is_opaque(0, bands) {
@@ -253,120 +329,35 @@ fn trace_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, fi
     tables.to_rgb((0..bands).map(|b| stack.over_background(b, r_g[b])))
 }
 
-/// The isosurface and mixed styles in the KM modes (`render::surface`): segments as in [`trace_in`], each searched
-/// for the first crossing of a surface. A surface is a layer reflecting `opacity R` (its material's `R_inf` or its
-/// colour's spectrum) and transmitting `1 - opacity`; in `mixed` the volume before and after it in the segment is
-/// a piece of its true length made of [`PIECE_SUBLAYERS`] sub-layers (a whole segment is looked up as in the
-/// volume style).
+/// The isosurface and mixed styles in the KM modes (`render::surface`): segments as in [`trace_in`], each
+/// composited by [`surface_segment`].
 fn trace_surfaces_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, field: impl Field) -> Rgb {
     let volume = &scene.volume;
-    let surfaces = &*scene.surfaces;
-    let mixed = scene.style == RenderStyle::Mixed;
     let bands = tables.km.bands;
     let mut stack = Stack::<N>::clear(tables.composition);
-    'march: {
-        let Some((t0, t1)) = intersect_box(&ray, volume.bounds()) else {
-            break 'march;
-        };
-        let dt = scene.step_mm;
+    if let Some((t0, t1)) = intersect_box(&ray, volume.bounds()) {
         let a = volume.world_to_texture(ray.origin);
         let b = volume.world_to_texture(ray.origin + ray.dir) - a;
-        let (mut r_l, mut rb_l, mut t_l) = ([0f32; N], [0f32; N], [0f32; N]);
-        let pre = match (&tables.segments, tables.sampling) {
-            (Some(p), KmSampling::Preintegrated) => Some(p),
-            _ => None,
-        };
         let mut hits = 0u32;
-        for seg in Segments::new(scene, field, (a, b), (t0, t1), dt) {
-            let (t_front, s_front, s_back) = (seg.t_front, seg.s_front, seg.s_back);
-            let t_back = t_front + seg.len;
-            let (mut t_lo, mut s_lo) = (t_front, s_front);
-            loop {
-                let crossing = if hits < MAX_SURFACE_HITS {
-                    first_crossing(&field, a, b, &surfaces.values, (t_lo, s_lo), (t_back, s_back))
-                } else {
-                    None
-                };
-                let (t_hi, s_hi) = match crossing {
-                    Some((t, k)) => (t, surfaces.values[k]),
-                    None => (t_back, s_back),
-                };
-                if mixed && t_hi > t_lo {
-                    let piece = t_hi - t_lo;
-                    let mid = a + b * (t_lo + 0.5 * piece);
-                    if piece == dt {
-                        match pre {
-                            Some(p) => {
-                                p.lookup_into(s_lo, s_hi, &mut r_l[..bands], &mut rb_l[..bands], &mut t_l[..bands])
-                            }
-                            None => {
-                                tables.km.lookup(field.value(mid), &mut r_l[..bands], &mut t_l[..bands]);
-                                rb_l[..bands].copy_from_slice(&r_l[..bands]);
-                            }
-                        }
-                    } else {
-                        piece_layer(tables, (s_lo, s_hi), piece, bands, (&mut r_l, &mut rb_l, &mut t_l));
-                    }
-                    if let Some(sh) = &scene.shading {
-                        let lit = Lit::at(
-                            field.gradient(mid),
-                            ray.dir,
-                            scene.light_dir,
-                            volume.min_spacing(),
-                            sh,
-                            false,
-                        );
-                        light_layer(tables, &lit, None, &mut r_l, &mut rb_l, &t_l);
-                    }
-                    stack.add_segment(0, bands, &r_l, &rb_l, &t_l);
-                    if stack.is_opaque(0, bands) {
-                        break 'march;
-                    }
-                }
-                let Some((t_hit, k)) = crossing else {
-                    break;
-                };
-                hits += 1;
-                let p = a + b * t_hit;
-                let opacity = surfaces.opacity[k];
-                for band in 0..bands {
-                    r_l[band] = opacity * surfaces.reflectance[k][band];
-                    t_l[band] = 1.0 - opacity;
-                }
-                rb_l[..bands].copy_from_slice(&r_l[..bands]);
-                if let Some(sh) = &scene.shading {
-                    let lit = Lit::at(
-                        field.gradient(p),
-                        ray.dir,
-                        scene.light_dir,
-                        volume.min_spacing(),
-                        sh,
-                        true,
-                    );
-                    let mut shadow = ShadowKm::<N> {
-                        tables,
-                        passed: [1.0; N],
-                        bands,
-                    };
-                    if sh.shadows {
-                        let l = scene.light_dir.unwrap_or(-ray.dir);
-                        march_shadow(
-                            scene,
-                            &field,
-                            surfaces,
-                            mixed,
-                            ray.origin + ray.dir * t_hit,
-                            l,
-                            &mut shadow,
-                        );
-                    }
-                    light_layer(tables, &lit, Some(&shadow.passed), &mut r_l, &mut rb_l, &t_l);
-                }
-                stack.add_segment(0, bands, &r_l, &rb_l, &t_l);
-                if stack.is_opaque(0, bands) {
-                    break 'march;
-                }
-                (t_lo, s_lo) = (t_hit, surfaces.values[k]);
+        let piece = StraightPiece {
+            tex: (a, b),
+            world: (ray.origin, ray.dir),
+            light: scene.light_dir,
+        };
+        for seg in Segments::new(scene, field, (a, b), (t0, t1), scene.step_mm) {
+            let (front, back) = ((seg.t_front, seg.s_front), (seg.t_front + seg.len, seg.s_back));
+            if surface_segment(
+                scene,
+                tables,
+                &field,
+                &piece,
+                front,
+                back,
+                (0, bands),
+                &mut stack,
+                &mut hits,
+            ) {
+                break;
             }
         }
     }
@@ -378,12 +369,96 @@ fn trace_surfaces_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray
     tables.to_rgb((0..bands).map(|b| stack.over_background(b, r_g[b])))
 }
 
+/// A straight piece of a light path: `a + b t` in texture space, `origin + dir t` in the world (unit `dir`), lit
+/// from `light` (`None`: the headlight along `dir`).
+pub(super) struct StraightPiece {
+    pub tex: (Vec3, Vec3),
+    pub world: (Vec3, Vec3),
+    pub light: Option<Vec3>,
+}
+
+/// One segment of a straight piece, from `t_front` (field value `s_front`) to `t_back` (`s_back`), in the surface
+/// styles, composited onto `stack` in bands `lo..hi`: every surface it crosses (up to [`MAX_SURFACE_HITS`] along
+/// the whole path, counted in `hits`) is a layer reflecting `opacity R` (its material's `R_inf` or its colour's
+/// spectrum) and transmitting `1 - opacity`; in `mixed` the volume before, between and after them is a piece of its
+/// true length (a whole segment looked up as in the volume style). Returns true once the stack is opaque.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn surface_segment<const N: usize>(
+    scene: &Scene,
+    tables: &SpectralTables,
+    field: &impl Field,
+    piece: &StraightPiece,
+    (t_front, s_front): (f32, f32),
+    (t_back, s_back): (f32, f32),
+    (lo, hi): (usize, usize),
+    stack: &mut Stack<N>,
+    hits: &mut u32,
+) -> bool {
+    let surfaces = &*scene.surfaces;
+    let mixed = scene.style == RenderStyle::Mixed;
+    let ((a, b), (origin, dir)) = (piece.tex, piece.world);
+    let (mut r_l, mut rb_l, mut t_l) = ([0f32; N], [0f32; N], [0f32; N]);
+    let (mut t_lo, mut s_lo) = (t_front, s_front);
+    loop {
+        let crossing = if *hits < MAX_SURFACE_HITS {
+            first_crossing(field, a, b, &surfaces.values, (t_lo, s_lo), (t_back, s_back))
+        } else {
+            None
+        };
+        let (t_hi, s_hi) = match crossing {
+            Some((t, k)) => (t, surfaces.values[k]),
+            None => (t_back, s_back),
+        };
+        if mixed && t_hi > t_lo {
+            let out = (&mut r_l, &mut rb_l, &mut t_l);
+            let mid = volume_piece(
+                tables,
+                field,
+                (a, b),
+                (t_lo, s_lo),
+                (t_hi, s_hi),
+                scene.step_mm,
+                (lo, hi),
+                out,
+            );
+            if let Some(sh) = &scene.shading {
+                let lit = Lit::at(
+                    field.gradient(mid),
+                    dir,
+                    piece.light,
+                    scene.volume.min_spacing(),
+                    sh,
+                    false,
+                );
+                light_layer(tables, &lit, None, (lo, hi), &mut r_l, &mut rb_l, &t_l);
+            }
+            stack.add_segment(lo, hi, &r_l, &rb_l, &t_l);
+            if stack.is_opaque(lo, hi) {
+                return true;
+            }
+        }
+        let Some((t_hit, k)) = crossing else {
+            return false;
+        };
+        *hits += 1;
+        let at = (a + b * t_hit, origin + dir * t_hit);
+        let out = (&mut r_l, &mut rb_l, &mut t_l);
+        surface_layer(scene, tables, field, k, at, dir, piece.light, (lo, hi), out);
+        stack.add_segment(lo, hi, &r_l, &rb_l, &t_l);
+        if stack.is_opaque(lo, hi) {
+            return true;
+        }
+        (t_lo, s_lo) = (t_hit, surfaces.values[k]);
+    }
+}
+
 /// A shadow ray's light per band in the KM modes: the light crosses each layer once on its way in, so it keeps `T`
 /// of the layer of the value halfway between each segment's ends (from K and S, at the segment's true length).
 struct ShadowKm<'a, const N: usize> {
     tables: &'a SpectralTables,
     passed: [f32; N],
-    bands: usize,
+    /// The bands `lo..hi` the shadow is for.
+    bands: (usize, usize),
 }
 
 impl<const N: usize> Occlusion for ShadowKm<'_, N> {
@@ -393,19 +468,22 @@ impl<const N: usize> Occlusion for ShadowKm<'_, N> {
         let v = 0.5 * (s_front + s_back);
         // From K and S at the true length, whole segments too: the GPU's segment variants carry no R/T table.
         let len = fraction * self.tables.km.step_mm as f32;
-        partial_layer(self.tables, v, len, 0, self.bands, &mut r, &mut t);
-        for (p, t) in self.passed[..self.bands].iter_mut().zip(&t) {
+        let (lo, hi) = self.bands;
+        partial_layer(self.tables, v, len, lo, hi, &mut r, &mut t);
+        for (p, t) in self.passed[lo..hi].iter_mut().zip(&t[lo..hi]) {
             *p *= t;
         }
     }
     #[inline]
     fn surface(&mut self, opacity: f32) {
-        for p in &mut self.passed[..self.bands] {
+        for p in &mut self.passed[self.bands.0..self.bands.1] {
             *p *= 1.0 - opacity;
         }
     }
     #[inline]
     fn is_dark(&self) -> bool {
-        self.passed[..self.bands].iter().all(|&p| p <= SHADOW_OPAQUE)
+        self.passed[self.bands.0..self.bands.1]
+            .iter()
+            .all(|&p| p <= SHADOW_OPAQUE)
     }
 }

@@ -36,6 +36,7 @@ const KM: WgslFile = wgsl_file!("km.wgsl");
 const KM_MARCH: WgslFile = wgsl_file!("km_march.wgsl");
 const SURFACE: WgslFile = wgsl_file!("surface.wgsl");
 const REFRACT_MARCH: WgslFile = wgsl_file!("refract_march.wgsl");
+const KM_SURFACE: WgslFile = wgsl_file!("km_surface.wgsl");
 
 /// Compute shader entry point of every variant.
 pub const ENTRY_POINT: &str = "main";
@@ -124,7 +125,7 @@ pub enum ShaderStyle {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct ShaderVariant {
     pub mode: ShaderMode,
-    /// Isosurfaces (straight-ray modes only: refracting modes render the volume style).
+    /// Isosurfaces, in every mode (along bent paths in the refracting ones).
     pub style: ShaderStyle,
     /// Shadow rays from surfaces toward the light (surface styles with shading only).
     pub shadows: bool,
@@ -155,14 +156,9 @@ impl ShaderVariant {
         v
     }
 
-    /// The same variant in `style` (kept at the volume style in refracting modes), with shadow rays where it has
-    /// surfaces and shading.
+    /// The same variant in `style`, with shadow rays where it has surfaces and shading.
     pub fn with_style(mut self, style: ShaderStyle, shadows: bool) -> Self {
-        self.style = if self.mode.refracts() {
-            ShaderStyle::Volume
-        } else {
-            style
-        };
+        self.style = style;
         self.shadows = shadows && self.shading && self.style != ShaderStyle::Volume;
         self
     }
@@ -609,8 +605,15 @@ pub fn shader_source(v: &ShaderVariant) -> Result<String, ShaderSourceError> {
     }
     match v.mode {
         ShaderMode::Rgba => parts.push(RGBA),
-        ShaderMode::Km { .. } | ShaderMode::KmSegments { .. } => parts.extend([KM, KM_MARCH]),
-        ShaderMode::KmRefract { .. } | ShaderMode::KmDispersive { .. } => parts.extend([KM, REFRACT_MARCH]),
+        _ => parts.push(KM),
+    }
+    if v.mode != ShaderMode::Rgba && v.style != ShaderStyle::Volume {
+        parts.push(KM_SURFACE);
+    }
+    match v.mode {
+        ShaderMode::Rgba => {}
+        ShaderMode::Km { .. } | ShaderMode::KmSegments { .. } => parts.push(KM_MARCH),
+        ShaderMode::KmRefract { .. } | ShaderMode::KmDispersive { .. } => parts.push(REFRACT_MARCH),
     }
     for p in parts {
         s.push('\n');

@@ -4,7 +4,9 @@
 // band keeps its own leg, and the packet samples the volume at its middle band's point while every band's point
 // lies within P.share_radius_mm of it; a packet that spreads further is halved. The CPU's recursion over the
 // halves becomes a loop without a stack (see the packet loop in main). Without DISPERSIVE the index is the same in
-// every band, so the bundle never splits and one index per entry suffices.
+// every band, so the bundle never splits and one index per entry suffices. With ISO (refractive::surface_step)
+// every step of a leg is searched for surface crossings between its two ends; there the bands of a bundle that
+// disperses march one by one (pk_singles), each finding its own crossings, and no packet is ever formed.
 // SAME_INDEX and SAME_DIRECTION come from the generated header (render::refractive's constants).
 
 const REFRACTED: u32 = 0u;
@@ -382,6 +384,113 @@ fn lane_mask(c: u32) -> vec4<bool> {
 }
 //#endif
 
+//#if ISO
+// Composes layer l onto acc[j] in `lanes` only.
+fn compose_lanes(acc: ptr<function, array<Layer4, BANDS4>>, j: u32, l: Layer4, lanes: vec4<bool>) {
+    let c = compose4((*acc)[j], l);
+    (*acc)[j].r = select((*acc)[j].r, c.r, lanes);
+    (*acc)[j].rb = select((*acc)[j].rb, c.rb, lanes);
+    (*acc)[j].t = select((*acc)[j].t, c.t, lanes);
+}
+
+// Whether every lane of `lanes` (that holds a band) in group j is opaque.
+fn opaque_lanes(l: Layer4, j: u32, lanes: vec4<bool>) -> bool {
+    let done = l.t * l.t <= KM_TERMINATION_INFLUENCE * (1.0 - l.rb);
+    return all(done | !(lanes & lane_valid(j)));
+}
+
+struct SurfaceStep {
+    // The field's value at the step's back end (the next step's front), and the surfaces composited so far.
+    s_back: f32,
+    hits: u32,
+}
+
+// refractive::surface_step: the step of len mm from the world point `front` along unit `dir` (the field's value
+// there s_front), in lane groups j0..j1 and there in `lanes`: every surface it crosses, lit by the headlight along
+// dir (shadow rays go straight toward it), and in MIXED the volume before, between and after them as pieces.
+fn surface_step(
+    acc: ptr<function, array<Layer4, BANDS4>>,
+    j0: u32,
+    j1: u32,
+    lanes: vec4<bool>,
+    front: vec3<f32>,
+    dir: vec3<f32>,
+    len: f32,
+    s_front: f32,
+    hits: u32,
+) -> SurfaceStep {
+    let a = to_tex(front);
+    let b = to_tex(front + dir) - a;
+    var out: SurfaceStep;
+    out.s_back = sample_volume(a + b * len);
+    out.hits = hits;
+    var t_lo = 0.0;
+    var s_lo = s_front;
+    loop {
+        var c: Crossing;
+        c.found = false;
+        if (out.hits < MAX_SURFACE_HITS) {
+            c = first_crossing(a, b, t_lo, s_lo, len, out.s_back);
+        }
+        var t_hi = len;
+        var s_hi = out.s_back;
+        if (c.found) {
+            t_hi = c.t;
+            s_hi = P.iso_values[c.k];
+        }
+//#if MIXED
+        if (t_hi > t_lo) {
+//#if SHADING
+            let vlit = lit_at(gradient(a + b * (t_lo + 0.5 * (t_hi - t_lo))), dir, vec3<f32>(0.0), false, false);
+//#endif
+            var opaque = true;
+            for (var j = j0; j < j1; j += 1u) {
+                var l = piece4(a, b, t_lo, s_lo, t_hi, s_hi, j);
+//#if SHADING
+                l = lit4(l, vlit, j, vec4<f32>(1.0));
+//#endif
+                compose_lanes(acc, j, l, lanes);
+                opaque = opaque && opaque_lanes((*acc)[j], j, lanes);
+            }
+            if (opaque) {
+                return out;
+            }
+        }
+//#endif
+        if (!c.found) {
+            break;
+        }
+        out.hits += 1u;
+        let sa = P.iso_opacity[c.k];
+//#if SHADING
+        let lit = lit_at(gradient(a + b * c.t), dir, vec3<f32>(0.0), false, true);
+//#if SHADOWS
+        let shadow = shadow_km(front + dir * c.t, -dir);
+//#endif
+//#endif
+        var opaque = true;
+        for (var j = j0; j < j1; j += 1u) {
+            var l = layer4(sa * surface_r4(c.k, j), vec4<f32>(1.0 - sa));
+//#if SHADING
+//#if SHADOWS
+            l = lit4(l, lit, j, shadow[j]);
+//#else
+            l = lit4(l, lit, j, vec4<f32>(1.0));
+//#endif
+//#endif
+            compose_lanes(acc, j, l, lanes);
+            opaque = opaque && opaque_lanes((*acc)[j], j, lanes);
+        }
+        if (opaque) {
+            return out;
+        }
+        t_lo = c.t;
+        s_lo = P.iso_values[c.k];
+    }
+    return out;
+}
+//#endif
+
 @compute @workgroup_size(WORKGROUP_SIZE, WORKGROUP_SIZE, 1)
 fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
     // The frame is cast in chunks of rows and columns (FrameParams::row_offset, col_offset).
@@ -411,6 +520,12 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
     var is_opaque = false;
 //#if DISPERSIVE
     var packet = false;
+//#endif
+//#if ISO
+    // The field's value at the current step's front, when known (refractive::Path::front), and surfaces so far.
+    var s_front = 0.0;
+    var front_known = false;
+    var hits = 0u;
 //#endif
     let hit = box_hit(ray.o, ray.d);
     if (hit.x <= hit.y) {
@@ -450,8 +565,12 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                         }
                         pk_set_leg(b, leg);
                     }
+//#if ISO
+                    pk_singles(0u, BANDS, 0u);
+//#else
                     pk_end[0] = BANDS;
                     pk_steps[0] = 0u;
+//#endif
                     packet = true;
                 }
             }
@@ -506,6 +625,9 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                 if (!fs.leaves) {
                     path.leg = fs.leg;
                     path.steps += 1u;
+//#if ISO
+                    front_known = false;
+//#endif
                     continue;
                 }
                 bg_pos = exit_point(path.leg);
@@ -528,6 +650,9 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                 if (skip > 0u) {
                     path.leg.along += skip;
                     path.steps += skip;
+//#if ISO
+                    front_known = false;
+//#endif
                     continue;
                 }
             }
@@ -562,8 +687,12 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                     for (var b = 0u; b < BANDS; b += 1u) {
                         pk_set_leg(b, path.leg);
                     }
+//#if ISO
+                    pk_singles(0u, BANDS, path.steps);
+//#else
                     pk_end[0] = BANDS;
                     pk_steps[0] = path.steps;
+//#endif
                     packet = true;
                     break;
                 }
@@ -582,6 +711,20 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                 p = to_tex(leg_at(path.leg, 0u, 0.5 * len / P.step_mm));
             }
             n_prev = n_cur;
+//#if ISO
+            let front = leg_at(path.leg, 0u, 0.0);
+            if (!front_known) {
+                s_front = sample_volume(to_tex(front));
+            }
+            let ss = surface_step(&acc, 0u, BANDS4, vec4<bool>(true), front, path.leg.dir, len, s_front, hits);
+            s_front = ss.s_back;
+            front_known = true;
+            hits = ss.hits;
+            var opaque = true;
+            for (var j = 0u; j < BANDS4; j += 1u) {
+                opaque = opaque && opaque4(acc[j], j);
+            }
+//#else
             // refractive::finish_step: the layer of this step (of len mm) along the possibly new direction.
 //#if SHADING
             let lit = lit_at(gradient(p), path.leg.dir, vec3<f32>(0.0), false, false);
@@ -600,6 +743,7 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                 acc[j] = compose4(acc[j], l);
                 opaque = opaque && opaque4(acc[j], j);
             }
+//#endif
             path.leg.along += 1u;
             path.steps += 1u;
             if (opaque) {
@@ -631,6 +775,11 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                 var end_pos = vec3<f32>(0.0);
                 var end_dir = leg.dir;
                 var opaque = false;
+//#if ISO
+                var s_b = 0.0;
+                var known_b = false;
+                var hits_b = hits;
+//#endif
                 loop {
                     if (steps >= P.max_steps) {
                         end_pos = leg_at(leg, 0u, 0.0);
@@ -643,6 +792,9 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                         if (!fs.leaves) {
                             leg = fs.leg;
                             steps += 1u;
+//#if ISO
+                            known_b = false;
+//#endif
                             continue;
                         }
                         end_pos = exit_point(leg);
@@ -656,6 +808,9 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                         if (skip > 0u) {
                             leg.along += skip;
                             steps += skip;
+//#if ISO
+                            known_b = false;
+//#endif
                             continue;
                         }
                     }
@@ -673,6 +828,16 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                         p = to_tex(leg_at(leg, 0u, 0.5 * len / P.step_mm));
                     }
                     n_b = n_cur;
+//#if ISO
+                    let front = leg_at(leg, 0u, 0.0);
+                    if (!known_b) {
+                        s_b = sample_volume(to_tex(front));
+                    }
+                    let ss = surface_step(&acc, j, j + 1u, mask, front, leg.dir, len, s_b, hits_b);
+                    s_b = ss.s_back;
+                    known_b = true;
+                    hits_b = ss.hits;
+//#else
 //#if SHADING
                     let lit = lit_at(gradient(p), leg.dir, vec3<f32>(0.0), false, false);
 //#endif
@@ -689,6 +854,7 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                     acc[j].r = select(acc[j].r, composed.r, mask);
                     acc[j].rb = select(acc[j].rb, composed.rb, mask);
                     acc[j].t = select(acc[j].t, composed.t, mask);
+//#endif
                     leg.along += 1u;
                     steps += 1u;
                     let done = acc[j].t * acc[j].t <= KM_TERMINATION_INFLUENCE * (1.0 - acc[j].rb);
@@ -708,6 +874,10 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                 lo = hi;
                 continue;
             }
+//#if ISO
+            // Never reached: with surfaces every band marches on its own (pk_singles).
+            lo = hi;
+//#else
             let leader = (lo + hi - 1u) / 2u;
             let j0 = lo / 4u;
             let j1 = (hi + 3u) / 4u;
@@ -819,6 +989,7 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                 }
             }
             lo = hi;
+//#endif
         }
         store_rgb(gid.x, gid.y, rgb_p);
         return;

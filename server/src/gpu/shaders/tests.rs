@@ -18,11 +18,12 @@ fn every_variant_parses_and_validates() {
     let all = ShaderVariant::all();
     // RGBA, KM and KM segments (per band count): 2 unshaded + 6 shaded, each with hardware filtering too, and each
     // in the volume, isosurface and mixed styles, the shaded surface styles with shadows too (3 or 5 styles);
-    // refractive 12 and dispersive 12 per band count (volume style, exact filtering only).
+    // refractive and dispersive per band count: 6 unshaded (3 styles) + 6 shaded (5 styles), exact filtering only.
     let straight = 2 * 2 * 3 + 6 * 2 * 5;
+    let refracting = 6 * 3 + 6 * 5;
     assert_eq!(
         all.len(),
-        straight + 4 * (2 * straight + 12 + 12),
+        straight + 4 * (2 * straight + 2 * refracting),
         "{} variants",
         all.len()
     );
@@ -64,7 +65,6 @@ fn variants_contain_only_their_code() {
         assert_eq!(src.contains("fn shadow_"), v.shadows, "{}", v.label());
         assert_eq!(src.contains("light_tab"), v.uses_light_table(), "{}", v.label());
         assert!(!v.shadows || (surfaces && v.shading), "{}", v.label());
-        assert!(!surfaces || !v.mode.refracts(), "{}", v.label());
         assert_eq!(src.contains("empty_bricks"), v.empty_space_skipping, "{}", v.label());
         let dispersive = matches!(v.mode, ShaderMode::KmDispersive { .. });
         assert_eq!(src.contains("fn shares_samples("), dispersive, "{}", v.label());
