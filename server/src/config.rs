@@ -274,7 +274,7 @@ pub struct LimitArgs {
     pub max_upload_concurrency: usize,
     /// Memory budget in MiB for resident datasets, applied to host memory and, separately, to GPU memory (least
     /// recently used datasets are evicted beyond it; built-ins are regenerated when needed again). Each renderer
-    /// keeps its derived data (precomputed gradients, the CPU renderer's packed central differences) within it too.
+    /// keeps its derived data (precomputed gradients, packed central differences) within it too.
     #[arg(long, env = "SPECTRAVOL_MEMORY_BUDGET_MIB", default_value_t = 4096)]
     pub memory_budget_mib: u64,
     /// Uploaded datasets held at most (uploads in progress included; built-ins and --data-dir files do not count);

@@ -120,6 +120,47 @@ fn surface_styles_and_shadows_match_the_cpu_reference() {
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
+/// The API default's gradients as the service serves them (packed per-voxel central differences, attenuated at the
+/// faces) on the GPU's gradient texture against the CPU reading the same packed volume: RGBA and both KM samplings,
+/// exact and hardware filtering, the surface styles too.
+#[test]
+fn packed_central_differences_match_the_cpu_reference() {
+    use spectravol_shared::render::scene::{Filtering, Gradients};
+    use spectravol_shared::render::surface::RenderStyle;
+    use spectravol_shared::volume::gradient::GradientVolume;
+    let Some(mut r) = renderer() else { return };
+    let mut failures = Vec::new();
+    let mut id = 970;
+    for fixture in [Fixture::Head, Fixture::BlueCube] {
+        for (mode, sampling, style) in [
+            (RenderMode::Rgba, KmSampling::Preintegrated, RenderStyle::Volume),
+            (RenderMode::Spectral, KmSampling::Preintegrated, RenderStyle::Volume),
+            (RenderMode::Spectral, KmSampling::Point, RenderStyle::Volume),
+            (RenderMode::Spectral, KmSampling::Point, RenderStyle::Mixed),
+        ] {
+            for filtering in [Filtering::Exact, Filtering::Hardware] {
+                let mut b = fixture.styled_builder(N, SIZE, style, false);
+                b.gradients = Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&b.volume)));
+                b.km_sampling = sampling;
+                b.filtering = filtering;
+                let c = fixture.classification(mode, &b.volume, BANDS);
+                let scene = b.build(&c).unwrap_or_else(|e| panic!("{e}"));
+                assert!(variant_for(&scene).label().contains("-gradpacked"));
+                let what = format!(
+                    "{} packed {mode:?} {sampling:?} {style:?} {filtering:?}",
+                    fixture.name()
+                );
+                let d = compare(&mut r, &scene, id, &what);
+                id += 1;
+                if let Err(e) = TOLERANCE.check(&d) {
+                    failures.push(format!("{what}: {e}"));
+                }
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
 /// Surfaces along paths bent by one index in every band (the non-dispersive refracting variants): the head's
 /// shape in a weakly absorbing material of n = 1.33, its fixture isosurfaces, with and without shadows.
 #[test]

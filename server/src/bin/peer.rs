@@ -266,7 +266,7 @@ fn main() -> Res<()> {
         let id = id as u64 + 10;
         let rgba = Classification::Rgba(case.tf.clone());
         let on_the_fly = Gradients::OnTheFly(GradientOperator::CentralDifference);
-        // What the service's CPU renderer serves on-the-fly gradients from (the same gradients up to rounding).
+        // What the service serves on-the-fly gradients from (the same gradients up to rounding).
         let packed = Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&case.volume)));
         let precomputed = Gradients::Precomputed(Arc::new(GradientVolume::compute(
             &case.volume,
@@ -296,13 +296,12 @@ fn main() -> Res<()> {
             None,
         )?;
         let mut reference: Option<image::RgbImage> = None;
-        // A GPU computes the packed central differences on the fly: the first row's variants.
         for (label, gradients, on_gpu) in [
             ("on-the-fly gradients computed from 32 texels", &on_the_fly, true),
             (
-                "on-the-fly gradients read packed (API default: what the CPU renderer serves them with)",
+                "on-the-fly gradients read packed (API default: what the service serves them with)",
                 &packed,
-                false,
+                true,
             ),
             ("precomputed gradients", &precomputed, true),
         ] {
@@ -343,8 +342,8 @@ fn main() -> Res<()> {
         let ours_png = reference;
         if let Some(spectral) = &case.spectral {
             for sampling in [KmSampling::Point, KmSampling::Preintegrated] {
-                let (cpu_ms, _) = time_cpu(&scene(case, spectral, &packed, sampling)?);
-                let s = scene(case, spectral, &on_the_fly, sampling)?;
+                let s = scene(case, spectral, &packed, sampling)?;
+                let (cpu_ms, _) = time_cpu(&s);
                 let name = format!("{sampling:?}").to_lowercase();
                 row(
                     format!("ours, CPU, spectral 31 bands, km_sampling {name}"),
@@ -389,8 +388,8 @@ fn main() -> Res<()> {
         md,
         "The last column is the CIEDE2000 mean / 99th percentile of an RGBA row's image against ours on the CPU with \
          the API defaults (exact filtering, on-the-fly gradients computed from 32 texels): what a speed choice \
-         costs in accuracy. Where the API asks for on-the-fly gradients, the CPU renderer reads them from packed \
-         per-voxel central differences (the second row; the spectral rows too), a GPU computes them.\n"
+         costs in accuracy. Where the API asks for on-the-fly gradients, the service reads them from packed \
+         per-voxel central differences on the CPU and the GPU alike (the `packed` rows; the spectral rows too).\n"
     )?;
     writeln!(md, "| dataset | renderer | variant | ms | / VTK | CIEDE2000 vs exact |")?;
     writeln!(md, "|---|---|---|---:|---:|---:|")?;

@@ -2,9 +2,11 @@
 //!
 //! `cargo run --release -p spectravol-server --bin styles [-- OUT_DIR]` renders the 256x256x225 head phantom in the
 //! four arrangements of Fig. 1 (shaded direct volume rendering, isosurfaces, isosurfaces with self-shadowing,
-//! isosurfaces inside a volume rendering) in RGBA and 31-band spectral mode, on the CPU reference and on the GPU
+//! isosurfaces inside a volume rendering) in RGBA and 31-band spectral mode, and the built-in refractive cube (whose
+//! glass refracts: surfaces along bent paths) in the 31-band refractive mode, on the CPU reference and on the GPU
 //! adapter it finds (WGPU_BACKEND / WGPU_ADAPTER_NAME), and
-//! - writes `OUT_DIR/images/fig1-head.png` (RGBA row above the spectral row, GPU frames) and the single frames;
+//! - writes `OUT_DIR/images/fig1-head.png` (RGBA row above the spectral row, GPU frames),
+//!   `OUT_DIR/images/fig1-refractive-cube.png` (the refractive row) and the single frames;
 //! - prints a markdown table of frame times (median of 3 after one warm-up) with each style's cost relative to the
 //!   volume style on the same backend and mode, and the CIEDE2000 between GPU and CPU frames;
 //! - puts that table into `OUT_DIR/benchmarks.md` between its `styles` markers (appended when they are missing).
@@ -31,6 +33,18 @@ type Timing = (RenderStyle, bool, f64, f64);
 
 const FRAMES: usize = 3;
 const SIZE: u32 = 320;
+/// The refractive row's frames: its paths cost tens of times the head's straight rays (and dispersed bands march
+/// one by one in the surface styles), so it is rendered at a quarter of the pixels.
+const REFRACTIVE_SIZE: u32 = 160;
+
+/// The side of `preset`'s frames.
+fn size_of(preset: Builtin) -> u32 {
+    if preset == Builtin::RefractiveCube {
+        REFRACTIVE_SIZE
+    } else {
+        SIZE
+    }
+}
 const BEGIN: &str = "<!-- styles: begin (written by `cargo run --release -p spectravol-server --bin styles`) -->";
 const END: &str = "<!-- styles: end -->";
 
@@ -44,15 +58,27 @@ const PANELS: [(&str, RenderStyle, bool); 4] = [
 /// Timed besides the panels (shadows against the same scene without them, in both surface styles).
 const EXTRA: (&str, RenderStyle, bool) = ("mixed + shadows", RenderStyle::Mixed, true);
 
+/// The rows: dataset, mode, its name in the table.
+const ROWS: [(Builtin, RenderMode, &str); 3] = [
+    (Builtin::Head, RenderMode::Rgba, "RGBA"),
+    (Builtin::Head, RenderMode::Spectral, "spectral, 31 bands"),
+    (
+        Builtin::RefractiveCube,
+        RenderMode::SpectralRefractive,
+        "refractive, 31 bands (refractive-cube)",
+    ),
+];
+
 fn scene(
+    preset: Builtin,
     volume: &Arc<Volume>,
     mode: RenderMode,
     style: RenderStyle,
     shadows: bool,
     grid: &Arc<WavelengthGrid>,
 ) -> Res<Scene> {
-    let preset = Builtin::Head;
-    let mut b = SceneBuilder::new(volume.clone(), preset.camera(volume), SIZE, SIZE);
+    let size = size_of(preset);
+    let mut b = SceneBuilder::new(volume.clone(), preset.camera(volume), size, size);
     b.background = Arc::new(BackgroundImage::from_pattern(preset.background()));
     b.style = style;
     if style.has_surfaces() {
@@ -65,8 +91,12 @@ fn scene(
     }
     let classification = match mode {
         RenderMode::Rgba => Classification::Rgba(preset.transfer_function(volume)),
-        _ => Classification::Spectral {
+        RenderMode::Spectral => Classification::Spectral {
             map: preset.material_map(volume, grid, false)?,
+            grid: grid.clone(),
+        },
+        RenderMode::SpectralRefractive => Classification::Refractive {
+            map: preset.material_map(volume, grid, true)?,
             grid: grid.clone(),
         },
     };
@@ -93,7 +123,8 @@ fn main() -> Res<()> {
     let mut r = GpuRenderer::new(&config)?;
     let info = r.context().adapter_info().clone();
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let volume = Arc::new(Builtin::Head.generate()?);
+    let head = Arc::new(Builtin::Head.generate()?);
+    let cube = Arc::new(Builtin::RefractiveCube.generate()?);
     let grid = Arc::new(WavelengthGrid::visible(31)?);
     let mut md = String::new();
     writeln!(
@@ -107,7 +138,9 @@ fn main() -> Res<()> {
     writeln!(
         md,
         "Built-in head (256x256x225), {SIZE}x{SIZE}, step 0.5, the head's isosurfaces (skin 0.1 at opacity 0.4 over opaque bone 0.7), \
-         a view-space light above left; median of {FRAMES} frames after a warm-up. \
+         a view-space light above left (the refractive mode lights each leg of a path by a headlight along it); \
+         the refractive row is the built-in refractive cube (128^3, SF11 glass in a box, its isosurface 0.5 at opacity 0.6 \
+         on the walls, seen through the glass along bent paths) at {REFRACTIVE_SIZE}x{REFRACTIVE_SIZE}. Median of {FRAMES} frames after a warm-up. \
          \"x volume\" is the frame time over the volume style's in the same mode on the same backend; CIEDE2000 \
          compares the GPU frame with the CPU's.\n"
     )?;
@@ -119,12 +152,13 @@ fn main() -> Res<()> {
     let mut rows: Vec<Vec<RgbImage>> = Vec::new();
     // Per mode: (style, shadows, GPU ms, CPU ms), for the shadows' cost against the same style without them.
     let mut shadow_costs: Vec<(&str, Vec<Timing>)> = Vec::new();
-    for (mode, mode_name) in [(RenderMode::Rgba, "RGBA"), (RenderMode::Spectral, "spectral, 31 bands")] {
+    for (preset, mode, mode_name) in ROWS {
+        let volume = if preset == Builtin::Head { &head } else { &cube };
         let mut row = Vec::new();
         let mut times = Vec::new();
         let (mut gpu_volume, mut cpu_volume) = (0.0, 0.0);
         for (name, style, shadows) in PANELS.into_iter().chain([EXTRA]) {
-            let s = scene(&volume, mode, style, shadows, &grid)?;
+            let s = scene(preset, volume, mode, style, shadows, &grid)?;
             let (gpu_ms, gpu_img) = time_gpu(&mut r, &s)?;
             let (cpu_ms, cpu_frame) = time_cpu(&s, FRAMES);
             if style == RenderStyle::Volume {
@@ -141,8 +175,13 @@ fn main() -> Res<()> {
                 d.max
             )?;
             let file = format!(
-                "fig1-head-{}-{}{}.png",
-                if mode == RenderMode::Rgba { "rgba" } else { "spectral" },
+                "fig1-{}-{}-{}{}.png",
+                preset.name(),
+                match mode {
+                    RenderMode::Rgba => "rgba",
+                    RenderMode::Spectral => "spectral",
+                    RenderMode::SpectralRefractive => "refractive",
+                },
                 match style {
                     RenderStyle::Volume => "volume",
                     RenderStyle::Isosurface => "isosurface",
@@ -193,15 +232,25 @@ fn main() -> Res<()> {
     }
     writeln!(md)?;
     let mut grid_img = RgbImage::new(SIZE * 4, SIZE * 2);
-    for (y, row) in rows.iter().enumerate() {
+    for (y, row) in rows.iter().take(2).enumerate() {
         for (x, img) in row.iter().enumerate() {
             image::imageops::replace(&mut grid_img, img, (x as u32 * SIZE) as i64, (y as u32 * SIZE) as i64);
         }
     }
     grid_img.save(out_dir.join("images/fig1-head.png"))?;
+    let r = REFRACTIVE_SIZE;
+    let mut refractive_img = RgbImage::new(r * 4, r);
+    for (x, img) in rows[2].iter().enumerate() {
+        image::imageops::replace(&mut refractive_img, img, (x as u32 * r) as i64, 0);
+    }
+    refractive_img.save(out_dir.join("images/fig1-refractive-cube.png"))?;
     writeln!(
         md,
         "![Fig. 1 on the head: volume, isosurfaces, isosurfaces with shadows, mixed; RGBA above, spectral below](images/fig1-head.png)\n"
+    )?;
+    writeln!(
+        md,
+        "![The same four styles on the refractive cube in the refractive mode: surfaces seen along bent paths](images/fig1-refractive-cube.png)\n"
     )?;
     writeln!(md, "({:.0} s for this section.)", started.elapsed().as_secs_f64())?;
     print!("{md}");

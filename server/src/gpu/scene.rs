@@ -44,10 +44,8 @@ pub fn variant_for(scene: &Scene) -> ShaderVariant {
         }
     };
     let gradients = match &scene.gradients {
-        // The packed central differences equal the on-the-fly ones, which a GPU computes from the volume itself.
-        Gradients::OnTheFly(GradientOperator::CentralDifference) | Gradients::CentralPacked(_) => {
-            GradientMode::CentralDifference
-        }
+        Gradients::OnTheFly(GradientOperator::CentralDifference) => GradientMode::CentralDifference,
+        Gradients::CentralPacked(_) => GradientMode::CentralPacked,
         Gradients::OnTheFly(GradientOperator::Sobel) => GradientMode::Sobel,
         Gradients::Precomputed(_) => GradientMode::Precomputed,
     };
@@ -120,8 +118,8 @@ pub fn frame_params(scene: &Scene) -> FrameParams {
             .map_or(0, |s| s.entries as u32),
         row_offset: 0,
         gradient_unit: match &scene.gradients {
-            Gradients::Precomputed(g) => g.unit(),
-            Gradients::OnTheFly(_) | Gradients::CentralPacked(_) => 0.0,
+            Gradients::Precomputed(g) | Gradients::CentralPacked(g) => g.unit(),
+            Gradients::OnTheFly(_) => 0.0,
         },
         col_offset: 0,
         specular: shading.specular,
@@ -236,7 +234,7 @@ impl GpuRenderer {
         validate(scene)?;
         let variant = variant_for(scene);
         let gradient = match (&scene.gradients, variant.uses_gradient_texture()) {
-            (Gradients::Precomputed(g), true) => Some(g),
+            (Gradients::Precomputed(g) | Gradients::CentralPacked(g), true) => Some(g),
             _ => None,
         };
         self.ensure_volume(dataset_id, &scene.volume, gradient)?;

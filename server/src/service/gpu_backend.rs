@@ -83,9 +83,11 @@ impl GpuBackend {
             name,
             api,
             adapter,
-            // Host-side derived data (precomputed gradients) under the same budget; their GPU copies count in
-            // `memory_used_bytes` against it too.
-            scenes: SceneFactory::new(library).with_derived_budget(budget_bytes),
+            // Host-side derived data (precomputed gradients, packed central differences) under the same budget;
+            // their GPU copies count in `memory_used_bytes` against it too.
+            scenes: SceneFactory::new(library)
+                .with_derived_budget(budget_bytes)
+                .with_packed_central_differences(),
             resident: Vec::new(),
             budget_bytes,
         })

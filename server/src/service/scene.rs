@@ -89,8 +89,8 @@ impl SceneFactory {
     /// Serves on-the-fly central differences (the default gradients) from a volume of each voxel's central
     /// difference packed with its value ([`Gradients::CentralPacked`]: the same gradients up to rounding, one fetch
     /// of 8 texels per sample instead of 32), built on a dataset's first such frame and kept under the derived
-    /// budget; where it does not fit, the frame computes them on the fly. For the CPU renderer: a GPU computes
-    /// them on the fly at no such cost. Not where light refracts: a path that bends and reflects many times
+    /// budget; where it does not fit, the frame computes them on the fly. The CPU and GPU backends both serve
+    /// them so (a GPU uploads them as its gradient texture: 8 texel loads instead of 32). Not where light refracts: a path that bends and reflects many times
     /// amplifies the last bit of its normals, so those frames keep the gradients their reference images were made
     /// with (their cost is the paths', not the gradients').
     pub fn with_packed_central_differences(mut self) -> Self {

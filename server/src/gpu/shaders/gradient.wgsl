@@ -17,8 +17,23 @@ fn gradient(p: vec3<f32>) -> vec3<f32> {
     let c11 = lerp_taps3(grad_texel(tx.x, ty.y, tz.y), grad_texel(tx.y, ty.y, tz.y), tx.z);
     let c0 = lerp_taps3(c00, c10, ty.z);
     let c1 = lerp_taps3(c01, c11, ty.z);
+//#if GRAD_FACES
+    return lerp_taps3(c0, c1, tz.z) * P.gradient_unit * face_attenuation(p);
+//#else
     return lerp_taps3(c0, c1, tz.z) * P.gradient_unit;
+//#endif
 }
+
+//#if GRAD_FACES
+// GradientVolume::face_attenuation: how much of a texel-wide central difference the on-the-fly stencil spans,
+// 1 from half a texel inside the faces on, falling to 1/2 at the faces and 0 half a texel outside (NaN -> u = 0).
+fn face_attenuation(p: vec3<f32>) -> vec3<f32> {
+    let n = vec3<f32>(P.dims);
+    var u = p * n - 0.5;
+    u = select(u, vec3<f32>(0.0), u != u);
+    return clamp(min(u + 1.0, n - u), vec3<f32>(0.0), vec3<f32>(1.0));
+}
+//#endif
 //#endif
 
 //#if GRAD_CD

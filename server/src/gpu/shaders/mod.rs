@@ -110,6 +110,11 @@ pub enum GradientMode {
     CentralDifference,
     /// Sobel stencil of trilinear samples.
     Sobel,
+    /// The central differences of [`GradientMode::CentralDifference`] read from a texture of each voxel's central
+    /// difference (`GradientVolume::central_differences`, uploaded once per dataset like precomputed gradients) and
+    /// attenuated at the faces as the on-the-fly stencil is: 8 texel loads instead of 32, equal up to the
+    /// texture's 16-bit rounding (`shared::render::scene::Gradients::CentralPacked`).
+    CentralPacked,
 }
 
 /// What the ray caster composites; mirrors `shared::render::surface::RenderStyle`.
@@ -181,7 +186,7 @@ impl ShaderVariant {
     }
 
     pub fn uses_gradient_texture(&self) -> bool {
-        self.needs_gradient() && self.gradients == GradientMode::Precomputed
+        self.needs_gradient() && matches!(self.gradients, GradientMode::Precomputed | GradientMode::CentralPacked)
     }
 
     /// Every distinct variant, for the band counts in [`REPRESENTATIVE_BANDS`].
@@ -200,6 +205,7 @@ impl ShaderVariant {
                     GradientMode::Precomputed,
                     GradientMode::CentralDifference,
                     GradientMode::Sobel,
+                    GradientMode::CentralPacked,
                 ] {
                     for ess in [false, true] {
                         for hardware in [false, true] {
@@ -241,6 +247,7 @@ impl ShaderVariant {
                 GradientMode::Precomputed => "-gradtex",
                 GradientMode::CentralDifference => "-gradcd",
                 GradientMode::Sobel => "-gradsobel",
+                GradientMode::CentralPacked => "-gradpacked",
             }
         };
         let style = match self.style {
@@ -264,10 +271,13 @@ impl ShaderVariant {
         }
         if self.needs_gradient() {
             f.push(match self.gradients {
-                GradientMode::Precomputed => Flag::GradTex,
+                GradientMode::Precomputed | GradientMode::CentralPacked => Flag::GradTex,
                 GradientMode::CentralDifference => Flag::GradCd,
                 GradientMode::Sobel => Flag::GradSobel,
             });
+            if self.gradients == GradientMode::CentralPacked {
+                f.push(Flag::GradFaces);
+            }
         }
         if self.empty_space_skipping {
             f.push(Flag::Ess);
@@ -627,6 +637,8 @@ pub fn shader_source(v: &ShaderVariant) -> Result<String, ShaderSourceError> {
 enum Flag {
     Shading,
     GradTex,
+    /// Texture gradients attenuated at the faces (packed central differences).
+    GradFaces,
     GradCd,
     GradSobel,
     Ess,
@@ -641,9 +653,10 @@ enum Flag {
 }
 
 impl Flag {
-    const ALL: [Flag; 12] = [
+    const ALL: [Flag; 13] = [
         Flag::Shading,
         Flag::GradTex,
+        Flag::GradFaces,
         Flag::GradCd,
         Flag::GradSobel,
         Flag::Ess,
@@ -661,6 +674,7 @@ impl Flag {
         match self {
             Flag::Shading => "SHADING",
             Flag::GradTex => "GRAD_TEX",
+            Flag::GradFaces => "GRAD_FACES",
             Flag::GradCd => "GRAD_CD",
             Flag::GradSobel => "GRAD_SOBEL",
             Flag::Ess => "ESS",

@@ -16,11 +16,12 @@ fn parse(v: &ShaderVariant) -> naga::Module {
 #[test]
 fn every_variant_parses_and_validates() {
     let all = ShaderVariant::all();
-    // RGBA, KM and KM segments (per band count): 2 unshaded + 6 shaded, each with hardware filtering too, and each
+    // RGBA, KM and KM segments (per band count): 2 unshaded + 8 shaded, each with hardware filtering too, and each
     // in the volume, isosurface and mixed styles, the shaded surface styles with shadows too (3 or 5 styles);
-    // refractive and dispersive per band count: 6 unshaded (3 styles) + 6 shaded (5 styles), exact filtering only.
-    let straight = 2 * 2 * 3 + 6 * 2 * 5;
-    let refracting = 6 * 3 + 6 * 5;
+    // refractive and dispersive per band count: 8 unshaded (3 styles) + 8 shaded (5 styles), exact filtering only.
+    // Shaded (and refracting) variants take 4 gradient sources: precomputed, central, Sobel, packed central.
+    let straight = 2 * 2 * 3 + 8 * 2 * 5;
+    let refracting = 8 * 3 + 8 * 5;
     assert_eq!(
         all.len(),
         straight + 4 * (2 * straight + 2 * refracting),
@@ -70,6 +71,8 @@ fn variants_contain_only_their_code() {
         assert_eq!(src.contains("fn shares_samples("), dispersive, "{}", v.label());
         assert_eq!(src.contains("grad_tex"), v.uses_gradient_texture(), "{}", v.label());
         assert_eq!(src.contains("fn gradient("), v.needs_gradient(), "{}", v.label());
+        let packed = v.needs_gradient() && v.gradients == GradientMode::CentralPacked;
+        assert_eq!(src.contains("fn face_attenuation("), packed, "{}", v.label());
         let segments = matches!(v.mode, ShaderMode::KmSegments { .. });
         let volume = v.style != ShaderStyle::Isosurface;
         assert_eq!(src.contains("fn seg_lookup("), segments && volume, "{}", v.label());
