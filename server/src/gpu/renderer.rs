@@ -43,6 +43,21 @@ fn next_chunk(rows: u32, cols: u32, width: u32, took: Duration) -> (u32, u32) {
     (rows, cols)
 }
 
+/// `(rows, cols)` halved (columns first, down to one workgroup each) while `cost(rows, cols)` at `secs_per_cost`
+/// would take more than twice [`BAND_TARGET`].
+fn bounded_chunk((mut rows, mut cols): (u32, u32), secs_per_cost: f64, cost: impl Fn(u32, u32) -> f64) -> (u32, u32) {
+    let w = shaders::WORKGROUP;
+    let limit = 2.0 * BAND_TARGET.as_secs_f64();
+    while cost(rows, cols) * secs_per_cost > limit && (rows > w || cols > w) {
+        if cols > w {
+            cols = (cols / 2).div_ceil(w) * w;
+        } else {
+            rows = (rows / 2).div_ceil(w) * w;
+        }
+    }
+    (rows, cols)
+}
+
 /// Storage buffers that are re-uploaded only when their key changes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub(crate) enum Slot {
@@ -420,6 +435,9 @@ impl GpuRenderer {
     /// Dispatches `variant` with `params` over the resources uploaded for this frame and reads the image back.
     /// Casts the frame in chunks of rows and columns, one submission each, sized to take about [`BAND_TARGET`],
     /// asking `stop()` between them: a frame nobody waits for stops after at most one chunk ([`GpuError::Stopped`]).
+    /// `cost(row, rows, col, cols)` estimates a chunk's relative work: a chunk whose estimate, at the last chunk's
+    /// seconds per unit, exceeds twice the target is shrunk ([`bounded_chunk`]), so that growing over empty rows
+    /// never leads into a chunk of seconds.
     pub(crate) fn dispatch(
         &mut self,
         dataset_id: u64,
@@ -427,6 +445,7 @@ impl GpuRenderer {
         params: &FrameParams,
         started: Instant,
         stop: &dyn Fn() -> bool,
+        cost: &dyn Fn(u32, u32, u32, u32) -> f64,
     ) -> Result<GpuImage, GpuError> {
         let (width, height) = (params.width, params.height);
         let limits = self.ctx.device.limits();
@@ -500,13 +519,21 @@ impl GpuRenderer {
         })?;
         // Chunks of rows x columns, one submission each, asking `stop()` before each.
         let (mut band_rows, mut cols) = (shaders::WORKGROUP, FIRST_CHUNK_COLUMNS.min(width));
+        // Seconds per unit of `cost`, from the last chunk.
+        let mut secs_per_cost: Option<f64> = None;
         let mut row = 0;
         while row < height {
+            if let Some(rate) = secs_per_cost {
+                (band_rows, _) = bounded_chunk((band_rows, cols.min(width)), rate, |r, c| cost(row, r, 0, c));
+            }
             let rows = band_rows.min(height - row);
             let mut col = 0;
             while col < width {
                 if stop() {
                     return Err(GpuError::Stopped);
+                }
+                if let Some(rate) = secs_per_cost {
+                    (_, cols) = bounded_chunk((rows, cols.min(width - col)), rate, |r, c| cost(row, r, col, c));
                 }
                 let chunk_started = Instant::now();
                 let chunk_cols = cols.min(width - col);
@@ -542,7 +569,9 @@ impl GpuRenderer {
                 })?;
                 ctx.wait(Some(submission))?;
                 col += chunk_cols;
-                (band_rows, cols) = next_chunk(rows, chunk_cols, width, chunk_started.elapsed());
+                let took = chunk_started.elapsed();
+                secs_per_cost = Some(took.as_secs_f64() / cost(row, rows, col - chunk_cols, chunk_cols).max(1e-9));
+                (band_rows, cols) = next_chunk(rows, chunk_cols, width, took);
             }
             row += rows;
         }
@@ -558,6 +587,24 @@ impl GpuRenderer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn chunks_whose_estimated_work_is_too_long_are_halved_columns_first() {
+        let w = shaders::WORKGROUP;
+        let target = BAND_TARGET.as_secs_f64();
+        // Cost per pixel 1: at target / (64 w^2) seconds a unit, 128 w^2 pixels are twice the target: allowed.
+        let rate = target / f64::from(64 * w * w);
+        let pixels = |r: u32, c: u32| f64::from(r) * f64::from(c);
+        assert_eq!(bounded_chunk((w, 128 * w), rate, pixels), (w, 128 * w));
+        // Twice that: the columns halve once.
+        assert_eq!(bounded_chunk((w, 256 * w), rate, pixels), (w, 128 * w));
+        // Rows only once the columns are one workgroup.
+        assert_eq!(bounded_chunk((512 * w, w), rate, pixels), (128 * w, w));
+        // Work no chunk can keep within the target: one workgroup, never less.
+        assert_eq!(bounded_chunk((4 * w, 64 * w), 1e9, pixels), (w, w));
+        // Cheap work is left alone.
+        assert_eq!(bounded_chunk((16 * w, 64 * w), 0.0, pixels), (16 * w, 64 * w));
+    }
 
     #[test]
     fn chunks_grow_columns_first_and_shrink_towards_the_target_in_whole_workgroups() {

@@ -287,6 +287,53 @@ impl GpuRenderer {
             let es = &scene.empty_space;
             self.upload(Slot::EmptyBricks, Key::of(es, 0), || es.empty.clone())?;
         }
-        self.dispatch(dataset_id, &variant, &frame_params(scene), started, stop)
+        let cost = |row: u32, rows: u32, col: u32, cols: u32| chunk_cost(scene, row, rows, col, cols);
+        self.dispatch(dataset_id, &variant, &frame_params(scene), started, stop, &cost)
     }
+}
+
+/// Rays sampled per axis of a chunk by [`chunk_cost`].
+const COST_SAMPLES: u32 = 8;
+
+/// A chunk's relative cost (rows `row..row + rows`, columns `col..col + cols`): its pixel count times the mean,
+/// over a grid of sampled rays, of 1 plus the steps a straight ray takes through bricks that are not empty. What a
+/// chunk of empty rows took says little about one through the volume's content; this lets the renderer size the
+/// next chunk by the work in it, so that no chunk runs for seconds past a deadline (refracted paths bend, but
+/// spend their time in the same bricks).
+fn chunk_cost(scene: &Scene, row: u32, rows: u32, col: u32, cols: u32) -> f64 {
+    let volume = &scene.volume;
+    let grid = &scene.empty_space;
+    let (mut sum, mut n) = (0.0f64, 0u32);
+    for i in 0..COST_SAMPLES.min(rows) {
+        for j in 0..COST_SAMPLES.min(cols) {
+            let y = row as f32 + (i as f32 + 0.5) * rows as f32 / COST_SAMPLES.min(rows) as f32;
+            let x = col as f32 + (j as f32 + 0.5) * cols as f32 / COST_SAMPLES.min(cols) as f32;
+            let ray = scene.camera.ray(x - 0.5, y - 0.5, scene.width, scene.height);
+            let mut steps = 1.0f64;
+            if let Some((t0, t1)) = spectravol_shared::volume::intersect_box(&ray, volume.bounds()) {
+                let a = volume.world_to_texture(ray.origin);
+                let b = volume.world_to_texture(ray.origin + ray.dir) - a;
+                let mut t = t0;
+                // One look-up per brick the ray crosses (at most the grid's diagonal in bricks, and a guard).
+                for _ in 0..4096 {
+                    if t.is_nan() || t >= t1 {
+                        break;
+                    }
+                    let Some((brick, empty)) = grid.brick_at(a + b * t) else {
+                        steps += f64::from((t1 - t) / scene.step_mm);
+                        break;
+                    };
+                    let exit = grid.brick_exit(brick, a, b).min(t1).max(t);
+                    if !empty {
+                        steps += f64::from((exit - t) / scene.step_mm);
+                    }
+                    // Past the face, by a hair more than rounding.
+                    t = exit + 1e-4 * scene.step_mm;
+                }
+            }
+            sum += steps;
+            n += 1;
+        }
+    }
+    f64::from(rows) * f64::from(cols) * sum / f64::from(n.max(1))
 }
