@@ -51,6 +51,14 @@ fn compare(r: &mut GpuRenderer, scene: &Scene, id: u64, what: &str) -> spectravo
     d
 }
 
+/// [`compare`], with a failure of the central tolerance recorded in `failures` under `what`.
+fn check(r: &mut GpuRenderer, scene: &Scene, id: u64, what: &str, failures: &mut Vec<String>) {
+    let d = compare(r, scene, id, what);
+    if let Err(e) = TOLERANCE.check(&d) {
+        failures.push(format!("{what}: {e}"));
+    }
+}
+
 #[test]
 fn every_mode_on_every_fixture_matches_the_cpu_reference() {
     let Some(mut r) = renderer() else { return };
@@ -61,10 +69,7 @@ fn every_mode_on_every_fixture_matches_the_cpu_reference() {
                 .scene(mode, N, SIZE, 0.5, BANDS)
                 .unwrap_or_else(|e| panic!("{fixture:?} {mode:?}: {e}"));
             let what = format!("{} {mode:?}", fixture.name());
-            let d = compare(&mut r, &scene, fi as u64, &what);
-            if let Err(e) = TOLERANCE.check(&d) {
-                failures.push(format!("{what}: {e}"));
-            }
+            check(&mut r, &scene, fi as u64, &what, &mut failures);
         }
     }
     assert!(failures.is_empty(), "{failures:#?}");
@@ -108,11 +113,8 @@ fn surface_styles_and_shadows_match_the_cpu_reference() {
                     let scene = b.build(&c).unwrap_or_else(|e| panic!("{e}"));
                     assert_eq!(scene.is_refractive(), mode == RenderMode::SpectralRefractive);
                     let what = format!("{} {mode:?} {sampling:?} {style:?} shadows {shadows}", fixture.name());
-                    let d = compare(&mut r, &scene, id, &what);
+                    check(&mut r, &scene, id, &what, &mut failures);
                     id += 1;
-                    if let Err(e) = TOLERANCE.check(&d) {
-                        failures.push(format!("{what}: {e}"));
-                    }
                 }
             }
         }
@@ -150,11 +152,8 @@ fn packed_central_differences_match_the_cpu_reference() {
                     "{} packed {mode:?} {sampling:?} {style:?} {filtering:?}",
                     fixture.name()
                 );
-                let d = compare(&mut r, &scene, id, &what);
+                check(&mut r, &scene, id, &what, &mut failures);
                 id += 1;
-                if let Err(e) = TOLERANCE.check(&d) {
-                    failures.push(format!("{what}: {e}"));
-                }
             }
         }
     }
@@ -181,10 +180,7 @@ fn surfaces_along_non_dispersive_paths_match_the_cpu_reference() {
         let scene = uniform_scene_styled(RenderMode::SpectralRefractive, &m, style, shadows);
         assert!(scene.is_refractive());
         let what = format!("non-dispersive {style:?} shadows {shadows}");
-        let d = compare(&mut r, &scene, 950 + i as u64, &what);
-        if let Err(e) = TOLERANCE.check(&d) {
-            failures.push(format!("{what}: {e}"));
-        }
+        check(&mut r, &scene, 950 + i as u64, &what, &mut failures);
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
@@ -304,10 +300,7 @@ fn degenerate_materials_are_finite_and_match() {
         let c = fixture.classification(mode, &b.volume, BANDS);
         let scene = b.clone().build(&c).unwrap_or_else(|e| panic!("{e}"));
         let what = format!("constant volume {mode:?}");
-        let d = compare(&mut r, &scene, 300 + mode as u64, &what);
-        if let Err(e) = TOLERANCE.check(&d) {
-            failures.push(format!("{what}: {e}"));
-        }
+        check(&mut r, &scene, 300 + mode as u64, &what, &mut failures);
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
@@ -350,10 +343,7 @@ fn packets_of_dispersed_bands_match_the_cpu_reference() {
     let Some(mut r) = renderer() else { return };
     let mut failures = Vec::new();
     let mut check = |scene: Scene, id: u64, what: String| {
-        let d = compare(&mut r, &scene, id, &what);
-        if let Err(e) = TOLERANCE.check(&d) {
-            failures.push(format!("{what}: {e}"));
-        }
+        check(&mut r, &scene, id, &what, &mut failures);
     };
     for tolerance in [0.5f32, 4.0] {
         let fixture = Fixture::GlassSphere;
@@ -386,10 +376,7 @@ fn km_sampling_and_composition_match_the_cpu_reference() {
                 let c = fixture.classification(RenderMode::Spectral, &b.volume, BANDS);
                 let scene = b.build(&c).unwrap_or_else(|e| panic!("{e}"));
                 let what = format!("{} {sampling:?} {composition:?}", fixture.name());
-                let d = compare(&mut r, &scene, 500 + fi as u64, &what);
-                if let Err(e) = TOLERANCE.check(&d) {
-                    failures.push(format!("{what}: {e}"));
-                }
+                check(&mut r, &scene, 500 + fi as u64, &what, &mut failures);
             }
         }
     }
@@ -404,10 +391,7 @@ fn material_on_the_faces_matches_the_cpu_reference() {
     let Some(mut r) = renderer() else { return };
     let mut failures = Vec::new();
     let mut check = |scene: Scene, id: u64, what: String| {
-        let d = compare(&mut r, &scene, id, &what);
-        if let Err(e) = TOLERANCE.check(&d) {
-            failures.push(format!("{what}: {e}"));
-        }
+        check(&mut r, &scene, id, &what, &mut failures);
     };
     let preset = Builtin::Convection;
     let volume = Arc::new(preset.generate_small(N).unwrap_or_else(|e| panic!("{e}")));
@@ -513,10 +497,7 @@ fn hardware_filtering_meets_the_tolerance_where_it_applies() {
             );
             let what = format!("{} {mode:?} hardware filtering", fixture.name());
             // Ids key resident volumes: one no other test of this file uses.
-            let d = compare(&mut r, &scene, 800 + fi as u64, &what);
-            if let Err(e) = TOLERANCE.check(&d) {
-                failures.push(format!("{what}: {e}"));
-            }
+            check(&mut r, &scene, 800 + fi as u64, &what, &mut failures);
         }
     }
     assert!(failures.is_empty(), "{failures:#?}");
