@@ -94,13 +94,17 @@ fn locate(v: f32, entries: usize) -> (usize, f32) {
 }
 
 /// Interpolates rows `i` and `i + 1` of a `[entry * bands + band]` table into `out` (at most `bands` values).
+#[inline(always)]
 fn lerp_rows(table: &[f32], bands: usize, i: usize, w: f32, out: &mut [f32]) {
+    // Slices of one length, so that the loop runs in SIMD lanes without bounds checks.
+    let n = out.len().min(bands);
     let (a, b) = (
-        &table[i * bands..(i + 1) * bands],
-        &table[(i + 1) * bands..(i + 2) * bands],
+        &table[i * bands..i * bands + n],
+        &table[(i + 1) * bands..(i + 1) * bands + n],
     );
-    for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
-        *o = x + (y - x) * w;
+    let out = &mut out[..n];
+    for k in 0..n {
+        out[k] = a[k] + (b[k] - a[k]) * w;
     }
 }
 
@@ -154,6 +158,7 @@ impl KmTable {
 
     /// R and T of one step at the normalised value `v` (clamped to [0, 1]; NaN reads as 0), interpolated linearly
     /// between entries. Writes `min(bands, out.len())` values into each output; the rest is left untouched.
+    #[inline]
     pub fn lookup(&self, v_normalised: f32, out_r: &mut [f32], out_t: &mut [f32]) {
         let (i, w) = locate(v_normalised, self.entries);
         lerp_rows(&self.r, self.bands, i, w, out_r);

@@ -6,9 +6,9 @@
 //! floor(min * (n-1)) ..= ceil(max * (n-1)); skipping a brick is then exact, not an approximation: the skipped
 //! samples would have contributed nothing.
 
-use glam::{UVec3, Vec3};
+use glam::{UVec3, Vec3, Vec3A};
 
-use crate::volume::{fast_floor, MinMaxGrid, Volume};
+use crate::volume::{MinMaxGrid, Volume};
 
 /// The entries `first..=last` of a table of `entries` entries that linearly interpolated samples with values in
 /// `[lo, hi]` (normalised) can touch.
@@ -75,10 +75,10 @@ impl EmptySpaceGrid {
         if self.brick == u32::MAX {
             return None;
         }
-        let dims = Vec3::new(self.dims[0] as f32, self.dims[1] as f32, self.dims[2] as f32);
-        let q = p * dims;
-        let floor = Vec3::new(fast_floor(q.x), fast_floor(q.y), fast_floor(q.z));
-        let voxel = floor.max(Vec3::ZERO);
+        let q = Vec3A::from(p) * self.dims_f32();
+        // SSE2 floor of the three lanes at once; a NaN coordinate reads as voxel 0 (`max` returns its second
+        // operand), as the scalar floor did.
+        let voxel = q.floor().max(Vec3A::ZERO);
         let b = (voxel / self.brick as f32)
             .as_uvec3()
             .min(UVec3::from(self.bricks) - UVec3::ONE);
@@ -89,19 +89,20 @@ impl EmptySpaceGrid {
     /// Ray parameter where a ray (in texture space: origin `o`, direction `d` per unit t) leaves brick `b`.
     #[inline]
     pub fn brick_exit(&self, b: UVec3, o: Vec3, d: Vec3) -> f32 {
-        let dims = Vec3::new(self.dims[0] as f32, self.dims[1] as f32, self.dims[2] as f32);
-        let lo = b.as_vec3() * self.brick as f32 / dims;
-        let hi = ((b + UVec3::ONE).as_vec3() * self.brick as f32 / dims).min(Vec3::ONE);
-        let mut t_exit = f32::INFINITY;
-        for axis in 0..3 {
-            let (di, oi) = (d[axis], o[axis]);
-            if di > 0.0 {
-                t_exit = t_exit.min((hi[axis] - oi) / di);
-            } else if di < 0.0 {
-                t_exit = t_exit.min((lo[axis] - oi) / di);
-            }
-        }
-        t_exit
+        let dims = self.dims_f32();
+        let size = self.brick as f32;
+        let lo = Vec3A::from(b.as_vec3()) * size / dims;
+        let hi = (Vec3A::from((b + UVec3::ONE).as_vec3()) * size / dims).min(Vec3A::ONE);
+        let (o, d) = (Vec3A::from(o), Vec3A::from(d));
+        // Per axis the face the ray leaves through (none where it runs parallel), all three lanes at once.
+        let face = Vec3A::select(d.cmpgt(Vec3A::ZERO), hi, lo);
+        let t = Vec3A::select(d.cmpne(Vec3A::ZERO), (face - o) / d, Vec3A::INFINITY);
+        t.min_element()
+    }
+
+    #[inline(always)]
+    fn dims_f32(&self) -> Vec3A {
+        Vec3A::new(self.dims[0] as f32, self.dims[1] as f32, self.dims[2] as f32)
     }
 }
 

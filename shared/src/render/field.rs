@@ -6,7 +6,7 @@
 use glam::Vec3;
 
 use super::scene::Scene;
-use crate::volume::gradient::GradientVolume;
+use crate::volume::gradient::{CellCache, GradientVolume};
 use crate::volume::{Texel, Texels};
 
 /// The scalar field of a scene's volume, as its marchers sample it.
@@ -20,6 +20,23 @@ pub(crate) trait Field: Copy {
     fn value_and_gradient(&self, p: Vec3) -> (f32, Vec3) {
         (self.value(p), self.gradient(p))
     }
+    /// What one ray keeps between its samples to read the next one faster (nothing by default).
+    type Cache: Default + Copy;
+    /// [`Field::value`], bit for bit, through a ray's cache.
+    #[inline(always)]
+    fn value_cached(&self, p: Vec3, _cache: &mut Self::Cache) -> f32 {
+        self.value(p)
+    }
+    /// [`Field::gradient`], bit for bit, through a ray's cache.
+    #[inline(always)]
+    fn gradient_cached(&self, p: Vec3, _cache: &mut Self::Cache) -> Vec3 {
+        self.gradient(p)
+    }
+    /// [`Field::value_and_gradient`], bit for bit, through a ray's cache.
+    #[inline(always)]
+    fn value_and_gradient_cached(&self, p: Vec3, _cache: &mut Self::Cache) -> (f32, Vec3) {
+        self.value_and_gradient(p)
+    }
 }
 
 /// Values from the voxels; gradients as the scene's [`super::scene::Gradients`] say, reading the same voxels.
@@ -30,6 +47,7 @@ pub(crate) struct VoxelField<'a, T> {
 }
 
 impl<T: Texel> Field for VoxelField<'_, T> {
+    type Cache = ();
     #[inline(always)]
     fn value(&self, p: Vec3) -> f32 {
         self.texels.sample(p)
@@ -62,6 +80,7 @@ impl<const CENTRAL: bool> PackedField<'_, CENTRAL> {
 }
 
 impl<const CENTRAL: bool> Field for PackedField<'_, CENTRAL> {
+    type Cache = CellCache;
     #[inline(always)]
     fn value(&self, p: Vec3) -> f32 {
         self.voxels.sample_value(p)
@@ -78,6 +97,22 @@ impl<const CENTRAL: bool> Field for PackedField<'_, CENTRAL> {
             self.at_faces(self.voxels.gradient_of(lanes), p),
         )
     }
+    #[inline(always)]
+    fn value_cached(&self, p: Vec3, cache: &mut CellCache) -> f32 {
+        GradientVolume::value_of(self.voxels.sample_lanes_cached(p, cache))
+    }
+    #[inline(always)]
+    fn gradient_cached(&self, p: Vec3, cache: &mut CellCache) -> Vec3 {
+        self.at_faces(self.voxels.gradient_of(self.voxels.sample_lanes_cached(p, cache)), p)
+    }
+    #[inline(always)]
+    fn value_and_gradient_cached(&self, p: Vec3, cache: &mut CellCache) -> (f32, Vec3) {
+        let lanes = self.voxels.sample_lanes_cached(p, cache);
+        (
+            GradientVolume::value_of(lanes),
+            self.at_faces(self.voxels.gradient_of(lanes), p),
+        )
+    }
 }
 
 /// The scene's own [`Scene::gradient`] over the volume's voxels, as the refractive march reads them: a path that
@@ -86,6 +121,7 @@ impl<const CENTRAL: bool> Field for PackedField<'_, CENTRAL> {
 pub(crate) struct SceneField<'a>(pub &'a Scene);
 
 impl Field for SceneField<'_> {
+    type Cache = ();
     #[inline(always)]
     fn value(&self, p: Vec3) -> f32 {
         self.0.volume.sample(p)

@@ -34,12 +34,12 @@ fn lit_colour(scene: &Scene, lit: &Lit, colour: Vec3, alpha: f32, shadow: f32) -
     )
 }
 
-/// The lighting of a volume sample at texture point `p` (unlit without shading).
+/// The lighting of a volume sample at texture point `p` (unlit without shading), read through a ray's `cache`.
 #[inline(always)]
-fn volume_lit(scene: &Scene, field: &impl Field, p: Vec3, dir: Vec3) -> Lit {
+fn volume_lit<F: Field>(scene: &Scene, field: &F, p: Vec3, dir: Vec3, cache: &mut F::Cache) -> Lit {
     match &scene.shading {
         Some(sh) => Lit::at(
-            field.gradient(p),
+            field.gradient_cached(p, cache),
             dir,
             scene.light_dir,
             scene.volume.min_spacing(),
@@ -50,7 +50,7 @@ fn volume_lit(scene: &Scene, field: &impl Field, p: Vec3, dir: Vec3) -> Lit {
     }
 }
 
-fn trace_in(scene: &Scene, tables: &RgbaTables, ray: Ray, field: impl Field) -> Rgb {
+fn trace_in<F: Field>(scene: &Scene, tables: &RgbaTables, ray: Ray, field: F) -> Rgb {
     let volume = &scene.volume;
     let mut colour = Vec3::ZERO;
     let mut alpha = 0.0f32;
@@ -63,7 +63,8 @@ fn trace_in(scene: &Scene, tables: &RgbaTables, ray: Ray, field: impl Field) -> 
         let b = volume.world_to_texture(ray.origin + ray.dir) - a;
         let table = &tables.preintegration;
         let mut i = 0u32;
-        let mut s_front = field.value(a + b * t0);
+        let mut cache = F::Cache::default();
+        let mut s_front = field.value_cached(a + b * t0, &mut cache);
         let mut skipper = RaySkipper::new(&scene.empty_space, a, b);
         while i < segments {
             let t_front = t0 + i as f32 * dt;
@@ -72,18 +73,18 @@ fn trace_in(scene: &Scene, tables: &RgbaTables, ray: Ray, field: impl Field) -> 
                 let next = (((exit - t0) / dt).floor().max(0.0) as u32).min(segments);
                 if next > i {
                     i = next;
-                    s_front = field.value(a + b * (t0 + i as f32 * dt));
+                    s_front = field.value_cached(a + b * (t0 + i as f32 * dt), &mut cache);
                     continue;
                 }
             }
             let len = if i + 1 == segments { last_len } else { dt };
-            let s_back = field.value(a + b * (t_front + len));
+            let s_back = field.value_cached(a + b * (t_front + len), &mut cache);
             let mut seg = table.lookup(s_front, s_back);
             if len != dt {
                 partial_segment(&mut seg, len / dt);
             }
             if seg[3] > 0.0 || seg[0] > 0.0 || seg[1] > 0.0 || seg[2] > 0.0 {
-                let lit = volume_lit(scene, &field, a + b * (t_front + 0.5 * len), ray.dir);
+                let lit = volume_lit(scene, &field, a + b * (t_front + 0.5 * len), ray.dir, &mut cache);
                 let weight = 1.0 - alpha;
                 colour += weight * lit_colour(scene, &lit, Vec3::new(seg[0], seg[1], seg[2]), seg[3], 1.0);
                 alpha += weight * seg[3];
@@ -115,6 +116,7 @@ fn trace_surfaces_in(scene: &Scene, tables: &RgbaTables, ray: Ray, field: impl F
         let b = volume.world_to_texture(ray.origin + ray.dir) - a;
         let table = &tables.preintegration;
         let mut hits = 0u32;
+        let mut cache = Default::default();
         for seg in Segments::new(scene, field, (a, b), (t0, t1), dt) {
             let (t_front, s_front, s_back) = (seg.t_front, seg.s_front, seg.s_back);
             let t_back = t_front + seg.len;
@@ -137,7 +139,7 @@ fn trace_surfaces_in(scene: &Scene, tables: &RgbaTables, ray: Ray, field: impl F
                         partial_segment(&mut seg, piece / dt);
                     }
                     if seg[3] > 0.0 || seg[0] > 0.0 || seg[1] > 0.0 || seg[2] > 0.0 {
-                        let lit = volume_lit(scene, &field, a + b * (t_lo + 0.5 * piece), ray.dir);
+                        let lit = volume_lit(scene, &field, a + b * (t_lo + 0.5 * piece), ray.dir, &mut cache);
                         let weight = 1.0 - alpha;
                         colour += weight * lit_colour(scene, &lit, Vec3::new(seg[0], seg[1], seg[2]), seg[3], 1.0);
                         alpha += weight * seg[3];

@@ -30,12 +30,14 @@ pub(crate) struct Segments<'a, F: Field> {
     last_len: f32,
     i: u32,
     s_front: f32,
+    cache: F::Cache,
 }
 
 impl<'a, F: Field> Segments<'a, F> {
     #[inline(always)]
     pub fn new(scene: &'a Scene, field: F, (a, b): (Vec3, Vec3), (t0, t1): (f32, f32), dt: f32) -> Self {
         let count = scene.segments_of(t0, t1, dt);
+        let mut cache = F::Cache::default();
         Self {
             field,
             skipper: RaySkipper::new(&scene.empty_space, a, b),
@@ -46,7 +48,8 @@ impl<'a, F: Field> Segments<'a, F> {
             count,
             last_len: scene.last_segment_of(t0, t1, count, dt),
             i: 0,
-            s_front: field.value(a + b * t0),
+            s_front: field.value_cached(a + b * t0, &mut cache),
+            cache,
         }
     }
 }
@@ -62,7 +65,9 @@ impl<F: Field> Iterator for Segments<'_, F> {
                 let next = (((exit - self.t0) / self.dt).floor().max(0.0) as u32).min(self.count);
                 if next > self.i {
                     self.i = next;
-                    self.s_front = self.field.value(self.a + self.b * (self.t0 + self.i as f32 * self.dt));
+                    self.s_front = self
+                        .field
+                        .value_cached(self.a + self.b * (self.t0 + self.i as f32 * self.dt), &mut self.cache);
                     continue;
                 }
             }
@@ -71,7 +76,9 @@ impl<F: Field> Iterator for Segments<'_, F> {
             } else {
                 self.dt
             };
-            let s_back = self.field.value(self.a + self.b * (t_front + len));
+            let s_back = self
+                .field
+                .value_cached(self.a + self.b * (t_front + len), &mut self.cache);
             let segment = Segment {
                 t_front,
                 len,

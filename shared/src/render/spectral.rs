@@ -51,21 +51,35 @@ impl<const N: usize> Stack<N> {
     /// stack for bands `lo..hi` ([`km::Stack::then`], with `1 - Rb Rf_l` from complements, floored likewise).
     #[inline]
     pub fn add_segment(&mut self, lo: usize, hi: usize, rf_l: &[f32], rb_l: &[f32], t_l: &[f32]) {
-        let exact = self.composition == KmComposition::Exact;
-        for b in lo..hi {
-            let (rf, rb, t) = (self.r[b], self.rb[b], self.t[b]);
-            // Floored at max(T, T_l) as in km::Stack::then (energy conservation guarantees it; rounding may not).
-            let den = ((1.0 - rb) + rb * (1.0 - rf_l[b]))
-                .max(t.max(t_l[b]))
-                .max(f32::MIN_POSITIVE);
-            let inv = 1.0 / den;
-            self.r[b] = (rf + t * t * rf_l[b] * inv).min(1.0);
-            self.rb[b] = if exact {
-                (rb_l[b] + t_l[b] * t_l[b] * rb * inv).min(1.0)
-            } else {
-                self.r[b]
-            };
-            self.t[b] = t * t_l[b] * inv;
+        // Equal-length band slices and the composition decided once, outside the loop: the compiler then runs the
+        // bands in SIMD lanes (the same operations per band, so the same bits).
+        let (r, rb, t) = (&mut self.r[lo..hi], &mut self.rb[lo..hi], &mut self.t[lo..hi]);
+        let (rf_l, rb_l, t_l) = (&rf_l[lo..hi], &rb_l[lo..hi], &t_l[lo..hi]);
+        // Floored at max(T, T_l) as in km::Stack::then (energy conservation guarantees it; rounding may not).
+        let inverse = |rb: f32, rf_l: f32, t: f32, t_l: f32| {
+            1.0 / ((1.0 - rb) + rb * (1.0 - rf_l)).max(t.max(t_l)).max(f32::MIN_POSITIVE)
+        };
+        if self.composition == KmComposition::Exact {
+            for b in 0..r
+                .len()
+                .min(rb.len())
+                .min(t.len())
+                .min(rf_l.len())
+                .min(rb_l.len())
+                .min(t_l.len())
+            {
+                let inv = inverse(rb[b], rf_l[b], t[b], t_l[b]);
+                r[b] = (r[b] + t[b] * t[b] * rf_l[b] * inv).min(1.0);
+                rb[b] = (rb_l[b] + t_l[b] * t_l[b] * rb[b] * inv).min(1.0);
+                t[b] = t[b] * t_l[b] * inv;
+            }
+        } else {
+            for b in 0..r.len().min(rb.len()).min(t.len()).min(rf_l.len()).min(t_l.len()) {
+                let inv = inverse(rb[b], rf_l[b], t[b], t_l[b]);
+                r[b] = (r[b] + t[b] * t[b] * rf_l[b] * inv).min(1.0);
+                rb[b] = r[b];
+                t[b] = t[b] * t_l[b] * inv;
+            }
         }
     }
 
@@ -132,7 +146,7 @@ fn piece_layer<const N: usize>(
 
 pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray) -> Rgb {
     match scene.style {
-        RenderStyle::Volume => with_field!(scene, field => trace_in::<N>(scene, tables, ray, field)),
+        RenderStyle::Volume => with_field!(scene, field => trace_in::<N, _>(scene, tables, ray, field)),
         RenderStyle::Isosurface | RenderStyle::Mixed => {
             with_field!(scene, field => trace_surfaces_in::<N>(scene, tables, ray, field))
         }
@@ -151,10 +165,23 @@ pub(super) fn light_layer<const N: usize>(
     rb_l: &mut [f32; N],
     t_l: &[f32; N],
 ) {
-    for b in lo..hi {
-        let s = shadow.map_or(1.0, |s| s[b]);
-        r_l[b] = lit_reflectance(lit, r_l[b], t_l[b], tables.light[b], s);
-        rb_l[b] = lit_reflectance(lit, rb_l[b], t_l[b], tables.light[b], s);
+    // Slices of one length and the shadow decided outside the loop: the bands run in SIMD lanes.
+    let (r_l, rb_l, t_l, light) = (&mut r_l[lo..hi], &mut rb_l[lo..hi], &t_l[lo..hi], &tables.light[lo..hi]);
+    let n = r_l.len().min(rb_l.len()).min(t_l.len()).min(light.len());
+    match shadow {
+        None => {
+            for b in 0..n {
+                r_l[b] = lit_reflectance(lit, r_l[b], t_l[b], light[b], 1.0);
+                rb_l[b] = lit_reflectance(lit, rb_l[b], t_l[b], light[b], 1.0);
+            }
+        }
+        Some(shadow) => {
+            let shadow = &shadow[lo..hi];
+            for b in 0..n.min(shadow.len()) {
+                r_l[b] = lit_reflectance(lit, r_l[b], t_l[b], light[b], shadow[b]);
+                rb_l[b] = lit_reflectance(lit, rb_l[b], t_l[b], light[b], shadow[b]);
+            }
+        }
     }
 }
 
@@ -231,7 +258,7 @@ fn surface_layer<const N: usize>(
     light_layer(tables, &lit, Some(&shadow.passed), (lo, hi), r_l, rb_l, t_l);
 }
 
-fn trace_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, field: impl Field) -> Rgb {
+fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ray: Ray, field: F) -> Rgb {
     let volume = &scene.volume;
     let bands = tables.km.bands;
     let mut stack = Stack::<N>::clear(tables.composition);
@@ -248,7 +275,12 @@ fn trace_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, fi
         };
         let mut i = 0u32;
         // The value at the current segment's front end (pre-integrated sampling only).
-        let mut s_front = if pre.is_some() { field.value(a + b * t0) } else { 0.0 };
+        let mut cache = F::Cache::default();
+        let mut s_front = if pre.is_some() {
+            field.value_cached(a + b * t0, &mut cache)
+        } else {
+            0.0
+        };
         let mut skipper = RaySkipper::new(&scene.empty_space, a, b);
         while i < segments {
             let t_front = t0 + i as f32 * dt;
@@ -267,7 +299,7 @@ fn trace_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, fi
                 if next > i {
                     i = next;
                     if pre.is_some() && i < segments {
-                        s_front = field.value(a + b * (t0 + i as f32 * dt));
+                        s_front = field.value_cached(a + b * (t0 + i as f32 * dt), &mut cache);
                     }
                     continue;
                 }
@@ -277,7 +309,7 @@ fn trace_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, fi
             let mut g_mid = None;
             let s_mid = match pre {
                 Some(p) => {
-                    let s_back = field.value(a + b * (t_front + len));
+                    let s_back = field.value_cached(a + b * (t_front + len), &mut cache);
                     if len == dt {
                         p.lookup_into(
                             s_front,
@@ -288,14 +320,14 @@ fn trace_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, fi
                         );
                     }
                     s_front = s_back;
-                    (len != dt).then(|| field.value(mid))
+                    (len != dt).then(|| field.value_cached(mid, &mut cache))
                 }
                 None if scene.shading.is_some() => {
-                    let (v, g) = field.value_and_gradient(mid);
+                    let (v, g) = field.value_and_gradient_cached(mid, &mut cache);
                     g_mid = Some(g);
                     Some(v)
                 }
-                None => Some(field.value(mid)),
+                None => Some(field.value_cached(mid, &mut cache)),
             };
             match s_mid {
                 // A partial last segment: a layer of its true length.
@@ -310,7 +342,7 @@ fn trace_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, fi
                 None => {}
             }
             if let Some(sh) = &scene.shading {
-                let g = g_mid.unwrap_or_else(|| field.gradient(mid));
+                let g = g_mid.unwrap_or_else(|| field.gradient_cached(mid, &mut cache));
                 let lit = Lit::at(g, ray.dir, scene.light_dir, volume.min_spacing(), sh, false);
                 light_layer(tables, &lit, None, (0, bands), &mut r_l, &mut rb_l, &t_l);
             }

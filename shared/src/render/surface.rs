@@ -237,6 +237,7 @@ mod tests {
     #[derive(Clone, Copy)]
     struct Ramp;
     impl Field for Ramp {
+        type Cache = ();
         fn value(&self, p: Vec3) -> f32 {
             p.x
         }
@@ -249,6 +250,7 @@ mod tests {
     #[derive(Clone, Copy)]
     struct Parabola;
     impl Field for Parabola {
+        type Cache = ();
         fn value(&self, p: Vec3) -> f32 {
             p.x * p.x
         }

@@ -300,6 +300,39 @@ impl GradientVolume {
             widen(*unsafe { self.texels.get_unchecked(i) })
         })
     }
+    /// [`GradientVolume::sample_lanes`], bit for bit, reusing the eight widened texels of the cell `cache` holds
+    /// when `p` lies in the same cell: a ray's consecutive samples, a quarter or half a voxel apart, mostly do, and
+    /// then skip the index arithmetic, the loads and the conversions.
+    #[inline(always)]
+    pub fn sample_lanes_cached(&self, p_texture: Vec3, cache: &mut CellCache) -> Vec4 {
+        debug_assert_eq!(super::voxel_count(self.dims), Some(self.texels.len()));
+        let (f, w, last) = super::texel_floor3(self.dims, p_texture);
+        // A NaN key (the empty cache) equals nothing.
+        if !f.cmpeq(cache.key).all() {
+            let (i0, i1) = (super::clamped_texels(f, last), super::clamped_texels(f + 1.0, last));
+            let (nx, ny) = (self.dims[0] as usize, self.dims[1] as usize);
+            let rows = [
+                nx * (i0[1] + ny * i0[2]),
+                nx * (i1[1] + ny * i0[2]),
+                nx * (i0[1] + ny * i1[2]),
+                nx * (i1[1] + ny * i1[2]),
+            ];
+            for (r, row) in rows.into_iter().enumerate() {
+                // SAFETY: as in `sample_lanes`: the clamped taps index inside the volume, one texel per voxel.
+                unsafe {
+                    cache.corners[2 * r] = widen(*self.texels.get_unchecked(row + i0[0]));
+                    cache.corners[2 * r + 1] = widen(*self.texels.get_unchecked(row + i1[0]));
+                }
+            }
+            cache.key = f;
+        }
+        // `trilinear_taps`'s order: x, then y, then z.
+        let c = &cache.corners;
+        let lerp = |a: Vec4, b: Vec4, w: f32| a * (1.0 - w) + b * w;
+        let (c00, c10) = (lerp(c[0], c[1], w.x), lerp(c[2], c[3], w.x));
+        let (c01, c11) = (lerp(c[4], c[5], w.x), lerp(c[6], c[7], w.x));
+        lerp(lerp(c00, c10, w.y), lerp(c01, c11, w.y), w.z)
+    }
     /// The normalised value of filtered lanes.
     #[inline(always)]
     pub fn value_of(lanes: Vec4) -> f32 {
@@ -309,6 +342,23 @@ impl GradientVolume {
     #[inline(always)]
     pub fn gradient_of(&self, lanes: Vec4) -> Vec3 {
         lanes.truncate() * self.unit
+    }
+}
+
+/// The widened texels of the last cell a ray sampled in a [`GradientVolume`], keyed by the cell's floor
+/// coordinates (see [`GradientVolume::sample_lanes_cached`]).
+#[derive(Debug, Clone, Copy)]
+pub struct CellCache {
+    key: Vec3A,
+    corners: [Vec4; 8],
+}
+
+impl Default for CellCache {
+    fn default() -> Self {
+        Self {
+            key: Vec3A::NAN,
+            corners: [Vec4::ZERO; 8],
+        }
     }
 }
 
@@ -533,6 +583,43 @@ mod tests {
         ] {
             assert!((gv.sample_value(p) - v.sample(p)).abs() < 1e-6, "{p}");
         }
+    }
+
+    #[test]
+    fn cached_samples_are_the_uncached_ones_bit_for_bit() {
+        // A ray's walk through cells and across the faces (where taps clamp), with jumps, repeats, points far
+        // outside and NaN, through one cache: each sample equals a fresh one in every lane's bits.
+        let v = crate::volume::phantom::sphere(9).unwrap();
+        let gv = GradientVolume::central_differences(&v);
+        let mut cache = CellCache::default();
+        let mut points: Vec<Vec3> = (0..400)
+            .map(|i| Vec3::new(-0.1, 0.05, 1.1) + Vec3::new(0.6, 0.45, -0.7) * (i as f32 / 300.0))
+            .collect();
+        points.extend([
+            Vec3::splat(0.5),
+            Vec3::splat(0.5),
+            Vec3::new(0.0, 0.0, 0.0),
+            Vec3::new(1.0, 1.0, 1.0),
+            Vec3::new(1e9, -1e9, 0.5),
+            Vec3::new(f32::INFINITY, 0.5, f32::NEG_INFINITY),
+            Vec3::new(f32::NAN, 0.5, 0.5),
+            Vec3::new(0.0, 0.5, 0.5),
+            Vec3::splat(f32::NAN),
+        ]);
+        let mut hits = 0;
+        for p in points {
+            let before = cache.key;
+            let got = gv.sample_lanes_cached(p, &mut cache);
+            hits += usize::from(before.cmpeq(cache.key).all());
+            let want = gv.sample_lanes(p);
+            assert_eq!(
+                got.to_array().map(f32::to_bits),
+                want.to_array().map(f32::to_bits),
+                "{p}"
+            );
+        }
+        // The walk reuses cells (the point of the cache), and leaves them too.
+        assert!(hits > 100 && hits < 400, "{hits} of 409 samples reused the cell");
     }
 
     #[test]

@@ -282,22 +282,6 @@ pub(crate) fn voxel_count(dims: [u32; 3]) -> Option<usize> {
         .checked_mul(dims[2] as usize)
 }
 
-/// `x.floor()` without a libm call (x86-64's baseline has no rounding instruction, and `floorf` dominated profiles):
-/// exact for every f32, since beyond 2^23 every f32 is an integer and the library floor is taken there.
-#[inline(always)]
-pub(crate) fn fast_floor(x: f32) -> f32 {
-    if x.abs() < 8_388_608.0 {
-        let t = x as i32 as f32;
-        if t > x {
-            t - 1.0
-        } else {
-            t
-        }
-    } else {
-        x.floor()
-    }
-}
-
 /// Texture coordinate `p` on `dims` texels, per axis: `f = floor(u)` of `u = t n - 1/2` (NaN coordinates read as
 /// 0, so that they sample texel 0 rather than propagate through the index arithmetic), the weight `u - f` of texel
 /// `f + 1`, and the last texel `n - 1`, all three axes at once in SIMD lanes (`floor` has no baseline x86-64
@@ -525,7 +509,9 @@ pub fn brick_min_max(volume: &Volume, brick: u32) -> Result<MinMaxGrid, VolumeEr
 #[cfg(test)]
 mod tests {
     #[test]
-    fn fast_floor_is_floor() {
+    fn simd_floor_is_floor() {
+        // The samplers and the empty-space grid floor three lanes at once with glam's SSE2 floor.
+        let floor = |v: f32| glam::Vec3A::splat(v).floor().x;
         let mut x = 0x1234_5678u32;
         let specials = [
             0.0f32,
@@ -550,7 +536,7 @@ mod tests {
         ];
         for v in specials {
             // Equal as numbers (-0 may come out as +0, which indexes and weighs alike).
-            assert_eq!(super::fast_floor(v), v.floor(), "{v}");
+            assert_eq!(floor(v), v.floor(), "{v}");
         }
         for _ in 0..200_000 {
             x ^= x << 13;
@@ -558,7 +544,7 @@ mod tests {
             x ^= x << 5;
             let v = f32::from_bits(x);
             if v.is_finite() {
-                assert_eq!(super::fast_floor(v), v.floor(), "{v}");
+                assert_eq!(floor(v), v.floor(), "{v}");
             }
         }
     }
