@@ -160,12 +160,13 @@ pub(super) fn light_layer<const N: usize>(
     tables: &SpectralTables,
     lit: &Lit,
     shadow: Option<&[f32; N]>,
-    (lo, hi): (usize, usize),
+    bands: (usize, usize),
     r_l: &mut [f32; N],
     rb_l: &mut [f32; N],
     t_l: &[f32; N],
 ) {
     // Slices of one length and the shadow decided outside the loop: the bands run in SIMD lanes.
+    let (lo, hi) = bands;
     let (r_l, rb_l, t_l, light) = (&mut r_l[lo..hi], &mut rb_l[lo..hi], &t_l[lo..hi], &tables.light[lo..hi]);
     let n = r_l.len().min(rb_l.len()).min(t_l.len()).min(light.len());
     match shadow {
@@ -180,6 +181,34 @@ pub(super) fn light_layer<const N: usize>(
             for b in 0..n.min(shadow.len()) {
                 r_l[b] = lit_reflectance(lit, r_l[b], t_l[b], light[b], shadow[b]);
                 rb_l[b] = lit_reflectance(lit, rb_l[b], t_l[b], light[b], shadow[b]);
+            }
+        }
+    }
+}
+
+/// [`light_layer`] for one side's reflectance `r`: enough for a layer that looks the same from both sides (a point
+/// sample, a partial segment).
+#[inline(always)]
+fn light_side<const N: usize>(
+    tables: &SpectralTables,
+    lit: &Lit,
+    shadow: Option<&[f32; N]>,
+    (lo, hi): (usize, usize),
+    r: &mut [f32; N],
+    t_l: &[f32; N],
+) {
+    let (r, t_l, light) = (&mut r[lo..hi], &t_l[lo..hi], &tables.light[lo..hi]);
+    let n = r.len().min(t_l.len()).min(light.len());
+    match shadow {
+        None => {
+            for b in 0..n {
+                r[b] = lit_reflectance(lit, r[b], t_l[b], light[b], 1.0);
+            }
+        }
+        Some(shadow) => {
+            let shadow = &shadow[lo..hi];
+            for b in 0..n.min(shadow.len()) {
+                r[b] = lit_reflectance(lit, r[b], t_l[b], light[b], shadow[b]);
             }
         }
     }
@@ -329,24 +358,30 @@ fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ra
                 }
                 None => Some(field.value_cached(mid, &mut cache)),
             };
-            match s_mid {
+            // A layer of one value (a point sample, a partial segment) looks the same from both sides: `r_l`
+            // serves as `rb_l` too, lit once. A pre-integrated segment has its own `rb_l`.
+            let symmetric = match s_mid {
                 // A partial last segment: a layer of its true length.
                 Some(v) if len != dt => {
                     partial_layer(tables, v, len, 0, bands, &mut r_l, &mut t_l);
-                    rb_l[..bands].copy_from_slice(&r_l[..bands]);
+                    true
                 }
                 Some(v) => {
                     tables.km.lookup(v, &mut r_l[..bands], &mut t_l[..bands]);
-                    rb_l[..bands].copy_from_slice(&r_l[..bands]);
+                    true
                 }
-                None => {}
-            }
+                None => false,
+            };
             if let Some(sh) = &scene.shading {
                 let g = g_mid.unwrap_or_else(|| field.gradient_cached(mid, &mut cache));
                 let lit = Lit::at(g, ray.dir, scene.light_dir, volume.min_spacing(), sh, false);
-                light_layer(tables, &lit, None, (0, bands), &mut r_l, &mut rb_l, &t_l);
+                if symmetric {
+                    light_side(tables, &lit, None, (0, bands), &mut r_l, &t_l);
+                } else {
+                    light_layer(tables, &lit, None, (0, bands), &mut r_l, &mut rb_l, &t_l);
+                }
             }
-            stack.add_segment(0, bands, &r_l, &rb_l, &t_l);
+            stack.add_segment(0, bands, &r_l, if symmetric { &r_l } else { &rb_l }, &t_l);
             if stack.is_opaque(0, bands) {
                 break;
             }
