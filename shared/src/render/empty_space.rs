@@ -94,9 +94,10 @@ impl EmptySpaceGrid {
         let lo = Vec3A::from(b.as_vec3()) * size / dims;
         let hi = (Vec3A::from((b + UVec3::ONE).as_vec3()) * size / dims).min(Vec3A::ONE);
         let (o, d) = (Vec3A::from(o), Vec3A::from(d));
-        // Per axis the face the ray leaves through (none where it runs parallel), all three lanes at once.
-        let face = Vec3A::select(d.cmpgt(Vec3A::ZERO), hi, lo);
-        let t = Vec3A::select(d.cmpne(Vec3A::ZERO), (face - o) / d, Vec3A::INFINITY);
+        // Per axis the face the ray leaves through (none where it runs parallel, or along a NaN), three lanes at once.
+        let (ahead, behind) = (d.cmpgt(Vec3A::ZERO), d.cmplt(Vec3A::ZERO));
+        let face = Vec3A::select(ahead, hi, lo);
+        let t = Vec3A::select(ahead | behind, (face - o) / d, Vec3A::INFINITY);
         t.min_element()
     }
 
@@ -154,5 +155,72 @@ impl<'a> RaySkipper<'a> {
                 empty.then_some(exit)
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The per-axis loop the SIMD lanes replaced.
+    fn exit_per_axis(grid: &EmptySpaceGrid, b: UVec3, o: Vec3, d: Vec3) -> f32 {
+        let dims = Vec3::new(grid.dims[0] as f32, grid.dims[1] as f32, grid.dims[2] as f32);
+        let lo = b.as_vec3() * grid.brick as f32 / dims;
+        let hi = ((b + UVec3::ONE).as_vec3() * grid.brick as f32 / dims).min(Vec3::ONE);
+        let mut t_exit = f32::INFINITY;
+        for axis in 0..3 {
+            if d[axis] > 0.0 {
+                t_exit = t_exit.min((hi[axis] - o[axis]) / d[axis]);
+            } else if d[axis] < 0.0 {
+                t_exit = t_exit.min((lo[axis] - o[axis]) / d[axis]);
+            }
+        }
+        t_exit
+    }
+
+    #[test]
+    fn brick_exit_is_the_per_axis_exit_for_every_direction() {
+        let grid = EmptySpaceGrid {
+            brick: 8,
+            bricks: [3, 2, 5],
+            empty: vec![0; 30],
+            dims: [20, 16, 37],
+        };
+        let o = Vec3::new(0.41, 0.63, 0.2);
+        let dirs = [
+            Vec3::new(0.3, -0.2, 0.9),
+            Vec3::new(-1.0, 0.0, 0.0),
+            Vec3::new(0.0, 0.0, 1e-30),
+            Vec3::new(0.0, -0.0, 0.0),
+            Vec3::new(f32::NAN, 0.5, -0.5),
+            Vec3::new(2.0, 3.0, -7.0),
+        ];
+        for d in dirs {
+            let (b, _) = grid.brick_at(o).unwrap();
+            let (got, want) = (grid.brick_exit(b, o, d), exit_per_axis(&grid, b, o, d));
+            assert_eq!(got.to_bits(), want.to_bits(), "{d}: {got} against {want}");
+        }
+        // The last brick's far face is the volume's.
+        let d = Vec3::new(0.0, 0.0, 1.0);
+        let (b, _) = grid.brick_at(Vec3::new(0.5, 0.5, 0.99)).unwrap();
+        assert_eq!(b.z, 4);
+        assert_eq!(grid.brick_exit(b, Vec3::new(0.5, 0.5, 0.99), d), 1.0 - 0.99);
+    }
+
+    #[test]
+    fn brick_at_reads_nan_and_far_coordinates_as_edge_bricks() {
+        let grid = EmptySpaceGrid {
+            brick: 8,
+            bricks: [3, 2, 5],
+            empty: (0..30).map(|i| u32::from(i == 0 || i == 29)).collect(),
+            dims: [20, 16, 37],
+        };
+        assert_eq!(grid.brick_at(Vec3::splat(f32::NAN)), Some((UVec3::ZERO, true)));
+        assert_eq!(grid.brick_at(Vec3::splat(-5.0)), Some((UVec3::ZERO, true)));
+        assert_eq!(grid.brick_at(Vec3::splat(1e30)), Some((UVec3::new(2, 1, 4), true)));
+        assert_eq!(
+            grid.brick_at(Vec3::new(0.5, 0.5, 0.5)),
+            Some((UVec3::new(1, 1, 2), false))
+        );
     }
 }
