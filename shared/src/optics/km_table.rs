@@ -108,6 +108,9 @@ fn lerp_rows(table: &[f32], bands: usize, i: usize, w: f32, out: &mut [f32]) {
     }
 }
 
+/// Two consecutive entries' values of one quantity, band by band: the rows a look-up interpolates.
+pub type RowPair<'a> = (&'a [f32], &'a [f32]);
+
 /// Per-entry, per-band reflectance and transmittance of one ray step (see the module documentation).
 #[derive(Debug, Clone, PartialEq)]
 pub struct KmTable {
@@ -163,6 +166,20 @@ impl KmTable {
         let (i, w) = locate(v_normalised, self.entries);
         lerp_rows(&self.r, self.bands, i, w, out_r);
         lerp_rows(&self.t, self.bands, i, w, out_t);
+    }
+
+    /// The two table rows [`Self::lookup`] interpolates for value `v_normalised`, R's and T's, cut to the first
+    /// `bands` bands, and the weight of the second: for callers that fuse the look-up into their own band loop.
+    #[inline(always)]
+    pub fn rows(&self, v_normalised: f32, bands: usize) -> (RowPair<'_>, RowPair<'_>, f32) {
+        let (i, w) = locate(v_normalised, self.entries);
+        let n = bands.min(self.bands);
+        let (a, b) = (i * self.bands, (i + 1) * self.bands);
+        (
+            (&self.r[a..a + n], &self.r[b..b + n]),
+            (&self.t[a..a + n], &self.t[b..b + n]),
+            w,
+        )
     }
 
     /// As [`Self::lookup`] for the bands `bands` only, written to the same positions of the outputs (a single

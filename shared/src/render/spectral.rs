@@ -18,6 +18,7 @@ use super::KM_TERMINATION_INFLUENCE;
 use crate::camera::Ray;
 use crate::color::Rgb;
 use crate::optics::km::{self, KmComposition};
+use crate::optics::km_table::KmTable;
 use crate::volume::intersect_box;
 
 /// The layers composed so far, per band: reflectance seen from the front (`r`) and from behind (`rb`), and
@@ -55,10 +56,7 @@ impl<const N: usize> Stack<N> {
         // bands in SIMD lanes (the same operations per band, so the same bits).
         let (r, rb, t) = (&mut self.r[lo..hi], &mut self.rb[lo..hi], &mut self.t[lo..hi]);
         let (rf_l, rb_l, t_l) = (&rf_l[lo..hi], &rb_l[lo..hi], &t_l[lo..hi]);
-        // Floored at max(T, T_l) as in km::Stack::then (energy conservation guarantees it; rounding may not).
-        let inverse = |rb: f32, rf_l: f32, t: f32, t_l: f32| {
-            1.0 / ((1.0 - rb) + rb * (1.0 - rf_l)).max(t.max(t_l)).max(f32::MIN_POSITIVE)
-        };
+        let inverse = layer_inverse;
         if self.composition == KmComposition::Exact {
             for b in 0..r
                 .len()
@@ -83,6 +81,51 @@ impl<const N: usize> Stack<N> {
         }
     }
 
+    /// The point sample of `km` at normalised value `v` ([`KmTable::lookup`]), lit by `lit` under the light's
+    /// spectrum per band ([`light_side`], no shadow), put behind the stack as a homogeneous layer
+    /// ([`Stack::add_layer`]) in bands `0..bands`: the three in one pass over the bands, operation for operation,
+    /// without storing the layer in between.
+    #[inline]
+    pub fn add_table_layer(&mut self, km: &KmTable, v: f32, bands: usize, lit: Option<(&Lit, &[f32])>) {
+        let exact = self.composition == KmComposition::Exact;
+        match (lit, exact) {
+            (None, true) => self.table_layer::<false, true>(km, v, bands, &Lit::UNLIT, &[]),
+            (None, false) => self.table_layer::<false, false>(km, v, bands, &Lit::UNLIT, &[]),
+            (Some((lit, light)), true) => self.table_layer::<true, true>(km, v, bands, lit, light),
+            (Some((lit, light)), false) => self.table_layer::<true, false>(km, v, bands, lit, light),
+        }
+    }
+
+    #[inline(always)]
+    fn table_layer<const LIT: bool, const EXACT: bool>(
+        &mut self,
+        km: &KmTable,
+        v: f32,
+        bands: usize,
+        lit: &Lit,
+        light: &[f32],
+    ) {
+        let ((r0, r1), (t0, t1), w) = km.rows(v, bands);
+        let n = r0.len().min(r1.len()).min(t0.len()).min(t1.len());
+        let (r, rb, t) = (&mut self.r[..n], &mut self.rb[..n], &mut self.t[..n]);
+        let light = if LIT { &light[..n] } else { light };
+        for b in 0..r.len().min(rb.len()).min(t.len()) {
+            let t_l = t0[b] + (t1[b] - t0[b]) * w;
+            let mut r_l = r0[b] + (r1[b] - r0[b]) * w;
+            if LIT {
+                r_l = lit_reflectance(lit, r_l, t_l, light[b], 1.0);
+            }
+            let inv = layer_inverse(rb[b], r_l, t[b], t_l);
+            r[b] = (r[b] + t[b] * t[b] * r_l * inv).min(1.0);
+            rb[b] = if EXACT {
+                (r_l + t_l * t_l * rb[b] * inv).min(1.0)
+            } else {
+                r[b]
+            };
+            t[b] = t[b] * t_l * inv;
+        }
+    }
+
     /// True when nothing behind can change any band's reflectance by more than [`KM_TERMINATION_INFLUENCE`]
     /// ([`km::Stack::remaining_influence`]: `T^2 <= eps (1 - Rb)`).
     #[inline]
@@ -98,6 +141,13 @@ impl<const N: usize> Stack<N> {
         let den = ((1.0 - rb) + rb * (1.0 - r_g)).max(t).max(f32::MIN_POSITIVE);
         (r + t * t * r_g / den).clamp(0.0, 1.0)
     }
+}
+
+/// `1 / (1 - Rb Rf_l)` of a stack (`rb`, `t`) and a layer (`rf_l`, `t_l`), from complements and floored at
+/// `max(T, T_l)` as in km::Stack::then (energy conservation guarantees it; rounding may not).
+#[inline(always)]
+fn layer_inverse(rb: f32, rf_l: f32, t: f32, t_l: f32) -> f32 {
+    1.0 / ((1.0 - rb) + rb * (1.0 - rf_l)).max(t.max(t_l)).max(f32::MIN_POSITIVE)
 }
 
 /// The layer of a partial segment of `len_mm` at normalised value `v`, from the scene's K and S table (every
@@ -358,30 +408,32 @@ fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ra
                 }
                 None => Some(field.value_cached(mid, &mut cache)),
             };
-            // A layer of one value (a point sample, a partial segment) looks the same from both sides: `r_l`
-            // serves as `rb_l` too, lit once. A pre-integrated segment has its own `rb_l`.
-            let symmetric = match s_mid {
-                // A partial last segment: a layer of its true length.
-                Some(v) if len != dt => {
-                    partial_layer(tables, v, len, 0, bands, &mut r_l, &mut t_l);
-                    true
-                }
-                Some(v) => {
-                    tables.km.lookup(v, &mut r_l[..bands], &mut t_l[..bands]);
-                    true
-                }
-                None => false,
-            };
-            if let Some(sh) = &scene.shading {
+            let lit = scene.shading.as_ref().map(|sh| {
                 let g = g_mid.unwrap_or_else(|| field.gradient_cached(mid, &mut cache));
-                let lit = Lit::at(g, ray.dir, scene.light_dir, volume.min_spacing(), sh, false);
-                if symmetric {
-                    light_side(tables, &lit, None, (0, bands), &mut r_l, &t_l);
-                } else {
-                    light_layer(tables, &lit, None, (0, bands), &mut r_l, &mut rb_l, &t_l);
+                Lit::at(g, ray.dir, scene.light_dir, volume.min_spacing(), sh, false)
+            });
+            match s_mid {
+                // A full step's point sample: looked up, lit and composited in one pass over the bands.
+                Some(v) if len == dt => {
+                    stack.add_table_layer(&tables.km, v, bands, lit.as_ref().map(|l| (l, &tables.light[..])));
+                }
+                // A partial last segment: a layer of its true length, the same from both sides (`r_l` serves
+                // as `rb_l` too, lit once).
+                Some(v) => {
+                    partial_layer(tables, v, len, 0, bands, &mut r_l, &mut t_l);
+                    if let Some(lit) = &lit {
+                        light_side(tables, lit, None, (0, bands), &mut r_l, &t_l);
+                    }
+                    stack.add_layer(0, bands, &r_l, &t_l);
+                }
+                // A pre-integrated segment, with its own `rb_l`.
+                None => {
+                    if let Some(lit) = &lit {
+                        light_layer(tables, lit, None, (0, bands), &mut r_l, &mut rb_l, &t_l);
+                    }
+                    stack.add_segment(0, bands, &r_l, &rb_l, &t_l);
                 }
             }
-            stack.add_segment(0, bands, &r_l, if symmetric { &r_l } else { &rb_l }, &t_l);
             if stack.is_opaque(0, bands) {
                 break;
             }
@@ -552,5 +604,61 @@ impl<const N: usize> Occlusion for ShadowKm<'_, N> {
         self.passed[self.bands.0..self.bands.1]
             .iter()
             .all(|&p| p <= SHADOW_OPAQUE)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::material::by_name;
+    use crate::material::map::MaterialMap;
+    use crate::render::shading::Shading;
+    use crate::spectrum::WavelengthGrid;
+
+    #[test]
+    fn the_fused_table_layer_is_lookup_light_and_add_bit_for_bit() {
+        // Over a stack already holding layers, both compositions, lit and unlit, at values that hit entries, fall
+        // between them and clamp: one pass equals the three passes it fuses, in every band's bits.
+        let grid = WavelengthGrid::paper();
+        let (water, red, blue) = (
+            by_name("water").unwrap(),
+            by_name("cc-red").unwrap(),
+            by_name("cc-blue").unwrap(),
+        );
+        let map = MaterialMap::from_materials(&grid, &[(0.0, &water), (0.4, &red), (1.0, &blue)]).unwrap();
+        let km = KmTable::build(&map, |v| v, 64, 0.7).unwrap();
+        let bands = km.bands;
+        let light: Vec<f32> = (0..bands).map(|b| 0.5 + b as f32 / 40.0).collect();
+        let lit = Lit::at(
+            Vec3::new(0.3, -2.0, 0.5),
+            Vec3::new(0.0, 0.0, -1.0),
+            None,
+            0.8,
+            &Shading::default(),
+            false,
+        );
+        for composition in [KmComposition::Exact, KmComposition::Paper] {
+            for lit in [None, Some(&lit)] {
+                let (mut fused, mut passes) = (Stack::<32>::clear(composition), Stack::<32>::clear(composition));
+                for v in [0.3f32, 0.0, 1.0, 0.55, 0.4, -2.0, 7.0, 0.123_456, f32::NAN] {
+                    fused.add_table_layer(&km, v, bands, lit.map(|l| (l, &light[..])));
+                    let (mut r_l, mut t_l) = ([0f32; 32], [0f32; 32]);
+                    km.lookup(v, &mut r_l[..bands], &mut t_l[..bands]);
+                    if let Some(lit) = lit {
+                        for b in 0..bands {
+                            r_l[b] = lit_reflectance(lit, r_l[b], t_l[b], light[b], 1.0);
+                        }
+                    }
+                    passes.add_layer(0, bands, &r_l, &t_l);
+                    for (x, y) in [(&fused.r, &passes.r), (&fused.rb, &passes.rb), (&fused.t, &passes.t)] {
+                        assert_eq!(x.map(f32::to_bits), y.map(f32::to_bits), "{composition:?} {v}");
+                    }
+                }
+                assert!(
+                    fused.t[0] < 1.0 && fused.r.iter().any(|&r| r > 0.0),
+                    "the layers did something"
+                );
+            }
+        }
     }
 }
