@@ -56,7 +56,6 @@ impl<const N: usize> Stack<N> {
         // bands in SIMD lanes (the same operations per band, so the same bits).
         let (r, rb, t) = (&mut self.r[lo..hi], &mut self.rb[lo..hi], &mut self.t[lo..hi]);
         let (rf_l, rb_l, t_l) = (&rf_l[lo..hi], &rb_l[lo..hi], &t_l[lo..hi]);
-        let inverse = layer_inverse;
         if self.composition == KmComposition::Exact {
             for b in 0..r
                 .len()
@@ -66,14 +65,14 @@ impl<const N: usize> Stack<N> {
                 .min(rb_l.len())
                 .min(t_l.len())
             {
-                let inv = inverse(rb[b], rf_l[b], t[b], t_l[b]);
+                let inv = layer_inverse(rb[b], rf_l[b], t[b], t_l[b]);
                 r[b] = (r[b] + t[b] * t[b] * rf_l[b] * inv).min(1.0);
                 rb[b] = (rb_l[b] + t_l[b] * t_l[b] * rb[b] * inv).min(1.0);
                 t[b] = t[b] * t_l[b] * inv;
             }
         } else {
             for b in 0..r.len().min(rb.len()).min(t.len()).min(rf_l.len()).min(t_l.len()) {
-                let inv = inverse(rb[b], rf_l[b], t[b], t_l[b]);
+                let inv = layer_inverse(rb[b], rf_l[b], t[b], t_l[b]);
                 r[b] = (r[b] + t[b] * t[b] * rf_l[b] * inv).min(1.0);
                 rb[b] = r[b];
                 t[b] = t[b] * t_l[b] * inv;
@@ -215,24 +214,20 @@ pub(super) fn light_layer<const N: usize>(
     rb_l: &mut [f32; N],
     t_l: &[f32; N],
 ) {
-    // Slices of one length and the shadow decided outside the loop: the bands run in SIMD lanes.
+    // Slices of one length (no shadow: all light arrives): the bands run in SIMD lanes.
     let (lo, hi) = bands;
+    let full = [1.0f32; N];
+    let shadow = &shadow.unwrap_or(&full)[lo..hi];
     let (r_l, rb_l, t_l, light) = (&mut r_l[lo..hi], &mut rb_l[lo..hi], &t_l[lo..hi], &tables.light[lo..hi]);
-    let n = r_l.len().min(rb_l.len()).min(t_l.len()).min(light.len());
-    match shadow {
-        None => {
-            for b in 0..n {
-                r_l[b] = lit_reflectance(lit, r_l[b], t_l[b], light[b], 1.0);
-                rb_l[b] = lit_reflectance(lit, rb_l[b], t_l[b], light[b], 1.0);
-            }
-        }
-        Some(shadow) => {
-            let shadow = &shadow[lo..hi];
-            for b in 0..n.min(shadow.len()) {
-                r_l[b] = lit_reflectance(lit, r_l[b], t_l[b], light[b], shadow[b]);
-                rb_l[b] = lit_reflectance(lit, rb_l[b], t_l[b], light[b], shadow[b]);
-            }
-        }
+    for b in 0..r_l
+        .len()
+        .min(rb_l.len())
+        .min(t_l.len())
+        .min(light.len())
+        .min(shadow.len())
+    {
+        r_l[b] = lit_reflectance(lit, r_l[b], t_l[b], light[b], shadow[b]);
+        rb_l[b] = lit_reflectance(lit, rb_l[b], t_l[b], light[b], shadow[b]);
     }
 }
 
@@ -247,20 +242,11 @@ fn light_side<const N: usize>(
     r: &mut [f32; N],
     t_l: &[f32; N],
 ) {
+    let full = [1.0f32; N];
+    let shadow = &shadow.unwrap_or(&full)[lo..hi];
     let (r, t_l, light) = (&mut r[lo..hi], &t_l[lo..hi], &tables.light[lo..hi]);
-    let n = r.len().min(t_l.len()).min(light.len());
-    match shadow {
-        None => {
-            for b in 0..n {
-                r[b] = lit_reflectance(lit, r[b], t_l[b], light[b], 1.0);
-            }
-        }
-        Some(shadow) => {
-            let shadow = &shadow[lo..hi];
-            for b in 0..n.min(shadow.len()) {
-                r[b] = lit_reflectance(lit, r[b], t_l[b], light[b], shadow[b]);
-            }
-        }
+    for b in 0..r.len().min(t_l.len()).min(light.len()).min(shadow.len()) {
+        r[b] = lit_reflectance(lit, r[b], t_l[b], light[b], shadow[b]);
     }
 }
 
