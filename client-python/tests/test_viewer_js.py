@@ -2,25 +2,33 @@
 anywidget's model: it shows the frame at the view's size, reports drags (summed per animation frame), the end of a
 drag, wheel zoom with its settle, and double-click.
 
-Chromium is what scripts/test installs for the web client's browser test; like that test, this one needs
-``SPECTRAVOL_BROWSER_TESTS=1`` to insist on it (scripts/test sets it), and without the variable and without a
-browser it is skipped with a note."""
+The page is served from 127.0.0.1 and driven over WebDriver (selenium, with the chromedriver that scripts/test
+installs for the web client's browser test), waiting in real time for the page to report. Like that test, this one
+needs ``SPECTRAVOL_BROWSER_TESTS=1`` to insist on the browser (scripts/test sets it); without the variable and
+without a browser it is skipped with a note."""
 
 from __future__ import annotations
 
 import base64
-import html
 import io
 import json
 import os
-import re
 import shutil
-import subprocess
+import threading
+from contextlib import contextmanager
+from functools import partial
+from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 from pathlib import Path
+from typing import Iterator
 
 import pytest
 from PIL import Image
+from selenium import webdriver
+from selenium.common.exceptions import TimeoutException
+from selenium.webdriver.chrome.service import Service as ChromeService
+from selenium.webdriver.common.by import By
+from selenium.webdriver.support.wait import WebDriverWait
 
 PAGE = """<!doctype html><html><body><div id="host"></div><pre id="out">pending</pre>
 <script type="module">
@@ -60,42 +68,61 @@ document.getElementById("out").textContent = JSON.stringify({
 """
 
 
-def browser() -> str:
+def browser() -> tuple[str, str]:
+    """Chromium and its WebDriver, as scripts/test installs them (Debian's chromium and chromium-driver)."""
     found = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
-    if found:
-        return found
+    driver = shutil.which("chromedriver")
+    if found and driver:
+        return found, driver
     if os.environ.get("SPECTRAVOL_BROWSER_TESTS") == "1":
-        pytest.fail("SPECTRAVOL_BROWSER_TESTS=1 but no chromium is installed (scripts/test installs it)")
-    pytest.skip("no chromium: the viewer's front end is not checked (SPECTRAVOL_BROWSER_TESTS=1 insists)")
+        pytest.fail("SPECTRAVOL_BROWSER_TESTS=1 but chromium or chromedriver is missing (scripts/test installs them)")
+    pytest.skip("no chromium/chromedriver: the viewer's front end is not checked (SPECTRAVOL_BROWSER_TESTS=1 insists)")
+
+
+@contextmanager
+def served(root: Path) -> Iterator[str]:
+    """`root` over HTTP on 127.0.0.1 (a module script needs an origin; file:// has none)."""
+    handler = partial(QuietHandler, directory=str(root))
+    server = ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{server.server_address[1]}"
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+class QuietHandler(SimpleHTTPRequestHandler):
+    def log_message(self, format: str, *args: object) -> None:  # noqa: A002 (the stdlib's name)
+        pass
 
 
 def test_the_viewer_front_end(tmp_path: Path) -> None:
-    exe = browser()
+    exe, driver_exe = browser()
     (tmp_path / "_viewer.js").write_text(
         resources.files("spectravol").joinpath("_viewer.js").read_text(encoding="utf-8"), encoding="utf-8"
     )
     buf = io.BytesIO()
     Image.new("RGB", (8, 6), (200, 10, 10)).save(buf, "PNG")
     (tmp_path / "index.html").write_text(PAGE.replace("FRAME", base64.b64encode(buf.getvalue()).decode()))
-    out = subprocess.run(
-        [
-            exe,
-            "--headless=new",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--allow-file-access-from-files",
-            f"--user-data-dir={tmp_path / 'profile'}",
-            "--virtual-time-budget=5000",
-            "--dump-dom",
-            (tmp_path / "index.html").as_uri(),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    m = re.search(r'<pre id="out">(.*?)</pre>', out.stdout, flags=re.S)
-    assert m and m.group(1) != "pending", f"the page did not finish: {out.stdout[-2000:]} {out.stderr[-2000:]}"
-    got = json.loads(html.unescape(m.group(1)))
+    options = webdriver.ChromeOptions()
+    options.binary_location = exe
+    for arg in ["--headless=new", "--no-sandbox", "--disable-gpu", f"--user-data-dir={tmp_path / 'profile'}"]:
+        options.add_argument(arg)
+    # Real time, not a virtual-time budget: the page waits on an animation frame and an image decode, which a
+    # budget does not wait for on a busy host (it dumped the page before they came).
+    with served(tmp_path) as origin:
+        driver = webdriver.Chrome(options=options, service=ChromeService(executable_path=driver_exe))
+        try:
+            driver.get(f"{origin}/index.html")
+            try:
+                WebDriverWait(driver, 60).until(lambda d: d.find_element(By.ID, "out").text != "pending")
+            except TimeoutException:
+                pytest.fail(f"the page did not finish in 60 s: {driver.page_source[-2000:]}")
+            got = json.loads(driver.find_element(By.ID, "out").text)
+        finally:
+            driver.quit()
     assert got["sent"] == [
         {"type": "drag", "dx": 15, "dy": 5},  # two moves in one animation frame: one message
         {"type": "end"},
