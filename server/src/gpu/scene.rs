@@ -195,7 +195,7 @@ fn validate(scene: &Scene) -> Result<(), GpuError> {
             km.bands
         )));
     }
-    if km.entries < 2 || km.r.len() != km.entries * km.bands || km.t.len() != km.r.len() {
+    if km.entries < 2 || km.stride < km.bands || km.r.len() != km.entries * km.stride || km.t.len() != km.r.len() {
         return bad(format!("KM table of {} entries", km.entries));
     }
     if km.words_per_entry() != 4 * band_groups(km.bands as u32) as usize {

@@ -20,8 +20,12 @@ use super::km_table::KmTableError;
 use crate::material::map::MaterialMap;
 use crate::windows::windows;
 
-/// Entries per axis of the segment table (the front and back values); 256^2 x 31 bands x 3 values is 24 MiB.
+/// Entries per axis of the segment table (the front and back values); 256^2 x 31 bands (padded to 32) x 3 values
+/// is 24 MiB.
 pub const SEGMENT_ENTRIES: usize = 256;
+
+/// The band planes of a segment table are padded to a multiple of this many bands: two SSE or one AVX register.
+pub const BAND_LANES: usize = 8;
 
 /// Largest table side accepted.
 pub const MAX_SEGMENT_ENTRIES: usize = 1024;
@@ -32,7 +36,12 @@ pub struct KmSegmentTable {
     pub entries: usize,
     pub bands: usize,
     pub step_mm: f64,
-    /// `values[((back * entries + front) * bands + band) * 3 + {0: r_front, 1: r_back, 2: t}]`.
+    /// Bands per plane of [`Self::values`]: `bands` rounded up to a multiple of [`BAND_LANES`].
+    pub stride: usize,
+    /// `values[((back * entries + front) * 3 + {0: r_front, 1: r_back, 2: t}) * stride + band]`: per pair, one
+    /// plane per quantity, so that a look-up runs over equal-length band slices (SIMD lanes). The planes are padded
+    /// from `bands` to `stride` with a clear layer (R = 0, T = 1), so that a renderer may run whole SIMD registers
+    /// over them: a clear padding band composes to a clear band.
     pub values: Vec<f32>,
 }
 
@@ -104,15 +113,22 @@ impl KmSegmentTable {
                 out
             })
             .collect();
-        let mut values = vec![0f32; entries * entries * bands * 3];
+        let stride = bands.next_multiple_of(BAND_LANES);
+        let mut values = vec![0f32; entries * entries * stride * 3];
+        for pair in 0..entries * entries {
+            values[(pair * 3 + 2) * stride..][..stride].fill(1.0);
+        }
         for (band, table) in per_band.iter().enumerate() {
             for (pair, v) in table.iter().enumerate() {
-                values[(pair * bands + band) * 3..][..3].copy_from_slice(v);
+                for (q, &x) in v.iter().enumerate() {
+                    values[(pair * 3 + q) * stride + band] = x;
+                }
             }
         }
         Ok(Self {
             entries,
             bands,
+            stride,
             step_mm,
             values,
         })
@@ -134,23 +150,31 @@ impl KmSegmentTable {
     /// `min(bands, len)` values into each.
     #[inline]
     pub fn lookup_into(&self, front: f32, back: f32, out_rf: &mut [f32], out_rb: &mut [f32], out_t: &mut [f32]) {
+        let c = self.corners(front, back);
+        let n = self.bands.min(out_rf.len()).min(out_rb.len()).min(out_t.len());
+        for (q, out) in [out_rf, out_rb, out_t].into_iter().enumerate() {
+            let [p00, p01, p10, p11] = c.plane(q, n);
+            let out = &mut out[..n];
+            for i in 0..out.len().min(p00.len()).min(p01.len()).min(p10.len()).min(p11.len()) {
+                out[i] = SegmentCorners::lerp2(p00[i], p01[i], p10[i], p11[i], c.wf, c.wb);
+            }
+        }
+    }
+
+    /// The four entries around (`front`, `back`) and the weights between them, for a look-up that goes on with
+    /// the values in the same pass over the bands (the KM renderer's fused segment layer).
+    #[inline]
+    pub fn corners(&self, front: f32, back: f32) -> SegmentCorners<'_> {
         let n = self.entries;
         let (f0, wf) = locate(front, n);
         let (b0, wb) = locate(back, n);
-        let bands = self.bands;
-        let row = |b: usize, f: usize| &self.values[(b * n + f) * bands * 3..][..bands * 3];
-        let (r00, r01, r10, r11) = (row(b0, f0), row(b0, f0 + 1), row(b0 + 1, f0), row(b0 + 1, f0 + 1));
-        // Nested a + (b - a) w, so that equal corners give exactly their value (a clear segment stays T = 1).
-        let lerp2 = |j: usize| {
-            let lo = r00[j] + (r01[j] - r00[j]) * wf;
-            let hi = r10[j] + (r11[j] - r10[j]) * wf;
-            lo + (hi - lo) * wb
-        };
-        let n = bands.min(out_rf.len()).min(out_rb.len()).min(out_t.len());
-        for i in 0..n {
-            out_rf[i] = lerp2(i * 3);
-            out_rb[i] = lerp2(i * 3 + 1);
-            out_t[i] = lerp2(i * 3 + 2);
+        let stride = self.stride;
+        let row = |b: usize, f: usize| &self.values[(b * n + f) * stride * 3..][..stride * 3];
+        SegmentCorners {
+            rows: [row(b0, f0), row(b0, f0 + 1), row(b0 + 1, f0), row(b0 + 1, f0 + 1)],
+            stride,
+            wf,
+            wb,
         }
     }
 
@@ -160,9 +184,8 @@ impl KmSegmentTable {
         let (first, last) = (first.min(n - 1), last.min(n - 1));
         (first..=last).all(|b| {
             (first..=last).all(|f| {
-                self.values[(b * n + f) * self.bands * 3..][..self.bands * 3]
-                    .chunks(3)
-                    .all(|v| v[0] == 0.0 && v[1] == 0.0 && v[2] == 1.0)
+                let (r, t) = self.values[(b * n + f) * self.stride * 3..][..self.stride * 3].split_at(2 * self.stride);
+                r.iter().all(|&v| v == 0.0) && t.iter().all(|&v| v == 1.0)
             })
         })
     }
@@ -177,7 +200,8 @@ impl KmSegmentTable {
         let h = |x: f32| half::f16::from_f32(x).to_bits() as u32;
         for pair in 0..pairs {
             for band in 0..self.bands {
-                let v = &self.values[(pair * self.bands + band) * 3..][..3];
+                let v = |q: usize| self.values[(pair * 3 + q) * self.stride + band];
+                let v = [v(0), v(1), v(2)];
                 let base = (pair * groups + band / 4) * 8 + band % 4;
                 out[base] = h(v[0]) | (h(1.0 - v[2]) << 16);
                 out[base + 4] = h(v[1]);
@@ -185,6 +209,36 @@ impl KmSegmentTable {
             // Padding lanes: R = 0, T = 1 (1 - T = 0), already zero.
         }
         out
+    }
+}
+
+/// The four table rows around a (front, back) look-up, `[(b0, f0), (b0, f0 + 1), (b0 + 1, f0), (b0 + 1, f0 + 1)]`,
+/// each `[r_front; stride] [r_back; stride] [t; stride]` ([`KmSegmentTable::values`], padded with clear bands),
+/// with the weights of the upper front (`wf`) and back (`wb`) entries.
+#[derive(Clone, Copy)]
+pub struct SegmentCorners<'a> {
+    pub rows: [&'a [f32]; 4],
+    pub stride: usize,
+    pub wf: f32,
+    pub wb: f32,
+}
+
+impl<'a> SegmentCorners<'a> {
+    /// Quantity `q` (0: r_front, 1: r_back, 2: t) of the four corners, bands `0..n` (`n <= stride`).
+    #[inline(always)]
+    pub fn plane(&self, q: usize, n: usize) -> [&'a [f32]; 4] {
+        let plane = |row: &'a [f32]| &row[q * self.stride..][..n];
+        let [c00, c01, c10, c11] = self.rows;
+        [plane(c00), plane(c01), plane(c10), plane(c11)]
+    }
+
+    /// Bilinear between the corners, nested `a + (b - a) w` so that equal corners give exactly their value (a clear
+    /// segment stays T = 1).
+    #[inline(always)]
+    pub fn lerp2(p00: f32, p01: f32, p10: f32, p11: f32, wf: f32, wb: f32) -> f32 {
+        let lo = p00 + (p01 - p00) * wf;
+        let hi = p10 + (p11 - p10) * wf;
+        lo + (hi - lo) * wb
     }
 }
 
@@ -307,5 +361,45 @@ mod tests {
         assert!(KmSegmentTable::build(&map(), |v| v, 1, 0.5).is_err());
         assert!(KmSegmentTable::build(&map(), |v| v, 16, 0.0).is_err());
         assert!(KmSegmentTable::build(&map(), |_| f64::NAN, 16, 0.5).is_err());
+    }
+
+    #[test]
+    fn planes_are_padded_with_a_clear_layer_and_the_gpu_packing_reads_the_bands() {
+        let t = KmSegmentTable::build(&map(), |v| v, 12, 0.5).unwrap();
+        // 8 bands need no padding; 9..=16 pad to 16.
+        assert_eq!((t.bands, t.stride), (8, 8));
+        let grid9 = WavelengthGrid::visible(9).unwrap();
+        let red = by_name("cc-red").unwrap();
+        let m9 = MaterialMap::from_materials(&grid9, &[(0.0, &red), (1.0, &red)]).unwrap();
+        let t9 = KmSegmentTable::build(&m9, |v| v, 12, 0.5).unwrap();
+        assert_eq!((t9.bands, t9.stride), (9, 16));
+        for pair in 0..12 * 12 {
+            for q in 0..3 {
+                let pad = &t9.values[(pair * 3 + q) * 16 + 9..][..7];
+                assert!(
+                    pad.iter().all(|&v| v == if q == 2 { 1.0 } else { 0.0 }),
+                    "pair {pair}, plane {q}"
+                );
+            }
+        }
+        // The GPU's f16 words hold, per pair and band, what a look-up at the entries returns.
+        let packed = t9.packed_f16();
+        let groups = 9usize.div_ceil(4);
+        let mut out = vec![[0f32; 3]; 9];
+        for (back, front) in [(0usize, 0usize), (3, 7), (11, 2), (11, 11)] {
+            t9.lookup(front as f32 / 11.0, back as f32 / 11.0, &mut out);
+            let pair = back * 12 + front;
+            for (band, want) in out.iter().enumerate() {
+                let base = (pair * groups + band / 4) * 8 + band % 4;
+                let h = |w: u32| half::f16::from_bits(w as u16).to_f32();
+                let got = [h(packed[base]), h(packed[base + 4]), 1.0 - h(packed[base] >> 16)];
+                for (g, w) in got.iter().zip(want) {
+                    assert!(
+                        (g - w).abs() < 2e-3,
+                        "({front}, {back}) band {band}: {got:?} vs {want:?}"
+                    );
+                }
+            }
+        }
     }
 }

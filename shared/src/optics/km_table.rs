@@ -35,6 +35,7 @@
 //! instead, which interpolates exactly within a segment of the map, and evaluate [`km::layer`] per sample.
 
 use super::km;
+use super::km_segments::BAND_LANES;
 use crate::material::map::MaterialMap;
 
 /// Largest table size accepted: 65536 entries is far past the point where resolution stops mattering (see the module
@@ -93,16 +94,19 @@ fn locate(v: f32, entries: usize) -> (usize, f32) {
     (i, (pos - i as f32).clamp(0.0, 1.0))
 }
 
-/// Interpolates rows `i` and `i + 1` of a `[entry * bands + band]` table into `out` (at most `bands` values).
+/// Interpolates rows `i` and `i + 1` of a `[entry * stride + band]` table into `out` (at most `stride` values).
 #[inline(always)]
-fn lerp_rows(table: &[f32], bands: usize, i: usize, w: f32, out: &mut [f32]) {
+fn lerp_rows(table: &[f32], stride: usize, i: usize, w: f32, out: &mut [f32]) {
+    let n = out.len().min(stride);
+    lerp_pair((&table[i * stride..][..n], &table[(i + 1) * stride..][..n]), w, out);
+}
+
+/// `a + (b - a) w` band by band into `out` (at most as many values as the rows hold).
+#[inline(always)]
+fn lerp_pair((a, b): RowPair<'_>, w: f32, out: &mut [f32]) {
     // Slices of one length, so that the loop runs in SIMD lanes without bounds checks.
-    let n = out.len().min(bands);
-    let (a, b) = (
-        &table[i * bands..i * bands + n],
-        &table[(i + 1) * bands..(i + 1) * bands + n],
-    );
-    let out = &mut out[..n];
+    let n = out.len().min(a.len()).min(b.len());
+    let (a, b, out) = (&a[..n], &b[..n], &mut out[..n]);
     for k in 0..n {
         out[k] = a[k] + (b[k] - a[k]) * w;
     }
@@ -118,9 +122,13 @@ pub struct KmTable {
     pub bands: usize,
     /// The step length (mm) the layers were computed for.
     pub step_mm: f64,
-    /// `r[entry * bands + band]`.
+    /// Bands per entry in [`Self::r`] and [`Self::t`]: `bands` rounded up to a multiple of
+    /// [`super::km_segments::BAND_LANES`]. The padding bands are a clear layer (R = 0, T = 1), so that a renderer
+    /// may run whole SIMD registers over an entry: a clear band composes to a clear band.
+    pub stride: usize,
+    /// `r[entry * stride + band]`.
     pub r: Vec<f32>,
-    /// `t[entry * bands + band]`.
+    /// `t[entry * stride + band]`.
     pub t: Vec<f32>,
 }
 
@@ -138,9 +146,10 @@ impl KmTable {
             return Err(KmTableError::Step(step_mm));
         }
         let bands = map.bands();
+        let stride = bands.next_multiple_of(BAND_LANES);
         let (mut k, mut s, mut ior) = (vec![0.0; bands], vec![0.0; bands], vec![0.0; bands]);
-        let mut r = Vec::with_capacity(entries * bands);
-        let mut t = Vec::with_capacity(entries * bands);
+        let mut r = Vec::with_capacity(entries * stride);
+        let mut t = Vec::with_capacity(entries * stride);
         for value in entry_values(entries, value_of_normalised)? {
             map.eval_into_f64(value, &mut k, &mut s, &mut ior)
                 .unwrap_or_else(|_| unreachable!("buffers are sized from the map"));
@@ -149,10 +158,13 @@ impl KmTable {
                 r.push(l.r as f32);
                 t.push(l.t as f32);
             }
+            r.resize(r.len() + stride - bands, 0.0);
+            t.resize(t.len() + stride - bands, 1.0);
         }
         Ok(Self {
             entries,
             bands,
+            stride,
             step_mm,
             r,
             t,
@@ -163,18 +175,19 @@ impl KmTable {
     /// between entries. Writes `min(bands, out.len())` values into each output; the rest is left untouched.
     #[inline]
     pub fn lookup(&self, v_normalised: f32, out_r: &mut [f32], out_t: &mut [f32]) {
-        let (i, w) = locate(v_normalised, self.entries);
-        lerp_rows(&self.r, self.bands, i, w, out_r);
-        lerp_rows(&self.t, self.bands, i, w, out_t);
+        let (r, t, w) = self.rows(v_normalised, self.bands);
+        lerp_pair(r, w, out_r);
+        lerp_pair(t, w, out_t);
     }
 
     /// The two table rows [`Self::lookup`] interpolates for value `v_normalised`, R's and T's, cut to the first
-    /// `bands` bands, and the weight of the second: for callers that fuse the look-up into their own band loop.
+    /// `bands` bands (at most [`Self::stride`]: the padding bands are clear), and the weight of the second: for
+    /// callers that fuse the look-up into their own band loop.
     #[inline(always)]
     pub fn rows(&self, v_normalised: f32, bands: usize) -> (RowPair<'_>, RowPair<'_>, f32) {
         let (i, w) = locate(v_normalised, self.entries);
-        let n = bands.min(self.bands);
-        let (a, b) = (i * self.bands, (i + 1) * self.bands);
+        let n = bands.min(self.stride);
+        let (a, b) = (i * self.stride, (i + 1) * self.stride);
         (
             (&self.r[a..a + n], &self.r[b..b + n]),
             (&self.t[a..a + n], &self.t[b..b + n]),
@@ -188,7 +201,7 @@ impl KmTable {
     pub fn lookup_bands(&self, v_normalised: f32, bands: std::ops::Range<usize>, out_r: &mut [f32], out_t: &mut [f32]) {
         let (i, w) = locate(v_normalised, self.entries);
         let (lo, hi) = (bands.start.min(self.bands), bands.end.min(self.bands));
-        let (a, b) = (i * self.bands, (i + 1) * self.bands);
+        let (a, b) = (i * self.stride, (i + 1) * self.stride);
         for band in lo..hi {
             out_r[band] = self.r[a + band] + (self.r[b + band] - self.r[a + band]) * w;
             out_t[band] = self.t[a + band] + (self.t[b + band] - self.t[a + band]) * w;
@@ -199,7 +212,7 @@ impl KmTable {
     /// value falls there contribute nothing, so empty-space skipping may jump over them.
     pub fn is_transparent(&self, first: usize, last: usize) -> bool {
         let rows = first.min(self.entries)..(last + 1).min(self.entries);
-        let span = rows.start * self.bands..rows.end * self.bands;
+        let span = rows.start * self.stride..rows.end * self.stride;
         self.r[span.clone()].iter().all(|&r| r == 0.0) && self.t[span].iter().all(|&t| t == 1.0)
     }
 
@@ -219,7 +232,7 @@ impl KmTable {
         let mut out = vec![0u32; self.entries * wpe];
         for entry in 0..self.entries {
             for band in 0..self.bands {
-                let idx = entry * self.bands + band;
+                let idx = entry * self.stride + band;
                 let r = half::f16::from_f32(self.r[idx]).to_bits() as u32;
                 let a = half::f16::from_f32(1.0 - self.t[idx]).to_bits() as u32;
                 out[entry * wpe + band] = r | (a << 16);
@@ -388,7 +401,16 @@ mod tests {
     fn entries_hold_exact_layers_and_lookup_interpolates() {
         let map = edge_map();
         let table = KmTable::build(&map, |v| v, 101, 0.5).unwrap();
-        assert_eq!((table.r.len(), table.t.len()), (101 * 31, 101 * 31));
+        // 31 bands padded to 32 with a clear layer.
+        assert_eq!(table.stride, 32);
+        assert_eq!((table.r.len(), table.t.len()), (101 * 32, 101 * 32));
+        for e in 0..101 {
+            assert_eq!(
+                (table.r[e * 32 + 31], table.t[e * 32 + 31]),
+                (0.0, 1.0),
+                "padding of entry {e}"
+            );
+        }
         let (mut r, mut t) = (vec![0f32; 31], vec![0f32; 31]);
         for i in [0usize, 46, 73, 100] {
             let v = i as f64 / 100.0;
@@ -404,7 +426,7 @@ mod tests {
         }
         // Halfway between two entries: the mean of both.
         table.lookup(0.705, &mut r, &mut t);
-        let mid = 0.5 * (table.r[70 * 31 + 3] + table.r[71 * 31 + 3]);
+        let mid = 0.5 * (table.r[70 * 32 + 3] + table.r[71 * 32 + 3]);
         assert!((r[3] - mid).abs() < 1e-6);
         // Out of range and NaN clamp to the ends.
         let (mut r0, mut t0) = (vec![0f32; 31], vec![0f32; 31]);
@@ -413,11 +435,11 @@ mod tests {
         assert_eq!((&r[..], &t[..]), (&table.r[..31], &table.t[..31]));
         assert_eq!((r0, t0), (r.clone(), t.clone()));
         table.lookup(7.0, &mut r, &mut t);
-        assert_eq!(&r[..], &table.r[100 * 31..]);
+        assert_eq!(&r[..], &table.r[100 * 32..100 * 32 + 31]);
         // Short outputs get the first bands only.
         let (mut r3, mut t3) = ([0f32; 3], [0f32; 3]);
         table.lookup(1.0, &mut r3, &mut t3);
-        assert_eq!(&r3[..], &table.r[100 * 31..100 * 31 + 3]);
+        assert_eq!(&r3[..], &table.r[100 * 32..100 * 32 + 3]);
     }
 
     #[test]
@@ -435,15 +457,15 @@ mod tests {
                 let r = half::f16::from_bits((w & 0xffff) as u16).to_f32();
                 let t = 1.0 - half::f16::from_bits((w >> 16) as u16).to_f32();
                 max_err = max_err
-                    .max((r - table.r[e * 31 + b]).abs())
-                    .max((t - table.t[e * 31 + b]).abs());
+                    .max((r - table.r[e * 32 + b]).abs())
+                    .max((t - table.t[e * 32 + b]).abs());
                 // Nearly clear layers keep their attenuation to 0.1%.
-                let absorbed = 1.0 - table.t[e * 31 + b];
+                let absorbed = 1.0 - table.t[e * 32 + b];
                 if absorbed > 1e-6 {
                     assert!(
                         ((1.0 - t) - absorbed).abs() <= 1e-3 * absorbed + 1e-7,
                         "{t} vs {}",
-                        table.t[e * 31 + b]
+                        table.t[e * 32 + b]
                     );
                 }
             }
@@ -454,6 +476,7 @@ mod tests {
         let one = KmTable {
             entries: 2,
             bands: 1,
+            stride: 1,
             step_mm: 1.0,
             r: vec![1.0, 1.0],
             t: vec![0.5, 0.5],

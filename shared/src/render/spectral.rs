@@ -18,6 +18,7 @@ use super::KM_TERMINATION_INFLUENCE;
 use crate::camera::Ray;
 use crate::color::Rgb;
 use crate::optics::km::{self, KmComposition};
+use crate::optics::km_segments::{KmSegmentTable, SegmentCorners};
 use crate::optics::km_table::KmTable;
 use crate::volume::intersect_box;
 
@@ -82,32 +83,29 @@ impl<const N: usize> Stack<N> {
 
     /// The point sample of `km` at normalised value `v` ([`KmTable::lookup`]), lit by `lit` under the light's
     /// spectrum per band ([`light_side`], no shadow), put behind the stack as a homogeneous layer
-    /// ([`Stack::add_layer`]) in bands `0..bands`: the three in one pass over the bands, operation for operation,
+    /// ([`Stack::add_layer`]) in the table's bands: the three in one pass over the bands, operation for operation,
     /// without storing the layer in between.
+    ///
+    /// The pass runs over the table's padded stride (up to `N`), whole SIMD registers with no scalar tail: the
+    /// padding bands are clear layers, and a clear layer leaves a stack band that is clear (R = 0, T = 1, as
+    /// [`Stack::clear`] starts every band) exactly clear, whatever light `light` gives them.
     #[inline]
-    pub fn add_table_layer(&mut self, km: &KmTable, v: f32, bands: usize, lit: Option<(&Lit, &[f32])>) {
+    pub fn add_table_layer(&mut self, km: &KmTable, v: f32, lit: Option<(&Lit, &[f32; N])>) {
         let exact = self.composition == KmComposition::Exact;
         match (lit, exact) {
-            (None, true) => self.table_layer::<false, true>(km, v, bands, &Lit::UNLIT, &[]),
-            (None, false) => self.table_layer::<false, false>(km, v, bands, &Lit::UNLIT, &[]),
-            (Some((lit, light)), true) => self.table_layer::<true, true>(km, v, bands, lit, light),
-            (Some((lit, light)), false) => self.table_layer::<true, false>(km, v, bands, lit, light),
+            (None, true) => self.table_layer::<false, true>(km, v, &Lit::UNLIT, &[0.0; N]),
+            (None, false) => self.table_layer::<false, false>(km, v, &Lit::UNLIT, &[0.0; N]),
+            (Some((lit, light)), true) => self.table_layer::<true, true>(km, v, lit, light),
+            (Some((lit, light)), false) => self.table_layer::<true, false>(km, v, lit, light),
         }
     }
 
     #[inline(always)]
-    fn table_layer<const LIT: bool, const EXACT: bool>(
-        &mut self,
-        km: &KmTable,
-        v: f32,
-        bands: usize,
-        lit: &Lit,
-        light: &[f32],
-    ) {
-        let ((r0, r1), (t0, t1), w) = km.rows(v, bands);
+    fn table_layer<const LIT: bool, const EXACT: bool>(&mut self, km: &KmTable, v: f32, lit: &Lit, light: &[f32; N]) {
+        let ((r0, r1), (t0, t1), w) = km.rows(v, N);
         let n = r0.len().min(r1.len()).min(t0.len()).min(t1.len());
         let (r, rb, t) = (&mut self.r[..n], &mut self.rb[..n], &mut self.t[..n]);
-        let light = if LIT { &light[..n] } else { light };
+        let light = &light[..n];
         for b in 0..r.len().min(rb.len()).min(t.len()) {
             let t_l = t0[b] + (t1[b] - t0[b]) * w;
             let mut r_l = r0[b] + (r1[b] - r0[b]) * w;
@@ -118,6 +116,65 @@ impl<const N: usize> Stack<N> {
             r[b] = (r[b] + t[b] * t[b] * r_l * inv).min(1.0);
             rb[b] = if EXACT {
                 (r_l + t_l * t_l * rb[b] * inv).min(1.0)
+            } else {
+                r[b]
+            };
+            t[b] = t[b] * t_l * inv;
+        }
+    }
+
+    /// The pre-integrated segment of `table` from normalised value `front` to `back` ([`KmSegmentTable::lookup_into`]),
+    /// lit by `lit` under the light's spectrum per band on both sides ([`light_layer`], no shadow), put behind the
+    /// stack ([`Stack::add_segment`]) in the table's bands: the three in one pass over the bands, operation for
+    /// operation, without storing the segment in between. The paper's composition never reads the back
+    /// reflectance, so it is neither looked up nor lit there.
+    ///
+    /// The pass runs over the table's padded stride (up to `N`), whole SIMD registers with no scalar tail: the
+    /// padding bands are clear layers, and a clear layer leaves a stack band that is clear (R = 0, T = 1, as
+    /// [`Stack::clear`] starts every band) exactly clear, whatever light `light` gives them.
+    #[inline]
+    pub fn add_table_segment(&mut self, table: &KmSegmentTable, front: f32, back: f32, lit: Option<(&Lit, &[f32; N])>) {
+        let exact = self.composition == KmComposition::Exact;
+        match (lit, exact) {
+            (None, true) => self.table_segment::<false, true>(table, front, back, &Lit::UNLIT, &[0.0; N]),
+            (None, false) => self.table_segment::<false, false>(table, front, back, &Lit::UNLIT, &[0.0; N]),
+            (Some((lit, light)), true) => self.table_segment::<true, true>(table, front, back, lit, light),
+            (Some((lit, light)), false) => self.table_segment::<true, false>(table, front, back, lit, light),
+        }
+    }
+
+    #[inline(always)]
+    fn table_segment<const LIT: bool, const EXACT: bool>(
+        &mut self,
+        table: &KmSegmentTable,
+        front: f32,
+        back: f32,
+        lit: &Lit,
+        light: &[f32; N],
+    ) {
+        let c = table.corners(front, back);
+        let n = c.stride.min(N);
+        let ([f00, f01, f10, f11], [b00, b01, b10, b11], [t00, t01, t10, t11]) =
+            (c.plane(0, n), c.plane(1, n), c.plane(2, n));
+        let (r, rb, t) = (&mut self.r[..n], &mut self.rb[..n], &mut self.t[..n]);
+        let light = &light[..n];
+        let lerp2 = |p00: &[f32], p01: &[f32], p10: &[f32], p11: &[f32], b: usize| {
+            SegmentCorners::lerp2(p00[b], p01[b], p10[b], p11[b], c.wf, c.wb)
+        };
+        for b in 0..r.len().min(rb.len()).min(t.len()) {
+            let t_l = lerp2(t00, t01, t10, t11, b);
+            let mut rf_l = lerp2(f00, f01, f10, f11, b);
+            if LIT {
+                rf_l = lit_reflectance(lit, rf_l, t_l, light[b], 1.0);
+            }
+            let inv = layer_inverse(rb[b], rf_l, t[b], t_l);
+            r[b] = (r[b] + t[b] * t[b] * rf_l * inv).min(1.0);
+            rb[b] = if EXACT {
+                let mut rb_l = lerp2(b00, b01, b10, b11, b);
+                if LIT {
+                    rb_l = lit_reflectance(lit, rb_l, t_l, light[b], 1.0);
+                }
+                (rb_l + t_l * t_l * rb[b] * inv).min(1.0)
             } else {
                 r[b]
             };
@@ -333,11 +390,14 @@ fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ra
         let last_len = scene.last_segment_mm(t0, t1, segments);
         let a = volume.world_to_texture(ray.origin);
         let b = volume.world_to_texture(ray.origin + ray.dir) - a;
-        let (mut r_l, mut rb_l, mut t_l) = ([0f32; N], [0f32; N], [0f32; N]);
+        let (mut r_l, mut t_l) = ([0f32; N], [0f32; N]);
         let pre = match (&tables.segments, tables.sampling) {
             (Some(p), KmSampling::Preintegrated) => Some(p),
             _ => None,
         };
+        // The light per band, padded with zeros to N for the fused passes' whole registers.
+        let mut light_lanes = [0f32; N];
+        light_lanes[..bands].copy_from_slice(&tables.light[..bands]);
         let mut i = 0u32;
         // The value at the current segment's front end (pre-integrated sampling only).
         let mut cache = F::Cache::default();
@@ -372,18 +432,12 @@ fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ra
             let mid = a + b * (t_front + 0.5 * len);
             // A point sample reads its value and the gradient at one point: one fetch from packed voxels.
             let mut g_mid = None;
+            // A full pre-integrated segment's two end values.
+            let mut ends = (0.0, 0.0);
             let s_mid = match pre {
-                Some(p) => {
+                Some(_) => {
                     let s_back = field.value_cached(a + b * (t_front + len), &mut cache);
-                    if len == dt {
-                        p.lookup_into(
-                            s_front,
-                            s_back,
-                            &mut r_l[..bands],
-                            &mut rb_l[..bands],
-                            &mut t_l[..bands],
-                        );
-                    }
+                    ends = (s_front, s_back);
                     s_front = s_back;
                     (len != dt).then(|| field.value_cached(mid, &mut cache))
                 }
@@ -401,7 +455,7 @@ fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ra
             match s_mid {
                 // A full step's point sample: looked up, lit and composited in one pass over the bands.
                 Some(v) if len == dt => {
-                    stack.add_table_layer(&tables.km, v, bands, lit.as_ref().map(|l| (l, &tables.light[..])));
+                    stack.add_table_layer(&tables.km, v, lit.as_ref().map(|l| (l, &light_lanes)));
                 }
                 // A partial last segment: a layer of its true length, the same from both sides (`r_l` serves
                 // as `rb_l` too, lit once).
@@ -412,12 +466,12 @@ fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ra
                     }
                     stack.add_layer(0, bands, &r_l, &t_l);
                 }
-                // A pre-integrated segment, with its own `rb_l`.
+                // A full step's pre-integrated segment, with its own back reflectance: looked up, lit and
+                // composited in one pass over the bands.
                 None => {
-                    if let Some(lit) = &lit {
-                        light_layer(tables, lit, None, (0, bands), &mut r_l, &mut rb_l, &t_l);
+                    if let Some(p) = pre {
+                        stack.add_table_segment(p, ends.0, ends.1, lit.as_ref().map(|l| (l, &light_lanes)));
                     }
-                    stack.add_segment(0, bands, &r_l, &rb_l, &t_l);
                 }
             }
             if stack.is_opaque(0, bands) {
@@ -614,7 +668,10 @@ mod tests {
         let map = MaterialMap::from_materials(&grid, &[(0.0, &water), (0.4, &red), (1.0, &blue)]).unwrap();
         let km = KmTable::build(&map, |v| v, 64, 0.7).unwrap();
         let bands = km.bands;
-        let light: Vec<f32> = (0..bands).map(|b| 0.5 + b as f32 / 40.0).collect();
+        let mut light = [0f32; 32];
+        for (b, e) in light[..bands].iter_mut().enumerate() {
+            *e = 0.5 + b as f32 / 40.0;
+        }
         let lit = Lit::at(
             Vec3::new(0.3, -2.0, 0.5),
             Vec3::new(0.0, 0.0, -1.0),
@@ -627,7 +684,7 @@ mod tests {
             for lit in [None, Some(&lit)] {
                 let (mut fused, mut passes) = (Stack::<32>::clear(composition), Stack::<32>::clear(composition));
                 for v in [0.3f32, 0.0, 1.0, 0.55, 0.4, -2.0, 7.0, 0.123_456, f32::NAN] {
-                    fused.add_table_layer(&km, v, bands, lit.map(|l| (l, &light[..])));
+                    fused.add_table_layer(&km, v, lit.map(|l| (l, &light)));
                     let (mut r_l, mut t_l) = ([0f32; 32], [0f32; 32]);
                     km.lookup(v, &mut r_l[..bands], &mut t_l[..bands]);
                     if let Some(lit) = lit {
@@ -644,6 +701,79 @@ mod tests {
                     fused.t[0] < 1.0 && fused.r.iter().any(|&r| r > 0.0),
                     "the layers did something"
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn the_fused_table_segment_is_lookup_light_and_add_bit_for_bit() {
+        // As above for pre-integrated segments: one pass over the padded bands equals look-up, lighting of both
+        // sides and composition, in every band's bits, the padding band included (it stays clear).
+        let grid = WavelengthGrid::paper();
+        let (water, red, blue) = (
+            by_name("water").unwrap(),
+            by_name("cc-red").unwrap(),
+            by_name("cc-blue").unwrap(),
+        );
+        let map = MaterialMap::from_materials(&grid, &[(0.0, &water), (0.4, &red), (1.0, &blue)]).unwrap();
+        let table = KmSegmentTable::build(&map, |v| v, 48, 0.7).unwrap();
+        let bands = table.bands;
+        assert_eq!((bands, table.stride), (31, 32));
+        let mut light = [0f32; 32];
+        for (b, e) in light[..bands].iter_mut().enumerate() {
+            *e = 0.5 + b as f32 / 40.0;
+        }
+        let lit = Lit::at(
+            Vec3::new(0.3, -2.0, 0.5),
+            Vec3::new(0.0, 0.0, -1.0),
+            None,
+            0.8,
+            &Shading::default(),
+            false,
+        );
+        let ends = [
+            (0.3f32, 0.31f32),
+            (0.0, 1.0),
+            (1.0, 0.0),
+            (0.55, 0.55),
+            (0.4, 0.123_456),
+            (-2.0, 7.0),
+            (f32::NAN, 0.5),
+            (0.9, f32::NAN),
+        ];
+        for composition in [KmComposition::Exact, KmComposition::Paper] {
+            for lit in [None, Some(&lit)] {
+                let (mut fused, mut passes) = (Stack::<32>::clear(composition), Stack::<32>::clear(composition));
+                for (front, back) in ends {
+                    fused.add_table_segment(&table, front, back, lit.map(|l| (l, &light)));
+                    let (mut rf_l, mut rb_l, mut t_l) = ([0f32; 32], [0f32; 32], [0f32; 32]);
+                    table.lookup_into(front, back, &mut rf_l[..bands], &mut rb_l[..bands], &mut t_l[..bands]);
+                    if let Some(lit) = lit {
+                        for b in 0..bands {
+                            rf_l[b] = lit_reflectance(lit, rf_l[b], t_l[b], light[b], 1.0);
+                            rb_l[b] = lit_reflectance(lit, rb_l[b], t_l[b], light[b], 1.0);
+                        }
+                    }
+                    passes.add_segment(0, bands, &rf_l, &rb_l, &t_l);
+                    for (x, y) in [(&fused.r, &passes.r), (&fused.rb, &passes.rb), (&fused.t, &passes.t)] {
+                        assert_eq!(
+                            x.map(f32::to_bits),
+                            y.map(f32::to_bits),
+                            "{composition:?} {front} {back}"
+                        );
+                    }
+                }
+                assert_eq!(
+                    (fused.r[31], fused.rb[31], fused.t[31]),
+                    (0.0, 0.0, 1.0),
+                    "padding stays clear"
+                );
+                assert!(
+                    fused.t[0] < 1.0 && fused.r.iter().any(|&r| r > 0.0),
+                    "the segments did something"
+                );
+                // Only the exact composition keeps a back reflectance of its own.
+                assert_eq!(fused.rb == fused.r, composition == KmComposition::Paper);
             }
         }
     }
