@@ -369,13 +369,19 @@ fn km_sampling_and_composition_match_the_cpu_reference() {
     let mut failures = Vec::new();
     for (fi, fixture) in Fixture::ALL.into_iter().enumerate() {
         for sampling in [KmSampling::Point, KmSampling::Preintegrated] {
-            for composition in [KmComposition::Exact, KmComposition::Paper] {
+            // The product's 31 bands as well: the CPU's tables pad them to 32 with a clear band, which the GPU's
+            // packing must read past.
+            for (bands, composition) in [
+                (BANDS, KmComposition::Exact),
+                (BANDS, KmComposition::Paper),
+                (31, KmComposition::Exact),
+            ] {
                 let mut b = fixture.builder(N, SIZE);
                 b.km_sampling = sampling;
                 b.km_composition = composition;
-                let c = fixture.classification(RenderMode::Spectral, &b.volume, BANDS);
+                let c = fixture.classification(RenderMode::Spectral, &b.volume, bands);
                 let scene = b.build(&c).unwrap_or_else(|e| panic!("{e}"));
-                let what = format!("{} {sampling:?} {composition:?}", fixture.name());
+                let what = format!("{} {sampling:?} {composition:?} {bands} bands", fixture.name());
                 check(&mut r, &scene, 500 + fi as u64, &what, &mut failures);
             }
         }

@@ -184,7 +184,11 @@ fn validate(scene: &Scene) -> Result<(), GpuError> {
         return bad("K, S and index table does not match the KM table".into());
     }
     if let Some(seg) = &spectral.segments {
-        if seg.entries < 2 || seg.bands != km.bands || seg.values.len() != seg.entries * seg.entries * seg.bands * 3 {
+        if seg.entries < 2
+            || seg.bands != km.bands
+            || seg.stride < seg.bands
+            || seg.values.len() != seg.entries * seg.entries * seg.stride * 3
+        {
             return bad(format!("segment table of side {}", seg.entries));
         }
     }
