@@ -655,10 +655,9 @@ mod tests {
     use crate::render::shading::Shading;
     use crate::spectrum::WavelengthGrid;
 
-    #[test]
-    fn the_fused_table_layer_is_lookup_light_and_add_bit_for_bit() {
-        // Over a stack already holding layers, both compositions, lit and unlit, at values that hit entries, fall
-        // between them and clamp: one pass equals the three passes it fuses, in every band's bits.
+    /// What both fused-pass tests compose: water, red and blue on the paper's 31 bands, a light spectrum per band
+    /// padded with zeros to 32, and a lit sample with a highlight.
+    fn fused_pass_setup() -> (MaterialMap, [f32; 32], Lit) {
         let grid = WavelengthGrid::paper();
         let (water, red, blue) = (
             by_name("water").unwrap(),
@@ -666,10 +665,8 @@ mod tests {
             by_name("cc-blue").unwrap(),
         );
         let map = MaterialMap::from_materials(&grid, &[(0.0, &water), (0.4, &red), (1.0, &blue)]).unwrap();
-        let km = KmTable::build(&map, |v| v, 64, 0.7).unwrap();
-        let bands = km.bands;
         let mut light = [0f32; 32];
-        for (b, e) in light[..bands].iter_mut().enumerate() {
+        for (b, e) in light[..map.bands()].iter_mut().enumerate() {
             *e = 0.5 + b as f32 / 40.0;
         }
         let lit = Lit::at(
@@ -680,6 +677,16 @@ mod tests {
             &Shading::default(),
             false,
         );
+        (map, light, lit)
+    }
+
+    #[test]
+    fn the_fused_table_layer_is_lookup_light_and_add_bit_for_bit() {
+        // Over a stack already holding layers, both compositions, lit and unlit, at values that hit entries, fall
+        // between them and clamp: one pass equals the three passes it fuses, in every band's bits.
+        let (map, light, lit) = fused_pass_setup();
+        let km = KmTable::build(&map, |v| v, 64, 0.7).unwrap();
+        let bands = km.bands;
         for composition in [KmComposition::Exact, KmComposition::Paper] {
             for lit in [None, Some(&lit)] {
                 let (mut fused, mut passes) = (Stack::<32>::clear(composition), Stack::<32>::clear(composition));
@@ -709,28 +716,10 @@ mod tests {
     fn the_fused_table_segment_is_lookup_light_and_add_bit_for_bit() {
         // As above for pre-integrated segments: one pass over the padded bands equals look-up, lighting of both
         // sides and composition, in every band's bits, the padding band included (it stays clear).
-        let grid = WavelengthGrid::paper();
-        let (water, red, blue) = (
-            by_name("water").unwrap(),
-            by_name("cc-red").unwrap(),
-            by_name("cc-blue").unwrap(),
-        );
-        let map = MaterialMap::from_materials(&grid, &[(0.0, &water), (0.4, &red), (1.0, &blue)]).unwrap();
+        let (map, light, lit) = fused_pass_setup();
         let table = KmSegmentTable::build(&map, |v| v, 48, 0.7).unwrap();
         let bands = table.bands;
         assert_eq!((bands, table.stride), (31, 32));
-        let mut light = [0f32; 32];
-        for (b, e) in light[..bands].iter_mut().enumerate() {
-            *e = 0.5 + b as f32 / 40.0;
-        }
-        let lit = Lit::at(
-            Vec3::new(0.3, -2.0, 0.5),
-            Vec3::new(0.0, 0.0, -1.0),
-            None,
-            0.8,
-            &Shading::default(),
-            false,
-        );
         let ends = [
             (0.3f32, 0.31f32),
             (0.0, 1.0),
