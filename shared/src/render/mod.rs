@@ -54,6 +54,8 @@ pub mod fixtures;
 mod frame;
 pub mod refractive;
 mod rgba;
+#[cfg(target_arch = "x86_64")]
+mod rgba_lanes;
 pub mod scene;
 mod segments;
 pub mod shading;
@@ -97,6 +99,7 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
     let (w, h) = (scene.width, scene.height);
     let done = std::sync::atomic::AtomicU32::new(0);
     let stopped = std::sync::atomic::AtomicBool::new(false);
+    let lanes = lanes_apply(scene);
     // Bands of TILE rows, each walked in TILE x TILE tiles: neighbouring rays run one after another, so the
     // voxels one ray brought into the cache serve the next (rows alone lose them by the row's end).
     let bands: Vec<Vec<Rgb>> = (0..h.div_ceil(TILE))
@@ -112,16 +115,27 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
             let mut since_check = 0;
             for x0 in (0..w).step_by(TILE as usize) {
                 for y in y0..y0 + rows {
-                    for x in x0..(x0 + TILE).min(w) {
-                        since_check += 1;
-                        if since_check == STOP_CHECK_PIXELS {
+                    let mut x = x0;
+                    let end = (x0 + TILE).min(w);
+                    while x < end {
+                        if since_check >= STOP_CHECK_PIXELS {
                             since_check = 0;
                             if stop() {
                                 stopped.store(true, std::sync::atomic::Ordering::Relaxed);
                                 return Vec::new();
                             }
                         }
-                        pixels[((y - y0) * w + x) as usize] = sanitize(render_pixel(scene, x, y));
+                        let row = ((y - y0) * w) as usize;
+                        let done = render_run(
+                            scene,
+                            lanes,
+                            x,
+                            end,
+                            y,
+                            &mut pixels[row + x as usize..row + end as usize],
+                        );
+                        since_check += done;
+                        x += done;
                     }
                 }
             }
@@ -143,6 +157,46 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
 
 /// Side of the square tiles the CPU renderer walks (pixels).
 const TILE: u32 = 8;
+
+/// Renders pixels `x..` of row `y` (up to `end`) into `out` from its start, and says how many: eight at once in
+/// SIMD lanes where `lanes` (`rgba_lanes::applies`) and eight remain, else one.
+#[inline]
+fn render_run(scene: &Scene, lanes: bool, x: u32, end: u32, y: u32, out: &mut [Rgb]) -> u32 {
+    #[cfg(target_arch = "x86_64")]
+    if lanes && end - x >= rgba_lanes::LANES as u32 {
+        if let ModeTables::Rgba(tables) = &scene.mode {
+            let rays = std::array::from_fn(|k| {
+                scene
+                    .camera
+                    .ray((x + k as u32) as f32, y as f32, scene.width, scene.height)
+            });
+            for (px, c) in out.iter_mut().zip(rgba_lanes::trace(scene, tables, &rays)) {
+                *px = sanitize(c);
+            }
+            return rgba_lanes::LANES as u32;
+        }
+    }
+    let _ = (lanes, end);
+    out[0] = sanitize(render_pixel(scene, x, y));
+    1
+}
+
+/// Environment variable that, set to `0`, makes the CPU renderer trace one ray at a time where it would trace eight
+/// in SIMD lanes (the images are the same bit for bit; benchmarks compare the two).
+pub const CPU_LANES_ENV: &str = "SPECTRAVOL_CPU_LANES";
+
+/// Whether this frame's rays run in SIMD lanes (asked once per frame).
+fn lanes_apply(scene: &Scene) -> bool {
+    static ENABLED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let enabled = *ENABLED.get_or_init(|| std::env::var(CPU_LANES_ENV).map_or(true, |v| v != "0"));
+    #[cfg(target_arch = "x86_64")]
+    return enabled && rgba_lanes::applies(scene);
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (scene, enabled);
+        false
+    }
+}
 
 /// Linear sRGB of one pixel.
 pub fn render_pixel(scene: &Scene, x: u32, y: u32) -> Rgb {

@@ -164,7 +164,7 @@ pub struct GradientVolume {
 /// Lane of [`GradientVolume`]'s texels that holds the value.
 pub const VALUE_LANE: usize = 3;
 /// Offset of the value lane: stored = count - 32768.
-const VALUE_OFFSET: f32 = 32768.0;
+pub(crate) const VALUE_OFFSET: f32 = 32768.0;
 
 impl GradientVolume {
     pub fn compute(volume: &Volume, op: GradientOperator, smoothing: Smoothing) -> GradientVolume {

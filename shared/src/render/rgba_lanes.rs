@@ -1,0 +1,641 @@
+//! The RGBA volume march of eight neighbouring rays at once, one per lane of an AVX2 register: `rgba::trace_in` over
+//! a packed field ([`PackedField`]), bit for bit. Each ray goes through the very IEEE operations of the one-ray march,
+//! in the same order and without fused multiply-adds; only the reads change: the eight texels of a trilinear sample,
+//! the four entries of a pre-integration look-up and the gradient's texels are gathered for eight rays by one
+//! instruction each, where the one-ray march loads them one by one. What stays per ray runs as scalar code between
+//! the lane steps: the empty-space jumps, the length correction of a ray's last segment, the Phong exponent (libm's
+//! `exp2`/`log2`, for the same bits) and the background.
+//!
+//! Chosen at run time: [`applies`] asks the CPU for AVX2 once per frame; a CPU without it, or a scene outside this
+//! march (spectral modes, surface styles, gradients on the fly, volumes too large for 32-bit gather offsets), is
+//! traced one ray at a time.
+
+use std::arch::x86_64::*;
+
+use glam::Vec3;
+
+use super::empty_space::RaySkipper;
+use super::field::{Field, PackedField};
+use super::rgba::{background_behind, partial_segment};
+use super::scene::{Gradients, ModeTables, RgbaTables, Scene};
+use super::shading::{phong, Shading, SURFACE_GRADIENT};
+use super::surface::RenderStyle;
+use super::RGBA_OPAQUE_ALPHA;
+use crate::camera::Ray;
+use crate::color::Rgb;
+use crate::transfer::preintegration::PreIntegrationTable;
+use crate::volume::gradient::{GradientVolume, VALUE_OFFSET};
+use crate::volume::intersect_box;
+
+/// Rays traced together.
+pub(super) const LANES: usize = 8;
+
+/// Whether [`trace`] marches `scene` in lanes on this CPU: an RGBA volume-style scene over packed gradients whose
+/// texel and table offsets fit the gathers' 32-bit indices, on a CPU with AVX2.
+pub(super) fn applies(scene: &Scene) -> bool {
+    let ModeTables::Rgba(tables) = &scene.mode else {
+        return false;
+    };
+    let voxels = match &scene.gradients {
+        Gradients::Precomputed(g) | Gradients::CentralPacked(g) => g,
+        Gradients::OnTheFly(_) => return false,
+    };
+    let size = tables.preintegration.size;
+    scene.style == RenderStyle::Volume
+        && voxels.texels().len() < (1 << 31)
+        && size.checked_mul(size).is_some_and(|n| n < (1 << 29))
+        && scene.max_steps < (1 << 30)
+        && std::arch::is_x86_feature_detected!("avx2")
+}
+
+/// The eight rays' pixels, as `rgba::trace` gives them one by one. Call only where [`applies`] holds; elsewhere it
+/// traces them one at a time.
+pub(super) fn trace(scene: &Scene, tables: &RgbaTables, rays: &[Ray; LANES]) -> [Rgb; LANES] {
+    if !applies(scene) {
+        return rays.map(|ray| super::rgba::trace(scene, tables, ray));
+    }
+    // SAFETY: `applies` checked that the CPU has AVX2, and that every gather offset fits an i32.
+    unsafe {
+        match &scene.gradients {
+            Gradients::Precomputed(g) => march::<false>(scene, tables, g, rays),
+            Gradients::CentralPacked(g) => march::<true>(scene, tables, g, rays),
+            Gradients::OnTheFly(_) => rays.map(|ray| super::rgba::trace(scene, tables, ray)),
+        }
+    }
+}
+
+type F8 = __m256;
+
+/// Three coordinates of eight lanes.
+type V8 = [F8; 3];
+
+#[inline(always)]
+fn splat(x: f32) -> F8 {
+    // SAFETY: AVX is implied by AVX2, which every caller here is compiled for.
+    unsafe { _mm256_set1_ps(x) }
+}
+
+#[inline]
+#[target_feature(enable = "avx2")]
+fn add(a: F8, b: F8) -> F8 {
+    _mm256_add_ps(a, b)
+}
+#[inline]
+#[target_feature(enable = "avx2")]
+fn sub(a: F8, b: F8) -> F8 {
+    _mm256_sub_ps(a, b)
+}
+#[inline]
+#[target_feature(enable = "avx2")]
+fn mul(a: F8, b: F8) -> F8 {
+    _mm256_mul_ps(a, b)
+}
+#[inline]
+#[target_feature(enable = "avx2")]
+fn div(a: F8, b: F8) -> F8 {
+    _mm256_div_ps(a, b)
+}
+/// `a` where `mask`, else `b`.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn select(mask: F8, a: F8, b: F8) -> F8 {
+    _mm256_blendv_ps(b, a, mask)
+}
+/// `a * (1 - w) + b * w`: the trilinear filter's lerp, as the one-ray sampler writes it.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn lerp(a: F8, b: F8, w: F8) -> F8 {
+    add(mul(a, sub(splat(1.0), w)), mul(b, w))
+}
+/// `a + (b - a) w`: the table look-up's lerp.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn lerp_table(a: F8, b: F8, w: F8) -> F8 {
+    add(a, mul(sub(b, a), w))
+}
+/// The texture-space points `a + b t` of eight rays.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn point(a: &V8, b: &V8, t: F8) -> V8 {
+    [
+        add(a[0], mul(b[0], t)),
+        add(a[1], mul(b[1], t)),
+        add(a[2], mul(b[2], t)),
+    ]
+}
+/// `x . y` summed left to right, as glam's `Vec3::dot`.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn dot(x: V8, y: V8) -> F8 {
+    add(add(mul(x[0], y[0]), mul(x[1], y[1])), mul(x[2], y[2]))
+}
+#[inline]
+#[target_feature(enable = "avx2")]
+fn load(x: &[f32; LANES]) -> F8 {
+    // SAFETY: eight f32 are 32 bytes; the unaligned load reads exactly them.
+    unsafe { _mm256_loadu_ps(x.as_ptr()) }
+}
+#[inline]
+#[target_feature(enable = "avx2")]
+fn store(x: F8) -> [f32; LANES] {
+    let mut out = [0.0; LANES];
+    // SAFETY: as in `load`.
+    unsafe { _mm256_storeu_ps(out.as_mut_ptr(), x) };
+    out
+}
+#[inline]
+#[target_feature(enable = "avx2")]
+fn load_i(x: &[i32; LANES]) -> __m256i {
+    // SAFETY: as in `load`.
+    unsafe { _mm256_loadu_si256(x.as_ptr().cast()) }
+}
+/// All-ones lanes where `x`.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn mask_of(x: &[bool; LANES]) -> F8 {
+    let mut bits = [0i32; LANES];
+    for (bit, &x) in bits.iter_mut().zip(x) {
+        *bit = -i32::from(x);
+    }
+    _mm256_castsi256_ps(load_i(&bits))
+}
+#[inline]
+#[target_feature(enable = "avx2")]
+fn any(mask: F8) -> bool {
+    _mm256_movemask_ps(mask) != 0
+}
+#[inline]
+#[target_feature(enable = "avx2")]
+fn lane(mask: F8, l: usize) -> bool {
+    _mm256_movemask_ps(mask) & (1 << l) != 0
+}
+
+/// Per axis the two clamped texel indices of a trilinear sample and the second's weight: `volume::taps3` in lanes.
+struct Taps8 {
+    i0: [__m256i; 3],
+    i1: [__m256i; 3],
+    w: V8,
+}
+
+#[inline]
+#[target_feature(enable = "avx2")]
+fn taps(dims: [u32; 3], p: V8) -> Taps8 {
+    let zero = _mm256_setzero_ps();
+    let mut taps = Taps8 {
+        i0: [_mm256_setzero_si256(); 3],
+        i1: [_mm256_setzero_si256(); 3],
+        w: [zero; 3],
+    };
+    for k in 0..3 {
+        let n = splat(dims[k] as f32);
+        let u = sub(mul(p[k], n), splat(0.5));
+        // A NaN coordinate reads as texel 0's centre.
+        let u = select(_mm256_cmp_ps::<_CMP_UNORD_Q>(u, u), zero, u);
+        let f = _mm256_floor_ps(u);
+        let last = _mm256_max_ps(sub(n, splat(1.0)), zero);
+        taps.w[k] = sub(u, f);
+        taps.i0[k] = _mm256_cvttps_epi32(_mm256_min_ps(_mm256_max_ps(f, zero), last));
+        taps.i1[k] = _mm256_cvttps_epi32(_mm256_min_ps(_mm256_max_ps(add(f, splat(1.0)), zero), last));
+    }
+    taps
+}
+
+/// The eight corners' voxel indices in `GradientVolume::sample_lanes`'s order (x, then y, then z).
+#[inline]
+#[target_feature(enable = "avx2")]
+fn corners(dims: [u32; 3], t: &Taps8) -> [__m256i; 8] {
+    let nx = _mm256_set1_epi32(dims[0] as i32);
+    let ny = _mm256_set1_epi32(dims[1] as i32);
+    let row = |y: __m256i, z: __m256i| _mm256_mullo_epi32(nx, _mm256_add_epi32(y, _mm256_mullo_epi32(ny, z)));
+    let rows = [
+        row(t.i0[1], t.i0[2]),
+        row(t.i1[1], t.i0[2]),
+        row(t.i0[1], t.i1[2]),
+        row(t.i1[1], t.i1[2]),
+    ];
+    let mut c = [_mm256_setzero_si256(); 8];
+    for (r, row) in rows.into_iter().enumerate() {
+        c[2 * r] = _mm256_add_epi32(row, t.i0[0]);
+        c[2 * r + 1] = _mm256_add_epi32(row, t.i1[0]);
+    }
+    c
+}
+
+/// The trilinear filter of eight corner values with the taps' weights.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn filter(c: [F8; 8], w: &V8) -> F8 {
+    let (c00, c10) = (lerp(c[0], c[1], w[0]), lerp(c[2], c[3], w[0]));
+    let (c01, c11) = (lerp(c[4], c[5], w[0]), lerp(c[6], c[7], w[0]));
+    lerp(lerp(c00, c10, w[1]), lerp(c01, c11, w[1]), w[2])
+}
+
+/// Texels gathered as 32-bit words: the word at byte `offset` (0: lanes x and y, 4: lanes z and value) of each
+/// indexed texel.
+///
+/// # Safety
+/// Every index is a voxel of `voxels` (the taps clamp them).
+#[target_feature(enable = "avx2")]
+unsafe fn gather_words(voxels: &GradientVolume, offset: usize, idx: __m256i) -> __m256i {
+    // SAFETY: each texel is 8 bytes, so texel i's word at `offset` (0 or 4) lies at byte 8 i + offset, inside the
+    // texels for every index below their count, which the caller guarantees.
+    unsafe {
+        let base = voxels.texels().as_ptr().cast::<u8>().add(offset).cast::<i32>();
+        _mm256_i32gather_epi32::<8>(base, idx)
+    }
+}
+
+/// The high and the low i16 of each word, exactly as f32.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn high_half(w: __m256i) -> F8 {
+    _mm256_cvtepi32_ps(_mm256_srai_epi32::<16>(w))
+}
+#[inline]
+#[target_feature(enable = "avx2")]
+fn low_half(w: __m256i) -> F8 {
+    _mm256_cvtepi32_ps(_mm256_srai_epi32::<16>(_mm256_slli_epi32::<16>(w)))
+}
+
+/// `PackedField::value` at eight points.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn value(voxels: &GradientVolume, p: V8) -> F8 {
+    let dims = voxels.dims();
+    let t = taps(dims, p);
+    let idx = corners(dims, &t);
+    let mut c = [_mm256_setzero_ps(); 8];
+    for (c, &idx) in c.iter_mut().zip(&idx) {
+        // SAFETY: the taps clamp every index to the volume.
+        *c = high_half(unsafe { gather_words(voxels, 4, idx) });
+    }
+    mul(add(filter(c, &t.w), splat(VALUE_OFFSET)), splat(1.0 / 65535.0))
+}
+
+/// `PackedField::gradient` at eight points: the filtered gradient lanes times the unit (and for `CENTRAL` the
+/// faces' attenuation).
+#[inline]
+#[target_feature(enable = "avx2")]
+fn gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V8) -> V8 {
+    let dims = voxels.dims();
+    let t = taps(dims, p);
+    let idx = corners(dims, &t);
+    let zero = _mm256_setzero_ps();
+    let (mut x, mut y, mut z) = ([zero; 8], [zero; 8], [zero; 8]);
+    for (c, &i) in idx.iter().enumerate() {
+        // SAFETY: the taps clamp every index to the volume.
+        let (xy, zw) = unsafe { (gather_words(voxels, 0, i), gather_words(voxels, 4, i)) };
+        (x[c], y[c], z[c]) = (low_half(xy), high_half(xy), low_half(zw));
+    }
+    let unit = splat(voxels.unit());
+    let mut g = [
+        mul(filter(x, &t.w), unit),
+        mul(filter(y, &t.w), unit),
+        mul(filter(z, &t.w), unit),
+    ];
+    if CENTRAL {
+        // `GradientVolume::face_attenuation`.
+        for (k, g) in g.iter_mut().enumerate() {
+            let n = splat(dims[k] as f32);
+            let u = sub(mul(p[k], n), splat(0.5));
+            let u = select(_mm256_cmp_ps::<_CMP_UNORD_Q>(u, u), zero, u);
+            let att = _mm256_min_ps(add(u, splat(1.0)), sub(n, u));
+            *g = mul(*g, _mm256_min_ps(_mm256_max_ps(att, zero), splat(1.0)));
+        }
+    }
+    g
+}
+
+/// `PreIntegrationTable::lookup` for eight segments: premultiplied r, g, b and alpha.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn lookup(table: &PreIntegrationTable, front: F8, back: F8) -> [F8; 4] {
+    let top = splat((table.size - 1) as f32);
+    let last = _mm256_set1_epi32(table.size as i32 - 2);
+    let locate = |v: F8| {
+        // `max` first: NaN reads as 0, as in the one-ray look-up (maxps returns its second operand for a NaN).
+        let x = mul(_mm256_min_ps(_mm256_max_ps(v, _mm256_setzero_ps()), splat(1.0)), top);
+        let i = _mm256_min_epi32(_mm256_cvttps_epi32(x), last);
+        (i, sub(x, _mm256_cvtepi32_ps(i)))
+    };
+    let ((f0, wf), (b0, wb)) = (locate(front), locate(back));
+    let size = _mm256_set1_epi32(table.size as i32);
+    // Float offsets of the four entries (each entry is four floats).
+    let e00 = _mm256_slli_epi32::<2>(_mm256_add_epi32(_mm256_mullo_epi32(b0, size), f0));
+    let e10 = _mm256_add_epi32(e00, _mm256_set1_epi32(4));
+    let e01 = _mm256_add_epi32(e00, _mm256_slli_epi32::<2>(size));
+    let e11 = _mm256_add_epi32(e01, _mm256_set1_epi32(4));
+    let base = table.rgba.as_ptr().cast::<f32>();
+    let mut out = [_mm256_setzero_ps(); 4];
+    for (c, out) in out.iter_mut().enumerate() {
+        // SAFETY: 0 <= f0, b0 <= size - 2, so every entry indexed lies inside the size x size table, and channel c
+        // inside its entry; `applies` checked that the float offsets fit an i32.
+        let at = |e: __m256i| unsafe { _mm256_i32gather_ps::<4>(base.add(c), e) };
+        let lo = lerp_table(at(e00), at(e10), wf);
+        let hi = lerp_table(at(e01), at(e11), wf);
+        *out = lerp_table(lo, hi, wb);
+    }
+    out
+}
+
+/// `Lit::at` of eight volume samples (`surface` false) with gradients `g` on rays along `dir`, lit from `light`
+/// (`None`: the headlight); only the lanes of `wanted` need be right. Returns ambient, direct and specular.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn lit(g: V8, dir: V8, light: Option<Vec3>, min_spacing_mm: f32, shading: &Shading, wanted: F8) -> (F8, F8, F8) {
+    let zero = _mm256_setzero_ps();
+    let one = splat(1.0);
+    let len = _mm256_sqrt_ps(dot(g, g));
+    // Zero, NaN and infinite gradients leave the sample unshaded (f = ambient + direct = 1).
+    let shaded = _mm256_and_ps(
+        _mm256_cmp_ps::<_CMP_LT_OQ>(len, splat(f32::INFINITY)),
+        _mm256_cmp_ps::<_CMP_GT_OQ>(len, zero),
+    );
+    let w = div(mul(len, splat(min_spacing_mm)), splat(SURFACE_GRADIENT));
+    let w = _mm256_min_ps(_mm256_max_ps(w, zero), one);
+    let n = [div(g[0], len), div(g[1], len), div(g[2], len)];
+    let negate = |x: F8| _mm256_xor_ps(x, splat(-0.0));
+    let l = match light {
+        Some(l) => [splat(l.x), splat(l.y), splat(l.z)],
+        None => [negate(dir[0]), negate(dir[1]), negate(dir[2])],
+    };
+    let abs = |x: F8| _mm256_andnot_ps(splat(-0.0), x);
+    let cos = _mm256_min_ps(abs(dot(n, l)), one);
+    let cos_h = match light {
+        None => cos,
+        Some(_) => {
+            let h = [sub(l[0], dir[0]), sub(l[1], dir[1]), sub(l[2], dir[2])];
+            let hl = _mm256_sqrt_ps(dot(h, h));
+            let c = _mm256_min_ps(abs(div(dot(n, h), hl)), one);
+            select(_mm256_cmp_ps::<_CMP_GT_OQ>(hl, splat(1e-6)), c, zero)
+        }
+    };
+    let ambient = splat(shading.ambient);
+    let direct = add(
+        mul(sub(one, w), splat(1.0 - shading.ambient)),
+        mul(mul(w, splat(shading.diffuse)), cos),
+    );
+    // The exponent one lane at a time through libm, as the one-ray march takes it.
+    let need = _mm256_movemask_ps(_mm256_and_ps(shaded, wanted));
+    let x = store(cos_h);
+    let mut highlight = [0.0f32; LANES];
+    for (l, h) in highlight.iter_mut().enumerate() {
+        if need & (1 << l) != 0 {
+            *h = phong(x[l], shading.shininess);
+        }
+    }
+    let specular = mul(mul(w, splat(shading.specular)), load(&highlight));
+    (
+        ambient,
+        select(shaded, direct, splat(1.0 - shading.ambient)),
+        select(shaded, specular, zero),
+    )
+}
+
+/// The march of `rgba::trace_in` for eight rays over `voxels`.
+///
+/// # Safety
+/// The CPU has AVX2, and every gather offset of the volume and the table fits an i32 ([`applies`]).
+#[target_feature(enable = "avx2")]
+unsafe fn march<const CENTRAL: bool>(
+    scene: &Scene,
+    tables: &RgbaTables,
+    voxels: &GradientVolume,
+    rays: &[Ray; LANES],
+) -> [Rgb; LANES] {
+    let volume = &scene.volume;
+    let field = PackedField::<CENTRAL> { voxels };
+    let table = &*tables.preintegration;
+    let dt = scene.step_mm;
+    // Per ray, as `trace_in` sets it up: the box's entry, segment count and last length, the texture-space ray
+    // a + b t, its first value and its empty-space cursor.
+    let mut t0 = [0.0f32; LANES];
+    let mut count = [0i32; LANES];
+    let mut last_len = [dt; LANES];
+    let mut a = [[0.0f32; LANES]; 3];
+    let mut b = [[0.0f32; LANES]; 3];
+    let mut dir = [[0.0f32; LANES]; 3];
+    let mut step = [0i32; LANES];
+    let mut s_front = [0.0f32; LANES];
+    let mut live = [false; LANES];
+    let mut skippers: [Option<RaySkipper>; LANES] = [None; LANES];
+    for (l, ray) in rays.iter().enumerate() {
+        for (axis, d) in dir.iter_mut().zip(ray.dir.to_array()) {
+            axis[l] = d;
+        }
+        let Some((e0, e1)) = intersect_box(ray, volume.bounds()) else {
+            continue;
+        };
+        let segments = scene.segments(e0, e1);
+        let ta = volume.world_to_texture(ray.origin);
+        let tb = volume.world_to_texture(ray.origin + ray.dir) - ta;
+        for (k, (a, b)) in a.iter_mut().zip(&mut b).enumerate() {
+            (a[l], b[l]) = (ta[k], tb[k]);
+        }
+        t0[l] = e0;
+        count[l] = segments as i32;
+        last_len[l] = scene.last_segment_mm(e0, e1, segments);
+        s_front[l] = field.value(ta + tb * e0);
+        skippers[l] = Some(RaySkipper::new(&scene.empty_space, ta, tb));
+        live[l] = true;
+    }
+    let (av, bv, dirv) = (a.map(|x| load(&x)), b.map(|x| load(&x)), dir.map(|x| load(&x)));
+    let (t0v, last_len_v, countv) = (load(&t0), load(&last_len), load_i(&count));
+    let dtv = splat(dt);
+    let light_colour = scene.shading.map_or([1.0; 3], |s| s.light_colour);
+    let mut colour = [_mm256_setzero_ps(); 3];
+    let mut alpha = _mm256_setzero_ps();
+    loop {
+        // Per ray: the empty-space jumps, exactly as `trace_in` takes them.
+        let mut marching = false;
+        for l in 0..LANES {
+            if !live[l] {
+                continue;
+            }
+            let Some(skipper) = skippers[l].as_mut() else {
+                live[l] = false;
+                continue;
+            };
+            let segments = count[l] as u32;
+            loop {
+                let i = step[l] as u32;
+                if i >= segments {
+                    live[l] = false;
+                    break;
+                }
+                let t_front = t0[l] + i as f32 * dt;
+                if let Some(exit) = skipper.empty_until(t_front) {
+                    let next = (((exit - t0[l]) / dt).floor().max(0.0) as u32).min(segments);
+                    if next > i {
+                        step[l] = next as i32;
+                        let p = Vec3::new(a[0][l], a[1][l], a[2][l])
+                            + Vec3::new(b[0][l], b[1][l], b[2][l]) * (t0[l] + next as f32 * dt);
+                        s_front[l] = field.value(p);
+                        continue;
+                    }
+                }
+                break;
+            }
+            marching |= live[l];
+        }
+        if !marching {
+            break;
+        }
+        // One segment of every marching ray.
+        let m = mask_of(&live);
+        let i = load_i(&step);
+        let t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
+        let is_last = _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_add_epi32(i, _mm256_set1_epi32(1)), countv));
+        let len = select(is_last, last_len_v, dtv);
+        let t_back = add(t_front, len);
+        let s_back = value(voxels, point(&av, &bv, t_back));
+        let front = load(&s_front);
+        let mut seg = lookup(table, front, s_back);
+        let partial = _mm256_and_ps(m, _mm256_cmp_ps::<_CMP_NEQ_UQ>(len, dtv));
+        if any(partial) {
+            let mut lanes = seg.map(|x| store(x));
+            let lens = store(len);
+            for l in 0..LANES {
+                if lane(partial, l) {
+                    let mut s = [lanes[0][l], lanes[1][l], lanes[2][l], lanes[3][l]];
+                    partial_segment(&mut s, lens[l] / dt);
+                    for c in 0..4 {
+                        lanes[c][l] = s[c];
+                    }
+                }
+            }
+            seg = lanes.map(|x| load(&x));
+        }
+        let zero = _mm256_setzero_ps();
+        let positive = |x: F8| _mm256_cmp_ps::<_CMP_GT_OQ>(x, zero);
+        let visible = _mm256_and_ps(
+            m,
+            _mm256_or_ps(
+                _mm256_or_ps(positive(seg[3]), positive(seg[0])),
+                _mm256_or_ps(positive(seg[1]), positive(seg[2])),
+            ),
+        );
+        if any(visible) {
+            let (ambient, direct, specular) = match &scene.shading {
+                Some(sh) => {
+                    let t_mid = add(t_front, mul(splat(0.5), len));
+                    let g = gradient::<CENTRAL>(voxels, point(&av, &bv, t_mid));
+                    lit(g, dirv, scene.light_dir, volume.min_spacing(), sh, visible)
+                }
+                None => (splat(1.0), zero, zero),
+            };
+            let weight = sub(splat(1.0), alpha);
+            for c in 0..3 {
+                // `Lit::factor` and `Lit::highlight` with no shadow (s = 1).
+                let e = mul(splat(light_colour[c]), splat(1.0));
+                let factor = add(ambient, mul(e, direct));
+                let lit_c = add(mul(factor, seg[c]), mul(mul(e, specular), seg[3]));
+                colour[c] = select(visible, add(colour[c], mul(weight, lit_c)), colour[c]);
+            }
+            alpha = select(visible, add(alpha, mul(weight, seg[3])), alpha);
+            let opaque = _mm256_and_ps(visible, _mm256_cmp_ps::<_CMP_GE_OQ>(alpha, splat(RGBA_OPAQUE_ALPHA)));
+            for (l, live) in live.iter_mut().enumerate() {
+                *live &= !lane(opaque, l);
+            }
+        }
+        s_front = store(select(m, s_back, front));
+        step = {
+            let next = _mm256_add_epi32(i, _mm256_and_si256(_mm256_castps_si256(m), _mm256_set1_epi32(1)));
+            let mut out = [0i32; LANES];
+            // SAFETY: eight i32 are 32 bytes; the unaligned store writes exactly them.
+            unsafe { _mm256_storeu_si256(out.as_mut_ptr().cast(), next) };
+            out
+        };
+    }
+    let colour = colour.map(|x| store(x));
+    let alpha = store(alpha);
+    std::array::from_fn(|l| {
+        let c = Vec3::new(colour[0][l], colour[1][l], colour[2][l]);
+        background_behind(scene, tables, rays[l], c, alpha[l])
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use super::*;
+    use crate::render::fixtures::Fixture;
+    use crate::render::shading::LightDirection;
+    use crate::render::{render, render_pixel, RenderMode};
+
+    /// Every pixel of `scene`, one ray at a time, as `render` makes it.
+    fn one_ray_at_a_time(scene: &Scene) -> Vec<Rgb> {
+        let mut out = Vec::new();
+        for y in 0..scene.height {
+            for x in 0..scene.width {
+                out.push(super::super::sanitize(render_pixel(scene, x, y)));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn eight_rays_in_lanes_are_the_one_ray_march_bit_for_bit() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("this CPU has no AVX2: the lanes are never used here");
+            return;
+        }
+        let light = LightDirection::View(Vec3::new(-0.5, 0.6, 0.65));
+        for fixture in Fixture::ALL {
+            for (gradients, step, skipping) in [
+                ("central", 0.5, true),
+                ("precomputed", 0.37, true),
+                ("central", 1.3, false),
+            ] {
+                for shading in [Some(LightDirection::Headlight), Some(light), None] {
+                    // 21 pixels wide: two runs of eight lanes and five single rays per row.
+                    let mut b = fixture.builder(24, 21);
+                    b.step = step;
+                    b.empty_space_skipping = skipping;
+                    b.gradients = if gradients == "central" {
+                        Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&b.volume)))
+                    } else {
+                        let op = crate::volume::gradient::GradientOperator::Sobel;
+                        let g = GradientVolume::compute(&b.volume, op, crate::volume::gradient::Smoothing::None);
+                        Gradients::Precomputed(Arc::new(g))
+                    };
+                    b.shading = shading.map(|light| Shading {
+                        light,
+                        light_colour: [1.0, 0.8, 0.6],
+                        ..Shading::default()
+                    });
+                    let c = fixture.classification(RenderMode::Rgba, &b.volume, 8);
+                    let scene = b.build(&c).unwrap();
+                    assert!(applies(&scene));
+                    let case = format!("{fixture:?} {gradients} step {step} skipping {skipping} {shading:?}");
+                    let lanes = render(&scene).linear;
+                    let expected = one_ray_at_a_time(&scene);
+                    assert!(
+                        expected.iter().any(|c| c.r > 0.0),
+                        "{case}: a black frame tests nothing"
+                    );
+                    for (i, (got, want)) in lanes.iter().zip(&expected).enumerate() {
+                        let bits = |c: &Rgb| [c.r.to_bits(), c.g.to_bits(), c.b.to_bits()];
+                        assert_eq!(bits(got), bits(want), "{case}: pixel {i}: {got:?} against {want:?}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn other_scenes_are_traced_one_ray_at_a_time() {
+        let spectral = Fixture::BlueCube.scene(RenderMode::Spectral, 16, 8, 1.0, 4).unwrap();
+        assert!(!applies(&spectral));
+        let mut b = Fixture::BlueCube.builder(16, 8);
+        b.gradients = Gradients::OnTheFly(crate::volume::gradient::GradientOperator::CentralDifference);
+        let c = Fixture::BlueCube.classification(RenderMode::Rgba, &b.volume, 4);
+        let on_the_fly = b.clone().build(&c).unwrap();
+        assert!(!applies(&on_the_fly));
+        b.style = RenderStyle::Isosurface;
+        b.isosurfaces = Fixture::BlueCube.isosurfaces(&b.volume);
+        b.gradients = Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&b.volume)));
+        assert!(!applies(&b.build(&c).unwrap()));
+    }
+}
