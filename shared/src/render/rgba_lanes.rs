@@ -43,6 +43,7 @@ pub(super) fn applies(scene: &Scene) -> bool {
     let size = tables.preintegration.size;
     scene.style == RenderStyle::Volume
         && voxels.texels().len() < (1 << 31)
+        && voxels.dims()[0] >= 2
         && size.checked_mul(size).is_some_and(|n| n < (1 << 29))
         && scene.max_steps < (1 << 30)
         && std::arch::is_x86_feature_detected!("avx2")
@@ -200,27 +201,6 @@ fn taps(dims: [u32; 3], p: V8) -> Taps8 {
     taps
 }
 
-/// The eight corners' voxel indices in `GradientVolume::sample_lanes`'s order (x, then y, then z).
-#[inline]
-#[target_feature(enable = "avx2")]
-fn corners(dims: [u32; 3], t: &Taps8) -> [__m256i; 8] {
-    let nx = _mm256_set1_epi32(dims[0] as i32);
-    let ny = _mm256_set1_epi32(dims[1] as i32);
-    let row = |y: __m256i, z: __m256i| _mm256_mullo_epi32(nx, _mm256_add_epi32(y, _mm256_mullo_epi32(ny, z)));
-    let rows = [
-        row(t.i0[1], t.i0[2]),
-        row(t.i1[1], t.i0[2]),
-        row(t.i0[1], t.i1[2]),
-        row(t.i1[1], t.i1[2]),
-    ];
-    let mut c = [_mm256_setzero_si256(); 8];
-    for (r, row) in rows.into_iter().enumerate() {
-        c[2 * r] = _mm256_add_epi32(row, t.i0[0]);
-        c[2 * r + 1] = _mm256_add_epi32(row, t.i1[0]);
-    }
-    c
-}
-
 /// The trilinear filter of eight corner values with the taps' weights.
 #[inline]
 #[target_feature(enable = "avx2")]
@@ -230,19 +210,63 @@ fn filter(c: [F8; 8], w: &V8) -> F8 {
     lerp(lerp(c00, c10, w[1]), lerp(c01, c11, w[1]), w[2])
 }
 
-/// Texels gathered as 32-bit words: the word at byte `offset` (0: lanes x and y, 4: lanes z and value) of each
-/// indexed texel.
+/// The eight corner texels of a trilinear sample per lane, in `GradientVolume::sample_lanes`'s order (x, then y,
+/// then z), as two 32-bit words each: `xy` (lanes x and y) and `zw` (lane z and the value).
 ///
-/// # Safety
-/// Every index is a voxel of `voxels` (the taps clamp them).
+/// A corner pair along x is two neighbouring texels, 16 bytes: each lane's four pairs are four 16-byte loads,
+/// transposed into per-corner lanes (where eight-lane gathers cost 16 instructions of eight loads). At the faces,
+/// where the taps clamp both corners to one texel, the pair read is the one inside the volume and the blend takes
+/// the clamped texel for both.
+#[inline]
 #[target_feature(enable = "avx2")]
-unsafe fn gather_words(voxels: &GradientVolume, offset: usize, idx: __m256i) -> __m256i {
-    // SAFETY: each texel is 8 bytes, so texel i's word at `offset` (0 or 4) lies at byte 8 i + offset, inside the
-    // texels for every index below their count, which the caller guarantees.
-    unsafe {
-        let base = voxels.texels().as_ptr().cast::<u8>().add(offset).cast::<i32>();
-        _mm256_i32gather_epi32::<8>(base, idx)
+fn corner_words(voxels: &GradientVolume, t: &Taps8) -> ([__m256i; 8], [__m256i; 8]) {
+    let [nx, ny, _] = voxels.dims().map(|n| n as i32);
+    let first = _mm256_min_epi32(t.i0[0], _mm256_set1_epi32(nx - 2));
+    let x0_is_first = _mm256_cmpeq_epi32(t.i0[0], first);
+    let x1_is_second = _mm256_cmpeq_epi32(t.i1[0], _mm256_add_epi32(first, _mm256_set1_epi32(1)));
+    let (nx, ny) = (_mm256_set1_epi32(nx), _mm256_set1_epi32(ny));
+    let row = |y: __m256i, z: __m256i| _mm256_mullo_epi32(nx, _mm256_add_epi32(y, _mm256_mullo_epi32(ny, z)));
+    let rows = [
+        row(t.i0[1], t.i0[2]),
+        row(t.i1[1], t.i0[2]),
+        row(t.i0[1], t.i1[2]),
+        row(t.i1[1], t.i1[2]),
+    ];
+    let texels = voxels.texels().as_ptr();
+    let (mut xy, mut zw) = ([_mm256_setzero_si256(); 8], [_mm256_setzero_si256(); 8]);
+    for (r, row) in rows.into_iter().enumerate() {
+        let pairs = _mm256_add_epi32(row, first);
+        // SAFETY: the taps clamp y and z to the volume and `first` to 0..=nx - 2 (`applies`: nx >= 2), so texels
+        // `pair` and `pair + 1` lie in one row of the volume: 16 bytes.
+        let load = |pair: i32| unsafe { _mm_loadu_si128(texels.add(pair as usize).cast()) };
+        // Lane l's words [x0.xy, x0.zw, x1.xy, x1.zw] in the low half of register l for l < 4, the high half of
+        // register l - 4 above.
+        let both = |lo: i32, hi: i32| {
+            _mm256_castsi256_ps(_mm256_inserti128_si256::<1>(_mm256_castsi128_si256(load(lo)), load(hi)))
+        };
+        let q = [
+            both(_mm256_extract_epi32::<0>(pairs), _mm256_extract_epi32::<4>(pairs)),
+            both(_mm256_extract_epi32::<1>(pairs), _mm256_extract_epi32::<5>(pairs)),
+            both(_mm256_extract_epi32::<2>(pairs), _mm256_extract_epi32::<6>(pairs)),
+            both(_mm256_extract_epi32::<3>(pairs), _mm256_extract_epi32::<7>(pairs)),
+        ];
+        let (t0, t1) = (_mm256_unpacklo_ps(q[0], q[1]), _mm256_unpackhi_ps(q[0], q[1]));
+        let (t2, t3) = (_mm256_unpacklo_ps(q[2], q[3]), _mm256_unpackhi_ps(q[2], q[3]));
+        let word = |x: F8| _mm256_castps_si256(x);
+        let (left_xy, left_zw) = (
+            word(_mm256_shuffle_ps::<0x44>(t0, t2)),
+            word(_mm256_shuffle_ps::<0xEE>(t0, t2)),
+        );
+        let (right_xy, right_zw) = (
+            word(_mm256_shuffle_ps::<0x44>(t1, t3)),
+            word(_mm256_shuffle_ps::<0xEE>(t1, t3)),
+        );
+        xy[2 * r] = _mm256_blendv_epi8(right_xy, left_xy, x0_is_first);
+        zw[2 * r] = _mm256_blendv_epi8(right_zw, left_zw, x0_is_first);
+        xy[2 * r + 1] = _mm256_blendv_epi8(left_xy, right_xy, x1_is_second);
+        zw[2 * r + 1] = _mm256_blendv_epi8(left_zw, right_zw, x1_is_second);
     }
+    (xy, zw)
 }
 
 /// The high and the low i16 of each word, exactly as f32.
@@ -261,13 +285,11 @@ fn low_half(w: __m256i) -> F8 {
 #[inline]
 #[target_feature(enable = "avx2")]
 fn value(voxels: &GradientVolume, p: V8) -> F8 {
-    let dims = voxels.dims();
-    let t = taps(dims, p);
-    let idx = corners(dims, &t);
+    let t = taps(voxels.dims(), p);
+    let (_, zw) = corner_words(voxels, &t);
     let mut c = [_mm256_setzero_ps(); 8];
-    for (c, &idx) in c.iter_mut().zip(&idx) {
-        // SAFETY: the taps clamp every index to the volume.
-        *c = high_half(unsafe { gather_words(voxels, 4, idx) });
+    for (c, &zw) in c.iter_mut().zip(&zw) {
+        *c = high_half(zw);
     }
     mul(add(filter(c, &t.w), splat(VALUE_OFFSET)), splat(1.0 / 65535.0))
 }
@@ -279,13 +301,11 @@ fn value(voxels: &GradientVolume, p: V8) -> F8 {
 fn gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V8) -> V8 {
     let dims = voxels.dims();
     let t = taps(dims, p);
-    let idx = corners(dims, &t);
+    let (xy, zw) = corner_words(voxels, &t);
     let zero = _mm256_setzero_ps();
     let (mut x, mut y, mut z) = ([zero; 8], [zero; 8], [zero; 8]);
-    for (c, &i) in idx.iter().enumerate() {
-        // SAFETY: the taps clamp every index to the volume.
-        let (xy, zw) = unsafe { (gather_words(voxels, 0, i), gather_words(voxels, 4, i)) };
-        (x[c], y[c], z[c]) = (low_half(xy), high_half(xy), low_half(zw));
+    for c in 0..8 {
+        (x[c], y[c], z[c]) = (low_half(xy[c]), high_half(xy[c]), low_half(zw[c]));
     }
     let unit = splat(voxels.unit());
     let mut g = [
@@ -319,23 +339,60 @@ fn lookup(table: &PreIntegrationTable, front: F8, back: F8) -> [F8; 4] {
         (i, sub(x, _mm256_cvtepi32_ps(i)))
     };
     let ((f0, wf), (b0, wb)) = (locate(front), locate(back));
-    let size = _mm256_set1_epi32(table.size as i32);
-    // Float offsets of the four entries (each entry is four floats).
-    let e00 = _mm256_slli_epi32::<2>(_mm256_add_epi32(_mm256_mullo_epi32(b0, size), f0));
-    let e10 = _mm256_add_epi32(e00, _mm256_set1_epi32(4));
-    let e01 = _mm256_add_epi32(e00, _mm256_slli_epi32::<2>(size));
-    let e11 = _mm256_add_epi32(e01, _mm256_set1_epi32(4));
+    // Entry (f0, b0) and its neighbour (f0 + 1, b0) are adjacent in memory, and so are the next row's two: each
+    // ray's four entries are two 32-byte loads, transposed into per-channel lanes (16 loads and 48 shuffles in place
+    // of 16 gathers of eight floats).
+    let entry = _mm256_add_epi32(_mm256_mullo_epi32(b0, _mm256_set1_epi32(table.size as i32)), f0);
+    let mut entries = [0i32; LANES];
+    // SAFETY: eight i32 are 32 bytes; the unaligned store writes exactly them.
+    unsafe { _mm256_storeu_si256(entries.as_mut_ptr().cast(), entry) };
     let base = table.rgba.as_ptr().cast::<f32>();
+    let row = |offset: usize| {
+        let mut pairs = [_mm256_setzero_ps(); LANES];
+        for (pair, &e) in pairs.iter_mut().zip(&entries) {
+            // SAFETY: 0 <= f0, b0 <= size - 2, so entries e + offset and e + offset + 1 (offset 0 or size: the same
+            // or the next row) lie inside the size x size table; eight floats are exactly those two entries.
+            *pair = unsafe { _mm256_loadu_ps(base.add(4 * (e as usize + offset))) };
+        }
+        transpose(pairs)
+    };
+    let [r0, g0, b0, a0, r1, g1, b1, a1] = row(0);
+    let [r2, g2, b2, a2, r3, g3, b3, a3] = row(table.size);
     let mut out = [_mm256_setzero_ps(); 4];
-    for (c, out) in out.iter_mut().enumerate() {
-        // SAFETY: 0 <= f0, b0 <= size - 2, so every entry indexed lies inside the size x size table, and channel c
-        // inside its entry; `applies` checked that the float offsets fit an i32.
-        let at = |e: __m256i| unsafe { _mm256_i32gather_ps::<4>(base.add(c), e) };
-        let lo = lerp_table(at(e00), at(e10), wf);
-        let hi = lerp_table(at(e01), at(e11), wf);
+    for (out, (a00, a10, a01, a11)) in
+        out.iter_mut()
+            .zip([(r0, r1, r2, r3), (g0, g1, g2, g3), (b0, b1, b2, b3), (a0, a1, a2, a3)])
+    {
+        let lo = lerp_table(a00, a10, wf);
+        let hi = lerp_table(a01, a11, wf);
         *out = lerp_table(lo, hi, wb);
     }
     out
+}
+
+/// The 8 x 8 transpose: element k of lane l of the result is element l of `rows[k]`.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn transpose(rows: [F8; 8]) -> [F8; 8] {
+    let [r0, r1, r2, r3, r4, r5, r6, r7] = rows;
+    let (t0, t1) = (_mm256_unpacklo_ps(r0, r1), _mm256_unpackhi_ps(r0, r1));
+    let (t2, t3) = (_mm256_unpacklo_ps(r2, r3), _mm256_unpackhi_ps(r2, r3));
+    let (t4, t5) = (_mm256_unpacklo_ps(r4, r5), _mm256_unpackhi_ps(r4, r5));
+    let (t6, t7) = (_mm256_unpacklo_ps(r6, r7), _mm256_unpackhi_ps(r6, r7));
+    let (u0, u1) = (_mm256_shuffle_ps::<0x44>(t0, t2), _mm256_shuffle_ps::<0xEE>(t0, t2));
+    let (u2, u3) = (_mm256_shuffle_ps::<0x44>(t1, t3), _mm256_shuffle_ps::<0xEE>(t1, t3));
+    let (u4, u5) = (_mm256_shuffle_ps::<0x44>(t4, t6), _mm256_shuffle_ps::<0xEE>(t4, t6));
+    let (u6, u7) = (_mm256_shuffle_ps::<0x44>(t5, t7), _mm256_shuffle_ps::<0xEE>(t5, t7));
+    [
+        _mm256_permute2f128_ps::<0x20>(u0, u4),
+        _mm256_permute2f128_ps::<0x20>(u1, u5),
+        _mm256_permute2f128_ps::<0x20>(u2, u6),
+        _mm256_permute2f128_ps::<0x20>(u3, u7),
+        _mm256_permute2f128_ps::<0x31>(u0, u4),
+        _mm256_permute2f128_ps::<0x31>(u1, u5),
+        _mm256_permute2f128_ps::<0x31>(u2, u6),
+        _mm256_permute2f128_ps::<0x31>(u3, u7),
+    ]
 }
 
 /// `Lit::at` of eight volume samples (`surface` false) with gradients `g` on rays along `dir`, lit from `light`
