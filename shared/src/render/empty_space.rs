@@ -130,6 +130,13 @@ impl<'a> RaySkipper<'a> {
         }
     }
 
+    /// Where the brick this skipper looked up last ends: [`RaySkipper::empty_until`] answers `None` for any `t` before
+    /// it without looking anything up (minus infinity before the first look-up).
+    #[inline(always)]
+    pub fn known_until(&self) -> f32 {
+        self.known_until
+    }
+
     /// When the ray point at `t` lies in an empty brick not met before: the ray parameter where the ray leaves
     /// that brick. `None`: sample at `t`.
     #[inline(always)]

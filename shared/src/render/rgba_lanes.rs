@@ -150,15 +150,13 @@ fn load_i(x: &[i32; LANES]) -> __m256i {
     // SAFETY: as in `load`.
     unsafe { _mm256_loadu_si256(x.as_ptr().cast()) }
 }
-/// All-ones lanes where `x`.
+/// All-ones lanes where bit l of `bits` is set.
 #[inline]
 #[target_feature(enable = "avx2")]
-fn mask_of(x: &[bool; LANES]) -> F8 {
-    let mut bits = [0i32; LANES];
-    for (bit, &x) in bits.iter_mut().zip(x) {
-        *bit = -i32::from(x);
-    }
-    _mm256_castsi256_ps(load_i(&bits))
+fn lanes_mask(bits: u32) -> F8 {
+    let lane_bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+    let set = _mm256_and_si256(_mm256_set1_epi32(bits as i32), lane_bits);
+    _mm256_castsi256_ps(_mm256_cmpeq_epi32(set, lane_bits))
 }
 #[inline]
 #[target_feature(enable = "avx2")]
@@ -433,13 +431,13 @@ fn lit(g: V8, dir: V8, light: Option<Vec3>, min_spacing_mm: f32, shading: &Shadi
         mul(mul(w, splat(shading.diffuse)), cos),
     );
     // The exponent one lane at a time through libm, as the one-ray march takes it.
-    let need = _mm256_movemask_ps(_mm256_and_ps(shaded, wanted));
+    let mut need = _mm256_movemask_ps(_mm256_and_ps(shaded, wanted)) as u32;
     let x = store(cos_h);
     let mut highlight = [0.0f32; LANES];
-    for (l, h) in highlight.iter_mut().enumerate() {
-        if need & (1 << l) != 0 {
-            *h = phong(x[l], shading.shininess);
-        }
+    while need != 0 {
+        let l = need.trailing_zeros() as usize;
+        need &= need - 1;
+        highlight[l] = phong(x[l], shading.shininess);
     }
     let specular = mul(mul(w, splat(shading.specular)), load(&highlight));
     (
@@ -502,46 +500,59 @@ unsafe fn march<const CENTRAL: bool>(
     let light_colour = scene.shading.map_or([1.0; 3], |s| s.light_colour);
     let mut colour = [_mm256_setzero_ps(); 3];
     let mut alpha = _mm256_setzero_ps();
+    // Lanes still marching, one bit each; per lane where its skipper's last brick ends (no look-up before it).
+    let mut live = live
+        .iter()
+        .enumerate()
+        .fold(0u32, |bits, (l, &on)| bits | (u32::from(on) << l));
+    let mut known = [f32::NEG_INFINITY; LANES];
+    let mut i = load_i(&step);
+    let mut t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
     loop {
-        // Per ray: the empty-space jumps, exactly as `trace_in` takes them.
-        let mut marching = false;
-        for l in 0..LANES {
-            if !live[l] {
-                continue;
-            }
-            let Some(skipper) = skippers[l].as_mut() else {
-                live[l] = false;
-                continue;
-            };
-            let segments = count[l] as u32;
-            loop {
-                let i = step[l] as u32;
-                if i >= segments {
-                    live[l] = false;
+        // Per ray: the end of the march and the empty-space jumps, exactly as `trace_in` takes them, for the rays
+        // that may need either: past their last segment, or past the brick their skipper knows (which answers any
+        // probe before its end with "sample here" and changes nothing).
+        let done = _mm256_castsi256_ps(_mm256_xor_si256(_mm256_cmpgt_epi32(countv, i), _mm256_set1_epi32(-1)));
+        let unknown = _mm256_cmp_ps::<_CMP_NLT_UQ>(t_front, load(&known));
+        let mut check = live & _mm256_movemask_ps(_mm256_or_ps(done, unknown)) as u32;
+        if check != 0 {
+            while check != 0 {
+                let l = check.trailing_zeros() as usize;
+                check &= check - 1;
+                let Some(skipper) = skippers[l].as_mut() else {
+                    live &= !(1 << l);
+                    continue;
+                };
+                let segments = count[l] as u32;
+                loop {
+                    let i = step[l] as u32;
+                    if i >= segments {
+                        live &= !(1 << l);
+                        break;
+                    }
+                    let t_front = t0[l] + i as f32 * dt;
+                    if let Some(exit) = skipper.empty_until(t_front) {
+                        let next = (((exit - t0[l]) / dt).floor().max(0.0) as u32).min(segments);
+                        if next > i {
+                            step[l] = next as i32;
+                            let p = Vec3::new(a[0][l], a[1][l], a[2][l])
+                                + Vec3::new(b[0][l], b[1][l], b[2][l]) * (t0[l] + next as f32 * dt);
+                            s_front[l] = field.value(p);
+                            continue;
+                        }
+                    }
                     break;
                 }
-                let t_front = t0[l] + i as f32 * dt;
-                if let Some(exit) = skipper.empty_until(t_front) {
-                    let next = (((exit - t0[l]) / dt).floor().max(0.0) as u32).min(segments);
-                    if next > i {
-                        step[l] = next as i32;
-                        let p = Vec3::new(a[0][l], a[1][l], a[2][l])
-                            + Vec3::new(b[0][l], b[1][l], b[2][l]) * (t0[l] + next as f32 * dt);
-                        s_front[l] = field.value(p);
-                        continue;
-                    }
-                }
-                break;
+                known[l] = skipper.known_until();
             }
-            marching |= live[l];
+            i = load_i(&step);
+            t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
         }
-        if !marching {
+        if live == 0 {
             break;
         }
         // One segment of every marching ray.
-        let m = mask_of(&live);
-        let i = load_i(&step);
-        let t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
+        let m = lanes_mask(live);
         let is_last = _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_add_epi32(i, _mm256_set1_epi32(1)), countv));
         let len = select(is_last, last_len_v, dtv);
         let t_back = add(t_front, len);
@@ -591,18 +602,13 @@ unsafe fn march<const CENTRAL: bool>(
             }
             alpha = select(visible, add(alpha, mul(weight, seg[3])), alpha);
             let opaque = _mm256_and_ps(visible, _mm256_cmp_ps::<_CMP_GE_OQ>(alpha, splat(RGBA_OPAQUE_ALPHA)));
-            for (l, live) in live.iter_mut().enumerate() {
-                *live &= !lane(opaque, l);
-            }
+            live &= !(_mm256_movemask_ps(opaque) as u32);
         }
         s_front = store(select(m, s_back, front));
-        step = {
-            let next = _mm256_add_epi32(i, _mm256_and_si256(_mm256_castps_si256(m), _mm256_set1_epi32(1)));
-            let mut out = [0i32; LANES];
-            // SAFETY: eight i32 are 32 bytes; the unaligned store writes exactly them.
-            unsafe { _mm256_storeu_si256(out.as_mut_ptr().cast(), next) };
-            out
-        };
+        i = _mm256_add_epi32(i, _mm256_and_si256(_mm256_castps_si256(m), _mm256_set1_epi32(1)));
+        t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
+        // SAFETY: eight i32 are 32 bytes; the unaligned store writes exactly them.
+        unsafe { _mm256_storeu_si256(step.as_mut_ptr().cast(), i) };
     }
     let colour = colour.map(|x| store(x));
     let alpha = store(alpha);
