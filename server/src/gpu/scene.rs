@@ -50,7 +50,7 @@ pub fn variant_for(scene: &Scene) -> ShaderVariant {
         Gradients::Precomputed(_) => GradientMode::Precomputed,
     };
     let es = &scene.empty_space;
-    let skipping = es.brick != u32::MAX && es.empty.iter().any(|&e| e != 0);
+    let skipping = es.brick != u32::MAX && es.empty().iter().any(|&e| e != 0);
     let style = match scene.style {
         RenderStyle::Volume => ShaderStyle::Volume,
         RenderStyle::Isosurface => ShaderStyle::Isosurface,
@@ -156,7 +156,7 @@ fn validate(scene: &Scene) -> Result<(), GpuError> {
     let es = &scene.empty_space;
     if es.brick != u32::MAX {
         let n: usize = es.bricks.iter().map(|&b| b as usize).product();
-        if es.brick == 0 || es.empty.len() != n || es.dims != scene.volume.dims() {
+        if es.brick == 0 || es.empty().len() != n || es.dims != scene.volume.dims() {
             return bad("empty-space grid does not fit the volume".into());
         }
     }
@@ -289,7 +289,7 @@ impl GpuRenderer {
         }
         if variant.empty_space_skipping {
             let es = &scene.empty_space;
-            self.upload(Slot::EmptyBricks, Key::of(es, 0), || es.empty.clone())?;
+            self.upload(Slot::EmptyBricks, Key::of(es, 0), || es.empty().to_vec())?;
         }
         let cost = |row: u32, rows: u32, col: u32, cols: u32| chunk_cost(scene, row, rows, col, cols);
         self.dispatch(dataset_id, &variant, &frame_params(scene), started, stop, &cost)

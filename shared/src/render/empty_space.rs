@@ -27,7 +27,9 @@ pub struct EmptySpaceGrid {
     /// Bricks along each axis.
     pub bricks: [u32; 3],
     /// 1 where the brick is empty, row-major x fastest (u32 so the GPU can read the same buffer).
-    pub empty: Vec<u32>,
+    empty: Vec<u32>,
+    /// The same, one byte per brick, as the CPU's rays read it: four times denser in the cache.
+    empty_bytes: Vec<u8>,
     /// Volume dimensions in voxels.
     pub dims: [u32; 3],
 }
@@ -41,22 +43,30 @@ impl EmptySpaceGrid {
             .iter()
             .map(|&[lo, hi]| u32::from(range_is_transparent(lo.min(hi), hi.max(lo))))
             .collect();
+        Self::new(grid.brick, grid.bricks, empty, dims)
+    }
+
+    /// A grid of `bricks` bricks of `brick` voxels over a volume of `dims` voxels, `empty` per brick (row-major, x
+    /// fastest; non-zero: empty).
+    pub fn new(brick: u32, bricks: [u32; 3], empty: Vec<u32>, dims: [u32; 3]) -> Self {
+        let empty_bytes = empty.iter().map(|&e| u8::from(e != 0)).collect();
         Self {
-            brick: grid.brick,
-            bricks: grid.bricks,
+            brick,
+            bricks,
             empty,
+            empty_bytes,
             dims,
         }
     }
 
+    /// 1 where the brick is empty, row-major x fastest: the buffer the GPU reads.
+    pub fn empty(&self) -> &[u32] {
+        &self.empty
+    }
+
     /// Nothing is skipped (for tests that compare with and without skipping).
     pub fn none(volume: &Volume) -> Self {
-        Self {
-            brick: u32::MAX,
-            bricks: [1, 1, 1],
-            empty: vec![0],
-            dims: volume.dims(),
-        }
+        Self::new(u32::MAX, [1, 1, 1], vec![0], volume.dims())
     }
 
     pub fn empty_fraction(&self) -> f64 {
@@ -79,11 +89,16 @@ impl EmptySpaceGrid {
         // SSE2 floor of the three lanes at once; a NaN coordinate reads as voxel 0 (`max` returns its second
         // operand), as the scalar floor did.
         let voxel = q.floor().max(Vec3A::ZERO);
-        let b = (voxel / self.brick as f32)
-            .as_uvec3()
-            .min(UVec3::from(self.bricks) - UVec3::ONE);
+        // For a power-of-two brick the reciprocal is exact, and so is the product: the same quotient without the
+        // division's latency.
+        let bricks = if self.brick.is_power_of_two() {
+            voxel * (1.0 / self.brick as f32)
+        } else {
+            voxel / self.brick as f32
+        };
+        let b = bricks.as_uvec3().min(UVec3::from(self.bricks) - UVec3::ONE);
         let idx = (b.z * self.bricks[1] + b.y) * self.bricks[0] + b.x;
-        Some((b, self.empty.get(idx as usize).copied().unwrap_or(0) != 0))
+        Some((b, self.empty_bytes.get(idx as usize).copied().unwrap_or(0) != 0))
     }
 
     /// Ray parameter where a ray (in texture space: origin `o`, direction `d` per unit t) leaves brick `b`.
@@ -187,12 +202,7 @@ mod tests {
 
     #[test]
     fn brick_exit_is_the_per_axis_exit_for_every_direction() {
-        let grid = EmptySpaceGrid {
-            brick: 8,
-            bricks: [3, 2, 5],
-            empty: vec![0; 30],
-            dims: [20, 16, 37],
-        };
+        let grid = EmptySpaceGrid::new(8, [3, 2, 5], vec![0; 30], [20, 16, 37]);
         let o = Vec3::new(0.41, 0.63, 0.2);
         let dirs = [
             Vec3::new(0.3, -0.2, 0.9),
@@ -216,12 +226,8 @@ mod tests {
 
     #[test]
     fn brick_at_reads_nan_and_far_coordinates_as_edge_bricks() {
-        let grid = EmptySpaceGrid {
-            brick: 8,
-            bricks: [3, 2, 5],
-            empty: (0..30).map(|i| u32::from(i == 0 || i == 29)).collect(),
-            dims: [20, 16, 37],
-        };
+        let empty = (0..30).map(|i| u32::from(i == 0 || i == 29)).collect();
+        let grid = EmptySpaceGrid::new(8, [3, 2, 5], empty, [20, 16, 37]);
         assert_eq!(grid.brick_at(Vec3::splat(f32::NAN)), Some((UVec3::ZERO, true)));
         assert_eq!(grid.brick_at(Vec3::splat(-5.0)), Some((UVec3::ZERO, true)));
         assert_eq!(grid.brick_at(Vec3::splat(1e30)), Some((UVec3::new(2, 1, 4), true)));
