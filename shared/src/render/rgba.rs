@@ -5,7 +5,7 @@ use glam::Vec3;
 use super::empty_space::RaySkipper;
 use super::field::Field;
 use super::scene::{RgbaTables, Scene};
-use super::segments::Segments;
+use super::segments::{first_segment_after, Segments};
 use super::shading::Lit;
 use super::surface::{first_crossing, march_shadow, Occlusion, RenderStyle, MAX_SURFACE_HITS, SHADOW_OPAQUE};
 use super::RGBA_OPAQUE_ALPHA;
@@ -69,8 +69,7 @@ fn trace_in<F: Field>(scene: &Scene, tables: &RgbaTables, ray: Ray, field: F) ->
         while i < segments {
             let t_front = t0 + i as f32 * dt;
             if let Some(exit) = skipper.empty_until(t_front) {
-                // Jump to the first segment whose back end leaves the brick.
-                let next = (((exit - t0) / dt).floor().max(0.0) as u32).min(segments);
+                let next = first_segment_after(exit, t0, dt, segments);
                 if next > i {
                     i = next;
                     s_front = field.value_cached(a + b * (t0 + i as f32 * dt), &mut cache);

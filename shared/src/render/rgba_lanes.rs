@@ -1,13 +1,13 @@
 //! The RGBA volume march of eight neighbouring rays at once, one per lane of an AVX2 register: `rgba::trace_in` over
 //! a packed field ([`PackedField`]), bit for bit. Each ray goes through the very IEEE operations of the one-ray march,
-//! in the same order and without fused multiply-adds; only the reads change: the eight texels of a trilinear sample,
-//! the four entries of a pre-integration look-up and the gradient's texels are gathered for eight rays by one
-//! instruction each, where the one-ray march loads them one by one. What stays per ray runs as scalar code between
-//! the lane steps: the empty-space jumps, the length correction of a ray's last segment, the Phong exponent (libm's
-//! `exp2`/`log2`, for the same bits) and the background.
+//! in the same order and without fused multiply-adds; only the reads change: each ray's texel pairs and
+//! pre-integration entries are read with contiguous loads and transposed into lanes, so the arithmetic after them runs
+//! for eight rays per instruction. What stays per ray runs as scalar code between the lane steps: the empty-space
+//! jumps (only for the rays that reach a brick not looked up yet), the length correction of a ray's last segment, the
+//! Phong exponent (libm's `exp2`/`log2`, for the same bits) and the background.
 //!
 //! Chosen at run time: [`applies`] asks the CPU for AVX2 once per frame; a CPU without it, or a scene outside this
-//! march (spectral modes, surface styles, gradients on the fly, volumes too large for 32-bit gather offsets), is
+//! march (spectral modes, surface styles, gradients on the fly, volumes too large for 32-bit lane indices), is
 //! traced one ray at a time.
 
 use std::arch::x86_64::*;
@@ -18,6 +18,7 @@ use super::empty_space::RaySkipper;
 use super::field::{Field, PackedField};
 use super::rgba::{background_behind, partial_segment};
 use super::scene::{Gradients, ModeTables, RgbaTables, Scene};
+use super::segments::first_segment_after;
 use super::shading::{phong, Shading, SURFACE_GRADIENT};
 use super::surface::RenderStyle;
 use super::RGBA_OPAQUE_ALPHA;
@@ -31,7 +32,7 @@ use crate::volume::intersect_box;
 pub(super) const LANES: usize = 8;
 
 /// Whether [`trace`] marches `scene` in lanes on this CPU: an RGBA volume-style scene over packed gradients whose
-/// texel and table offsets fit the gathers' 32-bit indices, on a CPU with AVX2.
+/// texel and table indices fit the lanes' 32-bit integers, on a CPU with AVX2.
 pub(super) fn applies(scene: &Scene) -> bool {
     let ModeTables::Rgba(tables) = &scene.mode else {
         return false;
@@ -55,7 +56,7 @@ pub(super) fn trace(scene: &Scene, tables: &RgbaTables, rays: &[Ray; LANES]) -> 
     if !applies(scene) {
         return rays.map(|ray| super::rgba::trace(scene, tables, ray));
     }
-    // SAFETY: `applies` checked that the CPU has AVX2, and that every gather offset fits an i32.
+    // SAFETY: `applies` checked that the CPU has AVX2, and that every texel and table index fits an i32.
     unsafe {
         match &scene.gradients {
             Gradients::Precomputed(g) => march::<false>(scene, tables, g, rays),
@@ -70,10 +71,10 @@ type F8 = __m256;
 /// Three coordinates of eight lanes.
 type V8 = [F8; 3];
 
-#[inline(always)]
+#[inline]
+#[target_feature(enable = "avx2")]
 fn splat(x: f32) -> F8 {
-    // SAFETY: AVX is implied by AVX2, which every caller here is compiled for.
-    unsafe { _mm256_set1_ps(x) }
+    _mm256_set1_ps(x)
 }
 
 #[inline]
@@ -212,7 +213,8 @@ fn filter(c: [F8; 8], w: &V8) -> F8 {
 /// then z), as two 32-bit words each: `xy` (lanes x and y) and `zw` (lane z and the value).
 ///
 /// A corner pair along x is two neighbouring texels, 16 bytes: each lane's four pairs are four 16-byte loads,
-/// transposed into per-corner lanes (where eight-lane gathers cost 16 instructions of eight loads). At the faces,
+/// transposed into per-corner lanes (on this project's CPUs faster than eight-lane gathers, which cost about as much
+/// as eight loads each; docs/benchmarks.md, sixth session). At the faces,
 /// where the taps clamp both corners to one texel, the pair read is the one inside the volume and the blend takes
 /// the clamped texel for both.
 #[inline]
@@ -450,7 +452,7 @@ fn lit(g: V8, dir: V8, light: Option<Vec3>, min_spacing_mm: f32, shading: &Shadi
 /// The march of `rgba::trace_in` for eight rays over `voxels`.
 ///
 /// # Safety
-/// The CPU has AVX2, and every gather offset of the volume and the table fits an i32 ([`applies`]).
+/// The CPU has AVX2, and every texel and table index fits an i32 ([`applies`]).
 #[target_feature(enable = "avx2")]
 unsafe fn march<const CENTRAL: bool>(
     scene: &Scene,
@@ -532,7 +534,7 @@ unsafe fn march<const CENTRAL: bool>(
                     }
                     let t_front = t0[l] + i as f32 * dt;
                     if let Some(exit) = skipper.empty_until(t_front) {
-                        let next = (((exit - t0[l]) / dt).floor().max(0.0) as u32).min(segments);
+                        let next = first_segment_after(exit, t0[l], dt, segments);
                         if next > i {
                             step[l] = next as i32;
                             let p = Vec3::new(a[0][l], a[1][l], a[2][l])

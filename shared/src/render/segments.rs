@@ -7,6 +7,13 @@ use super::empty_space::RaySkipper;
 use super::field::Field;
 use super::scene::Scene;
 
+/// After an empty-space jump to ray parameter `exit` (where the ray leaves an empty brick): the first of the `count`
+/// segments of `dt` mm from `t0` whose back end lies beyond it, or `count` when none does.
+#[inline(always)]
+pub(crate) fn first_segment_after(exit: f32, t0: f32, dt: f32, count: u32) -> u32 {
+    (((exit - t0) / dt).floor().max(0.0) as u32).min(count)
+}
+
 /// One segment: from ray parameter `t_front`, `len` mm long, the field's value at each end.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Segment {
@@ -62,7 +69,7 @@ impl<F: Field> Iterator for Segments<'_, F> {
         while self.i < self.count {
             let t_front = self.t0 + self.i as f32 * self.dt;
             if let Some(exit) = self.skipper.empty_until(t_front) {
-                let next = (((exit - self.t0) / self.dt).floor().max(0.0) as u32).min(self.count);
+                let next = first_segment_after(exit, self.t0, self.dt, self.count);
                 if next > self.i {
                     self.i = next;
                     self.s_front = self
