@@ -99,7 +99,7 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
     let (w, h) = (scene.width, scene.height);
     let done = std::sync::atomic::AtomicU32::new(0);
     let stopped = std::sync::atomic::AtomicBool::new(false);
-    let lanes = lanes_apply(scene);
+    let lanes = lanes_for(scene);
     // Bands of TILE rows, each walked in TILE x TILE tiles: neighbouring rays run one after another, so the
     // voxels one ray brought into the cache serve the next (rows alone lose them by the row's end).
     let bands: Vec<Vec<Rgb>> = (0..h.div_ceil(TILE))
@@ -159,42 +159,55 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
 const TILE: u32 = 8;
 
 /// Renders pixels `x..` of row `y` (up to `end`) into `out` from its start, and says how many: eight at once in
-/// SIMD lanes where `lanes` (`rgba_lanes::applies`) and eight remain, else one.
+/// SIMD lanes where the frame has `lanes` and eight remain, else one.
 #[inline]
-fn render_run(scene: &Scene, lanes: bool, x: u32, end: u32, y: u32, out: &mut [Rgb]) -> u32 {
-    #[cfg(target_arch = "x86_64")]
-    if lanes && end - x >= rgba_lanes::LANES as u32 {
-        if let ModeTables::Rgba(tables) = &scene.mode {
-            let rays = std::array::from_fn(|k| {
-                scene
-                    .camera
-                    .ray((x + k as u32) as f32, y as f32, scene.width, scene.height)
-            });
-            for (px, c) in out.iter_mut().zip(rgba_lanes::trace(scene, tables, &rays)) {
-                *px = sanitize(c);
-            }
-            return rgba_lanes::LANES as u32;
+fn render_run(scene: &Scene, lanes: Option<Lanes<'_>>, x: u32, end: u32, y: u32, out: &mut [Rgb]) -> u32 {
+    if let Some(lanes) = lanes.filter(|_| end - x >= Lanes::LANES) {
+        let rays = std::array::from_fn(|k| {
+            scene
+                .camera
+                .ray((x + k as u32) as f32, y as f32, scene.width, scene.height)
+        });
+        for (px, c) in out.iter_mut().zip(lanes.trace(&rays)) {
+            *px = sanitize(c);
         }
+        return Lanes::LANES;
     }
-    let _ = (lanes, end);
     out[0] = sanitize(render_pixel(scene, x, y));
     1
+}
+
+#[cfg(target_arch = "x86_64")]
+use rgba_lanes::Lanes;
+
+/// Off x86-64 there are no SIMD lanes: this is never made.
+#[cfg(not(target_arch = "x86_64"))]
+#[derive(Clone, Copy)]
+struct Lanes<'a>(std::convert::Infallible, std::marker::PhantomData<&'a Scene>);
+
+#[cfg(not(target_arch = "x86_64"))]
+impl Lanes<'_> {
+    const LANES: u32 = 8;
+    fn of(_: &Scene) -> Option<Lanes<'_>> {
+        None
+    }
+    fn trace(&self, _: &[crate::camera::Ray; 8]) -> [Rgb; 8] {
+        match self.0 {}
+    }
 }
 
 /// Environment variable that, set to `0`, makes the CPU renderer trace one ray at a time where it would trace eight
 /// in SIMD lanes (the images are the same bit for bit; benchmarks compare the two).
 pub const CPU_LANES_ENV: &str = "SPECTRAVOL_CPU_LANES";
 
-/// Whether this frame's rays run in SIMD lanes (asked once per frame).
-fn lanes_apply(scene: &Scene) -> bool {
+/// This frame's SIMD lanes, where they apply and are not switched off (asked once per frame).
+fn lanes_for(scene: &Scene) -> Option<Lanes<'_>> {
     static ENABLED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     let enabled = *ENABLED.get_or_init(|| std::env::var(CPU_LANES_ENV).map_or(true, |v| v != "0"));
-    #[cfg(target_arch = "x86_64")]
-    return enabled && rgba_lanes::applies(scene);
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        let _ = (scene, enabled);
-        false
+    if enabled {
+        Lanes::of(scene)
+    } else {
+        None
     }
 }
 

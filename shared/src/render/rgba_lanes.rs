@@ -6,7 +6,7 @@
 //! jumps (only for the rays that reach a brick not looked up yet), the length correction of a ray's last segment, the
 //! Phong exponent (libm's `exp2`/`log2`, for the same bits) and the background.
 //!
-//! Chosen at run time: [`applies`] asks the CPU for AVX2 once per frame; a CPU without it, or a scene outside this
+//! Chosen at run time: [`Lanes::of`] asks the CPU for AVX2 once per frame; a CPU without it, or a scene outside this
 //! march (spectral modes, surface styles, gradients on the fly, volumes too large for 32-bit lane indices), is
 //! traced one ray at a time.
 
@@ -31,37 +31,60 @@ use crate::volume::intersect_box;
 /// Rays traced together.
 pub(super) const LANES: usize = 8;
 
-/// Whether [`trace`] marches `scene` in lanes on this CPU: an RGBA volume-style scene over packed gradients whose
-/// texel and table indices fit the lanes' 32-bit integers, on a CPU with AVX2.
-pub(super) fn applies(scene: &Scene) -> bool {
-    let ModeTables::Rgba(tables) = &scene.mode else {
-        return false;
-    };
-    let voxels = match &scene.gradients {
-        Gradients::Precomputed(g) | Gradients::CentralPacked(g) => g,
-        Gradients::OnTheFly(_) => return false,
-    };
-    let size = tables.preintegration.size;
-    scene.style == RenderStyle::Volume
-        && voxels.texels().len() < (1 << 31)
-        && voxels.dims()[0] >= 2
-        && size.checked_mul(size).is_some_and(|n| n < (1 << 29))
-        && scene.max_steps < (1 << 30)
-        && std::arch::is_x86_feature_detected!("avx2")
+/// A scene resolved for the lanes once per frame: its tables and packed gradients, checked to fit the lanes' 32-bit
+/// integers on a CPU with AVX2. Only [`Lanes::of`] makes one, so holding one is the proof [`Lanes::trace`] needs.
+#[derive(Clone, Copy)]
+pub(super) struct Lanes<'a> {
+    scene: &'a Scene,
+    tables: &'a RgbaTables,
+    voxels: &'a GradientVolume,
+    central: bool,
 }
 
-/// The eight rays' pixels, as `rgba::trace` gives them one by one. Call only where [`applies`] holds; elsewhere it
-/// traces them one at a time.
-pub(super) fn trace(scene: &Scene, tables: &RgbaTables, rays: &[Ray; LANES]) -> [Rgb; LANES] {
-    if !applies(scene) {
-        return rays.map(|ray| super::rgba::trace(scene, tables, ray));
+impl<'a> Lanes<'a> {
+    /// Rays traced together.
+    pub const LANES: u32 = LANES as u32;
+
+    /// The lanes for `scene` where they apply: an RGBA volume-style scene over packed gradients whose texel and
+    /// table indices fit the lanes' 32-bit integers, on a CPU with AVX2.
+    pub fn of(scene: &'a Scene) -> Option<Self> {
+        let ModeTables::Rgba(tables) = &scene.mode else {
+            return None;
+        };
+        let (voxels, central) = match &scene.gradients {
+            Gradients::Precomputed(g) => (&**g, false),
+            Gradients::CentralPacked(g) => (&**g, true),
+            Gradients::OnTheFly(_) => return None,
+        };
+        let size = tables.preintegration.size;
+        let fits = scene.style == RenderStyle::Volume
+            && voxels.texels().len() < (1 << 31)
+            && voxels.dims()[0] >= 2
+            && size.checked_mul(size).is_some_and(|n| n < (1 << 29))
+            && scene.max_steps < (1 << 30);
+        (fits && std::arch::is_x86_feature_detected!("avx2")).then_some(Self {
+            scene,
+            tables,
+            voxels,
+            central,
+        })
     }
-    // SAFETY: `applies` checked that the CPU has AVX2, and that every texel and table index fits an i32.
-    unsafe {
-        match &scene.gradients {
-            Gradients::Precomputed(g) => march::<false>(scene, tables, g, rays),
-            Gradients::CentralPacked(g) => march::<true>(scene, tables, g, rays),
-            Gradients::OnTheFly(_) => rays.map(|ray| super::rgba::trace(scene, tables, ray)),
+
+    /// The eight rays' pixels, as `rgba::trace` gives them one by one.
+    pub fn trace(&self, rays: &[Ray; LANES]) -> [Rgb; LANES] {
+        let Self {
+            scene,
+            tables,
+            voxels,
+            central,
+        } = *self;
+        // SAFETY: `Lanes::of` checked that the CPU has AVX2, and that every texel and table index fits an i32.
+        unsafe {
+            if central {
+                march::<true>(scene, tables, voxels, rays)
+            } else {
+                march::<false>(scene, tables, voxels, rays)
+            }
         }
     }
 }
@@ -236,7 +259,7 @@ fn corner_words(voxels: &GradientVolume, t: &Taps8) -> ([__m256i; 8], [__m256i; 
     let (mut xy, mut zw) = ([_mm256_setzero_si256(); 8], [_mm256_setzero_si256(); 8]);
     for (r, row) in rows.into_iter().enumerate() {
         let pairs = _mm256_add_epi32(row, first);
-        // SAFETY: the taps clamp y and z to the volume and `first` to 0..=nx - 2 (`applies`: nx >= 2), so texels
+        // SAFETY: the taps clamp y and z to the volume and `first` to 0..=nx - 2 (`Lanes::of`: nx >= 2), so texels
         // `pair` and `pair + 1` lie in one row of the volume: 16 bytes.
         let load = |pair: i32| unsafe { _mm_loadu_si128(texels.add(pair as usize).cast()) };
         // Lane l's words [x0.xy, x0.zw, x1.xy, x1.zw] in the low half of register l for l < 4, the high half of
@@ -452,7 +475,7 @@ fn lit(g: V8, dir: V8, light: Option<Vec3>, min_spacing_mm: f32, shading: &Shadi
 /// The march of `rgba::trace_in` for eight rays over `voxels`.
 ///
 /// # Safety
-/// The CPU has AVX2, and every texel and table index fits an i32 ([`applies`]).
+/// The CPU has AVX2, and every texel and table index fits an i32 ([`Lanes::of`]).
 #[target_feature(enable = "avx2")]
 unsafe fn march<const CENTRAL: bool>(
     scene: &Scene,
@@ -474,7 +497,8 @@ unsafe fn march<const CENTRAL: bool>(
     let mut dir = [[0.0f32; LANES]; 3];
     let mut step = [0i32; LANES];
     let mut s_front = [0.0f32; LANES];
-    let mut live = [false; LANES];
+    // Lanes still marching, one bit each.
+    let mut live = 0u32;
     let mut skippers: [Option<RaySkipper>; LANES] = [None; LANES];
     for (l, ray) in rays.iter().enumerate() {
         for (axis, d) in dir.iter_mut().zip(ray.dir.to_array()) {
@@ -494,7 +518,7 @@ unsafe fn march<const CENTRAL: bool>(
         last_len[l] = scene.last_segment_mm(e0, e1, segments);
         s_front[l] = field.value(ta + tb * e0);
         skippers[l] = Some(RaySkipper::new(&scene.empty_space, ta, tb));
-        live[l] = true;
+        live |= 1 << l;
     }
     let (av, bv, dirv) = (a.map(|x| load(&x)), b.map(|x| load(&x)), dir.map(|x| load(&x)));
     let (t0v, last_len_v, countv) = (load(&t0), load(&last_len), load_i(&count));
@@ -502,11 +526,7 @@ unsafe fn march<const CENTRAL: bool>(
     let light_colour = scene.shading.map_or([1.0; 3], |s| s.light_colour);
     let mut colour = [_mm256_setzero_ps(); 3];
     let mut alpha = _mm256_setzero_ps();
-    // Lanes still marching, one bit each; per lane where its skipper's last brick ends (no look-up before it).
-    let mut live = live
-        .iter()
-        .enumerate()
-        .fold(0u32, |bits, (l, &on)| bits | (u32::from(on) << l));
+    // Per lane where its skipper's last brick ends (no look-up before it).
     let mut known = [f32::NEG_INFINITY; LANES];
     let mut i = load_i(&step);
     let mut t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
@@ -672,7 +692,7 @@ mod tests {
                     });
                     let c = fixture.classification(RenderMode::Rgba, &b.volume, 8);
                     let scene = b.build(&c).unwrap();
-                    assert!(applies(&scene));
+                    assert!(Lanes::of(&scene).is_some());
                     let case = format!("{fixture:?} {gradients} step {step} skipping {skipping} {shading:?}");
                     let lanes = render(&scene).linear;
                     let expected = one_ray_at_a_time(&scene);
@@ -692,15 +712,15 @@ mod tests {
     #[test]
     fn other_scenes_are_traced_one_ray_at_a_time() {
         let spectral = Fixture::BlueCube.scene(RenderMode::Spectral, 16, 8, 1.0, 4).unwrap();
-        assert!(!applies(&spectral));
+        assert!(Lanes::of(&spectral).is_none());
         let mut b = Fixture::BlueCube.builder(16, 8);
         b.gradients = Gradients::OnTheFly(crate::volume::gradient::GradientOperator::CentralDifference);
         let c = Fixture::BlueCube.classification(RenderMode::Rgba, &b.volume, 4);
         let on_the_fly = b.clone().build(&c).unwrap();
-        assert!(!applies(&on_the_fly));
+        assert!(Lanes::of(&on_the_fly).is_none());
         b.style = RenderStyle::Isosurface;
         b.isosurfaces = Fixture::BlueCube.isosurfaces(&b.volume);
         b.gradients = Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&b.volume)));
-        assert!(!applies(&b.build(&c).unwrap()));
+        assert!(Lanes::of(&b.build(&c).unwrap()).is_none());
     }
 }
