@@ -54,12 +54,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let t = Instant::now();
         let f = render(&scene);
         let elapsed = t.elapsed();
-        // A digest of the frame's exact bits: an optimisation that claims to keep images bit for bit shows it here.
-        let digest = f.linear.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, px| {
-            px.to_array()
-                .iter()
-                .fold(h, |h, c| (h ^ c.to_bits()).wrapping_mul(0x0100_0000_01b3))
-        });
+        let digest = f.bit_digest();
         println!(
             "frame {i}: {:.1} ms ({} px, digest {digest:016x})",
             elapsed.as_secs_f64() * 1e3,

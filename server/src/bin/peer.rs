@@ -7,6 +7,10 @@
 //! (`bench/peer/vtk_render.py`), prints a markdown table headed by the devices and writes it to OUT_DIR/peer.md
 //! (default docs/) with side-by-side pictures in OUT_DIR/images/.
 //!
+//! `peer --cpu-frames N` renders only our CPU renderer's API-default row (RGBA shaded, packed gradients) N times per
+//! case and prints each frame's time and a digest of its bits: no VTK, no GPU, for profiling (`perf record`) and for
+//! checking that an optimisation keeps the images bit for bit.
+//!
 //! Matching: VTK gets our volume as raw voxels with our spacing and voxel-centre placement, our transfer function
 //! in stored units (through `--value-range`), opacity per unit length min(spacing) (our alpha is per step of one
 //! smallest spacing, and both correct for the step the same way), sample distance = our step in mm, our camera
@@ -247,10 +251,37 @@ fn side_by_side(images: &[&image::RgbImage]) -> image::RgbImage {
     out
 }
 
+/// `--cpu-frames N`: the CPU row of every case, N frames each, with its time and bit digest.
+fn cpu_frames(frames: usize) -> Res<()> {
+    for case in cases()? {
+        let packed = Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&case.volume)));
+        let s = scene(
+            &case,
+            &Classification::Rgba(case.tf.clone()),
+            &packed,
+            KmSampling::default(),
+        )?;
+        for i in 0..frames {
+            let t0 = Instant::now();
+            let frame = spectravol_shared::render::render(&s);
+            let ms = t0.elapsed().as_secs_f64() * 1e3;
+            let digest = frame.bit_digest();
+            println!("{}: frame {i}: {ms:.1} ms (digest {digest:016x})", case.name);
+        }
+    }
+    Ok(())
+}
+
 fn main() -> Res<()> {
     require_release_build()?;
+    let mut args = std::env::args().skip(1);
+    let first = args.next();
+    if first.as_deref() == Some("--cpu-frames") {
+        let frames = args.next().ok_or("--cpu-frames needs a frame count")?.parse()?;
+        return cpu_frames(frames);
+    }
     let shading = peer_shading();
-    let out_dir = PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "docs".into()));
+    let out_dir = PathBuf::from(first.unwrap_or_else(|| "docs".into()));
     let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let work = repo.join("target/peer");
     std::fs::create_dir_all(&work)?;

@@ -64,6 +64,11 @@ impl EmptySpaceGrid {
         &self.empty
     }
 
+    /// The same as bytes, as the CPU's rays read it.
+    pub(super) fn empty_bytes(&self) -> &[u8] {
+        &self.empty_bytes
+    }
+
     /// Nothing is skipped (for tests that compare with and without skipping).
     pub fn none(volume: &Volume) -> Self {
         Self::new(u32::MAX, [1, 1, 1], vec![0], volume.dims())

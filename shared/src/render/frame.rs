@@ -27,4 +27,14 @@ impl Frame {
             srgb8,
         }
     }
+
+    /// An FNV-1a digest of the linear pixels' exact bits: an optimisation that claims to keep images bit for bit
+    /// shows it by an unchanged digest (the profiling tools print it).
+    pub fn bit_digest(&self) -> u64 {
+        self.linear.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, px| {
+            px.to_array()
+                .iter()
+                .fold(h, |h, c| (h ^ c.to_bits()).wrapping_mul(0x0100_0000_01b3))
+        })
+    }
 }

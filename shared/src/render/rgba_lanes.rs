@@ -2,9 +2,10 @@
 //! a packed field ([`PackedField`]), bit for bit. Each ray goes through the very IEEE operations of the one-ray march,
 //! in the same order and without fused multiply-adds; only the reads change: each ray's texel pairs and
 //! pre-integration entries are read with contiguous loads and transposed into lanes, so the arithmetic after them runs
-//! for eight rays per instruction. What stays per ray runs as scalar code between the lane steps: the empty-space
-//! jumps (only for the rays that reach a brick not looked up yet), the length correction of a ray's last segment, the
-//! Phong exponent (libm's `exp2`/`log2`, for the same bits) and the background.
+//! for eight rays per instruction. The Phong exponent is `shading::phong`'s own polynomials, operation for
+//! operation, and the empty-space look-ups are `RaySkipper`'s in lanes, for the rays that reach a brick not looked up
+//! yet. What stays per ray runs as scalar code between the lane steps: where an empty-space jump lands, the length
+//! correction of a ray's last segment and the background.
 //!
 //! Chosen at run time: [`Lanes::of`] asks the CPU for AVX2 once per frame; a CPU without it, or a scene outside this
 //! march (spectral modes, surface styles, gradients on the fly, volumes too large for 32-bit lane indices), is
@@ -14,12 +15,12 @@ use std::arch::x86_64::*;
 
 use glam::Vec3;
 
-use super::empty_space::RaySkipper;
+use super::empty_space::EmptySpaceGrid;
 use super::field::{Field, PackedField};
 use super::rgba::{background_behind, partial_segment};
 use super::scene::{Gradients, ModeTables, RgbaTables, Scene};
 use super::segments::first_segment_after;
-use super::shading::{phong, Shading, SURFACE_GRADIENT};
+use super::shading::{Shading, EXP2_LOWEST, EXP2_SERIES, LOG2_SERIES, SURFACE_GRADIENT};
 use super::surface::RenderStyle;
 use super::RGBA_OPAQUE_ALPHA;
 use crate::camera::Ray;
@@ -418,11 +419,54 @@ fn transpose(rows: [F8; 8]) -> [F8; 8] {
     ]
 }
 
-/// `Lit::at` of eight volume samples (`surface` false) with gradients `g` on rays along `dir`, lit from `light`
-/// (`None`: the headlight); only the lanes of `wanted` need be right. Returns ambient, direct and specular.
+/// `shading::phong` in lanes: the same polynomials' operations in the same order.
 #[inline]
 #[target_feature(enable = "avx2")]
-fn lit(g: V8, dir: V8, light: Option<Vec3>, min_spacing_mm: f32, shading: &Shading, wanted: F8) -> (F8, F8, F8) {
+fn phong(x: F8, p: f32) -> F8 {
+    let zero = _mm256_setzero_ps();
+    // `shading::log2_positive`.
+    let subnormal = _mm256_cmp_ps::<_CMP_LT_OQ>(x, splat(f32::MIN_POSITIVE));
+    let xs = select(subnormal, mul(x, splat(8_388_608.0)), x);
+    let bits = _mm256_castps_si256(xs);
+    let offset = _mm256_sub_epi32(bits, _mm256_set1_epi32(0x3f35_04f3));
+    let e = sub(
+        _mm256_cvtepi32_ps(_mm256_srai_epi32::<23>(offset)),
+        select(subnormal, splat(23.0), zero),
+    );
+    let m = _mm256_castsi256_ps(_mm256_sub_epi32(
+        bits,
+        _mm256_and_si256(offset, _mm256_set1_epi32(!0x007f_ffff)),
+    ));
+    let s = div(sub(m, splat(1.0)), add(m, splat(1.0)));
+    let s2 = mul(s, s);
+    let c = LOG2_SERIES.map(|c| splat(c));
+    let series = add(
+        c[0],
+        mul(s2, add(c[1], mul(s2, add(c[2], mul(s2, add(c[3], mul(s2, c[4]))))))),
+    );
+    let y = mul(splat(p), add(e, mul(s, series)));
+    // `shading::exp2_nonpositive`.
+    let n = _mm256_floor_ps(add(y, splat(0.5)));
+    let f = sub(y, n);
+    let c = EXP2_SERIES.map(|c| splat(c));
+    let mut series = c[7];
+    for k in (0..7).rev() {
+        series = add(c[k], mul(f, series));
+    }
+    let scale = _mm256_slli_epi32::<23>(_mm256_add_epi32(_mm256_cvttps_epi32(n), _mm256_set1_epi32(127)));
+    let power = mul(series, _mm256_castsi256_ps(scale));
+    let defined = _mm256_and_ps(
+        _mm256_cmp_ps::<_CMP_GT_OQ>(x, zero),
+        _mm256_cmp_ps::<_CMP_GE_OQ>(y, splat(EXP2_LOWEST)),
+    );
+    select(defined, power, zero)
+}
+
+/// `Lit::at` of eight volume samples (`surface` false) with gradients `g` on rays along `dir`, lit from `light`
+/// (`None`: the headlight); Returns ambient, direct and specular.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn lit(g: V8, dir: V8, light: Option<Vec3>, min_spacing_mm: f32, shading: &Shading) -> (F8, F8, F8) {
     let zero = _mm256_setzero_ps();
     let one = splat(1.0);
     let len = _mm256_sqrt_ps(dot(g, g));
@@ -455,21 +499,74 @@ fn lit(g: V8, dir: V8, light: Option<Vec3>, min_spacing_mm: f32, shading: &Shadi
         mul(sub(one, w), splat(1.0 - shading.ambient)),
         mul(mul(w, splat(shading.diffuse)), cos),
     );
-    // The exponent one lane at a time through libm, as the one-ray march takes it.
-    let mut need = _mm256_movemask_ps(_mm256_and_ps(shaded, wanted)) as u32;
-    let x = store(cos_h);
-    let mut highlight = [0.0f32; LANES];
-    while need != 0 {
-        let l = need.trailing_zeros() as usize;
-        need &= need - 1;
-        highlight[l] = phong(x[l], shading.shininess);
-    }
-    let specular = mul(mul(w, splat(shading.specular)), load(&highlight));
+    let specular = mul(mul(w, splat(shading.specular)), phong(cos_h, shading.shininess));
     (
         ambient,
         select(shaded, direct, splat(1.0 - shading.ambient)),
         select(shaded, specular, zero),
     )
+}
+
+/// `RaySkipper::look_up` of the lanes in `probe` at ray parameters `t` (texture space `a + b t`): where each
+/// ray leaves the brick its point lies in, and (one bit per lane) which of those bricks are empty.
+/// `EmptySpaceGrid::brick_at` and `brick_exit` in lanes: the same operations in the same order.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn look_up(grid: &EmptySpaceGrid, a: &V8, b: &V8, t: F8, probe: u32) -> (F8, u32) {
+    if grid.brick == u32::MAX {
+        // Nothing is skipped: no brick ends.
+        return (splat(f32::INFINITY), 0);
+    }
+    let zero = _mm256_setzero_ps();
+    let p = point(a, b, t);
+    let size = grid.brick as f32;
+    let mut brick = [_mm256_setzero_si256(); 3];
+    let mut exit = [zero; 3];
+    for k in 0..3 {
+        let dims = splat(grid.dims[k] as f32);
+        // A NaN coordinate reads as voxel 0 (maxps returns its second operand).
+        let voxel = _mm256_max_ps(_mm256_floor_ps(mul(p[k], dims)), zero);
+        let bricks = if grid.brick.is_power_of_two() {
+            mul(voxel, splat(1.0 / size))
+        } else {
+            div(voxel, splat(size))
+        };
+        // Clamped before the conversion, which is then exact: the saturating `as u32` and `min` of `brick_at`.
+        let last = splat((grid.bricks[k] - 1) as f32);
+        brick[k] = _mm256_cvttps_epi32(_mm256_min_ps(bricks, last));
+        let lo = div(mul(_mm256_cvtepi32_ps(brick[k]), splat(size)), dims);
+        let next = _mm256_cvtepi32_ps(_mm256_add_epi32(brick[k], _mm256_set1_epi32(1)));
+        let hi = _mm256_min_ps(div(mul(next, splat(size)), dims), splat(1.0));
+        let ahead = _mm256_cmp_ps::<_CMP_GT_OQ>(b[k], zero);
+        let behind = _mm256_cmp_ps::<_CMP_LT_OQ>(b[k], zero);
+        let face = select(ahead, hi, lo);
+        exit[k] = select(
+            _mm256_or_ps(ahead, behind),
+            div(sub(face, a[k]), b[k]),
+            splat(f32::INFINITY),
+        );
+    }
+    // `Vec3A::min_element`'s order: min(min(x, z), min(y, z)).
+    let exit = _mm256_min_ps(_mm256_min_ps(exit[0], exit[2]), _mm256_min_ps(exit[1], exit[2]));
+    let [nx, ny, _] = grid.bricks.map(|n| _mm256_set1_epi32(n as i32));
+    let index = _mm256_add_epi32(
+        _mm256_mullo_epi32(_mm256_add_epi32(_mm256_mullo_epi32(brick[2], ny), brick[1]), nx),
+        brick[0],
+    );
+    let mut indices = [0i32; LANES];
+    // SAFETY: eight i32 are 32 bytes; the unaligned store writes exactly them.
+    unsafe { _mm256_storeu_si256(indices.as_mut_ptr().cast(), index) };
+    let bytes = grid.empty_bytes();
+    let mut empty = 0u32;
+    let mut lanes = probe;
+    while lanes != 0 {
+        let l = lanes.trailing_zeros() as usize;
+        lanes &= lanes - 1;
+        if bytes.get(indices[l] as usize).is_some_and(|&e| e != 0) {
+            empty |= 1 << l;
+        }
+    }
+    (exit, empty)
 }
 
 /// The march of `rgba::trace_in` for eight rays over `voxels`.
@@ -499,7 +596,6 @@ unsafe fn march<const CENTRAL: bool>(
     let mut s_front = [0.0f32; LANES];
     // Lanes still marching, one bit each.
     let mut live = 0u32;
-    let mut skippers: [Option<RaySkipper>; LANES] = [None; LANES];
     for (l, ray) in rays.iter().enumerate() {
         for (axis, d) in dir.iter_mut().zip(ray.dir.to_array()) {
             axis[l] = d;
@@ -517,7 +613,6 @@ unsafe fn march<const CENTRAL: bool>(
         count[l] = segments as i32;
         last_len[l] = scene.last_segment_mm(e0, e1, segments);
         s_front[l] = field.value(ta + tb * e0);
-        skippers[l] = Some(RaySkipper::new(&scene.empty_space, ta, tb));
         live |= 1 << l;
     }
     let (av, bv, dirv) = (a.map(|x| load(&x)), b.map(|x| load(&x)), dir.map(|x| load(&x)));
@@ -526,49 +621,49 @@ unsafe fn march<const CENTRAL: bool>(
     let light_colour = scene.shading.map_or([1.0; 3], |s| s.light_colour);
     let mut colour = [_mm256_setzero_ps(); 3];
     let mut alpha = _mm256_setzero_ps();
-    // Per lane where its skipper's last brick ends (no look-up before it).
+    // Per lane where the brick it looked up last ends (no look-up before it).
     let mut known = [f32::NEG_INFINITY; LANES];
     let mut i = load_i(&step);
     let mut t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
     loop {
-        // Per ray: the end of the march and the empty-space jumps, exactly as `trace_in` takes them, for the rays
-        // that may need either: past their last segment, or past the brick their skipper knows (which answers any
-        // probe before its end with "sample here" and changes nothing).
-        let done = _mm256_castsi256_ps(_mm256_xor_si256(_mm256_cmpgt_epi32(countv, i), _mm256_set1_epi32(-1)));
-        let unknown = _mm256_cmp_ps::<_CMP_NLT_UQ>(t_front, load(&known));
-        let mut check = live & _mm256_movemask_ps(_mm256_or_ps(done, unknown)) as u32;
-        if check != 0 {
-            while check != 0 {
-                let l = check.trailing_zeros() as usize;
-                check &= check - 1;
-                let Some(skipper) = skippers[l].as_mut() else {
-                    live &= !(1 << l);
-                    continue;
-                };
-                let segments = count[l] as u32;
-                loop {
-                    let i = step[l] as u32;
-                    if i >= segments {
-                        live &= !(1 << l);
-                        break;
-                    }
-                    let t_front = t0[l] + i as f32 * dt;
-                    if let Some(exit) = skipper.empty_until(t_front) {
-                        let next = first_segment_after(exit, t0[l], dt, segments);
-                        if next > i {
-                            step[l] = next as i32;
-                            let p = Vec3::new(a[0][l], a[1][l], a[2][l])
-                                + Vec3::new(b[0][l], b[1][l], b[2][l]) * (t0[l] + next as f32 * dt);
-                            s_front[l] = field.value(p);
-                            continue;
-                        }
-                    }
-                    break;
-                }
-                known[l] = skipper.known_until();
+        // Per ray: the end of the march and the empty-space jumps, exactly as `trace_in` takes them through its
+        // `RaySkipper`: a ray past its last segment stops; one past the brick it knows (before that brick's end a
+        // probe answers "sample here" and changes nothing) looks the brick up, in lanes, and if that brick is empty
+        // jumps (then probes again from where it landed).
+        let mut probed = 0u32;
+        loop {
+            let done = _mm256_xor_si256(_mm256_cmpgt_epi32(countv, i), _mm256_set1_epi32(-1));
+            live &= !(_mm256_movemask_ps(_mm256_castsi256_ps(done)) as u32);
+            let unknown = _mm256_cmp_ps::<_CMP_NLT_UQ>(t_front, load(&known));
+            let probe = live & !probed & _mm256_movemask_ps(unknown) as u32;
+            if probe == 0 {
+                break;
             }
+            let (exit, empty) = look_up(&scene.empty_space, &av, &bv, t_front, probe);
+            known = store(select(lanes_mask(probe), exit, load(&known)));
+            probed |= probe;
+            let exits = store(exit);
+            let mut jumped = 0u32;
+            let mut jump = probe & empty;
+            while jump != 0 {
+                let l = jump.trailing_zeros() as usize;
+                jump &= jump - 1;
+                let next = first_segment_after(exits[l], t0[l], dt, count[l] as u32);
+                if next > step[l] as u32 {
+                    step[l] = next as i32;
+                    jumped |= 1 << l;
+                }
+            }
+            if jumped == 0 {
+                break;
+            }
+            // The landed rays probe again, from their new first values: one sample in lanes, whose cache misses
+            // overlap.
+            probed &= !jumped;
             i = load_i(&step);
             t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
+            let landed = value(voxels, point(&av, &bv, t_front));
+            s_front = store(select(lanes_mask(jumped), landed, load(&s_front)));
         }
         if live == 0 {
             break;
@@ -610,7 +705,7 @@ unsafe fn march<const CENTRAL: bool>(
                 Some(sh) => {
                     let t_mid = add(t_front, mul(splat(0.5), len));
                     let g = gradient::<CENTRAL>(voxels, point(&av, &bv, t_mid));
-                    lit(g, dirv, scene.light_dir, volume.min_spacing(), sh, visible)
+                    lit(g, dirv, scene.light_dir, volume.min_spacing(), sh)
                 }
                 None => (splat(1.0), zero, zero),
             };
@@ -707,6 +802,76 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_brick_look_up_in_lanes_is_the_skippers_bit_for_bit() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("this CPU has no AVX2: the lanes are never used here");
+            return;
+        }
+        // A power-of-two brick (multiplied by its reciprocal) and one that is not (divided), over volumes whose
+        // last bricks are partial; every third brick empty.
+        for (brick, bricks, dims) in [(8, [3, 2, 5], [20, 16, 37]), (6, [4, 3, 2], [20, 16, 12])] {
+            let n = bricks.iter().product::<u32>();
+            let grid = EmptySpaceGrid::new(brick, bricks, (0..n).map(|i| u32::from(i % 3 == 0)).collect(), dims);
+            let mut seed = 0x2545_f491_4f6c_dd1du64;
+            let mut next = || {
+                seed ^= seed << 13;
+                seed ^= seed >> 7;
+                seed ^= seed << 17;
+                (seed >> 40) as f32 / (1u64 << 24) as f32
+            };
+            for round in 0..500 {
+                let mut a = [[0.0f32; LANES]; 3];
+                let mut b = [[0.0f32; LANES]; 3];
+                let mut t = [0.0f32; LANES];
+                for l in 0..LANES {
+                    for k in 0..3 {
+                        a[k][l] = next() * 1.4 - 0.2;
+                        // Some axes parallel to the faces, some directions NaN, some points far outside.
+                        b[k][l] = match (round + l + k) % 11 {
+                            0 => 0.0,
+                            1 => -0.0,
+                            2 if round % 5 == 0 => f32::NAN,
+                            _ => (next() - 0.5) * 0.1,
+                        };
+                    }
+                    t[l] = if round % 7 == 0 { next() * 1e4 } else { next() * 10.0 };
+                }
+                let probe = (round as u32 * 37) & 0xff | 1;
+                // SAFETY: this CPU has AVX2 (checked above).
+                let (exit, empty) = unsafe {
+                    let (av, bv) = (a.map(|x| load(&x)), b.map(|x| load(&x)));
+                    let (exit, empty) = look_up(&grid, &av, &bv, load(&t), probe);
+                    (store(exit), empty)
+                };
+                for l in (0..LANES).filter(|l| probe & (1 << l) != 0) {
+                    let (al, bl) = (
+                        Vec3::new(a[0][l], a[1][l], a[2][l]),
+                        Vec3::new(b[0][l], b[1][l], b[2][l]),
+                    );
+                    let (cell, is_empty) = grid.brick_at(al + bl * t[l]).unwrap();
+                    let want = grid.brick_exit(cell, al, bl);
+                    assert_eq!(
+                        exit[l].to_bits(),
+                        want.to_bits(),
+                        "round {round} lane {l}: {} against {want}",
+                        exit[l]
+                    );
+                    assert_eq!(empty & (1 << l) != 0, is_empty, "round {round} lane {l}");
+                }
+            }
+        }
+        // Nothing skipped: no brick ends, none is empty.
+        let none = EmptySpaceGrid::new(u32::MAX, [1, 1, 1], vec![0], [4, 4, 4]);
+        // SAFETY: this CPU has AVX2 (checked above).
+        let (exit, empty) = unsafe {
+            let z = [_mm256_setzero_ps(); 3];
+            let (exit, empty) = look_up(&none, &z, &z, _mm256_setzero_ps(), 0xff);
+            (store(exit), empty)
+        };
+        assert_eq!((exit, empty), ([f32::INFINITY; LANES], 0));
     }
 
     #[test]

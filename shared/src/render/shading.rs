@@ -218,14 +218,70 @@ impl Lit {
     }
 }
 
-/// `x^p` for `x` in [0, 1], 0 at `x = 0` whatever `p` (WGSL's `pow` is undefined there): `exp2(p log2 x)`.
+/// `x^p` for `x` in [0, 1] and `p >= 0`, 0 at `x = 0` whatever `p` (WGSL's `pow` is undefined there):
+/// `exp2(p log2 x)`.
+///
+/// `log2` and `exp2` are this module's polynomials ([`log2_positive`], [`exp2_nonpositive`]), not libm's: plain
+/// multiplies and adds that the CPU renderer's SIMD lanes repeat operation for operation, so eight rays shaded at
+/// once get the one-ray march's bits. They stay within 2 ulp of libm's (tested), and
+/// `x^p` within libm's own `exp2(p log2 x)` rounding.
 #[inline(always)]
 pub fn phong(x: f32, p: f32) -> f32 {
     if x > 0.0 {
-        (p * x.log2()).exp2()
+        exp2_nonpositive(p * log2_positive(x))
     } else {
         0.0
     }
+}
+
+/// `2 / ((2k + 1) ln 2)`: `log2 m = (2 / ln 2) atanh(s)` with `s = (m - 1) / (m + 1)`, whose odd series these are.
+pub const LOG2_SERIES: [f32; 5] = [2.885_39, 0.961_796_7, 0.577_078, 0.412_198_6, 0.320_598_9];
+/// `ln(2)^k / k!`: the Taylor series of `2^f`.
+pub const EXP2_SERIES: [f32; 8] = [
+    1.0,
+    std::f32::consts::LN_2,
+    0.240_226_5,
+    0.055_504_11,
+    0.009_618_129,
+    0.001_333_355_8,
+    0.000_154_035_3,
+    0.000_015_252_734,
+];
+/// `exp2_nonpositive` answers 0 below this: `2^y` is no longer a normal f32 there.
+pub const EXP2_LOWEST: f32 = -126.0;
+
+/// `log2 x` of a positive finite `x` (subnormals included), to 2 ulp: `x = 2^e m` with `m` in
+/// [sqrt(1/2), sqrt(2)), and `log2 m` by five terms of the atanh series (`|s| <= 0.172`; the next term is below
+/// 1e-9).
+#[inline(always)]
+pub fn log2_positive(x: f32) -> f32 {
+    // Subnormals are scaled into the normal range first, so the exponent bits mean what they say.
+    let subnormal = x < f32::MIN_POSITIVE;
+    let x = if subnormal { x * 8_388_608.0 } else { x };
+    let bits = x.to_bits() as i32;
+    // The exponent that brings x to [sqrt(1/2), sqrt(2)): offset from sqrt(1/2)'s bits.
+    let offset = bits.wrapping_sub(0x3f35_04f3);
+    let e = (offset >> 23) as f32 - if subnormal { 23.0 } else { 0.0 };
+    let m = f32::from_bits((bits - (offset & !0x007f_ffff)) as u32);
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let c = LOG2_SERIES;
+    let series = c[0] + s2 * (c[1] + s2 * (c[2] + s2 * (c[3] + s2 * c[4])));
+    e + s * series
+}
+
+/// `2^y` for `y <= 0` to 2 ulp, 0 below [`EXP2_LOWEST`]: `y = n + f` with `n` the nearest integer,
+/// `2^f` by eight Taylor terms (`|f| <= 0.5`; the next term is below 1e-8), scaled by `2^n` in the exponent bits.
+#[inline(always)]
+pub fn exp2_nonpositive(y: f32) -> f32 {
+    if y.is_nan() || y < EXP2_LOWEST {
+        return 0.0;
+    }
+    let n = (y + 0.5).floor();
+    let f = y - n;
+    let c = EXP2_SERIES;
+    let series = c[0] + f * (c[1] + f * (c[2] + f * (c[3] + f * (c[4] + f * (c[5] + f * (c[6] + f * c[7]))))));
+    series * f32::from_bits(((n as i32 + 127) << 23) as u32)
 }
 
 /// The shading factor with white light and no shadow: `f = ambient + direct` (no highlight).
@@ -344,7 +400,61 @@ mod tests {
         assert_eq!(phong(0.0, 0.0), 0.0);
         assert_eq!(phong(0.0, 10.0), 0.0);
         assert_eq!(phong(1.0, 1000.0), 1.0);
-        assert!((phong(0.5, 2.0) - 0.25).abs() < 1e-6);
+        assert_eq!(phong(1.0, 0.0), 1.0);
+        assert_eq!(phong(f32::from_bits(1), 0.0), 1.0);
+        assert_eq!(phong(0.5, 2.0), 0.25);
+        assert_eq!(phong(0.5, 1000.0), 0.0);
+    }
+
+    /// Ulps between two positive finite floats.
+    fn ulps(a: f32, b: f32) -> u32 {
+        a.to_bits().abs_diff(b.to_bits())
+    }
+
+    #[test]
+    fn the_log2_and_exp2_polynomials_are_within_two_ulp_of_libm() {
+        // log2 over every binade from the smallest subnormal to 1, 64 mantissas each, and around 1.
+        let mut worst_log = 0.0f64;
+        for bits in (1u32..=0x3f80_0000).step_by(0x2_0000).chain(0x3f7f_ff00..=0x3f80_0000) {
+            let x = f32::from_bits(bits);
+            let (ours, exact) = (log2_positive(x) as f64, (x as f64).log2());
+            // Relative error in units of f32's epsilon (x = 1 gives exactly 0).
+            let scale = exact.abs().max(1e-30) * f32::EPSILON as f64;
+            worst_log = worst_log.max((ours - exact).abs() / scale);
+        }
+        assert!(worst_log < 2.0, "log2: {worst_log} ulp");
+        // exp2 over [-126, 0] (below it ours is 0, libm's a subnormal).
+        let mut worst_exp = 0;
+        for i in 0..=126_000 {
+            let y = (-(i as f32) * 1e-3).max(EXP2_LOWEST);
+            let (ours, libm) = (exp2_nonpositive(y), y.exp2());
+            worst_exp = worst_exp.max(ulps(ours, libm));
+        }
+        assert!(worst_exp <= 2, "exp2: {worst_exp} ulp");
+        assert_eq!(exp2_nonpositive(0.0), 1.0);
+        assert_eq!(exp2_nonpositive(-0.0), 1.0);
+        assert_eq!(exp2_nonpositive(-1.0), 0.5);
+        assert_eq!(exp2_nonpositive(-126.5), 0.0);
+        assert_eq!(exp2_nonpositive(f32::NEG_INFINITY), 0.0);
+        assert_eq!(exp2_nonpositive(f32::NAN), 0.0);
+    }
+
+    #[test]
+    fn phong_is_libms_power_to_within_its_rounding() {
+        // p log2 x carries log2's relative error into the exponent, so the tolerance grows with |p log2 x| as
+        // libm's own exp2(p log2 x) does.
+        for p in [0.5f32, 1.0, 3.0, 10.0, 128.0, 1000.0] {
+            for i in 1..=2000 {
+                let x = i as f32 / 2000.0;
+                let y = p * x.log2();
+                let (ours, libm) = (phong(x, p), y.exp2());
+                let tolerance = 1e-6 * (1.0 + y.abs()) * libm + 1e-37;
+                assert!(
+                    (ours - libm).abs() <= tolerance,
+                    "phong({x}, {p}) = {ours}, libm {libm}"
+                );
+            }
+        }
     }
 
     #[test]
