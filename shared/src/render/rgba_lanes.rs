@@ -262,7 +262,8 @@ fn corner_words(voxels: &GradientVolume, t: &Taps8) -> ([__m256i; 8], [__m256i; 
         let pairs = _mm256_add_epi32(row, first);
         // SAFETY: the taps clamp y and z to the volume and `first` to 0..=nx - 2 (`Lanes::of`: nx >= 2), so texels
         // `pair` and `pair + 1` lie in one row of the volume: 16 bytes.
-        let load = |pair: i32| unsafe { _mm_loadu_si128(texels.add(pair as usize).cast()) };
+        // `pair` is non-negative: widened as a u32, which is free (an i32 would cost a sign extension per load).
+        let load = |pair: i32| unsafe { _mm_loadu_si128(texels.add(pair as u32 as usize).cast()) };
         // Lane l's words [x0.xy, x0.zw, x1.xy, x1.zw] in the low half of register l for l < 4, the high half of
         // register l - 4 above.
         let both = |lo: i32, hi: i32| {
@@ -376,7 +377,7 @@ fn lookup(table: &PreIntegrationTable, front: F8, back: F8) -> [F8; 4] {
         for (pair, &e) in pairs.iter_mut().zip(&entries) {
             // SAFETY: 0 <= f0, b0 <= size - 2, so entries e + offset and e + offset + 1 (offset 0 or size: the same
             // or the next row) lie inside the size x size table; eight floats are exactly those two entries.
-            *pair = unsafe { _mm256_loadu_ps(base.add(4 * (e as usize + offset))) };
+            *pair = unsafe { _mm256_loadu_ps(base.add(4 * (e as u32 as usize + offset))) };
         }
         transpose(pairs)
     };
@@ -463,7 +464,7 @@ fn phong(x: F8, p: f32) -> F8 {
 }
 
 /// `Lit::at` of eight volume samples (`surface` false) with gradients `g` on rays along `dir`, lit from `light`
-/// (`None`: the headlight); Returns ambient, direct and specular.
+/// (`None`: the headlight). Returns ambient, direct and specular.
 #[inline]
 #[target_feature(enable = "avx2")]
 fn lit(g: V8, dir: V8, light: Option<Vec3>, min_spacing_mm: f32, shading: &Shading) -> (F8, F8, F8) {
