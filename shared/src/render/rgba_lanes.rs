@@ -248,13 +248,15 @@ fn corner_words(voxels: &GradientVolume, t: &Taps8) -> ([__m256i; 8], [__m256i; 
     let first = _mm256_min_epi32(t.i0[0], _mm256_set1_epi32(nx - 2));
     let x0_is_first = _mm256_cmpeq_epi32(t.i0[0], first);
     let x1_is_second = _mm256_cmpeq_epi32(t.i1[0], _mm256_add_epi32(first, _mm256_set1_epi32(1)));
-    let (nx, ny) = (_mm256_set1_epi32(nx), _mm256_set1_epi32(ny));
-    let row = |y: __m256i, z: __m256i| _mm256_mullo_epi32(nx, _mm256_add_epi32(y, _mm256_mullo_epi32(ny, z)));
+    // Row starts y nx + z nx ny: four products, not two per row (`Lanes::of`: every texel index fits an i32).
+    let (row_y, slice_z) = (_mm256_set1_epi32(nx), _mm256_set1_epi32(nx * ny));
+    let (y0, y1) = (_mm256_mullo_epi32(t.i0[1], row_y), _mm256_mullo_epi32(t.i1[1], row_y));
+    let (z0, z1) = (_mm256_mullo_epi32(t.i0[2], slice_z), _mm256_mullo_epi32(t.i1[2], slice_z));
     let rows = [
-        row(t.i0[1], t.i0[2]),
-        row(t.i1[1], t.i0[2]),
-        row(t.i0[1], t.i1[2]),
-        row(t.i1[1], t.i1[2]),
+        _mm256_add_epi32(y0, z0),
+        _mm256_add_epi32(y1, z0),
+        _mm256_add_epi32(y0, z1),
+        _mm256_add_epi32(y1, z1),
     ];
     let texels = voxels.texels().as_ptr();
     let (mut xy, mut zw) = ([_mm256_setzero_si256(); 8], [_mm256_setzero_si256(); 8]);
