@@ -251,7 +251,10 @@ fn corner_words(voxels: &GradientVolume, t: &Taps8) -> ([__m256i; 8], [__m256i; 
     // Row starts y nx + z nx ny: four products, not two per row (`Lanes::of`: every texel index fits an i32).
     let (row_y, slice_z) = (_mm256_set1_epi32(nx), _mm256_set1_epi32(nx * ny));
     let (y0, y1) = (_mm256_mullo_epi32(t.i0[1], row_y), _mm256_mullo_epi32(t.i1[1], row_y));
-    let (z0, z1) = (_mm256_mullo_epi32(t.i0[2], slice_z), _mm256_mullo_epi32(t.i1[2], slice_z));
+    let (z0, z1) = (
+        _mm256_mullo_epi32(t.i0[2], slice_z),
+        _mm256_mullo_epi32(t.i1[2], slice_z),
+    );
     let rows = [
         _mm256_add_epi32(y0, z0),
         _mm256_add_epi32(y1, z0),
