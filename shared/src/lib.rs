@@ -11,6 +11,8 @@ pub mod optics;
 pub mod presets;
 pub mod render;
 pub mod spectrum;
+#[cfg(test)]
+mod test_rng;
 pub mod transfer;
 pub mod volume;
 mod windows;

@@ -280,24 +280,11 @@ pub fn k_over_s_from_r_infinity(r: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_rng::XorShift;
     use proptest::prelude::*;
 
     fn close(a: f64, b: f64, tol: f64) -> bool {
         (a - b).abs() <= tol
-    }
-
-    /// Small deterministic generator so that the reference comparison is reproducible without extra dependencies.
-    struct XorShift(u64);
-    impl XorShift {
-        fn next_f64(&mut self) -> f64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
-        fn log_uniform(&mut self, lo_exp: f64, hi_exp: f64) -> f64 {
-            10f64.powf(lo_exp + (hi_exp - lo_exp) * self.next_f64())
-        }
     }
 
     #[test]

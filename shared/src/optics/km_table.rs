@@ -358,6 +358,7 @@ mod tests {
     use super::*;
     use crate::material::by_name;
     use crate::spectrum::WavelengthGrid;
+    use crate::test_rng::XorShift;
 
     fn edge_map() -> MaterialMap {
         let grid = WavelengthGrid::paper();
@@ -365,16 +366,6 @@ mod tests {
         let red = by_name("cc-red").unwrap();
         let blue = by_name("cc-blue").unwrap();
         MaterialMap::from_materials(&grid, &[(0.0, &water), (0.45, &water), (0.46, &red), (1.0, &blue)]).unwrap()
-    }
-
-    struct XorShift(u64);
-    impl XorShift {
-        fn next_f64(&mut self) -> f64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
     }
 
     #[test]

@@ -821,13 +821,8 @@ mod tests {
         for (brick, bricks, dims) in [(8, [3, 2, 5], [20, 16, 37]), (6, [4, 3, 2], [20, 16, 12])] {
             let n = bricks.iter().product::<u32>();
             let grid = EmptySpaceGrid::new(brick, bricks, (0..n).map(|i| u32::from(i % 3 == 0)).collect(), dims);
-            let mut seed = 0x2545_f491_4f6c_dd1du64;
-            let mut next = || {
-                seed ^= seed << 13;
-                seed ^= seed >> 7;
-                seed ^= seed << 17;
-                (seed >> 40) as f32 / (1u64 << 24) as f32
-            };
+            let mut rng = crate::test_rng::XorShift(0x2545_f491_4f6c_dd1d);
+            let mut next = || rng.next_f32();
             for round in 0..500 {
                 let mut a = [[0.0f32; LANES]; 3];
                 let mut b = [[0.0f32; LANES]; 3];

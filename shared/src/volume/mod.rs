@@ -692,14 +692,8 @@ mod tests {
         let grid = brick_min_max(&v, 8).unwrap();
         assert_eq!(grid.bricks, [5, 4, 3]);
         assert_eq!(brick_min_max(&v, 0), Err(VolumeError::BrickSize(0)));
-        let mut state = 0x1234_5678_9abc_def0u64;
-        let mut rnd = || {
-            // xorshift: deterministic, dependency-free.
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut rng = crate::test_rng::XorShift(0x1234_5678_9abc_def0);
+        let mut rnd = || rng.next_f32();
         for _ in 0..20000 {
             let p = Vec3::new(rnd(), rnd(), rnd());
             let s = v.sample(p);
