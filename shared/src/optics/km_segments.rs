@@ -163,7 +163,7 @@ impl KmSegmentTable {
 
     /// The four entries around (`front`, `back`) and the weights between them, for a look-up that goes on with
     /// the values in the same pass over the bands (the KM renderer's fused segment layer).
-    #[inline]
+    #[inline(always)]
     pub fn corners(&self, front: f32, back: f32) -> SegmentCorners<'_> {
         let n = self.entries;
         let (f0, wf) = locate(front, n);

@@ -59,6 +59,7 @@ mod rgba_lanes;
 pub mod scene;
 mod segments;
 pub mod shading;
+pub mod simd;
 mod spectral;
 pub mod surface;
 

@@ -158,7 +158,8 @@ impl Lit {
 
     /// Lighting of a sample with gradient `gradient` (per mm) on a ray travelling along unit `dir`, lit from unit
     /// `light` (toward the light; `None`: the headlight, `-dir`). `surface` forces `w = 1` (isosurfaces).
-    #[inline]
+    /// Always inlined: the marches compiled for AVX2 and AVX-512 take it into their own code.
+    #[inline(always)]
     pub fn at(
         gradient: Vec3,
         dir: Vec3,

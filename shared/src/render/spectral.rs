@@ -89,7 +89,7 @@ impl<const N: usize> Stack<N> {
     /// The pass runs over the table's padded stride (up to `N`), whole SIMD registers with no scalar tail: the
     /// padding bands are clear layers, and a clear layer leaves a stack band that is clear (R = 0, T = 1, as
     /// [`Stack::clear`] starts every band) exactly clear, whatever light `light` gives them.
-    #[inline]
+    #[inline(always)]
     pub fn add_table_layer(&mut self, km: &KmTable, v: f32, lit: Option<(&Lit, &[f32; N])>) {
         let exact = self.composition == KmComposition::Exact;
         match (lit, exact) {
@@ -132,7 +132,7 @@ impl<const N: usize> Stack<N> {
     /// The pass runs over the table's padded stride (up to `N`), whole SIMD registers with no scalar tail: the
     /// padding bands are clear layers, and a clear layer leaves a stack band that is clear (R = 0, T = 1, as
     /// [`Stack::clear`] starts every band) exactly clear, whatever light `light` gives them.
-    #[inline]
+    #[inline(always)]
     pub fn add_table_segment(&mut self, table: &KmSegmentTable, front: f32, back: f32, lit: Option<(&Lit, &[f32; N])>) {
         let exact = self.composition == KmComposition::Exact;
         match (lit, exact) {
@@ -250,7 +250,48 @@ fn piece_layer<const N: usize>(
     out.2[lo..hi].copy_from_slice(&piece.t[lo..hi]);
 }
 
+/// One ray's pixel. The volume style's march is compiled three times, for x86-64's baseline, AVX2 and AVX-512
+/// ([`super::simd::Level`]), and runs as the best this CPU has: the band loops then take 8 or 16 bands per
+/// instruction in place of 4. The IEEE operations and their order are the same in every build (Rust never fuses a
+/// multiply and an add on its own), so the images are the same bit for bit.
 pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray) -> Rgb {
+    #[cfg(target_arch = "x86_64")]
+    if scene.style == RenderStyle::Volume {
+        use super::simd::Level;
+        // SAFETY: `Level::detected` checked that the CPU has each level's features.
+        match Level::detected() {
+            Level::Avx512 => return unsafe { trace_avx512::<N>(scene, tables, ray) },
+            Level::Avx2 => return unsafe { trace_avx2::<N>(scene, tables, ray) },
+            Level::Baseline => {}
+        }
+    }
+    trace_any::<N>(scene, tables, ray)
+}
+
+/// [`trace_any`] for a CPU with AVX2 and FMA.
+///
+/// # Safety
+/// The CPU has them.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn trace_avx2<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray) -> Rgb {
+    trace_any::<N>(scene, tables, ray)
+}
+
+/// [`trace_any`] for a CPU with AVX-512 (F, VL, BW, DQ) as well.
+///
+/// # Safety
+/// The CPU has them.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,avx512f,avx512vl,avx512bw,avx512dq")]
+unsafe fn trace_avx512<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray) -> Rgb {
+    trace_any::<N>(scene, tables, ray)
+}
+
+/// [`trace`] with whatever features its caller was compiled for: always inlined, as the volume march and the band
+/// loops it calls are, so that they compile for the caller's features.
+#[inline(always)]
+fn trace_any<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray) -> Rgb {
     match scene.style {
         RenderStyle::Volume => with_field!(scene, field => trace_in::<N, _>(scene, tables, ray, field)),
         RenderStyle::Isosurface | RenderStyle::Mixed => {
@@ -380,6 +421,7 @@ fn surface_layer<const N: usize>(
     light_layer(tables, &lit, Some(&shadow.passed), (lo, hi), r_l, rb_l, t_l);
 }
 
+#[inline(always)]
 fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ray: Ray, field: F) -> Rgb {
     let volume = &scene.volume;
     let bands = tables.km.bands;
@@ -654,6 +696,80 @@ mod tests {
     use crate::material::map::MaterialMap;
     use crate::render::shading::Shading;
     use crate::spectrum::WavelengthGrid;
+
+    /// Every pixel of `scene` from `trace` compiled as `how` (`baseline`, `avx2` or `avx512`).
+    fn frame_compiled_as(scene: &Scene, how: &str) -> Vec<[u64; 3]> {
+        let crate::render::ModeTables::Spectral(tables) = &scene.mode else {
+            panic!("not a spectral scene");
+        };
+        let mut out = Vec::new();
+        for y in 0..scene.height {
+            for x in 0..scene.width {
+                let ray = scene.camera.ray(x as f32, y as f32, scene.width, scene.height);
+                // SAFETY: the caller asks only for the levels this CPU has.
+                let c = match how {
+                    "baseline" => trace_any::<32>(scene, tables, ray),
+                    #[cfg(target_arch = "x86_64")]
+                    "avx2" => unsafe { trace_avx2::<32>(scene, tables, ray) },
+                    #[cfg(target_arch = "x86_64")]
+                    "avx512" => unsafe { trace_avx512::<32>(scene, tables, ray) },
+                    _ => panic!("no build {how}"),
+                };
+                out.push([c.r.to_bits(), c.g.to_bits(), c.b.to_bits()]);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_march_compiled_for_each_simd_level_gives_the_same_bits() {
+        use crate::render::fixtures::Fixture;
+        use crate::render::simd::Level;
+        use crate::render::RenderMode;
+        use crate::volume::gradient::GradientVolume;
+        let builds: &[&str] = match Level::detected() {
+            Level::Avx512 => &["avx2", "avx512"],
+            Level::Avx2 => &["avx2"],
+            Level::Baseline => {
+                eprintln!("this CPU has neither AVX2 nor AVX-512: only the baseline build runs here");
+                return;
+            }
+        };
+        for fixture in Fixture::ALL {
+            for sampling in [KmSampling::Point, KmSampling::Preintegrated] {
+                for composition in [KmComposition::Exact, KmComposition::Paper] {
+                    for (shaded, packed) in [(true, true), (true, false), (false, true)] {
+                        let mut b = fixture.builder(24, 13);
+                        b.km_sampling = sampling;
+                        b.km_composition = composition;
+                        if packed {
+                            b.gradients = crate::render::scene::Gradients::CentralPacked(std::sync::Arc::new(
+                                GradientVolume::central_differences(&b.volume),
+                            ));
+                        }
+                        b.shading = shaded.then(|| Shading {
+                            light_colour: [1.0, 0.8, 0.6],
+                            ..Shading::default()
+                        });
+                        let c = fixture.classification(RenderMode::Spectral, &b.volume, 31);
+                        let scene = b.build(&c).unwrap();
+                        let case = format!("{fixture:?} {sampling:?} {composition:?} shaded {shaded} packed {packed}");
+                        let baseline = frame_compiled_as(&scene, "baseline");
+                        let black = [0f64.to_bits(); 3];
+                        assert!(
+                            baseline.iter().any(|c| *c != black),
+                            "{case}: a black frame tests nothing"
+                        );
+                        for how in builds {
+                            for (i, (got, want)) in frame_compiled_as(&scene, how).iter().zip(&baseline).enumerate() {
+                                assert_eq!(got, want, "{case} {how}: pixel {i}");
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
 
     /// What both fused-pass tests compose: water, red and blue on the paper's 31 bands, a light spectrum per band
     /// padded with zeros to 32, and a lit sample with a highlight.
