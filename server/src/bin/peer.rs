@@ -9,7 +9,10 @@
 //!
 //! `peer --cpu-frames N` renders only our CPU renderer's API-default row (RGBA shaded, packed gradients) N times per
 //! case and prints each frame's time and a digest of its bits: no VTK, no GPU, for profiling (`perf record`) and for
-//! checking that an optimisation keeps the images bit for bit.
+//! checking that an optimisation keeps the images bit for bit. `peer --cpu-only [OUT_DIR]` is the full run without
+//! the GPU path's rows. `peer --gpu-frames N` times only the GPU path's
+//! API-default row and its fastest (precomputed gradients, hardware filtering), N frames per case after one warm-up,
+//! for trying driver settings such as llvmpipe's.
 //!
 //! Matching: VTK gets our volume as raw voxels with our spacing and voxel-centre placement, our transfer function
 //! in stored units (through `--value-range`), opacity per unit length min(spacing) (our alpha is per step of one
@@ -272,6 +275,38 @@ fn cpu_frames(frames: usize) -> Res<()> {
     Ok(())
 }
 
+/// `--gpu-frames N`: the GPU rows of every case that lavapipe is judged by (the API default, and precomputed
+/// gradients with hardware filtering, its fastest), N frames each after one warm-up, with their median times.
+fn gpu_frames(frames: usize) -> Res<()> {
+    let mut r = GpuRenderer::new(&GpuConfig::from_env())?;
+    println!("GPU: {}", r.context().adapter_info().name);
+    for (id, case) in cases()?.iter().enumerate() {
+        let packed = Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&case.volume)));
+        let precomputed = Gradients::Precomputed(Arc::new(GradientVolume::compute(
+            &case.volume,
+            GradientOperator::CentralDifference,
+            Smoothing::Binomial,
+        )));
+        let rgba = Classification::Rgba(case.tf.clone());
+        for (label, gradients, filtering) in [
+            ("API default", &packed, Filtering::default()),
+            ("precomputed, hardware filtering", &precomputed, Filtering::Hardware),
+        ] {
+            let mut s = scene(case, &rgba, gradients, KmSampling::default())?;
+            s.filtering = filtering;
+            r.render_scene(&s, id as u64)?;
+            let mut t = Vec::new();
+            for _ in 0..frames {
+                let t0 = Instant::now();
+                r.render_scene(&s, id as u64)?;
+                t.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+            println!("{}: {label}: median {:.1} ms of {frames}", case.name, median(t));
+        }
+    }
+    Ok(())
+}
+
 fn main() -> Res<()> {
     require_release_build()?;
     let mut args = std::env::args().skip(1);
@@ -280,6 +315,14 @@ fn main() -> Res<()> {
         let frames = args.next().ok_or("--cpu-frames needs a frame count")?.parse()?;
         return cpu_frames(frames);
     }
+    if first.as_deref() == Some("--gpu-frames") {
+        let frames = args.next().ok_or("--gpu-frames needs a frame count")?.parse()?;
+        return gpu_frames(frames);
+    }
+    // `--cpu-only`: VTK and our CPU rows, no GPU path (where the GPU path is not the question, or too slow to wait
+    // for).
+    let cpu_only = first.as_deref() == Some("--cpu-only");
+    let first = if cpu_only { args.next() } else { first };
     let shading = peer_shading();
     let out_dir = PathBuf::from(first.unwrap_or_else(|| "docs".into()));
     let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
@@ -287,8 +330,14 @@ fn main() -> Res<()> {
     std::fs::create_dir_all(&work)?;
     std::fs::create_dir_all(out_dir.join("images"))?;
     let python = peer_python(&repo)?;
-    let mut r = GpuRenderer::new(&GpuConfig::from_env())?;
-    let info = r.context().adapter_info().clone();
+    let mut gpu = match cpu_only {
+        true => None,
+        false => {
+            let r = GpuRenderer::new(&GpuConfig::from_env())?;
+            let info = r.context().adapter_info().clone();
+            Some((r, info))
+        }
+    };
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let mut md = String::new();
     let mut vtk_version = String::new();
@@ -346,11 +395,11 @@ fn main() -> Res<()> {
                 cpu_ms,
                 err(&cpu_img).as_ref(),
             )?;
-            if !on_gpu {
+            let Some((r, info)) = gpu.as_mut().filter(|_| on_gpu) else {
                 eprintln!("{} {label}: CPU {cpu_ms:.0} ms", case.name);
                 continue;
-            }
-            let (gpu_ms, gpu_img) = time_gpu(&mut r, &s, id)?;
+            };
+            let (gpu_ms, gpu_img) = time_gpu(r, &s, id)?;
             row(
                 format!("ours, GPU ({}), RGBA shaded, {label}", info.name),
                 variant_for(&s).label(),
@@ -358,7 +407,7 @@ fn main() -> Res<()> {
                 err(&gpu_img).as_ref(),
             )?;
             s.filtering = Filtering::Hardware;
-            let (hw_ms, hw_img) = time_gpu(&mut r, &s, id)?;
+            let (hw_ms, hw_img) = time_gpu(r, &s, id)?;
             row(
                 format!("ours, GPU ({}), RGBA shaded, {label}, hardware filtering", info.name),
                 variant_for(&s).label(),
@@ -382,7 +431,11 @@ fn main() -> Res<()> {
                     cpu_ms,
                     None,
                 )?;
-                let (gpu_ms, _) = time_gpu(&mut r, &s, id)?;
+                let Some((r, info)) = gpu.as_mut() else {
+                    eprintln!("{} spectral {name}: CPU {cpu_ms:.0} ms", case.name);
+                    continue;
+                };
+                let (gpu_ms, _) = time_gpu(r, &s, id)?;
                 row(
                     format!("ours, GPU ({}), spectral 31 bands, km_sampling {name}", info.name),
                     variant_for(&s).label(),
@@ -407,13 +460,14 @@ fn main() -> Res<()> {
          VTK in the same run: below 1 is faster than VTK.\n",
         shading.ambient, shading.diffuse, shading.specular, shading.shininess,
     )?;
+    let gpu_path = match &gpu {
+        Some((_, info)) => format!("GPU path on {} ({}, {})", info.name, info.backend, info.driver_info),
+        None => "GPU path not run (`--cpu-only`)".to_string(),
+    };
     writeln!(
         md,
-        "## CPU {} ({cores} threads); GPU path on {} ({}, {}); {vtk_version}\n",
-        cpu_model(),
-        info.name,
-        info.backend,
-        info.driver_info
+        "## CPU {} ({cores} threads); {gpu_path}; {vtk_version}\n",
+        cpu_model()
     )?;
     writeln!(
         md,

@@ -7,7 +7,7 @@
 //! yet. What stays per ray runs as scalar code between the lane steps: where an empty-space jump lands, the length
 //! correction of a ray's last segment and the background.
 //!
-//! Chosen at run time: [`Lanes::of`] asks the CPU for AVX2 once per frame; a CPU without it, or a scene outside this
+//! Chosen at run time: [`Lanes::of`] asks for AVX2 once per frame ([`Level::detected`]); a CPU without it, or a scene outside this
 //! march (spectral modes, surface styles, gradients on the fly, volumes too large for 32-bit lane indices), is
 //! traced one ray at a time.
 
@@ -41,8 +41,6 @@ pub(super) struct Lanes<'a> {
     tables: &'a RgbaTables,
     voxels: &'a GradientVolume,
     central: bool,
-    /// The CPU has AVX-512 ([`Level::Avx512`]): the march's code may use its 32 vector registers.
-    wide: bool,
 }
 
 impl<'a> Lanes<'a> {
@@ -66,13 +64,11 @@ impl<'a> Lanes<'a> {
             && voxels.dims()[0] >= 2
             && size.checked_mul(size).is_some_and(|n| n < (1 << 29))
             && scene.max_steps < (1 << 30);
-        let level = Level::detected();
-        (fits && level >= Level::Avx2).then_some(Self {
+        (fits && Level::detected() >= Level::Avx2).then_some(Self {
             scene,
             tables,
             voxels,
             central,
-            wide: level == Level::Avx512,
         })
     }
 
@@ -83,16 +79,13 @@ impl<'a> Lanes<'a> {
             tables,
             voxels,
             central,
-            wide,
         } = *self;
-        // SAFETY: `Lanes::of` checked that the CPU has AVX2 (and for `wide` AVX-512 VL), and that every texel and
-        // table index fits an i32.
+        // SAFETY: `Lanes::of` checked that the CPU has AVX2, and that every texel and table index fits an i32.
         unsafe {
-            match (wide, central) {
-                (true, true) => march_avx512::<true>(scene, tables, voxels, rays),
-                (true, false) => march_avx512::<false>(scene, tables, voxels, rays),
-                (false, true) => march_avx2::<true>(scene, tables, voxels, rays),
-                (false, false) => march_avx2::<false>(scene, tables, voxels, rays),
+            if central {
+                march::<true>(scene, tables, voxels, rays)
+            } else {
+                march::<false>(scene, tables, voxels, rays)
             }
         }
     }
@@ -319,53 +312,49 @@ fn low_half(w: __m256i) -> F8 {
     _mm256_cvtepi32_ps(_mm256_srai_epi32::<16>(_mm256_slli_epi32::<16>(w)))
 }
 
-/// `PackedField::value` at eight points; always inlined, as [`march`] is.
-#[inline(always)]
-unsafe fn value(voxels: &GradientVolume, p: V8) -> F8 {
-    // SAFETY: inlined into the marches, whose features the helpers need.
-    unsafe {
-        let t = taps(voxels.dims(), p);
-        let (_, zw) = corner_words(voxels, &t);
-        let mut c = [_mm256_setzero_ps(); 8];
-        for (c, &zw) in c.iter_mut().zip(&zw) {
-            *c = high_half(zw);
-        }
-        mul(add(filter(c, &t.w), splat(VALUE_OFFSET)), splat(1.0 / 65535.0))
+/// `PackedField::value` at eight points.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn value(voxels: &GradientVolume, p: V8) -> F8 {
+    let t = taps(voxels.dims(), p);
+    let (_, zw) = corner_words(voxels, &t);
+    let mut c = [_mm256_setzero_ps(); 8];
+    for (c, &zw) in c.iter_mut().zip(&zw) {
+        *c = high_half(zw);
     }
+    mul(add(filter(c, &t.w), splat(VALUE_OFFSET)), splat(1.0 / 65535.0))
 }
 
 /// `PackedField::gradient` at eight points: the filtered gradient lanes times the unit (and for `CENTRAL` the
-/// faces' attenuation); always inlined, as [`march`] is.
-#[inline(always)]
-unsafe fn gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V8) -> V8 {
-    // SAFETY: inlined into the marches, whose features the helpers need.
-    unsafe {
-        let dims = voxels.dims();
-        let t = taps(dims, p);
-        let (xy, zw) = corner_words(voxels, &t);
-        let zero = _mm256_setzero_ps();
-        let (mut x, mut y, mut z) = ([zero; 8], [zero; 8], [zero; 8]);
-        for c in 0..8 {
-            (x[c], y[c], z[c]) = (low_half(xy[c]), high_half(xy[c]), low_half(zw[c]));
-        }
-        let unit = splat(voxels.unit());
-        let mut g = [
-            mul(filter(x, &t.w), unit),
-            mul(filter(y, &t.w), unit),
-            mul(filter(z, &t.w), unit),
-        ];
-        if CENTRAL {
-            // `GradientVolume::face_attenuation`.
-            for (k, g) in g.iter_mut().enumerate() {
-                let n = splat(dims[k] as f32);
-                let u = sub(mul(p[k], n), splat(0.5));
-                let u = select(_mm256_cmp_ps::<_CMP_UNORD_Q>(u, u), zero, u);
-                let att = _mm256_min_ps(add(u, splat(1.0)), sub(n, u));
-                *g = mul(*g, _mm256_min_ps(_mm256_max_ps(att, zero), splat(1.0)));
-            }
-        }
-        g
+/// faces' attenuation).
+#[inline]
+#[target_feature(enable = "avx2")]
+fn gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V8) -> V8 {
+    let dims = voxels.dims();
+    let t = taps(dims, p);
+    let (xy, zw) = corner_words(voxels, &t);
+    let zero = _mm256_setzero_ps();
+    let (mut x, mut y, mut z) = ([zero; 8], [zero; 8], [zero; 8]);
+    for c in 0..8 {
+        (x[c], y[c], z[c]) = (low_half(xy[c]), high_half(xy[c]), low_half(zw[c]));
     }
+    let unit = splat(voxels.unit());
+    let mut g = [
+        mul(filter(x, &t.w), unit),
+        mul(filter(y, &t.w), unit),
+        mul(filter(z, &t.w), unit),
+    ];
+    if CENTRAL {
+        // `GradientVolume::face_attenuation`.
+        for (k, g) in g.iter_mut().enumerate() {
+            let n = splat(dims[k] as f32);
+            let u = sub(mul(p[k], n), splat(0.5));
+            let u = select(_mm256_cmp_ps::<_CMP_UNORD_Q>(u, u), zero, u);
+            let att = _mm256_min_ps(add(u, splat(1.0)), sub(n, u));
+            *g = mul(*g, _mm256_min_ps(_mm256_max_ps(att, zero), splat(1.0)));
+        }
+    }
+    g
 }
 
 /// `PreIntegrationTable::lookup` for eight segments: premultiplied r, g, b and alpha.
@@ -587,205 +576,170 @@ fn look_up(grid: &EmptySpaceGrid, a: &V8, b: &V8, t: F8, probe: u32) -> (F8, u32
     (exit, empty)
 }
 
-/// [`march`] compiled for AVX2.
-///
-/// # Safety
-/// As for [`march`].
-#[target_feature(enable = "avx2")]
-unsafe fn march_avx2<const CENTRAL: bool>(
-    scene: &Scene,
-    tables: &RgbaTables,
-    voxels: &GradientVolume,
-    rays: &[Ray; LANES],
-) -> [Rgb; LANES] {
-    // SAFETY: as for `march`, which is inlined here.
-    unsafe { march::<CENTRAL>(scene, tables, voxels, rays) }
-}
-
-/// [`march`] compiled for AVX2 with AVX-512 VL: the same 256-bit operations in the EVEX encoding, whose 32 vector
-/// registers hold what the march keeps live (with AVX2's 16 it spills to the stack at every segment).
-///
-/// # Safety
-/// As for [`march`], and the CPU has AVX-512 F and VL.
-#[target_feature(enable = "avx2,avx512f,avx512vl")]
-unsafe fn march_avx512<const CENTRAL: bool>(
-    scene: &Scene,
-    tables: &RgbaTables,
-    voxels: &GradientVolume,
-    rays: &[Ray; LANES],
-) -> [Rgb; LANES] {
-    // SAFETY: as for `march`, which is inlined here.
-    unsafe { march::<CENTRAL>(scene, tables, voxels, rays) }
-}
-
-/// The march of `rgba::trace_in` for eight rays over `voxels`. Always inlined into [`march_avx2`] and
-/// [`march_avx512`], so that it, and the lane helpers inlined into it, compile for their features.
+/// The march of `rgba::trace_in` for eight rays over `voxels`.
 ///
 /// # Safety
 /// The CPU has AVX2, and every texel and table index fits an i32 ([`Lanes::of`]).
-#[inline(always)]
+#[target_feature(enable = "avx2")]
 unsafe fn march<const CENTRAL: bool>(
     scene: &Scene,
     tables: &RgbaTables,
     voxels: &GradientVolume,
     rays: &[Ray; LANES],
 ) -> [Rgb; LANES] {
-    // SAFETY: the lane helpers' features are the caller's (`march_avx2`, `march_avx512`).
-    unsafe {
-        let volume = &scene.volume;
-        let field = PackedField::<CENTRAL> { voxels };
-        let table = &*tables.preintegration;
-        let dt = scene.step_mm;
-        // Per ray, as `trace_in` sets it up: the box's entry, segment count and last length, the texture-space ray
-        // a + b t, its first value and its empty-space cursor.
-        let mut t0 = [0.0f32; LANES];
-        let mut count = [0i32; LANES];
-        let mut last_len = [dt; LANES];
-        let mut a = [[0.0f32; LANES]; 3];
-        let mut b = [[0.0f32; LANES]; 3];
-        let mut dir = [[0.0f32; LANES]; 3];
-        let mut step = [0i32; LANES];
-        let mut s_front = [0.0f32; LANES];
-        // Lanes still marching, one bit each.
-        let mut live = 0u32;
-        for (l, ray) in rays.iter().enumerate() {
-            for (axis, d) in dir.iter_mut().zip(ray.dir.to_array()) {
-                axis[l] = d;
-            }
-            let Some((e0, e1)) = intersect_box(ray, volume.bounds()) else {
-                continue;
-            };
-            let segments = scene.segments(e0, e1);
-            let ta = volume.world_to_texture(ray.origin);
-            let tb = volume.world_to_texture(ray.origin + ray.dir) - ta;
-            for (k, (a, b)) in a.iter_mut().zip(&mut b).enumerate() {
-                (a[l], b[l]) = (ta[k], tb[k]);
-            }
-            t0[l] = e0;
-            count[l] = segments as i32;
-            last_len[l] = scene.last_segment_mm(e0, e1, segments);
-            s_front[l] = field.value(ta + tb * e0);
-            live |= 1 << l;
+    let volume = &scene.volume;
+    let field = PackedField::<CENTRAL> { voxels };
+    let table = &*tables.preintegration;
+    let dt = scene.step_mm;
+    // Per ray, as `trace_in` sets it up: the box's entry, segment count and last length, the texture-space ray
+    // a + b t, its first value and its empty-space cursor.
+    let mut t0 = [0.0f32; LANES];
+    let mut count = [0i32; LANES];
+    let mut last_len = [dt; LANES];
+    let mut a = [[0.0f32; LANES]; 3];
+    let mut b = [[0.0f32; LANES]; 3];
+    let mut dir = [[0.0f32; LANES]; 3];
+    let mut step = [0i32; LANES];
+    let mut s_front = [0.0f32; LANES];
+    // Lanes still marching, one bit each.
+    let mut live = 0u32;
+    for (l, ray) in rays.iter().enumerate() {
+        for (axis, d) in dir.iter_mut().zip(ray.dir.to_array()) {
+            axis[l] = d;
         }
-        let (av, bv, dirv) = (a.map(|x| load(&x)), b.map(|x| load(&x)), dir.map(|x| load(&x)));
-        let (t0v, last_len_v, countv) = (load(&t0), load(&last_len), load_i(&count));
-        let dtv = splat(dt);
-        let light_colour = scene.shading.map_or([1.0; 3], |s| s.light_colour);
-        let mut colour = [_mm256_setzero_ps(); 3];
-        let mut alpha = _mm256_setzero_ps();
-        // Per lane where the brick it looked up last ends (no look-up before it).
-        let mut known = [f32::NEG_INFINITY; LANES];
-        let mut i = load_i(&step);
-        let mut t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
+        let Some((e0, e1)) = intersect_box(ray, volume.bounds()) else {
+            continue;
+        };
+        let segments = scene.segments(e0, e1);
+        let ta = volume.world_to_texture(ray.origin);
+        let tb = volume.world_to_texture(ray.origin + ray.dir) - ta;
+        for (k, (a, b)) in a.iter_mut().zip(&mut b).enumerate() {
+            (a[l], b[l]) = (ta[k], tb[k]);
+        }
+        t0[l] = e0;
+        count[l] = segments as i32;
+        last_len[l] = scene.last_segment_mm(e0, e1, segments);
+        s_front[l] = field.value(ta + tb * e0);
+        live |= 1 << l;
+    }
+    let (av, bv, dirv) = (a.map(|x| load(&x)), b.map(|x| load(&x)), dir.map(|x| load(&x)));
+    let (t0v, last_len_v, countv) = (load(&t0), load(&last_len), load_i(&count));
+    let dtv = splat(dt);
+    let light_colour = scene.shading.map_or([1.0; 3], |s| s.light_colour);
+    let mut colour = [_mm256_setzero_ps(); 3];
+    let mut alpha = _mm256_setzero_ps();
+    // Per lane where the brick it looked up last ends (no look-up before it).
+    let mut known = [f32::NEG_INFINITY; LANES];
+    let mut i = load_i(&step);
+    let mut t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
+    loop {
+        // Per ray: the end of the march and the empty-space jumps, exactly as `trace_in` takes them through its
+        // `RaySkipper`: a ray past its last segment stops; one past the brick it knows (before that brick's end a
+        // probe answers "sample here" and changes nothing) looks the brick up, in lanes, and if that brick is empty
+        // jumps (then probes again from where it landed).
+        let mut probed = 0u32;
         loop {
-            // Per ray: the end of the march and the empty-space jumps, exactly as `trace_in` takes them through its
-            // `RaySkipper`: a ray past its last segment stops; one past the brick it knows (before that brick's end a
-            // probe answers "sample here" and changes nothing) looks the brick up, in lanes, and if that brick is empty
-            // jumps (then probes again from where it landed).
-            let mut probed = 0u32;
-            loop {
-                let done = _mm256_xor_si256(_mm256_cmpgt_epi32(countv, i), _mm256_set1_epi32(-1));
-                live &= !(_mm256_movemask_ps(_mm256_castsi256_ps(done)) as u32);
-                let unknown = _mm256_cmp_ps::<_CMP_NLT_UQ>(t_front, load(&known));
-                let probe = live & !probed & _mm256_movemask_ps(unknown) as u32;
-                if probe == 0 {
-                    break;
-                }
-                let (exit, empty) = look_up(&scene.empty_space, &av, &bv, t_front, probe);
-                known = store(select(lanes_mask(probe), exit, load(&known)));
-                probed |= probe;
-                let exits = store(exit);
-                let mut jumped = 0u32;
-                let mut jump = probe & empty;
-                while jump != 0 {
-                    let l = jump.trailing_zeros() as usize;
-                    jump &= jump - 1;
-                    let next = first_segment_after(exits[l], t0[l], dt, count[l] as u32);
-                    if next > step[l] as u32 {
-                        step[l] = next as i32;
-                        jumped |= 1 << l;
-                    }
-                }
-                if jumped == 0 {
-                    break;
-                }
-                // The landed rays probe again, from their new first values: one sample in lanes, whose cache misses
-                // overlap.
-                probed &= !jumped;
-                i = load_i(&step);
-                t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
-                let landed = value(voxels, point(&av, &bv, t_front));
-                s_front = store(select(lanes_mask(jumped), landed, load(&s_front)));
-            }
-            if live == 0 {
+            let done = _mm256_xor_si256(_mm256_cmpgt_epi32(countv, i), _mm256_set1_epi32(-1));
+            live &= !(_mm256_movemask_ps(_mm256_castsi256_ps(done)) as u32);
+            let unknown = _mm256_cmp_ps::<_CMP_NLT_UQ>(t_front, load(&known));
+            let probe = live & !probed & _mm256_movemask_ps(unknown) as u32;
+            if probe == 0 {
                 break;
             }
-            // One segment of every marching ray.
-            let m = lanes_mask(live);
-            let is_last = _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_add_epi32(i, _mm256_set1_epi32(1)), countv));
-            let len = select(is_last, last_len_v, dtv);
-            let t_back = add(t_front, len);
-            let s_back = value(voxels, point(&av, &bv, t_back));
-            let front = load(&s_front);
-            let mut seg = lookup(table, front, s_back);
-            let partial = _mm256_and_ps(m, _mm256_cmp_ps::<_CMP_NEQ_UQ>(len, dtv));
-            if any(partial) {
-                let mut lanes = seg.map(|x| store(x));
-                let lens = store(len);
-                for l in 0..LANES {
-                    if lane(partial, l) {
-                        let mut s = [lanes[0][l], lanes[1][l], lanes[2][l], lanes[3][l]];
-                        partial_segment(&mut s, lens[l] / dt);
-                        for c in 0..4 {
-                            lanes[c][l] = s[c];
-                        }
-                    }
+            let (exit, empty) = look_up(&scene.empty_space, &av, &bv, t_front, probe);
+            known = store(select(lanes_mask(probe), exit, load(&known)));
+            probed |= probe;
+            let exits = store(exit);
+            let mut jumped = 0u32;
+            let mut jump = probe & empty;
+            while jump != 0 {
+                let l = jump.trailing_zeros() as usize;
+                jump &= jump - 1;
+                let next = first_segment_after(exits[l], t0[l], dt, count[l] as u32);
+                if next > step[l] as u32 {
+                    step[l] = next as i32;
+                    jumped |= 1 << l;
                 }
-                seg = lanes.map(|x| load(&x));
             }
-            let zero = _mm256_setzero_ps();
-            let positive = |x: F8| _mm256_cmp_ps::<_CMP_GT_OQ>(x, zero);
-            let visible = _mm256_and_ps(
-                m,
-                _mm256_or_ps(
-                    _mm256_or_ps(positive(seg[3]), positive(seg[0])),
-                    _mm256_or_ps(positive(seg[1]), positive(seg[2])),
-                ),
-            );
-            if any(visible) {
-                let (ambient, direct, specular) = match &scene.shading {
-                    Some(sh) => {
-                        let t_mid = add(t_front, mul(splat(0.5), len));
-                        let g = gradient::<CENTRAL>(voxels, point(&av, &bv, t_mid));
-                        lit(g, dirv, scene.light_dir, volume.min_spacing(), sh)
-                    }
-                    None => (splat(1.0), zero, zero),
-                };
-                let weight = sub(splat(1.0), alpha);
-                for c in 0..3 {
-                    // `Lit::factor` and `Lit::highlight` with no shadow (s = 1).
-                    let e = mul(splat(light_colour[c]), splat(1.0));
-                    let factor = add(ambient, mul(e, direct));
-                    let lit_c = add(mul(factor, seg[c]), mul(mul(e, specular), seg[3]));
-                    colour[c] = select(visible, add(colour[c], mul(weight, lit_c)), colour[c]);
-                }
-                alpha = select(visible, add(alpha, mul(weight, seg[3])), alpha);
-                let opaque = _mm256_and_ps(visible, _mm256_cmp_ps::<_CMP_GE_OQ>(alpha, splat(RGBA_OPAQUE_ALPHA)));
-                live &= !(_mm256_movemask_ps(opaque) as u32);
+            if jumped == 0 {
+                break;
             }
-            s_front = store(select(m, s_back, front));
-            i = _mm256_add_epi32(i, _mm256_and_si256(_mm256_castps_si256(m), _mm256_set1_epi32(1)));
+            // The landed rays probe again, from their new first values: one sample in lanes, whose cache misses
+            // overlap.
+            probed &= !jumped;
+            i = load_i(&step);
             t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
-            // Eight i32 are 32 bytes; the unaligned store writes exactly them.
-            _mm256_storeu_si256(step.as_mut_ptr().cast(), i);
+            let landed = value(voxels, point(&av, &bv, t_front));
+            s_front = store(select(lanes_mask(jumped), landed, load(&s_front)));
         }
-        let colour = colour.map(|x| store(x));
-        let alpha = store(alpha);
-        std::array::from_fn(|l| {
-            let c = Vec3::new(colour[0][l], colour[1][l], colour[2][l]);
-            background_behind(scene, tables, rays[l], c, alpha[l])
-        })
+        if live == 0 {
+            break;
+        }
+        // One segment of every marching ray.
+        let m = lanes_mask(live);
+        let is_last = _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_add_epi32(i, _mm256_set1_epi32(1)), countv));
+        let len = select(is_last, last_len_v, dtv);
+        let t_back = add(t_front, len);
+        let s_back = value(voxels, point(&av, &bv, t_back));
+        let front = load(&s_front);
+        let mut seg = lookup(table, front, s_back);
+        let partial = _mm256_and_ps(m, _mm256_cmp_ps::<_CMP_NEQ_UQ>(len, dtv));
+        if any(partial) {
+            let mut lanes = seg.map(|x| store(x));
+            let lens = store(len);
+            for l in 0..LANES {
+                if lane(partial, l) {
+                    let mut s = [lanes[0][l], lanes[1][l], lanes[2][l], lanes[3][l]];
+                    partial_segment(&mut s, lens[l] / dt);
+                    for c in 0..4 {
+                        lanes[c][l] = s[c];
+                    }
+                }
+            }
+            seg = lanes.map(|x| load(&x));
+        }
+        let zero = _mm256_setzero_ps();
+        let positive = |x: F8| _mm256_cmp_ps::<_CMP_GT_OQ>(x, zero);
+        let visible = _mm256_and_ps(
+            m,
+            _mm256_or_ps(
+                _mm256_or_ps(positive(seg[3]), positive(seg[0])),
+                _mm256_or_ps(positive(seg[1]), positive(seg[2])),
+            ),
+        );
+        if any(visible) {
+            let (ambient, direct, specular) = match &scene.shading {
+                Some(sh) => {
+                    let t_mid = add(t_front, mul(splat(0.5), len));
+                    let g = gradient::<CENTRAL>(voxels, point(&av, &bv, t_mid));
+                    lit(g, dirv, scene.light_dir, volume.min_spacing(), sh)
+                }
+                None => (splat(1.0), zero, zero),
+            };
+            let weight = sub(splat(1.0), alpha);
+            for c in 0..3 {
+                // `Lit::factor` and `Lit::highlight` with no shadow (s = 1).
+                let e = mul(splat(light_colour[c]), splat(1.0));
+                let factor = add(ambient, mul(e, direct));
+                let lit_c = add(mul(factor, seg[c]), mul(mul(e, specular), seg[3]));
+                colour[c] = select(visible, add(colour[c], mul(weight, lit_c)), colour[c]);
+            }
+            alpha = select(visible, add(alpha, mul(weight, seg[3])), alpha);
+            let opaque = _mm256_and_ps(visible, _mm256_cmp_ps::<_CMP_GE_OQ>(alpha, splat(RGBA_OPAQUE_ALPHA)));
+            live &= !(_mm256_movemask_ps(opaque) as u32);
+        }
+        s_front = store(select(m, s_back, front));
+        i = _mm256_add_epi32(i, _mm256_and_si256(_mm256_castps_si256(m), _mm256_set1_epi32(1)));
+        t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
+        // SAFETY: eight i32 are 32 bytes; the unaligned store writes exactly them.
+        unsafe { _mm256_storeu_si256(step.as_mut_ptr().cast(), i) };
     }
+    let colour = colour.map(|x| store(x));
+    let alpha = store(alpha);
+    std::array::from_fn(|l| {
+        let c = Vec3::new(colour[0][l], colour[1][l], colour[2][l]);
+        background_behind(scene, tables, rays[l], c, alpha[l])
+    })
 }
 
 #[cfg(test)]
@@ -803,42 +757,6 @@ mod tests {
         for y in 0..scene.height {
             for x in 0..scene.width {
                 out.push(super::super::sanitize(render_pixel(scene, x, y)));
-            }
-        }
-        out
-    }
-
-    /// The compiled marches this CPU runs: AVX2's (`wide` false) and with AVX-512, AVX-512's.
-    fn marches() -> Vec<bool> {
-        match Level::detected() {
-            Level::Avx512 => vec![false, true],
-            _ => vec![false],
-        }
-    }
-
-    /// Every pixel of `scene` from the march compiled for `wide`, in runs of eight along each row (one ray at a time
-    /// where fewer than eight remain).
-    fn in_runs_of_eight(scene: &Scene, wide: bool) -> Vec<Rgb> {
-        let lanes = Lanes {
-            wide,
-            ..Lanes::of(scene).unwrap()
-        };
-        let mut out = Vec::new();
-        for y in 0..scene.height {
-            let mut x = 0;
-            while x < scene.width {
-                if scene.width - x >= Lanes::LANES {
-                    let rays = std::array::from_fn(|k| {
-                        scene
-                            .camera
-                            .ray((x + k as u32) as f32, y as f32, scene.width, scene.height)
-                    });
-                    out.extend(lanes.trace(&rays).map(super::super::sanitize));
-                    x += Lanes::LANES;
-                } else {
-                    out.push(super::super::sanitize(render_pixel(scene, x, y)));
-                    x += 1;
-                }
             }
         }
         out
@@ -878,25 +796,15 @@ mod tests {
                     let scene = b.build(&c).unwrap();
                     assert!(Lanes::of(&scene).is_some());
                     let case = format!("{fixture:?} {gradients} step {step} skipping {skipping} {shading:?}");
+                    let lanes = render(&scene).linear;
                     let expected = one_ray_at_a_time(&scene);
                     assert!(
                         expected.iter().any(|c| c.r > 0.0),
                         "{case}: a black frame tests nothing"
                     );
-                    let bits = |c: &Rgb| [c.r.to_bits(), c.g.to_bits(), c.b.to_bits()];
-                    // The frame as the renderer walks it, and each compiled march on its own.
-                    let mut frames = vec![("render".to_string(), render(&scene).linear)];
-                    for wide in marches() {
-                        frames.push((format!("wide {wide}"), in_runs_of_eight(&scene, wide)));
-                    }
-                    for (how, frame) in &frames {
-                        for (i, (got, want)) in frame.iter().zip(&expected).enumerate() {
-                            assert_eq!(
-                                bits(got),
-                                bits(want),
-                                "{case} {how}: pixel {i}: {got:?} against {want:?}"
-                            );
-                        }
+                    for (i, (got, want)) in lanes.iter().zip(&expected).enumerate() {
+                        let bits = |c: &Rgb| [c.r.to_bits(), c.g.to_bits(), c.b.to_bits()];
+                        assert_eq!(bits(got), bits(want), "{case}: pixel {i}: {got:?} against {want:?}");
                     }
                 }
             }
