@@ -10,9 +10,9 @@
 //! `peer --cpu-frames N` renders only our CPU renderer's API-default row (RGBA shaded, packed gradients) N times per
 //! case and prints each frame's time and a digest of its bits: no VTK, no GPU, for profiling (`perf record`) and for
 //! checking that an optimisation keeps the images bit for bit. `peer --cpu-only [OUT_DIR]` is the full run without
-//! the GPU path's rows. `peer --gpu-frames N` times only the GPU path's
-//! API-default row and its fastest (precomputed gradients, hardware filtering), N frames per case after one warm-up,
-//! for trying driver settings such as llvmpipe's.
+//! the GPU path's rows. `peer --gpu-frames N` times only the GPU path's API-default row and its fastest
+//! (precomputed gradients, hardware filtering), N frames per case after one warm-up, for trying driver settings
+//! such as llvmpipe's.
 //!
 //! Matching: VTK gets our volume as raw voxels with our spacing and voxel-centre placement, our transfer function
 //! in stored units (through `--value-range`), opacity per unit length min(spacing) (our alpha is per step of one

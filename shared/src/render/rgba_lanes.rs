@@ -7,9 +7,9 @@
 //! yet. What stays per ray runs as scalar code between the lane steps: where an empty-space jump lands, the length
 //! correction of a ray's last segment and the background.
 //!
-//! Chosen at run time: [`Lanes::of`] asks for AVX2 once per frame ([`Level::detected`]); a CPU without it, or a scene outside this
-//! march (spectral modes, surface styles, gradients on the fly, volumes too large for 32-bit lane indices), is
-//! traced one ray at a time.
+//! Chosen at run time: [`Lanes::of`] asks for AVX2 once per frame ([`Level::detected`]); a CPU without it, or a
+//! scene outside this march (spectral modes, surface styles, gradients on the fly, volumes too large for 32-bit lane
+//! indices), is traced one ray at a time.
 
 use std::arch::x86_64::*;
 
