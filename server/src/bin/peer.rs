@@ -56,15 +56,31 @@ fn time_cpu(scene: &Scene) -> (f64, image::RgbImage) {
     (ms, frame.srgb8)
 }
 
-fn time_gpu(r: &mut GpuRenderer, scene: &Scene, id: u64) -> Res<(f64, image::RgbImage)> {
+/// The median of `frames` GPU frames after one warm-up, and the warm-up's image.
+fn time_gpu(r: &mut GpuRenderer, scene: &Scene, id: u64, frames: usize) -> Res<(f64, image::RgbImage)> {
     let img = r.render_scene(scene, id)?.to_rgb_image()?;
     let mut t = Vec::new();
-    for _ in 0..FRAMES {
+    for _ in 0..frames {
         let t0 = Instant::now();
         r.render_scene(scene, id)?;
         t.push(t0.elapsed().as_secs_f64() * 1e3);
     }
     Ok((median(t), img))
+}
+
+/// What the service serves on-the-fly gradients from: packed per-voxel central differences (the same gradients up
+/// to rounding).
+fn packed_gradients(case: &Case) -> Gradients {
+    Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&case.volume)))
+}
+
+/// The `precomputed_gradients` rows' gradients: smoothed central differences.
+fn precomputed_gradients(case: &Case) -> Gradients {
+    Gradients::Precomputed(Arc::new(GradientVolume::compute(
+        &case.volume,
+        GradientOperator::CentralDifference,
+        Smoothing::Binomial,
+    )))
 }
 
 /// One dataset of the comparison.
@@ -257,11 +273,10 @@ fn side_by_side(images: &[&image::RgbImage]) -> image::RgbImage {
 /// `--cpu-frames N`: the CPU row of every case, N frames each, with its time and bit digest.
 fn cpu_frames(frames: usize) -> Res<()> {
     for case in cases()? {
-        let packed = Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&case.volume)));
         let s = scene(
             &case,
             &Classification::Rgba(case.tf.clone()),
-            &packed,
+            &packed_gradients(&case),
             KmSampling::default(),
         )?;
         for i in 0..frames {
@@ -281,27 +296,19 @@ fn gpu_frames(frames: usize) -> Res<()> {
     let mut r = GpuRenderer::new(&GpuConfig::from_env())?;
     println!("GPU: {}", r.context().adapter_info().name);
     for (id, case) in cases()?.iter().enumerate() {
-        let packed = Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&case.volume)));
-        let precomputed = Gradients::Precomputed(Arc::new(GradientVolume::compute(
-            &case.volume,
-            GradientOperator::CentralDifference,
-            Smoothing::Binomial,
-        )));
         let rgba = Classification::Rgba(case.tf.clone());
         for (label, gradients, filtering) in [
-            ("API default", &packed, Filtering::default()),
-            ("precomputed, hardware filtering", &precomputed, Filtering::Hardware),
+            ("API default", packed_gradients(case), Filtering::default()),
+            (
+                "precomputed, hardware filtering",
+                precomputed_gradients(case),
+                Filtering::Hardware,
+            ),
         ] {
-            let mut s = scene(case, &rgba, gradients, KmSampling::default())?;
+            let mut s = scene(case, &rgba, &gradients, KmSampling::default())?;
             s.filtering = filtering;
-            r.render_scene(&s, id as u64)?;
-            let mut t = Vec::new();
-            for _ in 0..frames {
-                let t0 = Instant::now();
-                r.render_scene(&s, id as u64)?;
-                t.push(t0.elapsed().as_secs_f64() * 1e3);
-            }
-            println!("{}: {label}: median {:.1} ms of {frames}", case.name, median(t));
+            let (ms, _) = time_gpu(&mut r, &s, id as u64, frames)?;
+            println!("{}: {label}: median {ms:.1} ms of {frames}", case.name);
         }
     }
     Ok(())
@@ -346,13 +353,7 @@ fn main() -> Res<()> {
         let id = id as u64 + 10;
         let rgba = Classification::Rgba(case.tf.clone());
         let on_the_fly = Gradients::OnTheFly(GradientOperator::CentralDifference);
-        // What the service serves on-the-fly gradients from (the same gradients up to rounding).
-        let packed = Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&case.volume)));
-        let precomputed = Gradients::Precomputed(Arc::new(GradientVolume::compute(
-            &case.volume,
-            GradientOperator::CentralDifference,
-            Smoothing::Binomial,
-        )));
+        let (packed, precomputed) = (packed_gradients(case), precomputed_gradients(case));
         let stem = case.name.split_whitespace().next().unwrap_or("case").to_string();
         let vtk_png = work.join(format!("{stem}-vtk.png"));
         let vtk = run_vtk(&python, &repo, case, &work, &vtk_png)?;
@@ -399,7 +400,7 @@ fn main() -> Res<()> {
                 eprintln!("{} {label}: CPU {cpu_ms:.0} ms", case.name);
                 continue;
             };
-            let (gpu_ms, gpu_img) = time_gpu(r, &s, id)?;
+            let (gpu_ms, gpu_img) = time_gpu(r, &s, id, FRAMES)?;
             row(
                 format!("ours, GPU ({}), RGBA shaded, {label}", info.name),
                 variant_for(&s).label(),
@@ -407,7 +408,7 @@ fn main() -> Res<()> {
                 err(&gpu_img).as_ref(),
             )?;
             s.filtering = Filtering::Hardware;
-            let (hw_ms, hw_img) = time_gpu(r, &s, id)?;
+            let (hw_ms, hw_img) = time_gpu(r, &s, id, FRAMES)?;
             row(
                 format!("ours, GPU ({}), RGBA shaded, {label}, hardware filtering", info.name),
                 variant_for(&s).label(),
@@ -435,7 +436,7 @@ fn main() -> Res<()> {
                     eprintln!("{} spectral {name}: CPU {cpu_ms:.0} ms", case.name);
                     continue;
                 };
-                let (gpu_ms, _) = time_gpu(r, &s, id)?;
+                let (gpu_ms, _) = time_gpu(r, &s, id, FRAMES)?;
                 row(
                     format!("ours, GPU ({}), spectral 31 bands, km_sampling {name}", info.name),
                     variant_for(&s).label(),

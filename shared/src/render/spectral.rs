@@ -695,10 +695,11 @@ mod tests {
     use crate::material::by_name;
     use crate::material::map::MaterialMap;
     use crate::render::shading::Shading;
+    use crate::render::simd::Level;
     use crate::spectrum::WavelengthGrid;
 
-    /// Every pixel of `scene` from `trace` compiled as `how` (`baseline`, `avx2` or `avx512`).
-    fn frame_compiled_as(scene: &Scene, how: &str) -> Vec<[u64; 3]> {
+    /// Every pixel of `scene` from `trace` compiled for `level`.
+    fn frame_compiled_for(scene: &Scene, level: Level) -> Vec<[u64; 3]> {
         let crate::render::ModeTables::Spectral(tables) = &scene.mode else {
             panic!("not a spectral scene");
         };
@@ -707,13 +708,14 @@ mod tests {
             for x in 0..scene.width {
                 let ray = scene.camera.ray(x as f32, y as f32, scene.width, scene.height);
                 // SAFETY: the caller asks only for the levels this CPU has.
-                let c = match how {
-                    "baseline" => trace_any::<32>(scene, tables, ray),
+                let c = match level {
+                    Level::Baseline => trace_any::<32>(scene, tables, ray),
                     #[cfg(target_arch = "x86_64")]
-                    "avx2" => unsafe { trace_avx2::<32>(scene, tables, ray) },
+                    Level::Avx2 => unsafe { trace_avx2::<32>(scene, tables, ray) },
                     #[cfg(target_arch = "x86_64")]
-                    "avx512" => unsafe { trace_avx512::<32>(scene, tables, ray) },
-                    _ => panic!("no build {how}"),
+                    Level::Avx512 => unsafe { trace_avx512::<32>(scene, tables, ray) },
+                    #[cfg(not(target_arch = "x86_64"))]
+                    _ => unreachable!("only x86-64 has levels above the baseline"),
                 };
                 out.push([c.r.to_bits(), c.g.to_bits(), c.b.to_bits()]);
             }
@@ -724,17 +726,16 @@ mod tests {
     #[test]
     fn the_march_compiled_for_each_simd_level_gives_the_same_bits() {
         use crate::render::fixtures::Fixture;
-        use crate::render::simd::Level;
         use crate::render::RenderMode;
         use crate::volume::gradient::GradientVolume;
-        let builds: &[&str] = match Level::detected() {
-            Level::Avx512 => &["avx2", "avx512"],
-            Level::Avx2 => &["avx2"],
-            Level::Baseline => {
-                eprintln!("this CPU has neither AVX2 nor AVX-512: only the baseline build runs here");
-                return;
-            }
-        };
+        let builds: Vec<Level> = [Level::Avx2, Level::Avx512]
+            .into_iter()
+            .filter(|&level| level <= Level::detected())
+            .collect();
+        if builds.is_empty() {
+            eprintln!("this CPU has neither AVX2 nor AVX-512: only the baseline build runs here");
+            return;
+        }
         for fixture in Fixture::ALL {
             for sampling in [KmSampling::Point, KmSampling::Preintegrated] {
                 for composition in [KmComposition::Exact, KmComposition::Paper] {
@@ -754,15 +755,16 @@ mod tests {
                         let c = fixture.classification(RenderMode::Spectral, &b.volume, 31);
                         let scene = b.build(&c).unwrap();
                         let case = format!("{fixture:?} {sampling:?} {composition:?} shaded {shaded} packed {packed}");
-                        let baseline = frame_compiled_as(&scene, "baseline");
+                        let baseline = frame_compiled_for(&scene, Level::Baseline);
                         let black = [0f64.to_bits(); 3];
                         assert!(
                             baseline.iter().any(|c| *c != black),
                             "{case}: a black frame tests nothing"
                         );
-                        for how in builds {
-                            for (i, (got, want)) in frame_compiled_as(&scene, how).iter().zip(&baseline).enumerate() {
-                                assert_eq!(got, want, "{case} {how}: pixel {i}");
+                        for &level in &builds {
+                            let frame = frame_compiled_for(&scene, level);
+                            for (i, (got, want)) in frame.iter().zip(&baseline).enumerate() {
+                                assert_eq!(got, want, "{case} {level:?}: pixel {i}");
                             }
                         }
                     }
