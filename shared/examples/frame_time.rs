@@ -1,6 +1,8 @@
 //! CPU frame time of the built-in head phantom (256x256x225) for profiling:
-//! `cargo run --release -p spectravol-shared --example frame_time -- [rgba|spectral|point] [SIZE] [FRAMES] [precomputed|packed]`
-//! (`packed`: on-the-fly central differences read from packed per-voxel ones, as the service's CPU renderer does).
+//! `cargo run --release -p spectravol-shared --example frame_time -- [rgba|spectral|point] [SIZE] [FRAMES]
+//! [precomputed|packed] [volume|isosurface|shadows|mixed]`
+//! (`packed`: on-the-fly central differences read from packed per-voxel ones, as the service's CPU renderer does;
+//! the surface styles draw the head's isosurfaces, `shadows` the isosurfaces with self-shadowing).
 //! Prints one line per frame; run it under `perf record` or `valgrind --tool=callgrind` to see where time goes.
 
 use std::sync::Arc;
@@ -9,6 +11,7 @@ use std::time::Instant;
 use spectravol_shared::presets::Builtin;
 use spectravol_shared::render::background::BackgroundImage;
 use spectravol_shared::render::scene::Gradients;
+use spectravol_shared::render::surface::RenderStyle;
 use spectravol_shared::render::{render, Classification, KmSampling, SceneBuilder};
 use spectravol_shared::spectrum::WavelengthGrid;
 use spectravol_shared::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
@@ -19,6 +22,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let size: u32 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(512);
     let frames: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(3);
     let gradients = args.next().unwrap_or_default();
+    let style = args.next().unwrap_or_else(|| "volume".into());
     let preset = Builtin::Head;
     let volume = Arc::new(preset.generate()?);
     let grid = Arc::new(WavelengthGrid::paper());
@@ -36,6 +40,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     } else {
         KmSampling::Preintegrated
     };
+    (b.style, b.isosurfaces) = match style.as_str() {
+        "volume" => (RenderStyle::Volume, Default::default()),
+        "isosurface" | "shadows" => (RenderStyle::Isosurface, preset.isosurfaces(&volume)),
+        "mixed" => (RenderStyle::Mixed, preset.isosurfaces(&volume)),
+        other => return Err(format!("unknown style {other:?} (volume, isosurface, shadows, mixed)").into()),
+    };
+    if let Some(sh) = &mut b.shading {
+        sh.shadows = style == "shadows";
+    }
     match gradients.as_str() {
         "precomputed" => {
             let g = GradientVolume::compute(&volume, GradientOperator::CentralDifference, Smoothing::Binomial);

@@ -148,7 +148,7 @@ impl KmSegmentTable {
 
     /// As [`Self::lookup`], into one slice per quantity (what the renderers' band arrays are); writes
     /// `min(bands, len)` values into each.
-    #[inline]
+    #[inline(always)]
     pub fn lookup_into(&self, front: f32, back: f32, out_rf: &mut [f32], out_rb: &mut [f32], out_t: &mut [f32]) {
         let c = self.corners(front, back);
         let n = self.bands.min(out_rf.len()).min(out_rb.len()).min(out_t.len());

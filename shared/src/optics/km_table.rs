@@ -197,7 +197,7 @@ impl KmTable {
 
     /// As [`Self::lookup`] for the bands `bands` only, written to the same positions of the outputs (a single
     /// wavelength's path after dispersion splits a ray needs one band, not all).
-    #[inline]
+    #[inline(always)]
     pub fn lookup_bands(&self, v_normalised: f32, bands: std::ops::Range<usize>, out_r: &mut [f32], out_t: &mut [f32]) {
         let (i, w) = locate(v_normalised, self.entries);
         let (lo, hi) = (bands.start.min(self.bands), bands.end.min(self.bands));
@@ -304,7 +304,7 @@ impl KsTable {
 
     /// K and S (1/mm) at `v` for the bands `bands` only, written to the same positions of the outputs (a partial
     /// segment's layer is evaluated from them at its true length).
-    #[inline]
+    #[inline(always)]
     pub fn lookup_ks_bands(
         &self,
         v_normalised: f32,

@@ -208,7 +208,7 @@ fn layer_inverse(rb: f32, rf_l: f32, t: f32, t_l: f32) -> f32 {
 
 /// The layer of a partial segment of `len_mm` at normalised value `v`, from the scene's K and S table (every
 /// band in `lo..hi`).
-#[inline]
+#[inline(always)]
 pub(super) fn partial_layer<const N: usize>(
     tables: &SpectralTables,
     v: f32,
@@ -230,6 +230,7 @@ pub(super) fn partial_layer<const N: usize>(
 /// A piece of a segment, `len_mm` long from value `s.0` to `s.1`, as [`PIECE_SUBLAYERS`] layers of the values
 /// between them (`render::surface`), composed front to back as the stack composes: front reflectance, back
 /// reflectance and transmittance per band of `lo..hi` into `out`.
+#[inline(always)]
 fn piece_layer<const N: usize>(
     tables: &SpectralTables,
     s: (f32, f32),
@@ -250,13 +251,14 @@ fn piece_layer<const N: usize>(
     out.2[lo..hi].copy_from_slice(&piece.t[lo..hi]);
 }
 
-/// One ray's pixel. The volume style's march is compiled three times, for x86-64's baseline, AVX2 and AVX-512
+/// One ray's pixel. The march of every style is compiled three times, for x86-64's baseline, AVX2 and AVX-512
 /// ([`super::simd::Level`]), and runs as the best this CPU has: the band loops then take 8 or 16 bands per
-/// instruction in place of 4. The IEEE operations and their order are the same in every build (Rust never fuses a
-/// multiply and an add on its own), so the images are the same bit for bit.
+/// instruction in place of 4 (shadow rays and the surfaces' root search stay calls to baseline code). The IEEE
+/// operations and their order are the same in every build (Rust never fuses a multiply and an add on its own), so
+/// the images are the same bit for bit.
 pub(super) fn trace<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray) -> Rgb {
     #[cfg(target_arch = "x86_64")]
-    if scene.style == RenderStyle::Volume {
+    {
         use super::simd::Level;
         // SAFETY: `Level::detected` checked that the CPU has each level's features.
         match Level::detected() {
@@ -288,8 +290,8 @@ unsafe fn trace_avx512<const N: usize>(scene: &Scene, tables: &SpectralTables, r
     trace_any::<N>(scene, tables, ray)
 }
 
-/// [`trace`] with whatever features its caller was compiled for: always inlined, as the volume march and the band
-/// loops it calls are, so that they compile for the caller's features.
+/// [`trace`] with whatever features its caller was compiled for: always inlined, as the marches of the styles and
+/// the band loops they call are, so that they compile for the caller's features.
 #[inline(always)]
 fn trace_any<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray) -> Rgb {
     match scene.style {
@@ -353,6 +355,7 @@ fn light_side<const N: usize>(
 /// style looks it up (pre-integrated between its ends, or the layer of its midpoint value), a piece as
 /// [`PIECE_SUBLAYERS`] layers of the values between its ends. Returns the piece's midpoint, where it is lit.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn volume_piece<const N: usize>(
     tables: &SpectralTables,
     field: &impl Field,
@@ -387,6 +390,7 @@ fn volume_piece<const N: usize>(
 /// `1 - opacity`, lit from `light` (`None`: the headlight along `dir`) and, with shadows, by what of the light a
 /// shadow ray brings to it.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn surface_layer<const N: usize>(
     scene: &Scene,
     tables: &SpectralTables,
@@ -490,10 +494,18 @@ fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ra
                 }
                 None => Some(field.value_cached(mid, &mut cache)),
             };
-            let lit = scene.shading.as_ref().map(|sh| {
-                let g = g_mid.unwrap_or_else(|| field.gradient_cached(mid, &mut cache));
-                Lit::at(g, ray.dir, scene.light_dir, volume.min_spacing(), sh, false)
-            });
+            // Written out rather than as closures: a closure would be compiled apart from this march, for the
+            // baseline, and called (`trace` compiles the march for the CPU's SIMD level).
+            let lit = match &scene.shading {
+                Some(sh) => {
+                    let g = match g_mid {
+                        Some(g) => g,
+                        None => field.gradient_cached(mid, &mut cache),
+                    };
+                    Some(Lit::at(g, ray.dir, scene.light_dir, volume.min_spacing(), sh, false))
+                }
+                None => None,
+            };
             match s_mid {
                 // A full step's point sample: looked up, lit and composited in one pass over the bands.
                 Some(v) if len == dt => {
@@ -532,6 +544,7 @@ fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ra
 
 /// The isosurface and mixed styles in the KM modes (`render::surface`): segments as in [`trace_in`], each
 /// composited by [`surface_segment`].
+#[inline(always)]
 fn trace_surfaces_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray: Ray, field: impl Field) -> Rgb {
     let volume = &scene.volume;
     let bands = tables.km.bands;
@@ -584,6 +597,7 @@ pub(super) struct StraightPiece {
 /// spectrum) and transmitting `1 - opacity`; in `mixed` the volume before, between and after them is a piece of its
 /// true length (a whole segment looked up as in the volume style). Returns true once the stack is opaque.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 pub(super) fn surface_segment<const N: usize>(
     scene: &Scene,
     tables: &SpectralTables,
@@ -696,6 +710,7 @@ mod tests {
     use crate::material::map::MaterialMap;
     use crate::render::shading::Shading;
     use crate::render::simd::Level;
+    use crate::render::SceneBuilder;
     use crate::spectrum::WavelengthGrid;
 
     /// Every pixel of `scene` from `trace` compiled for `level`.
@@ -736,38 +751,61 @@ mod tests {
             eprintln!("this CPU has neither AVX2 nor AVX-512: only the baseline build runs here");
             return;
         }
+        let check = |case: &str, b: SceneBuilder, fixture: Fixture| {
+            let c = fixture.classification(RenderMode::Spectral, &b.volume, 31);
+            let scene = b.build(&c).unwrap();
+            let baseline = frame_compiled_for(&scene, Level::Baseline);
+            let black = [0f64.to_bits(); 3];
+            assert!(
+                baseline.iter().any(|c| *c != black),
+                "{case}: a black frame tests nothing"
+            );
+            for &level in &builds {
+                let frame = frame_compiled_for(&scene, level);
+                for (i, (got, want)) in frame.iter().zip(&baseline).enumerate() {
+                    assert_eq!(got, want, "{case} {level:?}: pixel {i}");
+                }
+            }
+        };
+        let shading = || Shading {
+            light_colour: [1.0, 0.8, 0.6],
+            ..Shading::default()
+        };
+        let packed = |b: &mut SceneBuilder| {
+            b.gradients = crate::render::scene::Gradients::CentralPacked(std::sync::Arc::new(
+                GradientVolume::central_differences(&b.volume),
+            ));
+        };
         for fixture in Fixture::ALL {
+            // The volume style in every combination its march branches on.
             for sampling in [KmSampling::Point, KmSampling::Preintegrated] {
                 for composition in [KmComposition::Exact, KmComposition::Paper] {
-                    for (shaded, packed) in [(true, true), (true, false), (false, true)] {
+                    for (shaded, pack) in [(true, true), (true, false), (false, true)] {
                         let mut b = fixture.builder(24, 13);
                         b.km_sampling = sampling;
                         b.km_composition = composition;
-                        if packed {
-                            b.gradients = crate::render::scene::Gradients::CentralPacked(std::sync::Arc::new(
-                                GradientVolume::central_differences(&b.volume),
-                            ));
+                        if pack {
+                            packed(&mut b);
                         }
-                        b.shading = shaded.then(|| Shading {
-                            light_colour: [1.0, 0.8, 0.6],
-                            ..Shading::default()
-                        });
-                        let c = fixture.classification(RenderMode::Spectral, &b.volume, 31);
-                        let scene = b.build(&c).unwrap();
-                        let case = format!("{fixture:?} {sampling:?} {composition:?} shaded {shaded} packed {packed}");
-                        let baseline = frame_compiled_for(&scene, Level::Baseline);
-                        let black = [0f64.to_bits(); 3];
-                        assert!(
-                            baseline.iter().any(|c| *c != black),
-                            "{case}: a black frame tests nothing"
-                        );
-                        for &level in &builds {
-                            let frame = frame_compiled_for(&scene, level);
-                            for (i, (got, want)) in frame.iter().zip(&baseline).enumerate() {
-                                assert_eq!(got, want, "{case} {level:?}: pixel {i}");
-                            }
-                        }
+                        b.shading = shaded.then(shading);
+                        let case = format!("{fixture:?} {sampling:?} {composition:?} shaded {shaded} packed {pack}");
+                        check(&case, b, fixture);
                     }
+                }
+            }
+            // The surface styles, with and without shadows, around a pre-integrated or point-sampled volume.
+            for (style, shadows) in [
+                (RenderStyle::Isosurface, false),
+                (RenderStyle::Isosurface, true),
+                (RenderStyle::Mixed, false),
+                (RenderStyle::Mixed, true),
+            ] {
+                for sampling in [KmSampling::Point, KmSampling::Preintegrated] {
+                    let mut b = fixture.styled_builder(24, 13, style, shadows);
+                    b.km_sampling = sampling;
+                    packed(&mut b);
+                    let case = format!("{fixture:?} {style:?} shadows {shadows} {sampling:?}");
+                    check(&case, b, fixture);
                 }
             }
         }
