@@ -9,7 +9,10 @@ Run with the venv that scripts/peer-setup creates (it prints the python path):
         --shade on --ambient 0.1 --diffuse 0.7 --specular 0.2 --specular-power 10 --frames 5 --out vtk.png
 
 prints one JSON object on stdout: {"vtk_version", "median_ms", "frames_ms", "threads", "mapper",
-"sample_distance_mm", "notes", ...}; VTK's own messages go to stderr. `--tf` takes the JSON text or a path to a
+"sample_distance_mm", "notes", ...}; VTK's own messages go to stderr. With --serve it prints that object without
+the frames after the warm-up and then renders on commands, one per stdin line, one JSON line each: `frame` (one
+timed frame: {"ms"}), `save` (the PNG of --out: {"saved"}), `quit`; the peer bench alternates these frames with
+its own. `--tf` takes the JSON text or a path to a
 JSON file. Without --distance the camera sits at 2.5 x the largest side (the HTTP API's default orbit).
 
 How the parameters are matched to spectravol's:
@@ -60,8 +63,8 @@ How the parameters are matched to spectravol's:
   min_spacing / 0.05, 0, 1), so homogeneous regions stay unshaded in ours but get a + d|n.l| of a noisy normal in
   VTK (zero normals get a + d*ZeroNormalDiffuseIntensity). Interpolation linear; gradient opacity off.
 - Timing. One warm-up Render() (it also builds the gradient/normal volumes and the space-leaping min/max
-  volume, which VTK caches), then --frames timed calls of Render() + WaitForCompletion() with time.perf_counter;
-  the readback for --out is not timed. The finished ray-cast image is drawn by OpenGL (Mesa llvmpipe through EGL,
+  volume, which VTK caches), then --frames timed calls of Render() + WaitForCompletion() with time.perf_counter
+  (with --serve, one such call per `frame` command); the readback for --out is not timed. The finished ray-cast image is drawn by OpenGL (Mesa llvmpipe through EGL,
   headless), a small part of each frame. --threads sets vtkMultiThreader's global default and the mapper's
   thread count (default: os.cpu_count()).
 
@@ -164,6 +167,8 @@ def parse_args(argv):
     p.add_argument("--out", default=None, help="PNG of the last frame")
     p.add_argument("--encode-srgb", action="store_true",
                    help="apply the sRGB curve to the 8-bit readback before writing --out")
+    p.add_argument("--serve", action="store_true",
+                   help="after the warm-up, render on commands from stdin (frame, save, quit) instead of --frames")
     a = p.parse_args(argv)
     if min(a.dims) < 2:
         p.error("--dims: every dimension must be at least 2 (VTK renders between voxel centres)")
@@ -317,29 +322,6 @@ def main(argv):
     rw.WaitForCompletion()
     warmup_ms = (time.perf_counter() - t0) * 1e3
 
-    frames_ms = []
-    for _ in range(a.frames):
-        t0 = time.perf_counter()
-        rw.Render()
-        rw.WaitForCompletion()
-        frames_ms.append((time.perf_counter() - t0) * 1e3)
-
-    if a.out:
-        w2i = vtkWindowToImageFilter()
-        w2i.SetInput(rw)
-        w2i.SetInputBufferTypeToRGB()
-        w2i.ReadFrontBufferOff()
-        w2i.Update()
-        out = w2i.GetOutput()
-        if a.encode_srgb:
-            pixels = vtk_to_numpy(out.GetPointData().GetScalars())
-            pixels[...] = srgb_lut()[pixels]
-            out.GetPointData().GetScalars().Modified()
-        writer = vtkPNGWriter()
-        writer.SetFileName(a.out)
-        writer.SetInputData(out)
-        writer.Write()
-
     caps = rw.ReportCapabilities() or ""
     gl = next((l.split(":", 1)[1].strip() for l in caps.splitlines() if "renderer string" in l), None)
     notes = [
@@ -355,8 +337,6 @@ def main(argv):
                      f"{a.specular_power} (two-sided headlight), per-voxel encoded normals, no gradient-magnitude fade")
     result = {
         "vtk_version": vtkVersion.GetVTKVersion(),
-        "median_ms": statistics.median(frames_ms),
-        "frames_ms": frames_ms,
         "warmup_ms": warmup_ms,
         "threads": mapper.GetNumberOfThreads(),
         "mapper": "vtkFixedPointVolumeRayCastMapper",
@@ -370,8 +350,67 @@ def main(argv):
                    "view_angle": cam.GetViewAngle(), "clipping_range": list(cam.GetClippingRange())},
         "notes": notes,
     }
-    json.dump(result, sys.stdout)
+    if a.serve:
+        return serve(rw, a, result)
+    frames_ms = [timed_frame(rw) for _ in range(a.frames)]
+    if a.out:
+        save_png(rw, a.out, a.encode_srgb)
+    result["median_ms"] = statistics.median(frames_ms)
+    result["frames_ms"] = frames_ms
+    reply(result)
+    return 0
+
+
+def timed_frame(rw):
+    """One Render() + WaitForCompletion(), in ms."""
+    t0 = time.perf_counter()
+    rw.Render()
+    rw.WaitForCompletion()
+    return (time.perf_counter() - t0) * 1e3
+
+
+def save_png(rw, path, encode_srgb):
+    """The last frame's readback (not timed) as a PNG."""
+    w2i = vtkWindowToImageFilter()
+    w2i.SetInput(rw)
+    w2i.SetInputBufferTypeToRGB()
+    w2i.ReadFrontBufferOff()
+    w2i.Update()
+    out = w2i.GetOutput()
+    if encode_srgb:
+        pixels = vtk_to_numpy(out.GetPointData().GetScalars())
+        pixels[...] = srgb_lut()[pixels]
+        out.GetPointData().GetScalars().Modified()
+    writer = vtkPNGWriter()
+    writer.SetFileName(path)
+    writer.SetInputData(out)
+    writer.Write()
+
+
+def reply(obj):
+    json.dump(obj, sys.stdout)
     sys.stdout.write("\n")
+    sys.stdout.flush()
+
+
+def serve(rw, a, ready):
+    """--serve: after the warm-up, answer one command per stdin line with one JSON line on stdout, so that the
+    caller can alternate VTK's frames with its own (the same moment of a shared machine for both):
+    `frame` renders one timed frame ({"ms"}), `save` writes --out ({"saved"}), `quit` or end of input stops."""
+    reply(ready)
+    for line in sys.stdin:
+        command = line.strip()
+        if command == "frame":
+            reply({"ms": timed_frame(rw)})
+        elif command == "save":
+            if not a.out:
+                raise ValueError("save: no --out given")
+            save_png(rw, a.out, a.encode_srgb)
+            reply({"saved": a.out})
+        elif command == "quit":
+            break
+        else:
+            raise ValueError(f"unknown command {command!r} (frame, save, quit)")
     return 0
 
 

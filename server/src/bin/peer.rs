@@ -4,8 +4,9 @@
 //! `cargo run --release -p spectravol-server --bin peer [-- OUT_DIR]` (the build the service ships as; it refuses a
 //! build with debug assertions) runs `scripts/peer-setup` (a venv with VTK under target/peer-venv), renders each case
 //! with our CPU renderer, our GPU path (the adapter wgpu finds; lavapipe on machines without a GPU) and VTK
-//! (`bench/peer/vtk_render.py`), prints a markdown table headed by the devices and writes it to OUT_DIR/peer.md
-//! (default docs/) with side-by-side pictures in OUT_DIR/images/.
+//! (`bench/peer/vtk_render.py --serve`, one process per case, whose frames alternate with ours so that both are
+//! timed at the same moment of a shared machine; [`alternate`]), prints a markdown table headed by the devices and
+//! writes it to OUT_DIR/peer.md (default docs/) with side-by-side pictures in OUT_DIR/images/.
 //!
 //! `peer --cpu-frames N` renders only our CPU renderer's API-default row (RGBA shaded, packed gradients) N times per
 //! case and prints each frame's time and a digest of its bits: no VTK, no GPU, for profiling (`perf record`) and for
@@ -22,8 +23,9 @@
 //! differences are spelled out at the top of bench/peer/vtk_render.py.
 
 use std::fmt::Write as _;
+use std::io::{BufRead, BufReader, Write as _};
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -38,7 +40,7 @@ use spectravol_shared::presets::Builtin;
 use spectravol_shared::render::background::BackgroundImage;
 use spectravol_shared::render::scene::Gradients;
 use spectravol_shared::render::shading::Shading;
-use spectravol_shared::render::{Classification, Filtering, KmSampling, Scene, SceneBuilder};
+use spectravol_shared::render::{render, Classification, Filtering, KmSampling, Scene, SceneBuilder};
 use spectravol_shared::spectrum::WavelengthGrid;
 use spectravol_shared::transfer::{RgbaTransferFunction, TransferPoint};
 use spectravol_shared::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
@@ -51,21 +53,77 @@ const SIZE: u32 = 512;
 const STEP: f32 = 0.5;
 const CH2: &str = "/usr/share/mricron/templates/ch2.nii.gz";
 
-fn time_cpu(scene: &Scene) -> (f64, image::RgbImage) {
-    let (ms, frame) = spectravol_server::bench_support::time_cpu(scene, FRAMES);
-    (ms, frame.srgb8)
+/// Our frames' times (ms) and VTK's, alternated with them (none where no VTK session was given).
+struct Timing {
+    ours: Vec<f64>,
+    vtk: Vec<f64>,
 }
 
-/// The median of `frames` GPU frames after one warm-up, and the warm-up's image.
-fn time_gpu(r: &mut GpuRenderer, scene: &Scene, id: u64, frames: usize) -> Res<(f64, image::RgbImage)> {
-    let img = r.render_scene(scene, id)?.to_rgb_image()?;
-    let mut t = Vec::new();
-    for _ in 0..frames {
-        let t0 = Instant::now();
-        r.render_scene(scene, id)?;
-        t.push(t0.elapsed().as_secs_f64() * 1e3);
+impl Timing {
+    fn ours(&self) -> f64 {
+        median(self.ours.clone())
     }
-    Ok((median(t), img))
+
+    /// The medians' ratio and the fastest frames' ratio, ours / VTK's (none without VTK's frames).
+    fn ratios(&self) -> Option<(f64, f64)> {
+        let fastest = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+        (!self.vtk.is_empty()).then(|| {
+            (
+                self.ours() / median(self.vtk.clone()),
+                fastest(&self.ours) / fastest(&self.vtk),
+            )
+        })
+    }
+}
+
+/// `frames` rounds of two VTK frames (where `vtk` is given) and then two of ours (`ours`), each pair timed by its
+/// second frame: both see the same moment of a shared, noisy machine, and both with their data in the caches as
+/// when they render alone (a frame right after the other renderer's runs from cold caches: on the ch2 MRI, VTK
+/// took 1.7x as long). The ratio of the two medians is what a row reports.
+fn alternate(mut vtk: Option<&mut Vtk>, frames: usize, mut ours: impl FnMut() -> Res<()>) -> Res<Timing> {
+    let (mut mine, mut theirs) = (Vec::new(), Vec::new());
+    for _ in 0..frames {
+        if let Some(vtk) = vtk.as_deref_mut() {
+            vtk.frame()?;
+            let ms = vtk.frame()?;
+            vtk.frames_ms.push(ms);
+            theirs.push(ms);
+        }
+        ours()?;
+        let t0 = Instant::now();
+        ours()?;
+        mine.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(Timing {
+        ours: mine,
+        vtk: theirs,
+    })
+}
+
+/// Our CPU frame: the warm-up's image, then [`FRAMES`] frames alternated with VTK's.
+fn time_cpu(scene: &Scene, vtk: &mut Vtk) -> Res<(Timing, image::RgbImage)> {
+    let first = render(scene);
+    let timing = alternate(Some(vtk), FRAMES, || {
+        render(scene);
+        Ok(())
+    })?;
+    Ok((timing, first.srgb8))
+}
+
+/// Our GPU frame: the warm-up's image, then `frames` frames (alternated with VTK's where `vtk` is given).
+fn time_gpu(
+    r: &mut GpuRenderer,
+    scene: &Scene,
+    id: u64,
+    frames: usize,
+    vtk: Option<&mut Vtk>,
+) -> Res<(Timing, image::RgbImage)> {
+    let img = r.render_scene(scene, id)?.to_rgb_image()?;
+    let timing = alternate(vtk, frames, || {
+        r.render_scene(scene, id)?;
+        Ok(())
+    })?;
+    Ok((timing, img))
 }
 
 /// What the service serves on-the-fly gradients from: packed per-voxel central differences (the same gradients up
@@ -180,82 +238,140 @@ fn peer_python(repo: &Path) -> Res<PathBuf> {
     Ok(PathBuf::from(last.trim()))
 }
 
-struct VtkResult {
-    ms: f64,
+/// VTK rendering one case, kept running (`vtk_render.py --serve`) so that its frames alternate with ours
+/// ([`alternate`]); every frame [`alternate`] timed is kept for the case's VTK row.
+struct Vtk {
+    child: Child,
+    input: ChildStdin,
+    output: BufReader<ChildStdout>,
+    log: PathBuf,
     version: String,
     threads: u64,
+    frames_ms: Vec<f64>,
 }
 
-fn run_vtk(python: &Path, repo: &Path, case: &Case, work: &Path, png: &Path) -> Res<VtkResult> {
-    let raw = work.join("volume.raw");
-    let dtype = match case.volume.data() {
-        VoxelData::U8(v) => {
-            std::fs::write(&raw, v.as_slice())?;
-            "u8"
-        }
-        VoxelData::U16(v) => {
-            let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
-            std::fs::write(&raw, bytes)?;
-            "u16"
-        }
-    };
-    let tf: Vec<serde_json::Value> = case
-        .tf
-        .points()
-        .iter()
-        .map(|p| serde_json::json!({"value": p.value, "rgb": [p.rgb.r, p.rgb.g, p.rgb.b], "alpha": p.alpha}))
-        .collect();
-    let tf_path = work.join("tf.json");
-    std::fs::write(&tf_path, serde_json::to_string(&tf)?)?;
-    let [dx, dy, dz] = case.volume.dims();
-    let [sx, sy, sz] = case.volume.spacing();
-    let (lo, hi) = case.volume.value_range();
-    let eye = case.camera.eye() - case.camera.target();
-    let distance = eye.length();
-    let elevation = (eye.y / distance).asin().to_degrees();
-    let azimuth = eye.x.atan2(eye.z).to_degrees();
-    let fov = match case.camera.projection() {
-        Projection::Perspective { fov_y_deg } => fov_y_deg,
-        Projection::Orthographic { .. } => return Err("the peer bench uses perspective cameras".into()),
-    };
-    let shading = peer_shading();
-    let bg = case.background;
-    let out = Command::new(python)
-        .arg(repo.join("bench/peer/vtk_render.py"))
-        .args(["--raw", &raw.to_string_lossy()])
-        .args(["--dims", &format!("{dx},{dy},{dz}")])
-        .args(["--dtype", dtype])
-        .args(["--spacing", &format!("{sx},{sy},{sz}")])
-        .args(["--value-range", &format!("{lo},{hi}")])
-        .args(["--tf", &tf_path.to_string_lossy()])
-        .args(["--step", &STEP.to_string()])
-        .args(["--width", &SIZE.to_string(), "--height", &SIZE.to_string()])
-        .args(["--azimuth", &azimuth.to_string(), "--elevation", &elevation.to_string()])
-        .args(["--distance", &distance.to_string(), "--fov", &fov.to_string()])
-        .args(["--shade", "on"])
-        .args([
-            "--ambient",
-            &shading.ambient.to_string(),
-            "--diffuse",
-            &shading.diffuse.to_string(),
-            "--specular",
-            &shading.specular.to_string(),
-            "--specular-power",
-            &shading.shininess.to_string(),
-        ])
-        .args(["--background", &format!("{},{},{}", bg.r, bg.g, bg.b)])
-        .args(["--frames", &FRAMES.to_string()])
-        .args(["--out", &png.to_string_lossy(), "--encode-srgb"])
-        .output()?;
-    if !out.status.success() {
-        return Err(format!("vtk_render.py failed: {}", String::from_utf8_lossy(&out.stderr)).into());
+impl Vtk {
+    /// Starts VTK on `case` (its warm-up frame included); `png` is where [`Vtk::save`] writes its image.
+    fn start(python: &Path, repo: &Path, case: &Case, work: &Path, png: &Path) -> Res<Self> {
+        let raw = work.join("volume.raw");
+        let dtype = match case.volume.data() {
+            VoxelData::U8(v) => {
+                std::fs::write(&raw, v.as_slice())?;
+                "u8"
+            }
+            VoxelData::U16(v) => {
+                let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+                std::fs::write(&raw, bytes)?;
+                "u16"
+            }
+        };
+        let tf: Vec<serde_json::Value> = case
+            .tf
+            .points()
+            .iter()
+            .map(|p| serde_json::json!({"value": p.value, "rgb": [p.rgb.r, p.rgb.g, p.rgb.b], "alpha": p.alpha}))
+            .collect();
+        let tf_path = work.join("tf.json");
+        std::fs::write(&tf_path, serde_json::to_string(&tf)?)?;
+        let [dx, dy, dz] = case.volume.dims();
+        let [sx, sy, sz] = case.volume.spacing();
+        let (lo, hi) = case.volume.value_range();
+        let eye = case.camera.eye() - case.camera.target();
+        let distance = eye.length();
+        let elevation = (eye.y / distance).asin().to_degrees();
+        let azimuth = eye.x.atan2(eye.z).to_degrees();
+        let fov = match case.camera.projection() {
+            Projection::Perspective { fov_y_deg } => fov_y_deg,
+            Projection::Orthographic { .. } => return Err("the peer bench uses perspective cameras".into()),
+        };
+        let shading = peer_shading();
+        let bg = case.background;
+
+        let log = work.join("vtk-stderr.txt");
+        let mut child = Command::new(python)
+            .arg(repo.join("bench/peer/vtk_render.py"))
+            .args(["--raw", &raw.to_string_lossy()])
+            .args(["--dims", &format!("{dx},{dy},{dz}")])
+            .args(["--dtype", dtype])
+            .args(["--spacing", &format!("{sx},{sy},{sz}")])
+            .args(["--value-range", &format!("{lo},{hi}")])
+            .args(["--tf", &tf_path.to_string_lossy()])
+            .args(["--step", &STEP.to_string()])
+            .args(["--width", &SIZE.to_string(), "--height", &SIZE.to_string()])
+            .args(["--azimuth", &azimuth.to_string(), "--elevation", &elevation.to_string()])
+            .args(["--distance", &distance.to_string(), "--fov", &fov.to_string()])
+            .args(["--shade", "on"])
+            .args([
+                "--ambient",
+                &shading.ambient.to_string(),
+                "--diffuse",
+                &shading.diffuse.to_string(),
+                "--specular",
+                &shading.specular.to_string(),
+                "--specular-power",
+                &shading.shininess.to_string(),
+            ])
+            .args(["--background", &format!("{},{},{}", bg.r, bg.g, bg.b)])
+            .arg("--serve")
+            .args(["--out", &png.to_string_lossy(), "--encode-srgb"])
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::from(std::fs::File::create(&log)?))
+            .spawn()?;
+        let (Some(input), Some(output)) = (child.stdin.take(), child.stdout.take()) else {
+            return Err("vtk_render.py: no pipes".into());
+        };
+        let mut vtk = Self {
+            child,
+            input,
+            output: BufReader::new(output),
+            log,
+            version: String::new(),
+            threads: 0,
+            frames_ms: Vec::new(),
+        };
+        let ready = vtk.answer()?;
+        vtk.version = ready["vtk_version"].as_str().unwrap_or("?").to_string();
+        vtk.threads = ready["threads"].as_u64().unwrap_or(0);
+        Ok(vtk)
     }
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout)?;
-    Ok(VtkResult {
-        ms: v["median_ms"].as_f64().ok_or("vtk_render.py: no median_ms")?,
-        version: v["vtk_version"].as_str().unwrap_or("?").to_string(),
-        threads: v["threads"].as_u64().unwrap_or(0),
-    })
+
+    /// The next JSON line VTK answers, or its error output when it stopped.
+    fn answer(&mut self) -> Res<serde_json::Value> {
+        let mut line = String::new();
+        if self.output.read_line(&mut line)? == 0 {
+            let _ = self.child.wait();
+            let log = std::fs::read_to_string(&self.log).unwrap_or_default();
+            return Err(format!("vtk_render.py stopped: {log}").into());
+        }
+        Ok(serde_json::from_str(&line)?)
+    }
+
+    fn command(&mut self, command: &str) -> Res<serde_json::Value> {
+        writeln!(self.input, "{command}")?;
+        self.input.flush()?;
+        self.answer()
+    }
+
+    /// One timed VTK frame (ms).
+    fn frame(&mut self) -> Res<f64> {
+        Ok(self.command("frame")?["ms"]
+            .as_f64()
+            .ok_or("vtk_render.py: a frame without ms")?)
+    }
+
+    /// Writes VTK's last frame to the `png` given to [`Vtk::start`].
+    fn save(&mut self) -> Res<()> {
+        self.command("save").map(|_| ())
+    }
+}
+
+impl Drop for Vtk {
+    fn drop(&mut self) {
+        let _ = writeln!(self.input, "quit");
+        let _ = self.input.flush();
+        let _ = self.child.wait();
+    }
 }
 
 fn side_by_side(images: &[&image::RgbImage]) -> image::RgbImage {
@@ -307,8 +423,8 @@ fn gpu_frames(frames: usize) -> Res<()> {
         ] {
             let mut s = scene(case, &rgba, &gradients, KmSampling::default())?;
             s.filtering = filtering;
-            let (ms, _) = time_gpu(&mut r, &s, id as u64, frames)?;
-            println!("{}: {label}: median {ms:.1} ms of {frames}", case.name);
+            let (t, _) = time_gpu(&mut r, &s, id as u64, frames, None)?;
+            println!("{}: {label}: median {:.1} ms of {frames}", case.name, t.ours());
         }
     }
     Ok(())
@@ -356,26 +472,26 @@ fn main() -> Res<()> {
         let (packed, precomputed) = (packed_gradients(case), precomputed_gradients(case));
         let stem = case.name.split_whitespace().next().unwrap_or("case").to_string();
         let vtk_png = work.join(format!("{stem}-vtk.png"));
-        let vtk = run_vtk(&python, &repo, case, &work, &vtk_png)?;
+        let mut vtk = Vtk::start(&python, &repo, case, &work, &vtk_png)?;
         vtk_version = format!("VTK {} ({} threads)", vtk.version, vtk.threads);
-        eprintln!("{}: VTK {:.0} ms", case.name, vtk.ms);
+        // The case's rows, after its VTK row (written last: the median of all VTK's frames of the case).
+        let mut case_rows = String::new();
         // `error`: CIEDE2000 against our exact image of the same mode (the API default's, CPU).
-        let mut row = |what: String, variant: String, ms: f64, error: Option<&ImageDiff>| -> Res<()> {
+        let mut row = |what: String, variant: String, t: &Timing, error: Option<&ImageDiff>| -> Res<String> {
             let error = error.map_or("-".to_string(), |d| format!("{:.3} / {:.2}", d.mean, d.p99));
+            let (ratio, fastest) = t.ratios().ok_or("a row without VTK's frames")?;
+            let (ms, vtk_ms) = (t.ours(), median(t.vtk.clone()));
             writeln!(
-                rows,
-                "| {} | {what} | `{variant}` | {ms:.0} | {:.2} | {error} |",
+                case_rows,
+                "| {} | {what} | `{variant}` | {ms:.0} | {vtk_ms:.0} | {ratio:.2} | {fastest:.2} | {error} |",
                 case.name,
-                ms / vtk.ms
             )?;
-            Ok(())
+            Ok(format!(
+                "{ms:.0} ms ({ratio:.2}x VTK's {vtk_ms:.0} ms alongside, fastest frames {fastest:.2}x; ours {:.0?}, \
+                 VTK's {:.0?})",
+                t.ours, t.vtk
+            ))
         };
-        row(
-            "VTK vtkFixedPointVolumeRayCastMapper, RGBA shaded".into(),
-            "-".into(),
-            vtk.ms,
-            None,
-        )?;
         let mut reference: Option<image::RgbImage> = None;
         for (label, gradients, on_gpu) in [
             ("on-the-fly gradients computed from 32 texels", &on_the_fly, true),
@@ -387,36 +503,36 @@ fn main() -> Res<()> {
             ("precomputed gradients", &precomputed, true),
         ] {
             let mut s = scene(case, &rgba, gradients, KmSampling::default())?;
-            let (cpu_ms, cpu_img) = time_cpu(&s);
+            let (cpu, cpu_img) = time_cpu(&s, &mut vtk)?;
             let exact = reference.get_or_insert_with(|| cpu_img.clone()).clone();
             let err = |img: &image::RgbImage| diff_images(&exact, img).ok();
-            row(
+            let cpu = row(
                 format!("ours, CPU, RGBA shaded, {label}"),
                 "cpu".into(),
-                cpu_ms,
+                &cpu,
                 err(&cpu_img).as_ref(),
             )?;
             let Some((r, info)) = gpu.as_mut().filter(|_| on_gpu) else {
-                eprintln!("{} {label}: CPU {cpu_ms:.0} ms", case.name);
+                eprintln!("{} {label}: CPU {cpu}", case.name);
                 continue;
             };
-            let (gpu_ms, gpu_img) = time_gpu(r, &s, id, FRAMES)?;
-            row(
+            let (gpu_t, gpu_img) = time_gpu(r, &s, id, FRAMES, Some(&mut vtk))?;
+            let gpu_ms = row(
                 format!("ours, GPU ({}), RGBA shaded, {label}", info.name),
                 variant_for(&s).label(),
-                gpu_ms,
+                &gpu_t,
                 err(&gpu_img).as_ref(),
             )?;
             s.filtering = Filtering::Hardware;
-            let (hw_ms, hw_img) = time_gpu(r, &s, id, FRAMES)?;
-            row(
+            let (hw_t, hw_img) = time_gpu(r, &s, id, FRAMES, Some(&mut vtk))?;
+            let hw_ms = row(
                 format!("ours, GPU ({}), RGBA shaded, {label}, hardware filtering", info.name),
                 variant_for(&s).label(),
-                hw_ms,
+                &hw_t,
                 err(&hw_img).as_ref(),
             )?;
             eprintln!(
-                "{} {label}: CPU {cpu_ms:.0} ms, GPU {gpu_ms:.0} ms, GPU hardware filtering {hw_ms:.0} ms",
+                "{} {label}: CPU {cpu}, GPU {gpu_ms}, GPU hardware filtering {hw_ms}",
                 case.name
             );
         }
@@ -424,28 +540,48 @@ fn main() -> Res<()> {
         if let Some(spectral) = &case.spectral {
             for sampling in [KmSampling::Point, KmSampling::Preintegrated] {
                 let s = scene(case, spectral, &packed, sampling)?;
-                let (cpu_ms, _) = time_cpu(&s);
+                let (cpu, _) = time_cpu(&s, &mut vtk)?;
                 let name = format!("{sampling:?}").to_lowercase();
-                row(
+                let cpu = row(
                     format!("ours, CPU, spectral 31 bands, km_sampling {name}"),
                     "cpu".into(),
-                    cpu_ms,
+                    &cpu,
                     None,
                 )?;
                 let Some((r, info)) = gpu.as_mut() else {
-                    eprintln!("{} spectral {name}: CPU {cpu_ms:.0} ms", case.name);
+                    eprintln!("{} spectral {name}: CPU {cpu}", case.name);
                     continue;
                 };
-                let (gpu_ms, _) = time_gpu(r, &s, id, FRAMES)?;
-                row(
+                let (gpu_t, _) = time_gpu(r, &s, id, FRAMES, Some(&mut vtk))?;
+                let gpu_ms = row(
                     format!("ours, GPU ({}), spectral 31 bands, km_sampling {name}", info.name),
                     variant_for(&s).label(),
-                    gpu_ms,
+                    &gpu_t,
                     None,
                 )?;
-                eprintln!("{} spectral {name}: CPU {cpu_ms:.0} ms, GPU {gpu_ms:.0} ms", case.name);
+                eprintln!("{} spectral {name}: CPU {cpu}, GPU {gpu_ms}", case.name);
             }
         }
+        vtk.save()?;
+        let all = &vtk.frames_ms;
+        let (fastest, slowest) = all
+            .iter()
+            .fold((f64::INFINITY, 0f64), |(lo, hi), &ms| (lo.min(ms), hi.max(ms)));
+        let vtk_ms = median(all.clone());
+        eprintln!(
+            "{}: VTK median {vtk_ms:.0} ms of {} frames ({fastest:.0}-{slowest:.0})",
+            case.name,
+            all.len()
+        );
+        writeln!(
+            rows,
+            "| {} | VTK vtkFixedPointVolumeRayCastMapper, RGBA shaded (all its {} frames: {fastest:.0}-{slowest:.0} \
+             ms) | `-` | {vtk_ms:.0} | {vtk_ms:.0} | 1.00 | 1.00 | - |",
+            case.name,
+            all.len()
+        )?;
+        rows.push_str(&case_rows);
+        drop(vtk);
         if let (Some(ours), Ok(theirs)) = (ours_png, image::open(&vtk_png)) {
             let pair = side_by_side(&[&ours, &theirs.to_rgb8()]);
             pair.save(out_dir.join("images").join(format!("peer-{stem}.png")))?;
@@ -454,11 +590,17 @@ fn main() -> Res<()> {
     writeln!(md, "# Peer benchmark: spectravol against VTK's CPU ray caster\n")?;
     writeln!(
         md,
-        "Generated by `cargo run --release -p spectravol-server --bin peer` (median of {FRAMES} frames after \
-         one warm-up, {SIZE}x{SIZE}, step {STEP} of the smallest spacing, shading ambient {} / diffuse {} / \
-         specular {} / specular power {} (our defaults, which are VTK's) from a headlight, same transfer function, \
-         view and opacity units; how they are matched: the top of `bench/peer/vtk_render.py`). Ratios are ours / \
-         VTK in the same run: below 1 is faster than VTK.\n",
+        "Generated by `cargo run --release -p spectravol-server --bin peer` ({SIZE}x{SIZE}, step {STEP} of the \
+         smallest spacing, shading ambient {} / diffuse {} / specular {} / specular power {} (our defaults, which \
+         are VTK's) from a headlight, same transfer function, view and opacity units; how they are matched: the \
+         top of `bench/peer/vtk_render.py`). Timing: VTK runs beside us as one process per dataset, and every row \
+         is {FRAMES} rounds of two VTK frames, then two of ours, each pair timed by its second frame (the first \
+         brings the renderer's data back into the caches, which the other renderer's frame evicted). This machine \
+         is shared and its speed drifts over minutes, and VTK's frame varies more than ours (its threads take fixed \
+         shares of the image's rows, so a stalled core stalls the frame): alternated frames see the same moment of the \
+         machine. `ms` is our median, `VTK ms alongside` the median of VTK's frames alternated with that row; \
+         `/ VTK` is the ratio of the two medians and `/ VTK, fastest frames` that of each side's fastest frame. \
+         Below 1 is faster than VTK. A VTK row gives the median and the range of all VTK frames of its dataset.\n",
         shading.ambient, shading.diffuse, shading.specular, shading.shininess,
     )?;
     let gpu_path = match &gpu {
@@ -477,8 +619,11 @@ fn main() -> Res<()> {
          costs in accuracy. Where the API asks for on-the-fly gradients, the service reads them from packed \
          per-voxel central differences on the CPU and the GPU alike (the `packed` rows; the spectral rows too).\n"
     )?;
-    writeln!(md, "| dataset | renderer | variant | ms | / VTK | CIEDE2000 vs exact |")?;
-    writeln!(md, "|---|---|---|---:|---:|---:|")?;
+    writeln!(
+        md,
+        "| dataset | renderer | variant | ms | VTK ms alongside | / VTK | / VTK, fastest frames | CIEDE2000 vs exact |"
+    )?;
+    writeln!(md, "|---|---|---|---:|---:|---:|---:|---:|")?;
     md.push_str(&rows);
     writeln!(
         md,
