@@ -568,10 +568,11 @@ const LIGHTING_DOC: &str = "with shading: f = ambient + diffuse |n.l| scales wha
 
 /// What `filtering` does.
 const FILTERING_DOC: &str =
-    "GPU renderer: scalar samples trilinearly filtered by hand from eight texel loads with f32 \
-weights (`exact`, what the CPU reference does) or by the GPU's linear sampler (`hardware`: one fetch, with the \
-hardware's sub-texel weight precision; within the project's image tolerance of `exact`, errors in docs/benchmarks.md). \
-The CPU renderer and scenes that refract always filter exactly.";
+    "GPU renderer: scalar samples and stored gradients (precomputed or packed) trilinearly filtered \
+by hand from eight texel loads with f32 weights (`exact`, what the CPU reference does) or by the GPU's linear sampler \
+(`hardware`: one fetch each, with the hardware's sub-texel weight precision, the gradients kept as f16 for it; within \
+the project's image tolerance of `exact`, errors in docs/peer.md and docs/benchmarks.md). The CPU renderer and scenes \
+that refract always filter exactly.";
 
 /// What `km_composition` does.
 const KM_COMPOSITION_DOC: &str = "spectral modes: `exact` composes layers with the stack's reflectance seen from \

@@ -106,14 +106,26 @@ struct ResidentVolume {
     _texture: wgpu::Texture,
     view: wgpu::TextureView,
     bytes: u64,
+    /// The precomputed gradients as `shared` stores them (Rgba16Sint), for exact filtering.
     gradient: Option<ResidentGradient>,
+    /// The same gradients as f16 (Rgba16Float) for the linear sampler (hardware filtering), made on first use.
+    filtered_gradient: Option<ResidentGradient>,
     /// Whether the linear sampler may filter the texture (hardware filtering).
     filterable: bool,
 }
 
 impl ResidentVolume {
+    /// The gradient texture variants with (`filtered`) or without hardware filtering read.
+    fn gradient_texture(&self, filtered: bool) -> Option<&ResidentGradient> {
+        match filtered {
+            true => self.filtered_gradient.as_ref(),
+            false => self.gradient.as_ref(),
+        }
+    }
+
     fn total_bytes(&self) -> u64 {
-        self.bytes + self.gradient.as_ref().map_or(0, |g| g.bytes)
+        let gradient = |g: &Option<ResidentGradient>| g.as_ref().map_or(0, |g| g.bytes);
+        self.bytes + gradient(&self.gradient) + gradient(&self.filtered_gradient)
     }
 }
 
@@ -299,13 +311,8 @@ impl GpuRenderer {
         );
     }
 
-    /// Makes `volume` (and, if given, its precomputed gradients) resident under `dataset_id`.
-    pub(crate) fn ensure_volume(
-        &mut self,
-        dataset_id: u64,
-        volume: &Volume,
-        gradient: Option<&Arc<GradientVolume>>,
-    ) -> Result<(), GpuError> {
+    /// Makes `volume` resident under `dataset_id`.
+    pub(crate) fn ensure_volume(&mut self, dataset_id: u64, volume: &Volume) -> Result<(), GpuError> {
         let dims = volume.dims();
         if self.volumes.get(&dataset_id).is_some_and(|r| r.dims != dims) {
             self.volumes.remove(&dataset_id);
@@ -314,18 +321,35 @@ impl GpuRenderer {
             let resident = self.volume_texture(volume)?;
             self.volumes.insert(dataset_id, resident);
         }
-        if let Some(g) = gradient {
-            if g.dims() != dims {
-                return Err(GpuError::InvalidScene(format!(
-                    "gradient volume {:?} for a volume of {dims:?}",
-                    g.dims()
-                )));
-            }
-            let current = self.volumes.get(&dataset_id).and_then(|r| r.gradient.as_ref());
-            if current.is_none_or(|c| !Arc::ptr_eq(&c.source, g)) {
-                let resident = self.gradient_texture(g)?;
-                if let Some(r) = self.volumes.get_mut(&dataset_id) {
-                    r.gradient = Some(resident);
+        Ok(())
+    }
+
+    /// Makes the precomputed gradients `g` of the volume resident under `dataset_id` (after
+    /// [`Self::ensure_volume`]) as the texture a variant reads: `filtered` for hardware filtering.
+    pub(crate) fn ensure_gradient(
+        &mut self,
+        dataset_id: u64,
+        g: &Arc<GradientVolume>,
+        filtered: bool,
+    ) -> Result<(), GpuError> {
+        let dims = self
+            .volumes
+            .get(&dataset_id)
+            .map(|r| r.dims)
+            .ok_or_else(|| GpuError::Internal("gradients before their volume".into()))?;
+        if g.dims() != dims {
+            return Err(GpuError::InvalidScene(format!(
+                "gradient volume {:?} for a volume of {dims:?}",
+                g.dims()
+            )));
+        }
+        let current = self.volumes.get(&dataset_id).and_then(|r| r.gradient_texture(filtered));
+        if current.is_none_or(|c| !Arc::ptr_eq(&c.source, g)) {
+            let resident = self.gradient_texture(g, filtered)?;
+            if let Some(r) = self.volumes.get_mut(&dataset_id) {
+                match filtered {
+                    true => r.filtered_gradient = Some(resident),
+                    false => r.gradient = Some(resident),
                 }
             }
         }
@@ -415,20 +439,32 @@ impl GpuRenderer {
             view,
             bytes: bytes.len() as u64,
             gradient: None,
+            filtered_gradient: None,
             filterable,
         })
     }
 
-    fn gradient_texture(&self, g: &Arc<GradientVolume>) -> Result<ResidentGradient, GpuError> {
+    fn gradient_texture(&self, g: &Arc<GradientVolume>, filtered: bool) -> Result<ResidentGradient, GpuError> {
         let dims = g.dims();
-        let texels = resources::gradient_texels(g);
-        // The i16 lanes `shared` stores, so that shading and refraction normals equal the CPU's.
-        let (texture, view) = self.texture_3d("gradient volume", dims, wgpu::TextureFormat::Rgba16Sint, texels, 8)?;
+        let (texture, view, bytes) = if filtered {
+            // f16 steps for the linear sampler (`GradientVolume::filterable_f16_texels`).
+            let texels = g.filterable_f16_texels();
+            let texels: &[u8] = bytemuck::cast_slice(&texels);
+            let format = wgpu::TextureFormat::Rgba16Float;
+            let (texture, view) = self.texture_3d("filtered gradient volume", dims, format, texels, 8)?;
+            (texture, view, texels.len())
+        } else {
+            // The i16 lanes `shared` stores, so that shading and refraction normals equal the CPU's.
+            let texels = resources::gradient_texels(g);
+            let format = wgpu::TextureFormat::Rgba16Sint;
+            let (texture, view) = self.texture_3d("gradient volume", dims, format, texels, 8)?;
+            (texture, view, texels.len())
+        };
         Ok(ResidentGradient {
             source: g.clone(),
             _texture: texture,
             view,
-            bytes: texels.len() as u64,
+            bytes: bytes as u64,
         })
     }
 
@@ -487,8 +523,7 @@ impl GpuRenderer {
                 Binding::Volume => wgpu::BindingResource::TextureView(&resident.view),
                 Binding::GradientTexture => {
                     let g = resident
-                        .gradient
-                        .as_ref()
+                        .gradient_texture(variant.hardware_filtering)
                         .ok_or_else(|| GpuError::Internal("gradient texture missing".into()))?;
                     wgpu::BindingResource::TextureView(&g.view)
                 }

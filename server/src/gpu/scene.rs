@@ -241,10 +241,13 @@ impl GpuRenderer {
             (Gradients::Precomputed(g) | Gradients::CentralPacked(g), true) => Some(g),
             _ => None,
         };
-        self.ensure_volume(dataset_id, &scene.volume, gradient)?;
+        self.ensure_volume(dataset_id, &scene.volume)?;
         // A volume kept as R32Float (no 16-bit norm formats) cannot be linearly filtered on every adapter: it is
         // sampled exactly instead.
         let variant = variant.with_hardware_filtering(variant.hardware_filtering && self.volume_filterable(dataset_id));
+        if let Some(g) = gradient {
+            self.ensure_gradient(dataset_id, g, variant.hardware_filtering)?;
+        }
         match &scene.mode {
             ModeTables::Rgba(t) => {
                 self.upload(Slot::Table, Key::of(&t.preintegration, 0), || {

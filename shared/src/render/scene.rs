@@ -54,8 +54,10 @@ pub enum Filtering {
     #[default]
     Exact,
     /// The GPU's linear sampler: one fetch, with weights at the hardware's sub-texel precision (8 bits on most
-    /// GPUs and on lavapipe). Gradients are still computed as `gradients` says. Where a scene refracts, samples
-    /// are filtered exactly anyway: a sample a hair off moves an interface, and with it the rest of the path.
+    /// GPUs and on lavapipe). Stored gradients (precomputed or packed) are filtered by it too, from their steps as
+    /// f16 (`GradientVolume::filterable_f16_texels`); gradients on the fly are still computed from samples. Where a
+    /// scene refracts, samples are filtered exactly anyway: a sample a hair off moves an interface, and with it the
+    /// rest of the path.
     Hardware,
 }
 

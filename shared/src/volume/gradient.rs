@@ -261,6 +261,15 @@ impl GradientVolume {
     pub fn texels(&self) -> &[[i16; 4]] {
         &self.texels
     }
+
+    /// The gradient lanes of [`Self::texels`] as f16 bits (x, y, z; the fourth lane 0), for the GPU's linearly
+    /// filtered Rgba16Float texture under `Filtering::Hardware`: one filtered fetch in place of eight loads. Steps
+    /// up to 2048 in magnitude are exact; larger ones round to 11 significant bits (relative error at most 2^-11,
+    /// a direction change under 0.03 degrees).
+    pub fn filterable_f16_texels(&self) -> Vec<[u16; 4]> {
+        let h = |step: i16| half::f16::from_f32(f32::from(step)).to_bits();
+        self.texels.iter().map(|&[x, y, z, _]| [h(x), h(y), h(z), 0]).collect()
+    }
     /// Gradient (normalised value per mm) of one stored step: see the type's comment.
     pub fn unit(&self) -> f32 {
         self.unit
@@ -507,6 +516,31 @@ mod fused_tests {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn filterable_f16_texels_are_the_steps_within_f16_rounding() {
+        use crate::volume::VoxelData;
+        // Steps of every size: the largest component is 32767 steps, the others a few.
+        let v = Volume::new([3, 1, 1], [1.0; 3], VoxelData::U16(vec![0, 1, 65535]), (0.0, 1.0)).unwrap();
+        let g = GradientVolume::central_differences(&v);
+        let f = g.filterable_f16_texels();
+        assert_eq!(f.len(), g.texels().len());
+        for (t, h) in g.texels().iter().zip(&f) {
+            for k in 0..3 {
+                let (step, got) = (f32::from(t[k]), half::f16::from_bits(h[k]).to_f32());
+                assert!((got - step).abs() <= step.abs() * 2f32.powi(-11), "{step} -> {got}");
+                if step.abs() <= 2048.0 {
+                    assert_eq!(got, step);
+                }
+            }
+            assert_eq!(h[3], 0);
+        }
+        // Every i16 step, the extremes included, stays finite and within the bound.
+        for step in [i16::MIN, -32767, -2049, -2048, -1, 0, 1, 2047, 2049, 32767] {
+            let got = half::f16::from_f32(f32::from(step)).to_f32();
+            assert!(got.is_finite() && (got - f32::from(step)).abs() <= f32::from(step).abs() * 2f32.powi(-11));
+        }
+    }
     use crate::volume::VoxelData;
 
     const OPS: [GradientOperator; 2] = [GradientOperator::CentralDifference, GradientOperator::Sobel];

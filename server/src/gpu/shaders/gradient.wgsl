@@ -1,6 +1,18 @@
 // Gradient of the normalised scalar per mm at texture coordinate p (Scene::gradient).
 
 //#if GRAD_TEX
+//#if HW_FILTER
+// Filtering::Hardware: the stored steps as f16 (GradientVolume::filterable_f16_texels) through the linear sampler,
+// one fetch in place of eight loads, then scaled to mm^-1.
+fn gradient(p: vec3<f32>) -> vec3<f32> {
+    let g = textureSampleLevel(grad_tex, volume_sampler, p, 0.0).xyz;
+//#if GRAD_FACES
+    return g * P.gradient_unit * face_attenuation(p);
+//#else
+    return g * P.gradient_unit;
+//#endif
+}
+//#else
 // One stored gradient, in steps of P.gradient_unit (GradientVolume::texels; exact as f32).
 fn grad_texel(x: f32, y: f32, z: f32) -> vec3<f32> {
     return vec3<f32>(textureLoad(grad_tex, vec3<i32>(i32(x), i32(y), i32(z)), 0).xyz);
@@ -23,6 +35,7 @@ fn gradient(p: vec3<f32>) -> vec3<f32> {
     return lerp_taps3(c0, c1, tz.z) * P.gradient_unit;
 //#endif
 }
+//#endif
 
 //#if GRAD_FACES
 // GradientVolume::face_attenuation: how much of a texel-wide central difference the on-the-fly stencil spans,

@@ -446,7 +446,9 @@ pub enum Binding {
     Volume = 1,
     /// Precomputed gradients: an Rgba16Sint 3D texture of the gradient in steps of `gradient_unit` (xyz) and the
     /// value (w), the very texels the CPU samples (`GradientVolume::texels`); only variants with
-    /// [`GradientMode::Precomputed`] gradients.
+    /// [`GradientMode::Precomputed`] or [`GradientMode::CentralPacked`] gradients. With hardware filtering, the same
+    /// steps as f16 in an Rgba16Float texture (`GradientVolume::filterable_f16_texels`), read through
+    /// [`Binding::VolumeSampler`].
     GradientTexture = 2,
     /// The image: `texture_storage_2d<r32uint, write>`, packed RGBA8 sRGB.
     Output = 3,
@@ -501,7 +503,10 @@ impl Binding {
         match self {
             Binding::Params => Some("var<uniform> P: Params;"),
             Binding::Volume => Some("var volume_tex: texture_3d<f32>;"),
-            Binding::GradientTexture => v.uses_gradient_texture().then_some("var grad_tex: texture_3d<i32>;"),
+            Binding::GradientTexture => v.uses_gradient_texture().then_some(match v.hardware_filtering {
+                true => "var grad_tex: texture_3d<f32>;",
+                false => "var grad_tex: texture_3d<i32>;",
+            }),
             Binding::Output => Some("var out_img: texture_storage_2d<r32uint, write>;"),
             Binding::ModeTable if !volume_tables => None,
             Binding::ModeTable if rgba => Some("var<storage, read> pre_table: array<vec4<f32>>;"),
