@@ -183,8 +183,47 @@ pub fn srgb_decode(e: f64) -> f64 {
     }
 }
 
+/// The 8-bit code of linear `v`: the code of [`encode8_by_curve`] for every f64, from a search over the linear values
+/// where the code steps up instead of a `powf` per channel (a frame encodes 0.8 M channels at 512x512).
 fn encode8(v: f64) -> u8 {
+    let steps = srgb8_steps();
+    // NaN compares false everywhere and gets code 0, as `clamp01` gives it.
+    let mut code = 0usize;
+    for half in [128, 64, 32, 16, 8, 4, 2, 1] {
+        if v >= steps[code + half] {
+            code += half;
+        }
+    }
+    code as u8
+}
+
+/// The encode by the curve itself, which [`encode8`] reproduces.
+fn encode8_by_curve(v: f64) -> u8 {
     (srgb_encode(clamp01(v)) * 255.0 + 0.5).floor().clamp(0.0, 255.0) as u8
+}
+
+/// Entry k (1..=255): the least f64 whose code by the curve is at least k; entry 0 is minus infinity (every number
+/// above it has code 0 or more). The curve's code never decreases as v grows, and non-negative f64 are ordered as
+/// their bits, so a bisection over the bits finds each entry exactly.
+fn srgb8_steps() -> &'static [f64; 256] {
+    static STEPS: std::sync::OnceLock<[f64; 256]> = std::sync::OnceLock::new();
+    STEPS.get_or_init(|| {
+        let mut steps = [f64::NEG_INFINITY; 256];
+        for (code, step) in steps.iter_mut().enumerate().skip(1) {
+            // Invariant: code(lo) < code <= code(hi).
+            let (mut lo, mut hi) = (0.0f64.to_bits(), 1.0f64.to_bits());
+            while hi - lo > 1 {
+                let mid = lo + (hi - lo) / 2;
+                if usize::from(encode8_by_curve(f64::from_bits(mid))) >= code {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+            }
+            *step = f64::from_bits(hi);
+        }
+        steps
+    })
 }
 
 /// Linear sRGB -> XYZ (IEC 61966-2-1). Its row sums give the sRGB white (0.9505, 1, 1.089).
@@ -283,6 +322,57 @@ pub(crate) fn mat_inverse(m: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_rng::XorShift;
+
+    #[test]
+    fn the_8_bit_encode_by_its_steps_is_the_curves_for_every_value() {
+        let steps = srgb8_steps();
+        for (code, &step) in steps.iter().enumerate().skip(1) {
+            let below = f64::from_bits(step.to_bits() - 1);
+            assert_eq!(usize::from(encode8_by_curve(step)), code, "the step to {code}");
+            assert_eq!(
+                usize::from(encode8_by_curve(below)),
+                code - 1,
+                "just below the step to {code}"
+            );
+            for ulps in 0..64 {
+                for v in [
+                    f64::from_bits(step.to_bits() - ulps),
+                    f64::from_bits(step.to_bits() + ulps),
+                ] {
+                    assert_eq!(
+                        encode8(v),
+                        encode8_by_curve(v),
+                        "{v:e}, {ulps} ulps from the step to {code}"
+                    );
+                }
+            }
+        }
+        let mut rng = XorShift(0x2545_f491_4f6c_dd1d);
+        for _ in 0..200_000 {
+            let v = 1.2 * rng.next_f64() - 0.1;
+            assert_eq!(encode8(v), encode8_by_curve(v), "{v:e}");
+            let tiny = rng.log_uniform(-320.0, 0.0);
+            assert_eq!(encode8(tiny), encode8_by_curve(tiny), "{tiny:e}");
+        }
+        let odd = [
+            0.0,
+            -0.0,
+            1.0,
+            f64::MIN_POSITIVE,
+            5e-324,
+            -5e-324,
+            0.003_130_8,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::MAX,
+            -f64::MAX,
+        ];
+        for v in odd {
+            assert_eq!(encode8(v), encode8_by_curve(v), "{v:e}");
+        }
+    }
 
     #[test]
     fn srgb_white_maps_to_one() {

@@ -1,6 +1,7 @@
 //! A rendered frame: linear sRGB floats and the 8-bit sRGB image made from them.
 
 use image::RgbImage;
+use rayon::prelude::*;
 
 use crate::color::{GamutMapping, Rgb};
 
@@ -16,10 +17,17 @@ pub struct Frame {
 
 impl Frame {
     pub fn from_linear(width: u32, height: u32, linear: Vec<Rgb>, mapping: GamutMapping) -> Self {
+        // Encoded in parallel chunks of rows' worth of pixels: at 512x512 the encode is 0.8 M channels.
+        const CHUNK: usize = 4096;
         let mut srgb8 = RgbImage::new(width, height);
-        for (px, c) in srgb8.pixels_mut().zip(&linear) {
-            px.0 = c.to_srgb8(mapping).0;
-        }
+        srgb8
+            .par_chunks_mut(3 * CHUNK)
+            .zip(linear.par_chunks(CHUNK))
+            .for_each(|(bytes, pixels)| {
+                for (px, c) in bytes.chunks_exact_mut(3).zip(pixels) {
+                    px.copy_from_slice(&c.to_srgb8(mapping).0);
+                }
+            });
         Self {
             width,
             height,
