@@ -17,7 +17,7 @@ pub struct Frame {
 
 impl Frame {
     pub fn from_linear(width: u32, height: u32, linear: Vec<Rgb>, mapping: GamutMapping) -> Self {
-        // Encoded in parallel chunks of rows' worth of pixels: at 512x512 the encode is 0.8 M channels.
+        // Encoded in parallel chunks of pixels: at 512x512 the encode is 0.8 M channels.
         const CHUNK: usize = 4096;
         let mut srgb8 = RgbImage::new(width, height);
         srgb8
