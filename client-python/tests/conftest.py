@@ -1,8 +1,8 @@
 """Fixtures: the real spectravol server, started once for the session from the built binary.
 
-The binary is ``$SPECTRAVOL_BIN``, else ``target/debug/spectravol`` of this repository (``scripts/test`` builds it:
-``cargo build -p spectravol-server --bin spectravol``). Nothing is built here; a missing binary fails every test
-that needs the server, with the command to build it.
+The binary is ``$SPECTRAVOL_BIN``, else ``target/debug/spectravol`` of this repository (``scripts/test`` builds it
+with the workspace's tests; ``cargo build -p spectravol-server --bin spectravol`` does too). Nothing is built here;
+a missing binary fails every test that needs the server, with the command to build it.
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 //! CPU frame time of the built-in head phantom (256x256x225) for profiling:
 //! `cargo run --release -p spectravol-shared --example frame_time -- [rgba|spectral|point] [SIZE] [FRAMES]
-//! [precomputed|packed] [volume|isosurface|shadows|mixed]`
+//! [precomputed|packed] [volume|isosurface|shadows|mixed] [midpoint|samples]`
 //! (`packed`: on-the-fly central differences read from packed per-voxel ones, as the service's CPU renderer does;
-//! the surface styles draw the head's isosurfaces, `shadows` the isosurfaces with self-shadowing).
+//! the surface styles draw the head's isosurfaces, `shadows` the isosurfaces with self-shadowing; `samples` lights
+//! volume segments at their sample points, `ShadeAt::SamplePoints`).
 //! Prints one line per frame; run it under `perf record` or `valgrind --tool=callgrind` to see where time goes.
 
 use std::sync::Arc;
@@ -11,6 +12,7 @@ use std::time::Instant;
 use spectravol_shared::presets::Builtin;
 use spectravol_shared::render::background::BackgroundImage;
 use spectravol_shared::render::scene::Gradients;
+use spectravol_shared::render::shading::ShadeAt;
 use spectravol_shared::render::surface::RenderStyle;
 use spectravol_shared::render::{render, Classification, KmSampling, SceneBuilder};
 use spectravol_shared::spectrum::WavelengthGrid;
@@ -23,6 +25,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let frames: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(3);
     let gradients = args.next().unwrap_or_default();
     let style = args.next().unwrap_or_else(|| "volume".into());
+    let shade_at = match args.next().as_deref() {
+        None | Some("midpoint") => ShadeAt::SegmentMidpoint,
+        Some("samples") => ShadeAt::SamplePoints,
+        Some(other) => return Err(format!("unknown shading point {other:?} (midpoint, samples)").into()),
+    };
     let preset = Builtin::Head;
     let volume = Arc::new(preset.generate()?);
     let grid = Arc::new(WavelengthGrid::paper());
@@ -48,6 +55,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     if let Some(sh) = &mut b.shading {
         sh.shadows = style == "shadows";
+        sh.at = shade_at;
     }
     match gradients.as_str() {
         "precomputed" => {

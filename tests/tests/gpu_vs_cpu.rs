@@ -160,6 +160,95 @@ fn packed_central_differences_match_the_cpu_reference() {
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
+/// Lighting at the sample points (`ShadeAt::SamplePoints`, a speed choice) on the GPU against the CPU doing the same:
+/// within the one tolerance, and nearer the CPU's frame lit at the sample points than its frame lit at the
+/// midpoints (so the GPU takes the choice rather than ignoring it).
+#[test]
+fn shading_at_the_sample_points_matches_the_cpu_reference() {
+    use spectravol_shared::render::scene::{Filtering, Gradients};
+    use spectravol_shared::render::shading::{ShadeAt, Shading};
+    use spectravol_shared::render::surface::RenderStyle;
+    use spectravol_shared::volume::gradient::GradientVolume;
+    let Some(mut r) = renderer() else { return };
+    let mut failures = Vec::new();
+    for (case, (mode, sampling, style, filtering)) in [
+        (
+            RenderMode::Rgba,
+            KmSampling::Preintegrated,
+            RenderStyle::Volume,
+            Filtering::Exact,
+        ),
+        (
+            RenderMode::Rgba,
+            KmSampling::Preintegrated,
+            RenderStyle::Volume,
+            Filtering::Hardware,
+        ),
+        (
+            RenderMode::Rgba,
+            KmSampling::Preintegrated,
+            RenderStyle::Mixed,
+            Filtering::Exact,
+        ),
+        (
+            RenderMode::Spectral,
+            KmSampling::Preintegrated,
+            RenderStyle::Volume,
+            Filtering::Exact,
+        ),
+        (
+            RenderMode::Spectral,
+            KmSampling::Preintegrated,
+            RenderStyle::Mixed,
+            Filtering::Exact,
+        ),
+        (
+            RenderMode::Spectral,
+            KmSampling::Point,
+            RenderStyle::Mixed,
+            Filtering::Exact,
+        ),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let id = 1100 + case as u64;
+        let fixture = Fixture::Head;
+        let scene = |at| {
+            let mut b = fixture.styled_builder(N, SIZE, style, false);
+            b.gradients = Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&b.volume)));
+            b.km_sampling = sampling;
+            b.filtering = filtering;
+            b.shading = Some(Shading {
+                at,
+                ..Shading::default()
+            });
+            let c = fixture.classification(mode, &b.volume, BANDS);
+            b.build(&c).unwrap_or_else(|e| panic!("{e}"))
+        };
+        let (samples, midpoint) = (scene(ShadeAt::SamplePoints), scene(ShadeAt::SegmentMidpoint));
+        let what = format!(
+            "{} {mode:?} {sampling:?} {style:?} {filtering:?} at sample points",
+            fixture.name()
+        );
+        let same = compare(&mut r, &samples, id, &what);
+        if let Err(e) = TOLERANCE.check(&same) {
+            failures.push(format!("{what}: {e}"));
+        }
+        let gpu = r.render_scene(&samples, id).unwrap_or_else(|e| panic!("{what}: {e}"));
+        let gpu = gpu.to_rgb_image().unwrap_or_else(|e| panic!("{what}: {e}"));
+        let other = diff_images(&render(&midpoint).srgb8, &gpu).unwrap_or_else(|e| panic!("{what}: {e}"));
+        // (Point samples change only where a surface cuts a piece: too few pixels to tell apart.)
+        if sampling == KmSampling::Preintegrated && same.mean >= other.mean {
+            failures.push(format!(
+                "{what}: as near the midpoints' frame (mean {:.4}) as the sample points' ({:.4})",
+                other.mean, same.mean
+            ));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
 /// Surfaces along paths bent by one index in every band (the non-dispersive refracting variants): the head's
 /// shape in a weakly absorbing material of n = 1.33, its fixture isosurfaces, with and without shadows.
 #[test]

@@ -130,6 +130,37 @@ async fn gpu_and_cpu_renders_agree_end_to_end() {
     }
 }
 
+/// `lighting.shade_at` reaches both renderers: lit at the sample points the frame changes, and GPU and CPU agree.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shading_at_the_sample_points_end_to_end() {
+    let (http, _) = start().await;
+    for mode in ["rgba", "spectral"] {
+        let body = |renderer: &str, at: &str| {
+            format!(
+                r#"{{"dataset":"head","width":48,"height":48,"mode":"{mode}","bands":8,"renderer":"{renderer}","lighting":{{"shade_at":"{at}"}}}}"#
+            )
+        };
+        let midpoint = http.post_json("/api/v1/render", &body("cpu", "segment_midpoint")).await;
+        assert_eq!(midpoint.status, 200, "{}", String::from_utf8_lossy(&midpoint.body));
+        let samples = http.post_json("/api/v1/render", &body("cpu", "sample_points")).await;
+        assert_eq!(samples.status, 200, "{}", String::from_utf8_lossy(&samples.body));
+        assert_ne!(
+            midpoint.png().into_raw(),
+            samples.png().into_raw(),
+            "{mode}: the light moved"
+        );
+        let gpu = http.post_json("/api/v1/render", &body("gpu", "sample_points")).await;
+        if gpu.status == 422 && gpu.json()["error"]["code"] == "renderer_unavailable" {
+            eprintln!("NOTE: no GPU adapter, GPU/CPU comparison skipped");
+            return;
+        }
+        assert_eq!(gpu.status, 200, "{}", String::from_utf8_lossy(&gpu.body));
+        let d = diff_images(&gpu.png(), &samples.png()).unwrap();
+        println!("head {mode} at sample points: GPU vs CPU {d:?}");
+        TOLERANCE.check(&d).unwrap_or_else(|e| panic!("{mode}: {e}"));
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn get_form_upload_render_and_delete() {
     let (http, _) = start().await;

@@ -368,6 +368,8 @@ pub fn document() -> Value {
                     "shininess": { "type": "number", "minimum": 0, "maximum": 1000, "default": 10 },
                     "shadows": { "type": "boolean", "default": false,
                         "description": "shadow rays from the isosurfaces toward the light (isosurface and mixed styles; needs shading)" },
+                    "shade_at": { "type": "string", "enum": ["segment_midpoint", "sample_points"], "default": "segment_midpoint",
+                        "description": SHADE_AT_DOC },
                     "light": { "type": "object", "additionalProperties": false, "properties": {
                         "direction": { "$ref": "#/components/schemas/Vec3", "description": "toward the light; omitted: the headlight (from the eye along every ray)" },
                         "space": { "type": "string", "enum": ["view", "world"], "default": "view",
@@ -565,6 +567,9 @@ const STYLE_DOC: &str = "volume: direct volume rendering (default); isosurface: 
 
 /// What `lighting` does.
 const LIGHTING_DOC: &str = "with shading: f = ambient + diffuse |n.l| scales what a sample reflects and specular |n.h|^shininess adds a highlight (VTK's defaults: 0.1, 0.7, 0.2, 10), two-sided, from one directional light; in the spectral modes the result is capped at 1 - T so R + T <= 1. The spectral_refractive mode lights each path leg by a headlight along it.";
+
+/// What `lighting.shade_at` does.
+const SHADE_AT_DOC: &str = "where volume segments read the gradient they are lit with: segment_midpoint (default, the reference) or sample_points, where the value is sampled (a pre-integrated segment's back end, as VTK's ray casters shade their samples; a point-sampled spectral segment's midpoint): the CPU reads that gradient from the value's own texels, one fetch per segment instead of two, and the light moves by up to half a step (its error is in docs/benchmarks.md). Not in spectral_refractive (422).";
 
 /// What `filtering` does.
 const FILTERING_DOC: &str =

@@ -1837,6 +1837,30 @@ fn renders(n: &std::sync::atomic::AtomicUsize) -> usize {
 }
 
 #[tokio::test]
+async fn shade_at_is_part_of_the_frame_key() {
+    let app = app(test_state());
+    let mut frames = Vec::new();
+    for at in ["segment_midpoint", "sample_points"] {
+        let r = post_json(
+            &app,
+            "/api/v1/render",
+            render_body(json!({"step": 2, "lighting": {"shade_at": at}})),
+        )
+        .await;
+        assert_eq!(r.status, StatusCode::OK, "{at}: {:?}", r.body);
+        frames.push(r.headers[header::ETAG].to_str().unwrap().to_string());
+    }
+    let default = post_json(&app, "/api/v1/render", render_body(json!({"step": 2}))).await;
+    assert_eq!(
+        default.headers[header::ETAG].to_str().unwrap(),
+        frames[0],
+        "the midpoint is the default"
+    );
+    // (The pixels are the real renderers': tests/tests/service.rs.)
+    assert_ne!(frames[0], frames[1], "another frame, another tag");
+}
+
+#[tokio::test]
 async fn formats_set_the_content_type_and_settings() {
     let app = app(test_state());
     let mut etags = Vec::new();
@@ -2304,6 +2328,11 @@ async fn surface_styles_and_lighting_are_validated_by_field() {
         (
             json!({"lighting": {"light": {"space": "screen"}}}),
             "lighting.light.space",
+        ),
+        (json!({"lighting": {"shade_at": "centre"}}), "lighting.shade_at"),
+        (
+            json!({"mode": "spectral_refractive", "lighting": {"shade_at": "sample_points"}}),
+            "lighting.shade_at",
         ),
         (json!({"style": "surface"}), "style"),
     ];

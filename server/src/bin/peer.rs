@@ -11,9 +11,9 @@
 //! `peer --cpu-frames N` renders only our CPU renderer's API-default row (RGBA shaded, packed gradients) N times per
 //! case and prints each frame's time and a digest of its bits: no VTK, no GPU, for profiling (`perf record`) and for
 //! checking that an optimisation keeps the images bit for bit. `peer --cpu-only [OUT_DIR]` is the full run without
-//! the GPU path's rows. `peer --gpu-frames N` times only the GPU path's API-default row and its fastest
-//! (precomputed gradients, hardware filtering), N frames per case after one warm-up, for trying driver settings
-//! such as llvmpipe's.
+//! the GPU path's rows. `peer --gpu-frames N` times only the GPU path's API-default row and its fast choices
+//! (hardware filtering, with precomputed gradients or lit at the sample points), N frames per case after one
+//! warm-up, for trying driver settings such as llvmpipe's.
 //!
 //! Matching: VTK gets our volume as raw voxels with our spacing and voxel-centre placement, our transfer function
 //! in stored units (through `--value-range`), opacity per unit length min(spacing) (our alpha is per step of one
@@ -39,7 +39,7 @@ use spectravol_shared::metric::{diff_images, ImageDiff};
 use spectravol_shared::presets::Builtin;
 use spectravol_shared::render::background::BackgroundImage;
 use spectravol_shared::render::scene::Gradients;
-use spectravol_shared::render::shading::Shading;
+use spectravol_shared::render::shading::{ShadeAt, Shading};
 use spectravol_shared::render::{render, Classification, Filtering, KmSampling, Scene, SceneBuilder};
 use spectravol_shared::spectrum::WavelengthGrid;
 use spectravol_shared::transfer::{RgbaTransferFunction, TransferPoint};
@@ -406,23 +406,37 @@ fn cpu_frames(frames: usize) -> Res<()> {
     Ok(())
 }
 
-/// `--gpu-frames N`: the GPU rows of every case that lavapipe is judged by (the API default, and precomputed
-/// gradients with hardware filtering, its fastest), N frames each after one warm-up, with their median times.
+/// `--gpu-frames N`: the GPU rows of every case that lavapipe is judged by (the API default, and its fast choices:
+/// hardware filtering with precomputed gradients, or lit at the sample points), N frames each after one warm-up,
+/// with their median times.
 fn gpu_frames(frames: usize) -> Res<()> {
     let mut r = GpuRenderer::new(&GpuConfig::from_env())?;
     println!("GPU: {}", r.context().adapter_info().name);
     for (id, case) in cases()?.iter().enumerate() {
         let rgba = Classification::Rgba(case.tf.clone());
-        for (label, gradients, filtering) in [
-            ("API default", packed_gradients(case), Filtering::default()),
+        for (label, gradients, filtering, at) in [
+            (
+                "API default",
+                packed_gradients(case),
+                Filtering::default(),
+                ShadeAt::SegmentMidpoint,
+            ),
             (
                 "precomputed, hardware filtering",
                 precomputed_gradients(case),
                 Filtering::Hardware,
+                ShadeAt::SegmentMidpoint,
+            ),
+            (
+                "packed, hardware filtering, lit at the sample points",
+                packed_gradients(case),
+                Filtering::Hardware,
+                ShadeAt::SamplePoints,
             ),
         ] {
             let mut s = scene(case, &rgba, &gradients, KmSampling::default())?;
             s.filtering = filtering;
+            s.shading = s.shading.map(|sh| Shading { at, ..sh });
             let (t, _) = time_gpu(&mut r, &s, id as u64, frames, None)?;
             println!("{}: {label}: median {:.1} ms of {frames}", case.name, t.ours());
         }
@@ -493,16 +507,23 @@ fn main() -> Res<()> {
             ))
         };
         let mut reference: Option<image::RgbImage> = None;
-        for (label, gradients, on_gpu) in [
-            ("on-the-fly gradients computed from 32 texels", &on_the_fly, true),
+        let (midpoint, samples) = (ShadeAt::SegmentMidpoint, ShadeAt::SamplePoints);
+        for (label, gradients, at) in [
+            ("on-the-fly gradients computed from 32 texels", &on_the_fly, midpoint),
             (
                 "on-the-fly gradients read packed (API default: what the service serves them with)",
                 &packed,
-                true,
+                midpoint,
             ),
-            ("precomputed gradients", &precomputed, true),
+            (
+                "on-the-fly gradients read packed, lit at the sample points (`lighting.shade_at: sample_points`)",
+                &packed,
+                samples,
+            ),
+            ("precomputed gradients", &precomputed, midpoint),
         ] {
             let mut s = scene(case, &rgba, gradients, KmSampling::default())?;
+            s.shading = s.shading.map(|sh| Shading { at, ..sh });
             let (cpu, cpu_img) = time_cpu(&s, &mut vtk)?;
             let exact = reference.get_or_insert_with(|| cpu_img.clone()).clone();
             let err = |img: &image::RgbImage| diff_images(&exact, img).ok();
@@ -512,7 +533,7 @@ fn main() -> Res<()> {
                 &cpu,
                 err(&cpu_img).as_ref(),
             )?;
-            let Some((r, info)) = gpu.as_mut().filter(|_| on_gpu) else {
+            let Some((r, info)) = gpu.as_mut() else {
                 eprintln!("{} {label}: CPU {cpu}", case.name);
                 continue;
             };
@@ -538,26 +559,44 @@ fn main() -> Res<()> {
         }
         let ours_png = reference;
         if let Some(spectral) = &case.spectral {
-            for sampling in [KmSampling::Point, KmSampling::Preintegrated] {
-                let s = scene(case, spectral, &packed, sampling)?;
-                let (cpu, _) = time_cpu(&s, &mut vtk)?;
-                let name = format!("{sampling:?}").to_lowercase();
+            // The pre-integrated frame lit at the midpoints (the default), which the one lit at the sample points is
+            // measured against.
+            let mut preintegrated: Option<image::RgbImage> = None;
+            for (sampling, at) in [
+                (KmSampling::Point, midpoint),
+                (KmSampling::Preintegrated, midpoint),
+                (KmSampling::Preintegrated, samples),
+            ] {
+                let mut s = scene(case, spectral, &packed, sampling)?;
+                s.shading = s.shading.map(|sh| Shading { at, ..sh });
+                let (cpu, cpu_img) = time_cpu(&s, &mut vtk)?;
+                if sampling == KmSampling::Preintegrated && at == midpoint {
+                    preintegrated = Some(cpu_img.clone());
+                }
+                let err = |img: &image::RgbImage| match (at, &preintegrated) {
+                    (ShadeAt::SamplePoints, Some(exact)) => diff_images(exact, img).ok(),
+                    _ => None,
+                };
+                let name = match at {
+                    ShadeAt::SegmentMidpoint => format!("{sampling:?}").to_lowercase(),
+                    ShadeAt::SamplePoints => format!("{sampling:?}, lit at the sample points").to_lowercase(),
+                };
                 let cpu = row(
                     format!("ours, CPU, spectral 31 bands, km_sampling {name}"),
                     "cpu".into(),
                     &cpu,
-                    None,
+                    err(&cpu_img).as_ref(),
                 )?;
                 let Some((r, info)) = gpu.as_mut() else {
                     eprintln!("{} spectral {name}: CPU {cpu}", case.name);
                     continue;
                 };
-                let (gpu_t, _) = time_gpu(r, &s, id, FRAMES, Some(&mut vtk))?;
+                let (gpu_t, gpu_img) = time_gpu(r, &s, id, FRAMES, Some(&mut vtk))?;
                 let gpu_ms = row(
                     format!("ours, GPU ({}), spectral 31 bands, km_sampling {name}", info.name),
                     variant_for(&s).label(),
                     &gpu_t,
-                    None,
+                    err(&gpu_img).as_ref(),
                 )?;
                 eprintln!("{} spectral {name}: CPU {cpu}, GPU {gpu_ms}", case.name);
             }
@@ -615,7 +654,8 @@ fn main() -> Res<()> {
     writeln!(
         md,
         "The last column is the CIEDE2000 mean / 99th percentile of an RGBA row's image against ours on the CPU with \
-         the API defaults (exact filtering, on-the-fly gradients computed from 32 texels): what a speed choice \
+         the API defaults (exact filtering, on-the-fly gradients computed from 32 texels), and of a spectral row lit \
+         at the sample points against the CPU's pre-integrated frame lit at the midpoints: what a speed choice \
          costs in accuracy. Where the API asks for on-the-fly gradients, the service reads them from packed \
          per-voxel central differences on the CPU and the GPU alike (the `packed` rows; the spectral rows too).\n"
     )?;

@@ -131,6 +131,8 @@ pub fn frame_params(scene: &Scene) -> FrameParams {
         iso_values: lanes4(&surfaces.values),
         iso_opacity: lanes4(&surfaces.opacity),
         iso_colour: std::array::from_fn(|k| surfaces.colour.get(k).map_or([0.0; 4], |c| [c[0], c[1], c[2], 1.0])),
+        shade_fraction: scene.shade_at_fraction(),
+        _pad: [0.0; 3],
     }
 }
 

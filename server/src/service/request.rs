@@ -246,7 +246,14 @@ pub struct LightingSpec {
     pub shadows: bool,
     #[serde(default)]
     pub light: LightSpec,
+    /// Where volume segments read the gradient they are lit with: `segment_midpoint` (default) or `sample_points`
+    /// (a pre-integrated segment's back end, where the value is sampled: one fetch per segment on the CPU, the
+    /// light moved by up to half a step). Not in `spectral_refractive`.
+    #[serde(default)]
+    pub shade_at: ShadeAt,
 }
+
+pub use spectravol_shared::render::shading::ShadeAt;
 
 impl Default for LightingSpec {
     fn default() -> Self {
@@ -258,6 +265,7 @@ impl Default for LightingSpec {
             shininess: d.shininess,
             shadows: false,
             light: LightSpec::default(),
+            shade_at: ShadeAt::default(),
         }
     }
 }
@@ -330,6 +338,13 @@ impl LightingSpec {
             ("lighting.specular", self.specular),
         ] {
             unit_range(name, v)?;
+        }
+        if self.shade_at == ShadeAt::SamplePoints && mode == RenderMode::SpectralRefractive {
+            return Err(FieldError::invalid(
+                "lighting.shade_at",
+                "`sample_points` lights straight segments (modes rgba and spectral); spectral_refractive lights its \
+                 segments at their midpoints",
+            ));
         }
         finite("lighting.shininess", self.shininess)?;
         if !(0.0..=MAX_SHININESS).contains(&self.shininess) {

@@ -492,6 +492,7 @@ fn shading(l: &LightingSpec) -> Shading {
         light: direction,
         light_colour: l.light.rgb.unwrap_or([1.0; 3]),
         shadows: l.shadows,
+        at: l.shade_at,
     }
 }
 

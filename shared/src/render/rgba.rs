@@ -62,6 +62,7 @@ fn trace_in<F: Field>(scene: &Scene, tables: &RgbaTables, ray: Ray, field: F) ->
         let a = volume.world_to_texture(ray.origin);
         let b = volume.world_to_texture(ray.origin + ray.dir) - a;
         let table = &tables.preintegration;
+        let lit_at = scene.shade_at_fraction();
         let mut i = 0u32;
         let mut cache = F::Cache::default();
         let mut s_front = field.value_cached(a + b * t0, &mut cache);
@@ -83,7 +84,7 @@ fn trace_in<F: Field>(scene: &Scene, tables: &RgbaTables, ray: Ray, field: F) ->
                 partial_segment(&mut seg, len / dt);
             }
             if seg[3] > 0.0 || seg[0] > 0.0 || seg[1] > 0.0 || seg[2] > 0.0 {
-                let lit = volume_lit(scene, &field, a + b * (t_front + 0.5 * len), ray.dir, &mut cache);
+                let lit = volume_lit(scene, &field, a + b * (t_front + lit_at * len), ray.dir, &mut cache);
                 let weight = 1.0 - alpha;
                 colour += weight * lit_colour(scene, &lit, Vec3::new(seg[0], seg[1], seg[2]), seg[3], 1.0);
                 alpha += weight * seg[3];
@@ -115,6 +116,7 @@ fn trace_surfaces_in(scene: &Scene, tables: &RgbaTables, ray: Ray, field: impl F
         let b = volume.world_to_texture(ray.origin + ray.dir) - a;
         let table = &tables.preintegration;
         let mut hits = 0u32;
+        let lit_at = scene.shade_at_fraction();
         let mut cache = Default::default();
         for seg in Segments::new(scene, field, (a, b), (t0, t1), dt) {
             let (t_front, s_front, s_back) = (seg.t_front, seg.s_front, seg.s_back);
@@ -138,7 +140,7 @@ fn trace_surfaces_in(scene: &Scene, tables: &RgbaTables, ray: Ray, field: impl F
                         partial_segment(&mut seg, piece / dt);
                     }
                     if seg[3] > 0.0 || seg[0] > 0.0 || seg[1] > 0.0 || seg[2] > 0.0 {
-                        let lit = volume_lit(scene, &field, a + b * (t_lo + 0.5 * piece), ray.dir, &mut cache);
+                        let lit = volume_lit(scene, &field, a + b * (t_lo + lit_at * piece), ray.dir, &mut cache);
                         let weight = 1.0 - alpha;
                         colour += weight * lit_colour(scene, &lit, Vec3::new(seg[0], seg[1], seg[2]), seg[3], 1.0);
                         alpha += weight * seg[3];

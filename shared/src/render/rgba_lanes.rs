@@ -80,12 +80,14 @@ impl<'a> Lanes<'a> {
             voxels,
             central,
         } = *self;
+        let at_back = scene.shade_at_fraction() == 1.0;
         // SAFETY: `Lanes::of` checked that the CPU has AVX2, and that every texel and table index fits an i32.
         unsafe {
-            if central {
-                march::<true>(scene, tables, voxels, rays)
-            } else {
-                march::<false>(scene, tables, voxels, rays)
+            match (central, at_back) {
+                (true, false) => march::<true, false>(scene, tables, voxels, rays),
+                (false, false) => march::<false, false>(scene, tables, voxels, rays),
+                (true, true) => march::<true, true>(scene, tables, voxels, rays),
+                (false, true) => march::<false, true>(scene, tables, voxels, rays),
             }
         }
     }
@@ -325,14 +327,41 @@ fn value(voxels: &GradientVolume, p: V8) -> F8 {
     mul(add(filter(c, &t.w), splat(VALUE_OFFSET)), splat(1.0 / 65535.0))
 }
 
-/// `PackedField::gradient` at eight points: the filtered gradient lanes times the unit (and for `CENTRAL` the
-/// faces' attenuation).
+/// `PackedField::gradient` at eight points.
 #[inline]
 #[target_feature(enable = "avx2")]
 fn gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V8) -> V8 {
-    let dims = voxels.dims();
-    let t = taps(dims, p);
+    let t = taps(voxels.dims(), p);
     let (xy, zw) = corner_words(voxels, &t);
+    gradient_of::<CENTRAL>(voxels, p, &t, &xy, &zw)
+}
+
+/// `value` and `gradient` at the same eight points from one fetch of their corners.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn value_and_gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V8) -> (F8, V8) {
+    let t = taps(voxels.dims(), p);
+    let (xy, zw) = corner_words(voxels, &t);
+    let mut c = [_mm256_setzero_ps(); 8];
+    for (c, &zw) in c.iter_mut().zip(&zw) {
+        *c = high_half(zw);
+    }
+    let value = mul(add(filter(c, &t.w), splat(VALUE_OFFSET)), splat(1.0 / 65535.0));
+    (value, gradient_of::<CENTRAL>(voxels, p, &t, &xy, &zw))
+}
+
+/// The gradient at points `p` from their taps and corner words: the filtered gradient lanes times the unit (and for
+/// `CENTRAL` the faces' attenuation).
+#[inline]
+#[target_feature(enable = "avx2")]
+fn gradient_of<const CENTRAL: bool>(
+    voxels: &GradientVolume,
+    p: V8,
+    t: &Taps8,
+    xy: &[__m256i; 8],
+    zw: &[__m256i; 8],
+) -> V8 {
+    let dims = voxels.dims();
     let zero = _mm256_setzero_ps();
     let (mut x, mut y, mut z) = ([zero; 8], [zero; 8], [zero; 8]);
     for c in 0..8 {
@@ -576,12 +605,13 @@ fn look_up(grid: &EmptySpaceGrid, a: &V8, b: &V8, t: F8, probe: u32) -> (F8, u32
     (exit, empty)
 }
 
-/// The march of `rgba::trace_in` for eight rays over `voxels`.
+/// The march of `rgba::trace_in` for eight rays over `voxels`; `AT_BACK`: lit at the segments' back ends
+/// (`ShadeAt::SamplePoints`), else at their midpoints.
 ///
 /// # Safety
 /// The CPU has AVX2, and every texel and table index fits an i32 ([`Lanes::of`]).
 #[target_feature(enable = "avx2")]
-unsafe fn march<const CENTRAL: bool>(
+unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
     scene: &Scene,
     tables: &RgbaTables,
     voxels: &GradientVolume,
@@ -680,7 +710,12 @@ unsafe fn march<const CENTRAL: bool>(
         let is_last = _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_add_epi32(i, _mm256_set1_epi32(1)), countv));
         let len = select(is_last, last_len_v, dtv);
         let t_back = add(t_front, len);
-        let s_back = value(voxels, point(&av, &bv, t_back));
+        // Lit at the back end (`ShadeAt::SamplePoints`): the gradient there from the value's own texels.
+        let (s_back, g_back) = if AT_BACK {
+            value_and_gradient::<CENTRAL>(voxels, point(&av, &bv, t_back))
+        } else {
+            (value(voxels, point(&av, &bv, t_back)), [_mm256_setzero_ps(); 3])
+        };
         let front = load(&s_front);
         let mut seg = lookup(table, front, s_back);
         let partial = _mm256_and_ps(m, _mm256_cmp_ps::<_CMP_NEQ_UQ>(len, dtv));
@@ -710,8 +745,12 @@ unsafe fn march<const CENTRAL: bool>(
         if any(visible) {
             let (ambient, direct, specular) = match &scene.shading {
                 Some(sh) => {
-                    let t_mid = add(t_front, mul(splat(0.5), len));
-                    let g = gradient::<CENTRAL>(voxels, point(&av, &bv, t_mid));
+                    let g = if AT_BACK {
+                        g_back
+                    } else {
+                        let t_mid = add(t_front, mul(splat(0.5), len));
+                        gradient::<CENTRAL>(voxels, point(&av, &bv, t_mid))
+                    };
                     lit(g, dirv, scene.light_dir, volume.min_spacing(), sh)
                 }
                 None => (splat(1.0), zero, zero),
@@ -748,7 +787,7 @@ mod tests {
 
     use super::*;
     use crate::render::fixtures::Fixture;
-    use crate::render::shading::LightDirection;
+    use crate::render::shading::{LightDirection, ShadeAt};
     use crate::render::{render, render_pixel, RenderMode};
 
     /// Every pixel of `scene`, one ray at a time, as `render` makes it.
@@ -775,7 +814,18 @@ mod tests {
                 ("precomputed", 0.37, true),
                 ("central", 1.3, false),
             ] {
-                for shading in [Some(LightDirection::Headlight), Some(light), None] {
+                let (headlight, midpoint, back) = (
+                    LightDirection::Headlight,
+                    ShadeAt::SegmentMidpoint,
+                    ShadeAt::SamplePoints,
+                );
+                for shading in [
+                    Some((headlight, midpoint)),
+                    Some((light, midpoint)),
+                    Some((headlight, back)),
+                    Some((light, back)),
+                    None,
+                ] {
                     // 21 pixels wide: two runs of eight lanes and five single rays per row.
                     let mut b = fixture.builder(24, 21);
                     b.step = step;
@@ -787,8 +837,9 @@ mod tests {
                         let g = GradientVolume::compute(&b.volume, op, crate::volume::gradient::Smoothing::None);
                         Gradients::Precomputed(Arc::new(g))
                     };
-                    b.shading = shading.map(|light| Shading {
+                    b.shading = shading.map(|(light, at)| Shading {
                         light,
+                        at,
                         light_colour: [1.0, 0.8, 0.6],
                         ..Shading::default()
                     });

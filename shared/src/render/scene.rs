@@ -8,7 +8,7 @@ use glam::Vec3;
 
 use super::background::{BackgroundImage, BackgroundPlane, SpectralBackground};
 use super::empty_space::{entry_span, EmptySpaceGrid};
-use super::shading::{Shading, ShadingError};
+use super::shading::{ShadeAt, Shading, ShadingError};
 use super::surface::{Isosurface, RenderStyle, Surfaces, MAX_ISOSURFACES};
 use crate::camera::Camera;
 use crate::color::Rgb;
@@ -155,6 +155,13 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// Where volume segments are lit, as the fraction of their length from the front end
+    /// ([`crate::render::shading::ShadeAt`]; the midpoint without shading).
+    #[inline]
+    pub fn shade_at_fraction(&self) -> f32 {
+        self.shading.map_or(0.5, |s| s.at.fraction())
+    }
+
     /// The same scene seen by another camera at another size: tables, volume and caches are shared, so an
     /// orbiting viewer pays for table baking (and GPU uploads) once, not per frame.
     pub fn reframed(&self, camera: Camera, width: u32, height: u32) -> Result<Scene, SceneError> {
@@ -421,6 +428,10 @@ impl SceneBuilder {
             c => c,
         };
         let shading = self.shading.map(Shading::validated).transpose()?;
+        let refracts = matches!(classification, Classification::Refractive { .. });
+        if refracts && shading.is_some_and(|s| s.at == ShadeAt::SamplePoints) {
+            return Err(SceneError::Shading(ShadingError::ShadeAtRefracted));
+        }
         let volume = self.volume;
         let surfaces = bake_surfaces(&self.isosurfaces, self.style, &volume, classification)?;
         if shading.is_some_and(|s| s.shadows) && !self.style.has_surfaces() {

@@ -40,6 +40,31 @@ pub enum LightDirection {
     World(Vec3),
 }
 
+/// Where along a volume segment its lighting reads the gradient.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShadeAt {
+    /// The segment's midpoint: the centre of the interval the pre-integrated colour stands for (the reference).
+    #[default]
+    SegmentMidpoint,
+    /// The points the march samples the data at: a pre-integrated segment's back end (as VTK's ray casters shade
+    /// their samples), which the CPU reads from the same texels as the value there, in place of a second fetch per
+    /// segment. The light moves by up to half a step; its error against `SegmentMidpoint` is in docs/benchmarks.md.
+    /// A point-sampled spectral segment samples its midpoint, so there this is the same as `SegmentMidpoint`.
+    SamplePoints,
+}
+
+impl ShadeAt {
+    /// Where a segment from `t` of length `len` is lit: `t + fraction len`.
+    #[inline(always)]
+    pub fn fraction(self) -> f32 {
+        match self {
+            ShadeAt::SegmentMidpoint => 0.5,
+            ShadeAt::SamplePoints => 1.0,
+        }
+    }
+}
+
 /// Lighting parameters. `ambient + diffuse + specular <= 1` keeps reflectance from growing under white light.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Shading {
@@ -53,6 +78,8 @@ pub struct Shading {
     pub light_colour: [f32; 3],
     /// Cast shadow rays toward the light (see `render::shadow`).
     pub shadows: bool,
+    /// Where volume segments read their gradient ([`ShadeAt`]); isosurfaces are lit at their crossings.
+    pub at: ShadeAt,
 }
 
 impl Default for Shading {
@@ -67,6 +94,7 @@ impl Default for Shading {
             light: LightDirection::Headlight,
             light_colour: [1.0; 3],
             shadows: false,
+            at: ShadeAt::SegmentMidpoint,
         }
     }
 }
@@ -84,6 +112,8 @@ pub enum ShadingError {
     Colour([f32; 3]),
     #[error("light.spectrum {0}")]
     Spectrum(String),
+    #[error("shade_at: sample_points lights straight segments (rgba and spectral modes); refracted paths are lit at their segments' midpoints")]
+    ShadeAtRefracted,
 }
 
 impl Shading {

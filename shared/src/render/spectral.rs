@@ -353,7 +353,9 @@ fn light_side<const N: usize>(
 /// The volume between ray parameters `t_lo` (value `s_lo`) and `t_hi` (`s_hi`) of the ray `a + b t` (texture
 /// space) as one unlit layer in bands `lo..hi` (`render::surface`): a whole segment of `step_mm` as the volume
 /// style looks it up (pre-integrated between its ends, or the layer of its midpoint value), a piece as
-/// [`PIECE_SUBLAYERS`] layers of the values between its ends. Returns the piece's midpoint, where it is lit.
+/// [`PIECE_SUBLAYERS`] layers of the values between its ends. Returns where it is lit: its midpoint, or with
+/// `ShadeAt::SamplePoints` the back end of a pre-integrated one (a whole step's point sample is lit at its midpoint,
+/// where it is sampled).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn volume_piece<const N: usize>(
@@ -362,27 +364,30 @@ fn volume_piece<const N: usize>(
     (a, b): (Vec3, Vec3),
     (t_lo, s_lo): (f32, f32),
     (t_hi, s_hi): (f32, f32),
-    step_mm: f32,
+    (step_mm, lit_at): (f32, f32),
     (lo, hi): (usize, usize),
     (r_l, rb_l, t_l): (&mut [f32; N], &mut [f32; N], &mut [f32; N]),
 ) -> Vec3 {
     let piece = t_hi - t_lo;
     let mid = a + b * (t_lo + 0.5 * piece);
+    let lit = a + b * (t_lo + lit_at * piece);
     let bands = tables.km.bands;
     if piece == step_mm {
         match (&tables.segments, tables.sampling) {
             (Some(p), KmSampling::Preintegrated) => {
                 p.lookup_into(s_lo, s_hi, &mut r_l[..bands], &mut rb_l[..bands], &mut t_l[..bands]);
+                lit
             }
             _ => {
                 tables.km.lookup_bands(field.value(mid), lo..hi, r_l, t_l);
                 rb_l[lo..hi].copy_from_slice(&r_l[lo..hi]);
+                mid
             }
         }
     } else {
         piece_layer(tables, (s_lo, s_hi), piece, (lo, hi), (r_l, rb_l, t_l));
+        lit
     }
-    mid
 }
 
 /// Surface `k`, crossed at texture point `p` (world point `at`) by a ray along `dir`, as a layer in bands `lo..hi`
@@ -453,6 +458,7 @@ fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ra
             0.0
         };
         let mut skipper = RaySkipper::new(&scene.empty_space, a, b);
+        let lit_at_back = scene.shade_at_fraction() == 1.0;
         while i < segments {
             let t_front = t0 + i as f32 * dt;
             let len = if i + 1 == segments { last_len } else { dt };
@@ -476,20 +482,28 @@ fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ra
                 }
             }
             let mid = a + b * (t_front + 0.5 * len);
-            // A point sample reads its value and the gradient at one point: one fetch from packed voxels.
-            let mut g_mid = None;
+            // A point sample reads its value and the gradient at one point: one fetch from packed voxels. So does
+            // a pre-integrated segment lit at its back end (`ShadeAt::SamplePoints`).
+            let mut g_lit = None;
             // A full pre-integrated segment's two end values.
             let mut ends = (0.0, 0.0);
             let s_mid = match pre {
                 Some(_) => {
-                    let s_back = field.value_cached(a + b * (t_front + len), &mut cache);
+                    let back = a + b * (t_front + len);
+                    let s_back = if lit_at_back && scene.shading.is_some() {
+                        let (v, g) = field.value_and_gradient_cached(back, &mut cache);
+                        g_lit = Some(g);
+                        v
+                    } else {
+                        field.value_cached(back, &mut cache)
+                    };
                     ends = (s_front, s_back);
                     s_front = s_back;
                     (len != dt).then(|| field.value_cached(mid, &mut cache))
                 }
                 None if scene.shading.is_some() => {
                     let (v, g) = field.value_and_gradient_cached(mid, &mut cache);
-                    g_mid = Some(g);
+                    g_lit = Some(g);
                     Some(v)
                 }
                 None => Some(field.value_cached(mid, &mut cache)),
@@ -498,7 +512,7 @@ fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ra
             // baseline, and called (`trace` compiles the march for the CPU's SIMD level).
             let lit = match &scene.shading {
                 Some(sh) => {
-                    let g = match g_mid {
+                    let g = match g_lit {
                         Some(g) => g,
                         None => field.gradient_cached(mid, &mut cache),
                     };
@@ -626,19 +640,19 @@ pub(super) fn surface_segment<const N: usize>(
         };
         if mixed && t_hi > t_lo {
             let out = (&mut r_l, &mut rb_l, &mut t_l);
-            let mid = volume_piece(
+            let lit_point = volume_piece(
                 tables,
                 field,
                 (a, b),
                 (t_lo, s_lo),
                 (t_hi, s_hi),
-                scene.step_mm,
+                (scene.step_mm, scene.shade_at_fraction()),
                 (lo, hi),
                 out,
             );
             if let Some(sh) = &scene.shading {
                 let lit = Lit::at(
-                    field.gradient(mid),
+                    field.gradient(lit_point),
                     dir,
                     piece.light,
                     scene.volume.min_spacing(),
@@ -708,7 +722,7 @@ mod tests {
     use super::*;
     use crate::material::by_name;
     use crate::material::map::MaterialMap;
-    use crate::render::shading::Shading;
+    use crate::render::shading::{ShadeAt, Shading};
     use crate::render::simd::Level;
     use crate::render::SceneBuilder;
     use crate::spectrum::WavelengthGrid;
@@ -780,15 +794,22 @@ mod tests {
             // The volume style in every combination its march branches on.
             for sampling in [KmSampling::Point, KmSampling::Preintegrated] {
                 for composition in [KmComposition::Exact, KmComposition::Paper] {
-                    for (shaded, pack) in [(true, true), (true, false), (false, true)] {
+                    let (mid, back) = (ShadeAt::SegmentMidpoint, ShadeAt::SamplePoints);
+                    for (shaded, pack, at) in [
+                        (true, true, mid),
+                        (true, false, mid),
+                        (false, true, mid),
+                        (true, true, back),
+                    ] {
                         let mut b = fixture.builder(24, 13);
                         b.km_sampling = sampling;
                         b.km_composition = composition;
                         if pack {
                             packed(&mut b);
                         }
-                        b.shading = shaded.then(shading);
-                        let case = format!("{fixture:?} {sampling:?} {composition:?} shaded {shaded} packed {pack}");
+                        b.shading = shaded.then(|| Shading { at, ..shading() });
+                        let case =
+                            format!("{fixture:?} {sampling:?} {composition:?} shaded {shaded} packed {pack} {at:?}");
                         check(&case, b, fixture);
                     }
                 }

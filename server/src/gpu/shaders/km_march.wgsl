@@ -70,7 +70,13 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                 if (t_hi > t_lo) {
 //#if SHADING
                     let piece = t_hi - t_lo;
-                    let vlit = scene_lit(gradient(a + b * (t_lo + 0.5 * piece)), ray.d, false);
+                    // spectral::volume_piece: a whole step's point sample is lit where it is sampled, its midpoint.
+//#if SEGMENTS
+                    let lit_at = P.shade_fraction;
+//#else
+                    let lit_at = select(P.shade_fraction, 0.5, piece == P.step_mm);
+//#endif
+                    let vlit = scene_lit(gradient(a + b * (t_lo + lit_at * piece)), ray.d, false);
 //#endif
                     var opaque = true;
                     for (var j = 0u; j < BANDS4; j += 1u) {
@@ -209,7 +215,11 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
             let tp = locate(sample_volume(mid));
 //#endif
 //#if SHADING
+//#if SEGMENTS
+            let lit = scene_lit(gradient(a + b * (t_front + P.shade_fraction * len)), ray.d, false);
+//#else
             let lit = scene_lit(gradient(mid), ray.d, false);
+//#endif
 //#endif
             var opaque = true;
             for (var j = 0u; j < BANDS4; j += 1u) {

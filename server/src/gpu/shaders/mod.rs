@@ -377,6 +377,11 @@ pub struct FrameParams {
     pub iso_values: [f32; 4],
     pub iso_opacity: [f32; 4],
     pub iso_colour: [[f32; 4]; 4],
+    /// Where volume segments are lit, as a fraction of their length (`Scene::shade_at_fraction`: 0.5 at the
+    /// midpoint, 1 at the back end).
+    pub shade_fraction: f32,
+    /// The struct's size rounded to its 16-byte alignment, as WGSL rounds it.
+    pub _pad: [f32; 3],
 }
 
 const PARAMS_WGSL: &str = "struct Params {
@@ -423,6 +428,7 @@ const PARAMS_WGSL: &str = "struct Params {
     iso_values: vec4<f32>,
     iso_opacity: vec4<f32>,
     iso_colour: array<vec4<f32>, 4>,
+    shade_fraction: f32,
 }
 ";
 

@@ -1,5 +1,6 @@
 // RGBA mode (render::rgba): pre-integrated segments between the values at a segment's two ends, shading with the
-// gradient at the segment's midpoint, front-to-back compositing, then the background plane.
+// gradient at the segment's midpoint (or its back end: P.shade_fraction, ShadeAt), front-to-back compositing, then
+// the background plane.
 
 //#if VOLUME
 // PreIntegrationTable::lookup: bilinear in (front, back) by hand.
@@ -202,7 +203,7 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
                     if (any(seg > vec4<f32>(0.0))) {
                         var lit = vec3<f32>(1.0, 0.0, 0.0);
 //#if SHADING
-                        lit = scene_lit(gradient(a + b * (t_lo + 0.5 * piece)), ray.d, false);
+                        lit = scene_lit(gradient(a + b * (t_lo + P.shade_fraction * piece)), ray.d, false);
 //#endif
                         let weight = 1.0 - alpha;
                         colour += weight * lit_colour(lit, seg.rgb, seg.a, 1.0);
@@ -307,7 +308,7 @@ fn main(@builtin(global_invocation_id) invocation: vec3<u32>) {
             if (any(seg > vec4<f32>(0.0))) {
                 var lit = vec3<f32>(1.0, 0.0, 0.0);
 //#if SHADING
-                lit = scene_lit(gradient(a + b * (t_front + 0.5 * len)), ray.d, false);
+                lit = scene_lit(gradient(a + b * (t_front + P.shade_fraction * len)), ray.d, false);
 //#endif
                 let weight = 1.0 - alpha;
                 colour += weight * lit_colour(lit, seg.rgb, seg.a, 1.0);

@@ -154,6 +154,7 @@ fn frame_params_layout_matches_wgsl() {
         ("iso_values", offset_of!(FrameParams, iso_values)),
         ("iso_opacity", offset_of!(FrameParams, iso_opacity)),
         ("iso_colour", offset_of!(FrameParams, iso_colour)),
+        ("shade_fraction", offset_of!(FrameParams, shade_fraction)),
     ];
     assert_eq!(members.len(), rust.len());
     for (m, (name, off)) in members.iter().zip(rust) {
