@@ -91,11 +91,19 @@ export async function renderFrame(datasetId, body, signal, fetchImpl = globalThi
 export const PREVIEW_JPEG_QUALITY = 50;
 
 /**
+ * Where previews light their volume segments: at the sample points (one fetch per segment on the CPU renderer, the
+ * light half a step off; docs/peer.md). Full frames keep the server's default, the midpoints. The refractive mode
+ * refuses it, so its previews keep the default.
+ */
+export const PREVIEW_SHADE_AT = "sample_points";
+
+/**
  * The body of a render request: `width` x `height` pixels of `camera` in `mode` at `step` (and `bands` unless null);
  * the editor's `points` as the transfer function in every mode and, in the spectral modes, the material map they
  * make where some point has a library material (else the server derives every material from the transfer function);
- * `dispersion` (voxels, unless null) in the refractive mode; JPEG for a `preview`; and `surfaces`, the request's
- * `style`, `isosurfaces` and `lighting` where they are not at their defaults (surfaces.js, `surfaceFields`).
+ * `dispersion` (voxels, unless null) in the refractive mode; JPEG and `PREVIEW_SHADE_AT` for a `preview`; and
+ * `surfaces`, the request's `style`, `isosurfaces` and `lighting` where they are not at their defaults
+ * (surfaces.js, `surfaceFields`).
  */
 export function renderBody({
   width,
@@ -126,5 +134,6 @@ export function renderBody({
   if (surfaces) {
     for (const key of ["style", "isosurfaces", "lighting"]) if (surfaces[key] !== undefined) body[key] = surfaces[key];
   }
+  if (preview && mode !== "spectral_refractive") body.lighting = { ...(body.lighting ?? {}), shade_at: PREVIEW_SHADE_AT };
   return body;
 }

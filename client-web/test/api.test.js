@@ -2,7 +2,7 @@
 import { test } from "node:test";
 import assert from "node:assert/strict";
 
-import { ApiError, apiError, getJson, renderBody, renderFrame } from "../api.js";
+import { ApiError, apiError, getJson, PREVIEW_SHADE_AT, renderBody, renderFrame } from "../api.js";
 import { BLEND, FROM_COLOUR } from "../tf-model.js";
 
 const camera = { azimuth: 30, elevation: 20, distance: 2.5, target: [0, 0, 0] };
@@ -47,6 +47,20 @@ test("previews ask for JPEG", () => {
   const body = renderBody({ ...base, mode: "rgba", preview: true });
   assert.equal(body.format, "jpeg");
   assert.ok(body.quality >= 1 && body.quality <= 100);
+});
+
+test("previews are lit at the sample points, keeping the user's lighting; full frames and refraction at the midpoints", () => {
+  const lighting = { specular: 0.4, light: { direction: [1, 1, 1], space: "view" } };
+  for (const mode of ["rgba", "spectral"]) {
+    const preview = renderBody({ ...base, mode, preview: true, surfaces: { lighting } });
+    assert.deepEqual(preview.lighting, { ...lighting, shade_at: PREVIEW_SHADE_AT });
+    assert.equal(renderBody({ ...base, mode, preview: true }).lighting.shade_at, PREVIEW_SHADE_AT);
+    assert.deepEqual(renderBody({ ...base, mode, surfaces: { lighting } }).lighting, lighting);
+    assert.equal(renderBody({ ...base, mode }).lighting, undefined);
+  }
+  const refractive = renderBody({ ...base, mode: "spectral_refractive", preview: true, surfaces: { lighting } });
+  assert.deepEqual(refractive.lighting, lighting);
+  assert.equal(lighting.shade_at, undefined, "the user's lighting is not changed in place");
 });
 
 test("the server's JSON errors become ApiErrors naming code and field; other bodies their text", () => {
