@@ -2,17 +2,19 @@
 //! `cargo run --release -p spectravol-shared --example frame_time -- [rgba|spectral|point] [SIZE] [FRAMES]
 //! [precomputed|packed] [volume|isosurface|shadows|mixed] [midpoint|samples]`
 //! (`packed`: on-the-fly central differences read from packed per-voxel ones, as the service's CPU renderer does;
-//! the surface styles draw the head's isosurfaces, `shadows` the isosurfaces with self-shadowing; `samples` lights
-//! volume segments at their sample points, `ShadeAt::SamplePoints`).
+//! the surface styles draw the head's isosurfaces, `shadows` the isosurfaces with self-shadowing under a light from
+//! above left; `samples` lights volume segments at their sample points, `ShadeAt::SamplePoints`).
 //! Prints one line per frame; run it under `perf record` or `valgrind --tool=callgrind` to see where time goes.
 
 use std::sync::Arc;
 use std::time::Instant;
 
+use glam::Vec3;
+
 use spectravol_shared::presets::Builtin;
 use spectravol_shared::render::background::BackgroundImage;
 use spectravol_shared::render::scene::Gradients;
-use spectravol_shared::render::shading::ShadeAt;
+use spectravol_shared::render::shading::{LightDirection, ShadeAt};
 use spectravol_shared::render::surface::RenderStyle;
 use spectravol_shared::render::{render, Classification, KmSampling, SceneBuilder};
 use spectravol_shared::spectrum::WavelengthGrid;
@@ -55,6 +57,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     if let Some(sh) = &mut b.shading {
         sh.shadows = style == "shadows";
+        if sh.shadows {
+            // A headlight casts every shadow straight behind what casts it, out of sight: light from above left, as
+            // the fixtures and the styles bench do.
+            sh.light = LightDirection::View(Vec3::new(-0.5, 0.6, 0.65));
+        }
         sh.at = shade_at;
     }
     match gradients.as_str() {

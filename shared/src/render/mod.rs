@@ -56,6 +56,8 @@ pub mod refractive;
 mod rgba;
 #[cfg(target_arch = "x86_64")]
 mod rgba_lanes;
+#[cfg(target_arch = "x86_64")]
+mod rgba_lanes16;
 pub mod scene;
 mod segments;
 pub mod shading;
@@ -115,9 +117,34 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
             let mut pixels = vec![Rgb::default(); (w * rows) as usize];
             let mut since_check = 0;
             for x0 in (0..w).step_by(TILE as usize) {
-                for y in y0..y0 + rows {
+                let end = (x0 + TILE).min(w);
+                let mut y = y0;
+                while y < y0 + rows {
+                    // Two rows of a whole tile in sixteen lanes, where the CPU has them.
+                    let pair = lanes.filter(|l| l.wide() && end - x0 == Lanes::LANES && y + 1 < y0 + rows);
+                    if let Some(lanes) = pair {
+                        if since_check >= STOP_CHECK_PIXELS {
+                            since_check = 0;
+                            if stop() {
+                                stopped.store(true, std::sync::atomic::Ordering::Relaxed);
+                                return Vec::new();
+                            }
+                        }
+                        let rays = std::array::from_fn(|k| {
+                            let (dx, dy) = ((k % 8) as u32, (k / 8) as u32);
+                            scene
+                                .camera
+                                .ray((x0 + dx) as f32, (y + dy) as f32, scene.width, scene.height)
+                        });
+                        for (k, c) in lanes.trace16(&rays).into_iter().enumerate() {
+                            let (dx, dy) = ((k % 8) as u32, (k / 8) as u32);
+                            pixels[((y - y0 + dy) * w + x0 + dx) as usize] = sanitize(c);
+                        }
+                        since_check += 16;
+                        y += 2;
+                        continue;
+                    }
                     let mut x = x0;
-                    let end = (x0 + TILE).min(w);
                     while x < end {
                         if since_check >= STOP_CHECK_PIXELS {
                             since_check = 0;
@@ -138,6 +165,7 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
                         since_check += done;
                         x += done;
                     }
+                    y += 1;
                 }
             }
             let n = done.fetch_add(rows, std::sync::atomic::Ordering::Relaxed) + rows;
@@ -195,10 +223,16 @@ impl Lanes<'_> {
     fn trace(&self, _: &[crate::camera::Ray; 8]) -> [Rgb; 8] {
         match self.0 {}
     }
+    fn wide(&self) -> bool {
+        match self.0 {}
+    }
+    fn trace16(&self, _: &[crate::camera::Ray; 16]) -> [Rgb; 16] {
+        match self.0 {}
+    }
 }
 
 /// Environment variable that, set to `0`, makes the CPU renderer trace one ray at a time where it would trace eight
-/// in SIMD lanes (the images are the same bit for bit; benchmarks compare the two).
+/// or sixteen in SIMD lanes (the images are the same bit for bit; benchmarks compare the two).
 pub const CPU_LANES_ENV: &str = "SPECTRAVOL_CPU_LANES";
 
 /// This frame's SIMD lanes, where they apply and are not switched off (asked once per frame).

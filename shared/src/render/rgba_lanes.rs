@@ -9,7 +9,8 @@
 //!
 //! Chosen at run time: [`Lanes::of`] asks for AVX2 once per frame ([`Level::detected`]); a CPU without it, or a
 //! scene outside this march (spectral modes, surface styles, gradients on the fly, volumes too large for 32-bit lane
-//! indices), is traced one ray at a time.
+//! indices), is traced one ray at a time. A CPU with AVX-512 marches sixteen rays at once instead
+//! ([`Lanes::trace16`], `rgba_lanes16`), where the frame has two rows of a whole tile left.
 
 use std::arch::x86_64::*;
 
@@ -41,6 +42,8 @@ pub(super) struct Lanes<'a> {
     tables: &'a RgbaTables,
     voxels: &'a GradientVolume,
     central: bool,
+    /// The CPU has AVX-512 ([`Level::detected`]): [`Lanes::trace16`] applies.
+    wide: bool,
 }
 
 impl<'a> Lanes<'a> {
@@ -69,7 +72,40 @@ impl<'a> Lanes<'a> {
             tables,
             voxels,
             central,
+            wide: Level::detected() >= Level::Avx512,
         })
+    }
+
+    /// Whether [`Lanes::trace16`] applies: sixteen rays per AVX-512 register.
+    pub fn wide(&self) -> bool {
+        self.wide
+    }
+
+    /// The sixteen rays' pixels, as `rgba::trace` gives them one by one (`rgba_lanes16`), where [`Lanes::wide`];
+    /// otherwise as two runs of eight.
+    pub fn trace16(&self, rays: &[Ray; 16]) -> [Rgb; 16] {
+        let Self {
+            scene,
+            tables,
+            voxels,
+            central,
+            wide,
+        } = *self;
+        if !wide {
+            let halves = [0, 1].map(|h| self.trace(&std::array::from_fn(|k| rays[8 * h + k])));
+            return std::array::from_fn(|k| halves[k / 8][k % 8]);
+        }
+        let at_back = scene.shade_at_fraction() == 1.0;
+        use super::rgba_lanes16::march as wide_march;
+        // SAFETY: `Lanes::of` found AVX-512 (`wide`), and checked that every texel and table index fits an i32.
+        unsafe {
+            match (central, at_back) {
+                (true, false) => wide_march::<true, false>(scene, tables, voxels, rays),
+                (false, false) => wide_march::<false, false>(scene, tables, voxels, rays),
+                (true, true) => wide_march::<true, true>(scene, tables, voxels, rays),
+                (false, true) => wide_march::<false, true>(scene, tables, voxels, rays),
+            }
+        }
     }
 
     /// The eight rays' pixels, as `rgba::trace` gives them one by one.
@@ -79,6 +115,7 @@ impl<'a> Lanes<'a> {
             tables,
             voxels,
             central,
+            ..
         } = *self;
         let at_back = scene.shade_at_fraction() == 1.0;
         // SAFETY: `Lanes::of` checked that the CPU has AVX2, and that every texel and table index fits an i32.
@@ -433,7 +470,7 @@ fn lookup(table: &PreIntegrationTable, front: F8, back: F8) -> [F8; 4] {
 /// The 8 x 8 transpose: element k of lane l of the result is element l of `rows[k]`.
 #[inline]
 #[target_feature(enable = "avx2")]
-fn transpose(rows: [F8; 8]) -> [F8; 8] {
+pub(super) fn transpose(rows: [F8; 8]) -> [F8; 8] {
     let [r0, r1, r2, r3, r4, r5, r6, r7] = rows;
     let (t0, t1) = (_mm256_unpacklo_ps(r0, r1), _mm256_unpackhi_ps(r0, r1));
     let (t2, t3) = (_mm256_unpacklo_ps(r2, r3), _mm256_unpackhi_ps(r2, r3));
@@ -799,6 +836,64 @@ mod tests {
             }
         }
         out
+    }
+
+    /// On a CPU with AVX-512 `render` marches whole tiles' row pairs in sixteen lanes and the rest in eight, so the
+    /// test below covers both there; this one compares the two directly, on the same rays.
+    #[test]
+    fn sixteen_rays_in_lanes_are_two_runs_of_eight_bit_for_bit() {
+        if Level::detected() < Level::Avx512 {
+            eprintln!("this CPU has no AVX-512: the sixteen lanes are never used here");
+            return;
+        }
+        let light = LightDirection::View(Vec3::new(-0.5, 0.6, 0.65));
+        for fixture in Fixture::ALL {
+            for (at, light, skipping) in [
+                (ShadeAt::SegmentMidpoint, LightDirection::Headlight, true),
+                (ShadeAt::SamplePoints, light, true),
+                (ShadeAt::SegmentMidpoint, light, false),
+            ] {
+                let mut b = fixture.builder(24, 16);
+                b.step = 0.45;
+                b.empty_space_skipping = skipping;
+                b.gradients = Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&b.volume)));
+                b.shading = Some(Shading {
+                    light,
+                    at,
+                    light_colour: [1.0, 0.8, 0.6],
+                    ..Shading::default()
+                });
+                let c = fixture.classification(RenderMode::Rgba, &b.volume, 8);
+                let scene = b.build(&c).unwrap();
+                let lanes = Lanes::of(&scene).unwrap();
+                assert!(lanes.wide());
+                let mut lit = 0;
+                for y in (0..16).step_by(2) {
+                    for x0 in [0, 8] {
+                        let rays: [Ray; 16] = std::array::from_fn(|k| {
+                            let (x, y) = (x0 + (k % 8) as u32, y + (k / 8) as u32);
+                            scene.camera.ray(x as f32, y as f32, scene.width, scene.height)
+                        });
+                        let wide = lanes.trace16(&rays);
+                        for h in 0..2 {
+                            let eight = lanes.trace(&std::array::from_fn(|k| rays[8 * h + k]));
+                            for (k, want) in eight.iter().enumerate() {
+                                let got = wide[8 * h + k];
+                                let bits = |c: &Rgb| [c.r.to_bits(), c.g.to_bits(), c.b.to_bits()];
+                                assert_eq!(
+                                    bits(&got),
+                                    bits(want),
+                                    "{fixture:?} {at:?} ({x0}, {y}) lane {}",
+                                    8 * h + k
+                                );
+                                lit += usize::from(want.r > 0.0);
+                            }
+                        }
+                    }
+                }
+                assert!(lit > 0, "{fixture:?}: a black frame tests nothing");
+            }
+        }
     }
 
     #[test]
