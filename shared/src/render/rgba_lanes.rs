@@ -228,11 +228,6 @@ fn lanes_mask(bits: u32) -> F8 {
 fn any(mask: F8) -> bool {
     _mm256_movemask_ps(mask) != 0
 }
-#[inline]
-#[target_feature(enable = "avx2")]
-fn lane(mask: F8, l: usize) -> bool {
-    _mm256_movemask_ps(mask) & (1 << l) != 0
-}
 
 /// Per axis the two clamped texel indices of a trilinear sample and the second's weight: `volume::taps3` in lanes.
 struct Taps8 {
@@ -642,6 +637,86 @@ fn look_up(grid: &EmptySpaceGrid, a: &V8, b: &V8, t: F8, probe: u32) -> (F8, u32
     (exit, empty)
 }
 
+/// Per ray of a lanes march, as `trace_in` sets it up: the box's entry, segment count and last length, the
+/// texture-space ray a + b t, its direction and its first value.
+pub(super) struct RaySetup<const N: usize> {
+    pub t0: [f32; N],
+    pub count: [i32; N],
+    pub last_len: [f32; N],
+    pub a: [[f32; N]; 3],
+    pub b: [[f32; N]; 3],
+    pub dir: [[f32; N]; 3],
+    pub s_front: [f32; N],
+    /// The rays that meet the volume, one bit each.
+    pub live: u32,
+}
+
+impl<const N: usize> RaySetup<N> {
+    #[inline(always)]
+    pub(super) fn new<const CENTRAL: bool>(scene: &Scene, voxels: &GradientVolume, rays: &[Ray; N]) -> Self {
+        let volume = &scene.volume;
+        let field = PackedField::<CENTRAL> { voxels };
+        let mut s = RaySetup {
+            t0: [0.0; N],
+            count: [0; N],
+            last_len: [scene.step_mm; N],
+            a: [[0.0; N]; 3],
+            b: [[0.0; N]; 3],
+            dir: [[0.0; N]; 3],
+            s_front: [0.0; N],
+            live: 0,
+        };
+        for (l, ray) in rays.iter().enumerate() {
+            for (axis, d) in s.dir.iter_mut().zip(ray.dir.to_array()) {
+                axis[l] = d;
+            }
+            let Some((e0, e1)) = intersect_box(ray, volume.bounds()) else {
+                continue;
+            };
+            let segments = scene.segments(e0, e1);
+            let ta = volume.world_to_texture(ray.origin);
+            let tb = volume.world_to_texture(ray.origin + ray.dir) - ta;
+            for (k, (a, b)) in s.a.iter_mut().zip(&mut s.b).enumerate() {
+                (a[l], b[l]) = (ta[k], tb[k]);
+            }
+            s.t0[l] = e0;
+            s.count[l] = segments as i32;
+            s.last_len[l] = scene.last_segment_mm(e0, e1, segments);
+            s.s_front[l] = field.value(ta + tb * e0);
+            s.live |= 1 << l;
+        }
+        s
+    }
+}
+
+/// `partial_segment` of the lanes in `partial` (one bit each), whose segments are `lens` long: per ray, between
+/// the lane steps.
+#[inline(always)]
+pub(super) fn partial_lanes<const N: usize>(seg: &mut [[f32; N]; 4], lens: &[f32; N], partial: u32, dt: f32) {
+    for l in (0..N).filter(|l| partial & (1 << l) != 0) {
+        let mut s = [seg[0][l], seg[1][l], seg[2][l], seg[3][l]];
+        partial_segment(&mut s, lens[l] / dt);
+        for c in 0..4 {
+            seg[c][l] = s[c];
+        }
+    }
+}
+
+/// The rays' composited colours and opacities over the background each sees.
+#[inline(always)]
+pub(super) fn over_background<const N: usize>(
+    scene: &Scene,
+    tables: &RgbaTables,
+    rays: &[Ray; N],
+    colour: [[f32; N]; 3],
+    alpha: [f32; N],
+) -> [Rgb; N] {
+    std::array::from_fn(|l| {
+        let c = Vec3::new(colour[0][l], colour[1][l], colour[2][l]);
+        background_behind(scene, tables, rays[l], c, alpha[l])
+    })
+}
+
 /// The march of `rgba::trace_in` for eight rays over `voxels`; `AT_BACK`: lit at the segments' back ends
 /// (`ShadeAt::SamplePoints`), else at their midpoints.
 ///
@@ -655,40 +730,20 @@ unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
     rays: &[Ray; LANES],
 ) -> [Rgb; LANES] {
     let volume = &scene.volume;
-    let field = PackedField::<CENTRAL> { voxels };
     let table = &*tables.preintegration;
     let dt = scene.step_mm;
-    // Per ray, as `trace_in` sets it up: the box's entry, segment count and last length, the texture-space ray
-    // a + b t, its first value and its empty-space cursor.
-    let mut t0 = [0.0f32; LANES];
-    let mut count = [0i32; LANES];
-    let mut last_len = [dt; LANES];
-    let mut a = [[0.0f32; LANES]; 3];
-    let mut b = [[0.0f32; LANES]; 3];
-    let mut dir = [[0.0f32; LANES]; 3];
+    let RaySetup {
+        t0,
+        count,
+        last_len,
+        a,
+        b,
+        dir,
+        mut s_front,
+        // Lanes still marching, one bit each.
+        mut live,
+    } = RaySetup::<LANES>::new::<CENTRAL>(scene, voxels, rays);
     let mut step = [0i32; LANES];
-    let mut s_front = [0.0f32; LANES];
-    // Lanes still marching, one bit each.
-    let mut live = 0u32;
-    for (l, ray) in rays.iter().enumerate() {
-        for (axis, d) in dir.iter_mut().zip(ray.dir.to_array()) {
-            axis[l] = d;
-        }
-        let Some((e0, e1)) = intersect_box(ray, volume.bounds()) else {
-            continue;
-        };
-        let segments = scene.segments(e0, e1);
-        let ta = volume.world_to_texture(ray.origin);
-        let tb = volume.world_to_texture(ray.origin + ray.dir) - ta;
-        for (k, (a, b)) in a.iter_mut().zip(&mut b).enumerate() {
-            (a[l], b[l]) = (ta[k], tb[k]);
-        }
-        t0[l] = e0;
-        count[l] = segments as i32;
-        last_len[l] = scene.last_segment_mm(e0, e1, segments);
-        s_front[l] = field.value(ta + tb * e0);
-        live |= 1 << l;
-    }
     let (av, bv, dirv) = (a.map(|x| load(&x)), b.map(|x| load(&x)), dir.map(|x| load(&x)));
     let (t0v, last_len_v, countv) = (load(&t0), load(&last_len), load_i(&count));
     let dtv = splat(dt);
@@ -758,16 +813,7 @@ unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
         let partial = _mm256_and_ps(m, _mm256_cmp_ps::<_CMP_NEQ_UQ>(len, dtv));
         if any(partial) {
             let mut lanes = seg.map(|x| store(x));
-            let lens = store(len);
-            for l in 0..LANES {
-                if lane(partial, l) {
-                    let mut s = [lanes[0][l], lanes[1][l], lanes[2][l], lanes[3][l]];
-                    partial_segment(&mut s, lens[l] / dt);
-                    for c in 0..4 {
-                        lanes[c][l] = s[c];
-                    }
-                }
-            }
+            partial_lanes(&mut lanes, &store(len), _mm256_movemask_ps(partial) as u32, dt);
             seg = lanes.map(|x| load(&x));
         }
         let zero = _mm256_setzero_ps();
@@ -810,12 +856,7 @@ unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
         // SAFETY: eight i32 are 32 bytes; the unaligned store writes exactly them.
         unsafe { _mm256_storeu_si256(step.as_mut_ptr().cast(), i) };
     }
-    let colour = colour.map(|x| store(x));
-    let alpha = store(alpha);
-    std::array::from_fn(|l| {
-        let c = Vec3::new(colour[0][l], colour[1][l], colour[2][l]);
-        background_behind(scene, tables, rays[l], c, alpha[l])
-    })
+    over_background(scene, tables, rays, colour.map(|x| store(x)), store(alpha))
 }
 
 #[cfg(test)]

@@ -9,9 +9,7 @@ use std::arch::x86_64::*;
 use glam::Vec3;
 
 use super::empty_space::EmptySpaceGrid;
-use super::field::{Field, PackedField};
-use super::rgba::{background_behind, partial_segment};
-use super::rgba_lanes::transpose;
+use super::rgba_lanes::{over_background, partial_lanes, transpose, RaySetup};
 use super::scene::{RgbaTables, Scene};
 use super::segments::first_segment_after;
 use super::shading::{Shading, EXP2_LOWEST, EXP2_SERIES, LOG2_SERIES, SURFACE_GRADIENT};
@@ -20,7 +18,6 @@ use crate::camera::Ray;
 use crate::color::Rgb;
 use crate::transfer::preintegration::PreIntegrationTable;
 use crate::volume::gradient::{GradientVolume, VALUE_OFFSET};
-use crate::volume::intersect_box;
 
 /// Rays traced together.
 pub(super) const LANES: usize = 16;
@@ -432,37 +429,19 @@ pub(super) unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
     rays: &[Ray; LANES],
 ) -> [Rgb; LANES] {
     let volume = &scene.volume;
-    let field = PackedField::<CENTRAL> { voxels };
     let table = &*tables.preintegration;
     let dt = scene.step_mm;
-    let mut t0 = [0.0f32; LANES];
-    let mut count = [0i32; LANES];
-    let mut last_len = [dt; LANES];
-    let mut a = [[0.0f32; LANES]; 3];
-    let mut b = [[0.0f32; LANES]; 3];
-    let mut dir = [[0.0f32; LANES]; 3];
+    let RaySetup {
+        t0,
+        count,
+        last_len,
+        a,
+        b,
+        dir,
+        mut s_front,
+        mut live,
+    } = RaySetup::<LANES>::new::<CENTRAL>(scene, voxels, rays);
     let mut step = [0i32; LANES];
-    let mut s_front = [0.0f32; LANES];
-    let mut live = 0u32;
-    for (l, ray) in rays.iter().enumerate() {
-        for (axis, d) in dir.iter_mut().zip(ray.dir.to_array()) {
-            axis[l] = d;
-        }
-        let Some((e0, e1)) = intersect_box(ray, volume.bounds()) else {
-            continue;
-        };
-        let segments = scene.segments(e0, e1);
-        let ta = volume.world_to_texture(ray.origin);
-        let tb = volume.world_to_texture(ray.origin + ray.dir) - ta;
-        for (k, (a, b)) in a.iter_mut().zip(&mut b).enumerate() {
-            (a[l], b[l]) = (ta[k], tb[k]);
-        }
-        t0[l] = e0;
-        count[l] = segments as i32;
-        last_len[l] = scene.last_segment_mm(e0, e1, segments);
-        s_front[l] = field.value(ta + tb * e0);
-        live |= 1 << l;
-    }
     let (av, bv, dirv) = (a.map(|x| load(&x)), b.map(|x| load(&x)), dir.map(|x| load(&x)));
     let (t0v, last_len_v, countv) = (load(&t0), load(&last_len), load_i(&count));
     let dtv = splat(dt);
@@ -523,16 +502,7 @@ pub(super) unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
         let partial = m & _mm512_cmp_ps_mask::<_CMP_NEQ_UQ>(len, dtv);
         if partial != 0 {
             let mut lanes = seg.map(|x| store(x));
-            let lens = store(len);
-            for l in 0..LANES {
-                if partial & (1 << l) != 0 {
-                    let mut s = [lanes[0][l], lanes[1][l], lanes[2][l], lanes[3][l]];
-                    partial_segment(&mut s, lens[l] / dt);
-                    for c in 0..4 {
-                        lanes[c][l] = s[c];
-                    }
-                }
-            }
+            partial_lanes(&mut lanes, &store(len), u32::from(partial), dt);
             seg = lanes.map(|x| load(&x));
         }
         let visible = m & ((gt(seg[3], zero()) | gt(seg[0], zero())) | (gt(seg[1], zero()) | gt(seg[2], zero())));
@@ -565,12 +535,7 @@ pub(super) unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
         t_front = add(t0v, mul(_mm512_cvtepi32_ps(i), dtv));
         step = store_i(i);
     }
-    let colour = colour.map(|x| store(x));
-    let alpha = store(alpha);
-    std::array::from_fn(|l| {
-        let c = Vec3::new(colour[0][l], colour[1][l], colour[2][l]);
-        background_behind(scene, tables, rays[l], c, alpha[l])
-    })
+    over_background(scene, tables, rays, colour.map(|x| store(x)), store(alpha))
 }
 
 #[cfg(test)]
