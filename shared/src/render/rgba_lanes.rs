@@ -689,6 +689,30 @@ impl<const N: usize> RaySetup<N> {
     }
 }
 
+/// The lanes in `empty` (one bit each) jump to the first segment whose back end leaves their empty brick, which
+/// ends at `exits` (rays from `t0` in steps of `dt`, `count` segments), where that is ahead of their `step`. Returns
+/// which lanes jumped.
+#[inline(always)]
+pub(super) fn jump_lanes<const N: usize>(
+    empty: u32,
+    exits: &[f32; N],
+    (t0, dt, count): (&[f32; N], f32, &[i32; N]),
+    step: &mut [i32; N],
+) -> u32 {
+    let mut jumped = 0u32;
+    let mut jump = empty;
+    while jump != 0 {
+        let l = jump.trailing_zeros() as usize;
+        jump &= jump - 1;
+        let next = first_segment_after(exits[l], t0[l], dt, count[l] as u32);
+        if next > step[l] as u32 {
+            step[l] = next as i32;
+            jumped |= 1 << l;
+        }
+    }
+    jumped
+}
+
 /// `partial_segment` of the lanes in `partial` (one bit each), whose segments are `lens` long: per ray, between
 /// the lane steps.
 #[inline(always)]
@@ -771,18 +795,7 @@ unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
             let (exit, empty) = look_up(&scene.empty_space, &av, &bv, t_front, probe);
             known = store(select(lanes_mask(probe), exit, load(&known)));
             probed |= probe;
-            let exits = store(exit);
-            let mut jumped = 0u32;
-            let mut jump = probe & empty;
-            while jump != 0 {
-                let l = jump.trailing_zeros() as usize;
-                jump &= jump - 1;
-                let next = first_segment_after(exits[l], t0[l], dt, count[l] as u32);
-                if next > step[l] as u32 {
-                    step[l] = next as i32;
-                    jumped |= 1 << l;
-                }
-            }
+            let jumped = jump_lanes(probe & empty, &store(exit), (&t0, dt, &count), &mut step);
             if jumped == 0 {
                 break;
             }
@@ -860,7 +873,7 @@ unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use std::sync::Arc;
 
     use super::*;
@@ -998,27 +1011,25 @@ mod tests {
         }
     }
 
-    #[test]
-    fn the_brick_look_up_in_lanes_is_the_skippers_bit_for_bit() {
-        if !std::arch::is_x86_feature_detected!("avx2") {
-            eprintln!("this CPU has no AVX2: the lanes are never used here");
-            return;
-        }
-        // A power-of-two brick (multiplied by its reciprocal) and one that is not (divided), over volumes whose
-        // last bricks are partial; every third brick empty.
+    /// `look_up` in `N` lanes (`a`, `b`, `t` per lane, the lanes in `probe`) against the skipper's brick look-up,
+    /// bit for bit: a power-of-two brick (multiplied by its reciprocal) and one that is not (divided), over volumes
+    /// whose last bricks are partial, every third brick empty; some axes parallel to the faces, some directions NaN,
+    /// some points far outside; and a grid that skips nothing.
+    pub(in crate::render) fn check_look_up_lanes<const N: usize>(
+        look_up: impl Fn(&EmptySpaceGrid, &[[f32; N]; 3], &[[f32; N]; 3], &[f32; N], u32) -> ([f32; N], u32),
+    ) {
         for (brick, bricks, dims) in [(8, [3, 2, 5], [20, 16, 37]), (6, [4, 3, 2], [20, 16, 12])] {
             let n = bricks.iter().product::<u32>();
             let grid = EmptySpaceGrid::new(brick, bricks, (0..n).map(|i| u32::from(i % 3 == 0)).collect(), dims);
             let mut rng = crate::test_rng::XorShift(0x2545_f491_4f6c_dd1d);
             let mut next = || rng.next_f32();
             for round in 0..500 {
-                let mut a = [[0.0f32; LANES]; 3];
-                let mut b = [[0.0f32; LANES]; 3];
-                let mut t = [0.0f32; LANES];
-                for l in 0..LANES {
+                let mut a = [[0.0f32; N]; 3];
+                let mut b = [[0.0f32; N]; 3];
+                let mut t = [0.0f32; N];
+                for l in 0..N {
                     for k in 0..3 {
                         a[k][l] = next() * 1.4 - 0.2;
-                        // Some axes parallel to the faces, some directions NaN, some points far outside.
                         b[k][l] = match (round + l + k) % 11 {
                             0 => 0.0,
                             1 => -0.0,
@@ -1028,14 +1039,9 @@ mod tests {
                     }
                     t[l] = if round % 7 == 0 { next() * 1e4 } else { next() * 10.0 };
                 }
-                let probe = (round as u32 * 37) & 0xff | 1;
-                // SAFETY: this CPU has AVX2 (checked above).
-                let (exit, empty) = unsafe {
-                    let (av, bv) = (a.map(|x| load(&x)), b.map(|x| load(&x)));
-                    let (exit, empty) = look_up(&grid, &av, &bv, load(&t), probe);
-                    (store(exit), empty)
-                };
-                for l in (0..LANES).filter(|l| probe & (1 << l) != 0) {
+                let probe = ((round as u32 * 2971) & ((1 << N) - 1)) | 1;
+                let (exit, empty) = look_up(&grid, &a, &b, &t, probe);
+                for l in (0..N).filter(|l| probe & (1 << l) != 0) {
                     let (al, bl) = (
                         Vec3::new(a[0][l], a[1][l], a[2][l]),
                         Vec3::new(b[0][l], b[1][l], b[2][l]),
@@ -1050,17 +1056,30 @@ mod tests {
                     );
                     assert_eq!(empty & (1 << l) != 0, is_empty, "round {round} lane {l}");
                 }
+                assert_eq!(empty & !probe, 0, "round {round}: only probed lanes answer");
             }
         }
         // Nothing skipped: no brick ends, none is empty.
         let none = EmptySpaceGrid::new(u32::MAX, [1, 1, 1], vec![0], [4, 4, 4]);
-        // SAFETY: this CPU has AVX2 (checked above).
-        let (exit, empty) = unsafe {
-            let z = [_mm256_setzero_ps(); 3];
-            let (exit, empty) = look_up(&none, &z, &z, _mm256_setzero_ps(), 0xff);
-            (store(exit), empty)
-        };
-        assert_eq!((exit, empty), ([f32::INFINITY; LANES], 0));
+        let zero = [[0.0; N]; 3];
+        let all = ((1u64 << N) - 1) as u32;
+        assert_eq!(look_up(&none, &zero, &zero, &[0.0; N], all), ([f32::INFINITY; N], 0));
+    }
+
+    #[test]
+    fn the_brick_look_up_in_lanes_is_the_skippers_bit_for_bit() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("this CPU has no AVX2: the lanes are never used here");
+            return;
+        }
+        check_look_up_lanes::<LANES>(|grid, a, b, t, probe| {
+            // SAFETY: this CPU has AVX2 (checked above).
+            unsafe {
+                let (av, bv) = (a.map(|x| load(&x)), b.map(|x| load(&x)));
+                let (exit, empty) = look_up(grid, &av, &bv, load(t), probe);
+                (store(exit), empty)
+            }
+        });
     }
 
     #[test]

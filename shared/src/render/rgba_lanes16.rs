@@ -9,9 +9,8 @@ use std::arch::x86_64::*;
 use glam::Vec3;
 
 use super::empty_space::EmptySpaceGrid;
-use super::rgba_lanes::{over_background, partial_lanes, transpose, RaySetup};
+use super::rgba_lanes::{jump_lanes, over_background, partial_lanes, transpose, RaySetup};
 use super::scene::{RgbaTables, Scene};
-use super::segments::first_segment_after;
 use super::shading::{Shading, EXP2_LOWEST, EXP2_SERIES, LOG2_SERIES, SURFACE_GRADIENT};
 use super::RGBA_OPAQUE_ALPHA;
 use crate::camera::Ray;
@@ -464,18 +463,7 @@ pub(super) unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
             let (exit, empty) = look_up(&scene.empty_space, &av, &bv, t_front, probe);
             known = store(select(probe as M16, exit, load(&known)));
             probed |= probe;
-            let exits = store(exit);
-            let mut jumped = 0u32;
-            let mut jump = probe & empty;
-            while jump != 0 {
-                let l = jump.trailing_zeros() as usize;
-                jump &= jump - 1;
-                let next = first_segment_after(exits[l], t0[l], dt, count[l] as u32);
-                if next > step[l] as u32 {
-                    step[l] = next as i32;
-                    jumped |= 1 << l;
-                }
-            }
+            let jumped = jump_lanes(probe & empty, &store(exit), (&t0, dt, &count), &mut step);
             if jumped == 0 {
                 break;
             }
@@ -541,6 +529,7 @@ pub(super) unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::render::rgba_lanes::tests::check_look_up_lanes;
     use crate::render::simd::Level;
 
     #[test]
@@ -549,48 +538,13 @@ mod tests {
             eprintln!("this CPU has no AVX-512: the sixteen lanes are never used here");
             return;
         }
-        // As `rgba_lanes`'s test: power-of-two bricks and others, partial last bricks, axes parallel to the faces,
-        // NaN directions and points far outside.
-        for (brick, bricks, dims) in [(8, [3, 2, 5], [20, 16, 37]), (6, [4, 3, 2], [20, 16, 12])] {
-            let n = bricks.iter().product::<u32>();
-            let grid = EmptySpaceGrid::new(brick, bricks, (0..n).map(|i| u32::from(i % 3 == 0)).collect(), dims);
-            let mut rng = crate::test_rng::XorShift(0x9e37_79b9_7f4a_7c15);
-            let mut next = || rng.next_f32();
-            for round in 0..300 {
-                let mut a = [[0.0f32; LANES]; 3];
-                let mut b = [[0.0f32; LANES]; 3];
-                let mut t = [0.0f32; LANES];
-                for l in 0..LANES {
-                    for k in 0..3 {
-                        a[k][l] = next() * 1.4 - 0.2;
-                        b[k][l] = match (round + l + k) % 11 {
-                            0 => 0.0,
-                            1 => -0.0,
-                            2 if round % 5 == 0 => f32::NAN,
-                            _ => (next() - 0.5) * 0.1,
-                        };
-                    }
-                    t[l] = if round % 7 == 0 { next() * 1e4 } else { next() * 10.0 };
-                }
-                let probe = (round as u32 * 2971) & 0xffff | 1;
-                // SAFETY: this CPU has AVX-512 (checked above).
-                let (exit, empty) = unsafe {
-                    let (av, bv) = (a.map(|x| load(&x)), b.map(|x| load(&x)));
-                    let (exit, empty) = look_up(&grid, &av, &bv, load(&t), probe);
-                    (store(exit), empty)
-                };
-                for l in (0..LANES).filter(|l| probe & (1 << l) != 0) {
-                    let (al, bl) = (
-                        Vec3::new(a[0][l], a[1][l], a[2][l]),
-                        Vec3::new(b[0][l], b[1][l], b[2][l]),
-                    );
-                    let (cell, is_empty) = grid.brick_at(al + bl * t[l]).unwrap();
-                    let want = grid.brick_exit(cell, al, bl);
-                    assert_eq!(exit[l].to_bits(), want.to_bits(), "round {round} lane {l}");
-                    assert_eq!(empty & (1 << l) != 0, is_empty, "round {round} lane {l}");
-                }
-                assert_eq!(empty & !probe, 0, "round {round}: only probed lanes answer");
+        check_look_up_lanes::<LANES>(|grid, a, b, t, probe| {
+            // SAFETY: this CPU has AVX-512 (checked above).
+            unsafe {
+                let (av, bv) = (a.map(|x| load(&x)), b.map(|x| load(&x)));
+                let (exit, empty) = look_up(grid, &av, &bv, load(t), probe);
+                (store(exit), empty)
             }
-        }
+        });
     }
 }
