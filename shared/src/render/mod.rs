@@ -120,9 +120,11 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
                 let end = (x0 + TILE).min(w);
                 let mut y = y0;
                 while y < y0 + rows {
-                    // Two rows of a whole tile in sixteen lanes, where the CPU has them.
-                    let pair = lanes.filter(|l| l.wide() && end - x0 == Lanes::LANES && y + 1 < y0 + rows);
-                    if let Some(lanes) = pair {
+                    // Four rows of a whole tile as two 4x4 blocks of sixteen lanes, where the CPU has them (square
+                    // blocks keep a register's rays closer together than 8x2 ones: 2-4% faster frames at 512^2,
+                    // docs/benchmarks.md).
+                    let blocks = lanes.filter(|l| l.wide() && end - x0 == Lanes::LANES && y + 3 < y0 + rows);
+                    if let Some(lanes) = blocks {
                         if since_check >= STOP_CHECK_PIXELS {
                             since_check = 0;
                             if stop() {
@@ -130,18 +132,19 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
                                 return Vec::new();
                             }
                         }
-                        let rays = std::array::from_fn(|k| {
-                            let (dx, dy) = ((k % 8) as u32, (k / 8) as u32);
-                            scene
-                                .camera
-                                .ray((x0 + dx) as f32, (y + dy) as f32, scene.width, scene.height)
-                        });
-                        for (k, c) in lanes.trace16(&rays).into_iter().enumerate() {
-                            let (dx, dy) = ((k % 8) as u32, (k / 8) as u32);
-                            pixels[((y - y0 + dy) * w + x0 + dx) as usize] = sanitize(c);
+                        for bx in [0, 4] {
+                            let at = |k: usize| (x0 + bx + (k % 4) as u32, y + (k / 4) as u32);
+                            let rays = std::array::from_fn(|k| {
+                                let (x, y) = at(k);
+                                scene.camera.ray(x as f32, y as f32, scene.width, scene.height)
+                            });
+                            for (k, c) in lanes.trace16(&rays).into_iter().enumerate() {
+                                let (x, y) = at(k);
+                                pixels[((y - y0) * w + x) as usize] = sanitize(c);
+                            }
                         }
-                        since_check += 16;
-                        y += 2;
+                        since_check += 32;
+                        y += 4;
                         continue;
                     }
                     let mut x = x0;

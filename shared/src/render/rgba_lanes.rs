@@ -10,7 +10,7 @@
 //! Chosen at run time: [`Lanes::of`] asks for AVX2 once per frame ([`Level::detected`]); a CPU without it, or a
 //! scene outside this march (spectral modes, surface styles, gradients on the fly, volumes too large for 32-bit lane
 //! indices), is traced one ray at a time. A CPU with AVX-512 marches sixteen rays at once instead
-//! ([`Lanes::trace16`], `rgba_lanes16`), where the frame has two rows of a whole tile left.
+//! ([`Lanes::trace16`], `rgba_lanes16`): 4x4 blocks of the tiles, where four rows of a whole tile are left.
 
 use std::arch::x86_64::*;
 
