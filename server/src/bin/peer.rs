@@ -215,11 +215,17 @@ fn peer_shading() -> Shading {
     Shading::default()
 }
 
-fn scene(case: &Case, classification: &Classification, gradients: &Gradients, sampling: KmSampling) -> Res<Scene> {
+/// A case's scene, its volume segments lit `at` their midpoints or their sample points.
+fn scene(
+    case: &Case,
+    classification: &Classification,
+    gradients: &Gradients,
+    (sampling, at): (KmSampling, ShadeAt),
+) -> Res<Scene> {
     let mut b = SceneBuilder::new(case.volume.clone(), case.camera, SIZE, SIZE);
     b.step = STEP;
     b.background = Arc::new(BackgroundImage::solid(case.background));
-    b.shading = Some(peer_shading());
+    b.shading = Some(Shading { at, ..peer_shading() });
     b.gradients = gradients.clone();
     b.km_sampling = sampling;
     Ok(b.build(classification)?)
@@ -393,7 +399,7 @@ fn cpu_frames(frames: usize) -> Res<()> {
             &case,
             &Classification::Rgba(case.tf.clone()),
             &packed_gradients(&case),
-            KmSampling::default(),
+            (KmSampling::default(), ShadeAt::default()),
         )?;
         for i in 0..frames {
             let t0 = Instant::now();
@@ -434,9 +440,8 @@ fn gpu_frames(frames: usize) -> Res<()> {
                 ShadeAt::SamplePoints,
             ),
         ] {
-            let mut s = scene(case, &rgba, &gradients, KmSampling::default())?;
+            let mut s = scene(case, &rgba, &gradients, (KmSampling::default(), at))?;
             s.filtering = filtering;
-            s.shading = s.shading.map(|sh| Shading { at, ..sh });
             let (t, _) = time_gpu(&mut r, &s, id as u64, frames, None)?;
             println!("{}: {label}: median {:.1} ms of {frames}", case.name, t.ours());
         }
@@ -522,8 +527,7 @@ fn main() -> Res<()> {
             ),
             ("precomputed gradients", &precomputed, midpoint),
         ] {
-            let mut s = scene(case, &rgba, gradients, KmSampling::default())?;
-            s.shading = s.shading.map(|sh| Shading { at, ..sh });
+            let mut s = scene(case, &rgba, gradients, (KmSampling::default(), at))?;
             let (cpu, cpu_img) = time_cpu(&s, &mut vtk)?;
             let exact = reference.get_or_insert_with(|| cpu_img.clone()).clone();
             let err = |img: &image::RgbImage| diff_images(&exact, img).ok();
@@ -567,8 +571,7 @@ fn main() -> Res<()> {
                 (KmSampling::Preintegrated, midpoint),
                 (KmSampling::Preintegrated, samples),
             ] {
-                let mut s = scene(case, spectral, &packed, sampling)?;
-                s.shading = s.shading.map(|sh| Shading { at, ..sh });
+                let s = scene(case, spectral, &packed, (sampling, at))?;
                 let (cpu, cpu_img) = time_cpu(&s, &mut vtk)?;
                 if sampling == KmSampling::Preintegrated && at == midpoint {
                     preintegrated = Some(cpu_img.clone());

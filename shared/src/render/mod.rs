@@ -103,6 +103,7 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
     let done = std::sync::atomic::AtomicU32::new(0);
     let stopped = std::sync::atomic::AtomicBool::new(false);
     let lanes = lanes_for(scene);
+    let wide = lanes.and_then(Lanes::wide);
     // Bands of TILE rows, each walked in TILE x TILE tiles: neighbouring rays run one after another, so the
     // voxels one ray brought into the cache serve the next (rows alone lose them by the row's end).
     let bands: Vec<Vec<Rgb>> = (0..h.div_ceil(TILE))
@@ -123,7 +124,7 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
                     // Four rows of a whole tile as two 4x4 blocks of sixteen lanes, where the CPU has them (square
                     // blocks keep a register's rays closer together than 8x2 ones: 2-4% faster frames at 512^2,
                     // docs/benchmarks.md).
-                    let blocks = lanes.filter(|l| l.wide() && end - x0 == Lanes::LANES && y + 3 < y0 + rows);
+                    let blocks = wide.filter(|_| end - x0 == Lanes::LANES && y + 3 < y0 + rows);
                     if let Some(lanes) = blocks {
                         if since_check >= STOP_CHECK_PIXELS {
                             since_check = 0;
@@ -138,7 +139,7 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
                                 let (x, y) = at(k);
                                 scene.camera.ray(x as f32, y as f32, scene.width, scene.height)
                             });
-                            for (k, c) in lanes.trace16(&rays).into_iter().enumerate() {
+                            for (k, c) in lanes.trace(&rays).into_iter().enumerate() {
                                 let (x, y) = at(k);
                                 pixels[((y - y0) * w + x) as usize] = sanitize(c);
                             }
@@ -226,10 +227,19 @@ impl Lanes<'_> {
     fn trace(&self, _: &[crate::camera::Ray; 8]) -> [Rgb; 8] {
         match self.0 {}
     }
-    fn wide(&self) -> bool {
+    fn wide(self) -> Option<WideLanes<'static>> {
         match self.0 {}
     }
-    fn trace16(&self, _: &[crate::camera::Ray; 16]) -> [Rgb; 16] {
+}
+
+/// Off x86-64 there are no SIMD lanes: this is never made.
+#[cfg(not(target_arch = "x86_64"))]
+#[derive(Clone, Copy)]
+struct WideLanes<'a>(std::convert::Infallible, std::marker::PhantomData<&'a Scene>);
+
+#[cfg(not(target_arch = "x86_64"))]
+impl WideLanes<'_> {
+    fn trace(&self, _: &[crate::camera::Ray; 16]) -> [Rgb; 16] {
         match self.0 {}
     }
 }

@@ -10,7 +10,7 @@
 //! Chosen at run time: [`Lanes::of`] asks for AVX2 once per frame ([`Level::detected`]); a CPU without it, or a
 //! scene outside this march (spectral modes, surface styles, gradients on the fly, volumes too large for 32-bit lane
 //! indices), is traced one ray at a time. A CPU with AVX-512 marches sixteen rays at once instead
-//! ([`Lanes::trace16`], `rgba_lanes16`): 4x4 blocks of the tiles, where four rows of a whole tile are left.
+//! ([`Lanes::wide`], `rgba_lanes16`): 4x4 blocks of the tiles, where four rows of a whole tile are left.
 
 use std::arch::x86_64::*;
 
@@ -42,8 +42,31 @@ pub(super) struct Lanes<'a> {
     tables: &'a RgbaTables,
     voxels: &'a GradientVolume,
     central: bool,
-    /// The CPU has AVX-512 ([`Level::detected`]): [`Lanes::trace16`] applies.
-    wide: bool,
+    /// Lit at the segments' back ends (`ShadeAt::SamplePoints`), else at their midpoints.
+    at_back: bool,
+}
+
+/// [`Lanes`] on a CPU with AVX-512: only [`Lanes::wide`] makes one, the proof [`WideLanes::trace`] needs.
+#[derive(Clone, Copy)]
+pub(super) struct WideLanes<'a>(Lanes<'a>);
+
+/// `$march::<CENTRAL, AT_BACK>` for `$lanes`' flags, over its scene, tables and voxels and `$rays`.
+macro_rules! march_with_flags {
+    ($($march:ident)::+, $lanes:expr, $rays:expr) => {{
+        let Lanes {
+            scene,
+            tables,
+            voxels,
+            central,
+            at_back,
+        } = $lanes;
+        match (central, at_back) {
+            (true, false) => $($march)::+::<true, false>(scene, tables, voxels, $rays),
+            (false, false) => $($march)::+::<false, false>(scene, tables, voxels, $rays),
+            (true, true) => $($march)::+::<true, true>(scene, tables, voxels, $rays),
+            (false, true) => $($march)::+::<false, true>(scene, tables, voxels, $rays),
+        }
+    }};
 }
 
 impl<'a> Lanes<'a> {
@@ -72,61 +95,27 @@ impl<'a> Lanes<'a> {
             tables,
             voxels,
             central,
-            wide: Level::detected() >= Level::Avx512,
+            at_back: scene.shades_at_sample_points(),
         })
     }
 
-    /// Whether [`Lanes::trace16`] applies: sixteen rays per AVX-512 register.
-    pub fn wide(&self) -> bool {
-        self.wide
-    }
-
-    /// The sixteen rays' pixels, as `rgba::trace` gives them one by one (`rgba_lanes16`), where [`Lanes::wide`];
-    /// otherwise as two runs of eight.
-    pub fn trace16(&self, rays: &[Ray; 16]) -> [Rgb; 16] {
-        let Self {
-            scene,
-            tables,
-            voxels,
-            central,
-            wide,
-        } = *self;
-        if !wide {
-            let halves = [0, 1].map(|h| self.trace(&std::array::from_fn(|k| rays[8 * h + k])));
-            return std::array::from_fn(|k| halves[k / 8][k % 8]);
-        }
-        let at_back = scene.shade_at_fraction() == 1.0;
-        use super::rgba_lanes16::march as wide_march;
-        // SAFETY: `Lanes::of` found AVX-512 (`wide`), and checked that every texel and table index fits an i32.
-        unsafe {
-            match (central, at_back) {
-                (true, false) => wide_march::<true, false>(scene, tables, voxels, rays),
-                (false, false) => wide_march::<false, false>(scene, tables, voxels, rays),
-                (true, true) => wide_march::<true, true>(scene, tables, voxels, rays),
-                (false, true) => wide_march::<false, true>(scene, tables, voxels, rays),
-            }
-        }
+    /// The sixteen-lane march (`rgba_lanes16`) of the same scene, on a CPU with AVX-512 ([`Level::detected`]).
+    pub fn wide(self) -> Option<WideLanes<'a>> {
+        (Level::detected() >= Level::Avx512).then_some(WideLanes(self))
     }
 
     /// The eight rays' pixels, as `rgba::trace` gives them one by one.
     pub fn trace(&self, rays: &[Ray; LANES]) -> [Rgb; LANES] {
-        let Self {
-            scene,
-            tables,
-            voxels,
-            central,
-            ..
-        } = *self;
-        let at_back = scene.shade_at_fraction() == 1.0;
         // SAFETY: `Lanes::of` checked that the CPU has AVX2, and that every texel and table index fits an i32.
-        unsafe {
-            match (central, at_back) {
-                (true, false) => march::<true, false>(scene, tables, voxels, rays),
-                (false, false) => march::<false, false>(scene, tables, voxels, rays),
-                (true, true) => march::<true, true>(scene, tables, voxels, rays),
-                (false, true) => march::<false, true>(scene, tables, voxels, rays),
-            }
-        }
+        unsafe { march_with_flags!(march, *self, rays) }
+    }
+}
+
+impl WideLanes<'_> {
+    /// The sixteen rays' pixels, as `rgba::trace` gives them one by one.
+    pub fn trace(&self, rays: &[Ray; super::rgba_lanes16::LANES]) -> [Rgb; super::rgba_lanes16::LANES] {
+        // SAFETY: `Lanes::wide` found AVX-512, and `Lanes::of` checked that every texel and table index fits an i32.
+        unsafe { march_with_flags!(super::rgba_lanes16::march, self.0, rays) }
     }
 }
 
@@ -352,8 +341,15 @@ fn low_half(w: __m256i) -> F8 {
 fn value(voxels: &GradientVolume, p: V8) -> F8 {
     let t = taps(voxels.dims(), p);
     let (_, zw) = corner_words(voxels, &t);
+    value_of(&t, &zw)
+}
+
+/// The value at points with taps `t` from their corners' `zw` words.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn value_of(t: &Taps8, zw: &[__m256i; 8]) -> F8 {
     let mut c = [_mm256_setzero_ps(); 8];
-    for (c, &zw) in c.iter_mut().zip(&zw) {
+    for (c, &zw) in c.iter_mut().zip(zw) {
         *c = high_half(zw);
     }
     mul(add(filter(c, &t.w), splat(VALUE_OFFSET)), splat(1.0 / 65535.0))
@@ -374,12 +370,7 @@ fn gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V8) -> V8 {
 fn value_and_gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V8) -> (F8, V8) {
     let t = taps(voxels.dims(), p);
     let (xy, zw) = corner_words(voxels, &t);
-    let mut c = [_mm256_setzero_ps(); 8];
-    for (c, &zw) in c.iter_mut().zip(&zw) {
-        *c = high_half(zw);
-    }
-    let value = mul(add(filter(c, &t.w), splat(VALUE_OFFSET)), splat(1.0 / 65535.0));
-    (value, gradient_of::<CENTRAL>(voxels, p, &t, &xy, &zw))
+    (value_of(&t, &zw), gradient_of::<CENTRAL>(voxels, p, &t, &xy, &zw))
 }
 
 /// The gradient at points `p` from their taps and corner words: the filtered gradient lanes times the unit (and for
@@ -892,8 +883,8 @@ pub(super) mod tests {
         out
     }
 
-    /// On a CPU with AVX-512 `render` marches whole tiles' row pairs in sixteen lanes and the rest in eight, so the
-    /// test below covers both there; this one compares the two directly, on the same rays.
+    /// On a CPU with AVX-512 `render` marches 4x4 blocks of whole tiles in sixteen lanes and the rest in eight, so
+    /// the test below covers both there; this one compares the two directly, on the same rays.
     #[test]
     fn sixteen_rays_in_lanes_are_two_runs_of_eight_bit_for_bit() {
         if Level::detected() < Level::Avx512 {
@@ -920,7 +911,7 @@ pub(super) mod tests {
                 let c = fixture.classification(RenderMode::Rgba, &b.volume, 8);
                 let scene = b.build(&c).unwrap();
                 let lanes = Lanes::of(&scene).unwrap();
-                assert!(lanes.wide());
+                let wide = lanes.wide().unwrap();
                 let mut lit = 0;
                 for y in (0..16).step_by(2) {
                     for x0 in [0, 8] {
@@ -928,7 +919,7 @@ pub(super) mod tests {
                             let (x, y) = (x0 + (k % 8) as u32, y + (k / 8) as u32);
                             scene.camera.ray(x as f32, y as f32, scene.width, scene.height)
                         });
-                        let wide = lanes.trace16(&rays);
+                        let wide = wide.trace(&rays);
                         for h in 0..2 {
                             let eight = lanes.trace(&std::array::from_fn(|k| rays[8 * h + k]));
                             for (k, want) in eight.iter().enumerate() {

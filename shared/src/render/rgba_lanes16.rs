@@ -1,8 +1,9 @@
 //! The RGBA lanes' march ([`super::rgba_lanes`]) for sixteen rays at once, one per lane of an AVX-512 register: the
 //! same IEEE operations in the same order, so the same images bit for bit. Sixteen lanes halve the march's vector
 //! instructions per ray where a CPU executes 512-bit operations at full width; the per-ray reads (each ray's texel
-//! pairs and table entries) stay one load per ray. [`super::rgba_lanes::Lanes`] chooses it on a CPU with AVX-512
-//! ([`Level::Avx512`]); the comments of the eight-lane march explain each step, which this one follows line by line.
+//! pairs and table entries) stay one load per ray. [`super::rgba_lanes::Lanes::wide`] offers it on a CPU with
+//! AVX-512 (`Level::Avx512`); the comments of the eight-lane march explain each step, which this one follows line
+//! by line.
 
 use std::arch::x86_64::*;
 
@@ -419,7 +420,7 @@ wide! {
 ///
 /// # Safety
 /// The CPU has AVX-512 F, VL, BW and DQ, and every texel and table index fits an i32
-/// ([`super::rgba_lanes::Lanes::of`]).
+/// ([`super::rgba_lanes::Lanes::of`], [`super::rgba_lanes::Lanes::wide`]).
 #[target_feature(enable = "avx2,fma,avx512f,avx512vl,avx512bw,avx512dq")]
 pub(super) unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
     scene: &Scene,

@@ -162,6 +162,12 @@ impl Scene {
         self.shading.map_or(0.5, |s| s.at.fraction())
     }
 
+    /// Shaded, with volume segments lit at their sample points ([`ShadeAt::SamplePoints`]).
+    #[inline]
+    pub fn shades_at_sample_points(&self) -> bool {
+        self.shading.is_some_and(|s| s.at == ShadeAt::SamplePoints)
+    }
+
     /// The same scene seen by another camera at another size: tables, volume and caches are shared, so an
     /// orbiting viewer pays for table baking (and GPU uploads) once, not per frame.
     pub fn reframed(&self, camera: Camera, width: u32, height: u32) -> Result<Scene, SceneError> {

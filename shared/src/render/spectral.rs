@@ -458,7 +458,7 @@ fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ra
             0.0
         };
         let mut skipper = RaySkipper::new(&scene.empty_space, a, b);
-        let lit_at_back = scene.shade_at_fraction() == 1.0;
+        let lit_at_back = scene.shades_at_sample_points();
         while i < segments {
             let t_front = t0 + i as f32 * dt;
             let len = if i + 1 == segments { last_len } else { dt };
@@ -490,7 +490,7 @@ fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ra
             let s_mid = match pre {
                 Some(_) => {
                     let back = a + b * (t_front + len);
-                    let s_back = if lit_at_back && scene.shading.is_some() {
+                    let s_back = if lit_at_back {
                         let (v, g) = field.value_and_gradient_cached(back, &mut cache);
                         g_lit = Some(g);
                         v
