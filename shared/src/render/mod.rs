@@ -63,6 +63,8 @@ mod segments;
 pub mod shading;
 pub mod simd;
 mod spectral;
+#[cfg(target_arch = "x86_64")]
+mod spectral_lanes;
 pub mod surface;
 
 pub use frame::Frame;
@@ -103,7 +105,7 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
     let done = std::sync::atomic::AtomicU32::new(0);
     let stopped = std::sync::atomic::AtomicBool::new(false);
     let lanes = lanes_for(scene);
-    let wide = lanes.and_then(Lanes::wide);
+    let blocks = blocks_for(scene, lanes);
     // Bands of TILE rows, each walked in TILE x TILE tiles: neighbouring rays run one after another, so the
     // voxels one ray brought into the cache serve the next (rows alone lose them by the row's end).
     let bands: Vec<Vec<Rgb>> = (0..h.div_ceil(TILE))
@@ -124,8 +126,8 @@ pub fn render_until(scene: &Scene, progress: impl Fn(u32) + Sync, stop: impl Fn(
                     // Four rows of a whole tile as two 4x4 blocks of sixteen lanes, where the CPU has them (square
                     // blocks keep a register's rays closer together than 8x2 ones: 2-4% faster frames at 512^2,
                     // docs/benchmarks.md).
-                    let blocks = wide.filter(|_| end - x0 == Lanes::LANES && y + 3 < y0 + rows);
-                    if let Some(lanes) = blocks {
+                    let whole = blocks.filter(|_| end - x0 == TILE && y + 3 < y0 + rows);
+                    if let Some(lanes) = whole {
                         if since_check >= STOP_CHECK_PIXELS {
                             since_check = 0;
                             if stop() {
@@ -211,7 +213,7 @@ fn render_run(scene: &Scene, lanes: Option<Lanes<'_>>, x: u32, end: u32, y: u32,
 }
 
 #[cfg(target_arch = "x86_64")]
-use rgba_lanes::Lanes;
+use rgba_lanes::{Lanes, WideLanes};
 
 /// Off x86-64 there are no SIMD lanes: this is never made.
 #[cfg(not(target_arch = "x86_64"))]
@@ -244,19 +246,66 @@ impl WideLanes<'_> {
     }
 }
 
+/// The marches of sixteen rays in 4x4 blocks, on a CPU with AVX-512: RGBA or KM.
+#[derive(Clone, Copy)]
+enum Blocks<'a> {
+    Rgba(WideLanes<'a>),
+    Spectral(SpectralLanes<'a>),
+}
+
+impl Blocks<'_> {
+    fn trace(&self, rays: &[crate::camera::Ray; 16]) -> [Rgb; 16] {
+        match self {
+            Blocks::Rgba(lanes) => lanes.trace(rays),
+            Blocks::Spectral(lanes) => lanes.trace(rays),
+        }
+    }
+}
+
+/// This frame's sixteen-lane marches, where they apply and are not switched off ([`CPU_LANES_ENV`]).
+fn blocks_for<'a>(scene: &'a Scene, lanes: Option<Lanes<'a>>) -> Option<Blocks<'a>> {
+    match lanes {
+        Some(lanes) => lanes.wide().map(Blocks::Rgba),
+        None if lanes_enabled() => SpectralLanes::of(scene).map(Blocks::Spectral),
+        None => None,
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+use spectral_lanes::SpectralLanes;
+
+/// Off x86-64 there are no SIMD lanes: this is never made.
+#[cfg(not(target_arch = "x86_64"))]
+#[derive(Clone, Copy)]
+struct SpectralLanes<'a>(std::convert::Infallible, std::marker::PhantomData<&'a Scene>);
+
+#[cfg(not(target_arch = "x86_64"))]
+impl SpectralLanes<'_> {
+    fn of(_: &Scene) -> Option<SpectralLanes<'_>> {
+        None
+    }
+    fn trace(&self, _: &[crate::camera::Ray; 16]) -> [Rgb; 16] {
+        match self.0 {}
+    }
+}
+
 /// Environment variable that, set to `0`, makes the CPU renderer trace one ray at a time where it would trace eight
-/// or sixteen in SIMD lanes (the images are the same bit for bit; benchmarks compare the two).
+/// or sixteen in SIMD lanes, RGBA or spectral (the images are the same bit for bit; benchmarks compare the two).
 pub const CPU_LANES_ENV: &str = "SPECTRAVOL_CPU_LANES";
 
 /// This frame's SIMD lanes, where they apply and are not switched off (asked once per frame).
 fn lanes_for(scene: &Scene) -> Option<Lanes<'_>> {
-    static ENABLED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    let enabled = *ENABLED.get_or_init(|| std::env::var(CPU_LANES_ENV).map_or(true, |v| v != "0"));
-    if enabled {
+    if lanes_enabled() {
         Lanes::of(scene)
     } else {
         None
     }
+}
+
+/// False where [`CPU_LANES_ENV`] is `0` (asked once per process).
+fn lanes_enabled() -> bool {
+    static ENABLED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ENABLED.get_or_init(|| std::env::var(CPU_LANES_ENV).map_or(true, |v| v != "0"))
 }
 
 /// Linear sRGB of one pixel.

@@ -79,17 +79,9 @@ impl<'a> Lanes<'a> {
         let ModeTables::Rgba(tables) = &scene.mode else {
             return None;
         };
-        let (voxels, central) = match &scene.gradients {
-            Gradients::Precomputed(g) => (&**g, false),
-            Gradients::CentralPacked(g) => (&**g, true),
-            Gradients::OnTheFly(_) => return None,
-        };
+        let (voxels, central) = lane_voxels(scene)?;
         let size = tables.preintegration.size;
-        let fits = scene.style == RenderStyle::Volume
-            && voxels.texels().len() < (1 << 31)
-            && voxels.dims()[0] >= 2
-            && size.checked_mul(size).is_some_and(|n| n < (1 << 29))
-            && scene.max_steps < (1 << 30);
+        let fits = size.checked_mul(size).is_some_and(|n| n < (1 << 29));
         (fits && Level::detected() >= Level::Avx2).then_some(Self {
             scene,
             tables,
@@ -109,6 +101,22 @@ impl<'a> Lanes<'a> {
         // SAFETY: `Lanes::of` checked that the CPU has AVX2, and that every texel and table index fits an i32.
         unsafe { march_with_flags!(march, *self, rays) }
     }
+}
+
+/// The packed voxels of a volume-style `scene` whose texel indices and step counts fit the lanes' 32-bit integers,
+/// and whether they hold central differences: what every lane march reads (RGBA here and in `rgba_lanes16`, the
+/// KM modes in `spectral_lanes`).
+pub(super) fn lane_voxels(scene: &Scene) -> Option<(&GradientVolume, bool)> {
+    let (voxels, central) = match &scene.gradients {
+        Gradients::Precomputed(g) => (&**g, false),
+        Gradients::CentralPacked(g) => (&**g, true),
+        Gradients::OnTheFly(_) => return None,
+    };
+    let fits = scene.style == RenderStyle::Volume
+        && voxels.texels().len() < (1 << 31)
+        && voxels.dims()[0] >= 2
+        && scene.max_steps < (1 << 30);
+    fits.then_some((voxels, central))
 }
 
 impl WideLanes<'_> {
@@ -680,22 +688,24 @@ impl<const N: usize> RaySetup<N> {
     }
 }
 
-/// The lanes in `empty` (one bit each) jump to the first segment whose back end leaves their empty brick, which
-/// ends at `exits` (rays from `t0` in steps of `dt`, `count` segments), where that is ahead of their `step`. Returns
-/// which lanes jumped.
+/// The lanes in `empty` (one bit each) jump to the first segment after their empty brick, which ends at `exits`
+/// (rays from `t0` in steps of `dt`, `count` segments), where that is ahead of their `step`: the first whose back
+/// end leaves the brick (`first_segment_after`, pre-integrated segments) or whose midpoint lies beyond it
+/// (`first_midpoint_after`, point samples), as `first` says. Returns which lanes jumped.
 #[inline(always)]
 pub(super) fn jump_lanes<const N: usize>(
     empty: u32,
     exits: &[f32; N],
     (t0, dt, count): (&[f32; N], f32, &[i32; N]),
     step: &mut [i32; N],
+    first: impl Fn(f32, f32, f32, u32) -> u32,
 ) -> u32 {
     let mut jumped = 0u32;
     let mut jump = empty;
     while jump != 0 {
         let l = jump.trailing_zeros() as usize;
         jump &= jump - 1;
-        let next = first_segment_after(exits[l], t0[l], dt, count[l] as u32);
+        let next = first(exits[l], t0[l], dt, count[l] as u32);
         if next > step[l] as u32 {
             step[l] = next as i32;
             jumped |= 1 << l;
@@ -786,7 +796,13 @@ unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
             let (exit, empty) = look_up(&scene.empty_space, &av, &bv, t_front, probe);
             known = store(select(lanes_mask(probe), exit, load(&known)));
             probed |= probe;
-            let jumped = jump_lanes(probe & empty, &store(exit), (&t0, dt, &count), &mut step);
+            let jumped = jump_lanes(
+                probe & empty,
+                &store(exit),
+                (&t0, dt, &count),
+                &mut step,
+                first_segment_after,
+            );
             if jumped == 0 {
                 break;
             }

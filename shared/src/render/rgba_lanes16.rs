@@ -12,6 +12,7 @@ use glam::Vec3;
 use super::empty_space::EmptySpaceGrid;
 use super::rgba_lanes::{jump_lanes, over_background, partial_lanes, transpose, RaySetup};
 use super::scene::{RgbaTables, Scene};
+use super::segments::first_segment_after;
 use super::shading::{Shading, EXP2_LOWEST, EXP2_SERIES, LOG2_SERIES, SURFACE_GRADIENT};
 use super::RGBA_OPAQUE_ALPHA;
 use crate::camera::Ray;
@@ -22,10 +23,10 @@ use crate::volume::gradient::{GradientVolume, VALUE_OFFSET};
 /// Rays traced together.
 pub(super) const LANES: usize = 16;
 
-type F16 = __m512;
-type V16 = [F16; 3];
+pub(super) type F16 = __m512;
+pub(super) type V16 = [F16; 3];
 /// One bit per lane.
-type M16 = __mmask16;
+pub(super) type M16 = __mmask16;
 
 macro_rules! wide {
     ($($item:item)*) => {
@@ -38,97 +39,97 @@ macro_rules! wide {
 }
 
 wide! {
-    fn splat(x: f32) -> F16 {
+    pub(super) fn splat(x: f32) -> F16 {
         _mm512_set1_ps(x)
     }
-    fn zero() -> F16 {
+    pub(super) fn zero() -> F16 {
         _mm512_setzero_ps()
     }
-    fn add(a: F16, b: F16) -> F16 {
+    pub(super) fn add(a: F16, b: F16) -> F16 {
         _mm512_add_ps(a, b)
     }
-    fn sub(a: F16, b: F16) -> F16 {
+    pub(super) fn sub(a: F16, b: F16) -> F16 {
         _mm512_sub_ps(a, b)
     }
-    fn mul(a: F16, b: F16) -> F16 {
+    pub(super) fn mul(a: F16, b: F16) -> F16 {
         _mm512_mul_ps(a, b)
     }
-    fn div(a: F16, b: F16) -> F16 {
+    pub(super) fn div(a: F16, b: F16) -> F16 {
         _mm512_div_ps(a, b)
     }
-    fn min(a: F16, b: F16) -> F16 {
+    pub(super) fn min(a: F16, b: F16) -> F16 {
         _mm512_min_ps(a, b)
     }
-    fn max(a: F16, b: F16) -> F16 {
+    pub(super) fn max(a: F16, b: F16) -> F16 {
         _mm512_max_ps(a, b)
     }
-    fn floor(a: F16) -> F16 {
+    pub(super) fn floor(a: F16) -> F16 {
         _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(a)
     }
     /// `a` where `mask`, else `b`.
-    fn select(mask: M16, a: F16, b: F16) -> F16 {
+    pub(super) fn select(mask: M16, a: F16, b: F16) -> F16 {
         _mm512_mask_blend_ps(mask, b, a)
     }
-    fn is_nan(a: F16) -> M16 {
+    pub(super) fn is_nan(a: F16) -> M16 {
         _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(a, a)
     }
-    fn lt(a: F16, b: F16) -> M16 {
+    pub(super) fn lt(a: F16, b: F16) -> M16 {
         _mm512_cmp_ps_mask::<_CMP_LT_OQ>(a, b)
     }
-    fn gt(a: F16, b: F16) -> M16 {
+    pub(super) fn gt(a: F16, b: F16) -> M16 {
         _mm512_cmp_ps_mask::<_CMP_GT_OQ>(a, b)
     }
-    fn ge(a: F16, b: F16) -> M16 {
+    pub(super) fn ge(a: F16, b: F16) -> M16 {
         _mm512_cmp_ps_mask::<_CMP_GE_OQ>(a, b)
     }
-    fn lerp(a: F16, b: F16, w: F16) -> F16 {
+    pub(super) fn lerp(a: F16, b: F16, w: F16) -> F16 {
         add(mul(a, sub(splat(1.0), w)), mul(b, w))
     }
-    fn lerp_table(a: F16, b: F16, w: F16) -> F16 {
+    pub(super) fn lerp_table(a: F16, b: F16, w: F16) -> F16 {
         add(a, mul(sub(b, a), w))
     }
-    fn point(a: &V16, b: &V16, t: F16) -> V16 {
+    pub(super) fn point(a: &V16, b: &V16, t: F16) -> V16 {
         [add(a[0], mul(b[0], t)), add(a[1], mul(b[1], t)), add(a[2], mul(b[2], t))]
     }
-    fn dot(x: V16, y: V16) -> F16 {
+    pub(super) fn dot(x: V16, y: V16) -> F16 {
         add(add(mul(x[0], y[0]), mul(x[1], y[1])), mul(x[2], y[2]))
     }
-    fn load(x: &[f32; LANES]) -> F16 {
+    pub(super) fn load(x: &[f32; LANES]) -> F16 {
         // SAFETY: sixteen f32 are 64 bytes; the unaligned load reads exactly them.
         unsafe { _mm512_loadu_ps(x.as_ptr()) }
     }
-    fn store(x: F16) -> [f32; LANES] {
+    pub(super) fn store(x: F16) -> [f32; LANES] {
         let mut out = [0.0; LANES];
         // SAFETY: as in `load`.
         unsafe { _mm512_storeu_ps(out.as_mut_ptr(), x) };
         out
     }
-    fn load_i(x: &[i32; LANES]) -> __m512i {
+    pub(super) fn load_i(x: &[i32; LANES]) -> __m512i {
         // SAFETY: as in `load`.
         unsafe { _mm512_loadu_si512(x.as_ptr().cast()) }
     }
-    fn store_i(x: __m512i) -> [i32; LANES] {
+    pub(super) fn store_i(x: __m512i) -> [i32; LANES] {
         let mut out = [0; LANES];
         // SAFETY: as in `load`.
         unsafe { _mm512_storeu_si512(out.as_mut_ptr().cast(), x) };
         out
     }
-    fn high_half(w: __m512i) -> F16 {
+    pub(super) fn high_half(w: __m512i) -> F16 {
         _mm512_cvtepi32_ps(_mm512_srai_epi32::<16>(w))
     }
-    fn low_half(w: __m512i) -> F16 {
+    pub(super) fn low_half(w: __m512i) -> F16 {
         _mm512_cvtepi32_ps(_mm512_srai_epi32::<16>(_mm512_slli_epi32::<16>(w)))
     }
 }
 
-struct Taps16 {
+pub(super) struct Taps16 {
     i0: [__m512i; 3],
     i1: [__m512i; 3],
     w: V16,
 }
 
 wide! {
-    fn taps(dims: [u32; 3], p: V16) -> Taps16 {
+    pub(super) fn taps(dims: [u32; 3], p: V16) -> Taps16 {
         let mut taps = Taps16 {
             i0: [_mm512_setzero_si512(); 3],
             i1: [_mm512_setzero_si512(); 3],
@@ -147,7 +148,7 @@ wide! {
         taps
     }
 
-    fn filter(c: [F16; 8], w: &V16) -> F16 {
+    pub(super) fn filter(c: [F16; 8], w: &V16) -> F16 {
         let (c00, c10) = (lerp(c[0], c[1], w[0]), lerp(c[2], c[3], w[0]));
         let (c01, c11) = (lerp(c[4], c[5], w[0]), lerp(c[6], c[7], w[0]));
         lerp(lerp(c00, c10, w[1]), lerp(c01, c11, w[1]), w[2])
@@ -156,7 +157,7 @@ wide! {
     /// The eight corners' words per lane, as `rgba_lanes::corner_words` reads them: each lane's four texel pairs are
     /// four 16-byte loads, four lanes to a register (lanes k, k + 4, k + 8, k + 12 in register k), transposed in
     /// each 128-bit quarter.
-    fn corner_words(voxels: &GradientVolume, t: &Taps16) -> ([__m512i; 8], [__m512i; 8]) {
+    pub(super) fn corner_words(voxels: &GradientVolume, t: &Taps16) -> ([__m512i; 8], [__m512i; 8]) {
         let [nx, ny, _] = voxels.dims().map(|n| n as i32);
         let first = _mm512_min_epi32(t.i0[0], _mm512_set1_epi32(nx - 2));
         let x0_is_first = _mm512_cmpeq_epi32_mask(t.i0[0], first);
@@ -203,7 +204,7 @@ wide! {
         (xy, zw)
     }
 
-    fn value_of(t: &Taps16, zw: &[__m512i; 8]) -> F16 {
+    pub(super) fn value_of(t: &Taps16, zw: &[__m512i; 8]) -> F16 {
         let mut c = [zero(); 8];
         for (c, &zw) in c.iter_mut().zip(zw) {
             *c = high_half(zw);
@@ -211,13 +212,13 @@ wide! {
         mul(add(filter(c, &t.w), splat(VALUE_OFFSET)), splat(1.0 / 65535.0))
     }
 
-    fn value(voxels: &GradientVolume, p: V16) -> F16 {
+    pub(super) fn value(voxels: &GradientVolume, p: V16) -> F16 {
         let t = taps(voxels.dims(), p);
         let (_, zw) = corner_words(voxels, &t);
         value_of(&t, &zw)
     }
 
-    fn gradient_of<const CENTRAL: bool>(
+    pub(super) fn gradient_of<const CENTRAL: bool>(
         voxels: &GradientVolume,
         p: V16,
         t: &Taps16,
@@ -243,13 +244,13 @@ wide! {
         g
     }
 
-    fn gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V16) -> V16 {
+    pub(super) fn gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V16) -> V16 {
         let t = taps(voxels.dims(), p);
         let (xy, zw) = corner_words(voxels, &t);
         gradient_of::<CENTRAL>(voxels, p, &t, &xy, &zw)
     }
 
-    fn value_and_gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V16) -> (F16, V16) {
+    pub(super) fn value_and_gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V16) -> (F16, V16) {
         let t = taps(voxels.dims(), p);
         let (xy, zw) = corner_words(voxels, &t);
         (value_of(&t, &zw), gradient_of::<CENTRAL>(voxels, p, &t, &xy, &zw))
@@ -257,7 +258,7 @@ wide! {
 
     /// `PreIntegrationTable::lookup` for sixteen segments, each ray's four entries two 32-byte loads, transposed as
     /// two groups of eight.
-    fn lookup(table: &PreIntegrationTable, front: F16, back: F16) -> [F16; 4] {
+    pub(super) fn lookup(table: &PreIntegrationTable, front: F16, back: F16) -> [F16; 4] {
         let top = splat((table.size - 1) as f32);
         let last = _mm512_set1_epi32(table.size as i32 - 2);
         let locate = |v: F16| {
@@ -296,7 +297,7 @@ wide! {
     }
 
     /// `shading::phong` in lanes.
-    fn phong(x: F16, p: f32) -> F16 {
+    pub(super) fn phong(x: F16, p: f32) -> F16 {
         let subnormal = lt(x, splat(f32::MIN_POSITIVE));
         let xs = select(subnormal, mul(x, splat(8_388_608.0)), x);
         let bits = _mm512_castps_si512(xs);
@@ -331,7 +332,7 @@ wide! {
     }
 
     /// `Lit::at` of sixteen volume samples: ambient, direct and specular.
-    fn lit(g: V16, dir: V16, light: Option<Vec3>, min_spacing_mm: f32, shading: &Shading) -> (F16, F16, F16) {
+    pub(super) fn lit(g: V16, dir: V16, light: Option<Vec3>, min_spacing_mm: f32, shading: &Shading) -> (F16, F16, F16) {
         let one = splat(1.0);
         let len = _mm512_sqrt_ps(dot(g, g));
         let shaded = lt(len, splat(f32::INFINITY)) & gt(len, zero());
@@ -369,7 +370,7 @@ wide! {
 
     /// `RaySkipper::look_up` of the lanes in `probe`: where each ray leaves the brick its point lies in, and which
     /// of those bricks are empty.
-    fn look_up(grid: &EmptySpaceGrid, a: &V16, b: &V16, t: F16, probe: u32) -> (F16, u32) {
+    pub(super) fn look_up(grid: &EmptySpaceGrid, a: &V16, b: &V16, t: F16, probe: u32) -> (F16, u32) {
         if grid.brick == u32::MAX {
             return (splat(f32::INFINITY), 0);
         }
@@ -464,7 +465,13 @@ pub(super) unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
             let (exit, empty) = look_up(&scene.empty_space, &av, &bv, t_front, probe);
             known = store(select(probe as M16, exit, load(&known)));
             probed |= probe;
-            let jumped = jump_lanes(probe & empty, &store(exit), (&t0, dt, &count), &mut step);
+            let jumped = jump_lanes(
+                probe & empty,
+                &store(exit),
+                (&t0, dt, &count),
+                &mut step,
+                first_segment_after,
+            );
             if jumped == 0 {
                 break;
             }

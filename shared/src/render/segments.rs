@@ -14,6 +14,13 @@ pub(crate) fn first_segment_after(exit: f32, t0: f32, dt: f32, count: u32) -> u3
     (((exit - t0) / dt).floor().max(0.0) as u32).min(count)
 }
 
+/// After an empty-space jump to ray parameter `exit`: the first of the `count` point samples at the midpoints of
+/// segments of `dt` mm from `t0` that lies beyond it, or `count` when none does.
+#[inline(always)]
+pub(crate) fn first_midpoint_after(exit: f32, t0: f32, dt: f32, count: u32) -> u32 {
+    (((exit - t0) / dt - 0.5).ceil().max(0.0) as u32).min(count)
+}
+
 /// One segment: from ray parameter `t_front`, `len` mm long, the field's value at each end.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Segment {

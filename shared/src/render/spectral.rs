@@ -9,7 +9,7 @@ use glam::Vec3;
 use super::empty_space::RaySkipper;
 use super::field::Field;
 use super::scene::{KmSampling, Scene, SpectralTables};
-use super::segments::Segments;
+use super::segments::{first_midpoint_after, first_segment_after, Segments};
 use super::shading::{lit_reflectance, Lit};
 use super::surface::{
     first_crossing, march_shadow, Occlusion, RenderStyle, MAX_SURFACE_HITS, PIECE_SUBLAYERS, SHADOW_OPAQUE,
@@ -334,7 +334,7 @@ pub(super) fn light_layer<const N: usize>(
 /// [`light_layer`] for one side's reflectance `r`: enough for a layer that looks the same from both sides (a point
 /// sample, a partial segment).
 #[inline(always)]
-fn light_side<const N: usize>(
+pub(super) fn light_side<const N: usize>(
     tables: &SpectralTables,
     lit: &Lit,
     shadow: Option<&[f32; N]>,
@@ -466,13 +466,10 @@ fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ra
             let probe = if pre.is_some() { t_front } else { t_front + 0.5 * len };
             if let Some(exit) = skipper.empty_until(probe) {
                 let next = if pre.is_some() {
-                    // The first segment whose back end leaves the brick.
-                    ((exit - t0) / dt).floor()
+                    first_segment_after(exit, t0, dt, segments)
                 } else {
-                    // The first segment whose midpoint lies beyond the brick.
-                    ((exit - t0) / dt - 0.5).ceil()
+                    first_midpoint_after(exit, t0, dt, segments)
                 };
-                let next = (next.max(0.0) as u32).min(segments);
                 if next > i {
                     i = next;
                     if pre.is_some() && i < segments {
@@ -548,6 +545,18 @@ fn trace_in<const N: usize, F: Field>(scene: &Scene, tables: &SpectralTables, ra
             i += 1;
         }
     }
+    over_background(tables, scene, ray, &stack)
+}
+
+/// The colour of `stack` over the opaque background the ray sees (eq. 4).
+#[inline(always)]
+pub(super) fn over_background<const N: usize>(
+    tables: &SpectralTables,
+    scene: &Scene,
+    ray: Ray,
+    stack: &Stack<N>,
+) -> Rgb {
+    let bands = tables.km.bands;
     let mut r_g = [0f32; N];
     match scene.background_plane.hit(ray.origin, ray.dir) {
         Some((u, v)) => tables.background.sample_into(u, v, &mut r_g[..bands]),
@@ -589,12 +598,7 @@ fn trace_surfaces_in<const N: usize>(scene: &Scene, tables: &SpectralTables, ray
             }
         }
     }
-    let mut r_g = [0f32; N];
-    match scene.background_plane.hit(ray.origin, ray.dir) {
-        Some((u, v)) => tables.background.sample_into(u, v, &mut r_g[..bands]),
-        None => r_g[..bands].copy_from_slice(&tables.background.mean),
-    }
-    tables.to_rgb((0..bands).map(|b| stack.over_background(b, r_g[b])))
+    over_background(tables, scene, ray, &stack)
 }
 
 /// A straight piece of a light path: `a + b t` in texture space, `origin + dir t` in the world (unit `dir`), lit
