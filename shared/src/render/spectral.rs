@@ -156,7 +156,11 @@ impl<const N: usize> Stack<N> {
         let n = c.stride.min(N);
         let ([f00, f01, f10, f11], [b00, b01, b10, b11], [t00, t01, t10, t11]) =
             (c.plane(0, n), c.plane(1, n), c.plane(2, n));
-        let (r, rb, t) = (&mut self.r[..n], &mut self.rb[..n], &mut self.t[..n]);
+        // The bands in locals: the compiler then knows they alias no table entry, and vectorises without the
+        // run-time overlap checks it would put before every pass (21% faster pre-integrated spectral frames; the
+        // point samples' `table_layer` is faster without the copies).
+        let (mut r_all, mut rb_all, mut t_all) = (self.r, self.rb, self.t);
+        let (r, rb, t) = (&mut r_all[..n], &mut rb_all[..n], &mut t_all[..n]);
         let light = &light[..n];
         let lerp2 = |p00: &[f32], p01: &[f32], p10: &[f32], p11: &[f32], b: usize| {
             SegmentCorners::lerp2(p00[b], p01[b], p10[b], p11[b], c.wf, c.wb)
@@ -180,6 +184,7 @@ impl<const N: usize> Stack<N> {
             };
             t[b] = t[b] * t_l * inv;
         }
+        (self.r, self.rb, self.t) = (r_all, rb_all, t_all);
     }
 
     /// True when nothing behind can change any band's reflectance by more than [`KM_TERMINATION_INFLUENCE`]
