@@ -13,16 +13,20 @@
 
 use super::rgba_lanes::{jump_lanes, lane_voxels, RaySetup};
 use super::rgba_lanes16::{
-    add, lit, load, load_i, look_up, mul, point, select, splat, store, store_i, value, value_and_gradient, zero, F16,
-    M16, V16,
+    add, div, is_nan, lit, load, load_i, look_up, max, min, mul, point, select, splat, store, store_i, sub, value,
+    value_and_gradient, zero, F16, M16, V16,
 };
 use super::scene::{KmSampling, ModeTables, Scene, SpectralTables};
 use super::segments::{first_midpoint_after, first_segment_after};
 use super::shading::Lit;
 use super::simd::Level;
 use super::spectral::{light_side, over_background, partial_layer, Stack};
+use super::KM_TERMINATION_INFLUENCE;
 use crate::camera::Ray;
 use crate::color::Rgb;
+use crate::optics::km::KmComposition;
+use crate::optics::km_segments::SegmentCorners;
+use crate::optics::km_table::KmTable;
 use crate::volume::gradient::GradientVolume;
 use std::arch::x86_64::*;
 
@@ -130,7 +134,9 @@ unsafe fn march<const CENTRAL: bool, const PRE: bool, const AT_BACK: bool>(
     // The light per band, padded with zeros for the fused passes' whole registers (as the one-ray march pads it).
     let mut light = [0f32; BANDS];
     light[..bands].copy_from_slice(&tables.light[..bands]);
-    let mut stacks = [Stack::<BANDS>::clear(tables.composition); LANES];
+    let exact = tables.composition == KmComposition::Exact;
+    let light = [load_bands(&light, 0), load_bands(&light, 1)];
+    let mut stacks = [LaneStack::clear(); LANES];
     let (mut r_l, mut t_l) = ([0f32; BANDS], [0f32; BANDS]);
     let mut step = [0i32; LANES];
     let (av, bv, dirv) = (a.map(|x| load(&x)), b.map(|x| load(&x)), dir.map(|x| load(&x)));
@@ -222,19 +228,26 @@ unsafe fn march<const CENTRAL: bool, const PRE: bool, const AT_BACK: bool>(
                 specular: specular[l],
             });
             let stack = &mut stacks[l];
-            if partial & (1 << l) != 0 {
-                // A partial last segment: a layer of its true length, the same from both sides.
+            let opaque = if partial & (1 << l) != 0 {
+                // A partial last segment: a layer of its true length, the same from both sides, put behind the
+                // stack by the one-ray march's code (once per ray at most).
                 partial_layer(tables, sampled[l], lens[l], 0, bands, &mut r_l, &mut t_l);
                 if let Some(lit) = &lit {
                     light_side(tables, lit, None, (0, bands), &mut r_l, &t_l);
                 }
-                stack.add_layer(0, bands, &r_l, &t_l);
-            } else if let Some(p) = pre {
-                stack.add_table_segment(p, fronts[l], backs[l], lit.as_ref().map(|lit| (lit, &light)));
+                let mut one_ray = stack.to_stack(tables.composition);
+                one_ray.add_layer(0, bands, &r_l, &t_l);
+                *stack = LaneStack::of(&one_ray);
+                one_ray.is_opaque(0, bands)
             } else {
-                stack.add_table_layer(&tables.km, sampled[l], lit.as_ref().map(|lit| (lit, &light)));
-            }
-            if stack.is_opaque(0, bands) {
+                let lit = lit.map(|lit| (lit, &light));
+                match pre {
+                    Some(p) => stack.add_segment(p.corners(fronts[l], backs[l]), lit, exact),
+                    None => stack.add_layer(&tables.km, sampled[l], lit, exact),
+                }
+                stack.is_opaque(bands)
+            };
+            if opaque {
                 live &= !(1 << l);
             }
         }
@@ -242,7 +255,182 @@ unsafe fn march<const CENTRAL: bool, const PRE: bool, const AT_BACK: bool>(
         t_front = add(t0v, mul(_mm512_cvtepi32_ps(i), dtv));
         step = store_i(i);
     }
-    std::array::from_fn(|l| over_background(tables, scene, rays[l], &stacks[l]))
+    std::array::from_fn(|l| over_background(tables, scene, rays[l], &stacks[l].to_stack(tables.composition)))
+}
+
+/// One ray's [`Stack`] of [`BANDS`] bands in AVX-512 registers, bands `16 k..16 k + 16` in register `k`: the
+/// one-ray march's fused passes ([`Stack::add_table_layer`], [`Stack::add_table_segment`]) written out in
+/// intrinsics, operation for operation, so the same bits. The compiler's own vectorisation of those band loops
+/// cannot know that a stack and a table never overlap, and checks it at run time before every pass; here the
+/// bands stay whole registers from one pass to the next.
+#[derive(Clone, Copy)]
+struct LaneStack {
+    r: [F16; 2],
+    rb: [F16; 2],
+    t: [F16; 2],
+}
+
+/// Bands `16 k..16 k + 16` of `bands` (zero beyond its end).
+#[inline]
+#[target_feature(enable = "avx2,fma,avx512f,avx512vl,avx512bw,avx512dq")]
+fn load_bands(bands: &[f32], k: usize) -> F16 {
+    let present = bands.len().saturating_sub(16 * k).min(16);
+    if present == 0 {
+        return zero();
+    }
+    // SAFETY: the mask reads the `present` bands from 16 k on, all inside the slice; masked-off lanes are not read.
+    unsafe { _mm512_maskz_loadu_ps(((1u32 << present) - 1) as u16, bands.as_ptr().add(16 * k)) }
+}
+
+/// `a.max(b)` as Rust's `f32::max` gives it for every input, NaN included (`_mm512_max_ps` alone gives `b` where
+/// either is NaN; Rust gives the other one).
+#[inline]
+#[target_feature(enable = "avx2,fma,avx512f,avx512vl,avx512bw,avx512dq")]
+fn rust_max(a: F16, b: F16) -> F16 {
+    select(is_nan(b), a, max(a, b))
+}
+
+/// `shading::lit_reflectance` of bands under light `e` that all arrives (`s = 1`), for the sample lit by `lit`.
+#[inline]
+#[target_feature(enable = "avx2,fma,avx512f,avx512vl,avx512bw,avx512dq")]
+fn lit_reflectance(lit: &Lit, r: F16, t: F16, e: F16) -> F16 {
+    // `min(x, c)` and `max(x, c)` with a constant (or NaN-free) `c` are Rust's `f32::min` and `f32::max`: both give
+    // `c` where `x` is NaN.
+    let opacity = max(sub(splat(1.0), t), zero());
+    let factor = add(splat(lit.ambient), mul(e, splat(lit.direct)));
+    let highlight = mul(e, splat(lit.specular));
+    max(min(add(mul(factor, r), mul(highlight, opacity)), opacity), zero())
+}
+
+impl LaneStack {
+    #[inline]
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl,avx512bw,avx512dq")]
+    fn clear() -> Self {
+        Self {
+            r: [zero(); 2],
+            rb: [zero(); 2],
+            t: [splat(1.0); 2],
+        }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl,avx512bw,avx512dq")]
+    fn of(stack: &Stack<BANDS>) -> Self {
+        let bands = |x: &[f32; BANDS]| [load_bands(x, 0), load_bands(x, 1)];
+        Self {
+            r: bands(&stack.r),
+            rb: bands(&stack.rb),
+            t: bands(&stack.t),
+        }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl,avx512bw,avx512dq")]
+    fn to_stack(self, composition: KmComposition) -> Stack<BANDS> {
+        let mut stack = Stack::<BANDS>::clear(composition);
+        let bands = |x: [F16; 2], out: &mut [f32; BANDS]| {
+            let (lo, hi) = (store(x[0]), store(x[1]));
+            out[..16].copy_from_slice(&lo);
+            out[16..].copy_from_slice(&hi);
+        };
+        bands(self.r, &mut stack.r);
+        bands(self.rb, &mut stack.rb);
+        bands(self.t, &mut stack.t);
+        stack
+    }
+
+    /// [`Stack::is_opaque`] of bands `0..bands`.
+    #[inline]
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl,avx512bw,avx512dq")]
+    fn is_opaque(&self, bands: usize) -> bool {
+        (0..2).all(|k| {
+            let present = bands.saturating_sub(16 * k).min(16);
+            let wanted = ((1u32 << present) - 1) as u16;
+            let (t, rb) = (self.t[k], self.rb[k]);
+            let influence = mul(splat(KM_TERMINATION_INFLUENCE), sub(splat(1.0), rb));
+            let opaque = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(mul(t, t), influence);
+            opaque & wanted == wanted
+        })
+    }
+
+    /// The composition of one band register `k` with a layer seen as `rf_l` from the front, `rb_l` from behind (the
+    /// exact composition only) and transmitting `t_l`: `Stack::table_layer`'s and `Stack::table_segment`'s
+    /// arithmetic after their look-ups.
+    #[inline]
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl,avx512bw,avx512dq")]
+    fn compose(&mut self, k: usize, rf_l: F16, rb_l: Option<F16>, t_l: F16) {
+        let one = splat(1.0);
+        let (r, rb, t) = (self.r[k], self.rb[k], self.t[k]);
+        // `spectral::layer_inverse`.
+        let den = add(sub(one, rb), mul(rb, sub(one, rf_l)));
+        let den = max(rust_max(den, rust_max(t, t_l)), splat(f32::MIN_POSITIVE));
+        let inv = div(one, den);
+        self.r[k] = min(add(r, mul(mul(mul(t, t), rf_l), inv)), one);
+        self.rb[k] = match rb_l {
+            Some(rb_l) => min(add(rb_l, mul(mul(mul(t_l, t_l), rb), inv)), one),
+            None => self.r[k],
+        };
+        self.t[k] = mul(mul(t, t_l), inv);
+    }
+
+    /// [`Stack::add_table_layer`] with the light per band in registers: the point sample of `km` at `v`, lit by
+    /// `lit` where given, in the exact composition or the paper's.
+    #[inline]
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl,avx512bw,avx512dq")]
+    fn add_layer(&mut self, km: &KmTable, v: f32, lit: Option<(Lit, &[F16; 2])>, exact: bool) {
+        let ((r0, r1), (t0, t1), w) = km.rows(v, BANDS);
+        let w = splat(w);
+        for k in (0..2).take_while(|k| 16 * k < r0.len()) {
+            let (r0, r1, t0, t1) = (
+                load_bands(r0, k),
+                load_bands(r1, k),
+                load_bands(t0, k),
+                load_bands(t1, k),
+            );
+            let t_l = add(t0, mul(sub(t1, t0), w));
+            let mut r_l = add(r0, mul(sub(r1, r0), w));
+            if let Some((lit, light)) = &lit {
+                r_l = lit_reflectance(lit, r_l, t_l, light[k]);
+            }
+            self.compose(k, r_l, exact.then_some(r_l), t_l);
+        }
+    }
+
+    /// [`Stack::add_table_segment`] with the light per band in registers: the pre-integrated segment at `c`, lit by
+    /// `lit` where given on both sides, in the exact composition or the paper's (which never reads the back
+    /// reflectance).
+    #[inline]
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl,avx512bw,avx512dq")]
+    fn add_segment(&mut self, c: SegmentCorners<'_>, lit: Option<(Lit, &[F16; 2])>, exact: bool) {
+        let n = c.stride.min(BANDS);
+        let (wf, wb) = (splat(c.wf), splat(c.wb));
+        let lerp2 = |[p00, p01, p10, p11]: [&[f32]; 4], k: usize| {
+            let (p00, p01, p10, p11) = (
+                load_bands(p00, k),
+                load_bands(p01, k),
+                load_bands(p10, k),
+                load_bands(p11, k),
+            );
+            let lo = add(p00, mul(sub(p01, p00), wf));
+            let hi = add(p10, mul(sub(p11, p10), wf));
+            add(lo, mul(sub(hi, lo), wb))
+        };
+        for k in (0..2).take_while(|k| 16 * k < n) {
+            let t_l = lerp2(c.plane(2, n), k);
+            let mut rf_l = lerp2(c.plane(0, n), k);
+            if let Some((lit, light)) = &lit {
+                rf_l = lit_reflectance(lit, rf_l, t_l, light[k]);
+            }
+            let rb_l = exact.then(|| {
+                let rb_l = lerp2(c.plane(1, n), k);
+                match &lit {
+                    Some((lit, light)) => lit_reflectance(lit, rb_l, t_l, light[k]),
+                    None => rb_l,
+                }
+            });
+            self.compose(k, rf_l, rb_l, t_l);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -333,6 +521,102 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The register stack's passes against the one-ray stack's fused passes, bit for bit in every band: both
+    /// compositions, lit and unlit, over grids whose padded strides are 8, 16, 24 and 32 bands, at values that hit
+    /// entries, fall between them, clamp and are NaN, with a light spectrum per band.
+    #[test]
+    fn the_register_stack_is_the_one_ray_stack_bit_for_bit() {
+        if Level::detected() < Level::Avx512 {
+            eprintln!("this CPU has no AVX-512: the spectral lanes are never used here");
+            return;
+        }
+        use crate::material::by_name;
+        use crate::material::map::MaterialMap;
+        use crate::optics::km_segments::KmSegmentTable;
+        use crate::spectrum::WavelengthGrid;
+        let lit = Lit::at(
+            Vec3::new(0.3, -2.0, 0.5),
+            Vec3::new(0.0, 0.0, -1.0),
+            None,
+            0.8,
+            &Shading::default(),
+            false,
+        );
+        let values = [0.3f32, 0.0, 1.0, 0.55, 0.4, -2.0, 7.0, 0.123_456, f32::NAN, 0.9];
+        for bands in [5, 16, 20, 31] {
+            let grid = WavelengthGrid::visible(bands).unwrap();
+            let (water, red, blue) = (
+                by_name("water").unwrap(),
+                by_name("cc-red").unwrap(),
+                by_name("cc-blue").unwrap(),
+            );
+            let map = MaterialMap::from_materials(&grid, &[(0.0, &water), (0.4, &red), (1.0, &blue)]).unwrap();
+            let km = KmTable::build(&map, |v| v, 64, 0.7).unwrap();
+            let segments = KmSegmentTable::build(&map, |v| v, 48, 0.7).unwrap();
+            let mut light = [0f32; BANDS];
+            for (b, e) in light[..bands].iter_mut().enumerate() {
+                *e = 0.5 + b as f32 / 40.0;
+            }
+            for composition in [KmComposition::Exact, KmComposition::Paper] {
+                let exact = composition == KmComposition::Exact;
+                for lit in [None, Some(lit)] {
+                    let (mut one_ray, mut lanes) = (Stack::<BANDS>::clear(composition), unsafe { LaneStack::clear() });
+                    for (i, &v) in values.iter().enumerate() {
+                        let back = values[(i + 3) % values.len()];
+                        let case = format!("{bands} bands {composition:?} lit {} at {v}, {back}", lit.is_some());
+                        // SAFETY: this CPU has AVX-512 (checked above).
+                        unsafe {
+                            let light_lanes = [load_bands(&light, 0), load_bands(&light, 1)];
+                            let lit_lanes = lit.map(|lit| (lit, &light_lanes));
+                            if i % 2 == 0 {
+                                one_ray.add_table_layer(&km, v, lit.as_ref().map(|lit| (lit, &light)));
+                                lanes.add_layer(&km, v, lit_lanes, exact);
+                            } else {
+                                one_ray.add_table_segment(&segments, v, back, lit.as_ref().map(|lit| (lit, &light)));
+                                lanes.add_segment(segments.corners(v, back), lit_lanes, exact);
+                            }
+                            let got = lanes.to_stack(composition);
+                            for (x, y) in [(&got.r, &one_ray.r), (&got.rb, &one_ray.rb), (&got.t, &one_ray.t)] {
+                                let bits = |x: &[f32]| x[..bands].iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                                assert_eq!(bits(x), bits(y), "{case}");
+                            }
+                            assert_eq!(lanes.is_opaque(bands), one_ray.is_opaque(0, bands), "{case}");
+                        }
+                    }
+                    assert!(
+                        one_ray.t[0] < 1.0 && one_ray.r.iter().any(|&r| r > 0.0),
+                        "the layers did something"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rust_max_in_lanes_is_f32_max_for_nan_too() {
+        if Level::detected() < Level::Avx512 {
+            eprintln!("this CPU has no AVX-512: the spectral lanes are never used here");
+            return;
+        }
+        // The stack's layers never hold a NaN (the tables clamp every value), so the passes above cannot reach
+        // this; it is what keeps their maxima Rust's if one ever did.
+        let xs = [f32::NAN, 0.5, -1.0, f32::INFINITY, 2.0, 0.0];
+        let mut a = [0f32; LANES];
+        let mut b = [0f32; LANES];
+        for (l, (a, b)) in a.iter_mut().zip(&mut b).enumerate() {
+            (*a, *b) = (xs[l % xs.len()], xs[(l / xs.len() + l) % xs.len()]);
+        }
+        // SAFETY: this CPU has AVX-512 (checked above).
+        let got = unsafe { store(rust_max(load(&a), load(&b))) };
+        for l in 0..LANES {
+            assert_eq!(got[l].to_bits(), a[l].max(b[l]).to_bits(), "max({}, {})", a[l], b[l]);
+        }
+        assert!(
+            (0..LANES).any(|l| b[l].is_nan() && !a[l].is_nan()),
+            "the case plain max_ps gets wrong"
+        );
     }
 
     #[test]
