@@ -881,6 +881,7 @@ unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
 
 #[cfg(test)]
 pub(super) mod tests {
+    use crate::render::simd::cpu_runs;
     use std::sync::Arc;
 
     use super::*;
@@ -903,8 +904,7 @@ pub(super) mod tests {
     /// the test below covers both there; this one compares the two directly, on the same rays.
     #[test]
     fn sixteen_rays_in_lanes_are_two_runs_of_eight_bit_for_bit() {
-        if Level::detected() < Level::Avx512 {
-            eprintln!("this CPU has no AVX-512: the sixteen lanes are never used here");
+        if !cpu_runs(Level::Avx512, "the sixteen lanes are") {
             return;
         }
         let light = LightDirection::View(Vec3::new(-0.5, 0.6, 0.65));
@@ -959,8 +959,7 @@ pub(super) mod tests {
 
     #[test]
     fn eight_rays_in_lanes_are_the_one_ray_march_bit_for_bit() {
-        if Level::detected() < Level::Avx2 {
-            eprintln!("this CPU has no AVX2: the lanes are never used here");
+        if !cpu_runs(Level::Avx2, "the lanes are") {
             return;
         }
         let light = LightDirection::View(Vec3::new(-0.5, 0.6, 0.65));

@@ -538,12 +538,12 @@ pub(super) unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
 mod tests {
     use super::*;
     use crate::render::rgba_lanes::tests::check_look_up_lanes;
+    use crate::render::simd::cpu_runs;
     use crate::render::simd::Level;
 
     #[test]
     fn the_brick_look_up_in_sixteen_lanes_is_the_skippers_bit_for_bit() {
-        if Level::detected() < Level::Avx512 {
-            eprintln!("this CPU has no AVX-512: the sixteen lanes are never used here");
+        if !cpu_runs(Level::Avx512, "the sixteen lanes are") {
             return;
         }
         check_look_up_lanes::<LANES>(|grid, a, b, t, probe| {

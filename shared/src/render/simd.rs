@@ -51,6 +51,17 @@ impl Level {
     }
 }
 
+/// For the tests of a SIMD march: true where this CPU runs `level` ([`Level::detected`]); else says that `what` is
+/// never used here, and the test has nothing to check.
+#[cfg(test)]
+pub(crate) fn cpu_runs(level: Level, what: &str) -> bool {
+    let runs = Level::detected() >= level;
+    if !runs {
+        eprintln!("this CPU does not run {level:?}: {what} never used here");
+    }
+    runs
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -727,7 +727,7 @@ impl<const N: usize> Occlusion for ShadowKm<'_, N> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::material::by_name;
     use crate::material::map::MaterialMap;
@@ -844,13 +844,17 @@ mod tests {
     /// What both fused-pass tests compose: water, red and blue on the paper's 31 bands, a light spectrum per band
     /// padded with zeros to 32, and a lit sample with a highlight.
     fn fused_pass_setup() -> (MaterialMap, [f32; 32], Lit) {
-        let grid = WavelengthGrid::paper();
+        fused_pass_setup_on(&WavelengthGrid::paper())
+    }
+
+    /// [`fused_pass_setup`] on `grid` (at most 32 bands; the spectral lanes' tests take other grids too).
+    pub(in crate::render) fn fused_pass_setup_on(grid: &WavelengthGrid) -> (MaterialMap, [f32; 32], Lit) {
         let (water, red, blue) = (
             by_name("water").unwrap(),
             by_name("cc-red").unwrap(),
             by_name("cc-blue").unwrap(),
         );
-        let map = MaterialMap::from_materials(&grid, &[(0.0, &water), (0.4, &red), (1.0, &blue)]).unwrap();
+        let map = MaterialMap::from_materials(grid, &[(0.0, &water), (0.4, &red), (1.0, &blue)]).unwrap();
         let mut light = [0f32; 32];
         for (b, e) in light[..map.bands()].iter_mut().enumerate() {
             *e = 0.5 + b as f32 / 40.0;

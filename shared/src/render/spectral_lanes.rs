@@ -435,6 +435,7 @@ impl LaneStack {
 
 #[cfg(test)]
 mod tests {
+    use crate::render::simd::cpu_runs;
     use std::sync::Arc;
 
     use glam::Vec3;
@@ -453,8 +454,7 @@ mod tests {
     /// (a step that does not divide the rays), with and without empty-space skipping, and a grid of fewer bands.
     #[test]
     fn sixteen_spectral_rays_in_lanes_are_the_one_ray_march_bit_for_bit() {
-        if Level::detected() < Level::Avx512 {
-            eprintln!("this CPU has no AVX-512: the spectral lanes are never used here");
+        if !cpu_runs(Level::Avx512, "the spectral lanes are") {
             return;
         }
         let light = LightDirection::View(Vec3::new(-0.5, 0.6, 0.65));
@@ -528,45 +528,26 @@ mod tests {
     /// entries, fall between them, clamp and are NaN, with a light spectrum per band.
     #[test]
     fn the_register_stack_is_the_one_ray_stack_bit_for_bit() {
-        if Level::detected() < Level::Avx512 {
-            eprintln!("this CPU has no AVX-512: the spectral lanes are never used here");
+        if !cpu_runs(Level::Avx512, "the spectral lanes are") {
             return;
         }
-        use crate::material::by_name;
-        use crate::material::map::MaterialMap;
         use crate::optics::km_segments::KmSegmentTable;
+        use crate::render::spectral::tests::fused_pass_setup_on;
         use crate::spectrum::WavelengthGrid;
-        let lit = Lit::at(
-            Vec3::new(0.3, -2.0, 0.5),
-            Vec3::new(0.0, 0.0, -1.0),
-            None,
-            0.8,
-            &Shading::default(),
-            false,
-        );
         let values = [0.3f32, 0.0, 1.0, 0.55, 0.4, -2.0, 7.0, 0.123_456, f32::NAN, 0.9];
         for bands in [5, 16, 20, 31] {
-            let grid = WavelengthGrid::visible(bands).unwrap();
-            let (water, red, blue) = (
-                by_name("water").unwrap(),
-                by_name("cc-red").unwrap(),
-                by_name("cc-blue").unwrap(),
-            );
-            let map = MaterialMap::from_materials(&grid, &[(0.0, &water), (0.4, &red), (1.0, &blue)]).unwrap();
+            let (map, light, lit) = fused_pass_setup_on(&WavelengthGrid::visible(bands).unwrap());
             let km = KmTable::build(&map, |v| v, 64, 0.7).unwrap();
             let segments = KmSegmentTable::build(&map, |v| v, 48, 0.7).unwrap();
-            let mut light = [0f32; BANDS];
-            for (b, e) in light[..bands].iter_mut().enumerate() {
-                *e = 0.5 + b as f32 / 40.0;
-            }
             for composition in [KmComposition::Exact, KmComposition::Paper] {
                 let exact = composition == KmComposition::Exact;
                 for lit in [None, Some(lit)] {
+                    // SAFETY: this CPU has AVX-512 (checked above), as for every call below.
                     let (mut one_ray, mut lanes) = (Stack::<BANDS>::clear(composition), unsafe { LaneStack::clear() });
                     for (i, &v) in values.iter().enumerate() {
                         let back = values[(i + 3) % values.len()];
                         let case = format!("{bands} bands {composition:?} lit {} at {v}, {back}", lit.is_some());
-                        // SAFETY: this CPU has AVX-512 (checked above).
+                        // SAFETY: as above.
                         unsafe {
                             let light_lanes = [load_bands(&light, 0), load_bands(&light, 1)];
                             let lit_lanes = lit.map(|lit| (lit, &light_lanes));
@@ -596,8 +577,7 @@ mod tests {
 
     #[test]
     fn rust_max_in_lanes_is_f32_max_for_nan_too() {
-        if Level::detected() < Level::Avx512 {
-            eprintln!("this CPU has no AVX-512: the spectral lanes are never used here");
+        if !cpu_runs(Level::Avx512, "the spectral lanes are") {
             return;
         }
         // The stack's layers never hold a NaN (the tables clamp every value), so the passes above cannot reach
@@ -621,8 +601,7 @@ mod tests {
 
     #[test]
     fn the_lanes_take_only_the_scenes_they_march() {
-        if Level::detected() < Level::Avx512 {
-            eprintln!("this CPU has no AVX-512: the spectral lanes are never used here");
+        if !cpu_runs(Level::Avx512, "the spectral lanes are") {
             return;
         }
         let fixture = Fixture::ALL[0];
