@@ -157,8 +157,8 @@ impl<const N: usize> Stack<N> {
         let ([f00, f01, f10, f11], [b00, b01, b10, b11], [t00, t01, t10, t11]) =
             (c.plane(0, n), c.plane(1, n), c.plane(2, n));
         // The bands in locals: the compiler then knows they alias no table entry, and vectorises without the
-        // run-time overlap checks it would put before every pass (21% faster pre-integrated spectral frames; the
-        // point samples' `table_layer` is faster without the copies).
+        // run-time overlap checks it would put before every pass (pre-integrated frames traced one ray at a time
+        // 8-9% faster; the point samples' `table_layer` is faster without the copies).
         let (mut r_all, mut rb_all, mut t_all) = (self.r, self.rb, self.t);
         let (r, rb, t) = (&mut r_all[..n], &mut rb_all[..n], &mut t_all[..n]);
         let light = &light[..n];
