@@ -246,7 +246,8 @@ impl WideLanes<'_> {
     }
 }
 
-/// The marches of sixteen rays in 4x4 blocks, on a CPU with AVX-512: RGBA or KM.
+/// The marches of 4x4 blocks of rays: RGBA in sixteen lanes on a CPU with AVX-512, KM in sixteen there or in two
+/// runs of eight with AVX2.
 #[derive(Clone, Copy)]
 enum Blocks<'a> {
     Rgba(WideLanes<'a>),

@@ -127,41 +127,41 @@ impl WideLanes<'_> {
     }
 }
 
-type F8 = __m256;
+pub(super) type F8 = __m256;
 
 /// Three coordinates of eight lanes.
-type V8 = [F8; 3];
+pub(super) type V8 = [F8; 3];
 
 #[inline]
 #[target_feature(enable = "avx2")]
-fn splat(x: f32) -> F8 {
+pub(super) fn splat(x: f32) -> F8 {
     _mm256_set1_ps(x)
 }
 
 #[inline]
 #[target_feature(enable = "avx2")]
-fn add(a: F8, b: F8) -> F8 {
+pub(super) fn add(a: F8, b: F8) -> F8 {
     _mm256_add_ps(a, b)
 }
 #[inline]
 #[target_feature(enable = "avx2")]
-fn sub(a: F8, b: F8) -> F8 {
+pub(super) fn sub(a: F8, b: F8) -> F8 {
     _mm256_sub_ps(a, b)
 }
 #[inline]
 #[target_feature(enable = "avx2")]
-fn mul(a: F8, b: F8) -> F8 {
+pub(super) fn mul(a: F8, b: F8) -> F8 {
     _mm256_mul_ps(a, b)
 }
 #[inline]
 #[target_feature(enable = "avx2")]
-fn div(a: F8, b: F8) -> F8 {
+pub(super) fn div(a: F8, b: F8) -> F8 {
     _mm256_div_ps(a, b)
 }
 /// `a` where `mask`, else `b`.
 #[inline]
 #[target_feature(enable = "avx2")]
-fn select(mask: F8, a: F8, b: F8) -> F8 {
+pub(super) fn select(mask: F8, a: F8, b: F8) -> F8 {
     _mm256_blendv_ps(b, a, mask)
 }
 /// `a * (1 - w) + b * w`: the trilinear filter's lerp, as the one-ray sampler writes it.
@@ -179,7 +179,7 @@ fn lerp_table(a: F8, b: F8, w: F8) -> F8 {
 /// The texture-space points `a + b t` of eight rays.
 #[inline]
 #[target_feature(enable = "avx2")]
-fn point(a: &V8, b: &V8, t: F8) -> V8 {
+pub(super) fn point(a: &V8, b: &V8, t: F8) -> V8 {
     [
         add(a[0], mul(b[0], t)),
         add(a[1], mul(b[1], t)),
@@ -194,13 +194,13 @@ fn dot(x: V8, y: V8) -> F8 {
 }
 #[inline]
 #[target_feature(enable = "avx2")]
-fn load(x: &[f32; LANES]) -> F8 {
+pub(super) fn load(x: &[f32; LANES]) -> F8 {
     // SAFETY: eight f32 are 32 bytes; the unaligned load reads exactly them.
     unsafe { _mm256_loadu_ps(x.as_ptr()) }
 }
 #[inline]
 #[target_feature(enable = "avx2")]
-fn store(x: F8) -> [f32; LANES] {
+pub(super) fn store(x: F8) -> [f32; LANES] {
     let mut out = [0.0; LANES];
     // SAFETY: as in `load`.
     unsafe { _mm256_storeu_ps(out.as_mut_ptr(), x) };
@@ -208,14 +208,14 @@ fn store(x: F8) -> [f32; LANES] {
 }
 #[inline]
 #[target_feature(enable = "avx2")]
-fn load_i(x: &[i32; LANES]) -> __m256i {
+pub(super) fn load_i(x: &[i32; LANES]) -> __m256i {
     // SAFETY: as in `load`.
     unsafe { _mm256_loadu_si256(x.as_ptr().cast()) }
 }
 /// All-ones lanes where bit l of `bits` is set.
 #[inline]
 #[target_feature(enable = "avx2")]
-fn lanes_mask(bits: u32) -> F8 {
+pub(super) fn lanes_mask(bits: u32) -> F8 {
     let lane_bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
     let set = _mm256_and_si256(_mm256_set1_epi32(bits as i32), lane_bits);
     _mm256_castsi256_ps(_mm256_cmpeq_epi32(set, lane_bits))
@@ -346,7 +346,7 @@ fn low_half(w: __m256i) -> F8 {
 /// `PackedField::value` at eight points.
 #[inline]
 #[target_feature(enable = "avx2")]
-fn value(voxels: &GradientVolume, p: V8) -> F8 {
+pub(super) fn value(voxels: &GradientVolume, p: V8) -> F8 {
     let t = taps(voxels.dims(), p);
     let (_, zw) = corner_words(voxels, &t);
     value_of(&t, &zw)
@@ -375,7 +375,7 @@ fn gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V8) -> V8 {
 /// `value` and `gradient` at the same eight points from one fetch of their corners.
 #[inline]
 #[target_feature(enable = "avx2")]
-fn value_and_gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V8) -> (F8, V8) {
+pub(super) fn value_and_gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V8) -> (F8, V8) {
     let t = taps(voxels.dims(), p);
     let (xy, zw) = corner_words(voxels, &t);
     (value_of(&t, &zw), gradient_of::<CENTRAL>(voxels, p, &t, &xy, &zw))
@@ -533,7 +533,7 @@ fn phong(x: F8, p: f32) -> F8 {
 /// (`None`: the headlight). Returns ambient, direct and specular.
 #[inline]
 #[target_feature(enable = "avx2")]
-fn lit(g: V8, dir: V8, light: Option<Vec3>, min_spacing_mm: f32, shading: &Shading) -> (F8, F8, F8) {
+pub(super) fn lit(g: V8, dir: V8, light: Option<Vec3>, min_spacing_mm: f32, shading: &Shading) -> (F8, F8, F8) {
     let zero = _mm256_setzero_ps();
     let one = splat(1.0);
     let len = _mm256_sqrt_ps(dot(g, g));
@@ -579,7 +579,7 @@ fn lit(g: V8, dir: V8, light: Option<Vec3>, min_spacing_mm: f32, shading: &Shadi
 /// `EmptySpaceGrid::brick_at` and `brick_exit` in lanes: the same operations in the same order.
 #[inline]
 #[target_feature(enable = "avx2")]
-fn look_up(grid: &EmptySpaceGrid, a: &V8, b: &V8, t: F8, probe: u32) -> (F8, u32) {
+pub(super) fn look_up(grid: &EmptySpaceGrid, a: &V8, b: &V8, t: F8, probe: u32) -> (F8, u32) {
     if grid.brick == u32::MAX {
         // Nothing is skipped: no brick ends.
         return (splat(f32::INFINITY), 0);
