@@ -851,7 +851,7 @@ mod tests {
 
     #[test]
     fn the_lanes_take_only_the_scenes_they_march() {
-        if !cpu_runs(Level::Avx512, "the spectral lanes are") {
+        if !cpu_runs(Level::Avx2, "the spectral lanes are") {
             return;
         }
         let fixture = Fixture::ALL[0];
@@ -864,7 +864,14 @@ mod tests {
         };
         let mut b = fixture.builder(8, 8);
         packed(&mut b);
-        assert!(SpectralLanes::of(&scene(b.clone(), RenderMode::Spectral, 31)).is_some());
+        let spectral = scene(b.clone(), RenderMode::Spectral, 31);
+        assert!(SpectralLanes::of(&spectral).is_some());
+        assert!(SpectralLanes::at(&spectral, Level::Baseline).is_none(), "no SIMD level");
+        let on_the_fly = fixture.builder(8, 8);
+        assert!(
+            SpectralLanes::of(&scene(on_the_fly, RenderMode::Spectral, 31)).is_none(),
+            "gradients on the fly"
+        );
         assert!(
             SpectralLanes::of(&scene(b.clone(), RenderMode::Spectral, 40)).is_none(),
             "more bands"
