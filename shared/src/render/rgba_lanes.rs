@@ -889,8 +889,63 @@ pub(super) mod tests {
     use crate::render::shading::{LightDirection, ShadeAt};
     use crate::render::{render, render_pixel, RenderMode};
 
+    /// The lane marches' test cases beside shading: the gradients they read (packed central differences or
+    /// precomputed Sobel ones), the step (0.37 and 1.3 leave partial last segments) and empty-space skipping.
+    pub(in crate::render) const LANE_CASES: [(&str, f32, bool); 3] = [
+        ("central", 0.5, true),
+        ("precomputed", 0.37, true),
+        ("central", 1.3, false),
+    ];
+
+    /// The lane marches' shading cases: a headlight or a light of its own, lit at the midpoints or the sample
+    /// points, and unshaded.
+    pub(in crate::render) fn lane_shadings() -> [Option<Shading>; 5] {
+        let light = LightDirection::View(Vec3::new(-0.5, 0.6, 0.65));
+        let (headlight, midpoint, back) = (
+            LightDirection::Headlight,
+            ShadeAt::SegmentMidpoint,
+            ShadeAt::SamplePoints,
+        );
+        [
+            Some((headlight, midpoint)),
+            Some((light, midpoint)),
+            Some((headlight, back)),
+            Some((light, back)),
+            None,
+        ]
+        .map(|shading| {
+            shading.map(|(light, at)| Shading {
+                light,
+                at,
+                light_colour: [1.0, 0.8, 0.6],
+                ..Shading::default()
+            })
+        })
+    }
+
+    /// A 21x21 frame of `fixture` for a lane test (whole tiles in lanes, the rest one ray at a time) in the case
+    /// `(gradients, step, skipping)` of [`LANE_CASES`], shaded by `shading`.
+    pub(in crate::render) fn lane_builder(
+        fixture: Fixture,
+        (gradients, step, skipping): (&str, f32, bool),
+        shading: Option<Shading>,
+    ) -> crate::render::SceneBuilder {
+        let mut b = fixture.builder(24, 21);
+        b.step = step;
+        b.empty_space_skipping = skipping;
+        b.gradients = if gradients == "central" {
+            Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&b.volume)))
+        } else {
+            let op = crate::volume::gradient::GradientOperator::Sobel;
+            let g = GradientVolume::compute(&b.volume, op, crate::volume::gradient::Smoothing::None);
+            Gradients::Precomputed(Arc::new(g))
+        };
+        b.shading = shading;
+        b
+    }
+
     /// Every pixel of `scene`, one ray at a time, as `render` makes it.
-    fn one_ray_at_a_time(scene: &Scene) -> Vec<Rgb> {
+    pub(in crate::render) fn one_ray_at_a_time(scene: &Scene) -> Vec<Rgb> {
         let mut out = Vec::new();
         for y in 0..scene.height {
             for x in 0..scene.width {
@@ -962,42 +1017,10 @@ pub(super) mod tests {
         if !cpu_runs(Level::Avx2, "the lanes are") {
             return;
         }
-        let light = LightDirection::View(Vec3::new(-0.5, 0.6, 0.65));
         for fixture in Fixture::ALL {
-            for (gradients, step, skipping) in [
-                ("central", 0.5, true),
-                ("precomputed", 0.37, true),
-                ("central", 1.3, false),
-            ] {
-                let (headlight, midpoint, back) = (
-                    LightDirection::Headlight,
-                    ShadeAt::SegmentMidpoint,
-                    ShadeAt::SamplePoints,
-                );
-                for shading in [
-                    Some((headlight, midpoint)),
-                    Some((light, midpoint)),
-                    Some((headlight, back)),
-                    Some((light, back)),
-                    None,
-                ] {
-                    // 21 pixels wide: two runs of eight lanes and five single rays per row.
-                    let mut b = fixture.builder(24, 21);
-                    b.step = step;
-                    b.empty_space_skipping = skipping;
-                    b.gradients = if gradients == "central" {
-                        Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&b.volume)))
-                    } else {
-                        let op = crate::volume::gradient::GradientOperator::Sobel;
-                        let g = GradientVolume::compute(&b.volume, op, crate::volume::gradient::Smoothing::None);
-                        Gradients::Precomputed(Arc::new(g))
-                    };
-                    b.shading = shading.map(|(light, at)| Shading {
-                        light,
-                        at,
-                        light_colour: [1.0, 0.8, 0.6],
-                        ..Shading::default()
-                    });
+            for (gradients, step, skipping) in LANE_CASES {
+                for shading in lane_shadings() {
+                    let b = lane_builder(fixture, (gradients, step, skipping), shading);
                     let c = fixture.classification(RenderMode::Rgba, &b.volume, 8);
                     let scene = b.build(&c).unwrap();
                     assert!(Lanes::of(&scene).is_some());

@@ -63,7 +63,7 @@ wide! {
     pub(super) fn max(a: F16, b: F16) -> F16 {
         _mm512_max_ps(a, b)
     }
-    pub(super) fn floor(a: F16) -> F16 {
+    fn floor(a: F16) -> F16 {
         _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(a)
     }
     /// `a` where `mask`, else `b`.
@@ -73,25 +73,25 @@ wide! {
     pub(super) fn is_nan(a: F16) -> M16 {
         _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(a, a)
     }
-    pub(super) fn lt(a: F16, b: F16) -> M16 {
+    fn lt(a: F16, b: F16) -> M16 {
         _mm512_cmp_ps_mask::<_CMP_LT_OQ>(a, b)
     }
-    pub(super) fn gt(a: F16, b: F16) -> M16 {
+    fn gt(a: F16, b: F16) -> M16 {
         _mm512_cmp_ps_mask::<_CMP_GT_OQ>(a, b)
     }
-    pub(super) fn ge(a: F16, b: F16) -> M16 {
+    fn ge(a: F16, b: F16) -> M16 {
         _mm512_cmp_ps_mask::<_CMP_GE_OQ>(a, b)
     }
-    pub(super) fn lerp(a: F16, b: F16, w: F16) -> F16 {
+    fn lerp(a: F16, b: F16, w: F16) -> F16 {
         add(mul(a, sub(splat(1.0), w)), mul(b, w))
     }
-    pub(super) fn lerp_table(a: F16, b: F16, w: F16) -> F16 {
+    fn lerp_table(a: F16, b: F16, w: F16) -> F16 {
         add(a, mul(sub(b, a), w))
     }
     pub(super) fn point(a: &V16, b: &V16, t: F16) -> V16 {
         [add(a[0], mul(b[0], t)), add(a[1], mul(b[1], t)), add(a[2], mul(b[2], t))]
     }
-    pub(super) fn dot(x: V16, y: V16) -> F16 {
+    fn dot(x: V16, y: V16) -> F16 {
         add(add(mul(x[0], y[0]), mul(x[1], y[1])), mul(x[2], y[2]))
     }
     pub(super) fn load(x: &[f32; LANES]) -> F16 {
@@ -114,22 +114,22 @@ wide! {
         unsafe { _mm512_storeu_si512(out.as_mut_ptr().cast(), x) };
         out
     }
-    pub(super) fn high_half(w: __m512i) -> F16 {
+    fn high_half(w: __m512i) -> F16 {
         _mm512_cvtepi32_ps(_mm512_srai_epi32::<16>(w))
     }
-    pub(super) fn low_half(w: __m512i) -> F16 {
+    fn low_half(w: __m512i) -> F16 {
         _mm512_cvtepi32_ps(_mm512_srai_epi32::<16>(_mm512_slli_epi32::<16>(w)))
     }
 }
 
-pub(super) struct Taps16 {
+struct Taps16 {
     i0: [__m512i; 3],
     i1: [__m512i; 3],
     w: V16,
 }
 
 wide! {
-    pub(super) fn taps(dims: [u32; 3], p: V16) -> Taps16 {
+    fn taps(dims: [u32; 3], p: V16) -> Taps16 {
         let mut taps = Taps16 {
             i0: [_mm512_setzero_si512(); 3],
             i1: [_mm512_setzero_si512(); 3],
@@ -148,7 +148,7 @@ wide! {
         taps
     }
 
-    pub(super) fn filter(c: [F16; 8], w: &V16) -> F16 {
+    fn filter(c: [F16; 8], w: &V16) -> F16 {
         let (c00, c10) = (lerp(c[0], c[1], w[0]), lerp(c[2], c[3], w[0]));
         let (c01, c11) = (lerp(c[4], c[5], w[0]), lerp(c[6], c[7], w[0]));
         lerp(lerp(c00, c10, w[1]), lerp(c01, c11, w[1]), w[2])
@@ -157,7 +157,7 @@ wide! {
     /// The eight corners' words per lane, as `rgba_lanes::corner_words` reads them: each lane's four texel pairs are
     /// four 16-byte loads, four lanes to a register (lanes k, k + 4, k + 8, k + 12 in register k), transposed in
     /// each 128-bit quarter.
-    pub(super) fn corner_words(voxels: &GradientVolume, t: &Taps16) -> ([__m512i; 8], [__m512i; 8]) {
+    fn corner_words(voxels: &GradientVolume, t: &Taps16) -> ([__m512i; 8], [__m512i; 8]) {
         let [nx, ny, _] = voxels.dims().map(|n| n as i32);
         let first = _mm512_min_epi32(t.i0[0], _mm512_set1_epi32(nx - 2));
         let x0_is_first = _mm512_cmpeq_epi32_mask(t.i0[0], first);
@@ -204,7 +204,7 @@ wide! {
         (xy, zw)
     }
 
-    pub(super) fn value_of(t: &Taps16, zw: &[__m512i; 8]) -> F16 {
+    fn value_of(t: &Taps16, zw: &[__m512i; 8]) -> F16 {
         let mut c = [zero(); 8];
         for (c, &zw) in c.iter_mut().zip(zw) {
             *c = high_half(zw);
@@ -218,7 +218,7 @@ wide! {
         value_of(&t, &zw)
     }
 
-    pub(super) fn gradient_of<const CENTRAL: bool>(
+    fn gradient_of<const CENTRAL: bool>(
         voxels: &GradientVolume,
         p: V16,
         t: &Taps16,
@@ -244,7 +244,7 @@ wide! {
         g
     }
 
-    pub(super) fn gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V16) -> V16 {
+    fn gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V16) -> V16 {
         let t = taps(voxels.dims(), p);
         let (xy, zw) = corner_words(voxels, &t);
         gradient_of::<CENTRAL>(voxels, p, &t, &xy, &zw)
@@ -258,7 +258,7 @@ wide! {
 
     /// `PreIntegrationTable::lookup` for sixteen segments, each ray's four entries two 32-byte loads, transposed as
     /// two groups of eight.
-    pub(super) fn lookup(table: &PreIntegrationTable, front: F16, back: F16) -> [F16; 4] {
+    fn lookup(table: &PreIntegrationTable, front: F16, back: F16) -> [F16; 4] {
         let top = splat((table.size - 1) as f32);
         let last = _mm512_set1_epi32(table.size as i32 - 2);
         let locate = |v: F16| {
@@ -297,7 +297,7 @@ wide! {
     }
 
     /// `shading::phong` in lanes.
-    pub(super) fn phong(x: F16, p: f32) -> F16 {
+    fn phong(x: F16, p: f32) -> F16 {
         let subnormal = lt(x, splat(f32::MIN_POSITIVE));
         let xs = select(subnormal, mul(x, splat(8_388_608.0)), x);
         let bits = _mm512_castps_si512(xs);

@@ -57,6 +57,9 @@ pub(super) struct SpectralLanes<'a> {
     sampling: Sampling,
     /// Sixteen lanes (AVX-512), else eight (AVX2).
     wide: bool,
+    /// The light per band, padded with zeros to [`BANDS`] for the stacks' whole registers (as the one-ray march
+    /// pads it).
+    light: [f32; BANDS],
 }
 
 impl<'a> SpectralLanes<'a> {
@@ -78,15 +81,17 @@ impl<'a> SpectralLanes<'a> {
             (Some(_), KmSampling::Preintegrated) => Sampling::Segments,
             _ => Sampling::Point,
         };
-        let fits = tables.km.bands <= BANDS && tables.light.len() >= tables.km.bands;
+        let bands = tables.km.bands;
+        let fits = bands <= BANDS && tables.light.len() >= bands;
         let runs = level >= Level::Avx2 && level <= Level::detected();
-        (fits && runs).then_some(Self {
+        (fits && runs).then(|| Self {
             scene,
             tables,
             voxels,
             central,
             sampling,
             wide: level >= Level::Avx512,
+            light: std::array::from_fn(|b| if b < bands { tables.light[b] } else { 0.0 }),
         })
     }
 
@@ -128,17 +133,22 @@ macro_rules! km_lanes {
                 voxels,
                 central,
                 sampling,
+                ref light,
                 ..
             } = *lanes;
             // SAFETY: as this function's.
             unsafe {
                 match (central, sampling) {
-                    (true, Sampling::Point) => march::<true, false, false>(scene, tables, voxels, rays),
-                    (false, Sampling::Point) => march::<false, false, false>(scene, tables, voxels, rays),
-                    (true, Sampling::Segments) => march::<true, true, false>(scene, tables, voxels, rays),
-                    (false, Sampling::Segments) => march::<false, true, false>(scene, tables, voxels, rays),
-                    (true, Sampling::SegmentsLitAtBack) => march::<true, true, true>(scene, tables, voxels, rays),
-                    (false, Sampling::SegmentsLitAtBack) => march::<false, true, true>(scene, tables, voxels, rays),
+                    (true, Sampling::Point) => march::<true, false, false>(scene, tables, voxels, light, rays),
+                    (false, Sampling::Point) => march::<false, false, false>(scene, tables, voxels, light, rays),
+                    (true, Sampling::Segments) => march::<true, true, false>(scene, tables, voxels, light, rays),
+                    (false, Sampling::Segments) => march::<false, true, false>(scene, tables, voxels, light, rays),
+                    (true, Sampling::SegmentsLitAtBack) => {
+                        march::<true, true, true>(scene, tables, voxels, light, rays)
+                    }
+                    (false, Sampling::SegmentsLitAtBack) => {
+                        march::<false, true, true>(scene, tables, voxels, light, rays)
+                    }
                 }
             }
         }
@@ -154,6 +164,7 @@ macro_rules! km_lanes {
             scene: &Scene,
             tables: &SpectralTables,
             voxels: &GradientVolume,
+            light: &[f32; BANDS],
             rays: &[Ray; LANES],
         ) -> [Rgb; LANES] {
             let dt = scene.step_mm;
@@ -169,11 +180,8 @@ macro_rules! km_lanes {
                 mut s_front,
                 mut live,
             } = RaySetup::<LANES>::new::<CENTRAL>(scene, voxels, rays);
-            // The light per band, padded with zeros for the fused passes' whole registers (as the one-ray march pads it).
-            let mut light = [0f32; BANDS];
-            light[..bands].copy_from_slice(&tables.light[..bands]);
             let exact = tables.composition == KmComposition::Exact;
-            let light: [F; CHUNKS] = std::array::from_fn(|k| load_bands(&light, k));
+            let light: [F; CHUNKS] = std::array::from_fn(|k| load_bands(light, k));
             let mut stacks = [LaneStack::clear(); LANES];
             let (mut r_l, mut t_l) = ([0f32; BANDS], [0f32; BANDS]);
             let mut step = [0i32; LANES];
@@ -737,15 +745,12 @@ mod tests {
     use crate::render::simd::cpu_runs;
     use std::sync::Arc;
 
-    use glam::Vec3;
-
     use super::*;
     use crate::optics::km::KmComposition;
     use crate::render::fixtures::Fixture;
+    use crate::render::rgba_lanes::tests::{lane_builder, lane_shadings, one_ray_at_a_time, LANE_CASES};
     use crate::render::scene::Gradients;
-    use crate::render::shading::{LightDirection, ShadeAt, Shading};
     use crate::render::{render, render_pixel, sanitize, RenderMode};
-    use crate::volume::gradient::{GradientOperator, Smoothing};
 
     /// `render` (4x4 blocks of whole tiles in the lanes, the rest one ray at a time) against every pixel traced
     /// one ray at a time, bit for bit, in every branch of the march: both samplings and compositions, both shading
@@ -758,44 +763,18 @@ mod tests {
         if !cpu_runs(Level::Avx2, "the spectral lanes are") {
             return;
         }
-        let light = LightDirection::View(Vec3::new(-0.5, 0.6, 0.65));
-        let (headlight, midpoint, back) = (
-            LightDirection::Headlight,
-            ShadeAt::SegmentMidpoint,
-            ShadeAt::SamplePoints,
-        );
         for fixture in Fixture::ALL {
             for sampling in [KmSampling::Point, KmSampling::Preintegrated] {
-                for (composition, gradients, step, skipping, bands) in [
-                    (KmComposition::Exact, "central", 0.5, true, 31),
-                    (KmComposition::Paper, "precomputed", 0.37, true, 31),
-                    (KmComposition::Exact, "central", 1.3, false, 8),
-                ] {
-                    for shading in [
-                        Some((headlight, midpoint)),
-                        Some((light, midpoint)),
-                        Some((headlight, back)),
-                        Some((light, back)),
-                        None,
-                    ] {
-                        // 21 rows of 24 pixels: whole 4x4 blocks and the one-ray march's rest.
-                        let mut b = fixture.builder(24, 21);
-                        b.step = step;
+                // Each case of the RGBA lanes' tests, with a composition and a band count of its own.
+                for ((gradients, step, skipping), (composition, bands)) in LANE_CASES.into_iter().zip([
+                    (KmComposition::Exact, 31),
+                    (KmComposition::Paper, 31),
+                    (KmComposition::Exact, 8),
+                ]) {
+                    for shading in lane_shadings() {
+                        let mut b = lane_builder(fixture, (gradients, step, skipping), shading);
                         b.km_sampling = sampling;
                         b.km_composition = composition;
-                        b.empty_space_skipping = skipping;
-                        b.gradients = if gradients == "central" {
-                            Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&b.volume)))
-                        } else {
-                            let g = GradientVolume::compute(&b.volume, GradientOperator::Sobel, Smoothing::None);
-                            Gradients::Precomputed(Arc::new(g))
-                        };
-                        b.shading = shading.map(|(light, at)| Shading {
-                            light,
-                            at,
-                            light_colour: [1.0, 0.8, 0.6],
-                            ..Shading::default()
-                        });
                         let c = fixture.classification(RenderMode::Spectral, &b.volume, bands);
                         let scene = b.build(&c).unwrap();
                         assert!(SpectralLanes::of(&scene).is_some());
@@ -807,15 +786,15 @@ mod tests {
                             panic!("{case}: not a spectral scene");
                         };
                         let lanes = render(&scene).linear;
+                        let expected = one_ray_at_a_time(&scene);
                         let mut seen = 0;
-                        for (i, got) in lanes.iter().enumerate() {
+                        for (i, (got, want)) in lanes.iter().zip(&expected).enumerate() {
                             let (x, y) = (i as u32 % scene.width, i as u32 / scene.width);
-                            let want = sanitize(render_pixel(&scene, x, y));
                             let bits = |c: &Rgb| [c.r.to_bits(), c.g.to_bits(), c.b.to_bits()];
-                            assert_eq!(bits(got), bits(&want), "{case}: pixel ({x}, {y})");
+                            assert_eq!(bits(got), bits(want), "{case}: pixel ({x}, {y})");
                             let ray = scene.camera.ray(x as f32, y as f32, scene.width, scene.height);
                             let clear = Stack::<BANDS>::clear(composition);
-                            seen += usize::from(bits(&want) != bits(&over_background(tables, &scene, ray, &clear)));
+                            seen += usize::from(bits(want) != bits(&over_background(tables, &scene, ray, &clear)));
                         }
                         assert!(seen > 0, "{case}: a frame of the background alone tests nothing");
                         if Level::detected() >= Level::Avx512 {
