@@ -7,6 +7,10 @@
 //! yet. What stays per ray runs as scalar code between the lane steps: where an empty-space jump lands, the length
 //! correction of a ray's last segment and the background.
 //!
+//! The march is written once ([`lane_march`]) and expanded here for eight lanes and in `rgba_lanes16` for sixteen
+//! (AVX-512); each width gives only the operations whose instructions differ. The spectral lanes
+//! (`spectral_lanes`) share its fetch, lighting, brick look-up and operations.
+//!
 //! Chosen at run time: [`Lanes::of`] asks for AVX2 once per frame ([`Level::detected`]); a CPU without it, or a
 //! scene outside this march (spectral modes, surface styles, gradients on the fly, volumes too large for 32-bit lane
 //! indices), is traced one ray at a time. A CPU with AVX-512 marches sixteen rays at once instead
@@ -127,514 +131,742 @@ impl WideLanes<'_> {
     }
 }
 
-pub(super) type F8 = __m256;
-
-/// Three coordinates of eight lanes.
-pub(super) type V8 = [F8; 3];
-
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn splat(x: f32) -> F8 {
-    _mm256_set1_ps(x)
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn add(a: F8, b: F8) -> F8 {
-    _mm256_add_ps(a, b)
-}
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn sub(a: F8, b: F8) -> F8 {
-    _mm256_sub_ps(a, b)
-}
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn mul(a: F8, b: F8) -> F8 {
-    _mm256_mul_ps(a, b)
-}
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn div(a: F8, b: F8) -> F8 {
-    _mm256_div_ps(a, b)
-}
-/// `a` where `mask`, else `b`.
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn select(mask: F8, a: F8, b: F8) -> F8 {
-    _mm256_blendv_ps(b, a, mask)
-}
-/// `a * (1 - w) + b * w`: the trilinear filter's lerp, as the one-ray sampler writes it.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn lerp(a: F8, b: F8, w: F8) -> F8 {
-    add(mul(a, sub(splat(1.0), w)), mul(b, w))
-}
-/// `a + (b - a) w`: the table look-up's lerp.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn lerp_table(a: F8, b: F8, w: F8) -> F8 {
-    add(a, mul(sub(b, a), w))
-}
-/// The texture-space points `a + b t` of eight rays.
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn point(a: &V8, b: &V8, t: F8) -> V8 {
-    [
-        add(a[0], mul(b[0], t)),
-        add(a[1], mul(b[1], t)),
-        add(a[2], mul(b[2], t)),
-    ]
-}
-/// `x . y` summed left to right, as glam's `Vec3::dot`.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn dot(x: V8, y: V8) -> F8 {
-    add(add(mul(x[0], y[0]), mul(x[1], y[1])), mul(x[2], y[2]))
-}
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn load(x: &[f32; LANES]) -> F8 {
-    // SAFETY: eight f32 are 32 bytes; the unaligned load reads exactly them.
-    unsafe { _mm256_loadu_ps(x.as_ptr()) }
-}
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn store(x: F8) -> [f32; LANES] {
-    let mut out = [0.0; LANES];
-    // SAFETY: as in `load`.
-    unsafe { _mm256_storeu_ps(out.as_mut_ptr(), x) };
-    out
-}
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn load_i(x: &[i32; LANES]) -> __m256i {
-    // SAFETY: as in `load`.
-    unsafe { _mm256_loadu_si256(x.as_ptr().cast()) }
-}
-/// All-ones lanes where bit l of `bits` is set.
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn lanes_mask(bits: u32) -> F8 {
-    let lane_bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
-    let set = _mm256_and_si256(_mm256_set1_epi32(bits as i32), lane_bits);
-    _mm256_castsi256_ps(_mm256_cmpeq_epi32(set, lane_bits))
-}
-#[inline]
-#[target_feature(enable = "avx2")]
-fn any(mask: F8) -> bool {
-    _mm256_movemask_ps(mask) != 0
-}
-
-/// Per axis the two clamped texel indices of a trilinear sample and the second's weight: `volume::taps3` in lanes.
-struct Taps8 {
-    i0: [__m256i; 3],
-    i1: [__m256i; 3],
-    w: V8,
-}
-
-#[inline]
-#[target_feature(enable = "avx2")]
-fn taps(dims: [u32; 3], p: V8) -> Taps8 {
-    let zero = _mm256_setzero_ps();
-    let mut taps = Taps8 {
-        i0: [_mm256_setzero_si256(); 3],
-        i1: [_mm256_setzero_si256(); 3],
-        w: [zero; 3],
-    };
-    for k in 0..3 {
-        let n = splat(dims[k] as f32);
-        let u = sub(mul(p[k], n), splat(0.5));
-        // A NaN coordinate reads as texel 0's centre.
-        let u = select(_mm256_cmp_ps::<_CMP_UNORD_Q>(u, u), zero, u);
-        let f = _mm256_floor_ps(u);
-        let last = _mm256_max_ps(sub(n, splat(1.0)), zero);
-        taps.w[k] = sub(u, f);
-        taps.i0[k] = _mm256_cvttps_epi32(_mm256_min_ps(_mm256_max_ps(f, zero), last));
-        taps.i1[k] = _mm256_cvttps_epi32(_mm256_min_ps(_mm256_max_ps(add(f, splat(1.0)), zero), last));
-    }
-    taps
-}
-
-/// The trilinear filter of eight corner values with the taps' weights.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn filter(c: [F8; 8], w: &V8) -> F8 {
-    let (c00, c10) = (lerp(c[0], c[1], w[0]), lerp(c[2], c[3], w[0]));
-    let (c01, c11) = (lerp(c[4], c[5], w[0]), lerp(c[6], c[7], w[0]));
-    lerp(lerp(c00, c10, w[1]), lerp(c01, c11, w[1]), w[2])
-}
-
-/// The eight corner texels of a trilinear sample per lane, in `GradientVolume::sample_lanes`'s order (x, then y,
-/// then z), as two 32-bit words each: `xy` (lanes x and y) and `zw` (lane z and the value).
-///
-/// A corner pair along x is two neighbouring texels, 16 bytes: each lane's four pairs are four 16-byte loads,
-/// transposed into per-corner lanes (on this project's CPUs faster than eight-lane gathers, which cost about as much
-/// as eight loads each; docs/benchmarks.md, sixth session). At the faces,
-/// where the taps clamp both corners to one texel, the pair read is the one inside the volume and the blend takes
-/// the clamped texel for both.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn corner_words(voxels: &GradientVolume, t: &Taps8) -> ([__m256i; 8], [__m256i; 8]) {
-    let [nx, ny, _] = voxels.dims().map(|n| n as i32);
-    let first = _mm256_min_epi32(t.i0[0], _mm256_set1_epi32(nx - 2));
-    let x0_is_first = _mm256_cmpeq_epi32(t.i0[0], first);
-    let x1_is_second = _mm256_cmpeq_epi32(t.i1[0], _mm256_add_epi32(first, _mm256_set1_epi32(1)));
-    // Row starts y nx + z nx ny: four products, not two per row (`Lanes::of`: every texel index fits an i32).
-    let (row_y, slice_z) = (_mm256_set1_epi32(nx), _mm256_set1_epi32(nx * ny));
-    let (y0, y1) = (_mm256_mullo_epi32(t.i0[1], row_y), _mm256_mullo_epi32(t.i1[1], row_y));
-    let (z0, z1) = (
-        _mm256_mullo_epi32(t.i0[2], slice_z),
-        _mm256_mullo_epi32(t.i1[2], slice_z),
-    );
-    let rows = [
-        _mm256_add_epi32(y0, z0),
-        _mm256_add_epi32(y1, z0),
-        _mm256_add_epi32(y0, z1),
-        _mm256_add_epi32(y1, z1),
-    ];
-    let texels = voxels.texels().as_ptr();
-    let (mut xy, mut zw) = ([_mm256_setzero_si256(); 8], [_mm256_setzero_si256(); 8]);
-    for (r, row) in rows.into_iter().enumerate() {
-        let pairs = _mm256_add_epi32(row, first);
-        // SAFETY: the taps clamp y and z to the volume and `first` to 0..=nx - 2 (`Lanes::of`: nx >= 2), so texels
-        // `pair` and `pair + 1` lie in one row of the volume: 16 bytes.
-        // `pair` is non-negative: widened as a u32, which is free (an i32 would cost a sign extension per load).
-        let load = |pair: i32| unsafe { _mm_loadu_si128(texels.add(pair as u32 as usize).cast()) };
-        // Lane l's words [x0.xy, x0.zw, x1.xy, x1.zw] in the low half of register l for l < 4, the high half of
-        // register l - 4 above.
-        let both = |lo: i32, hi: i32| {
-            _mm256_castsi256_ps(_mm256_inserti128_si256::<1>(_mm256_castsi128_si256(load(lo)), load(hi)))
-        };
-        let q = [
-            both(_mm256_extract_epi32::<0>(pairs), _mm256_extract_epi32::<4>(pairs)),
-            both(_mm256_extract_epi32::<1>(pairs), _mm256_extract_epi32::<5>(pairs)),
-            both(_mm256_extract_epi32::<2>(pairs), _mm256_extract_epi32::<6>(pairs)),
-            both(_mm256_extract_epi32::<3>(pairs), _mm256_extract_epi32::<7>(pairs)),
-        ];
-        let (t0, t1) = (_mm256_unpacklo_ps(q[0], q[1]), _mm256_unpackhi_ps(q[0], q[1]));
-        let (t2, t3) = (_mm256_unpacklo_ps(q[2], q[3]), _mm256_unpackhi_ps(q[2], q[3]));
-        let word = |x: F8| _mm256_castps_si256(x);
-        let (left_xy, left_zw) = (
-            word(_mm256_shuffle_ps::<0x44>(t0, t2)),
-            word(_mm256_shuffle_ps::<0xEE>(t0, t2)),
-        );
-        let (right_xy, right_zw) = (
-            word(_mm256_shuffle_ps::<0x44>(t1, t3)),
-            word(_mm256_shuffle_ps::<0xEE>(t1, t3)),
-        );
-        xy[2 * r] = _mm256_blendv_epi8(right_xy, left_xy, x0_is_first);
-        zw[2 * r] = _mm256_blendv_epi8(right_zw, left_zw, x0_is_first);
-        xy[2 * r + 1] = _mm256_blendv_epi8(left_xy, right_xy, x1_is_second);
-        zw[2 * r + 1] = _mm256_blendv_epi8(left_zw, right_zw, x1_is_second);
-    }
-    (xy, zw)
-}
-
-/// The high and the low i16 of each word, exactly as f32.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn high_half(w: __m256i) -> F8 {
-    _mm256_cvtepi32_ps(_mm256_srai_epi32::<16>(w))
-}
-#[inline]
-#[target_feature(enable = "avx2")]
-fn low_half(w: __m256i) -> F8 {
-    _mm256_cvtepi32_ps(_mm256_srai_epi32::<16>(_mm256_slli_epi32::<16>(w)))
-}
-
-/// `PackedField::value` at eight points.
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn value(voxels: &GradientVolume, p: V8) -> F8 {
-    let t = taps(voxels.dims(), p);
-    let (_, zw) = corner_words(voxels, &t);
-    value_of(&t, &zw)
-}
-
-/// The value at points with taps `t` from their corners' `zw` words.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn value_of(t: &Taps8, zw: &[__m256i; 8]) -> F8 {
-    let mut c = [_mm256_setzero_ps(); 8];
-    for (c, &zw) in c.iter_mut().zip(zw) {
-        *c = high_half(zw);
-    }
-    mul(add(filter(c, &t.w), splat(VALUE_OFFSET)), splat(1.0 / 65535.0))
-}
-
-/// `PackedField::gradient` at eight points.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V8) -> V8 {
-    let t = taps(voxels.dims(), p);
-    let (xy, zw) = corner_words(voxels, &t);
-    gradient_of::<CENTRAL>(voxels, p, &t, &xy, &zw)
-}
-
-/// `value` and `gradient` at the same eight points from one fetch of their corners.
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn value_and_gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V8) -> (F8, V8) {
-    let t = taps(voxels.dims(), p);
-    let (xy, zw) = corner_words(voxels, &t);
-    (value_of(&t, &zw), gradient_of::<CENTRAL>(voxels, p, &t, &xy, &zw))
-}
-
-/// The gradient at points `p` from their taps and corner words: the filtered gradient lanes times the unit (and for
-/// `CENTRAL` the faces' attenuation).
-#[inline]
-#[target_feature(enable = "avx2")]
-fn gradient_of<const CENTRAL: bool>(
-    voxels: &GradientVolume,
-    p: V8,
-    t: &Taps8,
-    xy: &[__m256i; 8],
-    zw: &[__m256i; 8],
-) -> V8 {
-    let dims = voxels.dims();
-    let zero = _mm256_setzero_ps();
-    let (mut x, mut y, mut z) = ([zero; 8], [zero; 8], [zero; 8]);
-    for c in 0..8 {
-        (x[c], y[c], z[c]) = (low_half(xy[c]), high_half(xy[c]), low_half(zw[c]));
-    }
-    let unit = splat(voxels.unit());
-    let mut g = [
-        mul(filter(x, &t.w), unit),
-        mul(filter(y, &t.w), unit),
-        mul(filter(z, &t.w), unit),
-    ];
-    if CENTRAL {
-        // `GradientVolume::face_attenuation`.
-        for (k, g) in g.iter_mut().enumerate() {
-            let n = splat(dims[k] as f32);
-            let u = sub(mul(p[k], n), splat(0.5));
-            let u = select(_mm256_cmp_ps::<_CMP_UNORD_Q>(u, u), zero, u);
-            let att = _mm256_min_ps(add(u, splat(1.0)), sub(n, u));
-            *g = mul(*g, _mm256_min_ps(_mm256_max_ps(att, zero), splat(1.0)));
+/// The RGBA lane march and everything it computes in lanes, written once: expanded here for eight lanes (AVX2) and
+/// in `rgba_lanes16` for sixteen (AVX-512). Each expansion site gives the vector types `F` (its lane mask `M`,
+/// 32-bit integers `I`, three coordinates `V`), [`LANES`], the operations below whose instructions differ between
+/// the widths (arithmetic, compares and masks, integer and bit operations), and the two reads that differ in their
+/// loads and transposes: `corner_words` (a trilinear sample's texels) and `table_row` (pre-integration entries).
+/// The spectral lanes (`spectral_lanes`) call the fetch, the lighting and the brick look-up of both expansions.
+macro_rules! lane_march {
+    ($features:literal) => {
+        /// Per axis the two clamped texel indices of a trilinear sample and the second's weight: `volume::taps3` in
+        /// lanes.
+        pub(super) struct Taps {
+            i0: [I; 3],
+            i1: [I; 3],
+            w: V,
         }
-    }
-    g
+
+        #[inline]
+        #[target_feature(enable = $features)]
+        fn taps(dims: [u32; 3], p: V) -> Taps {
+            let mut taps = Taps {
+                i0: [izero(); 3],
+                i1: [izero(); 3],
+                w: [zero(); 3],
+            };
+            for k in 0..3 {
+                let n = splat(dims[k] as f32);
+                let u = sub(mul(p[k], n), splat(0.5));
+                // A NaN coordinate reads as texel 0's centre.
+                let u = select(is_nan(u), zero(), u);
+                let f = floor(u);
+                let last = max(sub(n, splat(1.0)), zero());
+                taps.w[k] = sub(u, f);
+                taps.i0[k] = to_int(min(max(f, zero()), last));
+                taps.i1[k] = to_int(min(max(add(f, splat(1.0)), zero()), last));
+            }
+            taps
+        }
+
+        /// `a * (1 - w) + b * w`: the trilinear filter's lerp, as the one-ray sampler writes it.
+        #[inline]
+        #[target_feature(enable = $features)]
+        fn lerp(a: F, b: F, w: F) -> F {
+            add(mul(a, sub(splat(1.0), w)), mul(b, w))
+        }
+
+        /// `a + (b - a) w`: the table look-up's lerp.
+        #[inline]
+        #[target_feature(enable = $features)]
+        fn lerp_table(a: F, b: F, w: F) -> F {
+            add(a, mul(sub(b, a), w))
+        }
+
+        /// The texture-space points `a + b t` of the rays.
+        #[inline]
+        #[target_feature(enable = $features)]
+        pub(super) fn point(a: &V, b: &V, t: F) -> V {
+            [
+                add(a[0], mul(b[0], t)),
+                add(a[1], mul(b[1], t)),
+                add(a[2], mul(b[2], t)),
+            ]
+        }
+
+        /// `x . y` summed left to right, as glam's `Vec3::dot`.
+        #[inline]
+        #[target_feature(enable = $features)]
+        fn dot(x: V, y: V) -> F {
+            add(add(mul(x[0], y[0]), mul(x[1], y[1])), mul(x[2], y[2]))
+        }
+
+        /// The trilinear filter of eight corner values with the taps' weights.
+        #[inline]
+        #[target_feature(enable = $features)]
+        fn filter(c: [F; 8], w: &V) -> F {
+            let (c00, c10) = (lerp(c[0], c[1], w[0]), lerp(c[2], c[3], w[0]));
+            let (c01, c11) = (lerp(c[4], c[5], w[0]), lerp(c[6], c[7], w[0]));
+            lerp(lerp(c00, c10, w[1]), lerp(c01, c11, w[1]), w[2])
+        }
+
+        /// `PackedField::value` at the rays' points.
+        #[inline]
+        #[target_feature(enable = $features)]
+        pub(super) fn value(voxels: &GradientVolume, p: V) -> F {
+            let t = taps(voxels.dims(), p);
+            let (_, zw) = corner_words(voxels, &t);
+            value_of(&t, &zw)
+        }
+
+        /// The value at points with taps `t` from their corners' `zw` words.
+        #[inline]
+        #[target_feature(enable = $features)]
+        fn value_of(t: &Taps, zw: &[I; 8]) -> F {
+            let mut c = [zero(); 8];
+            for (c, &zw) in c.iter_mut().zip(zw) {
+                *c = high_half(zw);
+            }
+            mul(add(filter(c, &t.w), splat(VALUE_OFFSET)), splat(1.0 / 65535.0))
+        }
+
+        /// `PackedField::gradient` at the rays' points.
+        #[inline]
+        #[target_feature(enable = $features)]
+        fn gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V) -> V {
+            let t = taps(voxels.dims(), p);
+            let (xy, zw) = corner_words(voxels, &t);
+            gradient_of::<CENTRAL>(voxels, p, &t, &xy, &zw)
+        }
+
+        /// `value` and `gradient` at the same points from one fetch of their corners.
+        #[inline]
+        #[target_feature(enable = $features)]
+        pub(super) fn value_and_gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V) -> (F, V) {
+            let t = taps(voxels.dims(), p);
+            let (xy, zw) = corner_words(voxels, &t);
+            (value_of(&t, &zw), gradient_of::<CENTRAL>(voxels, p, &t, &xy, &zw))
+        }
+
+        /// The gradient at points `p` from their taps and corner words: the filtered gradient lanes times the unit
+        /// (and for `CENTRAL` the faces' attenuation).
+        #[inline]
+        #[target_feature(enable = $features)]
+        fn gradient_of<const CENTRAL: bool>(voxels: &GradientVolume, p: V, t: &Taps, xy: &[I; 8], zw: &[I; 8]) -> V {
+            let dims = voxels.dims();
+            let (mut x, mut y, mut z) = ([zero(); 8], [zero(); 8], [zero(); 8]);
+            for c in 0..8 {
+                (x[c], y[c], z[c]) = (low_half(xy[c]), high_half(xy[c]), low_half(zw[c]));
+            }
+            let unit = splat(voxels.unit());
+            let mut g = [
+                mul(filter(x, &t.w), unit),
+                mul(filter(y, &t.w), unit),
+                mul(filter(z, &t.w), unit),
+            ];
+            if CENTRAL {
+                // `GradientVolume::face_attenuation`.
+                for (k, g) in g.iter_mut().enumerate() {
+                    let n = splat(dims[k] as f32);
+                    let u = sub(mul(p[k], n), splat(0.5));
+                    let u = select(is_nan(u), zero(), u);
+                    let att = min(add(u, splat(1.0)), sub(n, u));
+                    *g = mul(*g, min(max(att, zero()), splat(1.0)));
+                }
+            }
+            g
+        }
+
+        /// `PreIntegrationTable::lookup` for the rays' segments: premultiplied r, g, b and alpha.
+        #[inline]
+        #[target_feature(enable = $features)]
+        fn lookup(table: &PreIntegrationTable, front: F, back: F) -> [F; 4] {
+            let top = splat((table.size - 1) as f32);
+            let last = isplat(table.size as i32 - 2);
+            let locate = |v: F| {
+                // `max` first: NaN reads as 0, as in the one-ray look-up (maxps returns its second operand for a
+                // NaN).
+                let x = mul(min(max(v, zero()), splat(1.0)), top);
+                let i = imin(to_int(x), last);
+                (i, sub(x, to_float(i)))
+            };
+            let ((f0, wf), (b0, wb)) = (locate(front), locate(back));
+            // Entry (f0, b0) and its neighbour (f0 + 1, b0) are adjacent in memory, and so are the next row's two:
+            // each ray's four entries are two 32-byte loads, transposed into per-channel lanes (`table_row`; in
+            // place of gathers of single floats).
+            let entries = store_i(iadd(imul(b0, isplat(table.size as i32)), f0));
+            let [r0, g0, b0, a0, r1, g1, b1, a1] = table_row(table, &entries, 0);
+            let [r2, g2, b2, a2, r3, g3, b3, a3] = table_row(table, &entries, table.size);
+            let mut out = [zero(); 4];
+            for (out, (a00, a10, a01, a11)) in out.iter_mut().zip([
+                (r0, r1, r2, r3),
+                (g0, g1, g2, g3),
+                (b0, b1, b2, b3),
+                (a0, a1, a2, a3),
+            ]) {
+                let lo = lerp_table(a00, a10, wf);
+                let hi = lerp_table(a01, a11, wf);
+                *out = lerp_table(lo, hi, wb);
+            }
+            out
+        }
+
+        /// `shading::phong` in lanes: the same polynomials' operations in the same order.
+        #[inline]
+        #[target_feature(enable = $features)]
+        fn phong(x: F, p: f32) -> F {
+            // `shading::log2_positive`.
+            let subnormal = lt(x, splat(f32::MIN_POSITIVE));
+            let xs = select(subnormal, mul(x, splat(8_388_608.0)), x);
+            let bits = to_bits(xs);
+            let offset = isub(bits, isplat(0x3f35_04f3));
+            let e = sub(
+                to_float(exponent_of(offset)),
+                select(subnormal, splat(23.0), zero()),
+            );
+            let m = from_bits(isub(bits, iand(offset, isplat(!0x007f_ffff))));
+            let s = div(sub(m, splat(1.0)), add(m, splat(1.0)));
+            let s2 = mul(s, s);
+            let c = LOG2_SERIES.map(|c| splat(c));
+            let series = add(
+                c[0],
+                mul(
+                    s2,
+                    add(c[1], mul(s2, add(c[2], mul(s2, add(c[3], mul(s2, c[4])))))),
+                ),
+            );
+            let y = mul(splat(p), add(e, mul(s, series)));
+            // `shading::exp2_nonpositive`.
+            let n = floor(add(y, splat(0.5)));
+            let f = sub(y, n);
+            let c = EXP2_SERIES.map(|c| splat(c));
+            let mut series = c[7];
+            for k in (0..7).rev() {
+                series = add(c[k], mul(f, series));
+            }
+            let scale = exponent_bits(iadd(to_int(n), isplat(127)));
+            let power = mul(series, from_bits(scale));
+            let defined = and_m(gt(x, zero()), ge(y, splat(EXP2_LOWEST)));
+            select(defined, power, zero())
+        }
+
+        /// `Lit::at` of the rays' volume samples (`surface` false) with gradients `g` on rays along `dir`, lit from
+        /// `light` (`None`: the headlight). Returns ambient, direct and specular.
+        #[inline]
+        #[target_feature(enable = $features)]
+        pub(super) fn lit(g: V, dir: V, light: Option<Vec3>, min_spacing_mm: f32, shading: &Shading) -> (F, F, F) {
+            let one = splat(1.0);
+            let len = sqrt(dot(g, g));
+            // Zero, NaN and infinite gradients leave the sample unshaded (f = ambient + direct = 1).
+            let shaded = and_m(lt(len, splat(f32::INFINITY)), gt(len, zero()));
+            let w = div(mul(len, splat(min_spacing_mm)), splat(SURFACE_GRADIENT));
+            let w = min(max(w, zero()), one);
+            let n = [div(g[0], len), div(g[1], len), div(g[2], len)];
+            let l = match light {
+                Some(l) => [splat(l.x), splat(l.y), splat(l.z)],
+                None => [negate(dir[0]), negate(dir[1]), negate(dir[2])],
+            };
+            let cos = min(abs(dot(n, l)), one);
+            let cos_h = match light {
+                None => cos,
+                Some(_) => {
+                    let h = [sub(l[0], dir[0]), sub(l[1], dir[1]), sub(l[2], dir[2])];
+                    let hl = sqrt(dot(h, h));
+                    let c = min(abs(div(dot(n, h), hl)), one);
+                    select(gt(hl, splat(1e-6)), c, zero())
+                }
+            };
+            let ambient = splat(shading.ambient);
+            let direct = add(
+                mul(sub(one, w), splat(1.0 - shading.ambient)),
+                mul(mul(w, splat(shading.diffuse)), cos),
+            );
+            let specular = mul(mul(w, splat(shading.specular)), phong(cos_h, shading.shininess));
+            (
+                ambient,
+                select(shaded, direct, splat(1.0 - shading.ambient)),
+                select(shaded, specular, zero()),
+            )
+        }
+
+        /// `RaySkipper::look_up` of the lanes in `probe` at ray parameters `t` (texture space `a + b t`): where each
+        /// ray leaves the brick its point lies in, and (one bit per lane) which of those bricks are empty.
+        /// `EmptySpaceGrid::brick_at` and `brick_exit` in lanes: the same operations in the same order.
+        #[inline]
+        #[target_feature(enable = $features)]
+        pub(super) fn look_up(grid: &EmptySpaceGrid, a: &V, b: &V, t: F, probe: u32) -> (F, u32) {
+            if grid.brick == u32::MAX {
+                // Nothing is skipped: no brick ends.
+                return (splat(f32::INFINITY), 0);
+            }
+            let p = point(a, b, t);
+            let size = grid.brick as f32;
+            let mut brick = [izero(); 3];
+            let mut exit = [zero(); 3];
+            for k in 0..3 {
+                let dims = splat(grid.dims[k] as f32);
+                // A NaN coordinate reads as voxel 0 (maxps returns its second operand).
+                let voxel = max(floor(mul(p[k], dims)), zero());
+                let bricks = if grid.brick.is_power_of_two() {
+                    mul(voxel, splat(1.0 / size))
+                } else {
+                    div(voxel, splat(size))
+                };
+                // Clamped before the conversion, which is then exact: the saturating `as u32` and `min` of
+                // `brick_at`.
+                let last = splat((grid.bricks[k] - 1) as f32);
+                brick[k] = to_int(min(bricks, last));
+                let lo = div(mul(to_float(brick[k]), splat(size)), dims);
+                let next = to_float(iadd(brick[k], isplat(1)));
+                let hi = min(div(mul(next, splat(size)), dims), splat(1.0));
+                let ahead = gt(b[k], zero());
+                let behind = lt(b[k], zero());
+                let face = select(ahead, hi, lo);
+                exit[k] = select(
+                    or_m(ahead, behind),
+                    div(sub(face, a[k]), b[k]),
+                    splat(f32::INFINITY),
+                );
+            }
+            // `Vec3A::min_element`'s order: min(min(x, z), min(y, z)).
+            let exit = min(min(exit[0], exit[2]), min(exit[1], exit[2]));
+            let [nx, ny, _] = grid.bricks.map(|n| isplat(n as i32));
+            let indices = store_i(iadd(imul(iadd(imul(brick[2], ny), brick[1]), nx), brick[0]));
+            let bytes = grid.empty_bytes();
+            let mut empty = 0u32;
+            let mut lanes = probe;
+            while lanes != 0 {
+                let l = lanes.trailing_zeros() as usize;
+                lanes &= lanes - 1;
+                if bytes.get(indices[l] as usize).is_some_and(|&e| e != 0) {
+                    empty |= 1 << l;
+                }
+            }
+            (exit, empty)
+        }
+
+        /// The march of `rgba::trace_in` for [`LANES`] rays over `voxels`; `AT_BACK`: lit at the segments' back
+        /// ends (`ShadeAt::SamplePoints`), else at their midpoints.
+        ///
+        /// # Safety
+        /// The CPU has the features this width is compiled for, and every texel and table index fits an i32
+        /// (`Lanes::of`, `Lanes::wide`).
+        #[target_feature(enable = $features)]
+        pub(super) unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
+            scene: &Scene,
+            tables: &RgbaTables,
+            voxels: &GradientVolume,
+            rays: &[Ray; LANES],
+        ) -> [Rgb; LANES] {
+            let volume = &scene.volume;
+            let table = &*tables.preintegration;
+            let dt = scene.step_mm;
+            let RaySetup {
+                t0,
+                count,
+                last_len,
+                a,
+                b,
+                dir,
+                mut s_front,
+                // Lanes still marching, one bit each.
+                mut live,
+            } = RaySetup::<LANES>::new::<CENTRAL>(scene, voxels, rays);
+            let mut step = [0i32; LANES];
+            let (av, bv, dirv) = (a.map(|x| load(&x)), b.map(|x| load(&x)), dir.map(|x| load(&x)));
+            let (t0v, last_len_v, countv) = (load(&t0), load(&last_len), load_i(&count));
+            let dtv = splat(dt);
+            let light_colour = scene.shading.map_or([1.0; 3], |s| s.light_colour);
+            let mut colour = [zero(); 3];
+            let mut alpha = zero();
+            // Per lane where the brick it looked up last ends (no look-up before it).
+            let mut known = [f32::NEG_INFINITY; LANES];
+            let mut i = load_i(&step);
+            let mut t_front = add(t0v, mul(to_float(i), dtv));
+            loop {
+                // Per ray: the end of the march and the empty-space jumps, exactly as `trace_in` takes them through
+                // its `RaySkipper`: a ray past its last segment stops; one past the brick it knows (before that
+                // brick's end a probe answers "sample here" and changes nothing) looks the brick up, in lanes, and if
+                // that brick is empty jumps (then probes again from where it landed).
+                let mut probed = 0u32;
+                loop {
+                    live &= before(countv, i);
+                    let probe = live & !probed & not_less(t_front, load(&known));
+                    if probe == 0 {
+                        break;
+                    }
+                    let (exit, empty) = look_up(&scene.empty_space, &av, &bv, t_front, probe);
+                    known = store(select(lanes_of(probe), exit, load(&known)));
+                    probed |= probe;
+                    let jumped = jump_lanes(
+                        probe & empty,
+                        &store(exit),
+                        (&t0, dt, &count),
+                        &mut step,
+                        first_segment_after,
+                    );
+                    if jumped == 0 {
+                        break;
+                    }
+                    // The landed rays probe again, from their new first values: one sample in lanes, whose cache
+                    // misses overlap.
+                    probed &= !jumped;
+                    i = load_i(&step);
+                    t_front = add(t0v, mul(to_float(i), dtv));
+                    let landed = value(voxels, point(&av, &bv, t_front));
+                    s_front = store(select(lanes_of(jumped), landed, load(&s_front)));
+                }
+                if live == 0 {
+                    break;
+                }
+                // One segment of every marching ray.
+                let m = lanes_of(live);
+                let len = select(last_segment(i, countv), last_len_v, dtv);
+                let t_back = add(t_front, len);
+                // Lit at the back end (`ShadeAt::SamplePoints`): the gradient there from the value's own texels.
+                let (s_back, g_back) = if AT_BACK {
+                    value_and_gradient::<CENTRAL>(voxels, point(&av, &bv, t_back))
+                } else {
+                    (value(voxels, point(&av, &bv, t_back)), [zero(); 3])
+                };
+                let front = load(&s_front);
+                let mut seg = lookup(table, front, s_back);
+                let partial = live & differs(len, dtv);
+                if partial != 0 {
+                    let mut lanes = seg.map(|x| store(x));
+                    partial_lanes(&mut lanes, &store(len), partial, dt);
+                    seg = lanes.map(|x| load(&x));
+                }
+                let positive = |x: F| gt(x, zero());
+                let visible = and_m(
+                    m,
+                    or_m(
+                        or_m(positive(seg[3]), positive(seg[0])),
+                        or_m(positive(seg[1]), positive(seg[2])),
+                    ),
+                );
+                if bits(visible) != 0 {
+                    let (ambient, direct, specular) = match &scene.shading {
+                        Some(sh) => {
+                            let g = if AT_BACK {
+                                g_back
+                            } else {
+                                let t_mid = add(t_front, mul(splat(0.5), len));
+                                gradient::<CENTRAL>(voxels, point(&av, &bv, t_mid))
+                            };
+                            lit(g, dirv, scene.light_dir, volume.min_spacing(), sh)
+                        }
+                        None => (splat(1.0), zero(), zero()),
+                    };
+                    let weight = sub(splat(1.0), alpha);
+                    for c in 0..3 {
+                        // `Lit::factor` and `Lit::highlight` with no shadow (s = 1).
+                        let e = mul(splat(light_colour[c]), splat(1.0));
+                        let factor = add(ambient, mul(e, direct));
+                        let lit_c = add(mul(factor, seg[c]), mul(mul(e, specular), seg[3]));
+                        colour[c] = select(visible, add(colour[c], mul(weight, lit_c)), colour[c]);
+                    }
+                    alpha = select(visible, add(alpha, mul(weight, seg[3])), alpha);
+                    live &= !bits(and_m(visible, ge(alpha, splat(RGBA_OPAQUE_ALPHA))));
+                }
+                s_front = store(select(m, s_back, front));
+                i = step_lanes(i, m);
+                t_front = add(t0v, mul(to_float(i), dtv));
+                step = store_i(i);
+            }
+            over_background(scene, tables, rays, colour.map(|x| store(x)), store(alpha))
+        }
+    };
+}
+pub(super) use lane_march;
+
+/// Eight f32 lanes.
+pub(super) type F = __m256;
+/// Three coordinates of eight lanes.
+pub(super) type V = [F; 3];
+/// A lane mask: all ones where set.
+pub(super) type M = F;
+/// Eight i32 lanes.
+pub(super) type I = __m256i;
+
+/// The operations of [`lane_march`] at AVX2's width, each the one instruction it names (FMA is never used: Rust does
+/// not fuse a multiply and an add on its own, and these keep each operation apart).
+macro_rules! avx2 {
+    ($($item:item)*) => {
+        $(
+            #[inline]
+            #[target_feature(enable = "avx2,fma")]
+            $item
+        )*
+    };
 }
 
-/// `PreIntegrationTable::lookup` for eight segments: premultiplied r, g, b and alpha.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn lookup(table: &PreIntegrationTable, front: F8, back: F8) -> [F8; 4] {
-    let top = splat((table.size - 1) as f32);
-    let last = _mm256_set1_epi32(table.size as i32 - 2);
-    let locate = |v: F8| {
-        // `max` first: NaN reads as 0, as in the one-ray look-up (maxps returns its second operand for a NaN).
-        let x = mul(_mm256_min_ps(_mm256_max_ps(v, _mm256_setzero_ps()), splat(1.0)), top);
-        let i = _mm256_min_epi32(_mm256_cvttps_epi32(x), last);
-        (i, sub(x, _mm256_cvtepi32_ps(i)))
-    };
-    let ((f0, wf), (b0, wb)) = (locate(front), locate(back));
-    // Entry (f0, b0) and its neighbour (f0 + 1, b0) are adjacent in memory, and so are the next row's two: each
-    // ray's four entries are two 32-byte loads, transposed into per-channel lanes (16 loads and 48 shuffles in place
-    // of 16 gathers of eight floats).
-    let entry = _mm256_add_epi32(_mm256_mullo_epi32(b0, _mm256_set1_epi32(table.size as i32)), f0);
-    let mut entries = [0i32; LANES];
-    // SAFETY: eight i32 are 32 bytes; the unaligned store writes exactly them.
-    unsafe { _mm256_storeu_si256(entries.as_mut_ptr().cast(), entry) };
-    let base = table.rgba.as_ptr().cast::<f32>();
-    let row = |offset: usize| {
+avx2! {
+    pub(super) fn splat(x: f32) -> F {
+        _mm256_set1_ps(x)
+    }
+    pub(super) fn zero() -> F {
+        _mm256_setzero_ps()
+    }
+    pub(super) fn add(a: F, b: F) -> F {
+        _mm256_add_ps(a, b)
+    }
+    pub(super) fn sub(a: F, b: F) -> F {
+        _mm256_sub_ps(a, b)
+    }
+    pub(super) fn mul(a: F, b: F) -> F {
+        _mm256_mul_ps(a, b)
+    }
+    pub(super) fn div(a: F, b: F) -> F {
+        _mm256_div_ps(a, b)
+    }
+    /// `b` where either is NaN (minps returns its second operand), as in every `min` below.
+    pub(super) fn min(a: F, b: F) -> F {
+        _mm256_min_ps(a, b)
+    }
+    pub(super) fn max(a: F, b: F) -> F {
+        _mm256_max_ps(a, b)
+    }
+    fn sqrt(a: F) -> F {
+        _mm256_sqrt_ps(a)
+    }
+    fn floor(a: F) -> F {
+        _mm256_floor_ps(a)
+    }
+    fn negate(a: F) -> F {
+        _mm256_xor_ps(a, splat(-0.0))
+    }
+    fn abs(a: F) -> F {
+        _mm256_andnot_ps(splat(-0.0), a)
+    }
+    /// `a` where `mask`, else `b`.
+    pub(super) fn select(mask: M, a: F, b: F) -> F {
+        _mm256_blendv_ps(b, a, mask)
+    }
+    pub(super) fn is_nan(a: F) -> M {
+        _mm256_cmp_ps::<_CMP_UNORD_Q>(a, a)
+    }
+    fn lt(a: F, b: F) -> M {
+        _mm256_cmp_ps::<_CMP_LT_OQ>(a, b)
+    }
+    fn gt(a: F, b: F) -> M {
+        _mm256_cmp_ps::<_CMP_GT_OQ>(a, b)
+    }
+    fn ge(a: F, b: F) -> M {
+        _mm256_cmp_ps::<_CMP_GE_OQ>(a, b)
+    }
+    fn and_m(a: M, b: M) -> M {
+        _mm256_and_ps(a, b)
+    }
+    fn or_m(a: M, b: M) -> M {
+        _mm256_or_ps(a, b)
+    }
+    /// One bit per lane of `mask`.
+    pub(super) fn bits(mask: M) -> u32 {
+        _mm256_movemask_ps(mask) as u32
+    }
+    /// The mask of the lanes whose bits are set.
+    pub(super) fn lanes_of(bits: u32) -> M {
+        let lane_bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+        let set = _mm256_and_si256(_mm256_set1_epi32(bits as i32), lane_bits);
+        _mm256_castsi256_ps(_mm256_cmpeq_epi32(set, lane_bits))
+    }
+    /// One bit per lane: not `a < b` (NaN included).
+    pub(super) fn not_less(a: F, b: F) -> u32 {
+        bits(_mm256_cmp_ps::<_CMP_NLT_UQ>(a, b))
+    }
+    /// One bit per lane: `a != b` (NaN included).
+    pub(super) fn differs(a: F, b: F) -> u32 {
+        bits(_mm256_cmp_ps::<_CMP_NEQ_UQ>(a, b))
+    }
+    /// One bit per lane: `a <= b` (not NaN).
+    pub(super) fn at_most(a: F, b: F) -> u32 {
+        bits(_mm256_cmp_ps::<_CMP_LE_OQ>(a, b))
+    }
+    pub(super) fn load(x: &[f32; LANES]) -> F {
+        // SAFETY: eight f32 are 32 bytes; the unaligned load reads exactly them.
+        unsafe { _mm256_loadu_ps(x.as_ptr()) }
+    }
+    pub(super) fn store(x: F) -> [f32; LANES] {
+        let mut out = [0.0; LANES];
+        // SAFETY: as in `load`.
+        unsafe { _mm256_storeu_ps(out.as_mut_ptr(), x) };
+        out
+    }
+
+    fn izero() -> I {
+        _mm256_setzero_si256()
+    }
+    fn isplat(x: i32) -> I {
+        _mm256_set1_epi32(x)
+    }
+    fn iadd(a: I, b: I) -> I {
+        _mm256_add_epi32(a, b)
+    }
+    fn isub(a: I, b: I) -> I {
+        _mm256_sub_epi32(a, b)
+    }
+    fn iand(a: I, b: I) -> I {
+        _mm256_and_si256(a, b)
+    }
+    /// The low 32 bits of the products.
+    fn imul(a: I, b: I) -> I {
+        _mm256_mullo_epi32(a, b)
+    }
+    fn imin(a: I, b: I) -> I {
+        _mm256_min_epi32(a, b)
+    }
+    /// Truncated towards zero.
+    fn to_int(a: F) -> I {
+        _mm256_cvttps_epi32(a)
+    }
+    pub(super) fn to_float(a: I) -> F {
+        _mm256_cvtepi32_ps(a)
+    }
+    fn to_bits(a: F) -> I {
+        _mm256_castps_si256(a)
+    }
+    fn from_bits(a: I) -> F {
+        _mm256_castsi256_ps(a)
+    }
+    /// An f32's exponent field, shifted down (arithmetically).
+    fn exponent_of(a: I) -> I {
+        _mm256_srai_epi32::<23>(a)
+    }
+    /// `a` shifted into an f32's exponent field.
+    fn exponent_bits(a: I) -> I {
+        _mm256_slli_epi32::<23>(a)
+    }
+    /// The high and the low i16 of each word, exactly as f32.
+    fn high_half(w: I) -> F {
+        _mm256_cvtepi32_ps(_mm256_srai_epi32::<16>(w))
+    }
+    fn low_half(w: I) -> F {
+        _mm256_cvtepi32_ps(_mm256_srai_epi32::<16>(_mm256_slli_epi32::<16>(w)))
+    }
+    pub(super) fn load_i(x: &[i32; LANES]) -> I {
+        // SAFETY: as in `load`.
+        unsafe { _mm256_loadu_si256(x.as_ptr().cast()) }
+    }
+    pub(super) fn store_i(x: I) -> [i32; LANES] {
+        let mut out = [0; LANES];
+        // SAFETY: as in `load`.
+        unsafe { _mm256_storeu_si256(out.as_mut_ptr().cast(), x) };
+        out
+    }
+    /// One bit per lane: `count > i`.
+    pub(super) fn before(count: I, i: I) -> u32 {
+        bits(_mm256_castsi256_ps(_mm256_cmpgt_epi32(count, i)))
+    }
+    /// The lanes whose segment `i` is the last of their `count`.
+    pub(super) fn last_segment(i: I, count: I) -> M {
+        _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_add_epi32(i, _mm256_set1_epi32(1)), count))
+    }
+    /// `i + 1` in the lanes of `m` (whose lanes are -1 as integers where set).
+    pub(super) fn step_lanes(i: I, m: M) -> I {
+        _mm256_sub_epi32(i, _mm256_castps_si256(m))
+    }
+
+    /// The eight corner texels of a trilinear sample per lane, in `GradientVolume::sample_lanes`'s order (x, then
+    /// y, then z), as two 32-bit words each: `xy` (lanes x and y) and `zw` (lane z and the value).
+    ///
+    /// A corner pair along x is two neighbouring texels, 16 bytes: each lane's four pairs are four 16-byte loads,
+    /// transposed into per-corner lanes (on this project's CPUs faster than eight-lane gathers, which cost about as
+    /// much as eight loads each; docs/benchmarks.md, sixth session). At the faces, where the taps clamp both
+    /// corners to one texel, the pair read is the one inside the volume and the blend takes the clamped texel for
+    /// both.
+    fn corner_words(voxels: &GradientVolume, t: &Taps) -> ([I; 8], [I; 8]) {
+        let [nx, ny, _] = voxels.dims().map(|n| n as i32);
+        let first = _mm256_min_epi32(t.i0[0], _mm256_set1_epi32(nx - 2));
+        let x0_is_first = _mm256_cmpeq_epi32(t.i0[0], first);
+        let x1_is_second = _mm256_cmpeq_epi32(t.i1[0], _mm256_add_epi32(first, _mm256_set1_epi32(1)));
+        // Row starts y nx + z nx ny: four products, not two per row (`Lanes::of`: every texel index fits an i32).
+        let (row_y, slice_z) = (_mm256_set1_epi32(nx), _mm256_set1_epi32(nx * ny));
+        let (y0, y1) = (_mm256_mullo_epi32(t.i0[1], row_y), _mm256_mullo_epi32(t.i1[1], row_y));
+        let (z0, z1) = (_mm256_mullo_epi32(t.i0[2], slice_z), _mm256_mullo_epi32(t.i1[2], slice_z));
+        let rows = [
+            _mm256_add_epi32(y0, z0),
+            _mm256_add_epi32(y1, z0),
+            _mm256_add_epi32(y0, z1),
+            _mm256_add_epi32(y1, z1),
+        ];
+        let texels = voxels.texels().as_ptr();
+        let (mut xy, mut zw) = ([_mm256_setzero_si256(); 8], [_mm256_setzero_si256(); 8]);
+        for (r, row) in rows.into_iter().enumerate() {
+            let pairs = _mm256_add_epi32(row, first);
+            // SAFETY: the taps clamp y and z to the volume and `first` to 0..=nx - 2 (`Lanes::of`: nx >= 2), so
+            // texels `pair` and `pair + 1` lie in one row of the volume: 16 bytes.
+            // `pair` is non-negative: widened as a u32, which is free (an i32 would cost a sign extension per load).
+            let load = |pair: i32| unsafe { _mm_loadu_si128(texels.add(pair as u32 as usize).cast()) };
+            // Lane l's words [x0.xy, x0.zw, x1.xy, x1.zw] in the low half of register l for l < 4, the high half of
+            // register l - 4 above.
+            let both = |lo: i32, hi: i32| {
+                _mm256_castsi256_ps(_mm256_inserti128_si256::<1>(_mm256_castsi128_si256(load(lo)), load(hi)))
+            };
+            let q = [
+                both(_mm256_extract_epi32::<0>(pairs), _mm256_extract_epi32::<4>(pairs)),
+                both(_mm256_extract_epi32::<1>(pairs), _mm256_extract_epi32::<5>(pairs)),
+                both(_mm256_extract_epi32::<2>(pairs), _mm256_extract_epi32::<6>(pairs)),
+                both(_mm256_extract_epi32::<3>(pairs), _mm256_extract_epi32::<7>(pairs)),
+            ];
+            let (t0, t1) = (_mm256_unpacklo_ps(q[0], q[1]), _mm256_unpackhi_ps(q[0], q[1]));
+            let (t2, t3) = (_mm256_unpacklo_ps(q[2], q[3]), _mm256_unpackhi_ps(q[2], q[3]));
+            let word = |x: F| _mm256_castps_si256(x);
+            let (left_xy, left_zw) = (
+                word(_mm256_shuffle_ps::<0x44>(t0, t2)),
+                word(_mm256_shuffle_ps::<0xEE>(t0, t2)),
+            );
+            let (right_xy, right_zw) = (
+                word(_mm256_shuffle_ps::<0x44>(t1, t3)),
+                word(_mm256_shuffle_ps::<0xEE>(t1, t3)),
+            );
+            xy[2 * r] = _mm256_blendv_epi8(right_xy, left_xy, x0_is_first);
+            zw[2 * r] = _mm256_blendv_epi8(right_zw, left_zw, x0_is_first);
+            xy[2 * r + 1] = _mm256_blendv_epi8(left_xy, right_xy, x1_is_second);
+            zw[2 * r + 1] = _mm256_blendv_epi8(left_zw, right_zw, x1_is_second);
+        }
+        (xy, zw)
+    }
+
+    /// Each ray's pre-integration entries `entries + offset` and the next, as [r0, g0, b0, a0, r1, g1, b1, a1]
+    /// lanes: one 32-byte load per ray, transposed.
+    fn table_row(table: &PreIntegrationTable, entries: &[i32; LANES], offset: usize) -> [F; 8] {
+        let base = table.rgba.as_ptr().cast::<f32>();
         let mut pairs = [_mm256_setzero_ps(); LANES];
-        for (pair, &e) in pairs.iter_mut().zip(&entries) {
-            // SAFETY: 0 <= f0, b0 <= size - 2, so entries e + offset and e + offset + 1 (offset 0 or size: the same
-            // or the next row) lie inside the size x size table; eight floats are exactly those two entries.
+        for (pair, &e) in pairs.iter_mut().zip(entries) {
+            // SAFETY: `lookup` clamps 0 <= f0, b0 <= size - 2, so entries e + offset and e + offset + 1 (offset 0 or
+            // size: the same or the next row) lie inside the size x size table; eight floats are exactly those two
+            // entries.
             *pair = unsafe { _mm256_loadu_ps(base.add(4 * (e as u32 as usize + offset))) };
         }
         transpose(pairs)
-    };
-    let [r0, g0, b0, a0, r1, g1, b1, a1] = row(0);
-    let [r2, g2, b2, a2, r3, g3, b3, a3] = row(table.size);
-    let mut out = [_mm256_setzero_ps(); 4];
-    for (out, (a00, a10, a01, a11)) in
-        out.iter_mut()
-            .zip([(r0, r1, r2, r3), (g0, g1, g2, g3), (b0, b1, b2, b3), (a0, a1, a2, a3)])
-    {
-        let lo = lerp_table(a00, a10, wf);
-        let hi = lerp_table(a01, a11, wf);
-        *out = lerp_table(lo, hi, wb);
     }
-    out
+
+    /// The 8 x 8 transpose: element k of lane l of the result is element l of `rows[k]`.
+    pub(super) fn transpose(rows: [F; 8]) -> [F; 8] {
+        let [r0, r1, r2, r3, r4, r5, r6, r7] = rows;
+        let (t0, t1) = (_mm256_unpacklo_ps(r0, r1), _mm256_unpackhi_ps(r0, r1));
+        let (t2, t3) = (_mm256_unpacklo_ps(r2, r3), _mm256_unpackhi_ps(r2, r3));
+        let (t4, t5) = (_mm256_unpacklo_ps(r4, r5), _mm256_unpackhi_ps(r4, r5));
+        let (t6, t7) = (_mm256_unpacklo_ps(r6, r7), _mm256_unpackhi_ps(r6, r7));
+        let (u0, u1) = (_mm256_shuffle_ps::<0x44>(t0, t2), _mm256_shuffle_ps::<0xEE>(t0, t2));
+        let (u2, u3) = (_mm256_shuffle_ps::<0x44>(t1, t3), _mm256_shuffle_ps::<0xEE>(t1, t3));
+        let (u4, u5) = (_mm256_shuffle_ps::<0x44>(t4, t6), _mm256_shuffle_ps::<0xEE>(t4, t6));
+        let (u6, u7) = (_mm256_shuffle_ps::<0x44>(t5, t7), _mm256_shuffle_ps::<0xEE>(t5, t7));
+        [
+            _mm256_permute2f128_ps::<0x20>(u0, u4),
+            _mm256_permute2f128_ps::<0x20>(u1, u5),
+            _mm256_permute2f128_ps::<0x20>(u2, u6),
+            _mm256_permute2f128_ps::<0x20>(u3, u7),
+            _mm256_permute2f128_ps::<0x31>(u0, u4),
+            _mm256_permute2f128_ps::<0x31>(u1, u5),
+            _mm256_permute2f128_ps::<0x31>(u2, u6),
+            _mm256_permute2f128_ps::<0x31>(u3, u7),
+        ]
+    }
 }
 
-/// The 8 x 8 transpose: element k of lane l of the result is element l of `rows[k]`.
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn transpose(rows: [F8; 8]) -> [F8; 8] {
-    let [r0, r1, r2, r3, r4, r5, r6, r7] = rows;
-    let (t0, t1) = (_mm256_unpacklo_ps(r0, r1), _mm256_unpackhi_ps(r0, r1));
-    let (t2, t3) = (_mm256_unpacklo_ps(r2, r3), _mm256_unpackhi_ps(r2, r3));
-    let (t4, t5) = (_mm256_unpacklo_ps(r4, r5), _mm256_unpackhi_ps(r4, r5));
-    let (t6, t7) = (_mm256_unpacklo_ps(r6, r7), _mm256_unpackhi_ps(r6, r7));
-    let (u0, u1) = (_mm256_shuffle_ps::<0x44>(t0, t2), _mm256_shuffle_ps::<0xEE>(t0, t2));
-    let (u2, u3) = (_mm256_shuffle_ps::<0x44>(t1, t3), _mm256_shuffle_ps::<0xEE>(t1, t3));
-    let (u4, u5) = (_mm256_shuffle_ps::<0x44>(t4, t6), _mm256_shuffle_ps::<0xEE>(t4, t6));
-    let (u6, u7) = (_mm256_shuffle_ps::<0x44>(t5, t7), _mm256_shuffle_ps::<0xEE>(t5, t7));
-    [
-        _mm256_permute2f128_ps::<0x20>(u0, u4),
-        _mm256_permute2f128_ps::<0x20>(u1, u5),
-        _mm256_permute2f128_ps::<0x20>(u2, u6),
-        _mm256_permute2f128_ps::<0x20>(u3, u7),
-        _mm256_permute2f128_ps::<0x31>(u0, u4),
-        _mm256_permute2f128_ps::<0x31>(u1, u5),
-        _mm256_permute2f128_ps::<0x31>(u2, u6),
-        _mm256_permute2f128_ps::<0x31>(u3, u7),
-    ]
-}
-
-/// `shading::phong` in lanes: the same polynomials' operations in the same order.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn phong(x: F8, p: f32) -> F8 {
-    let zero = _mm256_setzero_ps();
-    // `shading::log2_positive`.
-    let subnormal = _mm256_cmp_ps::<_CMP_LT_OQ>(x, splat(f32::MIN_POSITIVE));
-    let xs = select(subnormal, mul(x, splat(8_388_608.0)), x);
-    let bits = _mm256_castps_si256(xs);
-    let offset = _mm256_sub_epi32(bits, _mm256_set1_epi32(0x3f35_04f3));
-    let e = sub(
-        _mm256_cvtepi32_ps(_mm256_srai_epi32::<23>(offset)),
-        select(subnormal, splat(23.0), zero),
-    );
-    let m = _mm256_castsi256_ps(_mm256_sub_epi32(
-        bits,
-        _mm256_and_si256(offset, _mm256_set1_epi32(!0x007f_ffff)),
-    ));
-    let s = div(sub(m, splat(1.0)), add(m, splat(1.0)));
-    let s2 = mul(s, s);
-    let c = LOG2_SERIES.map(|c| splat(c));
-    let series = add(
-        c[0],
-        mul(s2, add(c[1], mul(s2, add(c[2], mul(s2, add(c[3], mul(s2, c[4]))))))),
-    );
-    let y = mul(splat(p), add(e, mul(s, series)));
-    // `shading::exp2_nonpositive`.
-    let n = _mm256_floor_ps(add(y, splat(0.5)));
-    let f = sub(y, n);
-    let c = EXP2_SERIES.map(|c| splat(c));
-    let mut series = c[7];
-    for k in (0..7).rev() {
-        series = add(c[k], mul(f, series));
-    }
-    let scale = _mm256_slli_epi32::<23>(_mm256_add_epi32(_mm256_cvttps_epi32(n), _mm256_set1_epi32(127)));
-    let power = mul(series, _mm256_castsi256_ps(scale));
-    let defined = _mm256_and_ps(
-        _mm256_cmp_ps::<_CMP_GT_OQ>(x, zero),
-        _mm256_cmp_ps::<_CMP_GE_OQ>(y, splat(EXP2_LOWEST)),
-    );
-    select(defined, power, zero)
-}
-
-/// `Lit::at` of eight volume samples (`surface` false) with gradients `g` on rays along `dir`, lit from `light`
-/// (`None`: the headlight). Returns ambient, direct and specular.
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn lit(g: V8, dir: V8, light: Option<Vec3>, min_spacing_mm: f32, shading: &Shading) -> (F8, F8, F8) {
-    let zero = _mm256_setzero_ps();
-    let one = splat(1.0);
-    let len = _mm256_sqrt_ps(dot(g, g));
-    // Zero, NaN and infinite gradients leave the sample unshaded (f = ambient + direct = 1).
-    let shaded = _mm256_and_ps(
-        _mm256_cmp_ps::<_CMP_LT_OQ>(len, splat(f32::INFINITY)),
-        _mm256_cmp_ps::<_CMP_GT_OQ>(len, zero),
-    );
-    let w = div(mul(len, splat(min_spacing_mm)), splat(SURFACE_GRADIENT));
-    let w = _mm256_min_ps(_mm256_max_ps(w, zero), one);
-    let n = [div(g[0], len), div(g[1], len), div(g[2], len)];
-    let negate = |x: F8| _mm256_xor_ps(x, splat(-0.0));
-    let l = match light {
-        Some(l) => [splat(l.x), splat(l.y), splat(l.z)],
-        None => [negate(dir[0]), negate(dir[1]), negate(dir[2])],
-    };
-    let abs = |x: F8| _mm256_andnot_ps(splat(-0.0), x);
-    let cos = _mm256_min_ps(abs(dot(n, l)), one);
-    let cos_h = match light {
-        None => cos,
-        Some(_) => {
-            let h = [sub(l[0], dir[0]), sub(l[1], dir[1]), sub(l[2], dir[2])];
-            let hl = _mm256_sqrt_ps(dot(h, h));
-            let c = _mm256_min_ps(abs(div(dot(n, h), hl)), one);
-            select(_mm256_cmp_ps::<_CMP_GT_OQ>(hl, splat(1e-6)), c, zero)
-        }
-    };
-    let ambient = splat(shading.ambient);
-    let direct = add(
-        mul(sub(one, w), splat(1.0 - shading.ambient)),
-        mul(mul(w, splat(shading.diffuse)), cos),
-    );
-    let specular = mul(mul(w, splat(shading.specular)), phong(cos_h, shading.shininess));
-    (
-        ambient,
-        select(shaded, direct, splat(1.0 - shading.ambient)),
-        select(shaded, specular, zero),
-    )
-}
-
-/// `RaySkipper::look_up` of the lanes in `probe` at ray parameters `t` (texture space `a + b t`): where each
-/// ray leaves the brick its point lies in, and (one bit per lane) which of those bricks are empty.
-/// `EmptySpaceGrid::brick_at` and `brick_exit` in lanes: the same operations in the same order.
-#[inline]
-#[target_feature(enable = "avx2")]
-pub(super) fn look_up(grid: &EmptySpaceGrid, a: &V8, b: &V8, t: F8, probe: u32) -> (F8, u32) {
-    if grid.brick == u32::MAX {
-        // Nothing is skipped: no brick ends.
-        return (splat(f32::INFINITY), 0);
-    }
-    let zero = _mm256_setzero_ps();
-    let p = point(a, b, t);
-    let size = grid.brick as f32;
-    let mut brick = [_mm256_setzero_si256(); 3];
-    let mut exit = [zero; 3];
-    for k in 0..3 {
-        let dims = splat(grid.dims[k] as f32);
-        // A NaN coordinate reads as voxel 0 (maxps returns its second operand).
-        let voxel = _mm256_max_ps(_mm256_floor_ps(mul(p[k], dims)), zero);
-        let bricks = if grid.brick.is_power_of_two() {
-            mul(voxel, splat(1.0 / size))
-        } else {
-            div(voxel, splat(size))
-        };
-        // Clamped before the conversion, which is then exact: the saturating `as u32` and `min` of `brick_at`.
-        let last = splat((grid.bricks[k] - 1) as f32);
-        brick[k] = _mm256_cvttps_epi32(_mm256_min_ps(bricks, last));
-        let lo = div(mul(_mm256_cvtepi32_ps(brick[k]), splat(size)), dims);
-        let next = _mm256_cvtepi32_ps(_mm256_add_epi32(brick[k], _mm256_set1_epi32(1)));
-        let hi = _mm256_min_ps(div(mul(next, splat(size)), dims), splat(1.0));
-        let ahead = _mm256_cmp_ps::<_CMP_GT_OQ>(b[k], zero);
-        let behind = _mm256_cmp_ps::<_CMP_LT_OQ>(b[k], zero);
-        let face = select(ahead, hi, lo);
-        exit[k] = select(
-            _mm256_or_ps(ahead, behind),
-            div(sub(face, a[k]), b[k]),
-            splat(f32::INFINITY),
-        );
-    }
-    // `Vec3A::min_element`'s order: min(min(x, z), min(y, z)).
-    let exit = _mm256_min_ps(_mm256_min_ps(exit[0], exit[2]), _mm256_min_ps(exit[1], exit[2]));
-    let [nx, ny, _] = grid.bricks.map(|n| _mm256_set1_epi32(n as i32));
-    let index = _mm256_add_epi32(
-        _mm256_mullo_epi32(_mm256_add_epi32(_mm256_mullo_epi32(brick[2], ny), brick[1]), nx),
-        brick[0],
-    );
-    let mut indices = [0i32; LANES];
-    // SAFETY: eight i32 are 32 bytes; the unaligned store writes exactly them.
-    unsafe { _mm256_storeu_si256(indices.as_mut_ptr().cast(), index) };
-    let bytes = grid.empty_bytes();
-    let mut empty = 0u32;
-    let mut lanes = probe;
-    while lanes != 0 {
-        let l = lanes.trailing_zeros() as usize;
-        lanes &= lanes - 1;
-        if bytes.get(indices[l] as usize).is_some_and(|&e| e != 0) {
-            empty |= 1 << l;
-        }
-    }
-    (exit, empty)
-}
+lane_march!("avx2,fma");
 
 /// Per ray of a lanes march, as `trace_in` sets it up: the box's entry, segment count and last length, the
 /// texture-space ray a + b t, its direction and its first value.
@@ -740,143 +972,6 @@ pub(super) fn over_background<const N: usize>(
         let c = Vec3::new(colour[0][l], colour[1][l], colour[2][l]);
         background_behind(scene, tables, rays[l], c, alpha[l])
     })
-}
-
-/// The march of `rgba::trace_in` for eight rays over `voxels`; `AT_BACK`: lit at the segments' back ends
-/// (`ShadeAt::SamplePoints`), else at their midpoints.
-///
-/// # Safety
-/// The CPU has AVX2, and every texel and table index fits an i32 ([`Lanes::of`]).
-#[target_feature(enable = "avx2")]
-unsafe fn march<const CENTRAL: bool, const AT_BACK: bool>(
-    scene: &Scene,
-    tables: &RgbaTables,
-    voxels: &GradientVolume,
-    rays: &[Ray; LANES],
-) -> [Rgb; LANES] {
-    let volume = &scene.volume;
-    let table = &*tables.preintegration;
-    let dt = scene.step_mm;
-    let RaySetup {
-        t0,
-        count,
-        last_len,
-        a,
-        b,
-        dir,
-        mut s_front,
-        // Lanes still marching, one bit each.
-        mut live,
-    } = RaySetup::<LANES>::new::<CENTRAL>(scene, voxels, rays);
-    let mut step = [0i32; LANES];
-    let (av, bv, dirv) = (a.map(|x| load(&x)), b.map(|x| load(&x)), dir.map(|x| load(&x)));
-    let (t0v, last_len_v, countv) = (load(&t0), load(&last_len), load_i(&count));
-    let dtv = splat(dt);
-    let light_colour = scene.shading.map_or([1.0; 3], |s| s.light_colour);
-    let mut colour = [_mm256_setzero_ps(); 3];
-    let mut alpha = _mm256_setzero_ps();
-    // Per lane where the brick it looked up last ends (no look-up before it).
-    let mut known = [f32::NEG_INFINITY; LANES];
-    let mut i = load_i(&step);
-    let mut t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
-    loop {
-        // Per ray: the end of the march and the empty-space jumps, exactly as `trace_in` takes them through its
-        // `RaySkipper`: a ray past its last segment stops; one past the brick it knows (before that brick's end a
-        // probe answers "sample here" and changes nothing) looks the brick up, in lanes, and if that brick is empty
-        // jumps (then probes again from where it landed).
-        let mut probed = 0u32;
-        loop {
-            let done = _mm256_xor_si256(_mm256_cmpgt_epi32(countv, i), _mm256_set1_epi32(-1));
-            live &= !(_mm256_movemask_ps(_mm256_castsi256_ps(done)) as u32);
-            let unknown = _mm256_cmp_ps::<_CMP_NLT_UQ>(t_front, load(&known));
-            let probe = live & !probed & _mm256_movemask_ps(unknown) as u32;
-            if probe == 0 {
-                break;
-            }
-            let (exit, empty) = look_up(&scene.empty_space, &av, &bv, t_front, probe);
-            known = store(select(lanes_mask(probe), exit, load(&known)));
-            probed |= probe;
-            let jumped = jump_lanes(
-                probe & empty,
-                &store(exit),
-                (&t0, dt, &count),
-                &mut step,
-                first_segment_after,
-            );
-            if jumped == 0 {
-                break;
-            }
-            // The landed rays probe again, from their new first values: one sample in lanes, whose cache misses
-            // overlap.
-            probed &= !jumped;
-            i = load_i(&step);
-            t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
-            let landed = value(voxels, point(&av, &bv, t_front));
-            s_front = store(select(lanes_mask(jumped), landed, load(&s_front)));
-        }
-        if live == 0 {
-            break;
-        }
-        // One segment of every marching ray.
-        let m = lanes_mask(live);
-        let is_last = _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_add_epi32(i, _mm256_set1_epi32(1)), countv));
-        let len = select(is_last, last_len_v, dtv);
-        let t_back = add(t_front, len);
-        // Lit at the back end (`ShadeAt::SamplePoints`): the gradient there from the value's own texels.
-        let (s_back, g_back) = if AT_BACK {
-            value_and_gradient::<CENTRAL>(voxels, point(&av, &bv, t_back))
-        } else {
-            (value(voxels, point(&av, &bv, t_back)), [_mm256_setzero_ps(); 3])
-        };
-        let front = load(&s_front);
-        let mut seg = lookup(table, front, s_back);
-        let partial = _mm256_and_ps(m, _mm256_cmp_ps::<_CMP_NEQ_UQ>(len, dtv));
-        if any(partial) {
-            let mut lanes = seg.map(|x| store(x));
-            partial_lanes(&mut lanes, &store(len), _mm256_movemask_ps(partial) as u32, dt);
-            seg = lanes.map(|x| load(&x));
-        }
-        let zero = _mm256_setzero_ps();
-        let positive = |x: F8| _mm256_cmp_ps::<_CMP_GT_OQ>(x, zero);
-        let visible = _mm256_and_ps(
-            m,
-            _mm256_or_ps(
-                _mm256_or_ps(positive(seg[3]), positive(seg[0])),
-                _mm256_or_ps(positive(seg[1]), positive(seg[2])),
-            ),
-        );
-        if any(visible) {
-            let (ambient, direct, specular) = match &scene.shading {
-                Some(sh) => {
-                    let g = if AT_BACK {
-                        g_back
-                    } else {
-                        let t_mid = add(t_front, mul(splat(0.5), len));
-                        gradient::<CENTRAL>(voxels, point(&av, &bv, t_mid))
-                    };
-                    lit(g, dirv, scene.light_dir, volume.min_spacing(), sh)
-                }
-                None => (splat(1.0), zero, zero),
-            };
-            let weight = sub(splat(1.0), alpha);
-            for c in 0..3 {
-                // `Lit::factor` and `Lit::highlight` with no shadow (s = 1).
-                let e = mul(splat(light_colour[c]), splat(1.0));
-                let factor = add(ambient, mul(e, direct));
-                let lit_c = add(mul(factor, seg[c]), mul(mul(e, specular), seg[3]));
-                colour[c] = select(visible, add(colour[c], mul(weight, lit_c)), colour[c]);
-            }
-            alpha = select(visible, add(alpha, mul(weight, seg[3])), alpha);
-            let opaque = _mm256_and_ps(visible, _mm256_cmp_ps::<_CMP_GE_OQ>(alpha, splat(RGBA_OPAQUE_ALPHA)));
-            live &= !(_mm256_movemask_ps(opaque) as u32);
-        }
-        s_front = store(select(m, s_back, front));
-        i = _mm256_add_epi32(i, _mm256_and_si256(_mm256_castps_si256(m), _mm256_set1_epi32(1)));
-        t_front = add(t0v, mul(_mm256_cvtepi32_ps(i), dtv));
-        // SAFETY: eight i32 are 32 bytes; the unaligned store writes exactly them.
-        unsafe { _mm256_storeu_si256(step.as_mut_ptr().cast(), i) };
-    }
-    over_background(scene, tables, rays, colour.map(|x| store(x)), store(alpha))
 }
 
 #[cfg(test)]

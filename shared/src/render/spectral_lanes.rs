@@ -115,9 +115,9 @@ impl<'a> SpectralLanes<'a> {
 }
 
 /// The lane march and its register stack at one width, written once: expanded in [`wide`] (AVX-512, sixteen lanes)
-/// and [`narrow`] (AVX2, eight lanes), each of which gives the vector type `F` (its mask `M`, integers `I`,
-/// three coordinates `V`), [`LANES`], the RGBA lanes' fetch, lighting and brick look-up, and the few operations
-/// below whose instructions differ between the widths.
+/// and [`narrow`] (AVX2, eight lanes), each of which takes from the RGBA lanes of its width (`rgba_lanes16`,
+/// `rgba_lanes`) the vector types `F` (integers `I`, three coordinates `V`), [`LANES`], the fetch, lighting and
+/// brick look-up, and the operations whose instructions differ between the widths, and gives `masked_load`.
 macro_rules! km_lanes {
     ($features:literal, $level:expr) => {
         /// [`SpectralLanes::trace`] of [`LANES`] rays at this width.
@@ -585,64 +585,22 @@ pub(super) mod wide {
     use super::*;
     pub(super) use crate::render::rgba_lanes16::LANES;
     use crate::render::rgba_lanes16::{
-        add, div, is_nan, lit, load, load_i, look_up, max, min, mul, point, select, splat, store, store_i, sub, value,
-        value_and_gradient, zero, F16 as F, M16 as M, V16 as V,
+        add, at_most, before, differs, div, is_nan, lanes_of, last_segment, lit, load, load_i, look_up, max, min, mul,
+        not_less, point, select, splat, step_lanes, store, store_i, sub, to_float, value, value_and_gradient, zero, F,
+        I, V,
     };
     use std::arch::x86_64::*;
 
-    type I = __m512i;
     /// Registers per quantity of a stack.
     const CHUNKS: usize = BANDS / LANES;
 
-    macro_rules! avx512 {
-        ($($item:item)*) => {
-            $(
-                #[inline]
-                #[target_feature(enable = "avx2,fma,avx512f,avx512vl,avx512bw,avx512dq")]
-                $item
-            )*
-        };
-    }
-
-    avx512! {
-        fn to_float(i: I) -> F {
-            _mm512_cvtepi32_ps(i)
-        }
-        /// The lanes whose segment `i` is the last of their `count`.
-        fn last_segment(i: I, count: I) -> M {
-            _mm512_cmpeq_epi32_mask(_mm512_add_epi32(i, _mm512_set1_epi32(1)), count)
-        }
-        /// One bit per lane: `count > i`.
-        fn before(count: I, i: I) -> u32 {
-            u32::from(_mm512_cmpgt_epi32_mask(count, i))
-        }
-        /// One bit per lane: not `a < b` (NaN included).
-        fn not_less(a: F, b: F) -> u32 {
-            u32::from(_mm512_cmp_ps_mask::<_CMP_NLT_UQ>(a, b))
-        }
-        /// One bit per lane: `a != b` (NaN included).
-        fn differs(a: F, b: F) -> u32 {
-            u32::from(_mm512_cmp_ps_mask::<_CMP_NEQ_UQ>(a, b))
-        }
-        /// One bit per lane: `a <= b` (not NaN).
-        fn at_most(a: F, b: F) -> u32 {
-            u32::from(_mm512_cmp_ps_mask::<_CMP_LE_OQ>(a, b))
-        }
-        /// The mask of the lanes whose bits are set.
-        fn lanes_of(bits: u32) -> M {
-            bits as M
-        }
-        /// `i + 1` in the lanes of `m`.
-        fn step_lanes(i: I, m: M) -> I {
-            _mm512_mask_add_epi32(i, m, i, _mm512_set1_epi32(1))
-        }
-        /// `n` (at most [`LANES`]) values of `x` from `from`, zeros after them.
-        fn masked_load(x: &[f32], from: usize, n: usize) -> F {
-            let n = n.min(x.len().saturating_sub(from)).min(LANES);
-            // SAFETY: the mask reads the `n` values from `from` on, all inside the slice; masked-off lanes are not
-            // read.
-            unsafe { _mm512_maskz_loadu_ps(((1u32 << n) - 1) as u16, x.as_ptr().wrapping_add(from)) }
-        }
+    /// `n` (at most [`LANES`]) values of `x` from `from`, zeros after them.
+    #[inline]
+    #[target_feature(enable = "avx2,fma,avx512f,avx512vl,avx512bw,avx512dq")]
+    fn masked_load(x: &[f32], from: usize, n: usize) -> F {
+        let n = n.min(x.len().saturating_sub(from)).min(LANES);
+        // SAFETY: the mask reads the `n` values from `from` on, all inside the slice; masked-off lanes are not read.
+        unsafe { _mm512_maskz_loadu_ps(((1u32 << n) - 1) as u16, x.as_ptr().wrapping_add(from)) }
     }
 
     km_lanes!("avx2,fma,avx512f,avx512vl,avx512bw,avx512dq", Level::Avx512);
@@ -653,88 +611,23 @@ pub(super) mod narrow {
     use super::*;
     pub(super) use crate::render::rgba_lanes::LANES;
     use crate::render::rgba_lanes::{
-        add, div, lanes_mask, lit, load, load_i, look_up, mul, point, select, splat, store, sub, value,
-        value_and_gradient, F8 as F, V8 as V,
+        add, at_most, before, differs, div, is_nan, lanes_of, last_segment, lit, load, load_i, look_up, max, min, mul,
+        not_less, point, select, splat, step_lanes, store, store_i, sub, to_float, value, value_and_gradient, zero, F,
+        I, V,
     };
     use std::arch::x86_64::*;
 
-    /// A lane mask: all ones where set.
-    type M = F;
-    type I = __m256i;
     /// Registers per quantity of a stack.
     const CHUNKS: usize = BANDS / LANES;
 
-    macro_rules! avx2 {
-        ($($item:item)*) => {
-            $(
-                #[inline]
-                #[target_feature(enable = "avx2,fma")]
-                $item
-            )*
-        };
-    }
-
-    avx2! {
-        fn zero() -> F {
-            _mm256_setzero_ps()
-        }
-        fn min(a: F, b: F) -> F {
-            _mm256_min_ps(a, b)
-        }
-        fn max(a: F, b: F) -> F {
-            _mm256_max_ps(a, b)
-        }
-        fn is_nan(a: F) -> M {
-            _mm256_cmp_ps::<_CMP_UNORD_Q>(a, a)
-        }
-        fn store_i(x: I) -> [i32; LANES] {
-            let mut out = [0; LANES];
-            // SAFETY: eight i32 are 32 bytes; the unaligned store writes exactly them.
-            unsafe { _mm256_storeu_si256(out.as_mut_ptr().cast(), x) };
-            out
-        }
-        fn bits(mask: M) -> u32 {
-            _mm256_movemask_ps(mask) as u32
-        }
-        fn to_float(i: I) -> F {
-            _mm256_cvtepi32_ps(i)
-        }
-        /// The lanes whose segment `i` is the last of their `count`.
-        fn last_segment(i: I, count: I) -> M {
-            _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_add_epi32(i, _mm256_set1_epi32(1)), count))
-        }
-        /// One bit per lane: `count > i`.
-        fn before(count: I, i: I) -> u32 {
-            bits(_mm256_castsi256_ps(_mm256_cmpgt_epi32(count, i)))
-        }
-        /// One bit per lane: not `a < b` (NaN included).
-        fn not_less(a: F, b: F) -> u32 {
-            bits(_mm256_cmp_ps::<_CMP_NLT_UQ>(a, b))
-        }
-        /// One bit per lane: `a != b` (NaN included).
-        fn differs(a: F, b: F) -> u32 {
-            bits(_mm256_cmp_ps::<_CMP_NEQ_UQ>(a, b))
-        }
-        /// One bit per lane: `a <= b` (not NaN).
-        fn at_most(a: F, b: F) -> u32 {
-            bits(_mm256_cmp_ps::<_CMP_LE_OQ>(a, b))
-        }
-        /// The mask of the lanes whose bits are set.
-        fn lanes_of(bits: u32) -> M {
-            lanes_mask(bits)
-        }
-        /// `i + 1` in the lanes of `m` (whose lanes are -1 as integers where set).
-        fn step_lanes(i: I, m: M) -> I {
-            _mm256_sub_epi32(i, _mm256_castps_si256(m))
-        }
-        /// `n` (at most [`LANES`]) values of `x` from `from`, zeros after them.
-        fn masked_load(x: &[f32], from: usize, n: usize) -> F {
-            let n = n.min(x.len().saturating_sub(from)).min(LANES);
-            let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(n as i32), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7));
-            // SAFETY: the mask reads the `n` values from `from` on, all inside the slice; masked-off lanes are not
-            // read.
-            unsafe { _mm256_maskload_ps(x.as_ptr().wrapping_add(from), mask) }
-        }
+    /// `n` (at most [`LANES`]) values of `x` from `from`, zeros after them.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn masked_load(x: &[f32], from: usize, n: usize) -> F {
+        let n = n.min(x.len().saturating_sub(from)).min(LANES);
+        let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(n as i32), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7));
+        // SAFETY: the mask reads the `n` values from `from` on, all inside the slice; masked-off lanes are not read.
+        unsafe { _mm256_maskload_ps(x.as_ptr().wrapping_add(from), mask) }
     }
 
     km_lanes!("avx2,fma", Level::Avx2);
