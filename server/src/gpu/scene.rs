@@ -296,53 +296,152 @@ impl GpuRenderer {
             let es = &scene.empty_space;
             self.upload(Slot::EmptyBricks, Key::of(es, 0), || es.empty().to_vec())?;
         }
-        let cost = |row: u32, rows: u32, col: u32, cols: u32| chunk_cost(scene, row, rows, col, cols);
+        let costs = CostMap::new(scene);
+        let cost = |row: u32, rows: u32, col: u32, cols: u32| costs.chunk(row, rows, col, cols);
         self.dispatch(dataset_id, &variant, &frame_params(scene), started, stop, &cost)
     }
 }
 
-/// Rays sampled per axis of a chunk by [`chunk_cost`].
-const COST_SAMPLES: u32 = 8;
+/// Cells a [`CostMap`] divides a frame into, at most (fewer for frames under this many cells of the smallest size).
+const COST_CELLS: u32 = 4096;
+/// The smallest cell edge of a [`CostMap`], in pixels.
+const COST_CELL_MIN: u32 = 16;
 
-/// A chunk's relative cost (rows `row..row + rows`, columns `col..col + cols`): its pixel count times the mean,
-/// over a grid of sampled rays, of 1 plus the steps a straight ray takes through bricks that are not empty. What a
-/// chunk of empty rows took says little about one through the volume's content; this lets the renderer size the
-/// next chunk by the work in it, so that no chunk runs for seconds past a deadline (refracted paths bend, but
-/// spend their time in the same bricks).
-fn chunk_cost(scene: &Scene, row: u32, rows: u32, col: u32, cols: u32) -> f64 {
-    let volume = &scene.volume;
-    let grid = &scene.empty_space;
-    let (mut sum, mut n) = (0.0f64, 0u32);
-    for i in 0..COST_SAMPLES.min(rows) {
-        for j in 0..COST_SAMPLES.min(cols) {
-            let y = row as f32 + (i as f32 + 0.5) * rows as f32 / COST_SAMPLES.min(rows) as f32;
-            let x = col as f32 + (j as f32 + 0.5) * cols as f32 / COST_SAMPLES.min(cols) as f32;
-            let ray = scene.camera.ray(x - 0.5, y - 0.5, scene.width, scene.height);
-            let mut steps = 1.0f64;
-            if let Some((t0, t1)) = spectravol_shared::volume::intersect_box(&ray, volume.bounds()) {
-                let a = volume.world_to_texture(ray.origin);
-                let b = volume.world_to_texture(ray.origin + ray.dir) - a;
-                let mut t = t0;
-                // One look-up per brick the ray crosses (at most the grid's diagonal in bricks, and a guard).
-                for _ in 0..4096 {
-                    if t.is_nan() || t >= t1 {
-                        break;
-                    }
-                    let Some((brick, empty)) = grid.brick_at(a + b * t) else {
-                        steps += f64::from((t1 - t) / scene.step_mm);
-                        break;
-                    };
-                    let exit = grid.brick_exit(brick, a, b).min(t1).max(t);
-                    if !empty {
-                        steps += f64::from((exit - t) / scene.step_mm);
-                    }
-                    // Past the face, by a hair more than rounding.
-                    t = exit + 1e-4 * scene.step_mm;
-                }
-            }
-            sum += steps;
-            n += 1;
+/// The relative work of a frame's pixels, for sizing its chunks ([`GpuRenderer::dispatch`]): per cell of a grid of
+/// at most [`COST_CELLS`], 1 plus the steps the ray through the cell's centre takes through bricks that are not
+/// empty. What a chunk of empty rows took says little about one through the volume's content; this lets the
+/// renderer size the next chunk by the work in it, so that no chunk runs for seconds past a deadline (refracted
+/// paths bend, but spend their time in the same bricks). Each cell's ray is walked once per frame, when a chunk
+/// first covers it: a frame's chunks ask for their cost two or three times each, and sampling rays per question
+/// cost lavapipe frames 25-40 ms of a second, with the GPU idle meanwhile.
+struct CostMap<'a> {
+    scene: &'a Scene,
+    /// Cell edge in pixels.
+    cell: u32,
+    /// Cells per row.
+    columns: u32,
+    /// Per cell, row-major: the steps of its ray (NaN until walked).
+    steps: Vec<std::cell::Cell<f64>>,
+}
+
+impl<'a> CostMap<'a> {
+    fn new(scene: &'a Scene) -> Self {
+        let cells = |cell: u32| u64::from(scene.width.div_ceil(cell)) * u64::from(scene.height.div_ceil(cell));
+        let mut cell = COST_CELL_MIN;
+        while cells(cell) > u64::from(COST_CELLS) {
+            cell += cell / 4;
+        }
+        let (columns, rows) = (scene.width.div_ceil(cell), scene.height.div_ceil(cell));
+        CostMap {
+            scene,
+            cell,
+            columns,
+            steps: (0..columns as usize * rows as usize)
+                .map(|_| std::cell::Cell::new(f64::NAN))
+                .collect(),
         }
     }
-    f64::from(rows) * f64::from(cols) * sum / f64::from(n.max(1))
+
+    /// The relative cost of rows `row..row + rows`, columns `col..col + cols`: per cell they overlap, the pixels
+    /// they share times the cell's steps.
+    fn chunk(&self, row: u32, rows: u32, col: u32, cols: u32) -> f64 {
+        let (width, height) = (self.scene.width, self.scene.height);
+        let (row_end, col_end) = ((row + rows).min(height), (col + cols).min(width));
+        let mut sum = 0.0;
+        for cy in row / self.cell..row_end.div_ceil(self.cell) {
+            let (y0, y1) = (cy * self.cell, ((cy + 1) * self.cell).min(height));
+            let overlap_y = y1.min(row_end).saturating_sub(y0.max(row));
+            for cx in col / self.cell..col_end.div_ceil(self.cell) {
+                let (x0, x1) = (cx * self.cell, ((cx + 1) * self.cell).min(width));
+                let overlap_x = x1.min(col_end).saturating_sub(x0.max(col));
+                let Some(known) = self.steps.get((cy * self.columns + cx) as usize) else {
+                    continue;
+                };
+                if known.get().is_nan() {
+                    known.set(self.steps_through(0.5 * (x0 + x1) as f32, 0.5 * (y0 + y1) as f32));
+                }
+                sum += f64::from(overlap_x) * f64::from(overlap_y) * known.get();
+            }
+        }
+        sum
+    }
+
+    /// 1 plus the steps the ray through frame point (`x`, `y`) takes through bricks that are not empty.
+    fn steps_through(&self, x: f32, y: f32) -> f64 {
+        let scene = self.scene;
+        let (volume, grid) = (&scene.volume, &scene.empty_space);
+        let ray = scene.camera.ray(x - 0.5, y - 0.5, scene.width, scene.height);
+        let mut steps = 1.0f64;
+        if let Some((t0, t1)) = spectravol_shared::volume::intersect_box(&ray, volume.bounds()) {
+            let a = volume.world_to_texture(ray.origin);
+            let b = volume.world_to_texture(ray.origin + ray.dir) - a;
+            let mut t = t0;
+            // One look-up per brick the ray crosses (at most the grid's diagonal in bricks, and a guard).
+            for _ in 0..4096 {
+                if t.is_nan() || t >= t1 {
+                    break;
+                }
+                let Some((brick, empty)) = grid.brick_at(a + b * t) else {
+                    steps += f64::from((t1 - t) / scene.step_mm);
+                    break;
+                };
+                let exit = grid.brick_exit(brick, a, b).min(t1).max(t);
+                if !empty {
+                    steps += f64::from((exit - t) / scene.step_mm);
+                }
+                // Past the face, by a hair more than rounding.
+                t = exit + 1e-4 * scene.step_mm;
+            }
+        }
+        steps
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use spectravol_shared::render::fixtures::Fixture;
+    use spectravol_shared::render::RenderMode;
+
+    #[test]
+    fn a_chunks_cost_is_the_sum_of_its_parts_and_follows_the_volume() {
+        // 100 x 100 pixels: cells of 16, the last row and column of cells partial.
+        let scene = Fixture::BlueCube.scene(RenderMode::Rgba, 24, 100, 1.0, 4).unwrap();
+        let costs = CostMap::new(&scene);
+        assert_eq!((costs.cell, costs.columns), (COST_CELL_MIN, 7));
+        let whole = costs.chunk(0, 100, 0, 100);
+        // Split anywhere, on cell edges or not (chunks are whole workgroups), the parts add up to the whole.
+        for split in [8, 16, 40, 96] {
+            let rows = costs.chunk(0, split, 0, 100) + costs.chunk(split, 100 - split, 0, 100);
+            let cols = costs.chunk(0, 100, 0, split) + costs.chunk(0, 100, split, 100 - split);
+            for parts in [rows, cols] {
+                assert!(
+                    (parts - whole).abs() <= 1e-9 * whole,
+                    "split {split}: {parts} against {whole}"
+                );
+            }
+        }
+        // A chunk past the frame's edge counts only the frame's pixels.
+        assert_eq!(costs.chunk(96, 64, 0, 100), costs.chunk(96, 4, 0, 100));
+        // A chunk inside one cell costs its pixels times that cell's steps; every pixel costs at least 1, and the
+        // rays through the cube in the frame's centre take more steps than those past its corners.
+        assert_eq!(costs.chunk(0, 8, 0, 8), 64.0 * costs.steps[0].get());
+        assert!(whole > 100.0 * 100.0);
+        let (corner, centre) = (costs.steps[0].get(), costs.steps[3 * 7 + 3].get());
+        assert!(centre > corner, "centre {centre}, corner {corner}");
+        // Each cell's ray is walked once: asking again gives the same answer from the map.
+        assert_eq!(costs.chunk(0, 100, 0, 100), whole);
+        assert!(costs.steps.iter().all(|s| s.get() >= 1.0));
+    }
+
+    #[test]
+    fn large_frames_keep_the_map_at_its_cell_budget() {
+        let mut b = Fixture::BlueCube.builder(8, 16);
+        (b.width, b.height) = (4096, 3000);
+        let c = Fixture::BlueCube.classification(RenderMode::Rgba, &b.volume, 4);
+        let scene = b.build(&c).unwrap();
+        let costs = CostMap::new(&scene);
+        assert!(costs.steps.len() <= COST_CELLS as usize, "{} cells", costs.steps.len());
+        assert!(costs.cell > COST_CELL_MIN);
+    }
 }
