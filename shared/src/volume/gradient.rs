@@ -385,7 +385,8 @@ fn unit_for(largest: f32) -> f32 {
 #[inline]
 fn texel(g: Vec3, count: u16, unit: f32) -> [i16; 4] {
     let g = if g.is_finite() { g } else { Vec3::ZERO };
-    let quantise = |x: f32| (x / unit).round().clamp(-32767.0, 32767.0) as i16;
+    // Clamped before rounding, which gives what rounding first gave: beyond +-32767 it rounds at least as far.
+    let quantise = |x: f32| super::round_half_away((x / unit).clamp(-32767.0, 32767.0)) as i16;
     let value = (i32::from(count) - VALUE_OFFSET as i32) as i16;
     [quantise(g.x), quantise(g.y), quantise(g.z), value]
 }

@@ -275,6 +275,17 @@ impl<'a, T: Texel> Texels<'a, T> {
     }
 }
 
+/// `v.round() as i32` (half away from zero) for `|v| < 2^31`, NaN as 0, without the libm call `f32::round` makes
+/// on x86-64's baseline (no SSE4.1 `roundss`): the truncation is one instruction, and the fraction `v - trunc(v)`
+/// is exact. The per-voxel packing of gradients ([`gradient::GradientVolume::central_differences`]) and the
+/// phantoms' voxels round three and one values per voxel: with the call, 3 rounds took about half the packing.
+#[inline]
+pub(crate) fn round_half_away(v: f32) -> i32 {
+    let t = v as i32;
+    let frac = v - t as f32;
+    t + i32::from(frac >= 0.5) - i32::from(frac <= -0.5)
+}
+
 /// `dims[0] * dims[1] * dims[2]` without overflow.
 pub(crate) fn voxel_count(dims: [u32; 3]) -> Option<usize> {
     (dims[0] as usize)
@@ -508,6 +519,36 @@ pub fn brick_min_max(volume: &Volume, brick: u32) -> Result<MinMaxGrid, VolumeEr
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn rounding_half_away_is_f32_round() {
+        let check = |v: f32| assert_eq!(round_half_away(v), v.round() as i32, "{v}");
+        // Every f32 of magnitude up to 2^17 in strides of its bit pattern, both signs, and the halves around them.
+        for bits in (0..0x4800_0000u32).step_by(97) {
+            let v = f32::from_bits(bits);
+            for v in [v, -v, v.floor() + 0.5, -(v.floor() + 0.5)] {
+                check(v);
+            }
+        }
+        for v in [
+            0.5,
+            1.5,
+            2.5,
+            -0.5,
+            -1.5,
+            0.499_999_97,
+            -0.499_999_97,
+            32767.5,
+            -32767.5,
+            8_388_607.5,
+            1e9,
+            -1e9,
+        ] {
+            check(v);
+        }
+        assert_eq!(round_half_away(-0.0), 0);
+        assert_eq!(round_half_away(f32::NAN), 0);
+    }
+
     #[test]
     fn simd_floor_is_floor() {
         // The samplers and the empty-space grid floor three lanes at once with glam's SSE2 floor.

@@ -47,11 +47,11 @@ fn centres(n: u32) -> Vec<f32> {
 }
 
 fn to_u8(v: f32) -> u8 {
-    (v.clamp(0.0, 1.0) * 255.0).round() as u8
+    super::round_half_away(v.clamp(0.0, 1.0) * 255.0) as u8
 }
 
 fn to_u16(v: f32) -> u16 {
-    (v.clamp(0.0, 1.0) * 65535.0).round() as u16
+    super::round_half_away(v.clamp(0.0, 1.0) * 65535.0) as u16
 }
 
 /// `n^3` voxels of 1 mm, u8, value range (0, 1): a homogeneous cube of value 128/255 (~0.5) occupying the middle
