@@ -141,7 +141,7 @@ macro_rules! lane_march {
     ($features:literal) => {
         /// Per axis the two clamped texel indices of a trilinear sample and the second's weight: `volume::taps3` in
         /// lanes.
-        pub(super) struct Taps {
+        struct Taps {
             i0: [I; 3],
             i1: [I; 3],
             w: V,

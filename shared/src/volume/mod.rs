@@ -278,7 +278,7 @@ impl<'a, T: Texel> Texels<'a, T> {
 /// `v.round() as i32` (half away from zero) for `|v| < 2^31`, NaN as 0, without the libm call `f32::round` makes
 /// on x86-64's baseline (no SSE4.1 `roundss`): the truncation is one instruction, and the fraction `v - trunc(v)`
 /// is exact. The per-voxel packing of gradients ([`gradient::GradientVolume::central_differences`]) and the
-/// phantoms' voxels round three and one values per voxel: with the call, 3 rounds took about half the packing.
+/// phantoms' voxels round three and one values per voxel: with the call, the rounds took a quarter of the packing.
 #[inline]
 pub(crate) fn round_half_away(v: f32) -> i32 {
     let t = v as i32;
