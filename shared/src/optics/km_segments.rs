@@ -43,6 +43,9 @@ pub struct KmSegmentTable {
     /// from `bands` to `stride` with a clear layer (R = 0, T = 1), so that a renderer may run whole SIMD registers
     /// over them: a clear padding band composes to a clear band.
     pub values: Vec<f32>,
+    /// Per pair (`back * entries + front`): every band is exactly clear (R = 0 both ways, T = 1), so that a
+    /// look-up between four such pairs is a clear segment, which leaves any stack exactly as it was.
+    clear: Vec<bool>,
 }
 
 impl KmSegmentTable {
@@ -125,12 +128,20 @@ impl KmSegmentTable {
                 }
             }
         }
+        let clear = values
+            .chunks_exact(3 * stride)
+            .map(|pair| {
+                let (r, t) = pair.split_at(2 * stride);
+                r.iter().all(|&v| v == 0.0) && t.iter().all(|&v| v == 1.0)
+            })
+            .collect();
         Ok(Self {
             entries,
             bands,
             stride,
             step_mm,
             values,
+            clear,
         })
     }
 
@@ -170,11 +181,13 @@ impl KmSegmentTable {
         let (b0, wb) = locate(back, n);
         let stride = self.stride;
         let row = |b: usize, f: usize| &self.values[(b * n + f) * stride * 3..][..stride * 3];
+        let clear = |b: usize, f: usize| self.clear[b * n + f];
         SegmentCorners {
             rows: [row(b0, f0), row(b0, f0 + 1), row(b0 + 1, f0), row(b0 + 1, f0 + 1)],
             stride,
             wf,
             wb,
+            clear: clear(b0, f0) && clear(b0, f0 + 1) && clear(b0 + 1, f0) && clear(b0 + 1, f0 + 1),
         }
     }
 
@@ -182,12 +195,7 @@ impl KmSegmentTable {
     pub fn is_transparent(&self, first: usize, last: usize) -> bool {
         let n = self.entries;
         let (first, last) = (first.min(n - 1), last.min(n - 1));
-        (first..=last).all(|b| {
-            (first..=last).all(|f| {
-                let (r, t) = self.values[(b * n + f) * self.stride * 3..][..self.stride * 3].split_at(2 * self.stride);
-                r.iter().all(|&v| v == 0.0) && t.iter().all(|&v| v == 1.0)
-            })
-        })
+        (first..=last).all(|b| (first..=last).all(|f| self.clear[b * n + f]))
     }
 
     /// The table as f16 for the GPU: per (back, front) pair and lane group of four bands, two `vec4<u32>`: the first
@@ -221,6 +229,9 @@ pub struct SegmentCorners<'a> {
     pub stride: usize,
     pub wf: f32,
     pub wb: f32,
+    /// All four corners are exactly clear in every band, so the segment is too (the bilinear blend of equal
+    /// corners is exactly their value): composing it changes no stack (the table's flags per pair).
+    pub clear: bool,
 }
 
 impl<'a> SegmentCorners<'a> {

@@ -130,6 +130,9 @@ pub struct KmTable {
     pub r: Vec<f32>,
     /// `t[entry * stride + band]`.
     pub t: Vec<f32>,
+    /// Per entry: every band is exactly clear (R = 0, T = 1), so that a look-up between two such entries is a
+    /// clear layer, which leaves any stack exactly as it was.
+    clear: Vec<bool>,
 }
 
 impl KmTable {
@@ -161,6 +164,11 @@ impl KmTable {
             r.resize(r.len() + stride - bands, 0.0);
             t.resize(t.len() + stride - bands, 1.0);
         }
+        let clear = r
+            .chunks_exact(stride)
+            .zip(t.chunks_exact(stride))
+            .map(|(r, t)| r.iter().all(|&v| v == 0.0) && t.iter().all(|&v| v == 1.0))
+            .collect();
         Ok(Self {
             entries,
             bands,
@@ -168,6 +176,7 @@ impl KmTable {
             step_mm,
             r,
             t,
+            clear,
         })
     }
 
@@ -175,16 +184,17 @@ impl KmTable {
     /// between entries. Writes `min(bands, out.len())` values into each output; the rest is left untouched.
     #[inline]
     pub fn lookup(&self, v_normalised: f32, out_r: &mut [f32], out_t: &mut [f32]) {
-        let (r, t, w) = self.rows(v_normalised, self.bands);
+        let (r, t, w, _) = self.rows(v_normalised, self.bands);
         lerp_pair(r, w, out_r);
         lerp_pair(t, w, out_t);
     }
 
     /// The two table rows [`Self::lookup`] interpolates for value `v_normalised`, R's and T's, cut to the first
-    /// `bands` bands (at most [`Self::stride`]: the padding bands are clear), and the weight of the second: for
-    /// callers that fuse the look-up into their own band loop.
+    /// `bands` bands (at most [`Self::stride`]: the padding bands are clear), the weight of the second, and whether
+    /// both rows are exactly clear in every band (so is the layer between them: the blend of equal rows is exactly
+    /// their value): for callers that fuse the look-up into their own band loop.
     #[inline(always)]
-    pub fn rows(&self, v_normalised: f32, bands: usize) -> (RowPair<'_>, RowPair<'_>, f32) {
+    pub fn rows(&self, v_normalised: f32, bands: usize) -> (RowPair<'_>, RowPair<'_>, f32, bool) {
         let (i, w) = locate(v_normalised, self.entries);
         let n = bands.min(self.stride);
         let (a, b) = (i * self.stride, (i + 1) * self.stride);
@@ -192,6 +202,7 @@ impl KmTable {
             (&self.r[a..a + n], &self.r[b..b + n]),
             (&self.t[a..a + n], &self.t[b..b + n]),
             w,
+            self.clear[i] && self.clear[i + 1],
         )
     }
 
@@ -471,6 +482,7 @@ mod tests {
             step_mm: 1.0,
             r: vec![1.0, 1.0],
             t: vec![0.5, 0.5],
+            clear: vec![false, false],
         };
         assert_eq!(one.words_per_entry(), 4);
         assert_eq!(one.packed_f16_pairs(), vec![0x3800_3c00, 0, 0, 0, 0x3800_3c00, 0, 0, 0]);

@@ -102,7 +102,11 @@ impl<const N: usize> Stack<N> {
 
     #[inline(always)]
     fn table_layer<const LIT: bool, const EXACT: bool>(&mut self, km: &KmTable, v: f32, lit: &Lit, light: &[f32; N]) {
-        let ((r0, r1), (t0, t1), w) = km.rows(v, N);
+        let ((r0, r1), (t0, t1), w, clear) = km.rows(v, N);
+        if clear {
+            // A clear layer gives every band back bit for bit, as a clear segment does (`table_segment`).
+            return;
+        }
         let n = r0.len().min(r1.len()).min(t0.len()).min(t1.len());
         let (r, rb, t) = (&mut self.r[..n], &mut self.rb[..n], &mut self.t[..n]);
         let light = &light[..n];
@@ -153,6 +157,11 @@ impl<const N: usize> Stack<N> {
         light: &[f32; N],
     ) {
         let c = table.corners(front, back);
+        if c.clear {
+            // R = 0 both ways and T = 1 in every band: the composition gives every band back bit for bit
+            // (`(1 - Rb) + Rb` is exactly 1 for every f32 Rb in [0, 1], and T never exceeds 1), so skip it.
+            return;
+        }
         let n = c.stride.min(N);
         let ([f00, f01, f10, f11], [b00, b01, b10, b11], [t00, t01, t10, t11]) =
             (c.plane(0, n), c.plane(1, n), c.plane(2, n));
@@ -955,5 +964,72 @@ pub(super) mod tests {
                 assert_eq!(fused.rb == fused.r, composition == KmComposition::Paper);
             }
         }
+    }
+
+    #[test]
+    fn clear_layers_and_segments_are_skipped_as_the_composition_would_leave_them() {
+        // The fused passes skip a look-up whose table entries are all exactly clear (R = 0, T = 1): over stacks
+        // holding anything, that must be what composing the clear layer or segment gives, bit for bit (it is,
+        // because `(1 - Rb) + Rb` is exactly 1 for every f32 Rb in [0, 1] and T never exceeds 1). Random stacks
+        // from layers and segments of air, red, blue and their mixtures; both compositions, lit and unlit.
+        let grid = WavelengthGrid::paper();
+        let (air, red, blue) = (
+            by_name("air").unwrap(),
+            by_name("cc-red").unwrap(),
+            by_name("cc-blue").unwrap(),
+        );
+        let map = MaterialMap::from_materials(&grid, &[(0.0, &air), (0.3, &air), (0.6, &red), (1.0, &blue)]).unwrap();
+        let (_, light, lit) = fused_pass_setup();
+        let km = KmTable::build(&map, |v| v, 64, 0.7).unwrap();
+        let segments = KmSegmentTable::build(&map, |v| v, 48, 0.7).unwrap();
+        let bands = km.bands;
+        let mut rng = crate::test_rng::XorShift(0x9e37_79b9_7f4a_7c15);
+        let (mut clear_layers, mut clear_segments) = (0, 0);
+        for composition in [KmComposition::Exact, KmComposition::Paper] {
+            for lit in [None, Some(&lit)] {
+                let (mut fused, mut passes) = (Stack::<32>::clear(composition), Stack::<32>::clear(composition));
+                for step in 0..400 {
+                    // Values in the air below 0.3 a third of the time (clear), else anywhere.
+                    let mut value = || {
+                        let x = rng.next_f32();
+                        if step % 3 == 0 {
+                            x * 0.28
+                        } else {
+                            x
+                        }
+                    };
+                    let (front, back) = (value(), value());
+                    let (mut rf_l, mut rb_l, mut t_l) = ([0f32; 32], [0f32; 32], [0f32; 32]);
+                    if step % 2 == 0 {
+                        clear_layers += usize::from(km.rows(front, 32).3);
+                        fused.add_table_layer(&km, front, lit.map(|l| (l, &light)));
+                        km.lookup(front, &mut rf_l[..bands], &mut t_l[..bands]);
+                        rb_l = rf_l;
+                    } else {
+                        clear_segments += usize::from(segments.corners(front, back).clear);
+                        fused.add_table_segment(&segments, front, back, lit.map(|l| (l, &light)));
+                        segments.lookup_into(front, back, &mut rf_l[..bands], &mut rb_l[..bands], &mut t_l[..bands]);
+                    }
+                    if let Some(lit) = lit {
+                        for b in 0..bands {
+                            rf_l[b] = lit_reflectance(lit, rf_l[b], t_l[b], light[b], 1.0);
+                            rb_l[b] = lit_reflectance(lit, rb_l[b], t_l[b], light[b], 1.0);
+                        }
+                    }
+                    passes.add_segment(0, bands, &rf_l, &rb_l, &t_l);
+                    for (x, y) in [(&fused.r, &passes.r), (&fused.rb, &passes.rb), (&fused.t, &passes.t)] {
+                        assert_eq!(x.map(f32::to_bits), y.map(f32::to_bits), "{composition:?} step {step}");
+                    }
+                    assert!(fused.t.iter().all(|&t| (0.0..=1.0).contains(&t)), "T within [0, 1]");
+                    if fused.is_opaque(0, bands) {
+                        (fused, passes) = (Stack::<32>::clear(composition), Stack::<32>::clear(composition));
+                    }
+                }
+            }
+        }
+        assert!(
+            clear_layers > 50 && clear_segments > 20,
+            "{clear_layers} clear layers, {clear_segments} clear segments"
+        );
     }
 }

@@ -23,7 +23,6 @@ use super::KM_TERMINATION_INFLUENCE;
 use crate::camera::Ray;
 use crate::color::Rgb;
 use crate::optics::km::KmComposition;
-use crate::optics::km_segments::SegmentCorners;
 use crate::optics::km_table::KmTable;
 use crate::volume::gradient::GradientVolume;
 
@@ -290,11 +289,19 @@ macro_rules! km_lanes {
                         one_ray.is_opaque(0, bands)
                     } else {
                         let lit = lit.map(|lit| (lit, &light));
-                        match pre {
-                            Some(p) => stack.add_segment(p.corners(fronts[l], backs[l]), lit, exact),
+                        let composed = match pre {
+                            Some(p) => {
+                                let c = p.corners(fronts[l], backs[l]);
+                                // A clear segment would leave the stack as it is (`Stack::add_table_segment`).
+                                if !c.clear {
+                                    stack.add_segment(&c.rows, c.stride, (c.wf, c.wb), lit, exact);
+                                }
+                                !c.clear
+                            }
                             None => stack.add_layer(&tables.km, sampled[l], lit, exact),
-                        }
-                        stack.is_opaque(bands)
+                        };
+                        // A clear layer or segment left the stack as it was, and a marching ray's is not opaque.
+                        composed && stack.is_opaque(bands)
                     };
                     if opaque {
                         live &= !(1 << l);
@@ -421,11 +428,21 @@ macro_rules! km_lanes {
             }
 
             /// [`Stack::add_table_layer`] with the light per band in registers: the point sample of `km` at `v`, lit by
-            /// `lit` where given, in the exact composition or the paper's.
+            /// `lit` where given, in the exact composition or the paper's. Returns false, composing nothing, for a
+            /// clear layer (R = 0, T = 1 in every band), which would leave every band as it is.
             #[inline]
             #[target_feature(enable = $features)]
-            pub(super) fn add_layer(&mut self, km: &KmTable, v: f32, lit: Option<(Lit, &[F; CHUNKS])>, exact: bool) {
-                let ((r0, r1), (t0, t1), w) = km.rows(v, BANDS);
+            pub(super) fn add_layer(
+                &mut self,
+                km: &KmTable,
+                v: f32,
+                lit: Option<(Lit, &[F; CHUNKS])>,
+                exact: bool,
+            ) -> bool {
+                let ((r0, r1), (t0, t1), w, clear) = km.rows(v, BANDS);
+                if clear {
+                    return false;
+                }
                 let w = splat(w);
                 for k in (0..CHUNKS).take_while(|k| LANES * k < r0.len()) {
                     let (r0, r1, t0, t1) = (
@@ -441,35 +458,79 @@ macro_rules! km_lanes {
                     }
                     self.compose(k, r_l, exact.then_some(r_l), t_l);
                 }
+                true
             }
 
-            /// [`Stack::add_table_segment`] with the light per band in registers: the pre-integrated segment at `c`, lit by
-            /// `lit` where given on both sides, in the exact composition or the paper's (which never reads the back
-            /// reflectance).
+            /// [`Stack::add_table_segment`] with the light per band in registers: the pre-integrated segment
+            /// between the corner `rows` of a look-up (`SegmentCorners`, `stride` bands per plane) with the front
+            /// and back `weights`, lit by `lit` where given on both sides, in the exact composition or the paper's
+            /// (which never reads the back reflectance). The weights come as values, not in the corners: the caller
+            /// stores them as two floats, and a load of both at once from memory waits for those stores to retire
+            /// (store-to-load forwarding fails): 18% of the pre-integrated frame.
             #[inline]
             #[target_feature(enable = $features)]
-            pub(super) fn add_segment(&mut self, c: SegmentCorners<'_>, lit: Option<(Lit, &[F; CHUNKS])>, exact: bool) {
-                let n = c.stride.min(BANDS);
-                let (wf, wb) = (splat(c.wf), splat(c.wb));
-                let lerp2 = |[p00, p01, p10, p11]: [&[f32]; 4], k: usize| {
+            pub(super) fn add_segment(
+                &mut self,
+                rows: &[&[f32]; 4],
+                stride: usize,
+                weights: (f32, f32),
+                lit: Option<(Lit, &[F; CHUNKS])>,
+                exact: bool,
+            ) {
+                let n = stride.min(BANDS);
+                // The 31-band grid's stride of 32 fills every register: plain loads, with no masks and no slice
+                // bounds per load (the corners' rows are checked once here). Other strides take masked loads.
+                if n == stride && n % LANES == 0 && rows.iter().all(|row| row.len() >= 3 * n) {
+                    self.segment::<true>(rows, stride, weights, lit, exact)
+                } else {
+                    self.segment::<false>(rows, stride, weights, lit, exact)
+                }
+            }
+
+            /// [`LaneStack::add_segment`]; `WHOLE`: the stride is a whole number of registers and every corner
+            /// row holds its three planes.
+            #[inline]
+            #[target_feature(enable = $features)]
+            fn segment<const WHOLE: bool>(
+                &mut self,
+                rows: &[&[f32]; 4],
+                stride: usize,
+                (wf, wb): (f32, f32),
+                lit: Option<(Lit, &[F; CHUNKS])>,
+                exact: bool,
+            ) {
+                let n = stride.min(BANDS);
+                let (wf, wb) = (splat(wf), splat(wb));
+                // Bands `LANES k..` of plane `q` of `row`.
+                let bands = |row: &[f32], q: usize, k: usize| {
+                    if WHOLE {
+                        // SAFETY: `add_segment` checked that the row holds 3 n floats and that n is a whole number
+                        // of registers, so for q < 3 and LANES k < n these LANES floats lie inside it.
+                        load(unsafe { &*row.as_ptr().add(q * n + LANES * k).cast::<[f32; LANES]>() })
+                    } else {
+                        load_bands(&row[q * stride..][..n], k)
+                    }
+                };
+                let [c00, c01, c10, c11] = *rows;
+                let lerp2 = |q: usize, k: usize| {
                     let (p00, p01, p10, p11) = (
-                        load_bands(p00, k),
-                        load_bands(p01, k),
-                        load_bands(p10, k),
-                        load_bands(p11, k),
+                        bands(c00, q, k),
+                        bands(c01, q, k),
+                        bands(c10, q, k),
+                        bands(c11, q, k),
                     );
                     let lo = add(p00, mul(sub(p01, p00), wf));
                     let hi = add(p10, mul(sub(p11, p10), wf));
                     add(lo, mul(sub(hi, lo), wb))
                 };
                 for k in (0..CHUNKS).take_while(|k| LANES * k < n) {
-                    let t_l = lerp2(c.plane(2, n), k);
-                    let mut rf_l = lerp2(c.plane(0, n), k);
+                    let t_l = lerp2(2, k);
+                    let mut rf_l = lerp2(0, k);
                     if let Some((lit, light)) = &lit {
                         rf_l = lit_reflectance(lit, rf_l, t_l, light[k]);
                     }
                     let rb_l = exact.then(|| {
-                        let rb_l = lerp2(c.plane(1, n), k);
+                        let rb_l = lerp2(1, k);
                         match &lit {
                             Some((lit, light)) => lit_reflectance(lit, rb_l, t_l, light[k]),
                             None => rb_l,
@@ -527,7 +588,10 @@ macro_rules! km_lanes {
                                             back,
                                             lit.as_ref().map(|lit| (lit, &light)),
                                         );
-                                        lanes.add_segment(segments.corners(v, back), lit_lanes, exact);
+                                        let c = segments.corners(v, back);
+                                        if !c.clear {
+                                            lanes.add_segment(&c.rows, c.stride, (c.wf, c.wb), lit_lanes, exact);
+                                        }
                                     }
                                     let got = lanes.to_stack(composition);
                                     for (x, y) in [(&got.r, &one_ray.r), (&got.rb, &one_ray.rb), (&got.t, &one_ray.t)] {
