@@ -911,6 +911,25 @@ pub(super) mod tests {
         }
     }
 
+    /// The unfused passes after a segment's look-up (`[rf_l, rb_l, t_l]`): each side lit by `lit` where given,
+    /// then the composition, over bands `0..bands`.
+    fn add_lit_segment(stack: &mut Stack<32>, lit: Option<(&Lit, &[f32; 32])>, bands: usize, seg: [[f32; 32]; 3]) {
+        let [mut rf_l, mut rb_l, t_l] = seg;
+        if let Some((lit, light)) = lit {
+            for b in 0..bands {
+                rf_l[b] = lit_reflectance(lit, rf_l[b], t_l[b], light[b], 1.0);
+                rb_l[b] = lit_reflectance(lit, rb_l[b], t_l[b], light[b], 1.0);
+            }
+        }
+        stack.add_segment(0, bands, &rf_l, &rb_l, &t_l);
+    }
+
+    fn assert_same_bits(a: &Stack<32>, b: &Stack<32>, case: &str) {
+        for (x, y) in [(&a.r, &b.r), (&a.rb, &b.rb), (&a.t, &b.t)] {
+            assert_eq!(x.map(f32::to_bits), y.map(f32::to_bits), "{case}");
+        }
+    }
+
     #[test]
     fn the_fused_table_segment_is_lookup_light_and_add_bit_for_bit() {
         // As above for pre-integrated segments: one pass over the padded bands equals look-up, lighting of both
@@ -936,20 +955,8 @@ pub(super) mod tests {
                     fused.add_table_segment(&table, front, back, lit.map(|l| (l, &light)));
                     let (mut rf_l, mut rb_l, mut t_l) = ([0f32; 32], [0f32; 32], [0f32; 32]);
                     table.lookup_into(front, back, &mut rf_l[..bands], &mut rb_l[..bands], &mut t_l[..bands]);
-                    if let Some(lit) = lit {
-                        for b in 0..bands {
-                            rf_l[b] = lit_reflectance(lit, rf_l[b], t_l[b], light[b], 1.0);
-                            rb_l[b] = lit_reflectance(lit, rb_l[b], t_l[b], light[b], 1.0);
-                        }
-                    }
-                    passes.add_segment(0, bands, &rf_l, &rb_l, &t_l);
-                    for (x, y) in [(&fused.r, &passes.r), (&fused.rb, &passes.rb), (&fused.t, &passes.t)] {
-                        assert_eq!(
-                            x.map(f32::to_bits),
-                            y.map(f32::to_bits),
-                            "{composition:?} {front} {back}"
-                        );
-                    }
+                    add_lit_segment(&mut passes, lit.map(|l| (l, &light)), bands, [rf_l, rb_l, t_l]);
+                    assert_same_bits(&fused, &passes, &format!("{composition:?} {front} {back}"));
                 }
                 assert_eq!(
                     (fused.r[31], fused.rb[31], fused.t[31]),
@@ -1010,16 +1017,8 @@ pub(super) mod tests {
                         fused.add_table_segment(&segments, front, back, lit.map(|l| (l, &light)));
                         segments.lookup_into(front, back, &mut rf_l[..bands], &mut rb_l[..bands], &mut t_l[..bands]);
                     }
-                    if let Some(lit) = lit {
-                        for b in 0..bands {
-                            rf_l[b] = lit_reflectance(lit, rf_l[b], t_l[b], light[b], 1.0);
-                            rb_l[b] = lit_reflectance(lit, rb_l[b], t_l[b], light[b], 1.0);
-                        }
-                    }
-                    passes.add_segment(0, bands, &rf_l, &rb_l, &t_l);
-                    for (x, y) in [(&fused.r, &passes.r), (&fused.rb, &passes.rb), (&fused.t, &passes.t)] {
-                        assert_eq!(x.map(f32::to_bits), y.map(f32::to_bits), "{composition:?} step {step}");
-                    }
+                    add_lit_segment(&mut passes, lit.map(|l| (l, &light)), bands, [rf_l, rb_l, t_l]);
+                    assert_same_bits(&fused, &passes, &format!("{composition:?} step {step}"));
                     assert!(fused.t.iter().all(|&t| (0.0..=1.0).contains(&t)), "T within [0, 1]");
                     if fused.is_opaque(0, bands) {
                         (fused, passes) = (Stack::<32>::clear(composition), Stack::<32>::clear(composition));
