@@ -974,6 +974,18 @@ pub(super) mod tests {
     }
 
     #[test]
+    fn a_clear_layer_inverts_to_exactly_one_behind_every_back_reflectance() {
+        // What skipping a clear layer rests on: `(1 - Rb) + Rb (1 - 0)` is exactly 1 for every f32 Rb in [0, 1]
+        // (from 0.5 up 1 - Rb is exact, by Sterbenz's lemma; below, it rounds by at most 2^-25, which the sum
+        // rounds away), so its inverse is 1 and the composition gives R, Rb and T back unchanged. Every one of
+        // them: 1.07 G values.
+        let wrong = (0..=1.0f32.to_bits())
+            .filter(|&bits| layer_inverse(f32::from_bits(bits), 0.0, 0.5, 1.0) != 1.0)
+            .count();
+        assert_eq!(wrong, 0);
+    }
+
+    #[test]
     fn clear_layers_and_segments_are_skipped_as_the_composition_would_leave_them() {
         // The fused passes skip a look-up whose table entries are all exactly clear (R = 0, T = 1): over stacks
         // holding anything, that must be what composing the clear layer or segment gives, bit for bit (it is,
