@@ -16,7 +16,7 @@
 use rayon::prelude::*;
 
 use super::km::{self, KmComposition, Stack};
-use super::km_table::KmTableError;
+use super::km_table::{exactly_clear, KmTableError};
 use crate::material::map::MaterialMap;
 use crate::windows::windows;
 
@@ -132,7 +132,7 @@ impl KmSegmentTable {
             .chunks_exact(3 * stride)
             .map(|pair| {
                 let (r, t) = pair.split_at(2 * stride);
-                r.iter().all(|&v| v == 0.0) && t.iter().all(|&v| v == 1.0)
+                exactly_clear(r, t)
             })
             .collect();
         Ok(Self {

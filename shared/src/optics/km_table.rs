@@ -115,6 +115,12 @@ fn lerp_pair((a, b): RowPair<'_>, w: f32, out: &mut [f32]) {
 /// Two consecutive entries' values of one quantity, band by band: the rows a look-up interpolates.
 pub type RowPair<'a> = (&'a [f32], &'a [f32]);
 
+/// Bands of reflectance `r` and transmittance `t` that are exactly a clear layer (R = 0, T = 1 in every band): one
+/// that leaves any stack as it was (the tables' clear flags).
+pub(crate) fn exactly_clear(r: &[f32], t: &[f32]) -> bool {
+    r.iter().all(|&v| v == 0.0) && t.iter().all(|&v| v == 1.0)
+}
+
 /// Per-entry, per-band reflectance and transmittance of one ray step (see the module documentation).
 #[derive(Debug, Clone, PartialEq)]
 pub struct KmTable {
@@ -167,7 +173,7 @@ impl KmTable {
         let clear = r
             .chunks_exact(stride)
             .zip(t.chunks_exact(stride))
-            .map(|(r, t)| r.iter().all(|&v| v == 0.0) && t.iter().all(|&v| v == 1.0))
+            .map(|(r, t)| exactly_clear(r, t))
             .collect();
         Ok(Self {
             entries,
@@ -223,8 +229,7 @@ impl KmTable {
     /// value falls there contribute nothing, so empty-space skipping may jump over them.
     pub fn is_transparent(&self, first: usize, last: usize) -> bool {
         let rows = first.min(self.entries)..(last + 1).min(self.entries);
-        let span = rows.start * self.stride..rows.end * self.stride;
-        self.r[span.clone()].iter().all(|&r| r == 0.0) && self.t[span].iter().all(|&t| t == 1.0)
+        self.clear[rows].iter().all(|&clear| clear)
     }
 
     /// u32 words per entry in [`Self::packed_f16_pairs`]: one per band, rounded up to a multiple of 4 so that each
