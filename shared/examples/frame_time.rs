@@ -5,6 +5,8 @@
 //! the surface styles draw the head's isosurfaces, `shadows` the isosurfaces with self-shadowing under a light from
 //! above left; `samples` lights volume segments at their sample points, `ShadeAt::SamplePoints`).
 //! Prints one line per frame; run it under `perf record` or `valgrind --tool=callgrind` to see where time goes.
+//! With `FRAME_TIME_DUMP=PREFIX` it also writes the last frame as `PREFIX.rgb8` (sRGB, 8 bits, raw) and
+//! `PREFIX.f64` (linear RGB, little-endian f64), to compare two builds' images.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -88,6 +90,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             elapsed.as_secs_f64() * 1e3,
             f.linear.len()
         );
+    }
+    if let Some(prefix) = std::env::var_os("FRAME_TIME_DUMP") {
+        let f = render(&scene);
+        let prefix = std::path::PathBuf::from(prefix);
+        std::fs::write(prefix.with_extension("rgb8"), f.srgb8.as_raw())?;
+        let linear: Vec<u8> = f
+            .linear
+            .iter()
+            .flat_map(|c| [c.r, c.g, c.b])
+            .flat_map(f64::to_le_bytes)
+            .collect();
+        std::fs::write(prefix.with_extension("f64"), linear)?;
     }
     Ok(())
 }

@@ -2,8 +2,8 @@
 //! a packed field ([`PackedField`]), bit for bit. Each ray goes through the very IEEE operations of the one-ray march,
 //! in the same order and without fused multiply-adds; only the reads change: each ray's texel pairs and
 //! pre-integration entries are read with contiguous loads and transposed into lanes, so the arithmetic after them runs
-//! for eight rays per instruction. The Phong exponent is `shading::phong`'s own polynomials, operation for
-//! operation, and the empty-space look-ups are `RaySkipper`'s in lanes, for the rays that reach a brick not looked up
+//! for eight rays per instruction. The Phong exponent is `shading::phong`'s own multiplies or polynomials,
+//! operation for operation, and the empty-space look-ups are `RaySkipper`'s in lanes, for the rays that reach a brick not looked up
 //! yet. What stays per ray runs as scalar code between the lane steps: where an empty-space jump lands, the length
 //! correction of a ray's last segment and the background.
 //!
@@ -25,7 +25,7 @@ use super::field::{Field, PackedField};
 use super::rgba::{background_behind, partial_segment};
 use super::scene::{Gradients, ModeTables, RgbaTables, Scene};
 use super::segments::first_segment_after;
-use super::shading::{Shading, EXP2_LOWEST, EXP2_SERIES, LOG2_SERIES, SURFACE_GRADIENT};
+use super::shading::{multiplied_exponent, Shading, EXP2_LOWEST, EXP2_SERIES, LOG2_SERIES, SURFACE_GRADIENT};
 use super::simd::Level;
 use super::surface::RenderStyle;
 use super::RGBA_OPAQUE_ALPHA;
@@ -163,8 +163,10 @@ macro_rules! lane_march {
                 let f = floor(u);
                 let last = max(sub(n, splat(1.0)), zero());
                 taps.w[k] = sub(u, f);
-                taps.i0[k] = to_int(min(max(f, zero()), last));
-                taps.i1[k] = to_int(min(max(add(f, splat(1.0)), zero()), last));
+                // `f` clamped to -1 ..= last converts exactly; the taps' clamps to 0 ..= last then follow as integers.
+                let first = to_int(min(max(f, splat(-1.0)), last));
+                taps.i0[k] = imax(first, izero());
+                taps.i1[k] = imin(iadd(first, isplat(1)), to_int(last));
             }
             taps
         }
@@ -311,10 +313,25 @@ macro_rules! lane_march {
             out
         }
 
-        /// `shading::phong` in lanes: the same polynomials' operations in the same order.
+        /// `shading::phong` in lanes: the same multiplies, or the same polynomials' operations, in the same order.
         #[inline]
         #[target_feature(enable = $features)]
         fn phong(x: F, p: f32) -> F {
+            if let Some(n) = multiplied_exponent(p) {
+                // `shading::power_by_squaring`.
+                let (mut result, mut base, mut n) = (splat(1.0), x, n);
+                loop {
+                    if n & 1 == 1 {
+                        result = mul(result, base);
+                    }
+                    n >>= 1;
+                    if n == 0 {
+                        break;
+                    }
+                    base = mul(base, base);
+                }
+                return select(gt(x, zero()), result, zero());
+            }
             // `shading::log2_positive`.
             let subnormal = lt(x, splat(f32::MIN_POSITIVE));
             let xs = select(subnormal, mul(x, splat(8_388_608.0)), x);
@@ -416,12 +433,12 @@ macro_rules! lane_march {
                 // `brick_at`.
                 let last = splat((grid.bricks[k] - 1) as f32);
                 brick[k] = to_int(min(bricks, last));
-                let lo = div(mul(to_float(brick[k]), splat(size)), dims);
-                let next = to_float(iadd(brick[k], isplat(1)));
-                let hi = min(div(mul(next, splat(size)), dims), splat(1.0));
                 let ahead = gt(b[k], zero());
                 let behind = lt(b[k], zero());
-                let face = select(ahead, hi, lo);
+                // `brick_exit`'s `lo` face, or `hi` where the ray runs ahead: the same operations on the brick's
+                // index or the next, so only the face the ray leaves through is divided out.
+                let face = div(mul(to_float(step_lanes(brick[k], ahead)), splat(size)), dims);
+                let face = select(ahead, min(face, splat(1.0)), face);
                 exit[k] = select(
                     or_m(ahead, behind),
                     div(sub(face, a[k]), b[k]),
@@ -715,6 +732,9 @@ avx2! {
     }
     fn imin(a: I, b: I) -> I {
         _mm256_min_epi32(a, b)
+    }
+    fn imax(a: I, b: I) -> I {
+        _mm256_max_epi32(a, b)
     }
     /// Truncated towards zero.
     fn to_int(a: F) -> I {

@@ -14,7 +14,7 @@ use super::empty_space::EmptySpaceGrid;
 use super::rgba_lanes::{jump_lanes, lane_march, over_background, partial_lanes, transpose, RaySetup};
 use super::scene::{RgbaTables, Scene};
 use super::segments::first_segment_after;
-use super::shading::{Shading, EXP2_LOWEST, EXP2_SERIES, LOG2_SERIES, SURFACE_GRADIENT};
+use super::shading::{multiplied_exponent, Shading, EXP2_LOWEST, EXP2_SERIES, LOG2_SERIES, SURFACE_GRADIENT};
 use super::RGBA_OPAQUE_ALPHA;
 use crate::camera::Ray;
 use crate::color::Rgb;
@@ -156,6 +156,9 @@ avx512! {
     }
     fn imin(a: I, b: I) -> I {
         _mm512_min_epi32(a, b)
+    }
+    fn imax(a: I, b: I) -> I {
+        _mm512_max_epi32(a, b)
     }
     /// Truncated towards zero.
     fn to_int(a: F) -> I {

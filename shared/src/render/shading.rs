@@ -249,19 +249,52 @@ impl Lit {
     }
 }
 
-/// `x^p` for `x` in [0, 1] and `p >= 0`, 0 at `x = 0` whatever `p` (WGSL's `pow` is undefined there):
-/// `exp2(p log2 x)`.
+/// `x^p` for `x` in [0, 1] and `p >= 0`, 0 at `x = 0` whatever `p` (WGSL's `pow` is undefined there).
 ///
-/// `log2` and `exp2` are this module's polynomials ([`log2_positive`], [`exp2_nonpositive`]), not libm's: plain
-/// multiplies and adds that the CPU renderer's SIMD lanes repeat operation for operation, so eight rays shaded at
-/// once get the one-ray march's bits. They stay within 2 ulp of libm's (tested), and
-/// `x^p` within libm's own `exp2(p log2 x)` rounding.
+/// A whole `p` up to [`MULTIPLIED_EXPONENT_MAX`] (the default 10 among them) is raised by multiplication
+/// ([`power_by_squaring`]): within `(p - 1) / 2` ulp, at most 7.5 ulp (1e-6 relative), and in SIMD lanes four
+/// multiplies for `p = 10` where the polynomials below take about 35 operations and a division. Any other `p` is
+/// `exp2(p log2 x)` with this module's polynomials ([`log2_positive`], [`exp2_nonpositive`]), not libm's: within 2
+/// ulp of libm's (tested), and `x^p` within libm's own `exp2(p log2 x)` rounding. Both are plain multiplies and adds
+/// that the CPU renderer's SIMD lanes repeat operation for operation, so rays shaded in lanes get the one-ray
+/// march's bits.
 #[inline(always)]
 pub fn phong(x: f32, p: f32) -> f32 {
     if x > 0.0 {
-        exp2_nonpositive(p * log2_positive(x))
+        match multiplied_exponent(p) {
+            Some(n) => power_by_squaring(x, n),
+            None => exp2_nonpositive(p * log2_positive(x)),
+        }
     } else {
         0.0
+    }
+}
+
+/// The largest whole Phong exponent [`phong`] raises by multiplication: the error bound `(p - 1) / 2` ulp stays
+/// below 1e-6 relative up to it.
+pub const MULTIPLIED_EXPONENT_MAX: u32 = 16;
+
+/// `p` as a whole exponent that [`phong`] raises by multiplication, if it is one (0 ..= [`MULTIPLIED_EXPONENT_MAX`]).
+#[inline(always)]
+pub fn multiplied_exponent(p: f32) -> Option<u32> {
+    (p >= 0.0 && p <= MULTIPLIED_EXPONENT_MAX as f32 && p.fract() == 0.0).then_some(p as u32)
+}
+
+/// `x^n` by binary powering: the set bits of `n` from the lowest, squaring between them. Each of the at most `n - 1`
+/// multiplies rounds once, so the result is within `(n - 1) / 2` ulp of `x^n`. The SIMD lanes repeat it operation
+/// for operation (the leading `1 * x` is exact).
+#[inline(always)]
+pub fn power_by_squaring(x: f32, n: u32) -> f32 {
+    let (mut result, mut base, mut n) = (1.0f32, x, n);
+    loop {
+        if n & 1 == 1 {
+            result *= base;
+        }
+        n >>= 1;
+        if n == 0 {
+            return result;
+        }
+        base *= base;
     }
 }
 
@@ -486,6 +519,38 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn whole_exponents_are_multiplied_within_their_error_bound() {
+        assert_eq!(multiplied_exponent(10.0), Some(10));
+        assert_eq!(multiplied_exponent(0.0), Some(0));
+        assert_eq!(multiplied_exponent(16.0), Some(16));
+        for p in [17.0, 10.5, -1.0, f32::NAN, f32::INFINITY, 1e9] {
+            assert_eq!(multiplied_exponent(p), None, "{p}");
+        }
+        for n in 0..=MULTIPLIED_EXPONENT_MAX {
+            // (n - 1) / 2 ulp of the result, relative; the squares' chain rounds at most n - 1 times.
+            let bound = (n.max(1) - 1) as f64 / 2.0 * f32::EPSILON as f64;
+            let mut worst = 0.0f64;
+            for i in 1..=20_000 {
+                let x = i as f32 / 20_000.0;
+                let exact = (x as f64).powi(n as i32);
+                if exact < f32::MIN_POSITIVE as f64 {
+                    // Subnormal results carry absolute, not relative, rounding.
+                    assert!((power_by_squaring(x, n) as f64 - exact).abs() < 1e-44 * n as f64);
+                    continue;
+                }
+                let ours = power_by_squaring(x, n) as f64;
+                worst = worst.max((ours - exact).abs() / exact);
+                assert_eq!(phong(x, n as f32), ours as f32, "phong({x}, {n}) multiplies");
+            }
+            assert!(worst <= bound, "x^{n}: {worst:e} relative, bound {bound:e}");
+        }
+        assert_eq!(power_by_squaring(0.5, 10), 1.0 / 1024.0);
+        assert_eq!(power_by_squaring(1.0, 16), 1.0);
+        assert_eq!(phong(0.0, 10.0), 0.0);
+        assert_eq!(phong(f32::NAN, 10.0), 0.0);
     }
 
     #[test]
