@@ -1013,7 +1013,7 @@ pub(super) mod tests {
     ];
 
     /// The lane marches' shading cases: a headlight or a light of its own, lit at the midpoints or the sample
-    /// points, and unshaded.
+    /// points, and unshaded; a whole Phong exponent with the headlight, a fractional one with the light.
     pub(in crate::render) fn lane_shadings() -> [Option<Shading>; 5] {
         let light = LightDirection::View(Vec3::new(-0.5, 0.6, 0.65));
         let (headlight, midpoint, back) = (
@@ -1033,6 +1033,9 @@ pub(super) mod tests {
                 light,
                 at,
                 light_colour: [1.0, 0.8, 0.6],
+                // The headlight's cases raise the default whole exponent by multiplication, the light's a
+                // fractional one by the polynomials (`shading::phong`'s two ways).
+                shininess: if light == headlight { 10.0 } else { 7.5 },
                 ..Shading::default()
             })
         })
@@ -1150,6 +1153,46 @@ pub(super) mod tests {
                         let bits = |c: &Rgb| [c.r.to_bits(), c.g.to_bits(), c.b.to_bits()];
                         assert_eq!(bits(got), bits(want), "{case}: pixel {i}: {got:?} against {want:?}");
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn phong_in_lanes_is_the_one_ray_phong_bit_for_bit() {
+        if !cpu_runs(Level::Avx2, "the lanes are") {
+            return;
+        }
+        // SAFETY: the CPU has AVX2 (checked above).
+        check_phong_lanes::<LANES>(|x, p| unsafe { store(phong(load(x), p)) });
+    }
+
+    /// `phong` in `N` lanes against `shading::phong`, bit for bit: both of its ways (whole exponents multiplied,
+    /// others by the polynomials), over [0, 1] with its ends, subnormals, -0 and NaN.
+    pub(in crate::render) fn check_phong_lanes<const N: usize>(phong: impl Fn(&[f32; N], f32) -> [f32; N]) {
+        let mut xs: Vec<f32> = (0..=4096).map(|i| i as f32 / 4096.0).collect();
+        xs.extend([
+            f32::from_bits(1),
+            1e-39,
+            f32::MIN_POSITIVE,
+            1e-20,
+            f32::NAN,
+            -0.0,
+            0.999_999_9,
+        ]);
+        xs.resize(xs.len().next_multiple_of(N), 0.5);
+        for p in [0.0f32, 1.0, 2.0, 3.0, 7.5, 10.0, 16.0, 17.0, 128.0, 1000.0] {
+            for x in xs.chunks_exact(N) {
+                let x: [f32; N] = x.try_into().unwrap();
+                let lanes = phong(&x, p);
+                for (l, &x) in x.iter().enumerate() {
+                    let want = crate::render::shading::phong(x, p);
+                    assert_eq!(
+                        lanes[l].to_bits(),
+                        want.to_bits(),
+                        "phong({x:e}, {p}): {} against {want}",
+                        lanes[l]
+                    );
                 }
             }
         }

@@ -285,9 +285,18 @@ lane_march!("avx2,fma,avx512f,avx512vl,avx512bw,avx512dq");
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::render::rgba_lanes::tests::check_look_up_lanes;
+    use crate::render::rgba_lanes::tests::{check_look_up_lanes, check_phong_lanes};
     use crate::render::simd::cpu_runs;
     use crate::render::simd::Level;
+
+    #[test]
+    fn phong_in_sixteen_lanes_is_the_one_ray_phong_bit_for_bit() {
+        if !cpu_runs(Level::Avx512, "the sixteen lanes are") {
+            return;
+        }
+        // SAFETY: this CPU has AVX-512 (checked above).
+        check_phong_lanes::<LANES>(|x, p| unsafe { store(phong(load(x), p)) });
+    }
 
     #[test]
     fn the_brick_look_up_in_sixteen_lanes_is_the_skippers_bit_for_bit() {
