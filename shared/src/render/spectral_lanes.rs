@@ -1,7 +1,7 @@
 //! The spectral (Kubelka-Munk) volume march of sixteen (or eight) neighbouring rays at once: `spectral::trace_in` over a packed
 //! field ([`super::field::PackedField`]), bit for bit. The one-ray march spends most of its time on what it does
 //! once per sample and ray, in scalar code: the trilinear fetch of value and gradient, the lighting (its Phong
-//! power a polynomial chain) and the empty-space look-ups. Here those run for sixteen rays per AVX-512 instruction
+//! power a chain of multiplies or polynomials) and the empty-space look-ups. Here those run for sixteen rays per AVX-512 instruction
 //! (or eight per AVX2 one), as the RGBA lanes run them (`rgba_lanes16`, `rgba_lanes`, the same IEEE operations as the one-ray code). What is per band stays
 //! per ray, as before: each ray's layer is looked up in the KM tables, lit and put behind its own stack in
 //! band-parallel registers, by the one-ray march's own fused passes ([`Stack::add_table_layer`],
