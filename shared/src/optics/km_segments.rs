@@ -46,6 +46,9 @@ pub struct KmSegmentTable {
     /// Per pair (`back * entries + front`): every band is exactly clear (R = 0 both ways, T = 1), so that a
     /// look-up between four such pairs is a clear segment, which leaves any stack exactly as it was.
     clear: Vec<bool>,
+    /// Per cell of four pairs, by its lower pair (`back * entries + front`, both below `entries - 1`; false
+    /// elsewhere): all four pairs are clear. One load per look-up in place of four.
+    clear_cells: Vec<bool>,
 }
 
 impl KmSegmentTable {
@@ -128,11 +131,23 @@ impl KmSegmentTable {
                 }
             }
         }
+        // The SIMD lanes' maxima rely on it (`spectral_lanes`: no NaN operand).
+        debug_assert!(values.iter().all(|x| (0.0..=1.0).contains(x)));
         let clear = values
             .chunks_exact(3 * stride)
             .map(|pair| {
                 let (r, t) = pair.split_at(2 * stride);
                 exactly_clear(r, t)
+            })
+            .collect::<Vec<bool>>();
+        let clear_cells = (0..entries * entries)
+            .map(|pair| {
+                let (back, front) = (pair / entries, pair % entries);
+                back + 1 < entries
+                    && front + 1 < entries
+                    && [pair, pair + 1, pair + entries, pair + entries + 1]
+                        .iter()
+                        .all(|&p| clear[p])
             })
             .collect();
         Ok(Self {
@@ -142,6 +157,7 @@ impl KmSegmentTable {
             step_mm,
             values,
             clear,
+            clear_cells,
         })
     }
 
@@ -176,18 +192,23 @@ impl KmSegmentTable {
     /// the values in the same pass over the bands (the KM renderer's fused segment layer).
     #[inline(always)]
     pub fn corners(&self, front: f32, back: f32) -> SegmentCorners<'_> {
+        self.corners_at(locate(front, self.entries), locate(back, self.entries))
+    }
+
+    /// [`Self::corners`] of a look-up located already: the lower front and back entries (at most `entries - 2`)
+    /// and the weights of the upper ones, as `locate` gives them (the SIMD lanes locate eight or sixteen rays'
+    /// segments at once).
+    #[inline(always)]
+    pub fn corners_at(&self, (f0, wf): (usize, f32), (b0, wb): (usize, f32)) -> SegmentCorners<'_> {
         let n = self.entries;
-        let (f0, wf) = locate(front, n);
-        let (b0, wb) = locate(back, n);
         let stride = self.stride;
         let row = |b: usize, f: usize| &self.values[(b * n + f) * stride * 3..][..stride * 3];
-        let clear = |b: usize, f: usize| self.clear[b * n + f];
         SegmentCorners {
             rows: [row(b0, f0), row(b0, f0 + 1), row(b0 + 1, f0), row(b0 + 1, f0 + 1)],
             stride,
             wf,
             wb,
-            clear: clear(b0, f0) && clear(b0, f0 + 1) && clear(b0 + 1, f0) && clear(b0 + 1, f0 + 1),
+            clear: self.clear_cells[b0 * n + f0],
         }
     }
 

@@ -170,6 +170,8 @@ impl KmTable {
             r.resize(r.len() + stride - bands, 0.0);
             t.resize(t.len() + stride - bands, 1.0);
         }
+        // The SIMD lanes' maxima rely on it (`spectral_lanes`: no NaN operand).
+        debug_assert!(r.iter().chain(&t).all(|x| (0.0..=1.0).contains(x)));
         let clear = r
             .chunks_exact(stride)
             .zip(t.chunks_exact(stride))

@@ -666,7 +666,7 @@ avx2! {
     fn lt(a: F, b: F) -> M {
         _mm256_cmp_ps::<_CMP_LT_OQ>(a, b)
     }
-    fn gt(a: F, b: F) -> M {
+    pub(super) fn gt(a: F, b: F) -> M {
         _mm256_cmp_ps::<_CMP_GT_OQ>(a, b)
     }
     fn ge(a: F, b: F) -> M {
@@ -714,7 +714,7 @@ avx2! {
     fn izero() -> I {
         _mm256_setzero_si256()
     }
-    fn isplat(x: i32) -> I {
+    pub(super) fn isplat(x: i32) -> I {
         _mm256_set1_epi32(x)
     }
     fn iadd(a: I, b: I) -> I {
@@ -730,14 +730,14 @@ avx2! {
     fn imul(a: I, b: I) -> I {
         _mm256_mullo_epi32(a, b)
     }
-    fn imin(a: I, b: I) -> I {
+    pub(super) fn imin(a: I, b: I) -> I {
         _mm256_min_epi32(a, b)
     }
     fn imax(a: I, b: I) -> I {
         _mm256_max_epi32(a, b)
     }
     /// Truncated towards zero.
-    fn to_int(a: F) -> I {
+    pub(super) fn to_int(a: F) -> I {
         _mm256_cvttps_epi32(a)
     }
     pub(super) fn to_float(a: I) -> F {

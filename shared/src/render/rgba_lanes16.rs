@@ -92,7 +92,7 @@ avx512! {
     fn lt(a: F, b: F) -> M {
         _mm512_cmp_ps_mask::<_CMP_LT_OQ>(a, b)
     }
-    fn gt(a: F, b: F) -> M {
+    pub(super) fn gt(a: F, b: F) -> M {
         _mm512_cmp_ps_mask::<_CMP_GT_OQ>(a, b)
     }
     fn ge(a: F, b: F) -> M {
@@ -138,7 +138,7 @@ avx512! {
     fn izero() -> I {
         _mm512_setzero_si512()
     }
-    fn isplat(x: i32) -> I {
+    pub(super) fn isplat(x: i32) -> I {
         _mm512_set1_epi32(x)
     }
     fn iadd(a: I, b: I) -> I {
@@ -154,14 +154,14 @@ avx512! {
     fn imul(a: I, b: I) -> I {
         _mm512_mullo_epi32(a, b)
     }
-    fn imin(a: I, b: I) -> I {
+    pub(super) fn imin(a: I, b: I) -> I {
         _mm512_min_epi32(a, b)
     }
     fn imax(a: I, b: I) -> I {
         _mm512_max_epi32(a, b)
     }
     /// Truncated towards zero.
-    fn to_int(a: F) -> I {
+    pub(super) fn to_int(a: F) -> I {
         _mm512_cvttps_epi32(a)
     }
     pub(super) fn to_float(a: I) -> F {

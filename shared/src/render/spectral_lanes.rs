@@ -265,12 +265,17 @@ macro_rules! km_lanes {
                     let (ambient, direct, specular) = lit(g, dirv, scene.light_dir, scene.volume.min_spacing(), sh);
                     (store(ambient), store(direct), store(specular))
                 });
-                let (sampled, fronts, backs, lens) = (store(sampled), store(ends.0), store(ends.1), store(len));
+                let (sampled, lens) = (store(sampled), store(len));
+                // Every ray's segment located in the pre-integrated table at once (`KmSegmentTable::corners`).
+                let located = pre.map(|p| {
+                    let ((f0, wf), (b0, wb)) = (locate(ends.0, p.entries), locate(ends.1, p.entries));
+                    (store_i(f0), store(wf), store_i(b0), store(wb))
+                });
                 let mut lanes = live;
                 while lanes != 0 {
                     let l = lanes.trailing_zeros() as usize;
                     lanes &= lanes - 1;
-                    let lit = lit_lanes.map(|(ambient, direct, specular)| Lit {
+                    let lit = lit_lanes.as_ref().map(|(ambient, direct, specular)| Lit {
                         ambient: ambient[l],
                         direct: direct[l],
                         specular: specular[l],
@@ -289,9 +294,9 @@ macro_rules! km_lanes {
                         one_ray.is_opaque(0, bands)
                     } else {
                         let lit = lit.map(|lit| (lit, &light));
-                        let composed = match pre {
-                            Some(p) => {
-                                let c = p.corners(fronts[l], backs[l]);
+                        let composed = match pre.zip(located.as_ref()) {
+                            Some((p, (f0, wf, b0, wb))) => {
+                                let c = p.corners_at((f0[l] as usize, wf[l]), (b0[l] as usize, wb[l]));
                                 // A clear segment would leave the stack as it is (`Stack::add_table_segment`).
                                 if !c.clear {
                                     stack.add_segment(&c.rows, c.stride, (c.wf, c.wb), lit, exact);
@@ -312,6 +317,19 @@ macro_rules! km_lanes {
                 step = store_i(i);
             }
             std::array::from_fn(|l| over_background(tables, scene, rays[l], &stacks[l].to_stack(tables.composition)))
+        }
+
+        /// `km_segments::locate` in lanes: for normalised values `v` (clamped to [0, 1]; NaN reads as 0) in a table of
+        /// `entries` entries, the lower entry (at most `entries - 2`) and the weight of the upper one, bit for bit.
+        #[inline]
+        #[target_feature(enable = $features)]
+        fn locate(v: F, entries: usize) -> (I, F) {
+            let last = splat((entries - 1) as f32);
+            // `min(v, 1)` where v > 0 (so not NaN) is Rust's `v.min(1.0)`.
+            let pos = select(gt(v, zero()), mul(min(v, splat(1.0)), last), zero());
+            // pos >= 0: truncation is the floor.
+            let i = imin(to_int(pos), isplat(entries as i32 - 2));
+            (i, min(max(sub(pos, to_float(i)), zero()), splat(1.0)))
         }
 
         /// One ray's [`Stack`] of [`BANDS`] bands in [`CHUNKS`] registers, bands `LANES k..LANES (k + 1)` in register `k`: the
@@ -335,14 +353,6 @@ macro_rules! km_lanes {
                 return zero();
             }
             masked_load(bands, LANES * k, present)
-        }
-
-        /// `a.max(b)` as Rust's `f32::max` gives it for every input, NaN included (the `max_ps` instruction alone gives `b` where
-        /// either is NaN; Rust gives the other one).
-        #[inline]
-        #[target_feature(enable = $features)]
-        pub(super) fn rust_max(a: F, b: F) -> F {
-            select(is_nan(b), a, max(a, b))
         }
 
         /// `shading::lit_reflectance` of bands under light `e` that all arrives (`s = 1`), for the sample lit by `lit`.
@@ -415,9 +425,12 @@ macro_rules! km_lanes {
             fn compose(&mut self, k: usize, rf_l: F, rb_l: Option<F>, t_l: F) {
                 let one = splat(1.0);
                 let (r, rb, t) = (self.r[k], self.rb[k], self.t[k]);
-                // `spectral::layer_inverse`.
+                // `spectral::layer_inverse`. Its maxima are Rust's `f32::max` because no operand `b` of `max_ps(a, b)`
+                // here is NaN (the instruction gives `b` where either is; Rust the other one): the KM tables hold R and T
+                // in [0, 1] (`km::layer` clamps; both tables' builders assert it in debug builds), a lerp of such values with weights in
+                // [0, 1] stays finite, and so does `max_ps` of a finite `b`.
                 let den = add(sub(one, rb), mul(rb, sub(one, rf_l)));
-                let den = max(rust_max(den, rust_max(t, t_l)), splat(f32::MIN_POSITIVE));
+                let den = max(max(den, max(t, t_l)), splat(f32::MIN_POSITIVE));
                 let inv = div(one, den);
                 self.r[k] = min(add(r, mul(mul(mul(t, t), rf_l), inv)), one);
                 self.rb[k] = match rb_l {
@@ -480,10 +493,19 @@ macro_rules! km_lanes {
                 let n = stride.min(BANDS);
                 // The 31-band grid's stride of 32 fills every register: plain loads, with no masks and no slice
                 // bounds per load (the corners' rows are checked once here). Other strides take masked loads.
-                if n == stride && n % LANES == 0 && rows.iter().all(|row| row.len() >= 3 * n) {
-                    self.segment::<true>(rows, stride, weights, lit, exact)
-                } else {
-                    self.segment::<false>(rows, stride, weights, lit, exact)
+                let whole = n == stride && n % LANES == 0 && rows.iter().all(|row| row.len() >= 3 * n);
+                // The branches on the lighting and the composition, taken once here rather than per register.
+                let unlit = [zero(); CHUNKS];
+                let (l, light) = lit.unwrap_or((Lit::UNLIT, &unlit));
+                match (whole, lit.is_some(), exact) {
+                    (true, true, true) => self.segment::<true, true, true>(rows, stride, weights, &l, light),
+                    (true, true, false) => self.segment::<true, true, false>(rows, stride, weights, &l, light),
+                    (true, false, true) => self.segment::<true, false, true>(rows, stride, weights, &l, light),
+                    (true, false, false) => self.segment::<true, false, false>(rows, stride, weights, &l, light),
+                    (false, true, true) => self.segment::<false, true, true>(rows, stride, weights, &l, light),
+                    (false, true, false) => self.segment::<false, true, false>(rows, stride, weights, &l, light),
+                    (false, false, true) => self.segment::<false, false, true>(rows, stride, weights, &l, light),
+                    (false, false, false) => self.segment::<false, false, false>(rows, stride, weights, &l, light),
                 }
             }
 
@@ -491,13 +513,13 @@ macro_rules! km_lanes {
             /// row holds its three planes.
             #[inline]
             #[target_feature(enable = $features)]
-            fn segment<const WHOLE: bool>(
+            fn segment<const WHOLE: bool, const LIT: bool, const EXACT: bool>(
                 &mut self,
                 rows: &[&[f32]; 4],
                 stride: usize,
                 (wf, wb): (f32, f32),
-                lit: Option<(Lit, &[F; CHUNKS])>,
-                exact: bool,
+                lit: &Lit,
+                light: &[F; CHUNKS],
             ) {
                 let n = stride.min(BANDS);
                 let (wf, wb) = (splat(wf), splat(wb));
@@ -526,14 +548,15 @@ macro_rules! km_lanes {
                 for k in (0..CHUNKS).take_while(|k| LANES * k < n) {
                     let t_l = lerp2(2, k);
                     let mut rf_l = lerp2(0, k);
-                    if let Some((lit, light)) = &lit {
+                    if LIT {
                         rf_l = lit_reflectance(lit, rf_l, t_l, light[k]);
                     }
-                    let rb_l = exact.then(|| {
+                    let rb_l = EXACT.then(|| {
                         let rb_l = lerp2(1, k);
-                        match &lit {
-                            Some((lit, light)) => lit_reflectance(lit, rb_l, t_l, light[k]),
-                            None => rb_l,
+                        if LIT {
+                            lit_reflectance(lit, rb_l, t_l, light[k])
+                        } else {
+                            rb_l
                         }
                     });
                     self.compose(k, rf_l, rb_l, t_l);
@@ -610,36 +633,6 @@ macro_rules! km_lanes {
                     }
                 }
             }
-
-            #[test]
-            fn rust_max_in_lanes_is_f32_max_for_nan_too() {
-                if !cpu_runs($level, "these spectral lanes are") {
-                    return;
-                }
-                // The stack's layers never hold a NaN (the tables clamp every value), so the passes above cannot reach
-                // this; it is what keeps their maxima Rust's if one ever did.
-                let xs = [f32::NAN, 0.5, -1.0, f32::INFINITY, 2.0, 0.0];
-                let mut a = [0f32; LANES];
-                let mut b = [0f32; LANES];
-                for (l, (a, b)) in a.iter_mut().zip(&mut b).enumerate() {
-                    (*a, *b) = (xs[l % xs.len()], xs[(l + l / xs.len() + 1) % xs.len()]);
-                }
-                // SAFETY: this CPU has the lanes' features (checked above).
-                let got = unsafe { store(rust_max(load(&a), load(&b))) };
-                for l in 0..LANES {
-                    assert_eq!(
-                        got[l].to_bits(),
-                        a[l].max(b[l]).to_bits(),
-                        "max({}, {})",
-                        a[l],
-                        b[l]
-                    );
-                }
-                assert!(
-                    (0..LANES).any(|l| b[l].is_nan() && !a[l].is_nan()),
-                    "the case plain max_ps gets wrong"
-                );
-            }
         }
     };
 }
@@ -649,9 +642,9 @@ pub(super) mod wide {
     use super::*;
     pub(super) use crate::render::rgba_lanes16::LANES;
     use crate::render::rgba_lanes16::{
-        add, at_most, before, differs, div, is_nan, lanes_of, last_segment, lit, load, load_i, look_up, max, min, mul,
-        not_less, point, select, splat, step_lanes, store, store_i, sub, to_float, value, value_and_gradient, zero, F,
-        I, V,
+        add, at_most, before, differs, div, gt, imin, isplat, lanes_of, last_segment, lit, load, load_i, look_up, max,
+        min, mul, not_less, point, select, splat, step_lanes, store, store_i, sub, to_float, to_int, value,
+        value_and_gradient, zero, F, I, V,
     };
     use std::arch::x86_64::*;
 
@@ -675,9 +668,9 @@ pub(super) mod narrow {
     use super::*;
     pub(super) use crate::render::rgba_lanes::LANES;
     use crate::render::rgba_lanes::{
-        add, at_most, before, differs, div, is_nan, lanes_of, last_segment, lit, load, load_i, look_up, max, min, mul,
-        not_less, point, select, splat, step_lanes, store, store_i, sub, to_float, value, value_and_gradient, zero, F,
-        I, V,
+        add, at_most, before, differs, div, gt, imin, isplat, lanes_of, last_segment, lit, load, load_i, look_up, max,
+        min, mul, not_less, point, select, splat, step_lanes, store, store_i, sub, to_float, to_int, value,
+        value_and_gradient, zero, F, I, V,
     };
     use std::arch::x86_64::*;
 
