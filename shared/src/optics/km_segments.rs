@@ -16,7 +16,7 @@
 use rayon::prelude::*;
 
 use super::km::{self, KmComposition, Stack};
-use super::km_table::{exactly_clear, KmTableError};
+use super::km_table::{exactly_clear, locate, KmTableError};
 use crate::material::map::MaterialMap;
 use crate::windows::windows;
 
@@ -272,16 +272,6 @@ impl<'a> SegmentCorners<'a> {
         let hi = p10 + (p11 - p10) * wf;
         lo + (hi - lo) * wb
     }
-}
-
-/// The lower entry and the weight of the upper one, as the 1D tables locate.
-#[inline]
-fn locate(v: f32, entries: usize) -> (usize, f32) {
-    let last = entries - 1;
-    let pos = if v > 0.0 { v.min(1.0) * last as f32 } else { 0.0 };
-    // pos >= 0, so truncation is the floor (without a libm call).
-    let i = (pos as usize).min(last - 1);
-    (i, (pos - i as f32).clamp(0.0, 1.0))
 }
 
 #[cfg(test)]

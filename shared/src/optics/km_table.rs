@@ -84,9 +84,10 @@ fn entry_values(
     Ok(values.into_iter())
 }
 
-/// The lower entry and the weight of the upper one for a normalised value; NaN reads as 0, the ends clamp.
+/// The lower entry (at most `entries - 2`) and the weight of the upper one for a normalised value in a table of
+/// `entries` entries; NaN reads as 0, the ends clamp. Both KM tables locate with it (the SIMD lanes mirror it).
 #[inline]
-fn locate(v: f32, entries: usize) -> (usize, f32) {
+pub fn locate(v: f32, entries: usize) -> (usize, f32) {
     let last = entries - 1;
     let pos = if v > 0.0 { v.min(1.0) * last as f32 } else { 0.0 };
     // pos >= 0, so truncation is the floor (without a libm call).
@@ -203,7 +204,13 @@ impl KmTable {
     /// their value): for callers that fuse the look-up into their own band loop.
     #[inline(always)]
     pub fn rows(&self, v_normalised: f32, bands: usize) -> (RowPair<'_>, RowPair<'_>, f32, bool) {
-        let (i, w) = locate(v_normalised, self.entries);
+        self.rows_at(locate(v_normalised, self.entries), bands)
+    }
+
+    /// [`Self::rows`] of a value located already ([`locate`]: the lower entry, at most `entries - 2`, and the
+    /// upper one's weight).
+    #[inline(always)]
+    pub fn rows_at(&self, (i, w): (usize, f32), bands: usize) -> (RowPair<'_>, RowPair<'_>, f32, bool) {
         let n = bands.min(self.stride);
         let (a, b) = (i * self.stride, (i + 1) * self.stride);
         (

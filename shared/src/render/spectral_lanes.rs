@@ -265,10 +265,15 @@ macro_rules! km_lanes {
                     let (ambient, direct, specular) = lit(g, dirv, scene.light_dir, scene.volume.min_spacing(), sh);
                     (store(ambient), store(direct), store(specular))
                 });
+                // Every ray's point sample located in the KM table at once (`KmTable::rows`).
+                let points = (!PRE).then(|| {
+                    let (i, w) = locate_lanes(sampled, tables.km.entries);
+                    (store_i(i), store(w))
+                });
                 let (sampled, lens) = (store(sampled), store(len));
                 // Every ray's segment located in the pre-integrated table at once (`KmSegmentTable::corners`).
                 let located = pre.map(|p| {
-                    let ((f0, wf), (b0, wb)) = (locate(ends.0, p.entries), locate(ends.1, p.entries));
+                    let ((f0, wf), (b0, wb)) = (locate_lanes(ends.0, p.entries), locate_lanes(ends.1, p.entries));
                     (store_i(f0), store(wf), store_i(b0), store(wb))
                 });
                 let mut lanes = live;
@@ -303,7 +308,10 @@ macro_rules! km_lanes {
                                 }
                                 !c.clear
                             }
-                            None => stack.add_layer(&tables.km, sampled[l], lit, exact),
+                            None => {
+                                let (i, w) = points.as_ref().map_or((0, 0.0), |(i, w)| (i[l] as usize, w[l]));
+                                stack.add_layer(&tables.km, (i, w), lit, exact)
+                            }
                         };
                         // A clear layer or segment left the stack as it was, and a marching ray's is not opaque.
                         composed && stack.is_opaque(bands)
@@ -319,11 +327,11 @@ macro_rules! km_lanes {
             std::array::from_fn(|l| over_background(tables, scene, rays[l], &stacks[l].to_stack(tables.composition)))
         }
 
-        /// `km_segments::locate` in lanes: for normalised values `v` (clamped to [0, 1]; NaN reads as 0) in a table of
+        /// `km_table::locate` in lanes: for normalised values `v` (clamped to [0, 1]; NaN reads as 0) in a table of
         /// `entries` entries, the lower entry (at most `entries - 2`) and the weight of the upper one, bit for bit.
         #[inline]
         #[target_feature(enable = $features)]
-        fn locate(v: F, entries: usize) -> (I, F) {
+        pub(super) fn locate_lanes(v: F, entries: usize) -> (I, F) {
             let last = splat((entries - 1) as f32);
             // `min(v, 1)` where v > 0 (so not NaN) is Rust's `v.min(1.0)`.
             let pos = select(gt(v, zero()), mul(min(v, splat(1.0)), last), zero());
@@ -440,19 +448,20 @@ macro_rules! km_lanes {
                 self.t[k] = mul(mul(t, t_l), inv);
             }
 
-            /// [`Stack::add_table_layer`] with the light per band in registers: the point sample of `km` at `v`, lit by
-            /// `lit` where given, in the exact composition or the paper's. Returns false, composing nothing, for a
-            /// clear layer (R = 0, T = 1 in every band), which would leave every band as it is.
+            /// [`Stack::add_table_layer`] with the light per band in registers: the point sample of `km` at a value
+            /// `located` already (`km_table::locate`), lit by `lit` where given, in the exact composition or the
+            /// paper's. Returns false, composing nothing, for a clear layer (R = 0, T = 1 in every band), which would
+            /// leave every band as it is.
             #[inline]
             #[target_feature(enable = $features)]
             pub(super) fn add_layer(
                 &mut self,
                 km: &KmTable,
-                v: f32,
+                located: (usize, f32),
                 lit: Option<(Lit, &[F; CHUNKS])>,
                 exact: bool,
             ) -> bool {
-                let ((r0, r1), (t0, t1), w, clear) = km.rows(v, BANDS);
+                let ((r0, r1), (t0, t1), w, clear) = km.rows_at(located, BANDS);
                 if clear {
                     return false;
                 }
@@ -567,7 +576,53 @@ macro_rules! km_lanes {
         #[cfg(test)]
         mod tests {
             use super::*;
+            use crate::optics::km_table::locate;
             use crate::render::simd::cpu_runs;
+
+            /// The lanes locate every value as the KM tables do, bit for bit: at entries and between them, at and
+            /// beyond the ends, signed zeros, NaN and infinities, on tables from 2 to 1024 entries.
+            #[test]
+            fn values_are_located_in_lanes_as_the_tables_locate_them() {
+                if !cpu_runs($level, "these spectral lanes are") {
+                    return;
+                }
+                let hard = [
+                    f32::NAN,
+                    -0.0,
+                    0.0,
+                    -1.0,
+                    1.0,
+                    1.5,
+                    f32::INFINITY,
+                    f32::NEG_INFINITY,
+                    f32::MIN_POSITIVE,
+                    1.0 - f32::EPSILON / 2.0,
+                    0.5,
+                ];
+                for entries in [2usize, 3, 64, 256, 1024] {
+                    let at_entries = (0..entries).map(|e| e as f32 / (entries - 1) as f32);
+                    let between = (0..200).map(|k| (k as f32 * 0.618_034).fract());
+                    let values: Vec<f32> = hard.into_iter().chain(at_entries).chain(between).collect();
+                    for chunk in values.chunks(LANES) {
+                        let mut v = [0f32; LANES];
+                        v[..chunk.len()].copy_from_slice(chunk);
+                        // SAFETY: this CPU has the lanes' features (checked above).
+                        let (i, w) = unsafe {
+                            let (i, w) = locate_lanes(load(&v), entries);
+                            (store_i(i), store(w))
+                        };
+                        for l in 0..LANES {
+                            let (want_i, want_w) = locate(v[l], entries);
+                            assert_eq!(
+                                (i[l] as usize, w[l].to_bits()),
+                                (want_i, want_w.to_bits()),
+                                "v = {} in {entries} entries",
+                                v[l]
+                            );
+                        }
+                    }
+                }
+            }
 
             /// The register stack's passes against the one-ray stack's fused passes, bit for bit in every band: both
             /// compositions, lit and unlit, over grids whose padded strides are 8, 16, 24 and 32 bands, at values that hit
@@ -603,7 +658,7 @@ macro_rules! km_lanes {
                                     let lit_lanes = lit.map(|lit| (lit, &light_lanes));
                                     if i % 2 == 0 {
                                         one_ray.add_table_layer(&km, v, lit.as_ref().map(|lit| (lit, &light)));
-                                        lanes.add_layer(&km, v, lit_lanes, exact);
+                                        lanes.add_layer(&km, locate(v, km.entries), lit_lanes, exact);
                                     } else {
                                         one_ray.add_table_segment(
                                             &segments,
