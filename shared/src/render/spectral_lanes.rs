@@ -266,9 +266,9 @@ macro_rules! km_lanes {
                     (store(ambient), store(direct), store(specular))
                 });
                 // Every ray's point sample located in the KM table at once (`KmTable::rows`).
-                let points = (!PRE).then(|| {
-                    let (i, w) = locate_lanes(sampled, tables.km.entries);
-                    (store_i(i), store(w))
+                let points = pre.is_none().then(|| {
+                    let (entry, weight) = locate_lanes(sampled, tables.km.entries);
+                    (store_i(entry), store(weight))
                 });
                 let (sampled, lens) = (store(sampled), store(len));
                 // Every ray's segment located in the pre-integrated table at once (`KmSegmentTable::corners`).
@@ -308,9 +308,10 @@ macro_rules! km_lanes {
                                 }
                                 !c.clear
                             }
+                            // `points` is there wherever `pre` is not.
                             None => {
-                                let (i, w) = points.as_ref().map_or((0, 0.0), |(i, w)| (i[l] as usize, w[l]));
-                                stack.add_layer(&tables.km, (i, w), lit, exact)
+                                let located = points.as_ref().map_or((0, 0.0), |(e, w)| (e[l] as usize, w[l]));
+                                stack.add_layer(&tables.km, located, lit, exact)
                             }
                         };
                         // A clear layer or segment left the stack as it was, and a marching ray's is not opaque.
@@ -433,10 +434,11 @@ macro_rules! km_lanes {
             fn compose(&mut self, k: usize, rf_l: F, rb_l: Option<F>, t_l: F) {
                 let one = splat(1.0);
                 let (r, rb, t) = (self.r[k], self.rb[k], self.t[k]);
-                // `spectral::layer_inverse`. Its maxima are Rust's `f32::max` because no operand `b` of `max_ps(a, b)`
-                // here is NaN (the instruction gives `b` where either is; Rust the other one): the KM tables hold R and T
-                // in [0, 1] (`km::layer` clamps; both tables' builders assert it in debug builds), a lerp of such values with weights in
-                // [0, 1] stays finite, and so does `max_ps` of a finite `b`.
+                // `spectral::layer_inverse`. Its maxima are Rust's `f32::max` because no operand `b` of
+                // `max_ps(a, b)` here is NaN (the instruction gives `b` where either is; Rust the other one): the KM
+                // tables hold R and T in [0, 1] (`km::layer` clamps; both tables' builders assert it in debug
+                // builds), a lerp of such values with weights in [0, 1] stays finite, and so does `max_ps` of a
+                // finite `b`.
                 let den = add(sub(one, rb), mul(rb, sub(one, rf_l)));
                 let den = max(max(den, max(t, t_l)), splat(f32::MIN_POSITIVE));
                 let inv = div(one, den);
