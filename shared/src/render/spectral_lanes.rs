@@ -23,6 +23,7 @@ use super::KM_TERMINATION_INFLUENCE;
 use crate::camera::Ray;
 use crate::color::Rgb;
 use crate::optics::km::KmComposition;
+use crate::optics::km_segments::KmSegmentTable;
 use crate::optics::km_table::KmTable;
 use crate::volume::gradient::GradientVolume;
 
@@ -265,17 +266,19 @@ macro_rules! km_lanes {
                     let (ambient, direct, specular) = lit(g, dirv, scene.light_dir, scene.volume.min_spacing(), sh);
                     (store(ambient), store(direct), store(specular))
                 });
-                // Every ray's point sample located in the KM table at once (`KmTable::rows`).
-                let points = pre.is_none().then(|| {
-                    let (entry, weight) = locate_lanes(sampled, tables.km.entries);
-                    (store_i(entry), store(weight))
-                });
+                // Every ray's look-up located at once: its segment in the pre-integrated table
+                // (`KmSegmentTable::corners`), or its point sample in the KM table (`KmTable::rows`).
+                let located = match pre {
+                    Some(p) => {
+                        let ((f0, wf), (b0, wb)) = (locate_lanes(ends.0, p.entries), locate_lanes(ends.1, p.entries));
+                        Located::Segments(p, store_i(f0), store(wf), store_i(b0), store(wb))
+                    }
+                    None => {
+                        let (entry, weight) = locate_lanes(sampled, tables.km.entries);
+                        Located::Points(store_i(entry), store(weight))
+                    }
+                };
                 let (sampled, lens) = (store(sampled), store(len));
-                // Every ray's segment located in the pre-integrated table at once (`KmSegmentTable::corners`).
-                let located = pre.map(|p| {
-                    let ((f0, wf), (b0, wb)) = (locate_lanes(ends.0, p.entries), locate_lanes(ends.1, p.entries));
-                    (store_i(f0), store(wf), store_i(b0), store(wb))
-                });
                 let mut lanes = live;
                 while lanes != 0 {
                     let l = lanes.trailing_zeros() as usize;
@@ -299,8 +302,8 @@ macro_rules! km_lanes {
                         one_ray.is_opaque(0, bands)
                     } else {
                         let lit = lit.map(|lit| (lit, &light));
-                        let composed = match pre.zip(located.as_ref()) {
-                            Some((p, (f0, wf, b0, wb))) => {
+                        let composed = match &located {
+                            Located::Segments(p, f0, wf, b0, wb) => {
                                 let c = p.corners_at((f0[l] as usize, wf[l]), (b0[l] as usize, wb[l]));
                                 // A clear segment would leave the stack as it is (`Stack::add_table_segment`).
                                 if !c.clear {
@@ -308,10 +311,8 @@ macro_rules! km_lanes {
                                 }
                                 !c.clear
                             }
-                            // `points` is there wherever `pre` is not.
-                            None => {
-                                let located = points.as_ref().map_or((0, 0.0), |(e, w)| (e[l] as usize, w[l]));
-                                stack.add_layer(&tables.km, located, lit, exact)
+                            Located::Points(entry, weight) => {
+                                stack.add_layer(&tables.km, (entry[l] as usize, weight[l]), lit, exact)
                             }
                         };
                         // A clear layer or segment left the stack as it was, and a marching ray's is not opaque.
@@ -326,6 +327,20 @@ macro_rules! km_lanes {
                 step = store_i(i);
             }
             std::array::from_fn(|l| over_background(tables, scene, rays[l], &stacks[l].to_stack(tables.composition)))
+        }
+
+        /// A step's look-ups, located for every lane ([`locate_lanes`]): pre-integrated segments (the table, and
+        /// per lane the lower front entry and its weight, then the lower back entry and its weight) or point samples
+        /// (per lane the lower entry and its weight).
+        enum Located<'t> {
+            Segments(
+                &'t KmSegmentTable,
+                [i32; LANES],
+                [f32; LANES],
+                [i32; LANES],
+                [f32; LANES],
+            ),
+            Points([i32; LANES], [f32; LANES]),
         }
 
         /// `km_table::locate` in lanes: for normalised values `v` (clamped to [0, 1]; NaN reads as 0) in a table of
