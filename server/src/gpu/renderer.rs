@@ -58,7 +58,7 @@ fn bounded_chunk((mut rows, mut cols): (u32, u32), secs_per_cost: f64, cost: imp
     (rows, cols)
 }
 
-/// Storage buffers that are re-uploaded only when their key changes.
+/// Tables that are re-uploaded only when their key changes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub(crate) enum Slot {
     Table,
@@ -91,7 +91,35 @@ impl Key {
 struct CachedBuffer {
     key: u64,
     _keep: Option<Arc<dyn Any + Send + Sync>>,
-    buffer: wgpu::Buffer,
+    table: Table,
+}
+
+/// Where a table lives: a storage buffer, or a 2D texture of RGBA32F texels for tables that every invocation reads
+/// at its own index in its inner loop. llvmpipe loads a storage buffer at per-invocation indices one lane and one
+/// word at a time, each behind a bounds check and a branch on the lane's mask, and fetches texels in vector code.
+enum Table {
+    Buffer(wgpu::Buffer),
+    Texture {
+        _texture: wgpu::Texture,
+        view: wgpu::TextureView,
+        bytes: u64,
+    },
+}
+
+impl Table {
+    fn bytes(&self) -> u64 {
+        match self {
+            Table::Buffer(b) => b.size(),
+            Table::Texture { bytes, .. } => *bytes,
+        }
+    }
+
+    fn binding(&self) -> wgpu::BindingResource<'_> {
+        match self {
+            Table::Buffer(b) => b.as_entire_binding(),
+            Table::Texture { view, .. } => wgpu::BindingResource::TextureView(view),
+        }
+    }
 }
 
 struct ResidentGradient {
@@ -203,7 +231,7 @@ impl GpuRenderer {
     /// Bytes of GPU memory held by this renderer's resources (volumes, gradient textures, tables, output).
     pub fn memory_used_bytes(&self) -> u64 {
         self.volumes.values().map(ResidentVolume::total_bytes).sum::<u64>()
-            + self.buffers.values().map(|b| b.buffer.size()).sum::<u64>()
+            + self.buffers.values().map(|b| b.table.bytes()).sum::<u64>()
             + self.output.as_ref().map_or(0, OutputTarget::bytes)
             + self.params.size()
     }
@@ -296,17 +324,55 @@ impl GpuRenderer {
         self.buffers.remove(&slot);
         let data = make();
         let buffer = self.storage_buffer(&format!("{slot:?}"), bytemuck::cast_slice(&data))?;
-        self.upload_words(slot, key, buffer);
+        self.keep_table(slot, key, Table::Buffer(buffer));
         Ok(())
     }
 
-    fn upload_words(&mut self, slot: Slot, key: Key, buffer: wgpu::Buffer) {
+    /// Uploads `make()`, `width` x `height` RGBA f32 texels (x fastest), into `slot` as a 2D texture read with
+    /// `textureLoad`, unless the slot already holds `key`.
+    pub(crate) fn upload_texels(
+        &mut self,
+        slot: Slot,
+        key: Key,
+        [width, height]: [u32; 2],
+        make: impl FnOnce() -> Vec<f32>,
+    ) -> Result<(), GpuError> {
+        if self.buffers.get(&slot).is_some_and(|b| b.key == key.id) {
+            return Ok(());
+        }
+        self.buffers.remove(&slot);
+        let data = make();
+        if data.len() as u64 != u64::from(width) * u64::from(height) * 4 {
+            return Err(GpuError::Internal(format!(
+                "{slot:?}: {} words for {width}x{height} texels",
+                data.len()
+            )));
+        }
+        let bytes: &[u8] = bytemuck::cast_slice(&data);
+        let (texture, view) = self.texture(
+            &format!("{slot:?}"),
+            wgpu::TextureDimension::D2,
+            [width, height, 1],
+            wgpu::TextureFormat::Rgba32Float,
+            bytes,
+            16,
+        )?;
+        let table = Table::Texture {
+            _texture: texture,
+            view,
+            bytes: bytes.len() as u64,
+        };
+        self.keep_table(slot, key, table);
+        Ok(())
+    }
+
+    fn keep_table(&mut self, slot: Slot, key: Key, table: Table) {
         self.buffers.insert(
             slot,
             CachedBuffer {
                 key: key.id,
                 _keep: key.keep,
-                buffer,
+                table,
             },
         );
     }
@@ -365,10 +431,27 @@ impl GpuRenderer {
         bytes: &[u8],
         texel_bytes: u32,
     ) -> Result<(wgpu::Texture, wgpu::TextureView), GpuError> {
-        let limit = self.ctx.device.limits().max_texture_dimension_3d;
+        self.texture(label, wgpu::TextureDimension::D3, dims, format, bytes, texel_bytes)
+    }
+
+    /// A 2D (depth 1) or 3D texture of `dims` texels of `texel_bytes` each, filled with `bytes` (x fastest).
+    fn texture(
+        &self,
+        label: &str,
+        dimension: wgpu::TextureDimension,
+        dims: [u32; 3],
+        format: wgpu::TextureFormat,
+        bytes: &[u8],
+        texel_bytes: u32,
+    ) -> Result<(wgpu::Texture, wgpu::TextureView), GpuError> {
+        let limits = self.ctx.device.limits();
+        let limit = match dimension {
+            wgpu::TextureDimension::D3 => limits.max_texture_dimension_3d,
+            _ => limits.max_texture_dimension_2d,
+        };
         if dims.iter().any(|&d| d > limit) {
             return Err(GpuError::TooLarge(format!(
-                "{label} {dims:?} (3D texture limit {limit})"
+                "{label} {dims:?} ({dimension:?} texture limit {limit})"
             )));
         }
         let size = wgpu::Extent3d {
@@ -383,7 +466,7 @@ impl GpuRenderer {
                 size,
                 mip_level_count: 1,
                 sample_count: 1,
-                dimension: wgpu::TextureDimension::D3,
+                dimension,
                 format,
                 usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
                 view_formats: &[],
@@ -512,7 +595,7 @@ impl GpuRenderer {
         let buf = |s: Slot| {
             self.buffers
                 .get(&s)
-                .map(|b| b.buffer.as_entire_binding())
+                .map(|b| b.table.binding())
                 .ok_or_else(|| GpuError::Internal(format!("{s:?} buffer missing")))
         };
         // Exactly the bindings the variant's shader declares (the one table in `shaders::Binding`).

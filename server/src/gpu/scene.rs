@@ -252,7 +252,8 @@ impl GpuRenderer {
         }
         match &scene.mode {
             ModeTables::Rgba(t) => {
-                self.upload(Slot::Table, Key::of(&t.preintegration, 0), || {
+                let n = t.preintegration.size as u32;
+                self.upload_texels(Slot::Table, Key::of(&t.preintegration, 0), [n, n], || {
                     resources::pack_preintegration(&t.preintegration)
                 })?;
                 self.upload(Slot::Background, Key::of(&t.background, 0), || {

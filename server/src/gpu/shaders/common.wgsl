@@ -97,9 +97,24 @@ fn last_segment_of(t0: f32, t1: f32, n: u32, dt: f32) -> f32 {
     return max(len, 0.0);
 }
 
-// A float step count clamped to [0, cap] before the conversion (so inf and NaN cannot overflow it).
+// The largest whole number index_of takes: 2^23 - 1.
+const INDEX_MAX: f32 = 8388607.0;
+
+// u32(x) for a whole number x in [0, INDEX_MAX] (floored and clamped, not NaN): 2^23 + x is exact in f32, and its
+// bits are 0x4b000000 + x. Three vector instructions on llvmpipe, whose f32 -> integer conversions (WGSL's, which
+// saturate) take five scalar instructions per invocation: a 64-bit conversion and a clamp of each lane.
+fn index_of(x: f32) -> u32 {
+    return bitcast<u32>(x + 8388608.0) - 0x4b000000u;
+}
+
+fn index3_of(x: vec3<f32>) -> vec3<u32> {
+    return bitcast<vec3<u32>>(x + vec3<f32>(8388608.0)) - vec3<u32>(0x4b000000u);
+}
+
+// A float step count (whole) clamped to [0, cap] before the conversion, so inf and NaN cannot overflow it; past
+// INDEX_MAX steps it is cut there (the ray then jumps less far, and looks again).
 fn clamp_steps(x: f32, cap: u32) -> u32 {
-    return u32(clamp(x, 0.0, f32(cap)));
+    return index_of(clamp(x, 0.0, min(f32(cap), INDEX_MAX)));
 }
 
 // Volume::world_to_texture.
@@ -131,7 +146,7 @@ fn lerp_taps3(a: vec3<f32>, b: vec3<f32>, w: f32) -> vec3<f32> {
 
 fn voxel(x: f32, y: f32, z: f32) -> f32 {
     // Unfiltered loads of the R8Unorm / R16Unorm (or normalised R32Float) texel: exactly the CPU's value.
-    return textureLoad(volume_tex, vec3<i32>(i32(x), i32(y), i32(z)), 0).x;
+    return textureLoad(volume_tex, vec3<u32>(index_of(x), index_of(y), index_of(z)), 0).x;
 }
 
 //#if HW_FILTER

@@ -3,7 +3,9 @@
 // EmptySpaceGrid::empty_brick_at: the brick at texture coordinate p as (x, y, z, 1) if it is empty, else w = 0.
 fn empty_brick_at(p: vec3<f32>) -> vec4<u32> {
     let vox = max(floor(p * vec3<f32>(P.dims)), vec3<f32>(0.0));
-    let b = vec3<u32>(min(vox / f32(P.brick_size), vec3<f32>(P.bricks - vec3<u32>(1u))));
+    // Truncation is the floor here (vox >= 0); NaN (a ray that never reaches the march) takes brick 0.
+    let q = min(floor(vox / f32(P.brick_size)), vec3<f32>(P.bricks - vec3<u32>(1u)));
+    let b = index3_of(select(q, vec3<f32>(0.0), q != q));
     let idx = (b.z * P.bricks.y + b.y) * P.bricks.x + b.x;
     return vec4<u32>(b, select(0u, 1u, empty_bricks[idx] != 0u));
 }

@@ -118,7 +118,7 @@ fn locate_in(v: f32, entries: u32) -> Tpos {
         pos = min(v, 1.0) * f32(last);
     }
     var tp: Tpos;
-    tp.i = min(u32(floor(pos)), last - 1u);
+    tp.i = min(index_of(floor(pos)), last - 1u);
     tp.w = clamp(pos - f32(tp.i), 0.0, 1.0);
     return tp;
 }

@@ -458,8 +458,10 @@ pub enum Binding {
     GradientTexture = 2,
     /// The image: `texture_storage_2d<r32uint, write>`, packed RGBA8 sRGB.
     Output = 3,
-    /// The mode's table: pre-integration RGBA, packed f16 KM (R, 1 - T) pairs, or (pre-integrated segments) packed
-    /// f16 `(R front, 1 - T)` and `R back` per (front, back) pair (`KmSegmentTable::packed_f16`).
+    /// The mode's table: pre-integration RGBA (an `n` x `n` Rgba32Float texture, texel (front, back), read with
+    /// `textureLoad`: llvmpipe loads a storage buffer one invocation and one word at a time), packed f16 KM
+    /// (R, 1 - T) pairs, or (pre-integrated segments) packed f16 `(R front, 1 - T)` and `R back` per (front, back)
+    /// pair (`KmSegmentTable::packed_f16`).
     ModeTable = 4,
     /// Background texels (linear RGB, or reflectance per band), their mean last.
     Background = 5,
@@ -515,7 +517,7 @@ impl Binding {
             }),
             Binding::Output => Some("var out_img: texture_storage_2d<r32uint, write>;"),
             Binding::ModeTable if !volume_tables => None,
-            Binding::ModeTable if rgba => Some("var<storage, read> pre_table: array<vec4<f32>>;"),
+            Binding::ModeTable if rgba => Some("var pre_table: texture_2d<f32>;"),
             Binding::ModeTable if matches!(v.mode, ShaderMode::KmSegments { .. }) => {
                 Some("var<storage, read> seg_table: array<vec4<u32>>;")
             }

@@ -9,14 +9,15 @@ fn preint(front: f32, back: f32) -> vec4<f32> {
     let top = f32(n - 1u);
     let xf = select(0.0, clamp(front, 0.0, 1.0) * top, !is_nan(front));
     let xb = select(0.0, clamp(back, 0.0, 1.0) * top, !is_nan(back));
-    let f0 = min(u32(floor(xf)), n - 2u);
-    let b0 = min(u32(floor(xb)), n - 2u);
+    let f0 = min(index_of(floor(xf)), n - 2u);
+    let b0 = min(index_of(floor(xb)), n - 2u);
     let wf = xf - f32(f0);
     let wb = xb - f32(b0);
-    let a00 = pre_table[b0 * n + f0];
-    let a10 = pre_table[b0 * n + f0 + 1u];
-    let a01 = pre_table[(b0 + 1u) * n + f0];
-    let a11 = pre_table[(b0 + 1u) * n + f0 + 1u];
+    // Texel (front, back) is entry back * n + front of the table.
+    let a00 = textureLoad(pre_table, vec2<u32>(f0, b0), 0);
+    let a10 = textureLoad(pre_table, vec2<u32>(f0 + 1u, b0), 0);
+    let a01 = textureLoad(pre_table, vec2<u32>(f0, b0 + 1u), 0);
+    let a11 = textureLoad(pre_table, vec2<u32>(f0 + 1u, b0 + 1u), 0);
     let lo = a00 + (a10 - a00) * wf;
     let hi = a01 + (a11 - a01) * wf;
     return lo + (hi - lo) * wb;
