@@ -318,10 +318,9 @@ impl GpuRenderer {
         key: Key,
         make: impl FnOnce() -> Vec<T>,
     ) -> Result<(), GpuError> {
-        if self.buffers.get(&slot).is_some_and(|b| b.key == key.id) {
+        if self.holds(slot, &key) {
             return Ok(());
         }
-        self.buffers.remove(&slot);
         let data = make();
         let buffer = self.storage_buffer(&format!("{slot:?}"), bytemuck::cast_slice(&data))?;
         self.keep_table(slot, key, Table::Buffer(buffer));
@@ -337,10 +336,9 @@ impl GpuRenderer {
         [width, height]: [u32; 2],
         make: impl FnOnce() -> Vec<f32>,
     ) -> Result<(), GpuError> {
-        if self.buffers.get(&slot).is_some_and(|b| b.key == key.id) {
+        if self.holds(slot, &key) {
             return Ok(());
         }
-        self.buffers.remove(&slot);
         let data = make();
         if data.len() as u64 != u64::from(width) * u64::from(height) * 4 {
             return Err(GpuError::Internal(format!(
@@ -364,6 +362,15 @@ impl GpuRenderer {
         };
         self.keep_table(slot, key, table);
         Ok(())
+    }
+
+    /// Whether `slot` holds `key`'s content already; where it does not, the slot is emptied for the new content.
+    fn holds(&mut self, slot: Slot, key: &Key) -> bool {
+        if self.buffers.get(&slot).is_some_and(|b| b.key == key.id) {
+            return true;
+        }
+        self.buffers.remove(&slot);
+        false
     }
 
     fn keep_table(&mut self, slot: Slot, key: Key, table: Table) {

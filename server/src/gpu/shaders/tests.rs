@@ -451,3 +451,20 @@ fn plain_comments_are_not_directives() {
     let src = "// #if is only a directive without the space\n//! //#if inside a comment\nx // //#endif\n";
     assert_eq!(run(src, &[]).as_deref(), Ok(src));
 }
+
+/// `index_of` (common.wgsl) converts a whole number by the bits of 2^23 + x. WGSL's f32 addition is correctly
+/// rounded, as Rust's is, so the identity checked here is the shader's: it gives x for every whole number up to
+/// `INDEX_MAX`, and past 2^23 it would not.
+#[test]
+fn index_of_is_the_conversion_for_every_whole_number_it_takes() {
+    let common = include_str!("common.wgsl");
+    assert!(common.contains("const INDEX_MAX: f32 = 8388607.0;"));
+    assert!(common.contains("return bitcast<u32>(x + 8388608.0) - 0x4b000000u;"));
+    assert!(common.contains("bitcast<vec3<u32>>(x + vec3<f32>(8388608.0)) - vec3<u32>(0x4b000000u)"));
+    let index_of = |x: f32| (x + 8_388_608.0f32).to_bits().wrapping_sub(0x4b00_0000);
+    for i in 0..=8_388_607u32 {
+        assert_eq!(index_of(i as f32), i);
+    }
+    assert_eq!(8_388_607.0f32 as u32, 8_388_607);
+    assert_ne!(index_of(8_388_609.0), 8_388_609);
+}
