@@ -88,7 +88,7 @@ impl Key {
     }
 }
 
-struct CachedBuffer {
+struct CachedTable {
     key: u64,
     _keep: Option<Arc<dyn Any + Send + Sync>>,
     table: Table,
@@ -171,7 +171,7 @@ pub struct GpuRenderer {
     params: wgpu::Buffer,
     pipelines: HashMap<ShaderVariant, wgpu::ComputePipeline>,
     volumes: HashMap<u64, ResidentVolume>,
-    buffers: HashMap<Slot, CachedBuffer>,
+    tables: HashMap<Slot, CachedTable>,
     output: Option<OutputTarget>,
     last_stats: FrameStats,
     /// Linear, clamp-to-edge: the volume's sampler for variants with hardware filtering.
@@ -210,7 +210,7 @@ impl GpuRenderer {
             linear_sampler,
             pipelines: HashMap::new(),
             volumes: HashMap::new(),
-            buffers: HashMap::new(),
+            tables: HashMap::new(),
             output: None,
             last_stats: FrameStats::default(),
         })
@@ -231,7 +231,7 @@ impl GpuRenderer {
     /// Bytes of GPU memory held by this renderer's resources (volumes, gradient textures, tables, output).
     pub fn memory_used_bytes(&self) -> u64 {
         self.volumes.values().map(ResidentVolume::total_bytes).sum::<u64>()
-            + self.buffers.values().map(|b| b.table.bytes()).sum::<u64>()
+            + self.tables.values().map(|b| b.table.bytes()).sum::<u64>()
             + self.output.as_ref().map_or(0, OutputTarget::bytes)
             + self.params.size()
     }
@@ -366,17 +366,17 @@ impl GpuRenderer {
 
     /// Whether `slot` holds `key`'s content already; where it does not, the slot is emptied for the new content.
     fn holds(&mut self, slot: Slot, key: &Key) -> bool {
-        if self.buffers.get(&slot).is_some_and(|b| b.key == key.id) {
+        if self.tables.get(&slot).is_some_and(|b| b.key == key.id) {
             return true;
         }
-        self.buffers.remove(&slot);
+        self.tables.remove(&slot);
         false
     }
 
     fn keep_table(&mut self, slot: Slot, key: Key, table: Table) {
-        self.buffers.insert(
+        self.tables.insert(
             slot,
-            CachedBuffer {
+            CachedTable {
                 key: key.id,
                 _keep: key.keep,
                 table,
@@ -599,11 +599,11 @@ impl GpuRenderer {
             (Some(p), Some(o), Some(r)) => (p, o, r),
             _ => return Err(GpuError::Internal("resources missing after upload".into())),
         };
-        let buf = |s: Slot| {
-            self.buffers
+        let cached = |s: Slot| {
+            self.tables
                 .get(&s)
                 .map(|b| b.table.binding())
-                .ok_or_else(|| GpuError::Internal(format!("{s:?} buffer missing")))
+                .ok_or_else(|| GpuError::Internal(format!("{s:?} table missing")))
         };
         // Exactly the bindings the variant's shader declares (the one table in `shaders::Binding`).
         let mut entries = Vec::new();
@@ -618,14 +618,14 @@ impl GpuRenderer {
                     wgpu::BindingResource::TextureView(&g.view)
                 }
                 Binding::Output => wgpu::BindingResource::TextureView(&output.view),
-                Binding::ModeTable => buf(Slot::Table)?,
-                Binding::Background => buf(Slot::Background)?,
-                Binding::Weights => buf(Slot::Weights)?,
-                Binding::Ior => buf(Slot::Ior)?,
-                Binding::EmptyBricks => buf(Slot::EmptyBricks)?,
+                Binding::ModeTable => cached(Slot::Table)?,
+                Binding::Background => cached(Slot::Background)?,
+                Binding::Weights => cached(Slot::Weights)?,
+                Binding::Ior => cached(Slot::Ior)?,
+                Binding::EmptyBricks => cached(Slot::EmptyBricks)?,
                 Binding::VolumeSampler => wgpu::BindingResource::Sampler(&self.linear_sampler),
-                Binding::KsTable => buf(Slot::Ks)?,
-                Binding::LightTable => buf(Slot::Light)?,
+                Binding::KsTable => cached(Slot::Ks)?,
+                Binding::LightTable => cached(Slot::Light)?,
             };
             entries.push(wgpu::BindGroupEntry {
                 binding: binding.index(),
