@@ -1,8 +1,9 @@
 //! GPU-path frame time of the built-in head phantom (256x256x225) for profiling the shaders:
 //! `cargo run --release -p spectravol-server --example gpu_frame_time -- [rgba|spectral|point] [SIZE] [FRAMES]
-//! [precomputed|packed] [exact|hardware] [midpoint|samples]`
+//! [precomputed|packed] [exact|hardware|hardware-loads] [midpoint|samples]`
 //! (the GPU twin of spectravol-shared's `frame_time`: the same scene, rendered by the adapter `GpuConfig::from_env`
-//! picks, lavapipe where there is no GPU; `hardware` is `filtering: "hardware"`).
+//! picks, lavapipe where there is no GPU; `hardware` is `filtering: "hardware"`, `hardware-loads` the same with
+//! the RGBA table read by four loads, as where the adapter cannot filter Rgba32Float).
 //! Prints one line per frame with its time and a digest of its 8-bit pixels. On lavapipe the shader runs on the CPU,
 //! so `valgrind --tool=callgrind` counts its instructions repeatably where wall times are noisy: run it for two
 //! frame counts and take the difference, which leaves out the shader's compilation (set
@@ -27,10 +28,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let size: u32 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(512);
     let frames: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(3);
     let gradients = args.next().unwrap_or_else(|| "packed".into());
-    let filtering = match args.next().as_deref() {
-        None | Some("exact") => Filtering::Exact,
-        Some("hardware") => Filtering::Hardware,
-        Some(other) => return Err(format!("unknown filtering {other:?} (exact, hardware)").into()),
+    let (filtering, table_filtering) = match args.next().as_deref() {
+        None | Some("exact") => (Filtering::Exact, false),
+        Some("hardware") => (Filtering::Hardware, true),
+        Some("hardware-loads") => (Filtering::Hardware, false),
+        Some(other) => return Err(format!("unknown filtering {other:?} (exact, hardware, hardware-loads)").into()),
     };
     let shade_at = match args.next().as_deref() {
         None | Some("midpoint") => ShadeAt::SegmentMidpoint,
@@ -75,6 +77,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..GpuConfig::from_env()
     };
     let mut renderer = GpuRenderer::new(&config)?;
+    renderer.set_table_filtering(table_filtering);
     println!("GPU: {}", renderer.context().adapter_info().name);
     for i in 0..frames {
         let t = Instant::now();

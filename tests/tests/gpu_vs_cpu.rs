@@ -571,11 +571,20 @@ fn material_on_the_faces_matches_the_cpu_reference() {
 
 /// Hardware filtering (`Filtering::Hardware`), a speed choice, still meets the one tolerance against the CPU
 /// reference (exact filtering) on every fixture and mode. Refracting variants filter exactly whatever is asked: there
-/// a sample a hair off moves an interface, and with it the rest of the path.
+/// a sample a hair off moves an interface, and with it the rest of the path. In RGBA the pre-integration table goes
+/// through the sampler too where the adapter filters Rgba32Float (lavapipe does), and by four loads where it does
+/// not: both meet the tolerance.
 #[test]
 fn hardware_filtering_meets_the_tolerance_where_it_applies() {
     use spectravol_shared::render::Filtering;
     let Some(mut r) = renderer() else { return };
+    let adapter_filters_tables = r.filters_tables();
+    if r.context().adapter_info().name.contains("llvmpipe") {
+        assert!(
+            adapter_filters_tables,
+            "lavapipe filters Rgba32Float: the sampled table is the path to test"
+        );
+    }
     let mut failures = Vec::new();
     for (fi, fixture) in Fixture::ALL.into_iter().enumerate() {
         for mode in MODES {
@@ -590,9 +599,20 @@ fn hardware_filtering_meets_the_tolerance_where_it_applies() {
                 "{}",
                 variant.label()
             );
-            let what = format!("{} {mode:?} hardware filtering", fixture.name());
-            // Ids key resident volumes: one no other test of this file uses.
-            check(&mut r, &scene, 800 + fi as u64, &what, &mut failures);
+            let table_choices: &[bool] = match mode {
+                RenderMode::Rgba => &[true, false],
+                _ => &[true],
+            };
+            for &table in table_choices {
+                r.set_table_filtering(table && adapter_filters_tables);
+                let what = format!("{} {mode:?} hardware filtering, table sampled {table}", fixture.name());
+                // Ids key resident volumes: one no other test of this file uses.
+                check(&mut r, &scene, 800 + fi as u64, &what, &mut failures);
+                let rendered = r.last_stats().variant.unwrap_or_else(|| panic!("{what}: no variant"));
+                let sampled = mode == RenderMode::Rgba && table && adapter_filters_tables;
+                assert_eq!(rendered.filtered_table, sampled, "{what}: {}", rendered.label());
+            }
+            r.set_table_filtering(adapter_filters_tables);
         }
     }
     assert!(failures.is_empty(), "{failures:#?}");

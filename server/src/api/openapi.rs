@@ -575,7 +575,8 @@ const SHADE_AT_DOC: &str = "where volume segments read the gradient they are lit
 const FILTERING_DOC: &str =
     "GPU renderer: scalar samples and stored gradients (precomputed or packed) trilinearly filtered \
 by hand from eight texel loads with f32 weights (`exact`, what the CPU reference does) or by the GPU's linear sampler \
-(`hardware`: one fetch each, with the hardware's sub-texel weight precision, the gradients kept as f16 for it; within \
+(`hardware`: one fetch each, with the hardware's sub-texel weight precision, the gradients kept as f16 for it, and in \
+RGBA the pre-integration table looked up through the sampler too where the adapter filters 32-bit floats; within \
 the project's image tolerance of `exact`, errors in docs/peer.md and docs/benchmarks.md). The CPU renderer and scenes \
 that refract always filter exactly.";
 

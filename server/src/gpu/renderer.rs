@@ -157,9 +157,12 @@ impl ResidentVolume {
     }
 }
 
-/// Timings of the last frame.
+/// Timings of the last frame, and the variant that rendered it.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct FrameStats {
+    /// The shader variant after the adapter's and the resident volume's reductions (hardware filtering only where
+    /// the volume's format filters, the table's sampler only where Rgba32Float does).
+    pub variant: Option<ShaderVariant>,
     /// Upload and pipeline preparation on the CPU side (first use of a variant includes shader translation).
     pub prepare: Duration,
     /// Submission to mapped readback: the GPU work plus the copy.
@@ -176,6 +179,9 @@ pub struct GpuRenderer {
     last_stats: FrameStats,
     /// Linear, clamp-to-edge: the volume's sampler for variants with hardware filtering.
     linear_sampler: wgpu::Sampler,
+    /// Whether hardware-filtering RGBA variants read their table through `linear_sampler`
+    /// (`ShaderVariant::filtered_table`): where the adapter filters Rgba32Float, unless turned off.
+    table_filtering: bool,
 }
 
 impl GpuRenderer {
@@ -204,10 +210,12 @@ impl GpuRenderer {
                 ..Default::default()
             })
         })?;
+        let table_filtering = ctx.device.features().contains(wgpu::Features::FLOAT32_FILTERABLE);
         Ok(Self {
             ctx,
             params,
             linear_sampler,
+            table_filtering,
             pipelines: HashMap::new(),
             volumes: HashMap::new(),
             tables: HashMap::new(),
@@ -218,6 +226,17 @@ impl GpuRenderer {
 
     pub fn context(&self) -> &GpuContext {
         &self.ctx
+    }
+
+    /// Whether variants with hardware filtering read the RGBA pre-integration table through the linear sampler.
+    pub fn filters_tables(&self) -> bool {
+        self.table_filtering
+    }
+
+    /// Turns the table's sampler off (`false`: four loads weighted in f32, as on adapters that cannot filter
+    /// Rgba32Float) or back on where the adapter can; for comparing the two and for testing the fallback.
+    pub fn set_table_filtering(&mut self, wanted: bool) {
+        self.table_filtering = wanted && self.ctx.device.features().contains(wgpu::Features::FLOAT32_FILTERABLE);
     }
 
     pub fn is_lost(&self) -> bool {
@@ -702,6 +721,7 @@ impl GpuRenderer {
         }
         let image = output.read(ctx)?;
         self.last_stats = FrameStats {
+            variant: Some(*variant),
             prepare: t1 - started,
             gpu_and_readback: t1.elapsed(),
         };

@@ -59,6 +59,7 @@ pub fn variant_for(scene: &Scene) -> ShaderVariant {
     ShaderVariant::new(mode, scene.shading.is_some(), gradients, skipping)
         .with_hardware_filtering(scene.filtering == Filtering::Hardware)
         .with_style(style, scene.shading.is_some_and(|s| s.shadows))
+        .with_filtered_table(scene.filtering == Filtering::Hardware)
 }
 
 /// The uniform block of `scene`.
@@ -246,7 +247,11 @@ impl GpuRenderer {
         self.ensure_volume(dataset_id, &scene.volume)?;
         // A volume kept as R32Float (no 16-bit norm formats) cannot be linearly filtered on every adapter: it is
         // sampled exactly instead.
-        let variant = variant.with_hardware_filtering(variant.hardware_filtering && self.volume_filterable(dataset_id));
+        // Likewise the RGBA table, an Rgba32Float texture, goes through the sampler only where the adapter filters
+        // 32-bit floats (else four loads weighted in f32).
+        let variant = variant
+            .with_hardware_filtering(variant.hardware_filtering && self.volume_filterable(dataset_id))
+            .with_filtered_table(variant.filtered_table && self.filters_tables());
         if let Some(g) = gradient {
             self.ensure_gradient(dataset_id, g, variant.hardware_filtering)?;
         }

@@ -55,7 +55,9 @@ pub enum Filtering {
     Exact,
     /// The GPU's linear sampler: one fetch, with weights at the hardware's sub-texel precision (8 bits on most
     /// GPUs and on lavapipe). Stored gradients (precomputed or packed) are filtered by it too, from their steps as
-    /// f16 (`GradientVolume::filterable_f16_texels`); gradients on the fly are still computed from samples. Where a
+    /// f16 (`GradientVolume::filterable_f16_texels`); gradients on the fly are still computed from samples. In RGBA
+    /// the pre-integration table is looked up through the sampler too (one fetch for four), where the adapter
+    /// filters 32-bit float textures (lavapipe does, with f32 weights). Where a
     /// scene refracts, samples are filtered exactly anyway: a sample a hair off moves an interface, and with it the
     /// rest of the path.
     Hardware,

@@ -140,6 +140,10 @@ pub struct ShaderVariant {
     /// Scalar samples from the GPU's linear sampler (one fetch) instead of eight texel loads weighted in f32
     /// (`shared::render::scene::Filtering`).
     pub hardware_filtering: bool,
+    /// The RGBA pre-integration table read through the same linear sampler (one fetch, the sampler's weights)
+    /// instead of four texel loads weighted in f32; only with `hardware_filtering` in RGBA volume styles, and only
+    /// where the adapter filters Rgba32Float textures (`wgpu::Features::FLOAT32_FILTERABLE`).
+    pub filtered_table: bool,
 }
 
 impl ShaderVariant {
@@ -154,6 +158,7 @@ impl ShaderVariant {
             gradients,
             empty_space_skipping,
             hardware_filtering: false,
+            filtered_table: false,
         };
         if !v.needs_gradient() {
             v.gradients = GradientMode::default();
@@ -165,6 +170,7 @@ impl ShaderVariant {
     pub fn with_style(mut self, style: ShaderStyle, shadows: bool) -> Self {
         self.style = style;
         self.shadows = shadows && self.shading && self.style != ShaderStyle::Volume;
+        self.filtered_table &= self.style != ShaderStyle::Isosurface;
         self
     }
 
@@ -178,6 +184,17 @@ impl ShaderVariant {
     /// the path (tens of CIEDE2000 units on the glass sphere with the sampler).
     pub fn with_hardware_filtering(mut self, hardware: bool) -> Self {
         self.hardware_filtering = hardware && !self.mode.refracts();
+        self.filtered_table &= self.hardware_filtering;
+        self
+    }
+
+    /// The same variant reading its RGBA pre-integration table through the linear sampler (`true`), where it
+    /// filters its samples in hardware and composites volume samples in RGBA; else with four loads (`false`).
+    pub fn with_filtered_table(mut self, filtered: bool) -> Self {
+        self.filtered_table = filtered
+            && self.hardware_filtering
+            && self.mode == ShaderMode::Rgba
+            && self.style != ShaderStyle::Isosurface;
         self
     }
 
@@ -208,7 +225,7 @@ impl ShaderVariant {
                     GradientMode::CentralPacked,
                 ] {
                     for ess in [false, true] {
-                        for hardware in [false, true] {
+                        for (hardware, filtered_table) in [(false, false), (true, false), (true, true)] {
                             for (style, shadows) in [
                                 (ShaderStyle::Volume, false),
                                 (ShaderStyle::Isosurface, false),
@@ -218,7 +235,8 @@ impl ShaderVariant {
                             ] {
                                 let v = ShaderVariant::new(mode, shading, gradients, ess)
                                     .with_hardware_filtering(hardware)
-                                    .with_style(style, shadows);
+                                    .with_style(style, shadows)
+                                    .with_filtered_table(filtered_table);
                                 if !out.contains(&v) {
                                     out.push(v);
                                 }
@@ -256,11 +274,12 @@ impl ShaderVariant {
             ShaderStyle::Mixed => "-mixed",
         };
         format!(
-            "{mode}{style}{}{}{grad}{}{}",
+            "{mode}{style}{}{}{grad}{}{}{}",
             if self.shadows { "-shadows" } else { "" },
             if self.shading { "-shaded" } else { "" },
             if self.empty_space_skipping { "-ess" } else { "" },
-            if self.hardware_filtering { "-hwfilter" } else { "" }
+            if self.hardware_filtering { "-hwfilter" } else { "" },
+            if self.filtered_table { "-hwtable" } else { "" }
         )
     }
 
@@ -284,6 +303,9 @@ impl ShaderVariant {
         }
         if self.hardware_filtering {
             f.push(Flag::HwFilter);
+        }
+        if self.filtered_table {
+            f.push(Flag::TableFilter);
         }
         if self.style != ShaderStyle::Volume {
             f.push(Flag::Iso);
@@ -658,6 +680,8 @@ enum Flag {
     Dispersive,
     Segments,
     HwFilter,
+    /// The RGBA pre-integration table through the linear sampler.
+    TableFilter,
     Iso,
     Mixed,
     Shadows,
@@ -666,7 +690,7 @@ enum Flag {
 }
 
 impl Flag {
-    const ALL: [Flag; 13] = [
+    const ALL: [Flag; 14] = [
         Flag::Shading,
         Flag::GradTex,
         Flag::GradFaces,
@@ -676,6 +700,7 @@ impl Flag {
         Flag::Dispersive,
         Flag::Segments,
         Flag::HwFilter,
+        Flag::TableFilter,
         Flag::Iso,
         Flag::Mixed,
         Flag::Shadows,
@@ -694,6 +719,7 @@ impl Flag {
             Flag::Dispersive => "DISPERSIVE",
             Flag::Segments => "SEGMENTS",
             Flag::HwFilter => "HW_FILTER",
+            Flag::TableFilter => "TABLE_FILTER",
             Flag::Iso => "ISO",
             Flag::Mixed => "MIXED",
             Flag::Shadows => "SHADOWS",

@@ -3,6 +3,17 @@
 // the background plane.
 
 //#if VOLUME
+//#if TABLE_FILTER
+// PreIntegrationTable::lookup through the linear sampler: one fetch, the sampler's bilinear weights (f32 on
+// lavapipe, fixed point on most GPUs), entry x at texel centre (x + 0.5) / n; clamp-to-edge keeps the ends.
+fn preint(front: f32, back: f32) -> vec4<f32> {
+    let n = f32(P.entries);
+    let top = n - 1.0;
+    let xf = select(0.0, clamp(front, 0.0, 1.0) * top, !is_nan(front));
+    let xb = select(0.0, clamp(back, 0.0, 1.0) * top, !is_nan(back));
+    return textureSampleLevel(pre_table, volume_sampler, vec2<f32>((xf + 0.5) / n, (xb + 0.5) / n), 0.0);
+}
+//#else
 // PreIntegrationTable::lookup: bilinear in (front, back) by hand.
 fn preint(front: f32, back: f32) -> vec4<f32> {
     let n = P.entries;
@@ -22,6 +33,7 @@ fn preint(front: f32, back: f32) -> vec4<f32> {
     let hi = a01 + (a11 - a01) * wf;
     return lo + (hi - lo) * wb;
 }
+//#endif
 
 // rgba::partial_segment: opacity corrected for a fraction of a step, associated colour scaled with it.
 fn partial_segment(seg: vec4<f32>, fraction: f32) -> vec4<f32> {

@@ -20,11 +20,14 @@ fn every_variant_parses_and_validates() {
     // in the volume, isosurface and mixed styles, the shaded surface styles with shadows too (3 or 5 styles);
     // refractive and dispersive per band count: 8 unshaded (3 styles) + 8 shaded (5 styles), exact filtering only.
     // Shaded (and refracting) variants take 4 gradient sources: precomputed, central, Sobel, packed central.
+    // RGBA's hardware-filtering variants that composite volume samples (volume and mixed styles, the shaded mixed
+    // one with shadows too) come with the table through the sampler as well.
     let straight = 2 * 2 * 3 + 8 * 2 * 5;
     let refracting = 8 * 3 + 8 * 5;
+    let sampled_table = 2 * 2 + 8 * 3;
     assert_eq!(
         all.len(),
-        straight + 4 * (2 * straight + 2 * refracting),
+        straight + sampled_table + 4 * (2 * straight + 2 * refracting),
         "{} variants",
         all.len()
     );
@@ -88,8 +91,44 @@ fn variants_contain_only_their_code() {
             "{}",
             v.label()
         );
+        // The table through the sampler exactly where asked, and only in RGBA volume styles with hardware filtering.
+        let sampled_table = src.contains("textureSampleLevel(pre_table");
+        assert_eq!(sampled_table, v.filtered_table, "{}", v.label());
+        assert!(
+            !v.filtered_table || (v.hardware_filtering && v.mode == ShaderMode::Rgba && volume),
+            "{}",
+            v.label()
+        );
         assert!(!src.contains("//#"), "{}: unprocessed directive", v.label());
     }
+}
+
+#[test]
+fn the_filtered_table_follows_hardware_filtering_whatever_the_order_of_choices() {
+    let rgba = ShaderVariant::new(ShaderMode::Rgba, true, GradientMode::CentralPacked, true);
+    let v = rgba.with_hardware_filtering(true).with_filtered_table(true);
+    assert!(
+        v.filtered_table && v.label().ends_with("-hwfilter-hwtable"),
+        "{}",
+        v.label()
+    );
+    // Dropping hardware filtering or taking the isosurface style (no table) drops it too, in either order.
+    assert!(!v.with_hardware_filtering(false).filtered_table);
+    assert!(!v.with_style(ShaderStyle::Isosurface, false).filtered_table);
+    assert!(v.with_style(ShaderStyle::Mixed, true).filtered_table);
+    assert!(
+        !rgba.with_filtered_table(true).filtered_table,
+        "exact filtering keeps the table's loads"
+    );
+    let km = ShaderVariant::new(ShaderMode::Km { bands: 31 }, true, GradientMode::CentralPacked, true);
+    assert!(
+        !km.with_hardware_filtering(true)
+            .with_filtered_table(true)
+            .filtered_table
+    );
+    // All variants hold both forms of the RGBA table lookup under hardware filtering.
+    let all = ShaderVariant::all();
+    assert!(all.contains(&v) && all.contains(&v.with_filtered_table(false)));
 }
 
 #[test]
