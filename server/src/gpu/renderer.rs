@@ -129,20 +129,35 @@ struct ResidentGradient {
     bytes: u64,
 }
 
-struct ResidentVolume {
-    dims: [u32; 3],
+struct VolumeTexture {
     _texture: wgpu::Texture,
     view: wgpu::TextureView,
     bytes: u64,
+}
+
+/// A dataset's textures on the GPU, each made on the first frame of a variant that reads it.
+struct ResidentVolume {
+    dims: [u32; 3],
+    /// The values for the linear sampler (hardware filtering), and for its variants' loads: R8Unorm for 8-bit data,
+    /// R16Unorm for 16-bit data where the adapter offers it, else the normalised values as R32Float.
+    sampled: Option<VolumeTexture>,
+    /// The values as pairs along x in R32Uint (`resources::volume_pairs`), the storage texture exact variants read.
+    pairs: Option<VolumeTexture>,
     /// The precomputed gradients as `shared` stores them (Rgba16Sint), for exact filtering.
     gradient: Option<ResidentGradient>,
     /// The same gradients as f16 (Rgba16Float) for the linear sampler (hardware filtering), made on first use.
     filtered_gradient: Option<ResidentGradient>,
-    /// Whether the linear sampler may filter the texture (hardware filtering).
-    filterable: bool,
 }
 
 impl ResidentVolume {
+    /// The volume texture variants with (`sampled`) or without hardware filtering read.
+    fn texture(&self, sampled: bool) -> Option<&VolumeTexture> {
+        match sampled {
+            true => self.sampled.as_ref(),
+            false => self.pairs.as_ref(),
+        }
+    }
+
     /// The gradient texture variants with (`filtered`) or without hardware filtering read.
     fn gradient_texture(&self, filtered: bool) -> Option<&ResidentGradient> {
         match filtered {
@@ -153,7 +168,8 @@ impl ResidentVolume {
 
     fn total_bytes(&self) -> u64 {
         let gradient = |g: &Option<ResidentGradient>| g.as_ref().map_or(0, |g| g.bytes);
-        self.bytes + gradient(&self.gradient) + gradient(&self.filtered_gradient)
+        let volume = |v: &Option<VolumeTexture>| v.as_ref().map_or(0, |v| v.bytes);
+        volume(&self.sampled) + volume(&self.pairs) + gradient(&self.gradient) + gradient(&self.filtered_gradient)
     }
 }
 
@@ -372,7 +388,8 @@ impl GpuRenderer {
             [width, height, 1],
             wgpu::TextureFormat::Rgba32Float,
             bytes,
-            16,
+            // Exact variants read it as a storage texture, `filtered_table` ones through the sampler.
+            true,
         )?;
         let table = Table::Texture {
             _texture: texture,
@@ -403,15 +420,30 @@ impl GpuRenderer {
         );
     }
 
-    /// Makes `volume` resident under `dataset_id`.
-    pub(crate) fn ensure_volume(&mut self, dataset_id: u64, volume: &Volume) -> Result<(), GpuError> {
+    /// Makes `volume` resident under `dataset_id` as the texture a variant reads: `sampled` for hardware filtering
+    /// (see [`ResidentVolume`]).
+    pub(crate) fn ensure_volume(&mut self, dataset_id: u64, volume: &Volume, sampled: bool) -> Result<(), GpuError> {
         let dims = volume.dims();
         if self.volumes.get(&dataset_id).is_some_and(|r| r.dims != dims) {
             self.volumes.remove(&dataset_id);
         }
-        if !self.volumes.contains_key(&dataset_id) {
-            let resident = self.volume_texture(volume)?;
-            self.volumes.insert(dataset_id, resident);
+        if self.volumes.get(&dataset_id).and_then(|r| r.texture(sampled)).is_some() {
+            return Ok(());
+        }
+        let texture = match sampled {
+            true => self.sampled_volume_texture(volume)?,
+            false => self.volume_pairs_texture(volume)?,
+        };
+        let resident = self.volumes.entry(dataset_id).or_insert_with(|| ResidentVolume {
+            dims,
+            sampled: None,
+            pairs: None,
+            gradient: None,
+            filtered_gradient: None,
+        });
+        match sampled {
+            true => resident.sampled = Some(texture),
+            false => resident.pairs = Some(texture),
         }
         Ok(())
     }
@@ -448,19 +480,20 @@ impl GpuRenderer {
         Ok(())
     }
 
-    /// A 3D texture of `dims` texels of `texel_bytes` each, filled with `bytes` (x fastest), for unfiltered loads.
+    /// [`Self::texture`] in 3D.
     fn texture_3d(
         &self,
         label: &str,
         dims: [u32; 3],
         format: wgpu::TextureFormat,
         bytes: &[u8],
-        texel_bytes: u32,
+        storage: bool,
     ) -> Result<(wgpu::Texture, wgpu::TextureView), GpuError> {
-        self.texture(label, wgpu::TextureDimension::D3, dims, format, bytes, texel_bytes)
+        self.texture(label, wgpu::TextureDimension::D3, dims, format, bytes, storage)
     }
 
-    /// A 2D (depth 1) or 3D texture of `dims` texels of `texel_bytes` each, filled with `bytes` (x fastest).
+    /// A 2D (depth 1) or 3D texture of `dims` texels of `format`, filled with `bytes` (x fastest), bound as a
+    /// sampled texture or (`storage`) as a read-only storage texture too.
     fn texture(
         &self,
         label: &str,
@@ -468,8 +501,18 @@ impl GpuRenderer {
         dims: [u32; 3],
         format: wgpu::TextureFormat,
         bytes: &[u8],
-        texel_bytes: u32,
+        storage: bool,
     ) -> Result<(wgpu::Texture, wgpu::TextureView), GpuError> {
+        let texel_bytes = format
+            .block_copy_size(None)
+            .ok_or_else(|| GpuError::Internal(format!("{label}: {format:?} has no texel size")))?;
+        let expected = dims.iter().map(|&d| u64::from(d)).product::<u64>() * u64::from(texel_bytes);
+        if bytes.len() as u64 != expected {
+            return Err(GpuError::Internal(format!(
+                "{label}: {} bytes for {dims:?} texels of {format:?}",
+                bytes.len()
+            )));
+        }
         let limits = self.ctx.device.limits();
         let limit = match dimension {
             wgpu::TextureDimension::D3 => limits.max_texture_dimension_3d,
@@ -494,7 +537,11 @@ impl GpuRenderer {
                 sample_count: 1,
                 dimension,
                 format,
-                usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+                usage: match storage {
+                    true => wgpu::TextureUsages::STORAGE_BINDING,
+                    false => wgpu::TextureUsages::empty(),
+                } | wgpu::TextureUsages::TEXTURE_BINDING
+                    | wgpu::TextureUsages::COPY_DST,
                 view_formats: &[],
             });
             queue.write_texture(
@@ -517,39 +564,51 @@ impl GpuRenderer {
         })
     }
 
-    /// Whether dataset `dataset_id`'s resident volume can be sampled with the linear sampler.
-    pub(crate) fn volume_filterable(&self, dataset_id: u64) -> bool {
-        self.volumes.get(&dataset_id).is_some_and(|v| v.filterable)
+    /// The format of `volume`'s texture for the linear sampler (see [`ResidentVolume::sampled`]).
+    fn sampled_volume_format(&self, volume: &Volume) -> wgpu::TextureFormat {
+        let features = self.ctx.device.features();
+        match volume.data() {
+            VoxelData::U8(_) => wgpu::TextureFormat::R8Unorm,
+            VoxelData::U16(_) if features.contains(wgpu::Features::TEXTURE_FORMAT_16BIT_NORM) => {
+                wgpu::TextureFormat::R16Unorm
+            }
+            VoxelData::U16(_) => wgpu::TextureFormat::R32Float,
+        }
     }
 
-    /// The volume as a 3D texture read with unfiltered loads: R8Unorm for 8-bit data, R16Unorm for 16-bit data
-    /// where the adapter offers it, else the normalised values as R32Float.
-    fn volume_texture(&self, volume: &Volume) -> Result<ResidentVolume, GpuError> {
-        let dims = volume.dims();
-        let norm16 = self
-            .ctx
-            .device
-            .features()
-            .contains(wgpu::Features::TEXTURE_FORMAT_16BIT_NORM);
-        let (format, bytes, texel): (wgpu::TextureFormat, Vec<u8>, u32) = match volume.data() {
-            VoxelData::U8(v) => (wgpu::TextureFormat::R8Unorm, v.clone(), 1),
-            VoxelData::U16(v) if norm16 => (wgpu::TextureFormat::R16Unorm, bytemuck::cast_slice(v).to_vec(), 2),
-            VoxelData::U16(_) => {
-                let values = resources::volume_values(volume);
-                (wgpu::TextureFormat::R32Float, bytemuck::cast_slice(&values).to_vec(), 4)
-            }
+    /// Whether the linear sampler can filter `volume` on this adapter (R32Float only with FLOAT32_FILTERABLE).
+    pub(crate) fn volume_filterable(&self, volume: &Volume) -> bool {
+        self.sampled_volume_format(volume) != wgpu::TextureFormat::R32Float
+            || self.ctx.device.features().contains(wgpu::Features::FLOAT32_FILTERABLE)
+    }
+
+    /// The volume for the linear sampler and its variants' loads ([`ResidentVolume::sampled`]).
+    fn sampled_volume_texture(&self, volume: &Volume) -> Result<VolumeTexture, GpuError> {
+        let format = self.sampled_volume_format(volume);
+        let bytes: Vec<u8> = match (volume.data(), format) {
+            (VoxelData::U8(v), _) => v.clone(),
+            (VoxelData::U16(v), wgpu::TextureFormat::R16Unorm) => bytemuck::cast_slice(v).to_vec(),
+            (VoxelData::U16(_), _) => bytemuck::cast_slice(&resources::volume_values(volume)).to_vec(),
         };
-        let (texture, view) = self.texture_3d("volume", dims, format, &bytes, texel)?;
-        let filterable = format != wgpu::TextureFormat::R32Float
-            || self.ctx.device.features().contains(wgpu::Features::FLOAT32_FILTERABLE);
-        Ok(ResidentVolume {
-            dims,
+        let (texture, view) = self.texture_3d("volume", volume.dims(), format, &bytes, false)?;
+        Ok(VolumeTexture {
             _texture: texture,
             view,
             bytes: bytes.len() as u64,
-            gradient: None,
-            filtered_gradient: None,
-            filterable,
+        })
+    }
+
+    /// The volume as pairs along x for exact variants ([`ResidentVolume::pairs`]): 4 bytes per voxel whatever its
+    /// type, two of the eight texels of a trilinear sample per load.
+    fn volume_pairs_texture(&self, volume: &Volume) -> Result<VolumeTexture, GpuError> {
+        let pairs = resources::volume_pairs(volume);
+        let bytes: &[u8] = bytemuck::cast_slice(&pairs);
+        let format = wgpu::TextureFormat::R32Uint;
+        let (texture, view) = self.texture_3d("volume pairs", volume.dims(), format, bytes, true)?;
+        Ok(VolumeTexture {
+            _texture: texture,
+            view,
+            bytes: bytes.len() as u64,
         })
     }
 
@@ -560,13 +619,13 @@ impl GpuRenderer {
             let texels = g.filterable_f16_texels();
             let texels: &[u8] = bytemuck::cast_slice(&texels);
             let format = wgpu::TextureFormat::Rgba16Float;
-            let (texture, view) = self.texture_3d("filtered gradient volume", dims, format, texels, 8)?;
+            let (texture, view) = self.texture_3d("filtered gradient volume", dims, format, texels, false)?;
             (texture, view, texels.len())
         } else {
             // The i16 lanes `shared` stores, so that shading and refraction normals equal the CPU's.
             let texels = resources::gradient_texels(g);
             let format = wgpu::TextureFormat::Rgba16Sint;
-            let (texture, view) = self.texture_3d("gradient volume", dims, format, texels, 8)?;
+            let (texture, view) = self.texture_3d("gradient volume", dims, format, texels, true)?;
             (texture, view, texels.len())
         };
         Ok(ResidentGradient {
@@ -629,7 +688,12 @@ impl GpuRenderer {
         for binding in shaders::bindings(variant) {
             let resource = match binding {
                 Binding::Params => self.params.as_entire_binding(),
-                Binding::Volume => wgpu::BindingResource::TextureView(&resident.view),
+                Binding::Volume => {
+                    let v = resident
+                        .texture(variant.hardware_filtering)
+                        .ok_or_else(|| GpuError::Internal("volume texture missing".into()))?;
+                    wgpu::BindingResource::TextureView(&v.view)
+                }
                 Binding::GradientTexture => {
                     let g = resident
                         .gradient_texture(variant.hardware_filtering)

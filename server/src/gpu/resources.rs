@@ -8,7 +8,7 @@ use spectravol_shared::render::background::{BackgroundImage, SpectralBackground}
 use spectravol_shared::render::surface::Surfaces;
 use spectravol_shared::transfer::preintegration::PreIntegrationTable;
 use spectravol_shared::volume::gradient::GradientVolume;
-use spectravol_shared::volume::Volume;
+use spectravol_shared::volume::{Volume, VoxelData};
 
 use super::shaders::band_groups;
 
@@ -16,6 +16,25 @@ use super::shaders::band_groups;
 pub fn volume_values(volume: &Volume) -> Vec<f32> {
     let data = volume.data();
     (0..volume.voxel_count()).map(|i| data.normalised(i)).collect()
+}
+
+/// The raw voxel values in pairs along x, x fastest: texel (x, y, z) holds voxel (x, y, z) in its low 16 bits and
+/// voxel (x + 1, y, z) in its high 16 bits, or the voxel itself again on the last column (clamp to edge). 8-bit
+/// values are widened, not rescaled: the shader normalises by `VoxelData::normalising_scale` as the CPU does.
+pub fn volume_pairs(volume: &Volume) -> Vec<u32> {
+    fn pairs<T: Copy + Into<u32>>(values: &[T], row: usize) -> Vec<u32> {
+        let mut out = Vec::with_capacity(values.len());
+        for r in values.chunks_exact(row) {
+            let next = r.iter().skip(1).chain(r.last());
+            out.extend(r.iter().zip(next).map(|(&a, &b)| a.into() | (b.into() << 16)));
+        }
+        out
+    }
+    let row = volume.dims()[0] as usize;
+    match volume.data() {
+        VoxelData::U8(v) => pairs(v, row),
+        VoxelData::U16(v) => pairs(v, row),
+    }
 }
 
 /// Precomputed gradients with their values as Rgba16Sint texels, voxel order, baked by `shared`.
@@ -143,5 +162,42 @@ mod tests {
         let p = pack_spectral_background(&bg);
         assert_eq!(p.len(), 16);
         assert_eq!(&p[4..8], &[0.5, 0.0, 0.0, 0.0]);
+    }
+
+    /// The pairs hold each voxel and its +x neighbour (the voxel itself on the last column), and unpacked as the
+    /// shader does (`f32(half) * normalising_scale`) give the CPU's normalised values bit for bit; also on volumes
+    /// one voxel wide, and for both voxel types at their extremes.
+    #[test]
+    fn volume_pairs_unpack_to_the_cpus_values() {
+        let u16s: Vec<u16> = (0..3 * 2 * 2)
+            .map(|i| [0, 1, 65535, 32768, 12345, 65534][i % 6])
+            .collect();
+        let u8s: Vec<u8> = (0..3 * 2 * 2).map(|i| [0, 255, 1, 128, 254, 77][i % 6]).collect();
+        let one_wide: Vec<u16> = vec![65535, 0, 7];
+        for (dims, data) in [
+            ([3, 2, 2], VoxelData::U16(u16s)),
+            ([3, 2, 2], VoxelData::U8(u8s)),
+            ([1, 3, 1], VoxelData::U16(one_wide)),
+        ] {
+            let volume = Volume::new(dims, [1.0; 3], data, (0.0, 1.0)).unwrap_or_else(|e| panic!("{e}"));
+            let pairs = volume_pairs(&volume);
+            let scale = volume.data().normalising_scale();
+            assert_eq!(pairs.len(), volume.voxel_count());
+            let nx = dims[0] as usize;
+            for (i, &w) in pairs.iter().enumerate() {
+                let next = if i % nx == nx - 1 { i } else { i + 1 };
+                let (lo, hi) = ((w & 0xffff) as f32 * scale, (w >> 16) as f32 * scale);
+                assert_eq!(
+                    lo.to_bits(),
+                    volume.data().normalised(i).to_bits(),
+                    "{dims:?} voxel {i}"
+                );
+                assert_eq!(
+                    hi.to_bits(),
+                    volume.data().normalised(next).to_bits(),
+                    "{dims:?} voxel {i}"
+                );
+            }
+        }
     }
 }

@@ -133,7 +133,8 @@ pub fn frame_params(scene: &Scene) -> FrameParams {
         iso_opacity: lanes4(&surfaces.opacity),
         iso_colour: std::array::from_fn(|k| surfaces.colour.get(k).map_or([0.0; 4], |c| [c[0], c[1], c[2], 1.0])),
         shade_fraction: scene.shade_at_fraction(),
-        _pad: [0.0; 3],
+        value_scale: scene.volume.data().normalising_scale(),
+        _pad: [0.0; 2],
     }
 }
 
@@ -244,14 +245,13 @@ impl GpuRenderer {
             (Gradients::Precomputed(g) | Gradients::CentralPacked(g), true) => Some(g),
             _ => None,
         };
-        self.ensure_volume(dataset_id, &scene.volume)?;
         // A volume kept as R32Float (no 16-bit norm formats) cannot be linearly filtered on every adapter: it is
-        // sampled exactly instead.
-        // Likewise the RGBA table, an Rgba32Float texture, goes through the sampler only where the adapter filters
-        // 32-bit floats (else four loads weighted in f32).
+        // sampled exactly instead. Likewise the RGBA table, an Rgba32Float texture, goes through the sampler only
+        // where the adapter filters 32-bit floats (else four loads weighted in f32).
         let variant = variant
-            .with_hardware_filtering(variant.hardware_filtering && self.volume_filterable(dataset_id))
+            .with_hardware_filtering(variant.hardware_filtering && self.volume_filterable(&scene.volume))
             .with_filtered_table(variant.filtered_table && self.filters_tables());
+        self.ensure_volume(dataset_id, &scene.volume, variant.hardware_filtering)?;
         if let Some(g) = gradient {
             self.ensure_gradient(dataset_id, g, variant.hardware_filtering)?;
         }

@@ -48,8 +48,16 @@ impl VoxelData {
     #[inline]
     pub fn normalised(&self, idx: usize) -> f32 {
         match self {
-            VoxelData::U8(v) => f32::from(v[idx]) * (1.0 / 255.0),
-            VoxelData::U16(v) => f32::from(v[idx]) * (1.0 / 65535.0),
+            VoxelData::U8(v) => v[idx].normalised(),
+            VoxelData::U16(v) => v[idx].normalised(),
+        }
+    }
+    /// The factor that normalises a stored value: `normalised(i) == stored(i) as f32 * normalising_scale()` bit for
+    /// bit (renderers that unpack raw values multiply by it).
+    pub fn normalising_scale(&self) -> f32 {
+        match self {
+            VoxelData::U8(_) => u8::SCALE,
+            VoxelData::U16(_) => u16::SCALE,
         }
     }
 }
@@ -215,20 +223,24 @@ impl Volume {
 
 /// A voxel type the hot loops read directly, normalised to [0, 1] by the type's maximum.
 pub trait Texel: Copy + Send + Sync + 'static {
+    /// 1 / the type's maximum, as f32.
+    const SCALE: f32;
     fn normalised(self) -> f32;
 }
 
 impl Texel for u8 {
+    const SCALE: f32 = 1.0 / 255.0;
     #[inline(always)]
     fn normalised(self) -> f32 {
-        f32::from(self) * (1.0 / 255.0)
+        f32::from(self) * Self::SCALE
     }
 }
 
 impl Texel for u16 {
+    const SCALE: f32 = 1.0 / 65535.0;
     #[inline(always)]
     fn normalised(self) -> f32 {
-        f32::from(self) * (1.0 / 65535.0)
+        f32::from(self) * Self::SCALE
     }
 }
 
@@ -519,6 +531,21 @@ pub fn brick_min_max(volume: &Volume, brick: u32) -> Result<MinMaxGrid, VolumeEr
 
 #[cfg(test)]
 mod tests {
+    /// Every stored value of both types times the normalising scale is its normalised value, bit for bit.
+    #[test]
+    fn the_normalising_scale_is_the_normalisation_for_every_value() {
+        use super::VoxelData;
+        let u8s = VoxelData::U8((0..=255).collect());
+        let u16s = VoxelData::U16((0..=65535).collect());
+        for data in [u8s, u16s] {
+            let scale = data.normalising_scale();
+            for i in 0..data.len() {
+                assert_eq!((i as f32 * scale).to_bits(), data.normalised(i).to_bits(), "{i}");
+            }
+            assert_eq!(data.normalised(data.len() - 1), 1.0);
+        }
+    }
+
     #[test]
     fn rounding_half_away_is_f32_round() {
         let check = |v: f32| assert_eq!(round_half_away(v), v.round() as i32, "{v}");

@@ -144,12 +144,12 @@ fn lerp_taps3(a: vec3<f32>, b: vec3<f32>, w: f32) -> vec3<f32> {
     return select(a * (1.0 - w) + b * w, a, a == b);
 }
 
+//#if HW_FILTER
 fn voxel(x: f32, y: f32, z: f32) -> f32 {
     // Unfiltered loads of the R8Unorm / R16Unorm (or normalised R32Float) texel: exactly the CPU's value.
     return textureLoad(volume_tex, vec3<u32>(index_of(x), index_of(y), index_of(z)), 0).x;
 }
 
-//#if HW_FILTER
 // Filtering::Hardware: the linear sampler, clamp-to-edge, one fetch; its weights have the hardware's sub-texel
 // precision (8 bits on most GPUs and on lavapipe), not the CPU's f32. Coordinates as Volume::sample (texel centres at
 // (i + 0.5) / n).
@@ -157,15 +157,34 @@ fn sample_volume(p: vec3<f32>) -> f32 {
     return textureSampleLevel(volume_tex, volume_sampler, p, 0.0).x;
 }
 //#else
-// Volume::sample: trilinear by hand (full f32 weights, unlike fixed-point texture filtering).
+// Texel (x, y, z) of the R32Uint pairs (resources::volume_pairs): the raw values of voxel (x, y, z) (low half) and
+// of its +x neighbour (high half; the voxel itself on the last column), normalised as the CPU does
+// (f32(raw) * VoxelData::normalising_scale, exactly).
+fn voxel_pair(x: f32, y: f32, z: f32) -> vec2<f32> {
+    let w = textureLoad(volume_tex, vec3<u32>(index_of(x), index_of(y), index_of(z))).x;
+    return vec2<f32>(f32(w & 0xffffu), f32(w >> 16u)) * P.value_scale;
+}
+
+fn voxel(x: f32, y: f32, z: f32) -> f32 {
+    return voxel_pair(x, y, z).x;
+}
+
+// Volume::sample: trilinear by hand (full f32 weights, unlike fixed-point texture filtering), from four pairs in
+// place of eight texels. Where both x taps are one texel (clamped at a face) the pair's second value is a
+// neighbour's: the first is taken twice, as the CPU does.
 fn sample_volume(p: vec3<f32>) -> f32 {
     let tx = axis_taps(p.x, P.dims.x);
     let ty = axis_taps(p.y, P.dims.y);
     let tz = axis_taps(p.z, P.dims.z);
-    let c00 = lerp_taps(voxel(tx.x, ty.x, tz.x), voxel(tx.y, ty.x, tz.x), tx.z);
-    let c10 = lerp_taps(voxel(tx.x, ty.y, tz.x), voxel(tx.y, ty.y, tz.x), tx.z);
-    let c01 = lerp_taps(voxel(tx.x, ty.x, tz.y), voxel(tx.y, ty.x, tz.y), tx.z);
-    let c11 = lerp_taps(voxel(tx.x, ty.y, tz.y), voxel(tx.y, ty.y, tz.y), tx.z);
+    let one = tx.x == tx.y;
+    let q00 = voxel_pair(tx.x, ty.x, tz.x);
+    let q10 = voxel_pair(tx.x, ty.y, tz.x);
+    let q01 = voxel_pair(tx.x, ty.x, tz.y);
+    let q11 = voxel_pair(tx.x, ty.y, tz.y);
+    let c00 = lerp_taps(q00.x, select(q00.y, q00.x, one), tx.z);
+    let c10 = lerp_taps(q10.x, select(q10.y, q10.x, one), tx.z);
+    let c01 = lerp_taps(q01.x, select(q01.y, q01.x, one), tx.z);
+    let c11 = lerp_taps(q11.x, select(q11.y, q11.x, one), tx.z);
     let c0 = lerp_taps(c00, c10, ty.z);
     let c1 = lerp_taps(c01, c11, ty.z);
     return lerp_taps(c0, c1, tz.z);

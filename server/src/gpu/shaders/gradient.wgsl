@@ -15,7 +15,7 @@ fn gradient(p: vec3<f32>) -> vec3<f32> {
 //#else
 // One stored gradient, in steps of P.gradient_unit (GradientVolume::texels; exact as f32).
 fn grad_texel(x: f32, y: f32, z: f32) -> vec3<f32> {
-    return vec3<f32>(textureLoad(grad_tex, vec3<u32>(index_of(x), index_of(y), index_of(z)), 0).xyz);
+    return vec3<f32>(textureLoad(grad_tex, vec3<u32>(index_of(x), index_of(y), index_of(z))).xyz);
 }
 
 // GradientVolume::sample: trilinear by hand over the stored steps, then scaled to mm^-1.

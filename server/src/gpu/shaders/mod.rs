@@ -402,8 +402,11 @@ pub struct FrameParams {
     /// Where volume segments are lit, as a fraction of their length (`Scene::shade_at_fraction`: 0.5 at the
     /// midpoint, 1 at the back end).
     pub shade_fraction: f32,
+    /// `shared::volume::VoxelData::normalising_scale`: what normalises the raw values exact variants unpack from
+    /// the volume's texel pairs (1/255 or 1/65535).
+    pub value_scale: f32,
     /// The struct's size rounded to its 16-byte alignment, as WGSL rounds it.
-    pub _pad: [f32; 3],
+    pub _pad: [f32; 2],
 }
 
 const PARAMS_WGSL: &str = "struct Params {
@@ -451,6 +454,7 @@ const PARAMS_WGSL: &str = "struct Params {
     iso_opacity: vec4<f32>,
     iso_colour: array<vec4<f32>, 4>,
     shade_fraction: f32,
+    value_scale: f32,
 }
 ";
 
@@ -532,14 +536,22 @@ impl Binding {
         let volume_tables = v.style != ShaderStyle::Isosurface;
         match self {
             Binding::Params => Some("var<uniform> P: Params;"),
-            Binding::Volume => Some("var volume_tex: texture_3d<f32>;"),
+            // Exact variants read storage textures: llvmpipe's loads from them skip the per-lane mip-level
+            // look-ups that its sampled-texture loads make (docs/benchmarks.md, nineteenth session).
+            Binding::Volume => Some(match v.hardware_filtering {
+                true => "var volume_tex: texture_3d<f32>;",
+                false => "var volume_tex: texture_storage_3d<r32uint, read>;",
+            }),
             Binding::GradientTexture => v.uses_gradient_texture().then_some(match v.hardware_filtering {
                 true => "var grad_tex: texture_3d<f32>;",
-                false => "var grad_tex: texture_3d<i32>;",
+                false => "var grad_tex: texture_storage_3d<rgba16sint, read>;",
             }),
             Binding::Output => Some("var out_img: texture_storage_2d<r32uint, write>;"),
             Binding::ModeTable if !volume_tables => None,
-            Binding::ModeTable if rgba => Some("var pre_table: texture_2d<f32>;"),
+            Binding::ModeTable if rgba => Some(match v.filtered_table {
+                true => "var pre_table: texture_2d<f32>;",
+                false => "var pre_table: texture_storage_2d<rgba32float, read>;",
+            }),
             Binding::ModeTable if matches!(v.mode, ShaderMode::KmSegments { .. }) => {
                 Some("var<storage, read> seg_table: array<vec4<u32>>;")
             }

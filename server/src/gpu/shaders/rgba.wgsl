@@ -25,10 +25,10 @@ fn preint(front: f32, back: f32) -> vec4<f32> {
     let wf = xf - f32(f0);
     let wb = xb - f32(b0);
     // Texel (front, back) is entry back * n + front of the table.
-    let a00 = textureLoad(pre_table, vec2<u32>(f0, b0), 0);
-    let a10 = textureLoad(pre_table, vec2<u32>(f0 + 1u, b0), 0);
-    let a01 = textureLoad(pre_table, vec2<u32>(f0, b0 + 1u), 0);
-    let a11 = textureLoad(pre_table, vec2<u32>(f0 + 1u, b0 + 1u), 0);
+    let a00 = textureLoad(pre_table, vec2<u32>(f0, b0));
+    let a10 = textureLoad(pre_table, vec2<u32>(f0 + 1u, b0));
+    let a01 = textureLoad(pre_table, vec2<u32>(f0, b0 + 1u));
+    let a11 = textureLoad(pre_table, vec2<u32>(f0 + 1u, b0 + 1u));
     let lo = a00 + (a10 - a00) * wf;
     let hi = a01 + (a11 - a01) * wf;
     return lo + (hi - lo) * wb;

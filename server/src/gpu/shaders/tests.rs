@@ -194,6 +194,7 @@ fn frame_params_layout_matches_wgsl() {
         ("iso_opacity", offset_of!(FrameParams, iso_opacity)),
         ("iso_colour", offset_of!(FrameParams, iso_colour)),
         ("shade_fraction", offset_of!(FrameParams, shade_fraction)),
+        ("value_scale", offset_of!(FrameParams, value_scale)),
     ];
     assert_eq!(members.len(), rust.len());
     for (m, (name, off)) in members.iter().zip(rust) {
