@@ -604,7 +604,7 @@ fn hardware_filtering_meets_the_tolerance_where_it_applies() {
                 _ => &[true],
             };
             for &table in table_choices {
-                r.set_table_filtering(table && adapter_filters_tables);
+                r.set_table_filtering(table);
                 let what = format!("{} {mode:?} hardware filtering, table sampled {table}", fixture.name());
                 // Ids key resident volumes: one no other test of this file uses.
                 check(&mut r, &scene, 800 + fi as u64, &what, &mut failures);

@@ -158,6 +158,13 @@ impl ResidentVolume {
         }
     }
 
+    fn texture_slot(&mut self, sampled: bool) -> &mut Option<VolumeTexture> {
+        match sampled {
+            true => &mut self.sampled,
+            false => &mut self.pairs,
+        }
+    }
+
     /// The gradient texture variants with (`filtered`) or without hardware filtering read.
     fn gradient_texture(&self, filtered: bool) -> Option<&ResidentGradient> {
         match filtered {
@@ -171,6 +178,11 @@ impl ResidentVolume {
         let volume = |v: &Option<VolumeTexture>| v.as_ref().map_or(0, |v| v.bytes);
         volume(&self.sampled) + volume(&self.pairs) + gradient(&self.gradient) + gradient(&self.filtered_gradient)
     }
+}
+
+/// Whether the adapter's linear sampler filters 32-bit float textures (an R32Float volume, the RGBA table).
+fn filters_f32(ctx: &GpuContext) -> bool {
+    ctx.device.features().contains(wgpu::Features::FLOAT32_FILTERABLE)
 }
 
 /// Timings of the last frame, and the variant that rendered it.
@@ -226,7 +238,7 @@ impl GpuRenderer {
                 ..Default::default()
             })
         })?;
-        let table_filtering = ctx.device.features().contains(wgpu::Features::FLOAT32_FILTERABLE);
+        let table_filtering = filters_f32(&ctx);
         Ok(Self {
             ctx,
             params,
@@ -252,7 +264,7 @@ impl GpuRenderer {
     /// Turns the table's sampler off (`false`: four loads weighted in f32, as on adapters that cannot filter
     /// Rgba32Float) or back on where the adapter can; for comparing the two and for testing the fallback.
     pub fn set_table_filtering(&mut self, wanted: bool) {
-        self.table_filtering = wanted && self.ctx.device.features().contains(wgpu::Features::FLOAT32_FILTERABLE);
+        self.table_filtering = wanted && filters_f32(&self.ctx);
     }
 
     pub fn is_lost(&self) -> bool {
@@ -441,10 +453,7 @@ impl GpuRenderer {
             gradient: None,
             filtered_gradient: None,
         });
-        match sampled {
-            true => resident.sampled = Some(texture),
-            false => resident.pairs = Some(texture),
-        }
+        *resident.texture_slot(sampled) = Some(texture);
         Ok(())
     }
 
@@ -578,8 +587,7 @@ impl GpuRenderer {
 
     /// Whether the linear sampler can filter `volume` on this adapter (R32Float only with FLOAT32_FILTERABLE).
     pub(crate) fn volume_filterable(&self, volume: &Volume) -> bool {
-        self.sampled_volume_format(volume) != wgpu::TextureFormat::R32Float
-            || self.ctx.device.features().contains(wgpu::Features::FLOAT32_FILTERABLE)
+        self.sampled_volume_format(volume) != wgpu::TextureFormat::R32Float || filters_f32(&self.ctx)
     }
 
     /// The volume for the linear sampler and its variants' loads ([`ResidentVolume::sampled`]).
