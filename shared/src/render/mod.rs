@@ -58,6 +58,8 @@ mod rgba;
 mod rgba_lanes;
 #[cfg(target_arch = "x86_64")]
 mod rgba_lanes16;
+#[cfg(target_arch = "x86_64")]
+mod rgba_lanes_pair;
 pub mod scene;
 mod segments;
 pub mod shading;
@@ -213,7 +215,7 @@ fn render_run(scene: &Scene, lanes: Option<Lanes<'_>>, x: u32, end: u32, y: u32,
 }
 
 #[cfg(target_arch = "x86_64")]
-use rgba_lanes::{Lanes, WideLanes};
+use rgba_lanes::{Lanes, PairedLanes, WideLanes};
 
 /// Off x86-64 there are no SIMD lanes: this is never made.
 #[cfg(not(target_arch = "x86_64"))]
@@ -232,6 +234,21 @@ impl Lanes<'_> {
     fn wide(self) -> Option<WideLanes<'static>> {
         match self.0 {}
     }
+    fn paired(self) -> Option<PairedLanes<'static>> {
+        match self.0 {}
+    }
+}
+
+/// Off x86-64 there are no SIMD lanes: this is never made.
+#[cfg(not(target_arch = "x86_64"))]
+#[derive(Clone, Copy)]
+struct PairedLanes<'a>(std::convert::Infallible, std::marker::PhantomData<&'a Scene>);
+
+#[cfg(not(target_arch = "x86_64"))]
+impl PairedLanes<'_> {
+    fn trace(&self, _: &[crate::camera::Ray; 16]) -> [Rgb; 16] {
+        match self.0 {}
+    }
 }
 
 /// Off x86-64 there are no SIMD lanes: this is never made.
@@ -246,11 +263,12 @@ impl WideLanes<'_> {
     }
 }
 
-/// The marches of 4x4 blocks of rays: RGBA in sixteen lanes on a CPU with AVX-512, KM in sixteen there or in two
-/// runs of eight with AVX2.
+/// The marches of 4x4 blocks of rays: RGBA in sixteen lanes on a CPU with AVX-512 or in two registers of eight
+/// where AVX2 is the widest level, KM in sixteen with AVX-512 or in two runs of eight with AVX2.
 #[derive(Clone, Copy)]
 enum Blocks<'a> {
     Rgba(WideLanes<'a>),
+    RgbaPaired(PairedLanes<'a>),
     Spectral(SpectralLanes<'a>),
 }
 
@@ -258,6 +276,7 @@ impl Blocks<'_> {
     fn trace(&self, rays: &[crate::camera::Ray; 16]) -> [Rgb; 16] {
         match self {
             Blocks::Rgba(lanes) => lanes.trace(rays),
+            Blocks::RgbaPaired(lanes) => lanes.trace(rays),
             Blocks::Spectral(lanes) => lanes.trace(rays),
         }
     }
@@ -266,7 +285,10 @@ impl Blocks<'_> {
 /// This frame's sixteen-lane marches, where they apply and are not switched off ([`CPU_LANES_ENV`]).
 fn blocks_for<'a>(scene: &'a Scene, lanes: Option<Lanes<'a>>) -> Option<Blocks<'a>> {
     match lanes {
-        Some(lanes) => lanes.wide().map(Blocks::Rgba),
+        Some(lanes) => lanes
+            .wide()
+            .map(Blocks::Rgba)
+            .or_else(|| lanes.paired().map(Blocks::RgbaPaired)),
         None if lanes_enabled() => SpectralLanes::of(scene).map(Blocks::Spectral),
         None => None,
     }

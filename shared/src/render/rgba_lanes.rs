@@ -14,7 +14,9 @@
 //! Chosen at run time: [`Lanes::of`] asks for AVX2 once per frame ([`Level::detected`]); a CPU without it, or a
 //! scene outside this march (spectral modes, surface styles, gradients on the fly, volumes too large for 32-bit lane
 //! indices), is traced one ray at a time. A CPU with AVX-512 marches sixteen rays at once instead
-//! ([`Lanes::wide`], `rgba_lanes16`): 4x4 blocks of the tiles, where four rows of a whole tile are left.
+//! ([`Lanes::wide`], `rgba_lanes16`): 4x4 blocks of the tiles, where four rows of a whole tile are left. Where AVX2
+//! is the widest level, those blocks run in two registers of eight side by side ([`Lanes::paired`],
+//! `rgba_lanes_pair`), which hides more of a step's latency than one register does.
 
 use std::arch::x86_64::*;
 
@@ -95,6 +97,12 @@ impl<'a> Lanes<'a> {
         })
     }
 
+    /// The sixteen-lane march in two AVX2 registers (`rgba_lanes_pair`) of the same scene, where AVX2 is the
+    /// widest level this CPU offers ([`Level::detected`]; with AVX-512, [`Lanes::wide`]).
+    pub fn paired(self) -> Option<PairedLanes<'a>> {
+        (Level::detected() == Level::Avx2).then_some(PairedLanes(self))
+    }
+
     /// The sixteen-lane march (`rgba_lanes16`) of the same scene, on a CPU with AVX-512 ([`Level::detected`]).
     pub fn wide(self) -> Option<WideLanes<'a>> {
         (Level::detected() >= Level::Avx512).then_some(WideLanes(self))
@@ -123,6 +131,19 @@ pub(super) fn lane_voxels(scene: &Scene) -> Option<(&GradientVolume, bool)> {
     fits.then_some((voxels, central))
 }
 
+/// [`Lanes`] where AVX2 is the widest level: only [`Lanes::paired`] makes one, the proof [`PairedLanes::trace`]
+/// needs.
+#[derive(Clone, Copy)]
+pub(super) struct PairedLanes<'a>(Lanes<'a>);
+
+impl PairedLanes<'_> {
+    /// The sixteen rays' pixels, as `rgba::trace` gives them one by one.
+    pub fn trace(&self, rays: &[Ray; super::rgba_lanes_pair::LANES]) -> [Rgb; super::rgba_lanes_pair::LANES] {
+        // SAFETY: `Lanes::paired` found AVX2, and `Lanes::of` checked that every texel and table index fits an i32.
+        unsafe { march_with_flags!(super::rgba_lanes_pair::march, self.0, rays) }
+    }
+}
+
 impl WideLanes<'_> {
     /// The sixteen rays' pixels, as `rgba::trace` gives them one by one.
     pub fn trace(&self, rays: &[Ray; super::rgba_lanes16::LANES]) -> [Rgb; super::rgba_lanes16::LANES] {
@@ -131,8 +152,8 @@ impl WideLanes<'_> {
     }
 }
 
-/// The RGBA lane march and everything it computes in lanes, written once: expanded here for eight lanes (AVX2) and
-/// in `rgba_lanes16` for sixteen (AVX-512). Each expansion site gives the vector types `F` (its lane mask `M`,
+/// The RGBA lane march and everything it computes in lanes, written once: expanded here for eight lanes (AVX2), in
+/// `rgba_lanes16` for sixteen (AVX-512) and in `rgba_lanes_pair` for sixteen in two AVX2 registers. Each expansion site gives the vector types `F` (its lane mask `M`,
 /// 32-bit integers `I`, three coordinates `V`), [`LANES`], the operations below whose instructions differ between
 /// the widths (arithmetic, compares and masks, integer and bit operations), and the two reads that differ in their
 /// loads and transposes: `corner_words` (a trilinear sample's texels) and `table_row` (pre-integration entries).
@@ -141,10 +162,10 @@ macro_rules! lane_march {
     ($features:literal) => {
         /// Per axis the two clamped texel indices of a trilinear sample and the second's weight: `volume::taps3` in
         /// lanes.
-        struct Taps {
-            i0: [I; 3],
-            i1: [I; 3],
-            w: V,
+        pub(super) struct Taps {
+            pub(super) i0: [I; 3],
+            pub(super) i1: [I; 3],
+            pub(super) w: V,
         }
 
         #[inline]
@@ -277,6 +298,18 @@ macro_rules! lane_march {
                 }
             }
             g
+        }
+
+        /// What a segment needs at its back end `p`: the value, and lit there (`AT_BACK`, `ShadeAt::SamplePoints`)
+        /// the gradient from the value's own texels (else zero).
+        #[inline]
+        #[target_feature(enable = $features)]
+        fn back_end<const CENTRAL: bool, const AT_BACK: bool>(voxels: &GradientVolume, p: V) -> (F, V) {
+            if AT_BACK {
+                value_and_gradient::<CENTRAL>(voxels, p)
+            } else {
+                (value(voxels, p), [zero(); 3])
+            }
         }
 
         /// `PreIntegrationTable::lookup` for the rays' segments: premultiplied r, g, b and alpha.
@@ -540,12 +573,7 @@ macro_rules! lane_march {
                 let m = lanes_of(live);
                 let len = select(last_segment(i, countv), last_len_v, dtv);
                 let t_back = add(t_front, len);
-                // Lit at the back end (`ShadeAt::SamplePoints`): the gradient there from the value's own texels.
-                let (s_back, g_back) = if AT_BACK {
-                    value_and_gradient::<CENTRAL>(voxels, point(&av, &bv, t_back))
-                } else {
-                    (value(voxels, point(&av, &bv, t_back)), [zero(); 3])
-                };
+                let (s_back, g_back) = back_end::<CENTRAL, AT_BACK>(voxels, point(&av, &bv, t_back));
                 let front = load(&s_front);
                 let mut seg = lookup(table, front, s_back);
                 let partial = live & differs(len, dtv);
@@ -644,16 +672,16 @@ avx2! {
     pub(super) fn max(a: F, b: F) -> F {
         _mm256_max_ps(a, b)
     }
-    fn sqrt(a: F) -> F {
+    pub(super) fn sqrt(a: F) -> F {
         _mm256_sqrt_ps(a)
     }
-    fn floor(a: F) -> F {
+    pub(super) fn floor(a: F) -> F {
         _mm256_floor_ps(a)
     }
-    fn negate(a: F) -> F {
+    pub(super) fn negate(a: F) -> F {
         _mm256_xor_ps(a, splat(-0.0))
     }
-    fn abs(a: F) -> F {
+    pub(super) fn abs(a: F) -> F {
         _mm256_andnot_ps(splat(-0.0), a)
     }
     /// `a` where `mask`, else `b`.
@@ -663,19 +691,19 @@ avx2! {
     pub(super) fn is_nan(a: F) -> M {
         _mm256_cmp_ps::<_CMP_UNORD_Q>(a, a)
     }
-    fn lt(a: F, b: F) -> M {
+    pub(super) fn lt(a: F, b: F) -> M {
         _mm256_cmp_ps::<_CMP_LT_OQ>(a, b)
     }
     pub(super) fn gt(a: F, b: F) -> M {
         _mm256_cmp_ps::<_CMP_GT_OQ>(a, b)
     }
-    fn ge(a: F, b: F) -> M {
+    pub(super) fn ge(a: F, b: F) -> M {
         _mm256_cmp_ps::<_CMP_GE_OQ>(a, b)
     }
-    fn and_m(a: M, b: M) -> M {
+    pub(super) fn and_m(a: M, b: M) -> M {
         _mm256_and_ps(a, b)
     }
-    fn or_m(a: M, b: M) -> M {
+    pub(super) fn or_m(a: M, b: M) -> M {
         _mm256_or_ps(a, b)
     }
     /// One bit per lane of `mask`.
@@ -711,29 +739,29 @@ avx2! {
         out
     }
 
-    fn izero() -> I {
+    pub(super) fn izero() -> I {
         _mm256_setzero_si256()
     }
     pub(super) fn isplat(x: i32) -> I {
         _mm256_set1_epi32(x)
     }
-    fn iadd(a: I, b: I) -> I {
+    pub(super) fn iadd(a: I, b: I) -> I {
         _mm256_add_epi32(a, b)
     }
-    fn isub(a: I, b: I) -> I {
+    pub(super) fn isub(a: I, b: I) -> I {
         _mm256_sub_epi32(a, b)
     }
-    fn iand(a: I, b: I) -> I {
+    pub(super) fn iand(a: I, b: I) -> I {
         _mm256_and_si256(a, b)
     }
     /// The low 32 bits of the products.
-    fn imul(a: I, b: I) -> I {
+    pub(super) fn imul(a: I, b: I) -> I {
         _mm256_mullo_epi32(a, b)
     }
     pub(super) fn imin(a: I, b: I) -> I {
         _mm256_min_epi32(a, b)
     }
-    fn imax(a: I, b: I) -> I {
+    pub(super) fn imax(a: I, b: I) -> I {
         _mm256_max_epi32(a, b)
     }
     /// Truncated towards zero.
@@ -743,25 +771,25 @@ avx2! {
     pub(super) fn to_float(a: I) -> F {
         _mm256_cvtepi32_ps(a)
     }
-    fn to_bits(a: F) -> I {
+    pub(super) fn to_bits(a: F) -> I {
         _mm256_castps_si256(a)
     }
-    fn from_bits(a: I) -> F {
+    pub(super) fn from_bits(a: I) -> F {
         _mm256_castsi256_ps(a)
     }
     /// An f32's exponent field, shifted down (arithmetically).
-    fn exponent_of(a: I) -> I {
+    pub(super) fn exponent_of(a: I) -> I {
         _mm256_srai_epi32::<23>(a)
     }
     /// `a` shifted into an f32's exponent field.
-    fn exponent_bits(a: I) -> I {
+    pub(super) fn exponent_bits(a: I) -> I {
         _mm256_slli_epi32::<23>(a)
     }
     /// The high and the low i16 of each word, exactly as f32.
-    fn high_half(w: I) -> F {
+    pub(super) fn high_half(w: I) -> F {
         _mm256_cvtepi32_ps(_mm256_srai_epi32::<16>(w))
     }
-    fn low_half(w: I) -> F {
+    pub(super) fn low_half(w: I) -> F {
         _mm256_cvtepi32_ps(_mm256_srai_epi32::<16>(_mm256_slli_epi32::<16>(w)))
     }
     pub(super) fn load_i(x: &[i32; LANES]) -> I {
@@ -795,7 +823,7 @@ avx2! {
     /// much as eight loads each; docs/benchmarks.md, sixth session). At the faces, where the taps clamp both
     /// corners to one texel, the pair read is the one inside the volume and the blend takes the clamped texel for
     /// both.
-    fn corner_words(voxels: &GradientVolume, t: &Taps) -> ([I; 8], [I; 8]) {
+    pub(super) fn corner_words(voxels: &GradientVolume, t: &Taps) -> ([I; 8], [I; 8]) {
         let [nx, ny, _] = voxels.dims().map(|n| n as i32);
         let first = _mm256_min_epi32(t.i0[0], _mm256_set1_epi32(nx - 2));
         let x0_is_first = _mm256_cmpeq_epi32(t.i0[0], first);
@@ -850,7 +878,7 @@ avx2! {
 
     /// Each ray's pre-integration entries `entries + offset` and the next, as [r0, g0, b0, a0, r1, g1, b1, a1]
     /// lanes: one 32-byte load per ray, transposed.
-    fn table_row(table: &PreIntegrationTable, entries: &[i32; LANES], offset: usize) -> [F; 8] {
+    pub(super) fn table_row(table: &PreIntegrationTable, entries: &[i32; LANES], offset: usize) -> [F; 8] {
         let base = table.rgba.as_ptr().cast::<f32>();
         let mut pairs = [_mm256_setzero_ps(); LANES];
         for (pair, &e) in pairs.iter_mut().zip(entries) {
@@ -1080,6 +1108,22 @@ pub(super) mod tests {
         if !cpu_runs(Level::Avx512, "the sixteen lanes are") {
             return;
         }
+        check_sixteen_lanes(|lanes, rays| lanes.wide().unwrap().trace(rays));
+    }
+
+    /// Where AVX2 is the widest level `render` marches those blocks in two registers of eight; this compares them
+    /// with two runs of eight on any CPU with AVX2, AVX-512 included (where `render` would not take them).
+    #[test]
+    fn sixteen_rays_in_two_registers_are_two_runs_of_eight_bit_for_bit() {
+        if !cpu_runs(Level::Avx2, "the lanes are") {
+            return;
+        }
+        check_sixteen_lanes(|lanes, rays| PairedLanes(lanes).trace(rays));
+    }
+
+    /// `sixteen(lanes, rays)`, a march of sixteen rays at once, against two runs of eight lanes on the same rays, bit
+    /// for bit, on every fixture lit at the midpoints and at the sample points, with and without skipping.
+    fn check_sixteen_lanes(sixteen: impl Fn(Lanes<'_>, &[Ray; 16]) -> [Rgb; 16]) {
         let light = LightDirection::View(Vec3::new(-0.5, 0.6, 0.65));
         for fixture in Fixture::ALL {
             for (at, light, skipping) in [
@@ -1100,7 +1144,6 @@ pub(super) mod tests {
                 let c = fixture.classification(RenderMode::Rgba, &b.volume, 8);
                 let scene = b.build(&c).unwrap();
                 let lanes = Lanes::of(&scene).unwrap();
-                let wide = lanes.wide().unwrap();
                 let mut lit = 0;
                 for y in (0..16).step_by(2) {
                     for x0 in [0, 8] {
@@ -1108,7 +1151,7 @@ pub(super) mod tests {
                             let (x, y) = (x0 + (k % 8) as u32, y + (k / 8) as u32);
                             scene.camera.ray(x as f32, y as f32, scene.width, scene.height)
                         });
-                        let wide = wide.trace(&rays);
+                        let wide = sixteen(lanes, &rays);
                         for h in 0..2 {
                             let eight = lanes.trace(&std::array::from_fn(|k| rays[8 * h + k]));
                             for (k, want) in eight.iter().enumerate() {
