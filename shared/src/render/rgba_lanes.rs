@@ -156,7 +156,8 @@ impl WideLanes<'_> {
 /// `rgba_lanes16` for sixteen (AVX-512) and in `rgba_lanes_pair` for sixteen in two AVX2 registers. Each expansion site gives the vector types `F` (its lane mask `M`,
 /// 32-bit integers `I`, three coordinates `V`), [`LANES`], the operations below whose instructions differ between
 /// the widths (arithmetic, compares and masks, integer and bit operations), and the two reads that differ in their
-/// loads and transposes: `corner_words` (a trilinear sample's texels) and `table_row` (pre-integration entries).
+/// loads and transposes: `corner_rows` and `corner_row` (a trilinear sample's texels, a row of corners at a time) and
+/// `table_row` (pre-integration entries).
 /// The spectral lanes (`spectral_lanes`) call the fetch, the lighting and the brick look-up of both expansions.
 macro_rules! lane_march {
     ($features:literal) => {
@@ -224,13 +225,54 @@ macro_rules! lane_march {
             add(add(mul(x[0], y[0]), mul(x[1], y[1])), mul(x[2], y[2]))
         }
 
-        /// The trilinear filter of eight corner values with the taps' weights.
+        /// The trilinear filter of `N` quantities of a sample's eight corners (`of(xy, zw)`: one corner's quantities
+        /// from its two words, [`corner_row`]) with the taps' weights. Each row of corners is lerped along x as soon
+        /// as it is read, rows 0 and 1 (and 2 and 3) along y once both are in, then the two along z: the one-ray
+        /// filter's operations in its order, with a row's words live at a time instead of all eight corners'.
         #[inline]
         #[target_feature(enable = $features)]
-        fn filter(c: [F; 8], w: &V) -> F {
-            let (c00, c10) = (lerp(c[0], c[1], w[0]), lerp(c[2], c[3], w[0]));
-            let (c01, c11) = (lerp(c[4], c[5], w[0]), lerp(c[6], c[7], w[0]));
-            lerp(lerp(c00, c10, w[1]), lerp(c01, c11, w[1]), w[2])
+        fn filtered<const N: usize>(voxels: &GradientVolume, t: &Taps, of: impl Fn(I, I) -> [F; N]) -> [F; N] {
+            let rows = corner_rows(voxels, t);
+            let mut along_y = [[zero(); N]; 2];
+            for (z, along_y) in along_y.iter_mut().enumerate() {
+                let mut along_x = [[zero(); N]; 2];
+                for (y, along_x) in along_x.iter_mut().enumerate() {
+                    let [xy0, zw0, xy1, zw1] = corner_row(voxels, &rows, 2 * z + y);
+                    let (c0, c1) = (of(xy0, zw0), of(xy1, zw1));
+                    for q in 0..N {
+                        along_x[q] = lerp(c0[q], c1[q], t.w[0]);
+                    }
+                }
+                for q in 0..N {
+                    along_y[q] = lerp(along_x[0][q], along_x[1][q], t.w[1]);
+                }
+            }
+            let mut out = [zero(); N];
+            for q in 0..N {
+                out[q] = lerp(along_y[0][q], along_y[1][q], t.w[2]);
+            }
+            out
+        }
+
+        /// The value lane of a corner's words.
+        #[inline]
+        #[target_feature(enable = $features)]
+        fn value_lane(zw: I) -> F {
+            high_half(zw)
+        }
+
+        /// The three gradient lanes of a corner's words.
+        #[inline]
+        #[target_feature(enable = $features)]
+        fn gradient_lanes(xy: I, zw: I) -> V {
+            [low_half(xy), high_half(xy), low_half(zw)]
+        }
+
+        /// The value from its filtered lane.
+        #[inline]
+        #[target_feature(enable = $features)]
+        fn value_of(lane: F) -> F {
+            mul(add(lane, splat(VALUE_OFFSET)), splat(1.0 / 65535.0))
         }
 
         /// `PackedField::value` at the rays' points.
@@ -238,19 +280,8 @@ macro_rules! lane_march {
         #[target_feature(enable = $features)]
         pub(super) fn value(voxels: &GradientVolume, p: V) -> F {
             let t = taps(voxels.dims(), p);
-            let (_, zw) = corner_words(voxels, &t);
-            value_of(&t, &zw)
-        }
-
-        /// The value at points with taps `t` from their corners' `zw` words.
-        #[inline]
-        #[target_feature(enable = $features)]
-        fn value_of(t: &Taps, zw: &[I; 8]) -> F {
-            let mut c = [zero(); 8];
-            for (c, &zw) in c.iter_mut().zip(zw) {
-                *c = high_half(zw);
-            }
-            mul(add(filter(c, &t.w), splat(VALUE_OFFSET)), splat(1.0 / 65535.0))
+            let [v] = filtered(voxels, &t, |_, zw| [value_lane(zw)]);
+            value_of(v)
         }
 
         /// `PackedField::gradient` at the rays' points.
@@ -258,8 +289,7 @@ macro_rules! lane_march {
         #[target_feature(enable = $features)]
         fn gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V) -> V {
             let t = taps(voxels.dims(), p);
-            let (xy, zw) = corner_words(voxels, &t);
-            gradient_of::<CENTRAL>(voxels, p, &t, &xy, &zw)
+            gradient_of::<CENTRAL>(voxels, p, filtered(voxels, &t, |xy, zw| gradient_lanes(xy, zw)))
         }
 
         /// `value` and `gradient` at the same points from one fetch of their corners.
@@ -267,26 +297,21 @@ macro_rules! lane_march {
         #[target_feature(enable = $features)]
         pub(super) fn value_and_gradient<const CENTRAL: bool>(voxels: &GradientVolume, p: V) -> (F, V) {
             let t = taps(voxels.dims(), p);
-            let (xy, zw) = corner_words(voxels, &t);
-            (value_of(&t, &zw), gradient_of::<CENTRAL>(voxels, p, &t, &xy, &zw))
+            let [v, x, y, z] = filtered(voxels, &t, |xy, zw| {
+                let [x, y, z] = gradient_lanes(xy, zw);
+                [value_lane(zw), x, y, z]
+            });
+            (value_of(v), gradient_of::<CENTRAL>(voxels, p, [x, y, z]))
         }
 
-        /// The gradient at points `p` from their taps and corner words: the filtered gradient lanes times the unit
-        /// (and for `CENTRAL` the faces' attenuation).
+        /// The gradient at points `p` from its filtered lanes `g`: times the unit (and for `CENTRAL` the faces'
+        /// attenuation).
         #[inline]
         #[target_feature(enable = $features)]
-        fn gradient_of<const CENTRAL: bool>(voxels: &GradientVolume, p: V, t: &Taps, xy: &[I; 8], zw: &[I; 8]) -> V {
+        fn gradient_of<const CENTRAL: bool>(voxels: &GradientVolume, p: V, g: V) -> V {
             let dims = voxels.dims();
-            let (mut x, mut y, mut z) = ([zero(); 8], [zero(); 8], [zero(); 8]);
-            for c in 0..8 {
-                (x[c], y[c], z[c]) = (low_half(xy[c]), high_half(xy[c]), low_half(zw[c]));
-            }
             let unit = splat(voxels.unit());
-            let mut g = [
-                mul(filter(x, &t.w), unit),
-                mul(filter(y, &t.w), unit),
-                mul(filter(z, &t.w), unit),
-            ];
+            let mut g = [mul(g[0], unit), mul(g[1], unit), mul(g[2], unit)];
             if CENTRAL {
                 // `GradientVolume::face_attenuation`.
                 for (k, g) in g.iter_mut().enumerate() {
@@ -634,6 +659,16 @@ pub(super) type M = F;
 /// Eight i32 lanes.
 pub(super) type I = __m256i;
 
+/// Where a trilinear sample's rows of corners are read, per lane ([`corner_rows`]).
+pub(super) struct Rows {
+    /// The pair of texels read in each row: its first texel's index.
+    pairs: [I; 4],
+    /// The lanes whose x0 corner is the pair's first texel (else its second, at the far face).
+    x0_is_first: I,
+    /// The lanes whose x1 corner is the pair's second texel (else its first, at the near face).
+    x1_is_second: I,
+}
+
 /// The operations of [`lane_march`] at AVX2's width, each the one instruction it names (FMA is never used: Rust does
 /// not fuse a multiply and an add on its own, and these keep each operation apart).
 macro_rules! avx2 {
@@ -815,65 +850,67 @@ avx2! {
         _mm256_sub_epi32(i, _mm256_castps_si256(m))
     }
 
-    /// The eight corner texels of a trilinear sample per lane, in `GradientVolume::sample_lanes`'s order (x, then
-    /// y, then z), as two 32-bit words each: `xy` (lanes x and y) and `zw` (lane z and the value).
+    /// Where each lane reads the four rows of a trilinear sample's corners (rows (y0, z0), (y1, z0), (y0, z1),
+    /// (y1, z1), in `GradientVolume::sample_lanes`'s order), and which texel of the pair it reads there is each x
+    /// corner: what [`corner_row`] needs.
     ///
-    /// A corner pair along x is two neighbouring texels, 16 bytes: each lane's four pairs are four 16-byte loads,
+    /// A corner pair along x is two neighbouring texels, 16 bytes: each lane's pair in a row is one 16-byte load,
     /// transposed into per-corner lanes (on this project's CPUs faster than eight-lane gathers, which cost about as
-    /// much as eight loads each; docs/benchmarks.md, sixth session). At the faces, where the taps clamp both
-    /// corners to one texel, the pair read is the one inside the volume and the blend takes the clamped texel for
-    /// both.
-    pub(super) fn corner_words(voxels: &GradientVolume, t: &Taps) -> ([I; 8], [I; 8]) {
+    /// much as eight loads each; docs/benchmarks.md, sixth and twentieth sessions). At the faces, where the taps
+    /// clamp both corners to one texel, the pair read is the one inside the volume and the blend takes the clamped
+    /// texel for both.
+    pub(super) fn corner_rows(voxels: &GradientVolume, t: &Taps) -> Rows {
         let [nx, ny, _] = voxels.dims().map(|n| n as i32);
         let first = _mm256_min_epi32(t.i0[0], _mm256_set1_epi32(nx - 2));
-        let x0_is_first = _mm256_cmpeq_epi32(t.i0[0], first);
-        let x1_is_second = _mm256_cmpeq_epi32(t.i1[0], _mm256_add_epi32(first, _mm256_set1_epi32(1)));
         // Row starts y nx + z nx ny: four products, not two per row (`Lanes::of`: every texel index fits an i32).
         let (row_y, slice_z) = (_mm256_set1_epi32(nx), _mm256_set1_epi32(nx * ny));
         let (y0, y1) = (_mm256_mullo_epi32(t.i0[1], row_y), _mm256_mullo_epi32(t.i1[1], row_y));
         let (z0, z1) = (_mm256_mullo_epi32(t.i0[2], slice_z), _mm256_mullo_epi32(t.i1[2], slice_z));
-        let rows = [
-            _mm256_add_epi32(y0, z0),
-            _mm256_add_epi32(y1, z0),
-            _mm256_add_epi32(y0, z1),
-            _mm256_add_epi32(y1, z1),
-        ];
-        let texels = voxels.texels().as_ptr();
-        let (mut xy, mut zw) = ([_mm256_setzero_si256(); 8], [_mm256_setzero_si256(); 8]);
-        for (r, row) in rows.into_iter().enumerate() {
-            let pairs = _mm256_add_epi32(row, first);
-            // SAFETY: the taps clamp y and z to the volume and `first` to 0..=nx - 2 (`Lanes::of`: nx >= 2), so
-            // texels `pair` and `pair + 1` lie in one row of the volume: 16 bytes.
-            // `pair` is non-negative: widened as a u32, which is free (an i32 would cost a sign extension per load).
-            let load = |pair: i32| unsafe { _mm_loadu_si128(texels.add(pair as u32 as usize).cast()) };
-            // Lane l's words [x0.xy, x0.zw, x1.xy, x1.zw] in the low half of register l for l < 4, the high half of
-            // register l - 4 above.
-            let both = |lo: i32, hi: i32| {
-                _mm256_castsi256_ps(_mm256_inserti128_si256::<1>(_mm256_castsi128_si256(load(lo)), load(hi)))
-            };
-            let q = [
-                both(_mm256_extract_epi32::<0>(pairs), _mm256_extract_epi32::<4>(pairs)),
-                both(_mm256_extract_epi32::<1>(pairs), _mm256_extract_epi32::<5>(pairs)),
-                both(_mm256_extract_epi32::<2>(pairs), _mm256_extract_epi32::<6>(pairs)),
-                both(_mm256_extract_epi32::<3>(pairs), _mm256_extract_epi32::<7>(pairs)),
-            ];
-            let (t0, t1) = (_mm256_unpacklo_ps(q[0], q[1]), _mm256_unpackhi_ps(q[0], q[1]));
-            let (t2, t3) = (_mm256_unpacklo_ps(q[2], q[3]), _mm256_unpackhi_ps(q[2], q[3]));
-            let word = |x: F| _mm256_castps_si256(x);
-            let (left_xy, left_zw) = (
-                word(_mm256_shuffle_ps::<0x44>(t0, t2)),
-                word(_mm256_shuffle_ps::<0xEE>(t0, t2)),
-            );
-            let (right_xy, right_zw) = (
-                word(_mm256_shuffle_ps::<0x44>(t1, t3)),
-                word(_mm256_shuffle_ps::<0xEE>(t1, t3)),
-            );
-            xy[2 * r] = _mm256_blendv_epi8(right_xy, left_xy, x0_is_first);
-            zw[2 * r] = _mm256_blendv_epi8(right_zw, left_zw, x0_is_first);
-            xy[2 * r + 1] = _mm256_blendv_epi8(left_xy, right_xy, x1_is_second);
-            zw[2 * r + 1] = _mm256_blendv_epi8(left_zw, right_zw, x1_is_second);
+        let pair = |y: I, z: I| _mm256_add_epi32(_mm256_add_epi32(y, z), first);
+        Rows {
+            pairs: [pair(y0, z0), pair(y1, z0), pair(y0, z1), pair(y1, z1)],
+            x0_is_first: _mm256_cmpeq_epi32(t.i0[0], first),
+            x1_is_second: _mm256_cmpeq_epi32(t.i1[0], _mm256_add_epi32(first, _mm256_set1_epi32(1))),
         }
-        (xy, zw)
+    }
+
+    /// Row `r` of a trilinear sample's corners per lane ([`corner_rows`]) as 32-bit words, `xy` (lanes x and y)
+    /// and `zw` (lane z and the value): `[xy, zw]` of the x0 corner, then of the x1 corner.
+    pub(super) fn corner_row(voxels: &GradientVolume, rows: &Rows, r: usize) -> [I; 4] {
+        let texels = voxels.texels().as_ptr();
+        let pairs = rows.pairs[r];
+        // SAFETY: the taps clamp y and z to the volume and `first` to 0..=nx - 2 (`Lanes::of`: nx >= 2), so texels
+        // `pair` and `pair + 1` lie in one row of the volume: 16 bytes.
+        // `pair` is non-negative: widened as a u32, which is free (an i32 would cost a sign extension per load).
+        let load = |pair: i32| unsafe { _mm_loadu_si128(texels.add(pair as u32 as usize).cast()) };
+        // Lane l's words [x0.xy, x0.zw, x1.xy, x1.zw] in the low half of register l for l < 4, the high half of
+        // register l - 4 above.
+        let both = |lo: i32, hi: i32| {
+            _mm256_castsi256_ps(_mm256_inserti128_si256::<1>(_mm256_castsi128_si256(load(lo)), load(hi)))
+        };
+        let q = [
+            both(_mm256_extract_epi32::<0>(pairs), _mm256_extract_epi32::<4>(pairs)),
+            both(_mm256_extract_epi32::<1>(pairs), _mm256_extract_epi32::<5>(pairs)),
+            both(_mm256_extract_epi32::<2>(pairs), _mm256_extract_epi32::<6>(pairs)),
+            both(_mm256_extract_epi32::<3>(pairs), _mm256_extract_epi32::<7>(pairs)),
+        ];
+        let (t0, t1) = (_mm256_unpacklo_ps(q[0], q[1]), _mm256_unpackhi_ps(q[0], q[1]));
+        let (t2, t3) = (_mm256_unpacklo_ps(q[2], q[3]), _mm256_unpackhi_ps(q[2], q[3]));
+        let word = |x: F| _mm256_castps_si256(x);
+        let (left_xy, left_zw) = (
+            word(_mm256_shuffle_ps::<0x44>(t0, t2)),
+            word(_mm256_shuffle_ps::<0xEE>(t0, t2)),
+        );
+        let (right_xy, right_zw) = (
+            word(_mm256_shuffle_ps::<0x44>(t1, t3)),
+            word(_mm256_shuffle_ps::<0xEE>(t1, t3)),
+        );
+        [
+            _mm256_blendv_epi8(right_xy, left_xy, rows.x0_is_first),
+            _mm256_blendv_epi8(right_zw, left_zw, rows.x0_is_first),
+            _mm256_blendv_epi8(left_xy, right_xy, rows.x1_is_second),
+            _mm256_blendv_epi8(left_zw, right_zw, rows.x1_is_second),
+        ]
     }
 
     /// Each ray's pre-integration entries `entries + offset` and the next, as [r0, g0, b0, a0, r1, g1, b1, a1]

@@ -33,6 +33,16 @@ pub(super) type M = __mmask16;
 /// Sixteen i32 lanes.
 pub(super) type I = __m512i;
 
+/// Where a trilinear sample's rows of corners are read, per lane (`corner_rows`).
+struct Rows {
+    /// The pair of texels read in each row: its first texel's index.
+    pairs: [I; 4],
+    /// The lanes whose x0 corner is the pair's first texel.
+    x0_is_first: M,
+    /// The lanes whose x1 corner is the pair's second texel.
+    x1_is_second: M,
+}
+
 /// The operations of `lane_march!` at AVX-512's width, each the one instruction it names.
 macro_rules! avx512 {
     ($($item:item)*) => {
@@ -211,55 +221,54 @@ avx512! {
         _mm512_mask_add_epi32(i, m, i, _mm512_set1_epi32(1))
     }
 
-    /// The eight corners' words per lane, as the eight-lane `corner_words` reads them: each lane's four texel pairs
-    /// are four 16-byte loads, four lanes to a register (lanes k, k + 4, k + 8, k + 12 in register k), transposed
-    /// in each 128-bit quarter.
-    fn corner_words(voxels: &GradientVolume, t: &Taps) -> ([I; 8], [I; 8]) {
+    /// Where each lane reads a trilinear sample's rows of corners, as the eight-lane `corner_rows` finds them.
+    fn corner_rows(voxels: &GradientVolume, t: &Taps) -> Rows {
         let [nx, ny, _] = voxels.dims().map(|n| n as i32);
         let first = _mm512_min_epi32(t.i0[0], _mm512_set1_epi32(nx - 2));
-        let x0_is_first = _mm512_cmpeq_epi32_mask(t.i0[0], first);
-        let x1_is_second = _mm512_cmpeq_epi32_mask(t.i1[0], _mm512_add_epi32(first, _mm512_set1_epi32(1)));
         let (row_y, slice_z) = (_mm512_set1_epi32(nx), _mm512_set1_epi32(nx * ny));
         let (y0, y1) = (_mm512_mullo_epi32(t.i0[1], row_y), _mm512_mullo_epi32(t.i1[1], row_y));
         let (z0, z1) = (_mm512_mullo_epi32(t.i0[2], slice_z), _mm512_mullo_epi32(t.i1[2], slice_z));
-        let rows = [
-            _mm512_add_epi32(y0, z0),
-            _mm512_add_epi32(y1, z0),
-            _mm512_add_epi32(y0, z1),
-            _mm512_add_epi32(y1, z1),
-        ];
-        let texels = voxels.texels().as_ptr();
-        let (mut xy, mut zw) = ([_mm512_setzero_si512(); 8], [_mm512_setzero_si512(); 8]);
-        for (r, row) in rows.into_iter().enumerate() {
-            let pairs = store_i(_mm512_add_epi32(row, first));
-            // SAFETY: as in the eight-lane `corner_words`: texels `pair` and `pair + 1` lie in one row of the
-            // volume.
-            let load = |pair: i32| unsafe { _mm_loadu_si128(texels.add(pair as u32 as usize).cast()) };
-            let quad = |k: usize| {
-                let q = _mm512_castsi128_si512(load(pairs[k]));
-                let q = _mm512_inserti32x4::<1>(q, load(pairs[k + 4]));
-                let q = _mm512_inserti32x4::<2>(q, load(pairs[k + 8]));
-                _mm512_castsi512_ps(_mm512_inserti32x4::<3>(q, load(pairs[k + 12])))
-            };
-            let q = [quad(0), quad(1), quad(2), quad(3)];
-            let (t0, t1) = (_mm512_unpacklo_ps(q[0], q[1]), _mm512_unpackhi_ps(q[0], q[1]));
-            let (t2, t3) = (_mm512_unpacklo_ps(q[2], q[3]), _mm512_unpackhi_ps(q[2], q[3]));
-            let word = |x: F| _mm512_castps_si512(x);
-            let (left_xy, left_zw) = (
-                word(_mm512_shuffle_ps::<0x44>(t0, t2)),
-                word(_mm512_shuffle_ps::<0xEE>(t0, t2)),
-            );
-            let (right_xy, right_zw) = (
-                word(_mm512_shuffle_ps::<0x44>(t1, t3)),
-                word(_mm512_shuffle_ps::<0xEE>(t1, t3)),
-            );
-            // `_mm512_mask_blend_epi32(k, a, b)` is b where k.
-            xy[2 * r] = _mm512_mask_blend_epi32(x0_is_first, right_xy, left_xy);
-            zw[2 * r] = _mm512_mask_blend_epi32(x0_is_first, right_zw, left_zw);
-            xy[2 * r + 1] = _mm512_mask_blend_epi32(x1_is_second, left_xy, right_xy);
-            zw[2 * r + 1] = _mm512_mask_blend_epi32(x1_is_second, left_zw, right_zw);
+        let pair = |y: I, z: I| _mm512_add_epi32(_mm512_add_epi32(y, z), first);
+        Rows {
+            pairs: [pair(y0, z0), pair(y1, z0), pair(y0, z1), pair(y1, z1)],
+            x0_is_first: _mm512_cmpeq_epi32_mask(t.i0[0], first),
+            x1_is_second: _mm512_cmpeq_epi32_mask(t.i1[0], _mm512_add_epi32(first, _mm512_set1_epi32(1))),
         }
-        (xy, zw)
+    }
+
+    /// Row `r` of a trilinear sample's corners per lane, as the eight-lane `corner_row` reads it: each lane's texel
+    /// pair is one 16-byte load, four lanes to a register (lanes k, k + 4, k + 8, k + 12 in register k), transposed
+    /// in each 128-bit quarter.
+    fn corner_row(voxels: &GradientVolume, rows: &Rows, r: usize) -> [I; 4] {
+        let texels = voxels.texels().as_ptr();
+        let pairs = store_i(rows.pairs[r]);
+        // SAFETY: as in the eight-lane `corner_row`: texels `pair` and `pair + 1` lie in one row of the volume.
+        let load = |pair: i32| unsafe { _mm_loadu_si128(texels.add(pair as u32 as usize).cast()) };
+        let quad = |k: usize| {
+            let q = _mm512_castsi128_si512(load(pairs[k]));
+            let q = _mm512_inserti32x4::<1>(q, load(pairs[k + 4]));
+            let q = _mm512_inserti32x4::<2>(q, load(pairs[k + 8]));
+            _mm512_castsi512_ps(_mm512_inserti32x4::<3>(q, load(pairs[k + 12])))
+        };
+        let q = [quad(0), quad(1), quad(2), quad(3)];
+        let (t0, t1) = (_mm512_unpacklo_ps(q[0], q[1]), _mm512_unpackhi_ps(q[0], q[1]));
+        let (t2, t3) = (_mm512_unpacklo_ps(q[2], q[3]), _mm512_unpackhi_ps(q[2], q[3]));
+        let word = |x: F| _mm512_castps_si512(x);
+        let (left_xy, left_zw) = (
+            word(_mm512_shuffle_ps::<0x44>(t0, t2)),
+            word(_mm512_shuffle_ps::<0xEE>(t0, t2)),
+        );
+        let (right_xy, right_zw) = (
+            word(_mm512_shuffle_ps::<0x44>(t1, t3)),
+            word(_mm512_shuffle_ps::<0xEE>(t1, t3)),
+        );
+        // `_mm512_mask_blend_epi32(k, a, b)` is b where k.
+        [
+            _mm512_mask_blend_epi32(rows.x0_is_first, right_xy, left_xy),
+            _mm512_mask_blend_epi32(rows.x0_is_first, right_zw, left_zw),
+            _mm512_mask_blend_epi32(rows.x1_is_second, left_xy, right_xy),
+            _mm512_mask_blend_epi32(rows.x1_is_second, left_zw, right_zw),
+        ]
     }
 
     /// Each ray's pre-integration entries `entries + offset` and the next, as [r0, g0, b0, a0, r1, g1, b1, a1]

@@ -36,6 +36,8 @@ pub(super) type V = [F; 3];
 pub(super) type M = F;
 /// Sixteen i32 lanes.
 pub(super) type I = [eight::I; 2];
+/// Where a trilinear sample's rows of corners are read, per register.
+type Rows = [eight::Rows; 2];
 
 /// The operations of `lane_march!` on two AVX2 registers: each the eight-lane operation on both halves, the first
 /// then the second.
@@ -212,21 +214,20 @@ avx2_pairs! {
         halves!(step_lanes(i, m))
     }
 
-    /// The eight corners' words per lane: the eight-lane `corner_words` of each half.
-    fn corner_words(voxels: &GradientVolume, t: &Taps) -> ([I; 8], [I; 8]) {
+    /// Where each lane reads a trilinear sample's rows of corners: the eight-lane `corner_rows` of each half.
+    fn corner_rows(voxels: &GradientVolume, t: &Taps) -> Rows {
         let half = |h: usize| eight::Taps {
-            i0: t.i0.map(|i| i[h]),
-            i1: t.i1.map(|i| i[h]),
-            w: t.w.map(|w| w[h]),
+            i0: [t.i0[0][h], t.i0[1][h], t.i0[2][h]],
+            i1: [t.i1[0][h], t.i1[1][h], t.i1[2][h]],
+            w: [t.w[0][h], t.w[1][h], t.w[2][h]],
         };
-        let ((xy0, zw0), (xy1, zw1)) = (
-            eight::corner_words(voxels, &half(0)),
-            eight::corner_words(voxels, &half(1)),
-        );
-        (
-            std::array::from_fn(|c| [xy0[c], xy1[c]]),
-            std::array::from_fn(|c| [zw0[c], zw1[c]]),
-        )
+        [eight::corner_rows(voxels, &half(0)), eight::corner_rows(voxels, &half(1))]
+    }
+
+    /// Row `r` of a trilinear sample's corners per lane: the eight-lane `corner_row` of each half.
+    fn corner_row(voxels: &GradientVolume, rows: &Rows, r: usize) -> [I; 4] {
+        let (lo, hi) = (eight::corner_row(voxels, &rows[0], r), eight::corner_row(voxels, &rows[1], r));
+        [[lo[0], hi[0]], [lo[1], hi[1]], [lo[2], hi[2]], [lo[3], hi[3]]]
     }
 
     /// Each ray's pre-integration entries `entries + offset` and the next: the eight-lane `table_row` of each half.
