@@ -153,11 +153,11 @@ impl WideLanes<'_> {
 }
 
 /// The RGBA lane march and everything it computes in lanes, written once: expanded here for eight lanes (AVX2), in
-/// `rgba_lanes16` for sixteen (AVX-512) and in `rgba_lanes_pair` for sixteen in two AVX2 registers. Each expansion site gives the vector types `F` (its lane mask `M`,
-/// 32-bit integers `I`, three coordinates `V`), [`LANES`], the operations below whose instructions differ between
-/// the widths (arithmetic, compares and masks, integer and bit operations), and the two reads that differ in their
-/// loads and transposes: `corner_rows` and `corner_row` (a trilinear sample's texels, a row of corners at a time) and
-/// `table_row` (pre-integration entries).
+/// `rgba_lanes16` for sixteen (AVX-512) and in `rgba_lanes_pair` for sixteen in two AVX2 registers. Each expansion
+/// site gives the vector types `F` (its lane mask `M`, 32-bit integers `I`, three coordinates `V`), [`LANES`], the
+/// operations below whose instructions differ between the widths (arithmetic, compares and masks, integer and bit
+/// operations), and the reads that differ in their loads and transposes: `corner_rows` and `corner_row` (a
+/// trilinear sample's texels, a row of corners at a time) and `table_row` (pre-integration entries).
 /// The spectral lanes (`spectral_lanes`) call the fetch, the lighting and the brick look-up of both expansions.
 macro_rules! lane_march {
     ($features:literal) => {
@@ -649,6 +649,40 @@ macro_rules! lane_march {
     };
 }
 pub(super) use lane_march;
+
+/// The bit-for-bit tests of a lane width's Phong exponent and brick look-up against the one-ray code
+/// (`check_phong_lanes`, `check_look_up_lanes`), named `$phong` and `$look_up`, for a width that needs SIMD level
+/// `$level`; expanded in the width's tests, with its `LANES`, `load`, `store`, `phong` and `look_up` in scope.
+#[cfg(test)]
+macro_rules! lane_operation_tests {
+    ($level:expr, $phong:ident, $look_up:ident) => {
+        #[test]
+        fn $phong() {
+            if !crate::render::simd::cpu_runs($level, "these lanes are") {
+                return;
+            }
+            // SAFETY: this CPU runs the width's level (checked above).
+            crate::render::rgba_lanes::tests::check_phong_lanes::<LANES>(|x, p| unsafe { store(phong(load(x), p)) });
+        }
+
+        #[test]
+        fn $look_up() {
+            if !crate::render::simd::cpu_runs($level, "these lanes are") {
+                return;
+            }
+            crate::render::rgba_lanes::tests::check_look_up_lanes::<LANES>(|grid, a, b, t, probe| {
+                // SAFETY: this CPU runs the width's level (checked above).
+                unsafe {
+                    let (av, bv) = (a.map(|x| load(&x)), b.map(|x| load(&x)));
+                    let (exit, empty) = look_up(grid, &av, &bv, load(t), probe);
+                    (store(exit), empty)
+                }
+            });
+        }
+    };
+}
+#[cfg(test)]
+pub(super) use lane_operation_tests;
 
 /// Eight f32 lanes.
 pub(super) type F = __m256;
@@ -1238,14 +1272,11 @@ pub(super) mod tests {
         }
     }
 
-    #[test]
-    fn phong_in_lanes_is_the_one_ray_phong_bit_for_bit() {
-        if !cpu_runs(Level::Avx2, "the lanes are") {
-            return;
-        }
-        // SAFETY: the CPU has AVX2 (checked above).
-        check_phong_lanes::<LANES>(|x, p| unsafe { store(phong(load(x), p)) });
-    }
+    lane_operation_tests!(
+        Level::Avx2,
+        phong_in_lanes_is_the_one_ray_phong_bit_for_bit,
+        the_brick_look_up_in_lanes_is_the_skippers_bit_for_bit
+    );
 
     /// `phong` in `N` lanes against `shading::phong`, bit for bit: both of its ways (whole exponents multiplied,
     /// others by the polynomials), over [0, 1] with its ends, subnormals, -0 and NaN.
@@ -1331,22 +1362,6 @@ pub(super) mod tests {
         let zero = [[0.0; N]; 3];
         let all = ((1u64 << N) - 1) as u32;
         assert_eq!(look_up(&none, &zero, &zero, &[0.0; N], all), ([f32::INFINITY; N], 0));
-    }
-
-    #[test]
-    fn the_brick_look_up_in_lanes_is_the_skippers_bit_for_bit() {
-        if !std::arch::is_x86_feature_detected!("avx2") {
-            eprintln!("this CPU has no AVX2: the lanes are never used here");
-            return;
-        }
-        check_look_up_lanes::<LANES>(|grid, a, b, t, probe| {
-            // SAFETY: this CPU has AVX2 (checked above).
-            unsafe {
-                let (av, bv) = (a.map(|x| load(&x)), b.map(|x| load(&x)));
-                let (exit, empty) = look_up(grid, &av, &bv, load(t), probe);
-                (store(exit), empty)
-            }
-        });
     }
 
     #[test]

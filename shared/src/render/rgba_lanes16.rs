@@ -294,31 +294,12 @@ lane_march!("avx2,fma,avx512f,avx512vl,avx512bw,avx512dq");
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::render::rgba_lanes::tests::{check_look_up_lanes, check_phong_lanes};
-    use crate::render::simd::cpu_runs;
+    use crate::render::rgba_lanes::lane_operation_tests;
     use crate::render::simd::Level;
 
-    #[test]
-    fn phong_in_sixteen_lanes_is_the_one_ray_phong_bit_for_bit() {
-        if !cpu_runs(Level::Avx512, "the sixteen lanes are") {
-            return;
-        }
-        // SAFETY: this CPU has AVX-512 (checked above).
-        check_phong_lanes::<LANES>(|x, p| unsafe { store(phong(load(x), p)) });
-    }
-
-    #[test]
-    fn the_brick_look_up_in_sixteen_lanes_is_the_skippers_bit_for_bit() {
-        if !cpu_runs(Level::Avx512, "the sixteen lanes are") {
-            return;
-        }
-        check_look_up_lanes::<LANES>(|grid, a, b, t, probe| {
-            // SAFETY: this CPU has AVX-512 (checked above).
-            unsafe {
-                let (av, bv) = (a.map(|x| load(&x)), b.map(|x| load(&x)));
-                let (exit, empty) = look_up(grid, &av, &bv, load(t), probe);
-                (store(exit), empty)
-            }
-        });
-    }
+    lane_operation_tests!(
+        Level::Avx512,
+        phong_in_sixteen_lanes_is_the_one_ray_phong_bit_for_bit,
+        the_brick_look_up_in_sixteen_lanes_is_the_skippers_bit_for_bit
+    );
 }

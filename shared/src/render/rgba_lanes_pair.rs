@@ -253,30 +253,12 @@ lane_march!("avx2,fma");
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::render::rgba_lanes::tests::{check_look_up_lanes, check_phong_lanes};
-    use crate::render::simd::{cpu_runs, Level};
+    use crate::render::rgba_lanes::lane_operation_tests;
+    use crate::render::simd::Level;
 
-    #[test]
-    fn phong_in_two_registers_is_the_one_ray_phong_bit_for_bit() {
-        if !cpu_runs(Level::Avx2, "the lanes are") {
-            return;
-        }
-        // SAFETY: this CPU has AVX2 (checked above).
-        check_phong_lanes::<LANES>(|x, p| unsafe { store(phong(load(x), p)) });
-    }
-
-    #[test]
-    fn the_brick_look_up_in_two_registers_is_the_skippers_bit_for_bit() {
-        if !cpu_runs(Level::Avx2, "the lanes are") {
-            return;
-        }
-        check_look_up_lanes::<LANES>(|grid, a, b, t, probe| {
-            // SAFETY: this CPU has AVX2 (checked above).
-            unsafe {
-                let (av, bv) = (a.map(|x| load(&x)), b.map(|x| load(&x)));
-                let (exit, empty) = look_up(grid, &av, &bv, load(t), probe);
-                (store(exit), empty)
-            }
-        });
-    }
+    lane_operation_tests!(
+        Level::Avx2,
+        phong_in_two_registers_is_the_one_ray_phong_bit_for_bit,
+        the_brick_look_up_in_two_registers_is_the_skippers_bit_for_bit
+    );
 }
