@@ -264,7 +264,7 @@ impl WideLanes<'_> {
 }
 
 /// The marches of 4x4 blocks of rays: RGBA in sixteen lanes on a CPU with AVX-512 or in two registers of eight
-/// where AVX2 is the widest level, KM in sixteen with AVX-512 or in two runs of eight with AVX2.
+/// where AVX2 is the widest level, KM in sixteen with AVX-512 or in two registers of eight with AVX2.
 #[derive(Clone, Copy)]
 enum Blocks<'a> {
     Rgba(WideLanes<'a>),

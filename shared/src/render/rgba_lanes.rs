@@ -353,22 +353,22 @@ macro_rules! lane_march {
             let ((f0, wf), (b0, wb)) = (locate(front), locate(back));
             // Entry (f0, b0) and its neighbour (f0 + 1, b0) are adjacent in memory, and so are the next row's two:
             // each ray's four entries are two 32-byte loads, transposed into per-channel lanes (`table_row`; in
-            // place of gathers of single floats).
+            // place of gathers of single floats). Each row is lerped along the front value as soon as it is in, so
+            // that four channels' lanes stay live from the first row, not all sixteen of both rows (as the
+            // trilinear filter takes its corners a row at a time).
             let entries = store_i(iadd(imul(b0, isplat(table.size as i32)), f0));
-            let [r0, g0, b0, a0, r1, g1, b1, a1] = table_row(table, &entries, 0);
-            let [r2, g2, b2, a2, r3, g3, b3, a3] = table_row(table, &entries, table.size);
-            let mut out = [zero(); 4];
-            for (out, (a00, a10, a01, a11)) in out.iter_mut().zip([
-                (r0, r1, r2, r3),
-                (g0, g1, g2, g3),
-                (b0, b1, b2, b3),
-                (a0, a1, a2, a3),
-            ]) {
-                let lo = lerp_table(a00, a10, wf);
-                let hi = lerp_table(a01, a11, wf);
-                *out = lerp_table(lo, hi, wb);
-            }
-            out
+            let along_front = |offset: usize| {
+                let [r0, g0, b0, a0, r1, g1, b1, a1] = table_row(table, &entries, offset);
+                [
+                    lerp_table(r0, r1, wf),
+                    lerp_table(g0, g1, wf),
+                    lerp_table(b0, b1, wf),
+                    lerp_table(a0, a1, wf),
+                ]
+            };
+            let lo = along_front(0);
+            let hi = along_front(table.size);
+            std::array::from_fn(|c| lerp_table(lo[c], hi[c], wb))
         }
 
         /// `shading::phong` in lanes: the same multiplies, or the same polynomials' operations, in the same order.

@@ -7,7 +7,7 @@
 //! out-of-order window holds at once, so its latency shows. Two independent rays' chains side by side, operation by
 //! operation, give the window two instructions to issue where it had one. [`super::rgba_lanes::Lanes::paired`]
 //! offers it where AVX2 is the widest level (`Level::Avx2`); with AVX-512 the sixteen lanes of one register
-//! (`rgba_lanes16`) serve instead.
+//! (`rgba_lanes16`) serve instead. The spectral lanes (`spectral_lanes::paired`) march with these operations too.
 
 use glam::Vec3;
 
@@ -132,6 +132,10 @@ avx2_pairs! {
     /// One bit per lane: `a != b` (NaN included).
     pub(super) fn differs(a: F, b: F) -> u32 {
         eight::differs(a[0], b[0]) | eight::differs(a[1], b[1]) << HALF
+    }
+    /// One bit per lane: `a <= b` (not NaN).
+    pub(super) fn at_most(a: F, b: F) -> u32 {
+        eight::at_most(a[0], b[0]) | eight::at_most(a[1], b[1]) << HALF
     }
     pub(super) fn load(x: &[f32; LANES]) -> F {
         let (lo, hi) = split(x);

@@ -1,15 +1,17 @@
-//! The spectral (Kubelka-Munk) volume march of sixteen (or eight) neighbouring rays at once: `spectral::trace_in` over a packed
+//! The spectral (Kubelka-Munk) volume march of sixteen neighbouring rays at once: `spectral::trace_in` over a packed
 //! field ([`super::field::PackedField`]), bit for bit. The one-ray march spends most of its time on what it does
 //! once per sample and ray, in scalar code: the trilinear fetch of value and gradient, the lighting (its Phong
-//! power a chain of multiplies or polynomials) and the empty-space look-ups. Here those run for sixteen rays per AVX-512 instruction
-//! (or eight per AVX2 one), as the RGBA lanes run them (`rgba_lanes16`, `rgba_lanes`, the same IEEE operations as the one-ray code). What is per band stays
+//! power a chain of multiplies or polynomials) and the empty-space look-ups. Here those run for sixteen rays per
+//! AVX-512 instruction (or per pair of AVX2 ones), as the RGBA lanes run them (`rgba_lanes16`, `rgba_lanes_pair`,
+//! the same IEEE operations as the one-ray code). What is per band stays
 //! per ray, as before: each ray's layer is looked up in the KM tables, lit and put behind its own stack in
 //! band-parallel registers, by the one-ray march's own fused passes ([`Stack::add_table_layer`],
 //! [`Stack::add_table_segment`]); the partial last segment and the background too.
 //!
 //! Chosen at run time: [`SpectralLanes::of`] asks for the CPU's SIMD level once per frame ([`Level::detected`]) and
-//! takes 4x4 blocks of whole tiles (`render::render_until`): sixteen rays at once with AVX-512 ([`wide`]), two runs
-//! of eight (4x2 each) with AVX2 ([`narrow`]); the march is written once for both widths (`km_lanes!`). A CPU with
+//! takes 4x4 blocks of whole tiles (`render::render_until`): sixteen rays at once, in one register with AVX-512
+//! ([`wide`]), in two registers of eight side by side with AVX2 ([`paired`]); the march is written once for both
+//! (`km_lanes!`). A CPU with
 //! neither, a scene outside this march (surface styles, gradients on the fly, more than [`BANDS`] bands) and the
 //! pixels outside whole blocks are traced one ray at a time.
 
@@ -55,7 +57,7 @@ pub(super) struct SpectralLanes<'a> {
     voxels: &'a GradientVolume,
     central: bool,
     sampling: Sampling,
-    /// Sixteen lanes (AVX-512), else eight (AVX2).
+    /// Sixteen lanes in one register (AVX-512), else in two (AVX2).
     wide: bool,
     /// The light per band, padded with zeros to [`BANDS`] for the stacks' whole registers (as the one-ray march
     /// pads it).
@@ -99,24 +101,17 @@ impl<'a> SpectralLanes<'a> {
     pub fn trace(&self, rays: &[Ray; BLOCK]) -> [Rgb; BLOCK] {
         if self.wide {
             // SAFETY: `SpectralLanes::at` found AVX-512 and checked that every texel index fits an i32.
-            return unsafe { wide::trace(self, rays) };
+            unsafe { wide::trace(self, rays) }
+        } else {
+            // SAFETY: `SpectralLanes::at` found AVX2 and checked that every texel index fits an i32.
+            unsafe { paired::trace(self, rays) }
         }
-        let half = |h: usize| -> [Ray; narrow::LANES] { std::array::from_fn(|k| rays[narrow::LANES * h + k]) };
-        // SAFETY: `SpectralLanes::at` found AVX2 and checked that every texel index fits an i32.
-        let (first, second) = unsafe { (narrow::trace(self, &half(0)), narrow::trace(self, &half(1))) };
-        std::array::from_fn(|k| {
-            if k < narrow::LANES {
-                first[k]
-            } else {
-                second[k - narrow::LANES]
-            }
-        })
     }
 }
 
 /// The lane march and its register stack at one width, written once: expanded in [`wide`] (AVX-512, sixteen lanes)
-/// and [`narrow`] (AVX2, eight lanes), each of which takes from the RGBA lanes of its width (`rgba_lanes16`,
-/// `rgba_lanes`) the vector types `F` (integers `I`, three coordinates `V`), [`LANES`], the fetch, lighting and
+/// and [`paired`] (AVX2, two registers of eight), each of which takes from the RGBA lanes of its width
+/// (`rgba_lanes16`, `rgba_lanes_pair`) the vector types `F` (integers `I`, three coordinates `V`), [`LANES`], the fetch, lighting and
 /// brick look-up, and the operations whose instructions differ between the widths, and gives `masked_load`.
 macro_rules! km_lanes {
     ($features:literal, $level:expr) => {
@@ -735,28 +730,35 @@ pub(super) mod wide {
     km_lanes!("avx2,fma,avx512f,avx512vl,avx512bw,avx512dq", Level::Avx512);
 }
 
-/// The lanes at AVX2's width: eight rays per register.
-pub(super) mod narrow {
+/// The lanes at AVX2's width, two registers side by side: sixteen rays, eight per register, every operation issued
+/// for both (`rgba_lanes_pair`), which hides more of a step's dependent latency than one register of eight.
+pub(super) mod paired {
     use super::*;
-    pub(super) use crate::render::rgba_lanes::LANES;
-    use crate::render::rgba_lanes::{
+    pub(super) use crate::render::rgba_lanes_pair::LANES;
+    use crate::render::rgba_lanes_pair::{
         add, at_most, before, differs, div, gt, imin, isplat, lanes_of, last_segment, lit, load, load_i, look_up, max,
         min, mul, not_less, point, select, splat, step_lanes, store, store_i, sub, to_float, to_int, value,
         value_and_gradient, zero, F, I, V,
     };
     use std::arch::x86_64::*;
 
-    /// Registers per quantity of a stack.
+    /// Registers (pairs) per quantity of a stack.
     const CHUNKS: usize = BANDS / LANES;
 
-    /// `n` (at most [`LANES`]) values of `x` from `from`, zeros after them.
+    /// `n` (at most [`LANES`]) values of `x` from `from`, zeros after them: the first eight in the first register,
+    /// the rest in the second.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn masked_load(x: &[f32], from: usize, n: usize) -> F {
         let n = n.min(x.len().saturating_sub(from)).min(LANES);
-        let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(n as i32), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7));
-        // SAFETY: the mask reads the `n` values from `from` on, all inside the slice; masked-off lanes are not read.
-        unsafe { _mm256_maskload_ps(x.as_ptr().wrapping_add(from), mask) }
+        let half = |at: usize, n: usize| {
+            let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(n as i32), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7));
+            // SAFETY: the mask reads the `n` (at most eight) values from `at` on, all inside the slice (`at + n` is
+            // at most `from` plus the `n` above); masked-off lanes are not read.
+            unsafe { _mm256_maskload_ps(x.as_ptr().wrapping_add(at), mask) }
+        };
+        let low = n.min(LANES / 2);
+        [half(from, low), half(from + low, n - low)]
     }
 
     km_lanes!("avx2,fma", Level::Avx2);
@@ -778,7 +780,7 @@ mod tests {
     /// one ray at a time, bit for bit, in every branch of the march: both samplings and compositions, both shading
     /// points, headlight and a light of its own, unshaded, both packings of the gradients, partial last segments
     /// (a step that does not divide the rays), with and without empty-space skipping, and a grid of fewer bands.
-    /// Where this CPU has AVX-512, every 4x4 block is also traced at AVX2's width (two runs of eight lanes), which
+    /// Where this CPU has AVX-512, every 4x4 block is also traced at AVX2's width (two registers of eight lanes), which
     /// `render` would use on a CPU without it.
     #[test]
     fn spectral_rays_in_lanes_are_the_one_ray_march_bit_for_bit() {
@@ -820,10 +822,10 @@ mod tests {
                         }
                         assert!(seen > 0, "{case}: a frame of the background alone tests nothing");
                         if Level::detected() >= Level::Avx512 {
-                            let Some(narrow) = SpectralLanes::at(&scene, Level::Avx2) else {
-                                panic!("{case}: no eight lanes");
+                            let Some(paired) = SpectralLanes::at(&scene, Level::Avx2) else {
+                                panic!("{case}: no AVX2 lanes");
                             };
-                            assert!(!narrow.wide);
+                            assert!(!paired.wide);
                             for (x0, y0) in (0..scene.height / 4)
                                 .flat_map(|by| (0..scene.width / 4).map(move |bx| (bx * 4, by * 4)))
                             {
@@ -832,14 +834,14 @@ mod tests {
                                     let (x, y) = at(k);
                                     scene.camera.ray(x as f32, y as f32, scene.width, scene.height)
                                 });
-                                for (k, got) in narrow.trace(&rays).iter().enumerate() {
+                                for (k, got) in paired.trace(&rays).iter().enumerate() {
                                     let (x, y) = at(k);
                                     let want = sanitize(render_pixel(&scene, x, y));
                                     let bits = |c: &Rgb| [c.r.to_bits(), c.g.to_bits(), c.b.to_bits()];
                                     assert_eq!(
                                         bits(&sanitize(*got)),
                                         bits(&want),
-                                        "{case}: eight lanes, pixel ({x}, {y})"
+                                        "{case}: two registers of eight lanes, pixel ({x}, {y})"
                                     );
                                 }
                             }
