@@ -1,7 +1,8 @@
 //! GPU-path frame time of the built-in head phantom (256x256x225) for profiling the shaders:
 //! `cargo run --release -p spectravol-server --example gpu_frame_time -- [rgba|spectral|point] [SIZE] [FRAMES]
-//! [precomputed|packed] [exact|hardware|hardware-loads] [midpoint|samples]`
-//! (the GPU twin of spectravol-shared's `frame_time`: the same scene, rendered by the adapter `GpuConfig::from_env`
+//! [on-the-fly|precomputed|packed] [exact|hardware|hardware-loads] [midpoint|samples]`
+//! (the GPU twin of spectravol-shared's `frame_time`: the same scene and arguments, `spectravol_shared::profiling`,
+//! gradients packed where none are named; rendered by the adapter `GpuConfig::from_env`
 //! picks, lavapipe where there is no GPU; `hardware` is `filtering: "hardware"`, `hardware-loads` the same with
 //! the RGBA table read by four loads, as where the adapter cannot filter Rgba32Float).
 //! Prints one line per frame with its time and a digest of its 8-bit pixels. On lavapipe the shader runs on the CPU,
@@ -10,65 +11,24 @@
 //! `GALLIUM_OVERRIDE_CPU_CAPS=avx` where the CPU has AVX-512, which valgrind cannot decode).
 
 use std::hash::{DefaultHasher, Hash, Hasher};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use spectravol_server::gpu::{GpuConfig, GpuRenderer};
-use spectravol_shared::presets::Builtin;
-use spectravol_shared::render::background::BackgroundImage;
-use spectravol_shared::render::scene::Gradients;
-use spectravol_shared::render::shading::ShadeAt;
-use spectravol_shared::render::{Classification, Filtering, KmSampling, SceneBuilder};
-use spectravol_shared::spectrum::WavelengthGrid;
-use spectravol_shared::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
+use spectravol_shared::profiling::{ProfileArgs, ProfileGradients};
+use spectravol_shared::render::Filtering;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let mut args = std::env::args().skip(1);
-    let mode = args.next().unwrap_or_else(|| "rgba".into());
-    let size: u32 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(512);
-    let frames: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(3);
-    let gradients = args.next().unwrap_or_else(|| "packed".into());
-    let (filtering, table_filtering) = match args.next().as_deref() {
+    let args = ProfileArgs::parse(std::env::args().skip(1), ProfileGradients::Packed)?;
+    let (filtering, table_filtering) = match args.variant.as_deref() {
         None | Some("exact") => (Filtering::Exact, false),
         Some("hardware") => (Filtering::Hardware, true),
         Some("hardware-loads") => (Filtering::Hardware, false),
         Some(other) => return Err(format!("unknown filtering {other:?} (exact, hardware, hardware-loads)").into()),
     };
-    let shade_at = match args.next().as_deref() {
-        None | Some("midpoint") => ShadeAt::SegmentMidpoint,
-        Some("samples") => ShadeAt::SamplePoints,
-        Some(other) => return Err(format!("unknown shading point {other:?} (midpoint, samples)").into()),
-    };
-    let preset = Builtin::Head;
-    let volume = Arc::new(preset.generate()?);
-    let grid = Arc::new(WavelengthGrid::paper());
-    let classification = match mode.as_str() {
-        "rgba" => Classification::Rgba(preset.transfer_function(&volume)),
-        "spectral" | "point" => Classification::Spectral {
-            map: preset.material_map(&volume, &grid, false)?,
-            grid,
-        },
-        other => return Err(format!("unknown mode {other:?} (rgba, spectral, point)").into()),
-    };
-    let mut b = SceneBuilder::new(volume.clone(), preset.camera(&volume), size, size);
-    b.background = Arc::new(BackgroundImage::from_pattern(preset.background()));
-    b.km_sampling = if mode == "point" {
-        KmSampling::Point
-    } else {
-        KmSampling::Preintegrated
-    };
-    if let Some(sh) = &mut b.shading {
-        sh.at = shade_at;
+    let (mut b, classification) = args.head()?;
+    if let Some(g) = args.gradients_of(&b.volume) {
+        b.gradients = g;
     }
-    b.gradients = match gradients.as_str() {
-        "precomputed" => Gradients::Precomputed(Arc::new(GradientVolume::compute(
-            &volume,
-            GradientOperator::CentralDifference,
-            Smoothing::Binomial,
-        ))),
-        "packed" => Gradients::CentralPacked(Arc::new(GradientVolume::central_differences(&volume))),
-        other => return Err(format!("unknown gradients {other:?} (precomputed, packed)").into()),
-    };
     let mut scene = b.build(&classification)?;
     scene.filtering = filtering;
     // Under valgrind a frame (the first one compiles the shader) takes minutes, not the service's seconds.
@@ -79,7 +39,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut renderer = GpuRenderer::new(&config)?;
     renderer.set_table_filtering(table_filtering);
     println!("GPU: {}", renderer.context().adapter_info().name);
-    for i in 0..frames {
+    for i in 0..args.frames {
         let t = Instant::now();
         let image = renderer.render_scene(&scene, 1)?;
         let ms = t.elapsed().as_secs_f64() * 1e3;

@@ -1,6 +1,8 @@
 //! CPU frame time of the built-in head phantom (256x256x225) for profiling:
 //! `cargo run --release -p spectravol-shared --example frame_time -- [rgba|spectral|point] [SIZE] [FRAMES]
-//! [precomputed|packed] [volume|isosurface|shadows|mixed] [midpoint|samples]`
+//! [on-the-fly|precomputed|packed] [volume|isosurface|shadows|mixed] [midpoint|samples]` (the scene and the
+//! arguments are `spectravol_shared::profiling`'s, which the GPU twin `gpu_frame_time` shares; gradients on the fly
+//! where none are named)
 //! (`packed`: on-the-fly central differences read from packed per-voxel ones, as the service's CPU renderer does;
 //! the surface styles draw the head's isosurfaces, `shadows` the isosurfaces with self-shadowing under a light from
 //! above left; `samples` lights volume segments at their sample points, `ShadeAt::SamplePoints`).
@@ -8,53 +10,25 @@
 //! With `FRAME_TIME_DUMP=PREFIX` it also writes the last frame as `PREFIX.rgb8` (sRGB, 8 bits, raw) and
 //! `PREFIX.f64` (linear RGB, little-endian f64), to compare two builds' images.
 
-use std::sync::Arc;
 use std::time::Instant;
 
 use glam::Vec3;
 
-use spectravol_shared::presets::Builtin;
-use spectravol_shared::render::background::BackgroundImage;
-use spectravol_shared::render::scene::Gradients;
-use spectravol_shared::render::shading::{LightDirection, ShadeAt};
+use spectravol_shared::profiling::{ProfileArgs, ProfileGradients};
+use spectravol_shared::render::render;
+use spectravol_shared::render::shading::LightDirection;
 use spectravol_shared::render::surface::RenderStyle;
-use spectravol_shared::render::{render, Classification, KmSampling, SceneBuilder};
-use spectravol_shared::spectrum::WavelengthGrid;
-use spectravol_shared::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let mut args = std::env::args().skip(1);
-    let mode = args.next().unwrap_or_else(|| "rgba".into());
-    let size: u32 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(512);
-    let frames: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(3);
-    let gradients = args.next().unwrap_or_default();
-    let style = args.next().unwrap_or_else(|| "volume".into());
-    let shade_at = match args.next().as_deref() {
-        None | Some("midpoint") => ShadeAt::SegmentMidpoint,
-        Some("samples") => ShadeAt::SamplePoints,
-        Some(other) => return Err(format!("unknown shading point {other:?} (midpoint, samples)").into()),
-    };
-    let preset = Builtin::Head;
-    let volume = Arc::new(preset.generate()?);
-    let grid = Arc::new(WavelengthGrid::paper());
-    let classification = match mode.as_str() {
-        "rgba" => Classification::Rgba(preset.transfer_function(&volume)),
-        _ => Classification::Spectral {
-            map: preset.material_map(&volume, &grid, false)?,
-            grid,
-        },
-    };
-    let mut b = SceneBuilder::new(volume.clone(), preset.camera(&volume), size, size);
-    b.background = Arc::new(BackgroundImage::from_pattern(preset.background()));
-    b.km_sampling = if mode == "point" {
-        KmSampling::Point
-    } else {
-        KmSampling::Preintegrated
-    };
-    (b.style, b.isosurfaces) = match style.as_str() {
+    let args = ProfileArgs::parse(std::env::args().skip(1), ProfileGradients::OnTheFly)?;
+    let frames = args.frames;
+    let (mut b, classification) = args.head()?;
+    let preset = spectravol_shared::presets::Builtin::Head;
+    let style = args.variant.as_deref().unwrap_or("volume");
+    (b.style, b.isosurfaces) = match style {
         "volume" => (RenderStyle::Volume, Default::default()),
-        "isosurface" | "shadows" => (RenderStyle::Isosurface, preset.isosurfaces(&volume)),
-        "mixed" => (RenderStyle::Mixed, preset.isosurfaces(&volume)),
+        "isosurface" | "shadows" => (RenderStyle::Isosurface, preset.isosurfaces(&b.volume)),
+        "mixed" => (RenderStyle::Mixed, preset.isosurfaces(&b.volume)),
         other => return Err(format!("unknown style {other:?} (volume, isosurface, shadows, mixed)").into()),
     };
     if let Some(sh) = &mut b.shading {
@@ -64,20 +38,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             // the fixtures and the styles bench do.
             sh.light = LightDirection::View(Vec3::new(-0.5, 0.6, 0.65));
         }
-        sh.at = shade_at;
     }
-    match gradients.as_str() {
-        "precomputed" => {
-            let g = GradientVolume::compute(&volume, GradientOperator::CentralDifference, Smoothing::Binomial);
-            b.gradients = Gradients::Precomputed(Arc::new(g));
-        }
-        "packed" => {
-            let t = Instant::now();
-            let g = GradientVolume::central_differences(&volume);
+    let t = Instant::now();
+    if let Some(g) = args.gradients_of(&b.volume) {
+        if args.gradients == ProfileGradients::Packed {
             println!("packed central differences: {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
-            b.gradients = Gradients::CentralPacked(Arc::new(g));
         }
-        _ => {}
+        b.gradients = g;
     }
     let scene = b.build(&classification)?;
     for i in 0..frames {

@@ -9,6 +9,7 @@ pub mod material;
 pub mod metric;
 pub mod optics;
 pub mod presets;
+pub mod profiling;
 pub mod render;
 pub mod spectrum;
 #[cfg(test)]
