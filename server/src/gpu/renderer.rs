@@ -99,37 +99,33 @@ struct CachedTable {
 /// word at a time, each behind a bounds check and a branch on the lane's mask, and fetches texels in vector code.
 enum Table {
     Buffer(wgpu::Buffer),
-    Texture {
-        _texture: wgpu::Texture,
-        view: wgpu::TextureView,
-        bytes: u64,
-    },
+    Texture(UploadedTexture),
 }
 
 impl Table {
     fn bytes(&self) -> u64 {
         match self {
             Table::Buffer(b) => b.size(),
-            Table::Texture { bytes, .. } => *bytes,
+            Table::Texture(t) => t.bytes,
         }
     }
 
     fn binding(&self) -> wgpu::BindingResource<'_> {
         match self {
             Table::Buffer(b) => b.as_entire_binding(),
-            Table::Texture { view, .. } => wgpu::BindingResource::TextureView(view),
+            Table::Texture(t) => wgpu::BindingResource::TextureView(&t.view),
         }
     }
 }
 
 struct ResidentGradient {
     source: Arc<GradientVolume>,
-    _texture: wgpu::Texture,
-    view: wgpu::TextureView,
-    bytes: u64,
+    texture: UploadedTexture,
 }
 
-struct VolumeTexture {
+/// A texture filled once on upload ([`GpuRenderer::texture`]): the view the bindings take, and the bytes it holds
+/// for the memory accounting.
+struct UploadedTexture {
     _texture: wgpu::Texture,
     view: wgpu::TextureView,
     bytes: u64,
@@ -140,9 +136,9 @@ struct ResidentVolume {
     dims: [u32; 3],
     /// The values for the linear sampler (hardware filtering), and for its variants' loads: R8Unorm for 8-bit data,
     /// R16Unorm for 16-bit data where the adapter offers it, else the normalised values as R32Float.
-    sampled: Option<VolumeTexture>,
+    sampled: Option<UploadedTexture>,
     /// The values as pairs along x in R32Uint (`resources::volume_pairs`), the storage texture exact variants read.
-    pairs: Option<VolumeTexture>,
+    pairs: Option<UploadedTexture>,
     /// The precomputed gradients as `shared` stores them (Rgba16Sint), for exact filtering.
     gradient: Option<ResidentGradient>,
     /// The same gradients as f16 (Rgba16Float) for the linear sampler (hardware filtering), made on first use.
@@ -151,14 +147,14 @@ struct ResidentVolume {
 
 impl ResidentVolume {
     /// The volume texture variants with (`sampled`) or without hardware filtering read.
-    fn texture(&self, sampled: bool) -> Option<&VolumeTexture> {
+    fn texture(&self, sampled: bool) -> Option<&UploadedTexture> {
         match sampled {
             true => self.sampled.as_ref(),
             false => self.pairs.as_ref(),
         }
     }
 
-    fn texture_slot(&mut self, sampled: bool) -> &mut Option<VolumeTexture> {
+    fn texture_slot(&mut self, sampled: bool) -> &mut Option<UploadedTexture> {
         match sampled {
             true => &mut self.sampled,
             false => &mut self.pairs,
@@ -174,8 +170,8 @@ impl ResidentVolume {
     }
 
     fn total_bytes(&self) -> u64 {
-        let gradient = |g: &Option<ResidentGradient>| g.as_ref().map_or(0, |g| g.bytes);
-        let volume = |v: &Option<VolumeTexture>| v.as_ref().map_or(0, |v| v.bytes);
+        let gradient = |g: &Option<ResidentGradient>| g.as_ref().map_or(0, |g| g.texture.bytes);
+        let volume = |v: &Option<UploadedTexture>| v.as_ref().map_or(0, |v| v.bytes);
         volume(&self.sampled) + volume(&self.pairs) + gradient(&self.gradient) + gradient(&self.filtered_gradient)
     }
 }
@@ -394,7 +390,7 @@ impl GpuRenderer {
             )));
         }
         let bytes: &[u8] = bytemuck::cast_slice(&data);
-        let (texture, view) = self.texture(
+        let table = Table::Texture(self.texture(
             &format!("{slot:?}"),
             wgpu::TextureDimension::D2,
             [width, height, 1],
@@ -402,12 +398,7 @@ impl GpuRenderer {
             bytes,
             // Exact variants read it as a storage texture, `filtered_table` ones through the sampler.
             true,
-        )?;
-        let table = Table::Texture {
-            _texture: texture,
-            view,
-            bytes: bytes.len() as u64,
-        };
+        )?);
         self.keep_table(slot, key, table);
         Ok(())
     }
@@ -497,7 +488,7 @@ impl GpuRenderer {
         format: wgpu::TextureFormat,
         bytes: &[u8],
         storage: bool,
-    ) -> Result<(wgpu::Texture, wgpu::TextureView), GpuError> {
+    ) -> Result<UploadedTexture, GpuError> {
         self.texture(label, wgpu::TextureDimension::D3, dims, format, bytes, storage)
     }
 
@@ -511,7 +502,7 @@ impl GpuRenderer {
         format: wgpu::TextureFormat,
         bytes: &[u8],
         storage: bool,
-    ) -> Result<(wgpu::Texture, wgpu::TextureView), GpuError> {
+    ) -> Result<UploadedTexture, GpuError> {
         let texel_bytes = format
             .block_copy_size(None)
             .ok_or_else(|| GpuError::Internal(format!("{label}: {format:?} has no texel size")))?;
@@ -568,8 +559,11 @@ impl GpuRenderer {
                 },
                 size,
             );
-            let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
-            (texture, view)
+            UploadedTexture {
+                view: texture.create_view(&wgpu::TextureViewDescriptor::default()),
+                _texture: texture,
+                bytes: bytes.len() as u64,
+            }
         })
     }
 
@@ -591,56 +585,46 @@ impl GpuRenderer {
     }
 
     /// The volume for the linear sampler and its variants' loads ([`ResidentVolume::sampled`]).
-    fn sampled_volume_texture(&self, volume: &Volume) -> Result<VolumeTexture, GpuError> {
+    fn sampled_volume_texture(&self, volume: &Volume) -> Result<UploadedTexture, GpuError> {
         let format = self.sampled_volume_format(volume);
         let bytes: Vec<u8> = match (volume.data(), format) {
             (VoxelData::U8(v), _) => v.clone(),
             (VoxelData::U16(v), wgpu::TextureFormat::R16Unorm) => bytemuck::cast_slice(v).to_vec(),
             (VoxelData::U16(_), _) => bytemuck::cast_slice(&resources::volume_values(volume)).to_vec(),
         };
-        let (texture, view) = self.texture_3d("volume", volume.dims(), format, &bytes, false)?;
-        Ok(VolumeTexture {
-            _texture: texture,
-            view,
-            bytes: bytes.len() as u64,
-        })
+        self.texture_3d("volume", volume.dims(), format, &bytes, false)
     }
 
     /// The volume as pairs along x for exact variants ([`ResidentVolume::pairs`]): 4 bytes per voxel whatever its
     /// type, two of the eight texels of a trilinear sample per load.
-    fn volume_pairs_texture(&self, volume: &Volume) -> Result<VolumeTexture, GpuError> {
+    fn volume_pairs_texture(&self, volume: &Volume) -> Result<UploadedTexture, GpuError> {
         let pairs = resources::volume_pairs(volume);
         let bytes: &[u8] = bytemuck::cast_slice(&pairs);
         let format = wgpu::TextureFormat::R32Uint;
-        let (texture, view) = self.texture_3d("volume pairs", volume.dims(), format, bytes, true)?;
-        Ok(VolumeTexture {
-            _texture: texture,
-            view,
-            bytes: bytes.len() as u64,
-        })
+        self.texture_3d("volume pairs", volume.dims(), format, bytes, true)
     }
 
     fn gradient_texture(&self, g: &Arc<GradientVolume>, filtered: bool) -> Result<ResidentGradient, GpuError> {
         let dims = g.dims();
-        let (texture, view, bytes) = if filtered {
+        let texture = if filtered {
             // f16 steps for the linear sampler (`GradientVolume::filterable_f16_texels`).
             let texels = g.filterable_f16_texels();
-            let texels: &[u8] = bytemuck::cast_slice(&texels);
             let format = wgpu::TextureFormat::Rgba16Float;
-            let (texture, view) = self.texture_3d("filtered gradient volume", dims, format, texels, false)?;
-            (texture, view, texels.len())
+            self.texture_3d(
+                "filtered gradient volume",
+                dims,
+                format,
+                bytemuck::cast_slice(&texels),
+                false,
+            )?
         } else {
             // The i16 lanes `shared` stores, so that shading and refraction normals equal the CPU's.
             let texels = resources::gradient_texels(g);
-            let format = wgpu::TextureFormat::Rgba16Sint;
-            let (texture, view) = self.texture_3d("gradient volume", dims, format, texels, true)?;
-            (texture, view, texels.len())
+            self.texture_3d("gradient volume", dims, wgpu::TextureFormat::Rgba16Sint, texels, true)?
         };
         Ok(ResidentGradient {
             source: g.clone(),
-            _texture: texture,
-            view,
-            bytes: bytes as u64,
+            texture,
         })
     }
 
@@ -706,7 +690,7 @@ impl GpuRenderer {
                     let g = resident
                         .gradient_texture(variant.hardware_filtering)
                         .ok_or_else(|| GpuError::Internal("gradient texture missing".into()))?;
-                    wgpu::BindingResource::TextureView(&g.view)
+                    wgpu::BindingResource::TextureView(&g.texture.view)
                 }
                 Binding::Output => wgpu::BindingResource::TextureView(&output.view),
                 Binding::ModeTable => cached(Slot::Table)?,
