@@ -14,7 +14,7 @@ use std::time::Instant;
 
 use glam::Vec3;
 
-use spectravol_shared::profiling::{ProfileArgs, ProfileGradients};
+use spectravol_shared::profiling::{ProfileArgs, ProfileGradients, PRESET};
 use spectravol_shared::render::render;
 use spectravol_shared::render::shading::LightDirection;
 use spectravol_shared::render::surface::RenderStyle;
@@ -23,12 +23,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args = ProfileArgs::parse(std::env::args().skip(1), ProfileGradients::OnTheFly)?;
     let frames = args.frames;
     let (mut b, classification) = args.head()?;
-    let preset = spectravol_shared::presets::Builtin::Head;
     let style = args.variant.as_deref().unwrap_or("volume");
     (b.style, b.isosurfaces) = match style {
         "volume" => (RenderStyle::Volume, Default::default()),
-        "isosurface" | "shadows" => (RenderStyle::Isosurface, preset.isosurfaces(&b.volume)),
-        "mixed" => (RenderStyle::Mixed, preset.isosurfaces(&b.volume)),
+        "isosurface" | "shadows" => (RenderStyle::Isosurface, PRESET.isosurfaces(&b.volume)),
+        "mixed" => (RenderStyle::Mixed, PRESET.isosurfaces(&b.volume)),
         other => return Err(format!("unknown style {other:?} (volume, isosurface, shadows, mixed)").into()),
     };
     if let Some(sh) = &mut b.shading {

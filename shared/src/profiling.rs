@@ -15,6 +15,9 @@ use crate::spectrum::WavelengthGrid;
 use crate::volume::gradient::{GradientOperator, GradientVolume, Smoothing};
 use crate::volume::Volume;
 
+/// The built-in dataset the tools profile.
+pub const PRESET: Builtin = Builtin::Head;
+
 /// An error of the profiling tools: a bad argument, or a scene that could not be built.
 pub type ProfileError = Box<dyn std::error::Error>;
 
@@ -90,7 +93,7 @@ impl ProfileArgs {
     /// background, transfer function or material map, KM sampling and shading point. Its gradients are left on the
     /// fly: [`ProfileArgs::gradients_of`] gives the others, for the tool to time or not.
     pub fn head(&self) -> Result<(SceneBuilder, Classification), ProfileError> {
-        let preset = Builtin::Head;
+        let preset = PRESET;
         let volume = Arc::new(preset.generate()?);
         let grid = Arc::new(WavelengthGrid::paper());
         let classification = match self.mode {
